@@ -1,0 +1,495 @@
+"""The paper's three-MPC cascade (Fig. 2): position x/y -> roll/pitch references, altitude z -> total
+thrust, attitude (phi, theta, psi) -> torques, mixed into the four rotor commands.
+
+Each sub-MPC is the paper's cost (section II-A) on its own nonlinear sub-model, taken from the plant's
+equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking: the input
+correction is held constant from block ``N_u - 1`` on)::
+
+    J = sum_{k=1}^{N-1} w_k |e_k|^2  +  p |e_N|^2  +  r sum_{j<N_u} |du_j|^2
+
+* ``e_k`` are the tracked outputs minus the reference (x, y / z / phi, theta, psi); the state error
+  at ``k = 0`` is measured, not decided, so it is left out.
+* The decision ``du`` is the input *relative to the feed-forward input* that the target's motion
+  requires on the same sub-model (tilt for its acceleration, thrust for its vertical motion, torques
+  for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
+  centimetres behind a target moving at 6 m/s and the 1 cm flight-time metric would never be met.
+* ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
+  each sub-MPC's input range), so the one weight ``r = 0.1`` means the same in all three.
+* IMPC adds ``J_i``: ``w_k = q (1 + q_i |exp(-alpha (t_k - t_o)) - 1|)``, with ``t_k`` the current
+  flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``).
+  MPC is the same controller with ``q_i = 0``; nothing else differs.
+
+Exchange of references: the position MPC (run first) assumes the altitude loop delivers the vertical
+acceleration of the reference, so its thrust is ``m g_eff / (cos phi cos theta)``; its planned angles
+are the attitude MPC's references (on the attitude grid) and the tilt the altitude MPC compensates.
+The altitude MPC chooses the collective ``c`` (mean rotor input) inside the mean of the per-rotor
+rate-limited bounds; the attitude MPC then chooses the differential inputs inside a box that keeps
+every rotor inside its bounds around that ``c`` (yaw gets ``yaw_share`` of the smallest margin).
+
+Solver: each problem is a small bound-constrained nonlinear least-squares problem. The fast path
+solves it with projected Gauss-Newton (a fixed number of iterations, warm-started), the three
+problems and the mixer in one CasADi function compiled to C; the reference path
+(:mod:`impc_gym.controllers.reference`) hands the very same residual functions to IPOPT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from functools import cached_property
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from impc_gym.codegen import compiled
+from impc_gym.controllers.base import Controller
+from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+
+TimeReading = Literal["current", "per_stage"]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings shared by MPC and IMPC (they differ only in ``q_i``).
+
+    Attributes:
+        dt: control period and prediction step of the position and altitude MPCs, s.
+        attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster).
+        horizon: prediction horizon ``N`` (steps), the paper's 18.
+        control_horizon: control horizon ``N_u``, the paper's 1.
+        q: weight ``Q`` on every tracked output (the paper's ones on the tracked states).
+        p: terminal weight ``P`` (the paper's ``P = Q``).
+        r: weight ``R`` on the normalised input correction (the paper's 0.1).
+        q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
+        t_o: IMPC optimal time, s.
+        alpha: IMPC exponent rate, 1/s (the paper's 0.5).
+        time_reading: ``"current"`` (t in J_i is the flight time) or ``"per_stage"`` (t + k dt).
+        max_tilt: bound on the roll and pitch references, rad.
+        yaw_share: share of the smallest rotor margin that the yaw torque may use.
+        attitude_reserve: share of ``u_max`` kept free of the collective at both ends of the range,
+            so that a saturated altitude loop never starves the attitude loop.
+        outer_iterations: projected Gauss-Newton iterations of the position and altitude problems
+            per control step (cheap problems, stronger nonlinearity in the tilt).
+        attitude_iterations: the same for the attitude problem (the costliest rollout).
+        convergence_tol: a solve whose last Gauss-Newton step exceeds this (normalised input units)
+            is applied but counted as unconverged in the controller's stats.
+    """
+
+    dt: float = 0.05
+    attitude_dt: float = 0.01
+    horizon: int = 18
+    control_horizon: int = 1
+    q: float = 1.0
+    p: float = 1.0
+    r: float = 0.1
+    q_i: float = 0.0
+    t_o: float = 2.4
+    alpha: float = 0.5
+    time_reading: TimeReading = "current"
+    max_tilt: float = 0.9
+    yaw_share: float = 0.2
+    attitude_reserve: float = 0.1
+    outer_iterations: int = 6
+    attitude_iterations: int = 3
+    convergence_tol: float = 1e-3
+
+    def __post_init__(self) -> None:
+        checks = {
+            "dt": (self.dt, 1e-3, 0.5), "attitude_dt": (self.attitude_dt, 1e-3, 0.5),
+            "q": (self.q, 0.0, 1e6), "p": (self.p, 0.0, 1e6), "r": (self.r, 1e-9, 1e6),
+            "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0), "alpha": (self.alpha, 0.0, 10.0),
+            "max_tilt": (self.max_tilt, 0.05, 1.4), "yaw_share": (self.yaw_share, 0.0, 0.5),
+            "attitude_reserve": (self.attitude_reserve, 0.0, 0.4),
+            "convergence_tol": (self.convergence_tol, 0.0, 1e3),
+        }
+        for name, (value, lo, hi) in checks.items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"MPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
+        for name, value, lo, hi in (("horizon", self.horizon, 2, 200), ("control_horizon", self.control_horizon, 1, 200),
+                                    ("outer_iterations", self.outer_iterations, 1, 100),
+                                    ("attitude_iterations", self.attitude_iterations, 1, 100)):
+            if int(value) != value or not lo <= value <= hi:
+                raise ValueError(f"MPCSettings.{name} must be an integer in [{lo}, {hi}], got {value!r}")
+        if self.control_horizon > self.horizon:
+            raise ValueError(f"MPCSettings.control_horizon must be <= horizon ({self.horizon}), got {self.control_horizon}")
+        if self.time_reading not in ("current", "per_stage"):
+            raise ValueError(f"MPCSettings.time_reading must be 'current' or 'per_stage', got {self.time_reading!r}")
+
+    @property
+    def structure(self) -> tuple:
+        """What the compiled problem depends on (``t_o``, ``alpha``, ``q_i`` are run-time parameters)."""
+        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0)
+
+
+def impc_weight(t, t_o, alpha, q_i, exp=math.exp):
+    """The IMPC stage-weight multiplier ``1 + q_i |exp(-alpha (t - t_o)) - 1|``."""
+    return 1 + q_i * abs(exp(-alpha * (t - t_o)) - 1) if exp is math.exp else 1 + q_i * ca.fabs(exp(-alpha * (t - t_o)) - 1)
+
+
+@dataclass(frozen=True)
+class SubProblem:
+    """A bound-constrained least-squares problem ``min |r(d, p)|^2, lo <= d <= hi``."""
+
+    name: str
+    residual: ca.Function  # (d, p) -> r
+    scale: float  # one normalised input unit, in the decision's physical unit
+
+
+class CascadeProblems:
+    """Symbolic construction of the three sub-problems, shared by the fast and reference solvers.
+
+    The packed input vector ``z`` holds, in order: the state (12), the previous input (4), the flight
+    time ``t``, ``t_o``, ``alpha``, ``q_i``, the target's position/velocity/acceleration at
+    ``t + k dt`` for ``k = 0..N`` (9 each) and the target's velocity/acceleration at
+    ``t + j attitude_dt`` for ``j = -1..N+1`` (6 each).
+    """
+
+    def __init__(self, params: QuadrotorParams, settings: MPCSettings):
+        self.params = params
+        self.s = settings
+        n, nu = settings.horizon, settings.control_horizon
+        self.n_outer = n + 1
+        self.n_inner = n + 3
+        self.size = 12 + 4 + 4 + 9 * self.n_outer + 6 * self.n_inner
+        self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3 * nu}
+
+    # -- helpers on the packed input ------------------------------------------------------------
+    def unpack(self, z):
+        o = 20
+        outer = ca.reshape(z[o:o + 9 * self.n_outer], 9, self.n_outer)
+        o += 9 * self.n_outer
+        inner = ca.reshape(z[o:o + 6 * self.n_inner], 6, self.n_inner)
+        return dict(x=z[0:12], u_prev=z[12:16], t=z[16], t_o=z[17], alpha=z[18], q_i=z[19], outer=outer, inner=inner)
+
+    def weights(self, v, step):
+        s = self.s
+        times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(s.horizon)]
+        return [s.q * impc_weight(tk, v["t_o"], v["alpha"], v["q_i"], exp=ca.exp) for tk in times]
+
+    def block(self, k, step):
+        """Index of the move-blocking block in force at prediction step ``k`` of size ``step``."""
+        return min(int(math.floor(k * step / self.s.dt + 1e-9)), self.s.control_horizon - 1)
+
+    def tilt_feedforward(self, vel, acc, psi):
+        """Roll, pitch and effective vertical acceleration that realise the reference acceleration."""
+        p = self.params
+        m = p.mass
+        ax = acc[0] + p.linear_drag[0] / m * vel[0]
+        ay = acc[1] + p.linear_drag[1] / m * vel[1]
+        g_eff = p.g + acc[2] + p.linear_drag[2] / m * vel[2]
+        a1 = ca.cos(psi) * ax + ca.sin(psi) * ay
+        a2 = -ca.sin(psi) * ax + ca.cos(psi) * ay
+        theta = ca.atan2(a1, g_eff)
+        phi = ca.atan(-a2 * ca.cos(theta) / g_eff)
+        return phi, theta, g_eff
+
+    def rotor_bounds(self, v):
+        p = self.params
+        lo = ca.fmax(0.0, v["u_prev"] - p.du_max)
+        hi = ca.fmin(p.u_max, v["u_prev"] + p.du_max)
+        return lo, hi
+
+    # -- position ---------------------------------------------------------------------------------
+    @cached_property
+    def position(self) -> SubProblem:
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        d = ca.SX.sym("d", 2 * nu)
+        # parameters: x, y, vx, vy, psi, then per k<N: phi_ff, theta_ff, g_eff; per k=1..N: x_ref, y_ref; weights k<N
+        par = ca.SX.sym("p", 5 + 3 * n + 2 * n + n)
+        state = par[0:4]
+        psi = par[4]
+        ff = ca.reshape(par[5:5 + 3 * n], 3, n)
+        ref = ca.reshape(par[5 + 3 * n:5 + 5 * n], 2, n)
+        w = par[5 + 5 * n:]
+        drag_x, drag_y = p.linear_drag[0] / p.mass, p.linear_drag[1] / p.mass
+
+        def f(xs, acc):
+            return ca.vertcat(xs[2], xs[3], acc[0] - drag_x * xs[2], acc[1] - drag_y * xs[3])
+
+        res = []
+        xs = state
+        for k in range(n):
+            j = self.block(k, s.dt)
+            phi, theta, g_eff = ff[0, k] + d[2 * j], ff[1, k] + d[2 * j + 1], ff[2, k]
+            # Thrust m g_eff / (cos phi cos theta) along the body z axis, constant over the step.
+            thrust_acc = g_eff / (ca.cos(phi) * ca.cos(theta))
+            acc = thrust_acc * ca.vertcat(ca.cos(psi) * ca.sin(theta) * ca.cos(phi) + ca.sin(psi) * ca.sin(phi),
+                                          ca.sin(psi) * ca.sin(theta) * ca.cos(phi) - ca.cos(psi) * ca.sin(phi))
+            xs = rk4_step(f, xs, acc, s.dt)
+            err = xs[0:2] - ref[:, k]
+            res.append(ca.sqrt(w[k + 1] if k + 1 < n else s.p) * err)
+        scale = 2 * s.max_tilt / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        return SubProblem("position", ca.Function("position_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def position_setup(self, v):
+        s = self.s
+        n, nu = s.horizon, s.control_horizon
+        psi = v["x"][5]
+        outer = v["outer"]
+        ffs, lo, hi = [], [], []
+        for k in range(n):
+            phi, theta, g_eff = self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi)
+            ffs += [phi, theta, g_eff]
+        for j in range(nu):
+            for a in range(2):
+                lo.append(-s.max_tilt - ffs[3 * j + a])
+                hi.append(s.max_tilt - ffs[3 * j + a])
+        refs = []
+        for k in range(1, n + 1):
+            refs += [outer[0, k], outer[1, k]]
+        x = v["x"]
+        par = ca.vertcat(x[0], x[1], x[6], x[7], psi, *ffs, *refs, *self.weights(v, s.dt))
+        return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
+
+    # -- altitude ---------------------------------------------------------------------------------
+    @cached_property
+    def altitude(self) -> SubProblem:
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        d = ca.SX.sym("d", nu)
+        # parameters: z, vz, per k<N: c_ff, cos(phi) cos(theta); per k=1..N: z_ref; weights
+        par = ca.SX.sym("p", 2 + 2 * n + n + n)
+        ff = ca.reshape(par[2:2 + 2 * n], 2, n)
+        ref = par[2 + 2 * n:2 + 3 * n]
+        w = par[2 + 3 * n:]
+        gain = 4 * p.thrust_coeff / p.mass
+        drag = p.linear_drag[2] / p.mass
+
+        def f(xs, a):
+            return ca.vertcat(xs[1], gain * a[0] * a[1] - p.g - drag * xs[1])
+
+        res, xs = [], par[0:2]
+        for k in range(n):
+            j = self.block(k, s.dt)
+            xs = rk4_step(f, xs, ca.vertcat(ff[0, k] + d[j], ff[1, k]), s.dt)
+            res.append(ca.sqrt(w[k + 1] if k + 1 < n else s.p) * (xs[0] - ref[k]))
+        scale = p.u_max / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        return SubProblem("altitude", ca.Function("altitude_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def altitude_setup(self, v, pos_ff, d_pos):
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        outer = v["outer"]
+        ffs = []
+        for k in range(n):
+            j = self.block(k, s.dt)
+            phi = pos_ff[3 * k] + d_pos[2 * j]
+            theta = pos_ff[3 * k + 1] + d_pos[2 * j + 1]
+            tilt = ca.cos(phi) * ca.cos(theta)
+            c_ff = p.mass * pos_ff[3 * k + 2] / (4 * p.thrust_coeff * tilt)
+            ffs += [c_ff, tilt]
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        # Keep a share of the range free of the collective so that the attitude loop always has room.
+        reserve = s.attitude_reserve * p.u_max
+        c_lo = ca.fmin(ca.fmax(ca.sum1(lo_rot) / 4, reserve), ca.sum1(hi_rot) / 4)
+        c_hi = ca.fmax(ca.fmin(ca.sum1(hi_rot) / 4, p.u_max - reserve), c_lo)
+        lo = ca.vertcat(*[c_lo - ffs[2 * j] for j in range(nu)])
+        hi = ca.vertcat(*[c_hi - ffs[2 * j] for j in range(nu)])
+        x = v["x"]
+        par = ca.vertcat(x[2], x[8], *ffs, *[outer[2, k] for k in range(1, n + 1)], *self.weights(v, s.dt))
+        return par, lo, hi, ffs
+
+    # -- attitude ---------------------------------------------------------------------------------
+    @cached_property
+    def attitude(self) -> SubProblem:
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        d = ca.SX.sym("d", 3 * nu)
+        # parameters: eta, deta (6); per k<N: differential feed-forward (3); per k=1..N: angle refs (3); weights
+        par = ca.SX.sym("p", 6 + 3 * n + 3 * n + n)
+        ff = ca.reshape(par[6:6 + 3 * n], 3, n)
+        ref = ca.reshape(par[6 + 3 * n:6 + 6 * n], 3, n)
+        w = par[6 + 6 * n:]
+
+        def f(xs, diff):
+            # The plant's own equations; the collective does not enter the rotational dynamics.
+            full = ca.vertcat(0, 0, 0, xs[0:3], 0, 0, 0, xs[3:6])
+            u = ca.vertcat(-diff[1] + diff[2], -diff[0] - diff[2], diff[1] + diff[2], diff[0] - diff[2])
+            xdot = state_derivative(full, u, p)
+            return ca.vertcat(xdot[3:6], xdot[9:12])
+
+        res, xs = [], par[0:6]
+        h = s.attitude_dt
+        for k in range(n):
+            j = self.block(k, h)
+            # Semi-implicit Euler: rates first, then angles with the new rates. A quarter of RK4's cost
+            # (this rollout dominates the controller's arithmetic) and stable on the fast rotational modes.
+            rates = xs[3:6] + h * f(xs, ff[:, k] + d[3 * j:3 * j + 3])[3:6]
+            xs = ca.vertcat(xs[0:3] + h * rates, rates)
+            res.append(ca.sqrt(w[k + 1] if k + 1 < n else s.p) * (xs[0:3] - ref[:, k]))
+        scale = p.u_max / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def attitude_setup(self, v, d_pos, collective):
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        h = s.attitude_dt
+        inner = v["inner"]
+        psi = v["x"][5]
+        angles = []
+        for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
+            phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi)
+            b = self.block(max(j - 1, 0), h)
+            angles.append((phi + d_pos[2 * b], theta + d_pos[2 * b + 1], 0.0))
+        ffs, refs = [], []
+        for k in range(n):
+            i = k + 1
+            eta = angles[i]
+            deta = [(angles[i + 1][a] - angles[i - 1][a]) / (2 * h) for a in range(3)]
+            ddeta = [(angles[i + 1][a] - 2 * angles[i][a] + angles[i - 1][a]) / h**2 for a in range(3)]
+            tau = torque_for_euler_motion(eta, deta, ddeta, p)
+            ffs += [tau[0] / (2 * p.arm_length * p.thrust_coeff), tau[1] / (2 * p.arm_length * p.thrust_coeff),
+                    tau[2] / (4 * p.drag_coeff)]
+            refs += list(angles[k + 2])
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        c = collective
+        margin = ca.mmin(ca.fmin(c - lo_rot, hi_rot - c))
+        yaw = ca.fmax(0.0, s.yaw_share * margin)
+        # roll uses rotors 4 (+) and 2 (-); pitch uses rotors 3 (+) and 1 (-)
+        roll_lo = ca.fmax(lo_rot[3] - c, c - hi_rot[1]) + yaw
+        roll_hi = ca.fmin(hi_rot[3] - c, c - lo_rot[1]) - yaw
+        pitch_lo = ca.fmax(lo_rot[2] - c, c - hi_rot[0]) + yaw
+        pitch_hi = ca.fmin(hi_rot[2] - c, c - lo_rot[0]) - yaw
+        box_lo, box_hi = [], []
+        for lo_, hi_ in ((roll_lo, roll_hi), (pitch_lo, pitch_hi), (-yaw, yaw)):
+            mid = (lo_ + hi_) / 2
+            box_lo.append(ca.fmin(lo_, mid))
+            box_hi.append(ca.fmax(hi_, mid))
+        lo = ca.vertcat(*[box_lo[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
+        hi = ca.vertcat(*[box_hi[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
+        x = v["x"]
+        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h))
+        return par, lo, hi, ffs
+
+    def mix(self, v, collective, differential):
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        c = collective
+        dphi, dtheta, dpsi = differential[0], differential[1], differential[2]
+        u = ca.vertcat(c - dtheta + dpsi, c - dphi - dpsi, c + dtheta + dpsi, c + dphi - dpsi)
+        return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
+
+    def packed_inputs(self, t, x, u_prev, target, t_o, alpha, q_i) -> np.ndarray:
+        """Numeric packed vector ``z`` for :class:`CascadeProblems` at flight time ``t``."""
+        s = self.s
+        outer_t = t + s.dt * np.arange(self.n_outer)
+        inner_t = t + s.attitude_dt * (np.arange(self.n_inner) - 1)
+        po, vo, ao = target.kinematics(outer_t)
+        _, vi, ai = target.kinematics(inner_t)
+        return np.concatenate([x, u_prev, [t, t_o, alpha, q_i], np.hstack([po, vo, ao]).ravel(), np.hstack([vi, ai]).ravel()])
+
+
+def projected_gauss_newton(problem: SubProblem, par, lo, hi, d0, iterations: int):
+    """Symbolic projected Gauss-Newton on ``|r(d, par)|^2`` over ``lo <= d <= hi``.
+
+    Bound constraints are handled by the projected Newton method: coordinates held at a bound by the
+    gradient are frozen, the Gauss-Newton step is taken on the free ones, the result is projected.
+    Returns the solution and the size of the last step (in normalised input units), the convergence
+    measure the caller checks.
+    """
+    d_sym = ca.SX.sym("d", d0.shape[0])
+    p_sym = ca.SX.sym("p", par.shape[0])
+    r = problem.residual(d_sym, p_sym)
+    jac = ca.jacobian(r, d_sym)
+    grad_hess = ca.Function(f"{problem.name}_gn", [d_sym, p_sym], [jac.T @ r, jac.T @ jac])
+    n = d0.shape[0]
+    eps = 1e-9 * problem.scale
+
+    def newton_step(d):
+        g, h = grad_hess(d, par)
+        held = [ca.logic_or(ca.logic_and(d[i] <= lo[i] + eps, g[i] > 0), ca.logic_and(d[i] >= hi[i] - eps, g[i] < 0))
+                for i in range(n)]
+        free = ca.vertcat(*[1 - hd for hd in held])
+        h_free = ca.diag(free) @ h @ ca.diag(free) + ca.diag(1 - free)
+        return -ca.solve(h_free, free * g)
+
+    d = ca.fmin(ca.fmax(d0, lo), hi)
+    for _ in range(iterations):
+        previous = d
+        d = ca.fmin(ca.fmax(d + newton_step(d), lo), hi)
+    return d, ca.mmax(ca.fabs(d - previous)) / problem.scale
+
+
+class CascadeMPC(Controller):
+    """Standard MPC (``q_i = 0``) or IMPC (``q_i > 0``) as the paper's three-MPC cascade.
+
+    The whole control step (three sub-problems, reference exchange, mixer) is one CasADi function
+    compiled to C, built once per :class:`MPCSettings` structure; ``t_o``, ``alpha`` and ``q_i`` are
+    run-time parameters, so setting :attr:`t_o` between or during flights rebuilds nothing.
+    A non-finite solution is a failure: the previous input is held and ``stats.failures`` counts it.
+    A finite solution whose last Gauss-Newton step exceeds ``convergence_tol`` is feasible and applied;
+    ``stats.unconverged`` counts it.
+    """
+
+    _cache: dict = {}
+
+    def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
+        params = params or QuadrotorParams()
+        settings = settings or MPCSettings()
+        super().__init__(params, settings.dt)
+        self.settings = settings
+        self.problems = CascadeProblems(params, settings)
+        self.name = "impc" if settings.q_i > 0 else "mpc"
+        self._t_o = settings.t_o
+        self._alpha = settings.alpha
+        self._q_i = settings.q_i
+        key = (params, settings.structure)
+        if key not in CascadeMPC._cache:
+            CascadeMPC._cache[key] = compiled(self._build_step())
+        self._step = CascadeMPC._cache[key]
+        self.build_count = len(CascadeMPC._cache)
+        self._warm = np.zeros(sum(self.problems.n_dec.values()))
+
+    @property
+    def t_o(self) -> float:
+        return self._t_o
+
+    @t_o.setter
+    def t_o(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
+            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
+        self._t_o = value
+
+    def reset(self, target, u0=None) -> None:
+        super().reset(target, u0)
+        self._warm[:] = 0.0
+
+    def _build_step(self) -> ca.Function:
+        pr = self.problems
+        it_outer, it_att = self.settings.outer_iterations, self.settings.attitude_iterations
+        z = ca.SX.sym("z", pr.size)
+        v = pr.unpack(z)
+        nd = pr.n_dec
+        warm = ca.SX.sym("warm", sum(nd.values()))
+        w_pos, w_alt, w_att = warm[:nd["position"]], warm[nd["position"]:nd["position"] + nd["altitude"]], warm[-nd["attitude"]:]
+
+        par, lo, hi, pos_ff = pr.position_setup(v)
+        d_pos, res_pos = projected_gauss_newton(pr.position, par, lo, hi, w_pos, it_outer)
+        par, lo, hi, alt_ff = pr.altitude_setup(v, pos_ff, d_pos)
+        d_alt, res_alt = projected_gauss_newton(pr.altitude, par, lo, hi, w_alt, it_outer)
+        collective = alt_ff[0] + d_alt[0]
+        par, lo, hi, att_ff = pr.attitude_setup(v, d_pos, collective)
+        d_att, res_att = projected_gauss_newton(pr.attitude, par, lo, hi, w_att, it_att)
+        u = pr.mix(v, collective, ca.vertcat(*att_ff[0:3]) + d_att[0:3])
+        refs = ca.vertcat(pos_ff[0] + d_pos[0], pos_ff[1] + d_pos[1])
+        return ca.Function("cascade_step", [z, warm], [u, ca.vertcat(d_pos, d_alt, d_att),
+                                                       ca.vertcat(res_pos, res_alt, res_att), refs],
+                           ["z", "warm"], ["u", "decisions", "last_step", "attitude_ref"])
+
+    def compute(self, t: float, x: np.ndarray) -> np.ndarray:
+        z = self.problems.packed_inputs(t, x, self.u_prev, self.target, self._t_o, self._alpha, self._q_i)
+        u, decisions, last_step, _ = self._step(z, self._warm)
+        self.stats.steps += 1
+        if np.all(np.isfinite(u)) and np.all(np.isfinite(decisions)):
+            self._warm = decisions
+            self.u_prev = u
+            self.stats.unconverged += int(last_step.max() > self.settings.convergence_tol)
+        else:
+            self.stats.failures += 1
+            self._warm = np.zeros_like(self._warm)
+        return self.u_prev.copy()

@@ -1,0 +1,300 @@
+"""Moving targets and flight scenarios: plain data that round-trips through JSON.
+
+A scenario dict (every field optional; the defaults are the paper's experiment)::
+
+    {"target": {"kind": "circle", "radius": 5.0, "period": 5.0, "altitude": 0.5,
+                "center": [0.0, 0.0], "phase": 0.0},
+     "start": [0.0, 0.0, 0.0], "mass_scale": 1.0, "wind": [0.0, 0.0, 0.0],
+     "duration": 8.0, "tolerance": 0.01}
+
+Target kinds and their fields:
+
+=============  ======================================================================
+``circle``     ``radius`` (m, > 0), ``period`` (s, != 0; negative = clockwise),
+               ``altitude`` (m), ``center`` [x, y], ``phase`` (rad).
+               ``p(t) = center + radius (cos w, sin w)``, ``w = 2 pi t / period + phase``.
+``lemniscate`` figure-eight of Gerono, same fields as ``circle``:
+               ``p(t) = center + radius (cos w, sin w cos w)``.
+``line``       ``start`` [x, y, z] (m), ``velocity`` [vx, vy, vz] (m/s).
+``point``      ``position`` [x, y, z] (m).
+=============  ======================================================================
+
+Scenario fields: ``start`` [x, y, z] (the quadrotor starts there at rest, level), ``mass_scale``
+(true mass over nominal, in [0.5, 2]), ``wind`` (constant force, N, each |F| <= 5), ``duration``
+(s, > 0, <= 120), ``tolerance`` (m, > 0): the reach threshold of the paper's flight-time metric.
+Any other key, a wrong type or a non-finite number raises ``ValueError`` naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+PAPER_SCENARIO: dict[str, Any] = {
+    "target": {"kind": "circle", "radius": 5.0, "period": 5.0, "altitude": 0.5, "center": [0.0, 0.0], "phase": 0.0},
+    "start": [0.0, 0.0, 0.0],
+    "mass_scale": 1.0,
+    "wind": [0.0, 0.0, 0.0],
+    "duration": 8.0,
+    "tolerance": 0.01,
+}
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where} must be a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return float(value)
+
+
+def _vector(where: str, value: Any, size: int) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != size:
+        raise ValueError(f"{where} must be a list of {size} numbers, got {value!r}")
+    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
+
+
+def _check_keys(where: str, data: Any, allowed: set[str]) -> None:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a dict, got {type(data).__name__}")
+    unknown = set(data) - allowed
+    if unknown:
+        raise ValueError(f"{where} has unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+
+
+class Target(ABC):
+    """A reference point moving in time. Subclasses give closed-form position, velocity, acceleration."""
+
+    kind: str
+
+    @abstractmethod
+    def kinematics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration at times ``t`` (shape ``(n,)``), each ``(n, 3)``."""
+
+    def position(self, t: float) -> np.ndarray:
+        return self.kinematics(np.atleast_1d(float(t)))[0][0]
+
+    @abstractmethod
+    def to_dict(self) -> dict[str, Any]:
+        """The target as a JSON-ready dict that :func:`target_from_dict` reads back."""
+
+
+@dataclass(frozen=True)
+class PeriodicTarget(Target):
+    """Circle or lemniscate (figure-eight) in a horizontal plane."""
+
+    kind: str = "circle"
+    radius: float = 5.0
+    period: float = 5.0
+    altitude: float = 0.5
+    center: tuple[float, float] = (0.0, 0.0)
+    phase: float = 0.0
+
+    def kinematics(self, t):
+        t = np.asarray(t, float)
+        w = 2 * math.pi / self.period
+        a = w * t + self.phase
+        c, s = np.cos(a), np.sin(a)
+        r = self.radius
+        zeros = np.zeros_like(t)
+        if self.kind == "circle":
+            pos = [self.center[0] + r * c, self.center[1] + r * s]
+            vel = [-r * w * s, r * w * c]
+            acc = [-r * w * w * c, -r * w * w * s]
+        else:  # lemniscate of Gerono: (cos a, sin a cos a) = (cos a, sin 2a / 2)
+            s2, c2 = np.sin(2 * a), np.cos(2 * a)
+            pos = [self.center[0] + r * c, self.center[1] + r * s2 / 2]
+            vel = [-r * w * s, r * w * c2]
+            acc = [-r * w * w * c, -2 * r * w * w * s2]
+        return (np.stack(pos + [zeros + self.altitude], -1), np.stack(vel + [zeros], -1), np.stack(acc + [zeros], -1))
+
+    def to_dict(self):
+        return {"kind": self.kind, "radius": self.radius, "period": self.period, "altitude": self.altitude,
+                "center": list(self.center), "phase": self.phase}
+
+
+@dataclass(frozen=True)
+class LineTarget(Target):
+    """Constant-velocity motion from ``start``."""
+
+    start: tuple[float, float, float] = (5.0, 0.0, 0.5)
+    velocity: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    kind: str = "line"
+
+    def kinematics(self, t):
+        t = np.asarray(t, float)[:, None]
+        v = np.asarray(self.velocity)
+        return np.asarray(self.start) + v * t, np.broadcast_to(v, t.shape[:1] + (3,)).copy(), np.zeros((t.shape[0], 3))
+
+    def to_dict(self):
+        return {"kind": "line", "start": list(self.start), "velocity": list(self.velocity)}
+
+
+@dataclass(frozen=True)
+class PointTarget(Target):
+    """A fixed set-point."""
+
+    position_: tuple[float, float, float] = (5.0, 0.0, 0.5)
+    kind: str = "point"
+
+    def kinematics(self, t):
+        n = np.asarray(t, float).shape[0]
+        return np.tile(np.asarray(self.position_), (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
+
+    def to_dict(self):
+        return {"kind": "point", "position": list(self.position_)}
+
+
+def target_from_dict(data: Any) -> Target:
+    """Build a target from its dict; missing fields take the paper's defaults."""
+    where = "scenario.target"
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a dict, got {type(data).__name__}")
+    kind = data.get("kind", "circle")
+    if kind in ("circle", "lemniscate"):
+        _check_keys(where, data, {"kind", "radius", "period", "altitude", "center", "phase"})
+        d = {**PAPER_SCENARIO["target"], **data}
+        radius = _number(f"{where}.radius", d["radius"])
+        period = _number(f"{where}.period", d["period"])
+        if radius <= 0:
+            raise ValueError(f"{where}.radius must be > 0, got {radius}")
+        if abs(period) < 1e-3:
+            raise ValueError(f"{where}.period must be nonzero (|period| >= 0.001 s), got {period}")
+        return PeriodicTarget(kind, radius, period, _number(f"{where}.altitude", d["altitude"]),
+                              _vector(f"{where}.center", d["center"], 2), _number(f"{where}.phase", d["phase"]))
+    if kind == "line":
+        _check_keys(where, data, {"kind", "start", "velocity"})
+        return LineTarget(_vector(f"{where}.start", data.get("start", [5.0, 0.0, 0.5]), 3),
+                          _vector(f"{where}.velocity", data.get("velocity", [0.0, 1.0, 0.0]), 3))
+    if kind == "point":
+        _check_keys(where, data, {"kind", "position"})
+        return PointTarget(_vector(f"{where}.position", data.get("position", [5.0, 0.0, 0.5]), 3))
+    raise ValueError(f"{where}.kind must be one of 'circle', 'lemniscate', 'line', 'point', got {kind!r}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One flight: a target, a start position (at rest, level) and the plant's mismatch."""
+
+    target: Target = field(default_factory=PeriodicTarget)
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mass_scale: float = 1.0
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    duration: float = 8.0
+    tolerance: float = 0.01
+
+    MASS_SCALE_RANGE = (0.5, 2.0)
+    MAX_WIND = 5.0
+    MAX_DURATION = 120.0
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Scenario:
+        """Validate a scenario dict (see the module docstring) and build it."""
+        _check_keys("scenario", data, set(PAPER_SCENARIO))
+        d = {**PAPER_SCENARIO, **data}
+        mass_scale = _number("scenario.mass_scale", d["mass_scale"])
+        lo, hi = cls.MASS_SCALE_RANGE
+        if not lo <= mass_scale <= hi:
+            raise ValueError(f"scenario.mass_scale must be in [{lo}, {hi}], got {mass_scale}")
+        wind = _vector("scenario.wind", d["wind"], 3)
+        if max(abs(w) for w in wind) > cls.MAX_WIND:
+            raise ValueError(f"scenario.wind entries must be in [-{cls.MAX_WIND}, {cls.MAX_WIND}] N, got {list(wind)}")
+        duration = _number("scenario.duration", d["duration"])
+        if not 0 < duration <= cls.MAX_DURATION:
+            raise ValueError(f"scenario.duration must be in (0, {cls.MAX_DURATION}] s, got {duration}")
+        tolerance = _number("scenario.tolerance", d["tolerance"])
+        if tolerance <= 0:
+            raise ValueError(f"scenario.tolerance must be > 0 m, got {tolerance}")
+        return cls(target_from_dict(d["target"]), _vector("scenario.start", d["start"], 3), mass_scale, wind,
+                   duration, tolerance)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"target": self.target.to_dict(), "start": list(self.start), "mass_scale": self.mass_scale,
+                "wind": list(self.wind), "duration": self.duration, "tolerance": self.tolerance}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    def initial_state(self) -> np.ndarray:
+        x = np.zeros(12)
+        x[:3] = self.start
+        return x
+
+
+def paper_scenario() -> Scenario:
+    """The paper's experiment: a 5 m circle of period 5 s at 0.5 m altitude, start at the origin."""
+    return Scenario.from_dict(PAPER_SCENARIO)
+
+
+def as_scenario(value: Scenario | dict | None) -> Scenario:
+    """A :class:`Scenario` from a scenario, a dict, or ``None`` (the paper's)."""
+    if value is None:
+        return paper_scenario()
+    if isinstance(value, Scenario):
+        return value
+    return Scenario.from_dict(value)
+
+
+@dataclass(frozen=True)
+class ScenarioSampler:
+    """Draws random scenarios for learning, seeded by the caller's ``numpy.random.Generator``.
+
+    Ranges (uniform unless said otherwise):
+
+    ===================  ===============================================================
+    target kind          circle 50 %, lemniscate 20 %, line 20 %, point 10 %
+    radius               ``radius_range`` (m), default [2, 8]
+    |period|             ``period_range`` (s), default [4, 12]; sign +/- with equal odds
+    altitude             ``altitude_range`` (m), default [0.2, 2]
+    center               each coordinate in [-center_span, center_span] (m), default 2
+    phase                [0, 2 pi)
+    line                 starts 2..8 m away at the circle altitude range; speed 0.5..3 m/s
+    point                2..8 m away
+    start                the origin (as the paper)
+    mass_scale           ``mass_scale_range``, default [0.8, 1.2]
+    wind                 each axis of the horizontal force in [-wind_max, wind_max] N, default 0.3
+    duration, tolerance  ``duration`` (default 8 s), ``tolerance`` (default 0.01 m)
+    ===================  ===============================================================
+
+    These ranges make flights differ in length (about 1.5 s to never within the duration) and in how
+    hard the controller must push early, which is what an agent choosing ``t_o`` can exploit.
+    """
+
+    radius_range: tuple[float, float] = (2.0, 8.0)
+    period_range: tuple[float, float] = (4.0, 12.0)
+    altitude_range: tuple[float, float] = (0.2, 2.0)
+    center_span: float = 2.0
+    mass_scale_range: tuple[float, float] = (0.8, 1.2)
+    wind_max: float = 0.3
+    duration: float = 8.0
+    tolerance: float = 0.01
+
+    def sample_dict(self, rng: np.random.Generator) -> dict[str, Any]:
+        kind = rng.choice(["circle", "lemniscate", "line", "point"], p=[0.5, 0.2, 0.2, 0.1])
+        altitude = float(rng.uniform(*self.altitude_range))
+        if kind in ("circle", "lemniscate"):
+            period = float(rng.uniform(*self.period_range)) * float(rng.choice([-1.0, 1.0]))
+            target = {"kind": str(kind), "radius": float(rng.uniform(*self.radius_range)), "period": period,
+                      "altitude": altitude, "center": [float(c) for c in rng.uniform(-self.center_span, self.center_span, 2)],
+                      "phase": float(rng.uniform(0, 2 * math.pi))}
+        else:
+            distance = float(rng.uniform(2.0, 8.0))
+            bearing = float(rng.uniform(0, 2 * math.pi))
+            where = [distance * math.cos(bearing), distance * math.sin(bearing), altitude]
+            if kind == "line":
+                heading = float(rng.uniform(0, 2 * math.pi))
+                speed = float(rng.uniform(0.5, 3.0))
+                target = {"kind": "line", "start": where, "velocity": [speed * math.cos(heading), speed * math.sin(heading), 0.0]}
+            else:
+                target = {"kind": "point", "position": where}
+        wind = [float(w) for w in rng.uniform(-self.wind_max, self.wind_max, 2)] + [0.0]
+        return {"target": target, "start": [0.0, 0.0, 0.0], "mass_scale": float(rng.uniform(*self.mass_scale_range)),
+                "wind": wind, "duration": self.duration, "tolerance": self.tolerance}
+
+    def sample(self, rng: np.random.Generator) -> Scenario:
+        return Scenario.from_dict(self.sample_dict(rng))
