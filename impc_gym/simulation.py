@@ -89,7 +89,7 @@ def compute_metrics(times, positions, targets, control_index, tolerance: float, 
     hits = np.flatnonzero(inside)
     flight_time = float(times[hits[0]]) if hits.size else None
     settling_time = None
-    if hits.size and inside[-1] and math.isclose(times[-1], duration, abs_tol=1e-9):
+    if hits.size and inside[-1] and times[-1] >= duration - 1e-9:
         outside = np.flatnonzero(~inside)
         settling_time = float(times[outside[-1] + 1]) if outside.size else float(times[0])
     ctrl = error[np.asarray(control_index)]
@@ -176,5 +176,5 @@ def _crashed(block, scenario, t, config, params) -> bool:
         return True
     if np.any(np.abs(block[:, 3:5]) >= math.pi / 2):
         return True
-    target = scenario.target.position(t)
+    target = scenario.target.position(t + config.plant_dt * len(block))
     return bool(np.linalg.norm(block[-1, :3] - target) > config.crash_distance)

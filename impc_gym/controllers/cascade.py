@@ -54,7 +54,8 @@ class MPCSettings:
     """Settings shared by MPC and IMPC (they differ only in ``q_i``).
 
     Attributes:
-        dt: control period and prediction step of the position and altitude MPCs, s.
+        control_dt: control period: all three MPCs are solved every ``control_dt`` s.
+        dt: prediction step of the position and altitude MPCs, s (horizon ``N dt``).
         attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster).
         horizon: prediction horizon ``N`` (steps), the paper's 18.
         control_horizon: control horizon ``N_u``, the paper's 1.
@@ -65,10 +66,11 @@ class MPCSettings:
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
         time_reading: ``"current"`` (t in J_i is the flight time) or ``"per_stage"`` (t + k dt).
-        max_tilt: bound on the roll and pitch references, rad.
+        max_tilt: bound on each of the roll and pitch references and on their combined tilt, rad.
         yaw_share: share of the smallest rotor margin that the yaw torque may use.
-        attitude_reserve: share of ``u_max`` kept free of the collective at both ends of the range,
-            so that a saturated altitude loop never starves the attitude loop.
+        attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
+            the range) kept free of the collective, so a saturated altitude loop never starves the
+            attitude loop.
         outer_iterations: projected Gauss-Newton iterations of the position and altitude problems
             per control step (cheap problems, stronger nonlinearity in the tilt).
         attitude_iterations: the same for the attitude problem (the costliest rollout).
@@ -76,6 +78,7 @@ class MPCSettings:
             is applied but counted as unconverged in the controller's stats.
     """
 
+    control_dt: float = 0.05
     dt: float = 0.05
     attitude_dt: float = 0.01
     horizon: int = 18
@@ -89,18 +92,19 @@ class MPCSettings:
     time_reading: TimeReading = "current"
     max_tilt: float = 0.9
     yaw_share: float = 0.2
-    attitude_reserve: float = 0.1
+    yaw_weight: float = 1.0
+    attitude_reserve: float = 0.25
     outer_iterations: int = 6
     attitude_iterations: int = 3
     convergence_tol: float = 1e-3
 
     def __post_init__(self) -> None:
         checks = {
-            "dt": (self.dt, 1e-3, 0.5), "attitude_dt": (self.attitude_dt, 1e-3, 0.5),
+            "control_dt": (self.control_dt, 1e-3, 0.5), "dt": (self.dt, 1e-3, 0.5), "attitude_dt": (self.attitude_dt, 1e-3, 0.5),
             "q": (self.q, 0.0, 1e6), "p": (self.p, 0.0, 1e6), "r": (self.r, 1e-9, 1e6),
             "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0), "alpha": (self.alpha, 0.0, 10.0),
             "max_tilt": (self.max_tilt, 0.05, 1.4), "yaw_share": (self.yaw_share, 0.0, 0.5),
-            "attitude_reserve": (self.attitude_reserve, 0.0, 0.4),
+            "attitude_reserve": (self.attitude_reserve, 0.0, 0.45),
             "convergence_tol": (self.convergence_tol, 0.0, 1e3),
         }
         for name, (value, lo, hi) in checks.items():
@@ -140,8 +144,8 @@ class CascadeProblems:
     """Symbolic construction of the three sub-problems, shared by the fast and reference solvers.
 
     The packed input vector ``z`` holds, in order: the state (12), the previous input (4), the flight
-    time ``t``, ``t_o``, ``alpha``, ``q_i``, the target's position/velocity/acceleration at
-    ``t + k dt`` for ``k = 0..N`` (9 each) and the target's velocity/acceleration at
+    time ``t``, ``t_o``, ``alpha``, ``q_i``, the target's position at ``t + k dt`` and its
+    velocity/acceleration at ``t + (k + 1/2) dt`` for ``k = 0..N`` (9 each) and the target's velocity/acceleration at
     ``t + j attitude_dt`` for ``j = -1..N+1`` (6 each).
     """
 
@@ -183,6 +187,17 @@ class CascadeProblems:
         theta = ca.atan2(a1, g_eff)
         phi = ca.atan(-a2 * ca.cos(theta) / g_eff)
         return phi, theta, g_eff
+
+    def limit_tilt(self, phi, theta):
+        """Scale a roll/pitch reference into the tilt cone ``sqrt(phi^2 + theta^2) <= max_tilt``.
+
+        The position MPC bounds each angle; both at their bound would tilt the thrust so far that it
+        can no longer carry the weight, and the Euler-angle attitude loop would need more yaw
+        torque than the rotors have. The cascade saturates the reference instead, as a mixer would.
+        """
+        norm = ca.sqrt(phi**2 + theta**2 + 1e-12)
+        factor = ca.fmin(1.0, self.s.max_tilt / norm)
+        return phi * factor, theta * factor
 
     def rotor_bounds(self, v):
         p = self.params
@@ -277,16 +292,17 @@ class CascadeProblems:
         ffs = []
         for k in range(n):
             j = self.block(k, s.dt)
-            phi = pos_ff[3 * k] + d_pos[2 * j]
-            theta = pos_ff[3 * k + 1] + d_pos[2 * j + 1]
+            phi, theta = self.limit_tilt(pos_ff[3 * k] + d_pos[2 * j], pos_ff[3 * k + 1] + d_pos[2 * j + 1])
             tilt = ca.cos(phi) * ca.cos(theta)
             c_ff = p.mass * pos_ff[3 * k + 2] / (4 * p.thrust_coeff * tilt)
             ffs += [c_ff, tilt]
         lo_rot, hi_rot = self.rotor_bounds(v)
-        # Keep a share of the range free of the collective so that the attitude loop always has room.
-        reserve = s.attitude_reserve * p.u_max
-        c_lo = ca.fmin(ca.fmax(ca.sum1(lo_rot) / 4, reserve), ca.sum1(hi_rot) / 4)
-        c_hi = ca.fmax(ca.fmin(ca.sum1(hi_rot) / 4, p.u_max - reserve), c_lo)
+        # Attitude first: the collective may use only part of each rotor's rate-limited window and
+        # must stay clear of the ends of the range, so that the attitude loop always has room.
+        reserve = s.attitude_reserve * (hi_rot - lo_rot)
+        c_lo = ca.fmax(ca.sum1(lo_rot + reserve) / 4, s.attitude_reserve * p.u_max)
+        c_hi = ca.fmin(ca.sum1(hi_rot - reserve) / 4, (1 - s.attitude_reserve) * p.u_max)
+        c_lo = ca.fmin(c_lo, c_hi)
         lo = ca.vertcat(*[c_lo - ffs[2 * j] for j in range(nu)])
         hi = ca.vertcat(*[c_hi - ffs[2 * j] for j in range(nu)])
         x = v["x"]
@@ -320,7 +336,7 @@ class CascadeProblems:
             # (this rollout dominates the controller's arithmetic) and stable on the fast rotational modes.
             rates = xs[3:6] + h * f(xs, ff[:, k] + d[3 * j:3 * j + 3])[3:6]
             xs = ca.vertcat(xs[0:3] + h * rates, rates)
-            res.append(ca.sqrt(w[k + 1] if k + 1 < n else s.p) * (xs[0:3] - ref[:, k]))
+            res.append(ca.sqrt(w[k + 1] if k + 1 < n else s.p) * (xs[0:3] - ref[:, k]) * ca.DM([1, 1, s.yaw_weight]))
         scale = p.u_max / PAPER_INPUT_SCALE
         res.append(math.sqrt(s.r) * d / scale)
         return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
@@ -335,7 +351,7 @@ class CascadeProblems:
         for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
             phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi)
             b = self.block(max(j - 1, 0), h)
-            angles.append((phi + d_pos[2 * b], theta + d_pos[2 * b + 1], 0.0))
+            angles.append((*self.limit_tilt(phi + d_pos[2 * b], theta + d_pos[2 * b + 1]), 0.0))
         ffs, refs = [], []
         for k in range(n):
             i = k + 1
@@ -378,7 +394,10 @@ class CascadeProblems:
         s = self.s
         outer_t = t + s.dt * np.arange(self.n_outer)
         inner_t = t + s.attitude_dt * (np.arange(self.n_inner) - 1)
-        po, vo, ao = target.kinematics(outer_t)
+        po, _, _ = target.kinematics(outer_t)
+        # Feed-forward at mid-interval: the sub-models hold the input over each step, and the input
+        # that best reproduces the reference over [t_k, t_k + dt] is the one required at its middle.
+        _, vo, ao = target.kinematics(outer_t + s.dt / 2)
         _, vi, ai = target.kinematics(inner_t)
         return np.concatenate([x, u_prev, [t, t_o, alpha, q_i], np.hstack([po, vo, ao]).ravel(), np.hstack([vi, ai]).ravel()])
 
@@ -430,7 +449,7 @@ class CascadeMPC(Controller):
     def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
         params = params or QuadrotorParams()
         settings = settings or MPCSettings()
-        super().__init__(params, settings.dt)
+        super().__init__(params, settings.control_dt)
         self.settings = settings
         self.problems = CascadeProblems(params, settings)
         self.name = "impc" if settings.q_i > 0 else "mpc"
@@ -476,14 +495,15 @@ class CascadeMPC(Controller):
         par, lo, hi, att_ff = pr.attitude_setup(v, d_pos, collective)
         d_att, res_att = projected_gauss_newton(pr.attitude, par, lo, hi, w_att, it_att)
         u = pr.mix(v, collective, ca.vertcat(*att_ff[0:3]) + d_att[0:3])
-        refs = ca.vertcat(pos_ff[0] + d_pos[0], pos_ff[1] + d_pos[1])
+        refs = ca.vertcat(*pr.limit_tilt(pos_ff[0] + d_pos[0], pos_ff[1] + d_pos[1]))
         return ca.Function("cascade_step", [z, warm], [u, ca.vertcat(d_pos, d_alt, d_att),
                                                        ca.vertcat(res_pos, res_alt, res_att), refs],
                            ["z", "warm"], ["u", "decisions", "last_step", "attitude_ref"])
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         z = self.problems.packed_inputs(t, x, self.u_prev, self.target, self._t_o, self._alpha, self._q_i)
-        u, decisions, last_step, _ = self._step(z, self._warm)
+        u, decisions, last_step, attitude_ref = self._step(z, self._warm)
+        self.diagnostics = {"attitude_ref": attitude_ref, "last_step": last_step}
         self.stats.steps += 1
         if np.all(np.isfinite(u)) and np.all(np.isfinite(decisions)):
             self._warm = decisions

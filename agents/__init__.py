@@ -1,0 +1,1 @@
+"""Learning agents that choose the IMPC time parameter t_o."""
