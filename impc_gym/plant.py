@@ -56,7 +56,7 @@ class QuadrotorParams:
     drag_coeff: float = 1.140e-7
     inertia: tuple[float, float, float] = (4.856e-3, 4.856e-3, 8.801e-3)
     linear_drag: tuple[float, float, float] = (0.25, 0.25, 0.25)
-    thrust_to_weight: float = 2.0
+    thrust_to_weight: float = 2.5
     rate_limit: float = 1.0
 
     def __post_init__(self) -> None:

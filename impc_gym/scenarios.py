@@ -248,12 +248,14 @@ class ScenarioSampler:
 
     ===================  ===============================================================
     target kind          circle 50 %, lemniscate 20 %, line 20 %, point 10 %
-    radius               ``radius_range`` (m), default [2, 8]
-    |period|             ``period_range`` (s), default [4, 12]; sign +/- with equal odds
+    radius               ``radius_range`` (m), default [2, 6]
+    period               from a peak target acceleration drawn in ``peak_accel_range`` (m/s^2),
+                         default [1, 6], and a peak speed of at most ``max_speed`` (7 m/s);
+                         the sign (direction) is +/- with equal odds
     altitude             ``altitude_range`` (m), default [0.2, 2]
     center               each coordinate in [-center_span, center_span] (m), default 2
     phase                [0, 2 pi)
-    line                 starts 2..8 m away at the circle altitude range; speed 0.5..3 m/s
+    line                 starts 2..8 m away at an altitude in the range; speed 0.5..3 m/s
     point                2..8 m away
     start                the origin (as the paper)
     mass_scale           ``mass_scale_range``, default [0.8, 1.2]
@@ -261,12 +263,14 @@ class ScenarioSampler:
     duration, tolerance  ``duration`` (default 8 s), ``tolerance`` (default 0.01 m)
     ===================  ===============================================================
 
-    These ranges make flights differ in length (about 1.5 s to never within the duration) and in how
-    hard the controller must push early, which is what an agent choosing ``t_o`` can exploit.
+    These ranges make flights differ in length and in how hard the controller must push early, which
+    is what an agent choosing ``t_o`` can exploit, while every target stays within what the
+    quadrotor can follow (the paper's circle, 7.9 m/s^2 and 6.3 m/s, is harder than any of them).
     """
 
-    radius_range: tuple[float, float] = (2.0, 8.0)
-    period_range: tuple[float, float] = (4.0, 12.0)
+    radius_range: tuple[float, float] = (2.0, 6.0)
+    peak_accel_range: tuple[float, float] = (1.0, 6.0)
+    max_speed: float = 7.0
     altitude_range: tuple[float, float] = (0.2, 2.0)
     center_span: float = 2.0
     mass_scale_range: tuple[float, float] = (0.8, 1.2)
@@ -278,8 +282,14 @@ class ScenarioSampler:
         kind = rng.choice(["circle", "lemniscate", "line", "point"], p=[0.5, 0.2, 0.2, 0.1])
         altitude = float(rng.uniform(*self.altitude_range))
         if kind in ("circle", "lemniscate"):
-            period = float(rng.uniform(*self.period_range)) * float(rng.choice([-1.0, 1.0]))
-            target = {"kind": str(kind), "radius": float(rng.uniform(*self.radius_range)), "period": period,
+            radius = float(rng.uniform(*self.radius_range))
+            # Peak acceleration r w^2 on the circle and about 2 r w^2 on the figure-eight; peak speed r w
+            # (circle) and about 1.2 r w (figure-eight). Targets a quadrotor cannot follow teach nothing.
+            accel_factor, speed_factor = (1.0, 1.0) if kind == "circle" else (2.0, 1.2)
+            omega = min(math.sqrt(float(rng.uniform(*self.peak_accel_range)) / (accel_factor * radius)),
+                        self.max_speed / (speed_factor * radius))
+            period = 2 * math.pi / omega * float(rng.choice([-1.0, 1.0]))
+            target = {"kind": str(kind), "radius": radius, "period": period,
                       "altitude": altitude, "center": [float(c) for c in rng.uniform(-self.center_span, self.center_span, 2)],
                       "phase": float(rng.uniform(0, 2 * math.pi))}
         else:

@@ -252,8 +252,8 @@ def test_hover_input_matches_the_paper():
     assert P.u_hover == pytest.approx(620.6**2, rel=1e-3)
     np.testing.assert_allclose(P.hover_input(), np.full(4, P.u_hover))
     assert 4 * P.thrust_coeff * P.u_hover == pytest.approx(M * G, rel=1e-14)
-    # Normalised units: u_norm = 5 u / u_max; hover sits at 2.5 with thrust-to-weight 2.
-    assert 5 * P.u_hover / P.u_max == pytest.approx(2.5)
+    # Normalised units: u_norm = 5 u / u_max; hover sits at 5 / thrust_to_weight.
+    assert 5 * P.u_hover / P.u_max == pytest.approx(5 / P.thrust_to_weight)
     assert P.du_max == pytest.approx(P.u_max / 5)
 
 

@@ -342,7 +342,10 @@ def test_sampled_scenarios_validate_and_cover_all_kinds():
         target = scenario.target
         if target.kind in ("circle", "lemniscate"):
             assert sampler.radius_range[0] <= target.radius <= sampler.radius_range[1]
-            assert sampler.period_range[0] <= abs(target.period) <= sampler.period_range[1]
+            # The period follows from the drawn peak acceleration and the speed cap.
+            _, vel, acc = target.kinematics(np.linspace(0.0, abs(target.period), 400))
+            assert np.linalg.norm(acc, axis=1).max() <= sampler.peak_accel_range[1] * 1.15
+            assert np.linalg.norm(vel, axis=1).max() <= sampler.max_speed * 1.15
             assert sampler.altitude_range[0] <= target.altitude <= sampler.altitude_range[1]
         else:
             p0 = target.position(0.0)

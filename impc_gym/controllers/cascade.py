@@ -66,19 +66,25 @@ class MPCSettings:
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
         time_reading: ``"current"`` (t in J_i is the flight time) or ``"per_stage"`` (t + k dt).
+        impc_on_attitude: also weight the attitude MPC's errors with J_i. Off by default: J_i is
+            about reaching the target, whose errors the position and altitude MPCs track; scaling the
+            inner loop's weights by up to e^(alpha t_o) would change its bandwidth, not the flight.
         max_tilt: bound on each of the roll and pitch references and on their combined tilt, rad.
-        yaw_share: share of the smallest rotor margin that the yaw torque may use.
+        yaw_share: share of the per-step rate limit by which the yaw differential may move; roll and
+            pitch keep the rest of each rotor's window.
         attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
             the range) kept free of the collective, so a saturated altitude loop never starves the
             attitude loop.
         outer_iterations: projected Gauss-Newton iterations of the position and altitude problems
             per control step (cheap problems, stronger nonlinearity in the tilt).
         attitude_iterations: the same for the attitude problem (the costliest rollout).
+        observer_gain: gain of the external-force estimate (:mod:`impc_gym.controllers.observer`);
+            0 makes the controller ignore unmodelled forces, as a plain MPC would.
         convergence_tol: a solve whose last Gauss-Newton step exceeds this (normalised input units)
             is applied but counted as unconverged in the controller's stats.
     """
 
-    control_dt: float = 0.05
+    control_dt: float = 0.01
     dt: float = 0.05
     attitude_dt: float = 0.01
     horizon: int = 18
@@ -90,12 +96,14 @@ class MPCSettings:
     t_o: float = 2.4
     alpha: float = 0.5
     time_reading: TimeReading = "current"
+    impc_on_attitude: bool = False
     max_tilt: float = 0.9
-    yaw_share: float = 0.2
-    yaw_weight: float = 1.0
+    yaw_share: float = 0.5
+    yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
     outer_iterations: int = 6
     attitude_iterations: int = 3
+    observer_gain: float = 0.3
     convergence_tol: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -105,7 +113,7 @@ class MPCSettings:
             "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0), "alpha": (self.alpha, 0.0, 10.0),
             "max_tilt": (self.max_tilt, 0.05, 1.4), "yaw_share": (self.yaw_share, 0.0, 0.5),
             "attitude_reserve": (self.attitude_reserve, 0.0, 0.45),
-            "convergence_tol": (self.convergence_tol, 0.0, 1e3),
+            "convergence_tol": (self.convergence_tol, 0.0, 1e3), "observer_gain": (self.observer_gain, 0.0, 1.0),
         }
         for name, (value, lo, hi) in checks.items():
             if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
@@ -126,9 +134,9 @@ class MPCSettings:
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0)
 
 
-def impc_weight(t, t_o, alpha, q_i, exp=math.exp):
-    """The IMPC stage-weight multiplier ``1 + q_i |exp(-alpha (t - t_o)) - 1|``."""
-    return 1 + q_i * abs(exp(-alpha * (t - t_o)) - 1) if exp is math.exp else 1 + q_i * ca.fabs(exp(-alpha * (t - t_o)) - 1)
+def impc_weight(t, t_o, alpha, q_i):
+    """The IMPC stage-weight multiplier ``1 + q_i |exp(-alpha (t - t_o)) - 1|`` (numbers or CasADi)."""
+    return 1 + q_i * ca.fabs(ca.exp(-alpha * (t - t_o)) - 1)
 
 
 @dataclass(frozen=True)
@@ -155,33 +163,38 @@ class CascadeProblems:
         n, nu = settings.horizon, settings.control_horizon
         self.n_outer = n + 1
         self.n_inner = n + 3
-        self.size = 12 + 4 + 4 + 9 * self.n_outer + 6 * self.n_inner
+        self.size = 12 + 4 + 4 + 3 + 9 * self.n_outer + 6 * self.n_inner
         self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3 * nu}
 
     # -- helpers on the packed input ------------------------------------------------------------
     def unpack(self, z):
-        o = 20
+        o = 23
         outer = ca.reshape(z[o:o + 9 * self.n_outer], 9, self.n_outer)
         o += 9 * self.n_outer
         inner = ca.reshape(z[o:o + 6 * self.n_inner], 6, self.n_inner)
-        return dict(x=z[0:12], u_prev=z[12:16], t=z[16], t_o=z[17], alpha=z[18], q_i=z[19], outer=outer, inner=inner)
+        return dict(x=z[0:12], u_prev=z[12:16], t=z[16], t_o=z[17], alpha=z[18], q_i=z[19], force=z[20:23],
+                    outer=outer, inner=inner)
 
-    def weights(self, v, step):
+    def weights(self, v, step, impc: bool = True):
+        """Stage weights ``w_k``, k < N: ``q``, times the IMPC multiplier where ``impc``."""
         s = self.s
+        if not impc:
+            return [s.q] * s.horizon
         times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(s.horizon)]
-        return [s.q * impc_weight(tk, v["t_o"], v["alpha"], v["q_i"], exp=ca.exp) for tk in times]
+        return [s.q * impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
 
     def block(self, k, step):
         """Index of the move-blocking block in force at prediction step ``k`` of size ``step``."""
         return min(int(math.floor(k * step / self.s.dt + 1e-9)), self.s.control_horizon - 1)
 
-    def tilt_feedforward(self, vel, acc, psi):
-        """Roll, pitch and effective vertical acceleration that realise the reference acceleration."""
+    def tilt_feedforward(self, vel, acc, psi, force):
+        """Roll, pitch and effective vertical acceleration that realise the reference acceleration
+        against drag and the estimated external force."""
         p = self.params
         m = p.mass
-        ax = acc[0] + p.linear_drag[0] / m * vel[0]
-        ay = acc[1] + p.linear_drag[1] / m * vel[1]
-        g_eff = p.g + acc[2] + p.linear_drag[2] / m * vel[2]
+        ax = acc[0] + (p.linear_drag[0] * vel[0] - force[0]) / m
+        ay = acc[1] + (p.linear_drag[1] * vel[1] - force[1]) / m
+        g_eff = p.g + acc[2] + (p.linear_drag[2] * vel[2] - force[2]) / m
         a1 = ca.cos(psi) * ax + ca.sin(psi) * ay
         a2 = -ca.sin(psi) * ax + ca.cos(psi) * ay
         theta = ca.atan2(a1, g_eff)
@@ -211,17 +224,19 @@ class CascadeProblems:
         s, p = self.s, self.params
         n, nu = s.horizon, s.control_horizon
         d = ca.SX.sym("d", 2 * nu)
-        # parameters: x, y, vx, vy, psi, then per k<N: phi_ff, theta_ff, g_eff; per k=1..N: x_ref, y_ref; weights k<N
-        par = ca.SX.sym("p", 5 + 3 * n + 2 * n + n)
+        # parameters: x, y, vx, vy, psi, force_x / m, force_y / m, then per k<N: phi_ff, theta_ff, g_eff;
+        # per k=1..N: x_ref, y_ref; weights k<N
+        o = 7
+        par = ca.SX.sym("p", o + 3 * n + 2 * n + n)
         state = par[0:4]
         psi = par[4]
-        ff = ca.reshape(par[5:5 + 3 * n], 3, n)
-        ref = ca.reshape(par[5 + 3 * n:5 + 5 * n], 2, n)
-        w = par[5 + 5 * n:]
+        ff = ca.reshape(par[o:o + 3 * n], 3, n)
+        ref = ca.reshape(par[o + 3 * n:o + 5 * n], 2, n)
+        w = par[o + 5 * n:]
         drag_x, drag_y = p.linear_drag[0] / p.mass, p.linear_drag[1] / p.mass
 
         def f(xs, acc):
-            return ca.vertcat(xs[2], xs[3], acc[0] - drag_x * xs[2], acc[1] - drag_y * xs[3])
+            return ca.vertcat(xs[2], xs[3], acc[0] - drag_x * xs[2] + par[5], acc[1] - drag_y * xs[3] + par[6])
 
         res = []
         xs = state
@@ -246,7 +261,7 @@ class CascadeProblems:
         outer = v["outer"]
         ffs, lo, hi = [], [], []
         for k in range(n):
-            phi, theta, g_eff = self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi)
+            phi, theta, g_eff = self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi, v["force"])
             ffs += [phi, theta, g_eff]
         for j in range(nu):
             for a in range(2):
@@ -256,7 +271,8 @@ class CascadeProblems:
         for k in range(1, n + 1):
             refs += [outer[0, k], outer[1, k]]
         x = v["x"]
-        par = ca.vertcat(x[0], x[1], x[6], x[7], psi, *ffs, *refs, *self.weights(v, s.dt))
+        force = v["force"] / self.params.mass
+        par = ca.vertcat(x[0], x[1], x[6], x[7], psi, force[0], force[1], *ffs, *refs, *self.weights(v, s.dt))
         return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
 
     # -- altitude ---------------------------------------------------------------------------------
@@ -265,16 +281,17 @@ class CascadeProblems:
         s, p = self.s, self.params
         n, nu = s.horizon, s.control_horizon
         d = ca.SX.sym("d", nu)
-        # parameters: z, vz, per k<N: c_ff, cos(phi) cos(theta); per k=1..N: z_ref; weights
-        par = ca.SX.sym("p", 2 + 2 * n + n + n)
-        ff = ca.reshape(par[2:2 + 2 * n], 2, n)
-        ref = par[2 + 2 * n:2 + 3 * n]
-        w = par[2 + 3 * n:]
+        # parameters: z, vz, force_z / m, per k<N: c_ff, cos(phi) cos(theta); per k=1..N: z_ref; weights
+        o = 3
+        par = ca.SX.sym("p", o + 2 * n + n + n)
+        ff = ca.reshape(par[o:o + 2 * n], 2, n)
+        ref = par[o + 2 * n:o + 3 * n]
+        w = par[o + 3 * n:]
         gain = 4 * p.thrust_coeff / p.mass
         drag = p.linear_drag[2] / p.mass
 
         def f(xs, a):
-            return ca.vertcat(xs[1], gain * a[0] * a[1] - p.g - drag * xs[1])
+            return ca.vertcat(xs[1], gain * a[0] * a[1] - p.g - drag * xs[1] + par[2])
 
         res, xs = [], par[0:2]
         for k in range(n):
@@ -306,7 +323,8 @@ class CascadeProblems:
         lo = ca.vertcat(*[c_lo - ffs[2 * j] for j in range(nu)])
         hi = ca.vertcat(*[c_hi - ffs[2 * j] for j in range(nu)])
         x = v["x"]
-        par = ca.vertcat(x[2], x[8], *ffs, *[outer[2, k] for k in range(1, n + 1)], *self.weights(v, s.dt))
+        par = ca.vertcat(x[2], x[8], v["force"][2] / p.mass, *ffs, *[outer[2, k] for k in range(1, n + 1)],
+                         *self.weights(v, s.dt))
         return par, lo, hi, ffs
 
     # -- attitude ---------------------------------------------------------------------------------
@@ -349,7 +367,7 @@ class CascadeProblems:
         psi = v["x"][5]
         angles = []
         for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
-            phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi)
+            phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi, v["force"])
             b = self.block(max(j - 1, 0), h)
             angles.append((*self.limit_tilt(phi + d_pos[2 * b], theta + d_pos[2 * b + 1]), 0.0))
         ffs, refs = [], []
@@ -364,22 +382,32 @@ class CascadeProblems:
             refs += list(angles[k + 2])
         lo_rot, hi_rot = self.rotor_bounds(v)
         c = collective
-        margin = ca.mmin(ca.fmin(c - lo_rot, hi_rot - c))
-        yaw = ca.fmax(0.0, s.yaw_share * margin)
-        # roll uses rotors 4 (+) and 2 (-); pitch uses rotors 3 (+) and 1 (-)
-        roll_lo = ca.fmax(lo_rot[3] - c, c - hi_rot[1]) + yaw
-        roll_hi = ca.fmin(hi_rot[3] - c, c - lo_rot[1]) - yaw
-        pitch_lo = ca.fmax(lo_rot[2] - c, c - hi_rot[0]) + yaw
-        pitch_hi = ca.fmin(hi_rot[2] - c, c - lo_rot[0]) - yaw
+        lo1, lo2, lo3, lo4 = (lo_rot[i] for i in range(4))
+        hi1, hi2, hi3, hi4 = (hi_rot[i] for i in range(4))
+        # Rotor i gets c + (mixing row i) . (d_roll, d_pitch, d_yaw); see mix(). Yaw has the weakest
+        # torque and the lowest priority: its differential may move by only yaw_share of the rate
+        # limit per step (within Y, where both rotor pairs' sums stay in bounds), and roll and pitch
+        # get the box that keeps every rotor in bounds for any yaw differential in that range.
+        y_lo = ca.fmax((lo1 + lo3) / 2 - c, c - (hi2 + hi4) / 2)
+        y_hi = ca.fmax(ca.fmin((hi1 + hi3) / 2 - c, c - (lo2 + lo4) / 2), y_lo)
+        u_prev = v["u_prev"]
+        yaw_prev = (u_prev[0] - u_prev[1] + u_prev[2] - u_prev[3]) / 4
+        step = s.yaw_share * p.du_max
+        yaw_lo = ca.fmin(ca.fmax(yaw_prev - step, y_lo), y_hi)
+        yaw_hi = ca.fmin(ca.fmax(yaw_prev + step, y_lo), y_hi)
+        roll_lo = ca.fmax(lo4 - c + yaw_hi, c - hi2 - yaw_lo)
+        roll_hi = ca.fmin(hi4 - c + yaw_lo, c - lo2 - yaw_hi)
+        pitch_lo = ca.fmax(lo3 - c - yaw_lo, c + yaw_hi - hi1)
+        pitch_hi = ca.fmin(hi3 - c - yaw_hi, c + yaw_lo - lo1)
         box_lo, box_hi = [], []
-        for lo_, hi_ in ((roll_lo, roll_hi), (pitch_lo, pitch_hi), (-yaw, yaw)):
+        for lo_, hi_ in ((roll_lo, roll_hi), (pitch_lo, pitch_hi), (yaw_lo, yaw_hi)):
             mid = (lo_ + hi_) / 2
             box_lo.append(ca.fmin(lo_, mid))
             box_hi.append(ca.fmax(hi_, mid))
         lo = ca.vertcat(*[box_lo[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
         hi = ca.vertcat(*[box_hi[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
         x = v["x"]
-        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h))
+        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h, impc=s.impc_on_attitude))
         return par, lo, hi, ffs
 
     def mix(self, v, collective, differential):
@@ -389,7 +417,7 @@ class CascadeProblems:
         u = ca.vertcat(c - dtheta + dpsi, c - dphi - dpsi, c + dtheta + dpsi, c + dphi - dpsi)
         return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
 
-    def packed_inputs(self, t, x, u_prev, target, t_o, alpha, q_i) -> np.ndarray:
+    def packed_inputs(self, t, x, u_prev, target, t_o, alpha, q_i, force) -> np.ndarray:
         """Numeric packed vector ``z`` for :class:`CascadeProblems` at flight time ``t``."""
         s = self.s
         outer_t = t + s.dt * np.arange(self.n_outer)
@@ -399,7 +427,8 @@ class CascadeProblems:
         # that best reproduces the reference over [t_k, t_k + dt] is the one required at its middle.
         _, vo, ao = target.kinematics(outer_t + s.dt / 2)
         _, vi, ai = target.kinematics(inner_t)
-        return np.concatenate([x, u_prev, [t, t_o, alpha, q_i], np.hstack([po, vo, ao]).ravel(), np.hstack([vi, ai]).ravel()])
+        return np.concatenate([x, u_prev, [t, t_o, alpha, q_i], force, np.hstack([po, vo, ao]).ravel(),
+                               np.hstack([vi, ai]).ravel()])
 
 
 def projected_gauss_newton(problem: SubProblem, par, lo, hi, d0, iterations: int):
@@ -449,7 +478,7 @@ class CascadeMPC(Controller):
     def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
         params = params or QuadrotorParams()
         settings = settings or MPCSettings()
-        super().__init__(params, settings.control_dt)
+        super().__init__(params, settings.control_dt, settings.observer_gain)
         self.settings = settings
         self.problems = CascadeProblems(params, settings)
         self.name = "impc" if settings.q_i > 0 else "mpc"
@@ -501,7 +530,8 @@ class CascadeMPC(Controller):
                            ["z", "warm"], ["u", "decisions", "last_step", "attitude_ref"])
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
-        z = self.problems.packed_inputs(t, x, self.u_prev, self.target, self._t_o, self._alpha, self._q_i)
+        force = self.observer.update(x)
+        z = self.problems.packed_inputs(t, x, self.u_prev, self.target, self._t_o, self._alpha, self._q_i, force)
         u, decisions, last_step, attitude_ref = self._step(z, self._warm)
         self.diagnostics = {"attitude_ref": attitude_ref, "last_step": last_step}
         self.stats.steps += 1
@@ -512,4 +542,5 @@ class CascadeMPC(Controller):
         else:
             self.stats.failures += 1
             self._warm = np.zeros_like(self._warm)
+        self.observer.record(x, self.u_prev)
         return self.u_prev.copy()
