@@ -69,19 +69,30 @@ class NumericFunction:
         self._eval.restype = ctypes.c_int
         self._eval.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, dptr, ctypes.c_int]
 
-    def __call__(self, *args) -> list[np.ndarray]:
-        if len(args) != len(self._inputs):
-            raise TypeError(f"{self.name} takes {len(self._inputs)} inputs, got {len(args)}")
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        """The input buffers: write into them, then :meth:`evaluate` (saves a copy per call)."""
+        return self._inputs
+
+    def evaluate(self) -> list[np.ndarray]:
+        """Evaluate on the current input buffers; returns the output buffers (overwritten next call)."""
         if not self.compiled:
-            outs = self.function(*[np.asarray(a, float).reshape(-1, 1) if np.ndim(a) else float(a) for a in args])
+            outs = self.function(*[b.reshape(-1, 1) for b in self._inputs])
             outs = outs if isinstance(outs, tuple) else (outs,)
-            return [np.asarray(o, float).ravel(order="F") for o in outs]
-        for buffer, value in zip(self._inputs, args):
-            buffer[:] = value
+            for buffer, value in zip(self._outputs, outs):
+                buffer[:] = np.asarray(value, float).ravel(order="F")
+            return self._outputs
         status = self._eval(self._arg, self._res, self._iw, self._w_ptr, 0)
         if status != 0:
             raise RuntimeError(f"{self.name} returned status {status}")
-        return [b.copy() for b in self._outputs]
+        return self._outputs
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        if len(args) != len(self._inputs):
+            raise TypeError(f"{self.name} takes {len(self._inputs)} inputs, got {len(args)}")
+        for buffer, value in zip(self._inputs, args):
+            buffer[:] = np.ravel(value)
+        return [b.copy() for b in self.evaluate()]
 
 
 def _generate_source(fn: ca.Function) -> bytes:

@@ -121,32 +121,32 @@ def run_flight(scenario: Scenario | dict | None, controller: Controller, config:
     n_control = int(math.ceil(scenario.duration / controller.control_dt - 1e-9))
     controller.reset(scenario.target)
 
+    # The target on the whole plant grid, computed once (the loop reads rows).
+    all_times = config.plant_dt * np.arange(n_control * substeps + 1)
+    all_targets = scenario.target.kinematics(all_times)[0]
     x = scenario.initial_state()
     states = [x]
-    inputs, control_times = [], []
+    inputs = []
     crashed = False
     tol = scenario.tolerance
     for i in range(n_control):
         t = i * controller.control_dt
         u = controller.compute(t, x)
         inputs.append(u)
-        control_times.append(t)
         block = plant.advance(x, u)
         states.extend(block)
         x = block[-1]
-        if _crashed(block, scenario, t, config, params):
+        block_targets = all_targets[i * substeps + 1:(i + 1) * substeps + 1]
+        if _crashed(block, block_targets[-1], config.crash_distance):
             crashed = True
             break
-        if config.stop_at_reach:
-            times_block = t + config.plant_dt * np.arange(1, substeps + 1)
-            err = np.abs(block[:, :3] - scenario.target.kinematics(times_block)[0])
-            if np.any(np.all(err < tol, axis=1)):
-                break
+        if config.stop_at_reach and np.any(np.all(np.abs(block[:, :3] - block_targets) < tol, axis=1)):
+            break
     states = np.asarray(states)
-    times = config.plant_dt * np.arange(len(states))
-    targets = scenario.target.kinematics(times)[0]
-    control_times = np.asarray(control_times)
-    references = scenario.target.kinematics(control_times)[0]
+    times = all_times[:len(states)]
+    targets = all_targets[:len(states)]
+    control_times = controller.control_dt * np.arange(len(inputs))
+    references = all_targets[np.arange(len(inputs)) * substeps]
     finite = np.all(np.isfinite(states), axis=1)
     last = int(np.flatnonzero(finite)[-1]) + 1 if finite.any() else 1
     control_index = np.arange(len(control_times)) * substeps
@@ -171,10 +171,10 @@ def _plant(params, dt, substeps, scenario) -> Plant:
     return plant
 
 
-def _crashed(block, scenario, t, config, params) -> bool:
-    if not np.all(np.isfinite(block)):
+def _crashed(block: np.ndarray, target: np.ndarray, crash_distance: float) -> bool:
+    """Non-finite state, roll or pitch at 90 degrees, or too far from the target at the block's end."""
+    if not np.isfinite(block).all():
         return True
-    if np.any(np.abs(block[:, 3:5]) >= math.pi / 2):
+    if np.abs(block[:, 3:5]).max() >= math.pi / 2:
         return True
-    target = scenario.target.position(t + config.plant_dt * len(block))
-    return bool(np.linalg.norm(block[-1, :3] - target) > config.crash_distance)
+    return math.dist(block[-1, :3], target) > crash_distance

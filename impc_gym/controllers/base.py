@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from impc_gym.controllers.observer import ForceObserver
 from impc_gym.plant import QuadrotorParams
 from impc_gym.scenarios import Target
 
@@ -34,20 +33,18 @@ class Controller(ABC):
 
     name: str = "controller"
 
-    def __init__(self, params: QuadrotorParams, control_dt: float, observer_gain: float = 0.0):
+    def __init__(self, params: QuadrotorParams, control_dt: float):
         self.params = params
         self.control_dt = float(control_dt)
         self.stats = SolverStats()
         self.target: Target | None = None
         self.u_prev = params.hover_input()
-        self.observer = ForceObserver(params, self.control_dt, observer_gain)
 
     def reset(self, target: Target, u0: np.ndarray | None = None) -> None:
         """Start a flight toward ``target``; ``u0`` is the input in force before it (hover by default)."""
         self.target = target
         self.u_prev = self.params.hover_input() if u0 is None else np.asarray(u0, float).copy()
         self.stats = SolverStats()
-        self.observer.reset()
 
     @abstractmethod
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:

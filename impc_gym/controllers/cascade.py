@@ -44,7 +44,9 @@ import numpy as np
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
+from impc_gym.controllers.observer import force_update
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+from impc_gym.scenarios import Target, TargetTable
 
 TimeReading = Literal["current", "per_stage"]
 
@@ -54,9 +56,12 @@ class MPCSettings:
     """Settings shared by MPC and IMPC (they differ only in ``q_i``).
 
     Attributes:
-        control_dt: control period: all three MPCs are solved every ``control_dt`` s.
-        dt: prediction step of the position and altitude MPCs, s (horizon ``N dt``).
-        attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster).
+        control_dt: period of the attitude MPC and the mixer, s; the plant's rate limit applies per
+            ``control_dt``.
+        dt: prediction step and period of the position and altitude MPCs, s (horizon ``N dt``); a
+            multiple of ``control_dt``.
+        attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster); divides
+            ``control_dt``.
         horizon: prediction horizon ``N`` (steps), the paper's 18.
         control_horizon: control horizon ``N_u``, the paper's 1.
         q: weight ``Q`` on every tracked output (the paper's ones on the tracked states).
@@ -125,6 +130,11 @@ class MPCSettings:
                 raise ValueError(f"MPCSettings.{name} must be an integer in [{lo}, {hi}], got {value!r}")
         if self.control_horizon > self.horizon:
             raise ValueError(f"MPCSettings.control_horizon must be <= horizon ({self.horizon}), got {self.control_horizon}")
+        for name, step in (("dt", self.dt), ("attitude_dt", self.attitude_dt)):
+            ratio = step / self.control_dt if name == "dt" else self.control_dt / step
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(f"MPCSettings.{name} ({step}) and control_dt ({self.control_dt}) must be "
+                                 f"{'a multiple of' if name == 'dt' else 'a divisor of'} control_dt")
         if self.time_reading not in ("current", "per_stage"):
             raise ValueError(f"MPCSettings.time_reading must be 'current' or 'per_stage', got {self.time_reading!r}")
 
@@ -148,13 +158,39 @@ class SubProblem:
     scale: float  # one normalised input unit, in the decision's physical unit
 
 
+class Layout:
+    """Named slices of a packed input vector (the compiled functions take one flat vector)."""
+
+    def __init__(self, **sizes: int):
+        self.slices: dict[str, slice] = {}
+        offset = 0
+        for name, size in sizes.items():
+            self.slices[name] = slice(offset, offset + size)
+            offset += size
+        self.size = offset
+
+    def unpack(self, z) -> dict:
+        return {name: z[sl] for name, sl in self.slices.items()}
+
+    def pack(self, **values) -> np.ndarray:
+        """The fields, in layout order, as one flat vector (scalars and arrays of any shape)."""
+        return np.concatenate([np.ravel(values[name]) for name in self.slices])
+
+
 class CascadeProblems:
     """Symbolic construction of the three sub-problems, shared by the fast and reference solvers.
 
-    The packed input vector ``z`` holds, in order: the state (12), the previous input (4), the flight
-    time ``t``, ``t_o``, ``alpha``, ``q_i``, the target's position at ``t + k dt`` and its
-    velocity/acceleration at ``t + (k + 1/2) dt`` for ``k = 0..N`` (9 each) and the target's velocity/acceleration at
-    ``t + j attitude_dt`` for ``j = -1..N+1`` (6 each).
+    Two packed inputs, one per rate of the cascade:
+
+    * ``outer`` (position and altitude MPCs, every ``dt``): state, previous input, flight time ``t``,
+      ``t_o``, ``alpha``, ``q_i``, force estimate, and the target's position at ``t + k dt`` with its
+      velocity and acceleration at ``t + (k + 1/2) dt``, ``k = 0..N`` (9 per column).
+    * ``inner`` (force observer, attitude MPC and mixer, every ``control_dt``): state, previous input,
+      previous state and force estimate (for the observer), the target's velocity and acceleration
+      at ``t + j attitude_dt``, ``j = -1..N+1`` (6 per column), and the outer MPCs' held first moves
+      (roll/pitch and collective corrections).
+
+    Both end with the warm start of their problems.
     """
 
     def __init__(self, params: QuadrotorParams, settings: MPCSettings):
@@ -163,17 +199,24 @@ class CascadeProblems:
         n, nu = settings.horizon, settings.control_horizon
         self.n_outer = n + 1
         self.n_inner = n + 3
-        self.size = 12 + 4 + 4 + 3 + 9 * self.n_outer + 6 * self.n_inner
         self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3 * nu}
+        n_outer_dec = self.n_dec["position"] + self.n_dec["altitude"]
+        self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, force=3, outer=9 * self.n_outer,
+                                   warm=n_outer_dec)
+        self.outer_output = Layout(decisions=n_outer_dec, last_step=2)
+        self.inner_layout = Layout(x=12, u_prev=4, x_prev=12, force=3, observe=1, inner=6 * self.n_inner,
+                                   d_pos=2, d_alt=1, warm=self.n_dec["attitude"])
+        self.inner_output = Layout(u=4, decisions=self.n_dec["attitude"], last_step=1, attitude_ref=2, force=3)
 
-    # -- helpers on the packed input ------------------------------------------------------------
-    def unpack(self, z):
-        o = 23
-        outer = ca.reshape(z[o:o + 9 * self.n_outer], 9, self.n_outer)
-        o += 9 * self.n_outer
-        inner = ca.reshape(z[o:o + 6 * self.n_inner], 6, self.n_inner)
-        return dict(x=z[0:12], u_prev=z[12:16], t=z[16], t_o=z[17], alpha=z[18], q_i=z[19], force=z[20:23],
-                    outer=outer, inner=inner)
+    def unpack_outer(self, z) -> dict:
+        v = self.outer_layout.unpack(z)
+        v["outer"] = ca.reshape(v["outer"], 9, self.n_outer)  # column k: row k of the (n, 9) block
+        return v
+
+    def unpack_inner(self, z) -> dict:
+        v = self.inner_layout.unpack(z)
+        v["inner"] = ca.reshape(v["inner"], 6, self.n_inner)
+        return v
 
     def weights(self, v, step, impc: bool = True):
         """Stage weights ``w_k``, k < N: ``q``, times the IMPC multiplier where ``impc``."""
@@ -217,6 +260,21 @@ class CascadeProblems:
         lo = ca.fmax(0.0, v["u_prev"] - p.du_max)
         hi = ca.fmin(p.u_max, v["u_prev"] + p.du_max)
         return lo, hi
+
+    def collective_bounds(self, v):
+        """Attitude first: the collective may use only part of each rotor's rate-limited window and
+        must stay clear of the ends of the range, so that the attitude loop always has room."""
+        s, p = self.s, self.params
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        reserve = s.attitude_reserve * (hi_rot - lo_rot)
+        c_lo = ca.fmax(ca.sum1(lo_rot + reserve) / 4, s.attitude_reserve * p.u_max)
+        c_hi = ca.fmin(ca.sum1(hi_rot - reserve) / 4, (1 - s.attitude_reserve) * p.u_max)
+        return ca.fmin(c_lo, c_hi), c_hi
+
+    def collective_feedforward(self, phi, theta, g_eff):
+        """Collective (mean rotor input) whose thrust gives vertical acceleration ``g_eff - g`` at this tilt."""
+        p = self.params
+        return p.mass * g_eff / (4 * p.thrust_coeff * ca.cos(phi) * ca.cos(theta))
 
     # -- position ---------------------------------------------------------------------------------
     @cached_property
@@ -310,22 +368,22 @@ class CascadeProblems:
         for k in range(n):
             j = self.block(k, s.dt)
             phi, theta = self.limit_tilt(pos_ff[3 * k] + d_pos[2 * j], pos_ff[3 * k + 1] + d_pos[2 * j + 1])
-            tilt = ca.cos(phi) * ca.cos(theta)
-            c_ff = p.mass * pos_ff[3 * k + 2] / (4 * p.thrust_coeff * tilt)
-            ffs += [c_ff, tilt]
-        lo_rot, hi_rot = self.rotor_bounds(v)
-        # Attitude first: the collective may use only part of each rotor's rate-limited window and
-        # must stay clear of the ends of the range, so that the attitude loop always has room.
-        reserve = s.attitude_reserve * (hi_rot - lo_rot)
-        c_lo = ca.fmax(ca.sum1(lo_rot + reserve) / 4, s.attitude_reserve * p.u_max)
-        c_hi = ca.fmin(ca.sum1(hi_rot - reserve) / 4, (1 - s.attitude_reserve) * p.u_max)
-        c_lo = ca.fmin(c_lo, c_hi)
+            ffs += [self.collective_feedforward(phi, theta, pos_ff[3 * k + 2]), ca.cos(phi) * ca.cos(theta)]
+        c_lo, c_hi = self.collective_bounds(v)
         lo = ca.vertcat(*[c_lo - ffs[2 * j] for j in range(nu)])
         hi = ca.vertcat(*[c_hi - ffs[2 * j] for j in range(nu)])
         x = v["x"]
         par = ca.vertcat(x[2], x[8], v["force"][2] / p.mass, *ffs, *[outer[2, k] for k in range(1, n + 1)],
                          *self.weights(v, s.dt))
         return par, lo, hi, ffs
+
+    def held_collective(self, v):
+        """The collective between two altitude solves: the held correction on the current feed-forward."""
+        inner = v["inner"]
+        phi, theta, g_eff = self.tilt_feedforward(inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"])
+        phi, theta = self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1])
+        c_lo, c_hi = self.collective_bounds(v)
+        return ca.fmin(ca.fmax(self.collective_feedforward(phi, theta, g_eff) + v["d_alt"], c_lo), c_hi)
 
     # -- attitude ---------------------------------------------------------------------------------
     @cached_property
@@ -359,7 +417,7 @@ class CascadeProblems:
         res.append(math.sqrt(s.r) * d / scale)
         return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
 
-    def attitude_setup(self, v, d_pos, collective):
+    def attitude_setup(self, v, collective):
         s, p = self.s, self.params
         n, nu = s.horizon, s.control_horizon
         h = s.attitude_dt
@@ -368,8 +426,8 @@ class CascadeProblems:
         angles = []
         for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
             phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi, v["force"])
-            b = self.block(max(j - 1, 0), h)
-            angles.append((*self.limit_tilt(phi + d_pos[2 * b], theta + d_pos[2 * b + 1]), 0.0))
+            # The position MPC's first move, held between its solves (psi_ref = 0).
+            angles.append((*self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1]), 0.0))
         ffs, refs = [], []
         for k in range(n):
             i = k + 1
@@ -410,6 +468,12 @@ class CascadeProblems:
         par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h, impc=s.impc_on_attitude))
         return par, lo, hi, ffs
 
+    def attitude_reference(self, v):
+        """Roll and pitch references now (for logs and plots)."""
+        inner = v["inner"]
+        phi, theta, _ = self.tilt_feedforward(inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"])
+        return ca.vertcat(*self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1]))
+
     def mix(self, v, collective, differential):
         lo_rot, hi_rot = self.rotor_bounds(v)
         c = collective
@@ -417,18 +481,31 @@ class CascadeProblems:
         u = ca.vertcat(c - dtheta + dpsi, c - dphi - dpsi, c + dtheta + dpsi, c + dphi - dpsi)
         return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
 
-    def packed_inputs(self, t, x, u_prev, target, t_o, alpha, q_i, force) -> np.ndarray:
-        """Numeric packed vector ``z`` for :class:`CascadeProblems` at flight time ``t``."""
-        s = self.s
-        outer_t = t + s.dt * np.arange(self.n_outer)
-        inner_t = t + s.attitude_dt * (np.arange(self.n_inner) - 1)
-        po, _, _ = target.kinematics(outer_t)
-        # Feed-forward at mid-interval: the sub-models hold the input over each step, and the input
-        # that best reproduces the reference over [t_k, t_k + dt] is the one required at its middle.
-        _, vo, ao = target.kinematics(outer_t + s.dt / 2)
-        _, vi, ai = target.kinematics(inner_t)
-        return np.concatenate([x, u_prev, [t, t_o, alpha, q_i], force, np.hstack([po, vo, ao]).ravel(),
-                               np.hstack([vi, ai]).ravel()])
+    def tables(self, target: Target) -> tuple[TargetTable, TargetTable]:
+        """Lookup tables of ``target`` on the outer (``dt / 2``) and attitude (``attitude_dt``) grids."""
+        return TargetTable(target, self.s.dt / 2), TargetTable(target, self.s.attitude_dt)
+
+    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, force, warm) -> None:
+        """Write the outer (position, altitude) problems' packed input at flight time ``t`` into ``z``.
+
+        Position at ``t + k dt``; velocity and acceleration at mid-interval ``t + (k + 1/2) dt``: the
+        sub-models hold the input over each step, and the input that best reproduces the reference
+        over ``[t_k, t_k + dt]`` is the one required at its middle.
+        """
+        sl = self.outer_layout.slices
+        rows = table.window(t, 0, 2 * self.n_outer)
+        z[sl["x"]], z[sl["u_prev"]], z[sl["force"]], z[sl["warm"]] = x, u_prev, force, warm
+        z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, t_o, alpha, q_i
+        outer = z[sl["outer"]].reshape(self.n_outer, 9)
+        outer[:, 0:3] = rows[0::2, 0:3]
+        outer[:, 3:9] = rows[1::2, 3:9]
+
+    def inner_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, force, observe, table: TargetTable, held, warm) -> None:
+        """Write the attitude problem's packed input at flight time ``t`` into ``z``."""
+        sl = self.inner_layout.slices
+        z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["force"]] = x, u_prev, x_prev, force
+        z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]], z[sl["warm"]] = observe, held[:2], held[2], warm
+        z[sl["inner"]].reshape(self.n_inner, 6)[:] = table.window(t, -1, self.n_inner)[:, 3:9]
 
 
 def projected_gauss_newton(problem: SubProblem, par, lo, hi, d0, iterations: int):
@@ -465,32 +542,37 @@ def projected_gauss_newton(problem: SubProblem, par, lo, hi, d0, iterations: int
 class CascadeMPC(Controller):
     """Standard MPC (``q_i = 0``) or IMPC (``q_i > 0``) as the paper's three-MPC cascade.
 
-    The whole control step (three sub-problems, reference exchange, mixer) is one CasADi function
-    compiled to C, built once per :class:`MPCSettings` structure; ``t_o``, ``alpha`` and ``q_i`` are
-    run-time parameters, so setting :attr:`t_o` between or during flights rebuilds nothing.
-    A non-finite solution is a failure: the previous input is held and ``stats.failures`` counts it.
-    A finite solution whose last Gauss-Newton step exceeds ``convergence_tol`` is feasible and applied;
-    ``stats.unconverged`` counts it.
+    Two rates: the position and altitude MPCs are solved every ``dt`` and their first moves held; the
+    attitude MPC and the mixer run every ``control_dt``. Each rate is one CasADi function compiled to
+    C, built once per :class:`MPCSettings` structure; ``t_o``, ``alpha`` and ``q_i`` are run-time
+    parameters, so setting :attr:`t_o` between or during flights rebuilds nothing.
+
+    A non-finite solution is a failure: the previous input (or the previous held outer moves) is kept
+    and ``stats.failures`` counts it. A finite solution whose last Gauss-Newton step exceeds
+    ``convergence_tol`` is feasible and applied; ``stats.unconverged`` counts it.
     """
 
     _cache: dict = {}
+    builds = 0
+    """How many compiled cascades this process has built (changing ``t_o`` must not add any)."""
 
     def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
         params = params or QuadrotorParams()
         settings = settings or MPCSettings()
-        super().__init__(params, settings.control_dt, settings.observer_gain)
+        super().__init__(params, settings.control_dt)
         self.settings = settings
         self.problems = CascadeProblems(params, settings)
         self.name = "impc" if settings.q_i > 0 else "mpc"
         self._t_o = settings.t_o
         self._alpha = settings.alpha
         self._q_i = settings.q_i
+        self.outer_every = round(settings.dt / settings.control_dt)
         key = (params, settings.structure)
         if key not in CascadeMPC._cache:
-            CascadeMPC._cache[key] = compiled(self._build_step())
-        self._step = CascadeMPC._cache[key]
-        self.build_count = len(CascadeMPC._cache)
-        self._warm = np.zeros(sum(self.problems.n_dec.values()))
+            CascadeMPC._cache[key] = (compiled(self._build_outer()), compiled(self._build_inner()))
+            CascadeMPC.builds += 1
+        self._outer, self._inner = CascadeMPC._cache[key]
+        self._reset_memory()
 
     @property
     def t_o(self) -> float:
@@ -505,42 +587,78 @@ class CascadeMPC(Controller):
 
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
-        self._warm[:] = 0.0
+        self._outer_table, self._inner_table = self.problems.tables(target)
+        self._reset_memory()
 
-    def _build_step(self) -> ca.Function:
+    def _reset_memory(self) -> None:
+        self._warm_outer = np.zeros(self.problems.n_dec["position"] + self.problems.n_dec["altitude"])
+        self._warm_attitude = np.zeros(self.problems.n_dec["attitude"])
+        self._held = np.zeros(3)  # roll, pitch and collective corrections of the outer MPCs' first moves
+        self._force = np.zeros(3)
+        self._x_prev = np.zeros(12)
+        self._calls = 0
+        self.diagnostics: dict = {}
+
+    @property
+    def force_estimate(self) -> np.ndarray:
+        """The observer's current estimate of the external force, N."""
+        return self._force.copy()
+
+    def _build_outer(self) -> ca.Function:
         pr = self.problems
-        it_outer, it_att = self.settings.outer_iterations, self.settings.attitude_iterations
-        z = ca.SX.sym("z", pr.size)
-        v = pr.unpack(z)
-        nd = pr.n_dec
-        warm = ca.SX.sym("warm", sum(nd.values()))
-        w_pos, w_alt, w_att = warm[:nd["position"]], warm[nd["position"]:nd["position"] + nd["altitude"]], warm[-nd["attitude"]:]
-
+        it = self.settings.outer_iterations
+        z = ca.SX.sym("z", pr.outer_layout.size)
+        v = pr.unpack_outer(z)
+        n_pos = pr.n_dec["position"]
         par, lo, hi, pos_ff = pr.position_setup(v)
-        d_pos, res_pos = projected_gauss_newton(pr.position, par, lo, hi, w_pos, it_outer)
-        par, lo, hi, alt_ff = pr.altitude_setup(v, pos_ff, d_pos)
-        d_alt, res_alt = projected_gauss_newton(pr.altitude, par, lo, hi, w_alt, it_outer)
-        collective = alt_ff[0] + d_alt[0]
-        par, lo, hi, att_ff = pr.attitude_setup(v, d_pos, collective)
-        d_att, res_att = projected_gauss_newton(pr.attitude, par, lo, hi, w_att, it_att)
+        d_pos, last_pos = projected_gauss_newton(pr.position, par, lo, hi, v["warm"][:n_pos], it)
+        par, lo, hi, _ = pr.altitude_setup(v, pos_ff, d_pos)
+        d_alt, last_alt = projected_gauss_newton(pr.altitude, par, lo, hi, v["warm"][n_pos:], it)
+        return ca.Function("cascade_outer", [z], [ca.vertcat(d_pos, d_alt, last_pos, last_alt)])
+
+    def _build_inner(self) -> ca.Function:
+        pr, s = self.problems, self.settings
+        z = ca.SX.sym("z", pr.inner_layout.size)
+        v = pr.unpack_inner(z)
+        v["force"] = force_update(self.params, s.control_dt, s.observer_gain, v["x"], v["x_prev"], v["u_prev"],
+                                  v["force"], v["observe"])
+        collective = pr.held_collective(v)
+        par, lo, hi, att_ff = pr.attitude_setup(v, collective)
+        d_att, last_att = projected_gauss_newton(pr.attitude, par, lo, hi, v["warm"], s.attitude_iterations)
         u = pr.mix(v, collective, ca.vertcat(*att_ff[0:3]) + d_att[0:3])
-        refs = ca.vertcat(*pr.limit_tilt(pos_ff[0] + d_pos[0], pos_ff[1] + d_pos[1]))
-        return ca.Function("cascade_step", [z, warm], [u, ca.vertcat(d_pos, d_alt, d_att),
-                                                       ca.vertcat(res_pos, res_alt, res_att), refs],
-                           ["z", "warm"], ["u", "decisions", "last_step", "attitude_ref"])
+        return ca.Function("cascade_inner", [z], [ca.vertcat(u, d_att, last_att, pr.attitude_reference(v), v["force"])])
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
-        force = self.observer.update(x)
-        z = self.problems.packed_inputs(t, x, self.u_prev, self.target, self._t_o, self._alpha, self._q_i, force)
-        u, decisions, last_step, attitude_ref = self._step(z, self._warm)
-        self.diagnostics = {"attitude_ref": attitude_ref, "last_step": last_step}
+        pr, tol = self.problems, self.settings.convergence_tol
+        if self._calls % self.outer_every == 0:
+            # The force estimate is the previous step's: the observer runs with the attitude MPC.
+            z = self._outer.inputs[0]
+            pr.outer_inputs(z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
+                            self._force, self._warm_outer)
+            (out,) = self._outer.evaluate()
+            o = pr.outer_output.slices
+            if np.isfinite(out).all():
+                self._warm_outer = out[o["decisions"]].copy()
+                self._held = np.array([out[0], out[1], out[pr.n_dec["position"]]])
+                self.stats.unconverged += int(out[o["last_step"]].max() > tol)
+            else:
+                self.stats.failures += 1
+                self._warm_outer = np.zeros_like(self._warm_outer)
+        z = self._inner.inputs[0]
+        pr.inner_inputs(z, t, x, self.u_prev, self._x_prev, self._force, float(self._calls > 0), self._inner_table,
+                        self._held, self._warm_attitude)
+        self._calls += 1
+        (out,) = self._inner.evaluate()
+        o = pr.inner_output.slices
         self.stats.steps += 1
-        if np.all(np.isfinite(u)) and np.all(np.isfinite(decisions)):
-            self._warm = decisions
-            self.u_prev = u
-            self.stats.unconverged += int(last_step.max() > self.settings.convergence_tol)
+        if np.isfinite(out).all():
+            self.u_prev = out[o["u"]].copy()
+            self._warm_attitude = out[o["decisions"]].copy()
+            self._force = out[o["force"]].copy()
+            self.stats.unconverged += int(out[o["last_step"]][0] > tol)
+            self.diagnostics["attitude_ref"] = out[o["attitude_ref"]].copy()
         else:
             self.stats.failures += 1
-            self._warm = np.zeros_like(self._warm)
-        self.observer.record(x, self.u_prev)
+            self._warm_attitude = np.zeros_like(self._warm_attitude)
+        self._x_prev = np.array(x, float)
         return self.u_prev.copy()
