@@ -438,14 +438,27 @@ class CascadeProblems:
             ffs += [tau[0] / (2 * p.arm_length * p.thrust_coeff), tau[1] / (2 * p.arm_length * p.thrust_coeff),
                     tau[2] / (4 * p.drag_coeff)]
             refs += list(angles[k + 2])
+        box_lo, box_hi = self.differential_box(v, collective)
+        lo = ca.vertcat(*[box_lo[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
+        hi = ca.vertcat(*[box_hi[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
+        x = v["x"]
+        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h, impc=s.impc_on_attitude))
+        return par, lo, hi, ffs
+
+    def differential_box(self, v, collective):
+        """Bounds on the roll, pitch and yaw differential inputs that keep every rotor inside its
+        rate-limited bounds around ``collective``.
+
+        Rotor i gets ``c + (mixing row i) . (d_roll, d_pitch, d_yaw)`` (see :meth:`mix`). Yaw has the
+        weakest torque and the lowest priority: its differential may move by only ``yaw_share`` of the
+        rate limit per step (within Y, where both rotor pairs' sums stay in bounds), and roll and
+        pitch get the box that keeps every rotor in bounds for any yaw differential in that range.
+        """
+        s, p = self.s, self.params
         lo_rot, hi_rot = self.rotor_bounds(v)
         c = collective
         lo1, lo2, lo3, lo4 = (lo_rot[i] for i in range(4))
         hi1, hi2, hi3, hi4 = (hi_rot[i] for i in range(4))
-        # Rotor i gets c + (mixing row i) . (d_roll, d_pitch, d_yaw); see mix(). Yaw has the weakest
-        # torque and the lowest priority: its differential may move by only yaw_share of the rate
-        # limit per step (within Y, where both rotor pairs' sums stay in bounds), and roll and pitch
-        # get the box that keeps every rotor in bounds for any yaw differential in that range.
         y_lo = ca.fmax((lo1 + lo3) / 2 - c, c - (hi2 + hi4) / 2)
         y_hi = ca.fmax(ca.fmin((hi1 + hi3) / 2 - c, c - (lo2 + lo4) / 2), y_lo)
         u_prev = v["u_prev"]
@@ -462,11 +475,18 @@ class CascadeProblems:
             mid = (lo_ + hi_) / 2
             box_lo.append(ca.fmin(lo_, mid))
             box_hi.append(ca.fmax(hi_, mid))
-        lo = ca.vertcat(*[box_lo[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
-        hi = ca.vertcat(*[box_hi[a] - ffs[3 * j + a] for j in range(nu) for a in range(3)])
-        x = v["x"]
-        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs, *self.weights(v, h, impc=s.impc_on_attitude))
-        return par, lo, hi, ffs
+        return box_lo, box_hi
+
+    def saturating_mixer(self) -> ca.Function:
+        """``(u_prev, collective, differential) -> u``: the cascade's priorities and bounds applied to
+        any collective and differential command (the LQR baseline uses it)."""
+        u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
+        v = {"u_prev": u_prev}
+        c_lo, c_hi = self.collective_bounds(v)
+        c_sat = ca.fmin(ca.fmax(c, c_lo), c_hi)
+        box_lo, box_hi = self.differential_box(v, c_sat)
+        d_sat = ca.fmin(ca.fmax(d, ca.vertcat(*box_lo)), ca.vertcat(*box_hi))
+        return ca.Function("saturating_mixer", [u_prev, c, d], [self.mix(v, c_sat, d_sat)])
 
     def attitude_reference(self, v):
         """Roll and pitch references now (for logs and plots)."""
