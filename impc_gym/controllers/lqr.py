@@ -105,7 +105,7 @@ class LQRController(Controller):
         self._table = TargetTable(target, self.control_dt)
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
-        p, s = self.params, self.settings
+        p = self.params
         x = np.asarray(x, float)
         force = self.observer.update(x)
         rows = self._table.window(t, -1, 3)
