@@ -34,6 +34,7 @@ problems and the mixer in one CasADi function compiled to C; the reference path
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -80,9 +81,9 @@ class MPCSettings:
         attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
             the range) kept free of the collective, so a saturated altitude loop never starves the
             attitude loop.
-        outer_iterations: projected Gauss-Newton iterations of the position and altitude problems
-            per control step (cheap problems, stronger nonlinearity in the tilt).
-        attitude_iterations: the same for the attitude problem (the costliest rollout).
+        outer_iterations: most Newton iterations of the position and altitude problems per solve
+            (each solve stops once its step is below 1e-4 normalised units, 2e-5 u_max).
+        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve.
         observer_gain: gain of the external-force estimate (:mod:`impc_gym.controllers.observer`);
             0 makes the controller ignore unmodelled forces, as a plain MPC would.
         convergence_tol: a solve whose last Gauss-Newton step exceeds this (normalised input units)
@@ -107,7 +108,7 @@ class MPCSettings:
     yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
     outer_iterations: int = 6
-    attitude_iterations: int = 3
+    attitude_iterations: int = 6
     observer_gain: float = 0.3
     convergence_tol: float = 1e-3
 
@@ -190,7 +191,7 @@ class CascadeProblems:
       at ``t + j attitude_dt``, ``j = -1..N+1`` (6 per column), and the outer MPCs' held first moves
       (roll/pitch and collective corrections).
 
-    Both end with the warm start of their problems.
+
     """
 
     def __init__(self, params: QuadrotorParams, settings: MPCSettings):
@@ -200,13 +201,9 @@ class CascadeProblems:
         self.n_outer = n + 1
         self.n_inner = n + 3
         self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3 * nu}
-        n_outer_dec = self.n_dec["position"] + self.n_dec["altitude"]
-        self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, force=3, outer=9 * self.n_outer,
-                                   warm=n_outer_dec)
-        self.outer_output = Layout(decisions=n_outer_dec, last_step=2)
+        self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, force=3, outer=9 * self.n_outer)
         self.inner_layout = Layout(x=12, u_prev=4, x_prev=12, force=3, observe=1, inner=6 * self.n_inner,
-                                   d_pos=2, d_alt=1, warm=self.n_dec["attitude"])
-        self.inner_output = Layout(u=4, decisions=self.n_dec["attitude"], last_step=1, attitude_ref=2, force=3)
+                                   d_pos=2, d_alt=1)
 
     def unpack_outer(self, z) -> dict:
         v = self.outer_layout.unpack(z)
@@ -488,6 +485,35 @@ class CascadeProblems:
         d_sat = ca.fmin(ca.fmax(d, ca.vertcat(*box_lo)), ca.vertcat(*box_hi))
         return ca.Function("saturating_mixer", [u_prev, c, d], [self.mix(v, c_sat, d_sat)])
 
+    def inner_setup(self, z):
+        """From the packed inner input: the unpacked fields (with the updated force estimate), the
+        held collective, and the attitude problem's parameters, bounds and feed-forward."""
+        s = self.s
+        v = self.unpack_inner(z)
+        v["force"] = force_update(self.params, s.control_dt, s.observer_gain, v["x"], v["x_prev"], v["u_prev"],
+                                  v["force"], v["observe"])
+        collective = self.held_collective(v)
+        par, lo, hi, att_ff = self.attitude_setup(v, collective)
+        return v, collective, par, lo, hi, att_ff
+
+    def step_functions(self) -> dict[str, ca.Function]:
+        """The symbolic parts of a control step, around the three solves (shared by every solver)."""
+        z = ca.SX.sym("z", self.outer_layout.size)
+        v = self.unpack_outer(z)
+        par, lo, hi, pos_ff = self.position_setup(v)
+        position_setup = ca.Function("position_setup", [z], [par, lo, hi])
+        d_pos = ca.SX.sym("d_pos", self.n_dec["position"])
+        par, lo, hi, _ = self.altitude_setup(v, pos_ff, d_pos)
+        altitude_setup = ca.Function("altitude_setup", [z, d_pos], [par, lo, hi])
+        z = ca.SX.sym("z", self.inner_layout.size)
+        v, collective, par, lo, hi, att_ff = self.inner_setup(z)
+        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]),
+                                                       self.attitude_reference(v), v["force"]])
+        u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
+        mix = ca.Function("mix", [u_prev, c, d], [self.mix({"u_prev": u_prev}, c, d)])
+        return {"position_setup": position_setup, "altitude_setup": altitude_setup, "inner_setup": inner_setup,
+                "mix": mix}
+
     def attitude_reference(self, v):
         """Roll and pitch references now (for logs and plots)."""
         inner = v["inner"]
@@ -505,7 +531,7 @@ class CascadeProblems:
         """Lookup tables of ``target`` on the outer (``dt / 2``) and attitude (``attitude_dt``) grids."""
         return TargetTable(target, self.s.dt / 2), TargetTable(target, self.s.attitude_dt)
 
-    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, force, warm) -> None:
+    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, force) -> None:
         """Write the outer (position, altitude) problems' packed input at flight time ``t`` into ``z``.
 
         Position at ``t + k dt``; velocity and acceleration at mid-interval ``t + (k + 1/2) dt``: the
@@ -514,62 +540,122 @@ class CascadeProblems:
         """
         sl = self.outer_layout.slices
         rows = table.window(t, 0, 2 * self.n_outer)
-        z[sl["x"]], z[sl["u_prev"]], z[sl["force"]], z[sl["warm"]] = x, u_prev, force, warm
+        z[sl["x"]], z[sl["u_prev"]], z[sl["force"]] = x, u_prev, force
         z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, t_o, alpha, q_i
         outer = z[sl["outer"]].reshape(self.n_outer, 9)
         outer[:, 0:3] = rows[0::2, 0:3]
         outer[:, 3:9] = rows[1::2, 3:9]
 
-    def inner_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, force, observe, table: TargetTable, held, warm) -> None:
+    def inner_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, force, observe, table: TargetTable, held) -> None:
         """Write the attitude problem's packed input at flight time ``t`` into ``z``."""
         sl = self.inner_layout.slices
         z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["force"]] = x, u_prev, x_prev, force
-        z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]], z[sl["warm"]] = observe, held[:2], held[2], warm
+        z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]] = observe, held[:2], held[2]
         z[sl["inner"]].reshape(self.n_inner, 6)[:] = table.window(t, -1, self.n_inner)[:, 3:9]
 
 
-def projected_gauss_newton(problem: SubProblem, par, lo, hi, d0, iterations: int):
-    """Symbolic projected Gauss-Newton on ``|r(d, par)|^2`` over ``lo <= d <= hi``.
+def box_qp(h, g, lo, hi):
+    """Exact minimiser of ``s' h s / 2 + g' s`` over ``lo <= s <= hi`` for small ``n`` (symbolic).
 
-    Bound constraints are handled by the projected Newton method: coordinates held at a bound by the
-    gradient are frozen, the Gauss-Newton step is taken on the free ones, the result is projected.
-    Returns the solution and the size of the last step (in normalised input units), the convergence
-    measure the caller checks.
+    Every pattern of free / at-lower / at-upper coordinates (``3^n`` of them) gives a candidate: the
+    bound coordinates fixed, the free ones from the reduced Newton system. For a convex QP the best
+    feasible candidate is the minimiser (the minimiser is one of them, and each is feasible), so no
+    active-set iteration can stall and no multipliers are needed.
     """
-    d_sym = ca.SX.sym("d", d0.shape[0])
-    p_sym = ca.SX.sym("p", par.shape[0])
-    r = problem.residual(d_sym, p_sym)
-    jac = ca.jacobian(r, d_sym)
-    grad_hess = ca.Function(f"{problem.name}_gn", [d_sym, p_sym], [jac.T @ r, jac.T @ jac])
-    n = d0.shape[0]
-    eps = 1e-9 * problem.scale
-
-    def newton_step(d):
-        g, h = grad_hess(d, par)
-        held = [ca.logic_or(ca.logic_and(d[i] <= lo[i] + eps, g[i] > 0), ca.logic_and(d[i] >= hi[i] - eps, g[i] < 0))
-                for i in range(n)]
-        free = ca.vertcat(*[1 - hd for hd in held])
+    n = g.shape[0]
+    best, best_value = ca.fmin(ca.fmax(ca.DM.zeros(n), lo), hi), None
+    for pattern in itertools.product((0, 1, 2), repeat=n):
+        free = ca.DM([1.0 if p == 0 else 0.0 for p in pattern])
+        fixed = ca.vertcat(*[0 if p == 0 else (lo[i] if p == 1 else hi[i]) for i, p in enumerate(pattern)])
+        rhs = free * (g + h @ fixed)
         h_free = ca.diag(free) @ h @ ca.diag(free) + ca.diag(1 - free)
-        return -ca.solve(h_free, free * g)
+        step = fixed - ca.solve(h_free, rhs) if sum(p == 0 for p in pattern) else fixed
+        feasible = ca.logic_and(ca.mmin(step - lo) >= -1e-12, ca.mmin(hi - step) >= -1e-12)
+        value = ca.if_else(feasible, 0.5 * ca.dot(step, h @ step) + ca.dot(g, step), ca.inf)
+        if best_value is None:
+            best, best_value = ca.if_else(feasible, step, best), value
+        else:
+            better = value < best_value
+            best, best_value = ca.if_else(better, step, best), ca.fmin(value, best_value)
+    return best
 
-    d = ca.fmin(ca.fmax(d0, lo), hi)
-    for _ in range(iterations):
-        previous = d
-        d = ca.fmin(ca.fmax(d + newton_step(d), lo), hi)
-    return d, ca.mmax(ca.fabs(d - previous)) / problem.scale
+
+def positive_definite(h) -> ca.SX:
+    """Symbolic test of Sylvester's criterion (all leading principal minors > 0), small ``n``."""
+    n = h.shape[0]
+    test = ca.SX(1)
+    for k in range(1, n + 1):
+        test = ca.logic_and(test, ca.det(h[:k, :k]) > 1e-12 * (1 + ca.mmax(ca.fabs(h))) ** k)
+    return test
+
+
+def newton_iteration(problem: SubProblem, exact_hessian: bool) -> ca.Function:
+    """One (Gauss-)Newton iteration on ``|r(d, p)|^2`` over ``lo <= d <= hi``:
+    ``(d, p, lo, hi) -> (d_next, step)``, ``step`` the largest change in normalised input units.
+
+    The local quadratic model's bound-constrained QP is solved exactly (:func:`box_qp`), so the
+    iteration's fixed points are the KKT points IPOPT finds. The model's Hessian is the Gauss-Newton
+    ``J'J``, or with ``exact_hessian`` the true Hessian wherever it is positive definite (large
+    residuals make Gauss-Newton crawl along flat valleys).
+    """
+    n = problem.residual.size1_in(0)
+    d, par = ca.SX.sym("d", n), ca.SX.sym("p", problem.residual.size1_in(1))
+    lo, hi = ca.SX.sym("lo", n), ca.SX.sym("hi", n)
+    r = problem.residual(d, par)
+    jac = ca.jacobian(r, d)
+    hess = jac.T @ jac
+    if exact_hessian:
+        h_exact = ca.hessian(ca.sumsqr(r) / 2, d)[0]
+        hess = ca.if_else(positive_definite(h_exact), h_exact, hess)
+    d_next = d + box_qp(hess, jac.T @ r, lo - d, hi - d)
+    step = ca.mmax(ca.fabs(d_next - d)) / problem.scale
+    return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step])
+
+
+class NewtonSolver:
+    """The fast solver: :func:`newton_iteration` compiled to C, iterated from the warm start until
+    the step falls below ``step_tol`` (normalised units) or ``max_iterations`` is reached."""
+
+    def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4):
+        self._iterate = compiled(newton_iteration(problem, exact_hessian))
+        self.max_iterations = max_iterations
+        self.step_tol = step_tol
+
+    def solve(self, par: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, float]:
+        """The solution and the size of its last step.
+
+        Stops when a step is below ``step_tol``, or when the contraction seen over the last two steps
+        predicts that the next one would be (it saves the iteration that would only confirm it).
+        """
+        d_in, p_in, lo_in, hi_in = self._iterate.inputs
+        p_in[:], lo_in[:], hi_in[:] = par, lo, hi
+        d_in[:] = np.minimum(np.maximum(warm, lo), hi)
+        step, previous = math.inf, math.inf
+        for _ in range(self.max_iterations):
+            d_out, step_out = self._iterate.evaluate()
+            d_in[:] = d_out
+            step = step_out[0]
+            # "not >" also stops on NaN, which the caller rejects.
+            if not step > self.step_tol or (previous < math.inf and step * step < 0.5 * self.step_tol * previous):
+                break
+            previous = step
+        return d_in.copy(), step
 
 
 class CascadeMPC(Controller):
     """Standard MPC (``q_i = 0``) or IMPC (``q_i > 0``) as the paper's three-MPC cascade.
 
     Two rates: the position and altitude MPCs are solved every ``dt`` and their first moves held; the
-    attitude MPC and the mixer run every ``control_dt``. Each rate is one CasADi function compiled to
-    C, built once per :class:`MPCSettings` structure; ``t_o``, ``alpha`` and ``q_i`` are run-time
-    parameters, so setting :attr:`t_o` between or during flights rebuilds nothing.
+    attitude MPC and the mixer run every ``control_dt``. Everything symbolic (the packed inputs'
+    unpacking, the feed-forward, the bounds, the residuals, the observer, the mixer) is built once
+    per :class:`MPCSettings` structure and compiled to C; ``t_o``, ``alpha`` and ``q_i`` are run-time
+    parameters, so setting :attr:`t_o` between or during flights rebuilds nothing. Each sub-problem
+    is solved by a :class:`NewtonSolver` (:class:`~impc_gym.controllers.reference.ReferenceCascadeMPC`
+    swaps in IPOPT and changes nothing else).
 
     A non-finite solution is a failure: the previous input (or the previous held outer moves) is kept
-    and ``stats.failures`` counts it. A finite solution whose last Gauss-Newton step exceeds
-    ``convergence_tol`` is feasible and applied; ``stats.unconverged`` counts it.
+    and ``stats.failures`` counts it. A finite solution whose last step exceeds ``convergence_tol`` is
+    feasible and applied; ``stats.unconverged`` counts it.
     """
 
     _cache: dict = {}
@@ -589,10 +675,24 @@ class CascadeMPC(Controller):
         self.outer_every = round(settings.dt / settings.control_dt)
         key = (params, settings.structure)
         if key not in CascadeMPC._cache:
-            CascadeMPC._cache[key] = (compiled(self._build_outer()), compiled(self._build_inner()))
+            CascadeMPC._cache[key] = {name: compiled(fn) for name, fn in self.problems.step_functions().items()}
             CascadeMPC.builds += 1
-        self._outer, self._inner = CascadeMPC._cache[key]
+        self._functions = CascadeMPC._cache[key]
+        self.solvers = self._make_solvers()
+        self._outer_z = np.zeros(self.problems.outer_layout.size)
+        self._inner_z = np.zeros(self.problems.inner_layout.size)
         self._reset_memory()
+
+    def _make_solvers(self) -> dict:
+        key = ("solvers", self.params, self.settings.structure)
+        if key not in CascadeMPC._cache:
+            s, pr = self.settings, self.problems
+            CascadeMPC._cache[key] = {
+                "position": NewtonSolver(pr.position, s.outer_iterations, exact_hessian=True),
+                "altitude": NewtonSolver(pr.altitude, s.outer_iterations, exact_hessian=True),
+                "attitude": NewtonSolver(pr.attitude, s.attitude_iterations, exact_hessian=False),
+            }
+        return CascadeMPC._cache[key]
 
     @property
     def t_o(self) -> float:
@@ -624,59 +724,50 @@ class CascadeMPC(Controller):
         """The observer's current estimate of the external force, N."""
         return self._force.copy()
 
-    def _build_outer(self) -> ca.Function:
-        pr = self.problems
-        it = self.settings.outer_iterations
-        z = ca.SX.sym("z", pr.outer_layout.size)
-        v = pr.unpack_outer(z)
-        n_pos = pr.n_dec["position"]
-        par, lo, hi, pos_ff = pr.position_setup(v)
-        d_pos, last_pos = projected_gauss_newton(pr.position, par, lo, hi, v["warm"][:n_pos], it)
-        par, lo, hi, _ = pr.altitude_setup(v, pos_ff, d_pos)
-        d_alt, last_alt = projected_gauss_newton(pr.altitude, par, lo, hi, v["warm"][n_pos:], it)
-        return ca.Function("cascade_outer", [z], [ca.vertcat(d_pos, d_alt, last_pos, last_alt)])
+    def _solve_outer(self, z: np.ndarray) -> tuple[np.ndarray, float]:
+        """Position then altitude problem; returns their decisions and the larger last step."""
+        fn = self._functions
+        n_pos = self.problems.n_dec["position"]
+        warm = self._warm_outer
+        par, lo, hi = fn["position_setup"](z)
+        d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, warm[:n_pos])
+        par, lo, hi = fn["altitude_setup"](z, d_pos)
+        d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, warm[n_pos:])
+        return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
 
-    def _build_inner(self) -> ca.Function:
-        pr, s = self.problems, self.settings
-        z = ca.SX.sym("z", pr.inner_layout.size)
-        v = pr.unpack_inner(z)
-        v["force"] = force_update(self.params, s.control_dt, s.observer_gain, v["x"], v["x_prev"], v["u_prev"],
-                                  v["force"], v["observe"])
-        collective = pr.held_collective(v)
-        par, lo, hi, att_ff = pr.attitude_setup(v, collective)
-        d_att, last_att = projected_gauss_newton(pr.attitude, par, lo, hi, v["warm"], s.attitude_iterations)
-        u = pr.mix(v, collective, ca.vertcat(*att_ff[0:3]) + d_att[0:3])
-        return ca.Function("cascade_inner", [z], [ca.vertcat(u, d_att, last_att, pr.attitude_reference(v), v["force"])])
+    def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Observer, attitude problem and mixer; returns input, decisions, last step, reference, force."""
+        fn = self._functions
+        par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
+        (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
+        return u, d_att, step, attitude_ref, force
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr, tol = self.problems, self.settings.convergence_tol
         if self._calls % self.outer_every == 0:
             # The force estimate is the previous step's: the observer runs with the attitude MPC.
-            z = self._outer.inputs[0]
-            pr.outer_inputs(z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
-                            self._force, self._warm_outer)
-            (out,) = self._outer.evaluate()
-            o = pr.outer_output.slices
-            if np.isfinite(out).all():
-                self._warm_outer = out[o["decisions"]].copy()
-                self._held = np.array([out[0], out[1], out[pr.n_dec["position"]]])
-                self.stats.unconverged += int(out[o["last_step"]].max() > tol)
+            pr.outer_inputs(self._outer_z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
+                            self._force)
+            decisions, step = self._solve_outer(self._outer_z)
+            if np.isfinite(decisions).all():
+                self._warm_outer = decisions
+                self._held = np.array([decisions[0], decisions[1], decisions[pr.n_dec["position"]]])
+                self.stats.unconverged += int(step > tol)
             else:
                 self.stats.failures += 1
                 self._warm_outer = np.zeros_like(self._warm_outer)
-        z = self._inner.inputs[0]
-        pr.inner_inputs(z, t, x, self.u_prev, self._x_prev, self._force, float(self._calls > 0), self._inner_table,
-                        self._held, self._warm_attitude)
+        pr.inner_inputs(self._inner_z, t, x, self.u_prev, self._x_prev, self._force, float(self._calls > 0),
+                        self._inner_table, self._held)
         self._calls += 1
-        (out,) = self._inner.evaluate()
-        o = pr.inner_output.slices
+        u, decisions, step, attitude_ref, force = self._solve_inner(self._inner_z)
         self.stats.steps += 1
-        if np.isfinite(out).all():
-            self.u_prev = out[o["u"]].copy()
-            self._warm_attitude = out[o["decisions"]].copy()
-            self._force = out[o["force"]].copy()
-            self.stats.unconverged += int(out[o["last_step"]][0] > tol)
-            self.diagnostics["attitude_ref"] = out[o["attitude_ref"]].copy()
+        if np.isfinite(u).all() and np.isfinite(decisions).all() and np.isfinite(force).all():
+            self.u_prev = u
+            self._warm_attitude = decisions
+            self._force = force
+            self.stats.unconverged += int(step > tol)
+            self.diagnostics["attitude_ref"] = attitude_ref
         else:
             self.stats.failures += 1
             self._warm_attitude = np.zeros_like(self._warm_attitude)

@@ -1,0 +1,216 @@
+"""``impc_gym/FlightTimeAdaptive-v0``: choose the IMPC time parameter ``t_o`` again every
+``decision_period`` seconds of the flight."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from impc_gym.envs.base import TimeParameterEnv
+from impc_gym.envs.flight_time import unreached_reward
+from impc_gym.envs.render import flight_frame
+from impc_gym.flight import Flight
+from impc_gym.scenarios import Scenario
+
+# Observation bounds (see the class docstring); observations are clipped into them.
+_POS, _VEL, _ANGLE_RP, _ANGLE_Y, _RATE, _TARGET_VEL = 50.0, 30.0, math.pi / 2, math.pi, 20.0, 20.0
+
+
+def _bounds(t_o_low: float, t_o_high: float) -> tuple[np.ndarray, np.ndarray]:
+    high = np.array([_POS] * 3 + [_VEL] * 3 + [_ANGLE_RP, _ANGLE_RP, _ANGLE_Y] + [_RATE] * 3
+                    + [Scenario.MAX_DURATION, t_o_high] + [_TARGET_VEL] * 3, dtype=np.float32)
+    low = -high
+    low[12], low[13] = 0.0, t_o_low
+    return low, high
+
+
+class FlightTimeAdaptiveEnv(TimeParameterEnv):
+    """Choose the IMPC time parameter ``t_o`` during the flight, every ``decision_period`` seconds.
+
+    ## Description
+
+    The same flight as ``impc_gym/FlightTime-v0`` (the paper's IMPC cascade toward a moving target,
+    ending at the first time the position error is below the scenario's ``tolerance`` on x, y and z),
+    but the agent sets ``t_o`` at ``t = 0`` and again every ``decision_period`` (default 0.25 s = 25
+    control steps of 0.01 s). The controller keeps its state across a change (no rebuild, no reset):
+    only the IMPC weight ``|exp(-alpha (t - t_o)) - 1|`` of the following steps changes.
+
+    ## Action Space
+
+    As ``FlightTime-v0``: ``Box(0.5, 10.0, (1,), float32)``, ``t_o`` in seconds, or
+    ``Box(-1, 1, (1,), float32)`` mapped linearly onto ``[0.5, 10]`` s with
+    ``normalize_action=True``; out-of-range values are clipped (``info["t_o_clipped"]``), NaN,
+    infinite or wrongly shaped ones raise ``ValueError``. The action holds until the next step.
+
+    ## Observation Space
+
+    ``Box(low, high, (17,), float32)``, at the current flight time ``t`` (errors are quadrotor minus
+    target), clipped into the bounds (non-finite entries, possible only after a crash, read 0):
+
+    | Num   | Observation                                    | Unit   | Min      | Max       |
+    |-------|------------------------------------------------|--------|----------|-----------|
+    | 0-2   | position error (x, y, z)                       | m      | -50      | 50        |
+    | 3-5   | velocity error (x, y, z)                       | m/s    | -30      | 30        |
+    | 6-8   | attitude: roll, pitch, yaw                     | rad    | -pi/2, -pi/2, -pi | pi/2, pi/2, pi |
+    | 9-11  | Euler angle rates (roll, pitch, yaw)           | rad/s  | -20      | 20        |
+    | 12    | time since the start ``t``                     | s      | 0        | 120       |
+    | 13    | current ``t_o`` (the last action's; at reset ``initial_t_o``) | s | 0.5 | 10  |
+    | 14-16 | target velocity (x, y, z)                      | m/s    | -20      | 20        |
+
+    Row 13's bounds follow ``t_o_range``. The scenario's mass scale and wind are not observed
+    (``info["scenario"]`` at reset has them); the errors show their effect.
+
+    ## Rewards
+
+    Minus the flight time spent in the step: ``-decision_period`` per step, and on the step in which
+    the target is reached ``-(reach_time - t_step_start)``, the exact part of the step until the
+    first plant step within tolerance (plant grid, 0.01 s). So an episode's return is
+    ``-flight_time`` when reached, exactly ``FlightTime-v0``'s reward for the same flight. Without a
+    reach the return is ``-(time flown)`` (``-duration``; the last step may be shorter when
+    ``duration`` is not a multiple of ``decision_period``). A crash (non-finite state, roll or pitch at
+    90 degrees, or farther than ``crash_distance`` from the target) ends the episode with the step's
+    reward ``-(duration + 1 + crash_distance - t_step_start)``, so that the return is
+    ``-(duration + 1 + crash_distance)`` (-59 on the paper's 8 s flight), ``FlightTime-v0``'s crash
+    reward and worse than any flight that does not crash.
+
+    ## Starting State and Episode End
+
+    The quadrotor starts at the scenario's ``start``, at rest and level, ``t = 0``. ``terminated``
+    when the target is reached or on a crash; ``truncated`` when the scenario's ``duration`` has been
+    flown without either. Call ``reset`` before stepping again.
+
+    ## Info
+
+    ``reset``: ``scenario`` (the dict flown, after validation), ``t``, ``t_o``. Every ``step``:
+    ``t`` (flight time at the end of the step, s), ``t_o`` (the value flown in the step),
+    ``t_o_clipped``, ``reached``, ``crashed``, ``flight_time`` (s, ``None`` until reached),
+    ``distance`` (current distance to the target, m), ``solver_failures`` (over the flight so far).
+    The last step of an episode adds ``total_error``, ``min_error``, ``final_distance`` and
+    ``scenario``. No wall-clock figures.
+
+    ## Arguments
+
+    ``gymnasium.make("impc_gym/FlightTimeAdaptive-v0", decision_period=0.25, initial_t_o=2.4,
+    scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0), render_mode=None,
+    sim_config=None, controller_settings=None, params=None)``:
+
+    * ``decision_period``: seconds between decisions, a positive multiple of the controller's
+      ``control_dt`` (0.01 s).
+    * ``initial_t_o``: the ``t_o`` shown in the reset observation (no flight has happened yet; the
+      first action sets the ``t_o`` of the first period). Within ``t_o_range``; 2.4 s is the paper's
+      best value.
+    * the others as in :class:`~impc_gym.envs.base.TimeParameterEnv` (scenario source, action
+      normalisation, rendering, simulation and controller settings). ``reset(seed=...,
+      options={"scenario": {...}})`` flies exactly that scenario dict.
+
+    ## Rendering
+
+    ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
+    path flown so far, the per-axis error and the chosen ``t_o`` over time.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, **kwargs: Any):
+        super().__init__(**kwargs)
+        control_dt = self.controller.control_dt
+        try:
+            period = float(decision_period)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"decision_period must be a number of seconds, got {decision_period!r}") from e
+        steps = round(period / control_dt) if math.isfinite(period) else 0
+        if steps < 1 or not math.isclose(steps * control_dt, period, rel_tol=1e-9, abs_tol=1e-12):
+            raise ValueError(f"decision_period must be a positive multiple of the control step {control_dt} s, "
+                             f"got {decision_period!r}")
+        self.decision_period = period
+        self.decision_steps = steps
+        initial = float(initial_t_o)
+        if not (math.isfinite(initial) and self.t_o_low <= initial <= self.t_o_high):
+            raise ValueError(f"initial_t_o must be in t_o_range [{self.t_o_low:g}, {self.t_o_high:g}] s, "
+                             f"got {initial_t_o!r}")
+        self.initial_t_o = initial
+        low, high = _bounds(self.t_o_low, self.t_o_high)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.flight: Flight | None = None
+        self._over = True
+        self._t_o = initial
+        self._t_o_history: list[tuple[float, float]] = []
+
+    def _observation(self) -> np.ndarray:
+        f = self.flight
+        x = f.state
+        target_pos, target_vel = f.target_now()
+        obs = np.concatenate([x[0:3] - target_pos, x[6:9] - target_vel, x[3:6], x[9:12], [f.t, self._t_o], target_vel])
+        obs = np.nan_to_num(obs, nan=0.0, posinf=np.inf, neginf=-np.inf)
+        space = self.observation_space
+        return np.clip(obs, space.low, space.high).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.scenario = self._next_scenario(options)
+        self._t_o = self.initial_t_o
+        self.controller.t_o = self._t_o
+        self.flight = Flight(self.scenario, self.controller, self.sim_config)
+        self._over = False
+        self._t_o_history = []
+        return self._observation(), {"scenario": self.scenario.to_dict(), "t": 0.0, "t_o": self._t_o}
+
+    def step(self, action):
+        if self.flight is None or self._over:
+            raise RuntimeError("FlightTimeAdaptive-v0: call reset() before step() (the episode is over)")
+        t_o, clipped = self.t_o_from_action(action)
+        f = self.flight
+        self._t_o = t_o
+        self.controller.t_o = t_o
+        t_start = f.t
+        self._t_o_history.append((t_start, t_o))
+        if not f.reached:  # a start within tolerance counts as reached at t = 0 (reward 0)
+            f.advance_steps(self.decision_steps)
+        terminated = truncated = False
+        duration, crash_distance = self.scenario.duration, self.sim_config.crash_distance
+        if f.crashed:
+            reward = unreached_reward(duration, math.inf, True, crash_distance) + t_start
+            terminated = True
+        elif f.reached:
+            reward = -(f.reach_time - t_start)
+            terminated = True
+        elif f.done:
+            reward = -(f.t - t_start)
+            truncated = True
+        else:
+            reward = -self.decision_period
+        self._over = terminated or truncated
+        info = {
+            "t": f.t,
+            "t_o": t_o,
+            "t_o_clipped": clipped,
+            "reached": f.reached,
+            "crashed": f.crashed,
+            "flight_time": f.reach_time,
+            "distance": f.distance,
+            "solver_failures": int(self.controller.stats.failures),
+        }
+        if self._over:
+            m = f.log().metrics
+            info.update(total_error=list(m["total_error"]), min_error=list(m["min_error"]),
+                        final_distance=float(m["final_distance"]), scenario=self.scenario.to_dict())
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None or self.flight is None:
+            return None
+        f, s = self.flight, self.scenario
+        path = s.target.kinematics(np.linspace(0.0, s.duration, 400))[0]
+        n = f.plant_index + 1
+        states = f.states
+        history = self._t_o_history
+        times = [t for t, _ in history] + ([f.t] if history else [])
+        values = [v for _, v in history] + ([history[-1][1]] if history else [])
+        ft = f.reach_time
+        title = (f"t = {f.t:.2f} s, t_o = {self._t_o:.2f} s"
+                 + (f", flight time {ft:.2f} s" if ft is not None else "") + (" (crashed)" if f.crashed else ""))
+        return flight_frame(f.all_times[:n], states[:, :3], f.all_targets[:n], path, s.tolerance, title,
+                            times, values)

@@ -1,0 +1,142 @@
+"""What both environments share: the scenario source, the ``t_o`` action, the IMPC controller."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.plant import QuadrotorParams
+from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
+from impc_gym.simulation import SimConfig
+
+T_O_RANGE = (0.5, 10.0)
+"""Default range of the action ``t_o``, s: the paper's values (1 to 10 s) and a little below."""
+
+RESET_OPTIONS = ("scenario",)
+
+
+def resolve_sampler(value: Any) -> ScenarioSampler | None:
+    """``None`` / ``False``: the paper's scenario every episode; ``True``: ``ScenarioSampler()``;
+    a :class:`ScenarioSampler`, or a dict of its fields."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return ScenarioSampler()
+    if isinstance(value, ScenarioSampler):
+        return value
+    if isinstance(value, dict):
+        try:
+            return ScenarioSampler(**value)
+        except TypeError as e:
+            raise ValueError(f"scenario_sampler dict has an unknown field: {e}") from e
+    raise ValueError(f"scenario_sampler must be None, a bool, a ScenarioSampler or a dict of its fields, "
+                     f"got {type(value).__name__} {value!r}")
+
+
+class TimeParameterEnv(gym.Env):
+    """Base of the environments whose action is the IMPC time parameter ``t_o`` (see the subclasses).
+
+    Arguments shared by both:
+        scenario_sampler: where scenarios come from when ``reset`` gets no ``options["scenario"]``:
+            ``None`` / ``False`` (default) the paper's experiment every episode; ``True`` random ones
+            from :class:`~impc_gym.scenarios.ScenarioSampler` with its default ranges; a
+            ``ScenarioSampler`` (or a dict of its fields) for other ranges. Draws use
+            ``self.np_random``, so ``reset(seed=...)`` fixes them.
+        normalize_action: ``False`` (default): the action is ``t_o`` in seconds,
+            ``Box(t_o_low, t_o_high, (1,), float32)``. ``True``: the action is in ``[-1, 1]`` and maps
+            linearly onto ``[t_o_low, t_o_high]`` (``-1 -> t_o_low``, ``1 -> t_o_high``), the space
+            Stable-Baselines3 and gymnasium's checker recommend.
+        t_o_range: ``(t_o_low, t_o_high)`` in seconds, default ``(0.5, 10.0)``; within ``[0, 100]``.
+        render_mode: ``None`` or ``"rgb_array"``.
+        sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
+            ``stop_at_reach`` is forced to ``True``.
+        controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC (its defaults when
+            ``None``); ``q_i`` is 1 when it is 0, as in ``make_controller("impc")``.
+        params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
+
+    Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
+    action that is not one finite number (shape ``(1,)``, or a scalar) raises ``ValueError``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, scenario_sampler: bool | ScenarioSampler | dict | None = None, normalize_action: bool = False,
+                 t_o_range: tuple[float, float] = T_O_RANGE, render_mode: str | None = None,
+                 sim_config: SimConfig | None = None, controller_settings: MPCSettings | None = None,
+                 params: QuadrotorParams | None = None):
+        super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.sampler = resolve_sampler(scenario_sampler)
+        try:
+            lo, hi = (float(v) for v in t_o_range)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"t_o_range must be two numbers (low, high) in s, got {t_o_range!r}") from e
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 100.0):
+            raise ValueError(f"t_o_range must satisfy 0 <= low < high <= 100 s, got {t_o_range!r}")
+        self.t_o_low, self.t_o_high = lo, hi
+        self.normalize_action = bool(normalize_action)
+        if self.normalize_action:
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        else:
+            self.action_space = spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
+        if sim_config is not None and not isinstance(sim_config, SimConfig):
+            raise ValueError(f"sim_config must be a SimConfig, got {type(sim_config).__name__}")
+        self.sim_config = dataclasses.replace(sim_config or SimConfig(), stop_at_reach=True)
+        self.controller = make_controller("impc", params=params, settings=controller_settings)
+        self.scenario: Scenario | None = None
+
+    # ------------------------------------------------------------------ helpers for the subclasses
+    def _next_scenario(self, options: dict | None) -> Scenario:
+        """``options["scenario"]`` (a scenario dict, validated, or a Scenario) or a drawn one."""
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+        unknown = set(options) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"reset options has unknown key(s) {sorted(unknown)}; allowed: {list(RESET_OPTIONS)}")
+        given = options.get("scenario")
+        if given is not None:
+            if not isinstance(given, (dict, Scenario)):
+                raise ValueError(f"options['scenario'] must be a scenario dict or a Scenario, got {type(given).__name__}")
+            return as_scenario(given)
+        if self.sampler is None:
+            return paper_scenario()
+        return self.sampler.sample(self.np_random)
+
+    def action_range_text(self) -> str:
+        t_o = f"t_o in [{self.t_o_low:g}, {self.t_o_high:g}] s"
+        return f"[-1, 1] (mapped linearly onto {t_o})" if self.normalize_action else t_o
+
+    def t_o_from_action(self, action: Any) -> tuple[float, bool]:
+        """``(t_o, clipped)`` for an action; ``ValueError`` if it is not one finite number."""
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"action {action!r} is not a number; expected shape (1,) with a value in "
+                             f"{self.action_range_text()}") from e
+        if a.shape not in ((1,), ()):
+            raise ValueError(f"action {action!r} has shape {a.shape}; expected shape (1,) with a value in "
+                             f"{self.action_range_text()}")
+        value = float(a.reshape(-1)[0])
+        if not math.isfinite(value):
+            raise ValueError(f"action {action!r} is not finite; expected a value in {self.action_range_text()}")
+        lo, hi = self.t_o_low, self.t_o_high
+        if self.normalize_action:
+            clipped = not -1.0 <= value <= 1.0
+            value = min(max(value, -1.0), 1.0)
+            t_o = lo + (value + 1.0) / 2.0 * (hi - lo)
+        else:
+            # The Box holds float32 bounds: a value inside them (or inside [lo, hi]) is not "clipped"
+            # even where float32 rounding puts it a hair outside [lo, hi].
+            box_lo, box_hi = float(self.action_space.low[0]), float(self.action_space.high[0])
+            clipped = not min(lo, box_lo) <= value <= max(hi, box_hi)
+            t_o = value
+        return float(min(max(t_o, lo), hi)), clipped

@@ -1,0 +1,169 @@
+"""``impc_gym/FlightTime-v0``: choose the IMPC time parameter ``t_o`` once per flight."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from impc_gym.envs.base import TimeParameterEnv
+from impc_gym.envs.render import flight_frame
+from impc_gym.flight import Flight
+from impc_gym.scenarios import Scenario
+
+# Observation bounds (see the class docstring); observations are clipped into them.
+CONTEXT_HIGH = np.array([50.0] * 3 + [20.0] * 3 + [50.0] * 3 + [Scenario.MASS_SCALE_RANGE[1]] + [Scenario.MAX_WIND] * 3,
+                        dtype=np.float32)
+CONTEXT_LOW = np.array([-50.0] * 3 + [-20.0] * 3 + [-50.0] * 3 + [Scenario.MASS_SCALE_RANGE[0]] + [-Scenario.MAX_WIND] * 3,
+                       dtype=np.float32)
+
+
+def context_features(scenario: Scenario) -> np.ndarray:
+    """The 13 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32)."""
+    pos, vel, acc = (a[0] for a in scenario.target.kinematics(np.zeros(1)))
+    obs = np.concatenate([np.asarray(scenario.start) - pos, vel, acc, [scenario.mass_scale], scenario.wind])
+    return np.clip(obs.astype(np.float32), CONTEXT_LOW, CONTEXT_HIGH)
+
+
+def unreached_reward(duration: float, final_distance: float, crashed: bool, crash_distance: float) -> float:
+    """The reward of a flight that did not reach: ``-(duration + 1 + d)`` with ``d`` the final distance
+    clipped to ``crash_distance``, or ``crash_distance`` itself after a crash."""
+    d = crash_distance if crashed or not math.isfinite(final_distance) else min(final_distance, crash_distance)
+    return -(duration + 1.0 + d)
+
+
+class FlightTimeEnv(TimeParameterEnv):
+    """Choose the IMPC time parameter ``t_o`` for a whole flight (a contextual bandit).
+
+    ## Description
+
+    Each episode is one flight of the paper's three-MPC IMPC cascade
+    (:func:`impc_gym.controllers.make_controller` ``("impc")``) toward a moving target. ``reset``
+    draws the scenario and shows its features; the single ``step`` sets ``t_o`` and flies the whole
+    flight (stopping at the first reach), and the reward is minus the paper's flight time: the first
+    time the position error is below the scenario's ``tolerance`` (1 cm) on x, y and z at once.
+    The paper reports that the best ``t_o`` lies close to the flight time itself, so it depends on the
+    scenario: that is what the agent learns.
+
+    ## Action Space
+
+    ``Box(0.5, 10.0, (1,), float32)``: ``t_o`` in seconds (``t_o_range`` sets other bounds). With
+    ``normalize_action=True``: ``Box(-1, 1, (1,), float32)``, mapped linearly onto the range
+    (``-1 -> 0.5 s``, ``0 -> 5.25 s``, ``1 -> 10 s``). Out-of-range values are clipped
+    (``info["t_o_clipped"]``); NaN, infinite or wrongly shaped actions raise ``ValueError``. A float64
+    action is used as is (a float32 one carries float32 rounding into ``t_o``).
+
+    ## Observation Space
+
+    ``Box(low, high, (13,), float32)``, the scenario at ``t = 0``, clipped into the bounds:
+
+    | Num   | Observation                                         | Unit   | Min   | Max  |
+    |-------|-----------------------------------------------------|--------|-------|------|
+    | 0-2   | start position minus target position (x, y, z)      | m      | -50   | 50   |
+    | 3-5   | target velocity (x, y, z)                           | m/s    | -20   | 20   |
+    | 6-8   | target acceleration (x, y, z)                       | m/s^2  | -50   | 50   |
+    | 9     | mass scale (true mass / nominal mass)               | -      | 0.5   | 2    |
+    | 10-12 | wind, a constant external force (x, y, z)           | N      | -5    | 5    |
+
+    The scenario is not otherwise observed (e.g. a circle's radius and period follow from the
+    velocity and acceleration at ``t = 0``); ``info["scenario"]`` has all of it.
+
+    ## Rewards
+
+    * reached: ``-flight_time`` (s), in ``(-duration, 0]``;
+    * not reached within the scenario's ``duration``: ``-(duration + 1 + d)`` with ``d`` the final
+      distance to the target in metres, clipped to ``crash_distance`` (50 m by default), so every
+      unreached flight is worse than every reached one and a near miss beats a far one;
+    * crashed (non-finite state, roll or pitch at 90 degrees, or farther than ``crash_distance``
+      from the target, :mod:`impc_gym.simulation`'s rule): ``-(duration + 1 + crash_distance)``, the
+      worst reward (-59 on the paper's 8 s flight).
+
+    ## Starting State and Episode End
+
+    The quadrotor starts at the scenario's ``start``, at rest and level. Every episode is one step:
+    ``terminated=True``, ``truncated=False``. Call ``reset`` before the next ``step``.
+
+    ## Info
+
+    ``reset``: ``scenario`` (the dict flown, after validation: :meth:`Scenario.to_dict`).
+    ``step``: ``flight_time`` (s, ``None`` when not reached), ``reached``, ``crashed``,
+    ``final_distance`` (m), ``total_error`` and ``min_error`` (per-axis lists over the control steps
+    flown, :func:`impc_gym.simulation.compute_metrics`), ``solver_failures``, ``t_o`` (the value
+    flown, s), ``t_o_clipped``, ``scenario``. No wall-clock figures: equal seeds and actions give
+    equal infos.
+
+    ## Arguments
+
+    ``gymnasium.make("impc_gym/FlightTime-v0", scenario_sampler=None, normalize_action=False,
+    t_o_range=(0.5, 10.0), render_mode=None, sim_config=None, controller_settings=None, params=None)``;
+    see :class:`~impc_gym.envs.base.TimeParameterEnv` for each. ``reset(seed=..., options={"scenario":
+    {...}})`` flies exactly that scenario dict (validated by :meth:`Scenario.from_dict`, which raises
+    ``ValueError`` naming a bad field) instead of drawing one; ``options`` has no other key.
+
+    ## Rendering
+
+    ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
+    path and the per-axis error of the last flight (before the step: the target's path).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
+        self.observation_space = spaces.Box(CONTEXT_LOW, CONTEXT_HIGH, dtype=np.float32)
+        self._obs: np.ndarray | None = None
+        self._log = None
+        self._flown = True
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.scenario = self._next_scenario(options)
+        self._obs = context_features(self.scenario)
+        self._log = None
+        self._flown = False
+        return self._obs.copy(), {"scenario": self.scenario.to_dict()}
+
+    def step(self, action):
+        if self.scenario is None or self._flown:
+            raise RuntimeError("FlightTime-v0: call reset() before step() (every episode is one step)")
+        t_o, clipped = self.t_o_from_action(action)
+        self.controller.t_o = t_o
+        flight = Flight(self.scenario, self.controller, self.sim_config)
+        flight.advance_until(self.scenario.duration)
+        log = flight.log()
+        self._log, self._flown = log, True
+        m = log.metrics
+        if m["flight_time"] is not None and not log.crashed:
+            reward = -float(m["flight_time"])
+        else:
+            reward = unreached_reward(self.scenario.duration, m["final_distance"], log.crashed,
+                                      self.sim_config.crash_distance)
+        info = {
+            "flight_time": m["flight_time"],
+            "reached": bool(m["reached"]),
+            "crashed": bool(log.crashed),
+            "final_distance": float(m["final_distance"]),
+            "total_error": list(m["total_error"]),
+            "min_error": list(m["min_error"]),
+            "solver_failures": int(log.solver_failures),
+            "t_o": t_o,
+            "t_o_clipped": clipped,
+            "scenario": self.scenario.to_dict(),
+        }
+        return self._obs.copy(), float(reward), True, False, info
+
+    def render(self):
+        if self.render_mode is None or self.scenario is None:
+            return None
+        s = self.scenario
+        path = s.target.kinematics(np.linspace(0.0, s.duration, 400))[0]
+        if self._log is None:
+            start = np.asarray([s.start], float)
+            return flight_frame(np.zeros(1), start, path[:1], path, s.tolerance, "FlightTime-v0: before the flight")
+        log = self._log
+        ft = log.metrics["flight_time"]
+        title = (f"t_o = {log.t_o:.2f} s, " + (f"flight time {ft:.2f} s" if ft is not None else "not reached")
+                 + (" (crashed)" if log.crashed else ""))
+        return flight_frame(log.times, log.states[:, :3], log.targets, path, s.tolerance, title)

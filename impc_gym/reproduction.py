@@ -1,0 +1,468 @@
+"""Reproduction of the paper's experiment: Tables I and II, Figs. 4-5 and a time-optimal bound.
+
+:func:`reproduce_paper` flies the paper's scenario (a 5 m circle of period 5 s at 0.5 m altitude,
+start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of the paper, solves the
+two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
+
+* ``results.json``: ``rows`` (one per run: ``controller`` in ``lqr``, ``mpc``, ``impc``,
+  ``bound_intercept``, ``bound_rendezvous``; ``t_o``; the flight metrics of
+  :mod:`impc_gym.simulation`; ``solver_failures``), ``best_impc_t_o``, ``scenario``, ``paper`` (the
+  published numbers), ``notes`` and ``wall_time_s``;
+* ``results.md``: Table I (total and min error per axis, MPC vs the best IMPC) and Table II (flight
+  times), each beside the paper's numbers;
+* ``errors.png`` (Fig. 4), ``inputs.png`` (Fig. 5), ``paths3d.png`` and ``flight_time_vs_t_o.png``.
+
+Choices (the paper gives none of them):
+
+* Duration 10 s instead of the 8 s default of :func:`~impc_gym.scenarios.paper_scenario`: with our
+  model some controllers need more than 8 s to get within 1 cm, and a flight that is cut off reports
+  no flight time at all. The total errors are sums over every 0.01-s control step of the whole flight,
+  so they grow with the duration and with the step count; the paper's sampling is unknown and its
+  totals are not comparable in absolute terms, only MPC against IMPC.
+* The best IMPC (Table I, Figs. 4-5) is the ``t_o`` with the smallest flight time; ties go to the
+  smaller summed total error; when no IMPC flight reaches the target, the smallest total error wins.
+* ``alpha`` is the :class:`~impc_gym.controllers.MPCSettings` default (the paper's 0.5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from impc_gym.bound import BoundResult, time_optimal_bound
+from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
+from impc_gym.simulation import FlightLog, run_flight
+
+PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
+PAPER_DURATION = 10.0
+"""Flight duration of the reproduction, s (see the module docstring)."""
+BOUND_INTERVALS = 50
+
+PAPER = {
+    "table_i": {
+        "mpc": {"total_error": [401.43, 404.00, 10.70], "min_error": [0.009, 2.64e-3, 4.84e-12]},
+        "impc": {"total_error": [348.43, 348.43, 8.19], "min_error": [2.86e-3, 2.89e-3, 2.55e-15]},
+    },
+    "table_ii": {"lqr": 2.83, "mpc": 2.75, "impc": {"1": 2.53, "2": 2.45, "2.4": 2.42, "5": 2.49, "10": 2.59}},
+}
+"""The paper's published numbers (Tables I and II)."""
+
+BOUND_MODES = ("intercept", "rendezvous")
+
+
+def reproduction_scenario(duration: float = PAPER_DURATION) -> Scenario:
+    """The paper's scenario with the given flight duration."""
+    return dataclasses.replace(paper_scenario(), duration=float(duration))
+
+
+def _t_o_key(t_o: float) -> str:
+    """``2.4 -> "2.4"``, ``2.0 -> "2"`` (the keys of the paper's Table II)."""
+    return f"{float(t_o):g}"
+
+
+def _progress(total: int, enabled: bool):
+    """A tqdm bar on stderr (a silent stand-in when tqdm is missing or the bar is off)."""
+    if enabled:
+        try:
+            from tqdm import tqdm
+
+            return tqdm(total=total, desc="reproduction", unit="run", file=sys.stderr, leave=True)
+        except ImportError:  # tqdm is an optional (train) dependency
+            pass
+
+    class _Silent:
+        def update(self, n=1):
+            pass
+
+        def set_postfix_str(self, s):
+            pass
+
+        def close(self):
+            pass
+
+    return _Silent()
+
+
+def _flight_row(log: FlightLog) -> dict[str, Any]:
+    s = log.summary()
+    # Only IMPC has a t_o: the MPC is the same class with q_i = 0 and still reports the default t_o.
+    t_o = s["t_o"] if s["controller"] == "impc" else None
+    return {"controller": s["controller"], "t_o": t_o, "flight_time": s["flight_time"], "reached": s["reached"],
+            "total_error": s["total_error"], "min_error": s["min_error"], "settling_time": s["settling_time"],
+            "final_distance": s["final_distance"], "crashed": bool(s["crashed"]),
+            "solver_steps": s["solver_steps"], "solver_failures": s["solver_failures"]}
+
+
+def _bound_row(result: BoundResult) -> dict[str, Any]:
+    return {"controller": f"bound_{result.mode}", "t_o": None, "flight_time": result.flight_time,
+            "reached": bool(result.success), "total_error": None, "min_error": None, "settling_time": None,
+            "final_distance": None, "crashed": False, "solver_failures": 0 if result.success else 1,
+            "bound": result.summary()}
+
+
+def best_impc(rows: list[dict]) -> dict | None:
+    """The IMPC row with the smallest flight time (ties: smaller summed total error)."""
+    impc = [r for r in rows if r["controller"] == "impc"]
+    if not impc:
+        return None
+
+    def key(r):
+        ft = r["flight_time"]
+        return (ft is None, ft if ft is not None else 0.0, sum(r["total_error"]))
+
+    return min(impc, key=key)
+
+
+# ------------------------------------------------------------------ tables
+
+
+def _fmt(value, digits: int = 2) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, str):
+        return value
+    if value == 0:
+        return "0"
+    if value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e5):
+        return f"{value:.2e}"
+    return f"{value:.{digits}f}"
+
+
+def table_i(rows: list[dict]) -> list[list[str]]:
+    """Table I as rows of cells: quantity, ours MPC, ours IMPC (best t_o), change, paper MPC, paper IMPC, change."""
+    mpc = next((r for r in rows if r["controller"] == "mpc"), None)
+    impc = best_impc(rows)
+    paper = PAPER["table_i"]
+    out = []
+    for metric, label in (("total_error", "total error"), ("min_error", "min error")):
+        for axis, name in enumerate("xyz"):
+            digits = 2 if metric == "total_error" else 4
+            ours = (mpc[metric][axis] if mpc else None, impc[metric][axis] if impc else None)
+            theirs = (paper["mpc"][metric][axis], paper["impc"][metric][axis])
+            # A relative change of a minimum near zero says nothing; only totals get one.
+            change = _change if metric == "total_error" else (lambda a, b: "—")
+            out.append([f"{label} {name}", _fmt(ours[0], digits), _fmt(ours[1], digits), change(*ours),
+                        _fmt(theirs[0], digits), _fmt(theirs[1], digits), change(*theirs)])
+    return out
+
+
+def table_i_header(rows: list[dict]) -> list[str]:
+    impc = best_impc(rows)
+    t_o = f" (t_o = {_t_o_key(impc['t_o'])})" if impc else ""
+    return ["", "MPC (ours)", f"IMPC{t_o} (ours)", "change (ours)", "MPC (paper)", "IMPC (paper, t_o unstated)",
+            "change (paper)"]
+
+
+def _change(before, after) -> str:
+    """Relative change from ``before`` to ``after`` in percent (``—`` when undefined)."""
+    if before is None or after is None or before == 0:
+        return "—"
+    return f"{100.0 * (after - before) / abs(before):+.1f}%"
+
+
+def flight_time_summary(rows: list[dict]) -> str:
+    """One sentence: the best IMPC's flight time against MPC's, ours and the paper's."""
+    mpc = next((r for r in rows if r["controller"] == "mpc"), None)
+    impc = best_impc(rows)
+    paper = PAPER["table_ii"]
+    paper_best = min(paper["impc"].values())
+    ours = "—"
+    if mpc and impc and mpc["flight_time"] is not None and impc["flight_time"] is not None:
+        ours = (f"{impc['flight_time']:.2f} s at t_o = {_t_o_key(impc['t_o'])} vs {mpc['flight_time']:.2f} s, "
+                f"{_change(mpc['flight_time'], impc['flight_time'])}")
+    return (f"Best IMPC vs MPC flight time: ours {ours}; paper {paper_best:.2f} s vs {paper['mpc']:.2f} s, "
+            f"{_change(paper['mpc'], paper_best)} (its text says 11%).")
+
+
+def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """Table II: header and two rows (ours, paper) of flight times in seconds."""
+    paper = PAPER["table_ii"]
+    header, ours, theirs = [""], ["flight time, s (ours)"], ["flight time, s (paper)"]
+    for name in ("lqr", "mpc"):
+        r = next((r for r in rows if r["controller"] == name), None)
+        header.append(name.upper())
+        ours.append(("not reached" if r["flight_time"] is None else _fmt(r["flight_time"])) if r else "—")
+        theirs.append(_fmt(paper[name]))
+    for r in rows:
+        if r["controller"] == "impc":
+            header.append(f"IMPC t_o = {_t_o_key(r['t_o'])}")
+            ours.append(_fmt(r["flight_time"]) if r["reached"] else "not reached")
+            theirs.append(_fmt(paper["impc"].get(_t_o_key(r["t_o"]))))
+    for mode in BOUND_MODES:
+        r = next((r for r in rows if r["controller"] == f"bound_{mode}"), None)
+        header.append(f"bound ({mode})")
+        ours.append((_fmt(r["flight_time"], 3) if r["reached"] else "failed") if r else "—")
+        theirs.append("—")
+    return header, [ours, theirs]
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _plain(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*r) for r in rows])
+
+
+def render_tables(rows: list[dict], markdown: bool) -> str:
+    render = _markdown if markdown else _plain
+    h2, r2 = table_ii(rows)
+    title = "## " if markdown else ""
+    return (f"{title}Table I: tracking error, MPC vs IMPC (best t_o)\n\n{render(table_i_header(rows), table_i(rows))}\n\n"
+            f"{title}Table II: flight time (first time |error| < tolerance on x, y and z)\n\n{render(h2, r2)}\n\n"
+            f"{flight_time_summary(rows)}\n")
+
+
+# ------------------------------------------------------------------ figures
+
+
+def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundResult], rows: list[dict],
+             best_key, params: QuadrotorParams) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    written = []
+    mpc, impc = logs.get(("mpc", None)), logs.get(best_key)
+    pair = [(log, label, color) for log, label, color in
+            ((mpc, "MPC", "tab:blue"), (impc, f"IMPC (t_o = {_t_o_key(best_key[1])})" if impc else "", "tab:red"))
+            if log is not None]
+
+    # Fig. 4: per-axis errors and the attitude.
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    for log, label, color in pair:
+        err = log.states[:, :3] - log.targets
+        for i in range(3):
+            axes[0, i].plot(log.times, err[:, i], color=color, lw=1.2, label=label)
+            axes[1, i].plot(log.times, np.degrees(log.states[:, 3 + i]), color=color, lw=1.2, label=label)
+        if log.flight_time is not None:
+            for ax in axes.ravel():
+                ax.axvline(log.flight_time, color=color, ls=":", lw=0.9)
+    for i, name in enumerate("xyz"):
+        axes[0, i].set_title(f"{name} error (position - target)")
+        axes[0, i].set_ylabel("m")
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        axes[1, i].set_title(f"{name} angle" + (" (error vs 0)" if name == "yaw" else " (angle itself)"))
+        axes[1, i].set_ylabel("deg")
+        axes[1, i].set_xlabel("time, s")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("Errors and attitude, MPC vs IMPC (dotted: flight time); attitude references are not logged")
+    fig.tight_layout()
+    fig.savefig(out / "errors.png", dpi=110)
+    plt.close(fig)
+    written.append("errors.png")
+
+    # Fig. 5: rotor inputs in the paper's normalised units.
+    fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True)
+    for log, label, color in pair:
+        u_norm = PAPER_INPUT_SCALE * log.inputs / params.u_max
+        for i, ax in enumerate(axes.ravel()):
+            ax.step(log.control_times, u_norm[:, i], where="post", color=color, lw=1.0, label=label)
+    for i, ax in enumerate(axes.ravel()):
+        ax.axhline(PAPER_INPUT_SCALE * params.u_hover / params.u_max, color="gray", ls="--", lw=0.8,
+                   label="hover" if i == 0 else None)
+        ax.set_title(f"rotor {i + 1}: u_norm = 5 u / u_max")
+        ax.set_ylim(-0.2, PAPER_INPUT_SCALE + 0.2)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time, s")
+    axes[0, 0].legend(loc="best", fontsize=8)
+    fig.suptitle("Rotor inputs (squared speeds, normalised to the paper's 0..5 range)")
+    fig.tight_layout()
+    fig.savefig(out / "inputs.png", dpi=110)
+    plt.close(fig)
+    written.append("inputs.png")
+
+    # 3D paths of every run, with the target and the bound trajectories.
+    fig = plt.figure(figsize=(9, 7.5))
+    ax = fig.add_subplot(projection="3d")
+    t_fine = np.linspace(0.0, scenario.duration, 1000)
+    target = scenario.target.kinematics(t_fine)[0]
+    ax.plot(*target.T, color="black", lw=1.0, ls="--", label="target")
+    cmap = plt.get_cmap("viridis")
+    impc_logs = [(k, v) for k, v in logs.items() if k[0] == "impc"]
+    for (name, t_o), log in logs.items():
+        if name == "impc":
+            idx = [k for k, _ in impc_logs].index((name, t_o))
+            color, label = cmap(idx / max(len(impc_logs) - 1, 1)), f"IMPC t_o = {_t_o_key(t_o)}"
+        else:
+            color, label = {"lqr": "tab:green", "mpc": "tab:blue"}[name], name.upper()
+        ax.plot(*log.states[:, :3].T, color=color, lw=1.0, label=label)
+    for mode, res in bounds.items():
+        if res.success:
+            ax.plot(*res.states[:, :3].T, color={"intercept": "tab:orange", "rendezvous": "tab:purple"}[mode],
+                    lw=2.0, label=f"bound ({mode}), T = {res.flight_time:.2f} s")
+            ax.scatter(*res.states[-1, :3], color="k", marker="x", s=30)
+    ax.scatter(*scenario.start, color="k", marker="o", s=25, label="start")
+    ax.set_xlabel("x, m")
+    ax.set_ylabel("y, m")
+    ax.set_zlabel("z, m")
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_title("Paths of all controllers and the time-optimal bounds")
+    fig.tight_layout()
+    fig.savefig(out / "paths3d.png", dpi=110)
+    plt.close(fig)
+    written.append("paths3d.png")
+
+    # Flight time against t_o.
+    fig, ax = plt.subplots(figsize=(10.5, 5))
+    impc_rows = [r for r in rows if r["controller"] == "impc"]
+    t_os = [r["t_o"] for r in impc_rows]
+    ft = [r["flight_time"] if r["reached"] else np.nan for r in impc_rows]
+    st = [r["settling_time"] if r["settling_time"] is not None else np.nan for r in impc_rows]
+    ax.plot(t_os, ft, "o-", color="tab:red", label="IMPC flight time (ours)")
+    ax.plot(t_os, st, "s:", color="tab:red", mfc="none", label="IMPC settling time (ours)")
+    unreached = [t for t, r in zip(t_os, impc_rows) if not r["reached"]]
+    if unreached:
+        ax.scatter(unreached, [scenario.duration] * len(unreached), marker="v", color="tab:red",
+                   label=f"IMPC not reached within {scenario.duration:g} s")
+    paper_t = [t for t in t_os if _t_o_key(t) in PAPER["table_ii"]["impc"]]
+    if paper_t:
+        ax.plot(paper_t, [PAPER["table_ii"]["impc"][_t_o_key(t)] for t in paper_t], "d--", color="gray",
+                label="IMPC (paper)")
+    styles = {"lqr": ("tab:green", "-"), "mpc": ("tab:blue", "-"), "bound_intercept": ("tab:orange", "--"),
+              "bound_rendezvous": ("tab:purple", "--")}
+    for r in rows:
+        if r["controller"] in styles and r["flight_time"] is not None:
+            color, ls = styles[r["controller"]]
+            name = r["controller"].upper() if r["controller"] in ("lqr", "mpc") else r["controller"].replace("_", " ")
+            ax.axhline(r["flight_time"], color=color, ls=ls, lw=1.2, label=f"{name} ({r['flight_time']:.2f} s)")
+    for name in ("lqr", "mpc"):
+        ax.axhline(PAPER["table_ii"][name], color=styles[name][0], ls=":", lw=0.9,
+                   label=f"{name.upper()} (paper, {PAPER['table_ii'][name]:.2f} s)")
+    for r in rows:
+        if r["controller"] in ("lqr", "mpc") and r["flight_time"] is None:
+            ax.plot([], [], color=styles[r["controller"]][0], label=f"{r['controller'].upper()}: not reached")
+    ax.set_xlabel("t_o, s")
+    ax.set_ylabel("time, s")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("Flight time against the IMPC parameter t_o")
+    fig.tight_layout()
+    fig.savefig(out / "flight_time_vs_t_o.png", dpi=110)
+    plt.close(fig)
+    written.append("flight_time_vs_t_o.png")
+    return written
+
+
+# ------------------------------------------------------------------ the whole reproduction
+
+
+def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAPER_DURATION,
+                    t_os=PAPER_T_OS, bound_intervals: int = BOUND_INTERVALS, progress: bool = True,
+                    scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True) -> dict:
+    """Run the paper's experiment and write the results (see the module docstring).
+
+    Args:
+        out_dir: output directory (created).
+        duration: flight duration, s (ignored when ``scenario`` is given).
+        t_os: the IMPC ``t_o`` values.
+        bound_intervals: shooting intervals of the time-optimal bounds.
+        progress: show a tqdm progress bar on stderr.
+        scenario: another scenario than the paper's (for tests and studies).
+        echo: print the tables to stdout.
+        figures: write the PNG figures.
+
+    Returns:
+        The content of ``results.json``.
+    """
+    started = time.perf_counter()
+    scenario = as_scenario(scenario) if scenario is not None else reproduction_scenario(duration)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_os = [float(t) for t in t_os]
+    runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
+    bar = _progress(len(runs) + len(BOUND_MODES), progress)
+
+    rows: list[dict] = []
+    logs: dict = {}
+    params = None
+    for name, t_o in runs:
+        bar.set_postfix_str(name if t_o is None else f"{name} t_o={_t_o_key(t_o)}")
+        controller = make_controller(name, t_o)
+        params = controller.params
+        log = run_flight(scenario, controller)
+        logs[(name, t_o)] = log
+        rows.append(_flight_row(log))
+        bar.update()
+
+    bounds: dict[str, BoundResult] = {}
+    # Rendezvous first: its solution warm-starts intercept and is feasible for it, so the intercept
+    # time is never above the rendezvous time.
+    for mode in reversed(BOUND_MODES):
+        bar.set_postfix_str(f"bound {mode}")
+        bounds[mode] = time_optimal_bound(scenario, mode, params=params, intervals=bound_intervals,
+                                          warm_start=bounds.get("rendezvous") if mode == "intercept" else None)
+        bar.update()
+    rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
+    bar.set_postfix_str("figures")
+
+    best = best_impc(rows)
+    best_key = ("impc", best["t_o"]) if best else None
+    written = _figures(out, scenario, logs, bounds, rows, best_key, params) if figures else []
+    bar.close()
+
+    notes = [
+        f"Scenario: the paper's circle with duration {scenario.duration:g} s (paper_scenario() defaults to 8 s; "
+        "10 s lets slower controllers finish).",
+        "Total error: per-axis sum of |error| over every 0.01-s control step; the paper's sampling is unknown, "
+        "so compare MPC with IMPC, not our totals with the paper's.",
+        "Min error: per-axis minimum over the control steps, including t = 0; an axis on which the start "
+        "coincides with the target at t = 0 (y on the paper's circle) has min error 0.",
+        "Best IMPC: smallest flight time, ties to the smaller summed total error.",
+        "Bounds: open-loop minimum time on the true plant (known mass and wind), "
+        f"{bound_intervals} shooting intervals; see impc_gym/bound.py for how close to a strict lower bound it is.",
+    ]
+    result = {
+        "scenario": scenario.to_dict(),
+        "t_os": t_os,
+        "alpha": MPCSettings().alpha,
+        "bound_intervals": bound_intervals,
+        "rows": rows,
+        "best_impc_t_o": best["t_o"] if best else None,
+        "paper": PAPER,
+        "notes": notes,
+        "figures": written,
+        "wall_time_s": None,
+    }
+    tables_md = render_tables(rows, markdown=True)
+    result["wall_time_s"] = round(time.perf_counter() - started, 3)
+    md = ["# Paper reproduction", "",
+          f"Scenario: `{json.dumps(scenario.to_dict())}`", "",
+          tables_md, "## Notes", ""] + [f"- {n}" for n in notes] + [
+          "", f"Wall time: {result['wall_time_s']:.1f} s.", ""]
+    (out / "results.md").write_text("\n".join(md))
+    (out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    if echo:
+        print(render_tables(rows, markdown=False))
+        print(f"wall time {result['wall_time_s']:.1f} s; results in {out}/")
+    return result
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
