@@ -10,10 +10,14 @@ Metrics (all on the position error ``p - p_target``, per axis):
   ``min_error``: per-axis minimum over the control steps.
 * ``crashed``: the state became non-finite, ``|roll|`` or ``|pitch|`` reached 90 degrees, or the
   quadrotor went farther than ``crash_distance`` from the target; the flight stops there.
+
+:func:`run_flight` flies a whole scenario; :class:`Flight` is the same loop advanced piece by piece
+(the adaptive environment changes ``t_o`` between pieces).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
@@ -87,11 +91,11 @@ def compute_metrics(times, positions, targets, control_index, tolerance: float, 
     error = np.abs(np.asarray(positions) - np.asarray(targets))
     inside = np.all(error < tolerance, axis=1)
     hits = np.flatnonzero(inside)
-    flight_time = float(times[hits[0]]) if hits.size else None
+    flight_time = round(float(times[hits[0]]), 9) if hits.size else None
     settling_time = None
     if hits.size and inside[-1] and times[-1] >= duration - 1e-9:
         outside = np.flatnonzero(~inside)
-        settling_time = float(times[outside[-1] + 1]) if outside.size else float(times[0])
+        settling_time = round(float(times[outside[-1] + 1]) if outside.size else float(times[0]), 9)
     ctrl = error[np.asarray(control_index)]
     return {
         "flight_time": flight_time,
@@ -110,69 +114,182 @@ def run_flight(scenario: Scenario | dict | None, controller: Controller, config:
     ``params`` are the plant's physical parameters (the controller's by default), with the
     scenario's ``mass_scale`` and ``wind`` applied to the plant only.
     """
-    scenario = as_scenario(scenario)
-    config = config or SimConfig()
-    params = params or controller.params
-    substeps = round(controller.control_dt / config.plant_dt)
-    if substeps < 1 or not math.isclose(substeps * config.plant_dt, controller.control_dt, rel_tol=1e-9):
-        raise ValueError(f"controller.control_dt ({controller.control_dt} s) must be a multiple of "
-                         f"SimConfig.plant_dt ({config.plant_dt} s)")
-    plant = _plant(params, config.plant_dt, substeps, scenario)
-    n_control = int(math.ceil(scenario.duration / controller.control_dt - 1e-9))
-    controller.reset(scenario.target)
-
-    # The target on the whole plant grid, computed once (the loop reads rows).
-    all_times = config.plant_dt * np.arange(n_control * substeps + 1)
-    all_targets = scenario.target.kinematics(all_times)[0]
-    x = scenario.initial_state()
-    states = [x]
-    inputs = []
-    crashed = False
-    tol = scenario.tolerance
-    for i in range(n_control):
-        t = i * controller.control_dt
-        u = controller.compute(t, x)
-        inputs.append(u)
-        block = plant.advance(x, u)
-        states.extend(block)
-        x = block[-1]
-        block_targets = all_targets[i * substeps + 1:(i + 1) * substeps + 1]
-        if _crashed(block, block_targets[-1], config.crash_distance):
-            crashed = True
-            break
-        if config.stop_at_reach and np.any(np.all(np.abs(block[:, :3] - block_targets) < tol, axis=1)):
-            break
-    states = np.asarray(states)
-    times = all_times[:len(states)]
-    targets = all_targets[:len(states)]
-    control_times = controller.control_dt * np.arange(len(inputs))
-    references = all_targets[np.arange(len(inputs)) * substeps]
-    finite = np.all(np.isfinite(states), axis=1)
-    last = int(np.flatnonzero(finite)[-1]) + 1 if finite.any() else 1
-    control_index = np.arange(len(control_times)) * substeps
-    control_index = control_index[control_index < last]
-    metrics = compute_metrics(times[:last], states[:last, :3], targets[:last], control_index, tol,
-                              scenario.duration if not crashed else math.inf)
-    return FlightLog(scenario, controller.name, controller.t_o, times, states, targets, control_times,
-                     np.asarray(inputs), references, crashed, controller.stats.steps, controller.stats.failures,
-                     metrics)
+    flight = Flight(scenario, controller, config, params)
+    flight.advance_until(flight.scenario.duration)
+    return flight.log()
 
 
 _PLANTS: dict = {}
 
 
-def _plant(params, dt, substeps, scenario) -> Plant:
+def _plant(params: QuadrotorParams, dt: float, substeps: int, scenario: Scenario) -> Plant:
+    """A plant with the scenario's mismatch. The compiled integrator is shared (built once per key);
+    ``mass_scale`` and ``wind`` belong to the copy, so interleaved flights never see each other's."""
     key = (params, dt, substeps)
     if key not in _PLANTS:
         _PLANTS[key] = Plant(params, dt, substeps)
-    plant = _PLANTS[key]
-    plant.mass_scale = scenario.mass_scale
-    plant.wind = np.asarray(scenario.wind, float)
+    plant = copy.copy(_PLANTS[key])
+    plant.mass_scale = float(scenario.mass_scale)
+    plant.wind = np.asarray(scenario.wind, float).copy()
     return plant
 
 
-def _crashed(block: np.ndarray, target: np.ndarray, crash_distance: float) -> bool:
-    """Non-finite state, roll or pitch at 90 degrees, or too far from the target at the block's end."""
+class Flight:
+    """One flight of ``controller`` through ``scenario``, advanced on demand.
+
+    Args:
+        scenario: a :class:`~impc_gym.scenarios.Scenario`, a scenario dict, or ``None`` (the paper's).
+        controller: any :class:`~impc_gym.controllers.base.Controller`; :meth:`Controller.reset` is
+            called here.
+        config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance, stop at reach).
+        params: the plant's physical parameters (the controller's by default); the scenario's
+            ``mass_scale`` and ``wind`` apply to the plant only.
+
+    Attributes:
+        steps: control steps flown so far; the flight time is ``steps * control_dt``.
+        n_control: control steps of the whole flight, ``ceil(duration / control_dt)``.
+        crashed: the runner's crash rule fired (the flight stopped there).
+        reach_index: plant-grid index of the first state within ``tolerance`` of the target on all
+            three axes (``None`` until then).
+    """
+
+    def __init__(self, scenario: Scenario | dict | None, controller: Controller, config: SimConfig | None = None,
+                 params: QuadrotorParams | None = None):
+        self.scenario = as_scenario(scenario)
+        self.controller = controller
+        self.config = config or SimConfig()
+        params = params or controller.params
+        self.control_dt = float(controller.control_dt)
+        substeps = round(self.control_dt / self.config.plant_dt)
+        if substeps < 1 or not math.isclose(substeps * self.config.plant_dt, self.control_dt, rel_tol=1e-9):
+            raise ValueError(f"controller.control_dt ({controller.control_dt} s) must be a multiple of "
+                             f"SimConfig.plant_dt ({self.config.plant_dt} s)")
+        self.substeps = substeps
+        self.plant = _plant(params, self.config.plant_dt, substeps, self.scenario)
+        self.n_control = int(math.ceil(self.scenario.duration / self.control_dt - 1e-9))
+        controller.reset(self.scenario.target)
+
+        # The target on the whole plant grid, computed once (the loop reads rows).
+        self.all_times = self.config.plant_dt * np.arange(self.n_control * substeps + 1)
+        self.all_targets, self.all_target_velocities, _ = self.scenario.target.kinematics(self.all_times)
+        x = self.scenario.initial_state()
+        self._states = [x]
+        self._inputs: list[np.ndarray] = []
+        self.steps = 0
+        self.crashed = False
+        self._stopped_at_reach = False
+        tol = self.scenario.tolerance
+        self.reach_index: int | None = 0 if np.all(np.abs(x[:3] - self.all_targets[0]) < tol) else None
+
+    # ------------------------------------------------------------------ state of the flight
+    @property
+    def t(self) -> float:
+        """Flight time reached so far, s (the time of the next control step)."""
+        return self.steps * self.control_dt
+
+    @property
+    def state(self) -> np.ndarray:
+        """The quadrotor's current state (12,), a copy."""
+        return np.array(self._states[-1], float)
+
+    @property
+    def states(self) -> np.ndarray:
+        """States on the plant grid so far, ``(plant_index + 1, 12)``, a copy."""
+        return np.asarray(self._states, float)
+
+    @property
+    def plant_index(self) -> int:
+        """Index of the current state on the plant grid (``all_times``)."""
+        return len(self._states) - 1
+
+    def target_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """The target's position and velocity at the current state's time, each (3,)."""
+        i = self.plant_index
+        return self.all_targets[i].copy(), self.all_target_velocities[i].copy()
+
+    @property
+    def reached(self) -> bool:
+        return self.reach_index is not None
+
+    @property
+    def reach_time(self) -> float | None:
+        """The paper's flight time so far: the first plant step within tolerance (``None`` if none)."""
+        return None if self.reach_index is None else float(self.all_times[self.reach_index])
+
+    @property
+    def done(self) -> bool:
+        """No more control steps: crashed, stopped at the reach, or the whole duration flown."""
+        return self.crashed or self._stopped_at_reach or self.steps >= self.n_control
+
+    @property
+    def distance(self) -> float:
+        """Current distance to the target, m (``inf`` when the state is not finite)."""
+        d = float(np.linalg.norm(self._states[-1][:3] - self.all_targets[self.plant_index]))
+        return d if math.isfinite(d) else math.inf
+
+    # ------------------------------------------------------------------ flying
+    def step(self) -> None:
+        """One control step: ``u = controller.compute(t, x)`` held over ``substeps`` plant steps."""
+        if self.done:
+            raise RuntimeError("the flight is over (crashed, stopped at the reach, or the duration is flown)")
+        i, sub = self.steps, self.substeps
+        x = self._states[-1]
+        u = self.controller.compute(i * self.control_dt, x)
+        self._inputs.append(u)
+        block = self.plant.advance(x, u)
+        self._states.extend(block)
+        self.steps += 1
+        block_targets = self.all_targets[i * sub + 1:(i + 1) * sub + 1]
+        # Non-finite rows compare False, as in compute_metrics (which also counts a reach in the block
+        # that crashed; the crash rule is checked first for stopping, as in run_flight).
+        inside = np.all(np.abs(block[:, :3] - block_targets) < self.scenario.tolerance, axis=1)
+        if inside.any() and self.reach_index is None:
+            self.reach_index = i * sub + 1 + int(np.argmax(inside))
+        if crashed(block, block_targets[-1], self.config.crash_distance):
+            self.crashed = True
+        elif inside.any() and self.config.stop_at_reach:
+            self._stopped_at_reach = True
+
+    def advance_until(self, t_end: float) -> bool:
+        """Fly control steps while their start time is before ``t_end`` (s) and the flight is not
+        over; returns :attr:`reached`."""
+        last = min(self.n_control, int(math.ceil(t_end / self.control_dt - 1e-9)))
+        while self.steps < last and not self.done:
+            self.step()
+        return self.reached
+
+    def advance_steps(self, count: int) -> bool:
+        """Fly at most ``count`` more control steps (fewer when the flight ends); returns :attr:`reached`."""
+        last = min(self.n_control, self.steps + int(count))
+        while self.steps < last and not self.done:
+            self.step()
+        return self.reached
+
+    # ------------------------------------------------------------------ results
+    def log(self) -> FlightLog:
+        """The flight so far as :func:`~impc_gym.simulation.run_flight` would log it."""
+        controller, sub = self.controller, self.substeps
+        states = np.asarray(self._states)
+        times = self.all_times[:len(states)]
+        targets = self.all_targets[:len(states)]
+        inputs = np.asarray(self._inputs) if self._inputs else np.zeros((0, 4))
+        control_times = self.control_dt * np.arange(len(self._inputs))
+        references = self.all_targets[np.arange(len(self._inputs)) * sub]
+        finite = np.all(np.isfinite(states), axis=1)
+        last = int(np.flatnonzero(finite)[-1]) + 1 if finite.any() else 1
+        control_index = np.arange(len(control_times)) * sub
+        control_index = control_index[control_index < last]
+        if control_index.size == 0:  # nothing flown yet: the metrics of the initial state
+            control_index = np.array([0])
+        metrics = compute_metrics(times[:last], states[:last, :3], targets[:last], control_index,
+                                  self.scenario.tolerance, self.scenario.duration if not self.crashed else math.inf)
+        return FlightLog(self.scenario, controller.name, controller.t_o, times, states, targets, control_times,
+                         inputs, references, self.crashed, controller.stats.steps, controller.stats.failures, metrics)
+
+
+def crashed(block: np.ndarray, target: np.ndarray, crash_distance: float) -> bool:
+    """The crash rule: a non-finite state, roll or pitch at 90 degrees, or farther than
+    ``crash_distance`` from ``target`` at the end of ``block`` (plant states, one per row)."""
     if not np.isfinite(block).all():
         return True
     if np.abs(block[:, 3:5]).max() >= math.pi / 2:

@@ -14,9 +14,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.controllers import make_controller
 from impc_gym.envs import FlightTimeAdaptiveEnv, FlightTimeEnv
-from impc_gym.flight import Flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
-from impc_gym.simulation import SimConfig, run_flight
+from impc_gym.simulation import Flight, SimConfig, run_flight
 
 BANDIT = "impc_gym/FlightTime-v0"
 ADAPTIVE = "impc_gym/FlightTimeAdaptive-v0"

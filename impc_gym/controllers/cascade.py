@@ -695,8 +695,9 @@ class CascadeMPC(Controller):
         return CascadeMPC._cache[key]
 
     @property
-    def t_o(self) -> float:
-        return self._t_o
+    def t_o(self) -> float | None:
+        """The IMPC time parameter (``None`` for the standard MPC, whose ``q_i`` is 0)."""
+        return self._t_o if self._q_i > 0 else None
 
     @t_o.setter
     def t_o(self, value: float) -> None:

@@ -12,8 +12,8 @@ from gymnasium import spaces
 from impc_gym.envs.base import TimeParameterEnv
 from impc_gym.envs.flight_time import unreached_reward
 from impc_gym.envs.render import flight_frame
-from impc_gym.flight import Flight
 from impc_gym.scenarios import Scenario
+from impc_gym.simulation import Flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 _POS, _VEL, _ANGLE_RP, _ANGLE_Y, _RATE, _TARGET_VEL = 50.0, 30.0, math.pi / 2, math.pi, 20.0, 20.0

@@ -10,8 +10,8 @@ from gymnasium import spaces
 
 from impc_gym.envs.base import TimeParameterEnv
 from impc_gym.envs.render import flight_frame
-from impc_gym.flight import Flight
 from impc_gym.scenarios import Scenario
+from impc_gym.simulation import Flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 CONTEXT_HIGH = np.array([50.0] * 3 + [20.0] * 3 + [50.0] * 3 + [Scenario.MASS_SCALE_RANGE[1]] + [Scenario.MAX_WIND] * 3,
