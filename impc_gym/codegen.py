@@ -91,7 +91,7 @@ class NumericFunction:
         if len(args) != len(self._inputs):
             raise TypeError(f"{self.name} takes {len(self._inputs)} inputs, got {len(args)}")
         for buffer, value in zip(self._inputs, args):
-            buffer[:] = np.ravel(value)
+            buffer[:] = value if np.ndim(value) < 2 else np.ravel(value)
         return [b.copy() for b in self.evaluate()]
 
 

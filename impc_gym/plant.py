@@ -26,6 +26,8 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
+from impc_gym.codegen import compiled
+
 STATE_SIZE = 12
 INPUT_SIZE = 4
 PAPER_INPUT_SCALE = 5.0
@@ -245,11 +247,13 @@ class Plant:
         self.substeps = int(substeps)
         self.mass_scale = float(mass_scale)
         self.wind = np.asarray(wind, dtype=float).reshape(3)
-        from impc_gym.codegen import compiled
-
         self._advance = compiled(casadi_integrator(params, self.dt, self.substeps))
 
     def advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """States after each of the ``substeps`` plant steps, shape ``(substeps, 12)``."""
-        (states,) = self._advance(x, u, self.mass_scale, self.wind)
-        return states.reshape(self.substeps, STATE_SIZE)
+        # Written into the compiled function's buffers: a plain call's copies would cost more than
+        # the arithmetic at 100 steps per second of flight.
+        x_in, u_in, mass_in, wind_in = self._advance.inputs
+        x_in[:], u_in[:], mass_in[0], wind_in[:] = x, u, self.mass_scale, self.wind
+        (states,) = self._advance.evaluate()
+        return states.reshape(self.substeps, STATE_SIZE).copy()

@@ -240,14 +240,21 @@ class Flight:
         self._states.extend(block)
         self.steps += 1
         block_targets = self.all_targets[i * sub + 1:(i + 1) * sub + 1]
-        # Non-finite rows compare False, as in compute_metrics (which also counts a reach in the block
-        # that crashed; the crash rule is checked first for stopping, as in run_flight).
-        inside = np.all(np.abs(block[:, :3] - block_targets) < self.scenario.tolerance, axis=1)
-        if inside.any() and self.reach_index is None:
-            self.reach_index = i * sub + 1 + int(np.argmax(inside))
+        # Plain floats: NumPy's reductions cost microseconds each on arrays this small. Non-finite
+        # rows compare False, as in compute_metrics (which also counts a reach in the block that
+        # crashed; the crash rule is checked first for stopping).
+        tol = self.scenario.tolerance
+        rows, targets = block.tolist(), block_targets.tolist()
+        hit = None
+        for j, (row, target) in enumerate(zip(rows, targets)):
+            if abs(row[0] - target[0]) < tol and abs(row[1] - target[1]) < tol and abs(row[2] - target[2]) < tol:
+                hit = j
+                break
+        if hit is not None and self.reach_index is None:
+            self.reach_index = i * sub + 1 + hit
         if crashed(block, block_targets[-1], self.config.crash_distance):
             self.crashed = True
-        elif inside.any() and self.config.stop_at_reach:
+        elif hit is not None and self.config.stop_at_reach:
             self._stopped_at_reach = True
 
     def advance_until(self, t_end: float) -> bool:
@@ -290,8 +297,8 @@ class Flight:
 def crashed(block: np.ndarray, target: np.ndarray, crash_distance: float) -> bool:
     """The crash rule: a non-finite state, roll or pitch at 90 degrees, or farther than
     ``crash_distance`` from ``target`` at the end of ``block`` (plant states, one per row)."""
-    if not np.isfinite(block).all():
-        return True
-    if np.abs(block[:, 3:5]).max() >= math.pi / 2:
-        return True
-    return math.dist(block[-1, :3], target) > crash_distance
+    rows = block.tolist()  # plain floats: cheaper than NumPy reductions on a few rows
+    for row in rows:
+        if not all(map(math.isfinite, row)) or abs(row[3]) >= math.pi / 2 or abs(row[4]) >= math.pi / 2:
+            return True
+    return math.dist(rows[-1][:3], target.tolist()) > crash_distance

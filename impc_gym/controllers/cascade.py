@@ -680,7 +680,8 @@ class CascadeMPC(Controller):
         self._functions = CascadeMPC._cache[key]
         self.solvers = self._make_solvers()
         self._outer_z = np.zeros(self.problems.outer_layout.size)
-        self._inner_z = np.zeros(self.problems.inner_layout.size)
+        # The inner input is written straight into the compiled setup's buffer.
+        self._inner_z = self._functions["inner_setup"].inputs[0]
         self._reset_memory()
 
     def _make_solvers(self) -> dict:
@@ -725,24 +726,35 @@ class CascadeMPC(Controller):
         """The observer's current estimate of the external force, N."""
         return self._force.copy()
 
+    # The solves below read and write the compiled functions' buffers directly: at 100 Hz the
+    # copies of a plain call cost as much as the arithmetic.
     def _solve_outer(self, z: np.ndarray) -> tuple[np.ndarray, float]:
         """Position then altitude problem; returns their decisions and the larger last step."""
         fn = self._functions
         n_pos = self.problems.n_dec["position"]
         warm = self._warm_outer
-        par, lo, hi = fn["position_setup"](z)
+        setup = fn["position_setup"]
+        setup.inputs[0][:] = z
+        par, lo, hi = setup.evaluate()
         d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, warm[:n_pos])
-        par, lo, hi = fn["altitude_setup"](z, d_pos)
+        setup = fn["altitude_setup"]
+        setup.inputs[0][:] = z
+        setup.inputs[1][:] = d_pos
+        par, lo, hi = setup.evaluate()
         d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, warm[n_pos:])
         return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         """Observer, attitude problem and mixer; returns input, decisions, last step, reference, force."""
         fn = self._functions
-        par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+        setup = fn["inner_setup"]
+        if z is not setup.inputs[0]:
+            setup.inputs[0][:] = z
+        par, lo, hi, collective, feedforward, attitude_ref, force = setup.evaluate()
         d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
-        (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
-        return u, d_att, step, attitude_ref, force
+        mix = fn["mix"]
+        mix.inputs[0][:], mix.inputs[1][:], mix.inputs[2][:] = self.u_prev, collective, feedforward + d_att[:3]
+        return mix.evaluate()[0].copy(), d_att, step, attitude_ref.copy(), force.copy()
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr, tol = self.problems, self.settings.convergence_tol
@@ -751,7 +763,7 @@ class CascadeMPC(Controller):
             pr.outer_inputs(self._outer_z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
                             self._force)
             decisions, step = self._solve_outer(self._outer_z)
-            if np.isfinite(decisions).all():
+            if math.isfinite(decisions.sum()):
                 self._warm_outer = decisions
                 self._held = np.array([decisions[0], decisions[1], decisions[pr.n_dec["position"]]])
                 self.stats.unconverged += int(step > tol)
@@ -763,7 +775,7 @@ class CascadeMPC(Controller):
         self._calls += 1
         u, decisions, step, attitude_ref, force = self._solve_inner(self._inner_z)
         self.stats.steps += 1
-        if np.isfinite(u).all() and np.isfinite(decisions).all() and np.isfinite(force).all():
+        if math.isfinite(u.sum() + decisions.sum() + force.sum()):  # NaN and inf propagate through the sum
             self.u_prev = u
             self._warm_attitude = decisions
             self._force = force

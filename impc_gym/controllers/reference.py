@@ -58,6 +58,7 @@ class ReferenceCascadeMPC(CascadeMPC):
     def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
         super().__init__(params, settings)
         self.name = f"{self.name}_ipopt"
+        self._inner_z = np.zeros(self.problems.inner_layout.size)
 
     def _make_solvers(self) -> dict:
         return {name: IpoptSubProblem(getattr(self.problems, name)) for name in ("position", "altitude", "attitude")}

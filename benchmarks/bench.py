@@ -1,0 +1,136 @@
+"""Controller benchmark: flight wall time, per-step solve time, speed-up over IPOPT, agreement with IPOPT.
+
+    python benchmarks/bench.py            # a table
+    python benchmarks/bench.py --json     # one JSON object
+
+Figures (all on one core, in this process, medians over ``--repeats``):
+
+* ``impc_flight_ms``, ``mpc_flight_ms``, ``lqr_flight_ms``: one paper-scenario flight of 5 s;
+* ``reference_impc_flight_ms``: the same IMPC flight with every sub-problem solved by IPOPT
+  (:class:`~impc_gym.controllers.reference.ReferenceCascadeMPC`, tolerance 1e-12), and
+  ``speedup_vs_ipopt`` = reference / fast, both measured here;
+* ``max_input_diff``: replaying the IPOPT flight, the fast solver is handed the reference's state
+  and memory at every control step; the largest input difference, as a fraction of ``u_max``;
+  ``same_flight_time`` compares the two closed-loop flights (8 s scenario);
+* ``solve_us``: median and 95th percentile of one ``compute`` call (all solves of a control step)
+  per controller;
+* ``horizon_scaling``: IMPC flight time and median step time for N = 10, 18, 40, 80.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from impc_gym.controllers import MPCSettings, make_controller  # noqa: E402
+from impc_gym.controllers.reference import ReferenceCascadeMPC  # noqa: E402
+from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
+from impc_gym.simulation import run_flight  # noqa: E402
+
+MEMORY = ("u_prev", "_warm_outer", "_warm_attitude", "_held", "_force", "_x_prev", "_calls")
+
+
+def five_second_paper() -> Scenario:
+    return Scenario.from_dict({**paper_scenario().to_dict(), "duration": 5.0})
+
+
+def flight_ms(controller, scenario, repeats: int) -> float:
+    run_flight(scenario, controller)  # warm-up (compilation is cached on disk)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run_flight(scenario, controller)
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def step_us(controller, scenario) -> dict:
+    samples = []
+    compute = controller.compute
+
+    def timed(t, x):
+        start = time.perf_counter()
+        u = compute(t, x)
+        samples.append(time.perf_counter() - start)
+        return u
+
+    controller.compute = timed
+    try:
+        run_flight(scenario, controller)
+    finally:
+        del controller.compute
+    samples = 1e6 * np.asarray(samples)
+    return {"median": float(np.median(samples)), "p95": float(np.percentile(samples, 95))}
+
+
+def shadow_max_input_diff(fast, reference, log) -> float:
+    """Largest |u_fast - u_ipopt| / u_max along the reference flight, from identical memory."""
+    reference.reset(log.scenario.target)
+    fast.reset(log.scenario.target)
+    worst = 0.0
+    for t, x in zip(log.control_times, log.states[:: round(fast.control_dt / 0.01)]):
+        for name in MEMORY:
+            setattr(fast, name, copy.copy(getattr(reference, name)))
+        worst = max(worst, float(np.abs(fast.compute(t, x) - reference.compute(t, x)).max()))
+    return worst / fast.params.u_max
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeats", type=int, default=15, help="flights per timing (median)")
+    parser.add_argument("--horizons", type=int, nargs="*", default=[10, 18, 40, 80])
+    args = parser.parse_args(argv)
+
+    scenario = five_second_paper()
+    impc, mpc, lqr = (make_controller(name, t_o=2.4) for name in ("impc", "mpc", "lqr"))
+    reference = ReferenceCascadeMPC(settings=dataclasses.replace(MPCSettings(), q_i=1.0, t_o=2.4))
+    result = {
+        "impc_flight_ms": flight_ms(impc, scenario, args.repeats),
+        "mpc_flight_ms": flight_ms(mpc, scenario, args.repeats),
+        "lqr_flight_ms": flight_ms(lqr, scenario, args.repeats),
+        "reference_impc_flight_ms": flight_ms(reference, scenario, 2),
+    }
+    result["speedup_vs_ipopt"] = result["reference_impc_flight_ms"] / result["impc_flight_ms"]
+    full = paper_scenario()
+    reference_log = run_flight(full, reference)
+    fast_log = run_flight(full, impc)
+    result["max_input_diff"] = shadow_max_input_diff(impc, reference, reference_log)
+    result["closed_loop_max_input_diff"] = float(np.abs(reference_log.inputs - fast_log.inputs).max() / impc.params.u_max)
+    result["flight_time_fast"] = fast_log.flight_time
+    result["flight_time_ipopt"] = reference_log.flight_time
+    result["same_flight_time"] = fast_log.flight_time == reference_log.flight_time
+    result["ipopt_failures"] = reference.ipopt_failures
+    result["solve_us"] = {name: step_us(c, scenario) for name, c in (("impc", impc), ("mpc", mpc), ("lqr", lqr))}
+    scaling = {}
+    for n in args.horizons:
+        controller = make_controller("impc", t_o=2.4, settings=MPCSettings(horizon=n))
+        scaling[str(n)] = {"flight_ms": flight_ms(controller, scenario, max(3, args.repeats // 3)),
+                           "step_us_median": step_us(controller, scenario)["median"]}
+    result["horizon_scaling"] = scaling
+
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{'figure':34s} value")
+        for key, value in result.items():
+            if isinstance(value, dict):
+                for sub, v in value.items():
+                    print(f"{key + '.' + sub:34s} {json.dumps(v)}")
+            else:
+                print(f"{key:34s} {value:.6g}" if isinstance(value, float) else f"{key:34s} {value}")
+        print("targets: impc_flight_ms <= 25, speedup_vs_ipopt >= 30, max_input_diff <= 1e-4, same flight time")
+    return result
+
+
+if __name__ == "__main__":
+    main()
