@@ -16,20 +16,26 @@ correction is held constant from block ``N_u - 1`` on)::
 * ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
   each sub-MPC's input range), so the one weight ``r = 0.1`` means the same in all three.
 * IMPC adds ``J_i``: ``w_k = q (1 + q_i |exp(-alpha (t_k - t_o)) - 1|)``, with ``t_k`` the current
-  flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``).
-  MPC is the same controller with ``q_i = 0``; nothing else differs.
+  flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``),
+  on the position and altitude MPCs, whose errors are the distance to the target (the attitude
+  MPC too with ``impc_on_attitude``). MPC is the same controller with ``q_i = 0``; nothing else
+  differs.
 
-Exchange of references: the position MPC (run first) assumes the altitude loop delivers the vertical
-acceleration of the reference, so its thrust is ``m g_eff / (cos phi cos theta)``; its planned angles
-are the attitude MPC's references (on the attitude grid) and the tilt the altitude MPC compensates.
-The altitude MPC chooses the collective ``c`` (mean rotor input) inside the mean of the per-rotor
-rate-limited bounds; the attitude MPC then chooses the differential inputs inside a box that keeps
-every rotor inside its bounds around that ``c`` (yaw gets ``yaw_share`` of the smallest margin).
+Rates and exchange of references: the position and altitude MPCs are solved every ``dt`` (0.05 s)
+and their first moves held; the attitude MPC and the mixer run every ``control_dt`` (0.01 s). The
+position MPC assumes the altitude loop delivers the vertical acceleration of the reference, so its
+thrust is ``m g_eff / (cos phi cos theta)``; its planned tilt (scaled into a tilt cone) is the
+attitude MPC's reference (``psi_ref = 0``) and the tilt the altitude MPC compensates. The altitude
+MPC chooses the collective ``c`` (mean rotor input) inside a share of the rotors' rate-limited
+windows; the attitude MPC then chooses the differential inputs inside a box that keeps every rotor
+inside its bounds around that ``c``, yaw (the weakest torque) last. All three use a force estimate
+(:mod:`impc_gym.controllers.observer`) in their models, as the paper's ``F_e``.
 
 Solver: each problem is a small bound-constrained nonlinear least-squares problem. The fast path
-solves it with projected Gauss-Newton (a fixed number of iterations, warm-started), the three
-problems and the mixer in one CasADi function compiled to C; the reference path
-(:mod:`impc_gym.controllers.reference`) hands the very same residual functions to IPOPT.
+(:class:`NewtonSolver`) iterates Newton (position, altitude) or Gauss-Newton (attitude) steps whose
+bound-constrained QP is solved exactly, compiled to C, until the step is below 1e-4 normalised
+units; :mod:`impc_gym.controllers.reference` hands the very same residuals, bounds and setups to
+IPOPT. ``benchmarks/bench.py`` measures both.
 """
 
 from __future__ import annotations
@@ -609,7 +615,7 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool) -> ca.Function:
         hess = ca.if_else(positive_definite(h_exact), h_exact, hess)
     d_next = d + box_qp(hess, jac.T @ r, lo - d, hi - d)
     step = ca.mmax(ca.fabs(d_next - d)) / problem.scale
-    return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step])
+    return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step], {"cse": True})
 
 
 class NewtonSolver:
