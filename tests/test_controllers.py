@@ -183,19 +183,24 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references():
 
 def test_a_failing_solver_never_raises_and_the_log_counts_it(monkeypatch):
     controller = make_controller("impc", t_o=2.4)
-    solver = controller.solvers["attitude"]
-    calls = {"n": 0}
-    real_solve = NewtonSolver.solve
+    real_inner, real_outer = controller._solve_inner, controller._solve_outer
+    calls = {"inner": 0, "outer": 0}
 
-    def flaky(self, par, lo, hi, warm):
-        calls["n"] += 1
-        d, step = real_solve(self, par, lo, hi, warm)
-        return (np.full_like(d, np.nan), step) if self is solver and calls["n"] % 7 == 0 else (d, step)
+    def flaky_inner(z):
+        calls["inner"] += 1
+        u, d, step, ref, force = real_inner(z)
+        return (np.full_like(u, np.nan), d, step, ref, force) if calls["inner"] % 7 == 0 else (u, d, step, ref, force)
 
-    monkeypatch.setattr(NewtonSolver, "solve", flaky)
+    def flaky_outer(z):
+        calls["outer"] += 1
+        decisions, step = real_outer(z)
+        return (np.full_like(decisions, np.inf), step) if calls["outer"] % 5 == 0 else (decisions, step)
+
+    monkeypatch.setattr(controller, "_solve_inner", flaky_inner)
+    monkeypatch.setattr(controller, "_solve_outer", flaky_outer)
     log = run_flight(OFFSET_POINT, controller)
-    assert log.solver_failures > 0
     assert log.solver_failures == controller.stats.failures
+    assert log.solver_failures == calls["inner"] // 7 + calls["outer"] // 5
     assert np.isfinite(log.inputs).all()
     assert not log.crashed and log.reached
 

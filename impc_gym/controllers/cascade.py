@@ -49,7 +49,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import compiled
+from impc_gym.codegen import NumericFunction, compiled
 from impc_gym.controllers.base import Controller
 from impc_gym.controllers.observer import force_update
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
@@ -618,34 +618,51 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool) -> ca.Function:
     return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step], {"cse": True})
 
 
+def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_tol: float) -> ca.Function:
+    """``(d0, p, lo, hi) -> (d, step, iterations)``: ``iteration`` repeated from ``clip(d0, lo, hi)``
+    until its step is below ``step_tol``, or the contraction of the last two steps predicts that the
+    next would be (saving the iteration that would only confirm it), or ``max_iterations``.
+
+    Built as a CasADi graph of conditional calls, so the compiled C code stops early by itself: no
+    Python in the loop.
+    """
+    d0, par = ca.MX.sym("d0", iteration.size1_in(0)), ca.MX.sym("p", iteration.size1_in(1))
+    lo, hi = ca.MX.sym("lo", iteration.size1_in(2)), ca.MX.sym("hi", iteration.size1_in(3))
+    d_s, p_s, lo_s, hi_s, step_s = (ca.SX.sym(n, iteration.size1_in(i) if i < 4 else 1)
+                                    for i, n in enumerate(("d", "p", "lo", "hi", "step")))
+    d_next, step_next = iteration(d_s, p_s, lo_s, hi_s)
+    run = ca.Function(f"{iteration.name()}_run", [d_s, p_s, lo_s, hi_s, step_s], [d_next, step_next])
+    keep = ca.Function(f"{iteration.name()}_keep", [d_s, p_s, lo_s, hi_s, step_s], [d_s, step_s])
+    maybe = ca.Function.conditional(f"{iteration.name()}_maybe", [keep, run], keep)
+    d = ca.fmin(ca.fmax(d0, lo), hi)
+    step, previous, active, count = ca.MX(ca.inf), ca.MX(ca.inf), ca.MX(1), ca.MX(0)
+    for _ in range(max_iterations):
+        d, new_step = maybe(active, d, par, lo, hi, step)
+        count = count + active
+        # "not >" also stops on NaN, which the caller rejects.
+        converged = ca.logic_or(ca.logic_not(new_step > step_tol),
+                                ca.logic_and(previous < ca.inf, new_step * new_step < 0.5 * step_tol * previous))
+        previous = ca.if_else(active, new_step, previous)
+        step = new_step
+        active = ca.logic_and(active, ca.logic_not(converged))
+    return ca.Function(f"{iteration.name()}_solve", [d0, par, lo, hi], [d, step, count])
+
+
 class NewtonSolver:
-    """The fast solver: :func:`newton_iteration` compiled to C, iterated from the warm start until
-    the step falls below ``step_tol`` (normalised units) or ``max_iterations`` is reached."""
+    """The fast solver: :func:`newton_iteration` under :func:`iterate_until_converged`, compiled to C.
+
+    ``step_tol`` is in normalised input units (1e-4 = 2e-5 ``u_max``)."""
 
     def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4):
-        self._iterate = compiled(newton_iteration(problem, exact_hessian))
+        self.function = iterate_until_converged(newton_iteration(problem, exact_hessian), max_iterations, step_tol)
+        self._solve = compiled(self.function)
         self.max_iterations = max_iterations
         self.step_tol = step_tol
 
     def solve(self, par: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, float]:
-        """The solution and the size of its last step.
-
-        Stops when a step is below ``step_tol``, or when the contraction seen over the last two steps
-        predicts that the next one would be (it saves the iteration that would only confirm it).
-        """
-        d_in, p_in, lo_in, hi_in = self._iterate.inputs
-        p_in[:], lo_in[:], hi_in[:] = par, lo, hi
-        d_in[:] = np.minimum(np.maximum(warm, lo), hi)
-        step, previous = math.inf, math.inf
-        for _ in range(self.max_iterations):
-            d_out, step_out = self._iterate.evaluate()
-            d_in[:] = d_out
-            step = step_out[0]
-            # "not >" also stops on NaN, which the caller rejects.
-            if not step > self.step_tol or (previous < math.inf and step * step < 0.5 * self.step_tol * previous):
-                break
-            previous = step
-        return d_in.copy(), step
+        """The solution and the size of its last step."""
+        d, step, _ = self._solve(warm, par, lo, hi)
+        return d, float(step[0])
 
 
 class CascadeMPC(Controller):
@@ -685,9 +702,9 @@ class CascadeMPC(Controller):
             CascadeMPC.builds += 1
         self._functions = CascadeMPC._cache[key]
         self.solvers = self._make_solvers()
+        self._steps = self._fused_steps()
         self._outer_z = np.zeros(self.problems.outer_layout.size)
-        # The inner input is written straight into the compiled setup's buffer.
-        self._inner_z = self._functions["inner_setup"].inputs[0]
+        self._inner_z = self._inner_buffer()
         self._reset_memory()
 
     def _make_solvers(self) -> dict:
@@ -732,35 +749,47 @@ class CascadeMPC(Controller):
         """The observer's current estimate of the external force, N."""
         return self._force.copy()
 
-    # The solves below read and write the compiled functions' buffers directly: at 100 Hz the
-    # copies of a plain call cost as much as the arithmetic.
+    def _fused_steps(self) -> dict[str, NumericFunction]:
+        """The outer and inner control steps, each one compiled function: setups, solver (with its
+        early stop) and mixer in C, so a control step costs one call from Python."""
+        key = ("fused", self.params, self.settings.structure)
+        if key not in CascadeMPC._cache:
+            pr, fn, solvers = self.problems, self.problems.step_functions(), self.solvers
+            n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
+            z, warm = ca.MX.sym("z", pr.outer_layout.size), ca.MX.sym("warm", n_pos + n_alt)
+            par, lo, hi = fn["position_setup"](z)
+            d_pos, step_pos, _ = solvers["position"].function(warm[:n_pos], par, lo, hi)
+            par, lo, hi = fn["altitude_setup"](z, d_pos)
+            d_alt, step_alt, _ = solvers["altitude"].function(warm[n_pos:], par, lo, hi)
+            outer = ca.Function("cascade_outer_step", [z, warm], [ca.vertcat(d_pos, d_alt), ca.fmax(step_pos, step_alt)])
+            z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", pr.n_dec["attitude"])
+            par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+            d_att, step, _ = solvers["attitude"].function(warm, par, lo, hi)
+            u = fn["mix"](z[pr.inner_layout.slices["u_prev"]], collective, feedforward + d_att[:3])
+            inner = ca.Function("cascade_inner_step", [z, warm], [u, d_att, step, attitude_ref, force])
+            CascadeMPC._cache[key] = {"outer": compiled(outer), "inner": compiled(inner)}
+        return CascadeMPC._cache[key]
+
+    def _inner_buffer(self) -> np.ndarray:
+        """Where the packed inner input is written: straight into the compiled step's input."""
+        return self._steps["inner"].inputs[0]
+
     def _solve_outer(self, z: np.ndarray) -> tuple[np.ndarray, float]:
         """Position then altitude problem; returns their decisions and the larger last step."""
-        fn = self._functions
-        n_pos = self.problems.n_dec["position"]
-        warm = self._warm_outer
-        setup = fn["position_setup"]
-        setup.inputs[0][:] = z
-        par, lo, hi = setup.evaluate()
-        d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, warm[:n_pos])
-        setup = fn["altitude_setup"]
-        setup.inputs[0][:] = z
-        setup.inputs[1][:] = d_pos
-        par, lo, hi = setup.evaluate()
-        d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, warm[n_pos:])
-        return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
+        step_fn = self._steps["outer"]
+        step_fn.inputs[0][:] = z
+        step_fn.inputs[1][:] = self._warm_outer
+        decisions, step = step_fn.evaluate()
+        return decisions.copy(), float(step[0])
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         """Observer, attitude problem and mixer; returns input, decisions, last step, reference, force."""
-        fn = self._functions
-        setup = fn["inner_setup"]
-        if z is not setup.inputs[0]:
-            setup.inputs[0][:] = z
-        par, lo, hi, collective, feedforward, attitude_ref, force = setup.evaluate()
-        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
-        mix = fn["mix"]
-        mix.inputs[0][:], mix.inputs[1][:], mix.inputs[2][:] = self.u_prev, collective, feedforward + d_att[:3]
-        return mix.evaluate()[0].copy(), d_att, step, attitude_ref.copy(), force.copy()
+        step_fn = self._steps["inner"]
+        if z is not step_fn.inputs[0]:
+            step_fn.inputs[0][:] = z
+        step_fn.inputs[1][:] = self._warm_attitude
+        u, d_att, step, attitude_ref, force = step_fn.evaluate()
+        return u.copy(), d_att.copy(), float(step[0]), attitude_ref.copy(), force.copy()
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr, tol = self.problems, self.settings.convergence_tol

@@ -58,10 +58,31 @@ class ReferenceCascadeMPC(CascadeMPC):
     def __init__(self, params: QuadrotorParams | None = None, settings: MPCSettings | None = None):
         super().__init__(params, settings)
         self.name = f"{self.name}_ipopt"
-        self._inner_z = np.zeros(self.problems.inner_layout.size)
 
     def _make_solvers(self) -> dict:
         return {name: IpoptSubProblem(getattr(self.problems, name)) for name in ("position", "altitude", "attitude")}
+
+    def _fused_steps(self) -> dict:
+        return {}  # IPOPT runs between the compiled setups, from Python
+
+    def _inner_buffer(self) -> np.ndarray:
+        return np.zeros(self.problems.inner_layout.size)
+
+    def _solve_outer(self, z: np.ndarray) -> tuple[np.ndarray, float]:
+        fn = self._functions
+        n_pos = self.problems.n_dec["position"]
+        par, lo, hi = fn["position_setup"](z)
+        d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, self._warm_outer[:n_pos])
+        par, lo, hi = fn["altitude_setup"](z, d_pos)
+        d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, self._warm_outer[n_pos:])
+        return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
+
+    def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+        fn = self._functions
+        par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
+        (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
+        return u, d_att, step, attitude_ref, force
 
     @property
     def ipopt_failures(self) -> int:
