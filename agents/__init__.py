@@ -1,1 +1,72 @@
-"""Learning agents that choose the IMPC time parameter t_o."""
+"""Learning agents that choose the IMPC time parameter ``t_o``.
+
+``make_agent(name, **hyperparams)`` builds one of :data:`AGENT_NAMES`; ``load_agent(path)`` reads any
+saved agent (JSON for bandits / policy search, SB3 zip for ``ppo`` / ``sac``: trusted files only).
+Every agent has the interface of :class:`agents.base.Agent`.
+
+======================  ==========================================================================
+``epsilon_greedy``      :class:`agents.bandits.EpsilonGreedy`
+``ucb``                 :class:`agents.bandits.UCB1`
+``thompson``            :class:`agents.bandits.GaussianThompson`
+``linucb``              :class:`agents.bandits.LinUCB` (contextual)
+``cem``                 :class:`agents.policy_search.CrossEntropy`
+``linear_gaussian``     :class:`agents.policy_search.LinearGaussian` (contextual)
+``ppo`` / ``sac``       :class:`agents.sb3.PPOAgent` / :class:`agents.sb3.SACAgent`
+======================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import zipfile
+
+from agents.bandits import BANDITS
+from agents.base import Agent, EpisodicAgent
+from agents.policy_search import POLICY_SEARCH
+
+AGENTS: dict[str, type[EpisodicAgent]] = {**BANDITS, **POLICY_SEARCH}
+SB3_NAMES = ("ppo", "sac")
+AGENT_NAMES = (*AGENTS, *SB3_NAMES)
+
+
+def agent_class(name: str) -> type[Agent]:
+    if name in AGENTS:
+        return AGENTS[name]
+    if name in SB3_NAMES:
+        from agents.sb3 import SB3_AGENTS  # imports torch: only when asked for
+        return SB3_AGENTS[name]
+    raise ValueError(f"unknown agent {name!r}; known: {list(AGENT_NAMES)}")
+
+
+def allowed_hyperparams(name: str) -> list[str]:
+    cls = agent_class(name)
+    if name in SB3_NAMES:
+        own = [k for k in inspect.signature(cls.__init__).parameters if k not in ("self", "kwargs")]
+        return sorted(set(own) | set(cls.allowed_keys()))
+    return [k for k in inspect.signature(cls.__init__).parameters if k != "self"]
+
+
+def validate_hyperparams(name: str, hyperparams: dict) -> None:
+    """``ValueError`` naming the first unknown key and the allowed ones."""
+    allowed = allowed_hyperparams(name)
+    for key in hyperparams:
+        if key not in allowed:
+            raise ValueError(f"unknown hyperparameter {key!r} for agent {name!r}; allowed: {allowed}")
+
+
+def make_agent(name: str, **hyperparams) -> Agent:
+    validate_hyperparams(name, hyperparams)
+    return agent_class(name)(**hyperparams)
+
+
+def load_agent(path: str | os.PathLike) -> Agent:
+    """Any saved agent: SB3 zip (trusted only) or JSON."""
+    if zipfile.is_zipfile(path):
+        from agents.sb3 import SB3Agent
+        return SB3Agent.load(path)
+    return EpisodicAgent.load(path)
+
+
+__all__ = ["AGENTS", "AGENT_NAMES", "Agent", "agent_class", "allowed_hyperparams", "load_agent", "make_agent",
+           "validate_hyperparams"]

@@ -1,0 +1,266 @@
+"""Bandits over a grid of ``t_o`` values for ``impc_gym/FlightTime-v0``.
+
+Every arm is one ``t_o`` (seconds) of ``grid`` (default :data:`DEFAULT_GRID`); each episode pulls one
+arm, flies it and records the return (``-flight_time``, or the env's penalty). All of them first
+pull every arm once (round robin), then:
+
+* :class:`EpsilonGreedy` (``epsilon_greedy``): a random arm with probability
+  ``epsilon * decay ** t``, else the best mean.
+* :class:`UCB1` (``ucb``): ``mean + c * sqrt(2 ln t / n)`` on rewards mapped affinely to ``[0, 1]``:
+  by ``reward_range=(low, high)`` when given (clipped into it), else by the range of the rewards seen
+  so far (``[min, max]`` of all returns observed; with a single distinct value the scale is 1).
+* :class:`GaussianThompson` (``thompson``): a normal-gamma posterior on each arm's mean and precision
+  (prior ``mu0, kappa0, alpha0, beta0``; rewards in seconds), one draw per arm per episode.
+* :class:`LinUCB` (``linucb``, contextual): disjoint LinUCB (Li et al., 2010), a ridge regression of
+  the return on ``[1, standardised features]`` per arm, ``x.theta_a + alpha sqrt(x' A_a^-1 x)``.
+  The standardisation is fitted on ``n_standardize`` scenario draws (``env.reset()``) before the
+  first flight; ``reward_floor`` (optional) clips returns from below before they enter the
+  regression, so that rare crash penalties (-59) do not dominate a linear fit.
+
+``predict`` (deterministic) gives the best mean arm (LinUCB: the best predicted arm for each
+observation); ``deterministic=False`` gives an exploration draw.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.base import EpisodicAgent, Standardizer, check_finite
+
+DEFAULT_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
+
+
+class GridBandit(EpisodicAgent):
+    """Shared statistics of the grid bandits: pulls, sum and sum of squares of returns per arm."""
+
+    def __init__(self, grid=DEFAULT_GRID, seed: int | None = None):
+        super().__init__(seed)
+        try:
+            g = [float(v) for v in grid]
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"grid must be a list of numbers (t_o in s), got {grid!r}") from e
+        if len(g) < 1 or not all(math.isfinite(v) and v >= 0 for v in g):
+            raise ValueError(f"grid must be a non-empty list of finite t_o >= 0 s, got {grid!r}")
+        self.grid = np.array(g)
+        self.counts = np.zeros(len(g))
+        self.sums = np.zeros(len(g))
+        self.sumsq = np.zeros(len(g))
+        self._hyperparams = {"grid": g, "seed": seed}
+
+    def _bind(self, env) -> None:
+        super()._bind(env)
+        lo, hi = self.action_map.low, self.action_map.high
+        bad = [v for v in self.grid if not lo - 1e-6 <= v <= hi + 1e-6]
+        if bad:
+            raise ValueError(f"{self.name}: grid values {bad} are outside the env's t_o range [{lo:g}, {hi:g}] s")
+
+    @property
+    def means(self) -> np.ndarray:
+        return np.where(self.counts > 0, self.sums / np.maximum(self.counts, 1), -np.inf)
+
+    def best_arm(self) -> int:
+        if not self.counts.any():
+            return len(self.grid) // 2
+        return int(np.argmax(self.means))
+
+    def _unpulled(self) -> int | None:
+        idx = np.flatnonzero(self.counts == 0)
+        return int(idx[0]) if idx.size else None
+
+    def _choose(self, obs: np.ndarray) -> int:
+        raise NotImplementedError
+
+    def _explore(self, obs):
+        arm = self._unpulled()
+        if arm is None:
+            arm = self._choose(obs)
+        return float(self.grid[arm]), int(arm)
+
+    def _observe(self, obs, t_o, aux, ret):
+        self.counts[aux] += 1
+        self.sums[aux] += ret
+        self.sumsq[aux] += ret * ret
+
+    def _greedy(self, obs):
+        return np.full(obs.shape[0], self.grid[self.best_arm()])
+
+    def _get_state(self) -> dict:
+        return {"counts": self.counts, "sums": self.sums, "sumsq": self.sumsq}
+
+    def _set_state(self, st: dict) -> None:
+        for key in ("counts", "sums", "sumsq"):
+            v = np.asarray(st[key], float)
+            if v.shape != self.grid.shape:
+                raise ValueError(f"{key} has shape {v.shape}, the grid has {self.grid.shape}")
+            setattr(self, key, v)
+
+
+class EpsilonGreedy(GridBandit):
+    name = "epsilon_greedy"
+
+    def __init__(self, grid=DEFAULT_GRID, epsilon: float = 0.1, decay: float = 1.0, seed: int | None = None):
+        super().__init__(grid, seed)
+        self.epsilon, self.decay = check_finite("epsilon", epsilon), check_finite("decay", decay)
+        if not (0 <= self.epsilon <= 1 and 0 < self.decay <= 1):
+            raise ValueError(f"need 0 <= epsilon <= 1 and 0 < decay <= 1, got {epsilon}, {decay}")
+        self._hyperparams.update(epsilon=self.epsilon, decay=self.decay)
+
+    def _choose(self, obs):
+        eps = self.epsilon * self.decay ** self.num_steps
+        if self.rng.random() < eps:
+            return int(self.rng.integers(len(self.grid)))
+        return self.best_arm()
+
+
+class UCB1(GridBandit):
+    name = "ucb"
+
+    def __init__(self, grid=DEFAULT_GRID, c: float = 1.0, reward_range=None, seed: int | None = None):
+        super().__init__(grid, seed)
+        self.c = check_finite("c", c)
+        if reward_range is not None:
+            try:
+                lo, hi = (float(v) for v in reward_range)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"reward_range must be null or [low, high], got {reward_range!r}") from e
+            if not lo < hi:
+                raise ValueError(f"reward_range needs low < high, got {reward_range!r}")
+            reward_range = [lo, hi]
+        self.reward_range = reward_range
+        self.seen_min, self.seen_max = math.inf, -math.inf
+        self._hyperparams.update(c=self.c, reward_range=reward_range)
+
+    def _observe(self, obs, t_o, aux, ret):
+        super()._observe(obs, t_o, aux, ret)
+        self.seen_min, self.seen_max = min(self.seen_min, ret), max(self.seen_max, ret)
+
+    def scaled_means(self) -> np.ndarray:
+        """Arm means mapped to [0, 1] (see the module docstring)."""
+        if self.reward_range is not None:
+            lo, hi = self.reward_range
+            # the mean of clipped rewards would need per-pull clipping; clip the mean (documented range)
+            return np.clip((self.means - lo) / (hi - lo), 0.0, 1.0)
+        span = self.seen_max - self.seen_min
+        return (self.means - self.seen_min) / (span if span > 0 else 1.0)
+
+    def _choose(self, obs):
+        t = max(self.counts.sum(), 1.0)
+        ucb = self.scaled_means() + self.c * np.sqrt(2.0 * math.log(t) / self.counts)
+        return int(np.argmax(ucb))
+
+    def _get_state(self) -> dict:
+        return {**super()._get_state(), "seen_min": self.seen_min if math.isfinite(self.seen_min) else None,
+                "seen_max": self.seen_max if math.isfinite(self.seen_max) else None}
+
+    def _set_state(self, st):
+        super()._set_state(st)
+        self.seen_min = math.inf if st["seen_min"] is None else float(st["seen_min"])
+        self.seen_max = -math.inf if st["seen_max"] is None else float(st["seen_max"])
+
+
+class GaussianThompson(GridBandit):
+    name = "thompson"
+
+    def __init__(self, grid=DEFAULT_GRID, mu0: float = -5.0, kappa0: float = 1e-3, alpha0: float = 1.0,
+                 beta0: float = 1.0, seed: int | None = None):
+        super().__init__(grid, seed)
+        self.mu0, self.kappa0 = check_finite("mu0", mu0), check_finite("kappa0", kappa0)
+        self.alpha0, self.beta0 = check_finite("alpha0", alpha0), check_finite("beta0", beta0)
+        if min(self.kappa0, self.alpha0, self.beta0) <= 0:
+            raise ValueError("kappa0, alpha0 and beta0 must be > 0")
+        self._hyperparams.update(mu0=self.mu0, kappa0=self.kappa0, alpha0=self.alpha0, beta0=self.beta0)
+
+    def posterior(self):
+        """Normal-gamma posterior ``(mu_n, kappa_n, alpha_n, beta_n)`` per arm."""
+        n = self.counts
+        xbar = np.where(n > 0, self.sums / np.maximum(n, 1), 0.0)
+        ss = np.maximum(self.sumsq - n * xbar ** 2, 0.0)
+        kappa = self.kappa0 + n
+        mu = (self.kappa0 * self.mu0 + n * xbar) / kappa
+        alpha = self.alpha0 + n / 2.0
+        beta = self.beta0 + 0.5 * ss + self.kappa0 * n * (xbar - self.mu0) ** 2 / (2.0 * kappa)
+        return mu, kappa, alpha, beta
+
+    def _choose(self, obs):
+        mu, kappa, alpha, beta = self.posterior()
+        tau = self.rng.gamma(alpha, 1.0 / beta)
+        draw = self.rng.normal(mu, 1.0 / np.sqrt(kappa * tau))
+        return int(np.argmax(draw))
+
+
+class LinUCB(GridBandit):
+    name = "linucb"
+    contextual = True
+
+    def __init__(self, grid=DEFAULT_GRID, alpha: float = 1.0, ridge: float = 1.0, reward_floor=None,
+                 n_standardize: int = 200, seed: int | None = None):
+        super().__init__(grid, seed)
+        self.alpha, self.ridge = check_finite("alpha", alpha), check_finite("ridge", ridge)
+        if self.ridge <= 0:
+            raise ValueError(f"ridge must be > 0, got {ridge}")
+        self.reward_floor = None if reward_floor is None else check_finite("reward_floor", reward_floor)
+        self.n_standardize = int(n_standardize)
+        self.std = Standardizer()
+        self.A: np.ndarray | None = None
+        self.b: np.ndarray | None = None
+        self._hyperparams.update(alpha=self.alpha, ridge=self.ridge, reward_floor=self.reward_floor,
+                                 n_standardize=self.n_standardize)
+
+    def _bind(self, env):
+        super()._bind(env)
+        self.std.fit_env(env, self.n_standardize)
+        d = self.std.mean.size + 1
+        self.A = np.repeat(np.eye(d)[None] * self.ridge, len(self.grid), axis=0)
+        self.b = np.zeros((len(self.grid), d))
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        z = self.std(np.atleast_2d(obs))
+        return np.hstack([np.ones((z.shape[0], 1)), z])
+
+    def _scores(self, obs, bonus: float) -> np.ndarray:
+        x = self.features(obs)                                  # (n, d)
+        Ainv = np.linalg.inv(self.A)                            # (k, d, d)
+        theta = np.einsum("kij,kj->ki", Ainv, self.b)           # (k, d)
+        mean = x @ theta.T                                      # (n, k)
+        if bonus == 0:
+            return mean
+        var = np.einsum("ni,kij,nj->nk", x, Ainv, x)
+        return mean + bonus * np.sqrt(np.maximum(var, 0.0))
+
+    def _choose(self, obs):
+        return int(np.argmax(self._scores(obs, self.alpha)[0]))
+
+    def _explore(self, obs):
+        # the round robin of the other bandits is not needed: unseen arms carry the full bonus
+        arm = self._choose(obs)
+        return float(self.grid[arm]), arm
+
+    def _observe(self, obs, t_o, aux, ret):
+        super()._observe(obs, t_o, aux, ret)
+        r = ret if self.reward_floor is None else max(ret, self.reward_floor)
+        x = self.features(obs)[0]
+        self.A[aux] += np.outer(x, x)
+        self.b[aux] += r * x
+
+    def _greedy(self, obs):
+        if self.A is None:
+            return super()._greedy(obs)
+        return self.grid[np.argmax(self._scores(obs, 0.0), axis=1)]
+
+    def _get_state(self):
+        return {**super()._get_state(), "standardizer": self.std.to_dict(), "A": self.A, "b": self.b}
+
+    def _set_state(self, st):
+        super()._set_state(st)
+        self.std = Standardizer(**st["standardizer"]) if st["standardizer"]["mean"] is not None else Standardizer()
+        if st["A"] is not None:
+            self.A, self.b = np.asarray(st["A"], float), np.asarray(st["b"], float)
+            k, d = len(self.grid), self.std.mean.size + 1
+            if self.A.shape != (k, d, d) or self.b.shape != (k, d):
+                raise ValueError(f"A/b have shapes {self.A.shape}/{self.b.shape}, expected {(k, d, d)}/{(k, d)}")
+
+
+BANDITS: dict[str, type[GridBandit]] = {c.name: c for c in (EpsilonGreedy, UCB1, GaussianThompson, LinUCB)}
+__all__ = ["BANDITS", "DEFAULT_GRID", "EpsilonGreedy", "GaussianThompson", "GridBandit", "LinUCB", "UCB1"]

@@ -1,0 +1,287 @@
+"""One interface for every agent that chooses the IMPC time parameter ``t_o``.
+
+:class:`Agent` is the abstract base: ``learn(env, steps, callback=None) -> self``,
+``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)`` in
+stable-baselines3's shape (a single observation ``(13,)`` gives an action ``(1,)``, a batch
+``(n, 13)`` gives ``(n, 1)``, so :func:`stable_baselines3.common.evaluation.evaluate_policy` accepts
+every agent), ``save(path)`` and ``classmethod load(path)``.
+
+Actions are returned in the units of the env the agent learned on: seconds for
+``FlightTime-v0``'s default ``Box([0.5], [10])``, or ``[-1, 1]`` when the env was made with
+``normalize_action=True`` (detected from the env, stored with the agent, see :class:`ActionMap`).
+
+:class:`EpisodicAgent` is the shared loop of the bandit and policy-search agents: each episode it
+resets the env, chooses one ``t_o`` (seconds) from the reset observation, holds it until the
+episode ends (``FlightTime-v0`` has one step per episode) and learns from the episode's return.
+There ``steps`` counts episodes (= flights). They save to JSON (never pickle); loading a file of
+the wrong kind or a corrupted one raises ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+FORMAT = "impc_gym.agents"
+FORMAT_VERSION = 1
+DEFAULT_T_O_RANGE = (0.5, 10.0)
+
+Callback = Callable[[dict], Any]
+"""Called after each finished episode with ``{"step", "reward", "flight_time", "t_o"}``."""
+
+
+@dataclass
+class ActionMap:
+    """How ``t_o`` in seconds maps to the env's action: identity (``normalized=False``) or the
+    linear map of ``[low, high]`` onto ``[-1, 1]`` of ``normalize_action=True``."""
+
+    low: float = DEFAULT_T_O_RANGE[0]
+    high: float = DEFAULT_T_O_RANGE[1]
+    normalized: bool = False
+
+    @classmethod
+    def from_env(cls, env) -> ActionMap:
+        """Read the env's ``t_o_low``/``t_o_high``/``normalize_action`` (through wrappers and vector
+        envs when they expose them), else infer from the action space: ``Box(-1, 1)`` is normalized
+        onto the default range (``t_o`` is never negative), any other ``Box`` is ``t_o`` in seconds."""
+        base = getattr(env, "unwrapped", env)
+        if all(hasattr(base, a) for a in ("t_o_low", "t_o_high", "normalize_action")):
+            return cls(float(base.t_o_low), float(base.t_o_high), bool(base.normalize_action))
+        space = getattr(env, "single_action_space", None) or env.action_space
+        low, high = float(np.min(space.low)), float(np.max(space.high))
+        if low == -1.0 and high == 1.0:
+            return cls(*DEFAULT_T_O_RANGE, True)
+        return cls(low, high, False)
+
+    def to_env(self, t_o) -> np.ndarray:
+        t = np.clip(np.asarray(t_o, dtype=np.float64), self.low, self.high)
+        if self.normalized:
+            t = 2.0 * (t - self.low) / (self.high - self.low) - 1.0
+        return t.astype(np.float32)
+
+    def to_seconds(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if self.normalized:
+            a = self.low + (np.clip(a, -1.0, 1.0) + 1.0) / 2.0 * (self.high - self.low)
+        return np.clip(a, self.low, self.high)
+
+    def to_dict(self) -> dict:
+        return {"low": self.low, "high": self.high, "normalized": self.normalized}
+
+
+class Agent(ABC):
+    """Abstract base of every agent (see the module docstring)."""
+
+    name: ClassVar[str] = ""
+
+    @abstractmethod
+    def learn(self, env, steps: int, callback: Callback | None = None) -> Agent:
+        """Train for ``steps`` more steps (episodes for the episodic agents, env steps for SB3);
+        calls may be repeated and continue where the last one stopped."""
+
+    @abstractmethod
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """``(action, state)`` as stable-baselines3: batched when ``obs`` is, ``state`` passed through."""
+
+    @abstractmethod
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the agent to ``path``."""
+
+    @classmethod
+    @abstractmethod
+    def load(cls, path: str | os.PathLike) -> Agent:
+        """Read an agent written by :meth:`save`; ``ValueError`` for a wrong kind or a corrupted file."""
+
+    @property
+    @abstractmethod
+    def num_steps(self) -> int:
+        """Steps learned so far (episodes for the episodic agents)."""
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def read_agent_json(path: str | os.PathLike) -> dict:
+    """The parsed JSON of an agent file, checked for this package's format; ``ValueError`` otherwise."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not an agent file of {FORMAT} (not valid JSON: {e})") from e
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{path}: not an agent file of {FORMAT} (missing or wrong 'format' field)")
+    if data.get("version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: agent file version {data.get('version')!r}, this code reads {FORMAT_VERSION}")
+    for key in ("kind", "hyperparams", "state"):
+        if key not in data:
+            raise ValueError(f"{path}: agent file has no {key!r} field")
+    return data
+
+
+class Standardizer:
+    """Feature standardisation ``(obs - mean) / std`` (features with ``std == 0`` read 0), fitted on
+    observations of ``env.reset()`` before learning (resets draw scenarios; they fly nothing)."""
+
+    def __init__(self, mean=None, std=None):
+        self.mean = None if mean is None else np.asarray(mean, float)
+        self.std = None if std is None else np.asarray(std, float)
+
+    @property
+    def fitted(self) -> bool:
+        return self.mean is not None
+
+    def fit_env(self, env, n: int) -> None:
+        obs = np.array([np.asarray(env.reset()[0], float).reshape(-1) for _ in range(max(int(n), 2))])
+        self.mean, self.std = obs.mean(axis=0), obs.std(axis=0)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """``(n, d)`` standardized features of an ``(n, d)`` batch."""
+        scale = np.where(self.std > 1e-9, self.std, np.inf)
+        return (obs - self.mean) / scale
+
+    def to_dict(self) -> dict:
+        return {"mean": _jsonable(self.mean), "std": _jsonable(self.std)}
+
+
+class EpisodicAgent(Agent):
+    """The bandit and policy-search agents: one ``t_o`` per episode, JSON save/load.
+
+    Subclasses implement ``_explore(obs) -> (t_o_seconds, aux)`` (aux: JSON-able, e.g. the arm),
+    ``_observe(obs, t_o, aux, ret)``, ``_greedy(obs_batch) -> t_o (n,)`` and optionally ``_sample``
+    (``deterministic=False``), plus ``_get_state``/``_set_state`` for the learned statistics.
+    Hyperparameters are the constructor's keyword arguments (``seed`` among them).
+    """
+
+    contextual: ClassVar[bool] = False
+
+    def __init__(self, seed: int | None = None):
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.action_map = ActionMap()
+        self.obs_dim: int | None = None
+        self._num_steps = 0
+
+    # ------------------------------------------------------------------ subclass hooks
+    def hyperparams(self) -> dict:
+        return dict(self._hyperparams)
+
+    def _bind(self, env) -> None:
+        """First learn: read the action map and observation size; subclasses extend (allocate)."""
+        self.action_map = ActionMap.from_env(env)
+        shape = getattr(env.observation_space, "shape", None)
+        self.obs_dim = int(np.prod(shape)) if shape else None
+
+    @abstractmethod
+    def _explore(self, obs: np.ndarray) -> tuple[float, Any]: ...
+
+    @abstractmethod
+    def _observe(self, obs: np.ndarray, t_o: float, aux: Any, ret: float) -> None: ...
+
+    @abstractmethod
+    def _greedy(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def _sample(self, obs: np.ndarray) -> np.ndarray:
+        return np.array([self._explore(o)[0] for o in obs])
+
+    @abstractmethod
+    def _get_state(self) -> dict: ...
+
+    @abstractmethod
+    def _set_state(self, state: dict) -> None: ...
+
+    @property
+    def num_steps(self) -> int:
+        return self._num_steps
+
+    # ------------------------------------------------------------------ the interface
+    def learn(self, env, steps: int, callback: Callback | None = None) -> EpisodicAgent:
+        if hasattr(env, "num_envs"):
+            raise ValueError(f"{self.name}: learns on a single gymnasium env, not a vector env (n_envs=1)")
+        if self._num_steps == 0 and not self._bound:
+            self._bind(env)
+            self._bound = True
+        for _ in range(int(steps)):
+            obs, _ = env.reset()
+            obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+            t_o, aux = self._explore(obs)
+            t_o = float(np.clip(t_o, self.action_map.low, self.action_map.high))
+            action = self.action_map.to_env([t_o])
+            ret, info = 0.0, {}
+            while True:
+                _, r, terminated, truncated, info = env.step(action)
+                ret += float(r)
+                if terminated or truncated:
+                    break
+            self._observe(obs, t_o, aux, ret)
+            self._num_steps += 1
+            if callback is not None:
+                callback({"step": self._num_steps, "reward": ret, "flight_time": info.get("flight_time"),
+                          "t_o": float(info.get("t_o", t_o))})
+        return self
+
+    _bound = False
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        o = np.asarray(obs, dtype=np.float64)
+        single = o.ndim <= 1
+        batch = o.reshape(1, -1) if single else o.reshape(o.shape[0], -1)
+        t_o = self._greedy(batch) if deterministic else self._sample(batch)
+        action = self.action_map.to_env(np.asarray(t_o, float).reshape(-1, 1))
+        return (action[0] if single else action), state
+
+    def save(self, path: str | os.PathLike) -> None:
+        data = {"format": FORMAT, "version": FORMAT_VERSION, "kind": self.name,
+                "hyperparams": _jsonable(self.hyperparams()),
+                "state": _jsonable({"num_steps": self._num_steps, "bound": self._bound, "obs_dim": self.obs_dim,
+                                    "action_map": self.action_map.to_dict(),
+                                    "rng": self.rng.bit_generator.state, **self._get_state()})}
+        tmp = f"{os.fspath(path)}.tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(data, f)
+        os.replace(tmp, path)  # atomic: a checkpoint is never half written
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> EpisodicAgent:
+        data = read_agent_json(path)
+        if cls.name and data["kind"] != cls.name:
+            raise ValueError(f"{path}: holds a {data['kind']!r} agent, not {cls.name!r}")
+        if not cls.name:  # EpisodicAgent.load: dispatch on the kind
+            from agents import AGENTS
+            if data["kind"] not in AGENTS:
+                raise ValueError(f"{path}: unknown agent kind {data['kind']!r}; known: {sorted(AGENTS)}")
+            return AGENTS[data["kind"]].load(path)
+        try:
+            agent = cls(**data["hyperparams"])
+            st = data["state"]
+            agent._num_steps = int(st["num_steps"])
+            agent._bound = bool(st["bound"])
+            agent.obs_dim = st["obs_dim"]
+            agent.action_map = ActionMap(**st["action_map"])
+            agent.rng.bit_generator.state = st["rng"]
+            agent._set_state(st)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: corrupted {cls.name!r} agent file ({type(e).__name__}: {e})") from e
+        return agent
+
+
+def check_finite(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value

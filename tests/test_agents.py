@@ -1,0 +1,311 @@
+"""Agents (issue 6): interface, bandits on the paper scenario, save/load, config validation, train.py resume.
+
+Fast: a short grid, a cached-reward copy of the (deterministic) paper scenario, tiny SB3 rollouts.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import impc_gym  # noqa: F401
+from agents import AGENT_NAMES, load_agent, make_agent
+from agents.base import ActionMap
+from impc_gym.envs.flight_time import CONTEXT_HIGH, CONTEXT_LOW
+
+SHORT_GRID = [0.5, 1.5, 3.0, 5.0, 10.0]
+EPISODIC = ["epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian"]
+GRID_AGENTS = ["epsilon_greedy", "ucb", "thompson", "linucb"]
+
+
+class FakeFlightEnv(gym.Env):
+    """FlightTime-v0's spaces and attributes; a one-step episode whose reward comes from ``reward_fn``
+    (default: a smooth function of t_o and the first feature), random features."""
+
+    def __init__(self, reward_fn=None, normalize_action=False, t_o_range=(0.5, 10.0), contextual=True):
+        self.observation_space = spaces.Box(CONTEXT_LOW, CONTEXT_HIGH, dtype=np.float32)
+        self.t_o_low, self.t_o_high = t_o_range
+        self.normalize_action = normalize_action
+        self.action_space = (spaces.Box(-1.0, 1.0, (1,), np.float32) if normalize_action
+                             else spaces.Box(np.float32(self.t_o_low), np.float32(self.t_o_high), (1,), np.float32))
+        self.reward_fn = reward_fn or (lambda t_o, obs: -(abs(t_o - 2.0 - 0.5 * obs[0]) + 3.0))
+        self.contextual = contextual
+        self._obs = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if self.contextual:
+            self._obs = self.np_random.normal(size=13).astype(np.float32)
+            self._obs[9] = 1.0
+        else:
+            self._obs = np.zeros(13, np.float32)
+        return self._obs.copy(), {}
+
+    def step(self, action):
+        t_o = float(ActionMap(self.t_o_low, self.t_o_high, self.normalize_action).to_seconds(np.asarray(action).reshape(-1)[0]))
+        r = float(self.reward_fn(t_o, self._obs))
+        return self._obs.copy(), r, True, False, {"flight_time": -r, "t_o": t_o}
+
+
+@pytest.fixture(scope="module")
+def paper_sweep():
+    """Reward of each SHORT_GRID t_o on the paper scenario (deterministic env: one flight each)."""
+    env = gym.make("impc_gym/FlightTime-v0")
+    rewards = {}
+    for t in SHORT_GRID:
+        env.reset(seed=0)
+        rewards[t] = env.step(np.array([t]))[1]
+    env.close()
+    return rewards
+
+
+def cached_env(sweep):
+    table = dict(sweep)
+    return FakeFlightEnv(reward_fn=lambda t_o, obs: table[min(table, key=lambda g: abs(g - t_o))], contextual=False)
+
+
+def grid_index(t):
+    return int(np.argmin([abs(g - t) for g in SHORT_GRID]))
+
+
+def small_hp(name):
+    if name in GRID_AGENTS:
+        hp = {"grid": SHORT_GRID, "seed": 0}
+        if name in ("linucb",):
+            hp["n_standardize"] = 20
+        return hp
+    if name == "cem":
+        return {"pop_size": 5, "seed": 0}
+    if name == "linear_gaussian":
+        return {"batch_size": 8, "n_standardize": 20, "seed": 0}
+    if name == "ppo":
+        return {"n_steps": 8, "batch_size": 8, "n_epochs": 1, "seed": 0}
+    if name == "sac":
+        return {"learning_starts": 4, "batch_size": 4, "seed": 0}
+    raise KeyError(name)
+
+
+# ---------------------------------------------------------------------------------------- interface
+@pytest.mark.parametrize("name", EPISODIC)
+@pytest.mark.parametrize("normalize", [False, True])
+def test_interface_shapes_and_units(name, normalize):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    env = FakeFlightEnv(normalize_action=normalize)
+    env.reset(seed=1)
+    rows = []
+    agent = make_agent(name, **small_hp(name)).learn(env, 20, callback=rows.append)
+    assert agent.num_steps == 20 and [r["step"] for r in rows] == list(range(1, 21))
+    obs = np.random.default_rng(0).normal(size=(5, 13)).astype(np.float32)
+    a1, state = agent.predict(obs[0])
+    assert a1.shape == (1,) and state is None
+    ab, _ = agent.predict(obs)
+    assert ab.shape == (5, 1) and ab.dtype == np.float32
+    assert np.all(env.action_space.low <= ab) and np.all(ab <= env.action_space.high)
+    assert agent.action_map.normalized is normalize
+    stochastic, _ = agent.predict(obs, deterministic=False)
+    assert stochastic.shape == (5, 1)
+    from stable_baselines3.common.monitor import Monitor
+
+    mean, _ = evaluate_policy(agent, Monitor(env), n_eval_episodes=3)
+    assert np.isfinite(mean)
+
+
+def test_make_agent_knows_every_name():
+    assert set(AGENT_NAMES) == {"epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian", "ppo", "sac"}
+    with pytest.raises(ValueError, match="unknown agent"):
+        make_agent("dqn")
+
+
+def test_grid_outside_env_range_is_an_error():
+    env = FakeFlightEnv(t_o_range=(1.0, 5.0))
+    with pytest.raises(ValueError, match=r"outside the env's t_o range"):
+        make_agent("ucb", grid=[0.5, 2.0]).learn(env, 1)
+
+
+# ---------------------------------------------------------------------------------------- learning
+@pytest.mark.parametrize("name", ["ucb", "thompson"])
+def test_bandit_settles_on_best_t_o_of_paper_sweep(name, paper_sweep):
+    best = max(paper_sweep, key=paper_sweep.get)
+    agent = make_agent(name, grid=SHORT_GRID, seed=3)
+    rows = []
+    agent.learn(cached_env(paper_sweep), 300, callback=rows.append)
+    greedy = float(agent.predict(np.zeros(13))[0][0])
+    assert abs(grid_index(greedy) - grid_index(best)) <= 1, (greedy, best, paper_sweep)
+    late = [r["t_o"] for r in rows[-100:]]
+    good = sum(abs(grid_index(t) - grid_index(best)) <= 1 for t in late)
+    assert good >= 80, f"only {good} of the last 100 pulls within one grid step of {best}"
+
+
+def test_ucb_short_run_on_real_env(paper_sweep):
+    """The real env: after one round robin plus a few pulls the greedy arm is near the sweep's best."""
+    env = gym.make("impc_gym/FlightTime-v0")
+    env.reset(seed=0)
+    agent = make_agent("ucb", grid=SHORT_GRID, seed=0).learn(env, 10)
+    env.close()
+    best = max(paper_sweep, key=paper_sweep.get)
+    greedy = float(agent.predict(np.zeros(13))[0][0])
+    assert abs(grid_index(greedy) - grid_index(best)) <= 1
+    assert agent.means[grid_index(best)] == pytest.approx(paper_sweep[best])
+
+
+def test_linucb_uses_the_context():
+    """Best t_o = 2 + 0.5 * obs[0]: LinUCB's greedy choice follows the first feature."""
+    grid = [1.0, 2.0, 3.0]
+    env = FakeFlightEnv(reward_fn=lambda t, o: -abs(t - (2.0 + 1.0 * np.sign(o[0]))))
+    env.reset(seed=0)
+    agent = make_agent("linucb", grid=grid, alpha=0.5, n_standardize=50, seed=0).learn(env, 300)
+    obs = np.zeros((2, 13), np.float32)
+    obs[:, 9] = 1.0
+    obs[0, 0], obs[1, 0] = -2.0, 2.0
+    a, _ = agent.predict(obs)
+    assert a[0, 0] < a[1, 0]
+
+
+def test_cem_converges_on_a_quadratic():
+    env = FakeFlightEnv(reward_fn=lambda t, o: -(t - 4.0) ** 2, contextual=False)
+    env.reset(seed=0)
+    agent = make_agent("cem", init_mean=7.0, pop_size=10, seed=0).learn(env, 150)
+    assert abs(float(agent.predict(np.zeros(13))[0][0]) - 4.0) < 0.5
+
+
+# ---------------------------------------------------------------------------------------- save/load
+@pytest.mark.parametrize("name", AGENT_NAMES)
+def test_save_load_round_trip(name, tmp_path):
+    sb3 = name in ("ppo", "sac")
+    env = FakeFlightEnv(normalize_action=sb3)
+    env.reset(seed=2)
+    agent = make_agent(name, **small_hp(name)).learn(env, 16 if sb3 else 12)
+    path = tmp_path / ("m.zip" if sb3 else "m.json")
+    agent.save(path)
+    again = load_agent(path)
+    assert type(again) is type(agent)
+    assert again.num_steps == agent.num_steps
+    obs = np.random.default_rng(1).normal(size=(6, 13)).astype(np.float32)
+    np.testing.assert_array_equal(agent.predict(obs)[0], again.predict(obs)[0])
+    assert type(agent).load(path).action_map == agent.action_map
+    if not sb3:  # learning goes on identically after a reload (RNG state saved too)
+        e1, e2 = FakeFlightEnv(), FakeFlightEnv()
+        e1.reset(seed=5), e2.reset(seed=5)
+        r1, r2 = [], []
+        agent.learn(e1, 5, callback=r1.append), again.learn(e2, 5, callback=r2.append)
+        assert r1 == r2
+
+
+def test_load_wrong_kind_or_corrupted_is_value_error(tmp_path):
+    from agents.bandits import UCB1, GaussianThompson
+    from agents.sb3 import PPOAgent
+
+    env = FakeFlightEnv()
+    env.reset(seed=0)
+    p = tmp_path / "ucb.json"
+    make_agent("ucb", grid=SHORT_GRID).learn(env, 6).save(p)
+    with pytest.raises(ValueError, match="holds a 'ucb' agent"):
+        GaussianThompson.load(p)
+    with pytest.raises(ValueError, match="not an SB3 agent file"):
+        PPOAgent.load(p)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_agent(bad)
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"hello": 1}))
+    with pytest.raises(ValueError, match="format"):
+        UCB1.load(other)
+    data = json.loads(p.read_text())
+    data["state"]["counts"] = [1, 2]
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="corrupted"):
+        UCB1.load(broken)
+    junk = tmp_path / "junk.zip"
+    junk.write_bytes(b"PK\x03\x04 definitely not a zip")
+    with pytest.raises(ValueError):
+        PPOAgent.load(junk)
+
+
+# ---------------------------------------------------------------------------------------- config
+def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
+    import train
+
+    with pytest.raises(ValueError, match=r"'bogus'.*allowed: \[.*'c'"):
+        make_agent("ucb", bogus=1)
+    with pytest.raises(ValueError, match="'n_stepz'"):
+        make_agent("ppo", n_stepz=3)
+    cfg = tmp_path / "ucb.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  c: 0.5\n  epsilom: 0.1\n")
+    with pytest.raises(ValueError, match="'epsilom'"):
+        train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0")
+    assert train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTimeAdaptive-v0") == {}
+
+
+@pytest.mark.parametrize("name", AGENT_NAMES)
+def test_shipped_hyperparams_files_are_valid(name):
+    import train
+
+    for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
+        train.load_hyperparams(None, name, env_id)
+
+
+# ---------------------------------------------------------------------------------------- train.py
+def read_steps(path):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["step", "reward", "flight_time", "t_o"]
+    return rows
+
+
+def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
+    import train
+
+    cfg = tmp_path / "ucb.yml"
+    cfg.write_text(f"impc_gym/FlightTime-v0:\n  grid: {SHORT_GRID}\n")
+    out = tmp_path / "run"
+    argv = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "3", "--out", str(out), "--config", str(cfg),
+            "--no-progress-bar"]
+    original = train.ProgressWriter.__call__
+
+    def crash_at_5(self, rec):
+        if rec["step"] == 5:
+            raise KeyboardInterrupt("stopped")
+        original(self, rec)
+
+    monkeypatch.setattr(train.ProgressWriter, "__call__", crash_at_5)
+    with pytest.raises(KeyboardInterrupt):
+        train.main(argv)
+    before = read_steps(out / "progress.csv")
+    assert [int(r["step"]) for r in before] == [1, 2, 3, 4]
+    assert json.loads((out / "checkpoint" / "state.json").read_text())["step"] == 3
+    monkeypatch.setattr(train.ProgressWriter, "__call__", original)
+
+    summary = train.main(["--resume", "--out", str(out), "--no-progress-bar"])
+    rows = read_steps(out / "progress.csv")
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    assert rows[:3] == before[:3]
+    assert summary["steps"] == 6
+    assert load_agent(out / "model.json").num_steps == 6
+    # raise the total on resume: continues from 6 and keeps all rows
+    train.main(["--resume", "--out", str(out), "--steps", "8", "--no-progress-bar"])
+    assert [int(r["step"]) for r in read_steps(out / "progress.csv")] == list(range(1, 9))
+    import yaml
+    conf = yaml.safe_load((out / "config.yml").read_text())
+    assert conf["steps"] == 8 and conf["hyperparams"]["grid"] == SHORT_GRID
+
+
+def test_train_sb3_agent_writes_zip(tmp_path):
+    import train
+
+    out = tmp_path / "ppo"
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  n_steps: 4\n  batch_size: 4\n  n_epochs: 1\n")
+    summary = train.main(["--agent", "ppo", "--steps", "8", "--checkpoint-every", "4", "--out", str(out),
+                          "--config", str(cfg), "--no-progress-bar"])
+    assert summary["steps"] == 8
+    assert (out / "model.zip").exists() and len(read_steps(out / "progress.csv")) == 8
+    agent = load_agent(out / "model.zip")
+    assert agent.action_map.normalized
