@@ -252,7 +252,7 @@ class Flight:
                 break
         if hit is not None and self.reach_index is None:
             self.reach_index = i * sub + 1 + hit
-        if crashed(block, block_targets[-1], self.config.crash_distance):
+        if _crashed_rows(rows, targets[-1], self.config.crash_distance):
             self.crashed = True
         elif hit is not None and self.config.stop_at_reach:
             self._stopped_at_reach = True
@@ -297,8 +297,12 @@ class Flight:
 def crashed(block: np.ndarray, target: np.ndarray, crash_distance: float) -> bool:
     """The crash rule: a non-finite state, roll or pitch at 90 degrees, or farther than
     ``crash_distance`` from ``target`` at the end of ``block`` (plant states, one per row)."""
-    rows = block.tolist()  # plain floats: cheaper than NumPy reductions on a few rows
+    return _crashed_rows(block.tolist(), list(target), crash_distance)
+
+
+def _crashed_rows(rows: list, target: list, crash_distance: float) -> bool:
+    # Plain floats: NumPy's reductions cost microseconds each on a few rows.
     for row in rows:
         if not all(map(math.isfinite, row)) or abs(row[3]) >= math.pi / 2 or abs(row[4]) >= math.pi / 2:
             return True
-    return math.dist(rows[-1][:3], target.tolist()) > crash_distance
+    return math.dist(rows[-1][:3], target) > crash_distance
