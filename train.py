@@ -155,21 +155,27 @@ def resolve_config(args) -> dict:
         if args.agent is not None and args.agent != cfg["agent"]:
             raise ValueError(f"--resume: the run in {args.out} trains {cfg['agent']!r}, not {args.agent!r}")
         if args.steps is not None:
+            if args.steps < 1:
+                raise ValueError(f"--steps must be an integer >= 1, got {args.steps}")
             cfg["steps"] = args.steps
         return cfg
     if args.agent is None:
         raise ValueError("--agent is required (or --resume with --out)")
-    cfg = {"agent": args.agent, "env": args.env or DEFAULT_ENV, "steps": args.steps or DEFAULT_STEPS,
-           "seed": 0 if args.seed is None else args.seed, "n_envs": args.n_envs or 1,
-           "random_scenarios": bool(args.random_scenarios), "checkpoint_every": args.checkpoint_every or 50,
+    def given(value, default):
+        return default if value is None else value  # an explicit 0 must reach the checks below
+
+    cfg = {"agent": args.agent, "env": args.env or DEFAULT_ENV, "steps": given(args.steps, DEFAULT_STEPS),
+           "seed": given(args.seed, 0), "n_envs": given(args.n_envs, 1),
+           "random_scenarios": bool(args.random_scenarios), "checkpoint_every": given(args.checkpoint_every, 50),
            "tensorboard": bool(args.tensorboard)}
     cfg["out"] = args.out or f"runs/{args.agent}-{cfg['seed']}"
     cfg["hyperparams"] = load_hyperparams(args.config, args.agent, cfg["env"])
     cfg["config_file"] = None if args.config is None else str(args.config)
     if cfg["agent"] not in SB3_NAMES and cfg["n_envs"] != 1:
         raise ValueError(f"agent {cfg['agent']!r} learns on one env: use --n-envs 1")
-    if cfg["checkpoint_every"] < 1 or cfg["steps"] < 1 or cfg["n_envs"] < 1:
-        raise ValueError("--steps, --n-envs and --checkpoint-every must be >= 1")
+    for option, key in (("--steps", "steps"), ("--n-envs", "n_envs"), ("--checkpoint-every", "checkpoint_every")):
+        if cfg[key] < 1:
+            raise ValueError(f"{option} must be an integer >= 1, got {cfg[key]}")
     return cfg
 
 
