@@ -1,0 +1,543 @@
+"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound (issue 7).
+
+:func:`evaluate_policies` flies, on exactly the same scenarios:
+
+* each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``): the observation is
+  the one ``FlightTime-v0`` returns from ``reset(options={"scenario": ...})`` and the action is
+  ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
+  ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training;
+* ``lqr`` and ``mpc``;
+* ``impc@T`` for each ``T`` of the fixed grid (default :data:`DEFAULT_T_O_GRID`);
+* ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
+  scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
+  scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
+* ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
+  grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
+  the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
+  is flown again in full for the error totals;
+* ``bound``: the time-optimal intercept bound (:func:`impc_gym.bound.time_optimal_bound`) with a
+  wall-time cap; a failed solve is a row with ``reached=False`` and an ``error``, never fatal.
+
+Flights other than the oracle sweep run the whole scenario duration (``stop_at_reach=False``) so that
+``total_error`` / ``min_error`` are over the whole flight; the flight time (first reach) is the same
+either way. The reward is ``FlightTime-v0``'s: ``-flight_time`` when reached, else
+:func:`impc_gym.envs.flight_time.unreached_reward` (the env stops at the first reach, so a crash
+after a reach does not change the reward).
+
+Seed streams. ``random:N`` with seed ``S`` draws from
+``numpy.random.default_rng(SeedSequence(S, spawn_key=(TEST_STREAM,)))`` and the tuning set from
+``SeedSequence(S, spawn_key=(TUNE_STREAM,))``. ``train.py`` seeds its env with
+``reset(seed=seed + 1_000_003 * step)``, i.e. ``SeedSequence(seed')`` without a spawn key, so neither
+stream coincides with a training stream, whatever the seeds.
+
+Parallelism: scenarios are independent tasks of a ``ProcessPoolExecutor`` (``spawn`` context) whose
+module-level worker :func:`_run_task` builds its controllers once per process; every flight resets
+its controller, so the rows do not depend on the number of workers or the order of the tasks.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
+ORACLE_RANGE = (0.5, 10.0)
+DEFAULT_ORACLE_STEP = 0.1
+DEFAULT_TUNING = 50
+DEFAULT_BOUND_INTERVALS = 30
+DEFAULT_BOUND_BUDGET = 4.0
+TEST_STREAM = 0x7E57
+TUNE_STREAM = 0x7E4E
+N_BOOT = 2000
+BASELINES = ("lqr", "mpc")
+
+
+# ---------------------------------------------------------------------------------------------- scenarios
+def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM) -> list[dict]:
+    """``n`` scenario dicts of :class:`~impc_gym.scenarios.ScenarioSampler` from the seed stream."""
+    from impc_gym.scenarios import ScenarioSampler
+
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(stream),)))
+    sampler = ScenarioSampler()
+    return [sampler.sample(rng).to_dict() for _ in range(int(n))]
+
+
+def load_scenarios(spec: str, seed: int) -> list[dict]:
+    """``paper``, ``random:N`` or a JSON file (a list of scenario dicts, or ``{"scenarios": [...]}``)."""
+    from impc_gym.scenarios import Scenario, paper_scenario
+
+    if spec == "paper":
+        return [paper_scenario().to_dict()]
+    if spec.startswith("random:"):
+        try:
+            n = int(spec.split(":", 1)[1])
+        except ValueError as e:
+            raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N") from e
+        if n < 1:
+            raise ValueError(f"--scenarios {spec!r}: N must be >= 1")
+        return random_scenarios(n, seed, TEST_STREAM)
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
+    data = json.loads(path.read_text())
+    if isinstance(data, dict) and "scenarios" in data:
+        data = data["scenarios"]
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"{path}: expected a non-empty JSON list of scenario dicts")
+    return [Scenario.from_dict(d).to_dict() for d in data]
+
+
+def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict]) -> tuple[list[dict], str]:
+    if spec == "paper":
+        return test, "the paper scenario itself"
+    return random_scenarios(n, seed, TUNE_STREAM), f"random:{n}, seed {seed}, stream TUNE_STREAM={TUNE_STREAM:#x}"
+
+
+def oracle_grid(step: float, fixed: tuple[float, ...] | list[float]) -> list[float]:
+    lo, hi = ORACLE_RANGE
+    n = int(math.floor((hi - lo) / step + 1e-9))
+    grid = {round(lo + i * step, 10) for i in range(n + 1)} | {round(float(t), 10) for t in fixed}
+    return sorted(grid)
+
+
+# ---------------------------------------------------------------------------------------------- policies
+def find_model(run_dir: str | os.PathLike) -> Path:
+    run = Path(run_dir)
+    if run.is_file():
+        return run
+    for name in ("model.json", "model.zip"):
+        if (run / name).is_file():
+            return run / name
+    raise ValueError(f"--policy {run_dir}: no model.json or model.zip in it")
+
+
+def policy_t_os(run_dirs: list[str], scenarios: list[dict]) -> dict[str, list[float]]:
+    """``{policy name: [t_o per scenario]}`` with the observation and action handling of FlightTime-v0."""
+    from agents import load_agent
+    from impc_gym.envs.flight_time import FlightTimeEnv
+
+    out: dict[str, list[float]] = {}
+    envs: dict[tuple, Any] = {}
+    for run in run_dirs:
+        agent = load_agent(find_model(run))
+        am = agent.action_map
+        key = (am.low, am.high, am.normalized)
+        if key not in envs:
+            envs[key] = FlightTimeEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high))
+        env = envs[key]
+        name = Path(run).name if Path(run).is_dir() else Path(run).parent.name
+        while name in out:
+            name += "'"
+        t_os = []
+        for s in scenarios:
+            obs, _ = env.reset(options={"scenario": s})
+            action, _ = agent.predict(obs, deterministic=True)
+            t_os.append(env.t_o_from_action(np.asarray(action, dtype=np.float64).reshape(-1))[0])
+        out[name] = t_os
+    for env in envs.values():
+        env.close()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- worker
+_WORKER: dict[str, Any] = {}
+
+
+def _controllers() -> dict:
+    if not _WORKER:
+        from impc_gym.controllers import make_controller
+
+        _WORKER.update(lqr=make_controller("lqr"), mpc=make_controller("mpc"), impc=make_controller("impc"))
+    return _WORKER
+
+
+def env_reward(log, crash_distance: float) -> float:
+    from impc_gym.envs.flight_time import unreached_reward
+
+    m = log.metrics
+    if m["flight_time"] is not None:
+        return -float(m["flight_time"])
+    return float(unreached_reward(log.scenario.duration, m["final_distance"], log.crashed, crash_distance))
+
+
+def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, error: str | None = None) -> dict:
+    if log is None:
+        return {"scenario": index, "method": method, "t_o": t_o, "flight_time": None, "reached": False,
+                "crashed": False, "total_error": None, "min_error": None, "final_distance": None, "reward": None,
+                "error": error}
+    m = log.metrics
+    return {"scenario": index, "method": method, "t_o": None if t_o is None else float(t_o),
+            "flight_time": m["flight_time"], "reached": bool(m["reached"]), "crashed": bool(log.crashed),
+            "total_error": [float(v) for v in m["total_error"]], "min_error": [float(v) for v in m["min_error"]],
+            "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance), "error": error}
+
+
+def _fly(index, method, name, scenario, t_o, config) -> dict:
+    from impc_gym.simulation import run_flight
+
+    try:
+        ctrl = _controllers()[name]
+        if t_o is not None:
+            ctrl.t_o = float(t_o)
+        log = run_flight(scenario, ctrl, config)
+        return _row(index, method, t_o, log, config.crash_distance)
+    except Exception as e:  # a failing flight is a row, not an abort
+        return _row(index, method, t_o, error=f"{type(e).__name__}: {e}")
+
+
+def _run_task(task: dict) -> dict:
+    """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``."""
+    from impc_gym.simulation import SimConfig
+
+    index, scenario = task["index"], task["scenario"]
+    full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=True)
+    try:
+        if task["kind"] == "tune":
+            rewards = {}
+            for t in task["fixed"]:
+                r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short)
+                rewards[f"{t:g}"] = r["reward"]
+            return {"kind": "tune", "index": index, "rewards": rewards}
+        rows = []
+        for name, t in task["policies"].items():
+            rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full))
+        for b in BASELINES:
+            rows.append(_fly(index, b, b, scenario, None, full))
+        fixed = {}
+        for t in task["fixed"]:
+            r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full)
+            rows.append(r)
+            fixed[round(float(t), 10)] = r
+        curve = []
+        for t in task["oracle_grid"]:
+            r = fixed.get(round(t, 10)) or _fly(index, "oracle_sweep", "impc", scenario, t, short)
+            curve.append(r["reward"])
+        valid = [(rw, i) for i, rw in enumerate(curve) if rw is not None]
+        if valid:
+            best = max(rw for rw, _ in valid)
+            t_best = task["oracle_grid"][min(i for rw, i in valid if rw == best)]
+            r = fixed.get(round(t_best, 10)) or _fly(index, "oracle", "impc", scenario, t_best, full)
+            rows.append({**r, "method": "oracle"})
+        else:
+            rows.append(_row(index, "oracle", None, error="every oracle flight failed"))
+        if task["bound"]:
+            rows.append(_bound_row(index, scenario, task["bound_intervals"], task["bound_budget"]))
+        return {"kind": "test", "index": index, "rows": rows, "oracle_rewards": curve}
+    except Exception as e:
+        return {"kind": task["kind"], "index": index, "rows": [_row(index, "task", None, error=f"{type(e).__name__}: {e}\n"
+                                                                    + traceback.format_exc(limit=3))],
+                "rewards": {}, "oracle_rewards": []}
+
+
+def _bound_row(index, scenario, intervals, budget) -> dict:
+    from impc_gym.bound import time_optimal_bound
+
+    row = _row(index, "bound", None)
+    try:
+        res = time_optimal_bound(scenario, "intercept", intervals=int(intervals), time_budget=float(budget))
+        if res.success and res.flight_time is not None:
+            row.update(flight_time=float(res.flight_time), reached=True, reward=-float(res.flight_time))
+        else:
+            row["error"] = f"bound not solved: {res.status}"
+    except Exception as e:
+        row["error"] = f"{type(e).__name__}: {e}"
+    return row
+
+
+def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> list[dict]:
+    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process)."""
+    bar = _bar(len(tasks), progress, desc)
+    results: list[dict | None] = [None] * len(tasks)
+    try:
+        if workers <= 1:
+            for i, t in enumerate(tasks):
+                results[i] = _run_task(t)
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+                futures = {pool.submit(_run_task, t): i for i, t in enumerate(tasks)}
+                for fut in as_completed(futures):
+                    i = futures[fut]
+                    try:
+                        results[i] = fut.result()
+                    except Exception as e:  # e.g. a worker died
+                        t = tasks[i]
+                        results[i] = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
+                                      "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
+                    bar.update(1)
+    finally:
+        bar.close()
+    return results  # type: ignore[return-value]
+
+
+def _bar(total, enabled, desc):
+    if enabled:
+        try:
+            from tqdm import tqdm
+
+            return tqdm(total=total, desc=desc, unit="scenario", file=sys.stderr)
+        except ImportError:
+            pass
+
+    class _Silent:
+        def update(self, n=1):
+            pass
+
+        def close(self):
+            pass
+
+    return _Silent()
+
+
+# ---------------------------------------------------------------------------------------------- statistics
+def bootstrap_mean(x, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
+    if x.size == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
+    return {"mean": float(x.mean()), "lo": float(np.percentile(means, 2.5)), "hi": float(np.percentile(means, 97.5)),
+            "n": int(x.size)}
+
+
+def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired bootstrap CI."""
+    a = np.array([pol, best, orc], float)
+    if a.shape[1] == 0:
+        return None
+    denom = a[2].mean() - a[1].mean()
+    if not denom > 1e-12:
+        return {"mean": None, "lo": None, "hi": None, "n": int(a.shape[1]), "note": "oracle gain is zero"}
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, a.shape[1], (n, a.shape[1]))
+    m = a[:, idx].mean(axis=2)  # (3, n)
+    d = m[2] - m[1]
+    ok = d > 1e-12
+    shares = (m[0][ok] - m[1][ok]) / d[ok]
+    return {"mean": float((a[0].mean() - a[1].mean()) / denom), "lo": float(np.percentile(shares, 2.5)),
+            "hi": float(np.percentile(shares, 97.5)), "n": int(a.shape[1])}
+
+
+def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
+    by = {m: {} for m in methods}
+    for r in rows:
+        if r["method"] in by:
+            by[r["method"]][r["scenario"]] = r
+    out: dict[str, Any] = {}
+    ref = {k: by.get(k, {}) for k in ("best_fixed", "mpc", "oracle")}
+    for m in methods:
+        rs = [by[m][i] for i in sorted(by[m])]
+        ok = [r for r in rs if r.get("error") is None or r["method"] == "bound"]
+        s: dict[str, Any] = {"n": len(rs), "errors": sum(r.get("error") is not None for r in rs)}
+        s["flight_time"] = bootstrap_mean([r["flight_time"] for r in ok if r["reached"]])
+        s["success_rate"] = bootstrap_mean([float(r["reached"]) for r in ok if r.get("error") is None]) \
+            if m != "bound" else bootstrap_mean([float(r["reached"]) for r in rs])
+        s["crash_rate"] = bootstrap_mean([float(r["crashed"]) for r in ok if r.get("error") is None])
+        s["reward"] = bootstrap_mean([r["reward"] for r in ok if r.get("reward") is not None])
+        s["total_error"] = [bootstrap_mean([r["total_error"][k] for r in ok if r.get("total_error")]) for k in range(3)]
+        s["t_o_mean"] = bootstrap_mean([r["t_o"] for r in rs if r.get("t_o") is not None])
+        for name, refrows in (("best_fixed", ref["best_fixed"]), ("mpc", ref["mpc"])):
+            common = [i for i in by[m] if i in refrows and by[m][i].get("reward") is not None
+                      and refrows[i].get("reward") is not None]
+            s[f"diff_vs_{name}"] = bootstrap_mean([by[m][i]["reward"] - refrows[i]["reward"] for i in common])
+        if m.startswith("policy:"):
+            common = [i for i in by[m] if all(i in ref[k] and ref[k][i].get("reward") is not None for k in ("best_fixed", "oracle"))
+                      and by[m][i].get("reward") is not None]
+            s["oracle_gain_share"] = gain_share([by[m][i]["reward"] for i in common],
+                                                [ref["best_fixed"][i]["reward"] for i in common],
+                                                [ref["oracle"][i]["reward"] for i in common])
+        out[m] = s
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- output
+def _ci(c, fmt="{:.2f}") -> str:
+    if c is None or c.get("mean") is None:
+        return "—"
+    return f"{fmt.format(c['mean'])} [{fmt.format(c['lo'])}, {fmt.format(c['hi'])}]"
+
+
+def markdown_table(summary: dict) -> str:
+    head = ("| method | flight time (s, reached) | success | reward | Δreward vs best fixed | Δreward vs MPC "
+            "| total error x | total error y | total error z | oracle gain captured |")
+    lines = [head, "|" + "---|" * 10]
+    for m, s in summary.items():
+        pct = "{:.0%}"
+        lines.append("| " + " | ".join([
+            m, _ci(s["flight_time"]), _ci(s["success_rate"], pct), _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
+            _ci(s["diff_vs_mpc"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
+            _ci(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
+    return "\n".join(lines)
+
+
+def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], run_dirs: list[str]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    data = [[r["flight_time"] for r in rows if r["method"] == m and r["reached"] and r["flight_time"] is not None]
+            for m in methods]
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(methods) + 2), 4.5))
+    keep = [(m, d) for m, d in zip(methods, data) if d]
+    if keep:
+        ax.boxplot([d for _, d in keep], showmeans=True)
+        ax.set_xticks(range(1, len(keep) + 1), [m for m, _ in keep], rotation=60, ha="right", fontsize=8)
+    ax.set_ylabel("flight time (s), reached flights")
+    ax.set_title("flight time per method")
+    fig.tight_layout()
+    fig.savefig(out / "flight_times.png", dpi=110)
+    plt.close(fig)
+    made.append("flight_times.png")
+
+    if policies:
+        orc = {r["scenario"]: r["t_o"] for r in rows if r["method"] == "oracle"}
+        fig, axes = plt.subplots(1, len(policies), figsize=(4.2 * len(policies), 4), squeeze=False)
+        for ax, p in zip(axes[0], policies):
+            pr = [(orc[r["scenario"]], r["t_o"]) for r in rows if r["method"] == f"policy:{p}"
+                  and orc.get(r["scenario"]) is not None and r["t_o"] is not None]
+            if pr:
+                x, y = np.array(pr).T
+                ax.scatter(x, y, s=12, alpha=0.6)
+            ax.plot(ORACLE_RANGE, ORACLE_RANGE, "k--", lw=0.8)
+            ax.set_xlabel("oracle t_o (s)")
+            ax.set_ylabel("policy t_o (s)")
+            ax.set_title(p, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / "t_o_vs_oracle.png", dpi=110)
+        plt.close(fig)
+        made.append("t_o_vs_oracle.png")
+
+    curves = []
+    for run, p in zip(run_dirs, policies):
+        path = Path(run) / "progress.csv"
+        if path.is_file():
+            with open(path, newline="") as f:
+                rr = list(csv.DictReader(f))
+            if rr:
+                curves.append((p, np.array([float(r["step"]) for r in rr]), np.array([float(r["reward"]) for r in rr])))
+    if curves:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for p, st, rw in curves:
+            w = max(1, min(50, len(rw) // 5))
+            smooth = np.convolve(rw, np.ones(w) / w, mode="valid")
+            ax.plot(st[w - 1:], smooth, label=f"{p} (mean of {w})")
+        ax.set_xlabel("training step (flight)")
+        ax.set_ylabel("episode reward")
+        ax.legend(fontsize=8)
+        ax.set_title("learning curves (progress.csv)")
+        fig.tight_layout()
+        fig.savefig(out / "learning_curves.png", dpi=110)
+        plt.close(fig)
+        made.append("learning_curves.png")
+    return made
+
+
+# ---------------------------------------------------------------------------------------------- driver
+def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | os.PathLike, workers: int = 1,
+                      t_o_grid=DEFAULT_T_O_GRID, oracle_step: float = DEFAULT_ORACLE_STEP, tuning: int = DEFAULT_TUNING,
+                      bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
+                      bound_budget: float = DEFAULT_BOUND_BUDGET, progress: bool = True, echo: bool = True,
+                      make_plots: bool = True) -> dict:
+    t_start = time.time()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fixed = [float(t) for t in t_o_grid]
+    if not fixed:
+        raise ValueError("the fixed t_o grid is empty")
+    if not oracle_step > 0:
+        raise ValueError(f"--oracle-step must be > 0, got {oracle_step}")
+    scenarios = load_scenarios(spec, seed)
+    tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios)
+    pol = policy_t_os(list(run_dirs), scenarios)
+    names = list(pol)
+    grid = oracle_grid(oracle_step, fixed)
+    common = {"fixed": fixed, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
+              "bound_budget": bound_budget}
+    tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: pol[n][i] for n in names}, **common}
+             for i, s in enumerate(scenarios)]
+    same = tune is scenarios
+    if not same:
+        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed} for i, s in enumerate(tune)]
+    results = run_tasks(tasks, workers, progress, "evaluate")
+    test = [r for r in results if r["kind"] == "test"]
+    rows = [row for r in test for row in r["rows"]]
+
+    # best fixed t_o on the tuning set
+    if same:
+        tune_rewards = [{f"{t:g}": next((x["reward"] for x in r["rows"] if x["method"] == f"impc@{t:g}"), None)
+                         for t in fixed} for r in test]
+    else:
+        tune_rewards = [r.get("rewards", {}) for r in results if r["kind"] == "tune"]
+
+    def tmean(key):
+        v = [d.get(key) for d in tune_rewards]
+        v = [x for x in v if x is not None]
+        return float(np.mean(v)) if v else -math.inf
+
+    tune_means = {f"{t:g}": tmean(f"{t:g}") for t in fixed}
+    best_key = max(tune_means, key=lambda k: (tune_means[k], -float(k)))
+    rows += [{**r, "method": "best_fixed"} for r in list(rows) if r["method"] == f"impc@{best_key}"]
+    rows.sort(key=lambda r: r["scenario"])
+
+    methods = ([f"policy:{n}" for n in names] + ["best_fixed", "oracle", *BASELINES] + [f"impc@{t:g}" for t in fixed]
+               + (["bound"] if bound else []))
+    summary = summarize(rows, methods, len(scenarios))
+    # the sure invariant: the oracle grid contains the fixed grid
+    bound_viol = []
+    for i in range(len(scenarios)):
+        b = next((r for r in rows if r["scenario"] == i and r["method"] == "bound" and r["reached"]), None)
+        if b:
+            worse = [r["method"] for r in rows if r["scenario"] == i and r["method"] != "bound" and r["reached"]
+                     and r["flight_time"] is not None and r["flight_time"] < b["flight_time"]]
+            if worse:
+                bound_viol.append({"scenario": i, "bound": b["flight_time"], "faster": worse})
+    wall = time.time() - t_start
+    result = {
+        "scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "policies": dict(zip(names, run_dirs)),
+        "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
+        "tuning": {"set": tune_desc, "n": len(tune), "mean_reward": tune_means, "best_fixed_t_o": float(best_key)},
+        "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
+                         "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
+        "bound": {"mode": "intercept", "intervals": bound_intervals, "time_budget_s": bound_budget, "enabled": bound,
+                  "faster_than_bound": bound_viol},
+        "workers": workers, "wall_time_s": round(wall, 1), "summary": summary, "rows": rows,
+        "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": scenarios,
+    }
+    table = markdown_table(summary)
+    md = [f"# Policy evaluation: {spec} (seed {seed}, {len(scenarios)} scenarios)", "",
+          f"Policies: {', '.join(f'`{n}` ({d})' for n, d in zip(names, run_dirs)) or 'none'}. "
+          f"Best fixed t_o = {best_key} s, chosen on the tuning set ({tune_desc}). Oracle: best t_o of "
+          f"{grid[0]:g}..{grid[-1]:g} step {oracle_step:g} (plus the fixed grid) per scenario. Bound: time-optimal "
+          f"intercept, {bound_intervals} intervals, {bound_budget:g} s cap.", "",
+          "Mean [95 % bootstrap CI]. Reward = FlightTime-v0's (-flight time, or its penalty when unreached); "
+          "Δreward: paired per scenario (positive = better than the reference); total errors over the whole "
+          "flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
+          table, "",
+          f"Tuning-set mean reward per fixed t_o: {', '.join(f'{k}: {v:.3f}' for k, v in tune_means.items())}.", "",
+          f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
+          f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
+          f"scenarios where a flight beat the bound: {len(bound_viol)}.", "",
+          f"Wall time {wall:.1f} s with {workers} worker(s)."]
+    if make_plots:
+        made = plots(out, rows, methods, names, list(run_dirs))
+        md += ["", "Plots: " + ", ".join(f"`{p}`" for p in made) + "."]
+        result["plots"] = made
+    (out / "results.md").write_text("\n".join(md) + "\n")
+    (out / "results.json").write_text(json.dumps(result, indent=1, default=float))
+    if echo:
+        print("\n".join(md))
+    return result
