@@ -6,8 +6,15 @@ time-optimal bound) into ``results/paper/``.
     python evaluate.py --duration 8 --t-o 1 2 3
 
 The work is done by :func:`impc_gym.reproduction.reproduce_paper`; this file only parses arguments.
-Later modes (e.g. evaluating a learned ``t_o`` policy) add their own options; when none of them is
-given, the paper reproduction runs.
+Learned ``t_o`` policies (issue 7; the work is done by :func:`impc_gym.policy_eval.evaluate_policies`,
+whose docstring lists the methods, the seed streams and the outputs):
+
+    python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
+        --out results/policies --workers 2
+    python evaluate.py --scenarios paper --out /tmp/p           # baselines, oracle and bound only
+    python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
+
+``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
 """
 
 from __future__ import annotations
@@ -18,25 +25,63 @@ import sys
 QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20}
 
 
+def bounded(kind, low, high=None, low_open=False):
+    """An argparse type: ``kind`` in ``[low, high]`` (``(low, ...`` with ``low_open``), else a CLI error
+    that says what is allowed (argparse adds the option's name)."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        too_low = value <= low if low_open else value < low
+        if value != value or too_low or (high is not None and value > high):
+            interval = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}{']' if high else ')'}"
+            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range {interval}")
+        return value
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from impc_gym import policy_eval as pe
     from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS
 
     parser = argparse.ArgumentParser(
         description="Reproduce the paper's experiment (default) and write tables and figures.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     paper = parser.add_argument_group("paper reproduction (the default mode)")
-    paper.add_argument("--out", default="results/paper", help="output directory")
-    paper.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--out", default=None,
+                        help="output directory (default results/paper, or results/policies with --policy/--scenarios)")
+    paper.add_argument("--duration", type=bounded(float, 0.0, 120.0, low_open=True), default=None,
                        help=f"flight duration, s (default {PAPER_DURATION:g}; the paper's 8-s scenario is "
                             "lengthened so slower controllers can finish)")
-    paper.add_argument("--t-o", dest="t_os", type=float, nargs="+", default=None,
+    paper.add_argument("--t-o", dest="t_os", type=bounded(float, 0.0, 100.0), nargs="+", default=None,
                        help=f"IMPC t_o values (default {' '.join(f'{t:g}' for t in PAPER_T_OS)})")
-    paper.add_argument("--bound-intervals", type=int, default=None,
-                       help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS})")
+    parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=None,
+                        help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS}; "
+                             f"{pe.DEFAULT_BOUND_INTERVALS} with --policy/--scenarios)")
     paper.add_argument("--quick", action="store_true",
                        help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals "
                             "(explicit options still win)")
-    paper.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pol = parser.add_argument_group("learned-policy evaluation (with --policy and/or --scenarios)")
+    pol.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
+                     help="a train.py run directory (model.json or model.zip in it); repeatable")
+    pol.add_argument("--scenarios", default=None, metavar="SPEC",
+                     help="'paper', 'random:N' (ScenarioSampler, seed stream TEST of --seed) or a JSON file "
+                          "with a list of scenario dicts (default random:200 when --policy is given)")
+    pol.add_argument("--seed", type=int, default=0, help="seed of random:N and of the tuning set")
+    pol.add_argument("--workers", type=bounded(int, 1, 64), default=1, help="parallel processes (results identical to 1)")
+    pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(pe.DEFAULT_T_O_GRID),
+                     help="fixed IMPC t_o baselines, s")
+    pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=pe.DEFAULT_ORACLE_STEP,
+                     help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
+    pol.add_argument("--tuning", type=bounded(int, 1, 100000), default=pe.DEFAULT_TUNING,
+                     help="size of the tuning set (random:M, seed stream TUNE of --seed) that picks the best fixed "
+                          "t_o; for --scenarios paper the paper scenario itself")
+    pol.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=pe.DEFAULT_BOUND_BUDGET,
+                     help="wall-time cap of each bound solve, s")
+    pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
+    pol.add_argument("--no-plots", action="store_true", help="no figures")
     return parser
 
 
@@ -45,7 +90,7 @@ def run_paper(args: argparse.Namespace) -> dict:
 
     base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS}
     return reproduce_paper(
-        args.out,
+        args.out if args.out is not None else "results/paper",
         duration=args.duration if args.duration is not None else base["duration"],
         t_os=args.t_os if args.t_os is not None else base["t_os"],
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else base["bound_intervals"],
@@ -54,8 +99,29 @@ def run_paper(args: argparse.Namespace) -> dict:
     )
 
 
+def run_policies(args: argparse.Namespace) -> dict:
+    from impc_gym import policy_eval as pe
+
+    return pe.evaluate_policies(
+        args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies", workers=args.workers,
+        t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
+        bound_intervals=args.bound_intervals if args.bound_intervals is not None else pe.DEFAULT_BOUND_INTERVALS,
+        bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.policy or args.scenarios is not None:
+        paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
+                                     ("--t-o", args.t_os is not None)) if v]
+        if paper_only:
+            parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of --policy/--scenarios")
+        try:
+            run_policies(args)
+        except ValueError as e:
+            parser.error(str(e))
+        return 0
     run_paper(args)
     return 0
 

@@ -1,0 +1,171 @@
+"""evaluate.py --policy (issue 7): a tiny trained bandit on three short scenarios, outputs and invariants."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENARIOS = [
+    {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
+    {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.5},
+    {"target": {"kind": "point", "position": [-0.8, 0.8, 0.3]}, "duration": 3.0, "wind": [0.1, 0.0, 0.0]},
+]
+GRID = [1.0, 2.4, 5.0]
+ROW_KEYS = {"scenario", "method", "t_o", "flight_time", "reached", "crashed", "total_error", "min_error", "reward",
+            "error"}
+
+
+def _evaluate_module():
+    spec = importlib.util.spec_from_file_location("evaluate_cli", ROOT / "evaluate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario) and a scenario file."""
+    tmp = tmp_path_factory.mktemp("evalpol")
+    sys.path.insert(0, str(ROOT))
+    import train
+
+    cfg = tmp / "ucb.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  grid: [1.0, 2.4, 5.0]\n  c: 0.5\n")
+    run = tmp / "runs" / "ucb-tiny"
+    train.main(["--agent", "ucb", "--steps", "6", "--seed", "0", "--config", str(cfg), "--out", str(run),
+                "--checkpoint-every", "6", "--no-progress-bar"])
+    assert (run / "model.json").is_file() and (run / "progress.csv").is_file()
+    spec = tmp / "scenarios.json"
+    spec.write_text(json.dumps(SCENARIOS))
+    common = ["--policy", str(run), "--scenarios", str(spec), "--seed", "3", "--t-o-grid", *map(str, GRID),
+              "--oracle-step", "1.0", "--tuning", "2", "--bound-intervals", "20", "--bound-budget", "3",
+              "--no-progress"]
+    ev = _evaluate_module()
+    assert ev.main([*common, "--out", str(tmp / "w1"), "--workers", "1"]) == 0
+    assert ev.main([*common, "--out", str(tmp / "w2"), "--workers", "2", "--no-bound", "--no-plots"]) == 0
+    return {"tmp": tmp, "run": run,
+            "w1": json.loads((tmp / "w1" / "results.json").read_text()),
+            "w2": json.loads((tmp / "w2" / "results.json").read_text())}
+
+
+def test_outputs_and_structure(setup):
+    out, res = setup["tmp"] / "w1", setup["w1"]
+    for name in ("results.json", "results.md", "flight_times.png", "t_o_vs_oracle.png", "learning_curves.png"):
+        assert (out / name).is_file(), name
+    assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
+    assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "oracle", "bound", *(f"impc@{t:g}" for t in GRID)}
+    assert set(res["summary"]) == methods
+    for i in range(3):
+        assert {r["method"] for r in res["rows"] if r["scenario"] == i} == methods
+    for r in res["rows"]:
+        assert ROW_KEYS <= set(r)
+        if r["method"] != "bound":
+            assert r["error"] is None, r
+            assert len(r["total_error"]) == 3 and len(r["min_error"]) == 3
+    for s in res["summary"].values():
+        assert {"flight_time", "success_rate", "reward", "total_error", "diff_vs_best_fixed", "diff_vs_mpc"} <= set(s)
+        assert s["reward"]["lo"] <= s["reward"]["mean"] <= s["reward"]["hi"]
+    assert "oracle_gain_share" in res["summary"]["policy:ucb-tiny"]
+    assert res["tuning"]["best_fixed_t_o"] in GRID and res["tuning"]["n"] == 2
+    md = (out / "results.md").read_text()
+    assert "| policy:ucb-tiny |" in md and "oracle gain captured" in md
+
+
+def test_reward_is_the_env_definition(setup):
+    """Rows' rewards: -flight_time when reached; the policy's t_o is the trained agent's greedy arm."""
+    res = setup["w1"]
+    for r in res["rows"]:
+        if r["method"] != "bound" and r["reached"]:
+            assert r["reward"] == pytest.approx(-r["flight_time"])
+        elif r["method"] != "bound":
+            assert r["reward"] < -3.0  # -(duration + 1 + d)
+    pol = [r["t_o"] for r in res["rows"] if r["method"] == "policy:ucb-tiny"]
+    assert all(t in GRID for t in pol)
+
+
+def test_oracle_dominates_every_fixed_t_o(setup):
+    res = setup["w1"]
+    rew = {(r["scenario"], r["method"]): r["reward"] for r in res["rows"]}
+    for i in range(3):
+        for t in GRID:
+            assert rew[(i, "oracle")] >= rew[(i, f"impc@{t:g}")]
+        assert rew[(i, "oracle")] == pytest.approx(max(res["oracle_rewards"][i]))
+    oracle_mean = res["summary"]["oracle"]["reward"]["mean"]
+    assert all(oracle_mean >= res["summary"][f"impc@{t:g}"]["reward"]["mean"] for t in GRID)
+    assert oracle_mean >= res["summary"]["best_fixed"]["reward"]["mean"]
+    assert oracle_mean >= res["summary"]["policy:ucb-tiny"]["reward"]["mean"]
+
+
+def test_bound_below_every_reached_flight(setup):
+    res = setup["w1"]
+    for i in range(3):
+        b = next(r for r in res["rows"] if r["scenario"] == i and r["method"] == "bound")
+        if not b["reached"]:
+            assert b["error"]  # a failed bound is reported, not fatal
+            continue
+        for r in res["rows"]:
+            if r["scenario"] == i and r["method"] != "bound" and r["reached"]:
+                assert b["flight_time"] <= r["flight_time"], (r["method"], r["flight_time"], b["flight_time"])
+    assert res["bound"]["faster_than_bound"] == []
+
+
+def test_two_workers_give_identical_rows(setup):
+    # The bound (wall-time capped, so load-dependent in principle) is off in the two-worker run.
+    a = [r for r in setup["w1"]["rows"] if r["method"] != "bound"]
+    b = setup["w2"]["rows"]
+    assert a == b
+    assert setup["w1"]["tuning"] == setup["w2"]["tuning"]
+
+
+def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
+    import impc_gym.simulation as sim
+    from impc_gym import policy_eval as pe
+
+    real = sim.run_flight
+
+    def flaky(scenario, controller, config=None, params=None):
+        if type(controller).__name__ == "LQRController":
+            raise RuntimeError("boom")
+        return real(scenario, controller, config, params)
+
+    monkeypatch.setattr(sim, "run_flight", flaky)
+    task = {"kind": "test", "index": 0, "scenario": SCENARIOS[0], "policies": {}, "fixed": [2.4],
+            "oracle_grid": [1.0, 2.4], "bound": False, "bound_intervals": 20, "bound_budget": 1.0}
+    out = pe._run_task(task)
+    by = {r["method"]: r for r in out["rows"]}
+    assert "RuntimeError: boom" in by["lqr"]["error"] and by["lqr"]["reward"] is None
+    assert by["mpc"]["error"] is None and by["oracle"]["reward"] is not None
+
+
+def test_seed_streams_and_spec_errors(tmp_path):
+    from impc_gym import policy_eval as pe
+
+    a = pe.load_scenarios("random:3", 5)
+    assert a == pe.load_scenarios("random:3", 5)
+    assert a != pe.random_scenarios(3, 5, pe.TUNE_STREAM)
+    # training's env stream: reset(seed=s) draws from default_rng(SeedSequence(s)), not this one
+    from impc_gym.scenarios import ScenarioSampler
+    assert a[0] != ScenarioSampler().sample(np.random.default_rng(5)).to_dict()
+    assert len(pe.load_scenarios("paper", 0)) == 1
+    with pytest.raises(ValueError):
+        pe.load_scenarios("random:x", 0)
+    with pytest.raises(ValueError):
+        pe.load_scenarios(str(tmp_path / "missing.json"), 0)
+
+
+def test_no_arguments_still_runs_the_paper(monkeypatch):
+    ev = _evaluate_module()
+    called = {}
+    monkeypatch.setattr(ev, "run_paper", lambda args: called.setdefault("out", args.out))
+    monkeypatch.setattr(ev, "run_policies", lambda args: pytest.fail("policy mode without --policy/--scenarios"))
+    assert ev.main([]) == 0 and "out" in called
+    with pytest.raises(SystemExit):
+        ev.main(["--scenarios", "paper", "--quick"])
