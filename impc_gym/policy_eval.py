@@ -41,7 +41,6 @@ import csv
 import json
 import math
 import os
-import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -49,6 +48,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from impc_gym.progress import progress_bar
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 ORACLE_RANGE = (0.5, 10.0)
@@ -256,7 +257,7 @@ def _bound_row(index, scenario, intervals, budget) -> dict:
 
 def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> list[dict]:
     """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process)."""
-    bar = _bar(len(tasks), progress, desc)
+    bar = progress_bar(len(tasks), desc, "scenario", progress)
     results: list[dict | None] = [None] * len(tasks)
     try:
         if workers <= 1:
@@ -280,25 +281,6 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> lis
     finally:
         bar.close()
     return results  # type: ignore[return-value]
-
-
-def _bar(total, enabled, desc):
-    if enabled:
-        try:
-            from tqdm import tqdm
-
-            return tqdm(total=total, desc=desc, unit="scenario", file=sys.stderr)
-        except ImportError:
-            pass
-
-    class _Silent:
-        def update(self, n=1):
-            pass
-
-        def close(self):
-            pass
-
-    return _Silent()
 
 
 # ---------------------------------------------------------------------------------------------- statistics

@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ import numpy as np
 from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.controllers import MPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.progress import progress_bar
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
 
@@ -67,29 +67,6 @@ def reproduction_scenario(duration: float = PAPER_DURATION) -> Scenario:
 def _t_o_key(t_o: float) -> str:
     """``2.4 -> "2.4"``, ``2.0 -> "2"`` (the keys of the paper's Table II)."""
     return f"{float(t_o):g}"
-
-
-def _progress(total: int, enabled: bool):
-    """A tqdm bar on stderr (a silent stand-in when tqdm is missing or the bar is off)."""
-    if enabled:
-        try:
-            from tqdm import tqdm
-
-            return tqdm(total=total, desc="reproduction", unit="run", file=sys.stderr, leave=True)
-        except ImportError:  # tqdm is an optional (train) dependency
-            pass
-
-    class _Silent:
-        def update(self, n=1):
-            pass
-
-        def set_postfix_str(self, s):
-            pass
-
-        def close(self):
-            pass
-
-    return _Silent()
 
 
 def _flight_row(log: FlightLog) -> dict[str, Any]:
@@ -389,7 +366,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     out.mkdir(parents=True, exist_ok=True)
     t_os = [float(t) for t in t_os]
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
-    bar = _progress(len(runs) + len(BOUND_MODES), progress)
+    bar = progress_bar(len(runs) + len(BOUND_MODES), "reproduction", "run", progress)
 
     rows: list[dict] = []
     logs: dict = {}
