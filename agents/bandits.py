@@ -24,6 +24,7 @@ observation); ``deterministic=False`` gives an exploration draw.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 
 import numpy as np
 
@@ -69,8 +70,9 @@ class GridBandit(EpisodicAgent):
         idx = np.flatnonzero(self.counts == 0)
         return int(idx[0]) if idx.size else None
 
+    @abstractmethod
     def _choose(self, obs: np.ndarray) -> int:
-        raise NotImplementedError
+        """The arm to pull once every arm has been tried."""
 
     def _explore(self, obs):
         arm = self._unpulled()

@@ -26,13 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import impc_gym  # noqa: E402,F401
 from agents import load_agent  # noqa: E402
 from agents.bandits import DEFAULT_GRID  # noqa: E402
+from impc_gym.policy_eval import bootstrap_mean  # noqa: E402
 
 
-def bootstrap_ci(x, n=2000, seed=0):
-    x = np.asarray(x, float)
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
-    return [float(np.mean(x)), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+def bootstrap_ci(x):
+    """``[mean, lo, hi]``: the evaluation's bootstrap (:func:`impc_gym.policy_eval.bootstrap_mean`)."""
+    ci = bootstrap_mean(x)
+    return [ci["mean"], ci["lo"], ci["hi"]]
 
 
 def table_duration_bound(scenarios):

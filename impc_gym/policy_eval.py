@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_gym.progress import progress_bar
+from impc_gym.progress import progress_bar, save_figure
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 ORACLE_RANGE = (0.5, 10.0)
@@ -380,10 +380,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
         ax.set_xticks(range(1, len(keep) + 1), [m for m, _ in keep], rotation=60, ha="right", fontsize=8)
     ax.set_ylabel("flight time (s), reached flights")
     ax.set_title("flight time per method")
-    fig.tight_layout()
-    fig.savefig(out / "flight_times.png", dpi=110)
-    plt.close(fig)
-    made.append("flight_times.png")
+    made.append(save_figure(fig, out, "flight_times.png"))
 
     if policies:
         orc = {r["scenario"]: r["t_o"] for r in rows if r["method"] == "oracle"}
@@ -398,10 +395,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
             ax.set_xlabel("oracle t_o (s)")
             ax.set_ylabel("policy t_o (s)")
             ax.set_title(p, fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / "t_o_vs_oracle.png", dpi=110)
-        plt.close(fig)
-        made.append("t_o_vs_oracle.png")
+        made.append(save_figure(fig, out, "t_o_vs_oracle.png"))
 
     curves = []
     for run, p in zip(run_dirs, policies):
@@ -421,10 +415,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
         ax.set_ylabel("episode reward")
         ax.legend(fontsize=8)
         ax.set_title("learning curves (progress.csv)")
-        fig.tight_layout()
-        fig.savefig(out / "learning_curves.png", dpi=110)
-        plt.close(fig)
-        made.append("learning_curves.png")
+        made.append(save_figure(fig, out, "learning_curves.png"))
     return made
 
 

@@ -1,8 +1,10 @@
-"""One progress bar for the long commands (tqdm on stderr; a silent stand-in without tqdm)."""
+"""What the long commands share: a progress bar (tqdm on stderr; a silent stand-in without tqdm)
+and writing a finished figure."""
 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 
 class _Silent:
@@ -27,3 +29,13 @@ def progress_bar(total: int, desc: str, unit: str, enabled: bool = True):
             return _Silent()
         return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr)
     return _Silent()
+
+
+def save_figure(fig, directory: Path, name: str) -> str:
+    """Lay out, write ``directory / name`` (110 dpi) and close ``fig``; returns ``name``."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(Path(directory) / name, dpi=110)
+    plt.close(fig)
+    return name

@@ -38,7 +38,7 @@ import numpy as np
 from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.controllers import MPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.progress import progress_bar
+from impc_gym.progress import progress_bar, save_figure
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
 
@@ -240,10 +240,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle("Errors and attitude, MPC vs IMPC (dotted: flight time); attitude references are not logged")
-    fig.tight_layout()
-    fig.savefig(out / "errors.png", dpi=110)
-    plt.close(fig)
-    written.append("errors.png")
+    written.append(save_figure(fig, out, "errors.png"))
 
     # Fig. 5: rotor inputs in the paper's normalised units.
     fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True)
@@ -261,10 +258,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
         ax.set_xlabel("time, s")
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle("Rotor inputs (squared speeds, normalised to the paper's 0..5 range)")
-    fig.tight_layout()
-    fig.savefig(out / "inputs.png", dpi=110)
-    plt.close(fig)
-    written.append("inputs.png")
+    written.append(save_figure(fig, out, "inputs.png"))
 
     # 3D paths of every run, with the target and the bound trajectories.
     fig = plt.figure(figsize=(9, 7.5))
@@ -292,10 +286,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     ax.set_zlabel("z, m")
     ax.legend(loc="upper left", fontsize=7)
     ax.set_title("Paths of all controllers and the time-optimal bounds")
-    fig.tight_layout()
-    fig.savefig(out / "paths3d.png", dpi=110)
-    plt.close(fig)
-    written.append("paths3d.png")
+    written.append(save_figure(fig, out, "paths3d.png"))
 
     # Flight time against t_o.
     fig, ax = plt.subplots(figsize=(10.5, 5))
@@ -332,10 +323,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title("Flight time against the IMPC parameter t_o")
-    fig.tight_layout()
-    fig.savefig(out / "flight_time_vs_t_o.png", dpi=110)
-    plt.close(fig)
-    written.append("flight_time_vs_t_o.png")
+    written.append(save_figure(fig, out, "flight_time_vs_t_o.png"))
     return written
 
 

@@ -169,7 +169,7 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references():
         d_fast, _ = fast["altitude"].solve(par, lo, hi, np.zeros(1))
         d_ref, _ = ipopt["altitude"].solve(par, lo, hi, np.zeros(1))
         assert np.abs(d_fast - d_ref).max() < 1e-4 * P.u_max
-        par, lo, hi, collective, feedforward, _, _ = fn["inner_setup"](z_inner)
+        par, lo, hi, collective, feedforward, _ = fn["inner_setup"](z_inner)
         d_fast, _ = fast["attitude"].solve(par, lo, hi, np.zeros(3))
         d_ref, _ = ipopt["attitude"].solve(par, lo, hi, np.zeros(3))
         u_prev = z_inner[pr.inner_layout.slices["u_prev"]]
@@ -188,8 +188,8 @@ def test_a_failing_solver_never_raises_and_the_log_counts_it(monkeypatch):
 
     def flaky_inner(z):
         calls["inner"] += 1
-        u, d, step, ref, force = real_inner(z)
-        return (np.full_like(u, np.nan), d, step, ref, force) if calls["inner"] % 7 == 0 else (u, d, step, ref, force)
+        u, d, step, force = real_inner(z)
+        return (np.full_like(u, np.nan), d, step, force) if calls["inner"] % 7 == 0 else (u, d, step, force)
 
     def flaky_outer(z):
         calls["outer"] += 1

@@ -179,10 +179,6 @@ class Layout:
     def unpack(self, z) -> dict:
         return {name: z[sl] for name, sl in self.slices.items()}
 
-    def pack(self, **values) -> np.ndarray:
-        """The fields, in layout order, as one flat vector (scalars and arrays of any shape)."""
-        return np.concatenate([np.ravel(values[name]) for name in self.slices])
-
 
 class CascadeProblems:
     """Symbolic construction of the three sub-problems, shared by the fast and reference solvers.
@@ -502,6 +498,7 @@ class CascadeProblems:
         par, lo, hi, att_ff = self.attitude_setup(v, collective)
         return v, collective, par, lo, hi, att_ff
 
+    @cached_property
     def step_functions(self) -> dict[str, ca.Function]:
         """The symbolic parts of a control step, around the three solves (shared by every solver)."""
         z = ca.SX.sym("z", self.outer_layout.size)
@@ -513,18 +510,11 @@ class CascadeProblems:
         altitude_setup = ca.Function("altitude_setup", [z, d_pos], [par, lo, hi])
         z = ca.SX.sym("z", self.inner_layout.size)
         v, collective, par, lo, hi, att_ff = self.inner_setup(z)
-        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]),
-                                                       self.attitude_reference(v), v["force"]])
+        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["force"]])
         u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
         mix = ca.Function("mix", [u_prev, c, d], [self.mix({"u_prev": u_prev}, c, d)])
         return {"position_setup": position_setup, "altitude_setup": altitude_setup, "inner_setup": inner_setup,
                 "mix": mix}
-
-    def attitude_reference(self, v):
-        """Roll and pitch references now (for logs and plots)."""
-        inner = v["inner"]
-        phi, theta, _ = self.tilt_feedforward(inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"])
-        return ca.vertcat(*self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1]))
 
     def mix(self, v, collective, differential):
         lo_rot, hi_rot = self.rotor_bounds(v)
@@ -655,12 +645,16 @@ class NewtonSolver:
 
     def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4):
         self.function = iterate_until_converged(newton_iteration(problem, exact_hessian), max_iterations, step_tol)
-        self._solve = compiled(self.function)
         self.max_iterations = max_iterations
         self.step_tol = step_tol
 
+    @cached_property
+    def _solve(self) -> NumericFunction:
+        # Compiled on first use only: in flight the cascade calls ``function`` inside its fused steps.
+        return compiled(self.function)
+
     def solve(self, par: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, float]:
-        """The solution and the size of its last step."""
+        """The solution and the size of its last step (a standalone solve, outside a control step)."""
         d, step, _ = self._solve(warm, par, lo, hi)
         return d, float(step[0])
 
@@ -696,16 +690,20 @@ class CascadeMPC(Controller):
         self._alpha = settings.alpha
         self._q_i = settings.q_i
         self.outer_every = round(settings.dt / settings.control_dt)
-        key = (params, settings.structure)
-        if key not in CascadeMPC._cache:
-            CascadeMPC._cache[key] = {name: compiled(fn) for name, fn in self.problems.step_functions().items()}
-            CascadeMPC.builds += 1
-        self._functions = CascadeMPC._cache[key]
         self.solvers = self._make_solvers()
         self._steps = self._fused_steps()
         self._outer_z = np.zeros(self.problems.outer_layout.size)
         self._inner_z = self._inner_buffer()
         self._reset_memory()
+
+    @property
+    def _functions(self) -> dict[str, NumericFunction]:
+        """The compiled setups and mixer on their own (the IPOPT reference solves between them);
+        compiled on first use, since the fast path has them inside its fused steps."""
+        key = ("setups", self.params, self.settings.structure)
+        if key not in CascadeMPC._cache:
+            CascadeMPC._cache[key] = {name: compiled(fn) for name, fn in self.problems.step_functions.items()}
+        return CascadeMPC._cache[key]
 
     def _make_solvers(self) -> dict:
         key = ("solvers", self.params, self.settings.structure)
@@ -742,7 +740,6 @@ class CascadeMPC(Controller):
         self._force = np.zeros(3)
         self._x_prev = np.zeros(12)
         self._calls = 0
-        self.diagnostics: dict = {}
 
     @property
     def force_estimate(self) -> np.ndarray:
@@ -754,7 +751,7 @@ class CascadeMPC(Controller):
         early stop) and mixer in C, so a control step costs one call from Python."""
         key = ("fused", self.params, self.settings.structure)
         if key not in CascadeMPC._cache:
-            pr, fn, solvers = self.problems, self.problems.step_functions(), self.solvers
+            pr, fn, solvers = self.problems, self.problems.step_functions, self.solvers
             n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
             z, warm = ca.MX.sym("z", pr.outer_layout.size), ca.MX.sym("warm", n_pos + n_alt)
             par, lo, hi = fn["position_setup"](z)
@@ -763,11 +760,12 @@ class CascadeMPC(Controller):
             d_alt, step_alt, _ = solvers["altitude"].function(warm[n_pos:], par, lo, hi)
             outer = ca.Function("cascade_outer_step", [z, warm], [ca.vertcat(d_pos, d_alt), ca.fmax(step_pos, step_alt)])
             z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", pr.n_dec["attitude"])
-            par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+            par, lo, hi, collective, feedforward, force = fn["inner_setup"](z)
             d_att, step, _ = solvers["attitude"].function(warm, par, lo, hi)
             u = fn["mix"](z[pr.inner_layout.slices["u_prev"]], collective, feedforward + d_att[:3])
-            inner = ca.Function("cascade_inner_step", [z, warm], [u, d_att, step, attitude_ref, force])
+            inner = ca.Function("cascade_inner_step", [z, warm], [u, d_att, step, force])
             CascadeMPC._cache[key] = {"outer": compiled(outer), "inner": compiled(inner)}
+            CascadeMPC.builds += 1
         return CascadeMPC._cache[key]
 
     def _inner_buffer(self) -> np.ndarray:
@@ -783,13 +781,13 @@ class CascadeMPC(Controller):
         return decisions.copy(), float(step[0])
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Observer, attitude problem and mixer; returns input, decisions, last step, reference, force."""
+        """Observer, attitude problem and mixer; returns input, decisions, last step, force estimate."""
         step_fn = self._steps["inner"]
         if z is not step_fn.inputs[0]:
             step_fn.inputs[0][:] = z
         step_fn.inputs[1][:] = self._warm_attitude
-        u, d_att, step, attitude_ref, force = step_fn.evaluate()
-        return u.copy(), d_att.copy(), float(step[0]), attitude_ref.copy(), force.copy()
+        u, d_att, step, force = step_fn.evaluate()
+        return u.copy(), d_att.copy(), float(step[0]), force.copy()
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr, tol = self.problems, self.settings.convergence_tol
@@ -808,14 +806,13 @@ class CascadeMPC(Controller):
         pr.inner_inputs(self._inner_z, t, x, self.u_prev, self._x_prev, self._force, float(self._calls > 0),
                         self._inner_table, self._held)
         self._calls += 1
-        u, decisions, step, attitude_ref, force = self._solve_inner(self._inner_z)
+        u, decisions, step, force = self._solve_inner(self._inner_z)
         self.stats.steps += 1
         if math.isfinite(u.sum() + decisions.sum() + force.sum()):  # NaN and inf propagate through the sum
             self.u_prev = u
             self._warm_attitude = decisions
             self._force = force
             self.stats.unconverged += int(step > tol)
-            self.diagnostics["attitude_ref"] = attitude_ref
         else:
             self.stats.failures += 1
             self._warm_attitude = np.zeros_like(self._warm_attitude)

@@ -79,10 +79,10 @@ class ReferenceCascadeMPC(CascadeMPC):
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         fn = self._functions
-        par, lo, hi, collective, feedforward, attitude_ref, force = fn["inner_setup"](z)
+        par, lo, hi, collective, feedforward, force = fn["inner_setup"](z)
         d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
         (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
-        return u, d_att, step, attitude_ref, force
+        return u, d_att, step, force
 
     @property
     def ipopt_failures(self) -> int:
