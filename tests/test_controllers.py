@@ -216,3 +216,24 @@ def test_per_stage_time_reading_changes_the_flight_and_is_a_parameter():
     current = run_flight(None, make_controller("impc", t_o=2.4))
     per_stage = run_flight(None, make_controller("impc", t_o=2.4, settings=settings))
     assert not np.array_equal(current.inputs, per_stage.inputs)
+
+
+# A climbing diagonal step toward a passing target: the roll and pitch references together drag the
+# Euler yaw along; before the yaw differential was capped (MPCSettings.yaw_authority) the yaw loop
+# built it up until two rotors sat at u_max, the pitch torque was gone and the vehicle tumbled.
+YAW_COUPLING_STEP = {"target": {"kind": "line", "start": [-1.94, 5.17, 1.24], "velocity": [1.88, 0.69, 0.0]},
+                     "mass_scale": 1.16, "wind": [-0.09, 0.24, 0.0], "duration": 8.0}
+
+
+@pytest.mark.parametrize("t_o", [0.5, 2.0, 2.4, 10.0])
+def test_a_large_diagonal_step_keeps_the_attitude_in_the_tilt_cone(t_o):
+    settings = MPCSettings()
+    log = run_flight(YAW_COUPLING_STEP, make_controller("impc", t_o=t_o))
+    assert not log.crashed and log.reached
+    tilt = np.hypot(log.states[:, 3], log.states[:, 4])
+    assert tilt.max() < settings.max_tilt + 0.15
+    u = log.inputs
+    yaw_differential = np.abs(u[:, 0] - u[:, 1] + u[:, 2] - u[:, 3]) / 4
+    collective = u.mean(axis=1)
+    cap = settings.yaw_authority * np.minimum(collective, P.u_max - collective)
+    assert (yaw_differential <= cap + P.du_max * settings.yaw_share + 1e-9).all()

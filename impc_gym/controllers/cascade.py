@@ -84,6 +84,10 @@ class MPCSettings:
         max_tilt: bound on each of the roll and pitch references and on their combined tilt, rad.
         yaw_share: share of the per-step rate limit by which the yaw differential may move; roll and
             pitch keep the rest of each rotor's window.
+        yaw_authority: largest yaw differential, as a share of the collective's distance to the nearer
+            end of the input range. Without it the rate-limited yaw differential can build up over a
+            few steps until two rotors sit at a bound and the pitch (or roll) torque is gone: on a
+            large step the Euler yaw couples in, the yaw loop takes the rotors and the vehicle tumbles.
         attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
             the range) kept free of the collective, so a saturated altitude loop never starves the
             attitude loop.
@@ -111,6 +115,7 @@ class MPCSettings:
     impc_on_attitude: bool = False
     max_tilt: float = 0.9
     yaw_share: float = 0.5
+    yaw_authority: float = 0.2
     yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
     outer_iterations: int = 6
@@ -124,6 +129,7 @@ class MPCSettings:
             "q": (self.q, 0.0, 1e6), "p": (self.p, 0.0, 1e6), "r": (self.r, 1e-9, 1e6),
             "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0), "alpha": (self.alpha, 0.0, 10.0),
             "max_tilt": (self.max_tilt, 0.05, 1.4), "yaw_share": (self.yaw_share, 0.0, 0.5),
+            "yaw_authority": (self.yaw_authority, 0.0, 1.0),
             "attitude_reserve": (self.attitude_reserve, 0.0, 0.45),
             "convergence_tol": (self.convergence_tol, 0.0, 1e3), "observer_gain": (self.observer_gain, 0.0, 1.0),
         }
@@ -450,8 +456,9 @@ class CascadeProblems:
 
         Rotor i gets ``c + (mixing row i) . (d_roll, d_pitch, d_yaw)`` (see :meth:`mix`). Yaw has the
         weakest torque and the lowest priority: its differential may move by only ``yaw_share`` of the
-        rate limit per step (within Y, where both rotor pairs' sums stay in bounds), and roll and
-        pitch get the box that keeps every rotor in bounds for any yaw differential in that range.
+        rate limit per step, toward the range where both rotor pairs' sums stay in bounds and
+        ``|d_yaw| <= yaw_authority * min(c, u_max - c)``, and roll and pitch get the box that keeps
+        every rotor in bounds for any yaw differential in that range.
         """
         s, p = self.s, self.params
         lo_rot, hi_rot = self.rotor_bounds(v)
@@ -463,8 +470,12 @@ class CascadeProblems:
         u_prev = v["u_prev"]
         yaw_prev = (u_prev[0] - u_prev[1] + u_prev[2] - u_prev[3]) / 4
         step = s.yaw_share * p.du_max
-        yaw_lo = ca.fmin(ca.fmax(yaw_prev - step, y_lo), y_hi)
-        yaw_hi = ca.fmin(ca.fmax(yaw_prev + step, y_lo), y_hi)
+        cap = s.yaw_authority * ca.fmax(ca.fmin(c, p.u_max - c), 0.0)
+        allowed_lo = ca.fmin(ca.fmax(y_lo, -cap), y_hi)
+        allowed_hi = ca.fmax(ca.fmin(y_hi, cap), allowed_lo)
+        # Toward the allowed range at the yaw rate; the rotor bounds (Y) come first.
+        yaw_lo = ca.fmin(ca.fmax(ca.fmin(ca.fmax(allowed_lo, yaw_prev - step), yaw_prev + step), y_lo), y_hi)
+        yaw_hi = ca.fmin(ca.fmax(ca.fmin(ca.fmax(allowed_hi, yaw_prev - step), yaw_prev + step), y_lo), y_hi)
         roll_lo = ca.fmax(lo4 - c + yaw_hi, c - hi2 - yaw_lo)
         roll_hi = ca.fmin(hi4 - c + yaw_lo, c - lo2 - yaw_hi)
         pitch_lo = ca.fmax(lo3 - c - yaw_lo, c + yaw_hi - hi1)
