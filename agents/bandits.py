@@ -221,6 +221,30 @@ class LinUCB(GridBandit):
         z = self.std(np.atleast_2d(obs))
         return np.hstack([np.ones((z.shape[0], 1)), z])
 
+    def fit_offline(self, observations, rewards) -> LinUCB:
+        """Fit the model with full information instead of by pulling arms: ``rewards[i, a]`` is the
+        return of arm ``a`` (``grid[a]``, s) flown on the scenario of ``observations[i]``. The
+        standardisation is fitted on ``observations``; actions are ``t_o`` in seconds on
+        ``[0.5, 10]`` s. The greedy ``predict`` of the result is the best a per-arm linear model of
+        these features can do with that data: the ceiling of what LinUCB learns by exploring."""
+        obs = np.asarray(observations, float)
+        r = np.asarray(rewards, float)
+        if obs.ndim != 2 or r.shape != (obs.shape[0], len(self.grid)) or obs.shape[0] < 2:
+            raise ValueError(f"fit_offline needs observations (n >= 2, d) and rewards (n, {len(self.grid)}), "
+                             f"got {obs.shape} and {r.shape}")
+        if not (np.isfinite(obs).all() and np.isfinite(r).all()):
+            raise ValueError("fit_offline: observations and rewards must be finite")
+        self.std.mean, self.std.std = obs.mean(axis=0), obs.std(axis=0)
+        self.obs_dim, self._bound = obs.shape[1], True
+        x = self.features(obs)
+        fitted = r if self.reward_floor is None else np.maximum(r, self.reward_floor)
+        self.A = np.repeat((np.eye(x.shape[1]) * self.ridge + x.T @ x)[None], len(self.grid), axis=0)
+        self.b = fitted.T @ x
+        self.counts = np.full(len(self.grid), float(obs.shape[0]))
+        self.sums, self.sumsq = r.sum(axis=0), (r * r).sum(axis=0)
+        self._num_steps = int(r.size)
+        return self
+
     def _scores(self, obs, bonus: float) -> np.ndarray:
         x = self.features(obs)                                  # (n, d)
         Ainv = np.linalg.inv(self.A)                            # (k, d, d)

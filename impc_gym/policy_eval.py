@@ -11,6 +11,13 @@
 * ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
   scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
   scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
+* ``contextual_fit`` (random tuning sets only): LinUCB's model, a per-arm ridge regression of the
+  reward on the standardised ``FlightTime-v0`` observation (:data:`CONTEXTUAL_FIT`, the settings of
+  ``hyperparams/linucb.yml``), fitted with *full information* on the tuning set (every fixed ``t_o``
+  flown on every tuning scenario, :meth:`agents.bandits.LinUCB.fit_offline`), then its greedy
+  choice flown on the evaluation scenarios (rows copied from ``impc@T``). It is the ceiling of
+  what a linear contextual bandit can learn from that many scenarios: if it does not beat
+  ``best_fixed``, no exploring agent of that class will;
 * ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
   grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
   the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
@@ -61,6 +68,7 @@ TEST_STREAM = 0x7E57
 TUNE_STREAM = 0x7E4E
 N_BOOT = 2000
 BASELINES = ("lqr", "mpc")
+CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 
 
 # ---------------------------------------------------------------------------------------------- scenarios
@@ -283,6 +291,27 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> lis
     return results  # type: ignore[return-value]
 
 
+def contextual_fit(tune: list[dict], tune_rewards: list[dict], fixed: list[float], scenarios: list[dict]) -> dict | None:
+    """``t_o`` per evaluation scenario chosen by LinUCB fitted offline on the tuning sweep (see the
+    module docstring); ``None`` when fewer than two tuning scenarios have every fixed ``t_o`` flown."""
+    from agents.bandits import LinUCB
+    from impc_gym.envs.flight_time import context_features
+    from impc_gym.scenarios import Scenario
+
+    keys = [f"{t:g}" for t in fixed]
+    complete = [(s, d) for s, d in zip(tune, tune_rewards) if all(d.get(k) is not None for k in keys)]
+    if len(complete) < 2:
+        return None
+    obs = np.array([context_features(Scenario.from_dict(s)) for s, _ in complete], float)
+    rewards = np.array([[d[k] for k in keys] for _, d in complete], float)
+    model = LinUCB(grid=fixed, alpha=0.0, **CONTEXTUAL_FIT).fit_offline(obs, rewards)
+    test_obs = np.array([context_features(Scenario.from_dict(s)) for s in scenarios], float)
+    predicted = np.asarray(model.predict(test_obs)[0], float).reshape(-1)
+    # back onto the grid value itself (predict rounds to float32 and clips into [0.5, 10] s)
+    t_o = [fixed[int(np.argmin(np.abs(np.asarray(fixed) - p)))] for p in predicted]
+    return {"t_o": t_o, "n_fit": len(complete), "settings": dict(CONTEXTUAL_FIT)}
+
+
 # ---------------------------------------------------------------------------------------------- statistics
 def bootstrap_mean(x, n: int = N_BOOT, seed: int = 0) -> dict | None:
     x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
@@ -334,7 +363,7 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
             common = [i for i in by[m] if i in refrows and by[m][i].get("reward") is not None
                       and refrows[i].get("reward") is not None]
             s[f"diff_vs_{name}"] = bootstrap_mean([by[m][i]["reward"] - refrows[i]["reward"] for i in common])
-        if m.startswith("policy:"):
+        if m.startswith("policy:") or m == "contextual_fit":
             common = [i for i in by[m] if all(i in ref[k] and ref[k][i].get("reward") is not None for k in ("best_fixed", "oracle"))
                       and by[m][i].get("reward") is not None]
             s["oracle_gain_share"] = gain_share([by[m][i]["reward"] for i in common],
@@ -464,10 +493,14 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     tune_means = {f"{t:g}": tmean(f"{t:g}") for t in fixed}
     best_key = max(tune_means, key=lambda k: (tune_means[k], -float(k)))
     rows += [{**r, "method": "best_fixed"} for r in list(rows) if r["method"] == f"impc@{best_key}"]
+    fit = None if same else contextual_fit(tune, tune_rewards, fixed, scenarios)
+    if fit is not None:
+        by_key = {(r["scenario"], r["method"]): r for r in rows}
+        rows += [{**by_key[(i, f"impc@{t:g}")], "method": "contextual_fit"} for i, t in enumerate(fit["t_o"])]
     rows.sort(key=lambda r: r["scenario"])
 
-    methods = ([f"policy:{n}" for n in names] + ["best_fixed", "oracle", *BASELINES] + [f"impc@{t:g}" for t in fixed]
-               + (["bound"] if bound else []))
+    methods = ([f"policy:{n}" for n in names] + ["best_fixed"] + (["contextual_fit"] if fit else [])
+               + ["oracle", *BASELINES] + [f"impc@{t:g}" for t in fixed] + (["bound"] if bound else []))
     summary = summarize(rows, methods, len(scenarios))
     # the sure invariant: the oracle grid contains the fixed grid
     bound_viol = []
@@ -483,6 +516,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         "scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "policies": dict(zip(names, run_dirs)),
         "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
         "tuning": {"set": tune_desc, "n": len(tune), "mean_reward": tune_means, "best_fixed_t_o": float(best_key)},
+        "contextual_fit": None if fit is None else {k: v for k, v in fit.items() if k != "t_o"},
         "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
                          "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
         "bound": {"mode": "intercept", "intervals": bound_intervals, "time_budget_s": bound_budget, "enabled": bound,
@@ -501,6 +535,9 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           "flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
           table, "",
           f"Tuning-set mean reward per fixed t_o: {', '.join(f'{k}: {v:.3f}' for k, v in tune_means.items())}.", "",
+          *([f"contextual_fit: LinUCB's per-arm ridge model ({fit['settings']}) fitted with full information on "
+             f"{fit['n_fit']} tuning scenarios x {len(fixed)} fixed t_o = {fit['n_fit'] * len(fixed)} flights.", ""]
+            if fit else []),
           f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
           f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
           f"scenarios where a flight beat the bound: {len(bound_viol)}.", "",

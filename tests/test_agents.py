@@ -167,6 +167,38 @@ def test_linucb_uses_the_context():
     assert a[0, 0] < a[1, 0]
 
 
+def test_linucb_fitted_offline_with_full_information_follows_the_context_and_matches_pulling(tmp_path):
+    """fit_offline on every arm's reward is the same regression as pulling every arm on every scenario."""
+    grid = [1.0, 5.0]
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(60, 13))
+    rewards = np.column_stack([-3.0 + obs[:, 0], -3.0 - obs[:, 0]]) + 0.1 * rng.normal(size=(60, 2))
+    fitted = make_agent("linucb", grid=grid, alpha=0.0).fit_offline(obs, rewards)
+    probe = np.zeros((2, 13))
+    probe[0, 0], probe[1, 0] = 1.5, -1.5
+    np.testing.assert_array_equal(fitted.predict(probe)[0].reshape(-1), [1.0, 5.0])
+
+    pulled = make_agent("linucb", grid=grid, alpha=0.0)
+    pulled.fit_offline(obs[:2], rewards[:2])  # same standardisation below, then arm by arm
+    pulled.std = fitted.std
+    pulled.A = np.repeat(np.eye(14)[None], 2, axis=0)
+    pulled.b = np.zeros((2, 14))
+    pulled.counts[:] = pulled.sums[:] = pulled.sumsq[:] = 0.0
+    for o, r in zip(obs, rewards):
+        for arm in range(2):
+            pulled._observe(o, grid[arm], arm, r[arm])
+    np.testing.assert_allclose(pulled.A, fitted.A, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(pulled.b, fitted.b, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(pulled.means, fitted.means, rtol=1e-12)
+
+    fitted.save(tmp_path / "m.json")
+    np.testing.assert_array_equal(load_agent(tmp_path / "m.json").predict(probe)[0], fitted.predict(probe)[0])
+    with pytest.raises(ValueError, match="rewards"):
+        make_agent("linucb", grid=grid).fit_offline(obs, rewards[:, :1])
+    with pytest.raises(ValueError, match="finite"):
+        make_agent("linucb", grid=grid).fit_offline(obs, np.full((60, 2), np.nan))
+
+
 def test_cem_converges_on_a_quadratic():
     env = FakeFlightEnv(reward_fn=lambda t, o: -(t - 4.0) ** 2, contextual=False)
     env.reset(seed=0)

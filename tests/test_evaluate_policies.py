@@ -61,7 +61,8 @@ def test_outputs_and_structure(setup):
         assert (out / name).is_file(), name
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
-    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "oracle", "bound", *(f"impc@{t:g}" for t in GRID)}
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "contextual_fit", "oracle", "bound",
+               *(f"impc@{t:g}" for t in GRID)}
     assert set(res["summary"]) == methods
     for i in range(3):
         assert {r["method"] for r in res["rows"] if r["scenario"] == i} == methods
@@ -75,6 +76,13 @@ def test_outputs_and_structure(setup):
         assert s["reward"]["lo"] <= s["reward"]["mean"] <= s["reward"]["hi"]
     assert "oracle_gain_share" in res["summary"]["policy:ucb-tiny"]
     assert res["tuning"]["best_fixed_t_o"] in GRID and res["tuning"]["n"] == 2
+    # contextual_fit: LinUCB fitted on the full tuning sweep; its rows are the impc@T rows of its choice
+    assert res["contextual_fit"]["n_fit"] == 2
+    rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
+    for i in range(3):
+        fit = rows[(i, "contextual_fit")]
+        assert fit["t_o"] in GRID and {**fit, "method": "x"} == {**rows[(i, f"impc@{fit['t_o']:g}")], "method": "x"}
+    assert "oracle_gain_share" in res["summary"]["contextual_fit"]
     md = (out / "results.md").read_text()
     assert "| policy:ucb-tiny |" in md and "oracle gain captured" in md
 
