@@ -118,7 +118,7 @@ class MPCSettings:
     yaw_authority: float = 0.2
     yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
-    outer_iterations: int = 6
+    outer_iterations: int = 8
     attitude_iterations: int = 6
     observer_gain: float = 0.3
     convergence_tol: float = 1e-3
