@@ -300,9 +300,11 @@ class ScenarioSampler:
     duration, tolerance  ``duration`` (default 8 s), ``tolerance`` (default 0.01 m)
     ===================  ===============================================================
 
-    These ranges make flights differ in length and in how hard the controller must push early, which
-    is what an agent choosing ``t_o`` can exploit, while every target stays within what the
-    quadrotor can follow (the paper's circle, 7.9 m/s^2 and 6.3 m/s, is harder than any of them).
+    These ranges make flights differ in length and in how hard the controller must push early, while
+    every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
+    6.3 m/s, is harder than any of them). Measured on them (README, "Learning t_o"): the IMPC's
+    ``t_o`` changes most flights by hundredths of a second and no scenario feature predicts a better
+    ``t_o`` than the best fixed one; a study where ``t_o`` should matter needs other ranges.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)
