@@ -234,7 +234,7 @@ class LinUCB(GridBandit):
                              f"got {obs.shape} and {r.shape}")
         if not (np.isfinite(obs).all() and np.isfinite(r).all()):
             raise ValueError("fit_offline: observations and rewards must be finite")
-        self.std.mean, self.std.std = obs.mean(axis=0), obs.std(axis=0)
+        self.std.fit(obs)
         self.obs_dim, self._bound = obs.shape[1], True
         x = self.features(obs)
         fitted = r if self.reward_floor is None else np.maximum(r, self.reward_floor)

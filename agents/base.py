@@ -146,9 +146,12 @@ class Standardizer:
     def fitted(self) -> bool:
         return self.mean is not None
 
-    def fit_env(self, env, n: int) -> None:
-        obs = np.array([np.asarray(env.reset()[0], float).reshape(-1) for _ in range(max(int(n), 2))])
+    def fit(self, obs: np.ndarray) -> None:
+        """Mean and standard deviation of an ``(n, d)`` batch of observations."""
         self.mean, self.std = obs.mean(axis=0), obs.std(axis=0)
+
+    def fit_env(self, env, n: int) -> None:
+        self.fit(np.array([np.asarray(env.reset()[0], float).reshape(-1) for _ in range(max(int(n), 2))]))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """``(n, d)`` standardized features of an ``(n, d)`` batch."""

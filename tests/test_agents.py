@@ -178,12 +178,10 @@ def test_linucb_fitted_offline_with_full_information_follows_the_context_and_mat
     probe[0, 0], probe[1, 0] = 1.5, -1.5
     np.testing.assert_array_equal(fitted.predict(probe)[0].reshape(-1), [1.0, 5.0])
 
-    pulled = make_agent("linucb", grid=grid, alpha=0.0)
-    pulled.fit_offline(obs[:2], rewards[:2])  # same standardisation below, then arm by arm
+    pulled = make_agent("linucb", grid=grid, alpha=0.0)  # the same standardisation, then arm by arm
     pulled.std = fitted.std
     pulled.A = np.repeat(np.eye(14)[None], 2, axis=0)
     pulled.b = np.zeros((2, 14))
-    pulled.counts[:] = pulled.sums[:] = pulled.sumsq[:] = 0.0
     for o, r in zip(obs, rewards):
         for arm in range(2):
             pulled._observe(o, grid[arm], arm, r[arm])

@@ -58,6 +58,11 @@ from impc_gym.scenarios import Target, TargetTable
 TimeReading = Literal["current", "per_stage"]
 
 
+def _clamp(x, lo, hi):
+    """``x`` clipped into ``[lo, hi]`` (``hi`` when ``lo > hi``)."""
+    return ca.fmin(ca.fmax(x, lo), hi)
+
+
 @dataclass(frozen=True)
 class MPCSettings:
     """Settings shared by MPC and IMPC (they differ only in ``q_i``).
@@ -471,11 +476,11 @@ class CascadeProblems:
         yaw_prev = (u_prev[0] - u_prev[1] + u_prev[2] - u_prev[3]) / 4
         step = s.yaw_share * p.du_max
         cap = s.yaw_authority * ca.fmax(ca.fmin(c, p.u_max - c), 0.0)
-        allowed_lo = ca.fmin(ca.fmax(y_lo, -cap), y_hi)
-        allowed_hi = ca.fmax(ca.fmin(y_hi, cap), allowed_lo)
+        allowed_lo = _clamp(-cap, y_lo, y_hi)
+        allowed_hi = _clamp(cap, allowed_lo, y_hi)
         # Toward the allowed range at the yaw rate; the rotor bounds (Y) come first.
-        yaw_lo = ca.fmin(ca.fmax(ca.fmin(ca.fmax(allowed_lo, yaw_prev - step), yaw_prev + step), y_lo), y_hi)
-        yaw_hi = ca.fmin(ca.fmax(ca.fmin(ca.fmax(allowed_hi, yaw_prev - step), yaw_prev + step), y_lo), y_hi)
+        yaw_lo = _clamp(_clamp(allowed_lo, yaw_prev - step, yaw_prev + step), y_lo, y_hi)
+        yaw_hi = _clamp(_clamp(allowed_hi, yaw_prev - step, yaw_prev + step), y_lo, y_hi)
         roll_lo = ca.fmax(lo4 - c + yaw_hi, c - hi2 - yaw_lo)
         roll_hi = ca.fmin(hi4 - c + yaw_lo, c - lo2 - yaw_hi)
         pitch_lo = ca.fmax(lo3 - c - yaw_lo, c + yaw_hi - hi1)
