@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--scenarios", default=None, metavar="SPEC",
                      help="'paper', 'random:N' (ScenarioSampler, seed stream TEST of --seed) or a JSON file "
                           "with a list of scenario dicts (default random:200 when --policy is given)")
+    pol.add_argument("--env-config", default=None, metavar="FILE",
+                     help="YAML env kwargs (scenario_sampler, controller_settings) for the scenarios and every "
+                          "controller (default: those the --policy runs were trained with)")
     pol.add_argument("--seed", type=int, default=0, help="seed of random:N and of the tuning set")
     pol.add_argument("--workers", type=bounded(int, 1, 64), default=1, help="parallel processes (results identical to 1)")
     pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(pe.DEFAULT_T_O_GRID),
@@ -101,12 +104,15 @@ def run_paper(args: argparse.Namespace) -> dict:
 
 def run_policies(args: argparse.Namespace) -> dict:
     from impc_gym import policy_eval as pe
+    from impc_gym.envs.base import load_env_config
 
+    env_kwargs = None if args.env_config is None else load_env_config(args.env_config)
     return pe.evaluate_policies(
         args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies", workers=args.workers,
         t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else pe.DEFAULT_BOUND_INTERVALS,
-        bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots)
+        bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
+        env_kwargs=env_kwargs)
 
 
 def main(argv: list[str] | None = None) -> int:

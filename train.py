@@ -5,6 +5,7 @@
     python train.py --agent linucb --random-scenarios --steps 600 --out runs/linucb
     python train.py --agent ppo --random-scenarios --n-envs 2 --steps 600 --tensorboard
     python train.py --agent ucb --out runs/ucb --resume            # continue a stopped run
+    python train.py --agent linucb --env-config env_configs/conservative.yml --steps 3000
 
 Writes into ``--out``: ``config.yml`` (the resolved configuration), ``progress.csv`` (one row per
 finished episode: ``step, reward, flight_time, t_o``; ``flight_time`` empty when not reached),
@@ -18,6 +19,11 @@ Hyperparameters: ``--config FILE`` or, by default, ``hyperparams/<agent>.yml`` w
 file maps env ids to hyperparameter dicts (as rl-zoo3), e.g.
 ``impc_gym/FlightTime-v0: {c: 1.0}``. Unknown keys raise ``ValueError`` naming the key and the
 allowed ones.
+
+Env: ``--env-config FILE`` passes the YAML file's ``scenario_sampler`` (ranges of the random scenarios;
+a dict implies random scenarios) and ``controller_settings`` (:class:`~impc_gym.controllers.MPCSettings`
+fields of the IMPC) to the env, e.g. ``env_configs/conservative.yml``; they are stored in
+``config.yml``, and ``evaluate.py --policy`` flies its baselines with the same ones.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ import yaml
 
 import impc_gym  # noqa: F401  (registers the envs)
 from agents import AGENT_NAMES, SB3_NAMES, agent_class, make_agent, validate_hyperparams
+from impc_gym.envs.base import load_env_config
+from impc_gym.envs.flight_time import N_CONTEXT
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -51,6 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=None, help="seed of agent and env (default 0)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel async envs for ppo/sac (default 1)")
     p.add_argument("--random-scenarios", action="store_true", default=None, help="scenario_sampler=True (default: the paper's scenario)")
+    p.add_argument("--env-config", default=None, metavar="FILE",
+                   help="YAML env keyword arguments (scenario_sampler, controller_settings), e.g. env_configs/conservative.yml")
     p.add_argument("--config", default=None, help="YAML hyperparameters keyed by env id (default hyperparams/<agent>.yml)")
     p.add_argument("--out", default=None, help="run directory (default runs/<agent>-<seed>)")
     p.add_argument("--tensorboard", action="store_true", default=None, help="tensorboard logs in <out>/tb (ppo/sac)")
@@ -81,7 +91,7 @@ def load_hyperparams(path: str | os.PathLike | None, agent: str, env_id: str) ->
 
 
 def make_env(cfg: dict):
-    kwargs = {"scenario_sampler": bool(cfg["random_scenarios"])}
+    kwargs = {"scenario_sampler": bool(cfg["random_scenarios"]), **cfg.get("env_kwargs", {})}
     if cfg["agent"] in SB3_NAMES:
         kwargs["normalize_action"] = True
         if cfg["n_envs"] > 1:
@@ -169,6 +179,8 @@ def resolve_config(args) -> dict:
            "random_scenarios": bool(args.random_scenarios), "checkpoint_every": given(args.checkpoint_every, 50),
            "tensorboard": bool(args.tensorboard)}
     cfg["out"] = args.out or f"runs/{args.agent}-{cfg['seed']}"
+    cfg["env_config"] = None if args.env_config is None else str(args.env_config)
+    cfg["env_kwargs"] = {} if args.env_config is None else load_env_config(args.env_config)
     cfg["hyperparams"] = load_hyperparams(args.config, args.agent, cfg["env"])
     cfg["config_file"] = None if args.config is None else str(args.config)
     if cfg["agent"] not in SB3_NAMES and cfg["n_envs"] != 1:
@@ -239,8 +251,8 @@ def main(argv=None) -> dict:
     summary = {"agent": name, "steps": agent.num_steps, "wall_time_s": round(wall, 2), "rows": len(rows),
                "mean_reward_last_50": float(np.mean(tail)) if tail else None, "out": str(out)}
     if name not in SB3_NAMES and not agent.contextual:
-        summary["greedy_t_o"] = float(agent.action_map.to_seconds(agent.predict(np.zeros(13))[0])[0]) \
-            if agent.obs_dim in (None, 13) else None
+        summary["greedy_t_o"] = float(agent.action_map.to_seconds(agent.predict(np.zeros(N_CONTEXT))[0])[0]) \
+            if agent.obs_dim in (None, N_CONTEXT) else None
     print(json.dumps(summary))
     return summary
 

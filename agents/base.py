@@ -2,8 +2,8 @@
 
 :class:`Agent` is the abstract base: ``learn(env, steps, callback=None) -> self``,
 ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)`` in
-stable-baselines3's shape (a single observation ``(13,)`` gives an action ``(1,)``, a batch
-``(n, 13)`` gives ``(n, 1)``, so :func:`stable_baselines3.common.evaluation.evaluate_policy` accepts
+stable-baselines3's shape (a single observation ``(17,)`` gives an action ``(1,)``, a batch
+``(n, 17)`` gives ``(n, 1)``, so :func:`stable_baselines3.common.evaluation.evaluate_policy` accepts
 every agent), ``save(path)`` and ``classmethod load(path)``.
 
 Actions are returned in the units of the env the agent learned on: seconds for

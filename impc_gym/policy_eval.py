@@ -45,6 +45,7 @@ its controller, so the rows do not depend on the number of workers or the order 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -72,16 +73,17 @@ CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 
 
 # ---------------------------------------------------------------------------------------------- scenarios
-def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM) -> list[dict]:
-    """``n`` scenario dicts of :class:`~impc_gym.scenarios.ScenarioSampler` from the seed stream."""
+def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None) -> list[dict]:
+    """``n`` scenario dicts of ``sampler`` (a :class:`~impc_gym.scenarios.ScenarioSampler`, its
+    defaults when ``None``) from the seed stream."""
     from impc_gym.scenarios import ScenarioSampler
 
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(stream),)))
-    sampler = ScenarioSampler()
+    sampler = sampler or ScenarioSampler()
     return [sampler.sample(rng).to_dict() for _ in range(int(n))]
 
 
-def load_scenarios(spec: str, seed: int) -> list[dict]:
+def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
     """``paper``, ``random:N`` or a JSON file (a list of scenario dicts, or ``{"scenarios": [...]}``)."""
     from impc_gym.scenarios import Scenario, paper_scenario
 
@@ -94,7 +96,7 @@ def load_scenarios(spec: str, seed: int) -> list[dict]:
             raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N") from e
         if n < 1:
             raise ValueError(f"--scenarios {spec!r}: N must be >= 1")
-        return random_scenarios(n, seed, TEST_STREAM)
+        return random_scenarios(n, seed, TEST_STREAM, sampler)
     path = Path(spec)
     if not path.is_file():
         raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
@@ -106,10 +108,31 @@ def load_scenarios(spec: str, seed: int) -> list[dict]:
     return [Scenario.from_dict(d).to_dict() for d in data]
 
 
-def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict]) -> tuple[list[dict], str]:
+def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict], sampler=None) -> tuple[list[dict], str]:
     if spec == "paper":
         return test, "the paper scenario itself"
-    return random_scenarios(n, seed, TUNE_STREAM), f"random:{n}, seed {seed}, stream TUNE_STREAM={TUNE_STREAM:#x}"
+    return (random_scenarios(n, seed, TUNE_STREAM, sampler),
+            f"random:{n}, seed {seed}, stream TUNE_STREAM={TUNE_STREAM:#x}")
+
+
+def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
+    """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
+    the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
+    env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable."""
+    import yaml
+
+    trained = {}
+    for run in run_dirs:
+        cfg_path = find_model(run).parent / "config.yml"
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+        trained[str(run)] = (cfg or {}).get("env_kwargs") or {}
+    chosen = env_kwargs if env_kwargs is not None else next(iter(trained.values()), {})
+    differ = [run for run, kw in trained.items() if kw != chosen]
+    if differ:
+        raise ValueError(f"--policy {', '.join(differ)}: trained with env kwargs {[trained[r] for r in differ]}, "
+                         f"not the evaluation's {chosen}; evaluate runs of one env config together "
+                         f"(or pass the same --env-config)")
+    return dict(chosen)
 
 
 def oracle_grid(step: float, fixed: tuple[float, ...] | list[float]) -> list[float]:
@@ -159,15 +182,19 @@ def policy_t_os(run_dirs: list[str], scenarios: list[dict]) -> dict[str, list[fl
 
 
 # ---------------------------------------------------------------------------------------------- worker
-_WORKER: dict[str, Any] = {}
+_WORKER: dict[str, dict] = {}
 
 
-def _controllers() -> dict:
-    if not _WORKER:
+def _controllers(settings: dict) -> dict:
+    """LQR, MPC and IMPC on the same settings (a dict of MPCSettings fields), built once per process."""
+    key = json.dumps(settings, sort_keys=True)
+    if key not in _WORKER:
         from impc_gym.controllers import make_controller
+        from impc_gym.envs.base import resolve_settings
 
-        _WORKER.update(lqr=make_controller("lqr"), mpc=make_controller("mpc"), impc=make_controller("impc"))
-    return _WORKER
+        s = resolve_settings(settings)
+        _WORKER[key] = {name: make_controller(name, settings=s) for name in ("lqr", "mpc", "impc")}
+    return _WORKER[key]
 
 
 def env_reward(log, crash_distance: float) -> float:
@@ -191,11 +218,11 @@ def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, e
             "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance), "error": error}
 
 
-def _fly(index, method, name, scenario, t_o, config) -> dict:
+def _fly(index, method, name, scenario, t_o, config, settings) -> dict:
     from impc_gym.simulation import run_flight
 
     try:
-        ctrl = _controllers()[name]
+        ctrl = _controllers(settings)[name]
         if t_o is not None:
             ctrl.t_o = float(t_o)
         log = run_flight(scenario, ctrl, config)
@@ -208,34 +235,34 @@ def _run_task(task: dict) -> dict:
     """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``."""
     from impc_gym.simulation import SimConfig
 
-    index, scenario = task["index"], task["scenario"]
+    index, scenario, settings = task["index"], task["scenario"], task["controller_settings"]
     full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=True)
     try:
         if task["kind"] == "tune":
             rewards = {}
             for t in task["fixed"]:
-                r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short)
+                r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short, settings)
                 rewards[f"{t:g}"] = r["reward"]
             return {"kind": "tune", "index": index, "rewards": rewards}
         rows = []
         for name, t in task["policies"].items():
-            rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full))
+            rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings))
         for b in BASELINES:
-            rows.append(_fly(index, b, b, scenario, None, full))
+            rows.append(_fly(index, b, b, scenario, None, full, settings))
         fixed = {}
         for t in task["fixed"]:
-            r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full)
+            r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full, settings)
             rows.append(r)
             fixed[round(float(t), 10)] = r
         curve = []
         for t in task["oracle_grid"]:
-            r = fixed.get(round(t, 10)) or _fly(index, "oracle_sweep", "impc", scenario, t, short)
+            r = fixed.get(round(t, 10)) or _fly(index, "oracle_sweep", "impc", scenario, t, short, settings)
             curve.append(r["reward"])
         valid = [(rw, i) for i, rw in enumerate(curve) if rw is not None]
         if valid:
             best = max(rw for rw, _ in valid)
             t_best = task["oracle_grid"][min(i for rw, i in valid if rw == best)]
-            r = fixed.get(round(t_best, 10)) or _fly(index, "oracle", "impc", scenario, t_best, full)
+            r = fixed.get(round(t_best, 10)) or _fly(index, "oracle", "impc", scenario, t_best, full, settings)
             rows.append({**r, "method": "oracle"})
         else:
             rows.append(_row(index, "oracle", None, error="every oracle flight failed"))
@@ -453,7 +480,13 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                       t_o_grid=DEFAULT_T_O_GRID, oracle_step: float = DEFAULT_ORACLE_STEP, tuning: int = DEFAULT_TUNING,
                       bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
                       bound_budget: float = DEFAULT_BOUND_BUDGET, progress: bool = True, echo: bool = True,
-                      make_plots: bool = True) -> dict:
+                      make_plots: bool = True, env_kwargs: dict | None = None) -> dict:
+    """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
+    ``out_dir`` (see the module docstring). ``env_kwargs`` (``scenario_sampler``,
+    ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
+    random scenarios are drawn from that sampler and every controller flies those settings."""
+    from impc_gym.envs.base import resolve_sampler, resolve_settings
+
     t_start = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -462,18 +495,23 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         raise ValueError("the fixed t_o grid is empty")
     if not oracle_step > 0:
         raise ValueError(f"--oracle-step must be > 0, got {oracle_step}")
-    scenarios = load_scenarios(spec, seed)
-    tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios)
+    env_kwargs = resolve_env_config(list(run_dirs), env_kwargs)
+    sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
+    settings = resolve_settings(env_kwargs.get("controller_settings"))
+    settings = {} if settings is None else dataclasses.asdict(settings)
+    scenarios = load_scenarios(spec, seed, sampler)
+    tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
     pol = policy_t_os(list(run_dirs), scenarios)
     names = list(pol)
     grid = oracle_grid(oracle_step, fixed)
-    common = {"fixed": fixed, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
+    common = {"fixed": fixed, "controller_settings": settings, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
               "bound_budget": bound_budget}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: pol[n][i] for n in names}, **common}
              for i, s in enumerate(scenarios)]
     same = tune is scenarios
     if not same:
-        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed} for i, s in enumerate(tune)]
+        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings}
+                  for i, s in enumerate(tune)]
     results = run_tasks(tasks, workers, progress, "evaluate")
     test = [r for r in results if r["kind"] == "test"]
     rows = [row for r in test for row in r["rows"]]
@@ -514,7 +552,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     wall = time.time() - t_start
     result = {
         "scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "policies": dict(zip(names, run_dirs)),
-        "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
+        "env_kwargs": env_kwargs, "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
         "tuning": {"set": tune_desc, "n": len(tune), "mean_reward": tune_means, "best_fixed_t_o": float(best_key)},
         "contextual_fit": None if fit is None else {k: v for k, v in fit.items() if k != "t_o"},
         "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
@@ -526,6 +564,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     }
     table = markdown_table(summary)
     md = [f"# Policy evaluation: {spec} (seed {seed}, {len(scenarios)} scenarios)", "",
+          f"Env kwargs (scenario sampler, controller settings of every controller): {env_kwargs or 'the defaults'}.", "",
           f"Policies: {', '.join(f'`{n}` ({d})' for n, d in zip(names, run_dirs)) or 'none'}. "
           f"Best fixed t_o = {best_key} s, chosen on the tuning set ({tune_desc}). Oracle: best t_o of "
           f"{grid[0]:g}..{grid[-1]:g} step {oracle_step:g} (plus the fixed grid) per scenario. Bound: time-optimal "

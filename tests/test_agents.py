@@ -16,7 +16,7 @@ from gymnasium import spaces
 import impc_gym  # noqa: F401
 from agents import AGENT_NAMES, load_agent, make_agent
 from agents.base import ActionMap
-from impc_gym.envs.flight_time import CONTEXT_HIGH, CONTEXT_LOW
+from impc_gym.envs.flight_time import CONTEXT_HIGH, CONTEXT_LOW, N_CONTEXT
 
 SHORT_GRID = [0.5, 1.5, 3.0, 5.0, 10.0]
 EPISODIC = ["epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian"]
@@ -40,10 +40,10 @@ class FakeFlightEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         if self.contextual:
-            self._obs = self.np_random.normal(size=13).astype(np.float32)
+            self._obs = self.np_random.normal(size=N_CONTEXT).astype(np.float32)
             self._obs[9] = 1.0
         else:
-            self._obs = np.zeros(13, np.float32)
+            self._obs = np.zeros(N_CONTEXT, np.float32)
         return self._obs.copy(), {}
 
     def step(self, action):
@@ -101,7 +101,7 @@ def test_interface_shapes_and_units(name, normalize):
     rows = []
     agent = make_agent(name, **small_hp(name)).learn(env, 20, callback=rows.append)
     assert agent.num_steps == 20 and [r["step"] for r in rows] == list(range(1, 21))
-    obs = np.random.default_rng(0).normal(size=(5, 13)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(size=(5, N_CONTEXT)).astype(np.float32)
     a1, state = agent.predict(obs[0])
     assert a1.shape == (1,) and state is None
     ab, _ = agent.predict(obs)
@@ -135,7 +135,7 @@ def test_bandit_settles_on_best_t_o_of_paper_sweep(name, paper_sweep):
     agent = make_agent(name, grid=SHORT_GRID, seed=3)
     rows = []
     agent.learn(cached_env(paper_sweep), 300, callback=rows.append)
-    greedy = float(agent.predict(np.zeros(13))[0][0])
+    greedy = float(agent.predict(np.zeros(N_CONTEXT))[0][0])
     assert abs(grid_index(greedy) - grid_index(best)) <= 1, (greedy, best, paper_sweep)
     late = [r["t_o"] for r in rows[-100:]]
     good = sum(abs(grid_index(t) - grid_index(best)) <= 1 for t in late)
@@ -149,7 +149,7 @@ def test_ucb_short_run_on_real_env(paper_sweep):
     agent = make_agent("ucb", grid=SHORT_GRID, seed=0).learn(env, 10)
     env.close()
     best = max(paper_sweep, key=paper_sweep.get)
-    greedy = float(agent.predict(np.zeros(13))[0][0])
+    greedy = float(agent.predict(np.zeros(N_CONTEXT))[0][0])
     assert abs(grid_index(greedy) - grid_index(best)) <= 1
     assert agent.means[grid_index(best)] == pytest.approx(paper_sweep[best])
 
@@ -160,7 +160,7 @@ def test_linucb_uses_the_context():
     env = FakeFlightEnv(reward_fn=lambda t, o: -abs(t - (2.0 + 1.0 * np.sign(o[0]))))
     env.reset(seed=0)
     agent = make_agent("linucb", grid=grid, alpha=0.5, n_standardize=50, seed=0).learn(env, 300)
-    obs = np.zeros((2, 13), np.float32)
+    obs = np.zeros((2, N_CONTEXT), np.float32)
     obs[:, 9] = 1.0
     obs[0, 0], obs[1, 0] = -2.0, 2.0
     a, _ = agent.predict(obs)
@@ -171,17 +171,17 @@ def test_linucb_fitted_offline_with_full_information_follows_the_context_and_mat
     """fit_offline on every arm's reward is the same regression as pulling every arm on every scenario."""
     grid = [1.0, 5.0]
     rng = np.random.default_rng(0)
-    obs = rng.normal(size=(60, 13))
+    obs = rng.normal(size=(60, N_CONTEXT))
     rewards = np.column_stack([-3.0 + obs[:, 0], -3.0 - obs[:, 0]]) + 0.1 * rng.normal(size=(60, 2))
     fitted = make_agent("linucb", grid=grid, alpha=0.0).fit_offline(obs, rewards)
-    probe = np.zeros((2, 13))
+    probe = np.zeros((2, N_CONTEXT))
     probe[0, 0], probe[1, 0] = 1.5, -1.5
     np.testing.assert_array_equal(fitted.predict(probe)[0].reshape(-1), [1.0, 5.0])
 
     pulled = make_agent("linucb", grid=grid, alpha=0.0)  # the same standardisation, then arm by arm
     pulled.std = fitted.std
-    pulled.A = np.repeat(np.eye(14)[None], 2, axis=0)
-    pulled.b = np.zeros((2, 14))
+    pulled.A = np.repeat(np.eye(N_CONTEXT + 1)[None], 2, axis=0)
+    pulled.b = np.zeros((2, N_CONTEXT + 1))
     for o, r in zip(obs, rewards):
         for arm in range(2):
             pulled._observe(o, grid[arm], arm, r[arm])
@@ -201,7 +201,7 @@ def test_cem_converges_on_a_quadratic():
     env = FakeFlightEnv(reward_fn=lambda t, o: -(t - 4.0) ** 2, contextual=False)
     env.reset(seed=0)
     agent = make_agent("cem", init_mean=7.0, pop_size=10, seed=0).learn(env, 150)
-    assert abs(float(agent.predict(np.zeros(13))[0][0]) - 4.0) < 0.5
+    assert abs(float(agent.predict(np.zeros(N_CONTEXT))[0][0]) - 4.0) < 0.5
 
 
 # ---------------------------------------------------------------------------------------- save/load
@@ -216,7 +216,7 @@ def test_save_load_round_trip(name, tmp_path):
     again = load_agent(path)
     assert type(again) is type(agent)
     assert again.num_steps == agent.num_steps
-    obs = np.random.default_rng(1).normal(size=(6, 13)).astype(np.float32)
+    obs = np.random.default_rng(1).normal(size=(6, N_CONTEXT)).astype(np.float32)
     np.testing.assert_array_equal(agent.predict(obs)[0], again.predict(obs)[0])
     assert type(agent).load(path).action_map == agent.action_map
     if not sb3:  # learning goes on identically after a reload (RNG state saved too)

@@ -9,11 +9,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.controllers import make_controller
 from impc_gym.envs import FlightTimeAdaptiveEnv, FlightTimeEnv
+from impc_gym.envs.flight_time import context_features
 from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
 from impc_gym.simulation import Flight, SimConfig, run_flight
 
@@ -62,7 +65,7 @@ def test_registered_and_made(env_id):
     env = gym.make(env_id)
     assert isinstance(env.unwrapped, (FlightTimeEnv, FlightTimeAdaptiveEnv))
     assert env.action_space == gym.spaces.Box(0.5, 10.0, (1,), np.float32)
-    assert env.observation_space.shape == ((13,) if env_id == BANDIT else (17,))
+    assert env.observation_space.shape == (17,)
     assert np.all(np.isfinite(env.observation_space.low)) and np.all(np.isfinite(env.observation_space.high))
     env.close()
     env.close()
@@ -329,3 +332,21 @@ def test_rgb_array_render(env_id):
     assert plain.render() is None
     with pytest.raises(ValueError, match="render_mode"):
         (FlightTimeEnv if env_id == BANDIT else FlightTimeAdaptiveEnv)(render_mode="human")
+
+
+@settings(max_examples=40, deadline=None)
+@given(start=st.tuples(*[st.floats(-8, 8)] * 2, st.floats(0.2, 2)), velocity=st.tuples(*[st.floats(-3, 3)] * 2),
+       angle=st.floats(0, 2 * math.pi))
+def test_the_invariant_features_do_not_change_when_the_scene_turns_about_the_vertical(start, velocity, angle):
+    def obs(turn):
+        c, s = math.cos(turn), math.sin(turn)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        target = {"kind": "line", "start": list(rot @ np.array(start)), "velocity": list(rot @ np.array([*velocity, 0.0]))}
+        return context_features(Scenario.from_dict({"target": target})), rot
+
+    (base, _), (turned, rot) = obs(0.0), obs(angle)
+    np.testing.assert_allclose(turned[13:], base[13:], atol=1e-4)
+    np.testing.assert_allclose(turned[:3], rot @ base[:3], atol=1e-4)
+    offset, vel = -np.array(start, float), np.array([*velocity, 0.0])
+    assert base[13] == pytest.approx(np.linalg.norm(offset), abs=1e-5)
+    assert base[16] == pytest.approx(offset @ vel / np.linalg.norm(offset), abs=1e-5)  # > 0: target comes closer

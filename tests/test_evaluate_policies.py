@@ -145,7 +145,7 @@ def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
         return real(scenario, controller, config, params)
 
     monkeypatch.setattr(sim, "run_flight", flaky)
-    task = {"kind": "test", "index": 0, "scenario": SCENARIOS[0], "policies": {}, "fixed": [2.4],
+    task = {"kind": "test", "index": 0, "scenario": SCENARIOS[0], "policies": {}, "fixed": [2.4], "controller_settings": {},
             "oracle_grid": [1.0, 2.4], "bound": False, "bound_intervals": 20, "bound_budget": 1.0}
     out = pe._run_task(task)
     by = {r["method"]: r for r in out["rows"]}
@@ -177,3 +177,54 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
     assert ev.main([]) == 0 and "out" in called
     with pytest.raises(SystemExit):
         ev.main(["--scenarios", "paper", "--quick"])
+
+
+def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):
+    """``--env-config`` is stored in the run, shapes its env, and evaluate.py flies the run's scenarios
+    and baselines with it; a run is never evaluated against baselines of another config."""
+    sys.path.insert(0, str(ROOT))
+    import train
+
+    from impc_gym import policy_eval as pe
+    from impc_gym.controllers import MPCSettings, make_controller
+    from impc_gym.simulation import SimConfig, run_flight
+
+    env_cfg = tmp_path / "env.yml"
+    env_cfg.write_text("scenario_sampler: {tolerance: 0.05, duration: 1.5}\ncontroller_settings: {r: 10.0}\n")
+    agent_cfg = tmp_path / "ucb.yml"
+    agent_cfg.write_text("impc_gym/FlightTime-v0:\n  grid: [1.0, 5.0]\n")
+    run = tmp_path / "run"
+    train.main(["--agent", "ucb", "--steps", "2", "--config", str(agent_cfg), "--env-config", str(env_cfg),
+                "--out", str(run), "--no-progress-bar"])
+    cfg = train.yaml.safe_load((run / "config.yml").read_text())
+    assert cfg["env_kwargs"] == {"scenario_sampler": {"tolerance": 0.05, "duration": 1.5},
+                                 "controller_settings": {"r": 10.0}}
+    env = train.make_env(cfg).unwrapped
+    assert env.controller.settings.r == 10.0 and env.sampler.tolerance == 0.05
+
+    res = pe.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", t_o_grid=[1.0], oracle_step=9.5,
+                               tuning=1, bound=False, progress=False, echo=False, make_plots=False)
+    assert res["env_kwargs"] == cfg["env_kwargs"]
+    scenario = res["scenarios"][0]
+    assert scenario["tolerance"] == 0.05 and scenario["duration"] == 1.5
+    mpc_row = next(r for r in res["rows"] if r["method"] == "mpc")
+    direct = run_flight(scenario, make_controller("mpc", settings=MPCSettings(r=10.0)), SimConfig(stop_at_reach=False))
+    assert mpc_row["final_distance"] == float(direct.metrics["final_distance"])
+    default = run_flight(scenario, make_controller("mpc"), SimConfig(stop_at_reach=False))
+    assert mpc_row["final_distance"] != float(default.metrics["final_distance"])
+
+    with pytest.raises(ValueError, match="trained with env kwargs"):
+        pe.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", env_kwargs={}, progress=False, echo=False)
+
+
+@pytest.mark.parametrize("text, named", [("controller: {r: 1}\n", "controller"),
+                                         ("controller_settings: {rr: 1}\n", "rr"),
+                                         ("controller_settings: {r: -1}\n", "MPCSettings.r"),
+                                         ("scenario_sampler: {toleranc: 0.1}\n", "toleranc")])
+def test_a_bad_env_config_names_the_field(tmp_path, text, named):
+    from impc_gym.envs.base import load_env_config
+
+    path = tmp_path / "env.yml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=named):
+        load_env_config(path)

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import yaml
 from gymnasium import spaces
 
 from impc_gym.controllers import MPCSettings, make_controller
@@ -39,6 +42,42 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
                      f"got {type(value).__name__} {value!r}")
 
 
+def resolve_settings(value: Any) -> MPCSettings | None:
+    """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields."""
+    if value is None or isinstance(value, MPCSettings):
+        return value
+    if isinstance(value, dict):
+        known = {f.name for f in dataclasses.fields(MPCSettings)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(f"controller_settings has unknown field(s) {unknown}; MPCSettings fields: {sorted(known)}")
+        return MPCSettings(**value)
+    raise ValueError(f"controller_settings must be None, an MPCSettings or a dict of its fields, "
+                     f"got {type(value).__name__} {value!r}")
+
+
+ENV_CONFIG_KEYS = ("scenario_sampler", "controller_settings")
+
+
+def load_env_config(path: str | os.PathLike) -> dict:
+    """The env keyword arguments of a YAML env config (``scenario_sampler``: a dict of
+    :class:`~impc_gym.scenarios.ScenarioSampler` fields or a bool; ``controller_settings``: a dict of
+    :class:`~impc_gym.controllers.MPCSettings` fields), validated: a bad key or value raises
+    ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"env config {path}: no such file")
+    data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"env config {path}: must be a mapping with keys among {list(ENV_CONFIG_KEYS)}")
+    unknown = sorted(set(data) - set(ENV_CONFIG_KEYS))
+    if unknown:
+        raise ValueError(f"env config {path}: unknown key(s) {unknown}; allowed: {list(ENV_CONFIG_KEYS)}")
+    resolve_sampler(data.get("scenario_sampler"))
+    resolve_settings(data.get("controller_settings"))
+    return data
+
+
 class TimeParameterEnv(gym.Env):
     """Base of the environments whose action is the IMPC time parameter ``t_o`` (see the subclasses).
 
@@ -56,8 +95,9 @@ class TimeParameterEnv(gym.Env):
         render_mode: ``None`` or ``"rgb_array"``.
         sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
             ``stop_at_reach`` is forced to ``True``.
-        controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC (its defaults when
-            ``None``); ``q_i`` is 1 when it is 0, as in ``make_controller("impc")``.
+        controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC, or a dict of its
+            fields (its defaults when ``None``); ``q_i`` is 1 when it is 0, as in
+            ``make_controller("impc")``.
         params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
 
     Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
@@ -68,7 +108,7 @@ class TimeParameterEnv(gym.Env):
 
     def __init__(self, scenario_sampler: bool | ScenarioSampler | dict | None = None, normalize_action: bool = False,
                  t_o_range: tuple[float, float] = T_O_RANGE, render_mode: str | None = None,
-                 sim_config: SimConfig | None = None, controller_settings: MPCSettings | None = None,
+                 sim_config: SimConfig | None = None, controller_settings: MPCSettings | dict | None = None,
                  params: QuadrotorParams | None = None):
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -90,7 +130,7 @@ class TimeParameterEnv(gym.Env):
         if sim_config is not None and not isinstance(sim_config, SimConfig):
             raise ValueError(f"sim_config must be a SimConfig, got {type(sim_config).__name__}")
         self.sim_config = dataclasses.replace(sim_config or SimConfig(), stop_at_reach=True)
-        self.controller = make_controller("impc", params=params, settings=controller_settings)
+        self.controller = make_controller("impc", params=params, settings=resolve_settings(controller_settings))
         self.scenario: Scenario | None = None
 
     # ------------------------------------------------------------------ helpers for the subclasses

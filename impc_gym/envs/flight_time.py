@@ -14,16 +14,24 @@ from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
-CONTEXT_HIGH = np.array([50.0] * 3 + [20.0] * 3 + [50.0] * 3 + [Scenario.MASS_SCALE_RANGE[1]] + [Scenario.MAX_WIND] * 3,
-                        dtype=np.float32)
-CONTEXT_LOW = np.array([-50.0] * 3 + [-20.0] * 3 + [-50.0] * 3 + [Scenario.MASS_SCALE_RANGE[0]] + [-Scenario.MAX_WIND] * 3,
-                       dtype=np.float32)
+_SPEED_MAX, _ACCEL_MAX = 20.0 * math.sqrt(3), 50.0 * math.sqrt(3)
+CONTEXT_HIGH = np.array([50.0] * 3 + [20.0] * 3 + [50.0] * 3 + [Scenario.MASS_SCALE_RANGE[1]] + [Scenario.MAX_WIND] * 3
+                        + [50.0 * math.sqrt(3), _SPEED_MAX, _ACCEL_MAX, _SPEED_MAX], dtype=np.float32)
+CONTEXT_LOW = np.array([-50.0] * 3 + [-20.0] * 3 + [-50.0] * 3 + [Scenario.MASS_SCALE_RANGE[0]] + [-Scenario.MAX_WIND] * 3
+                       + [0.0, 0.0, 0.0, -_SPEED_MAX], dtype=np.float32)
+N_CONTEXT = CONTEXT_HIGH.size
 
 
 def context_features(scenario: Scenario) -> np.ndarray:
-    """The 13 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32)."""
+    """The 17 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32)."""
     pos, vel, acc = (a[0] for a in scenario.target.kinematics(np.zeros(1)))
-    obs = np.concatenate([np.asarray(scenario.start) - pos, vel, acc, [scenario.mass_scale], scenario.wind])
+    offset = np.asarray(scenario.start) - pos
+    distance = float(np.linalg.norm(offset))
+    # The target's rate of approach to the (resting) start: what a linear model of the reward cannot
+    # form from the offset and velocity components alone, and what sets how long the chase lasts.
+    closing = float(offset @ vel) / distance if distance > 0 else 0.0
+    invariant = [distance, np.linalg.norm(vel), np.linalg.norm(acc), closing]
+    obs = np.concatenate([offset, vel, acc, [scenario.mass_scale], scenario.wind, invariant])
     return np.clip(obs.astype(np.float32), CONTEXT_LOW, CONTEXT_HIGH)
 
 
@@ -58,7 +66,7 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ## Observation Space
 
-    ``Box(low, high, (13,), float32)``, the scenario at ``t = 0``, clipped into the bounds:
+    ``Box(low, high, (17,), float32)``, the scenario at ``t = 0``, clipped into the bounds:
 
     | Num   | Observation                                         | Unit   | Min   | Max  |
     |-------|-----------------------------------------------------|--------|-------|------|
@@ -67,6 +75,15 @@ class FlightTimeEnv(TimeParameterEnv):
     | 6-8   | target acceleration (x, y, z)                       | m/s^2  | -50   | 50   |
     | 9     | mass scale (true mass / nominal mass)               | -      | 0.5   | 2    |
     | 10-12 | wind, a constant external force (x, y, z)           | N      | -5    | 5    |
+    | 13    | distance from the start to the target, ``|0-2|``      | m      | 0     | 86.6 |
+    | 14    | target speed ``|3-5|``                               | m/s    | 0     | 34.6 |
+    | 15    | target acceleration magnitude ``|6-8|``              | m/s^2  | 0     | 86.6 |
+    | 16    | closing speed, ``(0-2) . (3-5) / |0-2|`` (> 0: the   | m/s    | -34.6 | 34.6 |
+    |       | target comes toward the start)                      |        |       |      |
+
+    Features 13-16 are functions of 0-8 that do not change when the scene is rotated about the
+    vertical: a linear model (LinUCB, the linear-Gaussian policy) cannot form them from 0-8, and they
+    carry what sets the length of the chase.
 
     The scenario is not otherwise observed (e.g. a circle's radius and period follow from the
     velocity and acceleration at ``t = 0``); ``info["scenario"]`` has all of it.
