@@ -184,7 +184,6 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     and baselines with it; a run is never evaluated against baselines of another config."""
     sys.path.insert(0, str(ROOT))
     import train
-
     from impc_gym import policy_eval as pe
     from impc_gym.controllers import MPCSettings, make_controller
     from impc_gym.simulation import SimConfig, run_flight
