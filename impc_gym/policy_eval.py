@@ -18,6 +18,11 @@
   choice flown on the evaluation scenarios (rows copied from ``impc@T``). It is the ceiling of
   what a linear contextual bandit can learn from that many scenarios: if it does not beat
   ``best_fixed``, no exploring agent of that class will;
+* ``contextual_knn`` (random tuning sets only): the nonlinear counterpart, from the same sweep: per
+  evaluation scenario the fixed ``t_o`` with the best mean reward over its ``k`` nearest tuning
+  scenarios (:data:`CONTEXTUAL_KNN`; Euclidean distance between observations standardised on the
+  tuning set). A local average that needs no model class: it finds any structure that is smooth in
+  the features, given enough tuning scenarios;
 * ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
   grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
   the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
@@ -70,6 +75,8 @@ TUNE_STREAM = 0x7E4E
 N_BOOT = 2000
 BASELINES = ("lqr", "mpc")
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
+CONTEXTUAL_KNN = {"k": 25}
+CEILINGS = ("contextual_fit", "contextual_knn")
 
 
 # ---------------------------------------------------------------------------------------------- scenarios
@@ -318,25 +325,40 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> lis
     return results  # type: ignore[return-value]
 
 
-def contextual_fit(tune: list[dict], tune_rewards: list[dict], fixed: list[float], scenarios: list[dict]) -> dict | None:
-    """``t_o`` per evaluation scenario chosen by LinUCB fitted offline on the tuning sweep (see the
-    module docstring); ``None`` when fewer than two tuning scenarios have every fixed ``t_o`` flown."""
+def contextual_fits(tune: list[dict], tune_rewards: list[dict], fixed: list[float],
+                    scenarios: list[dict]) -> dict[str, dict]:
+    """The full-information ceilings fitted on the tuning sweep (see the module docstring):
+    ``{"contextual_fit": ..., "contextual_knn": ...}``, each ``{"t_o": [per evaluation scenario],
+    "n_fit", "settings"}``; empty when fewer than two tuning scenarios have every fixed ``t_o`` flown."""
     from agents.bandits import LinUCB
+    from agents.base import Standardizer
     from impc_gym.envs.flight_time import context_features
     from impc_gym.scenarios import Scenario
 
     keys = [f"{t:g}" for t in fixed]
     complete = [(s, d) for s, d in zip(tune, tune_rewards) if all(d.get(k) is not None for k in keys)]
     if len(complete) < 2:
-        return None
+        return {}
     obs = np.array([context_features(Scenario.from_dict(s)) for s, _ in complete], float)
     rewards = np.array([[d[k] for k in keys] for _, d in complete], float)
-    model = LinUCB(grid=fixed, alpha=0.0, **CONTEXTUAL_FIT).fit_offline(obs, rewards)
     test_obs = np.array([context_features(Scenario.from_dict(s)) for s in scenarios], float)
+
+    model = LinUCB(grid=fixed, alpha=0.0, **CONTEXTUAL_FIT).fit_offline(obs, rewards)
     predicted = np.asarray(model.predict(test_obs)[0], float).reshape(-1)
     # back onto the grid value itself (predict rounds to float32 and clips into [0.5, 10] s)
-    t_o = [fixed[int(np.argmin(np.abs(np.asarray(fixed) - p)))] for p in predicted]
-    return {"t_o": t_o, "n_fit": len(complete), "settings": dict(CONTEXTUAL_FIT)}
+    linear = [fixed[int(np.argmin(np.abs(np.asarray(fixed) - p)))] for p in predicted]
+
+    std = Standardizer()
+    std.fit(obs)
+    z, z_test = std(obs), std(test_obs)
+    k = min(CONTEXTUAL_KNN["k"], len(complete))
+    knn = []
+    for q in z_test:
+        nearest = np.argsort(np.linalg.norm(z - q, axis=1), kind="stable")[:k]
+        knn.append(fixed[int(np.argmax(rewards[nearest].mean(axis=0)))])
+    n = len(complete)
+    return {"contextual_fit": {"t_o": linear, "n_fit": n, "settings": dict(CONTEXTUAL_FIT)},
+            "contextual_knn": {"t_o": knn, "n_fit": n, "settings": {"k": k}}}
 
 
 # ---------------------------------------------------------------------------------------------- statistics
@@ -390,7 +412,7 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
             common = [i for i in by[m] if i in refrows and by[m][i].get("reward") is not None
                       and refrows[i].get("reward") is not None]
             s[f"diff_vs_{name}"] = bootstrap_mean([by[m][i]["reward"] - refrows[i]["reward"] for i in common])
-        if m.startswith("policy:") or m == "contextual_fit":
+        if m.startswith("policy:") or m in CEILINGS:
             common = [i for i in by[m] if all(i in ref[k] and ref[k][i].get("reward") is not None for k in ("best_fixed", "oracle"))
                       and by[m][i].get("reward") is not None]
             s["oracle_gain_share"] = gain_share([by[m][i]["reward"] for i in common],
@@ -531,13 +553,13 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     tune_means = {f"{t:g}": tmean(f"{t:g}") for t in fixed}
     best_key = max(tune_means, key=lambda k: (tune_means[k], -float(k)))
     rows += [{**r, "method": "best_fixed"} for r in list(rows) if r["method"] == f"impc@{best_key}"]
-    fit = None if same else contextual_fit(tune, tune_rewards, fixed, scenarios)
-    if fit is not None:
-        by_key = {(r["scenario"], r["method"]): r for r in rows}
-        rows += [{**by_key[(i, f"impc@{t:g}")], "method": "contextual_fit"} for i, t in enumerate(fit["t_o"])]
+    fits = {} if same else contextual_fits(tune, tune_rewards, fixed, scenarios)
+    by_key = {(r["scenario"], r["method"]): r for r in rows}
+    for name, fit in fits.items():
+        rows += [{**by_key[(i, f"impc@{t:g}")], "method": name} for i, t in enumerate(fit["t_o"])]
     rows.sort(key=lambda r: r["scenario"])
 
-    methods = ([f"policy:{n}" for n in names] + ["best_fixed"] + (["contextual_fit"] if fit else [])
+    methods = ([f"policy:{n}" for n in names] + ["best_fixed"] + list(fits)
                + ["oracle", *BASELINES] + [f"impc@{t:g}" for t in fixed] + (["bound"] if bound else []))
     summary = summarize(rows, methods, len(scenarios))
     # the sure invariant: the oracle grid contains the fixed grid
@@ -554,7 +576,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         "scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "policies": dict(zip(names, run_dirs)),
         "env_kwargs": env_kwargs, "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
         "tuning": {"set": tune_desc, "n": len(tune), "mean_reward": tune_means, "best_fixed_t_o": float(best_key)},
-        "contextual_fit": None if fit is None else {k: v for k, v in fit.items() if k != "t_o"},
+        **{name: ({k: v for k, v in fits[name].items() if k != "t_o"} if name in fits else None) for name in CEILINGS},
         "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
                          "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
         "bound": {"mode": "intercept", "intervals": bound_intervals, "time_budget_s": bound_budget, "enabled": bound,
@@ -574,9 +596,10 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           "flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
           table, "",
           f"Tuning-set mean reward per fixed t_o: {', '.join(f'{k}: {v:.3f}' for k, v in tune_means.items())}.", "",
-          *([f"contextual_fit: LinUCB's per-arm ridge model ({fit['settings']}) fitted with full information on "
-             f"{fit['n_fit']} tuning scenarios x {len(fixed)} fixed t_o = {fit['n_fit'] * len(fixed)} flights.", ""]
-            if fit else []),
+          *([f"contextual_fit: LinUCB's per-arm ridge model ({fits['contextual_fit']['settings']}); contextual_knn: "
+             f"the best fixed t_o over the {fits['contextual_knn']['settings']['k']} nearest tuning scenarios; both "
+             f"fitted with full information on {fits['contextual_fit']['n_fit']} tuning scenarios x {len(fixed)} "
+             f"fixed t_o = {fits['contextual_fit']['n_fit'] * len(fixed)} flights.", ""] if fits else []),
           f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
           f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
           f"scenarios where a flight beat the bound: {len(bound_viol)}.", "",

@@ -61,7 +61,7 @@ def test_outputs_and_structure(setup):
         assert (out / name).is_file(), name
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
-    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "contextual_fit", "oracle", "bound",
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
                *(f"impc@{t:g}" for t in GRID)}
     assert set(res["summary"]) == methods
     for i in range(3):
@@ -76,13 +76,14 @@ def test_outputs_and_structure(setup):
         assert s["reward"]["lo"] <= s["reward"]["mean"] <= s["reward"]["hi"]
     assert "oracle_gain_share" in res["summary"]["policy:ucb-tiny"]
     assert res["tuning"]["best_fixed_t_o"] in GRID and res["tuning"]["n"] == 2
-    # contextual_fit: LinUCB fitted on the full tuning sweep; its rows are the impc@T rows of its choice
-    assert res["contextual_fit"]["n_fit"] == 2
+    # the ceilings are fitted on the full tuning sweep; their rows are the impc@T rows of their choice
+    assert res["contextual_fit"]["n_fit"] == 2 and res["contextual_knn"] == {"n_fit": 2, "settings": {"k": 2}}
     rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
-    for i in range(3):
-        fit = rows[(i, "contextual_fit")]
-        assert fit["t_o"] in GRID and {**fit, "method": "x"} == {**rows[(i, f"impc@{fit['t_o']:g}")], "method": "x"}
-    assert "oracle_gain_share" in res["summary"]["contextual_fit"]
+    for name in ("contextual_fit", "contextual_knn"):
+        for i in range(3):
+            fit = rows[(i, name)]
+            assert fit["t_o"] in GRID and {**fit, "method": "x"} == {**rows[(i, f"impc@{fit['t_o']:g}")], "method": "x"}
+        assert "oracle_gain_share" in res["summary"][name]
     md = (out / "results.md").read_text()
     assert "| policy:ucb-tiny |" in md and "oracle gain captured" in md
 
@@ -227,3 +228,25 @@ def test_a_bad_env_config_names_the_field(tmp_path, text, named):
     path.write_text(text)
     with pytest.raises(ValueError, match=named):
         load_env_config(path)
+
+
+def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
+    """Tuning scenarios: points at 2-8 m whose best t_o is 1 s when near and 5 s when far (a step in
+    the distance feature, which a per-arm linear model can only approximate); the k-NN ceiling picks
+    1 s for near evaluation scenarios and 5 s for far ones."""
+    from impc_gym import policy_eval as pe
+
+    monkeypatch.setitem(pe.CONTEXTUAL_KNN, "k", 5)
+    rng = np.random.default_rng(0)
+
+    def point(d):
+        return {"target": {"kind": "point", "position": [float(d), 0.0, 0.5]}}
+
+    distances = rng.uniform(2.0, 8.0, 60)
+    tune = [point(d) for d in distances]
+    tune_rewards = [{"1": -3.0 if d < 5 else -4.0, "5": -3.5} for d in distances]
+    test = [point(d) for d in (2.5, 3.5, 6.5, 7.5)]
+    fits = pe.contextual_fits(tune, tune_rewards, [1.0, 5.0], test)
+    assert fits["contextual_knn"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
+    assert fits["contextual_knn"]["n_fit"] == 60 and fits["contextual_fit"]["n_fit"] == 60
+    assert pe.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
