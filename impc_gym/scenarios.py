@@ -304,7 +304,8 @@ class ScenarioSampler:
     every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
     6.3 m/s, is harder than any of them). Measured on them (README, "Learning t_o"): the IMPC's
     ``t_o`` changes most flights by hundredths of a second and no scenario feature predicts a better
-    ``t_o`` than the best fixed one; a study where ``t_o`` should matter needs other ranges.
+    ``t_o`` than the best fixed one. With a conservative MPC (``env_configs/conservative.yml``) ``t_o``
+    changes flights by seconds, but the best ``t_o`` is no more predictable from the features.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)
