@@ -4,8 +4,9 @@
 # flights by hundredths of a second and the best t_o does not depend on the scenario (README,
 # "Learning t_o"). With an input weight 100x the paper's, the standard MPC is slow and J_i's early
 # push matters: t_o changes flights by seconds, the best t_o spreads over the whole grid and too large
-# a t_o overshoots (the paper's U-shape, per scenario). The 5-cm tolerance keeps 90 % of flights
-# reaching at small t_o (at 1 cm, a third of them would not).
+# a t_o makes the position loop swing with growing amplitude (J_i scales the stage weights, not the
+# terminal one). The 5-cm tolerance keeps 90 % of flights reaching at small t_o (at 1 cm, a third of
+# them would not). Measured (README): no agent, and no full-information fit, beats the best fixed t_o.
 #
 #   python train.py --agent linucb --env-config env_configs/conservative.yml --steps 3000
 #   python evaluate.py --policy runs/NAME --scenarios random:200 --seed 2026   # reads this from the run
