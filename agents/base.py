@@ -166,7 +166,8 @@ class EpisodicAgent(Agent):
     """The bandit and policy-search agents: one ``t_o`` per episode, JSON save/load.
 
     Subclasses implement ``_explore(obs) -> (t_o_seconds, aux)`` (aux: JSON-able, e.g. the arm),
-    ``_observe(obs, t_o, aux, ret)``, ``_greedy(obs_batch) -> t_o (n,)`` and optionally ``_sample``
+    ``_observe(obs, t_o, aux, ret)`` (``t_o`` as drawn by ``_explore``; the env flies it clipped into
+    its range), ``_greedy(obs_batch) -> t_o (n,)`` and optionally ``_sample``
     (``deterministic=False``), plus ``_get_state``/``_set_state`` for the learned statistics.
     Hyperparameters are the constructor's keyword arguments (``seed`` among them).
     """
@@ -222,8 +223,8 @@ class EpisodicAgent(Agent):
         for _ in range(int(steps)):
             obs, _ = env.reset()
             obs = np.asarray(obs, dtype=np.float64).reshape(-1)
-            t_o, aux = self._explore(obs)
-            t_o = float(np.clip(t_o, self.action_map.low, self.action_map.high))
+            sample, aux = self._explore(obs)
+            t_o = float(np.clip(sample, self.action_map.low, self.action_map.high))
             action = self.action_map.to_env([t_o])
             ret, info = 0.0, {}
             while True:
@@ -231,7 +232,9 @@ class EpisodicAgent(Agent):
                 ret += float(r)
                 if terminated or truncated:
                     break
-            self._observe(obs, t_o, aux, ret)
+            # The agent learns from its own draw: refitting a Gaussian to values clipped at a bound
+            # would drag its mean away from that bound even when the bound is the best t_o.
+            self._observe(obs, float(sample), aux, ret)
             self._num_steps += 1
             if callback is not None:
                 callback({"step": self._num_steps, "reward": ret, "flight_time": info.get("flight_time"),

@@ -1,7 +1,7 @@
 """Episode-based policy search on ``t_o`` (after Song & Scaramuzza's high-level MPC policies).
 
 * :class:`CrossEntropy` (``cem``): a Gaussian ``N(mean, std^2)`` on ``t_o`` (s). Each batch draws
-  ``pop_size`` values (clipped into the env's range), flies each once, and refits the Gaussian:
+  ``pop_size`` values, flies each once (clipped into the env's range), and refits the Gaussian to the draws:
   ``weighting="elite"`` (cross-entropy method) to the best ``elite_frac`` of the batch,
   ``weighting="exp"`` (weighted maximum likelihood) to all of it with weights
   ``exp((r - max r) / (temperature * std r))``. The update is smoothed
@@ -12,7 +12,10 @@
   ``batch_size`` episodes: a ridge baseline ``V(phi)`` of the return, advantages ``A = r - V``,
   weights ``exp(A / (temperature * std A))``, and a weighted ridge regression of the flown ``t_o``
   on ``[1, phi]`` pulled toward the previous parameters (``trust``), i.e. reward-weighted regression
-  / weighted maximum likelihood. ``sigma`` follows the weighted residual spread, ``>= min_sigma``.
+  / weighted maximum likelihood. ``sigma`` follows the weighted spread of the batch's exploration
+  noise (flown ``t_o`` minus the policy mean it was drawn around), ``>= min_sigma``: the residuals of
+  the refit itself would shrink it to nothing, as a regression on ``1 + d`` parameters fits a
+  batch of a few times ``d`` closely.
   ``predict`` gives ``clip(w . phi + b)``.
 """
 
@@ -91,7 +94,7 @@ class LinearGaussian(EpisodicAgent):
     name = "linear_gaussian"
     contextual = True
 
-    def __init__(self, init_t_o: float = 3.0, init_sigma: float = 2.0, batch_size: int = 30, temperature: float = 0.5,
+    def __init__(self, init_t_o: float = 3.0, init_sigma: float = 2.0, batch_size: int = 100, temperature: float = 0.5,
                  trust: float = 1.0, ridge: float = 1.0, min_sigma: float = 0.1, n_standardize: int = 200,
                  seed: int | None = None):
         super().__init__(seed)
@@ -139,10 +142,9 @@ class LinearGaussian(EpisodicAgent):
         w = w / w.sum() * len(w)
         W = X.T * w
         lam = self.trust * np.eye(d)
-        theta = np.linalg.solve(W @ X + lam, W @ a + lam @ self.theta)
-        resid = a - X @ theta
-        s = float(np.sqrt((w @ resid ** 2) / w.sum()))
-        self.theta = theta
+        noise = a - X @ self.theta  # the whole batch was drawn around the current parameters
+        self.theta = np.linalg.solve(W @ X + lam, W @ a + lam @ self.theta)
+        s = float(np.sqrt((w @ noise ** 2) / w.sum()))
         self.sigma = max(0.5 * s + 0.5 * self.sigma, self.min_sigma)
         self.batch = []
 

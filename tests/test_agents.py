@@ -204,6 +204,30 @@ def test_cem_converges_on_a_quadratic():
     assert abs(float(agent.predict(np.zeros(N_CONTEXT))[0][0]) - 4.0) < 0.5
 
 
+
+@pytest.mark.parametrize("name, hp", [("cem", {"pop_size": 20}),
+                                      ("linear_gaussian", {"batch_size": 100, "n_standardize": 50})])
+def test_policy_search_reaches_a_best_t_o_at_the_range_bound(name, hp):
+    """Reward falls by 0.3 per second of t_o under unit noise: the best t_o is the range's 0.5 s. A
+    Gaussian refitted to its clipped draws would stall about a second above it (the draws clipped at
+    0.5 s pull the mean up); refitted to its own draws it gets there."""
+    noise = np.random.default_rng(5)
+    env = FakeFlightEnv(reward_fn=lambda t_o, obs: -0.3 * t_o + noise.normal(), contextual=name == "linear_gaussian")
+    env.reset(seed=0)
+    agent = make_agent(name, seed=0, **hp).learn(env, 2000)
+    assert float(agent.predict(np.zeros(N_CONTEXT))[0][0]) < 0.8
+
+
+def test_linear_gaussian_follows_the_context():
+    env = FakeFlightEnv()  # best t_o = 2 + 0.5 * obs[0]
+    env.reset(seed=0)
+    agent = make_agent("linear_gaussian", seed=0, batch_size=100, n_standardize=50).learn(env, 3000)
+    for feature in (-2.0, 0.0, 2.0):
+        obs = np.zeros(N_CONTEXT)
+        obs[0], obs[9] = feature, 1.0
+        assert float(agent.predict(obs)[0][0]) == pytest.approx(2.0 + 0.5 * feature, abs=0.2)
+
+
 # ---------------------------------------------------------------------------------------- save/load
 @pytest.mark.parametrize("name", AGENT_NAMES)
 def test_save_load_round_trip(name, tmp_path):
