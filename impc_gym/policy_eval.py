@@ -5,7 +5,10 @@
 * each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``): the observation is
   the one ``FlightTime-v0`` returns from ``reset(options={"scenario": ...})`` and the action is
   ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
-  ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training;
+  ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training. A
+  run trained on ``FlightTimeAdaptive-v0`` (its ``config.yml`` says so) flies through that env
+  instead, choosing ``t_o`` as it did in training (:func:`_fly_adaptive`); its reward is computed
+  from its flight log like every other row's;
 * ``lqr`` and ``mpc``;
 * ``impc@T`` for each ``T`` of the fixed grid (default :data:`DEFAULT_T_O_GRID`);
 * ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
@@ -160,23 +163,44 @@ def find_model(run_dir: str | os.PathLike) -> Path:
     raise ValueError(f"--policy {run_dir}: no model.json or model.zip in it")
 
 
-def policy_t_os(run_dirs: list[str], scenarios: list[dict]) -> dict[str, list[float]]:
-    """``{policy name: [t_o per scenario]}`` with the observation and action handling of FlightTime-v0."""
+ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
+
+
+def run_env_id(run_dir: str | os.PathLike) -> str:
+    """The env id a run was trained on (its ``config.yml``; ``FlightTime-v0`` when it has none)."""
+    import yaml
+
+    cfg_path = find_model(run_dir).parent / "config.yml"
+    cfg = (yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else None) or {}
+    return cfg.get("env", "impc_gym/FlightTime-v0")
+
+
+def policy_names(run_dirs: list[str]) -> list[str]:
+    """One name per run: its directory's name (or the model file's directory), primed when repeated."""
+    names: list[str] = []
+    for run in run_dirs:
+        name = Path(run).name if Path(run).is_dir() else Path(run).parent.name
+        while name in names:
+            name += "'"
+        names.append(name)
+    return names
+
+
+def policy_t_os(runs: dict[str, str], scenarios: list[dict]) -> dict[str, list[float]]:
+    """``{policy name: [t_o per scenario]}`` for ``{policy name: run dir}`` of ``FlightTime-v0`` runs,
+    with that env's observation and action handling."""
     from agents import load_agent
     from impc_gym.envs.flight_time import FlightTimeEnv
 
     out: dict[str, list[float]] = {}
     envs: dict[tuple, Any] = {}
-    for run in run_dirs:
+    for name, run in runs.items():
         agent = load_agent(find_model(run))
         am = agent.action_map
         key = (am.low, am.high, am.normalized)
         if key not in envs:
             envs[key] = FlightTimeEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high))
         env = envs[key]
-        name = Path(run).name if Path(run).is_dir() else Path(run).parent.name
-        while name in out:
-            name += "'"
         t_os = []
         for s in scenarios:
             obs, _ = env.reset(options={"scenario": s})
@@ -238,6 +262,44 @@ def _fly(index, method, name, scenario, t_o, config, settings) -> dict:
         return _row(index, method, t_o, error=f"{type(e).__name__}: {e}")
 
 
+def _adaptive_policy(model_path: str, settings: dict):
+    """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process."""
+    key = ("adaptive", model_path, json.dumps(settings, sort_keys=True))
+    if key not in _WORKER:
+        from agents import load_agent
+        from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
+
+        agent = load_agent(model_path)
+        am = agent.action_map
+        env = FlightTimeAdaptiveEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high),
+                                    controller_settings=settings or None)
+        _WORKER[key] = {"agent": agent, "env": env}
+    return _WORKER[key]["agent"], _WORKER[key]["env"]
+
+
+def _fly_adaptive(index, method, model_path, scenario, settings) -> dict:
+    """One flight of a ``FlightTimeAdaptive-v0`` policy, acting as in training: SB3 policies choose at
+    every decision, episodic agents once at reset (held). The row's ``t_o`` is the mean of the choices;
+    the env stops the flight at the first reach, so its total errors cover that part only."""
+    from agents.base import EpisodicAgent
+
+    try:
+        agent, env = _adaptive_policy(model_path, settings)
+        obs, _ = env.reset(options={"scenario": scenario})
+        action = None
+        chosen = []
+        while True:
+            if action is None or not isinstance(agent, EpisodicAgent):
+                action = agent.predict(obs, deterministic=True)[0]
+            obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float64).reshape(-1))
+            chosen.append(info["t_o"])
+            if terminated or truncated:
+                break
+        return _row(index, method, float(np.mean(chosen)), env.flight.log(), env.sim_config.crash_distance)
+    except Exception as e:  # a failing flight is a row, not an abort
+        return _row(index, method, None, error=f"{type(e).__name__}: {e}")
+
+
 def _run_task(task: dict) -> dict:
     """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``."""
     from impc_gym.simulation import SimConfig
@@ -254,6 +316,8 @@ def _run_task(task: dict) -> dict:
         rows = []
         for name, t in task["policies"].items():
             rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings))
+        for name, path in task.get("adaptive_policies", {}).items():
+            rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings))
         fixed = {}
@@ -523,12 +587,15 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     settings = {} if settings is None else dataclasses.asdict(settings)
     scenarios = load_scenarios(spec, seed, sampler)
     tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
-    pol = policy_t_os(list(run_dirs), scenarios)
-    names = list(pol)
+    run_dirs = list(run_dirs)
+    names = policy_names(run_dirs)
+    adaptive = {n: str(find_model(r)) for n, r in zip(names, run_dirs) if run_env_id(r) == ADAPTIVE_ENV}
+    pol = policy_t_os({n: r for n, r in zip(names, run_dirs) if n not in adaptive}, scenarios)
     grid = oracle_grid(oracle_step, fixed)
     common = {"fixed": fixed, "controller_settings": settings, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
               "bound_budget": bound_budget}
-    tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: pol[n][i] for n in names}, **common}
+    tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
+              "adaptive_policies": adaptive, **common}
              for i, s in enumerate(scenarios)]
     same = tune is scenarios
     if not same:

@@ -250,3 +250,41 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     assert fits["contextual_knn"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
     assert fits["contextual_knn"]["n_fit"] == 60 and fits["contextual_fit"]["n_fit"] == 60
     assert pe.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
+
+
+def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
+    """A PPO run of FlightTimeAdaptive-v0 is evaluated by re-choosing t_o at every decision, as in
+    training; its row is the env's flight, scored with FlightTime-v0's reward like every other row."""
+    sys.path.insert(0, str(ROOT))
+    import gymnasium as gym
+
+    import train
+    from agents import load_agent
+    from impc_gym import policy_eval as pe
+
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text("impc_gym/FlightTimeAdaptive-v0:\n  n_steps: 8\n  batch_size: 8\n  n_epochs: 1\n")
+    run = tmp_path / "ppo-adaptive"
+    train.main(["--agent", "ppo", "--env", pe.ADAPTIVE_ENV, "--steps", "8", "--config", str(cfg), "--out", str(run),
+                "--no-progress-bar"])
+    assert pe.run_env_id(run) == pe.ADAPTIVE_ENV
+    spec = tmp_path / "scenarios.json"
+    spec.write_text(json.dumps(SCENARIOS[:2]))
+    res = pe.evaluate_policies([str(run)], str(spec), 0, tmp_path / "eval", t_o_grid=[2.4], oracle_step=9.5,
+                               tuning=1, bound=False, progress=False, echo=False, make_plots=False)
+    rows = [r for r in res["rows"] if r["method"] == "policy:ppo-adaptive"]
+    agent = load_agent(run / "model.zip")
+    env = gym.make(pe.ADAPTIVE_ENV, normalize_action=True).unwrapped
+    for row, scenario in zip(rows, SCENARIOS[:2]):
+        obs, _ = env.reset(options={"scenario": scenario})
+        ret, chosen, done = 0.0, [], False
+        while not done:
+            obs, r, terminated, truncated, info = env.step(agent.predict(obs, deterministic=True)[0])
+            ret, done = ret + r, terminated or truncated
+            chosen.append(info["t_o"])
+        assert row["error"] is None and row["flight_time"] == info["flight_time"]
+        assert row["t_o"] == pytest.approx(np.mean(chosen))
+        if info["reached"]:
+            assert row["reward"] == pytest.approx(ret)
+        else:
+            assert row["reward"] < -scenario["duration"] <= ret + 1e-9
