@@ -129,13 +129,7 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
     the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
     env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable."""
-    import yaml
-
-    trained = {}
-    for run in run_dirs:
-        cfg_path = find_model(run).parent / "config.yml"
-        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
-        trained[str(run)] = (cfg or {}).get("env_kwargs") or {}
+    trained = {str(run): run_config(run).get("env_kwargs") or {} for run in run_dirs}
     chosen = env_kwargs if env_kwargs is not None else next(iter(trained.values()), {})
     differ = [run for run, kw in trained.items() if kw != chosen]
     if differ:
@@ -166,13 +160,17 @@ def find_model(run_dir: str | os.PathLike) -> Path:
 ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
 
-def run_env_id(run_dir: str | os.PathLike) -> str:
-    """The env id a run was trained on (its ``config.yml``; ``FlightTime-v0`` when it has none)."""
+def run_config(run_dir: str | os.PathLike) -> dict:
+    """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none)."""
     import yaml
 
     cfg_path = find_model(run_dir).parent / "config.yml"
-    cfg = (yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else None) or {}
-    return cfg.get("env", "impc_gym/FlightTime-v0")
+    return (yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else None) or {}
+
+
+def run_env_id(run_dir: str | os.PathLike) -> str:
+    """The env id a run was trained on (``FlightTime-v0`` when its configuration does not say)."""
+    return run_config(run_dir).get("env", "impc_gym/FlightTime-v0")
 
 
 def policy_names(run_dirs: list[str]) -> list[str]:
@@ -213,7 +211,8 @@ def policy_t_os(runs: dict[str, str], scenarios: list[dict]) -> dict[str, list[f
 
 
 # ---------------------------------------------------------------------------------------------- worker
-_WORKER: dict[str, dict] = {}
+# Per-process caches of the worker: controllers keyed by their settings, adaptive policies by model and settings.
+_WORKER: dict[Any, dict] = {}
 
 
 def _controllers(settings: dict) -> dict:
@@ -581,13 +580,13 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         raise ValueError("the fixed t_o grid is empty")
     if not oracle_step > 0:
         raise ValueError(f"--oracle-step must be > 0, got {oracle_step}")
-    env_kwargs = resolve_env_config(list(run_dirs), env_kwargs)
+    run_dirs = list(run_dirs)
+    env_kwargs = resolve_env_config(run_dirs, env_kwargs)
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
     settings = resolve_settings(env_kwargs.get("controller_settings"))
     settings = {} if settings is None else dataclasses.asdict(settings)
     scenarios = load_scenarios(spec, seed, sampler)
     tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
-    run_dirs = list(run_dirs)
     names = policy_names(run_dirs)
     adaptive = {n: str(find_model(r)) for n, r in zip(names, run_dirs) if run_env_id(r) == ADAPTIVE_ENV}
     pol = policy_t_os({n: r for n, r in zip(names, run_dirs) if n not in adaptive}, scenarios)
