@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20}
+QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
 
 
 def bounded(kind, low, high=None, low_open=False):
@@ -89,14 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_paper(args: argparse.Namespace) -> dict:
-    from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, reproduce_paper
+    from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
 
-    base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS}
+    base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS,
+                                     "sweep_t_os": SWEEP_T_OS}
     return reproduce_paper(
         args.out if args.out is not None else "results/paper",
         duration=args.duration if args.duration is not None else base["duration"],
         t_os=args.t_os if args.t_os is not None else base["t_os"],
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else base["bound_intervals"],
+        sweep_t_os=base["sweep_t_os"],
         progress=not args.no_progress,
         echo=True,
     )

@@ -1,16 +1,20 @@
 """Reproduction of the paper's experiment: Tables I and II, Figs. 4-5 and a time-optimal bound.
 
 :func:`reproduce_paper` flies the paper's scenario (a 5 m circle of period 5 s at 0.5 m altitude,
-start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of the paper, solves the
-two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
+start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of the paper, for each
+controller preset (``damped``, the default, and ``paper_literal``, the paper's cascade read
+literally; :mod:`impc_gym.controllers.settings`), sweeps IMPC's ``t_o`` on a fine grid (0.25 s), solves
+the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
 
-* ``results.json``: ``rows`` (one per run: ``controller`` in ``lqr``, ``mpc``, ``impc``,
+* ``results.json``: ``rows`` (one per run: ``preset``; ``controller`` in ``lqr``, ``mpc``, ``impc``,
   ``bound_intercept``, ``bound_rendezvous``; ``t_o``; the flight metrics of
-  :mod:`impc_gym.simulation`; ``solver_failures``), ``best_impc_t_o``, ``scenario``, ``paper`` (the
-  published numbers), ``notes`` and ``wall_time_s``;
-* ``results.md``: Table I (total and min error per axis, MPC vs the best IMPC) and Table II (flight
-  times), each beside the paper's numbers;
-* ``errors.png`` (Fig. 4), ``inputs.png`` (Fig. 5), ``paths3d.png`` and ``flight_time_vs_t_o.png``.
+  :mod:`impc_gym.simulation` with ``iae``; ``solver_failures``), ``sweep`` (per preset, IMPC's first
+  crossing, settling time and IAE on the fine ``t_o`` grid), ``best_impc_t_o`` (per preset),
+  ``scenario``, ``paper`` (the published numbers), ``notes`` and ``wall_time_s``;
+* ``results.md``: Table I (total and min error per axis, MPC vs the best IMPC, per preset) and Table II
+  (flight times, one row per preset), each beside the paper's numbers;
+* ``errors.png`` (Fig. 4), ``inputs.png`` (Fig. 5) and ``paths3d.png`` for the default preset, and
+  ``flight_time_vs_t_o.png`` (first crossing, settling time and IAE against ``t_o``, both presets).
 
 Choices (the paper gives none of them):
 
@@ -36,13 +40,16 @@ from typing import Any
 import numpy as np
 
 from impc_gym.bound import BoundResult, time_optimal_bound
-from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.controllers import PRESETS, MPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.progress import progress_bar, save_figure
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
 
 PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
+SWEEP_T_OS = tuple(0.25 * k for k in range(1, 41))
+"""The fine ``t_o`` grid of the sweep, s: 0.25 to 10."""
+REPRODUCTION_PRESETS = ("damped", "paper_literal")
 PAPER_DURATION = 10.0
 """Flight duration of the reproduction, s (see the module docstring)."""
 BOUND_INTERVALS = 50
@@ -69,18 +76,25 @@ def _t_o_key(t_o: float) -> str:
     return f"{float(t_o):g}"
 
 
-def _flight_row(log: FlightLog) -> dict[str, Any]:
+def integrated_absolute_error(log: FlightLog) -> float:
+    """IAE: the integral over the flight of the distance to the target, m s (trapezoidal)."""
+    distance = np.linalg.norm(log.states[:, :3] - log.targets, axis=1)
+    return float(np.trapz(distance, log.times))
+
+
+def _flight_row(log: FlightLog, preset: str) -> dict[str, Any]:
     s = log.summary()
     # Only IMPC has a t_o: the MPC is the same class with q_i = 0 and still reports the default t_o.
     t_o = s["t_o"] if s["controller"] == "impc" else None
-    return {"controller": s["controller"], "t_o": t_o, "flight_time": s["flight_time"], "reached": s["reached"],
+    return {"preset": preset, "controller": s["controller"], "t_o": t_o, "flight_time": s["flight_time"],
+            "reached": s["reached"], "iae": integrated_absolute_error(log),
             "total_error": s["total_error"], "min_error": s["min_error"], "settling_time": s["settling_time"],
             "final_distance": s["final_distance"], "crashed": bool(s["crashed"]),
             "solver_steps": s["solver_steps"], "solver_failures": s["solver_failures"]}
 
 
 def _bound_row(result: BoundResult) -> dict[str, Any]:
-    return {"controller": f"bound_{result.mode}", "t_o": None, "flight_time": result.flight_time,
+    return {"preset": None, "controller": f"bound_{result.mode}", "t_o": None, "iae": None, "flight_time": result.flight_time,
             "reached": bool(result.success), "total_error": None, "min_error": None, "settling_time": None,
             "final_distance": None, "crashed": False, "solver_failures": 0 if result.success else 1,
             "bound": result.summary()}
@@ -160,26 +174,41 @@ def flight_time_summary(rows: list[dict]) -> str:
             f"{_change(paper['mpc'], paper_best)} (its text says 11%).")
 
 
+def presets_in(rows: list[dict]) -> list[str]:
+    """The controller presets of ``rows``, in order of appearance."""
+    return list(dict.fromkeys(r["preset"] for r in rows if r.get("preset") is not None))
+
+
+def of_preset(rows: list[dict], preset: str) -> list[dict]:
+    """The rows of one preset, with the bounds (which belong to none)."""
+    return [r for r in rows if r.get("preset") in (preset, None)]
+
+
 def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
-    """Table II: header and two rows (ours, paper) of flight times in seconds."""
+    """Table II: header and one row per preset (ours) plus the paper's, flight times in seconds."""
     paper = PAPER["table_ii"]
-    header, ours, theirs = [""], ["flight time, s (ours)"], ["flight time, s (paper)"]
-    for name in ("lqr", "mpc"):
-        r = next((r for r in rows if r["controller"] == name), None)
-        header.append(name.upper())
-        ours.append(("not reached" if r["flight_time"] is None else _fmt(r["flight_time"])) if r else "—")
-        theirs.append(_fmt(paper[name]))
-    for r in rows:
-        if r["controller"] == "impc":
-            header.append(f"IMPC t_o = {_t_o_key(r['t_o'])}")
-            ours.append(_fmt(r["flight_time"]) if r["reached"] else "not reached")
-            theirs.append(_fmt(paper["impc"].get(_t_o_key(r["t_o"]))))
-    for mode in BOUND_MODES:
-        r = next((r for r in rows if r["controller"] == f"bound_{mode}"), None)
-        header.append(f"bound ({mode})")
-        ours.append((_fmt(r["flight_time"], 3) if r["reached"] else "failed") if r else "—")
-        theirs.append("—")
-    return header, [ours, theirs]
+    presets = presets_in(rows)
+    header, lines = [""], []
+    for k, preset in enumerate(presets):
+        ours = [f"ours, `{preset}`"]
+        mine = of_preset(rows, preset)
+        for name in ("lqr", "mpc"):
+            r = next((r for r in mine if r["controller"] == name), None)
+            header += [name.upper()] if k == 0 else []
+            ours.append(("not reached" if r["flight_time"] is None else _fmt(r["flight_time"])) if r else "—")
+        for r in mine:
+            if r["controller"] == "impc":
+                header += [f"IMPC t_o = {_t_o_key(r['t_o'])}"] if k == 0 else []
+                ours.append(_fmt(r["flight_time"]) if r["reached"] else "not reached")
+        for mode in BOUND_MODES:
+            r = next((r for r in mine if r["controller"] == f"bound_{mode}"), None)
+            header += [f"bound ({mode})"] if k == 0 else []
+            ours.append((_fmt(r["flight_time"], 3) if r["reached"] else "failed") if r else "—")
+        lines.append(ours)
+    theirs = ["paper", _fmt(paper["lqr"]), _fmt(paper["mpc"])]
+    theirs += [_fmt(paper["impc"].get(_t_o_key(r["t_o"]))) for r in of_preset(rows, presets[0]) if r["controller"] == "impc"]
+    theirs += ["—"] * len(BOUND_MODES)
+    return header, lines + [theirs]
 
 
 def _markdown(header: list[str], rows: list[list[str]]) -> str:
@@ -198,16 +227,21 @@ def render_tables(rows: list[dict], markdown: bool) -> str:
     render = _markdown if markdown else _plain
     h2, r2 = table_ii(rows)
     title = "## " if markdown else ""
-    return (f"{title}Table I: tracking error, MPC vs IMPC (best t_o)\n\n{render(table_i_header(rows), table_i(rows))}\n\n"
-            f"{title}Table II: flight time (first time |error| < tolerance on x, y and z)\n\n{render(h2, r2)}\n\n"
-            f"{flight_time_summary(rows)}\n")
+    parts = []
+    for preset in presets_in(rows):
+        mine = of_preset(rows, preset)
+        parts.append(f"{title}Table I (`{preset}`): tracking error, MPC vs IMPC (best t_o)\n\n"
+                     f"{render(table_i_header(mine), table_i(mine))}\n")
+    parts.append(f"{title}Table II: flight time (first time |error| < tolerance on x, y and z)\n\n{render(h2, r2)}\n")
+    parts += [f"`{preset}`: {flight_time_summary(of_preset(rows, preset))}" for preset in presets_in(rows)]
+    return "\n".join(parts) + "\n"
 
 
 # ------------------------------------------------------------------ figures
 
 
 def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundResult], rows: list[dict],
-             best_key, params: QuadrotorParams) -> list[str]:
+             best_key, params: QuadrotorParams, sweep: dict) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -288,41 +322,36 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     ax.set_title("Paths of all controllers and the time-optimal bounds")
     written.append(save_figure(fig, out, "paths3d.png"))
 
-    # Flight time against t_o.
-    fig, ax = plt.subplots(figsize=(10.5, 5))
-    impc_rows = [r for r in rows if r["controller"] == "impc"]
-    t_os = [r["t_o"] for r in impc_rows]
-    ft = [r["flight_time"] if r["reached"] else np.nan for r in impc_rows]
-    st = [r["settling_time"] if r["settling_time"] is not None else np.nan for r in impc_rows]
-    ax.plot(t_os, ft, "o-", color="tab:red", label="IMPC flight time (ours)")
-    ax.plot(t_os, st, "s:", color="tab:red", mfc="none", label="IMPC settling time (ours)")
-    unreached = [t for t, r in zip(t_os, impc_rows) if not r["reached"]]
-    if unreached:
-        ax.scatter(unreached, [scenario.duration] * len(unreached), marker="v", color="tab:red",
-                   label=f"IMPC not reached within {scenario.duration:g} s")
-    paper_t = [t for t in t_os if _t_o_key(t) in PAPER["table_ii"]["impc"]]
-    if paper_t:
-        ax.plot(paper_t, [PAPER["table_ii"]["impc"][_t_o_key(t)] for t in paper_t], "d--", color="gray",
-                label="IMPC (paper)")
-    styles = {"lqr": ("tab:green", "-"), "mpc": ("tab:blue", "-"), "bound_intercept": ("tab:orange", "--"),
-              "bound_rendezvous": ("tab:purple", "--")}
-    for r in rows:
-        if r["controller"] in styles and r["flight_time"] is not None:
-            color, ls = styles[r["controller"]]
-            name = r["controller"].upper() if r["controller"] in ("lqr", "mpc") else r["controller"].replace("_", " ")
-            ax.axhline(r["flight_time"], color=color, ls=ls, lw=1.2, label=f"{name} ({r['flight_time']:.2f} s)")
-    for name in ("lqr", "mpc"):
-        ax.axhline(PAPER["table_ii"][name], color=styles[name][0], ls=":", lw=0.9,
-                   label=f"{name.upper()} (paper, {PAPER['table_ii'][name]:.2f} s)")
-    for r in rows:
-        if r["controller"] in ("lqr", "mpc") and r["flight_time"] is None:
-            ax.plot([], [], color=styles[r["controller"]][0], label=f"{r['controller'].upper()}: not reached")
-    ax.set_xlabel("t_o, s")
-    ax.set_ylabel("time, s")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title("Flight time against the IMPC parameter t_o")
+    # First crossing, settling time and IAE against t_o, per preset, on the fine sweep.
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    metrics = (("flight_time", "first crossing (the paper's flight time), s"), ("settling_time", "settling time, s"),
+               ("iae", "IAE, m s"))
+    colors = {"damped": "tab:red", "paper_literal": "tab:gray"}
+    for preset, curve in sweep.items():
+        color = colors.get(preset, "tab:brown")
+        base = {r["controller"]: r for r in of_preset(rows, preset) if r["controller"] in ("lqr", "mpc")}
+        for ax, (key, label) in zip(axes, metrics):
+            values = [np.nan if v is None else v for v in curve[key]]
+            ax.plot(curve["t_o"], values, ".-", color=color, lw=1.0, label=f"IMPC, `{preset}`")
+            missing = [t for t, v in zip(curve["t_o"], curve[key]) if v is None]
+            if missing:
+                ax.scatter(missing, [scenario.duration] * len(missing), marker="v", color=color, s=12,
+                           label=f"not reached in {scenario.duration:g} s, `{preset}`")
+            for name, ls in (("mpc", "--"), ("lqr", ":")):
+                value = base.get(name, {}).get(key)
+                if value is not None:
+                    ax.axhline(value, color=color, ls=ls, lw=1.0, label=f"{name.upper()}, `{preset}` ({value:.2f})")
+            ax.set_xlabel("t_o, s")
+            ax.set_title(label)
+            ax.grid(alpha=0.3)
+    paper_t = sorted(float(k) for k in PAPER["table_ii"]["impc"])
+    axes[0].plot(paper_t, [PAPER["table_ii"]["impc"][_t_o_key(t)] for t in paper_t], "d", color="k", label="IMPC (paper)")
+    axes[0].axhline(PAPER["table_ii"]["mpc"], color="k", ls="--", lw=0.8, label="MPC (paper)")
+    for ax in axes:
+        ax.set_ylim(bottom=0)
+    axes[2].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle("IMPC against t_o on the paper's circle (0.25-s grid)")
+    fig.tight_layout()
     written.append(save_figure(fig, out, "flight_time_vs_t_o.png"))
     return written
 
@@ -332,18 +361,22 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
 
 def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAPER_DURATION,
                     t_os=PAPER_T_OS, bound_intervals: int = BOUND_INTERVALS, progress: bool = True,
-                    scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True) -> dict:
+                    scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True,
+                    presets=REPRODUCTION_PRESETS, sweep_t_os=SWEEP_T_OS) -> dict:
     """Run the paper's experiment and write the results (see the module docstring).
 
     Args:
         out_dir: output directory (created).
         duration: flight duration, s (ignored when ``scenario`` is given).
-        t_os: the IMPC ``t_o`` values.
+        t_os: the IMPC ``t_o`` values of Table II.
         bound_intervals: shooting intervals of the time-optimal bounds.
         progress: show a tqdm progress bar on stderr.
         scenario: another scenario than the paper's (for tests and studies).
         echo: print the tables to stdout.
         figures: write the PNG figures.
+        presets: controller presets (:data:`~impc_gym.controllers.PRESETS` names), the first one's
+            flights in Figs. 4-5.
+        sweep_t_os: the fine ``t_o`` grid of the sweep (empty: no sweep).
 
     Returns:
         The content of ``results.json``.
@@ -353,20 +386,39 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_os = [float(t) for t in t_os]
+    sweep_t_os = [float(t) for t in sweep_t_os]
+    presets = list(presets)
+    for preset in presets:
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
-    bar = progress_bar(len(runs) + len(BOUND_MODES), "reproduction", "run", progress)
+    bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES), "reproduction", "run", progress)
 
     rows: list[dict] = []
     logs: dict = {}
+    sweep: dict[str, dict] = {}
     params = None
-    for name, t_o in runs:
-        bar.set_postfix_str(name if t_o is None else f"{name} t_o={_t_o_key(t_o)}")
-        controller = make_controller(name, t_o)
-        params = controller.params
-        log = run_flight(scenario, controller)
-        logs[(name, t_o)] = log
-        rows.append(_flight_row(log))
-        bar.update()
+    for preset in presets:
+        settings = PRESETS[preset]
+        for name, t_o in runs:
+            bar.set_postfix_str(f"{preset} {name}" if t_o is None else f"{preset} {name} t_o={_t_o_key(t_o)}")
+            controller = make_controller(name, t_o, settings=settings)
+            params = controller.params
+            log = run_flight(scenario, controller)
+            if preset == presets[0]:
+                logs[(name, t_o)] = log
+            rows.append(_flight_row(log, preset))
+            bar.update()
+        curve = {"t_o": sweep_t_os, "flight_time": [], "settling_time": [], "iae": []}
+        controller = make_controller("impc", settings=settings)
+        for t_o in sweep_t_os:
+            bar.set_postfix_str(f"{preset} sweep t_o={_t_o_key(t_o)}")
+            controller.t_o = t_o
+            row = _flight_row(run_flight(scenario, controller), preset)
+            for key in ("flight_time", "settling_time", "iae"):
+                curve[key].append(row[key])
+            bar.update()
+        sweep[preset] = curve
 
     bounds: dict[str, BoundResult] = {}
     # Rendezvous first: its solution warm-starts intercept and is feasible for it, so the intercept
@@ -379,9 +431,9 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
     bar.set_postfix_str("figures")
 
-    best = best_impc(rows)
-    best_key = ("impc", best["t_o"]) if best else None
-    written = _figures(out, scenario, logs, bounds, rows, best_key, params) if figures else []
+    best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}
+    best_key = ("impc", best[presets[0]]["t_o"]) if best[presets[0]] else None
+    written = _figures(out, scenario, logs, bounds, of_preset(rows, presets[0]), best_key, params, sweep) if figures else []
     bar.close()
 
     notes = [
@@ -392,6 +444,8 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         "Min error: per-axis minimum over the control steps, including t = 0; an axis on which the start "
         "coincides with the target at t = 0 (y on the paper's circle) has min error 0.",
         "Best IMPC: smallest flight time, ties to the smaller summed total error.",
+        "Presets: " + "; ".join(f"{p} = {PRESETS[p]}" for p in presets) + ".",
+        "IAE: integral of the distance to the target over the flight (m s).",
         "Bounds: open-loop minimum time on the true plant (known mass and wind), "
         f"{bound_intervals} shooting intervals; see impc_gym/bound.py for how close to a strict lower bound it is.",
     ]
@@ -400,8 +454,10 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         "t_os": t_os,
         "alpha": MPCSettings().alpha,
         "bound_intervals": bound_intervals,
+        "presets": presets,
         "rows": rows,
-        "best_impc_t_o": best["t_o"] if best else None,
+        "sweep": sweep,
+        "best_impc_t_o": {preset: (b["t_o"] if b else None) for preset, b in best.items()},
         "paper": PAPER,
         "notes": notes,
         "figures": written,

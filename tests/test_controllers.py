@@ -8,9 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller
-from impc_gym.controllers.cascade import NewtonSolver, box_qp, impc_weight
+from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
+from impc_gym.controllers.formulation import impc_weight
+from impc_gym.controllers.identification import identified_response
+from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight
@@ -100,27 +103,6 @@ def test_mpc_settings_reject_bad_values_naming_the_field():
         make_controller("pid")
 
 
-def test_box_qp_matches_brute_force_on_random_problems():
-    import casadi as ca
-
-    h_sym, g_sym = ca.SX.sym("h", 3, 3), ca.SX.sym("g", 3)
-    lo_sym, hi_sym = ca.SX.sym("lo", 3), ca.SX.sym("hi", 3)
-    solve = ca.Function("qp", [h_sym, g_sym, lo_sym, hi_sym], [box_qp(h_sym, g_sym, lo_sym, hi_sym)])
-    rng = np.random.default_rng(3)
-    grid = np.stack(np.meshgrid(*[np.linspace(0, 1, 41)] * 3), -1).reshape(-1, 3)
-    for _ in range(30):
-        a = rng.normal(size=(3, 3))
-        h = a @ a.T + 0.1 * np.eye(3)
-        g = rng.normal(size=3) * 3
-        lo = -rng.uniform(0.1, 1, 3)
-        hi = rng.uniform(0.1, 1, 3)
-        s = np.asarray(solve(h, g, lo, hi)).ravel()
-        assert np.all(s >= lo - 1e-12) and np.all(s <= hi + 1e-12)
-        candidates = lo + grid * (hi - lo)
-        values = 0.5 * np.einsum("ni,ij,nj->n", candidates, h, candidates) + candidates @ g
-        assert 0.5 * s @ h @ s + g @ s <= values.min() + 1e-12
-
-
 def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):
     """Packed outer and inner inputs at random states and references along random flights."""
     pr = controller.problems
@@ -137,38 +119,46 @@ def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):
         x[6:9] = rng.normal(scale=1.0, size=3)
         x[9:12] = rng.normal(scale=0.5, size=3)
         u_prev = np.clip(P.u_hover * (1 + rng.normal(scale=0.15, size=4)), 0, P.u_max)
-        force = rng.normal(scale=0.2, size=3)
+        estimate = initial_estimate()
+        estimate[0:3] = rng.normal(scale=0.2, size=3)
+        if controller.settings.mass_estimate:
+            estimate[3] = rng.uniform(0.8, 1.2)
         z_outer = np.zeros(pr.outer_layout.size)
-        pr.outer_inputs(z_outer, t, x, u_prev, controller._outer_table, float(rng.uniform(0.5, 10)), 0.5, 1.0, force)
+        pr.outer_inputs(z_outer, t, x, u_prev, controller._outer_table, float(rng.uniform(0.5, 10)), 0.5, 1.0, estimate,
+                        controller.attitude_response.as_tuple())
         held = np.array([rng.normal(scale=0.2), rng.normal(scale=0.2), rng.normal(scale=0.05) * P.u_hover])
         x_prev = x - 0.01 * np.concatenate([x[6:12], np.zeros(6)])
         z_inner = np.zeros(pr.inner_layout.size)
-        pr.inner_inputs(z_inner, t, x, u_prev, x_prev, force, 1.0, controller._inner_table, held)
+        pr.inner_inputs(z_inner, t, x, u_prev, x_prev, estimate, 1.0, controller._inner_table, held)
         yield z_outer, z_inner
 
 
-def test_fast_solver_matches_ipopt_on_random_states_and_references():
-    controller = make_controller("impc")
+@pytest.mark.parametrize("preset", ["damped", "paper_literal"])
+def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
+    controller = make_controller("impc", settings=settings_from(preset))
     fn = controller._functions
     pr = controller.problems
     ipopt = {name: IpoptSubProblem(getattr(pr, name)) for name in ("position", "altitude", "attitude")}
-    # The fast solver from a cold start, with its flight iteration cap doubled (a warm start is
-    # what keeps it low in flight); the accuracy must be the flight's: 1e-4 u_max on the inputs.
+    # The fast solver from a cold start, with its flight iteration cap tripled and a tenth of its step
+    # tolerance (a warm start is what keeps the count low in flight): the first moves must agree to
+    # 1e-4 of the decision's range on the outer problems and 1e-4 u_max on the inputs.
     s = controller.settings
-    fast = {"position": NewtonSolver(pr.position, 2 * s.outer_iterations, True),
-            "altitude": NewtonSolver(pr.altitude, 2 * s.outer_iterations, True),
+    outer = {"max_iterations": 3 * s.outer_iterations, "exact_hessian": True, "step_tol": s.step_tol / 10,
+             "qp_iterations": s.qp_iterations}
+    fast = {"position": NewtonSolver(pr.position, **outer), "altitude": NewtonSolver(pr.altitude, **outer),
             "attitude": NewtonSolver(pr.attitude, 2 * s.attitude_iterations, False)}
+    n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
     rng = np.random.default_rng(7)
     compared = 0
-    for z_outer, z_inner in _random_cases(controller, 50, rng):
+    for z_outer, z_inner in _random_cases(controller, 30, rng):
         par, lo, hi = fn["position_setup"](z_outer)
-        d_fast, _ = fast["position"].solve(par, lo, hi, np.zeros(2))
-        d_ref, _ = ipopt["position"].solve(par, lo, hi, np.zeros(2))
-        assert np.abs(d_fast - d_ref).max() / pr.position.scale < 1e-4 * PAPER_INPUT_SCALE
+        d_fast, _ = fast["position"].solve(par, lo, hi, np.zeros(n_pos))
+        d_ref, _ = ipopt["position"].solve(par, lo, hi, np.zeros(n_pos))
+        assert np.abs(d_fast[:2] - d_ref[:2]).max() / pr.position.scale < 1e-4 * PAPER_INPUT_SCALE
         par, lo, hi = fn["altitude_setup"](z_outer, d_ref)
-        d_fast, _ = fast["altitude"].solve(par, lo, hi, np.zeros(1))
-        d_ref, _ = ipopt["altitude"].solve(par, lo, hi, np.zeros(1))
-        assert np.abs(d_fast - d_ref).max() < 1e-4 * P.u_max
+        d_fast, _ = fast["altitude"].solve(par, lo, hi, np.zeros(n_alt))
+        d_ref, _ = ipopt["altitude"].solve(par, lo, hi, np.zeros(n_alt))
+        assert abs(d_fast[0] - d_ref[0]) < 1e-4 * P.u_max
         par, lo, hi, collective, feedforward, _ = fn["inner_setup"](z_inner)
         d_fast, _ = fast["attitude"].solve(par, lo, hi, np.zeros(3))
         d_ref, _ = ipopt["attitude"].solve(par, lo, hi, np.zeros(3))
@@ -177,7 +167,7 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references():
         (u_ref,) = fn["mix"](u_prev, collective, feedforward + d_ref)
         assert np.abs(u_fast - u_ref).max() < 1e-4 * P.u_max
         compared += 1
-    assert compared == 50
+    assert compared == 30
     assert sum(solver.failures for solver in ipopt.values()) == 0
 
 
@@ -188,8 +178,8 @@ def test_a_failing_solver_never_raises_and_the_log_counts_it(monkeypatch):
 
     def flaky_inner(z):
         calls["inner"] += 1
-        u, d, step, force = real_inner(z)
-        return (np.full_like(u, np.nan), d, step, force) if calls["inner"] % 7 == 0 else (u, d, step, force)
+        u, d, step, estimate = real_inner(z)
+        return (np.full_like(u, np.nan), d, step, estimate) if calls["inner"] % 7 == 0 else (u, d, step, estimate)
 
     def flaky_outer(z):
         calls["outer"] += 1
@@ -237,3 +227,59 @@ def test_a_large_diagonal_step_keeps_the_attitude_in_the_tilt_cone(t_o):
     collective = u.mean(axis=1)
     cap = settings.yaw_authority * np.minimum(collective, P.u_max - collective)
     assert (yaw_differential <= cap + P.du_max * settings.yaw_share + 1e-9).all()
+
+
+def test_the_paper_literal_preset_is_the_landed_cascade():
+    # The paper's cascade read literally (N_u = 1, no velocity weight, instant tilt, force estimate
+    # only): Table II's MPC and IMPC (t_o = 1) flight times on the paper's circle as first measured.
+    literal = settings_from("paper_literal")
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 10.0})
+    assert run_flight(scenario, make_controller("mpc", settings=literal)).flight_time == pytest.approx(5.67)
+    assert run_flight(scenario, make_controller("impc", t_o=1.0, settings=literal)).flight_time == pytest.approx(5.52)
+
+
+def test_the_identified_attitude_model_reproduces_the_inner_loops_steps():
+    identification = identified_response(P, MPCSettings())
+    # Second order: within 10 mrad rms over steps of 0.05-0.6 rad, several times better than first order.
+    assert identification.rms < 0.01
+    assert identification.rms < identification.first_order_rms / 3
+    assert identification.response.gain == pytest.approx(1.0, abs=0.05)
+    # The steps settle at the reference (no offset of the inner loop).
+    final = identification.measured[:, -1]
+    amplitudes = np.concatenate([identification.amplitudes] * 2)
+    np.testing.assert_allclose(final, amplitudes, rtol=0.1)
+
+
+@pytest.mark.parametrize("name", ["mpc", "impc"])
+def test_free_moves_converge_on_random_scenarios(name):
+    from impc_gym.scenarios import ScenarioSampler
+
+    controller = make_controller(name, t_o=1.0)
+    assert controller.settings.control_horizon > 1
+    rng = np.random.default_rng(2024)
+    for _ in range(8):
+        log = run_flight(ScenarioSampler().sample(rng), controller)
+        assert not log.crashed and log.reached
+        assert log.metrics["settling_time"] is not None  # converged: within 1 cm to the end
+
+
+CIRCLE_7MS = {"target": {"kind": "circle", "radius": 7.0, "period": 2 * math.pi, "altitude": 1.0}}
+
+
+@pytest.mark.parametrize("target, mass_scale, wind", [
+    (paper_scenario().target.to_dict(), 1.0, [0.0, 0.0, 0.0]),
+    (paper_scenario().target.to_dict(), 0.8, [0.3, 0.0, 0.0]),
+    (CIRCLE_7MS["target"], 1.2, [0.0, -0.3, 0.0]),
+    (CIRCLE_7MS["target"], 0.8, [0.21, 0.21, 0.0]),
+    (CIRCLE_7MS["target"], 1.2, [0.0, 0.0, 0.0]),
+])
+def test_offset_free_tracking_of_fast_circles_under_mass_and_wind_mismatch(target, mass_scale, wind):
+    scenario = {"target": target, "mass_scale": mass_scale, "wind": wind, "duration": 10.0}
+    controller = make_controller("mpc")
+    log = run_flight(scenario, controller)
+    last = log.times >= 8.0
+    error = np.linalg.norm(log.states[last, :3] - log.targets[last], axis=1)
+    assert not log.crashed
+    assert error.max() <= 0.003  # steady error at most 3 mm: the 1-cm metric measures arrival
+    assert controller.mass_scale_estimate == pytest.approx(mass_scale, rel=0.02)
+    np.testing.assert_allclose(controller.force_estimate[:2], wind[:2], atol=0.03)

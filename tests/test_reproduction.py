@@ -26,10 +26,16 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_rows(data: dict, t_os) -> dict:
+def _check_rows(data: dict, t_os, sweep_t_os=()) -> dict:
     rows = data["rows"]
-    expected = [("lqr", None), ("mpc", None)] + [("impc", float(t)) for t in t_os] + [(b, None) for b in BOUNDS]
-    assert [(r["controller"], r["t_o"]) for r in rows] == expected
+    runs = [("lqr", None), ("mpc", None)] + [("impc", float(t)) for t in t_os]
+    expected = [(p, *run) for p in ("damped", "paper_literal") for run in runs] + [(None, b, None) for b in BOUNDS]
+    assert [(r["preset"], r["controller"], r["t_o"]) for r in rows] == expected
+    for preset in ("damped", "paper_literal"):
+        curve = data["sweep"][preset]
+        assert curve["t_o"] == [float(t) for t in sweep_t_os]
+        assert len(curve["flight_time"]) == len(curve["settling_time"]) == len(curve["iae"]) == len(sweep_t_os)
+        assert all(v > 0 for v in curve["iae"])
     for r in rows:
         assert isinstance(r["reached"], bool) and isinstance(r["crashed"], bool)
         assert isinstance(r["solver_failures"], int) and r["solver_failures"] >= 0
@@ -44,13 +50,13 @@ def _check_rows(data: dict, t_os) -> dict:
         assert all(m <= t for m, t in zip(r["min_error"], r["total_error"]))
         assert r["settling_time"] is None or r["settling_time"] >= r["flight_time"]
         assert not r["crashed"]
-    by_name = {r["controller"]: r for r in rows}
+    by_name = {r["controller"]: r for r in rows if r["preset"] in ("damped", None)}
     intercept, rendezvous = by_name["bound_intercept"]["flight_time"], by_name["bound_rendezvous"]["flight_time"]
     assert intercept <= rendezvous + 1e-9
     for r in rows:
         if r["controller"] not in BOUNDS and r["reached"]:
             assert intercept <= r["flight_time"], r
-    assert data["best_impc_t_o"] in [float(t) for t in t_os]
+    assert all(t in [float(t) for t in t_os] for t in data["best_impc_t_o"].values())
     assert _is_number(data["wall_time_s"]) and data["wall_time_s"] > 0
     return by_name
 
@@ -59,7 +65,7 @@ def test_quick_cli_writes_tables_figures_and_json(tmp_path):
     out = tmp_path / "paper"
     assert _evaluate_module().main(["--quick", "--out", str(out), "--no-progress"]) == 0
     data = json.loads((out / "results.json").read_text())
-    _check_rows(data, (1.0, 2.4))
+    _check_rows(data, (1.0, 2.4), (1.0, 5.0))
     assert data["scenario"]["duration"] == 3.0
     assert data["scenario"]["target"] == {"kind": "circle", "radius": 5.0, "period": 5.0, "altitude": 0.5,
                                           "center": [0.0, 0.0], "phase": 0.0}
@@ -77,8 +83,8 @@ def test_reproduction_bound_below_reached_flights(tmp_path):
     # A point target 2 m away: every controller reaches it within 3 s, so the bound check bites.
     scenario = {"target": {"kind": "point", "position": [2.0, 0.0, 0.0]}, "duration": 3.0}
     data = reproduce_paper(tmp_path, t_os=(1.0, 2.4), bound_intervals=20, progress=False, scenario=scenario,
-                           figures=False)
-    by_name = _check_rows(data, (1.0, 2.4))
+                           figures=False, sweep_t_os=(2.0,))
+    by_name = _check_rows(data, (1.0, 2.4), (2.0,))
     assert by_name["mpc"]["reached"] and by_name["lqr"]["reached"]
     assert json.loads((tmp_path / "results.json").read_text())["rows"] == json.loads(json.dumps(data["rows"]))
 

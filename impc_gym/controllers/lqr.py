@@ -1,8 +1,9 @@
 """Discrete LQR baseline with the cascade split of the MPCs.
 
 Each of the cascade's three sub-problems is replaced by an infinite-horizon discrete LQR on the same
-sub-model linearised at hover, with the MPC's weights (``q`` on the tracked output, nothing on its
-rate, as the paper's Q; ``r`` on the input in the paper's normalised units):
+sub-model linearised at hover, with the MPC's weights (``q`` on the tracked output, ``velocity_weight``
+on the position's and altitude's rates as the MPC's velocity error, nothing on the angles' rates as
+the paper's Q; ``r`` on the input in the paper's normalised units):
 
 * position, per axis: ``p'' = a - (A/m) p'``, input the horizontal acceleration correction (one
   normalised unit = the acceleration of one unit of the position MPC's tilt input, ``g * 2 max_tilt / 5``);
@@ -10,7 +11,7 @@ rate, as the paper's Q; ``r`` on the input in the paper's normalised units):
 * attitude, per axis: ``angle'' = (torque per unit differential / inertia) d``, input the differential.
 
 The reference exchange, the feed-forward (the target's acceleration against drag and the estimated
-force), the tilt cone, the observer, and the mixer with its priorities and rate limits are the
+force, for the estimated mass), the tilt cone, the observer (force, and mass with ``mass_estimate``), and the mixer with its priorities and rate limits are the
 cascade's own, so LQR and MPC differ only in the feedback law. A full-state LQR with the paper's Q
 (no weight on rates) drives the vehicle into a tumble from the paper's 5 m start; the split keeps
 the comparison about the control law, not about saturation handling.
@@ -27,18 +28,20 @@ import scipy.signal
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
-from impc_gym.controllers.cascade import CascadeProblems, MPCSettings
+from impc_gym.controllers.formulation import CascadeProblems
 from impc_gym.controllers.observer import ForceObserver
+from impc_gym.controllers.settings import MPCSettings
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
 from impc_gym.scenarios import TargetTable
 
 
-def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: float) -> np.ndarray:
-    """LQR gain ``K`` (1 x 2) of ``y'' = gain * w - damping * y'`` sampled with zero-order hold."""
+def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: float, q_rate: float = 0.0) -> np.ndarray:
+    """LQR gain ``K`` (1 x 2) of ``y'' = gain * w - damping * y'`` sampled with zero-order hold, weights
+    ``q`` on ``y``, ``q_rate`` on ``y'`` and ``r`` on ``w``."""
     a = np.array([[0.0, 1.0], [0.0, -damping]])
     b = np.array([[0.0], [gain]])
     ad, bd, *_ = scipy.signal.cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt)
-    p = scipy.linalg.solve_discrete_are(ad, bd, np.diag([q, 0.0]), np.array([[r]]))
+    p = scipy.linalg.solve_discrete_are(ad, bd, np.diag([q, q_rate]), np.array([[r]]))
     return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
 
 
@@ -57,8 +60,9 @@ class LQRController(Controller):
 
     Args:
         params: nominal quadrotor parameters.
-        settings: the MPC settings whose ``control_dt``, ``q``, ``r``, ``yaw_weight``, ``max_tilt``,
-            ``yaw_share``, ``attitude_reserve`` and ``observer_gain`` the LQR shares.
+        settings: the MPC settings whose ``control_dt``, ``q``, ``velocity_weight``, ``r``, ``yaw_weight``,
+            ``max_tilt``, ``yaw_share``, ``attitude_reserve``, ``observer_gain`` and ``mass_estimate``
+            the LQR shares.
         max_position_error: each horizontal position error the law sees is clipped to this, m.
     """
 
@@ -76,8 +80,11 @@ class LQRController(Controller):
         unit = p.u_max / PAPER_INPUT_SCALE
         tilt_unit = p.g * 2 * s.max_tilt / PAPER_INPUT_SCALE
         dt = s.control_dt
-        self.k_xy = [double_integrator_lqr(1.0, p.linear_drag[i] / p.mass, s.q, s.r / tilt_unit**2, dt) for i in (0, 1)]
-        self.k_z = double_integrator_lqr(4 * p.thrust_coeff / p.mass, p.linear_drag[2] / p.mass, s.q, s.r / unit**2, dt)
+        q_v = s.velocity_weight
+        self.k_xy = [double_integrator_lqr(1.0, p.linear_drag[i] / p.mass, s.q, s.r / tilt_unit**2, dt, q_v)
+                     for i in (0, 1)]
+        self.k_z = double_integrator_lqr(4 * p.thrust_coeff / p.mass, p.linear_drag[2] / p.mass, s.q, s.r / unit**2, dt,
+                                         q_v)
         torque_per_unit = (2 * p.arm_length * p.thrust_coeff, 2 * p.arm_length * p.thrust_coeff, 4 * p.drag_coeff)
         weights = (s.q, s.q, s.q * s.yaw_weight)
         self.k_att = [double_integrator_lqr(torque_per_unit[i] / p.inertia[i], 0.0, weights[i], s.r / unit**2, dt)
@@ -85,7 +92,7 @@ class LQRController(Controller):
         self.problems = CascadeProblems(params, s)
         self._mixer = compiled(self.problems.saturating_mixer())
         self._torque_ff = compiled(differential_feedforward(params))
-        self.observer = ForceObserver(params, dt, s.observer_gain)
+        self.observer = ForceObserver(params, dt, s.observer_gain, s.mass_estimate)
         self._table: TargetTable | None = None
 
     def _tilt(self, accel: np.ndarray, psi: float) -> np.ndarray:
@@ -108,22 +115,23 @@ class LQRController(Controller):
         p = self.params
         x = np.asarray(x, float)
         force = self.observer.update(x)
+        mass = p.mass * self.observer.mass_scale
         rows = self._table.window(t, -1, 3)
         pos, vel, acc = np.split(rows[1], 3)
         # Feed-forward attitude motion (as the cascade's): the tilt the target's acceleration needs
         # one step before, now and one step after, and the torques that follow it.
-        tilts = np.array([self._tilt(r[6:9] + (np.asarray(p.linear_drag) * r[3:6] - force) / p.mass, x[5]) for r in rows])
+        tilts = np.array([self._tilt(r[6:9] + (np.asarray(p.linear_drag) * r[3:6] - force) / mass, x[5]) for r in rows])
         rate_ff = (tilts[2] - tilts[0]) / (2 * self.control_dt)
         accel_ff = (tilts[2] - 2 * tilts[1] + tilts[0]) / self.control_dt**2
         (diff_ff,) = self._torque_ff(tilts[1], rate_ff, accel_ff)
         # Desired acceleration: the target's, against drag and the force, plus the position LQRs.
-        a = acc + (np.asarray(p.linear_drag) * vel - force) / p.mass
+        a = acc + (np.asarray(p.linear_drag) * vel - force) / mass
         for i in (0, 1):
             # Saturating the position error keeps a linear law in the region its linearisation holds.
             e = min(max(x[i] - pos[i], -self.max_position_error), self.max_position_error)
             a[i] -= (self.k_xy[i] @ np.array([e, x[6 + i] - vel[i]])).item()
         phi, theta, _ = self._tilt(a, x[5])
-        collective = p.mass * (p.g + a[2]) / (4 * p.thrust_coeff * math.cos(phi) * math.cos(theta))
+        collective = mass * (p.g + a[2]) / (4 * p.thrust_coeff * math.cos(phi) * math.cos(theta))
         collective -= (self.k_z @ np.array([x[2] - pos[2], x[8] - vel[2]])).item()
         refs = (phi, theta, 0.0)
         differential = [diff_ff[i] - (self.k_att[i] @ np.array([x[3 + i] - refs[i], x[9 + i] - rate_ff[i]])).item()

@@ -15,7 +15,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.cascade import CascadeMPC, MPCSettings, SubProblem
+from impc_gym.controllers.cascade import CascadeMPC
+from impc_gym.controllers.settings import MPCSettings
+from impc_gym.controllers.solver import SubProblem
 from impc_gym.plant import QuadrotorParams
 
 IPOPT_OPTIONS = {"ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10, "ipopt.print_level": 0, "print_time": False,
@@ -62,8 +64,8 @@ class ReferenceCascadeMPC(CascadeMPC):
     def _make_solvers(self) -> dict:
         return {name: IpoptSubProblem(getattr(self.problems, name)) for name in ("position", "altitude", "attitude")}
 
-    def _fused_steps(self) -> dict:
-        return {}  # IPOPT runs between the compiled setups, from Python
+    def _fused_step(self, which: str):
+        raise TypeError("the IPOPT reference runs between the compiled setups, from Python; it has no fused step")
 
     def _inner_buffer(self) -> np.ndarray:
         return np.zeros(self.problems.inner_layout.size)
@@ -72,17 +74,18 @@ class ReferenceCascadeMPC(CascadeMPC):
         fn = self._functions
         n_pos = self.problems.n_dec["position"]
         par, lo, hi = fn["position_setup"](z)
-        d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, self._warm_outer[:n_pos])
+        warm = self._shifted_warm_start()
+        d_pos, step_pos = self.solvers["position"].solve(par, lo, hi, warm[:n_pos])
         par, lo, hi = fn["altitude_setup"](z, d_pos)
-        d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, self._warm_outer[n_pos:])
+        d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, warm[n_pos:])
         return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         fn = self._functions
-        par, lo, hi, collective, feedforward, force = fn["inner_setup"](z)
+        par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
         d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
         (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
-        return u, d_att, step, force
+        return u, d_att, step, estimate
 
     @property
     def ipopt_failures(self) -> int:

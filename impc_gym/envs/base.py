@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 from gymnasium import spaces
 
-from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.controllers import MPCSettings, make_controller, settings_from
 from impc_gym.plant import QuadrotorParams
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.simulation import SimConfig
@@ -43,15 +43,17 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
 
 
 def resolve_settings(value: Any) -> MPCSettings | None:
-    """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields."""
+    """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields,
+    optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that the fields change."""
     if value is None or isinstance(value, MPCSettings):
         return value
     if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(MPCSettings)}
+        known = {f.name for f in dataclasses.fields(MPCSettings)} | {"preset"}
         unknown = sorted(set(value) - known)
         if unknown:
             raise ValueError(f"controller_settings has unknown field(s) {unknown}; MPCSettings fields: {sorted(known)}")
-        return MPCSettings(**value)
+        fields = dict(value)
+        return settings_from(fields.pop("preset", "damped"), **fields)
     raise ValueError(f"controller_settings must be None, an MPCSettings or a dict of its fields, "
                      f"got {type(value).__name__} {value!r}")
 

@@ -1,0 +1,550 @@
+"""Formulation of the paper's three-MPC cascade (Fig. 2): the position x/y, altitude z and attitude
+(phi, theta, psi) sub-problems, their feed-forward, bounds and reference exchange, and the mixer.
+
+Each sub-MPC is the paper's cost (section II-A) on its own nonlinear sub-model, taken from the plant's
+equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking: the input
+correction is held constant from block ``N_u - 1`` on)::
+
+    J = sum_{k=1}^{N-1} m_k (q |e_k|^2 + q_v |ev_k|^2)  +  p |e_N|^2 + q_v |ev_N|^2  +  r sum_{j<N_u} |du_j|^2
+
+* ``e_k`` are the tracked outputs minus the reference (x, y / z / phi, theta, psi), ``ev_k`` the
+  velocity error against the target's velocity (position and altitude, weight ``velocity_weight``);
+  the state error at ``k = 0`` is measured, not decided, so it is left out.
+* The decision ``du`` is the input *relative to the feed-forward input* that the target's motion
+  requires on the same sub-model (tilt for its acceleration, thrust for its vertical motion, torques
+  for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
+  centimetres behind a target moving at 6 m/s and the 1 cm flight-time metric would never be met.
+* ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
+  each sub-MPC's input range), so the one weight ``r = 0.1`` means the same in all three.
+* IMPC adds ``J_i``: ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|``, with ``t_k`` the current
+  flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``),
+  on the position and altitude MPCs, whose errors are the distance to the target (the attitude
+  MPC too with ``impc_on_attitude``). MPC is the same controller with ``q_i = 0``; nothing else
+  differs.
+
+How the position MPC predicts the tilt (``attitude_model``): ``"instant"`` takes the commanded tilt
+as realised at once (the paper read literally: a planner with free moves then plans faster than the
+attitude loop follows); ``"identified"`` plans on the attitude loop's closed-loop response to its
+correction, :class:`~impc_gym.controllers.settings.AttitudeResponse`, identified from this very
+attitude MPC and mixer (:mod:`impc_gym.controllers.identification`). The realised tilt is then the
+feed-forward tilt (which the attitude MPC follows by itself, with its torque feed-forward) plus a
+second-order response ``delta`` to the correction, whose initial state is measured.
+
+Rates and exchange of references: the position and altitude MPCs are solved every ``dt`` (0.05 s)
+and their first moves held; the attitude MPC and the mixer run every ``control_dt`` (0.01 s). The
+position MPC assumes the altitude loop delivers the vertical acceleration of the reference, so its
+thrust is ``m g_eff / (cos phi cos theta)``; its first tilt correction (scaled into a tilt cone) is
+the attitude MPC's reference on top of the feed-forward (``psi_ref = 0``), and its predicted tilt
+is what the altitude MPC compensates. The altitude MPC chooses the collective ``c`` (mean rotor
+input), its first move inside a share of the rotors' rate-limited windows; the attitude MPC then
+chooses the differential inputs inside a box that keeps every rotor inside its bounds around that
+``c``, yaw (the weakest torque) last. All three use the force and mass-scale estimate
+(:mod:`impc_gym.controllers.observer`) in their models, the force as the paper's ``F_e``.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
+from impc_gym.controllers.settings import MPCSettings
+from impc_gym.controllers.solver import SubProblem
+from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+from impc_gym.scenarios import Target, TargetTable
+
+OUTER_COLUMN = 15
+"""Target rows per outer grid point k: position at ``t + k dt``, velocity and acceleration at
+``t + (k + 1/2) dt``, velocity and acceleration at ``t + k dt``."""
+
+CONE_WEIGHT = 3e4
+"""Weight of the position MPC's tilt-cone penalty ``CONE_WEIGHT * (excess / unit)^4`` (``excess`` the
+planned tilt beyond ``max_tilt``, ``unit`` one normalised input unit): without it the plan leaves the
+cone while catching up on a fast circle, the attitude loop is handed a scaled-down reference and the
+vehicle overshoots. The quartic is as stiff as a quadratic of weight 100 at 0.05 rad over the cone
+and, unlike it, has a continuous Jacobian, which Gauss-Newton and IPOPT need near the cone."""
+
+POSITION_SUBSTEP = 0.025
+"""Largest RK4 step of the position model, s: its attitude response has modes of 10-30 rad/s."""
+
+
+def _clamp(x, lo, hi):
+    """``x`` clipped into ``[lo, hi]`` (``hi`` when ``lo > hi``)."""
+    return ca.fmin(ca.fmax(x, lo), hi)
+
+
+def impc_weight(t, t_o, alpha, q_i):
+    """The IMPC stage-weight multiplier ``1 + q_i |exp(-alpha (t - t_o)) - 1|`` (numbers or CasADi)."""
+    return 1 + q_i * ca.fabs(ca.exp(-alpha * (t - t_o)) - 1)
+
+
+class Layout:
+    """Named slices of a packed input vector (the compiled functions take one flat vector)."""
+
+    def __init__(self, **sizes: int):
+        self.slices: dict[str, slice] = {}
+        offset = 0
+        for name, size in sizes.items():
+            self.slices[name] = slice(offset, offset + size)
+            offset += size
+        self.size = offset
+
+    def unpack(self, z) -> dict:
+        return {name: z[sl] for name, sl in self.slices.items()}
+
+
+class CascadeProblems:
+    """Symbolic construction of the three sub-problems, shared by the fast and reference solvers.
+
+    Two packed inputs, one per rate of the cascade:
+
+    * ``outer`` (position and altitude MPCs, every ``dt``): state, previous input, flight time ``t``,
+      ``t_o``, ``alpha``, ``q_i``, force and mass-scale estimate, the attitude response (gain,
+      natural frequency, damping), and :data:`OUTER_COLUMN` target rows per ``k = 0..N``.
+    * ``inner`` (observer, attitude MPC and mixer, every ``control_dt``): state, previous input,
+      previous state and packed estimate (for the observer), the target's velocity and acceleration
+      at ``t + j attitude_dt``, ``j = -1..N+1`` (6 per column), and the outer MPCs' held first moves
+      (roll/pitch and collective corrections).
+    """
+
+    def __init__(self, params: QuadrotorParams, settings: MPCSettings):
+        self.params = params
+        self.s = settings
+        n, nu = settings.horizon, settings.control_horizon
+        self.n_outer = n + 1
+        self.n_inner = n + 3
+        self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3}
+        self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, estimate=4, response=3,
+                                   outer=OUTER_COLUMN * self.n_outer)
+        self.inner_layout = Layout(x=12, u_prev=4, x_prev=12, estimate=ESTIMATE_SIZE, observe=1,
+                                   inner=6 * self.n_inner, d_pos=2, d_alt=1)
+        self.identified = settings.attitude_model == "identified"
+
+    def unpack_outer(self, z) -> dict:
+        v = self.outer_layout.unpack(z)
+        v["outer"] = ca.reshape(v["outer"], OUTER_COLUMN, self.n_outer)  # column k: row k of the block
+        v["force"], v["mass_scale"] = v["estimate"][0:3], v["estimate"][3]
+        return v
+
+    def unpack_inner(self, z) -> dict:
+        v = self.inner_layout.unpack(z)
+        v["inner"] = ca.reshape(v["inner"], 6, self.n_inner)
+        return v
+
+    def multipliers(self, v, step, impc: bool = True):
+        """Stage weight multipliers ``m_k``, k < N: the IMPC term where ``impc``, else 1."""
+        s = self.s
+        if not impc:
+            return [1.0] * s.horizon
+        times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(s.horizon)]
+        return [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
+
+    def block(self, k, step, blocks: int | None = None):
+        """Index of the move-blocking block in force at prediction step ``k`` of size ``step``."""
+        blocks = self.s.control_horizon if blocks is None else blocks
+        return min(int(math.floor(k * step / self.s.dt + 1e-9)), blocks - 1)
+
+    def tilt_feedforward(self, vel, acc, psi, force, mass_scale):
+        """Roll, pitch and effective vertical acceleration that realise the reference acceleration
+        against drag and the estimated external force, for the estimated mass."""
+        p = self.params
+        m = p.mass * mass_scale
+        ax = acc[0] + (p.linear_drag[0] * vel[0] - force[0]) / m
+        ay = acc[1] + (p.linear_drag[1] * vel[1] - force[1]) / m
+        g_eff = p.g + acc[2] + (p.linear_drag[2] * vel[2] - force[2]) / m
+        a1 = ca.cos(psi) * ax + ca.sin(psi) * ay
+        a2 = -ca.sin(psi) * ax + ca.cos(psi) * ay
+        theta = ca.atan2(a1, g_eff)
+        phi = ca.atan(-a2 * ca.cos(theta) / g_eff)
+        return phi, theta, g_eff
+
+    def limit_tilt(self, phi, theta):
+        """Scale a roll/pitch reference into the tilt cone ``sqrt(phi^2 + theta^2) <= max_tilt``.
+
+        The position MPC bounds each angle; both at their bound would tilt the thrust so far that it
+        can no longer carry the weight, and the Euler-angle attitude loop would need more yaw
+        torque than the rotors have. The cascade saturates the reference instead, as a mixer would.
+        """
+        norm = ca.sqrt(phi**2 + theta**2 + 1e-12)
+        factor = ca.fmin(1.0, self.s.max_tilt / norm)
+        return phi * factor, theta * factor
+
+    def rotor_bounds(self, v):
+        p = self.params
+        lo = ca.fmax(0.0, v["u_prev"] - p.du_max)
+        hi = ca.fmin(p.u_max, v["u_prev"] + p.du_max)
+        return lo, hi
+
+    def collective_bounds(self, v):
+        """Attitude first: the collective may use only part of each rotor's rate-limited window and
+        must stay clear of the ends of the range, so that the attitude loop always has room."""
+        s, p = self.s, self.params
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        reserve = s.attitude_reserve * (hi_rot - lo_rot)
+        c_lo = ca.fmax(ca.sum1(lo_rot + reserve) / 4, s.attitude_reserve * p.u_max)
+        c_hi = ca.fmin(ca.sum1(hi_rot - reserve) / 4, (1 - s.attitude_reserve) * p.u_max)
+        return ca.fmin(c_lo, c_hi), c_hi
+
+    def collective_feedforward(self, phi, theta, g_eff, mass_scale):
+        """Collective (mean rotor input) whose thrust gives vertical acceleration ``g_eff - g`` at this tilt."""
+        p = self.params
+        return mass_scale * p.mass * g_eff / (4 * p.thrust_coeff * ca.cos(phi) * ca.cos(theta))
+
+    # -- position ---------------------------------------------------------------------------------
+    POSITION_STATE = 16
+    """Leading position parameters: x, y, vx, vy, psi, F_x / m, F_y / m, drag_x / m, drag_y / m (m the
+    estimated mass), the attitude deviation state (roll, roll rate, pitch, pitch rate) and the response
+    (gain, natural frequency, damping)."""
+
+    def _position_parameters(self, par):
+        n, o = self.s.horizon, self.POSITION_STATE
+        return {"state": par[0:4], "psi": par[4], "force": par[5:7], "drag": par[7:9], "deviation": par[9:13],
+                "response": par[13:16], "ff": ca.reshape(par[o:o + 3 * n], 3, n),
+                "ref": ca.reshape(par[o + 3 * n:o + 7 * n], 4, n), "m": par[o + 7 * n:o + 8 * n]}
+
+    def position_rollout(self, par, d):
+        """The position model from the packed parameters under the tilt corrections ``d``: states
+        ``[x, y, vx, vy]`` at ``k = 1..N`` and the mean realised (roll, pitch) of each step ``k < N``."""
+        s = self.s
+        v = self._position_parameters(par)
+        psi = v["psi"]
+        gain, omega, damping = v["response"][0], v["response"][1], v["response"][2]
+
+        def acceleration(phi, theta, g_eff):
+            # Thrust m g_eff / (cos phi cos theta) along the body z axis.
+            thrust_acc = g_eff / (ca.cos(phi) * ca.cos(theta))
+            return thrust_acc * ca.vertcat(ca.cos(psi) * ca.sin(theta) * ca.cos(phi) + ca.sin(psi) * ca.sin(phi),
+                                           ca.sin(psi) * ca.sin(theta) * ca.cos(phi) - ca.cos(psi) * ca.sin(phi))
+
+        def translational(xs, acc):
+            return ca.vertcat(xs[2], xs[3], acc[0] - v["drag"][0] * xs[2] + v["force"][0],
+                              acc[1] - v["drag"][1] * xs[3] + v["force"][1])
+
+        def with_response(xs, u):
+            # u: corrections (2), feed-forward roll, pitch, g_eff; xs: position state and deviation.
+            dev = xs[4:8]
+            acc = acceleration(u[2] + dev[0], u[3] + dev[2], u[4])
+            return ca.vertcat(translational(xs[0:4], acc),
+                              dev[1], omega**2 * (gain * u[0] - dev[0]) - 2 * damping * omega * dev[1],
+                              dev[3], omega**2 * (gain * u[1] - dev[2]) - 2 * damping * omega * dev[3])
+
+        substeps = max(1, math.ceil(s.dt / POSITION_SUBSTEP - 1e-9))
+        xs = ca.vertcat(v["state"], v["deviation"]) if self.identified else v["state"]
+        states, tilts = [], []
+        for k in range(s.horizon):
+            j = self.block(k, s.dt)
+            ff = v["ff"][:, k]
+            correction = d[2 * j:2 * j + 2]
+            if self.identified:
+                start = xs[4:8]
+                u = ca.vertcat(correction, ff)
+                for _ in range(substeps):
+                    xs = rk4_step(with_response, xs, u, s.dt / substeps)
+                tilts.append((ff[0] + (start[0] + xs[4]) / 2, ff[1] + (start[2] + xs[6]) / 2))
+            else:
+                phi, theta = ff[0] + correction[0], ff[1] + correction[1]
+                xs = rk4_step(translational, xs, acceleration(phi, theta, ff[2]), s.dt)
+                tilts.append((phi, theta))
+            states.append(xs[0:4])
+        return states, tilts
+
+    @cached_property
+    def position(self) -> SubProblem:
+        s = self.s
+        n = s.horizon
+        d = ca.SX.sym("d", self.n_dec["position"])
+        par = ca.SX.sym("p", self.POSITION_STATE + 8 * n)
+        v = self._position_parameters(par)
+        states, _ = self.position_rollout(par, d)
+        res = []
+        for k, xs in enumerate(states):
+            last = k + 1 == n
+            res.append(ca.sqrt(s.p if last else s.q * v["m"][k + 1]) * (xs[0:2] - v["ref"][0:2, k]))
+            if s.velocity_weight > 0:
+                res.append(ca.sqrt(s.velocity_weight * (1 if last else v["m"][k + 1])) * (xs[2:4] - v["ref"][2:4, k]))
+        scale = 2 * s.max_tilt / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        if self.identified:
+            # The attitude loop scales any reference into the tilt cone; a plan beyond it would be
+            # realised differently from how it was predicted. A penalty keeps the plan inside (smooth
+            # enough for Gauss-Newton, unlike modelling the scaling itself).
+            for k in range(n):
+                j = self.block(k, s.dt)
+                tilt = ca.sqrt((v["ff"][0, k] + d[2 * j]) ** 2 + (v["ff"][1, k] + d[2 * j + 1]) ** 2 + 1e-12)
+                excess = ca.fmax(tilt - s.max_tilt, 0) / scale
+                res.append(math.sqrt(CONE_WEIGHT) * excess**2)
+        return SubProblem("position", ca.Function("position_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def position_setup(self, v):
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        x, outer = v["x"], v["outer"]
+        psi, force, mass_scale = x[5], v["force"], v["mass_scale"]
+        ffs, lo, hi = [], [], []
+        for k in range(n):
+            ffs += [*self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi, force, mass_scale)]
+        for j in range(nu):
+            for a in range(2):
+                lo.append(-s.max_tilt - ffs[3 * j + a])
+                hi.append(s.max_tilt - ffs[3 * j + a])
+        # The attitude's deviation from the feed-forward tilt now, and its rate.
+        now = self.tilt_feedforward(outer[9:12, 0], outer[12:15, 0], psi, force, mass_scale)
+        rate = [(ffs[a] - now[a]) / (s.dt / 2) for a in range(2)]
+        deviation = [x[3] - now[0], x[9] - rate[0], x[4] - now[1], x[10] - rate[1]]
+        refs = []
+        for k in range(1, n + 1):
+            refs += [outer[0, k], outer[1, k], outer[9, k], outer[10, k]]
+        m = p.mass * mass_scale
+        par = ca.vertcat(x[0], x[1], x[6], x[7], psi, force[0] / m, force[1] / m, p.linear_drag[0] / m,
+                         p.linear_drag[1] / m, *deviation, v["response"], *ffs, *refs, *self.multipliers(v, s.dt))
+        return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
+
+    # -- altitude ---------------------------------------------------------------------------------
+    @cached_property
+    def altitude(self) -> SubProblem:
+        s, p = self.s, self.params
+        n = s.horizon
+        d = ca.SX.sym("d", self.n_dec["altitude"])
+        # parameters: z, vz, F_z / m, drag_z / m, thrust per collective / m; per k<N: c_ff, cos(phi) cos(theta);
+        # per k=1..N: z_ref, vz_ref; multipliers k<N
+        o = 5
+        par = ca.SX.sym("p", o + 2 * n + 2 * n + n)
+        ff = ca.reshape(par[o:o + 2 * n], 2, n)
+        ref = ca.reshape(par[o + 2 * n:o + 4 * n], 2, n)
+        m = par[o + 4 * n:]
+
+        def f(xs, a):
+            return ca.vertcat(xs[1], par[4] * a[0] * a[1] - p.g - par[3] * xs[1] + par[2])
+
+        res, xs = [], par[0:2]
+        for k in range(n):
+            j = self.block(k, s.dt)
+            last = k + 1 == n
+            xs = rk4_step(f, xs, ca.vertcat(ff[0, k] + d[j], ff[1, k]), s.dt)
+            res.append(ca.sqrt(s.p if last else s.q * m[k + 1]) * (xs[0] - ref[0, k]))
+            if s.velocity_weight > 0:
+                res.append(ca.sqrt(s.velocity_weight * (1 if last else m[k + 1])) * (xs[1] - ref[1, k]))
+        scale = p.u_max / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        return SubProblem("altitude", ca.Function("altitude_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def altitude_setup(self, v, pos_par, pos_ff, d_pos):
+        s, p = self.s, self.params
+        n, nu = s.horizon, s.control_horizon
+        outer, mass_scale = v["outer"], v["mass_scale"]
+        if self.identified:
+            _, tilts = self.position_rollout(pos_par, d_pos)
+        else:
+            tilts = [self.limit_tilt(pos_ff[3 * k] + d_pos[2 * self.block(k, s.dt)],
+                                     pos_ff[3 * k + 1] + d_pos[2 * self.block(k, s.dt) + 1]) for k in range(n)]
+        ffs = []
+        for k, (phi, theta) in enumerate(tilts):
+            ffs += [self.collective_feedforward(phi, theta, pos_ff[3 * k + 2], mass_scale), ca.cos(phi) * ca.cos(theta)]
+        # The first move within the rotors' rate-limited windows; later ones (5 control steps on) anywhere
+        # in the range the attitude reserve leaves.
+        c_lo, c_hi = self.collective_bounds(v)
+        lo = [c_lo - ffs[0]] + [s.attitude_reserve * p.u_max - ffs[2 * j] for j in range(1, nu)]
+        hi = [c_hi - ffs[0]] + [(1 - s.attitude_reserve) * p.u_max - ffs[2 * j] for j in range(1, nu)]
+        x = v["x"]
+        m = p.mass * mass_scale
+        refs = []
+        for k in range(1, n + 1):
+            refs += [outer[2, k], outer[11, k]]
+        par = ca.vertcat(x[2], x[8], v["force"][2] / m, p.linear_drag[2] / m, 4 * p.thrust_coeff / m, *ffs, *refs,
+                         *self.multipliers(v, s.dt))
+        return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
+
+    def held_collective(self, v):
+        """The collective between two altitude solves: the held correction on the current feed-forward.
+
+        The feed-forward compensates the tilt the altitude MPC predicted: with the identified model
+        the measured tilt (the reference leads it, and compensating the reference's tilt would climb),
+        with the instant model the commanded one (the two are the same in that model).
+        """
+        inner = v["inner"]
+        phi, theta, g_eff = self.tilt_feedforward(inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"], v["mass_scale"])
+        if self.identified:
+            phi, theta = v["x"][3], v["x"][4]
+        else:
+            phi, theta = self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1])
+        c_lo, c_hi = self.collective_bounds(v)
+        return ca.fmin(ca.fmax(self.collective_feedforward(phi, theta, g_eff, v["mass_scale"]) + v["d_alt"], c_lo), c_hi)
+
+    # -- attitude ---------------------------------------------------------------------------------
+    @cached_property
+    def attitude(self) -> SubProblem:
+        s, p = self.s, self.params
+        n = s.horizon
+        d = ca.SX.sym("d", 3)
+        # parameters: eta, deta (6); per k<N: differential feed-forward (3); per k=1..N: angle refs (3); multipliers
+        par = ca.SX.sym("p", 6 + 3 * n + 3 * n + n)
+        ff = ca.reshape(par[6:6 + 3 * n], 3, n)
+        ref = ca.reshape(par[6 + 3 * n:6 + 6 * n], 3, n)
+        m = par[6 + 6 * n:]
+
+        def f(xs, diff):
+            # The plant's own equations; the collective does not enter the rotational dynamics.
+            full = ca.vertcat(0, 0, 0, xs[0:3], 0, 0, 0, xs[3:6])
+            u = ca.vertcat(-diff[1] + diff[2], -diff[0] - diff[2], diff[1] + diff[2], diff[0] - diff[2])
+            xdot = state_derivative(full, u, p)
+            return ca.vertcat(xdot[3:6], xdot[9:12])
+
+        res, xs = [], par[0:6]
+        h = s.attitude_dt
+        for k in range(n):
+            # Semi-implicit Euler: rates first, then angles with the new rates. A quarter of RK4's cost
+            # (this rollout dominates the controller's arithmetic) and stable on the fast rotational modes.
+            rates = xs[3:6] + h * f(xs, ff[:, k] + d)[3:6]
+            xs = ca.vertcat(xs[0:3] + h * rates, rates)
+            weight = s.p if k + 1 == n else s.q * m[k + 1]
+            res.append(ca.sqrt(weight) * (xs[0:3] - ref[:, k]) * ca.DM([1, 1, s.yaw_weight]))
+        scale = p.u_max / PAPER_INPUT_SCALE
+        res.append(math.sqrt(s.r) * d / scale)
+        return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
+
+    def attitude_setup(self, v, collective):
+        s, p = self.s, self.params
+        n = s.horizon
+        h = s.attitude_dt
+        inner = v["inner"]
+        psi = v["x"][5]
+        angles = []
+        for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
+            phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi, v["force"], v["mass_scale"])
+            # The position MPC's first move, held between its solves (psi_ref = 0).
+            angles.append((*self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1]), 0.0))
+        ffs, refs = [], []
+        for k in range(n):
+            i = k + 1
+            eta = angles[i]
+            deta = [(angles[i + 1][a] - angles[i - 1][a]) / (2 * h) for a in range(3)]
+            ddeta = [(angles[i + 1][a] - 2 * angles[i][a] + angles[i - 1][a]) / h**2 for a in range(3)]
+            tau = torque_for_euler_motion(eta, deta, ddeta, p)
+            ffs += [tau[0] / (2 * p.arm_length * p.thrust_coeff), tau[1] / (2 * p.arm_length * p.thrust_coeff),
+                    tau[2] / (4 * p.drag_coeff)]
+            refs += list(angles[k + 2])
+        box_lo, box_hi = self.differential_box(v, collective)
+        lo = ca.vertcat(*[box_lo[a] - ffs[a] for a in range(3)])
+        hi = ca.vertcat(*[box_hi[a] - ffs[a] for a in range(3)])
+        x = v["x"]
+        par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs,
+                         *self.multipliers(v, h, impc=s.impc_on_attitude))
+        return par, lo, hi, ffs
+
+    def differential_box(self, v, collective):
+        """Bounds on the roll, pitch and yaw differential inputs that keep every rotor inside its
+        rate-limited bounds around ``collective``.
+
+        Rotor i gets ``c + (mixing row i) . (d_roll, d_pitch, d_yaw)`` (see :meth:`mix`). Yaw has the
+        weakest torque and the lowest priority: its differential may move by only ``yaw_share`` of the
+        rate limit per step, toward the range where both rotor pairs' sums stay in bounds and
+        ``|d_yaw| <= yaw_authority * min(c, u_max - c)``, and roll and pitch get the box that keeps
+        every rotor in bounds for any yaw differential in that range.
+        """
+        s, p = self.s, self.params
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        c = collective
+        lo1, lo2, lo3, lo4 = (lo_rot[i] for i in range(4))
+        hi1, hi2, hi3, hi4 = (hi_rot[i] for i in range(4))
+        y_lo = ca.fmax((lo1 + lo3) / 2 - c, c - (hi2 + hi4) / 2)
+        y_hi = ca.fmax(ca.fmin((hi1 + hi3) / 2 - c, c - (lo2 + lo4) / 2), y_lo)
+        u_prev = v["u_prev"]
+        yaw_prev = (u_prev[0] - u_prev[1] + u_prev[2] - u_prev[3]) / 4
+        step = s.yaw_share * p.du_max
+        cap = s.yaw_authority * ca.fmax(ca.fmin(c, p.u_max - c), 0.0)
+        allowed_lo = _clamp(-cap, y_lo, y_hi)
+        allowed_hi = _clamp(cap, allowed_lo, y_hi)
+        # Toward the allowed range at the yaw rate; the rotor bounds (Y) come first.
+        yaw_lo = _clamp(_clamp(allowed_lo, yaw_prev - step, yaw_prev + step), y_lo, y_hi)
+        yaw_hi = _clamp(_clamp(allowed_hi, yaw_prev - step, yaw_prev + step), y_lo, y_hi)
+        roll_lo = ca.fmax(lo4 - c + yaw_hi, c - hi2 - yaw_lo)
+        roll_hi = ca.fmin(hi4 - c + yaw_lo, c - lo2 - yaw_hi)
+        pitch_lo = ca.fmax(lo3 - c - yaw_lo, c + yaw_hi - hi1)
+        pitch_hi = ca.fmin(hi3 - c - yaw_hi, c + yaw_lo - lo1)
+        box_lo, box_hi = [], []
+        for lo_, hi_ in ((roll_lo, roll_hi), (pitch_lo, pitch_hi), (yaw_lo, yaw_hi)):
+            mid = (lo_ + hi_) / 2
+            box_lo.append(ca.fmin(lo_, mid))
+            box_hi.append(ca.fmax(hi_, mid))
+        return box_lo, box_hi
+
+    def saturating_mixer(self) -> ca.Function:
+        """``(u_prev, collective, differential) -> u``: the cascade's priorities and bounds applied to
+        any collective and differential command (the LQR baseline uses it)."""
+        u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
+        v = {"u_prev": u_prev}
+        c_lo, c_hi = self.collective_bounds(v)
+        c_sat = ca.fmin(ca.fmax(c, c_lo), c_hi)
+        box_lo, box_hi = self.differential_box(v, c_sat)
+        d_sat = ca.fmin(ca.fmax(d, ca.vertcat(*box_lo)), ca.vertcat(*box_hi))
+        return ca.Function("saturating_mixer", [u_prev, c, d], [self.mix(v, c_sat, d_sat)])
+
+
+    def inner_setup(self, z):
+        """From the packed inner input: the unpacked fields (with the updated estimate), the held
+        collective, and the attitude problem's parameters, bounds and feed-forward."""
+        s = self.s
+        v = self.unpack_inner(z)
+        v["estimate"] = estimate_update(self.params, s.control_dt, s.observer_gain, s.mass_estimate, v["x"],
+                                        v["x_prev"], v["u_prev"], v["estimate"], v["observe"])
+        v["force"], v["mass_scale"] = v["estimate"][0:3], v["estimate"][3]
+        collective = self.held_collective(v)
+        par, lo, hi, att_ff = self.attitude_setup(v, collective)
+        return v, collective, par, lo, hi, att_ff
+
+    @cached_property
+    def step_functions(self) -> dict[str, ca.Function]:
+        """The symbolic parts of a control step, around the three solves (shared by every solver)."""
+        z = ca.SX.sym("z", self.outer_layout.size)
+        v = self.unpack_outer(z)
+        pos_par, lo, hi, pos_ff = self.position_setup(v)
+        position_setup = ca.Function("position_setup", [z], [pos_par, lo, hi])
+        d_pos = ca.SX.sym("d_pos", self.n_dec["position"])
+        par, lo, hi, _ = self.altitude_setup(v, pos_par, pos_ff, d_pos)
+        altitude_setup = ca.Function("altitude_setup", [z, d_pos], [par, lo, hi])
+        z = ca.SX.sym("z", self.inner_layout.size)
+        v, collective, par, lo, hi, att_ff = self.inner_setup(z)
+        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["estimate"]])
+        u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
+        mix = ca.Function("mix", [u_prev, c, d], [self.mix({"u_prev": u_prev}, c, d)])
+        return {"position_setup": position_setup, "altitude_setup": altitude_setup, "inner_setup": inner_setup,
+                "mix": mix}
+
+    def mix(self, v, collective, differential):
+        lo_rot, hi_rot = self.rotor_bounds(v)
+        c = collective
+        dphi, dtheta, dpsi = differential[0], differential[1], differential[2]
+        u = ca.vertcat(c - dtheta + dpsi, c - dphi - dpsi, c + dtheta + dpsi, c + dphi - dpsi)
+        return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
+
+    def tables(self, target: Target) -> tuple[TargetTable, TargetTable]:
+        """Lookup tables of ``target`` on the outer (``dt / 2``) and attitude (``attitude_dt``) grids."""
+        return TargetTable(target, self.s.dt / 2), TargetTable(target, self.s.attitude_dt)
+
+    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, estimate,
+                     response) -> None:
+        """Write the outer (position, altitude) problems' packed input at flight time ``t`` into ``z``.
+
+        Position (and, for the velocity error, velocity) at ``t + k dt``; velocity and acceleration for
+        the feed-forward at mid-interval ``t + (k + 1/2) dt``: the sub-models hold the input over each
+        step, and the input that best reproduces the reference over ``[t_k, t_k + dt]`` is the one
+        required at its middle.
+        """
+        sl = self.outer_layout.slices
+        rows = table.window(t, 0, 2 * self.n_outer)
+        z[sl["x"]], z[sl["u_prev"]], z[sl["estimate"]], z[sl["response"]] = x, u_prev, estimate[0:4], response
+        z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, t_o, alpha, q_i
+        outer = z[sl["outer"]].reshape(self.n_outer, OUTER_COLUMN)
+        outer[:, 0:3] = rows[0::2, 0:3]
+        outer[:, 3:9] = rows[1::2, 3:9]
+        outer[:, 9:15] = rows[0::2, 3:9]
+
+    def inner_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, estimate, observe, table: TargetTable, held) -> None:
+        """Write the attitude problem's packed input at flight time ``t`` into ``z``."""
+        sl = self.inner_layout.slices
+        z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["estimate"]] = x, u_prev, x_prev, estimate
+        z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]] = observe, held[:2], held[2]
+        z[sl["inner"]].reshape(self.n_inner, 6)[:] = table.window(t, -1, self.n_inner)[:, 3:9]

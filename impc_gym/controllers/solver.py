@@ -1,0 +1,263 @@
+"""A compiled solver for small bound-constrained nonlinear least-squares problems
+``min |r(d, p)|^2  s.t.  lo <= d <= hi``, knowing nothing of quadrotors.
+
+(Gauss-)Newton iterations whose local quadratic model is minimised over the bounds exactly:
+
+* up to three decisions, by enumerating the ``3^n`` active sets (:func:`box_qp_enumeration`),
+  branch-free and cheap;
+* beyond, by a primal active-set method (:func:`active_set_box_qp`): each iteration solves the
+  reduced Newton system on the free decisions (CasADi's sparse LDL, generated as C) and then either
+  steps until a bound blocks (that bound joins the working set) or, once the step is zero, releases
+  the bound with the most negative multiplier. It is finite for a strictly convex QP (every
+  iteration lowers the cost or shrinks the working set) and its answer is exact, so a converged
+  Gauss-Newton iteration stops on a KKT point of the nonlinear problem, as IPOPT does.
+
+Why hand-written rather than CasADi's ``qpsol`` plugins: the whole solve (residuals, Jacobians, the
+QP's iterations and the early stops) becomes one generated C function with no Python in the loop
+and no allocation; ``tests/test_solver.py`` checks the QP against SciPy's bounded least squares and
+the whole solve against IPOPT on the same problems.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from impc_gym.codegen import NumericFunction, compiled
+
+LINE_SEARCH = tuple(0.5**k for k in range(9))
+"""Step lengths tried along a Gauss-Newton step, longest first (the last is taken if none passes)."""
+
+_BIG = 1e30
+"""Stands for infinity in masked minima: inf times a zero mask would be NaN."""
+
+
+@dataclass(frozen=True)
+class SubProblem:
+    """A bound-constrained least-squares problem ``min |r(d, p)|^2, lo <= d <= hi``."""
+
+    name: str
+    residual: ca.Function  # (d, p) -> r
+    scale: float  # one normalised input unit, in the decision's physical unit
+
+
+def box_qp_enumeration(h, g, lo, hi):
+    """Exact minimiser of ``s' h s / 2 + g' s`` over ``lo <= s <= hi`` for small ``n`` (symbolic).
+
+    Every pattern of free / at-lower / at-upper coordinates (``3^n`` of them) gives a candidate: the
+    bound coordinates fixed, the free ones from the reduced Newton system. For a convex QP the best
+    feasible candidate is the minimiser (the minimiser is one of them, and each is feasible), so no
+    active-set iteration can stall and no multipliers are needed.
+    """
+    n = g.shape[0]
+    best, best_value = ca.fmin(ca.fmax(ca.DM.zeros(n), lo), hi), None
+    for pattern in itertools.product((0, 1, 2), repeat=n):
+        free = ca.DM([1.0 if p == 0 else 0.0 for p in pattern])
+        fixed = ca.vertcat(*[0 if p == 0 else (lo[i] if p == 1 else hi[i]) for i, p in enumerate(pattern)])
+        rhs = free * (g + h @ fixed)
+        h_free = ca.diag(free) @ h @ ca.diag(free) + ca.diag(1 - free)
+        step = fixed - ca.solve(h_free, rhs) if sum(p == 0 for p in pattern) else fixed
+        feasible = ca.logic_and(ca.mmin(step - lo) >= -1e-12, ca.mmin(hi - step) >= -1e-12)
+        value = ca.if_else(feasible, 0.5 * ca.dot(step, h @ step) + ca.dot(g, step), ca.inf)
+        if best_value is None:
+            best, best_value = ca.if_else(feasible, step, best), value
+        else:
+            better = value < best_value
+            best, best_value = ca.if_else(better, step, best), ca.fmin(value, best_value)
+    return best
+
+
+def _active_set_iteration(n: int) -> ca.Function:
+    """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
+    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``."""
+    s, at_lo, at_hi = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n)
+    h, g, lo, hi = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
+    fixed = at_lo + at_hi
+    free = 1 - fixed
+    grad = ca.mtimes(h, s) + g
+    reduced = h * ca.mtimes(free, free.T) + ca.diag(fixed)
+    step = -ca.solve(reduced, free * grad, "ldl")
+    scale = 1 + ca.norm_inf(s)
+    stationary = ca.norm_inf(step) <= 1e-11 * scale
+    # Multipliers of the working bounds (>= 0 at the optimum); released: the most negative one.
+    multipliers = (at_lo - at_hi) * grad + (1 - fixed) * _BIG
+    worst = ca.mmin(multipliers)
+    optimal = ca.logic_and(stationary, worst >= -1e-10 * (1 + ca.norm_inf(grad)))
+    release = ca.logic_and(ca.logic_not(optimal), stationary) * (multipliers <= worst)
+    # Otherwise the longest step along ``step`` that stays feasible; the first blocking bound joins.
+    toward_lo, toward_hi = free * (step < -1e-14 * scale), free * (step > 1e-14 * scale)
+    moving = toward_lo + toward_hi
+    safe_step = step + (1 - moving)
+    ratio = ca.fmax((toward_lo * (lo - s) + toward_hi * (hi - s)) / safe_step, 0) + (1 - moving) * _BIG
+    nearest = ca.mmin(ratio)
+    length = ca.fmin(1.0, nearest)
+    blocked = ca.logic_not(stationary) * (nearest < 1.0) * moving * (ratio <= nearest)
+    moved = s + ca.logic_not(stationary) * length * step
+    moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
+    new_lo = at_lo * (1 - release) + blocked * toward_lo
+    new_hi = at_hi * (1 - release) + blocked * toward_hi
+    return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, h, g, lo, hi],
+                       [moved, new_lo, new_hi, optimal])
+
+
+def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
+    """``(h, g, lo, hi, s0) -> (s, iterations, optimal)``: the minimiser of ``s' h s / 2 + g' s`` over
+    ``lo <= s <= hi`` (``h`` positive definite) by the primal active-set method, from ``s0`` clipped
+    into the bounds, whose bounds that the gradient presses on form the first working set.
+
+    At most ``max_iterations`` iterations; the result is feasible even when ``optimal`` is 0. Built as
+    CasADi conditional calls, so the generated C stops as soon as the QP is solved.
+    """
+    iteration = _active_set_iteration(n)
+    syms = [ca.MX.sym(name, *shape) for name, shape in
+            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)),
+             ("hi", (n, 1)), ("optimal", (1, 1)))]
+    run = ca.Function(f"active_set_run_{n}", syms, [*iteration(*syms[:7])])
+    keep = ca.Function(f"active_set_keep_{n}", syms, [syms[0], syms[1], syms[2], syms[7]])
+    maybe = ca.Function.conditional(f"active_set_maybe_{n}", [run, keep], run)  # optimal = 1 keeps
+    h, g, lo, hi, s0 = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n), ca.MX.sym("s0", n)
+    s = ca.fmin(ca.fmax(s0, lo), hi)
+    grad = ca.mtimes(h, s) + g
+    at_lo, at_hi = (s <= lo) * (grad >= 0), (s >= hi) * (grad <= 0) * (s > lo)
+    optimal, count = ca.MX(0), ca.MX(0)
+    for _ in range(max_iterations):
+        count = count + (1 - optimal)
+        s, at_lo, at_hi, optimal = maybe(optimal, s, at_lo, at_hi, h, g, lo, hi, optimal)
+    return ca.Function(f"active_set_box_qp_{n}", [h, g, lo, hi, s0], [s, count, optimal])
+
+
+def _positive_definite(h) -> ca.SX:
+    """Symbolic test of Sylvester's criterion (all leading principal minors > 0), small ``n``."""
+    n = h.shape[0]
+    test = ca.SX(1)
+    for k in range(1, n + 1):
+        test = ca.logic_and(test, ca.det(h[:k, :k]) > 1e-12 * (1 + ca.mmax(ca.fabs(h))) ** k)
+    return test
+
+
+def _cholesky_positive_definite(h) -> ca.SX:
+    """Symbolic test that ``h`` is positive definite: every pivot of its Cholesky factorisation is
+    positive (``n^3 / 6`` operations, so it scales to the larger problems, unlike minors)."""
+    n = h.shape[0]
+    tol = 1e-10 * (1 + ca.mmax(ca.fabs(h)))
+    factor = [[None] * n for _ in range(n)]
+    test = ca.SX(1)
+    for k in range(n):
+        pivot = h[k, k] - sum((factor[k][j] ** 2 for j in range(k)), ca.SX(0))
+        test = ca.logic_and(test, pivot > tol)
+        factor[k][k] = ca.sqrt(ca.fmax(pivot, tol))
+        for i in range(k + 1, n):
+            factor[i][k] = (h[i, k] - sum((factor[i][j] * factor[k][j] for j in range(k)), ca.SX(0))) / factor[k][k]
+    return test
+
+
+def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: int = 80) -> ca.Function:
+    """One (Gauss-)Newton iteration on ``|r(d, p)|^2`` over ``lo <= d <= hi``:
+    ``(d, p, lo, hi) -> (d_next, step)``, ``step`` the largest change in normalised input units.
+
+    The local quadratic model's bound-constrained QP is solved exactly (by enumeration up to three
+    decisions, else by :func:`active_set_box_qp` with at most ``qp_iterations`` iterations, followed
+    by a backtracking line search on the cost), so the iteration's fixed points are the KKT points
+    IPOPT finds. The model's Hessian is the Gauss-Newton
+    ``J'J``, or with ``exact_hessian`` the true Hessian wherever it is positive definite (large
+    residuals make Gauss-Newton crawl along flat valleys: its convergence is only linear there).
+    """
+    n = problem.residual.size1_in(0)
+    d, par = ca.SX.sym("d", n), ca.SX.sym("p", problem.residual.size1_in(1))
+    lo, hi = ca.SX.sym("lo", n), ca.SX.sym("hi", n)
+    r = problem.residual(d, par)
+    jac = ca.jacobian(r, d)
+    hess = jac.T @ jac
+    if exact_hessian:
+        h_exact = ca.hessian(ca.sumsqr(r) / 2, d)[0]
+        test = _positive_definite(h_exact) if n <= 3 else _cholesky_positive_definite(h_exact)
+        hess = ca.if_else(test, h_exact, hess)
+    grad = jac.T @ r
+    if n <= 3:
+        d_next = d + box_qp_enumeration(hess, grad, lo - d, hi - d)
+        step = ca.mmax(ca.fabs(d_next - d)) / problem.scale
+        return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step], {"cse": True})
+    model = ca.Function(f"{problem.name}_gauss_newton_model", [d, par], [hess, grad, ca.sumsqr(r)], {"cse": True})
+    cost = ca.Function(f"{problem.name}_cost", [d, par], [ca.sumsqr(r)], {"cse": True})
+    qp = active_set_box_qp(n, qp_iterations)
+    d_m, par_m = ca.MX.sym("d", n), ca.MX.sym("p", par.shape[0])
+    lo_m, hi_m = ca.MX.sym("lo", n), ca.MX.sym("hi", n)
+    hess_m, grad_m, cost_m = model(d_m, par_m)
+    delta, _, _ = qp(hess_m, grad_m, lo_m - d_m, hi_m - d_m, ca.MX.zeros(n))
+    # Backtracking (Armijo) along the QP step: a full Gauss-Newton step can cycle on problems with
+    # large residuals or kinks (the tilt cone's hinge) instead of converging. The box is convex, so
+    # every shortened step stays feasible; the QP step is a descent direction, so some length passes.
+    slope = 2 * ca.dot(grad_m, delta)
+    length = ca.MX(LINE_SEARCH[-1])
+    for trial in reversed(LINE_SEARCH[:-1]):
+        accepted = cost(d_m + trial * delta, par_m) <= cost_m + 1e-4 * trial * slope
+        length = ca.if_else(accepted, trial, length)
+    d_next = d_m + length * delta
+    step = length * ca.mmax(ca.fabs(delta)) / problem.scale
+    return ca.Function(f"{problem.name}_newton_iteration", [d_m, par_m, lo_m, hi_m], [d_next, step])
+
+
+def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_tol: float) -> ca.Function:
+    """``(d0, p, lo, hi) -> (d, step, iterations)``: ``iteration`` repeated from ``clip(d0, lo, hi)``
+    until its step is below ``step_tol``, or the contraction of the last two steps predicts that the
+    next would be (saving the iteration that would only confirm it), or ``max_iterations``.
+
+    Built as a CasADi graph of conditional calls, so the compiled C code stops early by itself: no
+    Python in the loop.
+    """
+    d0, par = ca.MX.sym("d0", iteration.size1_in(0)), ca.MX.sym("p", iteration.size1_in(1))
+    lo, hi = ca.MX.sym("lo", iteration.size1_in(2)), ca.MX.sym("hi", iteration.size1_in(3))
+    # The keep/run wrappers in the iteration's own symbol type: SX ones are inlined into the generated
+    # C of a small problem (three times faster than MX calls there).
+    sym = ca.SX.sym if iteration.is_a("SXFunction") else ca.MX.sym
+    d_s, p_s, lo_s, hi_s, step_s = (sym(n, iteration.size1_in(i) if i < 4 else 1)
+                                    for i, n in enumerate(("d", "p", "lo", "hi", "step")))
+    d_next, step_next = iteration(d_s, p_s, lo_s, hi_s)
+    run = ca.Function(f"{iteration.name()}_run", [d_s, p_s, lo_s, hi_s, step_s], [d_next, step_next])
+    keep = ca.Function(f"{iteration.name()}_keep", [d_s, p_s, lo_s, hi_s, step_s], [d_s, step_s])
+    maybe = ca.Function.conditional(f"{iteration.name()}_maybe", [keep, run], keep)
+    d = ca.fmin(ca.fmax(d0, lo), hi)
+    step, previous, active, count = ca.MX(ca.inf), ca.MX(ca.inf), ca.MX(1), ca.MX(0)
+    for _ in range(max_iterations):
+        d, new_step = maybe(active, d, par, lo, hi, step)
+        count = count + active
+        # "not >" also stops on NaN, which the caller rejects.
+        converged = ca.logic_or(ca.logic_not(new_step > step_tol),
+                                ca.logic_and(previous < ca.inf, new_step * new_step < 0.5 * step_tol * previous))
+        previous = ca.if_else(active, new_step, previous)
+        step = new_step
+        active = ca.logic_and(active, ca.logic_not(converged))
+    return ca.Function(f"{iteration.name()}_solve", [d0, par, lo, hi], [d, step, count])
+
+
+class NewtonSolver:
+    """The fast solver: :func:`newton_iteration` under :func:`iterate_until_converged`, compiled to C.
+
+    Args:
+        problem: the least-squares problem.
+        max_iterations: most (Gauss-)Newton iterations per solve.
+        exact_hessian: use the exact Hessian where positive definite.
+        step_tol: stop once a step is below this, in normalised input units (1e-4 = 2e-5 ``u_max``).
+        qp_iterations: most active-set iterations per quadratic subproblem.
+    """
+
+    def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4,
+                 qp_iterations: int = 80):
+        iteration = newton_iteration(problem, exact_hessian, qp_iterations)
+        self.function = iterate_until_converged(iteration, max_iterations, step_tol)
+        self.max_iterations = max_iterations
+        self.step_tol = step_tol
+
+    @cached_property
+    def _solve(self) -> NumericFunction:
+        # Compiled on first use only: in flight the cascade calls ``function`` inside its fused steps.
+        return compiled(self.function)
+
+    def solve(self, par: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, float]:
+        """The solution and the size of its last step (a standalone solve, outside a control step)."""
+        d, step, _ = self._solve(warm, par, lo, hi)
+        return d, float(step[0])

@@ -1,0 +1,114 @@
+"""The generic bound-constrained least-squares solver, on its own: exact QPs, Gauss-Newton to KKT points."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.optimize
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from impc_gym.codegen import compiled
+from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.solver import NewtonSolver, SubProblem, active_set_box_qp, box_qp_enumeration
+
+SIZES = (4, 12, 36)
+_QPS: dict[int, object] = {}
+
+
+def _qp(n: int):
+    if n not in _QPS:
+        _QPS[n] = compiled(active_set_box_qp(n, 4 * n + 10))
+    return _QPS[n]
+
+
+def _random_least_squares(rng: np.random.Generator, n: int):
+    rows = int(rng.integers(n, 3 * n + 1))
+    a = rng.normal(size=(rows, n)) * rng.uniform(0.1, 10.0, size=n)  # badly scaled columns
+    b = rng.normal(size=rows) * rng.uniform(0.1, 10.0)
+    lo = -rng.uniform(0.0, 1.0, n)
+    hi = rng.uniform(0.0, 1.0, n)
+    return a, b, lo, hi
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.sampled_from(SIZES), warm=st.booleans())
+def test_active_set_qp_equals_scipys_bounded_least_squares(seed, n, warm):
+    rng = np.random.default_rng(seed)
+    a, b, lo, hi = _random_least_squares(rng, n)
+    start = rng.normal(scale=0.5, size=n) if warm else np.zeros(n)
+    s, iterations, optimal = _qp(n)((a.T @ a).ravel(order="F"), -a.T @ b, lo, hi, start)
+    reference = scipy.optimize.lsq_linear(a, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
+    assert optimal[0] == 1
+    assert np.all(s >= lo) and np.all(s <= hi)
+    np.testing.assert_allclose(s, reference, atol=1e-9 * (1 + np.abs(reference).max()))
+
+
+def test_active_set_qp_from_the_solution_stops_at_once():
+    rng = np.random.default_rng(11)
+    a, b, lo, hi = _random_least_squares(rng, 12)
+    h, g = (a.T @ a).ravel(order="F"), -a.T @ b
+    solution, first, _ = _qp(12)(h, g, lo, hi, np.zeros(12))
+    again, second, optimal = _qp(12)(h, g, lo, hi, solution)
+    assert optimal[0] == 1 and second[0] <= 2 < first[0]
+    np.testing.assert_allclose(again, solution, atol=1e-12)
+
+
+def test_active_set_qp_is_feasible_even_when_stopped_early():
+    rng = np.random.default_rng(5)
+    a, b, lo, hi = _random_least_squares(rng, 36)
+    capped = compiled(active_set_box_qp(36, 3))
+    s, iterations, optimal = capped((a.T @ a).ravel(order="F"), -a.T @ b, lo, hi, np.zeros(36))
+    assert iterations[0] == 3 and optimal[0] == 0
+    assert np.all(s >= lo) and np.all(s <= hi)
+
+
+def test_enumeration_qp_matches_brute_force_on_random_problems():
+    h_sym, g_sym = ca.SX.sym("h", 3, 3), ca.SX.sym("g", 3)
+    lo_sym, hi_sym = ca.SX.sym("lo", 3), ca.SX.sym("hi", 3)
+    solve = ca.Function("qp", [h_sym, g_sym, lo_sym, hi_sym], [box_qp_enumeration(h_sym, g_sym, lo_sym, hi_sym)])
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(*[np.linspace(0, 1, 41)] * 3), -1).reshape(-1, 3)
+    for _ in range(30):
+        a = rng.normal(size=(3, 3))
+        h = a @ a.T + 0.1 * np.eye(3)
+        g = rng.normal(size=3) * 3
+        lo = -rng.uniform(0.1, 1, 3)
+        hi = rng.uniform(0.1, 1, 3)
+        s = np.asarray(solve(h, g, lo, hi)).ravel()
+        assert np.all(s >= lo - 1e-12) and np.all(s <= hi + 1e-12)
+        candidates = lo + grid * (hi - lo)
+        values = 0.5 * np.einsum("ni,ij,nj->n", candidates, h, candidates) + candidates @ g
+        assert 0.5 * s @ h @ s + g @ s <= values.min() + 1e-12
+
+
+def _curved_problem(n: int) -> SubProblem:
+    """A small nonlinear least-squares problem with the shape of a rollout: each residual depends on
+    the decisions so far through sines (as a tilt does), plus a small input penalty."""
+    d, p = ca.SX.sym("d", n), ca.SX.sym("p", 2 * n)
+    state, res = 0, []
+    for k in range(n):
+        state = state + ca.sin(d[k] + p[k])
+        res.append(state - p[n + k])
+    res.append(0.3 * d)
+    return SubProblem(f"curved_{n}", ca.Function(f"curved_{n}_residual", [d, p], [ca.vertcat(*res)]), 1.0)
+
+
+@pytest.mark.parametrize("n", [2, 8, 20])
+@pytest.mark.parametrize("exact_hessian", [True, False])
+def test_newton_and_gauss_newton_solves_reach_ipopts_solution(n, exact_hessian):
+    problem = _curved_problem(n)
+    # Gauss-Newton converges linearly on a nonzero residual (and the exact Hessian falls back to it
+    # where it is indefinite): a generous iteration cap, the agreement is what is tested.
+    fast = NewtonSolver(problem, max_iterations=300, exact_hessian=exact_hessian, step_tol=1e-10)
+    ipopt = IpoptSubProblem(problem)
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        par = np.concatenate([rng.normal(scale=0.3, size=n), rng.normal(scale=2.0, size=n)])
+        lo, hi = -rng.uniform(0.1, 0.8, n), rng.uniform(0.1, 0.8, n)
+        d_fast, step = fast.solve(par, lo, hi, np.zeros(n))
+        d_ref, _ = ipopt.solve(par, lo, hi, np.zeros(n))
+        assert step < 1e-6  # converged (it may stop once the contraction predicts the tolerance)
+        np.testing.assert_allclose(d_fast, d_ref, atol=1e-6)  # IPOPT stays ~1e-8 inside active bounds
+    assert ipopt.failures == 0
