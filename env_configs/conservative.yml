@@ -1,4 +1,5 @@
-# A conservative MPC and a 5-cm reach: the regime in which the IMPC term has a lever.
+# A conservative MPC and a 5-cm reach: the regime in which the IMPC term has a lever, on the paper's
+# cascade read literally (the "paper_literal" preset, on which it was measured).
 #
 # With the paper's R = 0.1 the cascade already acts as hard as its bounds allow, so J_i changes most
 # flights by hundredths of a second and the best t_o does not depend on the scenario (README,
@@ -13,4 +14,5 @@
 scenario_sampler:
   tolerance: 0.05
 controller_settings:
+  preset: paper_literal
   r: 10.0

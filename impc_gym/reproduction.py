@@ -79,7 +79,7 @@ def _t_o_key(t_o: float) -> str:
 def integrated_absolute_error(log: FlightLog) -> float:
     """IAE: the integral over the flight of the distance to the target, m s (trapezoidal)."""
     distance = np.linalg.norm(log.states[:, :3] - log.targets, axis=1)
-    return float(np.trapz(distance, log.times))
+    return float(np.trapezoid(distance, log.times))
 
 
 def _flight_row(log: FlightLog, preset: str) -> dict[str, Any]:

@@ -54,8 +54,9 @@ class FakeFlightEnv(gym.Env):
 
 @pytest.fixture(scope="module")
 def paper_sweep():
-    """Reward of each SHORT_GRID t_o on the paper scenario (deterministic env: one flight each)."""
-    env = gym.make("impc_gym/FlightTime-v0")
+    """Reward of each SHORT_GRID t_o on the paper scenario (deterministic env: one flight each), on the
+    paper's cascade read literally, whose flight time falls clearly with smaller t_o there."""
+    env = gym.make("impc_gym/FlightTime-v0", controller_settings={"preset": "paper_literal"})
     rewards = {}
     for t in SHORT_GRID:
         env.reset(seed=0)
@@ -144,7 +145,7 @@ def test_bandit_settles_on_best_t_o_of_paper_sweep(name, paper_sweep):
 
 def test_ucb_short_run_on_real_env(paper_sweep):
     """The real env: after one round robin plus a few pulls the greedy arm is near the sweep's best."""
-    env = gym.make("impc_gym/FlightTime-v0")
+    env = gym.make("impc_gym/FlightTime-v0", controller_settings={"preset": "paper_literal"})
     env.reset(seed=0)
     agent = make_agent("ucb", grid=SHORT_GRID, seed=0).learn(env, 10)
     env.close()

@@ -97,7 +97,7 @@ def test_reward_is_the_env_definition(setup):
         elif r["method"] != "bound":
             assert r["reward"] < -3.0  # -(duration + 1 + d)
     pol = [r["t_o"] for r in res["rows"] if r["method"] == "policy:ucb-tiny"]
-    assert all(t in GRID for t in pol)
+    assert all(min(abs(t - g) for g in GRID) < 1e-6 for t in pol), pol  # actions are float32
 
 
 def test_oracle_dominates_every_fixed_t_o(setup):
