@@ -433,7 +433,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
 
     best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}
     best_key = ("impc", best[presets[0]]["t_o"]) if best[presets[0]] else None
-    written = _figures(out, scenario, logs, bounds, of_preset(rows, presets[0]), best_key, params, sweep) if figures else []
+    written = _figures(out, scenario, logs, bounds, rows, best_key, params, sweep) if figures else []
     bar.close()
 
     notes = [
