@@ -28,7 +28,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from agents.base import EpisodicAgent, Standardizer, check_finite
+from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
 
 DEFAULT_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 
@@ -38,12 +38,9 @@ class GridBandit(EpisodicAgent):
 
     def __init__(self, grid=DEFAULT_GRID, seed: int | None = None):
         super().__init__(seed)
-        try:
-            g = [float(v) for v in grid]
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"grid must be a list of numbers (t_o in s), got {grid!r}") from e
-        if len(g) < 1 or not all(math.isfinite(v) and v >= 0 for v in g):
-            raise ValueError(f"grid must be a non-empty list of finite t_o >= 0 s, got {grid!r}")
+        if not isinstance(grid, (list, tuple, np.ndarray)) or len(grid) < 1:
+            raise ValueError(f"hyperparameter grid must be a non-empty list of t_o values (s), got {grid!r}")
+        g = [check_number(f"grid[{i}]", v, 0.0) for i, v in enumerate(grid)]
         self.grid = np.array(g)
         self.counts = np.zeros(len(g))
         self.sums = np.zeros(len(g))
@@ -92,11 +89,9 @@ class GridBandit(EpisodicAgent):
         return {"counts": self.counts, "sums": self.sums, "sumsq": self.sumsq}
 
     def _set_state(self, st: dict) -> None:
-        for key in ("counts", "sums", "sumsq"):
-            v = np.asarray(st[key], float)
-            if v.shape != self.grid.shape:
-                raise ValueError(f"{key} has shape {v.shape}, the grid has {self.grid.shape}")
-            setattr(self, key, v)
+        self.counts = state_array("counts", st["counts"], self.grid.shape, nonnegative=True)
+        self.sums = state_array("sums", st["sums"], self.grid.shape)
+        self.sumsq = state_array("sumsq", st["sumsq"], self.grid.shape, nonnegative=True)
 
 
 class EpsilonGreedy(GridBandit):
@@ -104,9 +99,7 @@ class EpsilonGreedy(GridBandit):
 
     def __init__(self, grid=DEFAULT_GRID, epsilon: float = 0.1, decay: float = 1.0, seed: int | None = None):
         super().__init__(grid, seed)
-        self.epsilon, self.decay = check_finite("epsilon", epsilon), check_finite("decay", decay)
-        if not (0 <= self.epsilon <= 1 and 0 < self.decay <= 1):
-            raise ValueError(f"need 0 <= epsilon <= 1 and 0 < decay <= 1, got {epsilon}, {decay}")
+        self.epsilon, self.decay = check_number("epsilon", epsilon, 0.0, 1.0), check_number("decay", decay, 0.0, 1.0, True)
         self._hyperparams.update(epsilon=self.epsilon, decay=self.decay)
 
     def _choose(self, obs):
@@ -121,14 +114,13 @@ class UCB1(GridBandit):
 
     def __init__(self, grid=DEFAULT_GRID, c: float = 1.0, reward_range=None, seed: int | None = None):
         super().__init__(grid, seed)
-        self.c = check_finite("c", c)
+        self.c = check_number("c", c, 0.0)
         if reward_range is not None:
-            try:
-                lo, hi = (float(v) for v in reward_range)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"reward_range must be null or [low, high], got {reward_range!r}") from e
+            if not isinstance(reward_range, (list, tuple)) or len(reward_range) != 2:
+                raise ValueError(f"hyperparameter reward_range must be null or [low, high], got {reward_range!r}")
+            lo, hi = (check_number(f"reward_range[{i}]", v) for i, v in enumerate(reward_range))
             if not lo < hi:
-                raise ValueError(f"reward_range needs low < high, got {reward_range!r}")
+                raise ValueError(f"hyperparameter reward_range needs low < high, got {reward_range!r}")
             reward_range = [lo, hi]
         self.reward_range = reward_range
         self.seen_min, self.seen_max = math.inf, -math.inf
@@ -158,8 +150,8 @@ class UCB1(GridBandit):
 
     def _set_state(self, st):
         super()._set_state(st)
-        self.seen_min = math.inf if st["seen_min"] is None else float(st["seen_min"])
-        self.seen_max = -math.inf if st["seen_max"] is None else float(st["seen_max"])
+        self.seen_min = math.inf if st["seen_min"] is None else float(state_array("seen_min", st["seen_min"], ()))
+        self.seen_max = -math.inf if st["seen_max"] is None else float(state_array("seen_max", st["seen_max"], ()))
 
 
 class GaussianThompson(GridBandit):
@@ -168,10 +160,9 @@ class GaussianThompson(GridBandit):
     def __init__(self, grid=DEFAULT_GRID, mu0: float = -5.0, kappa0: float = 1e-3, alpha0: float = 1.0,
                  beta0: float = 1.0, seed: int | None = None):
         super().__init__(grid, seed)
-        self.mu0, self.kappa0 = check_finite("mu0", mu0), check_finite("kappa0", kappa0)
-        self.alpha0, self.beta0 = check_finite("alpha0", alpha0), check_finite("beta0", beta0)
-        if min(self.kappa0, self.alpha0, self.beta0) <= 0:
-            raise ValueError("kappa0, alpha0 and beta0 must be > 0")
+        self.mu0, self.kappa0 = check_number("mu0", mu0), check_number("kappa0", kappa0, 0.0, low_open=True)
+        self.alpha0 = check_number("alpha0", alpha0, 0.0, low_open=True)
+        self.beta0 = check_number("beta0", beta0, 0.0, low_open=True)
         self._hyperparams.update(mu0=self.mu0, kappa0=self.kappa0, alpha0=self.alpha0, beta0=self.beta0)
 
     def posterior(self):
@@ -199,11 +190,9 @@ class LinUCB(GridBandit):
     def __init__(self, grid=DEFAULT_GRID, alpha: float = 1.0, ridge: float = 1.0, reward_floor=None,
                  n_standardize: int = 200, seed: int | None = None):
         super().__init__(grid, seed)
-        self.alpha, self.ridge = check_finite("alpha", alpha), check_finite("ridge", ridge)
-        if self.ridge <= 0:
-            raise ValueError(f"ridge must be > 0, got {ridge}")
-        self.reward_floor = None if reward_floor is None else check_finite("reward_floor", reward_floor)
-        self.n_standardize = int(n_standardize)
+        self.alpha, self.ridge = check_number("alpha", alpha, 0.0), check_number("ridge", ridge, 0.0, low_open=True)
+        self.reward_floor = None if reward_floor is None else check_number("reward_floor", reward_floor)
+        self.n_standardize = check_int("n_standardize", n_standardize, 2)
         self.std = Standardizer()
         self.A: np.ndarray | None = None
         self.b: np.ndarray | None = None
@@ -280,12 +269,12 @@ class LinUCB(GridBandit):
 
     def _set_state(self, st):
         super()._set_state(st)
-        self.std = Standardizer(**st["standardizer"]) if st["standardizer"]["mean"] is not None else Standardizer()
+        self.std = Standardizer.from_dict(st["standardizer"])
         if st["A"] is not None:
-            self.A, self.b = np.asarray(st["A"], float), np.asarray(st["b"], float)
+            if not self.std.fitted:
+                raise ValueError("state A is set but the standardizer is not fitted")
             k, d = len(self.grid), self.std.mean.size + 1
-            if self.A.shape != (k, d, d) or self.b.shape != (k, d):
-                raise ValueError(f"A/b have shapes {self.A.shape}/{self.b.shape}, expected {(k, d, d)}/{(k, d)}")
+            self.A, self.b = state_array("A", st["A"], (k, d, d)), state_array("b", st["b"], (k, d))
 
 
 BANDITS: dict[str, type[GridBandit]] = {c.name: c for c in (EpsilonGreedy, UCB1, GaussianThompson, LinUCB)}

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -28,6 +29,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+
+from impc_gym.io import atomic_write_text, read_json
 
 FORMAT = "impc_gym.agents"
 FORMAT_VERSION = 1
@@ -119,11 +122,7 @@ def _jsonable(value: Any) -> Any:
 
 def read_agent_json(path: str | os.PathLike) -> dict:
     """The parsed JSON of an agent file, checked for this package's format; ``ValueError`` otherwise."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not an agent file of {FORMAT} (not valid JSON: {e})") from e
+    data = read_json(path, "agent file")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ValueError(f"{path}: not an agent file of {FORMAT} (missing or wrong 'format' field)")
     if data.get("version") != FORMAT_VERSION:
@@ -161,6 +160,14 @@ class Standardizer:
     def to_dict(self) -> dict:
         return {"mean": _jsonable(self.mean), "std": _jsonable(self.std)}
 
+    @classmethod
+    def from_dict(cls, data: dict) -> Standardizer:
+        """The inverse of :meth:`to_dict` (unfitted when ``mean`` is null), checked finite."""
+        if data["mean"] is None:
+            return cls()
+        mean = state_array("standardizer.mean", data["mean"])
+        return cls(mean, state_array("standardizer.std", data["std"], mean.shape, nonnegative=True))
+
 
 class EpisodicAgent(Agent):
     """The bandit and policy-search agents: one ``t_o`` per episode, JSON save/load.
@@ -175,8 +182,8 @@ class EpisodicAgent(Agent):
     contextual: ClassVar[bool] = False
 
     def __init__(self, seed: int | None = None):
-        self.seed = seed
-        self.rng = np.random.default_rng(seed)
+        self.seed = check_seed(seed)
+        self.rng = np.random.default_rng(self.seed)
         self.action_map = ActionMap()
         self.obs_dim: int | None = None
         self._num_steps = 0
@@ -257,10 +264,7 @@ class EpisodicAgent(Agent):
                 "state": _jsonable({"num_steps": self._num_steps, "bound": self._bound, "obs_dim": self.obs_dim,
                                     "action_map": self.action_map.to_dict(),
                                     "rng": self.rng.bit_generator.state, **self._get_state()})}
-        tmp = f"{os.fspath(path)}.tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(data, f)
-        os.replace(tmp, path)  # atomic: a checkpoint is never half written
+        atomic_write_text(path, json.dumps(data, allow_nan=False))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> EpisodicAgent:
@@ -272,10 +276,12 @@ class EpisodicAgent(Agent):
             if data["kind"] not in AGENTS:
                 raise ValueError(f"{path}: unknown agent kind {data['kind']!r}; known: {sorted(AGENTS)}")
             return AGENTS[data["kind"]].load(path)
+        if not isinstance(data["hyperparams"], dict) or not isinstance(data["state"], dict):
+            raise ValueError(f"{path}: corrupted {cls.name!r} agent file (hyperparams and state must be objects)")
         try:
             agent = cls(**data["hyperparams"])
             st = data["state"]
-            agent._num_steps = int(st["num_steps"])
+            agent._num_steps = check_int("num_steps", st["num_steps"])
             agent._bound = bool(st["bound"])
             agent.obs_dim = st["obs_dim"]
             agent.action_map = ActionMap(**st["action_map"])
@@ -286,8 +292,50 @@ class EpisodicAgent(Agent):
         return agent
 
 
-def check_finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
+def state_array(name: str, value: Any, shape: tuple[int, ...] | None = None, nonnegative: bool = False) -> np.ndarray:
+    """A learned statistic read back from a file: finite numbers (``>= 0`` with ``nonnegative``) of
+    ``shape``; ``ValueError`` naming the statistic otherwise (a NaN count must not steer an agent)."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"state {name} must hold numbers, got {value!r:.80}") from None
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"state {name} has shape {a.shape}, expected {shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"state {name} has non-finite values")
+    if nonnegative and (a < 0).any():
+        raise ValueError(f"state {name} has negative values")
+    return a
+
+
+def _interval(low: float, high: float, low_open: bool, high_open: bool) -> str:
+    return f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def check_number(name: str, value: Any, low: float = -math.inf, high: float = math.inf, low_open: bool = False,
+                 high_open: bool = False) -> float:
+    """``value`` as a float when it is a finite real number (not a bool or a string) in the interval
+    from ``low`` to ``high`` (open ends as flagged); else ``ValueError`` naming the hyperparameter."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"hyperparameter {name} must be a number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"hyperparameter {name} must be finite, got {value!r}")
+    if v < low or v > high or (low_open and v == low) or (high_open and v == high):
+        raise ValueError(f"hyperparameter {name} must be in {_interval(low, high, low_open, high_open)}, got {value!r}")
+    return v
+
+
+def check_int(name: str, value: Any, low: int = 0, high: float = math.inf) -> int:
+    """``value`` when it is an integer (not a bool, not a float) in ``[low, high]``; else ``ValueError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"hyperparameter {name} must be an integer, got {type(value).__name__} {value!r}")
+    if not low <= value <= high:
+        raise ValueError(f"hyperparameter {name} must be an integer in {_interval(low, high, False, False)}, "
+                         f"got {value!r}")
+    return int(value)
+
+
+def check_seed(value: Any) -> int | None:
+    """A seed: ``None`` or an integer >= 0."""
+    return None if value is None else check_int("seed", value)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.base import EpisodicAgent, Standardizer, check_finite
+from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
 
 
 def _exp_weights(adv: np.ndarray, temperature: float) -> np.ndarray:
@@ -41,14 +41,14 @@ class CrossEntropy(EpisodicAgent):
                  weighting: str = "elite", temperature: float = 0.5, smoothing: float = 0.8, min_std: float = 0.05,
                  seed: int | None = None):
         super().__init__(seed)
-        self.mean, self.sd = check_finite("init_mean", init_mean), check_finite("init_std", init_std)
-        self.pop_size = int(pop_size)
-        self.elite_frac, self.temperature = check_finite("elite_frac", elite_frac), check_finite("temperature", temperature)
-        self.smoothing, self.min_std = check_finite("smoothing", smoothing), check_finite("min_std", min_std)
+        self.mean, self.sd = check_number("init_mean", init_mean), check_number("init_std", init_std, 0.0, low_open=True)
+        self.pop_size = check_int("pop_size", pop_size, 2)
+        self.elite_frac = check_number("elite_frac", elite_frac, 0.0, 1.0, low_open=True)
+        self.temperature = check_number("temperature", temperature, 0.0, low_open=True)
+        self.smoothing = check_number("smoothing", smoothing, 0.0, 1.0, low_open=True)
+        self.min_std = check_number("min_std", min_std, 0.0)
         if weighting not in ("elite", "exp"):
-            raise ValueError(f"weighting must be 'elite' or 'exp', got {weighting!r}")
-        if self.pop_size < 2 or not 0 < self.elite_frac <= 1 or not 0 < self.smoothing <= 1 or self.sd <= 0:
-            raise ValueError("need pop_size >= 2, 0 < elite_frac <= 1, 0 < smoothing <= 1, init_std > 0")
+            raise ValueError(f"hyperparameter weighting must be 'elite' or 'exp', got {weighting!r}")
         self.weighting = weighting
         self.batch: list[list[float]] = []  # [t_o, return] of the current batch
         self._hyperparams = {"init_mean": self.mean, "init_std": self.sd, "pop_size": self.pop_size,
@@ -86,8 +86,12 @@ class CrossEntropy(EpisodicAgent):
         return {"mean": self.mean, "sd": self.sd, "batch": self.batch}
 
     def _set_state(self, st):
-        self.mean, self.sd = float(st["mean"]), float(st["sd"])
-        self.batch = [[float(a), float(b)] for a, b in st["batch"]]
+        self.mean = float(state_array("mean", st["mean"], ()))
+        self.sd = float(state_array("sd", st["sd"], (), nonnegative=True))
+        batch = state_array("batch", st["batch"]) if st["batch"] else np.zeros((0, 2))
+        if batch.ndim != 2 or batch.shape[1] != 2:
+            raise ValueError(f"state batch must be rows of [t_o, return], got shape {batch.shape}")
+        self.batch = batch.tolist()
 
 
 class LinearGaussian(EpisodicAgent):
@@ -98,12 +102,13 @@ class LinearGaussian(EpisodicAgent):
                  trust: float = 1.0, ridge: float = 1.0, min_sigma: float = 0.1, n_standardize: int = 200,
                  seed: int | None = None):
         super().__init__(seed)
-        self.init_t_o, self.sigma = check_finite("init_t_o", init_t_o), check_finite("init_sigma", init_sigma)
-        self.batch_size, self.n_standardize = int(batch_size), int(n_standardize)
-        self.temperature, self.trust = check_finite("temperature", temperature), check_finite("trust", trust)
-        self.ridge, self.min_sigma = check_finite("ridge", ridge), check_finite("min_sigma", min_sigma)
-        if self.batch_size < 2 or self.sigma <= 0 or self.trust < 0 or self.ridge <= 0:
-            raise ValueError("need batch_size >= 2, init_sigma > 0, trust >= 0, ridge > 0")
+        self.init_t_o = check_number("init_t_o", init_t_o)
+        self.sigma = check_number("init_sigma", init_sigma, 0.0, low_open=True)
+        self.batch_size, self.n_standardize = check_int("batch_size", batch_size, 2), check_int("n_standardize", n_standardize, 2)
+        self.temperature = check_number("temperature", temperature, 0.0, low_open=True)
+        self.trust = check_number("trust", trust, 0.0)
+        self.ridge = check_number("ridge", ridge, 0.0, low_open=True)
+        self.min_sigma = check_number("min_sigma", min_sigma, 0.0)
         self.std = Standardizer()
         self.theta: np.ndarray | None = None  # [b, w...]
         self.batch: list[list[float]] = []    # [return, t_o, *features]
@@ -157,12 +162,16 @@ class LinearGaussian(EpisodicAgent):
         return {"sigma": self.sigma, "theta": self.theta, "batch": self.batch, "standardizer": self.std.to_dict()}
 
     def _set_state(self, st):
-        self.sigma = float(st["sigma"])
-        self.theta = None if st["theta"] is None else np.asarray(st["theta"], float)
-        self.batch = [list(map(float, row)) for row in st["batch"]]
-        self.std = Standardizer(**st["standardizer"]) if st["standardizer"]["mean"] is not None else Standardizer()
-        if self.theta is not None and self.theta.shape != (self.std.mean.size + 1,):
-            raise ValueError(f"theta has shape {self.theta.shape}, expected {(self.std.mean.size + 1,)}")
+        self.sigma = float(state_array("sigma", st["sigma"], (), nonnegative=True))
+        self.std = Standardizer.from_dict(st["standardizer"])
+        d = None if self.std.mean is None else self.std.mean.size + 1
+        self.theta = None if st["theta"] is None or d is None else state_array("theta", st["theta"], (d,))
+        if st["theta"] is not None and d is None:
+            raise ValueError("state theta is set but the standardizer is not fitted")
+        batch = state_array("batch", st["batch"]) if st["batch"] else np.zeros((0, 2 + (d or 0)))
+        if batch.ndim != 2 or (d is not None and batch.shape[1] != 2 + d):
+            raise ValueError(f"state batch must be rows of [return, t_o, *features], got shape {batch.shape}")
+        self.batch = batch.tolist()
 
 
 POLICY_SEARCH = {c.name: c for c in (CrossEntropy, LinearGaussian)}

@@ -21,8 +21,30 @@ Target kinds and their fields:
 
 Scenario fields: ``start`` [x, y, z] (the quadrotor starts there at rest, level), ``mass_scale``
 (true mass over nominal, in [0.5, 2]), ``wind`` (constant force, N, each |F| <= 5), ``duration``
-(s, > 0, <= 120), ``tolerance`` (m, > 0): the reach threshold of the paper's flight-time metric.
-Any other key, a wrong type or a non-finite number raises ``ValueError`` naming the field.
+(s, in [0.01, 120]), ``tolerance`` (m, in [1e-5, 10]): the reach threshold of the paper's flight-time
+metric. Any other key, a wrong type or a non-finite number raises ``ValueError`` naming the field.
+
+Physical plausibility: values no quadrotor experiment means are refused (``ValueError`` naming the
+field and the range) rather than flown as an instant crash. z is up and ``z = 0`` is the ground
+(the paper's start).
+
+==========================  =================================================================
+altitude                    every position (start, target at t = 0, a line's target over the
+                            flight, a circle's plane) has ``0 <= z <= 500`` m: nothing flies below
+                            ground, and 500 m is above any experiment's airspace (drone rules cap
+                            flights at 120 m)
+horizontal extent           ``|x|, |y| <= 1000`` m for every position, ``radius <= 1000`` m
+start distance              the start is within 100 m of the target at t = 0 (twice the default
+                            crash distance of 50 m: a chase from farther ends at once)
+target speed                peak speed <= 340 m/s (the speed of sound; the fastest quadrotors fly
+                            about 130 m/s): ``radius |w|`` on a circle, ``sqrt(2) radius |w|`` on the
+                            figure-eight, ``|velocity|`` on a line
+period                      ``|period| >= 0.1`` s (ten control steps of 0.01 s per revolution; a faster
+                            target is not resolved by the controller)
+phase                       ``|phase| <= 1000`` rad (an angle; larger values only lose precision)
+duration, tolerance         as above: at least one control step, at most two minutes; a reach
+                            threshold from 10 um (finer than motion capture resolves) to 10 m
+==========================  =================================================================
 """
 
 from __future__ import annotations
@@ -46,6 +68,17 @@ PAPER_SCENARIO: dict[str, Any] = {
 }
 
 
+# Plausibility bounds (see the module docstring for why each is what no quadrotor experiment means).
+MAX_ALTITUDE = 500.0
+MAX_HORIZONTAL = 1000.0
+MAX_START_DISTANCE = 100.0
+MAX_TARGET_SPEED = 340.0
+MIN_PERIOD = 0.1
+MAX_PHASE = 1000.0
+DURATION_RANGE = (0.01, 120.0)
+TOLERANCE_RANGE = (1e-5, 10.0)
+
+
 def _number(where: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"{where} must be a number, got {type(value).__name__} {value!r}")
@@ -58,6 +91,21 @@ def _vector(where: str, value: Any, size: int) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != size:
         raise ValueError(f"{where} must be a list of {size} numbers, got {value!r}")
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
+
+
+def _within(where: str, value: float, low: float, high: float, unit: str) -> float:
+    if not low <= value <= high:
+        raise ValueError(f"{where} must be in [{low:g}, {high:g}] {unit}, got {value!r}")
+    return value
+
+
+def _position(where: str, value: Any) -> tuple[float, float, float]:
+    """A position [x, y, z] inside the plausible workspace (module docstring)."""
+    p = _vector(where, value, 3)
+    for i, v in enumerate(p[:2]):
+        _within(f"{where}[{i}]", v, -MAX_HORIZONTAL, MAX_HORIZONTAL, "m")
+    _within(f"{where}[2] (altitude)", p[2], 0.0, MAX_ALTITUDE, "m")
+    return p
 
 
 def _check_keys(where: str, data: Any, allowed: set[str]) -> None:
@@ -200,17 +248,32 @@ def target_from_dict(data: Any) -> Target:
         period = _number(f"{where}.period", d["period"])
         if radius <= 0:
             raise ValueError(f"{where}.radius must be > 0, got {radius}")
-        if abs(period) < 1e-3:
-            raise ValueError(f"{where}.period must be nonzero (|period| >= 0.001 s), got {period}")
-        return PeriodicTarget(kind, radius, period, _number(f"{where}.altitude", d["altitude"]),
-                              _vector(f"{where}.center", d["center"], 2), _number(f"{where}.phase", d["phase"]))
+        _within(f"{where}.radius", radius, 0.0, MAX_HORIZONTAL, "m")
+        if abs(period) < MIN_PERIOD:
+            raise ValueError(f"{where}.period must have |period| >= {MIN_PERIOD:g} s (negative = clockwise), "
+                             f"got {period}")
+        speed = (1.0 if kind == "circle" else math.sqrt(2.0)) * radius * 2 * math.pi / abs(period)
+        if speed > MAX_TARGET_SPEED:
+            raise ValueError(f"{where}.period {period} s with radius {radius} m gives a peak target speed of "
+                             f"{speed:.4g} m/s, above {MAX_TARGET_SPEED:g} m/s")
+        center = _vector(f"{where}.center", d["center"], 2)
+        for i, c in enumerate(center):
+            _within(f"{where}.center[{i}]", c, -MAX_HORIZONTAL, MAX_HORIZONTAL, "m")
+        return PeriodicTarget(kind, radius, period,
+                              _within(f"{where}.altitude", _number(f"{where}.altitude", d["altitude"]), 0.0,
+                                      MAX_ALTITUDE, "m"),
+                              center, _within(f"{where}.phase", _number(f"{where}.phase", d["phase"]), -MAX_PHASE,
+                                              MAX_PHASE, "rad"))
     if kind == "line":
         _check_keys(where, data, {"kind", "start", "velocity"})
-        return LineTarget(_vector(f"{where}.start", data.get("start", [5.0, 0.0, 0.5]), 3),
-                          _vector(f"{where}.velocity", data.get("velocity", [0.0, 1.0, 0.0]), 3))
+        velocity = _vector(f"{where}.velocity", data.get("velocity", [0.0, 1.0, 0.0]), 3)
+        speed = math.hypot(*velocity)
+        if speed > MAX_TARGET_SPEED:
+            raise ValueError(f"{where}.velocity has speed {speed:.4g} m/s, above {MAX_TARGET_SPEED:g} m/s")
+        return LineTarget(_position(f"{where}.start", data.get("start", [5.0, 0.0, 0.5])), velocity)
     if kind == "point":
         _check_keys(where, data, {"kind", "position"})
-        return PointTarget(_vector(f"{where}.position", data.get("position", [5.0, 0.0, 0.5]), 3))
+        return PointTarget(_position(f"{where}.position", data.get("position", [5.0, 0.0, 0.5])))
     raise ValueError(f"{where}.kind must be one of 'circle', 'lemniscate', 'line', 'point', got {kind!r}")
 
 
@@ -227,7 +290,7 @@ class Scenario:
 
     MASS_SCALE_RANGE = (0.5, 2.0)
     MAX_WIND = 5.0
-    MAX_DURATION = 120.0
+    MAX_DURATION = DURATION_RANGE[1]
 
     @classmethod
     def from_dict(cls, data: Any) -> Scenario:
@@ -241,14 +304,21 @@ class Scenario:
         wind = _vector("scenario.wind", d["wind"], 3)
         if max(abs(w) for w in wind) > cls.MAX_WIND:
             raise ValueError(f"scenario.wind entries must be in [-{cls.MAX_WIND}, {cls.MAX_WIND}] N, got {list(wind)}")
-        duration = _number("scenario.duration", d["duration"])
-        if not 0 < duration <= cls.MAX_DURATION:
-            raise ValueError(f"scenario.duration must be in (0, {cls.MAX_DURATION}] s, got {duration}")
-        tolerance = _number("scenario.tolerance", d["tolerance"])
-        if tolerance <= 0:
-            raise ValueError(f"scenario.tolerance must be > 0 m, got {tolerance}")
-        return cls(target_from_dict(d["target"]), _vector("scenario.start", d["start"], 3), mass_scale, wind,
-                   duration, tolerance)
+        duration = _within("scenario.duration", _number("scenario.duration", d["duration"]), *DURATION_RANGE, "s")
+        tolerance = _within("scenario.tolerance", _number("scenario.tolerance", d["tolerance"]), *TOLERANCE_RANGE,
+                            "m")
+        target = target_from_dict(d["target"])
+        start = _position("scenario.start", d["start"])
+        distance = math.dist(start, target.position(0.0))
+        if distance > MAX_START_DISTANCE:
+            raise ValueError(f"scenario.start is {distance:.4g} m from the target at t = 0, farther than "
+                             f"{MAX_START_DISTANCE:g} m")
+        if isinstance(target, LineTarget):
+            z_end = target.start[2] + target.velocity[2] * duration
+            if not 0.0 <= z_end <= MAX_ALTITUDE:
+                raise ValueError(f"scenario.target.velocity[2] takes the line target to z = {z_end:.4g} m at the "
+                                 f"end of the {duration:g} s flight, outside [0, {MAX_ALTITUDE:g}] m")
+        return cls(target, start, mass_scale, wind, duration, tolerance)
 
     def to_dict(self) -> dict[str, Any]:
         return {"target": self.target.to_dict(), "start": list(self.start), "mass_scale": self.mass_scale,

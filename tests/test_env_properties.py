@@ -23,30 +23,35 @@ PROPERTY = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 coordinate = st.floats(-20.0, 20.0, allow_nan=False)
-vector3 = st.lists(coordinate, min_size=3, max_size=3)
+altitude = st.floats(0.0, 20.0)  # z >= 0: nothing flies below ground (impc_gym.scenarios)
+vector3 = st.tuples(coordinate, coordinate, altitude).map(list)
 
 
 @st.composite
-def targets(draw):
+def targets(draw, duration: float):
     kind = draw(st.sampled_from(["circle", "lemniscate", "line", "point"]))
     if kind in ("circle", "lemniscate"):
         sign = draw(st.sampled_from([-1.0, 1.0]))
         return {"kind": kind, "radius": draw(st.floats(0.05, 15.0)), "period": sign * draw(st.floats(0.5, 60.0)),
-                "altitude": draw(st.floats(-5.0, 10.0)), "center": draw(st.lists(coordinate, min_size=2, max_size=2)),
+                "altitude": draw(st.floats(0.0, 10.0)), "center": draw(st.lists(coordinate, min_size=2, max_size=2)),
                 "phase": draw(st.floats(-10.0, 10.0))}
     if kind == "line":
-        return {"kind": "line", "start": draw(vector3),
-                "velocity": draw(st.lists(st.floats(-8.0, 8.0), min_size=3, max_size=3))}
+        start = draw(vector3)
+        # a descending line stays above ground for the whole flight
+        vz = draw(st.floats(max(-8.0, -start[2] / duration), 8.0))
+        return {"kind": "line", "start": start, "velocity": [*draw(st.lists(st.floats(-8.0, 8.0), min_size=2,
+                                                                             max_size=2)), vz]}
     return {"kind": "point", "position": draw(vector3)}
 
 
 @st.composite
 def scenarios(draw):
     lo, hi = Scenario.MASS_SCALE_RANGE
-    return {"target": draw(targets()), "start": draw(vector3), "mass_scale": draw(st.floats(lo, hi)),
+    # Short flights keep the test fast; the controller sees the same extremes.
+    duration = draw(st.floats(0.05, 1.5))
+    return {"target": draw(targets(duration)), "start": draw(vector3), "mass_scale": draw(st.floats(lo, hi)),
             "wind": draw(st.lists(st.floats(-Scenario.MAX_WIND, Scenario.MAX_WIND), min_size=3, max_size=3)),
-            # Short flights keep the test fast; the controller sees the same extremes.
-            "duration": draw(st.floats(0.05, 1.5)), "tolerance": draw(st.floats(1e-4, 1.0))}
+            "duration": duration, "tolerance": draw(st.floats(1e-4, 1.0))}
 
 
 actions = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)

@@ -262,7 +262,8 @@ def test_boundary_values_are_rejected(path, value, field):
 
 @pytest.mark.parametrize(("path", "value"), [
     (("mass_scale",), 0.5), (("mass_scale",), 2.0), (("duration",), 120.0), (("wind",), [5.0, -5.0, 0.0]),
-    (("target", "period"), -0.001), (("target", "radius"), 1e-6), (("duration",), 1),
+    (("target", "period"), -0.1), (("target", "radius"), 1e-6), (("duration",), 1), (("duration",), 0.01),
+    (("tolerance",), 1e-5), (("tolerance",), 10.0), (("start",), [0.0, 0.0, 0.0]), (("target", "altitude"), 0.0),
 ])
 def test_boundary_values_are_accepted(path, value):
     Scenario.from_dict(with_value(path, value))
