@@ -49,6 +49,16 @@ class ActionMap:
     high: float = DEFAULT_T_O_RANGE[1]
     normalized: bool = False
 
+    def __post_init__(self) -> None:
+        # read back from files: a map with low > high would turn every action into nonsense
+        self.low = check_number("action_map.low", self.low, 0.0, 100.0)
+        self.high = check_number("action_map.high", self.high, 0.0, 100.0)
+        if not self.low < self.high:
+            raise ValueError(f"action_map needs low < high, got low={self.low!r}, high={self.high!r}")
+        if not isinstance(self.normalized, (bool, np.bool_)):
+            raise ValueError(f"action_map.normalized must be true or false, got {self.normalized!r}")
+        self.normalized = bool(self.normalized)
+
     @classmethod
     def from_env(cls, env) -> ActionMap:
         """Read the env's ``t_o_low``/``t_o_high``/``normalize_action`` (through wrappers and vector
@@ -317,21 +327,21 @@ def check_number(name: str, value: Any, low: float = -math.inf, high: float = ma
     """``value`` as a float when it is a finite real number (not a bool or a string) in the interval
     from ``low`` to ``high`` (open ends as flagged); else ``ValueError`` naming the hyperparameter."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"hyperparameter {name} must be a number, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     v = float(value)
     if not math.isfinite(v):
-        raise ValueError(f"hyperparameter {name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite, got {value!r}")
     if v < low or v > high or (low_open and v == low) or (high_open and v == high):
-        raise ValueError(f"hyperparameter {name} must be in {_interval(low, high, low_open, high_open)}, got {value!r}")
+        raise ValueError(f"{name} must be in {_interval(low, high, low_open, high_open)}, got {value!r}")
     return v
 
 
 def check_int(name: str, value: Any, low: int = 0, high: float = math.inf) -> int:
     """``value`` when it is an integer (not a bool, not a float) in ``[low, high]``; else ``ValueError``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"hyperparameter {name} must be an integer, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if not low <= value <= high:
-        raise ValueError(f"hyperparameter {name} must be an integer in {_interval(low, high, False, False)}, "
+        raise ValueError(f"{name} must be an integer in {_interval(low, high, False, False)}, "
                          f"got {value!r}")
     return int(value)
 

@@ -299,11 +299,14 @@ class SB3Agent(Agent):
                 "counters": {"num_timesteps": int(m.num_timesteps), "n_updates": int(m._n_updates),
                              "episode_num": int(m._episode_num)},
                 "rng": rng}
-        with atomic_file(path, "wb") as f, zipfile.ZipFile(f, "w") as z:
-            z.writestr(META_NAME, json.dumps(meta, allow_nan=False))
-            z.writestr(PARAMS_NAME, buf.getvalue())
-            if getattr(m, "replay_buffer", None) is not None:
-                z.writestr(BUFFER_NAME, _buffer_bytes(m.replay_buffer))
+        members = {META_NAME: json.dumps(meta, allow_nan=False).encode(), PARAMS_NAME: buf.getvalue()}
+        if getattr(m, "replay_buffer", None) is not None:
+            members[BUFFER_NAME] = _buffer_bytes(m.replay_buffer)
+        with atomic_file(path, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
+            for member, data in members.items():
+                # a fixed timestamp: the same agent gives the same bytes (a resumed run's model equals
+                # an uninterrupted one's)
+                z.writestr(zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0)), data, zipfile.ZIP_DEFLATED)
 
     @classmethod
     def load(cls, path, device: str = "cpu") -> SB3Agent:

@@ -388,6 +388,28 @@ class ScenarioSampler:
     duration: float = 8.0
     tolerance: float = 0.01
 
+    def __post_init__(self) -> None:
+        """Every range a pair ``low <= high`` inside the scenario plausibility bounds (module
+        docstring), so that every draw is a valid scenario; ``ValueError`` naming the field."""
+        where = "scenario_sampler"
+        bounds = {"radius_range": (1e-6, MAX_HORIZONTAL, "m"), "peak_accel_range": (1e-6, 1e3, "m/s^2"),
+                  "altitude_range": (0.0, MAX_ALTITUDE, "m"), "mass_scale_range": (*Scenario.MASS_SCALE_RANGE, "")}
+        for name, (low, high, unit) in bounds.items():
+            pair = _vector(f"{where}.{name}", getattr(self, name), 2)
+            for i, v in enumerate(pair):
+                _within(f"{where}.{name}[{i}]", v, low, high, unit)
+            if pair[0] > pair[1]:
+                raise ValueError(f"{where}.{name} needs low <= high, got {list(pair)}")
+        _within(f"{where}.max_speed", _number(f"{where}.max_speed", self.max_speed), 1e-6, MAX_TARGET_SPEED, "m/s")
+        _within(f"{where}.center_span", _number(f"{where}.center_span", self.center_span), 0.0, MAX_HORIZONTAL, "m")
+        _within(f"{where}.wind_max", _number(f"{where}.wind_max", self.wind_max), 0.0, Scenario.MAX_WIND, "N")
+        _within(f"{where}.duration", _number(f"{where}.duration", self.duration), *DURATION_RANGE, "s")
+        _within(f"{where}.tolerance", _number(f"{where}.tolerance", self.tolerance), *TOLERANCE_RANGE, "m")
+        farthest = math.hypot(math.sqrt(2.0) * self.center_span + self.radius_range[1], self.altitude_range[1])
+        if farthest > MAX_START_DISTANCE:
+            raise ValueError(f"{where}: center_span and radius_range put targets up to {farthest:.4g} m from the start, "
+                             f"farther than {MAX_START_DISTANCE:g} m")
+
     def sample_dict(self, rng: np.random.Generator) -> dict[str, Any]:
         kind = rng.choice(["circle", "lemniscate", "line", "point"], p=[0.5, 0.2, 0.2, 0.1])
         altitude = float(rng.uniform(*self.altitude_range))

@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.envs.base import TimeParameterEnv
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.flight_time import unreached_reward
 from impc_gym.envs.render import flight_frame
 from impc_gym.scenarios import Scenario
@@ -115,12 +116,13 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, **kwargs: Any):
+        check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ("decision_period", "initial_t_o"))
         super().__init__(**kwargs)
         control_dt = self.controller.control_dt
-        try:
-            period = float(decision_period)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"decision_period must be a number of seconds, got {decision_period!r}") from e
+        for name, value in (("decision_period", decision_period), ("initial_t_o", initial_t_o)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+        period = float(decision_period)
         steps = round(period / control_dt) if math.isfinite(period) else 0
         if steps < 1 or not math.isclose(steps * control_dt, period, rel_tol=1e-9, abs_tol=1e-12):
             raise ValueError(f"decision_period must be a positive multiple of the control step {control_dt} s, "

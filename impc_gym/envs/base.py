@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import os
 from pathlib import Path
@@ -10,10 +11,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 from gymnasium import spaces
 
 from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.simulation import SimConfig
@@ -34,10 +35,11 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
     if isinstance(value, ScenarioSampler):
         return value
     if isinstance(value, dict):
-        try:
-            return ScenarioSampler(**value)
-        except TypeError as e:
-            raise ValueError(f"scenario_sampler dict has an unknown field: {e}") from e
+        known = {f.name for f in dataclasses.fields(ScenarioSampler)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(f"scenario_sampler has unknown field(s) {unknown}; ScenarioSampler fields: {sorted(known)}")
+        return ScenarioSampler(**value)
     raise ValueError(f"scenario_sampler must be None, a bool, a ScenarioSampler or a dict of its fields, "
                      f"got {type(value).__name__} {value!r}")
 
@@ -51,7 +53,10 @@ def resolve_settings(value: Any) -> MPCSettings | None:
         unknown = sorted(set(value) - known)
         if unknown:
             raise ValueError(f"controller_settings has unknown field(s) {unknown}; MPCSettings fields: {sorted(known)}")
-        return MPCSettings(**value)
+        try:
+            return MPCSettings(**value)
+        except TypeError as e:  # a value of the wrong type that MPCSettings' own checks do not name
+            raise ValueError(f"controller_settings: {e}") from None
     raise ValueError(f"controller_settings must be None, an MPCSettings or a dict of its fields, "
                      f"got {type(value).__name__} {value!r}")
 
@@ -67,15 +72,32 @@ def load_env_config(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"env config {path}: no such file")
-    data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    return check_env_config(read_yaml(path, "env config") or {}, f"env config {path}")
+
+
+def check_env_config(data: Any, source: str) -> dict:
+    """``data`` when it is a valid env config (see :func:`load_env_config`); ``ValueError`` starting
+    with ``source`` (the file, or where in a file) and naming the key otherwise."""
     if not isinstance(data, dict):
-        raise ValueError(f"env config {path}: must be a mapping with keys among {list(ENV_CONFIG_KEYS)}")
+        raise ValueError(f"{source}: must be a mapping with keys among {list(ENV_CONFIG_KEYS)}")
     unknown = sorted(set(data) - set(ENV_CONFIG_KEYS))
     if unknown:
-        raise ValueError(f"env config {path}: unknown key(s) {unknown}; allowed: {list(ENV_CONFIG_KEYS)}")
-    resolve_sampler(data.get("scenario_sampler"))
-    resolve_settings(data.get("controller_settings"))
+        raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {list(ENV_CONFIG_KEYS)}")
+    try:
+        resolve_sampler(data.get("scenario_sampler"))
+        resolve_settings(data.get("controller_settings"))
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
     return data
+
+
+def check_env_kwargs(env_name: str, kwargs: dict, own: tuple[str, ...] = ()) -> None:
+    """``ValueError`` naming the keyword arguments of ``gymnasium.make(env_name, ...)`` that the env
+    does not take (Python's ``TypeError`` would not say which are allowed)."""
+    allowed = [*own, *(k for k in inspect.signature(TimeParameterEnv.__init__).parameters if k != "self")]
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"{env_name}: unknown keyword argument(s) {unknown}; allowed: {allowed}")
 
 
 class TimeParameterEnv(gym.Env):
@@ -156,12 +178,17 @@ class TimeParameterEnv(gym.Env):
         return f"[-1, 1] (mapped linearly onto {t_o})" if self.normalize_action else t_o
 
     def t_o_from_action(self, action: Any) -> tuple[float, bool]:
-        """``(t_o, clipped)`` for an action; ``ValueError`` if it is not one finite number."""
+        """``(t_o, clipped)`` for an action; ``ValueError`` if it is not one finite real number (a
+        string, a bool or a complex number is not one, even where numpy would convert it)."""
         try:
-            a = np.asarray(action, dtype=np.float64)
+            a = np.asarray(action)
         except (TypeError, ValueError) as e:
             raise ValueError(f"action {action!r} is not a number; expected shape (1,) with a value in "
                              f"{self.action_range_text()}") from e
+        if a.dtype.kind not in "iuf":
+            raise ValueError(f"action {action!r} is not a real number (dtype {a.dtype}); expected shape (1,) with a "
+                             f"value in {self.action_range_text()}")
+        a = a.astype(np.float64)
         if a.shape not in ((1,), ()):
             raise ValueError(f"action {action!r} has shape {a.shape}; expected shape (1,) with a value in "
                              f"{self.action_range_text()}")

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.envs.base import TimeParameterEnv
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
@@ -129,6 +129,7 @@ class FlightTimeEnv(TimeParameterEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, **kwargs: Any):
+        check_env_kwargs("impc_gym/FlightTime-v0", kwargs)
         super().__init__(**kwargs)
         self.observation_space = spaces.Box(CONTEXT_LOW, CONTEXT_HIGH, dtype=np.float32)
         self._obs: np.ndarray | None = None
