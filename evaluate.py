@@ -6,7 +6,7 @@ time-optimal bound) into ``results/paper/``.
     python evaluate.py --duration 8 --t-o 1 2 3
 
 The work is done by :func:`impc_gym.reproduction.reproduce_paper`; this file only parses arguments.
-Learned ``t_o`` policies (issue 7; the work is done by :func:`impc_gym.policy_eval.evaluate_policies`,
+Learned ``t_o`` policies (the work is done by :func:`impc_gym.policy_eval.evaluate_policies`,
 whose docstring lists the methods, the seed streams and the outputs):
 
     python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
@@ -15,6 +15,11 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
 
 ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
+In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
+to ``<out>/tasks.jsonl`` at once (an interrupted evaluation keeps what it flew; ``--resume`` reuses
+it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or ``--overwrite``
+(which moves it aside to ``<out>.old-N``). Every input error is a usage error naming the file, the
+item and the field; no file is read with pickle.
 """
 
 from __future__ import annotations
@@ -85,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="wall-time cap of each bound solve, s")
     pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
     pol.add_argument("--no-plots", action="store_true", help="no figures")
+    pol.add_argument("--resume", action="store_true",
+                     help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
+    pol.add_argument("--overwrite", action="store_true",
+                     help="move an evaluation already in --out aside (to <out>.old-N) and start afresh")
     return parser
 
 
@@ -112,7 +121,7 @@ def run_policies(args: argparse.Namespace) -> dict:
         t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else pe.DEFAULT_BOUND_INTERVALS,
         bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
-        env_kwargs=env_kwargs)
+        env_kwargs=env_kwargs, resume=args.resume, overwrite=args.overwrite)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             parser.error(str(e))
         return 0
+    if args.resume or args.overwrite:
+        parser.error("--resume, --overwrite: options of --policy/--scenarios, not of the paper reproduction")
     run_paper(args)
     return 0
 

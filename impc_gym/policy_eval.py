@@ -1,4 +1,4 @@
-"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound (issue 7).
+"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound.
 
 :func:`evaluate_policies` flies, on exactly the same scenarios:
 
@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -65,6 +66,18 @@ from typing import Any
 
 import numpy as np
 
+from impc_gym.io import (
+    RowAppender,
+    atomic_write_text,
+    check_writable_dir,
+    move_aside,
+    parse_json,
+    read_json,
+    read_text,
+    read_yaml,
+    strict_json,
+    truncate_to,
+)
 from impc_gym.progress import progress_bar, save_figure
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
@@ -110,12 +123,18 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
     path = Path(spec)
     if not path.is_file():
         raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
-    data = json.loads(path.read_text())
+    data = read_json(path, "scenario file")
     if isinstance(data, dict) and "scenarios" in data:
         data = data["scenarios"]
     if not isinstance(data, list) or not data:
         raise ValueError(f"{path}: expected a non-empty JSON list of scenario dicts")
-    return [Scenario.from_dict(d).to_dict() for d in data]
+    out = []
+    for i, d in enumerate(data):
+        try:
+            out.append(Scenario.from_dict(d).to_dict())
+        except ValueError as e:
+            raise ValueError(f"{path}: scenario [{i}]: {e}") from None
+    return out
 
 
 def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict], sampler=None) -> tuple[list[dict], str]:
@@ -162,10 +181,11 @@ ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
 def run_config(run_dir: str | os.PathLike) -> dict:
     """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none)."""
-    import yaml
-
     cfg_path = find_model(run_dir).parent / "config.yml"
-    return (yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else None) or {}
+    cfg = (read_yaml(cfg_path, "run configuration") if cfg_path.is_file() else None) or {}
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{cfg_path}: must be a mapping of the run configuration, got {type(cfg).__name__}")
+    return cfg
 
 
 def run_env_id(run_dir: str | os.PathLike) -> str:
@@ -360,29 +380,84 @@ def _bound_row(index, scenario, intervals, budget) -> dict:
     return row
 
 
-def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> list[dict]:
-    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process)."""
+TASKS_FILE = "tasks.jsonl"
+
+
+class TaskJournal:
+    """``tasks.jsonl`` in the output directory: one JSON line per finished task (``{"key": SHA-256 of
+    the task, "result": ...}``), appended and fsynced as each finishes, so an interrupted evaluation
+    keeps what it flew and ``resume`` reuses the results of tasks with the same key."""
+
+    def __init__(self, out: Path, resume: bool):
+        self.path = out / TASKS_FILE
+        self.done: dict[str, dict] = self._read() if resume and self.path.is_file() else {}
+        self._rows = RowAppender(self.path)
+
+    def _read(self) -> dict[str, dict]:
+        text = read_text(self.path, "task journal")
+        lines = text.split("\n")
+        done = {}
+        for number, line in enumerate(lines, start=1):
+            if line == "" or (number == len(lines) and not text.endswith("\n")):
+                continue  # the end, or a line cut by a kill: that task is flown again
+            entry = parse_json(line, f"{self.path}: line {number}")
+            if not (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("result"), dict)):
+                raise ValueError(f"{self.path}: line {number}: expected {{\"key\": ..., \"result\": {{...}}}}")
+            done[entry["key"]] = entry["result"]
+        if text and not text.endswith("\n"):
+            # drop the cut line now, or the next append would continue it
+            truncate_to(self.path, len(text.encode()) - len(lines[-1].encode()))
+        return done
+
+    @staticmethod
+    def key(task: dict) -> str:
+        return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()
+
+    def record(self, task: dict, result: dict) -> None:
+        self._rows.write(strict_json({"key": self.key(task), "result": result}))
+
+    def close(self) -> None:
+        self._rows.close()
+
+
+def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journal: TaskJournal | None = None) -> list[dict]:
+    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process); each
+    result is recorded in ``journal`` as it comes, and tasks the journal already holds are not flown."""
     bar = progress_bar(len(tasks), desc, "scenario", progress)
     results: list[dict | None] = [None] * len(tasks)
+
+    def finish(i: int, result: dict) -> None:
+        results[i] = result
+        if journal is not None:
+            journal.record(tasks[i], result)
+        bar.update(1)
+
+    todo = []
+    for i, t in enumerate(tasks):
+        reused = journal.done.get(TaskJournal.key(t)) if journal is not None else None
+        if reused is None:
+            todo.append(i)
+        else:
+            results[i] = reused
+            bar.update(1)
     try:
         if workers <= 1:
-            for i, t in enumerate(tasks):
-                results[i] = _run_task(t)
-                bar.update(1)
+            for i in todo:
+                finish(i, _run_task(tasks[i]))
         else:
             import multiprocessing as mp
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_task, t): i for i, t in enumerate(tasks)}
+                futures = {pool.submit(_run_task, tasks[i]): i for i in todo}
                 for fut in as_completed(futures):
                     i = futures[fut]
                     try:
-                        results[i] = fut.result()
+                        result = fut.result()
                     except Exception as e:  # e.g. a worker died
                         t = tasks[i]
-                        results[i] = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
-                                      "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
-                    bar.update(1)
+                        result = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
+                                  "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
+                    finish(i, result)
     finally:
         bar.close()
     return results  # type: ignore[return-value]
@@ -565,16 +640,33 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                       t_o_grid=DEFAULT_T_O_GRID, oracle_step: float = DEFAULT_ORACLE_STEP, tuning: int = DEFAULT_TUNING,
                       bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
                       bound_budget: float = DEFAULT_BOUND_BUDGET, progress: bool = True, echo: bool = True,
-                      make_plots: bool = True, env_kwargs: dict | None = None) -> dict:
+                      make_plots: bool = True, env_kwargs: dict | None = None, resume: bool = False,
+                      overwrite: bool = False) -> dict:
     """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
     ``out_dir`` (see the module docstring). ``env_kwargs`` (``scenario_sampler``,
     ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
-    random scenarios are drawn from that sampler and every controller flies those settings."""
+    random scenarios are drawn from that sampler and every controller flies those settings.
+
+    ``out_dir`` is checked writable before anything flies; each finished scenario goes to its
+    ``tasks.jsonl`` at once (:class:`TaskJournal`). An ``out_dir`` holding an evaluation is refused
+    unless ``resume`` (reuse its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``).
+    ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``)."""
     from impc_gym.envs.base import resolve_sampler, resolve_settings
 
     t_start = time.time()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if resume and overwrite:
+        raise ValueError("--resume reuses the evaluation in --out, --overwrite moves it aside: choose one")
+    held = [n for n in ("results.json", TASKS_FILE) if (out / n).exists()]
+    if held and not resume:
+        if not overwrite:
+            raise ValueError(f"--out {out}: holds an evaluation already ({', '.join(held)}); pass --resume to reuse "
+                             f"its flown scenarios or --overwrite to move it aside (to {out}.old-N)")
+        if echo:
+            print(f"evaluate.py: moved the old evaluation in {out} to {move_aside(out)}")
+        else:
+            move_aside(out)
+    check_writable_dir(out)
     fixed = [float(t) for t in t_o_grid]
     if not fixed:
         raise ValueError("the fixed t_o grid is empty")
@@ -600,7 +692,11 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     if not same:
         tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings}
                   for i, s in enumerate(tune)]
-    results = run_tasks(tasks, workers, progress, "evaluate")
+    journal = TaskJournal(out, resume)
+    try:
+        results = run_tasks(tasks, workers, progress, "evaluate", journal)
+    finally:
+        journal.close()
     test = [r for r in results if r["kind"] == "test"]
     rows = [row for r in test for row in r["rows"]]
 
@@ -674,8 +770,8 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         made = plots(out, rows, methods, names, list(run_dirs))
         md += ["", "Plots: " + ", ".join(f"`{p}`" for p in made) + "."]
         result["plots"] = made
-    (out / "results.md").write_text("\n".join(md) + "\n")
-    (out / "results.json").write_text(json.dumps(result, indent=1, default=float))
+    atomic_write_text(out / "results.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "results.json", strict_json(result, indent=1))
     if echo:
         print("\n".join(md))
     return result

@@ -32,10 +32,13 @@ def progress_bar(total: int, desc: str, unit: str, enabled: bool = True):
 
 
 def save_figure(fig, directory: Path, name: str) -> str:
-    """Lay out, write ``directory / name`` (110 dpi) and close ``fig``; returns ``name``."""
+    """Lay out, write ``directory / name`` (110 dpi, atomically) and close ``fig``; returns ``name``."""
     import matplotlib.pyplot as plt
 
+    from impc_gym.io import atomic_file
+
     fig.tight_layout()
-    fig.savefig(Path(directory) / name, dpi=110)
+    with atomic_file(Path(directory) / name, "wb") as f:
+        fig.savefig(f, dpi=110, format=Path(name).suffix.lstrip("."))
     plt.close(fig)
     return name
