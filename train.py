@@ -370,7 +370,10 @@ def load_run(out: Path, cfg: dict):
         raise ValueError(f"{model_path}: missing (named by {state_path})")
     if sha256(model_path.read_bytes()) != state["model_sha256"]:
         raise ValueError(f"{model_path}: its SHA-256 differs from the one in {state_path} (the file was changed)")
-    agent = agent_class(cfg["agent"]).load(model_path)
+    try:
+        agent = agent_class(cfg["agent"]).load(model_path)
+    except ValueError as e:
+        raise ValueError(f"{e} (the run's {out / 'config.yml'} trains {cfg['agent']!r})") from None
     if agent.num_steps != step:
         raise ValueError(f"{model_path}: the model has learned {agent.num_steps} steps, {state_path} says {step}")
     progress = out / "progress.csv"

@@ -328,7 +328,10 @@ def check_number(name: str, value: Any, low: float = -math.inf, high: float = ma
     from ``low`` to ``high`` (open ends as flagged); else ``ValueError`` naming the hyperparameter."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond float range
+        v = math.inf
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
     if v < low or v > high or (low_open and v == low) or (high_open and v == high):

@@ -1,0 +1,137 @@
+#!/usr/bin/env python
+"""kill -9 during ``train.py`` at random moments, then ``--resume``: the resumed run must write the
+same ``progress.csv`` and final model, byte for byte, as an uninterrupted run of the same seed.
+
+    python benchmarks/bench_kill_resume.py                      # 20 trials, linucb on random scenarios
+    python benchmarks/bench_kill_resume.py --trials 5 --agent ppo --steps 64 --checkpoint-every 16 --json
+
+Each trial starts ``train.py`` in a fresh directory, waits until ``progress.csv`` holds a random
+number of rows (uniform over the run), sleeps a random part of one flight and sends SIGKILL; then it
+resumes (``--resume``, or ``--overwrite`` when the kill came before the first checkpoint, which
+leaves nothing to resume) until the run is complete, and compares both files with the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULT_FILES = ("progress.csv",)
+
+
+def train_argv(agent: str, steps: int, every: int, seed: int, out: Path, config: Path | None) -> list[str]:
+    argv = [sys.executable, str(ROOT / "train.py"), "--agent", agent, "--steps", str(steps), "--checkpoint-every",
+            str(every), "--seed", str(seed), "--random-scenarios", "--out", str(out), "--no-progress-bar"]
+    return argv + (["--config", str(config)] if config is not None else [])
+
+
+def model_file(agent: str) -> str:
+    return "model.zip" if agent in ("ppo", "sac") else "model.json"
+
+
+def rows_in(path: Path) -> int:
+    try:
+        return max(path.read_bytes().count(b"\n") - 1, 0)
+    except FileNotFoundError:
+        return 0
+
+
+def run(argv: list[str]) -> None:
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+
+
+def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config: Path | None,
+               rng: np.random.Generator, flight_s: float) -> dict:
+    """One trial: start, SIGKILL after a random number of rows, resume to the end. Returns where it was killed."""
+    target = int(rng.integers(1, steps))
+    proc = subprocess.Popen(train_argv(agent, steps, every, seed, out, config), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while rows_in(out / "progress.csv") < target and proc.poll() is None:
+        time.sleep(0.002)
+    time.sleep(float(rng.uniform(0.0, flight_s)))
+    finished_first = proc.poll() is not None
+    if not finished_first:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_rows = rows_in(out / "progress.csv")
+    state = out / "checkpoint" / "state.json"
+    checkpoint = json.loads(state.read_text())["step"] if state.is_file() else None
+    if not (out / model_file(agent)).is_file():
+        if checkpoint is None:
+            run(train_argv(agent, steps, every, seed, out, config) + ["--overwrite"])
+        else:
+            run([sys.executable, str(ROOT / "train.py"), "--resume", "--out", str(out), "--no-progress-bar"])
+    return {"target_rows": target, "rows_at_kill": killed_rows, "checkpoint_at_kill": checkpoint,
+            "finished_before_kill": finished_first}
+
+
+def kill_resume_trials(trials: int, agent: str = "linucb", steps: int = 150, every: int = 25, seed: int = 4,
+                       work: Path | None = None, config: Path | None = None, rng_seed: int = 0) -> dict:
+    """Run the reference and ``trials`` kill/resume trials in ``work`` (a temp dir when ``None``);
+    ``identical`` says whether every trial matched the reference in every file."""
+    own = work is None
+    work = Path(tempfile.mkdtemp(prefix="kill-resume-")) if own else Path(work)
+    try:
+        ref = work / "reference"
+        t0 = time.time()
+        run(train_argv(agent, steps, every, seed, ref, config))
+        flight_s = (time.time() - t0) / steps
+        files = (*RESULT_FILES, model_file(agent))
+        expected = {f: (ref / f).read_bytes() for f in files}
+        rng = np.random.default_rng(rng_seed)
+        results = []
+        for i in range(trials):
+            out = work / f"trial-{i}"
+            info = kill_trial(agent, steps, every, seed, out, config, rng, flight_s)
+            info["identical"] = {f: (out / f).read_bytes() == expected[f] for f in files}
+            results.append(info)
+        return {"agent": agent, "steps": steps, "checkpoint_every": every, "seed": seed, "trials": trials,
+                "identical": all(all(r["identical"].values()) for r in results),
+                "killed_mid_run": sum(not r["finished_before_kill"] for r in results),
+                "killed_before_first_checkpoint": sum(r["checkpoint_at_kill"] is None for r in results),
+                "results": results}
+    finally:
+        if own:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--agent", default="linucb")
+    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--checkpoint-every", type=int, default=25)
+    p.add_argument("--seed", type=int, default=4)
+    p.add_argument("--config", type=Path, default=None, help="hyperparameter file (default hyperparams/<agent>.yml)")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    t0 = time.time()
+    res = kill_resume_trials(args.trials, args.agent, args.steps, args.checkpoint_every, args.seed, config=args.config)
+    res["wall_time_s"] = round(time.time() - t0, 1)
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        for i, r in enumerate(res["results"]):
+            print(f"trial {i:2d}: killed at {r['rows_at_kill']:4d} rows (checkpoint {r['checkpoint_at_kill']}), "
+                  f"identical: {r['identical']}")
+        print(f"{res['trials']} trials ({res['killed_mid_run']} killed mid-run, "
+              f"{res['killed_before_first_checkpoint']} before the first checkpoint): "
+              f"{'all identical' if res['identical'] else 'MISMATCH'} to the uninterrupted run; {res['wall_time_s']} s")
+    return 0 if res["identical"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

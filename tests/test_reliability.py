@@ -1,0 +1,576 @@
+"""Bad input to train.py, evaluate.py and the loaders: every failure is a ValueError naming the file,
+the item and the field; no run or result is lost or changed; no file executes code when loaded; a
+run killed at any moment and resumed equals an uninterrupted one."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import importlib.util
+import io
+import json
+import pickle
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import impc_gym  # noqa: F401
+from agents import load_agent
+from impc_gym.io import parse_json, read_json, read_yaml, strict_json
+from impc_gym.scenarios import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import train  # noqa: E402
+
+GRID = [1.0, 2.4, 5.0]
+SCENARIOS = [
+    {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 2.0},
+    {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 2.0},
+]
+
+
+def evaluate_module():
+    spec = importlib.util.spec_from_file_location("evaluate_cli", ROOT / "evaluate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def snapshot(directory: Path) -> dict[str, bytes]:
+    """Every file under ``directory`` with its bytes: "nothing changed" is an equal snapshot."""
+    return {str(p.relative_to(directory)): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def ucb_config(tmp: Path) -> Path:
+    cfg = tmp / "ucb.yml"
+    cfg.write_text(f"impc_gym/FlightTime-v0:\n  grid: {GRID}\n  c: 0.5\n")
+    return cfg
+
+
+def train_ucb(tmp: Path, out: Path, steps: int = 6, every: int = 3) -> dict:
+    return train.main(["--agent", "ucb", "--steps", str(steps), "--checkpoint-every", str(every), "--out", str(out),
+                       "--config", str(ucb_config(tmp)), "--no-progress-bar"])
+
+
+@pytest.fixture(scope="module")
+def ucb_run(tmp_path_factory) -> Path:
+    """A finished 6-step UCB run with checkpoints every 3 steps (the checkpoint holds step 6)."""
+    tmp = tmp_path_factory.mktemp("ucbrun")
+    out = tmp / "run"
+    train_ucb(tmp, out)
+    return out
+
+
+def resume(out: Path) -> None:
+    train.main(["--resume", "--out", str(out), "--no-progress-bar"])
+
+
+def assert_refused(call, *named: str) -> str:
+    with pytest.raises(ValueError) as info:
+        call()
+    for text in named:
+        assert text in str(info.value), f"{text!r} not in {str(info.value)!r}"
+    return str(info.value)
+
+
+# ---------------------------------------------------------------------------------------- 1. runs are never wiped
+def test_an_existing_run_is_refused_and_overwrite_moves_it_aside(ucb_run, tmp_path):
+    out = tmp_path / "R"
+    shutil.copytree(ucb_run, out)
+    before = snapshot(out)
+    assert_refused(lambda: train_ucb(tmp_path, out, steps=5), str(out), "--resume", "--overwrite")
+    assert snapshot(out) == before
+    train.main(["--agent", "ucb", "--steps", "2", "--checkpoint-every", "2", "--out", str(out), "--overwrite",
+                "--config", str(ucb_config(tmp_path)), "--no-progress-bar"])
+    assert snapshot(tmp_path / "R.old-1") == before  # moved aside whole, not deleted
+    assert (out / "progress.csv").read_text().count("\n") == 3
+
+
+def test_a_typo_in_env_leaves_nothing_behind(tmp_path):
+    out = tmp_path / "typo"
+    assert_refused(lambda: train.main(["--agent", "ucb", "--env", "impc_gym/FlightTim-v0", "--out", str(out),
+                                       "--no-progress-bar"]), "FlightTim-v0", "--env")
+    assert not out.exists()
+
+
+def test_bad_hyperparameters_leave_nothing_behind(tmp_path):
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  n_steps: 0\n")
+    out = tmp_path / "ppo"
+    assert_refused(lambda: train.main(["--agent", "ppo", "--config", str(cfg), "--out", str(out), "--no-progress-bar"]),
+                   str(cfg), "n_steps")
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------------------------------- 2. no code from a file
+class _Marker:
+    """Unpickling this creates the marker file: what a crafted model would do to whoever loads it."""
+
+    def __init__(self, path: Path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return open, (self.path, "w")
+
+
+def sb3_style_zip(path: Path, marker: Path) -> None:
+    """SB3's own zip layout (pickled ``policy_class`` in ``data``) with the member the old loader read."""
+    data = {"policy_class": {":type:": "<class 'abc.ABCMeta'>",
+                             ":serialized:": base64.b64encode(pickle.dumps(_Marker(marker))).decode()}}
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("data", json.dumps(data))
+        z.writestr("impc_agent.json", json.dumps({"format": "impc_gym.agents.sb3", "kind": "ppo",
+                                                  "action_map": {"low": 0.5, "high": 10.0, "normalized": True}}))
+
+
+def own_style_zip(valid: Path, path: Path, marker: Path, member: str) -> None:
+    """A valid agent zip whose tensor file (or replay buffer) is replaced by a pickle that creates the marker."""
+    import torch
+
+    buf = io.BytesIO()
+    if member == "parameters.pt":
+        torch.save({"params": _Marker(marker), "variables": {}, "torch_rng": torch.get_rng_state()}, buf)
+    else:
+        np.savez(buf, pos=np.int64(1), full=np.bool_(False), observations=np.array([_Marker(marker)], dtype=object))
+    with zipfile.ZipFile(valid) as src, zipfile.ZipFile(path, "w") as dst:
+        for name in src.namelist():
+            dst.writestr(name, buf.getvalue() if name == member else src.read(name))
+        if member not in src.namelist():
+            dst.writestr(member, buf.getvalue())
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("pporun")
+    cfg = tmp / "ppo.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  n_steps: 4\n  batch_size: 4\n  n_epochs: 1\n")
+    out = tmp / "run"
+    train.main(["--agent", "ppo", "--steps", "8", "--checkpoint-every", "4", "--out", str(out), "--config", str(cfg),
+                "--no-progress-bar"])
+    return out
+
+
+def crafted_files(ppo_run: Path, tmp: Path, marker: Path) -> list[Path]:
+    sb3 = tmp / "sb3.zip"
+    sb3_style_zip(sb3, marker)
+    files = [sb3]
+    for member in ("parameters.pt", "replay_buffer.npz"):
+        files.append(tmp / f"own-{member}.zip")
+        own_style_zip(ppo_run / "model.zip", files[-1], marker, member)
+    return files
+
+
+def test_the_crafted_payloads_are_real(ppo_run, tmp_path):
+    """The payloads do create the marker when unpickled the way SB3's own loader and torch's default do."""
+    import torch
+    from stable_baselines3.common.save_util import json_to_data
+
+    marker = tmp_path / "marker"
+    sb3, own, _ = crafted_files(ppo_run, tmp_path, marker)
+    with zipfile.ZipFile(sb3) as z:
+        json_to_data(z.read("data").decode())
+    assert marker.exists()
+    marker.unlink()
+    with zipfile.ZipFile(own) as z:
+        torch.load(io.BytesIO(z.read("parameters.pt")), weights_only=False)
+    assert marker.exists()
+
+
+def test_a_crafted_model_never_runs_code_from_evaluate_or_resume(ppo_run, tmp_path):
+    marker = tmp_path / "marker"
+    ev = evaluate_module()
+    scen = tmp_path / "scenarios.json"
+    scen.write_text(json.dumps(SCENARIOS[:1]))
+    for i, crafted in enumerate(crafted_files(ppo_run, tmp_path, marker)):
+        # evaluate.py --policy DIR
+        policy = tmp_path / f"policy-{i}"
+        policy.mkdir()
+        shutil.copy(crafted, policy / "model.zip")
+        with pytest.raises(SystemExit) as info:
+            ev.main(["--policy", str(policy), "--scenarios", str(scen), "--out", str(tmp_path / f"ev-{i}"),
+                     "--no-bound", "--no-plots", "--no-progress", "--tuning", "2", "--t-o-grid", "2.4"])
+        assert info.value.code == 2
+        # train.py --resume, with state.json updated so that the hash check lets the loader see the file
+        run = tmp_path / f"run-{i}"
+        shutil.copytree(ppo_run, run)
+        state_path = run / "checkpoint" / "state.json"
+        state = json.loads(state_path.read_text())
+        shutil.copy(crafted, run / "checkpoint" / state["model"])
+        state["model_sha256"] = hashlib.sha256(crafted.read_bytes()).hexdigest()
+        state_path.write_text(json.dumps(state))
+        before = snapshot(run)
+        assert_refused(lambda run=run: resume(run), state["model"])
+        assert snapshot(run) == before
+        assert not marker.exists(), f"{crafted.name} ran code"
+
+
+def test_sb3_agents_round_trip_through_the_safe_format(ppo_run):
+    agent = load_agent(ppo_run / "model.zip")
+    with zipfile.ZipFile(ppo_run / "model.zip") as z:
+        assert sorted(z.namelist()) == ["impc_agent.json", "parameters.pt"]
+    obs = np.zeros((3, 17), np.float32)
+    again = load_agent(ppo_run / "model.zip")
+    np.testing.assert_array_equal(agent.predict(obs)[0], again.predict(obs)[0])
+    assert agent.num_steps == 8
+
+
+# ---------------------------------------------------------------------------------------- 3. evaluations are kept
+def eval_args(run: Path, scen: Path, out: Path) -> list[str]:
+    return ["--policy", str(run), "--scenarios", str(scen), "--out", str(out), "--t-o-grid", *map(str, GRID),
+            "--oracle-step", "2.0", "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
+
+
+def test_an_unwritable_out_is_refused_before_flying(ucb_run, tmp_path, monkeypatch):
+    from impc_gym import policy_eval as pe
+
+    flown = []
+    monkeypatch.setattr(pe, "_run_task", lambda task: flown.append(task))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps(SCENARIOS))
+    with pytest.raises(SystemExit):
+        evaluate_module().main(eval_args(ucb_run, scen, blocker / "out"))
+    assert flown == []
+
+
+def test_an_interrupted_evaluation_keeps_its_rows_and_resumes(ucb_run, tmp_path, monkeypatch):
+    from impc_gym import policy_eval as pe
+
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps(SCENARIOS))
+    ev = evaluate_module()
+    whole = tmp_path / "whole"
+    assert ev.main(eval_args(ucb_run, scen, whole)) == 0
+    real, calls = pe._run_task, []
+
+    def stop_at_third(task):
+        calls.append(task["index"])
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(task)
+
+    monkeypatch.setattr(pe, "_run_task", stop_at_third)
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        ev.main(eval_args(ucb_run, scen, cut))
+    assert (cut / "tasks.jsonl").read_text().count("\n") == 2
+    with pytest.raises(SystemExit):  # neither --resume nor --overwrite: the partial evaluation is kept
+        ev.main(eval_args(ucb_run, scen, cut))
+    calls.clear()
+    monkeypatch.setattr(pe, "_run_task", lambda task: calls.append(task) or real(task))
+    assert ev.main([*eval_args(ucb_run, scen, cut), "--resume"]) == 0
+    assert len(calls) == 2  # four tasks (2 test + 2 tuning scenarios), two reused
+    strict = json.loads((cut / "results.json").read_text(), parse_constant=pytest.fail)
+    assert strict["rows"] == json.loads((whole / "results.json").read_text())["rows"]
+    assert ev.main([*eval_args(ucb_run, scen, cut), "--overwrite"]) == 0
+    assert (tmp_path / "cut.old-1" / "results.json").is_file()
+
+
+# ---------------------------------------------------------------------------------------- 4. damaged runs
+def damage(run: Path, relative: str, edit) -> None:
+    path = run / relative
+    path.write_bytes(edit(path.read_bytes()))
+
+
+def with_model_hash(run: Path) -> None:
+    """Make state.json agree with the (edited) checkpoint model, so that the model's content is what is checked."""
+    state_path = run / "checkpoint" / "state.json"
+    state = json.loads(state_path.read_text())
+    state["model_sha256"] = hashlib.sha256((run / "checkpoint" / state["model"]).read_bytes()).hexdigest()
+    state_path.write_text(json.dumps(state))
+
+
+def model_json(run: Path) -> Path:
+    return next((run / "checkpoint").glob("model-*.json"))
+
+
+def edit_model(run: Path, edit) -> None:
+    path = model_json(run)
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))  # Python writes NaN as the non-JSON NaN, as a careless tool would
+    with_model_hash(run)
+
+
+DAMAGES = {
+    "cut mid-row": (lambda r: damage(r, "progress.csv", lambda b: b[:b.index(b"\n4,") + 5]),
+                    ["progress.csv", "line 5", "cut mid-row"]),
+    "row deleted": (lambda r: damage(r, "progress.csv", lambda b: b.replace(b.split(b"\n")[3] + b"\n", b"")),
+                    ["progress.csv", "line 4", "contiguous"]),
+    "row edited": (lambda r: damage(r, "progress.csv", lambda b: b.replace(b"\n2,-", b"\n2,-1")),
+                   ["progress.csv", "differ"]),
+    "bad header": (lambda r: damage(r, "progress.csv", lambda b: b"step,reward\n" + b.split(b"\n", 1)[1]),
+                   ["progress.csv", "line 1", "header"]),
+    "model steps != state": (lambda r: edit_model(r, lambda d: d["state"].update(num_steps=300)),
+                             ["model-", "300", "6"]),
+    "NaN count": (lambda r: edit_model(r, lambda d: d["state"]["counts"].__setitem__(0, float("nan"))),
+                  ["model-", "non-finite"]),
+    "null count": (lambda r: edit_model(r, lambda d: d["state"]["counts"].__setitem__(0, None)),
+                   ["model-", "counts", "non-finite"]),
+    "negative count": (lambda r: edit_model(r, lambda d: d["state"]["counts"].__setitem__(0, -1)),
+                       ["model-", "counts", "negative"]),
+    "action map low > high": (lambda r: edit_model(r, lambda d: d["state"]["action_map"].update(low=10.0, high=0.5)),
+                              ["model-", "action_map"]),
+    "model replaced": (lambda r: damage(r, "checkpoint/state.json", lambda b: b.replace(b'"model_sha256": "', b'"model_sha256": "0')),
+                       ["model-", "SHA-256"]),
+    "state.json missing": (lambda r: (r / "checkpoint" / "state.json").unlink(), ["state.json", "missing"]),
+    "checkpoint missing": (lambda r: shutil.rmtree(r / "checkpoint"), ["state.json", "missing"]),
+    "state.json broken": (lambda r: damage(r, "checkpoint/state.json", lambda b: b[:-7]),
+                          ["state.json", "not valid JSON", "line 1"]),
+    "config.yml broken": (lambda r: damage(r, "config.yml", lambda b: b + b"\nsteps: [unclosed\n"),
+                          ["config.yml", "not valid YAML", "line"]),
+    "config.yml steps": (lambda r: damage(r, "config.yml", lambda b: b.replace(b"steps: 6", b"steps: -6")),
+                         ["config.yml", "steps"]),
+    "config.yml agent": (lambda r: damage(r, "config.yml", lambda b: b.replace(b"agent: ucb", b"agent: thompson")),
+                         ["config.yml", "hyperparams", "'thompson'"]),
+}
+
+
+@pytest.mark.parametrize("name", list(DAMAGES))
+def test_a_damaged_run_is_refused_naming_file_and_line_and_nothing_changes(ucb_run, tmp_path, name):
+    run = tmp_path / "run"
+    shutil.copytree(ucb_run, run)
+    edit, named = DAMAGES[name]
+    edit(run)
+    before = snapshot(run)
+    assert_refused(lambda: train.main(["--resume", "--out", str(run), "--steps", "9", "--no-progress-bar"]), *named)
+    assert snapshot(run) == before
+
+
+def test_rows_after_the_checkpoint_and_a_cut_last_row_are_flown_again(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    original = train.ProgressWriter.__call__
+
+    def half_row_at_5(self, rec):
+        if rec["step"] == 5:  # what a kill in the middle of a write leaves
+            self.rows._f.write("5,-3.1")
+            self.rows._f.flush()
+            raise KeyboardInterrupt
+        original(self, rec)
+
+    monkeypatch.setattr(train.ProgressWriter, "__call__", half_row_at_5)
+    with pytest.raises(KeyboardInterrupt):
+        train_ucb(tmp_path, out)
+    monkeypatch.setattr(train.ProgressWriter, "__call__", original)
+    resume(out)
+    reference = tmp_path / "reference"
+    train_ucb(tmp_path, reference)
+    assert (out / "progress.csv").read_bytes() == (reference / "progress.csv").read_bytes()
+    assert (out / "model.json").read_bytes() == (reference / "model.json").read_bytes()
+
+
+# ---------------------------------------------------------------------------------------- 5. valid output only
+def with_field(path: tuple, value) -> dict:
+    data = json.loads(json.dumps(SCENARIOS[1]))
+    node = data
+    for key in path[:-1]:
+        node = node.setdefault(key, {})
+    node[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize(("data", "field"), [
+    ({"start": [1000.0, 0.0, 1.0]}, "scenario.start"),
+    ({"start": [0.0, 0.0, -100.0]}, "scenario.start[2]"),
+    ({"target": {"kind": "circle", "radius": 5.0, "period": 0.001}}, "scenario.target.period"),
+    ({"target": {"kind": "circle", "radius": 50.0, "period": 0.5}}, "peak target speed"),
+    ({"target": {"kind": "line", "start": [1.0, 0.0, 0.5], "velocity": [1e300, 0.0, 0.0]}}, "scenario.target.velocity"),
+    ({"target": {"kind": "line", "start": [1.0, 0.0, 0.5], "velocity": [0.0, 0.0, -1.0]}}, "scenario.target.velocity[2]"),
+    ({"target": {"kind": "point", "position": [1e300, 0.0, 0.5]}}, "scenario.target.position[0]"),
+    ({"target": {"kind": "circle", "radius": 1e300}}, "scenario.target.radius"),
+    ({"target": {"kind": "circle", "altitude": -1.0}}, "scenario.target.altitude"),
+    ({"target": {"kind": "circle", "phase": 1e300}}, "scenario.target.phase"),
+    ({"duration": 1e-300}, "scenario.duration"),
+    ({"tolerance": 1e300}, "scenario.tolerance"),
+])
+def test_implausible_scenarios_are_refused_naming_the_field(data, field):
+    assert_refused(lambda: Scenario.from_dict(data), field)
+
+
+def test_the_paper_scenario_and_the_samplers_stay_valid():
+    from impc_gym.envs.base import load_env_config, resolve_sampler
+    from impc_gym.scenarios import ScenarioSampler, paper_scenario
+
+    paper_scenario()
+    conservative = resolve_sampler(load_env_config(ROOT / "env_configs" / "conservative.yml")["scenario_sampler"])
+    rng = np.random.default_rng(7)
+    for sampler in (ScenarioSampler(), conservative):
+        for _ in range(2000):
+            sampler.sample(rng)
+    assert_refused(lambda: ScenarioSampler(altitude_range=(-1.0, 2.0)), "scenario_sampler.altitude_range[0]")
+    assert_refused(lambda: ScenarioSampler(center_span=200.0), "scenario_sampler")
+
+
+def test_results_json_is_strict_and_flags_non_finite_values():
+    text = strict_json({"a": [1.0, float("inf")], "b": {"c": float("nan")}, "d": np.float32(2.5)})
+    data = json.loads(text, parse_constant=pytest.fail)
+    assert data == {"a": [1.0, None], "b": {"c": None}, "d": 2.5, "nonfinite": ["a[1]", "b.c"]}
+
+
+# ---------------------------------------------------------------------------------------- 6. errors say where
+def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("impc_gym/FlightTime-v0:\n  c: [0.5\n")
+    assert_refused(lambda: train.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
+    scen = tmp_path / "s.json"
+    scen.write_text('[{"duration": 2.0},\n {"duration": }]')
+    from impc_gym.policy_eval import load_scenarios
+
+    assert_refused(lambda: load_scenarios(str(scen), 0), str(scen), "line 2")
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    assert_refused(lambda: load_agent(deep), str(deep), "nested too deeply")
+    assert_refused(lambda: read_yaml(tmp_path / "none.yml"), "none.yml", "no such")
+
+
+@pytest.mark.parametrize(("text", "named"), [
+    ('c: "abc"', ["c must be a number", "'abc'"]),
+    ("c: -5", ["c must be in [0, inf]", "-5"]),
+    ("c: .nan", ["c must be finite"]),
+    ("c: true", ["c must be a number"]),
+    ("grid: [1.0, x]", ["grid[1]"]),
+    ("seed: 1.5", ["seed must be an integer"]),
+])
+def test_hyperparameter_values_are_type_and_range_checked(tmp_path, text, named):
+    cfg = tmp_path / "ucb.yml"
+    cfg.write_text(f"impc_gym/FlightTime-v0:\n  {text}\n")
+    assert_refused(lambda: train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0"), str(cfg),
+                   "'impc_gym/FlightTime-v0'", *named)
+
+
+def test_sb3_hyperparameters_and_a_misspelt_env_section(tmp_path):
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text("impc_gym/FlightTime-v0:\n  learning_rate: -1\n")
+    assert_refused(lambda: train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), str(cfg), "learning_rate")
+    cfg.write_text("impc_gym/FlightTime-v0:\n  n_epochs: 2.5\n")
+    assert_refused(lambda: train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), "n_epochs", "integer")
+    typo = tmp_path / "typo.yml"
+    typo.write_text("impc_gym/FlightTim-v0:\n  c: 0.1\n")
+    assert_refused(lambda: train.load_hyperparams(typo, "ucb", "impc_gym/FlightTime-v0"), str(typo), "FlightTim-v0",
+                   "not a registered env")
+
+
+def test_a_bad_scenario_in_a_list_names_its_index(tmp_path):
+    from impc_gym.policy_eval import load_scenarios
+
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps([SCENARIOS[0], SCENARIOS[1], {"target": {"kind": "circle", "radius": -1.0}}]))
+    assert_refused(lambda: load_scenarios(str(scen), 0), str(scen), "scenario [2]", "scenario.target.radius")
+
+
+@pytest.mark.parametrize("env_id", ["impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"])
+def test_unknown_make_kwargs_and_non_real_actions_are_value_errors(env_id):
+    assert_refused(lambda: gym.make(env_id, foo=1), "foo", "allowed")
+    env = gym.make(env_id, disable_env_checker=True)
+    env.reset(seed=0, options={"scenario": SCENARIOS[0]})
+    for action in ("2", ["2"], True, np.array([True]), 1 + 1j, np.array([1 + 1j]), None, object()):
+        assert_refused(lambda action=action: env.unwrapped.t_o_from_action(action), "action")
+    assert env.unwrapped.t_o_from_action(np.array([2], dtype=np.int64)) == (2.0, False)
+
+
+def test_strict_json_reader_refuses_nan_and_names_the_source(tmp_path):
+    path = tmp_path / "x.json"
+    path.write_text('{"a": NaN}')
+    assert_refused(lambda: read_json(path), str(path), "non-finite")
+    assert_refused(lambda: parse_json(b"\xff", "src"), "src", "UTF-8")
+
+
+# ---------------------------------------------------------------------------------------- kill -9
+@pytest.mark.parametrize(("agent", "steps", "every", "trials"), [("linucb", 40, 10, 3), ("ppo", 24, 8, 1)])
+def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, agent, steps, every, trials):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_kill_resume import kill_resume_trials
+
+    config = None
+    if agent == "ppo":
+        config = tmp_path / "ppo.yml"
+        config.write_text("impc_gym/FlightTime-v0:\n  n_steps: 4\n  batch_size: 4\n  n_epochs: 1\n")
+    res = kill_resume_trials(trials, agent, steps, every, seed=3, work=tmp_path, config=config, rng_seed=11)
+    assert res["identical"], res["results"]
+    assert res["killed_mid_run"] >= 1
+
+
+# ---------------------------------------------------------------------------------------- malformed files
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**400, 10**400) | st.floats() | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=12)
+FIELD_NAMES = st.sampled_from(["target", "kind", "radius", "period", "start", "velocity", "position", "duration",
+                               "tolerance", "mass_scale", "wind", "c", "grid", "seed", "n_steps", "learning_rate",
+                               "alpha", "step", "rows", "model", "env", "agent", "counts", "state"])
+
+
+def mutate(data: bytes, draw) -> bytes:
+    """A damaged copy of a valid file: cut, bytes flipped, a field's value replaced, or random content."""
+    how = draw(st.sampled_from(["cut", "flip", "replace", "random", "json"]))
+    if how == "cut":
+        return data[:draw(st.integers(0, max(len(data) - 1, 0)))]
+    if how == "flip":
+        i = draw(st.integers(0, len(data) - 1))
+        return data[:i] + bytes([draw(st.integers(0, 255))]) + data[i + 1:]
+    if how == "replace":
+        field = draw(FIELD_NAMES).encode()
+        value = json.dumps(draw(JSON_VALUES)).encode()
+        return data.replace(b'"' + field + b'": ', b'"' + field + b'": ' + value + b", \"_\": ", 1) \
+            if b'"' + field + b'"' in data else data.replace(field + b": ", field + b": " + value + b" #", 1)
+    if how == "random":
+        return draw(st.binary(max_size=80))
+    return json.dumps(draw(JSON_VALUES)).encode()
+
+
+MALFORMED = settings(max_examples=150, deadline=None, derandomize=True,
+                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+def assert_value_error_naming(call, path: Path) -> None:
+    try:
+        call()
+    except ValueError as e:
+        assert str(path) in str(e), f"{path} not named in {e!r}"
+
+
+@MALFORMED
+@given(data=st.data())
+def test_malformed_scenario_files_give_value_errors_naming_the_file(tmp_path, data):
+    from impc_gym.policy_eval import load_scenarios
+
+    path = tmp_path / "scenarios.json"
+    path.write_bytes(mutate(json.dumps(SCENARIOS, indent=1).encode(), data.draw))
+    assert_value_error_naming(lambda: load_scenarios(str(path), 0), path)
+
+
+@MALFORMED
+@given(data=st.data())
+def test_malformed_hyperparameter_files_give_value_errors_naming_the_file(tmp_path, data):
+    agent = data.draw(st.sampled_from(["ucb", "linucb", "cem", "linear_gaussian", "ppo", "sac"]))
+    path = tmp_path / "hp.yml"
+    valid = (ROOT / "hyperparams" / f"{agent}.yml").read_bytes()
+    path.write_bytes(mutate(valid, data.draw))
+    assert_value_error_naming(lambda: train.load_hyperparams(path, agent, "impc_gym/FlightTime-v0"), path)
+
+
+@MALFORMED
+@given(data=st.data())
+def test_malformed_run_folders_give_value_errors_naming_the_file_and_change_nothing(ucb_run, tmp_path_factory, data):
+    run = tmp_path_factory.mktemp("malformed") / "run"
+    shutil.copytree(ucb_run, run)
+    files = sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file() and p.name != "model.json")
+    target = run / data.draw(st.sampled_from(files))
+    target.write_bytes(mutate(target.read_bytes(), data.draw))
+    before = snapshot(run)
+
+    def validate():
+        args = train.parse_args(["--resume", "--out", str(run)])
+        train.load_run(run, train.resolve_config(args))
+
+    assert_value_error_naming(validate, target)
+    assert snapshot(run) == before
