@@ -1,7 +1,8 @@
 """Learning agents that choose the IMPC time parameter ``t_o``.
 
 ``make_agent(name, **hyperparams)`` builds one of :data:`AGENT_NAMES`; ``load_agent(path)`` reads any
-saved agent (JSON for bandits / policy search, SB3 zip for ``ppo`` / ``sac``: trusted files only).
+saved agent (JSON for bandits / policy search; for ``ppo`` / ``sac`` a zip of JSON and tensors read with
+``torch.load(weights_only=True)``: loading never unpickles code).
 Every agent has the interface of :class:`agents.base.Agent`.
 
 ======================  ==========================================================================
@@ -61,7 +62,8 @@ def make_agent(name: str, **hyperparams) -> Agent:
 
 
 def load_agent(path: str | os.PathLike) -> Agent:
-    """Any saved agent: SB3 zip (trusted only) or JSON."""
+    """Any saved agent: a PPO/SAC zip (:meth:`agents.sb3.SB3Agent.load`) or JSON; ``ValueError``
+    naming the file when it is neither, or damaged."""
     if zipfile.is_zipfile(path):
         from agents.sb3 import SB3Agent
         return SB3Agent.load(path)

@@ -66,12 +66,6 @@ def atomic_write_text(path: PathLike, text: str) -> None:
         f.write(text)
 
 
-def atomic_write_bytes(path: PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_file(path, "wb") as f:
-        f.write(data)
-
-
 # ---------------------------------------------------------------------------------------------- strict JSON
 def _refuse_constant(name: str) -> float:
     raise ValueError(f"{name} is not JSON (non-finite numbers are not allowed)")

@@ -432,23 +432,23 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journa
             journal.record(tasks[i], result)
         bar.update(1)
 
-    todo = []
+    pending = []
     for i, t in enumerate(tasks):
         reused = journal.done.get(TaskJournal.key(t)) if journal is not None else None
         if reused is None:
-            todo.append(i)
+            pending.append(i)
         else:
             results[i] = reused
             bar.update(1)
     try:
         if workers <= 1:
-            for i in todo:
+            for i in pending:
                 finish(i, _run_task(tasks[i]))
         else:
             import multiprocessing as mp
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_task, tasks[i]): i for i in todo}
+                futures = {pool.submit(_run_task, tasks[i]): i for i in pending}
                 for fut in as_completed(futures):
                     i = futures[fut]
                     try:

@@ -485,6 +485,7 @@ def test_strict_json_reader_refuses_nan_and_names_the_source(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------- kill -9
+@pytest.mark.slow
 @pytest.mark.parametrize(("agent", "steps", "every", "trials"), [("linucb", 40, 10, 3), ("ppo", 24, 8, 1)])
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, agent, steps, every, trials):
     sys.path.insert(0, str(ROOT / "benchmarks"))
