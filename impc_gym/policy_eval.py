@@ -88,7 +88,7 @@ DEFAULT_BOUND_INTERVALS = 30
 DEFAULT_BOUND_BUDGET = 4.0
 TEST_STREAM = 0x7E57
 TUNE_STREAM = 0x7E4E
-N_BOOT = 2000
+N_BOOT = 9999
 BASELINES = ("lqr", "mpc")
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}
@@ -500,32 +500,46 @@ def contextual_fits(tune: list[dict], tune_rewards: list[dict], fixed: list[floa
 
 
 # ---------------------------------------------------------------------------------------------- statistics
+def _interval(samples: tuple[np.ndarray, ...], statistic, n: int, seed: int) -> tuple[float | None, float | None]:
+    """95 % BCa interval of ``statistic`` over the paired ``samples`` (resampled together, scenario by
+    scenario). A sample without spread (every flight reached, say) has a point interval: each
+    resample gives the same value, and BCa's acceleration would divide by zero."""
+    from scipy.stats import bootstrap
+
+    if samples[0].size < 2 or all(np.ptp(x) == 0 for x in samples):
+        value = float(statistic(*samples, axis=-1))
+        return value, value
+    res = bootstrap(samples, statistic, n_resamples=n, paired=True, vectorized=True, method="BCa",
+                    confidence_level=0.95, rng=np.random.default_rng(seed))
+    lo, hi = (float(v) for v in (res.confidence_interval.low, res.confidence_interval.high))
+    return (lo if math.isfinite(lo) else None), (hi if math.isfinite(hi) else None)
+
+
 def bootstrap_mean(x, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    """Mean of the finite values of ``x`` with its 95 % BCa bootstrap interval (``n`` resamples).
+    A paired difference is the mean of the per-scenario differences."""
     x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
     if x.size == 0:
         return None
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
-    return {"mean": float(x.mean()), "lo": float(np.percentile(means, 2.5)), "hi": float(np.percentile(means, 97.5)),
-            "n": int(x.size)}
+    lo, hi = _interval((x,), np.mean, n, seed)
+    return {"mean": float(x.mean()), "lo": lo, "hi": hi, "n": int(x.size)}
+
+
+def _share(pol: np.ndarray, best: np.ndarray, orc: np.ndarray, axis: int = -1) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (pol.mean(axis) - best.mean(axis)) / (orc.mean(axis) - best.mean(axis))
 
 
 def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
-    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired bootstrap CI."""
+    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired 95 % BCa bootstrap interval
+    (the three rewards of a scenario are resampled together)."""
     a = np.array([pol, best, orc], float)
     if a.shape[1] == 0:
         return None
-    denom = a[2].mean() - a[1].mean()
-    if not denom > 1e-12:
+    if not a[2].mean() - a[1].mean() > 1e-12:
         return {"mean": None, "lo": None, "hi": None, "n": int(a.shape[1]), "note": "oracle gain is zero"}
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, a.shape[1], (n, a.shape[1]))
-    m = a[:, idx].mean(axis=2)  # (3, n)
-    d = m[2] - m[1]
-    ok = d > 1e-12
-    shares = (m[0][ok] - m[1][ok]) / d[ok]
-    return {"mean": float((a[0].mean() - a[1].mean()) / denom), "lo": float(np.percentile(shares, 2.5)),
-            "hi": float(np.percentile(shares, 97.5)), "n": int(a.shape[1])}
+    lo, hi = _interval(tuple(a), _share, n, seed)
+    return {"mean": float(_share(*a)), "lo": lo, "hi": hi, "n": int(a.shape[1])}
 
 
 def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
@@ -564,7 +578,11 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
 def _ci(c, fmt="{:.2f}") -> str:
     if c is None or c.get("mean") is None:
         return "—"
-    return f"{fmt.format(c['mean'])} [{fmt.format(c['lo'])}, {fmt.format(c['hi'])}]"
+
+    def bound(v):
+        return "—" if v is None else fmt.format(v)
+
+    return f"{fmt.format(c['mean'])} [{bound(c['lo'])}, {bound(c['hi'])}]"
 
 
 def markdown_table(summary: dict) -> str:
