@@ -64,8 +64,15 @@ class ActionMap:
         """Read the env's ``t_o_low``/``t_o_high``/``normalize_action`` (through wrappers and vector
         envs when they expose them), else infer from the action space: ``Box(-1, 1)`` is normalized
         onto the default range (``t_o`` is never negative), any other ``Box`` is ``t_o`` in seconds."""
+        names = ("t_o_low", "t_o_high", "normalize_action")
+        if hasattr(env, "get_attr") and hasattr(env, "env_method"):  # an SB3 VecEnv (in subprocesses, maybe)
+            try:
+                low, high, normalized = (env.get_attr(a, indices=[0])[0] for a in names)
+                return cls(float(low), float(high), bool(normalized))
+            except AttributeError:
+                pass
         base = getattr(env, "unwrapped", env)
-        if all(hasattr(base, a) for a in ("t_o_low", "t_o_high", "normalize_action")):
+        if all(hasattr(base, a) for a in names):
             return cls(float(base.t_o_low), float(base.t_o_high), bool(base.normalize_action))
         space = getattr(env, "single_action_space", None) or env.action_space
         low, high = float(np.min(space.low)), float(np.max(space.high))

@@ -6,9 +6,9 @@ expects; ``learn`` refuses any other action space). ``FlightTime-v0`` episodes a
 steps (= flights on ``FlightTime-v0``); PPO collects whole rollouts of ``n_steps * n_envs``, so a
 ``learn`` call may run a few steps past ``steps``.
 
-``learn`` accepts a gymnasium ``Env``, a gymnasium ``VectorEnv`` made with
-``autoreset_mode=SAME_STEP`` (see :func:`make_vec_env`, e.g. ``gymnasium.make_vec(...,
-vectorization_mode="async")``; adapted by :class:`GymVectorToSB3`), or an SB3 ``VecEnv``.
+``learn`` accepts a gymnasium ``Env`` (wrapped in SB3's ``Monitor`` and a ``DummyVecEnv``) or an SB3
+``VecEnv``, e.g. ``stable_baselines3.common.env_util.make_vec_env(env_id, n_envs,
+vec_env_cls=SubprocVecEnv, env_kwargs={"normalize_action": True})``, which puts ``Monitor`` inside.
 
 Files: a zip that holds nothing to unpickle, so loading one never runs code from it:
 
@@ -86,90 +86,22 @@ def _space_from_dict(data: Any, name: str) -> gym.spaces.Box:
     return gym.spaces.Box(low.astype(data["dtype"]), high.astype(data["dtype"]), dtype=data["dtype"])
 
 
-def make_vec_env(env_id: str, n_envs: int, mode: str = "async", **env_kwargs) -> gym.vector.VectorEnv:
-    """``gymnasium.make_vec`` with the same-step autoreset SB3 needs."""
-    return gym.make_vec(env_id, num_envs=n_envs, vectorization_mode=mode,
-                        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}, **env_kwargs)
-
-
-def _index_info(info: dict, i: int) -> dict:
-    """Element ``i`` of a gymnasium vector info dict (arrays with ``_key`` masks, nested dicts)."""
-    out = {}
-    for k, v in info.items():
-        if k.startswith("_"):
-            continue
-        mask = info.get("_" + k)
-        if mask is not None and not bool(np.asarray(mask)[i]):
-            continue
-        out[k] = _index_info(v, i) if isinstance(v, dict) else v[i]
-    return out
-
-
-def _sb3_vec_env_base():
-    from stable_baselines3.common.vec_env import VecEnv
-    return VecEnv
-
-
-class GymVectorToSB3(_sb3_vec_env_base()):
-    """A gymnasium ``VectorEnv`` (``autoreset_mode=SAME_STEP``) seen as an SB3 ``VecEnv``."""
-
-    def __init__(self, venv: gym.vector.VectorEnv):
-        mode = venv.metadata.get("autoreset_mode")
-        if mode is not None and mode != gym.vector.AutoresetMode.SAME_STEP:
-            raise ValueError(f"the vector env needs autoreset_mode=SAME_STEP for SB3, it has {mode}; "
-                             f"use agents.sb3.make_vec_env")
-        self.venv = venv
-        self._actions = None
-        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
-
-    def reset(self):
-        seeds = self._seeds if any(s is not None for s in self._seeds) else None
-        obs, self._reset_info = self.venv.reset(seed=seeds)
-        self._reset_seeds()
-        return obs
-
-    def step_async(self, actions):
-        self._actions = np.asarray(actions)
-
-    def step_wait(self):
-        obs, rew, term, trunc, info = self.venv.step(self._actions)
-        dones = np.logical_or(term, trunc)
-        infos = []
-        for i in range(self.num_envs):
-            if dones[i]:
-                d = _index_info(info.get("final_info", {}), i)
-                d["terminal_observation"] = info["final_obs"][i]
-                d["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
-            else:
-                d = _index_info(info, i)
-            infos.append(d)
-        return obs, np.asarray(rew, np.float32), dones, infos
-
-    def close(self):
-        self.venv.close()
-
-    def get_attr(self, attr_name, indices=None):
-        values = self.venv.get_attr(attr_name)
-        return [values[i] for i in self._get_indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None):
-        self.venv.set_attr(attr_name, value)
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        values = self.venv.call(method_name, *method_args, **method_kwargs)
-        return [values[i] for i in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._get_indices(indices)]
-
-
 def as_sb3_vec_env(env):
+    """``env`` as an SB3 ``VecEnv``: a ``VecEnv`` as it is (make several with SB3's
+    ``make_vec_env``, which wraps each in ``Monitor``), a gymnasium ``Env`` in a one-env
+    ``DummyVecEnv``, behind ``Monitor`` unless it has one (its episode statistics are
+    ``rollout/ep_rew_mean``)."""
+    from stable_baselines3.common.env_util import is_wrapped
+    from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
     if isinstance(env, VecEnv):
         return env
     if isinstance(env, gym.vector.VectorEnv):
-        return GymVectorToSB3(env)
-    return DummyVecEnv([lambda: env])
+        raise ValueError("a gymnasium VectorEnv is not an SB3 VecEnv; make several envs with "
+                         "stable_baselines3.common.env_util.make_vec_env")
+    monitored = env if is_wrapped(env, Monitor) else Monitor(env)
+    return DummyVecEnv([lambda: monitored])
 
 
 def _progress_callback(user_cb: Callback | None, agent: SB3Agent):
@@ -483,4 +415,4 @@ class SACAgent(SB3Agent):
 
 
 SB3_AGENTS: dict[str, type[SB3Agent]] = {"ppo": PPOAgent, "sac": SACAgent}
-__all__ = ["SB3_AGENTS", "GymVectorToSB3", "PPOAgent", "SACAgent", "SB3Agent", "as_sb3_vec_env", "make_vec_env"]
+__all__ = ["SB3_AGENTS", "PPOAgent", "SACAgent", "SB3Agent", "as_sb3_vec_env"]

@@ -39,11 +39,10 @@ either way. The reward is ``FlightTime-v0``'s: ``-flight_time`` when reached, el
 :func:`impc_gym.envs.flight_time.unreached_reward` (the env stops at the first reach, so a crash
 after a reach does not change the reward).
 
-Seed streams. ``random:N`` with seed ``S`` draws from
+Seed streams (:mod:`impc_gym.seeding`). ``random:N`` with seed ``S`` draws from
 ``numpy.random.default_rng(SeedSequence(S, spawn_key=(TEST_STREAM,)))`` and the tuning set from
-``SeedSequence(S, spawn_key=(TUNE_STREAM,))``. ``train.py`` seeds its env with
-``reset(seed=seed + 1_000_003 * step)``, i.e. ``SeedSequence(seed')`` without a spawn key, so neither
-stream coincides with a training stream, whatever the seeds.
+``SeedSequence(S, spawn_key=(TUNE_STREAM,))``; ``train.py``'s streams have other first spawn-key
+words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
 Parallelism: scenarios are independent tasks of a ``ProcessPoolExecutor`` (``spawn`` context) whose
 module-level worker :func:`_run_task` builds its controllers once per process; every flight resets
@@ -52,7 +51,6 @@ its controller, so the rows do not depend on the number of workers or the order 
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -66,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from impc_gym import seeding
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
@@ -86,8 +85,8 @@ DEFAULT_ORACLE_STEP = 0.1
 DEFAULT_TUNING = 50
 DEFAULT_BOUND_INTERVALS = 30
 DEFAULT_BOUND_BUDGET = 4.0
-TEST_STREAM = 0x7E57
-TUNE_STREAM = 0x7E4E
+TEST_STREAM = seeding.TEST
+TUNE_STREAM = seeding.TUNE
 N_BOOT = 9999
 BASELINES = ("lqr", "mpc")
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
@@ -101,7 +100,7 @@ def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None)
     defaults when ``None``) from the seed stream."""
     from impc_gym.scenarios import ScenarioSampler
 
-    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(stream),)))
+    rng = seeding.stream_rng(seed, stream)
     sampler = sampler or ScenarioSampler()
     return [sampler.sample(rng).to_dict() for _ in range(int(n))]
 
@@ -631,25 +630,12 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
             ax.set_title(p, fontsize=9)
         made.append(save_figure(fig, out, "t_o_vs_oracle.png"))
 
-    curves = []
-    for run, p in zip(run_dirs, policies):
-        path = Path(run) / "progress.csv"
-        if path.is_file():
-            with open(path, newline="") as f:
-                rr = list(csv.DictReader(f))
-            if rr:
-                curves.append((p, np.array([float(r["step"]) for r in rr]), np.array([float(r["reward"]) for r in rr])))
-    if curves:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for p, st, rw in curves:
-            w = max(1, min(50, len(rw) // 5))
-            smooth = np.convolve(rw, np.ones(w) / w, mode="valid")
-            ax.plot(st[w - 1:], smooth, label=f"{p} (mean of {w})")
-        ax.set_xlabel("training step (flight)")
-        ax.set_ylabel("episode reward")
-        ax.legend(fontsize=8)
-        ax.set_title("learning curves (progress.csv)")
-        made.append(save_figure(fig, out, "learning_curves.png"))
+    trained = [(run, p) for run, p in zip(run_dirs, policies) if (Path(run) / "progress.csv").is_file()]
+    if trained:
+        from impc_gym.plot import plot_learning_curves
+
+        plot_learning_curves([r for r, _ in trained], out / "learning_curves.png", labels=[p for _, p in trained])
+        made.append("learning_curves.png")
     return made
 
 

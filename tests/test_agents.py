@@ -1,4 +1,4 @@
-"""Agents (issue 6): interface, bandits on the paper scenario, save/load, config validation, train.py resume.
+"""Agents: interface, bandits on the paper scenario, save/load, config validation, train.py resume.
 
 Fast: a short grid, a cached-reward copy of the (deterministic) paper scenario, tiny SB3 rollouts.
 """
@@ -285,7 +285,7 @@ def test_load_wrong_kind_or_corrupted_is_value_error(tmp_path):
 
 # ---------------------------------------------------------------------------------------- config
 def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
-    import train
+    from impc_gym import train
 
     with pytest.raises(ValueError, match=r"'bogus'.*allowed: \[.*'c'"):
         make_agent("ucb", bogus=1)
@@ -300,7 +300,7 @@ def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
 
 @pytest.mark.parametrize("name", AGENT_NAMES)
 def test_shipped_hyperparams_files_are_valid(name):
-    import train
+    from impc_gym import train
 
     for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
         train.load_hyperparams(None, name, env_id)
@@ -315,7 +315,7 @@ def read_steps(path):
 
 
 def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
-    import train
+    from impc_gym import train
 
     cfg = tmp_path / "ucb.yml"
     cfg.write_text(f"impc_gym/FlightTime-v0:\n  grid: {SHORT_GRID}\n")
@@ -352,7 +352,7 @@ def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
 
 
 def test_train_sb3_agent_writes_zip(tmp_path):
-    import train
+    from impc_gym import train
 
     out = tmp_path / "ppo"
     cfg = tmp_path / "ppo.yml"

@@ -1,4 +1,4 @@
-"""The Gymnasium environments FlightTime-v0 and FlightTimeAdaptive-v0 (issue 5)."""
+"""The Gymnasium environments FlightTime-v0 and FlightTimeAdaptive-v0."""
 
 from __future__ import annotations
 

@@ -1,16 +1,12 @@
-"""evaluate.py --policy (issue 7): a tiny trained bandit on three short scenarios, outputs and invariants."""
+"""evaluate.py --policy: a tiny trained bandit on three short scenarios, outputs and invariants."""
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
 
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
@@ -23,18 +19,14 @@ ROW_KEYS = {"scenario", "method", "t_o", "flight_time", "reached", "crashed", "t
 
 
 def _evaluate_module():
-    spec = importlib.util.spec_from_file_location("evaluate_cli", ROOT / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("impc_gym.evaluate")
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario) and a scenario file."""
     tmp = tmp_path_factory.mktemp("evalpol")
-    sys.path.insert(0, str(ROOT))
-    import train
+    from impc_gym import train
 
     cfg = tmp / "ucb.yml"
     cfg.write_text("impc_gym/FlightTime-v0:\n  grid: [1.0, 2.4, 5.0]\n  c: 0.5\n")
@@ -183,9 +175,8 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
 def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):
     """``--env-config`` is stored in the run, shapes its env, and evaluate.py flies the run's scenarios
     and baselines with it; a run is never evaluated against baselines of another config."""
-    sys.path.insert(0, str(ROOT))
-    import train
     from impc_gym import policy_eval as pe
+    from impc_gym import train
     from impc_gym.controllers import MPCSettings, make_controller
     from impc_gym.simulation import SimConfig, run_flight
 
@@ -255,12 +246,11 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
 def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
     """A PPO run of FlightTimeAdaptive-v0 is evaluated by re-choosing t_o at every decision, as in
     training; its row is the env's flight, scored with FlightTime-v0's reward like every other row."""
-    sys.path.insert(0, str(ROOT))
     import gymnasium as gym
 
-    import train
     from agents import load_agent
     from impc_gym import policy_eval as pe
+    from impc_gym import train
 
     cfg = tmp_path / "ppo.yml"
     cfg.write_text("impc_gym/FlightTimeAdaptive-v0:\n  n_steps: 8\n  batch_size: 8\n  n_epochs: 1\n")

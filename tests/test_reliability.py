@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
-import importlib.util
+import importlib
 import io
 import json
 import pickle
@@ -27,8 +27,7 @@ from impc_gym.io import parse_json, read_json, read_yaml, strict_json
 from impc_gym.scenarios import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-import train  # noqa: E402
+from impc_gym import train  # noqa: E402
 
 GRID = [1.0, 2.4, 5.0]
 SCENARIOS = [
@@ -38,10 +37,7 @@ SCENARIOS = [
 
 
 def evaluate_module():
-    spec = importlib.util.spec_from_file_location("evaluate_cli", ROOT / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("impc_gym.evaluate")
 
 
 def snapshot(directory: Path) -> dict[str, bytes]:

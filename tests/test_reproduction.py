@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
-from pathlib import Path
 
 import pytest
 
 from impc_gym.reproduction import PAPER, reproduce_paper
 
-ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("errors.png", "inputs.png", "paths3d.png", "flight_time_vs_t_o.png")
 BOUNDS = ("bound_intercept", "bound_rendezvous")
 
 
 def _evaluate_module():
-    spec = importlib.util.spec_from_file_location("evaluate_cli", ROOT / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module("impc_gym.evaluate")
 
 
 def _is_number(x) -> bool:

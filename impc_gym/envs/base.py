@@ -62,16 +62,23 @@ def resolve_settings(value: Any) -> MPCSettings | None:
 
 
 ENV_CONFIG_KEYS = ("scenario_sampler", "controller_settings")
+ENV_CONFIGS = Path(__file__).resolve().parent.parent / "env_configs"
+"""The env configs shipped with the package (``--env-config NAME``)."""
 
 
 def load_env_config(path: str | os.PathLike) -> dict:
     """The env keyword arguments of a YAML env config (``scenario_sampler``: a dict of
     :class:`~impc_gym.scenarios.ScenarioSampler` fields or a bool; ``controller_settings``: a dict of
     :class:`~impc_gym.controllers.MPCSettings` fields), validated: a bad key or value raises
-    ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``."""
+    ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``. A bare
+    name that is no file (``conservative``) is one of the package's ``env_configs/`` (:data:`ENV_CONFIGS`)."""
     path = Path(path)
+    packaged = ENV_CONFIGS / f"{path}.yml"
+    if not path.is_file() and path.name == str(path) and packaged.is_file():
+        path = packaged
     if not path.is_file():
-        raise ValueError(f"env config {path}: no such file")
+        names = sorted(p.stem for p in ENV_CONFIGS.glob("*.yml"))
+        raise ValueError(f"env config {path}: no such file (nor one of the package's env configs {names})")
     return check_env_config(read_yaml(path, "env config") or {}, f"env config {path}")
 
 
