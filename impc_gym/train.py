@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import hashlib
 import json
 import os
@@ -328,11 +329,17 @@ def make_env(cfg: dict):
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    # render_mode stays the env's default (make_vec_env would ask for rgb_array)
-    kwargs = {"render_mode": None, **env_kwargs(cfg)}
+    kwargs = env_kwargs(cfg)
     gym.make(cfg["env"], **kwargs).close()  # a bad argument is a ValueError here, not a dead subprocess
-    return make_vec_env(cfg["env"], n_envs=cfg["n_envs"], env_kwargs=kwargs,
+    return make_vec_env(functools.partial(make_one_env, cfg["env"]), n_envs=cfg["n_envs"], env_kwargs=kwargs,
                         vec_env_cls=SubprocVecEnv if cfg["n_envs"] > 1 else DummyVecEnv)
+
+
+def make_one_env(env_id: str, **kwargs) -> gym.Env:
+    """``gymnasium.make``, as a function of this package: a ``SubprocVecEnv`` worker that unpickles it
+    imports the package, which registers the env ids (a worker started by forkserver or spawn has
+    not imported it otherwise)."""
+    return gym.make(env_id, **kwargs)
 
 
 def env_seed(cfg: dict, step: int) -> int:

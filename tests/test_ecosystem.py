@@ -1,0 +1,290 @@
+"""The package among the tools its users have: SB3's Monitor and TensorBoard scalars, held-out
+evaluations, rl-zoo3, console scripts from a non-editable install, gymnasium's module:id form, the
+examples, impc-plot, scipy's bootstrap and the seed streams."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from impc_gym import seeding, train
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT_GRID = [1.0, 2.4, 5.0]
+# a short scenario family: flights of at most 2 s keep the held-out evaluations cheap
+SHORT_SAMPLER = {"duration": 2.0}
+
+
+def run(argv: list[str], cwd: Path, timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run a command; its output is in the assertion message when it fails."""
+    done = subprocess.run(argv, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+    assert done.returncode == 0, f"{argv} exited {done.returncode}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    return done
+
+
+def rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def scalar_tags(tb_dir: Path) -> set[str]:
+    """Every scalar tag in the TensorBoard event files under ``tb_dir``, read with tensorboard's reader."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = set()
+    for events in tb_dir.rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
+
+
+@pytest.fixture(scope="module")
+def env_config(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("envcfg") / "short.yml"
+    path.write_text(yaml.safe_dump({"scenario_sampler": SHORT_SAMPLER}))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- SB3 + TensorBoard
+@pytest.mark.parametrize("algo, hyperparams", [
+    ("ppo", {"n_steps": 8, "batch_size": 8, "n_epochs": 1}),
+    ("sac", {"learning_starts": 4, "batch_size": 4, "gradient_steps": 1}),
+])
+def test_sb3_tensorboard_has_the_episode_reward_and_the_evaluation(tmp_path, env_config, algo, hyperparams):
+    cfg = tmp_path / f"{algo}.yml"
+    cfg.write_text(yaml.safe_dump({"impc_gym/FlightTime-v0": hyperparams}))
+    out = tmp_path / "run"
+    train.main(["--algo", algo, "-n", "16", "--checkpoint-every", "8", "--eval-every", "8", "--eval-episodes", "2",
+                "--env-config", str(env_config), "--config", str(cfg), "--out", str(out), "-tb", str(tmp_path / "tb"),
+                "--no-progress-bar"])
+    tags = scalar_tags(tmp_path / "tb")
+    assert "rollout/ep_rew_mean" in tags, tags  # Monitor inside make_vec_env
+    assert {"eval/mean_reward", "eval/success_rate", "eval/mean_t_o"} <= tags, tags
+    evals = rows(out / "eval.csv")
+    assert [int(r["step"]) for r in evals] == [8, 16]
+    assert all(-10.0 < float(r["mean_reward"]) < 0.0 for r in evals)
+
+
+def test_n_envs_2_learns_on_a_subproc_vec_env_of_monitors(tmp_path, env_config):
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    cfg = yaml.safe_load(yaml.safe_dump(train.resolve_config(train.parse_args(
+        ["--agent", "ppo", "--n-envs", "2", "--env-config", str(env_config), "--out", str(tmp_path / "r")]))))
+    venv = train.make_env(cfg)
+    try:
+        assert isinstance(venv, SubprocVecEnv)
+        assert venv.env_is_wrapped(Monitor) == [True, True]
+        venv.set_attr("t_o_high", 7.0, indices=[1])  # indices reach the one subprocess named
+        assert venv.get_attr("t_o_high") == [10.0, 7.0]
+    finally:
+        venv.close()
+
+
+# ---------------------------------------------------------------------------------------------- held-out evaluation
+def test_a_killed_run_with_evaluations_resumes_to_the_same_files(tmp_path, env_config, monkeypatch):
+    cfg = tmp_path / "ucb.yml"
+    cfg.write_text(yaml.safe_dump({"impc_gym/FlightTime-v0": {"grid": SHORT_GRID}}))
+    argv = ["--agent", "ucb", "--steps", "8", "--checkpoint-every", "2", "--eval-every", "4", "--eval-episodes", "2",
+            "--env-config", str(env_config), "--config", str(cfg), "--no-progress-bar"]
+    train.main([*argv, "--out", str(tmp_path / "whole")])
+    original = train.save_checkpoint
+
+    def killed_before_the_last_checkpoint(agent, out, cfg, env):
+        if agent.num_steps == 8:  # its evaluation's eval.csv row is written, the checkpoint is not
+            raise KeyboardInterrupt("killed")
+        original(agent, out, cfg, env)
+
+    monkeypatch.setattr(train, "save_checkpoint", killed_before_the_last_checkpoint)
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        train.main([*argv, "--out", str(cut)])
+    assert [int(r["step"]) for r in rows(cut / "eval.csv")] == [4, 8]
+    monkeypatch.setattr(train, "save_checkpoint", original)
+    train.main(["--resume", "--out", str(cut), "--no-progress-bar"])
+    for name in ("progress.csv", "eval.csv", "model.json"):
+        assert (cut / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
+def test_evaluations_touch_no_training_state(tmp_path, env_config):
+    cfg = tmp_path / "ucb.yml"
+    cfg.write_text(yaml.safe_dump({"impc_gym/FlightTime-v0": {"grid": SHORT_GRID}}))
+    common = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "2", "--env-config", str(env_config),
+              "--config", str(cfg), "--no-progress-bar"]
+    train.main([*common, "--out", str(tmp_path / "plain")])
+    train.main([*common, "--eval-every", "2", "--eval-episodes", "2", "--out", str(tmp_path / "evaluated")])
+    for name in ("progress.csv", "model.json"):
+        assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "evaluated" / name).read_bytes()
+    held_out = train.eval_scenarios(train.check_config(yaml.safe_load((tmp_path / "evaluated" / "config.yml")
+                                                                      .read_text()), "config.yml"))
+    assert len(held_out) == 2 and held_out[0]["duration"] == 2.0
+
+
+def test_a_resumed_config_is_checked_like_a_fresh_one(tmp_path):
+    out = tmp_path / "run"
+    train.main(["--agent", "ucb", "--steps", "2", "--checkpoint-every", "2", "--out", str(out), "--no-progress-bar"])
+    cfg = yaml.safe_load((out / "config.yml").read_text())
+    for field, value in (("eval_every", -1), ("tensorboard", str(tmp_path / "tb"))):
+        (out / "config.yml").write_text(yaml.safe_dump({**cfg, field: value}))
+        with pytest.raises(ValueError, match=rf"{out / 'config.yml'}.*{field}"):
+            train.main(["--resume", "--out", str(out), "--no-progress-bar"])
+        with pytest.raises(ValueError, match=rf"the command line: {field}"):
+            train.check_config({**cfg, field: value}, "the command line")
+
+
+# ---------------------------------------------------------------------------------------------- rl-zoo3 and its spellings
+def test_shipped_ppo_hyperparams_are_rl_zoo3s_format():
+    section = train.load_hyperparams(None, "ppo", "impc_gym/FlightTime-v0")
+    assert {"n_timesteps", "policy", "normalize"} <= set(section)
+    cfg = train.resolve_config(train.parse_args(["--algo", "ppo", "--out", "x"]))
+    assert cfg["steps"] == section["n_timesteps"]  # n_timesteps is the default budget
+    assert "n_timesteps" not in cfg["hyperparams"] and cfg["hyperparams"]["policy"] == "MlpPolicy"
+
+
+@pytest.mark.parametrize("text, named", [
+    ("normalize: true", "normalize"),
+    ("env_kwargs: {scenario_sampler: true}", "env_kwargs"),
+    ("n_timesteps: -5", "n_timesteps"),
+])
+def test_zoo_keys_train_py_cannot_honour_are_refused(tmp_path, text, named):
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text(f"impc_gym/FlightTime-v0:\n  {text}\n")
+    with pytest.raises(ValueError, match=rf"{cfg}.*{named}"):
+        train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0")
+
+
+def test_rl_zoo3_spellings_mean_the_same(tmp_path):
+    args = train.parse_args(["--algo", "ucb", "-n", "4", "-f", str(tmp_path / "logs"), "--seed", "3"])
+    cfg = train.resolve_config(args)
+    assert (cfg["agent"], cfg["steps"], cfg["out"]) == ("ucb", 4, str(tmp_path / "logs" / "ucb-3"))
+    cfg = train.resolve_config(train.parse_args(["--algo", "ppo", "-tb", str(tmp_path / "tb"), "--out", "x"]))
+    assert cfg["tensorboard"] == str(tmp_path / "tb")
+    with pytest.raises(ValueError, match="tensorboard"):
+        train.resolve_config(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
+
+
+@pytest.mark.slow
+def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    t0 = time.time()
+    run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
+         "--gym-packages", "impc_gym", "-n", "256", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"),
+         "-f", str(tmp_path / "logs"), "--eval-freq", "-1"], cwd=tmp_path)
+    saved = list((tmp_path / "logs" / "ppo").glob("impc_gym-FlightTime-v0_*/impc_gym-FlightTime-v0.zip"))
+    assert saved, list((tmp_path / "logs").rglob("*"))
+    monitor = (saved[0].parent / "0.monitor.csv").read_text().splitlines()
+    assert len(monitor) - 2 >= 256, len(monitor)  # one row per flight after the two header lines
+    print(f"rl-zoo3 -n 256: {time.time() - t0:.1f} s")
+
+
+# ---------------------------------------------------------------------------------------------- packaging
+@pytest.mark.slow
+def test_console_scripts_work_from_a_non_editable_install(tmp_path):
+    t0 = time.time()
+    venv = tmp_path / "venv"
+    run([sys.executable, "-m", "venv", str(venv)], cwd=tmp_path)
+    run([str(venv / "bin" / "pip"), "install", "--quiet", str(ROOT)], cwd=tmp_path, timeout=900)
+    installed = time.time() - t0
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    run([str(venv / "bin" / "impc-train"), "--agent", "ucb", "--steps", "50", "--out", "X", "--no-progress-bar"],
+        cwd=elsewhere)
+    assert len(rows(elsewhere / "X" / "progress.csv")) == 50 and (elsewhere / "X" / "model.json").is_file()
+    run([str(venv / "bin" / "impc-evaluate"), "--quick", "--out", "Y", "--no-progress"], cwd=elsewhere)
+    assert (elsewhere / "Y" / "results.md").is_file()
+    answer = run([str(venv / "bin" / "python"), "-m", "impc_gym"], cwd=elsewhere).stdout
+    assert "impc-train" in answer and "impc_gym/FlightTimeAdaptive-v0" in answer
+    found = run([str(venv / "bin" / "python"), "-c", "import impc_gym, os; print(impc_gym.__file__)"], cwd=elsewhere)
+    assert str(venv) in found.stdout  # the installed copy, not the checkout
+    print(f"fresh venv + pip install .: {installed:.1f} s; all: {time.time() - t0:.1f} s")
+
+
+def test_the_version_and_the_shipped_files():
+    import importlib.metadata
+
+    import impc_gym
+    from impc_gym.envs.base import load_env_config
+
+    assert impc_gym.__version__ == importlib.metadata.version("impc-gym")
+    assert load_env_config("conservative") == load_env_config(ROOT / "impc_gym" / "env_configs" / "conservative.yml")
+    with pytest.raises(ValueError, match="conservative"):
+        load_env_config("no-such-config")
+
+
+def test_gymnasium_finds_the_envs_without_an_import_and_the_adaptive_one_is_limited(tmp_path):
+    code = ("import gymnasium as gym; env = gym.make('impc_gym:impc_gym/FlightTimeAdaptive-v0'); "
+            "print(env.spec.max_episode_steps)")
+    out = run([sys.executable, "-c", code], cwd=tmp_path).stdout
+    assert int(out.strip()) == 12_000
+
+
+# ---------------------------------------------------------------------------------------------- examples and impc-plot
+def test_examples_run(tmp_path):
+    done = run([sys.executable, str(ROOT / "examples" / "train_ppo_sb3.py"), "64"], cwd=tmp_path)
+    assert "t_o = " in done.stdout
+    run([sys.executable, str(ROOT / "examples" / "fly_controllers.py"), "--duration", "1.5", "--out", "f.png"],
+        cwd=tmp_path)
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+    train.main(["--agent", "ucb", "--steps", "4", "--random-scenarios", "--out", str(tmp_path / "run"),
+                "--no-progress-bar"])
+    done = run([sys.executable, str(ROOT / "examples" / "evaluate_run.py"), str(tmp_path / "run"), "--episodes", "2"],
+               cwd=tmp_path)
+    assert "reward" in done.stdout and "over 2 flights" in done.stdout
+    assert len((ROOT / "examples" / "train_ppo_sb3.py").read_text().splitlines()) < 15
+
+
+def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
+    from impc_gym import plot
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    common = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "2", "--env-config", str(env_config),
+              "--no-progress-bar"]
+    train.main([*common, "--out", str(a), "--eval-every", "2", "--eval-episodes", "1"])
+    train.main([*common, "--out", str(b)])
+    curves = plot.read_curves(a)
+    assert list(curves["eval_flights"]) == [2, 4, 6] and curves["flights"][-1] == 6
+    assert plot.cli([str(a), str(b), "--out", str(tmp_path / "c.png"), "--window", "2"]) == 0
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open(b / "progress.csv", "a") as f:
+        f.write("7,not-a-number,,\n")
+    with pytest.raises(SystemExit):
+        plot.cli([str(b), "--out", str(tmp_path / "d.png")])
+    with pytest.raises(ValueError, match=rf"{b / 'progress.csv'}: line 8"):
+        plot.read_curves(b)
+
+
+# ---------------------------------------------------------------------------------------------- statistics and seeds
+def test_intervals_are_scipys_paired_bca_bootstrap():
+    from scipy.stats import bootstrap
+
+    from impc_gym import policy_eval as pe
+
+    x = np.random.default_rng(4).normal(0.03, 0.2, 120)
+    got = pe.bootstrap_mean(x)
+    want = bootstrap((x,), np.mean, n_resamples=9999, method="BCa", rng=np.random.default_rng(0)).confidence_interval
+    assert pe.N_BOOT >= 9999 and (got["lo"], got["hi"]) == pytest.approx((want.low, want.high))
+    assert pe.bootstrap_mean(x) == got  # same seed, same interval
+    assert pe.bootstrap_mean([1.0] * 30) == {"mean": 1.0, "lo": 1.0, "hi": 1.0, "n": 30}
+    best = np.random.default_rng(5).normal(-4.0, 0.5, 120)
+    share = pe.gain_share(best + 0.5 * (x + 0.2), best, best + x + 0.2)
+    assert share["lo"] < share["mean"] < share["hi"]
+
+
+def test_train_seeds_are_seed_sequence_children():
+    cfg = {"seed": 7}
+    want = np.random.SeedSequence(7, spawn_key=(seeding.TRAIN, 50)).generate_state(1, np.uint64)[0]
+    assert train.env_seed(cfg, 50) == int(want)
+    assert len({train.env_seed(cfg, s) for s in range(100)}) == 100
+    assert train.agent_seed(cfg) < 2**32
+    keys = (seeding.AGENT, seeding.TRAIN, seeding.EVAL, seeding.TEST, seeding.TUNE)
+    assert len(set(keys)) == len(keys)
