@@ -291,9 +291,11 @@ class SB3Agent(Agent):
         agent.action_map = ActionMap(**meta["action_map"])
         from stable_baselines3.common.vec_env import DummyVecEnv
 
-        spaces_env = _SpacesOnly(_space_from_dict(meta["observation_space"], "observation_space"),
-                                 _space_from_dict(meta["action_space"], "action_space"))
-        venv = DummyVecEnv([lambda: spaces_env] * check_int("n_envs", meta["n_envs"], 1, 1024))
+        observation_space = _space_from_dict(meta["observation_space"], "observation_space")
+        action_space = _space_from_dict(meta["action_space"], "action_space")
+        # one instance per env: SB3 refuses a DummyVecEnv whose envs are the same object
+        venv = DummyVecEnv([lambda: _SpacesOnly(observation_space, action_space)]
+                           * check_int("n_envs", meta["n_envs"], 1, 1024))
         model = cls.algo_class()(agent.policy, venv, seed=agent.seed, device=device, verbose=agent.verbose,
                                  **agent.algo_kwargs)
         try:

@@ -91,6 +91,31 @@ def test_n_envs_2_learns_on_a_subproc_vec_env_of_monitors(tmp_path, env_config):
         venv.close()
 
 
+def test_a_ppo_run_on_two_subproc_envs_loads_and_resumes_to_the_same_files(tmp_path, env_config, monkeypatch):
+    from agents import load_agent
+
+    cfg = tmp_path / "ppo.yml"
+    cfg.write_text(yaml.safe_dump({"impc_gym/FlightTime-v0": {"n_steps": 4, "batch_size": 8, "n_epochs": 1}}))
+    argv = ["--agent", "ppo", "--n-envs", "2", "-n", "16", "--checkpoint-every", "8", "--env-config", str(env_config),
+            "--config", str(cfg), "--no-progress-bar"]
+    train.main([*argv, "--out", str(tmp_path / "whole")])
+    assert load_agent(tmp_path / "whole" / "model.zip").model.n_envs == 2
+    original = train.save_checkpoint
+
+    def killed_at_16(agent, out, cfg, env):
+        if agent.num_steps == 16:
+            raise KeyboardInterrupt("killed")
+        original(agent, out, cfg, env)
+
+    monkeypatch.setattr(train, "save_checkpoint", killed_at_16)
+    with pytest.raises(KeyboardInterrupt):
+        train.main([*argv, "--out", str(tmp_path / "cut")])
+    monkeypatch.setattr(train, "save_checkpoint", original)
+    train.main(["--resume", "--out", str(tmp_path / "cut"), "--no-progress-bar"])
+    for name in ("progress.csv", "model.zip"):
+        assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
 # ---------------------------------------------------------------------------------------------- held-out evaluation
 def test_a_killed_run_with_evaluations_resumes_to_the_same_files(tmp_path, env_config, monkeypatch):
     cfg = tmp_path / "ucb.yml"
