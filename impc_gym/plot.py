@@ -3,7 +3,7 @@
     impc-plot runs/linucb-rand3000 runs/ppo-rand3000 --out curves.png
 
 One PNG of two panels against the flights (episodes) flown in training: the episode reward and the
-``t_o`` chosen (the first decision's ``t_o`` on ``FlightTimeAdaptive-v0``), each a running mean over
+``t_o`` of ``progress.csv`` (on ``FlightTimeAdaptive-v0``, PPO's and SAC's last decision), each a running mean over
 ``--window`` episodes of ``progress.csv``, and, where the run has an ``eval.csv`` (``--eval-every``),
 the held-out evaluations' mean reward and mean ``t_o`` as markers at the flights trained when they ran.
 A malformed file is a ``ValueError`` naming it and the line.

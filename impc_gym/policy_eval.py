@@ -58,6 +58,7 @@ import math
 import os
 import time
 import traceback
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -508,8 +509,18 @@ def _interval(samples: tuple[np.ndarray, ...], statistic, n: int, seed: int) -> 
     if samples[0].size < 2 or all(np.ptp(x) == 0 for x in samples):
         value = float(statistic(*samples, axis=-1))
         return value, value
-    res = bootstrap(samples, statistic, n_resamples=n, paired=True, vectorized=True, method="BCa",
-                    confidence_level=0.95, rng=np.random.default_rng(seed))
+    from scipy.stats import DegenerateDataWarning
+
+    with warnings.catch_warnings():
+        # a statistic that no resample changes (a policy that always flies the best fixed t_o, say)
+        # has no BCa interval; it is the point interval below
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # BCa's acceleration 0/0 on such a statistic
+        res = bootstrap(samples, statistic, n_resamples=n, paired=True, vectorized=True, method="BCa",
+                        confidence_level=0.95, rng=np.random.default_rng(seed))
+    if np.ptp(res.bootstrap_distribution) == 0:
+        value = float(res.bootstrap_distribution[0])
+        return value, value
     lo, hi = (float(v) for v in (res.confidence_interval.low, res.confidence_interval.high))
     return (lo if math.isfinite(lo) else None), (hi if math.isfinite(hi) else None)
 

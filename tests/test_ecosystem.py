@@ -303,6 +303,8 @@ def test_intervals_are_scipys_paired_bca_bootstrap():
     best = np.random.default_rng(5).normal(-4.0, 0.5, 120)
     share = pe.gain_share(best + 0.5 * (x + 0.2), best, best + x + 0.2)
     assert share["lo"] < share["mean"] < share["hi"]
+    # a policy that always flies the best fixed t_o: no resample moves its share off 0
+    assert pe.gain_share(best, best, best + x + 0.2) == {"mean": 0.0, "lo": 0.0, "hi": 0.0, "n": 120}
 
 
 def test_train_seeds_are_seed_sequence_children():
