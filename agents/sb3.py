@@ -7,8 +7,9 @@ steps (= flights on ``FlightTime-v0``); PPO collects whole rollouts of ``n_steps
 ``learn`` call may run a few steps past ``steps``.
 
 ``learn`` accepts a gymnasium ``Env`` (wrapped in SB3's ``Monitor`` and a ``DummyVecEnv``) or an SB3
-``VecEnv``, e.g. ``stable_baselines3.common.env_util.make_vec_env(env_id, n_envs,
-vec_env_cls=SubprocVecEnv, env_kwargs={"normalize_action": True})``, which puts ``Monitor`` inside.
+``VecEnv``, e.g. ``stable_baselines3.common.env_util.make_vec_env("impc_gym:impc_gym/FlightTime-v0",
+n_envs, vec_env_cls=SubprocVecEnv, env_kwargs={"normalize_action": True})``, which puts ``Monitor``
+inside (the ``impc_gym:`` prefix makes a worker process import the package that registers the id).
 
 Files: a zip that holds nothing to unpickle, so loading one never runs code from it:
 

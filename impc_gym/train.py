@@ -481,6 +481,7 @@ def evaluate_agent(agent, env, scenarios: list[dict], step: int) -> dict:
 
 
 def format_eval_row(rec: dict) -> str:
+    """An ``eval.csv`` line of :func:`evaluate_agent`'s record (empty fields for none)."""
     return ",".join([str(rec["step"])] + ["" if rec[c] is None else f"{rec[c]:.6g}" for c in EVAL_COLUMNS[1:]])
 
 
