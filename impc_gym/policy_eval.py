@@ -1,4 +1,4 @@
-"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound (issue 7).
+"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound.
 
 :func:`evaluate_policies` flies, on exactly the same scenarios:
 
@@ -39,11 +39,10 @@ either way. The reward is ``FlightTime-v0``'s: ``-flight_time`` when reached, el
 :func:`impc_gym.envs.flight_time.unreached_reward` (the env stops at the first reach, so a crash
 after a reach does not change the reward).
 
-Seed streams. ``random:N`` with seed ``S`` draws from
+Seed streams (:mod:`impc_gym.seeding`). ``random:N`` with seed ``S`` draws from
 ``numpy.random.default_rng(SeedSequence(S, spawn_key=(TEST_STREAM,)))`` and the tuning set from
-``SeedSequence(S, spawn_key=(TUNE_STREAM,))``. ``train.py`` seeds its env with
-``reset(seed=seed + 1_000_003 * step)``, i.e. ``SeedSequence(seed')`` without a spawn key, so neither
-stream coincides with a training stream, whatever the seeds.
+``SeedSequence(S, spawn_key=(TUNE_STREAM,))``; ``train.py``'s streams have other first spawn-key
+words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
 Parallelism: scenarios are independent tasks of a ``ProcessPoolExecutor`` (``spawn`` context) whose
 module-level worker :func:`_run_task` builds its controllers once per process; every flight resets
@@ -52,19 +51,33 @@ its controller, so the rows do not depend on the number of workers or the order 
 
 from __future__ import annotations
 
-import csv
 import dataclasses
+import hashlib
 import json
 import math
 import os
 import time
 import traceback
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from impc_gym import seeding
+from impc_gym.io import (
+    RowAppender,
+    atomic_write_text,
+    check_writable_dir,
+    move_aside,
+    parse_json,
+    read_json,
+    read_text,
+    read_yaml,
+    strict_json,
+    truncate_to,
+)
 from impc_gym.progress import progress_bar, save_figure
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
@@ -73,9 +86,9 @@ DEFAULT_ORACLE_STEP = 0.1
 DEFAULT_TUNING = 50
 DEFAULT_BOUND_INTERVALS = 30
 DEFAULT_BOUND_BUDGET = 4.0
-TEST_STREAM = 0x7E57
-TUNE_STREAM = 0x7E4E
-N_BOOT = 2000
+TEST_STREAM = seeding.TEST
+TUNE_STREAM = seeding.TUNE
+N_BOOT = 9999
 BASELINES = ("lqr", "mpc")
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}
@@ -88,7 +101,7 @@ def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None)
     defaults when ``None``) from the seed stream."""
     from impc_gym.scenarios import ScenarioSampler
 
-    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(stream),)))
+    rng = seeding.stream_rng(seed, stream)
     sampler = sampler or ScenarioSampler()
     return [sampler.sample(rng).to_dict() for _ in range(int(n))]
 
@@ -110,12 +123,18 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
     path = Path(spec)
     if not path.is_file():
         raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
-    data = json.loads(path.read_text())
+    data = read_json(path, "scenario file")
     if isinstance(data, dict) and "scenarios" in data:
         data = data["scenarios"]
     if not isinstance(data, list) or not data:
         raise ValueError(f"{path}: expected a non-empty JSON list of scenario dicts")
-    return [Scenario.from_dict(d).to_dict() for d in data]
+    out = []
+    for i, d in enumerate(data):
+        try:
+            out.append(Scenario.from_dict(d).to_dict())
+        except ValueError as e:
+            raise ValueError(f"{path}: scenario [{i}]: {e}") from None
+    return out
 
 
 def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict], sampler=None) -> tuple[list[dict], str]:
@@ -162,10 +181,11 @@ ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
 def run_config(run_dir: str | os.PathLike) -> dict:
     """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none)."""
-    import yaml
-
     cfg_path = find_model(run_dir).parent / "config.yml"
-    return (yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else None) or {}
+    cfg = (read_yaml(cfg_path, "run configuration") if cfg_path.is_file() else None) or {}
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{cfg_path}: must be a mapping of the run configuration, got {type(cfg).__name__}")
+    return cfg
 
 
 def run_env_id(run_dir: str | os.PathLike) -> str:
@@ -360,29 +380,84 @@ def _bound_row(index, scenario, intervals, budget) -> dict:
     return row
 
 
-def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str) -> list[dict]:
-    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process)."""
+TASKS_FILE = "tasks.jsonl"
+
+
+class TaskJournal:
+    """``tasks.jsonl`` in the output directory: one JSON line per finished task (``{"key": SHA-256 of
+    the task, "result": ...}``), appended and fsynced as each finishes, so an interrupted evaluation
+    keeps what it flew and ``resume`` reuses the results of tasks with the same key."""
+
+    def __init__(self, out: Path, resume: bool):
+        self.path = out / TASKS_FILE
+        self.done: dict[str, dict] = self._read() if resume and self.path.is_file() else {}
+        self._rows = RowAppender(self.path)
+
+    def _read(self) -> dict[str, dict]:
+        text = read_text(self.path, "task journal")
+        lines = text.split("\n")
+        done = {}
+        for number, line in enumerate(lines, start=1):
+            if line == "" or (number == len(lines) and not text.endswith("\n")):
+                continue  # the end, or a line cut by a kill: that task is flown again
+            entry = parse_json(line, f"{self.path}: line {number}")
+            if not (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("result"), dict)):
+                raise ValueError(f"{self.path}: line {number}: expected {{\"key\": ..., \"result\": {{...}}}}")
+            done[entry["key"]] = entry["result"]
+        if text and not text.endswith("\n"):
+            # drop the cut line now, or the next append would continue it
+            truncate_to(self.path, len(text.encode()) - len(lines[-1].encode()))
+        return done
+
+    @staticmethod
+    def key(task: dict) -> str:
+        return hashlib.sha256(json.dumps(task, sort_keys=True).encode()).hexdigest()
+
+    def record(self, task: dict, result: dict) -> None:
+        self._rows.write(strict_json({"key": self.key(task), "result": result}))
+
+    def close(self) -> None:
+        self._rows.close()
+
+
+def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journal: TaskJournal | None = None) -> list[dict]:
+    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process); each
+    result is recorded in ``journal`` as it comes, and tasks the journal already holds are not flown."""
     bar = progress_bar(len(tasks), desc, "scenario", progress)
     results: list[dict | None] = [None] * len(tasks)
+
+    def finish(i: int, result: dict) -> None:
+        results[i] = result
+        if journal is not None:
+            journal.record(tasks[i], result)
+        bar.update(1)
+
+    pending = []
+    for i, t in enumerate(tasks):
+        reused = journal.done.get(TaskJournal.key(t)) if journal is not None else None
+        if reused is None:
+            pending.append(i)
+        else:
+            results[i] = reused
+            bar.update(1)
     try:
         if workers <= 1:
-            for i, t in enumerate(tasks):
-                results[i] = _run_task(t)
-                bar.update(1)
+            for i in pending:
+                finish(i, _run_task(tasks[i]))
         else:
             import multiprocessing as mp
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_task, t): i for i, t in enumerate(tasks)}
+                futures = {pool.submit(_run_task, tasks[i]): i for i in pending}
                 for fut in as_completed(futures):
                     i = futures[fut]
                     try:
-                        results[i] = fut.result()
+                        result = fut.result()
                     except Exception as e:  # e.g. a worker died
                         t = tasks[i]
-                        results[i] = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
-                                      "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
-                    bar.update(1)
+                        result = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
+                                  "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
+                    finish(i, result)
     finally:
         bar.close()
     return results  # type: ignore[return-value]
@@ -425,32 +500,56 @@ def contextual_fits(tune: list[dict], tune_rewards: list[dict], fixed: list[floa
 
 
 # ---------------------------------------------------------------------------------------------- statistics
+def _interval(samples: tuple[np.ndarray, ...], statistic, n: int, seed: int) -> tuple[float | None, float | None]:
+    """95 % BCa interval of ``statistic`` over the paired ``samples`` (resampled together, scenario by
+    scenario). A sample without spread (every flight reached, say) has a point interval: each
+    resample gives the same value, and BCa's acceleration would divide by zero."""
+    from scipy.stats import bootstrap
+
+    if samples[0].size < 2 or all(np.ptp(x) == 0 for x in samples):
+        value = float(statistic(*samples, axis=-1))
+        return value, value
+    from scipy.stats import DegenerateDataWarning
+
+    with warnings.catch_warnings():
+        # a statistic that no resample changes (a policy that always flies the best fixed t_o, say)
+        # has no BCa interval; it is the point interval below
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # BCa's acceleration 0/0 on such a statistic
+        res = bootstrap(samples, statistic, n_resamples=n, paired=True, vectorized=True, method="BCa",
+                        confidence_level=0.95, rng=np.random.default_rng(seed))
+    if np.ptp(res.bootstrap_distribution) == 0:
+        value = float(res.bootstrap_distribution[0])
+        return value, value
+    lo, hi = (float(v) for v in (res.confidence_interval.low, res.confidence_interval.high))
+    return (lo if math.isfinite(lo) else None), (hi if math.isfinite(hi) else None)
+
+
 def bootstrap_mean(x, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    """Mean of the finite values of ``x`` with its 95 % BCa bootstrap interval (``n`` resamples).
+    A paired difference is the mean of the per-scenario differences."""
     x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
     if x.size == 0:
         return None
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, (n, x.size))].mean(axis=1)
-    return {"mean": float(x.mean()), "lo": float(np.percentile(means, 2.5)), "hi": float(np.percentile(means, 97.5)),
-            "n": int(x.size)}
+    lo, hi = _interval((x,), np.mean, n, seed)
+    return {"mean": float(x.mean()), "lo": lo, "hi": hi, "n": int(x.size)}
+
+
+def _share(pol: np.ndarray, best: np.ndarray, orc: np.ndarray, axis: int = -1) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (pol.mean(axis) - best.mean(axis)) / (orc.mean(axis) - best.mean(axis))
 
 
 def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
-    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired bootstrap CI."""
+    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired 95 % BCa bootstrap interval
+    (the three rewards of a scenario are resampled together)."""
     a = np.array([pol, best, orc], float)
     if a.shape[1] == 0:
         return None
-    denom = a[2].mean() - a[1].mean()
-    if not denom > 1e-12:
+    if not a[2].mean() - a[1].mean() > 1e-12:
         return {"mean": None, "lo": None, "hi": None, "n": int(a.shape[1]), "note": "oracle gain is zero"}
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, a.shape[1], (n, a.shape[1]))
-    m = a[:, idx].mean(axis=2)  # (3, n)
-    d = m[2] - m[1]
-    ok = d > 1e-12
-    shares = (m[0][ok] - m[1][ok]) / d[ok]
-    return {"mean": float((a[0].mean() - a[1].mean()) / denom), "lo": float(np.percentile(shares, 2.5)),
-            "hi": float(np.percentile(shares, 97.5)), "n": int(a.shape[1])}
+    lo, hi = _interval(tuple(a), _share, n, seed)
+    return {"mean": float(_share(*a)), "lo": lo, "hi": hi, "n": int(a.shape[1])}
 
 
 def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
@@ -489,7 +588,11 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
 def _ci(c, fmt="{:.2f}") -> str:
     if c is None or c.get("mean") is None:
         return "—"
-    return f"{fmt.format(c['mean'])} [{fmt.format(c['lo'])}, {fmt.format(c['hi'])}]"
+
+    def bound(v):
+        return "—" if v is None else fmt.format(v)
+
+    return f"{fmt.format(c['mean'])} [{bound(c['lo'])}, {bound(c['hi'])}]"
 
 
 def markdown_table(summary: dict) -> str:
@@ -538,25 +641,12 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
             ax.set_title(p, fontsize=9)
         made.append(save_figure(fig, out, "t_o_vs_oracle.png"))
 
-    curves = []
-    for run, p in zip(run_dirs, policies):
-        path = Path(run) / "progress.csv"
-        if path.is_file():
-            with open(path, newline="") as f:
-                rr = list(csv.DictReader(f))
-            if rr:
-                curves.append((p, np.array([float(r["step"]) for r in rr]), np.array([float(r["reward"]) for r in rr])))
-    if curves:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for p, st, rw in curves:
-            w = max(1, min(50, len(rw) // 5))
-            smooth = np.convolve(rw, np.ones(w) / w, mode="valid")
-            ax.plot(st[w - 1:], smooth, label=f"{p} (mean of {w})")
-        ax.set_xlabel("training step (flight)")
-        ax.set_ylabel("episode reward")
-        ax.legend(fontsize=8)
-        ax.set_title("learning curves (progress.csv)")
-        made.append(save_figure(fig, out, "learning_curves.png"))
+    trained = [(run, p) for run, p in zip(run_dirs, policies) if (Path(run) / "progress.csv").is_file()]
+    if trained:
+        from impc_gym.plot import plot_learning_curves
+
+        plot_learning_curves([r for r, _ in trained], out / "learning_curves.png", labels=[p for _, p in trained])
+        made.append("learning_curves.png")
     return made
 
 
@@ -565,16 +655,33 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                       t_o_grid=DEFAULT_T_O_GRID, oracle_step: float = DEFAULT_ORACLE_STEP, tuning: int = DEFAULT_TUNING,
                       bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
                       bound_budget: float = DEFAULT_BOUND_BUDGET, progress: bool = True, echo: bool = True,
-                      make_plots: bool = True, env_kwargs: dict | None = None) -> dict:
+                      make_plots: bool = True, env_kwargs: dict | None = None, resume: bool = False,
+                      overwrite: bool = False) -> dict:
     """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
     ``out_dir`` (see the module docstring). ``env_kwargs`` (``scenario_sampler``,
     ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
-    random scenarios are drawn from that sampler and every controller flies those settings."""
+    random scenarios are drawn from that sampler and every controller flies those settings.
+
+    ``out_dir`` is checked writable before anything flies; each finished scenario goes to its
+    ``tasks.jsonl`` at once (:class:`TaskJournal`). An ``out_dir`` holding an evaluation is refused
+    unless ``resume`` (reuse its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``).
+    ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``)."""
     from impc_gym.envs.base import resolve_sampler, resolve_settings
 
     t_start = time.time()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if resume and overwrite:
+        raise ValueError("--resume reuses the evaluation in --out, --overwrite moves it aside: choose one")
+    held = [n for n in ("results.json", TASKS_FILE) if (out / n).exists()]
+    if held and not resume:
+        if not overwrite:
+            raise ValueError(f"--out {out}: holds an evaluation already ({', '.join(held)}); pass --resume to reuse "
+                             f"its flown scenarios or --overwrite to move it aside (to {out}.old-N)")
+        if echo:
+            print(f"evaluate.py: moved the old evaluation in {out} to {move_aside(out)}")
+        else:
+            move_aside(out)
+    check_writable_dir(out)
     fixed = [float(t) for t in t_o_grid]
     if not fixed:
         raise ValueError("the fixed t_o grid is empty")
@@ -600,7 +707,11 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     if not same:
         tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings}
                   for i, s in enumerate(tune)]
-    results = run_tasks(tasks, workers, progress, "evaluate")
+    journal = TaskJournal(out, resume)
+    try:
+        results = run_tasks(tasks, workers, progress, "evaluate", journal)
+    finally:
+        journal.close()
     test = [r for r in results if r["kind"] == "test"]
     rows = [row for r in test for row in r["rows"]]
 
@@ -674,8 +785,8 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         made = plots(out, rows, methods, names, list(run_dirs))
         md += ["", "Plots: " + ", ".join(f"`{p}`" for p in made) + "."]
         result["plots"] = made
-    (out / "results.md").write_text("\n".join(md) + "\n")
-    (out / "results.json").write_text(json.dumps(result, indent=1, default=float))
+    atomic_write_text(out / "results.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "results.json", strict_json(result, indent=1))
     if echo:
         print("\n".join(md))
     return result
