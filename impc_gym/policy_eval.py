@@ -66,6 +66,7 @@ from typing import Any
 import numpy as np
 
 from impc_gym import seeding
+from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
@@ -691,6 +692,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     env_kwargs = resolve_env_config(run_dirs, env_kwargs)
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
     settings = resolve_settings(env_kwargs.get("controller_settings"))
+    preset = preset_name(settings or MPCSettings())
     settings = {} if settings is None else dataclasses.asdict(settings)
     scenarios = load_scenarios(spec, seed, sampler)
     tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
@@ -751,7 +753,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     wall = time.time() - t_start
     result = {
         "scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "policies": dict(zip(names, run_dirs)),
-        "env_kwargs": env_kwargs, "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
+        "env_kwargs": env_kwargs, "controller_preset": preset, "fixed_grid": fixed, "oracle_grid": grid, "oracle_step": oracle_step,
         "tuning": {"set": tune_desc, "n": len(tune), "mean_reward": tune_means, "best_fixed_t_o": float(best_key)},
         **{name: ({k: v for k, v in fits[name].items() if k != "t_o"} if name in fits else None) for name in CEILINGS},
         "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
@@ -763,7 +765,8 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     }
     table = markdown_table(summary)
     md = [f"# Policy evaluation: {spec} (seed {seed}, {len(scenarios)} scenarios)", "",
-          f"Env kwargs (scenario sampler, controller settings of every controller): {env_kwargs or 'the defaults'}.", "",
+          f"Env kwargs (scenario sampler, controller settings of every controller): {env_kwargs or 'the defaults'}; "
+          f"controller preset: `{preset}`.", "",
           f"Policies: {', '.join(f'`{n}` ({d})' for n, d in zip(names, run_dirs)) or 'none'}. "
           f"Best fixed t_o = {best_key} s, chosen on the tuning set ({tune_desc}). Oracle: best t_o of "
           f"{grid[0]:g}..{grid[-1]:g} step {oracle_step:g} (plus the fixed grid) per scenario. Bound: time-optimal "

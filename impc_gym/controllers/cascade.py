@@ -89,11 +89,12 @@ class CascadeMPC(Controller):
         key = ("solvers", self.params, self.settings.structure)
         if key not in CascadeMPC._cache:
             s, pr = self.settings, self.problems
-            outer = {"max_iterations": s.outer_iterations, "exact_hessian": s.control_horizon == 1, "step_tol": s.step_tol,
-                     "qp_iterations": s.qp_iterations}
+            outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations}
+            # The exact Hessian where it is cheap (up to three decisions); beyond, its second-order
+            # terms made a flight three times slower for a smaller gain than a few more iterations.
             CascadeMPC._cache[key] = {
-                "position": NewtonSolver(pr.position, **outer),
-                "altitude": NewtonSolver(pr.altitude, **outer),
+                "position": NewtonSolver(pr.position, exact_hessian=pr.n_dec["position"] <= 3, **outer),
+                "altitude": NewtonSolver(pr.altitude, exact_hessian=pr.n_dec["altitude"] <= 3, **outer),
                 "attitude": NewtonSolver(pr.attitude, s.attitude_iterations, exact_hessian=False),
             }
         return CascadeMPC._cache[key]

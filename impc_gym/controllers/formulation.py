@@ -67,8 +67,11 @@ cone while catching up on a fast circle, the attitude loop is handed a scaled-do
 vehicle overshoots. The quartic is as stiff as a quadratic of weight 100 at 0.05 rad over the cone
 and, unlike it, has a continuous Jacobian, which Gauss-Newton and IPOPT need near the cone."""
 
-POSITION_SUBSTEP = 0.025
-"""Largest RK4 step of the position model, s: its attitude response has modes of 10-30 rad/s."""
+POSITION_SUBSTEP = 0.05
+"""Largest RK4 step of the position model, s. One step of 0.05 s keeps ``omega * h`` of the identified
+attitude response (9.1 rad/s) at 0.45, where RK4's error per step is ~1e-4 of the state change;
+halving it cost 20 % of a flight's time (paper circle: MPC 3.70 s with halved steps, 3.63 s with these;
+IMPC first crossings moved by up to 0.09 s, as a threshold crossing does)."""
 
 
 def _clamp(x, lo, hi):
@@ -142,10 +145,9 @@ class CascadeProblems:
         times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(s.horizon)]
         return [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
 
-    def block(self, k, step, blocks: int | None = None):
+    def block(self, k, step):
         """Index of the move-blocking block in force at prediction step ``k`` of size ``step``."""
-        blocks = self.s.control_horizon if blocks is None else blocks
-        return min(int(math.floor(k * step / self.s.dt + 1e-9)), blocks - 1)
+        return min(int(math.floor(k * step / self.s.dt + 1e-9)), self.s.control_horizon - 1)
 
     def tilt_feedforward(self, vel, acc, psi, force, mass_scale):
         """Roll, pitch and effective vertical acceleration that realise the reference acceleration

@@ -32,6 +32,9 @@ from impc_gym.codegen import NumericFunction, compiled
 LINE_SEARCH = tuple(0.5**k for k in range(9))
 """Step lengths tried along a Gauss-Newton step, longest first (the last is taken if none passes)."""
 
+ARMIJO = 1e-4
+"""Share of the predicted decrease a step must achieve to be accepted."""
+
 _BIG = 1e30
 """Stands for infinity in masked minima: inf times a zero mask would be NaN."""
 
@@ -139,6 +142,18 @@ def _positive_definite(h) -> ca.SX:
     return test
 
 
+def _backtracking(cost: ca.Function, n: int, n_par: int) -> ca.Function:
+    """``(d, delta, p, cost_0, slope) -> length``: the longest of the shorter :data:`LINE_SEARCH`
+    lengths that passes Armijo's test (the shortest if none does)."""
+    d, delta, par = ca.MX.sym("d", n), ca.MX.sym("delta", n), ca.MX.sym("p", n_par)
+    cost_0, slope = ca.MX.sym("cost_0"), ca.MX.sym("slope")
+    length = ca.MX(LINE_SEARCH[-1])
+    for trial in reversed(LINE_SEARCH[1:-1]):
+        accepted = cost(d + trial * delta, par) <= cost_0 + ARMIJO * trial * slope
+        length = ca.if_else(accepted, trial, length)
+    return ca.Function(f"{cost.name()}_backtracking", [d, delta, par, cost_0, slope], [length])
+
+
 def _cholesky_positive_definite(h) -> ca.SX:
     """Symbolic test that ``h`` is positive definite: every pivot of its Cholesky factorisation is
     positive (``n^3 / 6`` operations, so it scales to the larger problems, unlike minors)."""
@@ -192,10 +207,10 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: in
     # large residuals or kinks (the tilt cone's hinge) instead of converging. The box is convex, so
     # every shortened step stays feasible; the QP step is a descent direction, so some length passes.
     slope = 2 * ca.dot(grad_m, delta)
-    length = ca.MX(LINE_SEARCH[-1])
-    for trial in reversed(LINE_SEARCH[:-1]):
-        accepted = cost(d_m + trial * delta, par_m) <= cost_m + 1e-4 * trial * slope
-        length = ca.if_else(accepted, trial, length)
+    shorter = _backtracking(cost, n, par.shape[0])
+    full_step = cost(d_m + delta, par_m) <= cost_m + ARMIJO * slope
+    # Short-circuited: the shorter trials are evaluated only when the full step fails (rarely).
+    length = ca.if_else(full_step, 1.0, shorter(d_m, delta, par_m, cost_m, slope), True)
     d_next = d_m + length * delta
     step = length * ca.mmax(ca.fabs(delta)) / problem.scale
     return ca.Function(f"{problem.name}_newton_iteration", [d_m, par_m, lo_m, hi_m], [d_next, step])
