@@ -35,7 +35,8 @@ altitude                    every position (start, target at t = 0, a line's tar
                             flights at 120 m)
 horizontal extent           ``|x|, |y| <= 1000`` m for every position, ``radius <= 1000`` m
 start distance              the start is within 100 m of the target at t = 0 (twice the default
-                            crash distance of 50 m: a chase from farther ends at once)
+                            crash distance of 50 m); a flight whose start lies beyond its
+                            ``SimConfig.crash_distance`` is refused by the simulator with an error
 target speed                peak speed <= 340 m/s (the speed of sound; the fastest quadrotors fly
                             about 130 m/s): ``radius |w|`` on a circle, ``sqrt(2) radius |w|`` on the
                             figure-eight, ``|velocity|`` on a line

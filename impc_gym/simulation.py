@@ -173,6 +173,11 @@ class Flight:
         self.all_times = self.config.plant_dt * np.arange(self.n_control * substeps + 1)
         self.all_targets, self.all_target_velocities, _ = self.scenario.target.kinematics(self.all_times)
         x = self.scenario.initial_state()
+        start_distance = float(np.linalg.norm(x[:3] - self.all_targets[0]))
+        if start_distance >= self.config.crash_distance:
+            raise ValueError(f"scenario.start is {start_distance:.1f} m from the target at t = 0, not within "
+                             f"SimConfig.crash_distance ({self.config.crash_distance:g} m): the flight would count "
+                             "as crashed before it began")
         self._states = [x]
         self._inputs: list[np.ndarray] = []
         self.steps = 0

@@ -222,3 +222,16 @@ def test_crash_distance_is_measured_to_the_target_at_the_end_of_the_control_step
     assert log.crashed
     assert len(log.control_times) == 1
     assert log.times[-1] == pytest.approx(0.05)
+
+
+def test_a_start_beyond_the_crash_distance_is_an_error_not_an_instant_crash():
+    import pytest
+
+    from impc_gym.controllers import make_controller
+    from impc_gym.simulation import SimConfig, run_flight
+
+    scenario = {"target": {"kind": "point", "position": [60.0, 0.0, 1.0]}, "duration": 1.0}
+    with pytest.raises(ValueError, match="crash_distance"):
+        run_flight(scenario, make_controller("lqr"))
+    log = run_flight(scenario, make_controller("lqr"), SimConfig(crash_distance=80.0))
+    assert log.times[-1] > 0  # flown, not stopped at the start

@@ -60,12 +60,15 @@ class MPCSettings:
         horizon: prediction horizon ``N`` (steps), the paper's 18.
         control_horizon: control horizon ``N_u`` of the position and altitude MPCs (move blocking: the
             last move is held to the end of the horizon). The paper's is 1; ``N`` frees every move.
+            6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``)
+            at half the cost of a solve.
             The attitude MPC keeps one move (freeing up to six moved its identified natural
             frequency only from 9.1 to 11.5 rad/s).
         q: weight ``Q`` on every tracked position and angle (the paper's ones on the tracked states).
         velocity_weight: weight on the velocity error against the target's velocity (position and
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
-            freely has nothing that damps it.
+            freely has nothing that damps it. 0.15 (the default) settled the tuning scenarios fastest
+            of 0.1, 0.15 and 0.2 (``studies/damped_settings.py``).
         p: terminal weight ``P`` on position (and, scaled by ``velocity_weight / q``, velocity) error;
             the paper's ``P = Q``.
         r: weight ``R`` on the normalised input correction (the paper's 0.1).
