@@ -90,11 +90,16 @@ class CascadeMPC(Controller):
         if key not in CascadeMPC._cache:
             s, pr = self.settings, self.problems
             outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations}
-            # The exact Hessian where it is cheap (up to three decisions); beyond, its second-order
-            # terms made a flight three times slower for a smaller gain than a few more iterations.
+
+            def newton(n: int) -> dict:
+                # Up to three decisions the exact Hessian is cheap: Newton throughout. Beyond, its
+                # second-order terms tripled a flight's time when used in every iteration; after
+                # ``newton_after`` Gauss-Newton iterations only the few solves still moving pay for it.
+                return {"exact_hessian": True} if n <= 3 else {"exact_hessian": False, "newton_after": s.newton_after}
+
             CascadeMPC._cache[key] = {
-                "position": NewtonSolver(pr.position, exact_hessian=pr.n_dec["position"] <= 3, **outer),
-                "altitude": NewtonSolver(pr.altitude, exact_hessian=pr.n_dec["altitude"] <= 3, **outer),
+                "position": NewtonSolver(pr.position, **newton(pr.n_dec["position"]), **outer),
+                "altitude": NewtonSolver(pr.altitude, **newton(pr.n_dec["altitude"]), **outer),
                 "attitude": NewtonSolver(pr.attitude, s.attitude_iterations, exact_hessian=False),
             }
         return CascadeMPC._cache[key]

@@ -69,7 +69,7 @@ and, unlike it, has a continuous Jacobian, which Gauss-Newton and IPOPT need nea
 
 POSITION_SUBSTEP = 0.05
 """Largest RK4 step of the position model, s. One step of 0.05 s keeps ``omega * h`` of the identified
-attitude response (9.1 rad/s) at 0.45, where RK4's error per step is ~1e-4 of the state change;
+attitude response (9.6 rad/s) at 0.48, where RK4's error per step is ~1e-4 of the state change;
 halving it cost 20 % of a flight's time (paper circle: MPC 3.70 s with halved steps, 3.63 s with these;
 IMPC first crossings moved by up to 0.09 s, as a threshold crossing does)."""
 

@@ -63,7 +63,7 @@ class MPCSettings:
             6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``)
             at half the cost of a solve.
             The attitude MPC keeps one move (freeing up to six moved its identified natural
-            frequency only from 9.1 to 11.5 rad/s).
+            frequency only from 9.1 to 11.5 rad/s, measured with 6 attitude iterations).
         q: weight ``Q`` on every tracked position and angle (the paper's ones on the tracked states).
         velocity_weight: weight on the velocity error against the target's velocity (position and
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
@@ -101,7 +101,12 @@ class MPCSettings:
             attitude loop.
         outer_iterations: most (Gauss-)Newton iterations of the position and altitude problems per
             solve (each solve stops once its step is below ``step_tol``).
-        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve.
+        newton_after: Gauss-Newton iterations of a position or altitude problem with more than three
+            decisions before Newton's exact Hessian takes over (where positive definite): the few
+            solves still moving by then, on large residuals, converge quadratically instead of
+            linearly (``benchmarks/bench.py``: their first moves within 1e-4 ``u_max`` of IPOPT's).
+        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8: with
+            the landed 6 one attitude solve of the paper flight stopped 1.1e-4 ``u_max`` from IPOPT's).
         qp_iterations: most active-set iterations of one quadratic subproblem with more than three
             decisions (each adds or releases one bound; smaller problems are solved by enumeration).
         step_tol: a (Gauss-)Newton solve stops when its step is below this, normalised input units.
@@ -133,8 +138,9 @@ class MPCSettings:
     yaw_authority: float = 0.2
     yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
-    outer_iterations: int = 12
-    attitude_iterations: int = 6
+    outer_iterations: int = 20
+    newton_after: int = 2
+    attitude_iterations: int = 8
     qp_iterations: int = 80
     step_tol: float = 1e-4
     observer_gain: float = 0.3
@@ -156,6 +162,7 @@ class MPCSettings:
                 raise ValueError(f"MPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
         for name, value, lo, hi in (("horizon", self.horizon, 2, 200), ("control_horizon", self.control_horizon, 1, 200),
                                     ("outer_iterations", self.outer_iterations, 1, 100),
+                                    ("newton_after", self.newton_after, 0, 100),
                                     ("attitude_iterations", self.attitude_iterations, 1, 100),
                                     ("qp_iterations", self.qp_iterations, 1, 1000)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or not lo <= value <= hi:
@@ -189,7 +196,8 @@ class MPCSettings:
 
 PRESETS: dict[str, MPCSettings] = {
     "damped": MPCSettings(),
-    "paper_literal": MPCSettings(control_horizon=1, velocity_weight=0.0, attitude_model="instant", mass_estimate=False),
+    "paper_literal": MPCSettings(control_horizon=1, velocity_weight=0.0, attitude_model="instant", mass_estimate=False,
+                                 outer_iterations=8, attitude_iterations=6),
 }
 """Named settings: ``"damped"`` (the default) and ``"paper_literal"`` (see the module docstring)."""
 

@@ -216,10 +216,12 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: in
     return ca.Function(f"{problem.name}_newton_iteration", [d_m, par_m, lo_m, hi_m], [d_next, step])
 
 
-def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_tol: float) -> ca.Function:
+def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_tol: float,
+                            late_iteration: ca.Function | None = None, switch_after: int = 0) -> ca.Function:
     """``(d0, p, lo, hi) -> (d, step, iterations)``: ``iteration`` repeated from ``clip(d0, lo, hi)``
     until its step is below ``step_tol``, or the contraction of the last two steps predicts that the
-    next would be (saving the iteration that would only confirm it), or ``max_iterations``.
+    next would be (saving the iteration that would only confirm it), or ``max_iterations``; from
+    iteration ``switch_after`` on, ``late_iteration`` instead when given.
 
     Built as a CasADi graph of conditional calls, so the compiled C code stops early by itself: no
     Python in the loop.
@@ -231,14 +233,18 @@ def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_to
     sym = ca.SX.sym if iteration.is_a("SXFunction") else ca.MX.sym
     d_s, p_s, lo_s, hi_s, step_s = (sym(n, iteration.size1_in(i) if i < 4 else 1)
                                     for i, n in enumerate(("d", "p", "lo", "hi", "step")))
-    d_next, step_next = iteration(d_s, p_s, lo_s, hi_s)
-    run = ca.Function(f"{iteration.name()}_run", [d_s, p_s, lo_s, hi_s, step_s], [d_next, step_next])
     keep = ca.Function(f"{iteration.name()}_keep", [d_s, p_s, lo_s, hi_s, step_s], [d_s, step_s])
-    maybe = ca.Function.conditional(f"{iteration.name()}_maybe", [keep, run], keep)
+
+    def maybe(it: ca.Function) -> ca.Function:
+        run = ca.Function(f"{it.name()}_run", [d_s, p_s, lo_s, hi_s, step_s], [*it(d_s, p_s, lo_s, hi_s)])
+        return ca.Function.conditional(f"{it.name()}_maybe", [keep, run], keep)
+
+    early = maybe(iteration)
+    late = maybe(late_iteration) if late_iteration is not None else early
     d = ca.fmin(ca.fmax(d0, lo), hi)
     step, previous, active, count = ca.MX(ca.inf), ca.MX(ca.inf), ca.MX(1), ca.MX(0)
-    for _ in range(max_iterations):
-        d, new_step = maybe(active, d, par, lo, hi, step)
+    for k in range(max_iterations):
+        d, new_step = (early if k < switch_after or late_iteration is None else late)(active, d, par, lo, hi, step)
         count = count + active
         # "not >" also stops on NaN, which the caller rejects.
         converged = ca.logic_or(ca.logic_not(new_step > step_tol),
@@ -258,12 +264,17 @@ class NewtonSolver:
         exact_hessian: use the exact Hessian where positive definite.
         step_tol: stop once a step is below this, in normalised input units (1e-4 = 2e-5 ``u_max``).
         qp_iterations: most active-set iterations per quadratic subproblem.
+        newton_after: from this iteration on, Newton's exact Hessian (where positive definite): the
+            cheap Gauss-Newton iterations solve most problems; the few that are still moving after
+            them (large residuals, where Gauss-Newton converges only linearly) get quadratic
+            convergence. ``None``: ``exact_hessian`` throughout.
     """
 
     def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4,
-                 qp_iterations: int = 80):
+                 qp_iterations: int = 80, newton_after: int | None = None):
         iteration = newton_iteration(problem, exact_hessian, qp_iterations)
-        self.function = iterate_until_converged(iteration, max_iterations, step_tol)
+        late = newton_iteration(problem, True, qp_iterations) if newton_after is not None else None
+        self.function = iterate_until_converged(iteration, max_iterations, step_tol, late, newton_after or 0)
         self.max_iterations = max_iterations
         self.step_tol = step_tol
 
