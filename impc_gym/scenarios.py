@@ -373,10 +373,11 @@ class ScenarioSampler:
 
     These ranges make flights differ in length and in how hard the controller must push early, while
     every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
-    6.3 m/s, is harder than any of them). Measured on them (README, "Learning t_o"): the IMPC's
-    ``t_o`` changes most flights by hundredths of a second and no scenario feature predicts a better
-    ``t_o`` than the best fixed one. With a conservative MPC (``env_configs/conservative.yml``) ``t_o``
-    changes flights by seconds, but the best ``t_o`` is no more predictable from the features.
+    6.3 m/s, is harder than any of them). Measured on them (README): on the ``paper_literal`` cascade
+    the IMPC's ``t_o`` changes most flights by hundredths of a second and no scenario feature predicts
+    a better ``t_o`` than the best fixed one (with a conservative MPC, ``env_configs/conservative.yml``,
+    by seconds, but no more predictably); on the default ``damped`` cascade no fixed ``t_o`` beats the
+    MPC and a per-scenario oracle would gain 0.09 s on average.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)

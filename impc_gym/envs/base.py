@@ -127,7 +127,8 @@ class TimeParameterEnv(gym.Env):
         sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
             ``stop_at_reach`` is forced to ``True``.
         controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC, or a dict of its
-            fields (its defaults when ``None``); ``q_i`` is 1 when it is 0, as in
+            fields, optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that
+            the fields change (the ``damped`` defaults when ``None``); ``q_i`` is 1 when it is 0, as in
             ``make_controller("impc")``.
         params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
 

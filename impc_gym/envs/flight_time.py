@@ -53,8 +53,9 @@ class FlightTimeEnv(TimeParameterEnv):
     flight (stopping at the first reach), and the reward is minus the paper's flight time: the first
     time the position error is below the scenario's ``tolerance`` (1 cm) on x, y and z at once.
     The paper reports that the best ``t_o`` lies close to the flight time itself, so it depends on the
-    scenario: that is what the agent is to learn. (On this cascade and the default sampler the
-    measured dependence is weak: see the README's "Learning t_o".)
+    scenario: that is what the agent is to learn. The cascade is the ``damped`` preset unless
+    ``controller_settings`` says otherwise (``{"preset": "paper_literal"}`` for the paper's cascade
+    read literally). On the default sampler the measured dependence is weak on both: see the README.
 
     ## Action Space
 
