@@ -69,8 +69,8 @@ class MPCSettings:
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
             freely has nothing that damps it. 0.15 (the default) settled the tuning scenarios fastest
             of 0.1, 0.15 and 0.2 (``studies/damped_settings.py``).
-        p: terminal weight ``P`` on position (and, scaled by ``velocity_weight / q``, velocity) error;
-            the paper's ``P = Q``.
+        p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
+            the velocity error is ``velocity_weight`` (``P = Q`` again).
         r: weight ``R`` on the normalised input correction (the paper's 0.1).
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
