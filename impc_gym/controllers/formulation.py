@@ -9,7 +9,8 @@ correction is held constant from block ``N_u - 1`` on)::
 
 * ``e_k`` are the tracked outputs minus the reference (x, y / z / phi, theta, psi), ``ev_k`` the
   velocity error against the target's velocity (position and altitude, weight ``velocity_weight``);
-  the state error at ``k = 0`` is measured, not decided, so it is left out.
+  the state error at ``k = 0`` is measured, not decided, so it is left out. With the identified
+  attitude model the position MPC adds a penalty on planned tilt beyond the cone (:data:`CONE_WEIGHT`).
 * The decision ``du`` is the input *relative to the feed-forward input* that the target's motion
   requires on the same sub-model (tilt for its acceleration, thrust for its vertical motion, torques
   for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
