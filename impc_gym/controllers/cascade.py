@@ -143,6 +143,7 @@ class CascadeMPC(Controller):
         """The outer or the inner control step as one compiled function: setups, solver (with its
         early stop) and mixer in C, so a control step costs one call from Python. Each is compiled on
         first use (identifying the attitude response needs the inner step only)."""
+        # Looked up per control step: the instance's own dict spares hashing the settings and params.
         if which in self._steps:
             return self._steps[which]
         key = ("fused", which, self.params, self.settings.structure)

@@ -99,26 +99,26 @@ def step_responses(params: QuadrotorParams, settings: MPCSettings,
     return times, np.asarray(rows)
 
 
-def _model_steps(system, times: np.ndarray, amplitudes: np.ndarray) -> np.ndarray:
+def _second_order(gain: float, omega: float, damping: float) -> scipy.signal.lti:
+    return scipy.signal.lti([gain * omega**2], [1.0, 2 * damping * omega, omega**2])
+
+
+def _first_order(gain: float, tau: float) -> scipy.signal.lti:
+    return scipy.signal.lti([gain], [tau, 1.0])
+
+
+def _model_steps(system, times: np.ndarray, amplitudes: tuple[float, ...]) -> np.ndarray:
+    """``system``'s responses to the steps, roll steps then pitch steps, as :func:`step_responses` flies them."""
+    refs = np.concatenate([np.asarray(amplitudes)] * 2)
     _, unit = scipy.signal.step(system, T=np.concatenate([[0.0], times]))
-    return amplitudes[:, None] * unit[None, 1:]
+    return refs[:, None] * unit[None, 1:]
 
 
 def fit(times: np.ndarray, measured: np.ndarray, amplitudes: tuple[float, ...]) -> Identification:
     """Least-squares fits of the second- and first-order responses to the measured steps."""
-    refs = np.concatenate([np.asarray(amplitudes)] * 2)
-
-    def second(theta):
-        gain, omega, damping = theta
-        return scipy.signal.lti([gain * omega**2], [1.0, 2 * damping * omega, omega**2])
-
-    def first(theta):
-        gain, tau = theta
-        return scipy.signal.lti([gain], [tau, 1.0])
-
-    res2 = scipy.optimize.least_squares(lambda th: (_model_steps(second(th), times, refs) - measured).ravel(),
+    res2 = scipy.optimize.least_squares(lambda th: (_model_steps(_second_order(*th), times, amplitudes) - measured).ravel(),
                                         x0=[1.0, 15.0, 0.9], bounds=([0.2, 0.5, 0.05], [5.0, 500.0, 20.0]))
-    res1 = scipy.optimize.least_squares(lambda th: (_model_steps(first(th), times, refs) - measured).ravel(),
+    res1 = scipy.optimize.least_squares(lambda th: (_model_steps(_first_order(*th), times, amplitudes) - measured).ravel(),
                                         x0=[1.0, 0.1], bounds=([0.2, 1e-3], [5.0, 5.0]))
     err2, err1 = res2.fun, res1.fun
     gain, omega, damping = (float(v) for v in res2.x)
@@ -150,12 +150,9 @@ def plot(identification: Identification, path: str) -> None:
     import matplotlib.pyplot as plt
 
     ident = identification
-    refs = np.concatenate([np.asarray(ident.amplitudes)] * 2)
     r = ident.response
-    second = _model_steps(scipy.signal.lti([r.gain * r.natural_frequency**2],
-                                           [1.0, 2 * r.damping * r.natural_frequency, r.natural_frequency**2]),
-                          ident.times, refs)
-    first = _model_steps(scipy.signal.lti([ident.first_order_gain], [ident.first_order_tau, 1.0]), ident.times, refs)
+    second = _model_steps(_second_order(r.gain, r.natural_frequency, r.damping), ident.times, ident.amplitudes)
+    first = _model_steps(_first_order(ident.first_order_gain, ident.first_order_tau), ident.times, ident.amplitudes)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     n = len(ident.amplitudes)
     for axis, name in enumerate(("roll", "pitch")):
