@@ -1,15 +1,25 @@
-"""How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios.
+"""How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios, in rounds.
 
-    python studies/damped_settings.py            # a table (compiles each structure once: minutes)
+    python studies/damped_settings.py                 # every round (compiles each structure once: ~30 min)
+    python studies/damped_settings.py --round 3       # one round
     python studies/damped_settings.py --json
 
-The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u`` and the
-velocity weight ``q_v``. They were chosen on the standard MPC alone (never on IMPC, never on the
-evaluation scenarios): 30 scenarios of the default sampler from the tuning stream
-(``SeedSequence(7, spawn_key=(0x7E4E,))``, disjoint from ``evaluate.py --seed 2026``'s), criterion
-in this order: no crash, every target reached, smallest mean settling time (the flight stays within
-1 cm to its end), then the smaller ``N_u`` (cheaper solves). The paper's circle is printed beside,
-not used. Everything else keeps the paper's numbers (``N = 18``, ``Q = P = 1``, ``R = 0.1``).
+The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u``, the
+velocity weight ``q_v``, the input weight ``R`` (the paper's 0.1 was set for its own planner, which had
+no velocity weight and one move) and the position and altitude MPCs' horizon (the attitude MPC keeps
+the paper's ``N = 18`` steps of 0.01 s, which set its closed-loop response). They were chosen on the
+standard MPC alone (never on IMPC, never on the evaluation scenarios): 30 scenarios of the default
+sampler from the tuning stream (``SeedSequence(7, spawn_key=(0x7E4E,))``, disjoint from
+``evaluate.py --seed 2026``'s), criterion in this order: no crash, every target reached, smallest mean
+settling time (the flight stays within 1 cm to its end), then the cheaper solve. Each round starts
+from the previous round's choice. The paper's circle is printed beside, not used.
+
+* Round 1: ``N_u`` in {6, 18} x ``q_v`` in {0.1, 0.15, 0.2}, ``R`` 0.1, ``N`` 18.
+* Round 2: ``q_v`` in {0.02, 0.05, 0.1, 0.15} x ``R`` in {0.1, 0.05, 0.03, 0.02}, ``N_u`` 6.
+* Round 3: ``N`` in {18, 24, 30} steps of 0.05 s, and 15 steps of 0.1 s, at the round-2 choice.
+  The 30 tuning scenarios could not tell 18 from 30 steps apart; ``--tie 18 30`` compares two
+  candidates of the last round run on 100 tuning scenarios (paired mean difference, bootstrap CI):
+  a difference whose CI includes 0 is a tie, and ties go to the cheaper solve.
 """
 
 from __future__ import annotations
@@ -18,6 +28,7 @@ import argparse
 import itertools
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +39,20 @@ from impc_gym.controllers import make_controller, settings_from  # noqa: E402
 from impc_gym.scenarios import ScenarioSampler, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 
-CONTROL_HORIZONS = (6, 18)
-VELOCITY_WEIGHTS = (0.1, 0.15, 0.2)
+ATTITUDE_HORIZON = 18
+"""The paper's N for the attitude MPC, kept whatever the outer horizon (it sets the inner loop)."""
+
+ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.05, "r": 0.03}
+
+ROUNDS: dict[int, list[dict]] = {
+    1: [{"control_horizon": nu, "velocity_weight": qv, "r": 0.1, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON}
+        for nu, qv in itertools.product((6, 18), (0.1, 0.15, 0.2))],
+    2: [{"control_horizon": 6, "velocity_weight": qv, "r": r, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON}
+        for qv, r in itertools.product((0.02, 0.05, 0.1, 0.15), (0.1, 0.05, 0.03, 0.02))],
+    3: [{**ROUND_2_CHOICE, "horizon": n, "dt": dt, "attitude_horizon": ATTITUDE_HORIZON}
+        for n, dt in ((18, 0.05), (24, 0.05), (30, 0.05), (15, 0.1))],
+}
+"""The candidates of each round (``MPCSettings`` fields on top of the ``damped`` preset)."""
 
 
 def tuning_scenarios(count: int = 30) -> list:
@@ -37,31 +60,70 @@ def tuning_scenarios(count: int = 30) -> list:
     return [ScenarioSampler().sample(rng) for _ in range(count)]
 
 
+def measure(changes: dict, scenarios: list, paper: dict) -> dict:
+    """The tuning-set figures of the MPC with ``changes`` on the ``damped`` preset."""
+    controller = make_controller("mpc", settings=settings_from("damped", **changes))
+    logs = [run_flight(s, controller) for s in scenarios]
+    settle = [log.metrics["settling_time"] for log in logs]
+    first = [log.metrics["flight_time"] for log in logs]
+    circle = run_flight(paper, controller).metrics
+    return {**changes, "crashed": sum(log.crashed for log in logs), "reached": sum(f is not None for f in first),
+            "mean_first_crossing": float(np.mean([f for f in first if f is not None])),
+            "mean_settling": float(np.mean([s for s in settle if s is not None])),
+            "settled": sum(s is not None for s in settle),
+            "paper_circle": [circle["flight_time"], circle["settling_time"]]}
+
+
+def tie_break(horizons: tuple[int, int], count: int = 100) -> dict:
+    """Paired settling-time difference (second minus first horizon, s) of the round-2 choice with the
+    two ``horizons`` (steps of 0.05 s) on ``count`` tuning scenarios, with a 95 % bootstrap CI, and
+    each one's CPU time for the whole set."""
+    from scipy.stats import bootstrap
+
+    scenarios = tuning_scenarios(count)
+    settling, cpu = {}, {}
+    for horizon in horizons:
+        controller = make_controller("mpc", settings=settings_from(
+            "damped", **ROUND_2_CHOICE, horizon=horizon, attitude_horizon=ATTITUDE_HORIZON))
+        run_flight(scenarios[0], controller)  # compiled before the clock starts
+        start = time.process_time()
+        logs = [run_flight(s, controller) for s in scenarios]
+        cpu[horizon] = time.process_time() - start
+        settling[horizon] = np.array([np.nan if log.metrics["settling_time"] is None else log.metrics["settling_time"]
+                                      for log in logs])
+    difference = settling[horizons[1]] - settling[horizons[0]]
+    both = np.isfinite(difference)
+    interval = bootstrap((difference[both],), np.mean, n_resamples=5000, random_state=0).confidence_interval
+    return {"horizons": list(horizons), "scenarios": count, "settled": {h: int(np.isfinite(v).sum()) for h, v in settling.items()},
+            "mean_settling": {h: float(np.nanmean(v)) for h, v in settling.items()},
+            "difference": float(difference[both].mean()), "ci": [float(interval.low), float(interval.high)],
+            "cpu_s": cpu}
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--round", type=int, choices=sorted(ROUNDS), nargs="*", default=sorted(ROUNDS),
+                        help="rounds to run (default: all)")
+    parser.add_argument("--tie", type=int, nargs=2, metavar=("N1", "N2"),
+                        help="instead of the rounds: the round-3 tie-break of horizons N1 and N2 on 100 tuning scenarios")
     parser.add_argument("--json", action="store_true", help="print one JSON list")
     args = parser.parse_args(argv)
+    if args.tie:
+        result = tie_break(tuple(args.tie))
+        print(json.dumps(result, indent=2))
+        return [result]
     scenarios = tuning_scenarios()
     paper = {**paper_scenario().to_dict(), "duration": 10.0}
     rows = []
-    for control_horizon, velocity_weight in itertools.product(CONTROL_HORIZONS, VELOCITY_WEIGHTS):
-        controller = make_controller("mpc", settings=settings_from(control_horizon=control_horizon,
-                                                                   velocity_weight=velocity_weight))
-        logs = [run_flight(s, controller) for s in scenarios]
-        settle = [log.metrics["settling_time"] for log in logs]
-        first = [log.metrics["flight_time"] for log in logs]
-        circle = run_flight(paper, controller).metrics
-        rows.append({"control_horizon": control_horizon, "velocity_weight": velocity_weight,
-                     "crashed": sum(log.crashed for log in logs), "reached": sum(f is not None for f in first),
-                     "mean_first_crossing": float(np.mean([f for f in first if f is not None])),
-                     "mean_settling": float(np.mean([s for s in settle if s is not None])),
-                     "settled": sum(s is not None for s in settle),
-                     "paper_circle": [circle["flight_time"], circle["settling_time"]]})
-        if not args.json:
-            r = rows[-1]
-            print(f"N_u {control_horizon:2d}  q_v {velocity_weight:4.2f}  crashed {r['crashed']}  reached {r['reached']}/30  "
-                  f"settled {r['settled']}/30  mean first crossing {r['mean_first_crossing']:.3f} s  "
-                  f"mean settling {r['mean_settling']:.3f} s  | paper circle {r['paper_circle']}", flush=True)
+    for number in args.round:
+        for changes in ROUNDS[number]:
+            rows.append({"round": number, **measure(changes, scenarios, paper)})
+            if not args.json:
+                r = rows[-1]
+                setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k != "attitude_horizon")
+                print(f"round {number}  {setting}  crashed {r['crashed']}  reached {r['reached']}/30  "
+                      f"settled {r['settled']}/30  mean first crossing {r['mean_first_crossing']:.3f} s  "
+                      f"mean settling {r['mean_settling']:.3f} s  | paper circle {r['paper_circle']}", flush=True)
     if args.json:
         print(json.dumps(rows, indent=2))
     return rows

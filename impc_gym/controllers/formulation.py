@@ -119,7 +119,8 @@ class CascadeProblems:
         self.s = settings
         n, nu = settings.horizon, settings.control_horizon
         self.n_outer = n + 1
-        self.n_inner = n + 3
+        self.attitude_steps = settings.attitude_horizon or n
+        self.n_inner = self.attitude_steps + 3
         self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3}
         self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, estimate=4, response=3,
                                    outer=OUTER_COLUMN * self.n_outer)
@@ -138,12 +139,14 @@ class CascadeProblems:
         v["inner"] = ca.reshape(v["inner"], 6, self.n_inner)
         return v
 
-    def multipliers(self, v, step, impc: bool = True):
-        """Stage weight multipliers ``m_k``, k < N: the IMPC term where ``impc``, else 1."""
+    def multipliers(self, v, step, impc: bool = True, steps: int | None = None):
+        """Stage weight multipliers ``m_k``, k < ``steps`` (default ``N``): the IMPC term where
+        ``impc``, else 1."""
         s = self.s
+        steps = steps or s.horizon
         if not impc:
-            return [1.0] * s.horizon
-        times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(s.horizon)]
+            return [1.0] * steps
+        times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(steps)]
         return [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
 
     def block(self, k, step):
@@ -380,7 +383,7 @@ class CascadeProblems:
     @cached_property
     def attitude(self) -> SubProblem:
         s, p = self.s, self.params
-        n = s.horizon
+        n = self.attitude_steps
         d = ca.SX.sym("d", 3)
         # parameters: eta, deta (6); per k<N: differential feed-forward (3); per k=1..N: angle refs (3); multipliers
         par = ca.SX.sym("p", 6 + 3 * n + 3 * n + n)
@@ -410,7 +413,7 @@ class CascadeProblems:
 
     def attitude_setup(self, v, collective):
         s, p = self.s, self.params
-        n = s.horizon
+        n = self.attitude_steps
         h = s.attitude_dt
         inner = v["inner"]
         psi = v["x"][5]
@@ -434,7 +437,7 @@ class CascadeProblems:
         hi = ca.vertcat(*[box_hi[a] - ffs[a] for a in range(3)])
         x = v["x"]
         par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs,
-                         *self.multipliers(v, h, impc=s.impc_on_attitude))
+                         *self.multipliers(v, h, impc=s.impc_on_attitude, steps=n))
         return par, lo, hi, ffs
 
     def differential_box(self, v, collective):

@@ -4,10 +4,11 @@ Two presets, so that every table can show both:
 
 * ``"damped"`` (the default of :func:`~impc_gym.controllers.make_controller` and of the envs): the
   position and altitude MPCs plan on the attitude loop's identified closed-loop response, weight the
-  velocity error as well as the position error, have every move free, and estimate the mass as well
-  as the external force (offset-free under the scenario's mass and wind mismatch).
+  velocity error as well as the position error, have six free moves, and estimate the mass as well
+  as the external force (offset-free under the scenario's mass and wind mismatch); their weights
+  (``q_v = 0.05``, ``R = 0.03``) come from a tuning study (``studies/damped_settings.py``).
 * ``"paper_literal"``: the paper's cascade read literally (``N_u = 1``, no weight on velocity, the
-  commanded tilt taken as realised at once, a force estimate only).
+  paper's ``R = 0.1``, the commanded tilt taken as realised at once, a force estimate only).
 """
 
 from __future__ import annotations
@@ -57,21 +58,31 @@ class MPCSettings:
             multiple of ``control_dt``.
         attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster); divides
             ``control_dt``.
-        horizon: prediction horizon ``N`` (steps), the paper's 18.
+        horizon: prediction horizon ``N`` (steps), the paper's 18. 24 or 30 steps of the position and
+            altitude MPCs (the attitude MPC keeping 18) settled the tuning scenarios no faster (30 vs 18
+            on 100 of them: -0.02 s, CI [-0.04, +0.00]) at 1.8x the cost of a flight, though on the
+            paper's circle, a long chase, 30 steps first cross at 2.87 s instead of 3.61 s
+            (``studies/damped_settings.py``, round 3).
+        attitude_horizon: prediction horizon of the attitude MPC (steps of ``attitude_dt``); ``None``
+            shares ``horizon``, the paper's one ``N`` for all three MPCs.
         control_horizon: control horizon ``N_u`` of the position and altitude MPCs (move blocking: the
             last move is held to the end of the horizon). The paper's is 1; ``N`` frees every move.
-            6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``)
-            at half the cost of a solve.
+            6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``,
+            round 1) at half the cost of a solve.
             The attitude MPC keeps one move (freeing up to six moved its identified natural
             frequency only from 9.1 to 11.5 rad/s, measured with 6 attitude iterations).
         q: weight ``Q`` on every tracked position and angle (the paper's ones on the tracked states).
         velocity_weight: weight on the velocity error against the target's velocity (position and
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
-            freely has nothing that damps it. 0.15 (the default) settled the tuning scenarios fastest
-            of 0.1, 0.15 and 0.2 (``studies/damped_settings.py``).
+            freely has nothing that damps it; but the stage cost ``q |e|^2 + q_v |ev|^2`` also gives
+            the closed loop a slow pole near ``sqrt(q / q_v)`` rad/s, the tail of every approach.
+            0.05 with ``r = 0.03`` (the defaults) settled the tuning scenarios fastest of 0.02 to
+            0.15 and ``r`` 0.02 to 0.1 (``studies/damped_settings.py``, round 2).
         p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
             the velocity error is ``velocity_weight`` (``P = Q`` again).
-        r: weight ``R`` on the normalised input correction (the paper's 0.1).
+        r: weight ``R`` on the normalised input correction of all three MPCs. The paper's 0.1 was set
+            for its planner with one move and no velocity weight; 0.03 (the default) is the tuning
+            study's choice together with ``velocity_weight`` (``paper_literal`` keeps 0.1).
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
@@ -120,11 +131,12 @@ class MPCSettings:
     dt: float = 0.05
     attitude_dt: float = 0.01
     horizon: int = 18
+    attitude_horizon: int | None = None
     control_horizon: int = 6
     q: float = 1.0
-    velocity_weight: float = 0.15
+    velocity_weight: float = 0.05
     p: float = 1.0
-    r: float = 0.1
+    r: float = 0.03
     q_i: float = 0.0
     t_o: float = 2.4
     alpha: float = 0.5
@@ -164,7 +176,9 @@ class MPCSettings:
                                     ("outer_iterations", self.outer_iterations, 1, 100),
                                     ("newton_after", self.newton_after, 0, 100),
                                     ("attitude_iterations", self.attitude_iterations, 1, 100),
-                                    ("qp_iterations", self.qp_iterations, 1, 1000)):
+                                    ("qp_iterations", self.qp_iterations, 1, 1000),
+                                    *((("attitude_horizon", self.attitude_horizon, 2, 200),)
+                                      if self.attitude_horizon is not None else ())):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value or not lo <= value <= hi:
                 raise ValueError(f"MPCSettings.{name} must be an integer in [{lo}, {hi}], got {value!r}")
         if self.control_horizon > self.horizon:
@@ -196,8 +210,8 @@ class MPCSettings:
 
 PRESETS: dict[str, MPCSettings] = {
     "damped": MPCSettings(),
-    "paper_literal": MPCSettings(control_horizon=1, velocity_weight=0.0, attitude_model="instant", mass_estimate=False,
-                                 outer_iterations=8, attitude_iterations=6),
+    "paper_literal": MPCSettings(control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
+                                 mass_estimate=False, outer_iterations=8, attitude_iterations=6),
 }
 """Named settings: ``"damped"`` (the default) and ``"paper_literal"`` (see the module docstring)."""
 
