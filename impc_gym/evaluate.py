@@ -11,6 +11,8 @@ whose docstring lists the methods, the seed streams and the outputs):
 
     python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
         --out results/policies --workers 2
+    python evaluate.py --scenarios random:1000 --out results/big --backend ray --workers 2  # a local Ray
+    python evaluate.py --scenarios random:10000 --out results/big --backend ray --address HEAD:6379  # a cluster
     python evaluate.py --scenarios paper --out /tmp/p           # baselines, oracle and bound only
     python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
 
@@ -78,7 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="YAML env kwargs (scenario_sampler, controller_settings) for the scenarios and every "
                           "controller (default: those the --policy runs were trained with)")
     pol.add_argument("--seed", type=int, default=0, help="seed of random:N and of the tuning set")
-    pol.add_argument("--workers", type=bounded(int, 1, 64), default=1, help="parallel processes (results identical to 1)")
+    pol.add_argument("--workers", type=bounded(int, 1, 64), default=1,
+                     help="parallel processes, or with --backend ray the CPUs of the local Ray (results identical to 1)")
+    pol.add_argument("--backend", choices=("process", "ray"), default="process",
+                     help="where the scenarios fly: a process pool of --workers, or Ray (tasks retried when a worker "
+                          "dies; pip install 'impc-gym[ray]')")
+    pol.add_argument("--address", default=None, metavar="ADDR",
+                     help="with --backend ray: the address of a running Ray cluster (e.g. HEAD:6379, or auto); "
+                          "default: start a local Ray with --workers CPUs")
     pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(pe.DEFAULT_T_O_GRID),
                      help="fixed IMPC t_o baselines, s")
     pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=pe.DEFAULT_ORACLE_STEP,
@@ -123,7 +132,7 @@ def run_policies(args: argparse.Namespace) -> dict:
         t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else pe.DEFAULT_BOUND_INTERVALS,
         bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
-        env_kwargs=env_kwargs, resume=args.resume, overwrite=args.overwrite)
+        env_kwargs=env_kwargs, resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,9 +145,11 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of --policy/--scenarios")
         try:
             run_policies(args)
-        except ValueError as e:
+        except (ValueError, ImportError) as e:
             parser.error(str(e))
         return 0
+    if args.backend != "process" or args.address is not None:
+        parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
     if args.resume or args.overwrite:
         parser.error("--resume, --overwrite: options of --policy/--scenarios, not of the paper reproduction")
     run_paper(args)

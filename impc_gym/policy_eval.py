@@ -44,9 +44,10 @@ Seed streams (:mod:`impc_gym.seeding`). ``random:N`` with seed ``S`` draws from
 ``SeedSequence(S, spawn_key=(TUNE_STREAM,))``; ``train.py``'s streams have other first spawn-key
 words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
-Parallelism: scenarios are independent tasks of a ``ProcessPoolExecutor`` (``spawn`` context) whose
-module-level worker :func:`_run_task` builds its controllers once per process; every flight resets
-its controller, so the rows do not depend on the number of workers or the order of the tasks.
+Parallelism: scenarios are independent tasks of :func:`impc_gym.parallel.map_tasks` (a process pool,
+or Ray on this machine or a cluster) whose module-level worker :func:`_run_task` builds its
+controllers once per process; every flight resets its controller, so the rows do not depend on the
+backend, the number of workers or the order of the tasks.
 """
 
 from __future__ import annotations
@@ -59,7 +60,6 @@ import os
 import time
 import traceback
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -421,18 +421,24 @@ class TaskJournal:
         self._rows.close()
 
 
-def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journal: TaskJournal | None = None) -> list[dict]:
-    """Results of :func:`_run_task` in task order (``workers`` processes; 1 = in this process); each
-    result is recorded in ``journal`` as it comes, and tasks the journal already holds are not flown."""
+def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journal: TaskJournal | None = None,
+              backend: str = "process", address: str | None = None) -> list[dict]:
+    """Results of :func:`_run_task` in task order, run by :func:`impc_gym.parallel.map_tasks`.
+
+    Args:
+        tasks: the task dicts (see :func:`_run_task`).
+        workers: processes (``backend="process"``; 1 = this process) or the CPUs of a local Ray.
+        progress: show a progress bar of the tasks.
+        desc: the bar's label.
+        journal: each result is recorded there as it comes, and tasks it already holds are not flown.
+        backend: ``"process"`` or ``"ray"``.
+        address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
+    """
+    from impc_gym.parallel import Backend, map_tasks
+
+    where = Backend(backend, workers, address)
     bar = progress_bar(len(tasks), desc, "scenario", progress)
     results: list[dict | None] = [None] * len(tasks)
-
-    def finish(i: int, result: dict) -> None:
-        results[i] = result
-        if journal is not None:
-            journal.record(tasks[i], result)
-        bar.update(1)
-
     pending = []
     for i, t in enumerate(tasks):
         reused = journal.done.get(TaskJournal.key(t)) if journal is not None else None
@@ -441,24 +447,20 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journa
         else:
             results[i] = reused
             bar.update(1)
-    try:
-        if workers <= 1:
-            for i in pending:
-                finish(i, _run_task(tasks[i]))
-        else:
-            import multiprocessing as mp
 
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_task, tasks[i]): i for i in pending}
-                for fut in as_completed(futures):
-                    i = futures[fut]
-                    try:
-                        result = fut.result()
-                    except Exception as e:  # e.g. a worker died
-                        t = tasks[i]
-                        result = {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
-                                  "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
-                    finish(i, result)
+    def finish(j: int, result: dict) -> None:
+        results[pending[j]] = result
+        if journal is not None:
+            journal.record(tasks[pending[j]], result)
+        bar.update(1)
+
+    def failed(j: int, e: BaseException) -> dict:  # e.g. a worker died
+        t = tasks[pending[j]]
+        return {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
+                "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}
+
+    try:
+        map_tasks(_run_task, [tasks[i] for i in pending], where, on_result=finish, on_failure=failed)
     finally:
         bar.close()
     return results  # type: ignore[return-value]
@@ -657,7 +659,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                       bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
                       bound_budget: float = DEFAULT_BOUND_BUDGET, progress: bool = True, echo: bool = True,
                       make_plots: bool = True, env_kwargs: dict | None = None, resume: bool = False,
-                      overwrite: bool = False) -> dict:
+                      overwrite: bool = False, backend: str = "process", address: str | None = None) -> dict:
     """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
     ``out_dir`` (see the module docstring). ``env_kwargs`` (``scenario_sampler``,
     ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
@@ -666,8 +668,15 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     ``out_dir`` is checked writable before anything flies; each finished scenario goes to its
     ``tasks.jsonl`` at once (:class:`TaskJournal`). An ``out_dir`` holding an evaluation is refused
     unless ``resume`` (reuse its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``).
-    ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``)."""
+    ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``).
+    ``backend`` (``"process"`` or ``"ray"``), ``workers`` and ``address`` say where the scenarios fly
+    (:class:`impc_gym.parallel.Backend`); the rows are the same on every backend."""
     from impc_gym.envs.base import resolve_sampler, resolve_settings
+    from impc_gym.parallel import Backend, import_ray
+
+    where = Backend(backend, workers, address)
+    if where.name == "ray":
+        import_ray()  # a missing extra is an error before anything is written
 
     t_start = time.time()
     out = Path(out_dir)
@@ -711,7 +720,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                   for i, s in enumerate(tune)]
     journal = TaskJournal(out, resume)
     try:
-        results = run_tasks(tasks, workers, progress, "evaluate", journal)
+        results = run_tasks(tasks, workers, progress, "evaluate", journal, backend=backend, address=address)
     finally:
         journal.close()
     test = [r for r in results if r["kind"] == "test"]
@@ -760,7 +769,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                          "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
         "bound": {"mode": "intercept", "intervals": bound_intervals, "time_budget_s": bound_budget, "enabled": bound,
                   "faster_than_bound": bound_viol},
-        "workers": workers, "wall_time_s": round(wall, 1), "summary": summary, "rows": rows,
+        "workers": workers, "backend": where.describe(), "wall_time_s": round(wall, 1), "summary": summary, "rows": rows,
         "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": scenarios,
     }
     table = markdown_table(summary)
@@ -783,7 +792,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
           f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
           f"scenarios where a flight beat the bound: {len(bound_viol)}.", "",
-          f"Wall time {wall:.1f} s with {workers} worker(s)."]
+          f"Wall time {wall:.1f} s on {where.describe()}."]
     if make_plots:
         made = plots(out, rows, methods, names, list(run_dirs))
         md += ["", "Plots: " + ", ".join(f"`{p}`" for p in made) + "."]

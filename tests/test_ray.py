@@ -1,0 +1,130 @@
+"""The Ray backend on a local Ray of two CPUs: the same rows as the process pool, killed workers retried,
+Ctrl-C keeping the finished rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
+
+from impc_gym import parallel  # noqa: E402
+from impc_gym import policy_eval as pe  # noqa: E402
+
+SCENARIOS = [
+    {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.0},
+    {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.0},
+    {"target": {"kind": "point", "position": [-0.8, 0.8, 0.3]}, "duration": 3.0, "wind": [0.1, 0.0, 0.0]},
+]
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray of two CPUs for the module; the backend uses it (and leaves it running) when initialised."""
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    # the worker processes cannot import this test module: its functions travel by value
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    yield
+    ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    ray.shutdown()
+
+
+def sweep_tasks(n: int) -> list[dict]:
+    """``n`` one-scenario t_o sweeps (evaluate.py's tuning tasks: two short flights each)."""
+    return [{"kind": "tune", "index": i, "scenario": SCENARIOS[i % len(SCENARIOS)], "fixed": [1.0, 2.4 + 0.1 * i],
+             "controller_settings": {}} for i in range(n)]
+
+
+def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path):
+    from impc_gym.evaluate import main
+
+    spec = tmp_path / "scenarios.json"
+    spec.write_text(json.dumps(SCENARIOS))
+    common = ["--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
+              "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
+    assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1"]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    pool, on_ray = (json.loads((tmp_path / name / "results.json").read_text()) for name in ("pool", "ray"))
+    assert len(pool["rows"]) == 3 * 9  # lqr, mpc, 3 fixed, best fixed, 2 ceilings, oracle per scenario
+    assert on_ray["rows"] == pool["rows"]
+    assert on_ray["oracle_rewards"] == pool["oracle_rewards"] and on_ray["tuning"] == pool["tuning"]
+    assert "Ray" in on_ray["backend"] and pool["backend"] == "this process"
+
+
+def fly_or_die(task: dict) -> dict:
+    """The sweep task, but the first run of a task listed in ``kill`` SIGKILLs its own worker process
+    (a marker file, holding that process id, says it happened). Returns the result and the process id."""
+    marker = Path(task["markers"]) / f"killed-{task['task']['index']}"
+    if task["task"]["index"] in task["kill"] and not marker.exists():
+        marker.write_text(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
+    return {"result": pe._run_task(task["task"]), "pid": os.getpid()}
+
+
+def test_a_killed_worker_has_its_tasks_retried_with_every_row_once(local_ray, tmp_path):
+    sweeps = sweep_tasks(6)
+    expected = [pe._run_task(t) for t in sweeps]
+    killed = [1, 4]
+    tasks = [{"task": t, "markers": str(tmp_path), "kill": killed} for t in sweeps]
+    journal = pe.TaskJournal(tmp_path, resume=False)
+    results = parallel.map_tasks(fly_or_die, tasks, parallel.Backend("ray"),
+                                 on_result=lambda i, r: journal.record(sweeps[i], r["result"]))
+    journal.close()
+    for i in killed:  # the worker really died: the task finished in another process
+        assert int((tmp_path / f"killed-{i}").read_text()) != results[i]["pid"]
+    assert [r["result"] for r in results] == expected
+    lines = [json.loads(line) for line in (tmp_path / pe.TASKS_FILE).read_text().splitlines()]
+    assert sorted(entry["key"] for entry in lines) == sorted(pe.TaskJournal.key(t) for t in sweeps)
+    assert {entry["key"]: entry["result"] for entry in lines} == {pe.TaskJournal.key(t): r for t, r in zip(sweeps, expected)}
+
+
+class StopAfter(pe.TaskJournal):
+    """A journal that raises ``KeyboardInterrupt`` (Ctrl-C) once it has recorded ``n`` results."""
+
+    def __init__(self, out: Path, n: int):
+        super().__init__(out, resume=False)
+        self.n = n
+
+    def record(self, task: dict, result: dict) -> None:
+        super().record(task, result)
+        self.n -= 1
+        if self.n == 0:
+            raise KeyboardInterrupt
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp_path):
+    tasks = sweep_tasks(6)
+    expected = [pe._run_task(t) for t in tasks]
+    journal = StopAfter(tmp_path, 2)
+    with pytest.raises(KeyboardInterrupt):
+        pe.run_tasks(tasks, 2, False, "sweep", journal, backend="ray")
+    journal.close()
+    assert (tmp_path / pe.TASKS_FILE).read_text().count("\n") == 2
+    resumed = pe.TaskJournal(tmp_path, resume=True)
+    assert len(resumed.done) == 2
+    assert pe.run_tasks(tasks, 2, False, "sweep", resumed, backend="ray") == expected
+    resumed.close()
+    assert (tmp_path / pe.TASKS_FILE).read_text().count("\n") == 6
+    assert ray.is_initialized()  # the caller's session is left running
+
+
+def test_batches_follow_the_measured_task_time():
+    assert parallel.next_batch_size(None, 400, 2) == 1
+    assert parallel.next_batch_size(0.02, 400, 2) == int(parallel.BATCH_SECONDS / 0.02)
+    assert parallel.next_batch_size(0.02, 30, 2) == 15  # an even share of what is left
+    assert parallel.next_batch_size(5.0, 400, 2) == 1
+    assert parallel.next_batch_size(1e-9, 10**6, 2) == parallel.MAX_BATCH
+
+
+def test_backend_arguments_are_checked():
+    with pytest.raises(ValueError, match="--backend"):
+        parallel.Backend("dask")
+    with pytest.raises(ValueError, match="--address"):
+        parallel.Backend("process", 2, "auto")
+    with pytest.raises(ValueError, match="--workers"):
+        parallel.Backend("ray", 0)
