@@ -144,6 +144,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in an --out that holds a run, after moving that run aside to <out>.old-N")
     p.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar")
+    many = p.add_argument_group("many runs (impc_gym.sweeps): a seed study or a hyperparameter search")
+    many.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+                      help="one run per seed, in <out>/seed-<SEED> (default out <log folder>/<agent>-seeds), and a "
+                           "summary of their final evaluations (seeds.json, seeds.md)")
+    many.add_argument("--tune", type=int, default=None, metavar="TRIALS",
+                      help="an Optuna search of the agent's hyperparameters (impc_gym/search_spaces.yml) over TRIALS "
+                           "runs, scored on held-out scenarios; writes trials.csv and best.yml into --out "
+                           "(default <log folder>/<agent>-tune); --resume continues the study")
+    many.add_argument("--backend", choices=("process", "ray"), default="process",
+                      help="where the runs of --seeds / --tune go: a process pool of --workers, or Ray")
+    many.add_argument("--workers", type=int, default=1,
+                      help="runs at a time (processes, or the CPUs of a local Ray)")
+    many.add_argument("--address", default=None, metavar="ADDR",
+                      help="with --backend ray: a running Ray cluster's address (default: a local Ray)")
     return p.parse_args(argv)
 
 
@@ -593,7 +607,20 @@ def holds_run(out: Path) -> bool:
 
 # ---------------------------------------------------------------------------------------------- main
 def main(argv=None) -> dict:
+    """One run (or, with ``--seeds`` / ``--tune``, many: :mod:`impc_gym.sweeps`) from the command line."""
     args = parse_args(argv)
+    if args.seeds is not None or args.tune is not None:
+        from impc_gym import sweeps
+
+        return sweeps.main(args)
+    if args.backend != "process" or args.address is not None or args.workers != 1:
+        raise ValueError("--backend, --address, --workers: options of --seeds / --tune (a single run learns in "
+                         "one process; PPO / SAC take --n-envs)")
+    return run(args)
+
+
+def run(args: argparse.Namespace) -> dict:
+    """One run of the parsed command line ``args`` (see the module docstring); returns its summary."""
     cfg = resolve_config(args)
     out = Path(args.out if args.resume else cfg["out"])
     name = cfg["agent"]
@@ -696,7 +723,7 @@ def cli(argv: list[str] | None = None) -> int:
     """The ``impc-train`` command: :func:`main`, with a ``ValueError`` reported as a usage error (exit 2)."""
     try:
         main(argv)
-    except ValueError as e:
+    except (ValueError, ImportError) as e:
         print(f"{prog()}: error: {e}", file=sys.stderr)
         return 2
     return 0

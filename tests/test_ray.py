@@ -128,3 +128,18 @@ def test_backend_arguments_are_checked():
         parallel.Backend("process", 2, "auto")
     with pytest.raises(ValueError, match="--workers"):
         parallel.Backend("ray", 0)
+
+
+def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tmp_path):
+    from impc_gym import train
+
+    common = ["--agent", "ucb", "--steps", "4", "--checkpoint-every", "4", "--eval-every", "4", "--no-progress-bar"]
+    study = train.main([*common, "--seeds", "0", "1", "--backend", "ray", "--out", str(tmp_path / "study")])
+    train.main([*common, "--seed", "1", "--out", str(tmp_path / "alone")])
+    assert [r["seed"] for r in study["runs"]] == [0, 1] and study["failed"] == 0
+    for name in ("progress.csv", "eval.csv", "model.json"):
+        assert (tmp_path / "study" / "seed-1" / name).read_bytes() == (tmp_path / "alone" / name).read_bytes(), name
+    saved = json.loads((tmp_path / "study" / "seeds.json").read_text())
+    rewards = [r["final"]["mean_reward"] for r in saved["runs"]]
+    assert saved["across_seeds"]["mean_reward"]["mean"] == pytest.approx(sum(rewards) / 2)
+    assert "Across seeds" in (tmp_path / "study" / "seeds.md").read_text()
