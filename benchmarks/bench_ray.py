@@ -67,6 +67,11 @@ def noop(task):
     return task
 
 
+def note(text: str) -> None:
+    """Progress of the benchmark on stderr (the figures go to stdout at the end)."""
+    print(f"bench_ray: {text}", file=sys.stderr, flush=True)
+
+
 @contextlib.contextmanager
 def one_task_per_ray_task():
     """Ray batches of one task (the batch size follows ``BATCH_SECONDS``; 0 gives one)."""
@@ -116,6 +121,7 @@ def main(argv=None) -> dict:
         with one_task_per_ray_task():
             rates["ray_unbatched"].append(len(tasks) / timed(tasks, on_ray)[0])
         out["flights_per_s"] = {name: round(statistics.median(r), 1) for name, r in rates.items()}
+        note(f"sweeps done: {out['flights_per_s']}")
         out["wall_s"] = walls
         f = out["flights_per_s"]
         out["ratio_ray_over_pool"] = round(f["ray"] / f["pool"], 3)
@@ -141,6 +147,7 @@ def main(argv=None) -> dict:
             scenarios = pe.random_scenarios(-(-args.big_flights // len(grid)), args.seed + 1)
             big = [{"kind": "tune", "index": i, "scenario": s, "fixed": grid, "controller_settings": {}}
                    for i, s in enumerate(scenarios)]
+            note(f"landscape sweep: {len(big)} scenarios x {len(grid)} t_o ...")
             wall, results, _ = timed(big, on_ray)
             failed = sum(v is None for r in results for v in r["rewards"].values())
             out["big"] = {"scenarios": len(big), "t_o_values": len(grid), "flights": len(big) * len(grid),

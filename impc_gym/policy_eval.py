@@ -430,7 +430,8 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journa
         workers: processes (``backend="process"``; 1 = this process) or the CPUs of a local Ray.
         progress: show a progress bar of the tasks.
         desc: the bar's label.
-        journal: each result is recorded there as it comes, and tasks it already holds are not flown.
+        journal: each result is recorded there as it comes, and tasks it already holds are not flown;
+            a task lost with its worker is an error row here but is not recorded (a resume flies it).
         backend: ``"process"`` or ``"ray"``.
         address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
     """
@@ -448,13 +449,16 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journa
             results[i] = reused
             bar.update(1)
 
+    lost: set[int] = set()
+
     def finish(j: int, result: dict) -> None:
         results[pending[j]] = result
-        if journal is not None:
+        if journal is not None and j not in lost:  # a lost task is flown again by a resume
             journal.record(tasks[pending[j]], result)
         bar.update(1)
 
-    def failed(j: int, e: BaseException) -> dict:  # e.g. a worker died
+    def failed(j: int, e: BaseException) -> dict:  # e.g. its worker died (on Ray: on every retry)
+        lost.add(j)
         t = tasks[pending[j]]
         return {"kind": t["kind"], "index": t["index"], "rewards": {}, "oracle_rewards": [],
                 "rows": [_row(t["index"], "task", None, error=f"{type(e).__name__}: {e}")]}

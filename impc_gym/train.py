@@ -6,6 +6,11 @@
     impc-train --algo ppo -n 600 -tb runs/tb -f runs           # rl-zoo3's spellings
     impc-train --agent ucb --out runs/ucb --resume            # continue a stopped run
     impc-train --agent linucb --env-config conservative --steps 3000
+    impc-train --agent linucb --random-scenarios --seeds 0 1 2 3 --backend ray --workers 2   # a seed study
+    impc-train --agent linucb --random-scenarios --tune 20 --backend ray --workers 2         # a hyperparameter search
+
+``--seeds`` and ``--tune`` run many ordinary runs, each in its own folder, on a process pool or on Ray
+(:mod:`impc_gym.sweeps` describes their outputs); the rest of this docstring is about one run.
 
 Writes into ``--out``: ``config.yml`` (the resolved configuration), ``progress.csv`` (one row per
 finished episode: ``step, reward, flight_time, t_o``; ``flight_time`` empty when not reached),
