@@ -13,7 +13,8 @@ to the run's steps here (one evaluation, at the end).
 
 Seeds: ``<out>/seed-<S>`` per seed; ``<out>/seeds.json`` and ``seeds.md`` hold each run's final
 evaluation and, across the seeds, the mean with its 95 % BCa bootstrap interval
-(:func:`impc_gym.policy_eval.bootstrap_mean`) of the mean reward, success rate and flight time.
+(:func:`impc_gym.policy_eval.bootstrap_mean`) of the mean reward, success rate and flight time. Each
+seed draws its own training and held-out scenarios, so the interval covers both sources of spread.
 
 Search: an Optuna study (TPE sampler seeded with ``--seed``; ``<out>/study.db``, SQLite) over the
 agent's search space in ``impc_gym/search_spaces.yml`` (:data:`SEARCH_SPACES`); the hyperparameters
