@@ -98,7 +98,7 @@ def main(argv=None) -> dict:
     out: dict = {"flights": len(tasks), "workers": args.workers, "repeats": args.repeats}
 
     start = time.perf_counter()
-    ray.init(num_cpus=args.workers, include_dashboard=False, logging_level="warning")
+    ray.init(address="local", num_cpus=args.workers, include_dashboard=False, logging_level="warning")
     out["ray_init_s"] = round(time.perf_counter() - start, 2)
     try:
         out["ray_warmup_s"] = round(timed(tasks[:args.workers], on_ray)[0], 2)

@@ -173,7 +173,8 @@ def _ray_map(fn, tasks, backend: Backend, finish) -> None:
     started = not ray.is_initialized()
     if started:
         if backend.address is None:
-            ray.init(num_cpus=backend.workers, include_dashboard=False, logging_level="warning")
+            # "local": a new Ray of its own, even when RAY_ADDRESS or a `ray start` on this machine names another
+            ray.init(address="local", num_cpus=backend.workers, include_dashboard=False, logging_level="warning")
         else:
             ray.init(address=backend.address, logging_level="warning")
     inflight: dict = {}

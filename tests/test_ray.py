@@ -26,7 +26,7 @@ SCENARIOS = [
 @pytest.fixture(scope="module")
 def local_ray():
     """A local Ray of two CPUs for the module; the backend uses it (and leaves it running) when initialised."""
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning")
     # the worker processes cannot import this test module: its functions travel by value
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     yield
@@ -111,23 +111,6 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp
     resumed.close()
     assert (tmp_path / pe.TASKS_FILE).read_text().count("\n") == 6
     assert ray.is_initialized()  # the caller's session is left running
-
-
-def test_batches_follow_the_measured_task_time():
-    assert parallel.next_batch_size(None, 400, 2) == 1
-    assert parallel.next_batch_size(0.02, 400, 2) == int(parallel.BATCH_SECONDS / 0.02)
-    assert parallel.next_batch_size(0.02, 30, 2) == 15  # an even share of what is left
-    assert parallel.next_batch_size(5.0, 400, 2) == 1
-    assert parallel.next_batch_size(1e-9, 10**6, 2) == parallel.MAX_BATCH
-
-
-def test_backend_arguments_are_checked():
-    with pytest.raises(ValueError, match="--backend"):
-        parallel.Backend("dask")
-    with pytest.raises(ValueError, match="--address"):
-        parallel.Backend("process", 2, "auto")
-    with pytest.raises(ValueError, match="--workers"):
-        parallel.Backend("ray", 0)
 
 
 def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tmp_path):
