@@ -31,7 +31,8 @@ An ``--out`` that holds anything is refused unless ``--resume`` (continue: runs 
 resume from it, runs that stopped before one start again after being moved aside, a search asks
 for the trials still missing; trials left running by a kill are marked failed) or ``--overwrite``
 (move the whole folder aside to ``<out>.old-N``). A run retried on another worker (its worker died)
-continues the same way.
+continues the same way. On a Ray cluster each run writes its folder from the node it trains on:
+``--out`` must be on a filesystem every node shares.
 """
 
 from __future__ import annotations
