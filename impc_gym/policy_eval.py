@@ -796,7 +796,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
           f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
           f"scenarios where a flight beat the bound: {len(bound_viol)}.", "",
-          f"Wall time {wall:.1f} s on {where.describe()}."]
+          f"Wall time {wall:.1f} s ({where.describe()})."]
     if make_plots:
         made = plots(out, rows, methods, names, list(run_dirs))
         md += ["", "Plots: " + ", ".join(f"`{p}`" for p in made) + "."]
