@@ -31,8 +31,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 BACKENDS = ("process", "ray")
@@ -168,6 +170,27 @@ def next_batch_size(seconds_per_task: float | None, left: int, cpus: int) -> int
     return max(1, min(size, MAX_BATCH, math.ceil(left / max(cpus, 1))))
 
 
+def package_dir() -> str:
+    """The directory of the ``impc_gym`` package this process imports."""
+    import impc_gym
+
+    return str(Path(impc_gym.__file__).resolve().parent)
+
+
+def check_workers_import_this_package(ray) -> None:
+    """``ImportError`` unless the workers of a local Ray import the driver's ``impc_gym``: Ray puts the
+    driver's current directory first on their ``sys.path``, so a command run from inside another
+    checkout would otherwise fly that checkout's code."""
+    try:
+        theirs = ray.get(ray.remote(package_dir).remote())
+    except ray.exceptions.RayError as e:
+        theirs = f"nothing importable ({str(e).strip().splitlines()[-1]})"
+    if theirs != package_dir():
+        raise ImportError(f"--backend ray: the Ray workers import impc_gym from {theirs}, this command from "
+                          f"{package_dir()} (Ray puts the current directory {os.getcwd()} first on the workers' "
+                          f"path); run it from a directory that holds no other impc_gym")
+
+
 def _ray_map(fn, tasks, backend: Backend, finish) -> None:
     ray = import_ray()
     started = not ray.is_initialized()
@@ -179,6 +202,8 @@ def _ray_map(fn, tasks, backend: Backend, finish) -> None:
             ray.init(address=backend.address, logging_level="warning")
     inflight: dict = {}
     try:
+        if started and backend.address is None:
+            check_workers_import_this_package(ray)
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         remote = ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False)(run_batch)
         fn_ref = ray.put(fn)
