@@ -14,7 +14,14 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --scenarios paper --out /tmp/p           # baselines, oracle and bound only
     python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
 
-``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
+The ``t_o`` landscape (the work is done by :func:`impc_gym.landscape.run_landscape`, whose docstring
+says what is flown and computed):
+
+    python evaluate.py --landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
+    python evaluate.py --landscape --env-config paper_literal --sampler wide --scenarios random:60 --out /tmp/l
+    python evaluate.py --landscape --landscape-action schedule --scenarios random:40 --out /tmp/s
+
+``--landscape`` selects that mode; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
 In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
 to ``<out>/tasks.jsonl`` at once (an interrupted evaluation keeps what it flew; ``--resume`` reuses
 it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or ``--overwrite``
@@ -90,6 +97,17 @@ def build_parser() -> argparse.ArgumentParser:
                      help="wall-time cap of each bound solve, s")
     pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
     pol.add_argument("--no-plots", action="store_true", help="no figures")
+    pol.add_argument("--sampler", default=None, metavar="NAME",
+                     help="ScenarioSampler preset of random:N ('default' or 'wide': starts 0.5-15 m, static to 7 m/s "
+                          "targets, 12-s flights); replaces the env config's scenario_sampler")
+    land = parser.add_argument_group("t_o landscape (with --landscape; --scenarios, --env-config, --sampler, --seed, "
+                                     "--workers, --out, --resume, --overwrite, --no-plots as above)")
+    land.add_argument("--landscape", action="store_true",
+                      help="fly every scenario on a fine IMPC grid and write curves, plots and the ceiling table")
+    land.add_argument("--landscape-action", choices=("t_o", "schedule"), default="t_o",
+                      help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
+    land.add_argument("--t-o-step", type=bounded(float, 0.0, 10.0, low_open=True), default=0.25,
+                      help="step of the t_o grid over 0.5..10 s (action t_o)")
     pol.add_argument("--resume", action="store_true",
                      help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
     pol.add_argument("--overwrite", action="store_true",
@@ -113,11 +131,31 @@ def run_paper(args: argparse.Namespace) -> dict:
     )
 
 
-def run_policies(args: argparse.Namespace) -> dict:
-    from impc_gym import policy_eval as pe
-    from impc_gym.envs.base import load_env_config
+def env_kwargs_of(args: argparse.Namespace) -> dict | None:
+    """The env kwargs of ``--env-config`` (``None`` without it) with ``--sampler`` in place of its
+    ``scenario_sampler``."""
+    from impc_gym.envs.base import load_env_config, resolve_sampler
 
     env_kwargs = None if args.env_config is None else load_env_config(args.env_config)
+    if args.sampler is not None:
+        resolve_sampler(args.sampler)  # a bad name is a usage error here, naming the presets
+        env_kwargs = {**(env_kwargs or {}), "scenario_sampler": args.sampler}
+    return env_kwargs
+
+
+def run_landscape(args: argparse.Namespace) -> dict:
+    from impc_gym.landscape import run_landscape as landscape
+
+    return landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
+                     action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
+                     progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
+                     overwrite=args.overwrite)
+
+
+def run_policies(args: argparse.Namespace) -> dict:
+    from impc_gym import policy_eval as pe
+
+    env_kwargs = env_kwargs_of(args)
     return pe.evaluate_policies(
         args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies", workers=args.workers,
         t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
@@ -129,6 +167,14 @@ def run_policies(args: argparse.Namespace) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.landscape:
+        if args.policy:
+            parser.error("--policy: evaluate policies and fly a landscape in separate runs")
+        try:
+            run_landscape(args)
+        except ValueError as e:
+            parser.error(str(e))
+        return 0
     if args.policy or args.scenarios is not None:
         paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
                                      ("--t-o", args.t_os is not None)) if v]

@@ -80,6 +80,7 @@ from impc_gym.io import (
     truncate_to,
 )
 from impc_gym.progress import progress_bar, save_figure
+from impc_gym.rewards import DEFAULT_REWARD
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 ORACLE_RANGE = (0.5, 10.0)
@@ -248,16 +249,15 @@ def _controllers(settings: dict) -> dict:
     return _WORKER[key]
 
 
-def env_reward(log, crash_distance: float) -> float:
-    from impc_gym.envs.flight_time import unreached_reward
+def env_reward(log, crash_distance: float, reward: str = "flight_time") -> float:
+    """The env's reward ``reward`` (:data:`impc_gym.rewards.REWARDS`) of a flight log."""
+    from impc_gym.rewards import flight_measures, reward_value
 
-    m = log.metrics
-    if m["flight_time"] is not None:
-        return -float(m["flight_time"])
-    return float(unreached_reward(log.scenario.duration, m["final_distance"], log.crashed, crash_distance))
+    return float(reward_value(reward, flight_measures(log), crash_distance))
 
 
-def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, error: str | None = None) -> dict:
+def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, error: str | None = None,
+         reward: str = "flight_time") -> dict:
     if log is None:
         return {"scenario": index, "method": method, "t_o": t_o, "flight_time": None, "reached": False,
                 "crashed": False, "total_error": None, "min_error": None, "final_distance": None, "reward": None,
@@ -266,10 +266,10 @@ def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, e
     return {"scenario": index, "method": method, "t_o": None if t_o is None else float(t_o),
             "flight_time": m["flight_time"], "reached": bool(m["reached"]), "crashed": bool(log.crashed),
             "total_error": [float(v) for v in m["total_error"]], "min_error": [float(v) for v in m["min_error"]],
-            "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance), "error": error}
+            "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance, reward), "error": error}
 
 
-def _fly(index, method, name, scenario, t_o, config, settings) -> dict:
+def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_time") -> dict:
     from impc_gym.simulation import run_flight
 
     try:
@@ -277,14 +277,14 @@ def _fly(index, method, name, scenario, t_o, config, settings) -> dict:
         if t_o is not None:
             ctrl.t_o = float(t_o)
         log = run_flight(scenario, ctrl, config)
-        return _row(index, method, t_o, log, config.crash_distance)
+        return _row(index, method, t_o, log, config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return _row(index, method, t_o, error=f"{type(e).__name__}: {e}")
 
 
-def _adaptive_policy(model_path: str, settings: dict):
+def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
     """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process."""
-    key = ("adaptive", model_path, json.dumps(settings, sort_keys=True))
+    key = ("adaptive", model_path, json.dumps(settings, sort_keys=True), reward)
     if key not in _WORKER:
         from agents import load_agent
         from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
@@ -292,19 +292,19 @@ def _adaptive_policy(model_path: str, settings: dict):
         agent = load_agent(model_path)
         am = agent.action_map
         env = FlightTimeAdaptiveEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high),
-                                    controller_settings=settings or None)
+                                    controller_settings=settings or None, reward=reward)
         _WORKER[key] = {"agent": agent, "env": env}
     return _WORKER[key]["agent"], _WORKER[key]["env"]
 
 
-def _fly_adaptive(index, method, model_path, scenario, settings) -> dict:
+def _fly_adaptive(index, method, model_path, scenario, settings, reward="flight_time") -> dict:
     """One flight of a ``FlightTimeAdaptive-v0`` policy, acting as in training: SB3 policies choose at
     every decision, episodic agents once at reset (held). The row's ``t_o`` is the mean of the choices;
     the env stops the flight at the first reach, so its total errors cover that part only."""
     from agents.base import EpisodicAgent
 
     try:
-        agent, env = _adaptive_policy(model_path, settings)
+        agent, env = _adaptive_policy(model_path, settings, reward)
         obs, _ = env.reset(options={"scenario": scenario})
         action = None
         chosen = []
@@ -315,50 +315,59 @@ def _fly_adaptive(index, method, model_path, scenario, settings) -> dict:
             chosen.append(info["t_o"])
             if terminated or truncated:
                 break
-        return _row(index, method, float(np.mean(chosen)), env.flight.log(), env.sim_config.crash_distance)
+        return _row(index, method, float(np.mean(chosen)), env.flight.log(), env.sim_config.crash_distance,
+                    reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return _row(index, method, None, error=f"{type(e).__name__}: {e}")
 
 
 def _run_task(task: dict) -> dict:
-    """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``."""
+    """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``;
+    ``"landscape"`` tasks are :func:`impc_gym.landscape.fly_landscape_task`'s."""
+    from impc_gym.rewards import needs_full_flight
     from impc_gym.simulation import SimConfig
 
+    if task["kind"] == "landscape":
+        from impc_gym.landscape import fly_landscape_task
+
+        return fly_landscape_task(task)
     index, scenario, settings = task["index"], task["scenario"], task["controller_settings"]
-    full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=True)
+    reward = task.get("reward", "flight_time")
+    # the sweeps stop at the first crossing only when the reward ends there
+    full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=not needs_full_flight(reward))
     try:
         if task["kind"] == "tune":
             rewards = {}
             for t in task["fixed"]:
-                r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short, settings)
+                r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short, settings, reward)
                 rewards[f"{t:g}"] = r["reward"]
             return {"kind": "tune", "index": index, "rewards": rewards}
         rows = []
         for name, t in task["policies"].items():
-            rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings))
+            rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings, reward))
         for name, path in task.get("adaptive_policies", {}).items():
-            rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings))
+            rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward))
         for b in BASELINES:
-            rows.append(_fly(index, b, b, scenario, None, full, settings))
+            rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
         fixed = {}
         for t in task["fixed"]:
-            r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full, settings)
+            r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full, settings, reward)
             rows.append(r)
             fixed[round(float(t), 10)] = r
         curve = []
         for t in task["oracle_grid"]:
-            r = fixed.get(round(t, 10)) or _fly(index, "oracle_sweep", "impc", scenario, t, short, settings)
+            r = fixed.get(round(t, 10)) or _fly(index, "oracle_sweep", "impc", scenario, t, short, settings, reward)
             curve.append(r["reward"])
         valid = [(rw, i) for i, rw in enumerate(curve) if rw is not None]
         if valid:
             best = max(rw for rw, _ in valid)
             t_best = task["oracle_grid"][min(i for rw, i in valid if rw == best)]
-            r = fixed.get(round(t_best, 10)) or _fly(index, "oracle", "impc", scenario, t_best, full, settings)
+            r = fixed.get(round(t_best, 10)) or _fly(index, "oracle", "impc", scenario, t_best, full, settings, reward)
             rows.append({**r, "method": "oracle"})
         else:
             rows.append(_row(index, "oracle", None, error="every oracle flight failed"))
         if task["bound"]:
-            rows.append(_bound_row(index, scenario, task["bound_intervals"], task["bound_budget"]))
+            rows.append(_bound_row(index, scenario, task["bound_intervals"], task["bound_budget"], reward))
         return {"kind": "test", "index": index, "rows": rows, "oracle_rewards": curve}
     except Exception as e:
         return {"kind": task["kind"], "index": index, "rows": [_row(index, "task", None, error=f"{type(e).__name__}: {e}\n"
@@ -366,14 +375,16 @@ def _run_task(task: dict) -> dict:
                 "rewards": {}, "oracle_rewards": []}
 
 
-def _bound_row(index, scenario, intervals, budget) -> dict:
+def _bound_row(index, scenario, intervals, budget, reward="flight_time") -> dict:
     from impc_gym.bound import time_optimal_bound
 
     row = _row(index, "bound", None)
     try:
         res = time_optimal_bound(scenario, "intercept", intervals=int(intervals), time_budget=float(budget))
         if res.success and res.flight_time is not None:
-            row.update(flight_time=float(res.flight_time), reached=True, reward=-float(res.flight_time))
+            # the bound is one of the first crossing; it has no settling time or error integral
+            row.update(flight_time=float(res.flight_time), reached=True,
+                       reward=-float(res.flight_time) if reward == "flight_time" else None)
         else:
             row["error"] = f"bound not solved: {res.status}"
     except Exception as e:
@@ -700,14 +711,18 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     adaptive = {n: str(find_model(r)) for n, r in zip(names, run_dirs) if run_env_id(r) == ADAPTIVE_ENV}
     pol = policy_t_os({n: r for n, r in zip(names, run_dirs) if n not in adaptive}, scenarios)
     grid = oracle_grid(oracle_step, fixed)
-    common = {"fixed": fixed, "controller_settings": settings, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
+    reward = env_kwargs.get("reward", DEFAULT_REWARD)
+    if env_kwargs.get("action", "t_o") != "t_o":
+        raise ValueError(f"--policy: runs with action {env_kwargs['action']!r} are not evaluated here yet (t_o only)")
+    common = {"fixed": fixed, "controller_settings": settings, "reward": reward, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
               "bound_budget": bound_budget}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
               "adaptive_policies": adaptive, **common}
              for i, s in enumerate(scenarios)]
     same = tune is scenarios
     if not same:
-        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings}
+        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings,
+                   "reward": reward}
                   for i, s in enumerate(tune)]
     journal = TaskJournal(out, resume)
     try:
@@ -771,7 +786,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           f"Best fixed t_o = {best_key} s, chosen on the tuning set ({tune_desc}). Oracle: best t_o of "
           f"{grid[0]:g}..{grid[-1]:g} step {oracle_step:g} (plus the fixed grid) per scenario. Bound: time-optimal "
           f"intercept, {bound_intervals} intervals, {bound_budget:g} s cap.", "",
-          "Mean [95 % bootstrap CI]. Reward = FlightTime-v0's (-flight time, or its penalty when unreached); "
+          f"Mean [95 % bootstrap CI]. Reward = FlightTime-v0's `{reward}` (impc_gym/rewards.py, penalties included); "
           "Δreward: paired per scenario (positive = better than the reference); total errors over the whole "
           "flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
           table, "",

@@ -334,6 +334,14 @@ class Scenario:
         return x
 
 
+SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "wide": {"start_distance_range": (0.5, 15.0), "kind_weights": (0.35, 0.15, 0.25, 0.25),
+             "line_speed_range": (0.0, 7.0), "duration": 12.0},
+}
+"""Named :class:`ScenarioSampler` field sets (see its docstring)."""
+
+
 def paper_scenario() -> Scenario:
     """The paper's experiment: a 5 m circle of period 5 s at 0.5 m altitude, start at the origin."""
     return Scenario.from_dict(PAPER_SCENARIO)
@@ -355,7 +363,7 @@ class ScenarioSampler:
     Ranges (uniform unless said otherwise):
 
     ===================  ===============================================================
-    target kind          circle 50 %, lemniscate 20 %, line 20 %, point 10 %
+    target kind          ``kind_weights`` (circle, lemniscate, line, point), default 50/20/20/10 %
     radius               ``radius_range`` (m), default [2, 6]
     period               from a peak target acceleration drawn in ``peak_accel_range`` (m/s^2),
                          default [1, 6], and a peak speed of at most ``max_speed`` (7 m/s);
@@ -363,9 +371,12 @@ class ScenarioSampler:
     altitude             ``altitude_range`` (m), default [0.2, 2]
     center               each coordinate in [-center_span, center_span] (m), default 2
     phase                [0, 2 pi)
-    line                 starts 2..8 m away at an altitude in the range; speed 0.5..3 m/s
+    line                 starts 2..8 m away at an altitude in the range; speed in
+                         ``line_speed_range`` (m/s), default [0.5, 3]
     point                2..8 m away
-    start                the origin (as the paper)
+    start                ``start_distance_range`` ``None`` (default): the origin (as the paper);
+                         a pair (m): a distance drawn in it from the target at t = 0, in a random
+                         horizontal direction, at the target's altitude
     mass_scale           ``mass_scale_range``, default [0.8, 1.2]
     wind                 each axis of the horizontal force in [-wind_max, wind_max] N, default 0.3
     duration, tolerance  ``duration`` (default 8 s), ``tolerance`` (default 0.01 m)
@@ -378,6 +389,12 @@ class ScenarioSampler:
     a better ``t_o`` than the best fixed one (with a conservative MPC, ``env_configs/conservative.yml``,
     by seconds, but no more predictably); on the default ``damped`` cascade no fixed ``t_o`` beats the
     MPC and a per-scenario oracle would gain 0.09 s on average.
+
+    Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`; ``scenario_sampler: wide`` or
+    ``{preset: wide, ...}`` in an env config, ``--sampler wide`` on the command line): ``default``
+    (the fields' defaults) and ``wide``, chases whose length varies widely: starts 0.5-15 m from
+    the target, a quarter of the targets static (points) and lines of 0-7 m/s, 12-s flights so
+    that the long chases can finish.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)
@@ -389,6 +406,16 @@ class ScenarioSampler:
     wind_max: float = 0.3
     duration: float = 8.0
     tolerance: float = 0.01
+    kind_weights: tuple[float, float, float, float] = (0.5, 0.2, 0.2, 0.1)
+    line_speed_range: tuple[float, float] = (0.5, 3.0)
+    start_distance_range: tuple[float, float] | None = None
+
+    @classmethod
+    def preset(cls, name: str, **changes: Any) -> ScenarioSampler:
+        """The named preset (:data:`SAMPLER_PRESETS`) with ``changes`` to its fields."""
+        if name not in SAMPLER_PRESETS:
+            raise ValueError(f"scenario_sampler preset must be one of {sorted(SAMPLER_PRESETS)}, got {name!r}")
+        return cls(**{**SAMPLER_PRESETS[name], **changes})
 
     def __post_init__(self) -> None:
         """Every range a pair ``low <= high`` inside the scenario plausibility bounds (module
@@ -407,13 +434,30 @@ class ScenarioSampler:
         _within(f"{where}.wind_max", _number(f"{where}.wind_max", self.wind_max), 0.0, Scenario.MAX_WIND, "N")
         _within(f"{where}.duration", _number(f"{where}.duration", self.duration), *DURATION_RANGE, "s")
         _within(f"{where}.tolerance", _number(f"{where}.tolerance", self.tolerance), *TOLERANCE_RANGE, "m")
+        weights = _vector(f"{where}.kind_weights", self.kind_weights, 4)
+        if min(weights) < 0 or sum(weights) <= 0:
+            raise ValueError(f"{where}.kind_weights (circle, lemniscate, line, point) must be >= 0 with a positive "
+                             f"sum, got {list(weights)}")
+        speeds = _vector(f"{where}.line_speed_range", self.line_speed_range, 2)
+        for i, v in enumerate(speeds):
+            _within(f"{where}.line_speed_range[{i}]", v, 0.0, MAX_TARGET_SPEED, "m/s")
+        if speeds[0] > speeds[1]:
+            raise ValueError(f"{where}.line_speed_range needs low <= high, got {list(speeds)}")
         farthest = math.hypot(math.sqrt(2.0) * self.center_span + self.radius_range[1], self.altitude_range[1])
+        if self.start_distance_range is not None:
+            starts = _vector(f"{where}.start_distance_range", self.start_distance_range, 2)
+            for i, v in enumerate(starts):
+                _within(f"{where}.start_distance_range[{i}]", v, 0.0, MAX_START_DISTANCE, "m")
+            if starts[0] > starts[1]:
+                raise ValueError(f"{where}.start_distance_range needs low <= high, got {list(starts)}")
+            farthest = starts[1]
         if farthest > MAX_START_DISTANCE:
             raise ValueError(f"{where}: center_span and radius_range put targets up to {farthest:.4g} m from the start, "
                              f"farther than {MAX_START_DISTANCE:g} m")
 
     def sample_dict(self, rng: np.random.Generator) -> dict[str, Any]:
-        kind = rng.choice(["circle", "lemniscate", "line", "point"], p=[0.5, 0.2, 0.2, 0.1])
+        weights = np.asarray(self.kind_weights, float)
+        kind = rng.choice(["circle", "lemniscate", "line", "point"], p=weights / weights.sum())
         altitude = float(rng.uniform(*self.altitude_range))
         if kind in ("circle", "lemniscate"):
             radius = float(rng.uniform(*self.radius_range))
@@ -432,12 +476,19 @@ class ScenarioSampler:
             where = [distance * math.cos(bearing), distance * math.sin(bearing), altitude]
             if kind == "line":
                 heading = float(rng.uniform(0, 2 * math.pi))
-                speed = float(rng.uniform(0.5, 3.0))
+                speed = float(rng.uniform(*self.line_speed_range))
                 target = {"kind": "line", "start": where, "velocity": [speed * math.cos(heading), speed * math.sin(heading), 0.0]}
             else:
                 target = {"kind": "point", "position": where}
         wind = [float(w) for w in rng.uniform(-self.wind_max, self.wind_max, 2)] + [0.0]
-        return {"target": target, "start": [0.0, 0.0, 0.0], "mass_scale": float(rng.uniform(*self.mass_scale_range)),
+        mass_scale = float(rng.uniform(*self.mass_scale_range))
+        start = [0.0, 0.0, 0.0]
+        if self.start_distance_range is not None:  # drawn last: the default sampler's draws stay as they were
+            distance = float(rng.uniform(*self.start_distance_range))
+            bearing = float(rng.uniform(0, 2 * math.pi))
+            x, y, z = target_from_dict(target).position(0.0)
+            start = [float(x) + distance * math.cos(bearing), float(y) + distance * math.sin(bearing), float(z)]
+        return {"target": target, "start": start, "mass_scale": mass_scale,
                 "wind": wind, "duration": self.duration, "tolerance": self.tolerance}
 
     def sample(self, rng: np.random.Generator) -> Scenario:

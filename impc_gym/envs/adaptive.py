@@ -11,8 +11,8 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
-from impc_gym.envs.flight_time import unreached_reward
 from impc_gym.envs.render import flight_frame
+from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
 
@@ -66,7 +66,14 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ## Rewards
 
-    Minus the flight time spent in the step: ``-decision_period`` per step, and on the step in which
+    ``reward=`` as in ``FlightTime-v0`` (its docstring's table, :mod:`impc_gym.rewards`), paid out so
+    that an episode's return is the whole flight's reward for the rewards other than ``flight_time``:
+    ``iae`` / ``itae``: minus the step's part of the integral (trapezoid on the plant grid; on a crash
+    the rest of the duration's penalty with it); ``settling_time``: 0 until the last step, which pays
+    ``-settling_time`` or its penalty. These rewards fly the whole ``duration``: the episode is
+    ``terminated`` at its end (or on a crash), never ``truncated``.
+
+    ``flight_time`` (default): minus the flight time spent in the step: ``-decision_period`` per step, and on the step in which
     the target is reached ``-(reach_time - t_step_start)``, the exact part of the step until the
     first plant step within tolerance (plant grid, 0.01 s). So an episode's return is
     ``-flight_time`` when reached, exactly ``FlightTime-v0``'s reward for the same flight. Without a
@@ -96,7 +103,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ``gymnasium.make("impc_gym/FlightTimeAdaptive-v0", decision_period=0.25, initial_t_o=2.4,
     scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0), render_mode=None,
-    sim_config=None, controller_settings=None, params=None)``:
+    sim_config=None, controller_settings=None, params=None, reward="flight_time")``:
 
     * ``decision_period``: seconds between decisions, a positive multiple of the controller's
       ``control_dt`` (0.01 s).
@@ -104,7 +111,9 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
       first action sets the ``t_o`` of the first period). Within ``t_o_range``; 2.4 s is the paper's
       best value.
     * the others as in :class:`~impc_gym.envs.base.TimeParameterEnv` (scenario source, action
-      normalisation, rendering, simulation and controller settings). ``reset(seed=...,
+      normalisation, rendering, simulation and controller settings, reward); ``action`` must be
+      ``"t_o"`` (the ``"schedule"`` action is ``FlightTime-v0``'s: ``alpha`` and ``q_i`` are settings
+      the controller is built with, which a flight cannot change midway). ``reset(seed=...,
       options={"scenario": {...}})`` flies exactly that scenario dict.
 
     ## Rendering
@@ -118,6 +127,9 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, **kwargs: Any):
         check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ("decision_period", "initial_t_o"))
         super().__init__(**kwargs)
+        if self.action_kind != "t_o":
+            raise ValueError(f"impc_gym/FlightTimeAdaptive-v0: action must be 't_o', got {self.action_kind!r} "
+                             "(the schedule action is FlightTime-v0's)")
         control_dt = self.controller.control_dt
         for name, value in (("decision_period", decision_period), ("initial_t_o", initial_t_o)):
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
@@ -140,6 +152,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self._over = True
         self._t_o = initial
         self._t_o_history: list[tuple[float, float]] = []
+        self._accrued = 0.0  # the running reward paid out so far (rewards other than flight_time)
 
     def _observation(self) -> np.ndarray:
         f = self.flight
@@ -158,6 +171,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self.flight = Flight(self.scenario, self.controller, self.sim_config)
         self._over = False
         self._t_o_history = []
+        self._accrued = 0.0
         return self._observation(), {"scenario": self.scenario.to_dict(), "t": 0.0, "t_o": self._t_o}
 
     def step(self, action):
@@ -169,21 +183,10 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self.controller.t_o = t_o
         t_start = f.t
         self._t_o_history.append((t_start, t_o))
-        if not f.reached:  # a start within tolerance counts as reached at t = 0 (reward 0)
-            f.advance_steps(self.decision_steps)
-        terminated = truncated = False
-        duration, crash_distance = self.scenario.duration, self.sim_config.crash_distance
-        if f.crashed:
-            reward = unreached_reward(duration, math.inf, True, crash_distance) + t_start
-            terminated = True
-        elif f.reached:
-            reward = -(f.reach_time - t_start)
-            terminated = True
-        elif f.done:
-            reward = -(f.t - t_start)
-            truncated = True
+        if self.reward_name == "flight_time":
+            reward, terminated, truncated = self._fly_to_reach(t_start)
         else:
-            reward = -self.decision_period
+            reward, terminated, truncated = self._fly_accruing()
         self._over = terminated or truncated
         info = {
             "t": f.t,
@@ -200,6 +203,32 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
             info.update(total_error=list(m["total_error"]), min_error=list(m["min_error"]),
                         final_distance=float(m["final_distance"]), scenario=self.scenario.to_dict())
         return self._observation(), float(reward), terminated, truncated, info
+
+    def _fly_to_reach(self, t_start: float) -> tuple[float, bool, bool]:
+        """One decision period of a ``flight_time`` episode: ``(reward, terminated, truncated)``."""
+        f = self.flight
+        duration, crash_distance = self.scenario.duration, self.sim_config.crash_distance
+        if not f.reached:  # a start within tolerance counts as reached at t = 0 (reward 0)
+            f.advance_steps(self.decision_steps)
+        if f.crashed:
+            return unreached_reward(duration, math.inf, True, crash_distance) + t_start, True, False
+        if f.reached:
+            return -(f.reach_time - t_start), True, False
+        if f.done:
+            return -(f.t - t_start), False, True
+        return -self.decision_period, False, False
+
+    def _fly_accruing(self) -> tuple[float, bool, bool]:
+        """One decision period of a whole-duration reward: the change of the running reward (the
+        final reward, penalties included, on the last step), so that the return is the flight's."""
+        f = self.flight
+        f.advance_steps(self.decision_steps)
+        measures = flight_measures(f.log(), self.controller.params.u_hover)
+        over = f.done
+        value = (reward_value(self.reward_name, measures, self.sim_config.crash_distance) if over
+                 else running_reward(self.reward_name, measures))
+        reward, self._accrued = value - self._accrued, value
+        return reward, over, False
 
     def render(self):
         if self.render_mode is None or self.flight is None:

@@ -16,32 +16,44 @@ from gymnasium import spaces
 from impc_gym.controllers import MPCSettings, make_controller, settings_from
 from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
+from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.simulation import SimConfig
 
 T_O_RANGE = (0.5, 10.0)
 """Default range of the action ``t_o``, s: the paper's values (1 to 10 s) and a little below."""
+ALPHA_RANGE = (0.1, 2.0)
+"""Range of ``alpha`` (1/s) in the ``"schedule"`` action: the paper's 0.5 with a factor 5 down and 4 up
+(at 2 /s and ``t_o = 10`` s the early weight ``e^(alpha t_o)`` is already 5e8 times ``Q_i``)."""
+Q_I_RANGE = (0.1, 10.0)
+"""Range of ``Q_i`` in the ``"schedule"`` action: a decade either side of the default 1."""
+ACTIONS = ("t_o", "schedule")
 
 RESET_OPTIONS = ("scenario",)
 
 
 def resolve_sampler(value: Any) -> ScenarioSampler | None:
     """``None`` / ``False``: the paper's scenario every episode; ``True``: ``ScenarioSampler()``;
-    a :class:`ScenarioSampler`, or a dict of its fields."""
+    a :class:`ScenarioSampler`; the name of a preset (``"default"``, ``"wide"``:
+    :data:`~impc_gym.scenarios.SAMPLER_PRESETS`); or a dict of its fields, optionally with ``preset``
+    that the fields change."""
     if value is None or value is False:
         return None
     if value is True:
         return ScenarioSampler()
     if isinstance(value, ScenarioSampler):
         return value
+    if isinstance(value, str):
+        return ScenarioSampler.preset(value)
     if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(ScenarioSampler)}
+        known = {f.name for f in dataclasses.fields(ScenarioSampler)} | {"preset"}
         unknown = sorted(set(value) - known)
         if unknown:
             raise ValueError(f"scenario_sampler has unknown field(s) {unknown}; ScenarioSampler fields: {sorted(known)}")
-        return ScenarioSampler(**value)
-    raise ValueError(f"scenario_sampler must be None, a bool, a ScenarioSampler or a dict of its fields, "
-                     f"got {type(value).__name__} {value!r}")
+        fields = dict(value)
+        return ScenarioSampler.preset(fields.pop("preset", "default"), **fields)
+    raise ValueError(f"scenario_sampler must be None, a bool, a preset name, a ScenarioSampler or a dict of its "
+                     f"fields, got {type(value).__name__} {value!r}")
 
 
 def resolve_settings(value: Any) -> MPCSettings | None:
@@ -63,15 +75,16 @@ def resolve_settings(value: Any) -> MPCSettings | None:
                      f"got {type(value).__name__} {value!r}")
 
 
-ENV_CONFIG_KEYS = ("scenario_sampler", "controller_settings")
+ENV_CONFIG_KEYS = ("scenario_sampler", "controller_settings", "reward", "action")
 ENV_CONFIGS = Path(__file__).resolve().parent.parent / "env_configs"
 """The env configs shipped with the package (``--env-config NAME``)."""
 
 
 def load_env_config(path: str | os.PathLike) -> dict:
     """The env keyword arguments of a YAML env config (``scenario_sampler``: a dict of
-    :class:`~impc_gym.scenarios.ScenarioSampler` fields or a bool; ``controller_settings``: a dict of
-    :class:`~impc_gym.controllers.MPCSettings` fields), validated: a bad key or value raises
+    :class:`~impc_gym.scenarios.ScenarioSampler` fields, a preset name or a bool;
+    ``controller_settings``: a dict of :class:`~impc_gym.controllers.MPCSettings` fields; ``reward``:
+    one of :data:`impc_gym.rewards.REWARDS`; ``action``: ``"t_o"`` or ``"schedule"``), validated: a bad key or value raises
     ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``. A bare
     name that is no file (``conservative``) is one of the package's ``env_configs/`` (:data:`ENV_CONFIGS`)."""
     path = Path(path)
@@ -95,9 +108,20 @@ def check_env_config(data: Any, source: str) -> dict:
     try:
         resolve_sampler(data.get("scenario_sampler"))
         resolve_settings(data.get("controller_settings"))
+        if "reward" in data:
+            check_reward(data["reward"])
+        if "action" in data:
+            check_action(data["action"])
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     return data
+
+
+def check_action(action: object) -> str:
+    """``action`` when it is one of :data:`ACTIONS`; ``ValueError`` otherwise."""
+    if not isinstance(action, str) or action not in ACTIONS:
+        raise ValueError(f"action must be one of {list(ACTIONS)}, got {action!r}")
+    return action
 
 
 def check_env_kwargs(env_name: str, kwargs: dict, own: tuple[str, ...] = ()) -> None:
@@ -125,7 +149,15 @@ class TimeParameterEnv(gym.Env):
         t_o_range: ``(t_o_low, t_o_high)`` in seconds, default ``(0.5, 10.0)``; within ``[0, 100]``.
         render_mode: ``None`` or ``"rgb_array"``.
         sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
-            ``stop_at_reach`` is forced to ``True``.
+            ``stop_at_reach`` is set by the reward: ``True`` for ``flight_time``, ``False`` (the whole
+            duration) for the others.
+        reward: one of :data:`impc_gym.rewards.REWARDS` (``"flight_time"``, the default,
+            ``"settling_time"``, ``"iae"``, ``"itae"``); the subclasses' docstrings give each one's
+            value and its penalty for an unreached flight.
+        action: ``"t_o"`` (default) or ``"schedule"`` (``FlightTime-v0`` only): the action is
+            ``(t_o, alpha, q_i)``, the whole IMPC weight schedule ``Q_i |exp(-alpha (t - t_o)) - 1|``,
+            ``Box([t_o_low, 0.1, 0.1], [t_o_high, 2, 10])`` (:data:`ALPHA_RANGE`, :data:`Q_I_RANGE`),
+            or ``[-1, 1]^3`` mapped linearly onto it with ``normalize_action``.
         controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC, or a dict of its
             fields, optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that
             the fields change (the ``damped`` defaults when ``None``); ``q_i`` is 1 when it is 0, as in
@@ -133,7 +165,8 @@ class TimeParameterEnv(gym.Env):
         params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
 
     Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
-    action that is not one finite number (shape ``(1,)``, or a scalar) raises ``ValueError``.
+    action that is not one finite number (shape ``(1,)``, or a scalar; shape ``(3,)`` for
+    ``"schedule"``) raises ``ValueError``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -141,7 +174,7 @@ class TimeParameterEnv(gym.Env):
     def __init__(self, scenario_sampler: bool | ScenarioSampler | dict | None = None, normalize_action: bool = False,
                  t_o_range: tuple[float, float] = T_O_RANGE, render_mode: str | None = None,
                  sim_config: SimConfig | None = None, controller_settings: MPCSettings | dict | None = None,
-                 params: QuadrotorParams | None = None):
+                 params: QuadrotorParams | None = None, reward: str = DEFAULT_REWARD, action: str = "t_o"):
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -154,15 +187,23 @@ class TimeParameterEnv(gym.Env):
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 100.0):
             raise ValueError(f"t_o_range must satisfy 0 <= low < high <= 100 s, got {t_o_range!r}")
         self.t_o_low, self.t_o_high = lo, hi
+        self.reward_name = check_reward(reward)
+        self.action_kind = check_action(action)
         self.normalize_action = bool(normalize_action)
+        self._action_low = np.array([lo] + ([ALPHA_RANGE[0], Q_I_RANGE[0]] if action == "schedule" else []))
+        self._action_high = np.array([hi] + ([ALPHA_RANGE[1], Q_I_RANGE[1]] if action == "schedule" else []))
+        size = self._action_low.size
         if self.normalize_action:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
         else:
-            self.action_space = spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
+            self.action_space = spaces.Box(self._action_low.astype(np.float32), self._action_high.astype(np.float32),
+                                           shape=(size,), dtype=np.float32)
         if sim_config is not None and not isinstance(sim_config, SimConfig):
             raise ValueError(f"sim_config must be a SimConfig, got {type(sim_config).__name__}")
-        self.sim_config = dataclasses.replace(sim_config or SimConfig(), stop_at_reach=True)
-        self.controller = make_controller("impc", params=params, settings=resolve_settings(controller_settings))
+        self.sim_config = dataclasses.replace(sim_config or SimConfig(), stop_at_reach=not needs_full_flight(reward))
+        self.params = params
+        self.settings = resolve_settings(controller_settings) or MPCSettings()
+        self.controller = make_controller("impc", params=params, settings=self.settings)
         self.scenario: Scenario | None = None
 
     # ------------------------------------------------------------------ helpers for the subclasses
@@ -184,36 +225,44 @@ class TimeParameterEnv(gym.Env):
         return self.sampler.sample(self.np_random)
 
     def action_range_text(self) -> str:
-        t_o = f"t_o in [{self.t_o_low:g}, {self.t_o_high:g}] s"
-        return f"[-1, 1] (mapped linearly onto {t_o})" if self.normalize_action else t_o
+        names = (("t_o", " s"), ("alpha", " 1/s"), ("q_i", ""))[:self._action_low.size]
+        box = ", ".join(f"{n} in [{a:g}, {b:g}]{unit}" for (n, unit), a, b in zip(names, self._action_low, self._action_high))
+        shape = f"shape ({self._action_low.size},)"
+        return f"{shape} in [-1, 1] (mapped linearly onto {box})" if self.normalize_action else f"{shape}, {box}"
 
-    def t_o_from_action(self, action: Any) -> tuple[float, bool]:
-        """``(t_o, clipped)`` for an action; ``ValueError`` if it is not one finite real number (a
-        string, a bool or a complex number is not one, even where numpy would convert it)."""
+    def values_from_action(self, action: Any) -> tuple[np.ndarray, bool]:
+        """``(values, clipped)``: the action in physical units (``[t_o]``, or ``[t_o, alpha, q_i]`` for
+        the ``"schedule"`` action) clipped into the range; ``ValueError`` if it is not finite real
+        numbers of the action's shape (a string, a bool or a complex number is not one, even where
+        numpy would convert it)."""
         try:
             a = np.asarray(action)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"action {action!r} is not a number; expected shape (1,) with a value in "
-                             f"{self.action_range_text()}") from e
+            raise ValueError(f"action {action!r} is not a number; expected {self.action_range_text()}") from e
         if a.dtype.kind not in "iuf":
-            raise ValueError(f"action {action!r} is not a real number (dtype {a.dtype}); expected shape (1,) with a "
-                             f"value in {self.action_range_text()}")
-        a = a.astype(np.float64)
-        if a.shape not in ((1,), ()):
-            raise ValueError(f"action {action!r} has shape {a.shape}; expected shape (1,) with a value in "
+            raise ValueError(f"action {action!r} is not a real number (dtype {a.dtype}); expected "
                              f"{self.action_range_text()}")
-        value = float(a.reshape(-1)[0])
-        if not math.isfinite(value):
-            raise ValueError(f"action {action!r} is not finite; expected a value in {self.action_range_text()}")
-        lo, hi = self.t_o_low, self.t_o_high
+        a = a.astype(np.float64)
+        size = self._action_low.size
+        if a.shape not in ((size,),) + (((),) if size == 1 else ()):
+            raise ValueError(f"action {action!r} has shape {a.shape}; expected {self.action_range_text()}")
+        value = a.reshape(-1)
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"action {action!r} is not finite; expected {self.action_range_text()}")
+        lo, hi = self._action_low, self._action_high
         if self.normalize_action:
-            clipped = not -1.0 <= value <= 1.0
-            value = min(max(value, -1.0), 1.0)
-            t_o = lo + (value + 1.0) / 2.0 * (hi - lo)
+            clipped = bool(np.any((value < -1.0) | (value > 1.0)))
+            value = lo + (np.clip(value, -1.0, 1.0) + 1.0) / 2.0 * (hi - lo)
         else:
             # The Box holds float32 bounds: a value inside them (or inside [lo, hi]) is not "clipped"
             # even where float32 rounding puts it a hair outside [lo, hi].
-            box_lo, box_hi = float(self.action_space.low[0]), float(self.action_space.high[0])
-            clipped = not min(lo, box_lo) <= value <= max(hi, box_hi)
-            t_o = value
-        return float(min(max(t_o, lo), hi)), clipped
+            box_lo, box_hi = self.action_space.low.astype(np.float64), self.action_space.high.astype(np.float64)
+            clipped = bool(np.any((value < np.minimum(lo, box_lo)) | (value > np.maximum(hi, box_hi))))
+        return np.minimum(np.maximum(value, lo), hi), clipped
+
+    def t_o_from_action(self, action: Any) -> tuple[float, bool]:
+        """``(t_o, clipped)`` for a ``"t_o"`` action (see :meth:`values_from_action`)."""
+        if self.action_kind != "t_o":
+            raise ValueError(f"t_o_from_action: the action is {self.action_kind!r}; use values_from_action")
+        values, clipped = self.values_from_action(action)
+        return float(values[0]), clipped

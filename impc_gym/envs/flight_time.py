@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
+from impc_gym.controllers import make_controller
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.render import flight_frame
+from impc_gym.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
 from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
 
@@ -35,13 +38,6 @@ def context_features(scenario: Scenario) -> np.ndarray:
     return np.clip(obs.astype(np.float32), CONTEXT_LOW, CONTEXT_HIGH)
 
 
-def unreached_reward(duration: float, final_distance: float, crashed: bool, crash_distance: float) -> float:
-    """The reward of a flight that did not reach: ``-(duration + 1 + d)`` with ``d`` the final distance
-    clipped to ``crash_distance``, or ``crash_distance`` itself after a crash."""
-    d = crash_distance if crashed or not math.isfinite(final_distance) else min(final_distance, crash_distance)
-    return -(duration + 1.0 + d)
-
-
 class FlightTimeEnv(TimeParameterEnv):
     """Choose the IMPC time parameter ``t_o`` for a whole flight (a contextual bandit).
 
@@ -64,6 +60,12 @@ class FlightTimeEnv(TimeParameterEnv):
     (``-1 -> 0.5 s``, ``0 -> 5.25 s``, ``1 -> 10 s``). Out-of-range values are clipped
     (``info["t_o_clipped"]``); NaN, infinite or wrongly shaped actions raise ``ValueError``. A float64
     action is used as is (a float32 one carries float32 rounding into ``t_o``).
+
+    ``action="schedule"`` (beyond the paper): the action is ``(t_o, alpha, q_i)``, the whole IMPC
+    weight schedule ``Q_i |exp(-alpha (t - t_o)) - 1|`` (``J_i`` acts as an early-gain schedule):
+    ``Box([0.5, 0.1, 0.1], [10, 2, 10], (3,), float32)`` (``t_o_range``, ``ALPHA_RANGE``,
+    ``Q_I_RANGE`` of :mod:`impc_gym.envs.base`), or ``[-1, 1]^3`` mapped linearly onto it with
+    ``normalize_action=True``; ``info`` adds ``alpha`` and ``q_i``.
 
     ## Observation Space
 
@@ -91,13 +93,21 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ## Rewards
 
-    * reached: ``-flight_time`` (s), in ``(-duration, 0]``;
-    * not reached within the scenario's ``duration``: ``-(duration + 1 + d)`` with ``d`` the final
-      distance to the target in metres, clipped to ``crash_distance`` (50 m by default), so every
-      unreached flight is worse than every reached one and a near miss beats a far one;
-    * crashed (non-finite state, roll or pitch at 90 degrees, or farther than ``crash_distance``
-      from the target, :mod:`impc_gym.simulation`'s rule): ``-(duration + 1 + crash_distance)``, the
-      worst reward (-59 on the paper's 8 s flight).
+    ``reward=`` (:mod:`impc_gym.rewards`; higher is better; ``duration`` is the scenario's, ``D`` the
+    ``crash_distance``, 50 m by default, ``d`` the final distance to the target clipped to ``D``):
+
+    | ``reward``               | value                       | unreached / crashed flight                 |
+    |--------------------------|-----------------------------|--------------------------------------------|
+    | ``flight_time`` (default)| ``-first crossing`` (s): the paper's flight time, the first time the error is below ``tolerance`` on x, y and z | never crossed: ``-(duration + 1 + d)``; crashed: ``-(duration + 1 + D)`` (-59 on the paper's 8 s) |
+    | ``settling_time``        | ``-settling time`` (s): the first time after which the error stays within ``tolerance`` to the end of ``duration`` | never settled: ``-(duration + 1 + d)``; crashed: ``-(duration + 1 + D)`` |
+    | ``iae``                  | ``-integral ||e|| dt`` (m s) over the whole ``duration``, the paper's "total error" in continuous form | crashed at ``t_c``: the error counts as ``D`` from ``t_c`` to ``duration`` |
+    | ``itae``                 | ``-integral t ||e|| dt`` (m s^2) | crashed at ``t_c``: ``D`` from ``t_c`` on, ``-(itae + D (duration^2 - t_c^2) / 2)`` |
+
+    Every unreached flight is worse than every reached one under ``flight_time`` and ``settling_time``,
+    and a near miss beats a far one; ``iae`` and ``itae`` need no reach. ``flight_time`` stops the
+    flight at the first crossing; the other rewards fly the whole ``duration``. The default stays the
+    paper's ``flight_time``: the landscape study (README, "Learning t_o") found no reward whose
+    full-information ceiling makes ``t_o`` learnable enough to switch the default for.
 
     ## Starting State and Episode End
 
@@ -107,7 +117,8 @@ class FlightTimeEnv(TimeParameterEnv):
     ## Info
 
     ``reset``: ``scenario`` (the dict flown, after validation: :meth:`Scenario.to_dict`).
-    ``step``: ``flight_time`` (s, ``None`` when not reached), ``reached``, ``crashed``,
+    ``step``: ``reward_name``, ``flight_time`` (s, ``None`` when not reached), ``settling_time``,
+    ``iae``, ``itae`` (over the flight flown: up to the first crossing for ``flight_time``), ``reached``, ``crashed``,
     ``final_distance`` (m), ``total_error`` and ``min_error`` (per-axis lists over the control steps
     flown, :func:`impc_gym.simulation.compute_metrics`), ``solver_failures``, ``t_o`` (the value
     flown, s), ``t_o_clipped``, ``scenario``. No wall-clock figures: equal seeds and actions give
@@ -116,7 +127,8 @@ class FlightTimeEnv(TimeParameterEnv):
     ## Arguments
 
     ``gymnasium.make("impc_gym/FlightTime-v0", scenario_sampler=None, normalize_action=False,
-    t_o_range=(0.5, 10.0), render_mode=None, sim_config=None, controller_settings=None, params=None)``;
+    t_o_range=(0.5, 10.0), render_mode=None, sim_config=None, controller_settings=None, params=None,
+    reward="flight_time", action="t_o")``;
     see :class:`~impc_gym.envs.base.TimeParameterEnv` for each. ``reset(seed=..., options={"scenario":
     {...}})`` flies exactly that scenario dict (validated by :meth:`Scenario.from_dict`, which raises
     ``ValueError`` naming a bad field) instead of drawing one; ``options`` has no other key.
@@ -148,20 +160,30 @@ class FlightTimeEnv(TimeParameterEnv):
     def step(self, action):
         if self.scenario is None or self._flown:
             raise RuntimeError("FlightTime-v0: call reset() before step() (every episode is one step)")
-        t_o, clipped = self.t_o_from_action(action)
-        self.controller.t_o = t_o
-        flight = Flight(self.scenario, self.controller, self.sim_config)
+        values, clipped = self.values_from_action(action)
+        t_o = float(values[0])
+        if self.action_kind == "schedule":
+            # alpha and q_i are settings of the controller, not attributes: a new one per flight (the
+            # compiled problems are shared, so this costs well under a millisecond)
+            alpha, q_i = float(values[1]), float(values[2])
+            controller = make_controller("impc", t_o, self.params,
+                                         dataclasses.replace(self.settings, alpha=alpha, q_i=q_i))
+        else:
+            controller = self.controller
+            controller.t_o = t_o
+        flight = Flight(self.scenario, controller, self.sim_config)
         flight.advance_until(self.scenario.duration)
         log = flight.log()
         self._log, self._flown = log, True
         m = log.metrics
-        if m["flight_time"] is not None and not log.crashed:
-            reward = -float(m["flight_time"])
-        else:
-            reward = unreached_reward(self.scenario.duration, m["final_distance"], log.crashed,
-                                      self.sim_config.crash_distance)
+        measures = flight_measures(log, controller.params.u_hover)
+        reward = reward_value(self.reward_name, measures, self.sim_config.crash_distance)
         info = {
+            "reward_name": self.reward_name,
             "flight_time": m["flight_time"],
+            "settling_time": m["settling_time"],
+            "iae": measures["iae"],
+            "itae": measures["itae"],
             "reached": bool(m["reached"]),
             "crashed": bool(log.crashed),
             "final_distance": float(m["final_distance"]),
@@ -172,6 +194,8 @@ class FlightTimeEnv(TimeParameterEnv):
             "t_o_clipped": clipped,
             "scenario": self.scenario.to_dict(),
         }
+        if self.action_kind == "schedule":
+            info.update(alpha=float(values[1]), q_i=float(values[2]))
         return self._obs.copy(), float(reward), True, False, info
 
     def render(self):

@@ -1,0 +1,390 @@
+"""The ``t_o`` landscape: every scenario flown on a fine grid of IMPC settings, and how much of a
+per-scenario oracle's gain a predictor could capture from the scenario's features.
+
+:func:`run_landscape` (``evaluate.py --landscape``) flies each scenario with the MPC (the reference)
+and with the IMPC at every *arm* of a grid, for the whole ``duration`` (no stop at the first
+crossing), and records per flight the measures of :func:`impc_gym.rewards.flight_measures`
+(first crossing, settling time, coarse 10-cm reach, IAE, ITAE, effort). Arms:
+
+* ``action="t_o"``: ``t_o`` from 0.5 to 10 s in steps of ``t_o_step`` (0.25 s), ``alpha`` and ``q_i``
+  the settings' (``q_i`` 1 when 0, as ``make_controller("impc")``);
+* ``action="schedule"``: the whole IMPC weight schedule, the full factorial grid
+  :data:`SCHEDULE_T_OS` x :data:`SCHEDULE_ALPHAS` x :data:`SCHEDULE_Q_IS` (63 arms).
+
+Then, per reward of :data:`impc_gym.rewards.REWARDS` (the reward of every arm from the same
+flights), :func:`analyse` reports the best fixed arm (highest mean reward over all scenarios), the
+oracle (the best arm per scenario) and its gain over the best fixed arm (absolute and in % of the
+best fixed arm's mean, paired BCa CI over scenarios), the curves' smoothness (interior extrema per
+scenario along ``t_o``), and the **full-information ceiling**: the scenarios are split into two
+halves (seeded); on each half a predictor is fitted on the other half's whole reward curves (each
+curve minus its scenario's mean, so that long and short chases weigh alike) from the scenarios' t = 0
+features (the 17 of ``FlightTime-v0``'s observation, :func:`~impc_gym.envs.flight_time.context_features`)
+and chooses, per held-out scenario, the arm of the best predicted reward; the best fixed arm is chosen
+on the other half too. The share of the oracle's gain captured, ``(mean chosen - mean fixed) /
+(mean oracle - mean fixed)`` over all held-out scenarios, comes with a paired 95 % BCa interval over
+scenarios (:func:`impc_gym.policy_eval.gain_share`). Predictors (:data:`PREDICTORS`, scikit-learn,
+the ``study`` extra): ``knn`` (k nearest neighbours on standardised features, k = 10) and ``forest``
+(a random forest, 200 trees, at least 3 scenarios per leaf). Every policy that sees only t = 0
+features and is trained on that many scenarios is bounded by what these full-information fits reach,
+up to their model class.
+
+Flights go through :func:`impc_gym.policy_eval.run_tasks` (one task per scenario, a process pool,
+the ``tasks.jsonl`` journal, so an interrupted run resumes); a failed flight is an ``error`` entry and
+its scenario is left out of the analysis (counted), never an abort.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from impc_gym.io import atomic_write_text, check_writable_dir, move_aside, strict_json
+from impc_gym.progress import save_figure
+from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
+
+ACTIONS = ("t_o", "schedule")
+DEFAULT_T_O_STEP = 0.25
+T_O_RANGE = (0.5, 10.0)
+SCHEDULE_T_OS = (0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0)
+SCHEDULE_ALPHAS = (0.25, 0.5, 1.0)
+"""IMPC exponent rates of the schedule grid, 1/s (the paper's 0.5 in the middle)."""
+SCHEDULE_Q_IS = (0.3, 1.0, 3.0)
+"""IMPC weights ``Q_i`` of the schedule grid (the default 1 in the middle, a factor ~3 either way)."""
+PREDICTORS = ("knn", "forest")
+KNN_NEIGHBOURS = 10
+FOREST = {"n_estimators": 200, "min_samples_leaf": 3}
+LANDSCAPE_FILE = "landscape.json"
+PLOTTED_SCENARIOS = 12
+
+
+# ---------------------------------------------------------------------------------------------- the grid
+def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[dict]:
+    """The arms of ``action`` (module docstring) as ``{"t_o", "alpha", "q_i"}`` dicts.
+
+    Args:
+        action: ``"t_o"`` or ``"schedule"``.
+        settings: the :class:`~impc_gym.controllers.MPCSettings` whose ``alpha`` and ``q_i`` the
+            ``t_o`` arms keep.
+        t_o_step: step of the ``t_o`` grid over :data:`T_O_RANGE`, s.
+    """
+    if action not in ACTIONS:
+        raise ValueError(f"landscape action must be one of {list(ACTIONS)}, got {action!r}")
+    if action == "schedule":
+        return [{"t_o": t, "alpha": a, "q_i": q} for t in SCHEDULE_T_OS for a in SCHEDULE_ALPHAS for q in SCHEDULE_Q_IS]
+    if not (math.isfinite(t_o_step) and t_o_step > 0):
+        raise ValueError(f"--t-o-step must be > 0 s, got {t_o_step}")
+    lo, hi = T_O_RANGE
+    n = int(math.floor((hi - lo) / t_o_step + 1e-9))
+    return [{"t_o": round(lo + i * t_o_step, 10), "alpha": float(settings.alpha), "q_i": float(settings.q_i or 1.0)}
+            for i in range(n + 1)]
+
+
+# ---------------------------------------------------------------------------------------------- flights
+def fly_landscape_task(task: dict) -> dict:
+    """One scenario of the landscape (a task of :func:`impc_gym.policy_eval.run_tasks`): the MPC and
+    every arm, full flights -> ``{"kind", "index", "mpc": measures, "arms": [measures per arm]}``;
+    a failed flight is ``{"error": ...}`` in place of its measures."""
+    from impc_gym.controllers import MPCSettings, make_controller
+    from impc_gym.envs.base import resolve_settings
+    from impc_gym.simulation import SimConfig, run_flight
+
+    settings = resolve_settings(task["controller_settings"]) or MPCSettings()
+    config = SimConfig(stop_at_reach=False)
+
+    def fly(name: str, arm: dict | None) -> dict:
+        try:
+            changed = settings if arm is None else dataclasses.replace(settings, alpha=arm["alpha"], q_i=arm["q_i"])
+            controller = make_controller(name, t_o=None if arm is None else arm["t_o"], settings=changed)
+            log = run_flight(task["scenario"], controller, config)
+            return flight_measures(log, controller.params.u_hover, task["coarse_radius"])
+        except Exception as e:  # a failed flight is an entry, not an abort
+            return {"error": f"{type(e).__name__}: {e}"}
+
+    return {"kind": "landscape", "index": task["index"], "mpc": fly("mpc", None),
+            "arms": [fly("impc", arm) for arm in task["arms"]]}
+
+
+# ---------------------------------------------------------------------------------------------- statistics
+def interior_extrema(curve: np.ndarray, rel_tol: float = 0.01) -> int:
+    """Local extrema strictly inside ``curve`` (a 1-D array along ``t_o``): sign changes of its
+    successive differences, differences smaller than ``rel_tol`` of the curve's range ignored (the
+    flight times are quantised to the 0.01-s plant step; a plateau is no extremum)."""
+    curve = np.asarray(curve, float)
+    span = float(np.ptp(curve)) if curve.size else 0.0
+    if span == 0.0:
+        return 0
+    steps = np.diff(curve)
+    signs = np.sign(steps[np.abs(steps) > rel_tol * span])
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
+
+
+def make_predictor(name: str, seed: int, n_fit: int):
+    """A fresh scikit-learn regressor of :data:`PREDICTORS` (multi-output: a whole curve per scenario)."""
+    try:
+        from sklearn.ensemble import RandomForestRegressor
+        from sklearn.neighbors import KNeighborsRegressor
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+    except ImportError as e:
+        raise ImportError("the landscape's predictors need scikit-learn: pip install 'impc-gym[study]'") from e
+    if name == "knn":
+        return make_pipeline(StandardScaler(), KNeighborsRegressor(n_neighbors=min(KNN_NEIGHBOURS, n_fit)))
+    if name == "forest":
+        return RandomForestRegressor(**FOREST, random_state=seed, n_jobs=1)
+    raise ValueError(f"predictor must be one of {list(PREDICTORS)}, got {name!r}")
+
+
+def cross_fitted_choices(features: np.ndarray, rewards: np.ndarray, predictor: str,
+                         seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(chosen arm, best fixed arm)`` per scenario, each fitted on the other half of a seeded
+    split (module docstring). ``features`` ``(n, d)``, ``rewards`` ``(n, arms)``, higher is better."""
+    features, rewards = np.asarray(features, float), np.asarray(rewards, float)
+    n = rewards.shape[0]
+    if n < 4:
+        raise ValueError(f"the ceiling needs at least 4 scenarios (two halves of 2), got {n}")
+    order = np.random.default_rng(seed).permutation(n)
+    halves = (order[: n // 2], order[n // 2:])
+    chosen, fixed = np.zeros(n, int), np.zeros(n, int)
+    for fit, held in (halves, halves[::-1]):
+        fixed[held] = int(np.argmax(rewards[fit].mean(axis=0)))
+        centred = rewards[fit] - rewards[fit].mean(axis=1, keepdims=True)
+        model = make_predictor(predictor, seed, fit.size).fit(features[fit], centred)
+        chosen[held] = np.argmax(np.asarray(model.predict(features[held])).reshape(held.size, -1), axis=1)
+    return chosen, fixed
+
+
+def ceiling(features: np.ndarray, rewards: np.ndarray, predictor: str, seed: int = 0) -> dict:
+    """The full-information ceiling of ``predictor``: the share of the oracle's gain captured on
+    held-out halves with its paired 95 % BCa CI (``share``), and the held-out gain of the choices over
+    the fixed arm in reward units (``gain``, paired CI)."""
+    from impc_gym.policy_eval import bootstrap_mean, gain_share
+
+    rewards = np.asarray(rewards, float)
+    chosen, fixed = cross_fitted_choices(features, rewards, predictor, seed)
+    rows = np.arange(rewards.shape[0])
+    pol, best, orc = rewards[rows, chosen], rewards[rows, fixed], rewards.max(axis=1)
+    return {"predictor": predictor, "share": gain_share(pol, best, orc, seed=seed),
+            "gain": bootstrap_mean(pol - best, seed=seed), "held_out_oracle_gain": bootstrap_mean(orc - best, seed=seed),
+            "chosen": chosen.tolist()}
+
+
+def analyse(arms: list[dict], features: np.ndarray, rewards: np.ndarray, mpc: np.ndarray | None = None,
+            seed: int = 0, predictors: tuple[str, ...] = PREDICTORS) -> dict:
+    """The table row of one reward (module docstring).
+
+    Args:
+        arms: the arms (``{"t_o", "alpha", "q_i"}``), one per column of ``rewards``.
+        features: ``(n, d)`` t = 0 features per scenario.
+        rewards: ``(n, arms)`` rewards, higher is better.
+        mpc: ``(n,)`` the MPC's rewards (the reference), or ``None``.
+        seed: of the split and of the bootstrap.
+        predictors: names of :data:`PREDICTORS`.
+    """
+    from scipy.stats import spearmanr
+
+    from impc_gym.policy_eval import bootstrap_mean
+
+    rewards = np.asarray(rewards, float)
+    means = rewards.mean(axis=0)
+    best = int(np.argmax(means))
+    oracle = rewards.max(axis=1)
+    oracle_arm = np.argmax(rewards, axis=1)
+    gain = bootstrap_mean(oracle - rewards[:, best], seed=seed)
+    out: dict[str, Any] = {
+        "n": int(rewards.shape[0]), "best_fixed": arms[best], "best_fixed_reward": float(means[best]),
+        "oracle_reward": float(oracle.mean()), "oracle_gain": gain,
+        "oracle_gain_pct": 100.0 * gain["mean"] / abs(float(means[best])) if means[best] != 0 else None,
+        "oracle_t_o_median": float(np.median([arms[i]["t_o"] for i in oracle_arm])),
+        "oracle_at_grid_ends": float(np.mean([arms[i]["t_o"] in (arms[0]["t_o"], arms[-1]["t_o"]) for i in oracle_arm])),
+        "mpc_reward": None if mpc is None else float(np.mean(mpc)),
+        "best_fixed_vs_mpc": None if mpc is None else bootstrap_mean(rewards[:, best] - np.asarray(mpc), seed=seed),
+    }
+    groups = _t_o_groups(arms)
+    if len(groups) == 1:  # the t_o action: smoothness along t_o, and the paper's "best t_o near the flight time"
+        extrema = [interior_extrema(row) for row in rewards]
+        out["interior_extrema_mean"] = float(np.mean(extrema))
+        out["two_or_more_extrema"] = float(np.mean([e >= 2 for e in extrema]))
+        if mpc is not None and np.ptp(mpc) > 0 and np.ptp(oracle_arm) > 0:
+            out["spearman_best_t_o_vs_mpc"] = float(spearmanr([arms[i]["t_o"] for i in oracle_arm], -np.asarray(mpc))[0])
+    out["ceilings"] = {name: ceiling(features, rewards, name, seed) for name in predictors}
+    return out
+
+
+def _t_o_groups(arms: list[dict]) -> dict[tuple, list[int]]:
+    """Column indices of the arms grouped by ``(alpha, q_i)``, each group in the order of ``t_o``."""
+    groups: dict[tuple, list[int]] = {}
+    for i, arm in enumerate(arms):
+        groups.setdefault((arm["alpha"], arm["q_i"]), []).append(i)
+    return {k: sorted(v, key=lambda i: arms[i]["t_o"]) for k, v in groups.items()}
+
+
+# ---------------------------------------------------------------------------------------------- driver
+def reward_matrix(entries: list[list[dict]], reward: str, crash_distance: float) -> np.ndarray:
+    """``(n, arms)`` rewards of ``reward`` from the measures of complete scenarios."""
+    return np.array([[reward_value(reward, m, crash_distance) for m in row] for row in entries], float)
+
+
+def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: dict | None = None,
+                  action: str = "t_o", t_o_step: float = DEFAULT_T_O_STEP, workers: int = 1, progress: bool = True,
+                  echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False) -> dict:
+    """Fly the landscape of ``spec``'s scenarios and write ``landscape.json`` (the curves),
+    ``summary.json`` and ``landscape.md`` (the table) and ``landscape_<reward>.png`` into ``out_dir``.
+
+    Args:
+        spec: ``random:N`` (drawn from the env config's sampler), ``paper`` or a JSON scenario file, as
+            :func:`impc_gym.policy_eval.load_scenarios`.
+        seed: seed of ``random:N`` (the TEST stream), of the halves' split and of the bootstrap.
+        out_dir: output directory; one holding a landscape is refused unless ``resume`` (reuse its
+            ``tasks.jsonl``) or ``overwrite`` (move it aside to ``<out>.old-N``).
+        env_kwargs: ``scenario_sampler`` and ``controller_settings`` (an env config's); others are ignored.
+        action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
+        t_o_step: step of the ``t_o`` grid, s.
+        workers: processes of :func:`~impc_gym.policy_eval.run_tasks`.
+    """
+    from impc_gym.controllers import MPCSettings
+    from impc_gym.controllers.settings import preset_name
+    from impc_gym.envs.base import resolve_sampler, resolve_settings
+    from impc_gym.envs.flight_time import context_features
+    from impc_gym.policy_eval import TASKS_FILE, TaskJournal, load_scenarios, run_tasks
+    from impc_gym.scenarios import Scenario
+    from impc_gym.simulation import SimConfig
+
+    t_start = time.time()
+    out = Path(out_dir)
+    if resume and overwrite:
+        raise ValueError("--resume reuses the landscape in --out, --overwrite moves it aside: choose one")
+    held = [n for n in (LANDSCAPE_FILE, TASKS_FILE) if (out / n).exists()]
+    if held and not resume:
+        if not overwrite:
+            raise ValueError(f"--out {out}: holds a landscape or evaluation already ({', '.join(held)}); pass --resume "
+                             f"to reuse its flown scenarios or --overwrite to move it aside (to {out}.old-N)")
+        moved = move_aside(out)
+        if echo:
+            print(f"evaluate.py: moved the old landscape in {out} to {moved}")
+    check_writable_dir(out)
+    env_kwargs = dict(env_kwargs or {})
+    sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
+    settings = resolve_settings(env_kwargs.get("controller_settings")) or MPCSettings()
+    arms = arm_grid(action, settings, t_o_step)
+    scenarios = load_scenarios(spec, seed, sampler)
+    crash_distance = SimConfig().crash_distance
+    settings_dict = dataclasses.asdict(settings)
+    tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller_settings": settings_dict, "arms": arms,
+              "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
+    journal = TaskJournal(out, resume)
+    try:
+        results = run_tasks(tasks, workers, progress, "landscape", journal)
+    finally:
+        journal.close()
+
+    def complete(r: dict) -> bool:
+        return "arms" in r and "error" not in r["mpc"] and all("error" not in m for m in r["arms"])
+
+    kept = [r for r in results if complete(r)]
+    features = np.array([context_features(Scenario.from_dict(scenarios[r["index"]])) for r in kept], float)
+    entries = [r["arms"] for r in kept]
+    table = {}
+    for reward in REWARDS:
+        rewards = reward_matrix(entries, reward, crash_distance)
+        mpc = np.array([reward_value(reward, r["mpc"], crash_distance) for r in kept], float)
+        table[reward] = analyse(arms, features, rewards, mpc, seed) if len(kept) >= 4 else None
+    flights = sum(1 + len(arms) for _ in scenarios)
+    wall = time.time() - t_start
+    meta = {"scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "n_complete": len(kept),
+            "failed_scenarios": [r["index"] for r in results if not complete(r)], "env_kwargs": env_kwargs,
+            "sampler": dataclasses.asdict(sampler), "controller_preset": preset_name(settings), "action": action,
+            "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
+            "crash_distance": crash_distance, "flights": flights, "workers": workers, "wall_time_s": round(wall, 1)}
+    curves = {**meta, "scenarios": scenarios, "results": results}
+    summary = {**meta, "table": table}
+    md = markdown(summary)
+    if make_plots and kept:
+        summary["plots"] = plot_curves(out, arms, kept, crash_distance)
+        md += "\nPlots: " + ", ".join(f"`{p}`" for p in summary["plots"]) + ".\n"
+    atomic_write_text(out / LANDSCAPE_FILE, strict_json(curves))
+    atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
+    atomic_write_text(out / "landscape.md", md)
+    if echo:
+        print(md)
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- output
+def _ci(c: dict | None, fmt: str = "{:+.3f}") -> str:
+    if c is None or c.get("mean") is None:
+        return "—"
+    lo, hi = c.get("lo"), c.get("hi")
+    return f"{fmt.format(c['mean'])} [{'—' if lo is None else fmt.format(lo)}, {'—' if hi is None else fmt.format(hi)}]"
+
+
+def _arm_text(arm: dict, action: str) -> str:
+    return f"{arm['t_o']:g}" if action == "t_o" else f"{arm['t_o']:g} / {arm['alpha']:g} / {arm['q_i']:g}"
+
+
+def markdown(summary: dict) -> str:
+    """The landscape table (one row per reward) with how it was made."""
+    action = summary["action"]
+    arm_head = "best fixed t_o (s)" if action == "t_o" else "best fixed t_o / alpha / q_i"
+    lines = [f"# Landscape: {summary['scenarios_spec']} (seed {summary['seed']}), controller "
+             f"`{summary['controller_preset']}`, action `{action}`", "",
+             f"{summary['n_complete']} of {summary['n_scenarios']} scenarios complete, {len(summary['arms'])} arms + MPC, "
+             f"{summary['flights']} full flights in {summary['wall_time_s']:.0f} s with {summary['workers']} worker(s). "
+             f"Sampler: {summary['sampler']}.", "",
+             "Rewards are minus the metric (s, m s or m s^2), penalties for unreached flights included "
+             "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
+             "paired 95 % BCa CI; % of the best fixed arm's mean. Ceiling share: the share of the oracle's gain over "
+             "the best fixed arm captured on held-out halves by k-NN / random forest fitted on the other half's "
+             "curves from the t = 0 features, 95 % BCa CI.", "",
+             f"| reward | MPC | {arm_head} | best fixed | oracle | oracle gain [CI] | gain % | extrema (mean; >= 2) "
+             "| ceiling k-NN [CI] | ceiling forest [CI] |", "|" + "---|" * 10]
+    for reward, row in summary["table"].items():
+        if row is None:
+            lines.append(f"| {reward} | too few complete scenarios |" + " |" * 8)
+            continue
+        extrema = (f"{row['interior_extrema_mean']:.1f}; {row['two_or_more_extrema']:.0%}"
+                   if "interior_extrema_mean" in row else "—")
+        ceilings = [_ci(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in PREDICTORS]
+        lines.append("| " + " | ".join([
+            reward, "—" if row["mpc_reward"] is None else f"{row['mpc_reward']:.3f}",
+            _arm_text(row["best_fixed"], action), f"{row['best_fixed_reward']:.3f}", f"{row['oracle_reward']:.3f}",
+            _ci(row["oracle_gain"]), "—" if row["oracle_gain_pct"] is None else f"{row['oracle_gain_pct']:.1f} %",
+            extrema, *ceilings]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(out: Path, arms: list[dict], kept: list[dict], crash_distance: float) -> list[str]:
+    """One figure per reward: the metric (minus the reward) against ``t_o`` for the first
+    :data:`PLOTTED_SCENARIOS` complete scenarios, one line per ``(alpha, q_i)``, the MPC dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _t_o_groups(arms)
+    shown = kept[:PLOTTED_SCENARIOS]
+    cols = 4
+    rows = int(math.ceil(len(shown) / cols))
+    made = []
+    for reward in REWARDS:
+        fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+        for ax, r in zip(axes.flat, shown):
+            for (alpha, q_i), idx in groups.items():
+                ax.plot([arms[i]["t_o"] for i in idx], [-reward_value(reward, r["arms"][i], crash_distance) for i in idx],
+                        lw=1, label=None if len(groups) == 1 else f"a {alpha:g}, q {q_i:g}")
+            ax.axhline(-reward_value(reward, r["mpc"], crash_distance), color="k", ls="--", lw=0.8)
+            ax.set_title(f"scenario {r['index']}", fontsize=8)
+            ax.tick_params(labelsize=7)
+        for ax in list(axes.flat)[len(shown):]:
+            ax.set_visible(False)
+        if len(groups) > 1:
+            axes.flat[0].legend(fontsize=5)
+        fig.supxlabel("t_o (s)")
+        fig.supylabel(f"{reward} (minus the reward; MPC dashed)")
+        made.append(save_figure(fig, out, f"landscape_{reward}.png"))
+    return made
