@@ -15,7 +15,7 @@ Then, per reward of :data:`impc_gym.rewards.REWARDS` (the reward of every arm fr
 flights), :func:`analyse` reports the best fixed arm (highest mean reward over all scenarios), the
 oracle (the best arm per scenario) and its gain over the best fixed arm (absolute and in % of the
 best fixed arm's mean, paired BCa CI over scenarios), the curves' smoothness (interior extrema per
-scenario along ``t_o``), and the **full-information ceiling**: the scenarios are split into two
+scenario along ``t_o``, :func:`interior_extrema`), and the **full-information ceiling**: the scenarios are split into two
 halves (seeded); on each half a predictor is fitted on the other half's whole reward curves (each
 curve minus its scenario's mean, so that long and short chases weigh alike) from the scenarios' t = 0
 features (the 17 of ``FlightTime-v0``'s observation, :func:`~impc_gym.envs.flight_time.context_features`)
@@ -111,17 +111,27 @@ def fly_landscape_task(task: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------- statistics
-def interior_extrema(curve: np.ndarray, rel_tol: float = 0.01) -> int:
-    """Local extrema strictly inside ``curve`` (a 1-D array along ``t_o``): sign changes of its
-    successive differences, differences smaller than ``rel_tol`` of the curve's range ignored (the
-    flight times are quantised to the 0.01-s plant step; a plateau is no extremum)."""
+def interior_extrema(curve: np.ndarray, rel_tol: float = 0.05) -> int:
+    """Turning points strictly inside ``curve`` (a 1-D array along ``t_o``), counted with
+    hysteresis: a reversal counts once the curve has retraced more than ``rel_tol`` of its range
+    from the last extreme, so that the 0.01-s quantisation of the flight times and slow drifts on a
+    plateau are no extrema while a genuine dip or bump is one."""
     curve = np.asarray(curve, float)
-    span = float(np.ptp(curve)) if curve.size else 0.0
-    if span == 0.0:
+    tol = rel_tol * float(np.ptp(curve)) if curve.size else 0.0
+    if tol == 0.0:
         return 0
-    steps = np.diff(curve)
-    signs = np.sign(steps[np.abs(steps) > rel_tol * span])
-    return int(np.count_nonzero(signs[1:] != signs[:-1]))
+    count, direction = 0, 0  # direction: +1 rising, -1 falling, 0 not yet decided
+    low = high = extreme = curve[0]
+    for value in curve[1:]:
+        if direction == 0:
+            low, high = min(low, value), max(high, value)
+            if value - low > tol or high - value > tol:
+                direction, extreme = (1 if value - low > tol else -1), value
+        elif (value - extreme) * direction > 0:
+            extreme = value
+        elif (extreme - value) * direction > tol:
+            count, direction, extreme = count + 1, -direction, value
+    return count
 
 
 def make_predictor(name: str, seed: int, n_fit: int):
@@ -208,7 +218,7 @@ def analyse(arms: list[dict], features: np.ndarray, rewards: np.ndarray, mpc: np
     groups = _t_o_groups(arms)
     if len(groups) == 1:  # the t_o action: smoothness along t_o, and the paper's "best t_o near the flight time"
         extrema = [interior_extrema(row) for row in rewards]
-        out["interior_extrema_mean"] = float(np.mean(extrema))
+        out["interior_extrema_mean"] = float(np.mean(extrema))  # per scenario, along t_o
         out["two_or_more_extrema"] = float(np.mean([e >= 2 for e in extrema]))
         if mpc is not None and np.ptp(mpc) > 0 and np.ptp(oracle_arm) > 0:
             out["spearman_best_t_o_vs_mpc"] = float(spearmanr([arms[i]["t_o"] for i in oracle_arm], -np.asarray(mpc))[0])
@@ -388,3 +398,58 @@ def plot_curves(out: Path, arms: list[dict], kept: list[dict], crash_distance: f
         fig.supylabel(f"{reward} (minus the reward; MPC dashed)")
         made.append(save_figure(fig, out, f"landscape_{reward}.png"))
     return made
+
+
+# ---------------------------------------------------------------------------------------------- several runs
+QUALIFYING_GAIN_PCT = 5.0
+"""Oracle gain (% of the best fixed arm) from which a cell is worth an agent study (with a ceiling
+share whose CI lies above 0)."""
+
+
+def qualifies(row: dict) -> bool:
+    """Whether a table row has an oracle gain of at least :data:`QUALIFYING_GAIN_PCT` % and a
+    predictor whose ceiling share has a CI above 0."""
+    shares = [c["share"] for c in row["ceilings"].values() if c["share"] and c["share"].get("lo") is not None]
+    return (row["oracle_gain_pct"] or 0.0) >= QUALIFYING_GAIN_PCT and any(s["lo"] > 0 for s in shares)
+
+
+def combined_table(summaries: list[dict]) -> str:
+    """One markdown table of several landscapes' ``summary.json`` (controller x sampler x reward)."""
+    lines = ["| controller | sampler | action | N | reward | best fixed | best fixed - MPC [CI] | oracle gain [CI] | gain % "
+             "| >= 2 extrema | ceiling k-NN [CI] | ceiling forest [CI] | qualifies |", "|" + "---|" * 13]
+    for s in summaries:
+        sampler = s["env_kwargs"].get("scenario_sampler")
+        sampler = sampler if isinstance(sampler, str) else ("default" if sampler in (None, True) else "custom")
+        for reward, row in s["table"].items():
+            if row is None:
+                continue
+            extrema = f"{row['two_or_more_extrema']:.0%}" if "two_or_more_extrema" in row else "—"
+            lines.append("| " + " | ".join([
+                s["controller_preset"], sampler, s["action"], str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
+                _ci(row["best_fixed_vs_mpc"]), _ci(row["oracle_gain"]), f"{row['oracle_gain_pct']:.1f}", extrema,
+                *(_ci(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m impc_gym.landscape DIR [DIR ...]``: the combined table of the landscapes in the
+    directories (their ``summary.json``), nothing flown."""
+    import argparse
+
+    from impc_gym.io import read_json
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("dirs", nargs="+", help="output directories of evaluate.py --landscape")
+    args = parser.parse_args(argv)
+    summaries = []
+    for d in args.dirs:
+        path = Path(d) / "summary.json"
+        if not path.is_file():
+            parser.error(f"{d}: no summary.json (not an evaluate.py --landscape output)")
+        summaries.append(read_json(path, "landscape summary"))
+    print(combined_table(summaries), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -117,7 +117,8 @@ def test_interior_extrema():
     assert interior_extrema(-(T_OS - 4.0) ** 2) == 1  # one peak
     assert interior_extrema(T_OS) == 0  # monotone
     assert interior_extrema(np.sin(T_OS)) == 3  # peaks near pi/2, 5 pi/2, a trough near 3 pi/2
-    assert interior_extrema(T_OS + 1e-4 * np.sin(50 * T_OS)) == 0  # wiggles below 1 % of the range
+    assert interior_extrema(T_OS + 1e-2 * np.sin(50 * T_OS)) == 0  # wiggles below 5 % of the range
+    assert interior_extrema(np.r_[3.0, 2.9, 3.3, 3.34, 3.33, 3.34]) == 1  # a dip, then a plateau's 0.01 s
 
 
 def test_arm_grids():
