@@ -35,9 +35,11 @@
 
 Flights other than the oracle sweep run the whole scenario duration (``stop_at_reach=False``) so that
 ``total_error`` / ``min_error`` are over the whole flight; the flight time (first reach) is the same
-either way. The reward is ``FlightTime-v0``'s: ``-flight_time`` when reached, else
-:func:`impc_gym.envs.flight_time.unreached_reward` (the env stops at the first reach, so a crash
-after a reach does not change the reward).
+either way. The reward is ``FlightTime-v0``'s ``reward`` of the env config (``flight_time`` by
+default: ``-flight_time`` when reached, else :func:`impc_gym.rewards.unreached_reward`; a crash after
+a reach does not change it), computed by :func:`impc_gym.rewards.reward_value` from each flight's
+log; the tuning and oracle sweeps stop at the first reach only for ``flight_time``. The ``bound`` row
+has a reward for ``flight_time`` only.
 
 Seed streams (:mod:`impc_gym.seeding`). ``random:N`` with seed ``S`` draws from
 ``numpy.random.default_rng(SeedSequence(S, spawn_key=(TEST_STREAM,)))`` and the tuning set from
