@@ -288,6 +288,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller_settings": settings_dict, "arms": arms,
               "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
     journal = TaskJournal(out, resume)
+    reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
     try:
         results = run_tasks(tasks, workers, progress, "landscape", journal)
     finally:
@@ -310,7 +311,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             "failed_scenarios": [r["index"] for r in results if not complete(r)], "env_kwargs": env_kwargs,
             "sampler": dataclasses.asdict(sampler), "controller_preset": preset_name(settings), "action": action,
             "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
-            "crash_distance": crash_distance, "flights": flights, "workers": workers, "wall_time_s": round(wall, 1)}
+            "crash_distance": crash_distance, "flights": flights, "reused_scenarios": reused, "workers": workers,
+            "wall_time_s": round(wall, 1)}
     curves = {**meta, "scenarios": scenarios, "results": results}
     summary = {**meta, "table": table}
     md = markdown(summary)
@@ -344,7 +346,8 @@ def markdown(summary: dict) -> str:
     lines = [f"# Landscape: {summary['scenarios_spec']} (seed {summary['seed']}), controller "
              f"`{summary['controller_preset']}`, action `{action}`", "",
              f"{summary['n_complete']} of {summary['n_scenarios']} scenarios complete, {len(summary['arms'])} arms + MPC, "
-             f"{summary['flights']} full flights in {summary['wall_time_s']:.0f} s with {summary['workers']} worker(s). "
+             f"{summary['flights']} full flights in {summary['wall_time_s']:.0f} s with {summary['workers']} worker(s)"
+             f"{' (' + str(summary['reused_scenarios']) + ' scenarios read from tasks.jsonl)' if summary['reused_scenarios'] else ''}. "
              f"Sampler: {summary['sampler']}.", "",
              "Rewards are minus the metric (s, m s or m s^2), penalties for unreached flights included "
              "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
