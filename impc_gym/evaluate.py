@@ -22,6 +22,7 @@ says what is flown and computed):
     python evaluate.py --landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
     python evaluate.py --landscape --env-config paper_literal --sampler wide --scenarios random:60 --out /tmp/l
     python evaluate.py --landscape --landscape-action schedule --scenarios random:40 --out /tmp/s
+    python evaluate.py --landscape --scenarios random:250 --backend ray --workers 2 --out /tmp/big  # 10,000 flights on Ray
 
 ``--landscape`` selects that mode; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
 In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
@@ -158,7 +159,7 @@ def run_landscape(args: argparse.Namespace) -> dict:
     return landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
                      action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
                      progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, backend=args.backend, address=args.address)
 
 
 def run_policies(args: argparse.Namespace) -> dict:

@@ -242,7 +242,8 @@ def reward_matrix(entries: list[list[dict]], reward: str, crash_distance: float)
 
 def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: dict | None = None,
                   action: str = "t_o", t_o_step: float = DEFAULT_T_O_STEP, workers: int = 1, progress: bool = True,
-                  echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False) -> dict:
+                  echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False,
+                  backend: str = "process", address: str | None = None) -> dict:
     """Fly the landscape of ``spec``'s scenarios and write ``landscape.json`` (the curves),
     ``summary.json`` and ``landscape.md`` (the table) and ``landscape_<reward>.png`` into ``out_dir``.
 
@@ -255,7 +256,10 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         env_kwargs: ``scenario_sampler`` and ``controller_settings`` (an env config's); others are ignored.
         action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
         t_o_step: step of the ``t_o`` grid, s.
-        workers: processes of :func:`~impc_gym.policy_eval.run_tasks`.
+        workers: processes of :func:`~impc_gym.policy_eval.run_tasks`, or the CPUs of a local Ray.
+        backend: ``"process"`` or ``"ray"`` (:mod:`impc_gym.parallel`; one task per scenario, its
+            whole grid); the curves do not depend on it.
+        address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
     """
     from impc_gym.controllers import MPCSettings
     from impc_gym.controllers.settings import preset_name
@@ -290,7 +294,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
     try:
-        results = run_tasks(tasks, workers, progress, "landscape", journal)
+        results = run_tasks(tasks, workers, progress, "landscape", journal, backend=backend, address=address)
     finally:
         journal.close()
 

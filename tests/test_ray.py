@@ -126,3 +126,17 @@ def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tm
     rewards = [r["final"]["mean_reward"] for r in saved["runs"]]
     assert saved["across_seeds"]["mean_reward"]["mean"] == pytest.approx(sum(rewards) / 2)
     assert "Across seeds" in (tmp_path / "study" / "seeds.md").read_text()
+
+
+def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path):
+    from impc_gym.evaluate import main
+    from impc_gym.landscape import LANDSCAPE_FILE
+
+    config = tmp_path / "short.yml"
+    config.write_text("scenario_sampler: {duration: 1.0}\n")
+    common = ["--landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
+              "--seed", "1", "--no-progress", "--no-plots"]
+    assert main([*common, "--out", str(tmp_path / "pool")]) == 0
+    assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    pool, on_ray = (json.loads((tmp_path / name / LANDSCAPE_FILE).read_text()) for name in ("pool", "ray"))
+    assert len(pool["results"]) == 3 and on_ray["results"] == pool["results"]
