@@ -16,7 +16,8 @@ correction is held constant from block ``N_u - 1`` on)::
   for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
   centimetres behind a target moving at 6 m/s and the 1 cm flight-time metric would never be met.
 * ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
-  each sub-MPC's input range), so the one weight ``r = 0.1`` means the same in all three.
+  each sub-MPC's input range), so one weight means the same in all three (``r`` on the position
+  and altitude MPCs, ``attitude_r`` on the attitude MPC; the paper has 0.1 for all).
 * IMPC adds ``J_i``: ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|``, with ``t_k`` the current
   flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``),
   on the position and altitude MPCs, whose errors are the distance to the target (the attitude
@@ -408,7 +409,7 @@ class CascadeProblems:
             weight = s.p if k + 1 == n else s.q * m[k + 1]
             res.append(ca.sqrt(weight) * (xs[0:3] - ref[:, k]) * ca.DM([1, 1, s.yaw_weight]))
         scale = p.u_max / PAPER_INPUT_SCALE
-        res.append(math.sqrt(s.r) * d / scale)
+        res.append(math.sqrt(s.attitude_r) * d / scale)
         return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
 
     def attitude_setup(self, v, collective):

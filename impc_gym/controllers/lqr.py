@@ -87,7 +87,7 @@ class LQRController(Controller):
                                          q_v)
         torque_per_unit = (2 * p.arm_length * p.thrust_coeff, 2 * p.arm_length * p.thrust_coeff, 4 * p.drag_coeff)
         weights = (s.q, s.q, s.q * s.yaw_weight)
-        self.k_att = [double_integrator_lqr(torque_per_unit[i] / p.inertia[i], 0.0, weights[i], s.r / unit**2, dt)
+        self.k_att = [double_integrator_lqr(torque_per_unit[i] / p.inertia[i], 0.0, weights[i], s.attitude_r / unit**2, dt)
                       for i in range(3)]
         self.problems = CascadeProblems(params, s)
         self._mixer = compiled(self.problems.saturating_mixer())

@@ -80,9 +80,14 @@ class MPCSettings:
             0.15 and ``r`` 0.02 to 0.1 (``studies/damped_settings.py``, round 2).
         p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
             the velocity error is ``velocity_weight`` (``P = Q`` again).
-        r: weight ``R`` on the normalised input correction of all three MPCs. The paper's 0.1 was set
-            for its planner with one move and no velocity weight; 0.03 (the default) is the tuning
-            study's choice together with ``velocity_weight`` (``paper_literal`` keeps 0.1).
+        r: weight ``R`` on the normalised input correction of the position and altitude MPCs. The
+            paper's 0.1 was set for its planner with one move and no velocity weight; 0.03 (the
+            default) is the tuning study's choice together with ``velocity_weight``
+            (``paper_literal`` keeps 0.1).
+        attitude_r: the attitude MPC's ``R``, the paper's 0.1: the inner loop's identified response
+            and its solver budget (``attitude_iterations``) were set with it. With 0.03 its cost is so
+            flat along the yaw differential that solutions 1.2e-7 apart in cost differ by 4e-4
+            ``u_max`` in the inputs.
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
@@ -137,6 +142,7 @@ class MPCSettings:
     velocity_weight: float = 0.05
     p: float = 1.0
     r: float = 0.03
+    attitude_r: float = 0.1
     q_i: float = 0.0
     t_o: float = 2.4
     alpha: float = 0.5
@@ -162,7 +168,7 @@ class MPCSettings:
         checks = {
             "control_dt": (self.control_dt, 1e-3, 0.5), "dt": (self.dt, 1e-3, 0.5), "attitude_dt": (self.attitude_dt, 1e-3, 0.5),
             "q": (self.q, 0.0, 1e6), "velocity_weight": (self.velocity_weight, 0.0, 1e6), "p": (self.p, 0.0, 1e6),
-            "r": (self.r, 1e-9, 1e6), "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0),
+            "r": (self.r, 1e-9, 1e6), "attitude_r": (self.attitude_r, 1e-9, 1e6), "q_i": (self.q_i, 0.0, 1e6), "t_o": (self.t_o, 0.0, 100.0),
             "alpha": (self.alpha, 0.0, 10.0), "max_tilt": (self.max_tilt, 0.05, 1.4), "yaw_share": (self.yaw_share, 0.0, 0.5),
             "yaw_authority": (self.yaw_authority, 0.0, 1.0), "yaw_weight": (self.yaw_weight, 0.0, 1e6),
             "attitude_reserve": (self.attitude_reserve, 0.0, 0.45), "step_tol": (self.step_tol, 1e-12, 1.0),

@@ -16,3 +16,4 @@ scenario_sampler:
 controller_settings:
   preset: paper_literal
   r: 10.0
+  attitude_r: 10.0  # all three MPCs, as measured
