@@ -14,12 +14,21 @@ sampler from the tuning stream (``SeedSequence(7, spawn_key=(0x7E4E,))``, disjoi
 settling time (the flight stays within 1 cm to its end), then the cheaper solve. Each round starts
 from the previous round's choice. The paper's circle is printed beside, not used.
 
-* Round 1: ``N_u`` in {6, 18} x ``q_v`` in {0.1, 0.15, 0.2}, ``R`` 0.1, ``N`` 18.
-* Round 2: ``q_v`` in {0.02, 0.05, 0.1, 0.15} x ``R`` in {0.1, 0.05, 0.03, 0.02}, ``N_u`` 6.
-* Round 3: ``N`` in {18, 24, 30} steps of 0.05 s, and 15 steps of 0.1 s, at the round-2 choice.
-  The 30 tuning scenarios could not tell 18 from 30 steps apart; ``--tie 18 30`` compares two
-  candidates of the last round run on 100 tuning scenarios (paired mean difference, bootstrap CI):
-  a difference whose CI includes 0 is a tie, and ties go to the cheaper solve.
+* Round 1: ``N_u`` in {6, 18} x ``q_v`` in {0.1, 0.15, 0.2}, ``R`` 0.1, ``N`` 18: ``N_u`` 6.
+* Round 2: ``q_v`` in {0.02, 0.05, 0.1, 0.15} x ``R`` in {0.1, 0.05, 0.03, 0.02} (position and
+  altitude MPCs; the attitude MPC keeps the paper's 0.1, see ``MPCSettings.attitude_r``), ``N_u`` 6.
+  The three best (``q_v``/``R`` 0.05/0.02, 0.1/0.02, 0.1/0.03: 2.65-2.67 s) tie on 100 tuning scenarios
+  (``--tie``); 0.1/0.03 is the cheapest to solve.
+* Round 3: ``N`` in {18, 24, 30} steps of 0.05 s, and 15 steps of 0.1 s, at the round-2 choice; the
+  attitude MPC keeps 18 steps. 30 has the smallest mean; against 18 on 100 tuning scenarios it
+  settles 0.035 s sooner, CI [0.016, 0.076], not a tie: ``N = 30``.
+
+``--tie`` compares candidates on 100 tuning scenarios (paired mean difference to the first, bootstrap
+CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve (CPU time printed).
+
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02, "attitude_horizon": 18}' \
+        '{"velocity_weight": 0.1, "r": 0.03, "attitude_horizon": 18}' '{"velocity_weight": 0.1, "r": 0.02, "attitude_horizon": 18}'
+    python studies/damped_settings.py --tie '{"horizon": 18}' '{"horizon": 30}'
 """
 
 from __future__ import annotations
@@ -42,7 +51,7 @@ from impc_gym.simulation import run_flight  # noqa: E402
 ATTITUDE_HORIZON = 18
 """The paper's N for the attitude MPC, kept whatever the outer horizon (it sets the inner loop)."""
 
-ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.05, "r": 0.03}
+ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.1, "r": 0.03}
 
 ROUNDS: dict[int, list[dict]] = {
     1: [{"control_horizon": nu, "velocity_weight": qv, "r": 0.1, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON}
@@ -74,42 +83,46 @@ def measure(changes: dict, scenarios: list, paper: dict) -> dict:
             "paper_circle": [circle["flight_time"], circle["settling_time"]]}
 
 
-def tie_break(horizons: tuple[int, int], count: int = 100) -> dict:
-    """Paired settling-time difference (second minus first horizon, s) of the round-2 choice with the
-    two ``horizons`` (steps of 0.05 s) on ``count`` tuning scenarios, with a 95 % bootstrap CI, and
-    each one's CPU time for the whole set."""
+def tie_break(candidates: list[dict], count: int = 100) -> dict:
+    """Settling times of ``candidates`` (``MPCSettings`` changes on the ``damped`` preset) on ``count``
+    tuning scenarios: each one's mean and CPU time for the set, and each one's paired difference to
+    the first (s, mean and 95 % bootstrap CI)."""
     from scipy.stats import bootstrap
 
     scenarios = tuning_scenarios(count)
-    settling, cpu = {}, {}
-    for horizon in horizons:
-        controller = make_controller("mpc", settings=settings_from(
-            "damped", **ROUND_2_CHOICE, horizon=horizon, attitude_horizon=ATTITUDE_HORIZON))
+    rows = []
+    for changes in candidates:
+        controller = make_controller("mpc", settings=settings_from("damped", **changes))
         run_flight(scenarios[0], controller)  # compiled before the clock starts
         start = time.process_time()
         logs = [run_flight(s, controller) for s in scenarios]
-        cpu[horizon] = time.process_time() - start
-        settling[horizon] = np.array([np.nan if log.metrics["settling_time"] is None else log.metrics["settling_time"]
-                                      for log in logs])
-    difference = settling[horizons[1]] - settling[horizons[0]]
-    both = np.isfinite(difference)
-    interval = bootstrap((difference[both],), np.mean, n_resamples=5000, random_state=0).confidence_interval
-    return {"horizons": list(horizons), "scenarios": count, "settled": {h: int(np.isfinite(v).sum()) for h, v in settling.items()},
-            "mean_settling": {h: float(np.nanmean(v)) for h, v in settling.items()},
-            "difference": float(difference[both].mean()), "ci": [float(interval.low), float(interval.high)],
-            "cpu_s": cpu}
+        cpu = time.process_time() - start
+        settling = np.array([np.nan if log.metrics["settling_time"] is None else log.metrics["settling_time"]
+                             for log in logs])
+        rows.append({**changes, "crashed": sum(log.crashed for log in logs), "settled": int(np.isfinite(settling).sum()),
+                     "mean_settling": float(np.nanmean(settling)), "cpu_s": cpu, "settling": settling})
+    for row in rows:
+        difference = row["settling"] - rows[0]["settling"]
+        both = np.isfinite(difference)
+        if row is not rows[0]:
+            interval = bootstrap((difference[both],), np.mean, n_resamples=5000, random_state=0).confidence_interval
+            row["difference_to_first"] = [float(difference[both].mean()), float(interval.low), float(interval.high)]
+    for row in rows:
+        del row["settling"]
+    return {"scenarios": count, "candidates": rows}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--round", type=int, choices=sorted(ROUNDS), nargs="*", default=sorted(ROUNDS),
                         help="rounds to run (default: all)")
-    parser.add_argument("--tie", type=int, nargs=2, metavar=("N1", "N2"),
-                        help="instead of the rounds: the round-3 tie-break of horizons N1 and N2 on 100 tuning scenarios")
+    parser.add_argument("--tie", nargs="+", metavar="JSON",
+                        help="instead of the rounds: candidates (JSON dicts of MPCSettings changes) compared on 100 "
+                             "tuning scenarios, each against the first")
     parser.add_argument("--json", action="store_true", help="print one JSON list")
     args = parser.parse_args(argv)
     if args.tie:
-        result = tie_break(tuple(args.tie))
+        result = tie_break([json.loads(spec) for spec in args.tie])
         print(json.dumps(result, indent=2))
         return [result]
     scenarios = tuning_scenarios()

@@ -6,7 +6,8 @@ Two presets, so that every table can show both:
   position and altitude MPCs plan on the attitude loop's identified closed-loop response, weight the
   velocity error as well as the position error, have six free moves, and estimate the mass as well
   as the external force (offset-free under the scenario's mass and wind mismatch); their weights
-  (``q_v = 0.05``, ``R = 0.03``) come from a tuning study (``studies/damped_settings.py``).
+  (``q_v = 0.1``, ``R = 0.03`` on the position and altitude MPCs) come from a tuning study
+  (``studies/damped_settings.py``).
 * ``"paper_literal"``: the paper's cascade read literally (``N_u = 1``, no weight on velocity, the
   paper's ``R = 0.1``, the commanded tilt taken as realised at once, a force estimate only).
 """
@@ -58,13 +59,14 @@ class MPCSettings:
             multiple of ``control_dt``.
         attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster); divides
             ``control_dt``.
-        horizon: prediction horizon ``N`` (steps), the paper's 18. 24 or 30 steps of the position and
-            altitude MPCs (the attitude MPC keeping 18) settled the tuning scenarios no faster (30 vs 18
-            on 100 of them: -0.02 s, CI [-0.04, +0.00]) at 1.8x the cost of a flight, though on the
-            paper's circle, a long chase, 30 steps first cross at 2.87 s instead of 3.61 s
-            (``studies/damped_settings.py``, round 3).
-        attitude_horizon: prediction horizon of the attitude MPC (steps of ``attitude_dt``); ``None``
-            shares ``horizon``, the paper's one ``N`` for all three MPCs.
+        horizon: prediction horizon ``N`` of the position and altitude MPCs (steps of ``dt``). The
+            paper's is 18 (0.9 s, ``paper_literal``); 30 (1.5 s, the default) settled 100 tuning
+            scenarios 0.035 s sooner on average than 18, CI [0.016, 0.076], at 1.4x the CPU time
+            (``studies/damped_settings.py``, round 3 and its tie-break); 24 steps, or 15 of 0.1 s, did
+            no better on the 30 of round 3.
+        attitude_horizon: prediction horizon of the attitude MPC (steps of ``attitude_dt``), the paper's
+            18 (0.18 s): with its one move, this horizon sets the inner loop's bandwidth (30 steps
+            slowed its identified natural frequency from 9.6 to 6.0 rad/s); ``None`` shares ``horizon``.
         control_horizon: control horizon ``N_u`` of the position and altitude MPCs (move blocking: the
             last move is held to the end of the horizon). The paper's is 1; ``N`` frees every move.
             6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``,
@@ -76,18 +78,21 @@ class MPCSettings:
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
             freely has nothing that damps it; but the stage cost ``q |e|^2 + q_v |ev|^2`` also gives
             the closed loop a slow pole near ``sqrt(q / q_v)`` rad/s, the tail of every approach.
-            0.05 with ``r = 0.03`` (the defaults) settled the tuning scenarios fastest of 0.02 to
-            0.15 and ``r`` 0.02 to 0.1 (``studies/damped_settings.py``, round 2).
+            0.1 with ``r = 0.03`` (the defaults) is the tuning study's choice (``studies/damped_settings.py``,
+            round 2: ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1; the three best, 2.65-2.67 s of mean settling,
+            tie on 100 tuning scenarios and this one is the cheapest to solve).
         p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
             the velocity error is ``velocity_weight`` (``P = Q`` again).
         r: weight ``R`` on the normalised input correction of the position and altitude MPCs. The
             paper's 0.1 was set for its planner with one move and no velocity weight; 0.03 (the
             default) is the tuning study's choice together with ``velocity_weight``
             (``paper_literal`` keeps 0.1).
-        attitude_r: the attitude MPC's ``R``, the paper's 0.1: the inner loop's identified response
-            and its solver budget (``attitude_iterations``) were set with it. With 0.03 its cost is so
-            flat along the yaw differential that solutions 1.2e-7 apart in cost differ by 4e-4
-            ``u_max`` in the inputs.
+        attitude_r: the attitude MPC's ``R``, the paper's 0.1. A lower one makes a faster cascade
+            (with 0.03 here and ``q_v = 0.05``, ``r = 0.03``, the tuning scenarios settle in 2.37 s on
+            average instead of 2.72 s), but its cost is then so flat along the yaw differential that
+            the fast solver's inputs stray from IPOPT's by up to 2.2e-3 ``u_max`` along the paper's
+            flight (solutions 1.2e-7 apart in cost differ by 4e-4 ``u_max``): not the problem the
+            benchmarks certify. A better-conditioned yaw cost is the lever left.
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
@@ -135,11 +140,11 @@ class MPCSettings:
     control_dt: float = 0.01
     dt: float = 0.05
     attitude_dt: float = 0.01
-    horizon: int = 18
-    attitude_horizon: int | None = None
+    horizon: int = 30
+    attitude_horizon: int | None = 18
     control_horizon: int = 6
     q: float = 1.0
-    velocity_weight: float = 0.05
+    velocity_weight: float = 0.1
     p: float = 1.0
     r: float = 0.03
     attitude_r: float = 0.1
@@ -216,7 +221,7 @@ class MPCSettings:
 
 PRESETS: dict[str, MPCSettings] = {
     "damped": MPCSettings(),
-    "paper_literal": MPCSettings(control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
+    "paper_literal": MPCSettings(horizon=18, control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
                                  mass_estimate=False, outer_iterations=8, attitude_iterations=6),
 }
 """Named settings: ``"damped"`` (the default) and ``"paper_literal"`` (see the module docstring)."""
