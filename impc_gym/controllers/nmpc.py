@@ -1,0 +1,219 @@
+"""The runtime of the full-state NMPC and its IMPC: one problem over the four rotor inputs, solved every
+control step by real-time iteration, and the IPOPT reference that solves the same problem to convergence.
+
+Real-time iteration (as acados' RTI): each control step makes one Gauss-Newton iteration on the
+problem of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one
+control period; the iteration's QP (bounds only, with the condensed Hessian of
+:func:`condensed_gauss_newton_model`) is solved exactly by the project's active-set method
+(:func:`~impc_gym.controllers.solver.active_set_box_qp`) and its full step taken, as RTI does. The
+observer, the problem's setup and the Gauss-Newton model are one generated C function and the QP
+another (:mod:`impc_gym.codegen`), so a control step is two calls from Python. Over the next steps the
+iterations continue on the moving problem: the solution tracks the optimum rather than reaching it at
+each step. :class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started
+from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from impc_gym.codegen import NumericFunction, compiled
+from impc_gym.controllers.base import Controller
+from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
+from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.solver import active_set_box_qp
+from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
+
+STEP_TOL = 1e-7
+"""With ``NMPCSettings.iterations > 1``, the iterations of a control step stop once a step is below
+this (normalised input units)."""
+
+
+def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
+    """The Gauss-Newton model of the NMPC at the inputs ``d``: ``(d, p) -> (hessian, gradient)`` of
+    ``|r(d, p)|^2 / 2``, the condensed QP's data, built stage by stage.
+
+    The residuals are linear in the inputs and in the tracked states, so the model needs only the
+    states' sensitivities to the inputs, ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each
+    stage's Jacobians ``A_k``, ``B_k``: causal (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian
+    ``sum_k G_k' C' W C G_k`` (plus the inputs' constant part) is assembled on the growing blocks.
+    Every stage is a call of one small generated function: the C stays small where differentiating the
+    whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
+    """
+    n, nd = problem.s.horizon, problem.n_dec
+    n_par = problem.PARAMETER_HEAD + 8 * n
+    x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
+    force, mass_scale = ca.SX.sym("force", 3), ca.SX.sym("mass_scale")
+    x_next = problem.stage_model(x, u, force, mass_scale)
+    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale],
+                         [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)], {"cse": True})
+    d_s, par_s = ca.SX.sym("d", nd), ca.SX.sym("p", n_par)
+    inputs = ca.Function("nmpc_input_residuals", [d_s, par_s], [problem.input_residuals(d_s, par_s)])
+    input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
+    references = ca.Function("nmpc_tracked", [par_s], [ca.horzcat(*problem.weights(par_s)),
+                                                       ca.horzcat(*problem.tracked_references(par_s))])
+
+    d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
+    weights, refs = references(par)
+    hess = ca.MX(input_jacobian.T @ input_jacobian)
+    grad = ca.mtimes(input_jacobian.T, inputs(d, par))
+    state = par[0:STATE_SIZE]
+    sensitivity = None
+    for k in range(n):
+        state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
+        sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
+        rows = ca.diag(weights[:, k])
+        residual = ca.mtimes(rows, state[list(TRACKED)] - refs[:, k])
+        jac = ca.mtimes(rows, sensitivity[list(TRACKED), :])  # 7 x 4 (k + 1)
+        size = 4 * (k + 1)
+        hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
+        grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
+    return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
+
+
+class NMPController(Controller):
+    """Full-state NMPC (``q_i = 0``, name ``"nmpc"``) or its IMPC (``q_i > 0``, ``"nmpc-impc"``).
+
+    ``t_o``, ``alpha`` and ``q_i`` are run-time parameters of the compiled step: setting :attr:`t_o`
+    between or during flights rebuilds nothing. A non-finite step is a failure: the previous plan's
+    next input (shifted) is applied inside the rate limits, the warm start is reset to hover, and
+    ``stats.failures`` counts it. The applied input is always clipped into the rate-limited box.
+    """
+
+    _cache: dict = {}
+    builds = 0
+    """How many compiled steps this process has built (changing ``t_o`` must not add any)."""
+
+    def __init__(self, params: QuadrotorParams | None = None, settings: NMPCSettings | None = None):
+        params = params or QuadrotorParams()
+        settings = settings or NMPCSettings()
+        super().__init__(params, settings.control_dt)
+        self.settings = settings
+        self.problem = NMPCProblem(params, settings)
+        self.name = "nmpc-impc" if settings.q_i > 0 else "nmpc"
+        self._t_o, self._alpha, self._q_i = settings.t_o, settings.alpha, settings.q_i
+        self._z = np.zeros(self.problem.layout.size)
+        self._table = None
+        self._reset_memory()
+
+    @property
+    def t_o(self) -> float | None:
+        """The IMPC time parameter (``None`` for the NMPC, whose ``q_i`` is 0)."""
+        return self._t_o if self._q_i > 0 else None
+
+    @t_o.setter
+    def t_o(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
+            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
+        self._t_o = value
+
+    @property
+    def force_estimate(self) -> np.ndarray:
+        return self._estimate[0:3].copy()
+
+    @property
+    def mass_scale_estimate(self) -> float:
+        return float(self._estimate[3])
+
+    def reset(self, target, u0=None) -> None:
+        super().reset(target, u0)
+        self._table = self.problem.table(target)
+        self._reset_memory()
+
+    def _reset_memory(self) -> None:
+        self._plan = np.tile(self.u_prev / self.problem.unit, self.settings.horizon)
+        self._estimate = initial_estimate()
+        self._x_prev = np.zeros(12)
+        self._calls = 0
+
+    @property
+    def plan(self) -> np.ndarray:
+        """The last solution: the planned inputs (rad^2/s^2), one row per stage."""
+        return self._plan.reshape(self.settings.horizon, 4) * self.problem.unit
+
+    def _functions(self) -> tuple[NumericFunction, NumericFunction]:
+        """The two compiled halves of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d,
+        estimate)`` (observer, setup and the Gauss-Newton model) and the box QP. Two calls rather than
+        one fused function: fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the
+        paper flight), for reasons in the generated code not pinned down."""
+        key = ("rti", self.params, self.settings.structure)
+        if key not in NMPController._cache:
+            pr = self.problem
+            z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
+            par, lo, hi, estimate = self._setup_function()(z)
+            hess, grad = condensed_gauss_newton_model(pr)(d, par)
+            model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate])
+            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)))
+            NMPController.builds += 1
+        return NMPController._cache[key]
+
+    def _setup_function(self) -> ca.Function:
+        z = ca.SX.sym("z", self.problem.layout.size)
+        return ca.Function("nmpc_setup", [z], [*self.problem.setup(z)])
+
+    def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations (or
+        fewer, once a step is below :data:`STEP_TOL`) from ``warm``, and the updated estimate."""
+        model, qp = self._functions()
+        plan = warm
+        model.inputs[0][:] = z
+        for _ in range(self.settings.iterations):
+            model.inputs[1][:] = plan
+            hess, grad, lo, hi, estimate = model.evaluate()
+            delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
+            self.stats.unconverged += int(optimal[0] == 0)
+            plan = plan + delta
+            if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
+                break
+        return plan, estimate.copy()
+
+    def compute(self, t: float, x: np.ndarray) -> np.ndarray:
+        pr = self.problem
+        x = np.asarray(x, float)
+        pr.write_inputs(self._z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0), self._table,
+                        self._t_o, self._alpha, self._q_i)
+        self._calls += 1
+        self.stats.steps += 1
+        warm = pr.shifted(self._plan)
+        plan, estimate = self._solve(self._z, warm)
+        if math.isfinite(plan.sum() + estimate.sum()):  # NaN and inf propagate through the sum
+            self._plan, self._estimate = plan, estimate
+        else:
+            self.stats.failures += 1
+            self._plan = warm
+        lo, hi = self.rate_limited_bounds()
+        self.u_prev = np.clip(self._plan[:4] * pr.unit, lo, hi)
+        if not math.isfinite(plan.sum()):
+            self._plan = np.tile(self.u_prev / pr.unit, self.settings.horizon)
+        self._x_prev = x
+        return self.u_prev.copy()
+
+
+class ReferenceNMPC(NMPController):
+    """The NMPC with each control step's problem solved by IPOPT to convergence (tolerance 1e-12), from
+    the same shifted warm start: the yardstick for the real-time iteration, two orders of magnitude
+    slower. An IPOPT failure never raises: its last iterate is used if finite, and
+    :attr:`ipopt_failures` counts it."""
+
+    def __init__(self, params: QuadrotorParams | None = None, settings: NMPCSettings | None = None):
+        super().__init__(params, settings)
+        self.name = f"{self.name}_ipopt"
+        self._ipopt = IpoptSubProblem(self.problem.problem)
+        key = ("setup", self.params, self.settings.structure)
+        if key not in NMPController._cache:
+            NMPController._cache[key] = compiled(self._setup_function())
+        self._setup = NMPController._cache[key]
+
+    def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        par, lo, hi, estimate = self._setup(z)
+        plan, _ = self._ipopt.solve(par, lo, hi, warm)
+        return plan, estimate
+
+    @property
+    def ipopt_failures(self) -> int:
+        return self._ipopt.failures
