@@ -9,7 +9,9 @@
   run trained on ``FlightTimeAdaptive-v0`` (its ``config.yml`` says so) flies through that env
   instead, choosing ``t_o`` as it did in training (:func:`_fly_adaptive`); its reward is computed
   from its flight log like every other row's;
-* ``lqr`` and ``mpc``;
+* ``lqr``, ``mpc`` (the cascade's) and ``nmpc`` (the full-state NMPC, :class:`~impc_gym.controllers.NMPController`;
+  with the env config's ``controller: nmpc`` the IMPC rows below are its IMPC's, on its settings, and
+  LQR and MPC keep the cascade's defaults);
 * ``impc@T`` for each ``T`` of the fixed grid (default :data:`DEFAULT_T_O_GRID`);
 * ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
   scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
@@ -90,7 +92,7 @@ DEFAULT_BOUND_BUDGET = 4.0
 TEST_STREAM = seeding.TEST
 TUNE_STREAM = seeding.TUNE
 N_BOOT = 9999
-BASELINES = ("lqr", "mpc")
+BASELINES = ("lqr", "mpc", "nmpc")
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}
 CEILINGS = ("contextual_fit", "contextual_knn")
@@ -237,14 +239,20 @@ _WORKER: dict[Any, dict] = {}
 
 
 def _controllers(settings: dict) -> dict:
-    """LQR, MPC and IMPC on the same settings (a dict of MPCSettings fields), built once per process."""
+    """LQR, MPC, NMPC and the IMPC, built once per process. ``settings``: ``{"controller": the env's
+    controller family, "fields": its settings (a dict of fields)}``; the family's own controllers fly
+    those settings, the other family's fly their defaults."""
     key = json.dumps(settings, sort_keys=True)
     if key not in _WORKER:
         from impc_gym.controllers import make_controller
-        from impc_gym.envs.base import resolve_settings
+        from impc_gym.envs.base import CONTROLLER_FAMILIES, resolve_settings
 
-        s = resolve_settings(settings)
-        _WORKER[key] = {name: make_controller(name, settings=s) for name in ("lqr", "mpc", "impc")}
+        family, fields = settings["controller"], settings["fields"]
+        own = resolve_settings(fields, family)
+        cascade, nmpc = (own, None) if family == "cascade" else (None, own)
+        _WORKER[key] = {name: make_controller(name, settings=cascade) for name in ("lqr", "mpc")}
+        _WORKER[key]["nmpc"] = make_controller("nmpc", settings=nmpc)
+        _WORKER[key]["impc"] = make_controller(CONTROLLER_FAMILIES[family], settings=own)
     return _WORKER[key]
 
 
@@ -292,7 +300,7 @@ def _adaptive_policy(model_path: str, settings: dict):
         agent = load_agent(model_path)
         am = agent.action_map
         env = FlightTimeAdaptiveEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high),
-                                    controller_settings=settings or None)
+                                    controller=settings["controller"], controller_settings=settings["fields"] or None)
         _WORKER[key] = {"agent": agent, "env": env}
     return _WORKER[key]["agent"], _WORKER[key]["env"]
 
@@ -324,7 +332,8 @@ def _run_task(task: dict) -> dict:
     """One scenario: ``{"kind": "test"|"tune", "index", "scenario", ...}`` -> ``{"index", "rows", ...}``."""
     from impc_gym.simulation import SimConfig
 
-    index, scenario, settings = task["index"], task["scenario"], task["controller_settings"]
+    index, scenario = task["index"], task["scenario"]
+    settings = {"controller": task.get("controller", "cascade"), "fields": task["controller_settings"]}
     full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=True)
     try:
         if task["kind"] == "tune":
@@ -559,7 +568,7 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
         if r["method"] in by:
             by[r["method"]][r["scenario"]] = r
     out: dict[str, Any] = {}
-    ref = {k: by.get(k, {}) for k in ("best_fixed", "mpc", "oracle")}
+    ref = {k: by.get(k, {}) for k in ("best_fixed", "mpc", "lqr", "oracle")}
     for m in methods:
         rs = [by[m][i] for i in sorted(by[m])]
         ok = [r for r in rs if r.get("error") is None or r["method"] == "bound"]
@@ -571,7 +580,7 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
         s["reward"] = bootstrap_mean([r["reward"] for r in ok if r.get("reward") is not None])
         s["total_error"] = [bootstrap_mean([r["total_error"][k] for r in ok if r.get("total_error")]) for k in range(3)]
         s["t_o_mean"] = bootstrap_mean([r["t_o"] for r in rs if r.get("t_o") is not None])
-        for name, refrows in (("best_fixed", ref["best_fixed"]), ("mpc", ref["mpc"])):
+        for name, refrows in (("best_fixed", ref["best_fixed"]), ("mpc", ref["mpc"]), ("lqr", ref["lqr"])):
             common = [i for i in by[m] if i in refrows and by[m][i].get("reward") is not None
                       and refrows[i].get("reward") is not None]
             s[f"diff_vs_{name}"] = bootstrap_mean([by[m][i]["reward"] - refrows[i]["reward"] for i in common])
@@ -598,13 +607,13 @@ def _ci(c, fmt="{:.2f}") -> str:
 
 def markdown_table(summary: dict) -> str:
     head = ("| method | flight time (s, reached) | success | reward | Δreward vs best fixed | Δreward vs MPC "
-            "| total error x | total error y | total error z | oracle gain captured |")
-    lines = [head, "|" + "---|" * 10]
+            "| Δreward vs LQR | total error x | total error y | total error z | oracle gain captured |")
+    lines = [head, "|" + "---|" * 11]
     for m, s in summary.items():
         pct = "{:.0%}"
         lines.append("| " + " | ".join([
             m, _ci(s["flight_time"]), _ci(s["success_rate"], pct), _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
-            _ci(s["diff_vs_mpc"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
+            _ci(s["diff_vs_mpc"]), _ci(s["diff_vs_lqr"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
             _ci(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
     return "\n".join(lines)
 
@@ -667,7 +676,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     ``tasks.jsonl`` at once (:class:`TaskJournal`). An ``out_dir`` holding an evaluation is refused
     unless ``resume`` (reuse its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``).
     ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``)."""
-    from impc_gym.envs.base import resolve_sampler, resolve_settings
+    from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 
     t_start = time.time()
     out = Path(out_dir)
@@ -691,8 +700,9 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     run_dirs = list(run_dirs)
     env_kwargs = resolve_env_config(run_dirs, env_kwargs)
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
-    settings = resolve_settings(env_kwargs.get("controller_settings"))
-    preset = preset_name(settings or MPCSettings())
+    family = resolve_controller(env_kwargs.get("controller"))
+    settings = resolve_settings(env_kwargs.get("controller_settings"), family)
+    preset = preset_name(settings or MPCSettings()) if family == "cascade" else "nmpc"
     settings = {} if settings is None else dataclasses.asdict(settings)
     scenarios = load_scenarios(spec, seed, sampler)
     tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
@@ -700,14 +710,15 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     adaptive = {n: str(find_model(r)) for n, r in zip(names, run_dirs) if run_env_id(r) == ADAPTIVE_ENV}
     pol = policy_t_os({n: r for n, r in zip(names, run_dirs) if n not in adaptive}, scenarios)
     grid = oracle_grid(oracle_step, fixed)
-    common = {"fixed": fixed, "controller_settings": settings, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
+    common = {"fixed": fixed, "controller": family, "controller_settings": settings, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
               "bound_budget": bound_budget}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
               "adaptive_policies": adaptive, **common}
              for i, s in enumerate(scenarios)]
     same = tune is scenarios
     if not same:
-        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller_settings": settings}
+        tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller": family,
+                   "controller_settings": settings}
                   for i, s in enumerate(tune)]
     journal = TaskJournal(out, resume)
     try:

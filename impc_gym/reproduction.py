@@ -3,7 +3,8 @@
 :func:`reproduce_paper` flies the paper's scenario (a 5 m circle of period 5 s at 0.5 m altitude,
 start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of the paper, for each
 controller preset (``damped``, the default, and ``paper_literal``, the paper's cascade read
-literally; :mod:`impc_gym.controllers.settings`), sweeps IMPC's ``t_o`` on a fine grid (0.25 s), solves
+literally; :mod:`impc_gym.controllers.settings`) and for the full-state NMPC and its IMPC (row group
+``nmpc``: its MPC and IMPC columns are ``make_controller("nmpc")`` and ``"nmpc-impc"``, no LQR), sweeps IMPC's ``t_o`` on a fine grid (0.25 s), solves
 the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
 
 * ``results.json``: ``rows`` (one per run: ``preset``; ``controller`` in ``lqr``, ``mpc``, ``impc``,
@@ -14,7 +15,7 @@ the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes t
 * ``results.md``: Table I (total and min error per axis, MPC vs the best IMPC, per preset) and Table II
   (flight times, one row per preset), each beside the paper's numbers;
 * ``errors.png`` (Fig. 4), ``inputs.png`` (Fig. 5) and ``paths3d.png`` for the default preset, and
-  ``flight_time_vs_t_o.png`` (first crossing, settling time and IAE against ``t_o``, both presets).
+  ``flight_time_vs_t_o.png`` (first crossing, settling time and IAE against ``t_o``, every preset).
 
 Choices (the paper gives none of them):
 
@@ -40,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from impc_gym.bound import BoundResult, time_optimal_bound
-from impc_gym.controllers import PRESETS, MPCSettings, make_controller
+from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.progress import progress_bar, save_figure
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
@@ -49,7 +50,11 @@ from impc_gym.simulation import FlightLog, run_flight
 PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
 SWEEP_T_OS = tuple(0.25 * k for k in range(1, 41))
 """The fine ``t_o`` grid of the sweep, s: 0.25 to 10."""
-REPRODUCTION_PRESETS = ("damped", "paper_literal")
+FULL_STATE = "nmpc"
+"""The row group of the full-state NMPC (beside the cascade's presets)."""
+REPRODUCTION_PRESETS = ("damped", "paper_literal", FULL_STATE)
+ROLES = {"nmpc": "mpc", "nmpc-impc": "impc"}
+"""The full-state controllers' columns in the tables: the NMPC is its group's MPC, its IMPC the IMPC."""
 PAPER_DURATION = 10.0
 """Flight duration of the reproduction, s (see the module docstring)."""
 BOUND_INTERVALS = 50
@@ -84,9 +89,10 @@ def integrated_absolute_error(log: FlightLog) -> float:
 
 def _flight_row(log: FlightLog, preset: str) -> dict[str, Any]:
     s = log.summary()
+    controller = ROLES.get(s["controller"], s["controller"])
     # Only IMPC has a t_o: the MPC is the same class with q_i = 0 and still reports the default t_o.
-    t_o = s["t_o"] if s["controller"] == "impc" else None
-    return {"preset": preset, "controller": s["controller"], "t_o": t_o, "flight_time": s["flight_time"],
+    t_o = s["t_o"] if controller == "impc" else None
+    return {"preset": preset, "controller": controller, "t_o": t_o, "flight_time": s["flight_time"],
             "reached": s["reached"], "iae": integrated_absolute_error(log),
             "total_error": s["total_error"], "min_error": s["min_error"], "settling_time": s["settling_time"],
             "final_distance": s["final_distance"], "crashed": bool(s["crashed"]),
@@ -326,7 +332,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
     metrics = (("flight_time", "first crossing (the paper's flight time), s"), ("settling_time", "settling time, s"),
                ("iae", "IAE, m s"))
-    colors = {"damped": "tab:red", "paper_literal": "tab:gray"}
+    colors = {"damped": "tab:red", "paper_literal": "tab:gray", FULL_STATE: "tab:blue"}
     for preset, curve in sweep.items():
         color = colors.get(preset, "tab:brown")
         base = {r["controller"]: r for r in of_preset(rows, preset) if r["controller"] in ("lqr", "mpc")}
@@ -359,6 +365,10 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
 # ------------------------------------------------------------------ the whole reproduction
 
 
+def _settings(preset: str) -> MPCSettings | NMPCSettings:
+    return NMPCSettings() if preset == FULL_STATE else PRESETS[preset]
+
+
 def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAPER_DURATION,
                     t_os=PAPER_T_OS, bound_intervals: int = BOUND_INTERVALS, progress: bool = True,
                     scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True,
@@ -374,7 +384,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         scenario: another scenario than the paper's (for tests and studies).
         echo: print the tables to stdout.
         figures: write the PNG figures.
-        presets: controller presets (:data:`~impc_gym.controllers.PRESETS` names), the first one's
+        presets: controller presets (:data:`~impc_gym.controllers.PRESETS` names, or :data:`FULL_STATE`), the first one's
             flights in Figs. 4-5.
         sweep_t_os: the fine ``t_o`` grid of the sweep (empty: no sweep).
 
@@ -389,20 +399,25 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     sweep_t_os = [float(t) for t in sweep_t_os]
     presets = list(presets)
     for preset in presets:
-        if preset not in PRESETS:
-            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+        if preset not in PRESETS and preset != FULL_STATE:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)} or {FULL_STATE!r}, got {preset!r}")
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
     bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES), "reproduction", "run", progress)
+    full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
 
     rows: list[dict] = []
     logs: dict = {}
     sweep: dict[str, dict] = {}
     params = None
     for preset in presets:
-        settings = PRESETS[preset]
+        settings = _settings(preset)
         for name, t_o in runs:
             bar.set_postfix_str(f"{preset} {name}" if t_o is None else f"{preset} {name} t_o={_t_o_key(t_o)}")
-            controller = make_controller(name, t_o, settings=settings)
+            if preset == FULL_STATE and name == "lqr":
+                bar.update()
+                continue
+            controller = make_controller(full_state.get(name, name) if preset == FULL_STATE else name, t_o,
+                                         settings=settings)
             params = controller.params
             log = run_flight(scenario, controller)
             if preset == presets[0]:
@@ -410,7 +425,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
             rows.append(_flight_row(log, preset))
             bar.update()
         curve = {"t_o": sweep_t_os, "flight_time": [], "settling_time": [], "iae": []}
-        controller = make_controller("impc", settings=settings)
+        controller = make_controller("nmpc-impc" if preset == FULL_STATE else "impc", settings=settings)
         for t_o in sweep_t_os:
             bar.set_postfix_str(f"{preset} sweep t_o={_t_o_key(t_o)}")
             controller.t_o = t_o
@@ -444,7 +459,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         "Min error: per-axis minimum over the control steps, including t = 0; an axis on which the start "
         "coincides with the target at t = 0 (y on the paper's circle) has min error 0.",
         "Best IMPC: smallest flight time, ties to the smaller summed total error.",
-        "Presets: " + "; ".join(f"{p} = {PRESETS[p]}" for p in presets) + ".",
+        "Presets: " + "; ".join(f"{p} = {_settings(p)}" for p in presets) + ".",
         "IAE: integral of the distance to the target over the flight (m s).",
         "Bounds: open-loop minimum time on the true plant (known mass and wind), "
         f"{bound_intervals} shooting intervals; see impc_gym/bound.py for how close to a strict lower bound it is.",

@@ -5,9 +5,10 @@ Real-time iteration (as acados' RTI): each control step makes one Gauss-Newton i
 problem of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one
 control period; the iteration's QP (bounds only, with the condensed Hessian of
 :func:`condensed_gauss_newton_model`) is solved exactly by the project's active-set method
-(:func:`~impc_gym.controllers.solver.active_set_box_qp`) and its full step taken, as RTI does. The
-observer, the problem's setup and the Gauss-Newton model are one generated C function and the QP
-another (:mod:`impc_gym.codegen`), so a control step is two calls from Python. Over the next steps the
+(:func:`~impc_gym.controllers.solver.active_set_box_qp`); its step is taken in full when it passes
+Armijo's test on the cost, else shortened (the cascade solver's backtracking). The observer, the
+problem's setup and the Gauss-Newton model are one generated C function, the QP another and the cost
+a third (:mod:`impc_gym.codegen`), so a control step is three or four calls from Python. Over the next steps the
 iterations continue on the moving problem: the solution tracks the optimum rather than reaching it at
 each step. :class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started
 from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
@@ -25,7 +26,7 @@ from impc_gym.controllers.base import Controller
 from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.reference import IpoptSubProblem
-from impc_gym.controllers.solver import active_set_box_qp
+from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
 from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
 
 STEP_TOL = 1e-7
@@ -37,10 +38,11 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     """The Gauss-Newton model of the NMPC at the inputs ``d``: ``(d, p) -> (hessian, gradient)`` of
     ``|r(d, p)|^2 / 2``, the condensed QP's data, built stage by stage.
 
-    The residuals are linear in the inputs and in the tracked states, so the model needs only the
-    states' sensitivities to the inputs, ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each
-    stage's Jacobians ``A_k``, ``B_k``: causal (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian
-    ``sum_k G_k' C' W C G_k`` (plus the inputs' constant part) is assembled on the growing blocks.
+    The input residuals are linear in the inputs and each state's residuals depend on that state
+    alone, so the model needs only the states' sensitivities to the inputs,
+    ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each stage's Jacobians ``A_k``, ``B_k``: causal
+    (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian ``sum_k G_k' C_k' C_k G_k`` (``C_k`` the
+    state residuals' Jacobian; plus the inputs' constant part) is assembled on the growing blocks.
     Every stage is a call of one small generated function: the C stays small where differentiating the
     whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
     """
@@ -56,6 +58,10 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
     references = ca.Function("nmpc_tracked", [par_s], [ca.horzcat(*problem.weights(par_s)),
                                                        ca.horzcat(*problem.tracked_references(par_s))])
+    w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
+    state_residuals = problem.tracked_residuals(x, w_s, ref_s)
+    stage_residuals = ca.Function("nmpc_state_residuals", [x, w_s, ref_s],
+                                  [state_residuals, ca.jacobian(state_residuals, x)], {"cse": True})
 
     d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
     weights, refs = references(par)
@@ -66,9 +72,8 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     for k in range(n):
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
         sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
-        rows = ca.diag(weights[:, k])
-        residual = ca.mtimes(rows, state[list(TRACKED)] - refs[:, k])
-        jac = ca.mtimes(rows, sensitivity[list(TRACKED), :])  # 7 x 4 (k + 1)
+        residual, rows = stage_residuals(state, weights[:, k], refs[:, k])
+        jac = ca.mtimes(rows, sensitivity)  # 8 x 4 (k + 1)
         size = 4 * (k + 1)
         hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
         grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
@@ -136,19 +141,25 @@ class NMPController(Controller):
         """The last solution: the planned inputs (rad^2/s^2), one row per stage."""
         return self._plan.reshape(self.settings.horizon, 4) * self.problem.unit
 
-    def _functions(self) -> tuple[NumericFunction, NumericFunction]:
-        """The two compiled halves of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d,
-        estimate)`` (observer, setup and the Gauss-Newton model) and the box QP. Two calls rather than
-        one fused function: fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the
-        paper flight), for reasons in the generated code not pinned down."""
+    def _functions(self) -> tuple[NumericFunction, NumericFunction, NumericFunction]:
+        """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
+        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP and the cost
+        ``(d, parameter) -> |r|^2`` for the line search. Separate calls rather than one fused function:
+        fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for
+        reasons in the generated code not pinned down."""
         key = ("rti", self.params, self.settings.structure)
         if key not in NMPController._cache:
             pr = self.problem
             z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
             par, lo, hi, estimate = self._setup_function()(z)
             hess, grad = condensed_gauss_newton_model(pr)(d, par)
-            model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate])
-            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)))
+            residual = pr.problem.residual
+            cost = ca.sumsqr(residual(d, par))
+            model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost])
+            d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", residual.size1_in(1))
+            cost_fn = ca.Function("nmpc_cost", [d_s, par_s], [ca.sumsqr(residual(d_s, par_s))], {"cse": True})
+            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)),
+                                         compiled(cost_fn))
             NMPController.builds += 1
         return NMPController._cache[key]
 
@@ -159,18 +170,32 @@ class NMPController(Controller):
     def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations (or
         fewer, once a step is below :data:`STEP_TOL`) from ``warm``, and the updated estimate."""
-        model, qp = self._functions()
+        model, qp, cost = self._functions()
         plan = warm
         model.inputs[0][:] = z
         for _ in range(self.settings.iterations):
             model.inputs[1][:] = plan
-            hess, grad, lo, hi, estimate = model.evaluate()
+            hess, grad, lo, hi, estimate, par, value = model.evaluate()
             delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
             self.stats.unconverged += int(optimal[0] == 0)
+            delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
             plan = plan + delta
             if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
                 break
         return plan, estimate.copy()
+
+    @staticmethod
+    def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
+        """The longest of :data:`~impc_gym.controllers.solver.LINE_SEARCH` that passes Armijo's test on
+        the cost (the shortest if none does), as the cascade's solver: a full Gauss-Newton step from a
+        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan. The
+        inputs' box is convex, so every shortened step stays inside it."""
+        cost.inputs[1][:] = par
+        for length in LINE_SEARCH:
+            cost.inputs[0][:] = plan + length * delta
+            if cost.evaluate()[0][0] <= value + ARMIJO * length * slope:
+                return length
+        return LINE_SEARCH[-1]
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr = self.problem

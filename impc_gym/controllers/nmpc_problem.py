@@ -19,6 +19,7 @@ The cost, a sum of squares (Gauss-Newton applies)::
 
     J = sum_{k=1}^{N-1} m_k (q |p_k - p*_k|^2 + q_v |v_k - v*_k|^2) + p |p_N - p*_N|^2 + q_v |v_N - v*_N|^2
         + q q_psi sum_{k=1}^{N} psi_k^2 + r sum_{k<N} |u_k - u_ff,k|^2 + r_delta sum_{k<N} |u_k - u_(k-1)|^2
+        + CONE_WEIGHT sum_{k=1}^{N} (excess_k / unit)^4
 
 * ``p*``, ``v*``: the target's position and velocity at ``t + k dt``; the state error at ``k = 0`` is
   measured, not decided, so it is left out (as in the cascade); ``u_(-1)`` is the previous input.
@@ -28,6 +29,10 @@ The cost, a sum of squares (Gauss-Newton applies)::
   the cascade's reading of the input cost, so there is no steady lag behind a moving target. The
   torques of the feed-forward tilt's own motion are left to the feedback (on the paper's circle the
   tilt turns at 1 rad/s: a negligible torque).
+* ``excess_k``: the planned tilt ``sqrt(phi_k^2 + theta_k^2)`` beyond ``max_tilt``, ``unit`` one
+  normalised tilt unit (``2 max_tilt / 5``): the cascade's tilt-cone penalty
+  (:data:`~impc_gym.controllers.formulation.CONE_WEIGHT`). Without it the IMPC's large early weights
+  (``m_k`` up to ~150 at ``t_o = 10``) planned the vehicle past 90 degrees of roll within a second.
 * IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (the cascade's
   :func:`~impc_gym.controllers.formulation.impc_weight`, ``t_k`` the flight time or ``t + k dt``);
   ``q_i = 0`` is the standard NMPC. ``t_o``, ``alpha``, ``q_i`` are run-time parameters.
@@ -43,7 +48,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.formulation import CascadeProblems, Layout, impc_weight
+from impc_gym.controllers.formulation import CONE_WEIGHT, CascadeProblems, Layout, impc_weight
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
@@ -80,7 +85,10 @@ class NMPCSettings:
         velocity_weight: weight on the velocity error against the target's.
         p: terminal weight on the position error (the paper's ``P = Q``).
         yaw_weight: weight on the yaw angle (reference 0), relative to ``q``: the cascade's yaw weight.
-            Roll and pitch are free: they are how the vehicle moves.
+            Roll and pitch are free (they are how the vehicle moves) inside the tilt cone.
+        max_tilt: tilt beyond which the cone penalty acts, rad: 1.2 keeps 0.37 rad (21 degrees) from the
+            crash rule's 90 degrees and the Euler angles' singularity. The cascade's 0.9, which its
+            attitude loop needs for yaw authority, slowed the paper circle to 3.53 s; 1.3 gave 2.47 s.
         r: weight on each normalised rotor input's deviation from the feed-forward input.
         input_change_weight: weight on the normalised input increments between stages: damps the
             plan's rotor chatter, which the rate limit alone allows (0.1, as the prototype that
@@ -103,6 +111,7 @@ class NMPCSettings:
     velocity_weight: float = 0.05
     p: float = 1.0
     yaw_weight: float = 0.3
+    max_tilt: float = 1.2
     r: float = 0.01
     input_change_weight: float = 0.1
     q_i: float = 0.0
@@ -116,14 +125,14 @@ class NMPCSettings:
 
     def __post_init__(self) -> None:
         checks = {"control_dt": (1e-3, 0.5), "dt": (1e-3, 0.5), "q": (0.0, 1e6), "velocity_weight": (0.0, 1e6),
-                  "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
+                  "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "max_tilt": (0.05, 1.4), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
                   "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0)}
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
                     and lo <= value <= hi):
                 raise ValueError(f"NMPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
-        for name, lo, hi in (("horizon", 2, 200), ("substeps", 1, 20), ("iterations", 1, 50),
+        for name, lo, hi in (("horizon", 2, 200), ("substeps", 1, 20), ("iterations", 1, 1000),
                              ("qp_iterations", 1, 1000)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
@@ -237,13 +246,19 @@ class NMPCProblem:
             previous = u
         return ca.vertcat(*res)
 
+    def tracked_residuals(self, x, weights, reference):
+        """The residuals on one predicted state: the weighted :data:`TRACKED` errors and the tilt cone's."""
+        scale = 2 * self.s.max_tilt / PAPER_INPUT_SCALE
+        excess = ca.fmax(ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12) - self.s.max_tilt, 0) / scale
+        return ca.vertcat(weights * (x[list(TRACKED)] - reference), math.sqrt(CONE_WEIGHT) * excess**2)
+
     @cached_property
     def problem(self) -> SubProblem:
         """The NMPC as ``min |r(d, p)|^2, lo <= d <= hi`` (``d`` the normalised inputs, stage-major)."""
         d = ca.SX.sym("d", self.n_dec)
         par = ca.SX.sym("p", self.PARAMETER_HEAD + 8 * self.s.horizon)
         states = self.rollout(d, par)
-        tracked = [w * (x[list(TRACKED)] - ref)
+        tracked = [self.tracked_residuals(x, w, ref)
                    for x, w, ref in zip(states, self.weights(par), self.tracked_references(par))]
         residual = ca.vertcat(self.input_residuals(d, par), *tracked)
         return SubProblem("nmpc", ca.Function("nmpc_residual", [d, par], [residual]), 1.0)

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.controllers import MPCSettings, make_controller, settings_from
+from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, settings_from
 from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
@@ -44,9 +44,26 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
                      f"got {type(value).__name__} {value!r}")
 
 
-def resolve_settings(value: Any) -> MPCSettings | None:
+CONTROLLER_FAMILIES = {"cascade": "impc", "nmpc": "nmpc-impc"}
+"""The env's ``controller`` choices and the IMPC each flies: the paper's cascade (default) or the
+full-state NMPC's IMPC (:class:`~impc_gym.controllers.NMPController`)."""
+
+
+def resolve_controller(value: Any) -> str:
+    """``None`` (``"cascade"``) or one of :data:`CONTROLLER_FAMILIES`."""
+    if value is None:
+        return "cascade"
+    if value not in CONTROLLER_FAMILIES:
+        raise ValueError(f"controller must be one of {sorted(CONTROLLER_FAMILIES)}, got {value!r}")
+    return value
+
+
+def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | NMPCSettings | None:
     """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields,
-    optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that the fields change."""
+    optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that the fields change.
+    With ``controller="nmpc"``: an :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields."""
+    if controller == "nmpc":
+        return _resolve_nmpc_settings(value)
     if value is None or isinstance(value, MPCSettings):
         return value
     if isinstance(value, dict):
@@ -63,7 +80,23 @@ def resolve_settings(value: Any) -> MPCSettings | None:
                      f"got {type(value).__name__} {value!r}")
 
 
-ENV_CONFIG_KEYS = ("scenario_sampler", "controller_settings")
+def _resolve_nmpc_settings(value: Any) -> NMPCSettings | None:
+    if value is None or isinstance(value, NMPCSettings):
+        return value
+    if isinstance(value, dict):
+        known = {f.name for f in dataclasses.fields(NMPCSettings)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(f"controller_settings has unknown field(s) {unknown}; NMPCSettings fields: {sorted(known)}")
+        try:
+            return NMPCSettings(**value)
+        except TypeError as e:
+            raise ValueError(f"controller_settings: {e}") from None
+    raise ValueError(f"controller_settings of the nmpc controller must be None, an NMPCSettings or a dict of its "
+                     f"fields, got {type(value).__name__} {value!r}")
+
+
+ENV_CONFIG_KEYS = ("scenario_sampler", "controller", "controller_settings")
 ENV_CONFIGS = Path(__file__).resolve().parent.parent / "env_configs"
 """The env configs shipped with the package (``--env-config NAME``)."""
 
@@ -94,7 +127,7 @@ def check_env_config(data: Any, source: str) -> dict:
         raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {list(ENV_CONFIG_KEYS)}")
     try:
         resolve_sampler(data.get("scenario_sampler"))
-        resolve_settings(data.get("controller_settings"))
+        resolve_settings(data.get("controller_settings"), resolve_controller(data.get("controller")))
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     return data
@@ -126,10 +159,14 @@ class TimeParameterEnv(gym.Env):
         render_mode: ``None`` or ``"rgb_array"``.
         sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
             ``stop_at_reach`` is forced to ``True``.
+        controller: the IMPC whose ``t_o`` the agent chooses: ``"cascade"`` (default, the paper's
+            three-MPC cascade, ``make_controller("impc")``) or ``"nmpc"`` (the full-state NMPC's IMPC,
+            ``make_controller("nmpc-impc")``).
         controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC, or a dict of its
             fields, optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that
             the fields change (the ``damped`` defaults when ``None``); ``q_i`` is 1 when it is 0, as in
-            ``make_controller("impc")``.
+            ``make_controller("impc")``. With ``controller="nmpc"``: an
+            :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields.
         params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
 
     Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
@@ -140,8 +177,8 @@ class TimeParameterEnv(gym.Env):
 
     def __init__(self, scenario_sampler: bool | ScenarioSampler | dict | None = None, normalize_action: bool = False,
                  t_o_range: tuple[float, float] = T_O_RANGE, render_mode: str | None = None,
-                 sim_config: SimConfig | None = None, controller_settings: MPCSettings | dict | None = None,
-                 params: QuadrotorParams | None = None):
+                 sim_config: SimConfig | None = None, controller_settings: MPCSettings | NMPCSettings | dict | None = None,
+                 params: QuadrotorParams | None = None, controller: str = "cascade"):
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -162,7 +199,9 @@ class TimeParameterEnv(gym.Env):
         if sim_config is not None and not isinstance(sim_config, SimConfig):
             raise ValueError(f"sim_config must be a SimConfig, got {type(sim_config).__name__}")
         self.sim_config = dataclasses.replace(sim_config or SimConfig(), stop_at_reach=True)
-        self.controller = make_controller("impc", params=params, settings=resolve_settings(controller_settings))
+        family = resolve_controller(controller)
+        self.controller = make_controller(CONTROLLER_FAMILIES[family], params=params,
+                                          settings=resolve_settings(controller_settings, family))
         self.scenario: Scenario | None = None
 
     # ------------------------------------------------------------------ helpers for the subclasses

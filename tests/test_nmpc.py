@@ -1,0 +1,146 @@
+"""The full-state NMPC and its IMPC: the real-time iteration against IPOPT on the same problem, bounds
+and rate limits, the IMPC term, closed-loop flights."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from impc_gym.controllers import NMPController, NMPCSettings, make_controller
+from impc_gym.controllers.nmpc import ReferenceNMPC
+from impc_gym.controllers.observer import initial_estimate
+from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.scenarios import Scenario, paper_scenario
+from impc_gym.simulation import run_flight
+
+P = QuadrotorParams()
+UNIT = P.u_max / PAPER_INPUT_SCALE
+"""One normalised input unit: the NMPC's plans are in these units, ``u_max`` is 5 of them."""
+
+
+@pytest.fixture(scope="module")
+def reference() -> ReferenceNMPC:
+    return ReferenceNMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+
+
+@pytest.fixture(scope="module")
+def flight():
+    """A flight of the NMPC's IMPC on the paper circle: where the random states are drawn around."""
+    return run_flight(Scenario.from_dict({**paper_scenario().to_dict(), "duration": 4.0}),
+                      make_controller("nmpc-impc", t_o=2.0))
+
+
+def _random_problem(rng, controller, flight) -> tuple[np.ndarray, np.ndarray]:
+    """A packed problem input at a random state of ``flight``, perturbed (5 cm, 0.05 rad, 0.2 m/s,
+    0.2 rad/s), with that step's previous input, and the plan that holds it (the warm start). Far
+    from any flight (1 m, 0.3 rad off) the problem has several local minima, and IPOPT and the
+    iterations may each end in another."""
+    i = int(rng.integers(1, len(flight.inputs)))
+    t = float(flight.control_times[i])
+    x = flight.states[i] + np.concatenate([rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.05, 0.05, 3),
+                                           rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.2, 3)])
+    u_prev = flight.inputs[i - 1]
+    z = np.zeros(controller.problem.layout.size)
+    controller.problem.write_inputs(z, t, x, u_prev, x, initial_estimate(), 0.0,
+                                    controller.problem.table(paper_scenario().target), 2.0, 0.5, 1.0)
+    return z, np.tile(u_prev / UNIT, controller.settings.horizon)
+
+
+def test_converged_iterations_find_ipopts_solution_on_random_states(reference, flight):
+    """The real-time iteration's Gauss-Newton model and QP, iterated to convergence, reach the same
+    KKT point as IPOPT on the same problem from the same start: every planned input within 1e-4 u_max
+    (IPOPT stops at tolerance 1e-12, the iterations at steps below 1e-7 units)."""
+    fast = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50))
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        z, warm = _random_problem(rng, fast, flight)
+        plan, _ = fast._solve(z, warm)
+        expected, _ = reference._solve(z, warm)
+        assert np.abs(plan - expected).max() * UNIT <= 1e-4 * P.u_max
+
+
+def test_one_real_time_iteration_from_the_solution_of_a_moment_before_tracks_ipopt(reference, flight):
+    """In flight each iteration starts from the previous step's solution: started from IPOPT's solution
+    of the same state 0.01 s earlier in the target's time (the target has moved 6 cm), one iteration's
+    first input is within 2 % of u_max of IPOPT's converged one. The bound: the optimum moves by up to
+    ~10 % u_max over that step (measured here), and one Gauss-Newton step on this nearly zero-residual
+    problem removes most of the distance; at the optimum itself it stays put (1e-4 u_max)."""
+    fast = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+    rng = np.random.default_rng(7)
+    sl = fast.problem.layout.slices
+    for _ in range(5):
+        z, warm = _random_problem(rng, fast, flight)
+        before = z.copy()
+        before[sl["t"]] -= 0.01
+        target = paper_scenario().target
+        fast.problem.write_inputs(before, float(z[sl["t"]][0]) - 0.01, z[sl["x"]], z[sl["u_prev"]], z[sl["x"]],
+                                  initial_estimate(), 0.0, fast.problem.table(target), 2.0, 0.5, 1.0)
+        start, _ = reference._solve(before, warm)
+        expected, _ = reference._solve(z, start)
+        plan, _ = fast._solve(z, start)
+        assert np.abs(plan[:4] - expected[:4]).max() * UNIT <= 0.02 * P.u_max
+        at_optimum, _ = fast._solve(z, expected)
+        assert np.abs(at_optimum - expected).max() * UNIT <= 1e-4 * P.u_max
+
+
+def test_bounds_and_rate_limits_hold_in_a_hard_flight():
+    controller = make_controller("nmpc")
+    log = run_flight(None, controller)
+    inputs = np.vstack([P.hover_input(), log.inputs])
+    assert inputs.min() >= 0 and inputs.max() <= P.u_max * (1 + 1e-12)
+    assert np.abs(np.diff(inputs, axis=0)).max() <= P.du_max * (1 + 1e-9)
+    assert controller.plan.min() >= -1e-9 and controller.plan.max() <= P.u_max * (1 + 1e-9)
+    assert log.solver_failures == 0
+
+
+def test_the_nmpc_reaches_the_paper_circle_by_2_4_s_and_stays():
+    log = run_flight(paper_scenario(), make_controller("nmpc"))
+    assert not log.crashed
+    assert log.flight_time <= 2.4
+    assert log.metrics["settling_time"] <= log.flight_time + 0.1
+
+
+def test_impc_with_zero_q_i_or_alpha_applies_exactly_the_nmpc_inputs():
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 2.0})
+    nmpc = run_flight(scenario, make_controller("nmpc"))
+    for changes in ({"q_i": 0.0, "t_o": 7.0}, {"q_i": 3.0, "alpha": 0.0}):
+        other = run_flight(scenario, NMPController(settings=NMPCSettings(**changes)))
+        np.testing.assert_array_equal(nmpc.inputs, other.inputs)
+
+
+def test_t_o_is_a_run_time_parameter_and_changes_the_flight():
+    controller = make_controller("nmpc-impc", t_o=1.0)
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 2.0})
+    first = run_flight(scenario, controller)
+    builds = NMPController.builds
+    controller.t_o = 5.0
+    second = run_flight(scenario, controller)
+    assert NMPController.builds == builds
+    assert controller.t_o == 5.0 and second.t_o == 5.0
+    assert np.abs(first.inputs - second.inputs).max() > 1e-3 * P.u_max
+
+
+def test_mass_and_wind_mismatch_are_tracked_offset_free():
+    scenario = {"target": {"kind": "circle", "radius": 2.0, "period": 8.0, "altitude": 1.0}, "duration": 8.0,
+                "mass_scale": 1.2, "wind": [0.3, -0.2, 0.0]}
+    log = run_flight(scenario, make_controller("nmpc"))
+    last = log.times >= 6.0
+    assert not log.crashed
+    assert np.abs(log.states[last, :3] - log.targets[last]).max() < 0.005
+
+
+@settings(max_examples=30, deadline=None)
+@given(field=st.sampled_from(["q", "r", "velocity_weight", "input_change_weight", "dt", "alpha"]),
+       value=st.one_of(st.floats(max_value=-1e-3), st.just(float("nan")), st.just(float("inf"))))
+def test_settings_out_of_range_raise_an_error_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=f"NMPCSettings.{field}"):
+        NMPCSettings(**{field: value})
+
+
+def test_a_rate_limit_the_box_would_not_imply_is_refused():
+    with pytest.raises(ValueError, match="rate limit"):
+        NMPController(params=dataclasses.replace(P, rate_limit=0.5))
