@@ -66,9 +66,11 @@ def test_converged_iterations_find_ipopts_solution_on_random_states(reference, f
 def test_one_real_time_iteration_from_the_solution_of_a_moment_before_tracks_ipopt(reference, flight):
     """In flight each iteration starts from the previous step's solution: started from IPOPT's solution
     of the same state 0.01 s earlier in the target's time (the target has moved 6 cm), one iteration's
-    first input is within 2 % of u_max of IPOPT's converged one. The bound: the optimum moves by up to
-    ~10 % u_max over that step (measured here), and one Gauss-Newton step on this nearly zero-residual
-    problem removes most of the distance; at the optimum itself it stays put (1e-4 u_max)."""
+    first input is within 2 % of u_max (0.1 of the paper's normalised units, a tenth of the per-step rate
+    limit) of IPOPT's converged one: a Gauss-Newton step contracts the warm start's distance to the
+    optimum, it does not remove it, and what is left is caught up in the next steps (the closed loops'
+    flight times are compared in ``benchmarks/bench_nmpc.py``). At the optimum itself the iteration stays
+    put (1e-4 u_max)."""
     fast = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
     rng = np.random.default_rng(7)
     sl = fast.problem.layout.slices

@@ -47,7 +47,7 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
     """
     n, nd = problem.s.horizon, problem.n_dec
-    n_par = problem.PARAMETER_HEAD + 8 * n
+    n_par = problem.problem.residual.size1_in(1)
     x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
     force, mass_scale = ca.SX.sym("force", 3), ca.SX.sym("mass_scale")
     x_next = problem.stage_model(x, u, force, mass_scale)
@@ -73,7 +73,7 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
         sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
         residual, rows = stage_residuals(state, weights[:, k], refs[:, k])
-        jac = ca.mtimes(rows, sensitivity)  # 8 x 4 (k + 1)
+        jac = ca.mtimes(rows, sensitivity)  # 10 x 4 (k + 1)
         size = 4 * (k + 1)
         hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
         grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
@@ -188,8 +188,9 @@ class NMPController(Controller):
     def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
         """The longest of :data:`~impc_gym.controllers.solver.LINE_SEARCH` that passes Armijo's test on
         the cost (the shortest if none does), as the cascade's solver: a full Gauss-Newton step from a
-        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan. The
-        inputs' box is convex, so every shortened step stays inside it."""
+        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan; full
+        steps crashed IMPC flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so
+        every shortened step stays inside it."""
         cost.inputs[1][:] = par
         for length in LINE_SEARCH:
             cost.inputs[0][:] = plan + length * delta

@@ -18,7 +18,8 @@ rotor bounds general constraints, which the box QP cannot take.
 The cost, a sum of squares (Gauss-Newton applies)::
 
     J = sum_{k=1}^{N-1} m_k (q |p_k - p*_k|^2 + q_v |v_k - v*_k|^2) + p |p_N - p*_N|^2 + q_v |v_N - v*_N|^2
-        + q q_psi sum_{k=1}^{N} psi_k^2 + r sum_{k<N} |u_k - u_ff,k|^2 + r_delta sum_{k<N} |u_k - u_(k-1)|^2
+        + q sum_{k=1}^{N} (q_psi psi_k^2 + q_tilt |(phi_k, theta_k) - tilt_ff,k|^2)
+        + r sum_{k<N} |u_k - u_ff,k|^2 + r_delta sum_{k<N} |u_k - u_(k-1)|^2
         + CONE_WEIGHT sum_{k=1}^{N} (excess_k / unit)^4
 
 * ``p*``, ``v*``: the target's position and velocity at ``t + k dt``; the state error at ``k = 0`` is
@@ -29,6 +30,9 @@ The cost, a sum of squares (Gauss-Newton applies)::
   the cascade's reading of the input cost, so there is no steady lag behind a moving target. The
   torques of the feed-forward tilt's own motion are left to the feedback (on the paper's circle the
   tilt turns at 1 rad/s: a negligible torque).
+* ``tilt_ff,k``: the feed-forward tilt (the roll and pitch whose thrust realises the target's
+  acceleration at the middle of the stage ending at node ``k``), the attitude reference of a
+  flatness-based quadrotor NMPC.
 * ``excess_k``: the planned tilt ``sqrt(phi_k^2 + theta_k^2)`` beyond ``max_tilt``, ``unit`` one
   normalised tilt unit (``2 max_tilt / 5``): the cascade's tilt-cone penalty
   (:data:`~impc_gym.controllers.formulation.CONE_WEIGHT`). Without it the IMPC's large early weights
@@ -62,8 +66,8 @@ best reproduces the reference over it is the one required at its middle)."""
 
 TimeReading = Literal["current", "per_stage"]
 
-TRACKED = (0, 1, 2, 6, 7, 8, 5)
-"""State indices whose error the cost weighs: position, velocity, yaw."""
+TRACKED = (0, 1, 2, 6, 7, 8, 5, 3, 4)
+"""State indices whose error the cost weighs: position, velocity, yaw, roll and pitch."""
 
 @dataclass(frozen=True)
 class NMPCSettings:
@@ -85,7 +89,11 @@ class NMPCSettings:
         velocity_weight: weight on the velocity error against the target's.
         p: terminal weight on the position error (the paper's ``P = Q``).
         yaw_weight: weight on the yaw angle (reference 0), relative to ``q``: the cascade's yaw weight.
-            Roll and pitch are free (they are how the vehicle moves) inside the tilt cone.
+            Roll and pitch are weighted by ``tilt_weight`` against the feed-forward tilt only.
+        tilt_weight: weight on roll and pitch against the feed-forward tilt, relative to ``q``. Without
+            it (0) the horizon's last stages, where a tilt barely moves the position any more, swung
+            the plan into the tilt cone and the cone's penalty held the paper circle 1.2 cm off the
+            target (first crossing 2.86 s, settled at 6.65 s); 0.1 (and 1) removed that.
         max_tilt: tilt beyond which the cone penalty acts, rad: 1.2 keeps 0.37 rad (21 degrees) from the
             crash rule's 90 degrees and the Euler angles' singularity. The cascade's 0.9, which its
             attitude loop needs for yaw authority, slowed the paper circle to 3.53 s; 1.3 gave 2.47 s.
@@ -112,6 +120,7 @@ class NMPCSettings:
     p: float = 1.0
     yaw_weight: float = 0.3
     max_tilt: float = 1.2
+    tilt_weight: float = 0.1
     r: float = 0.01
     input_change_weight: float = 0.1
     q_i: float = 0.0
@@ -125,7 +134,7 @@ class NMPCSettings:
 
     def __post_init__(self) -> None:
         checks = {"control_dt": (1e-3, 0.5), "dt": (1e-3, 0.5), "q": (0.0, 1e6), "velocity_weight": (0.0, 1e6),
-                  "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "max_tilt": (0.05, 1.4), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
+                  "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "max_tilt": (0.05, 1.4), "tilt_weight": (0.0, 1e6), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
                   "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0)}
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
@@ -192,7 +201,8 @@ class NMPCProblem:
     def _parameters(self, par) -> dict:
         n, o = self.s.horizon, self.PARAMETER_HEAD
         return {"x": par[0:12], "u_prev": par[12:16], "force": par[16:19], "mass_scale": par[19],
-                "ff": par[o:o + n], "m": par[o + n:o + 2 * n], "ref": ca.reshape(par[o + 2 * n:o + 8 * n], 6, n)}
+                "ff": par[o:o + n], "m": par[o + n:o + 2 * n], "ref": ca.reshape(par[o + 2 * n:o + 8 * n], 6, n),
+                "tilt": ca.reshape(par[o + 8 * n:o + 10 * n], 2, n)}
 
     @cached_property
     def stage_model(self) -> ca.Function:
@@ -227,14 +237,16 @@ class NMPCProblem:
             last = k + 1 == s.horizon
             position = ca.sqrt(s.p if last else s.q * v["m"][k])
             velocity = ca.sqrt(s.velocity_weight * (1 if last else v["m"][k]))
+            tilt = math.sqrt(s.q * s.tilt_weight)
             out.append(ca.vertcat(position, position, position, velocity, velocity, velocity,
-                                  math.sqrt(s.q * s.yaw_weight)))
+                                  math.sqrt(s.q * s.yaw_weight), tilt, tilt))
         return out
 
     def tracked_references(self, par) -> list:
         """The references of the :data:`TRACKED` states at each node ``k = 1..N`` (yaw: 0)."""
         ref = self._parameters(par)["ref"]
-        return [ca.vertcat(ref[:, k], 0) for k in range(self.s.horizon)]
+        tilt = self._parameters(par)["tilt"]
+        return [ca.vertcat(ref[:, k], 0, tilt[:, k]) for k in range(self.s.horizon)]
 
     def input_residuals(self, d, par):
         """The residuals on the inputs (linear in ``d``): deviation from the feed-forward, then change."""
@@ -256,7 +268,7 @@ class NMPCProblem:
     def problem(self) -> SubProblem:
         """The NMPC as ``min |r(d, p)|^2, lo <= d <= hi`` (``d`` the normalised inputs, stage-major)."""
         d = ca.SX.sym("d", self.n_dec)
-        par = ca.SX.sym("p", self.PARAMETER_HEAD + 8 * self.s.horizon)
+        par = ca.SX.sym("p", self.PARAMETER_HEAD + 10 * self.s.horizon)
         states = self.rollout(d, par)
         tracked = [self.tracked_residuals(x, w, ref)
                    for x, w, ref in zip(states, self.weights(par), self.tracked_references(par))]
@@ -273,17 +285,18 @@ class NMPCProblem:
         estimate = estimate_update(p, s.control_dt, s.observer_gain, s.mass_estimate, v["x"], v["x_prev"],
                                    v["u_prev"], v["estimate"], v["observe"])
         force, mass_scale = estimate[0:3], estimate[3]
-        feedforward = []
+        feedforward, tilts = [], []
         for k in range(n):
             phi, theta, g_eff = self._cascade.tilt_feedforward(target[6:9, k], target[9:12, k], v["x"][5], force,
                                                                mass_scale)
             feedforward.append(self._cascade.collective_feedforward(phi, theta, g_eff, mass_scale) / self.unit)
+            tilts += [phi, theta]
         # The multiplier of the state error at node k + 1 (stage k's end), as the cascade weighs node k.
         times = [v["t"] + ((k + 1) * s.dt if s.time_reading == "per_stage" else 0.0) for k in range(n)]
         weights = [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
         refs = ca.reshape(target[0:6, 1:], 6 * n, 1)
         u_prev = v["u_prev"] / self.unit
-        par = ca.vertcat(v["x"], u_prev, force, mass_scale, *feedforward, *weights, refs)
+        par = ca.vertcat(v["x"], u_prev, force, mass_scale, *feedforward, *weights, refs, *tilts)
         top = PAPER_INPUT_SCALE
         lo = ca.vertcat(ca.fmax(0.0, u_prev - self.first_rate), ca.DM.zeros(self.n_dec - INPUT_SIZE))
         hi = ca.vertcat(ca.fmin(top, u_prev + self.first_rate), top * ca.DM.ones(self.n_dec - INPUT_SIZE))
