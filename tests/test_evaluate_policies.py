@@ -53,7 +53,7 @@ def test_outputs_and_structure(setup):
         assert (out / name).is_file(), name
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
-    methods = {"policy:ucb-tiny", "lqr", "mpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
                *(f"impc@{t:g}" for t in GRID)}
     assert set(res["summary"]) == methods
     for i in range(3):

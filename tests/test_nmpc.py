@@ -146,3 +146,21 @@ def test_settings_out_of_range_raise_an_error_naming_the_field(field, value):
 def test_a_rate_limit_the_box_would_not_imply_is_refused():
     with pytest.raises(ValueError, match="rate limit"):
         NMPController(params=dataclasses.replace(P, rate_limit=0.5))
+
+
+def test_the_env_flies_the_nmpcs_impc_with_controller_nmpc():
+    import gymnasium as gym
+
+    import impc_gym  # noqa: F401  (registers the envs)
+
+    env = gym.make("impc_gym/FlightTime-v0", controller="nmpc", controller_settings={"alpha": 0.7})
+    scenario = {"target": {"kind": "point", "position": [1.0, 0.0, 0.5]}, "duration": 4.0}
+    env.reset(options={"scenario": scenario})
+    assert isinstance(env.unwrapped.controller, NMPController)
+    assert env.unwrapped.controller.settings.alpha == 0.7
+    _, reward, terminated, _, info = env.step(np.array([2.0], dtype=np.float32))
+    assert terminated and info["t_o"] == 2.0 and -4.0 < reward < 0.0
+    with pytest.raises(ValueError, match="controller must be one of"):
+        gym.make("impc_gym/FlightTime-v0", controller="lqr")
+    with pytest.raises(ValueError, match="NMPCSettings fields"):
+        gym.make("impc_gym/FlightTime-v0", controller="nmpc", controller_settings={"control_horizon": 3})

@@ -24,9 +24,11 @@ def _is_number(x) -> bool:
 def _check_rows(data: dict, t_os, sweep_t_os=()) -> dict:
     rows = data["rows"]
     runs = [("lqr", None), ("mpc", None)] + [("impc", float(t)) for t in t_os]
-    expected = [(p, *run) for p in ("damped", "paper_literal") for run in runs] + [(None, b, None) for b in BOUNDS]
+    groups = ("damped", "paper_literal", "nmpc")  # the full-state NMPC's group has no LQR
+    expected = [(p, *run) for p in groups for run in runs if not (p == "nmpc" and run[0] == "lqr")]
+    expected += [(None, b, None) for b in BOUNDS]
     assert [(r["preset"], r["controller"], r["t_o"]) for r in rows] == expected
-    for preset in ("damped", "paper_literal"):
+    for preset in groups:
         curve = data["sweep"][preset]
         assert curve["t_o"] == [float(t) for t in sweep_t_os]
         assert len(curve["flight_time"]) == len(curve["settling_time"]) == len(curve["iae"]) == len(sweep_t_os)

@@ -1,0 +1,79 @@
+"""Full-state NMPC benchmark: flight wall time, per-step solve time, speed-up over IPOPT, closed-loop agreement.
+
+    python benchmarks/bench_nmpc.py            # a table
+    python benchmarks/bench_nmpc.py --json     # one JSON object
+
+Figures (one core, in this process; flight times are medians over ``--repeats``):
+
+* ``nmpc_flight_ms``, ``nmpc_impc_flight_ms``: one paper-scenario flight of 5 s with the real-time
+  iteration (:class:`~impc_gym.controllers.NMPController`, defaults; IMPC at ``t_o = 2.4``);
+* ``reference_impc_flight_ms``: the same IMPC flight with every control step's problem solved by IPOPT
+  to convergence (:class:`~impc_gym.controllers.nmpc.ReferenceNMPC`), and ``speedup_vs_ipopt`` =
+  reference / fast;
+* ``flight_time_fast``, ``flight_time_ipopt``, ``flight_time_difference``: the two closed loops' first
+  crossings on the paper circle (8 s), and ``closed_loop_max_input_diff`` their largest input
+  difference as a fraction of ``u_max``;
+* ``solve_us``: median, 99th percentile and maximum of one ``compute`` call (observer, setup,
+  Gauss-Newton model, QP) of the fast IMPC over the 5-s flight.
+
+Targets: flight <= 200 ms, >= 10x IPOPT, flight times within 0.02 s, per-step p99 <= 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench import five_second_paper, flight_ms, step_us  # noqa: E402
+
+from impc_gym.controllers import NMPCSettings, make_controller  # noqa: E402
+from impc_gym.controllers.nmpc import ReferenceNMPC  # noqa: E402
+from impc_gym.scenarios import paper_scenario  # noqa: E402
+from impc_gym.simulation import run_flight  # noqa: E402
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeats", type=int, default=7, help="flights per timing (median)")
+    args = parser.parse_args(argv)
+
+    scenario = five_second_paper()
+    nmpc, impc = make_controller("nmpc"), make_controller("nmpc-impc", t_o=2.4)
+    reference = ReferenceNMPC(settings=NMPCSettings(q_i=1.0, t_o=2.4))
+    result = {
+        "nmpc_flight_ms": flight_ms(nmpc, scenario, args.repeats),
+        "nmpc_impc_flight_ms": flight_ms(impc, scenario, args.repeats),
+        "reference_impc_flight_ms": flight_ms(reference, scenario, 1),
+    }
+    result["speedup_vs_ipopt"] = result["reference_impc_flight_ms"] / result["nmpc_impc_flight_ms"]
+    full = paper_scenario()
+    reference_log, fast_log = run_flight(full, reference), run_flight(full, impc)
+    result["flight_time_fast"] = fast_log.flight_time
+    result["flight_time_ipopt"] = reference_log.flight_time
+    if fast_log.flight_time is not None and reference_log.flight_time is not None:
+        result["flight_time_difference"] = abs(fast_log.flight_time - reference_log.flight_time)
+    result["closed_loop_max_input_diff"] = float(np.abs(reference_log.inputs - fast_log.inputs).max() / impc.params.u_max)
+    result["ipopt_failures"] = reference.ipopt_failures
+    result["solve_us"] = step_us(impc, scenario)
+
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{'figure':30s} value")
+        for key, value in result.items():
+            print(f"{key:30s} {json.dumps(value) if isinstance(value, dict) else f'{value:.6g}' if isinstance(value, float) else value}")
+        print("targets: nmpc_impc_flight_ms <= 200, speedup_vs_ipopt >= 10, flight_time_difference <= 0.02, "
+              "solve_us.p99 <= 5000")
+    return result
+
+
+if __name__ == "__main__":
+    main()
