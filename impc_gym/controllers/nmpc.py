@@ -135,6 +135,7 @@ class NMPController(Controller):
         self._estimate = initial_estimate()
         self._x_prev = np.zeros(12)
         self._calls = 0
+        self.restarts = 0  # control steps whose warm start was the feed-forward plan (see _warm_start)
 
     @property
     def plan(self) -> np.ndarray:
@@ -198,6 +199,28 @@ class NMPController(Controller):
                 return length
         return LINE_SEARCH[-1]
 
+    def _setup(self) -> NumericFunction:
+        key = ("setup", self.params, self.settings.structure)
+        if key not in NMPController._cache:
+            NMPController._cache[key] = compiled(self._setup_function())
+        return NMPController._cache[key]
+
+    def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
+        """The shifted previous solution, or the feed-forward plan (every rotor at the feed-forward input
+        of its stage) where that costs less on this step's problem: a plan whose tail has swung into
+        the tilt cone after a transient is a poor start that one iteration a step does not leave (on
+        3 of 113 random scenarios the plan's last stage stayed rolled 1.3 rad off the feed-forward tilt,
+        its QPs stopped at the iteration cap, and the vehicle hovered 2.5-2.8 cm off a point target)."""
+        pr = self.problem
+        par = self._setup()(self._z)[0]
+        head = pr.PARAMETER_HEAD
+        feedforward = np.repeat(par[head:head + self.settings.horizon], 4)
+        cost = self._functions()[2]
+        if cost(feedforward, par)[0][0] < cost(shifted, par)[0][0]:
+            self.restarts += 1
+            return feedforward
+        return shifted
+
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr = self.problem
         x = np.asarray(x, float)
@@ -205,7 +228,7 @@ class NMPController(Controller):
                         self._t_o, self._alpha, self._q_i)
         self._calls += 1
         self.stats.steps += 1
-        warm = pr.shifted(self._plan)
+        warm = self._warm_start(pr.shifted(self._plan))
         plan, estimate = self._solve(self._z, warm)
         if math.isfinite(plan.sum() + estimate.sum()):  # NaN and inf propagate through the sum
             self._plan, self._estimate = plan, estimate
@@ -230,13 +253,9 @@ class ReferenceNMPC(NMPController):
         super().__init__(params, settings)
         self.name = f"{self.name}_ipopt"
         self._ipopt = IpoptSubProblem(self.problem.problem)
-        key = ("setup", self.params, self.settings.structure)
-        if key not in NMPController._cache:
-            NMPController._cache[key] = compiled(self._setup_function())
-        self._setup = NMPController._cache[key]
 
     def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        par, lo, hi, estimate = self._setup(z)
+        par, lo, hi, estimate = self._setup()(z)
         plan, _ = self._ipopt.solve(par, lo, hi, warm)
         return plan, estimate
 
