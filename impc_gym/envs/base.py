@@ -53,7 +53,7 @@ def resolve_controller(value: Any) -> str:
     """``None`` (``"cascade"``) or one of :data:`CONTROLLER_FAMILIES`."""
     if value is None:
         return "cascade"
-    if value not in CONTROLLER_FAMILIES:
+    if not isinstance(value, str) or value not in CONTROLLER_FAMILIES:
         raise ValueError(f"controller must be one of {sorted(CONTROLLER_FAMILIES)}, got {value!r}")
     return value
 
