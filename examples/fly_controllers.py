@@ -23,7 +23,7 @@ args = parser.parse_args()
 scenario = {"target": {"kind": "circle", "radius": 3.0, "period": 8.0}, "duration": args.duration}
 fig, ax = plt.subplots(figsize=(7, 4))
 for name in CONTROLLERS:
-    log = run_flight(scenario, make_controller(name, t_o=2.0 if name == "impc" else None))
+    log = run_flight(scenario, make_controller(name, t_o=2.0 if name in ("impc", "nmpc-impc") else None))
     distance = np.linalg.norm(log.states[:, :3] - log.targets[:, :3], axis=1)
     ax.semilogy(log.times, np.maximum(distance, 1e-4), label=f"{name}: flight time {log.metrics['flight_time']} s")
     print(name, log.summary())
