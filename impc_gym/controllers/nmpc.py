@@ -103,6 +103,10 @@ class NMPController(Controller):
         self._t_o, self._alpha, self._q_i = settings.t_o, settings.alpha, settings.q_i
         self._z = np.zeros(self.problem.layout.size)
         self._table = None
+        # The compiled functions, looked up once per instance: building and hashing the process-wide
+        # cache's key at every step cost 0.12 ms of a 0.8-ms step.
+        self._key = (self.params, settings.structure)
+        self._own: dict[str, object] = {}
         self._reset_memory()
 
     @property
@@ -136,6 +140,7 @@ class NMPController(Controller):
         self._x_prev = np.zeros(12)
         self._calls = 0
         self.restarts = 0  # control steps whose warm start was the feed-forward plan (see _warm_start)
+        self._qp_unfinished = False
 
     @property
     def plan(self) -> np.ndarray:
@@ -148,7 +153,9 @@ class NMPController(Controller):
         ``(d, parameter) -> |r|^2`` for the line search. Separate calls rather than one fused function:
         fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for
         reasons in the generated code not pinned down."""
-        key = ("rti", self.params, self.settings.structure)
+        if "rti" in self._own:
+            return self._own["rti"]
+        key = ("rti", *self._key)
         if key not in NMPController._cache:
             pr = self.problem
             z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
@@ -162,7 +169,8 @@ class NMPController(Controller):
             NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)),
                                          compiled(cost_fn))
             NMPController.builds += 1
-        return NMPController._cache[key]
+        self._own["rti"] = NMPController._cache[key]
+        return self._own["rti"]
 
     def _setup_function(self) -> ca.Function:
         z = ca.SX.sym("z", self.problem.layout.size)
@@ -178,7 +186,8 @@ class NMPController(Controller):
             model.inputs[1][:] = plan
             hess, grad, lo, hi, estimate, par, value = model.evaluate()
             delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
-            self.stats.unconverged += int(optimal[0] == 0)
+            self._qp_unfinished = optimal[0] == 0
+            self.stats.unconverged += int(self._qp_unfinished)
             delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
             plan = plan + delta
             if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
@@ -200,17 +209,23 @@ class NMPController(Controller):
         return LINE_SEARCH[-1]
 
     def _setup(self) -> NumericFunction:
-        key = ("setup", self.params, self.settings.structure)
-        if key not in NMPController._cache:
-            NMPController._cache[key] = compiled(self._setup_function())
-        return NMPController._cache[key]
+        if "setup" not in self._own:
+            key = ("setup", *self._key)
+            if key not in NMPController._cache:
+                NMPController._cache[key] = compiled(self._setup_function())
+            self._own["setup"] = NMPController._cache[key]
+        return self._own["setup"]
 
     def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
-        """The shifted previous solution, or the feed-forward plan (every rotor at the feed-forward input
-        of its stage) where that costs less on this step's problem: a plan whose tail has swung into
-        the tilt cone after a transient is a poor start that one iteration a step does not leave (on
-        3 of 113 random scenarios the plan's last stage stayed rolled 1.3 rad off the feed-forward tilt,
-        its QPs stopped at the iteration cap, and the vehicle hovered 2.5-2.8 cm off a point target)."""
+        """The shifted previous solution, or, after a step whose QP stopped at its iteration cap, the
+        feed-forward plan (every rotor at the feed-forward input of its stage) where that costs less
+        on this step's problem: a plan whose tail has swung into the tilt cone after a transient is a
+        poor start that one iteration a step does not leave (on 3 of 113 random scenarios the plan's
+        last stage stayed rolled 1.3 rad off the feed-forward tilt, its QPs stopped at the cap, and
+        the vehicle hovered 2.5-2.8 cm off a point target). Only then: the check costs a setup and two
+        cost evaluations."""
+        if not self._qp_unfinished:
+            return shifted
         pr = self.problem
         par = self._setup()(self._z)[0]
         head = pr.PARAMETER_HEAD
