@@ -90,11 +90,12 @@ def fly_landscape_task(task: dict) -> dict:
     """One scenario of the landscape (a task of :func:`impc_gym.policy_eval.run_tasks`): the MPC and
     every arm, full flights -> ``{"kind", "index", "mpc": measures, "arms": [measures per arm]}``;
     a failed flight is ``{"error": ...}`` in place of its measures."""
-    from impc_gym.controllers import MPCSettings, make_controller
-    from impc_gym.envs.base import resolve_settings
+    from impc_gym.controllers import make_controller
     from impc_gym.simulation import SimConfig, run_flight
 
-    settings = resolve_settings(task["controller_settings"]) or MPCSettings()
+    family = task.get("controller", "cascade")
+    settings = family_settings(task["controller_settings"], family)
+    standard, impc = ("mpc", "impc") if family == "cascade" else ("nmpc", "nmpc-impc")
     config = SimConfig(stop_at_reach=False)
 
     def fly(name: str, arm: dict | None) -> dict:
@@ -106,8 +107,17 @@ def fly_landscape_task(task: dict) -> dict:
         except Exception as e:  # a failed flight is an entry, not an abort
             return {"error": f"{type(e).__name__}: {e}"}
 
-    return {"kind": "landscape", "index": task["index"], "mpc": fly("mpc", None),
-            "arms": [fly("impc", arm) for arm in task["arms"]]}
+    return {"kind": "landscape", "index": task["index"], "mpc": fly(standard, None),
+            "arms": [fly(impc, arm) for arm in task["arms"]]}
+
+
+def family_settings(value, family: str):
+    """The settings of the env's controller ``family`` (``"cascade"`` or ``"nmpc"``) from an env
+    config's ``controller_settings`` (their defaults when ``None``)."""
+    from impc_gym.controllers import MPCSettings, NMPCSettings
+    from impc_gym.envs.base import resolve_settings
+
+    return resolve_settings(value, family) or (NMPCSettings() if family == "nmpc" else MPCSettings())
 
 
 # ---------------------------------------------------------------------------------------------- statistics
@@ -253,7 +263,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         seed: seed of ``random:N`` (the TEST stream), of the halves' split and of the bootstrap.
         out_dir: output directory; one holding a landscape is refused unless ``resume`` (reuse its
             ``tasks.jsonl``) or ``overwrite`` (move it aside to ``<out>.old-N``).
-        env_kwargs: ``scenario_sampler`` and ``controller_settings`` (an env config's); others are ignored.
+        env_kwargs: ``scenario_sampler``, ``controller`` (``"cascade"`` or ``"nmpc"``) and
+            ``controller_settings`` (an env config's); others are ignored.
         action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
         t_o_step: step of the ``t_o`` grid, s.
         workers: processes of :func:`~impc_gym.policy_eval.run_tasks`, or the CPUs of a local Ray.
@@ -261,9 +272,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             whole grid); the curves do not depend on it.
         address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
     """
-    from impc_gym.controllers import MPCSettings
     from impc_gym.controllers.settings import preset_name
-    from impc_gym.envs.base import resolve_sampler, resolve_settings
+    from impc_gym.envs.base import resolve_controller, resolve_sampler
     from impc_gym.envs.flight_time import context_features
     from impc_gym.policy_eval import TASKS_FILE, TaskJournal, load_scenarios, run_tasks
     from impc_gym.scenarios import Scenario
@@ -284,12 +294,14 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     check_writable_dir(out)
     env_kwargs = dict(env_kwargs or {})
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
-    settings = resolve_settings(env_kwargs.get("controller_settings")) or MPCSettings()
+    family = resolve_controller(env_kwargs.get("controller"))
+    settings = family_settings(env_kwargs.get("controller_settings"), family)
     arms = arm_grid(action, settings, t_o_step)
     scenarios = load_scenarios(spec, seed, sampler)
     crash_distance = SimConfig().crash_distance
     settings_dict = dataclasses.asdict(settings)
-    tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller_settings": settings_dict, "arms": arms,
+    tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller": family, "controller_settings": settings_dict,
+              "arms": arms,
               "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
@@ -313,7 +325,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     wall = time.time() - t_start
     meta = {"scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "n_complete": len(kept),
             "failed_scenarios": [r["index"] for r in results if not complete(r)], "env_kwargs": env_kwargs,
-            "sampler": dataclasses.asdict(sampler), "controller_preset": preset_name(settings), "action": action,
+            "sampler": dataclasses.asdict(sampler), "controller_preset": preset_name(settings) if family == "cascade" else "nmpc", "action": action,
             "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
             "crash_distance": crash_distance, "flights": flights, "reused_scenarios": reused, "workers": workers,
             "wall_time_s": round(wall, 1)}

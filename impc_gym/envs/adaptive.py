@@ -103,7 +103,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ``gymnasium.make("impc_gym/FlightTimeAdaptive-v0", decision_period=0.25, initial_t_o=2.4,
     scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0), render_mode=None,
-    sim_config=None, controller_settings=None, params=None, reward="flight_time")``:
+    sim_config=None, controller_settings=None, params=None, reward="flight_time", controller="cascade")``:
 
     * ``decision_period``: seconds between decisions, a positive multiple of the controller's
       ``control_dt`` (0.01 s).

@@ -128,7 +128,7 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ``gymnasium.make("impc_gym/FlightTime-v0", scenario_sampler=None, normalize_action=False,
     t_o_range=(0.5, 10.0), render_mode=None, sim_config=None, controller_settings=None, params=None,
-    reward="flight_time", action="t_o")``;
+    reward="flight_time", action="t_o", controller="cascade")``;
     see :class:`~impc_gym.envs.base.TimeParameterEnv` for each. ``reset(seed=..., options={"scenario":
     {...}})`` flies exactly that scenario dict (validated by :meth:`Scenario.from_dict`, which raises
     ``ValueError`` naming a bad field) instead of drawing one; ``options`` has no other key.
@@ -166,7 +166,7 @@ class FlightTimeEnv(TimeParameterEnv):
             # alpha and q_i are settings of the controller, not attributes: a new one per flight (the
             # compiled problems are shared, so this costs well under a millisecond)
             alpha, q_i = float(values[1]), float(values[2])
-            controller = make_controller("impc", t_o, self.params,
+            controller = make_controller(self.impc_name, t_o, self.params,
                                          dataclasses.replace(self.settings, alpha=alpha, q_i=q_i))
         else:
             controller = self.controller

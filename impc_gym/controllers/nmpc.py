@@ -1,0 +1,279 @@
+"""The runtime of the full-state NMPC and its IMPC: one problem over the four rotor inputs, solved every
+control step by real-time iteration, and the IPOPT reference that solves the same problem to convergence.
+
+Real-time iteration (as acados' RTI): each control step makes one Gauss-Newton iteration on the
+problem of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one
+control period; the iteration's QP (bounds only, with the condensed Hessian of
+:func:`condensed_gauss_newton_model`) is solved exactly by the project's active-set method
+(:func:`~impc_gym.controllers.solver.active_set_box_qp`); its step is taken in full when it passes
+Armijo's test on the cost, else shortened (the cascade solver's backtracking). The observer, the
+problem's setup and the Gauss-Newton model are one generated C function, the QP another and the cost
+a third (:mod:`impc_gym.codegen`), so a control step is three or four calls from Python. Over the next steps the
+iterations continue on the moving problem: the solution tracks the optimum rather than reaching it at
+each step. :class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started
+from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from impc_gym.codegen import NumericFunction, compiled
+from impc_gym.controllers.base import Controller
+from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
+from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
+from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
+
+STEP_TOL = 1e-7
+"""With ``NMPCSettings.iterations > 1``, the iterations of a control step stop once a step is below
+this (normalised input units)."""
+
+
+def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
+    """The Gauss-Newton model of the NMPC at the inputs ``d``: ``(d, p) -> (hessian, gradient)`` of
+    ``|r(d, p)|^2 / 2``, the condensed QP's data, built stage by stage.
+
+    The input residuals are linear in the inputs and each state's residuals depend on that state
+    alone, so the model needs only the states' sensitivities to the inputs,
+    ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each stage's Jacobians ``A_k``, ``B_k``: causal
+    (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian ``sum_k G_k' C_k' C_k G_k`` (``C_k`` the
+    state residuals' Jacobian; plus the inputs' constant part) is assembled on the growing blocks.
+    Every stage is a call of one small generated function: the C stays small where differentiating the
+    whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
+    """
+    n, nd = problem.s.horizon, problem.n_dec
+    n_par = problem.problem.residual.size1_in(1)
+    x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
+    force, mass_scale = ca.SX.sym("force", 3), ca.SX.sym("mass_scale")
+    x_next = problem.stage_model(x, u, force, mass_scale)
+    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale],
+                         [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)], {"cse": True})
+    d_s, par_s = ca.SX.sym("d", nd), ca.SX.sym("p", n_par)
+    inputs = ca.Function("nmpc_input_residuals", [d_s, par_s], [problem.input_residuals(d_s, par_s)])
+    input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
+    references = ca.Function("nmpc_tracked", [par_s], [ca.horzcat(*problem.weights(par_s)),
+                                                       ca.horzcat(*problem.tracked_references(par_s))])
+    w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
+    state_residuals = problem.tracked_residuals(x, w_s, ref_s)
+    stage_residuals = ca.Function("nmpc_state_residuals", [x, w_s, ref_s],
+                                  [state_residuals, ca.jacobian(state_residuals, x)], {"cse": True})
+
+    d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
+    weights, refs = references(par)
+    hess = ca.MX(input_jacobian.T @ input_jacobian)
+    grad = ca.mtimes(input_jacobian.T, inputs(d, par))
+    state = par[0:STATE_SIZE]
+    sensitivity = None
+    for k in range(n):
+        state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
+        sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
+        residual, rows = stage_residuals(state, weights[:, k], refs[:, k])
+        jac = ca.mtimes(rows, sensitivity)  # 10 x 4 (k + 1)
+        size = 4 * (k + 1)
+        hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
+        grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
+    return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
+
+
+class NMPController(Controller):
+    """Full-state NMPC (``q_i = 0``, name ``"nmpc"``) or its IMPC (``q_i > 0``, ``"nmpc-impc"``).
+
+    ``t_o``, ``alpha`` and ``q_i`` are run-time parameters of the compiled step: setting :attr:`t_o`
+    between or during flights rebuilds nothing. A non-finite step is a failure: the previous plan's
+    next input (shifted) is applied inside the rate limits, the warm start is reset to hover, and
+    ``stats.failures`` counts it. The applied input is always clipped into the rate-limited box.
+    """
+
+    _cache: dict = {}
+    builds = 0
+    """How many compiled steps this process has built (changing ``t_o`` must not add any)."""
+
+    def __init__(self, params: QuadrotorParams | None = None, settings: NMPCSettings | None = None):
+        params = params or QuadrotorParams()
+        settings = settings or NMPCSettings()
+        super().__init__(params, settings.control_dt)
+        self.settings = settings
+        self.problem = NMPCProblem(params, settings)
+        self.name = "nmpc-impc" if settings.q_i > 0 else "nmpc"
+        self._t_o, self._alpha, self._q_i = settings.t_o, settings.alpha, settings.q_i
+        self._z = np.zeros(self.problem.layout.size)
+        self._table = None
+        # The compiled functions, looked up once per instance: building and hashing the process-wide
+        # cache's key at every step cost 0.12 ms of a 0.8-ms step.
+        self._key = (self.params, settings.structure)
+        self._own: dict[str, object] = {}
+        self._reset_memory()
+
+    @property
+    def t_o(self) -> float | None:
+        """The IMPC time parameter (``None`` for the NMPC, whose ``q_i`` is 0)."""
+        return self._t_o if self._q_i > 0 else None
+
+    @t_o.setter
+    def t_o(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
+            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
+        self._t_o = value
+
+    @property
+    def force_estimate(self) -> np.ndarray:
+        return self._estimate[0:3].copy()
+
+    @property
+    def mass_scale_estimate(self) -> float:
+        return float(self._estimate[3])
+
+    def reset(self, target, u0=None) -> None:
+        super().reset(target, u0)
+        self._table = self.problem.table(target)
+        self._reset_memory()
+
+    def _reset_memory(self) -> None:
+        self._plan = np.tile(self.u_prev / self.problem.unit, self.settings.horizon)
+        self._estimate = initial_estimate()
+        self._x_prev = np.zeros(12)
+        self._calls = 0
+        self.restarts = 0  # control steps whose warm start was the feed-forward plan (see _warm_start)
+        self._qp_unfinished = False
+
+    @property
+    def plan(self) -> np.ndarray:
+        """The last solution: the planned inputs (rad^2/s^2), one row per stage."""
+        return self._plan.reshape(self.settings.horizon, 4) * self.problem.unit
+
+    def _functions(self) -> tuple[NumericFunction, NumericFunction, NumericFunction]:
+        """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
+        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP and the cost
+        ``(d, parameter) -> |r|^2`` for the line search. Separate calls rather than one fused function:
+        fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for
+        reasons in the generated code not pinned down."""
+        if "rti" in self._own:
+            return self._own["rti"]
+        key = ("rti", *self._key)
+        if key not in NMPController._cache:
+            pr = self.problem
+            z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
+            par, lo, hi, estimate = self._setup_function()(z)
+            hess, grad = condensed_gauss_newton_model(pr)(d, par)
+            residual = pr.problem.residual
+            cost = ca.sumsqr(residual(d, par))
+            model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost])
+            d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", residual.size1_in(1))
+            cost_fn = ca.Function("nmpc_cost", [d_s, par_s], [ca.sumsqr(residual(d_s, par_s))], {"cse": True})
+            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)),
+                                         compiled(cost_fn))
+            NMPController.builds += 1
+        self._own["rti"] = NMPController._cache[key]
+        return self._own["rti"]
+
+    def _setup_function(self) -> ca.Function:
+        z = ca.SX.sym("z", self.problem.layout.size)
+        return ca.Function("nmpc_setup", [z], [*self.problem.setup(z)])
+
+    def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations (or
+        fewer, once a step is below :data:`STEP_TOL`) from ``warm``, and the updated estimate."""
+        model, qp, cost = self._functions()
+        plan = warm
+        model.inputs[0][:] = z
+        for _ in range(self.settings.iterations):
+            model.inputs[1][:] = plan
+            hess, grad, lo, hi, estimate, par, value = model.evaluate()
+            delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
+            self._qp_unfinished = optimal[0] == 0
+            self.stats.unconverged += int(self._qp_unfinished)
+            delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
+            plan = plan + delta
+            if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
+                break
+        return plan, estimate.copy()
+
+    @staticmethod
+    def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
+        """The longest of :data:`~impc_gym.controllers.solver.LINE_SEARCH` that passes Armijo's test on
+        the cost (the shortest if none does), as the cascade's solver: a full Gauss-Newton step from a
+        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan; full
+        steps crashed IMPC flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so
+        every shortened step stays inside it."""
+        cost.inputs[1][:] = par
+        for length in LINE_SEARCH:
+            cost.inputs[0][:] = plan + length * delta
+            if cost.evaluate()[0][0] <= value + ARMIJO * length * slope:
+                return length
+        return LINE_SEARCH[-1]
+
+    def _setup(self) -> NumericFunction:
+        if "setup" not in self._own:
+            key = ("setup", *self._key)
+            if key not in NMPController._cache:
+                NMPController._cache[key] = compiled(self._setup_function())
+            self._own["setup"] = NMPController._cache[key]
+        return self._own["setup"]
+
+    def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
+        """The shifted previous solution, or, after a step whose QP stopped at its iteration cap, the
+        feed-forward plan (every rotor at the feed-forward input of its stage) where that costs less
+        on this step's problem: a plan whose tail has swung into the tilt cone after a transient is a
+        poor start that one iteration a step does not leave (on 3 of 113 random scenarios the plan's
+        last stage stayed rolled 1.3 rad off the feed-forward tilt, its QPs stopped at the cap, and
+        the vehicle hovered 2.5-2.8 cm off a point target). Only then: the check costs a setup and two
+        cost evaluations."""
+        if not self._qp_unfinished:
+            return shifted
+        pr = self.problem
+        par = self._setup()(self._z)[0]
+        head = pr.PARAMETER_HEAD
+        feedforward = np.repeat(par[head:head + self.settings.horizon], 4)
+        cost = self._functions()[2]
+        if cost(feedforward, par)[0][0] < cost(shifted, par)[0][0]:
+            self.restarts += 1
+            return feedforward
+        return shifted
+
+    def compute(self, t: float, x: np.ndarray) -> np.ndarray:
+        pr = self.problem
+        x = np.asarray(x, float)
+        pr.write_inputs(self._z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0), self._table,
+                        self._t_o, self._alpha, self._q_i)
+        self._calls += 1
+        self.stats.steps += 1
+        warm = self._warm_start(pr.shifted(self._plan))
+        plan, estimate = self._solve(self._z, warm)
+        if math.isfinite(plan.sum() + estimate.sum()):  # NaN and inf propagate through the sum
+            self._plan, self._estimate = plan, estimate
+        else:
+            self.stats.failures += 1
+            self._plan = warm
+        lo, hi = self.rate_limited_bounds()
+        self.u_prev = np.clip(self._plan[:4] * pr.unit, lo, hi)
+        if not math.isfinite(plan.sum()):
+            self._plan = np.tile(self.u_prev / pr.unit, self.settings.horizon)
+        self._x_prev = x
+        return self.u_prev.copy()
+
+
+class ReferenceNMPC(NMPController):
+    """The NMPC with each control step's problem solved by IPOPT to convergence (tolerance 1e-12), from
+    the same shifted warm start: the yardstick for the real-time iteration, two orders of magnitude
+    slower. An IPOPT failure never raises: its last iterate is used if finite, and
+    :attr:`ipopt_failures` counts it."""
+
+    def __init__(self, params: QuadrotorParams | None = None, settings: NMPCSettings | None = None):
+        super().__init__(params, settings)
+        self.name = f"{self.name}_ipopt"
+        self._ipopt = IpoptSubProblem(self.problem.problem)
+
+    def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        par, lo, hi, estimate = self._setup()(z)
+        plan, _ = self._ipopt.solve(par, lo, hi, warm)
+        return plan, estimate
+
+    @property
+    def ipopt_failures(self) -> int:
+        return self._ipopt.failures
