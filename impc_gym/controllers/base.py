@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -59,3 +60,36 @@ class Controller(ABC):
     def t_o(self) -> float | None:
         """The IMPC time parameter, or ``None`` for controllers without one."""
         return None
+
+
+class EstimatingIMPC(Controller):
+    """What the cascade and the full-state NMPC share: the IMPC time parameter ``t_o`` (active when
+    ``q_i > 0``), settable between or during flights, and the packed force and mass-scale estimate
+    (:mod:`impc_gym.controllers.observer`) kept in ``_estimate``. Subclasses set ``_t_o``, ``_q_i``
+    and ``_estimate``."""
+
+    _t_o: float
+    _q_i: float
+    _estimate: np.ndarray
+
+    @property
+    def t_o(self) -> float | None:
+        """The IMPC time parameter (``None`` for the standard controller, whose ``q_i`` is 0)."""
+        return self._t_o if self._q_i > 0 else None
+
+    @t_o.setter
+    def t_o(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
+            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
+        self._t_o = value
+
+    @property
+    def force_estimate(self) -> np.ndarray:
+        """The observer's current estimate of the external force, N."""
+        return self._estimate[0:3].copy()
+
+    @property
+    def mass_scale_estimate(self) -> float:
+        """The observer's current estimate of the mass scale (1 without ``mass_estimate``)."""
+        return float(self._estimate[3])

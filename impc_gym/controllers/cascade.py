@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled
-from impc_gym.controllers.base import Controller
+from impc_gym.controllers.base import EstimatingIMPC
 from impc_gym.controllers.formulation import CascadeProblems
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.settings import AttitudeResponse, MPCSettings
@@ -22,7 +22,7 @@ from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
 
 
-class CascadeMPC(Controller):
+class CascadeMPC(EstimatingIMPC):
     """Standard MPC (``q_i = 0``) or IMPC (``q_i > 0``) as the paper's three-MPC cascade.
 
     Two rates: the position and altitude MPCs are solved every ``dt`` and their first moves held; the
@@ -104,18 +104,6 @@ class CascadeMPC(Controller):
             }
         return CascadeMPC._cache[key]
 
-    @property
-    def t_o(self) -> float | None:
-        """The IMPC time parameter (``None`` for the standard MPC, whose ``q_i`` is 0)."""
-        return self._t_o if self._q_i > 0 else None
-
-    @t_o.setter
-    def t_o(self, value: float) -> None:
-        value = float(value)
-        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
-            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
-        self._t_o = value
-
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
         self._outer_table, self._inner_table = self.problems.tables(target)
@@ -128,16 +116,6 @@ class CascadeMPC(Controller):
         self._estimate = initial_estimate()
         self._x_prev = np.zeros(12)
         self._calls = 0
-
-    @property
-    def force_estimate(self) -> np.ndarray:
-        """The observer's current estimate of the external force, N."""
-        return self._estimate[0:3].copy()
-
-    @property
-    def mass_scale_estimate(self) -> float:
-        """The observer's current estimate of the mass scale (1 without ``mass_estimate``)."""
-        return float(self._estimate[3])
 
     def _fused_step(self, which: str) -> NumericFunction:
         """The outer or the inner control step as one compiled function: setups, solver (with its

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled
-from impc_gym.controllers.base import Controller
+from impc_gym.controllers.base import EstimatingIMPC
 from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.reference import IpoptSubProblem
@@ -80,7 +80,7 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
 
 
-class NMPController(Controller):
+class NMPController(EstimatingIMPC):
     """Full-state NMPC (``q_i = 0``, name ``"nmpc"``) or its IMPC (``q_i > 0``, ``"nmpc-impc"``).
 
     ``t_o``, ``alpha`` and ``q_i`` are run-time parameters of the compiled step: setting :attr:`t_o`
@@ -108,26 +108,6 @@ class NMPController(Controller):
         self._key = (self.params, settings.structure)
         self._own: dict[str, object] = {}
         self._reset_memory()
-
-    @property
-    def t_o(self) -> float | None:
-        """The IMPC time parameter (``None`` for the NMPC, whose ``q_i`` is 0)."""
-        return self._t_o if self._q_i > 0 else None
-
-    @t_o.setter
-    def t_o(self, value: float) -> None:
-        value = float(value)
-        if not (math.isfinite(value) and 0.0 <= value <= 100.0):
-            raise ValueError(f"t_o must be a finite number in [0, 100] s, got {value!r}")
-        self._t_o = value
-
-    @property
-    def force_estimate(self) -> np.ndarray:
-        return self._estimate[0:3].copy()
-
-    @property
-    def mass_scale_estimate(self) -> float:
-        return float(self._estimate[3])
 
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
