@@ -83,22 +83,29 @@ def test_enumeration_qp_matches_brute_force_on_random_problems():
         assert 0.5 * s @ h @ s + g @ s <= values.min() + 1e-12
 
 
-def _curved_problem(n: int) -> SubProblem:
+def _curved_problem(n: int, cone: bool = False) -> SubProblem:
     """A small nonlinear least-squares problem with the shape of a rollout: each residual depends on
-    the decisions so far through sines (as a tilt does), plus a small input penalty."""
+    the decisions so far through sines (as a tilt does), plus a small input penalty; with ``cone``, a
+    stiff quartic penalty on pairs of decisions leaving a disc, as the position MPC's tilt cone."""
     d, p = ca.SX.sym("d", n), ca.SX.sym("p", 2 * n)
     state, res = 0, []
     for k in range(n):
         state = state + ca.sin(d[k] + p[k])
         res.append(state - p[n + k])
     res.append(0.3 * d)
-    return SubProblem(f"curved_{n}", ca.Function(f"curved_{n}_residual", [d, p], [ca.vertcat(*res)]), 1.0)
+    residual = ca.Function(f"curved_{n}_residual", [d, p], [ca.vertcat(*res)])
+    if not cone:
+        return SubProblem(f"curved_{n}", residual, 1.0)
+    excess = [ca.fmax(ca.sqrt(d[k] ** 2 + d[k + 1] ** 2 + 1e-12) - 0.3, 0) for k in range(0, n - 1, 2)]
+    penalty = ca.Function(f"cone_{n}", [d, p], [3e4 * ca.sumsqr(ca.vertcat(*excess) ** 2)])
+    return SubProblem(f"curved_cone_{n}", residual, 1.0, penalty)
 
 
 @pytest.mark.parametrize("n", [2, 8, 20])
 @pytest.mark.parametrize("exact_hessian", [True, False])
-def test_newton_and_gauss_newton_solves_reach_ipopts_solution(n, exact_hessian):
-    problem = _curved_problem(n)
+@pytest.mark.parametrize("cone", [False, True])
+def test_newton_and_gauss_newton_solves_reach_ipopts_solution(n, exact_hessian, cone):
+    problem = _curved_problem(n, cone)
     # Gauss-Newton converges linearly on a nonzero residual (and the exact Hessian falls back to it
     # where it is indefinite): a generous iteration cap, the agreement is what is tested.
     fast = NewtonSolver(problem, max_iterations=300, exact_hessian=exact_hessian, step_tol=1e-10)

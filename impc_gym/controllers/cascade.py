@@ -93,8 +93,8 @@ class CascadeMPC(EstimatingIMPC):
 
             def newton(n: int) -> dict:
                 # Up to three decisions the exact Hessian is cheap: Newton throughout. Beyond, its
-                # second-order terms tripled a flight's time when used in every iteration; after
-                # ``newton_after`` Gauss-Newton iterations only the few solves still moving pay for it.
+                # second-order terms cost six times a Gauss-Newton iteration (optionally only after
+                # ``newton_after`` of them).
                 return {"exact_hessian": True} if n <= 3 else {"exact_hessian": False, "newton_after": s.newton_after}
 
             CascadeMPC._cache[key] = {

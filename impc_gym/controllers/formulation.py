@@ -274,16 +274,20 @@ class CascadeProblems:
                 res.append(ca.sqrt(s.velocity_weight * (1 if last else v["m"][k + 1])) * (xs[2:4] - v["ref"][2:4, k]))
         scale = 2 * s.max_tilt / PAPER_INPUT_SCALE
         res.append(math.sqrt(s.r) * d / scale)
-        if self.identified:
-            # The attitude loop scales any reference into the tilt cone; a plan beyond it would be
-            # realised differently from how it was predicted. A penalty keeps the plan inside (smooth
-            # enough for Gauss-Newton, unlike modelling the scaling itself).
-            for k in range(n):
-                j = self.block(k, s.dt)
-                tilt = ca.sqrt((v["ff"][0, k] + d[2 * j]) ** 2 + (v["ff"][1, k] + d[2 * j + 1]) ** 2 + 1e-12)
-                excess = ca.fmax(tilt - s.max_tilt, 0) / scale
-                res.append(math.sqrt(CONE_WEIGHT) * excess**2)
-        return SubProblem("position", ca.Function("position_residual", [d, par], [ca.vertcat(*res)]), scale)
+        residual = ca.Function("position_residual", [d, par], [ca.vertcat(*res)])
+        if not self.identified:
+            return SubProblem("position", residual, scale)
+        # The attitude loop scales any reference into the tilt cone; a plan beyond it would be
+        # realised differently from how it was predicted. A penalty keeps the plan inside (smooth
+        # enough for Gauss-Newton, unlike modelling the scaling itself). The planned tilt is the
+        # feed-forward plus the decision, so the penalty is convex in the decisions and the solver
+        # takes its exact Hessian.
+        penalty = 0
+        for k in range(n):
+            j = self.block(k, s.dt)
+            tilt = ca.sqrt((v["ff"][0, k] + d[2 * j]) ** 2 + (v["ff"][1, k] + d[2 * j + 1]) ** 2 + 1e-12)
+            penalty += CONE_WEIGHT * (ca.fmax(tilt - s.max_tilt, 0) / scale) ** 4
+        return SubProblem("position", residual, scale, ca.Function("position_cone_penalty", [d, par], [penalty]))
 
     def position_setup(self, v):
         s, p = self.s, self.params

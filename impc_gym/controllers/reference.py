@@ -25,7 +25,8 @@ IPOPT_OPTIONS = {"ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10, "ipopt.print
 
 
 class IpoptSubProblem:
-    """``min |r(d, p)|^2`` over ``lo <= d <= hi`` as an ``Opti`` problem built once."""
+    """The sub-problem's cost (``|r(d, p)|^2`` plus its penalty) over ``lo <= d <= hi`` as an ``Opti``
+    problem built once."""
 
     def __init__(self, problem: SubProblem):
         n = problem.residual.size1_in(0)
@@ -34,7 +35,7 @@ class IpoptSubProblem:
         self.p = opti.parameter(problem.residual.size1_in(1))
         self.lo = opti.parameter(n)
         self.hi = opti.parameter(n)
-        opti.minimize(ca.sumsqr(problem.residual(self.d, self.p)))
+        opti.minimize(problem.cost(self.d, self.p))
         opti.subject_to(opti.bounded(self.lo, self.d, self.hi))
         opti.solver("ipopt", IPOPT_OPTIONS)
         self.opti = opti

@@ -123,9 +123,11 @@ class MPCSettings:
         outer_iterations: most (Gauss-)Newton iterations of the position and altitude problems per
             solve (each solve stops once its step is below ``step_tol``).
         newton_after: Gauss-Newton iterations of a position or altitude problem with more than three
-            decisions before Newton's exact Hessian takes over (where positive definite): the few
-            solves still moving by then, on large residuals, converge quadratically instead of
-            linearly (``benchmarks/bench.py``: their first moves within 1e-4 ``u_max`` of IPOPT's).
+            decisions before Newton's exact Hessian takes over (where positive definite); ``None``
+            (default): generalised Gauss-Newton throughout. Once the tilt-cone penalty's exact
+            Hessian was in the Gauss-Newton model, the solves of the paper flight that were still
+            moving after two iterations (all with the cone active) needed as many iterations with
+            Newton's Hessian as without (4.6 and 4.7 on average), each six times dearer.
         attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8: with
             the landed 6 one attitude solve of the paper flight stopped 1.1e-4 ``u_max`` from IPOPT's).
         qp_iterations: most active-set iterations of one quadratic subproblem with more than three
@@ -162,7 +164,7 @@ class MPCSettings:
     yaw_weight: float = 0.3
     attitude_reserve: float = 0.25
     outer_iterations: int = 20
-    newton_after: int = 2
+    newton_after: int | None = None
     attitude_iterations: int = 8
     qp_iterations: int = 80
     step_tol: float = 1e-4
@@ -185,7 +187,7 @@ class MPCSettings:
                 raise ValueError(f"MPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
         for name, value, lo, hi in (("horizon", self.horizon, 2, 200), ("control_horizon", self.control_horizon, 1, 200),
                                     ("outer_iterations", self.outer_iterations, 1, 100),
-                                    ("newton_after", self.newton_after, 0, 100),
+                                    *((("newton_after", self.newton_after, 0, 100),) if self.newton_after is not None else ()),
                                     ("attitude_iterations", self.attitude_iterations, 1, 100),
                                     ("qp_iterations", self.qp_iterations, 1, 1000),
                                     *((("attitude_horizon", self.attitude_horizon, 2, 200),)

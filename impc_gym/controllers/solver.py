@@ -1,7 +1,13 @@
 """A compiled solver for small bound-constrained nonlinear least-squares problems
-``min |r(d, p)|^2  s.t.  lo <= d <= hi``, knowing nothing of quadrotors.
+``min |r(d, p)|^2 + phi(d, p)  s.t.  lo <= d <= hi``, knowing nothing of quadrotors (``phi`` an
+optional convex penalty that is cheap to differentiate twice).
 
-(Gauss-)Newton iterations whose local quadratic model is minimised over the bounds exactly:
+(Gauss-)Newton iterations whose local quadratic model is minimised over the bounds exactly. The
+model's Hessian is generalised Gauss-Newton: ``J'J`` for the least squares plus the exact Hessian of
+``phi``. A penalty written as a residual ``sqrt(phi)`` would get only its Gauss-Newton part, which
+for a quartic ``w e^4`` is a third of its curvature: Gauss-Newton then converges linearly with ratio
+about 1/2 along it, and a solve with the penalty active took 5-14 iterations where one without took 2.
+The quadratic model is minimised:
 
 * up to three decisions, by enumerating the ``3^n`` active sets (:func:`box_qp_enumeration`),
   branch-free and cheap;
@@ -41,11 +47,25 @@ _BIG = 1e30
 
 @dataclass(frozen=True)
 class SubProblem:
-    """A bound-constrained least-squares problem ``min |r(d, p)|^2, lo <= d <= hi``."""
+    """A bound-constrained problem ``min |r(d, p)|^2 + phi(d, p), lo <= d <= hi``.
+
+    Attributes:
+        name: names the generated functions.
+        residual: ``(d, p) -> r``, the least-squares residuals.
+        scale: one normalised input unit, in the decision's physical unit (the solver's step measure).
+        penalty: ``(d, p) -> phi``, a scalar, convex in ``d`` and cheap to differentiate twice (it
+            should not pass through a model rollout), whose exact Hessian the solver uses; ``None``: none.
+    """
 
     name: str
-    residual: ca.Function  # (d, p) -> r
-    scale: float  # one normalised input unit, in the decision's physical unit
+    residual: ca.Function
+    scale: float
+    penalty: ca.Function | None = None
+
+    def cost(self, d, par):
+        """``|r(d, p)|^2 + phi(d, p)`` (symbolic or numeric)."""
+        value = ca.sumsqr(self.residual(d, par))
+        return value if self.penalty is None else value + self.penalty(d, par)
 
 
 def box_qp_enumeration(h, g, lo, hi):
@@ -171,15 +191,20 @@ def _cholesky_positive_definite(h) -> ca.SX:
 
 
 def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: int = 80) -> ca.Function:
-    """One (Gauss-)Newton iteration on ``|r(d, p)|^2`` over ``lo <= d <= hi``:
+    """One (Gauss-)Newton iteration on the problem's cost over ``lo <= d <= hi``:
     ``(d, p, lo, hi) -> (d_next, step)``, ``step`` the largest change in normalised input units.
 
     The local quadratic model's bound-constrained QP is solved exactly (by enumeration up to three
     decisions, else by :func:`active_set_box_qp` with at most ``qp_iterations`` iterations, followed
     by a backtracking line search on the cost), so the iteration's fixed points are the KKT points
-    IPOPT finds. The model's Hessian is the Gauss-Newton
-    ``J'J``, or with ``exact_hessian`` the true Hessian wherever it is positive definite (large
+    IPOPT finds. The model's Hessian is the generalised Gauss-Newton ``J'J`` plus the penalty's
+    exact Hessian, or with ``exact_hessian`` the true Hessian wherever it is positive definite (large
     residuals make Gauss-Newton crawl along flat valleys: its convergence is only linear there).
+
+    Args:
+        problem: the sub-problem.
+        exact_hessian: use the true Hessian where it is positive definite.
+        qp_iterations: most active-set iterations of the quadratic subproblem (more than three decisions).
     """
     n = problem.residual.size1_in(0)
     d, par = ca.SX.sym("d", n), ca.SX.sym("p", problem.residual.size1_in(1))
@@ -187,17 +212,21 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: in
     r = problem.residual(d, par)
     jac = ca.jacobian(r, d)
     hess = jac.T @ jac
+    grad = jac.T @ r
+    value = problem.cost(d, par)
+    if problem.penalty is not None:
+        penalty_hess, penalty_grad = ca.hessian(problem.penalty(d, par) / 2, d)
+        hess, grad = hess + penalty_hess, grad + penalty_grad
     if exact_hessian:
-        h_exact = ca.hessian(ca.sumsqr(r) / 2, d)[0]
+        h_exact = ca.hessian(value / 2, d)[0]
         test = _positive_definite(h_exact) if n <= 3 else _cholesky_positive_definite(h_exact)
         hess = ca.if_else(test, h_exact, hess)
-    grad = jac.T @ r
     if n <= 3:
         d_next = d + box_qp_enumeration(hess, grad, lo - d, hi - d)
         step = ca.mmax(ca.fabs(d_next - d)) / problem.scale
         return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step], {"cse": True})
-    model = ca.Function(f"{problem.name}_gauss_newton_model", [d, par], [hess, grad, ca.sumsqr(r)], {"cse": True})
-    cost = ca.Function(f"{problem.name}_cost", [d, par], [ca.sumsqr(r)], {"cse": True})
+    model = ca.Function(f"{problem.name}_gauss_newton_model", [d, par], [hess, grad, value], {"cse": True})
+    cost = ca.Function(f"{problem.name}_cost", [d, par], [value], {"cse": True})
     qp = active_set_box_qp(n, qp_iterations)
     d_m, par_m = ca.MX.sym("d", n), ca.MX.sym("p", par.shape[0])
     lo_m, hi_m = ca.MX.sym("lo", n), ca.MX.sym("hi", n)
