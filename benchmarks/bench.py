@@ -23,7 +23,6 @@ Figures (all on one core, in this process, medians over ``--repeats``):
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import sys
@@ -35,11 +34,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import MPCSettings, make_controller, settings_from  # noqa: E402
-from impc_gym.controllers.reference import ReferenceCascadeMPC  # noqa: E402
+from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
 from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
-
-MEMORY = ("u_prev", "_warm_outer", "_warm_attitude", "_held", "_estimate", "_x_prev", "_calls")
 
 
 def five_second_paper() -> Scenario:
@@ -80,18 +77,6 @@ def step_us(controller, scenario, method: str = "compute") -> dict:
     return _percentiles(samples)
 
 
-def shadow_max_input_diff(fast, reference, log) -> float:
-    """Largest |u_fast - u_ipopt| / u_max along the reference flight, from identical memory."""
-    reference.reset(log.scenario.target)
-    fast.reset(log.scenario.target)
-    worst = 0.0
-    for t, x in zip(log.control_times, log.states[:: round(fast.control_dt / 0.01)]):
-        for name in MEMORY:
-            setattr(fast, name, copy.copy(getattr(reference, name)))
-        worst = max(worst, float(np.abs(fast.compute(t, x) - reference.compute(t, x)).max()))
-    return worst / fast.params.u_max
-
-
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -114,7 +99,7 @@ def main(argv=None) -> dict:
     full = paper_scenario()
     reference_log = run_flight(full, reference)
     fast_log = run_flight(full, impc)
-    result["max_input_diff"] = shadow_max_input_diff(impc, reference, reference_log)
+    result["max_input_diff"] = max_input_difference(impc, reference, reference_log)
     result["closed_loop_max_input_diff"] = float(np.abs(reference_log.inputs - fast_log.inputs).max() / impc.params.u_max)
     result["flight_time_fast"] = fast_log.flight_time
     result["flight_time_ipopt"] = reference_log.flight_time

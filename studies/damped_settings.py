@@ -1,7 +1,7 @@
 """How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios, in rounds.
 
     python studies/damped_settings.py                 # every round (compiles each structure once: ~30 min)
-    python studies/damped_settings.py --round 3       # one round
+    python studies/damped_settings.py --round 4       # one round (6 min here)
     python studies/damped_settings.py --json
 
 The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u``, the
@@ -23,12 +23,24 @@ from the previous round's choice. The paper's circle is printed beside, not used
   attitude MPC keeps 18 steps. 30 has the smallest mean; against 18 on 100 tuning scenarios it
   settles 0.035 s sooner, CI [0.016, 0.076], not a tie: ``N = 30``.
 
+* Round 4: the attitude MPC's ``attitude_r`` in {0.1, 0.05, 0.03} x ``yaw_weight`` in {0.3, 1, 3}
+  at the round-3 choice, with one more criterion: the fast solver's inputs within
+  :data:`AGREEMENT_LIMIT` of IPOPT's on the same problems along IPOPT's flights of three tuning
+  scenarios (``benchmarks/bench.py`` certifies that on the paper flight alone, and the landed 0.3
+  strayed 4.8e-4 ``u_max`` on tuning flights). Only ``yaw_weight`` 1 with ``attitude_r`` 0.1 or 0.05
+  pass (7.5e-5, 7.6e-5); on 100 tuning scenarios they tie (+0.0015 s [-0.0014, +0.0042]) with the same
+  solve, so the paper's 0.1 stays; against the landed 0.3 the yaw weight 1 settles 0.175 s sooner
+  [0.117, 0.263]: ``yaw_weight = 1``.
+
 ``--tie`` compares candidates on 100 tuning scenarios (paired mean difference to the first, bootstrap
 CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve (CPU time printed).
 
-    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02, "attitude_horizon": 18}' \
-        '{"velocity_weight": 0.1, "r": 0.03, "attitude_horizon": 18}' '{"velocity_weight": 0.1, "r": 0.02, "attitude_horizon": 18}'
-    python studies/damped_settings.py --tie '{"horizon": 18}' '{"horizon": 30}'
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02, "attitude_horizon": 18, "yaw_weight": 0.3}' \
+        '{"velocity_weight": 0.1, "r": 0.03, "attitude_horizon": 18, "yaw_weight": 0.3}' \
+        '{"velocity_weight": 0.1, "r": 0.02, "attitude_horizon": 18, "yaw_weight": 0.3}'
+    python studies/damped_settings.py --tie '{"horizon": 18, "yaw_weight": 0.3}' '{"horizon": 30, "yaw_weight": 0.3}'
+    python studies/damped_settings.py --tie '{"attitude_r": 0.1, "yaw_weight": 1.0}' \
+        '{"attitude_r": 0.05, "yaw_weight": 1.0}' '{"attitude_r": 0.1, "yaw_weight": 0.3}'
 """
 
 from __future__ import annotations
@@ -45,21 +57,32 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import make_controller, settings_from  # noqa: E402
-from impc_gym.scenarios import ScenarioSampler, paper_scenario  # noqa: E402
+from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
+from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 
 ATTITUDE_HORIZON = 18
 """The paper's N for the attitude MPC, kept whatever the outer horizon (it sets the inner loop)."""
 
 ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.1, "r": 0.03}
+ROUND_3_CHOICE = {**ROUND_2_CHOICE, "horizon": 30, "dt": 0.05, "attitude_horizon": ATTITUDE_HORIZON}
+
+AGREEMENT_LIMIT = 1e-4
+"""Largest input difference to IPOPT (``u_max``) a candidate's solver may show (round 4): what
+``benchmarks/bench.py`` certifies for the default controller."""
+
+LANDED_YAW = {"yaw_weight": 0.3}
+"""Rounds 1-3 ran before round 4 chose the yaw weight: their candidates keep the one of their time."""
 
 ROUNDS: dict[int, list[dict]] = {
-    1: [{"control_horizon": nu, "velocity_weight": qv, "r": 0.1, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON}
-        for nu, qv in itertools.product((6, 18), (0.1, 0.15, 0.2))],
-    2: [{"control_horizon": 6, "velocity_weight": qv, "r": r, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON}
-        for qv, r in itertools.product((0.02, 0.05, 0.1, 0.15), (0.1, 0.05, 0.03, 0.02))],
-    3: [{**ROUND_2_CHOICE, "horizon": n, "dt": dt, "attitude_horizon": ATTITUDE_HORIZON}
+    1: [{"control_horizon": nu, "velocity_weight": qv, "r": 0.1, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON,
+         **LANDED_YAW} for nu, qv in itertools.product((6, 18), (0.1, 0.15, 0.2))],
+    2: [{"control_horizon": 6, "velocity_weight": qv, "r": r, "horizon": 18, "attitude_horizon": ATTITUDE_HORIZON,
+         **LANDED_YAW} for qv, r in itertools.product((0.02, 0.05, 0.1, 0.15), (0.1, 0.05, 0.03, 0.02))],
+    3: [{**ROUND_2_CHOICE, "horizon": n, "dt": dt, "attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW}
         for n, dt in ((18, 0.05), (24, 0.05), (30, 0.05), (15, 0.1))],
+    4: [{**ROUND_3_CHOICE, "attitude_r": r, "yaw_weight": yaw}
+        for r, yaw in itertools.product((0.1, 0.05, 0.03), (0.3, 1.0, 3.0))],
 }
 """The candidates of each round (``MPCSettings`` fields on top of the ``damped`` preset)."""
 
@@ -69,18 +92,34 @@ def tuning_scenarios(count: int = 30) -> list:
     return [ScenarioSampler().sample(rng) for _ in range(count)]
 
 
-def measure(changes: dict, scenarios: list, paper: dict) -> dict:
-    """The tuning-set figures of the MPC with ``changes`` on the ``damped`` preset."""
+def solver_agreement(changes: dict, scenarios: list) -> float:
+    """Largest input difference (``u_max``) between the fast solver and IPOPT on the same problems,
+    along IPOPT's flights of the first 5 s of ``scenarios``."""
+    settings = settings_from("damped", **changes)
+    fast, reference = make_controller("mpc", settings=settings), ReferenceCascadeMPC(settings=settings)
+    worst = 0.0
+    for scenario in scenarios:
+        short = Scenario.from_dict({**scenario.to_dict(), "duration": 5.0})
+        worst = max(worst, max_input_difference(fast, reference, run_flight(short, reference)))
+    return worst
+
+
+def measure(changes: dict, scenarios: list, paper: dict, agreement: bool = False) -> dict:
+    """The tuning-set figures of the MPC with ``changes`` on the ``damped`` preset (with
+    ``agreement``, also its :func:`solver_agreement` on the first three tuning scenarios)."""
     controller = make_controller("mpc", settings=settings_from("damped", **changes))
     logs = [run_flight(s, controller) for s in scenarios]
     settle = [log.metrics["settling_time"] for log in logs]
     first = [log.metrics["flight_time"] for log in logs]
     circle = run_flight(paper, controller).metrics
-    return {**changes, "crashed": sum(log.crashed for log in logs), "reached": sum(f is not None for f in first),
-            "mean_first_crossing": float(np.mean([f for f in first if f is not None])),
-            "mean_settling": float(np.mean([s for s in settle if s is not None])),
-            "settled": sum(s is not None for s in settle),
-            "paper_circle": [circle["flight_time"], circle["settling_time"]]}
+    row = {**changes, "crashed": sum(log.crashed for log in logs), "reached": sum(f is not None for f in first),
+           "mean_first_crossing": float(np.mean([f for f in first if f is not None])),
+           "mean_settling": float(np.mean([s for s in settle if s is not None])),
+           "settled": sum(s is not None for s in settle),
+           "paper_circle": [circle["flight_time"], circle["settling_time"]]}
+    if agreement:
+        row["max_input_difference"] = solver_agreement(changes, scenarios[:3])
+    return row
 
 
 def tie_break(candidates: list[dict], count: int = 100) -> dict:
@@ -130,13 +169,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     for number in args.round:
         for changes in ROUNDS[number]:
-            rows.append({"round": number, **measure(changes, scenarios, paper)})
+            rows.append({"round": number, **measure(changes, scenarios, paper, agreement=number >= 4)})
             if not args.json:
                 r = rows[-1]
-                setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k != "attitude_horizon")
+                shared = ROUND_3_CHOICE if number >= 4 else {"attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW}
+                setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k not in shared)
+                agreement = f"  solver vs IPOPT {r['max_input_difference']:.1e} u_max" if number >= 4 else ""
                 print(f"round {number}  {setting}  crashed {r['crashed']}  reached {r['reached']}/30  "
                       f"settled {r['settled']}/30  mean first crossing {r['mean_first_crossing']:.3f} s  "
-                      f"mean settling {r['mean_settling']:.3f} s  | paper circle {r['paper_circle']}", flush=True)
+                      f"mean settling {r['mean_settling']:.3f} s{agreement}  | paper circle {r['paper_circle']}",
+                      flush=True)
     if args.json:
         print(json.dumps(rows, indent=2))
     return rows

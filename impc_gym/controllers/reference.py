@@ -12,6 +12,8 @@ and the step counts as a failure.
 
 from __future__ import annotations
 
+import copy
+
 import casadi as ca
 import numpy as np
 
@@ -91,3 +93,27 @@ class ReferenceCascadeMPC(CascadeMPC):
     @property
     def ipopt_failures(self) -> int:
         return sum(s.failures for s in self.solvers.values())
+
+
+CASCADE_MEMORY = ("u_prev", "_warm_outer", "_warm_attitude", "_held", "_estimate", "_x_prev", "_calls")
+"""Everything a cascade carries from one control step to the next."""
+
+
+def max_input_difference(fast: CascadeMPC, reference: ReferenceCascadeMPC, log) -> float:
+    """Largest ``|u_fast - u_ipopt| / u_max`` along the reference's flight ``log`` when the fast solver
+    is handed the reference's memory at every control step: the solvers' disagreement on the very same
+    problems, without the closed loops drifting apart.
+
+    Args:
+        fast: the compiled cascade.
+        reference: the IPOPT cascade with the same settings that flew ``log``.
+        log: the reference's :class:`~impc_gym.simulation.FlightLog`.
+    """
+    reference.reset(log.scenario.target)
+    fast.reset(log.scenario.target)
+    worst = 0.0
+    for t, x in zip(log.control_times, log.states[:: round(fast.control_dt / (log.times[1] - log.times[0]))]):
+        for name in CASCADE_MEMORY:
+            setattr(fast, name, copy.copy(getattr(reference, name)))
+        worst = max(worst, float(np.abs(fast.compute(t, x) - reference.compute(t, x)).max()))
+    return worst / fast.params.u_max

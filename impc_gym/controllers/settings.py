@@ -6,8 +6,8 @@ Two presets, so that every table can show both:
   position and altitude MPCs plan on the attitude loop's identified closed-loop response, weight the
   velocity error as well as the position error, have six free moves, and estimate the mass as well
   as the external force (offset-free under the scenario's mass and wind mismatch); their weights
-  (``q_v = 0.1``, ``R = 0.03`` on the position and altitude MPCs) come from a tuning study
-  (``studies/damped_settings.py``).
+  (``q_v = 0.1``, ``R = 0.03`` on the position and altitude MPCs, the yaw weight 1 of the attitude
+  MPC) come from a tuning study (``studies/damped_settings.py``).
 * ``"paper_literal"``: the paper's cascade read literally (``N_u = 1``, no weight on velocity, the
   paper's ``R = 0.1``, the commanded tilt taken as realised at once, a force estimate only).
 """
@@ -87,12 +87,9 @@ class MPCSettings:
             paper's 0.1 was set for its planner with one move and no velocity weight; 0.03 (the
             default) is the tuning study's choice together with ``velocity_weight``
             (``paper_literal`` keeps 0.1).
-        attitude_r: the attitude MPC's ``R``, the paper's 0.1. A lower one makes a faster cascade
-            (with 0.03 here and ``q_v = 0.05``, ``r = 0.03``, the tuning scenarios settle in 2.37 s on
-            average instead of 2.72 s), but its cost is then so flat along the yaw differential that
-            the fast solver's inputs stray from IPOPT's by up to 2.2e-3 ``u_max`` along the paper's
-            flight (solutions 1.2e-7 apart in cost differ by 4e-4 ``u_max``): not the problem the
-            benchmarks certify. A better-conditioned yaw cost is the lever left.
+        attitude_r: the attitude MPC's ``R``, the paper's 0.1. With ``yaw_weight = 1`` it ties
+            with 0.05 (settling on 100 tuning scenarios: +0.0015 s [-0.0014, +0.0042]) and the
+            paper's value stays; 0.03 lets the fast solver stray 4.7e-4 ``u_max`` from IPOPT.
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
@@ -117,6 +114,13 @@ class MPCSettings:
             few steps until two rotors sit at a bound and the pitch (or roll) torque is gone: on a
             large step the Euler yaw couples in, the yaw loop takes the rotors and the vehicle tumbles.
         yaw_weight: weight of the yaw error relative to roll and pitch in the attitude MPC (and LQR).
+            1 (the tuning study's round 4; ``paper_literal`` keeps the 0.3 it was built with): with
+            0.3 the attitude cost is nearly flat along the yaw differential, so the fast solver's
+            inputs strayed 2.5e-4 to 4.8e-4 ``u_max`` from IPOPT's on tuning flights (solutions
+            1.2e-7 apart in cost differ by 4e-4 ``u_max``), and the catch-up's yaw excursions of
+            0.1-0.3 rad cost tilt authority: 1 settles 100 tuning scenarios 0.175 s sooner
+            [0.117, 0.263] and agrees with IPOPT to 7.5e-5 ``u_max``. 3 takes authority from roll
+            and pitch (2.70 s on 30 tuning scenarios).
         attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
             the range) kept free of the collective, so a saturated altitude loop never starves the
             attitude loop.
@@ -161,7 +165,7 @@ class MPCSettings:
     max_tilt: float = 0.9
     yaw_share: float = 0.5
     yaw_authority: float = 0.2
-    yaw_weight: float = 0.3
+    yaw_weight: float = 1.0
     attitude_reserve: float = 0.25
     outer_iterations: int = 20
     newton_after: int | None = None
@@ -224,7 +228,7 @@ class MPCSettings:
 PRESETS: dict[str, MPCSettings] = {
     "damped": MPCSettings(),
     "paper_literal": MPCSettings(horizon=18, control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
-                                 mass_estimate=False, outer_iterations=8, attitude_iterations=6),
+                                 mass_estimate=False, yaw_weight=0.3, outer_iterations=8, attitude_iterations=6),
 }
 """Named settings: ``"damped"`` (the default) and ``"paper_literal"`` (see the module docstring)."""
 
