@@ -1,0 +1,115 @@
+"""The agent study: agents that choose ``t_o`` trained per (controller, reward) on random scenarios,
+then scored by ``evaluate.py --policy`` on 200 held-out scenarios.
+
+    python studies/agent_study.py                                    # damped x {flight_time, settling_time}
+    python studies/agent_study.py --controller damped --reward iae   # one setting
+    python studies/agent_study.py --controller nmpc paper_literal --reward flight_time
+
+For each setting, four agents, each with the package's default hyperparameters
+(``impc_gym/hyperparams/``) and training seed 1, in ``runs/study/<controller>-<reward>/<agent>``:
+
+* ``linucb``: disjoint LinUCB on the scenario's features, 2000 flights;
+* ``linear_gaussian``: a linear-Gaussian policy on the same features by reward-weighted regression,
+  2000 flights;
+* ``ppo``: PPO choosing ``t_o`` once per flight, 3072 flights (two envs);
+* ``ppo_adaptive``: PPO re-choosing ``t_o`` every 0.25 s on ``FlightTimeAdaptive-v0``, 40,000 decisions.
+
+Then ``evaluate.py --policy`` (all four) on ``random:200`` of ``--seed 2026``'s test stream, against
+LQR, MPC, the NMPC, the fixed grid, the best fixed ``t_o`` of a 200-scenario tuning set, the oracle
+(0.25-s grid) and the full-information fits, into ``results/agents/<controller>-<reward>``. The
+settings were fixed before any run: the step counts of the earlier runs in the README, the
+evaluation of the landscape study. A finished run (its model file present) or an existing
+evaluation is kept and not flown again; nothing is overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+AGENTS: dict[str, list[str]] = {
+    "linucb": ["--agent", "linucb", "--steps", "2000"],
+    "linear_gaussian": ["--agent", "linear_gaussian", "--steps", "2000"],
+    "ppo": ["--agent", "ppo", "--steps", "3072", "--n-envs", "2"],
+    "ppo_adaptive": ["--agent", "ppo", "--env", "impc_gym/FlightTimeAdaptive-v0", "--steps", "40000", "--n-envs", "2",
+                     "--checkpoint-every", "4000"],
+}
+"""Each agent's ``train.py`` arguments besides the env config, seed and output."""
+
+CONTROLLERS: dict[str, dict] = {
+    "damped": {},
+    "paper_literal": {"controller_settings": {"preset": "paper_literal"}},
+    "nmpc": {"controller": "nmpc"},
+}
+"""The env config of each controller (besides the reward)."""
+
+REWARDS = ("flight_time", "settling_time", "iae", "itae")
+
+
+def env_config(controller: str, reward: str, folder: Path) -> Path:
+    """Write (once) and return the env config of one setting: the controller's keys and the reward."""
+    import yaml
+
+    path = folder / "env_config.yml"
+    config = {**CONTROLLERS[controller], "reward": reward}
+    if path.exists():
+        if yaml.safe_load(path.read_text()) != config:
+            raise SystemExit(f"{path}: holds another setting than {config}; move it away first")
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def finished(run: Path) -> bool:
+    """Whether ``run`` holds a trained agent (``train.py`` writes its model last)."""
+    return (run / "model.json").exists() or (run / "model.zip").exists()
+
+
+def run(command: list[str]) -> None:
+    print("+", " ".join(command), flush=True)
+    subprocess.run(command, cwd=ROOT, check=True)
+
+
+def study(controller: str, reward: str, agents: list[str], runs: Path, results: Path, workers: int) -> None:
+    """Train ``agents`` for one (controller, reward) and evaluate them together."""
+    folder = runs / f"{controller}-{reward}"
+    config = env_config(controller, reward, folder)
+    for agent in agents:
+        out = folder / agent
+        if finished(out):
+            print(f"{out}: trained, kept", flush=True)
+            continue
+        run([sys.executable, "train.py", *AGENTS[agent], "--random-scenarios", "--env-config", str(config),
+             "--seed", "1", "--out", str(out), "--no-progress-bar"])
+    evaluation = results / f"{controller}-{reward}"
+    if evaluation.exists():
+        print(f"{evaluation}: evaluated, kept", flush=True)
+        return
+    policies = [arg for agent in agents for arg in ("--policy", str(folder / agent))]
+    run([sys.executable, "evaluate.py", *policies, "--scenarios", "random:200", "--seed", "2026", "--tuning", "200",
+         "--oracle-step", "0.25", "--no-bound", "--workers", str(workers), "--no-progress", "--out", str(evaluation)])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--controller", nargs="+", choices=sorted(CONTROLLERS), default=["damped"])
+    parser.add_argument("--reward", nargs="+", choices=REWARDS, default=["flight_time", "settling_time"])
+    parser.add_argument("--agents", nargs="+", choices=sorted(AGENTS), default=list(AGENTS))
+    parser.add_argument("--runs", type=Path, default=Path("runs/study"),
+                        help="folder of the training runs (relative: to the checkout)")
+    parser.add_argument("--results", type=Path, default=Path("results/agents"),
+                        help="folder of the evaluations (relative: to the checkout)")
+    parser.add_argument("--workers", type=int, default=2, help="processes of each evaluation")
+    args = parser.parse_args(argv)
+    for controller in args.controller:
+        for reward in args.reward:
+            study(controller, reward, args.agents, ROOT / args.runs, ROOT / args.results, args.workers)
+
+
+if __name__ == "__main__":
+    main()
