@@ -25,6 +25,7 @@ evaluation is kept and not flown again; nothing is overwritten.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -95,6 +96,41 @@ def study(controller: str, reward: str, agents: list[str], runs: Path, results: 
          "--oracle-step", "0.25", "--no-bound", "--workers", str(workers), "--no-progress", "--out", str(evaluation)])
 
 
+TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
+              "oracle", "mpc", "lqr", "nmpc")
+"""The rows of :func:`table`, each shown when its evaluation has it (an agent's row is named after its run folder)."""
+
+
+def _interval(stat: dict | None, sign: bool = True) -> str:
+    """``mean [lo, hi]`` of a summary statistic, two decimals (empty when absent)."""
+    if stat is None:
+        return ""
+    form = "{:+.2f}" if sign else "{:.2f}"
+    return f"{form.format(stat['mean'])} [{form.format(stat['lo'])}, {form.format(stat['hi'])}]"
+
+
+def table(results: Path) -> str:
+    """A markdown table of every evaluation under ``results``: per method, mean reward, reach rate,
+    paired differences to the best fixed ``t_o`` and to the MPC, and the share of the oracle's gain
+    over the best fixed ``t_o`` that it captures (mean [95 % CI] over the 200 scenarios)."""
+    lines = ["| setting | method | reward | reached | Δ vs best fixed | Δ vs MPC | oracle gain captured |",
+             "|---|---|---|---|---|---|---|"]
+    for path in sorted(results.glob("*/results.json")):
+        data = json.loads(path.read_text())
+        summary = data["summary"]
+        for row in TABLE_ROWS:
+            if row not in summary:
+                continue
+            stats = summary[row]
+            label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
+            gain = stats.get("oracle_gain_share")
+            share = f"{100 * gain['mean']:.0f} % [{100 * gain['lo']:.0f}, {100 * gain['hi']:.0f}]" if gain else ""
+            lines.append(f"| {path.parent.name} | {label} | {_interval(stats['reward'], sign=False)} | "
+                         f"{100 * stats['success_rate']['mean']:.0f} % | {_interval(stats.get('diff_vs_best_fixed'))} | "
+                         f"{_interval(stats.get('diff_vs_mpc'))} | {share} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--controller", nargs="+", choices=sorted(CONTROLLERS), default=["damped"])
@@ -105,7 +141,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", type=Path, default=Path("results/agents"),
                         help="folder of the evaluations (relative: to the checkout)")
     parser.add_argument("--workers", type=int, default=2, help="processes of each evaluation")
+    parser.add_argument("--table", action="store_true", help="only print the table of the evaluations in --results")
     args = parser.parse_args(argv)
+    if args.table:
+        print(table(ROOT / args.results))
+        return
     for controller in args.controller:
         for reward in args.reward:
             study(controller, reward, args.agents, ROOT / args.runs, ROOT / args.results, args.workers)
