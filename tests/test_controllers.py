@@ -12,10 +12,10 @@ from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, setti
 from impc_gym.controllers.formulation import impc_weight
 from impc_gym.controllers.identification import identified_response
 from impc_gym.controllers.observer import initial_estimate
-from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.reference import IpoptSubProblem, ReferenceCascadeMPC, max_input_difference
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.scenarios import Scenario, paper_scenario
+from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
 from impc_gym.simulation import run_flight
 
 P = QuadrotorParams()
@@ -169,6 +169,18 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
         compared += 1
     assert compared == 30
     assert sum(solver.failures for solver in ipopt.values()) == 0
+
+
+def test_fast_cascade_stays_with_ipopt_along_a_random_flight():
+    # From IPOPT's memory at every control step of its own flight (the catch-up of a random scenario,
+    # at the tilt cone), the compiled cascade's inputs stay within 1e-4 u_max of IPOPT's: the default
+    # settings' problems are well enough conditioned for the fast solver's early stops.
+    scenario = ScenarioSampler().sample(np.random.default_rng(3))
+    scenario = Scenario.from_dict({**scenario.to_dict(), "duration": 1.5})
+    reference = ReferenceCascadeMPC()
+    log = run_flight(scenario, reference)
+    assert max_input_difference(make_controller("mpc"), reference, log) < 1e-4
+    assert reference.ipopt_failures == 0
 
 
 def test_a_failing_solver_never_raises_and_the_log_counts_it(monkeypatch):
