@@ -128,10 +128,10 @@ class MPCSettings:
             solve (each solve stops once its step is below ``step_tol``).
         newton_after: Gauss-Newton iterations of a position or altitude problem with more than three
             decisions before Newton's exact Hessian takes over (where positive definite); ``None``
-            (default): generalised Gauss-Newton throughout. Once the tilt-cone penalty's exact
-            Hessian was in the Gauss-Newton model, the solves of the paper flight that were still
-            moving after two iterations (all with the cone active) needed as many iterations with
-            Newton's Hessian as without (4.6 and 4.7 on average), each six times dearer.
+            (default): generalised Gauss-Newton throughout. With the tilt-cone penalty's exact
+            Hessian in the Gauss-Newton model (:mod:`impc_gym.controllers.solver`), the position
+            problems of the paper flight need as many iterations without Newton's Hessian as with
+            it (4.7 and 4.6 on average), each a sixth of the cost.
         attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8: with
             the landed 6 one attitude solve of the paper flight stopped 1.1e-4 ``u_max`` from IPOPT's).
         qp_iterations: most active-set iterations of one quadratic subproblem with more than three

@@ -5,9 +5,11 @@ optional convex penalty that is cheap to differentiate twice).
 (Gauss-)Newton iterations whose local quadratic model is minimised over the bounds exactly. The
 model's Hessian is generalised Gauss-Newton: ``J'J`` for the least squares plus the exact Hessian of
 ``phi``. A penalty written as a residual ``sqrt(phi)`` would get only its Gauss-Newton part, which
-for a quartic ``w e^4`` is a third of its curvature: Gauss-Newton then converges linearly with ratio
-about 1/2 along it, and a solve with the penalty active took 5-14 iterations where one without took 2.
-The quadratic model is minimised:
+for a quartic ``w e^4`` is a third of its curvature. On the 100 position problems of the paper flight
+(the tilt cone's quartic active in 38), Gauss-Newton took 8.4 iterations on average with the cone as
+a residual (20, the cap, at most; first moves up to 7e-2 normalised units from the converged
+solution) and 4.7 with it as a penalty (19 at most; 4e-5 units), as many as Newton's exact Hessian
+needed (4.6), at a sixth of the cost per iteration. The quadratic model is minimised:
 
 * up to three decisions, by enumerating the ``3^n`` active sets (:func:`box_qp_enumeration`),
   branch-free and cheap;
