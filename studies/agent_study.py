@@ -98,7 +98,7 @@ def study(controller: str, reward: str, agents: list[str], runs: Path, results: 
 
 TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
               "oracle", "mpc", "lqr", "nmpc")
-"""The rows of :func:`table`, each shown when its evaluation has it (an agent's row is named after its run folder)."""
+"""The rows of :func:`table`, each shown when its evaluation has it (an agent's is its run folder's ``policy:`` row)."""
 
 
 def _interval(stat: dict | None, sign: bool = True) -> str:
@@ -119,9 +119,10 @@ def table(results: Path) -> str:
         data = json.loads(path.read_text())
         summary = data["summary"]
         for row in TABLE_ROWS:
-            if row not in summary:
+            key = f"policy:{row}" if row in AGENTS else row
+            if key not in summary:
                 continue
-            stats = summary[row]
+            stats = summary[key]
             label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
             gain = stats.get("oracle_gain_share")
             share = f"{100 * gain['mean']:.0f} % [{100 * gain['lo']:.0f}, {100 * gain['hi']:.0f}]" if gain else ""
