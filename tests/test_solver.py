@@ -46,12 +46,14 @@ def test_active_set_qp_equals_scipys_bounded_least_squares(seed, n, warm):
 
 
 def test_active_set_qp_from_the_solution_stops_at_once():
+    """From its own solution the QP needs one factorisation: the zero step and the multipliers' check
+    are one iteration."""
     rng = np.random.default_rng(11)
     a, b, lo, hi = _random_least_squares(rng, 12)
     h, g = (a.T @ a).ravel(order="F"), -a.T @ b
     solution, first, _ = _qp(12)(h, g, lo, hi, np.zeros(12))
     again, second, optimal = _qp(12)(h, g, lo, hi, solution)
-    assert optimal[0] == 1 and second[0] <= 2 < first[0]
+    assert optimal[0] == 1 and second[0] == 1 < first[0]
     np.testing.assert_allclose(again, solution, atol=1e-12)
 
 

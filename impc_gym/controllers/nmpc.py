@@ -39,12 +39,17 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     ``|r(d, p)|^2 / 2``, the condensed QP's data, built stage by stage.
 
     The input residuals are linear in the inputs and each state's residuals depend on that state
-    alone, so the model needs only the states' sensitivities to the inputs,
-    ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each stage's Jacobians ``A_k``, ``B_k``: causal
-    (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian ``sum_k G_k' C_k' C_k G_k`` (``C_k`` the
-    state residuals' Jacobian; plus the inputs' constant part) is assembled on the growing blocks.
-    Every stage is a call of one small generated function: the C stays small where differentiating the
-    whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
+    alone: with ``C_k`` the Jacobian of the residuals of ``x_(k+1)`` and ``r_k`` their values, the
+    state part of the Hessian is ``sum_k G_k' C_k' C_k G_k``, ``G_k = dx_(k+1)/dd`` the states'
+    sensitivities (causal: ``G_k`` has ``4 (k+1)`` nonzero columns, ``G_k = [A_k G_(k-1), B_k]`` from
+    each stage's Jacobians ``A_k``, ``B_k``). Its block row ``k`` left of the diagonal is ``B_k' M_k``,
+    by the backward (adjoint) recursion ``M_k = C_k' C_k G_k + A_(k+1)' M_(k+1)`` restricted to
+    ``G_k``'s columns, and the gradient's block ``k`` is ``B_k' l_k``, ``l_k = C_k' r_k + A_(k+1)'
+    l_(k+1)``; the upper triangle is the mirror of the lower. Every product is on the stages' small
+    sparse blocks: forming the ``4 (k+1)``-square products ``(C_k G_k)' (C_k G_k)`` and adding them
+    into the 72-square Hessian took 0.36 ms of a 0.73-ms control step, this 0.16 ms. Every stage is a
+    call of one small generated function: the C stays small where differentiating the whole rollout
+    symbolically generated 23 MB that the compiler could not digest in ten minutes.
     """
     n, nd = problem.s.horizon, problem.n_dec
     n_par = problem.problem.residual.size1_in(1)
@@ -60,23 +65,34 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
                                                        ca.horzcat(*problem.tracked_references(par_s))])
     w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
     state_residuals = problem.tracked_residuals(x, w_s, ref_s)
-    stage_residuals = ca.Function("nmpc_state_residuals", [x, w_s, ref_s],
-                                  [state_residuals, ca.jacobian(state_residuals, x)], {"cse": True})
+    rows = ca.jacobian(state_residuals, x)
+    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s], [rows.T @ rows, rows.T @ state_residuals],
+                              {"cse": True})
 
     d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
     weights, refs = references(par)
-    hess = ca.MX(input_jacobian.T @ input_jacobian)
-    grad = ca.mtimes(input_jacobian.T, inputs(d, par))
-    state = par[0:STATE_SIZE]
-    sensitivity = None
+    state, sensitivity = par[0:STATE_SIZE], None
+    stages = []  # (A_k, B_k, G_k, C_k' C_k, C_k' r_k)
     for k in range(n):
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
         sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
-        residual, rows = stage_residuals(state, weights[:, k], refs[:, k])
-        jac = ca.mtimes(rows, sensitivity)  # 10 x 4 (k + 1)
+        stages.append((a, b, sensitivity, *state_model(state, weights[:, k], refs[:, k])))
+    block_rows, gradient = [None] * n, [None] * n
+    m = adjoint = None
+    for k in reversed(range(n)):
+        _, b, sensitivity, curvature, slope = stages[k]
         size = 4 * (k + 1)
-        hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
-        grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
+        if m is None:
+            m, adjoint = ca.mtimes(curvature, sensitivity), slope
+        else:
+            a_next = stages[k + 1][0].T
+            m = ca.mtimes(curvature, sensitivity) + ca.mtimes(a_next, m[:, :size])
+            adjoint = slope + ca.mtimes(a_next, adjoint)
+        block_rows[k] = ca.horzcat(ca.mtimes(b.T, m), ca.MX(INPUT_SIZE, nd - size))
+        gradient[k] = ca.mtimes(b.T, adjoint)
+    lower = ca.tril(ca.vertcat(*block_rows))
+    hess = ca.MX(input_jacobian.T @ input_jacobian) + lower + ca.tril(lower, False).T
+    grad = ca.mtimes(input_jacobian.T, inputs(d, par)) + ca.vertcat(*gradient)
     return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
 
 

@@ -7,9 +7,9 @@
   branch-free and cheap;
 * beyond, by a primal active-set method (:func:`active_set_box_qp`): each iteration solves the
   reduced Newton system on the free decisions (CasADi's sparse LDL, generated as C) and then either
-  steps until a bound blocks (that bound joins the working set) or, once the step is zero, releases
-  the bound with the most negative multiplier. It is finite for a strictly convex QP (every
-  iteration lowers the cost or shrinks the working set) and its answer is exact, so a converged
+  steps until a bound blocks (that bound joins the working set) or, at the minimiser on the working
+  set's face, releases the bound with the most negative multiplier (in the same iteration). It is
+  finite for a strictly convex QP (every iteration lowers the cost or shrinks the working set) and its answer is exact, so a converged
   Gauss-Newton iteration stops on a KKT point of the nonlinear problem, as IPOPT does.
 
 Why hand-written rather than CasADi's ``qpsol`` plugins: the whole solve (residuals, Jacobians, the
@@ -76,7 +76,13 @@ def box_qp_enumeration(h, g, lo, hi):
 
 def _active_set_iteration(n: int) -> ca.Function:
     """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
-    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``."""
+    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``.
+
+    The step to the minimiser on the working set's face is taken up to the first blocking bound,
+    which joins the set. Where no bound blocks, the new point is that minimiser, so its multipliers
+    are checked in the same iteration (optimal, or the most negative one released): a QP whose
+    first working set is right costs one factorisation, not a second one that only finds a zero step.
+    """
     s, at_lo, at_hi = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n)
     h, g, lo, hi = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
     fixed = at_lo + at_hi
@@ -86,21 +92,24 @@ def _active_set_iteration(n: int) -> ca.Function:
     step = -ca.solve(reduced, free * grad, "ldl")
     scale = 1 + ca.norm_inf(s)
     stationary = ca.norm_inf(step) <= 1e-11 * scale
-    # Multipliers of the working bounds (>= 0 at the optimum); released: the most negative one.
-    multipliers = (at_lo - at_hi) * grad + (1 - fixed) * _BIG
-    worst = ca.mmin(multipliers)
-    optimal = ca.logic_and(stationary, worst >= -1e-10 * (1 + ca.norm_inf(grad)))
-    release = ca.logic_and(ca.logic_not(optimal), stationary) * (multipliers <= worst)
-    # Otherwise the longest step along ``step`` that stays feasible; the first blocking bound joins.
+    # The longest step along ``step`` that stays feasible; the first blocking bound joins.
     toward_lo, toward_hi = free * (step < -1e-14 * scale), free * (step > 1e-14 * scale)
     moving = toward_lo + toward_hi
     safe_step = step + (1 - moving)
     ratio = ca.fmax((toward_lo * (lo - s) + toward_hi * (hi - s)) / safe_step, 0) + (1 - moving) * _BIG
     nearest = ca.mmin(ratio)
     length = ca.fmin(1.0, nearest)
-    blocked = ca.logic_not(stationary) * (nearest < 1.0) * moving * (ratio <= nearest)
+    face_minimum = ca.logic_or(stationary, nearest >= 1.0)
+    blocked = ca.logic_not(face_minimum) * moving * (ratio <= nearest)
     moved = s + ca.logic_not(stationary) * length * step
     moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
+    # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum); released:
+    # the most negative one.
+    grad = ca.mtimes(h, moved) + g
+    multipliers = (at_lo - at_hi) * grad + free * _BIG
+    worst = ca.mmin(multipliers)
+    optimal = ca.logic_and(face_minimum, worst >= -1e-10 * (1 + ca.norm_inf(grad)))
+    release = ca.logic_and(ca.logic_not(optimal), face_minimum) * (multipliers <= worst)
     new_lo = at_lo * (1 - release) + blocked * toward_lo
     new_hi = at_hi * (1 - release) + blocked * toward_hi
     return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, h, g, lo, hi],
