@@ -57,12 +57,27 @@ def test_active_set_qp_from_the_solution_stops_at_once():
     np.testing.assert_allclose(again, solution, atol=1e-12)
 
 
+def test_active_set_qp_adds_and_releases_bounds_in_batches():
+    """From a start with no bound in the working set, the QP reaches solutions with 11-31 active bounds
+    in at most half as many iterations: the projected steps add several bounds at once, and every
+    bound with a negative multiplier is released together."""
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        a, b, lo, hi = _random_least_squares(rng, 36)
+        s, iterations, optimal = _qp(36)((a.T @ a).ravel(order="F"), -20 * a.T @ b, lo, hi, np.zeros(36))
+        active = int(np.sum((s <= lo) | (s >= hi)))
+        assert optimal[0] == 1 and active >= 10
+        assert iterations[0] <= active / 2
+        reference = scipy.optimize.lsq_linear(a, 20 * b, bounds=(lo, hi), method="bvls", tol=1e-14).x
+        np.testing.assert_allclose(s, reference, atol=1e-9 * (1 + np.abs(reference).max()))
+
+
 def test_active_set_qp_is_feasible_even_when_stopped_early():
     rng = np.random.default_rng(5)
     a, b, lo, hi = _random_least_squares(rng, 36)
-    capped = compiled(active_set_box_qp(36, 3))
+    capped = compiled(active_set_box_qp(36, 1))
     s, iterations, optimal = capped((a.T @ a).ravel(order="F"), -a.T @ b, lo, hi, np.zeros(36))
-    assert iterations[0] == 3 and optimal[0] == 0
+    assert iterations[0] == 1 and optimal[0] == 0
     assert np.all(s >= lo) and np.all(s <= hi)
 
 

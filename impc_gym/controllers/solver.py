@@ -7,10 +7,11 @@
   branch-free and cheap;
 * beyond, by a primal active-set method (:func:`active_set_box_qp`): each iteration solves the
   reduced Newton system on the free decisions (CasADi's sparse LDL, generated as C) and then either
-  steps until a bound blocks (that bound joins the working set) or, at the minimiser on the working
-  set's face, releases the bound with the most negative multiplier (in the same iteration). It is
-  finite for a strictly convex QP (every iteration lowers the cost or shrinks the working set) and its answer is exact, so a converged
-  Gauss-Newton iteration stops on a KKT point of the nonlinear problem, as IPOPT does.
+  steps until a bound blocks (that bound joins the working set; or a projected step adds every
+  bound it crosses, where that costs less) or, at the minimiser on the working set's face, releases
+  every bound with a negative multiplier (in the same iteration). No iteration raises the cost, an
+  iteration cap bounds the work, and its answer is exact, so a converged Gauss-Newton iteration
+  stops on a KKT point of the nonlinear problem, as IPOPT does.
 
 Why hand-written rather than CasADi's ``qpsol`` plugins: the whole solve (residuals, Jacobians, the
 QP's iterations and the early stops) becomes one generated C function with no Python in the loop
@@ -34,6 +35,9 @@ LINE_SEARCH = tuple(0.5**k for k in range(9))
 
 ARMIJO = 1e-4
 """Share of the predicted decrease a step must achieve to be accepted."""
+
+PROJECTED_LENGTHS = (1.0, 0.5, 0.25, 0.125)
+"""Lengths of the projected steps the box QP's active-set iteration tries beside the first blocking bound."""
 
 _BIG = 1e30
 """Stands for infinity in masked minima: inf times a zero mask would be NaN."""
@@ -74,14 +78,22 @@ def box_qp_enumeration(h, g, lo, hi):
     return best
 
 
+def _quadratic(h, g, s):
+    return 0.5 * ca.dot(s, ca.mtimes(h, s)) + ca.dot(g, s)
+
+
 def _active_set_iteration(n: int) -> ca.Function:
     """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
     ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``.
 
     The step to the minimiser on the working set's face is taken up to the first blocking bound,
-    which joins the set. Where no bound blocks, the new point is that minimiser, so its multipliers
-    are checked in the same iteration (optimal, or the most negative one released): a QP whose
-    first working set is right costs one factorisation, not a second one that only finds a zero step.
+    which joins the set; or, where that costs less, a projection onto the box of the step at one of
+    :data:`PROJECTED_LENGTHS`, every bound it crosses joining the set. Where no bound blocks, the new
+    point is the face's minimiser, so its multipliers are checked in the same iteration: optimal, or
+    every bound with a negative multiplier released. The cost never rises. Why batches: the NMPC's
+    QPs at a flight's first steps, from the hover plan, added 40-48 bounds one 70-us factorisation
+    at a time, then released some one at a time; and a QP whose first working set is right now costs
+    one factorisation, not a second that only finds a zero step.
     """
     s, at_lo, at_hi = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n)
     h, g, lo, hi = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
@@ -103,13 +115,22 @@ def _active_set_iteration(n: int) -> ca.Function:
     blocked = ca.logic_not(face_minimum) * moving * (ratio <= nearest)
     moved = s + ca.logic_not(stationary) * length * step
     moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
-    # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum); released:
-    # the most negative one.
+    best = _quadratic(h, g, moved)
+    for trial in PROJECTED_LENGTHS:
+        full = s + trial * step
+        projected = ca.fmin(ca.fmax(full, lo), hi)
+        value = _quadratic(h, g, projected)
+        project = ca.logic_and(ca.logic_not(face_minimum), value < best)
+        moved = ca.if_else(project, projected, moved)
+        blocked = ca.if_else(project, toward_lo * (full <= lo) + toward_hi * (full >= hi), blocked)
+        best = ca.if_else(project, value, best)
+    # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum).
     grad = ca.mtimes(h, moved) + g
     multipliers = (at_lo - at_hi) * grad + free * _BIG
     worst = ca.mmin(multipliers)
-    optimal = ca.logic_and(face_minimum, worst >= -1e-10 * (1 + ca.norm_inf(grad)))
-    release = ca.logic_and(ca.logic_not(optimal), face_minimum) * (multipliers <= worst)
+    tolerance = 1e-10 * (1 + ca.norm_inf(grad))
+    optimal = ca.logic_and(face_minimum, worst >= -tolerance)
+    release = ca.logic_and(ca.logic_not(optimal), face_minimum) * (multipliers < -tolerance)
     new_lo = at_lo * (1 - release) + blocked * toward_lo
     new_hi = at_hi * (1 - release) + blocked * toward_hi
     return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, h, g, lo, hi],
