@@ -50,43 +50,56 @@ def _random_problem(rng, controller, flight) -> tuple[np.ndarray, np.ndarray]:
     return z, np.tile(u_prev / UNIT, controller.settings.horizon)
 
 
-def test_converged_iterations_find_ipopts_solution_on_random_states(reference, flight):
+@pytest.fixture(scope="module")
+def converged() -> NMPController:
+    """The real-time iteration's model and QP iterated to convergence (steps below 1e-7 units)."""
+    return NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50, step_tol=1e-7))
+
+
+def test_converged_iterations_find_ipopts_solution_on_random_states(reference, flight, converged):
     """The real-time iteration's Gauss-Newton model and QP, iterated to convergence, reach the same
     KKT point as IPOPT on the same problem from the same start: every planned input within 1e-4 u_max
     (IPOPT stops at tolerance 1e-12, the iterations at steps below 1e-7 units)."""
-    fast = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50))
     rng = np.random.default_rng(4)
     for _ in range(5):
-        z, warm = _random_problem(rng, fast, flight)
-        plan, _ = fast._solve(z, warm)
+        z, warm = _random_problem(rng, converged, flight)
+        plan, _ = converged._solve(z, warm)
         expected, _ = reference._solve(z, warm)
         assert np.abs(plan - expected).max() * UNIT <= 1e-4 * P.u_max
 
 
-def test_one_real_time_iteration_from_the_solution_of_a_moment_before_tracks_ipopt(reference, flight):
+def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(reference, flight, converged):
     """In flight each iteration starts from the previous step's solution: started from IPOPT's solution
     of the same state 0.01 s earlier in the target's time (the target has moved 6 cm), one iteration's
-    first input is within 2 % of u_max (0.1 of the paper's normalised units, a tenth of the per-step rate
-    limit) of IPOPT's converged one: a Gauss-Newton step contracts the warm start's distance to the
+    first input, and the default's (more iterations while the steps are large), are within 0.2 % of
+    u_max of IPOPT's converged one: a Gauss-Newton step contracts the warm start's distance to the
     optimum, it does not remove it, and what is left is caught up in the next steps (the closed loops'
     flight times are compared in ``benchmarks/bench_nmpc.py``). At the optimum itself the iteration stays
-    put (1e-4 u_max)."""
-    fast = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+    put (1e-4 u_max). Compared only where the iterations, converged, reach IPOPT's KKT point: at one of
+    these five perturbed states the problem has another minimum near the start, and IPOPT and the
+    converged iterations end 20 % of u_max apart (the comparison would then be of local minima)."""
+    one = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=1))
+    default = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
     rng = np.random.default_rng(7)
-    sl = fast.problem.layout.slices
+    sl = one.problem.layout.slices
+    compared = 0
     for _ in range(5):
-        z, warm = _random_problem(rng, fast, flight)
+        z, warm = _random_problem(rng, one, flight)
         before = z.copy()
-        before[sl["t"]] -= 0.01
         target = paper_scenario().target
-        fast.problem.write_inputs(before, float(z[sl["t"]][0]) - 0.01, z[sl["x"]], z[sl["u_prev"]], z[sl["x"]],
-                                  initial_estimate(), 0.0, fast.problem.table(target), 2.0, 0.5, 1.0)
+        one.problem.write_inputs(before, float(z[sl["t"]][0]) - 0.01, z[sl["x"]], z[sl["u_prev"]], z[sl["x"]],
+                                 initial_estimate(), 0.0, one.problem.table(target), 2.0, 0.5, 1.0)
         start, _ = reference._solve(before, warm)
         expected, _ = reference._solve(z, start)
-        plan, _ = fast._solve(z, start)
-        assert np.abs(plan[:4] - expected[:4]).max() * UNIT <= 0.02 * P.u_max
-        at_optimum, _ = fast._solve(z, expected)
+        if np.abs(converged._solve(z, start)[0] - expected).max() * UNIT > 1e-4 * P.u_max:
+            continue
+        compared += 1
+        for controller in (one, default):
+            plan, _ = controller._solve(z, start)
+            assert np.abs(plan[:4] - expected[:4]).max() * UNIT <= 0.002 * P.u_max
+        at_optimum, _ = one._solve(z, expected)
         assert np.abs(at_optimum - expected).max() * UNIT <= 1e-4 * P.u_max
+    assert compared >= 4
 
 
 def test_bounds_and_rate_limits_hold_in_a_hard_flight():

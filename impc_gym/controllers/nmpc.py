@@ -29,10 +29,6 @@ from impc_gym.controllers.reference import IpoptSubProblem
 from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
 from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
 
-STEP_TOL = 1e-7
-"""With ``NMPCSettings.iterations > 1``, the iterations of a control step stop once a step is below
-this (normalised input units)."""
-
 
 def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     """The Gauss-Newton model of the NMPC at the inputs ``d``: ``(d, p) -> (hessian, gradient)`` of
@@ -173,12 +169,13 @@ class NMPController(EstimatingIMPC):
         return ca.Function("nmpc_setup", [z], [*self.problem.setup(z)])
 
     def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations (or
-        fewer, once a step is below :data:`STEP_TOL`) from ``warm``, and the updated estimate."""
+        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations from
+        ``warm`` (fewer once a step is below ``settings.step_tol``), and the updated estimate."""
+        s = self.settings
         model, qp, cost = self._functions()
         plan = warm
         model.inputs[0][:] = z
-        for _ in range(self.settings.iterations):
+        for _ in range(s.iterations):
             model.inputs[1][:] = plan
             hess, grad, lo, hi, estimate, par, value = model.evaluate()
             delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
@@ -186,7 +183,8 @@ class NMPController(EstimatingIMPC):
             self.stats.unconverged += int(self._qp_unfinished)
             delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
             plan = plan + delta
-            if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
+            # "not >" also stops on NaN, which the caller rejects.
+            if not np.abs(delta).max() > s.step_tol:
                 break
         return plan, estimate.copy()
 

@@ -104,11 +104,19 @@ class NMPCSettings:
         q_i, t_o, alpha, time_reading: the IMPC term (see the module docstring); ``q_i = 0`` is the NMPC.
         mass_estimate, observer_gain: the observer (force and mass-scale filter, or a lumped force
             with ``observer_gain``), the cascade's :mod:`~impc_gym.controllers.observer`.
-        iterations: Gauss-Newton iterations per control step: 1 is the real-time iteration (the
-            next step continues from where this one stopped, on the shifted solution).
-        qp_iterations: most active-set iterations of the box QP of one iteration (each adds or
-            releases one bound; 40 left a QP unfinished often enough that the paper flight crashed,
-            150 was reached twice in the paper flight).
+        iterations: most Gauss-Newton iterations per control step; 1 is the pure real-time
+            iteration (the next step continues from where this one stopped, on the shifted
+            solution).
+        step_tol: a control step's iterations stop once a step is below this (largest change of a
+            normalised input; 0.1 is a tenth of the rate limit per control step): one iteration a
+            step tracks the moving optimum and lags it, most in a flight's transient, where the
+            steps are large. The IMPC's paper circle (``t_o = 2.4``) was first crossed at 2.21 s with
+            one iteration a step, at 2.17 s (as IPOPT's closed loop) with 0.1 and up to 10, at 1.15
+            iterations a step on average over a 5-s flight (0.2: 2.18 s, 1.06; 0.03: 2.17 s, 1.37).
+        qp_iterations: most active-set iterations of the box QP of one iteration (40 left a QP
+            unfinished often enough that the paper flight crashed when each iteration added or
+            released one bound; they are now made in batches, and the paper flight's largest QP
+            takes 39).
     """
 
     control_dt: float = 0.01
@@ -129,13 +137,15 @@ class NMPCSettings:
     time_reading: TimeReading = "current"
     mass_estimate: bool = True
     observer_gain: float = 0.3
-    iterations: int = 1
+    iterations: int = 10
+    step_tol: float = 0.1
     qp_iterations: int = 150
 
     def __post_init__(self) -> None:
         checks = {"control_dt": (1e-3, 0.5), "dt": (1e-3, 0.5), "q": (0.0, 1e6), "velocity_weight": (0.0, 1e6),
                   "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "max_tilt": (0.05, 1.4), "tilt_weight": (0.0, 1e6), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
-                  "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0)}
+                  "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0),
+                  "step_tol": (0.0, 5.0)}
         for name, (lo, hi) in checks.items():
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -303,8 +313,18 @@ class NMPCProblem:
         return par, lo, hi, estimate
 
     # -- run-time helpers (NumPy) -----------------------------------------------------------------
+    @cached_property
+    def _table_stride(self) -> int:
+        """Rows of :meth:`table` per half stage: its grid divides both the control period (the flight
+        times it is read at, so it reads rows instead of evaluating the target: 25 against 8 us a
+        step) and the half stage (the times it is read for)."""
+        half = self.s.dt / 2 / self.s.control_dt
+        per_control = next((m for m in range(1, 101) if abs(half * m - round(half * m)) < 1e-9), None)
+        return 1 if per_control is None else round(half * per_control)
+
     def table(self, target) -> TargetTable:
-        return TargetTable(target, self.s.dt / 2)
+        """The target's kinematics on the grid :meth:`write_inputs` reads."""
+        return TargetTable(target, self.s.dt / 2 / self._table_stride)
 
     def write_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, estimate, observe, table: TargetTable, t_o, alpha,
                      q_i) -> None:
@@ -312,7 +332,8 @@ class NMPCProblem:
         sl = self.layout.slices
         z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["estimate"]] = x, u_prev, x_prev, estimate
         z[sl["observe"]], z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = observe, t, t_o, alpha, q_i
-        rows = table.window(t, 0, 2 * self.n_nodes)
+        stride = self._table_stride
+        rows = table.window(t, 0, stride * (2 * self.n_nodes - 1) + 1)[::stride]
         target = z[sl["target"]].reshape(self.n_nodes, TARGET_ROWS)
         target[:, 0:6] = rows[0::2, 0:6]
         target[:, 6:12] = rows[1::2, 3:9]

@@ -82,6 +82,29 @@ def _quadratic(h, g, s):
     return 0.5 * ca.dot(s, ca.mtimes(h, s)) + ca.dot(g, s)
 
 
+def _projected_search(n: int) -> ca.Function:
+    """``(face_minimum, s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked) -> (moved,
+    blocked)``: the cheapest of ``moved`` (the step to the first blocking bound, which joins the
+    ``blocked`` set) and the projections onto the box of ``s + length * step`` for the
+    :data:`PROJECTED_LENGTHS` (with the bounds each crosses). A conditional call: at a face's
+    minimiser (most iterations) nothing is evaluated."""
+    names = ("s", "step", "h", "g", "lo", "hi", "toward_lo", "toward_hi", "moved", "blocked")
+    syms = [ca.MX.sym(name, n, n if name == "h" else 1) for name in names]
+    s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked = syms
+    best = _quadratic(h, g, moved)
+    for trial in PROJECTED_LENGTHS:
+        full = s + trial * step
+        projected = ca.fmin(ca.fmax(full, lo), hi)
+        value = _quadratic(h, g, projected)
+        cheaper = value < best
+        moved = ca.if_else(cheaper, projected, moved)
+        blocked = ca.if_else(cheaper, toward_lo * (full <= lo) + toward_hi * (full >= hi), blocked)
+        best = ca.if_else(cheaper, value, best)
+    search = ca.Function(f"projected_search_{n}", syms, [moved, blocked])
+    keep = ca.Function(f"projected_keep_{n}", syms, [syms[-2], syms[-1]])
+    return ca.Function.conditional(f"projected_maybe_{n}", [search, keep], search)
+
+
 def _active_set_iteration(n: int) -> ca.Function:
     """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
     ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``.
@@ -115,15 +138,7 @@ def _active_set_iteration(n: int) -> ca.Function:
     blocked = ca.logic_not(face_minimum) * moving * (ratio <= nearest)
     moved = s + ca.logic_not(stationary) * length * step
     moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
-    best = _quadratic(h, g, moved)
-    for trial in PROJECTED_LENGTHS:
-        full = s + trial * step
-        projected = ca.fmin(ca.fmax(full, lo), hi)
-        value = _quadratic(h, g, projected)
-        project = ca.logic_and(ca.logic_not(face_minimum), value < best)
-        moved = ca.if_else(project, projected, moved)
-        blocked = ca.if_else(project, toward_lo * (full <= lo) + toward_hi * (full >= hi), blocked)
-        best = ca.if_else(project, value, best)
+    moved, blocked = _projected_search(n)(face_minimum, s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked)
     # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum).
     grad = ca.mtimes(h, moved) + g
     multipliers = (at_lo - at_hi) * grad + free * _BIG
