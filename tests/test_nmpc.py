@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from impc_gym.controllers import NMPController, NMPCSettings, make_controller
-from impc_gym.controllers.nmpc import ReferenceNMPC
+from impc_gym.controllers.nmpc import ReferenceNMPC, condensed_gauss_newton_model
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, paper_scenario
@@ -54,6 +55,26 @@ def _random_problem(rng, controller, flight) -> tuple[np.ndarray, np.ndarray]:
 def converged() -> NMPController:
     """The real-time iteration's model and QP iterated to convergence (steps below 1e-7 units)."""
     return NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50, step_tol=1e-7))
+
+
+def test_the_condensed_model_is_the_residuals_gauss_newton_model(flight):
+    """The stage-by-stage Hessian and gradient equal ``J'J`` and ``J'r`` of the whole problem's residuals
+    differentiated by CasADi, at random states, with inputs randomly off the hover plan."""
+    controller = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+    residual = controller.problem.problem.residual
+    d, par = ca.MX.sym("d", residual.size1_in(0)), ca.MX.sym("p", residual.size1_in(1))
+    jacobian = ca.Function("jacobian", [d, par], [ca.jacobian(residual(d, par), d), residual(d, par)])
+    model = condensed_gauss_newton_model(controller.problem)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        z, warm = _random_problem(rng, controller, flight)
+        parameter = controller._setup()(z)[0]
+        inputs = np.clip(warm + rng.uniform(-0.5, 0.5, warm.size), 0.0, PAPER_INPUT_SCALE)
+        jac, res = (np.asarray(v) for v in jacobian(inputs, parameter))
+        hess, grad = (np.asarray(v) for v in model(inputs, parameter))
+        assert np.isfinite(jac).all() and np.isfinite(res).all()
+        np.testing.assert_allclose(hess, jac.T @ jac, rtol=0, atol=1e-12 * np.abs(hess).max())
+        np.testing.assert_allclose(grad.ravel(), jac.T @ res.ravel(), rtol=0, atol=1e-12 * np.abs(grad).max())
 
 
 def test_converged_iterations_find_ipopts_solution_on_random_states(reference, flight, converged):

@@ -41,19 +41,23 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     each stage's Jacobians ``A_k``, ``B_k``). Its block row ``k`` left of the diagonal is ``B_k' M_k``,
     by the backward (adjoint) recursion ``M_k = C_k' C_k G_k + A_(k+1)' M_(k+1)`` restricted to
     ``G_k``'s columns, and the gradient's block ``k`` is ``B_k' l_k``, ``l_k = C_k' r_k + A_(k+1)'
-    l_(k+1)``; the upper triangle is the mirror of the lower. Every product is on the stages' small
-    sparse blocks: forming the ``4 (k+1)``-square products ``(C_k G_k)' (C_k G_k)`` and adding them
-    into the 72-square Hessian took 0.36 ms of a 0.73-ms control step, this 0.16 ms. Every stage is a
-    call of one small generated function: the C stays small where differentiating the whole rollout
-    symbolically generated 23 MB that the compiler could not digest in ten minutes.
+    l_(k+1)``; the upper triangle is the mirror of the lower.
+
+    Why so: forming the ``4 (k+1)``-square products ``(C_k G_k)' (C_k G_k)`` and adding them into the
+    72-square Hessian took 0.36 ms of a 0.73-ms control step. The recursions work on one input's
+    ``12 x 4`` column block at a time, by two small generated kernels mapped over the blocks (a loop
+    in the C, on the stages' sparse Jacobians): 0.09 ms, where the same products as sparse matrix
+    operations of the whole blocks took 0.16 ms. Every stage is a call of one small generated
+    function: the C stays small where differentiating the whole rollout symbolically generated
+    23 MB that the compiler could not digest in ten minutes.
     """
     n, nd = problem.s.horizon, problem.n_dec
     n_par = problem.problem.residual.size1_in(1)
     x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
     force, mass_scale = ca.SX.sym("force", 3), ca.SX.sym("mass_scale")
     x_next = problem.stage_model(x, u, force, mass_scale)
-    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale],
-                         [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)], {"cse": True})
+    a_x, b_x = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
+    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale], [x_next, a_x, b_x], {"cse": True})
     d_s, par_s = ca.SX.sym("d", nd), ca.SX.sym("p", n_par)
     inputs = ca.Function("nmpc_input_residuals", [d_s, par_s], [problem.input_residuals(d_s, par_s)])
     input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
@@ -62,8 +66,17 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
     state_residuals = problem.tracked_residuals(x, w_s, ref_s)
     rows = ca.jacobian(state_residuals, x)
-    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s], [rows.T @ rows, rows.T @ state_residuals],
+    curvature_x = rows.T @ rows
+    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s], [curvature_x, rows.T @ state_residuals],
                               {"cse": True})
+    # The kernels on one input's column block: G -> A G (forward), and (C'C, A_next, B, G, M_next) ->
+    # (M, B' M) (backward), on the stages' sparsity.
+    a_s, b_s = ca.SX.sym("a", a_x.sparsity()), ca.SX.sym("b", b_x.sparsity())
+    q_s = ca.SX.sym("q", curvature_x.sparsity())
+    g_s, m_s = ca.SX.sym("g", STATE_SIZE, INPUT_SIZE), ca.SX.sym("m", STATE_SIZE, INPUT_SIZE)
+    forward = ca.Function("nmpc_sensitivity_block", [a_s, g_s], [a_s @ g_s], {"cse": True})
+    m_new = q_s @ g_s + a_s.T @ m_s
+    backward = ca.Function("nmpc_hessian_block", [q_s, a_s, b_s, g_s, m_s], [m_new, b_s.T @ m_new], {"cse": True})
 
     d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
     weights, refs = references(par)
@@ -71,20 +84,21 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     stages = []  # (A_k, B_k, G_k, C_k' C_k, C_k' r_k)
     for k in range(n):
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
-        sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
+        sensitivity = b if sensitivity is None else ca.horzcat(forward.map(k, [True, False], [False])(a, sensitivity), b)
         stages.append((a, b, sensitivity, *state_model(state, weights[:, k], refs[:, k])))
     block_rows, gradient = [None] * n, [None] * n
     m = adjoint = None
     for k in reversed(range(n)):
         _, b, sensitivity, curvature, slope = stages[k]
         size = 4 * (k + 1)
-        if m is None:
-            m, adjoint = ca.mtimes(curvature, sensitivity), slope
+        if m is None:  # the last stage: no later stage to propagate
+            a_next, m, adjoint = ca.MX(a_x.sparsity(), 0), ca.MX.zeros(STATE_SIZE, size), slope
         else:
-            a_next = stages[k + 1][0].T
-            m = ca.mtimes(curvature, sensitivity) + ca.mtimes(a_next, m[:, :size])
-            adjoint = slope + ca.mtimes(a_next, adjoint)
-        block_rows[k] = ca.horzcat(ca.mtimes(b.T, m), ca.MX(INPUT_SIZE, nd - size))
+            a_next = stages[k + 1][0]
+            m, adjoint = m[:, :size], slope + ca.mtimes(a_next.T, adjoint)
+        m, row = backward.map(k + 1, [True, True, True, False, False], [False, False])(curvature, a_next, b,
+                                                                                      sensitivity, m)
+        block_rows[k] = ca.horzcat(row, ca.MX(INPUT_SIZE, nd - size))
         gradient[k] = ca.mtimes(b.T, adjoint)
     lower = ca.tril(ca.vertcat(*block_rows))
     hess = ca.MX(input_jacobian.T @ input_jacobian) + lower + ca.tril(lower, False).T
