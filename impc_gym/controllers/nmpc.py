@@ -187,15 +187,20 @@ class NMPController(EstimatingIMPC):
         ``warm`` (fewer once a step is below ``settings.step_tol``), and the updated estimate."""
         s = self.settings
         model, qp, cost = self._functions()
-        plan = warm
+        plan, rest = warm, np.zeros_like(warm)
         model.inputs[0][:] = z
         for _ in range(s.iterations):
             model.inputs[1][:] = plan
             hess, grad, lo, hi, estimate, par, value = model.evaluate()
-            delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
+            # The QP starts where the last one ended (the part of its step the line search cut off):
+            # on the bounds it found, which a shortened step leaves. From the plan itself, the first
+            # step's later iterations rebuilt their working sets, 30-38 factorisations each.
+            delta, _, optimal = qp(hess, grad, lo, hi, rest)
             self._qp_unfinished = optimal[0] == 0
             self.stats.unconverged += int(self._qp_unfinished)
-            delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
+            length = self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
+            rest = (1 - length) * delta
+            delta *= length
             plan = plan + delta
             # "not >" also stops on NaN, which the caller rejects.
             if not np.abs(delta).max() > s.step_tol:
