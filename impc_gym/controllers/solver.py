@@ -39,6 +39,9 @@ ARMIJO = 1e-4
 PROJECTED_LENGTHS = (1.0, 0.5, 0.25, 0.125)
 """Lengths of the projected steps the box QP's active-set iteration tries beside the first blocking bound."""
 
+QP_BLOCK = 10
+"""Active-set iterations per conditional block of :func:`active_set_box_qp`."""
+
 _BIG = 1e30
 """Stands for infinity in masked minima: inf times a zero mask would be NaN."""
 
@@ -152,30 +155,48 @@ def _active_set_iteration(n: int) -> ca.Function:
                        [moved, new_lo, new_hi, optimal])
 
 
+def _skippable(name: str, run: ca.Function) -> ca.Function:
+    """``(optimal, *args) -> run(*args)``, or the first outputs of ``args`` passed through once
+    ``optimal`` (the last input, and the last output) is 1: a CasADi conditional call."""
+    syms = [ca.MX.sym(run.name_in(i), run.sparsity_in(i)) for i in range(run.n_in())]
+    passed = [syms[i] for i in range(run.n_out() - 1)] + [syms[-1]]
+    return ca.Function.conditional(name, [run, ca.Function(f"{name}_keep", syms, passed)], run)
+
+
 def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
     """``(h, g, lo, hi, s0) -> (s, iterations, optimal)``: the minimiser of ``s' h s / 2 + g' s`` over
     ``lo <= s <= hi`` (``h`` positive definite) by the primal active-set method, from ``s0`` clipped
     into the bounds, whose bounds that the gradient presses on form the first working set.
 
     At most ``max_iterations`` iterations; the result is feasible even when ``optimal`` is 0. Built as
-    CasADi conditional calls, so the generated C stops as soon as the QP is solved.
+    CasADi conditional calls, so the generated C stops as soon as the QP is solved: in blocks of
+    :data:`QP_BLOCK` iterations, each skipped whole once solved (skipping 149 single iterations
+    one by one cost 13 us of a 78-us QP).
     """
     iteration = _active_set_iteration(n)
     syms = [ca.MX.sym(name, *shape) for name, shape in
-            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)),
-             ("hi", (n, 1)), ("optimal", (1, 1)))]
-    run = ca.Function(f"active_set_run_{n}", syms, [*iteration(*syms[:7])])
-    keep = ca.Function(f"active_set_keep_{n}", syms, [syms[0], syms[1], syms[2], syms[7]])
-    maybe = ca.Function.conditional(f"active_set_maybe_{n}", [run, keep], run)  # optimal = 1 keeps
-    h, g, lo, hi, s0 = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n), ca.MX.sym("s0", n)
-    s = ca.fmin(ca.fmax(s0, lo), hi)
-    grad = ca.mtimes(h, s) + g
-    at_lo, at_hi = (s <= lo) * (grad >= 0), (s >= hi) * (grad <= 0) * (s > lo)
-    optimal, count = ca.MX(0), ca.MX(0)
-    for _ in range(max_iterations):
-        count = count + (1 - optimal)
-        s, at_lo, at_hi, optimal = maybe(optimal, s, at_lo, at_hi, h, g, lo, hi, optimal)
-    return ca.Function(f"active_set_box_qp_{n}", [h, g, lo, hi, s0], [s, count, optimal])
+            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("count", (1, 1)), ("h", (n, n)), ("g", (n, 1)),
+             ("lo", (n, 1)), ("hi", (n, 1)), ("optimal", (1, 1)))]
+    s, at_lo, at_hi, count, h, g, lo, hi, optimal = syms
+    moved, new_lo, new_hi, done = iteration(s, at_lo, at_hi, h, g, lo, hi)
+    single = _skippable(f"active_set_maybe_{n}", ca.Function(f"active_set_run_{n}", syms,
+                                                              [moved, new_lo, new_hi, count + 1, done]))
+
+    def block(size: int) -> ca.Function:
+        state = [s, at_lo, at_hi, count, optimal]
+        for _ in range(size):
+            state = list(single(state[-1], *state[:4], h, g, lo, hi, state[-1]))
+        return _skippable(f"active_set_block_{n}_{size}", ca.Function(f"active_set_run_block_{n}_{size}", syms, state))
+
+    h_in, g_in, lo_in, hi_in, s0 = (ca.MX.sym(name, *shape) for name, shape in
+                                    (("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)), ("hi", (n, 1)), ("s0", (n, 1))))
+    start = ca.fmin(ca.fmax(s0, lo_in), hi_in)
+    grad = ca.mtimes(h_in, start) + g_in
+    state = [start, (start <= lo_in) * (grad >= 0), (start >= hi_in) * (grad <= 0) * (start > lo_in), ca.MX(0), ca.MX(0)]
+    full, remainder = divmod(max_iterations, QP_BLOCK)
+    for size in [QP_BLOCK] * full + ([remainder] if remainder else []):
+        state = list(block(size)(state[-1], *state[:4], h_in, g_in, lo_in, hi_in, state[-1]))
+    return ca.Function(f"active_set_box_qp_{n}", [h_in, g_in, lo_in, hi_in, s0], [state[0], state[3], state[4]])
 
 
 def _positive_definite(h) -> ca.SX:
