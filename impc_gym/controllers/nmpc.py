@@ -155,10 +155,12 @@ class NMPController(EstimatingIMPC):
 
     def _functions(self) -> tuple[NumericFunction, NumericFunction, NumericFunction]:
         """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
-        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP and the cost
-        ``(d, parameter) -> |r|^2`` for the line search. Separate calls rather than one fused function:
-        fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for
-        reasons in the generated code not pinned down."""
+        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP with the cost of
+        its full step ``(hessian, gradient, lo - d, hi - d, s0, d, parameter) -> (step, iterations,
+        optimal, cost at d + step)``, and the cost ``(d, parameter) -> |r|^2`` for the line search's
+        shorter steps. The model and the QP are separate calls rather than one fused function: fused,
+        one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for reasons
+        in the generated code not pinned down."""
         if "rti" in self._own:
             return self._own["rti"]
         key = ("rti", *self._key)
@@ -172,8 +174,12 @@ class NMPController(EstimatingIMPC):
             model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost])
             d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", residual.size1_in(1))
             cost_fn = ca.Function("nmpc_cost", [d_s, par_s], [ca.sumsqr(residual(d_s, par_s))], {"cse": True})
-            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)),
-                                         compiled(cost_fn))
+            qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
+            qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
+            par_m = ca.MX.sym("p", residual.size1_in(1))
+            step, count, optimal = qp(*qp_in)
+            qp_step = ca.Function("nmpc_qp_step", [*qp_in, d, par_m], [step, count, optimal, cost_fn(d + step, par_m)])
+            NMPController._cache[key] = (compiled(model), compiled(qp_step), compiled(cost_fn))
             NMPController.builds += 1
         self._own["rti"] = NMPController._cache[key]
         return self._own["rti"]
@@ -195,10 +201,12 @@ class NMPController(EstimatingIMPC):
             # The QP starts where the last one ended (the part of its step the line search cut off):
             # on the bounds it found, which a shortened step leaves. From the plan itself, the first
             # step's later iterations rebuilt their working sets, 30-38 factorisations each.
-            delta, _, optimal = qp(hess, grad, lo, hi, rest)
+            delta, _, optimal, full = qp(hess, grad, lo, hi, rest, plan, par)
             self._qp_unfinished = optimal[0] == 0
             self.stats.unconverged += int(self._qp_unfinished)
-            length = self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
+            slope = 2 * float(grad @ delta)
+            accepted = full[0] <= value[0] + ARMIJO * slope
+            length = 1.0 if accepted else self._step_length(cost, plan, delta, par, float(value[0]), slope)
             rest = (1 - length) * delta
             delta *= length
             plan = plan + delta
@@ -209,13 +217,14 @@ class NMPController(EstimatingIMPC):
 
     @staticmethod
     def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
-        """The longest of :data:`~impc_gym.controllers.solver.LINE_SEARCH` that passes Armijo's test on
-        the cost (the shortest if none does), as the cascade's solver: a full Gauss-Newton step from a
+        """The longest of the shortened :data:`~impc_gym.controllers.solver.LINE_SEARCH` lengths that
+        passes Armijo's test on the cost (the shortest if none does; the full step, tested with the QP,
+        has failed), as the cascade's solver: a full Gauss-Newton step from a
         poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan; full
         steps crashed IMPC flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so
         every shortened step stays inside it."""
         cost.inputs[1][:] = par
-        for length in LINE_SEARCH:
+        for length in LINE_SEARCH[1:]:
             cost.inputs[0][:] = plan + length * delta
             if cost.evaluate()[0][0] <= value + ARMIJO * length * slope:
                 return length
