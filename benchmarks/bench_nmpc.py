@@ -6,15 +6,17 @@
 Figures (one core, in this process; flight times are medians over ``--repeats``):
 
 * ``nmpc_flight_ms``, ``nmpc_impc_flight_ms``: one paper-scenario flight of 5 s with the real-time
-  iteration (:class:`~impc_gym.controllers.NMPController`, defaults; IMPC at ``t_o = 2.4``);
+  iteration (:class:`~impc_gym.controllers.NMPController`, defaults: more iterations while the steps
+  are large; IMPC at ``t_o = 2.4``);
 * ``reference_impc_flight_ms``: the same IMPC flight with every control step's problem solved by IPOPT
   to convergence (:class:`~impc_gym.controllers.nmpc.ReferenceNMPC`), and ``speedup_vs_ipopt`` =
   reference / fast;
 * ``flight_time_fast``, ``flight_time_ipopt``, ``flight_time_difference``: the two closed loops' first
   crossings on the paper circle (8 s), and ``closed_loop_max_input_diff`` their largest input
   difference as a fraction of ``u_max``;
-* ``solve_us``: median, 99th percentile and maximum of one ``compute`` call (observer, setup,
-  Gauss-Newton model, QP) of the fast IMPC over the 5-s flight.
+* ``solve_us``: median, 99th percentile and maximum of one ``compute`` call (observer, setup and its
+  Gauss-Newton iterations: model, QP, line search) of the fast IMPC over the 5-s flight; the maximum
+  is the first step, whose iterations leave the hover plan.
 
 Targets: flight <= 200 ms, >= 10x IPOPT, flight times within 0.02 s, per-step p99 <= 5 ms.
 """

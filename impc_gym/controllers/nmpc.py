@@ -1,17 +1,20 @@
 """The runtime of the full-state NMPC and its IMPC: one problem over the four rotor inputs, solved every
 control step by real-time iteration, and the IPOPT reference that solves the same problem to convergence.
 
-Real-time iteration (as acados' RTI): each control step makes one Gauss-Newton iteration on the
-problem of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one
-control period; the iteration's QP (bounds only, with the condensed Hessian of
-:func:`condensed_gauss_newton_model`) is solved exactly by the project's active-set method
-(:func:`~impc_gym.controllers.solver.active_set_box_qp`); its step is taken in full when it passes
-Armijo's test on the cost, else shortened (the cascade solver's backtracking). The observer, the
-problem's setup and the Gauss-Newton model are one generated C function, the QP another and the cost
-a third (:mod:`impc_gym.codegen`), so a control step is three or four calls from Python. Over the next steps the
-iterations continue on the moving problem: the solution tracks the optimum rather than reaching it at
-each step. :class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started
-from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
+Real-time iteration (as acados' RTI): each control step makes Gauss-Newton iterations on the problem
+of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one control
+period: one, and more (at most ``NMPCSettings.iterations``) while a step exceeds
+``NMPCSettings.step_tol``. One iteration a step tracks the moving optimum rather than reaching it, and
+lags it most in a flight's transient, where the steps are large: there the extra iterations go (1.15
+iterations a step on average over the paper flight's first 5 s). Each iteration's QP (bounds only,
+with the condensed Hessian of :func:`condensed_gauss_newton_model`) is solved exactly by the project's
+active-set method (:func:`~impc_gym.controllers.solver.active_set_box_qp`), started where the step's
+previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else shortened
+(the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton model are
+one generated C function, the QP with the cost of its full step another and the cost a third
+(:mod:`impc_gym.codegen`), so an iteration is two calls from Python (more when its step is shortened).
+:class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started from the same
+shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
 """
 
 from __future__ import annotations
@@ -201,14 +204,15 @@ class NMPController(EstimatingIMPC):
             # The QP starts where the last one ended (the part of its step the line search cut off):
             # on the bounds it found, which a shortened step leaves. From the plan itself, the first
             # step's later iterations rebuilt their working sets, 30-38 factorisations each.
-            delta, _, optimal, full = qp(hess, grad, lo, hi, rest, plan, par)
+            for buffer, value_in in zip(qp.inputs, (hess, grad, lo, hi, rest, plan, par)):
+                buffer[:] = value_in
+            step, _, optimal, full = qp.evaluate()
             self._qp_unfinished = optimal[0] == 0
             self.stats.unconverged += int(self._qp_unfinished)
-            slope = 2 * float(grad @ delta)
+            slope = 2 * float(grad @ step)
             accepted = full[0] <= value[0] + ARMIJO * slope
-            length = 1.0 if accepted else self._step_length(cost, plan, delta, par, float(value[0]), slope)
-            rest = (1 - length) * delta
-            delta *= length
+            length = 1.0 if accepted else self._step_length(cost, plan, step, par, float(value[0]), slope)
+            rest, delta = (1 - length) * step, length * step
             plan = plan + delta
             # "not >" also stops on NaN, which the caller rejects.
             if not np.abs(delta).max() > s.step_tol:

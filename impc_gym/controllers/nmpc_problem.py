@@ -114,9 +114,8 @@ class NMPCSettings:
             one iteration a step, at 2.17 s (as IPOPT's closed loop) with 0.1 and up to 10, at 1.15
             iterations a step on average over a 5-s flight (0.2: 2.18 s, 1.06; 0.03: 2.17 s, 1.37).
         qp_iterations: most active-set iterations of the box QP of one iteration (40 left a QP
-            unfinished often enough that the paper flight crashed when each iteration added or
-            released one bound; they are now made in batches, and the paper flight's largest QP
-            takes 39).
+            unfinished often enough that the paper flight crashed, when each active-set iteration
+            added or released a single bound).
     """
 
     control_dt: float = 0.01
