@@ -223,10 +223,10 @@ class NMPController(EstimatingIMPC):
     def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
         """The longest of the shortened :data:`~impc_gym.controllers.solver.LINE_SEARCH` lengths that
         passes Armijo's test on the cost (the shortest if none does; the full step, tested with the QP,
-        has failed), as the cascade's solver: a full Gauss-Newton step from a
-        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan; full
-        steps crashed IMPC flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so
-        every shortened step stays inside it."""
+        has failed), as the cascade's solver: a full Gauss-Newton step from a poor start (a flight's
+        first steps, a large disturbance) can overshoot into a worse plan; full steps crashed IMPC
+        flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so every shortened
+        step stays inside it."""
         cost.inputs[1][:] = par
         for length in LINE_SEARCH[1:]:
             cost.inputs[0][:] = plan + length * delta
