@@ -110,7 +110,8 @@ def _projected_search(n: int) -> ca.Function:
 
 def _active_set_iteration(n: int) -> ca.Function:
     """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
-    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``.
+    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks) and gradient ``grad = h s + g``:
+    ``-> (s, at_lo, at_hi, grad, optimal)`` (the gradient passed on saves a product by ``h``).
 
     The step to the minimiser on the working set's face is taken up to the first blocking bound,
     which joins the set; or, where that costs less, a projection onto the box of the step at one of
@@ -121,11 +122,10 @@ def _active_set_iteration(n: int) -> ca.Function:
     at a time, then released some one at a time; and a QP whose first working set is right now costs
     one factorisation, not a second that only finds a zero step.
     """
-    s, at_lo, at_hi = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n)
+    s, at_lo, at_hi, grad = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n), ca.MX.sym("grad", n)
     h, g, lo, hi = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
     fixed = at_lo + at_hi
     free = 1 - fixed
-    grad = ca.mtimes(h, s) + g
     reduced = h * ca.mtimes(free, free.T) + ca.diag(fixed)
     step = -ca.solve(reduced, free * grad, "ldl")
     scale = 1 + ca.norm_inf(s)
@@ -143,16 +143,16 @@ def _active_set_iteration(n: int) -> ca.Function:
     moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
     moved, blocked = _projected_search(n)(face_minimum, s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked)
     # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum).
-    grad = ca.mtimes(h, moved) + g
-    multipliers = (at_lo - at_hi) * grad + free * _BIG
+    grad_moved = ca.mtimes(h, moved) + g
+    multipliers = (at_lo - at_hi) * grad_moved + free * _BIG
     worst = ca.mmin(multipliers)
-    tolerance = 1e-10 * (1 + ca.norm_inf(grad))
+    tolerance = 1e-10 * (1 + ca.norm_inf(grad_moved))
     optimal = ca.logic_and(face_minimum, worst >= -tolerance)
     release = ca.logic_and(ca.logic_not(optimal), face_minimum) * (multipliers < -tolerance)
     new_lo = at_lo * (1 - release) + blocked * toward_lo
     new_hi = at_hi * (1 - release) + blocked * toward_hi
-    return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, h, g, lo, hi],
-                       [moved, new_lo, new_hi, optimal])
+    return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, grad, h, g, lo, hi],
+                       [moved, new_lo, new_hi, grad_moved, optimal])
 
 
 def _skippable(name: str, run: ca.Function) -> ca.Function:
@@ -175,28 +175,29 @@ def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
     """
     iteration = _active_set_iteration(n)
     syms = [ca.MX.sym(name, *shape) for name, shape in
-            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("count", (1, 1)), ("h", (n, n)), ("g", (n, 1)),
-             ("lo", (n, 1)), ("hi", (n, 1)), ("optimal", (1, 1)))]
-    s, at_lo, at_hi, count, h, g, lo, hi, optimal = syms
-    moved, new_lo, new_hi, done = iteration(s, at_lo, at_hi, h, g, lo, hi)
+            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("grad", (n, 1)), ("count", (1, 1)),
+             ("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)), ("hi", (n, 1)), ("optimal", (1, 1)))]
+    s, at_lo, at_hi, grad, count, h, g, lo, hi, optimal = syms
+    moved, new_lo, new_hi, new_grad, done = iteration(s, at_lo, at_hi, grad, h, g, lo, hi)
     single = _skippable(f"active_set_maybe_{n}", ca.Function(f"active_set_run_{n}", syms,
-                                                              [moved, new_lo, new_hi, count + 1, done]))
+                                                              [moved, new_lo, new_hi, new_grad, count + 1, done]))
 
     def block(size: int) -> ca.Function:
-        state = [s, at_lo, at_hi, count, optimal]
+        state = [s, at_lo, at_hi, grad, count, optimal]
         for _ in range(size):
-            state = list(single(state[-1], *state[:4], h, g, lo, hi, state[-1]))
+            state = list(single(state[-1], *state[:5], h, g, lo, hi, state[-1]))
         return _skippable(f"active_set_block_{n}_{size}", ca.Function(f"active_set_run_block_{n}_{size}", syms, state))
 
     h_in, g_in, lo_in, hi_in, s0 = (ca.MX.sym(name, *shape) for name, shape in
                                     (("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)), ("hi", (n, 1)), ("s0", (n, 1))))
     start = ca.fmin(ca.fmax(s0, lo_in), hi_in)
-    grad = ca.mtimes(h_in, start) + g_in
-    state = [start, (start <= lo_in) * (grad >= 0), (start >= hi_in) * (grad <= 0) * (start > lo_in), ca.MX(0), ca.MX(0)]
+    slope = ca.mtimes(h_in, start) + g_in
+    state = [start, (start <= lo_in) * (slope >= 0), (start >= hi_in) * (slope <= 0) * (start > lo_in), slope,
+             ca.MX(0), ca.MX(0)]
     full, remainder = divmod(max_iterations, QP_BLOCK)
     for size in [QP_BLOCK] * full + ([remainder] if remainder else []):
-        state = list(block(size)(state[-1], *state[:4], h_in, g_in, lo_in, hi_in, state[-1]))
-    return ca.Function(f"active_set_box_qp_{n}", [h_in, g_in, lo_in, hi_in, s0], [state[0], state[3], state[4]])
+        state = list(block(size)(state[-1], *state[:5], h_in, g_in, lo_in, hi_in, state[-1]))
+    return ca.Function(f"active_set_box_qp_{n}", [h_in, g_in, lo_in, hi_in, s0], [state[0], state[4], state[5]])
 
 
 def _positive_definite(h) -> ca.SX:
