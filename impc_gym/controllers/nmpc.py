@@ -1,17 +1,20 @@
 """The runtime of the full-state NMPC and its IMPC: one problem over the four rotor inputs, solved every
 control step by real-time iteration, and the IPOPT reference that solves the same problem to convergence.
 
-Real-time iteration (as acados' RTI): each control step makes one Gauss-Newton iteration on the
-problem of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one
-control period; the iteration's QP (bounds only, with the condensed Hessian of
-:func:`condensed_gauss_newton_model`) is solved exactly by the project's active-set method
-(:func:`~impc_gym.controllers.solver.active_set_box_qp`); its step is taken in full when it passes
-Armijo's test on the cost, else shortened (the cascade solver's backtracking). The observer, the
-problem's setup and the Gauss-Newton model are one generated C function, the QP another and the cost
-a third (:mod:`impc_gym.codegen`), so a control step is three or four calls from Python. Over the next steps the
-iterations continue on the moving problem: the solution tracks the optimum rather than reaching it at
-each step. :class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started
-from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
+Real-time iteration (as acados' RTI): each control step makes Gauss-Newton iterations on the problem
+of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one control
+period: one, and more (at most ``NMPCSettings.iterations``) while a step exceeds
+``NMPCSettings.step_tol``. One iteration a step tracks the moving optimum rather than reaching it, and
+lags it most in a flight's transient, where the steps are large: there the extra iterations go (1.15
+iterations a step on average over the paper flight's first 5 s). Each iteration's QP (bounds only,
+with the condensed Hessian of :func:`condensed_gauss_newton_model`) is solved exactly by the project's
+active-set method (:func:`~impc_gym.controllers.solver.active_set_box_qp`), started where the step's
+previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else shortened
+(the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton model are
+one generated C function, the QP with the cost of its full step another and the cost a third
+(:mod:`impc_gym.codegen`), so an iteration is two calls from Python (more when its step is shortened).
+:class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started from the same
+shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
 """
 
 from __future__ import annotations
@@ -29,30 +32,35 @@ from impc_gym.controllers.reference import IpoptSubProblem
 from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
 from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
 
-STEP_TOL = 1e-7
-"""With ``NMPCSettings.iterations > 1``, the iterations of a control step stop once a step is below
-this (normalised input units)."""
-
 
 def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     """The Gauss-Newton model of the NMPC at the inputs ``d``: ``(d, p) -> (hessian, gradient)`` of
     ``|r(d, p)|^2 / 2``, the condensed QP's data, built stage by stage.
 
     The input residuals are linear in the inputs and each state's residuals depend on that state
-    alone, so the model needs only the states' sensitivities to the inputs,
-    ``G_k = dx_(k+1)/dd = A_k G_(k-1) + B_k E_k``, from each stage's Jacobians ``A_k``, ``B_k``: causal
-    (``G_k`` has ``4 (k+1)`` nonzero columns), so the Hessian ``sum_k G_k' C_k' C_k G_k`` (``C_k`` the
-    state residuals' Jacobian; plus the inputs' constant part) is assembled on the growing blocks.
-    Every stage is a call of one small generated function: the C stays small where differentiating the
-    whole rollout symbolically generated 23 MB that the compiler could not digest in ten minutes.
+    alone: with ``C_k`` the Jacobian of the residuals of ``x_(k+1)`` and ``r_k`` their values, the
+    state part of the Hessian is ``sum_k G_k' C_k' C_k G_k``, ``G_k = dx_(k+1)/dd`` the states'
+    sensitivities (causal: ``G_k`` has ``4 (k+1)`` nonzero columns, ``G_k = [A_k G_(k-1), B_k]`` from
+    each stage's Jacobians ``A_k``, ``B_k``). Its block row ``k`` left of the diagonal is ``B_k' M_k``,
+    by the backward (adjoint) recursion ``M_k = C_k' C_k G_k + A_(k+1)' M_(k+1)`` restricted to
+    ``G_k``'s columns, and the gradient's block ``k`` is ``B_k' l_k``, ``l_k = C_k' r_k + A_(k+1)'
+    l_(k+1)``; the upper triangle is the mirror of the lower.
+
+    Why so: forming the ``4 (k+1)``-square products ``(C_k G_k)' (C_k G_k)`` and adding them into the
+    72-square Hessian took 0.36 ms of a 0.73-ms control step. The recursions work on one input's
+    ``12 x 4`` column block at a time, by two small generated kernels mapped over the blocks (a loop
+    in the C, on the stages' sparse Jacobians): 0.09 ms, where the same products as sparse matrix
+    operations of the whole blocks took 0.16 ms. Every stage is a call of one small generated
+    function: the C stays small where differentiating the whole rollout symbolically generated
+    23 MB that the compiler could not digest in ten minutes.
     """
     n, nd = problem.s.horizon, problem.n_dec
     n_par = problem.problem.residual.size1_in(1)
     x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
     force, mass_scale = ca.SX.sym("force", 3), ca.SX.sym("mass_scale")
     x_next = problem.stage_model(x, u, force, mass_scale)
-    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale],
-                         [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)], {"cse": True})
+    a_x, b_x = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
+    linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale], [x_next, a_x, b_x], {"cse": True})
     d_s, par_s = ca.SX.sym("d", nd), ca.SX.sym("p", n_par)
     inputs = ca.Function("nmpc_input_residuals", [d_s, par_s], [problem.input_residuals(d_s, par_s)])
     input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
@@ -60,23 +68,44 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
                                                        ca.horzcat(*problem.tracked_references(par_s))])
     w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
     state_residuals = problem.tracked_residuals(x, w_s, ref_s)
-    stage_residuals = ca.Function("nmpc_state_residuals", [x, w_s, ref_s],
-                                  [state_residuals, ca.jacobian(state_residuals, x)], {"cse": True})
+    rows = ca.jacobian(state_residuals, x)
+    curvature_x = rows.T @ rows
+    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s], [curvature_x, rows.T @ state_residuals],
+                              {"cse": True})
+    # The kernels on one input's column block: G -> A G (forward), and (C'C, A_next, B, G, M_next) ->
+    # (M, B' M) (backward), on the stages' sparsity.
+    a_s, b_s = ca.SX.sym("a", a_x.sparsity()), ca.SX.sym("b", b_x.sparsity())
+    q_s = ca.SX.sym("q", curvature_x.sparsity())
+    g_s, m_s = ca.SX.sym("g", STATE_SIZE, INPUT_SIZE), ca.SX.sym("m", STATE_SIZE, INPUT_SIZE)
+    forward = ca.Function("nmpc_sensitivity_block", [a_s, g_s], [a_s @ g_s], {"cse": True})
+    m_new = q_s @ g_s + a_s.T @ m_s
+    backward = ca.Function("nmpc_hessian_block", [q_s, a_s, b_s, g_s, m_s], [m_new, b_s.T @ m_new], {"cse": True})
 
     d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
     weights, refs = references(par)
-    hess = ca.MX(input_jacobian.T @ input_jacobian)
-    grad = ca.mtimes(input_jacobian.T, inputs(d, par))
-    state = par[0:STATE_SIZE]
-    sensitivity = None
+    state, sensitivity = par[0:STATE_SIZE], None
+    stages = []  # (A_k, B_k, G_k, C_k' C_k, C_k' r_k)
     for k in range(n):
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
-        sensitivity = b if sensitivity is None else ca.horzcat(ca.mtimes(a, sensitivity), b)
-        residual, rows = stage_residuals(state, weights[:, k], refs[:, k])
-        jac = ca.mtimes(rows, sensitivity)  # 10 x 4 (k + 1)
+        sensitivity = b if sensitivity is None else ca.horzcat(forward.map(k, [True, False], [False])(a, sensitivity), b)
+        stages.append((a, b, sensitivity, *state_model(state, weights[:, k], refs[:, k])))
+    block_rows, gradient = [None] * n, [None] * n
+    m = adjoint = None
+    for k in reversed(range(n)):
+        _, b, sensitivity, curvature, slope = stages[k]
         size = 4 * (k + 1)
-        hess = hess + ca.diagcat(ca.mtimes(jac.T, jac), ca.MX(nd - size, nd - size))
-        grad = grad + ca.vertcat(ca.mtimes(jac.T, residual), ca.MX(nd - size, 1))
+        if m is None:  # the last stage: no later stage to propagate
+            a_next, m, adjoint = ca.MX(a_x.sparsity(), 0), ca.MX.zeros(STATE_SIZE, size), slope
+        else:
+            a_next = stages[k + 1][0]
+            m, adjoint = m[:, :size], slope + ca.mtimes(a_next.T, adjoint)
+        m, row = backward.map(k + 1, [True, True, True, False, False], [False, False])(curvature, a_next, b,
+                                                                                      sensitivity, m)
+        block_rows[k] = ca.horzcat(row, ca.MX(INPUT_SIZE, nd - size))
+        gradient[k] = ca.mtimes(b.T, adjoint)
+    lower = ca.tril(ca.vertcat(*block_rows))
+    hess = ca.MX(input_jacobian.T @ input_jacobian) + lower + ca.tril(lower, False).T
+    grad = ca.mtimes(input_jacobian.T, inputs(d, par)) + ca.vertcat(*gradient)
     return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
 
 
@@ -129,10 +158,12 @@ class NMPController(EstimatingIMPC):
 
     def _functions(self) -> tuple[NumericFunction, NumericFunction, NumericFunction]:
         """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
-        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP and the cost
-        ``(d, parameter) -> |r|^2`` for the line search. Separate calls rather than one fused function:
-        fused, one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for
-        reasons in the generated code not pinned down."""
+        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP with the cost of
+        its full step ``(hessian, gradient, lo - d, hi - d, s0, d, parameter) -> (step, iterations,
+        optimal, cost at d + step)``, and the cost ``(d, parameter) -> |r|^2`` for the line search's
+        shorter steps. The model and the QP are separate calls rather than one fused function: fused,
+        one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for reasons
+        in the generated code not pinned down."""
         if "rti" in self._own:
             return self._own["rti"]
         key = ("rti", *self._key)
@@ -146,8 +177,12 @@ class NMPController(EstimatingIMPC):
             model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost])
             d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", residual.size1_in(1))
             cost_fn = ca.Function("nmpc_cost", [d_s, par_s], [ca.sumsqr(residual(d_s, par_s))], {"cse": True})
-            NMPController._cache[key] = (compiled(model), compiled(active_set_box_qp(pr.n_dec, self.settings.qp_iterations)),
-                                         compiled(cost_fn))
+            qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
+            qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
+            par_m = ca.MX.sym("p", residual.size1_in(1))
+            step, count, optimal = qp(*qp_in)
+            qp_step = ca.Function("nmpc_qp_step", [*qp_in, d, par_m], [step, count, optimal, cost_fn(d + step, par_m)])
+            NMPController._cache[key] = (compiled(model), compiled(qp_step), compiled(cost_fn))
             NMPController.builds += 1
         self._own["rti"] = NMPController._cache[key]
         return self._own["rti"]
@@ -157,32 +192,43 @@ class NMPController(EstimatingIMPC):
         return ca.Function("nmpc_setup", [z], [*self.problem.setup(z)])
 
     def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations (or
-        fewer, once a step is below :data:`STEP_TOL`) from ``warm``, and the updated estimate."""
+        """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations from
+        ``warm`` (fewer once a step is below ``settings.step_tol``), and the updated estimate."""
+        s = self.settings
         model, qp, cost = self._functions()
-        plan = warm
+        plan, rest = warm, np.zeros_like(warm)
         model.inputs[0][:] = z
-        for _ in range(self.settings.iterations):
+        for _ in range(s.iterations):
             model.inputs[1][:] = plan
             hess, grad, lo, hi, estimate, par, value = model.evaluate()
-            delta, _, optimal = qp(hess, grad, lo, hi, np.zeros_like(plan))
+            # The QP starts where the last one ended (the part of its step the line search cut off):
+            # on the bounds it found, which a shortened step leaves. From the plan itself, the first
+            # step's later iterations rebuilt their working sets, 30-38 factorisations each.
+            for buffer, value_in in zip(qp.inputs, (hess, grad, lo, hi, rest, plan, par)):
+                buffer[:] = value_in
+            step, _, optimal, full = qp.evaluate()
             self._qp_unfinished = optimal[0] == 0
             self.stats.unconverged += int(self._qp_unfinished)
-            delta *= self._step_length(cost, plan, delta, par, float(value[0]), 2 * float(grad @ delta))
+            slope = 2 * float(grad @ step)
+            accepted = full[0] <= value[0] + ARMIJO * slope
+            length = 1.0 if accepted else self._step_length(cost, plan, step, par, float(value[0]), slope)
+            rest, delta = (1 - length) * step, length * step
             plan = plan + delta
-            if not np.abs(delta).max() > STEP_TOL:  # "not >" also stops on NaN, which the caller rejects
+            # "not >" also stops on NaN, which the caller rejects.
+            if not np.abs(delta).max() > s.step_tol:
                 break
         return plan, estimate.copy()
 
     @staticmethod
     def _step_length(cost: NumericFunction, plan, delta, par, value: float, slope: float) -> float:
-        """The longest of :data:`~impc_gym.controllers.solver.LINE_SEARCH` that passes Armijo's test on
-        the cost (the shortest if none does), as the cascade's solver: a full Gauss-Newton step from a
-        poor start (a flight's first steps, a large disturbance) can overshoot into a worse plan; full
-        steps crashed IMPC flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so
-        every shortened step stays inside it."""
+        """The longest of the shortened :data:`~impc_gym.controllers.solver.LINE_SEARCH` lengths that
+        passes Armijo's test on the cost (the shortest if none does; the full step, tested with the QP,
+        has failed), as the cascade's solver: a full Gauss-Newton step from a poor start (a flight's
+        first steps, a large disturbance) can overshoot into a worse plan; full steps crashed IMPC
+        flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so every shortened
+        step stays inside it."""
         cost.inputs[1][:] = par
-        for length in LINE_SEARCH:
+        for length in LINE_SEARCH[1:]:
             cost.inputs[0][:] = plan + length * delta
             if cost.evaluate()[0][0] <= value + ARMIJO * length * slope:
                 return length

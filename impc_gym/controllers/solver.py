@@ -15,10 +15,11 @@ needed (4.6), at a sixth of the cost per iteration. The quadratic model is minim
   branch-free and cheap;
 * beyond, by a primal active-set method (:func:`active_set_box_qp`): each iteration solves the
   reduced Newton system on the free decisions (CasADi's sparse LDL, generated as C) and then either
-  steps until a bound blocks (that bound joins the working set) or, once the step is zero, releases
-  the bound with the most negative multiplier. It is finite for a strictly convex QP (every
-  iteration lowers the cost or shrinks the working set) and its answer is exact, so a converged
-  Gauss-Newton iteration stops on a KKT point of the nonlinear problem, as IPOPT does.
+  steps until a bound blocks (that bound joins the working set; or a projected step adds every
+  bound it crosses, where that costs less) or, at the minimiser on the working set's face, releases
+  every bound with a negative multiplier (in the same iteration). No iteration raises the cost, an
+  iteration cap bounds the work, and its answer is exact, so a converged Gauss-Newton iteration
+  stops on a KKT point of the nonlinear problem, as IPOPT does.
 
 Why hand-written rather than CasADi's ``qpsol`` plugins: the whole solve (residuals, Jacobians, the
 QP's iterations and the early stops) becomes one generated C function with no Python in the loop
@@ -42,6 +43,12 @@ LINE_SEARCH = tuple(0.5**k for k in range(9))
 
 ARMIJO = 1e-4
 """Share of the predicted decrease a step must achieve to be accepted."""
+
+PROJECTED_LENGTHS = (1.0, 0.5, 0.25, 0.125)
+"""Lengths of the projected steps the box QP's active-set iteration tries beside the first blocking bound."""
+
+QP_BLOCK = 10
+"""Active-set iterations per conditional block of :func:`active_set_box_qp`."""
 
 _BIG = 1e30
 """Stands for infinity in masked minima: inf times a zero mask would be NaN."""
@@ -96,37 +103,86 @@ def box_qp_enumeration(h, g, lo, hi):
     return best
 
 
+def _quadratic(h, g, s):
+    return 0.5 * ca.dot(s, ca.mtimes(h, s)) + ca.dot(g, s)
+
+
+def _projected_search(n: int) -> ca.Function:
+    """``(face_minimum, s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked) -> (moved,
+    blocked)``: the cheapest of ``moved`` (the step to the first blocking bound, which joins the
+    ``blocked`` set) and the projections onto the box of ``s + length * step`` for the
+    :data:`PROJECTED_LENGTHS` (with the bounds each crosses). A conditional call: at a face's
+    minimiser (most iterations) nothing is evaluated."""
+    names = ("s", "step", "h", "g", "lo", "hi", "toward_lo", "toward_hi", "moved", "blocked")
+    syms = [ca.MX.sym(name, n, n if name == "h" else 1) for name in names]
+    s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked = syms
+    best = _quadratic(h, g, moved)
+    for trial in PROJECTED_LENGTHS:
+        full = s + trial * step
+        projected = ca.fmin(ca.fmax(full, lo), hi)
+        value = _quadratic(h, g, projected)
+        cheaper = value < best
+        moved = ca.if_else(cheaper, projected, moved)
+        blocked = ca.if_else(cheaper, toward_lo * (full <= lo) + toward_hi * (full >= hi), blocked)
+        best = ca.if_else(cheaper, value, best)
+    search = ca.Function(f"projected_search_{n}", syms, [moved, blocked])
+    keep = ca.Function(f"projected_keep_{n}", syms, [syms[-2], syms[-1]])
+    return ca.Function.conditional(f"projected_maybe_{n}", [search, keep], search)
+
+
 def _active_set_iteration(n: int) -> ca.Function:
     """One primal active-set iteration on ``min s' h s / 2 + g' s, lo <= s <= hi`` from a feasible
-    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks): ``-> (s, at_lo, at_hi, optimal)``."""
-    s, at_lo, at_hi = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n)
+    ``s`` with working set ``at_lo``, ``at_hi`` (0/1 masks) and gradient ``grad = h s + g``:
+    ``-> (s, at_lo, at_hi, grad, optimal)`` (the gradient passed on saves a product by ``h``).
+
+    The step to the minimiser on the working set's face is taken up to the first blocking bound,
+    which joins the set; or, where that costs less, a projection onto the box of the step at one of
+    :data:`PROJECTED_LENGTHS`, every bound it crosses joining the set. Where no bound blocks, the new
+    point is the face's minimiser, so its multipliers are checked in the same iteration: optimal, or
+    every bound with a negative multiplier released. The cost never rises. Why batches: the NMPC's
+    QPs at a flight's first steps, from the hover plan, added 40-48 bounds one 70-us factorisation
+    at a time, then released some one at a time; and a QP whose first working set is right now costs
+    one factorisation, not a second that only finds a zero step.
+    """
+    s, at_lo, at_hi, grad = ca.MX.sym("s", n), ca.MX.sym("at_lo", n), ca.MX.sym("at_hi", n), ca.MX.sym("grad", n)
     h, g, lo, hi = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n)
     fixed = at_lo + at_hi
     free = 1 - fixed
-    grad = ca.mtimes(h, s) + g
     reduced = h * ca.mtimes(free, free.T) + ca.diag(fixed)
     step = -ca.solve(reduced, free * grad, "ldl")
     scale = 1 + ca.norm_inf(s)
     stationary = ca.norm_inf(step) <= 1e-11 * scale
-    # Multipliers of the working bounds (>= 0 at the optimum); released: the most negative one.
-    multipliers = (at_lo - at_hi) * grad + (1 - fixed) * _BIG
-    worst = ca.mmin(multipliers)
-    optimal = ca.logic_and(stationary, worst >= -1e-10 * (1 + ca.norm_inf(grad)))
-    release = ca.logic_and(ca.logic_not(optimal), stationary) * (multipliers <= worst)
-    # Otherwise the longest step along ``step`` that stays feasible; the first blocking bound joins.
+    # The longest step along ``step`` that stays feasible; the first blocking bound joins.
     toward_lo, toward_hi = free * (step < -1e-14 * scale), free * (step > 1e-14 * scale)
     moving = toward_lo + toward_hi
     safe_step = step + (1 - moving)
     ratio = ca.fmax((toward_lo * (lo - s) + toward_hi * (hi - s)) / safe_step, 0) + (1 - moving) * _BIG
     nearest = ca.mmin(ratio)
     length = ca.fmin(1.0, nearest)
-    blocked = ca.logic_not(stationary) * (nearest < 1.0) * moving * (ratio <= nearest)
+    face_minimum = ca.logic_or(stationary, nearest >= 1.0)
+    blocked = ca.logic_not(face_minimum) * moving * (ratio <= nearest)
     moved = s + ca.logic_not(stationary) * length * step
     moved = blocked * (toward_lo * lo + toward_hi * hi) + (1 - blocked) * ca.fmin(ca.fmax(moved, lo), hi)
+    moved, blocked = _projected_search(n)(face_minimum, s, step, h, g, lo, hi, toward_lo, toward_hi, moved, blocked)
+    # At the face's minimiser: the multipliers of the working bounds (>= 0 at the optimum).
+    grad_moved = ca.mtimes(h, moved) + g
+    multipliers = (at_lo - at_hi) * grad_moved + free * _BIG
+    worst = ca.mmin(multipliers)
+    tolerance = 1e-10 * (1 + ca.norm_inf(grad_moved))
+    optimal = ca.logic_and(face_minimum, worst >= -tolerance)
+    release = ca.logic_and(ca.logic_not(optimal), face_minimum) * (multipliers < -tolerance)
     new_lo = at_lo * (1 - release) + blocked * toward_lo
     new_hi = at_hi * (1 - release) + blocked * toward_hi
-    return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, h, g, lo, hi],
-                       [moved, new_lo, new_hi, optimal])
+    return ca.Function(f"active_set_iteration_{n}", [s, at_lo, at_hi, grad, h, g, lo, hi],
+                       [moved, new_lo, new_hi, grad_moved, optimal])
+
+
+def _skippable(name: str, run: ca.Function) -> ca.Function:
+    """``(optimal, *args) -> run(*args)``, or the first outputs of ``args`` passed through once
+    ``optimal`` (the last input, and the last output) is 1: a CasADi conditional call."""
+    syms = [ca.MX.sym(run.name_in(i), run.sparsity_in(i)) for i in range(run.n_in())]
+    passed = [syms[i] for i in range(run.n_out() - 1)] + [syms[-1]]
+    return ca.Function.conditional(name, [run, ca.Function(f"{name}_keep", syms, passed)], run)
 
 
 def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
@@ -135,24 +191,35 @@ def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
     into the bounds, whose bounds that the gradient presses on form the first working set.
 
     At most ``max_iterations`` iterations; the result is feasible even when ``optimal`` is 0. Built as
-    CasADi conditional calls, so the generated C stops as soon as the QP is solved.
+    CasADi conditional calls, so the generated C stops as soon as the QP is solved: in blocks of
+    :data:`QP_BLOCK` iterations, each skipped whole once solved (skipping 149 single iterations
+    one by one cost 13 us of a 78-us QP).
     """
     iteration = _active_set_iteration(n)
     syms = [ca.MX.sym(name, *shape) for name, shape in
-            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)),
-             ("hi", (n, 1)), ("optimal", (1, 1)))]
-    run = ca.Function(f"active_set_run_{n}", syms, [*iteration(*syms[:7])])
-    keep = ca.Function(f"active_set_keep_{n}", syms, [syms[0], syms[1], syms[2], syms[7]])
-    maybe = ca.Function.conditional(f"active_set_maybe_{n}", [run, keep], run)  # optimal = 1 keeps
-    h, g, lo, hi, s0 = ca.MX.sym("h", n, n), ca.MX.sym("g", n), ca.MX.sym("lo", n), ca.MX.sym("hi", n), ca.MX.sym("s0", n)
-    s = ca.fmin(ca.fmax(s0, lo), hi)
-    grad = ca.mtimes(h, s) + g
-    at_lo, at_hi = (s <= lo) * (grad >= 0), (s >= hi) * (grad <= 0) * (s > lo)
-    optimal, count = ca.MX(0), ca.MX(0)
-    for _ in range(max_iterations):
-        count = count + (1 - optimal)
-        s, at_lo, at_hi, optimal = maybe(optimal, s, at_lo, at_hi, h, g, lo, hi, optimal)
-    return ca.Function(f"active_set_box_qp_{n}", [h, g, lo, hi, s0], [s, count, optimal])
+            (("s", (n, 1)), ("at_lo", (n, 1)), ("at_hi", (n, 1)), ("grad", (n, 1)), ("count", (1, 1)),
+             ("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)), ("hi", (n, 1)), ("optimal", (1, 1)))]
+    s, at_lo, at_hi, grad, count, h, g, lo, hi, optimal = syms
+    moved, new_lo, new_hi, new_grad, done = iteration(s, at_lo, at_hi, grad, h, g, lo, hi)
+    single = _skippable(f"active_set_maybe_{n}", ca.Function(f"active_set_run_{n}", syms,
+                                                              [moved, new_lo, new_hi, new_grad, count + 1, done]))
+
+    def block(size: int) -> ca.Function:
+        state = [s, at_lo, at_hi, grad, count, optimal]
+        for _ in range(size):
+            state = list(single(state[-1], *state[:5], h, g, lo, hi, state[-1]))
+        return _skippable(f"active_set_block_{n}_{size}", ca.Function(f"active_set_run_block_{n}_{size}", syms, state))
+
+    h_in, g_in, lo_in, hi_in, s0 = (ca.MX.sym(name, *shape) for name, shape in
+                                    (("h", (n, n)), ("g", (n, 1)), ("lo", (n, 1)), ("hi", (n, 1)), ("s0", (n, 1))))
+    start = ca.fmin(ca.fmax(s0, lo_in), hi_in)
+    slope = ca.mtimes(h_in, start) + g_in
+    state = [start, (start <= lo_in) * (slope >= 0), (start >= hi_in) * (slope <= 0) * (start > lo_in), slope,
+             ca.MX(0), ca.MX(0)]
+    full, remainder = divmod(max_iterations, QP_BLOCK)
+    for size in [QP_BLOCK] * full + ([remainder] if remainder else []):
+        state = list(block(size)(state[-1], *state[:5], h_in, g_in, lo_in, hi_in, state[-1]))
+    return ca.Function(f"active_set_box_qp_{n}", [h_in, g_in, lo_in, hi_in, s0], [state[0], state[4], state[5]])
 
 
 def _positive_definite(h) -> ca.SX:
