@@ -4,6 +4,7 @@ then scored by ``evaluate.py --policy`` on 200 held-out scenarios.
     python studies/agent_study.py                                    # damped x {flight_time, settling_time}
     python studies/agent_study.py --controller damped --reward iae   # one setting
     python studies/agent_study.py --controller nmpc paper_literal --reward flight_time
+    python studies/agent_study.py --controller nmpc --sampler wide --reward settling_time   # the qualifying setting
 
 For each setting, four agents, each with the package's default hyperparameters
 (``impc_gym/hyperparams/``) and training seed 1, in ``runs/study/<controller>-<reward>/<agent>``:
@@ -51,12 +52,13 @@ CONTROLLERS: dict[str, dict] = {
 REWARDS = ("flight_time", "settling_time", "iae", "itae")
 
 
-def env_config(controller: str, reward: str, folder: Path) -> Path:
-    """Write (once) and return the env config of one setting: the controller's keys and the reward."""
+def env_config(controller: str, reward: str, sampler: str, folder: Path) -> Path:
+    """Write (once) and return the env config of one setting: the controller's keys, the reward and
+    the scenario sampler (``ScenarioSampler.preset`` name; ``default`` adds no key)."""
     import yaml
 
     path = folder / "env_config.yml"
-    config = {**CONTROLLERS[controller], "reward": reward}
+    config = {**CONTROLLERS[controller], "reward": reward, **({} if sampler == "default" else {"scenario_sampler": sampler})}
     if path.exists():
         if yaml.safe_load(path.read_text()) != config:
             raise SystemExit(f"{path}: holds another setting than {config}; move it away first")
@@ -76,10 +78,12 @@ def run(command: list[str]) -> None:
     subprocess.run(command, cwd=ROOT, check=True)
 
 
-def study(controller: str, reward: str, agents: list[str], runs: Path, results: Path, workers: int) -> None:
-    """Train ``agents`` for one (controller, reward) and evaluate them together."""
-    folder = runs / f"{controller}-{reward}"
-    config = env_config(controller, reward, folder)
+def study(controller: str, reward: str, sampler: str, agents: list[str], runs: Path, results: Path,
+          workers: int) -> None:
+    """Train ``agents`` for one (controller, reward, sampler) and evaluate them together."""
+    setting = f"{controller}-{reward}" if sampler == "default" else f"{controller}-{sampler}-{reward}"
+    folder = runs / setting
+    config = env_config(controller, reward, sampler, folder)
     for agent in agents:
         out = folder / agent
         if finished(out):
@@ -87,7 +91,7 @@ def study(controller: str, reward: str, agents: list[str], runs: Path, results: 
             continue
         run([sys.executable, "train.py", *AGENTS[agent], "--random-scenarios", "--env-config", str(config),
              "--seed", "1", "--out", str(out), "--no-progress-bar"])
-    evaluation = results / f"{controller}-{reward}"
+    evaluation = results / setting
     if evaluation.exists():
         print(f"{evaluation}: evaluated, kept", flush=True)
         return
@@ -136,6 +140,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--controller", nargs="+", choices=sorted(CONTROLLERS), default=["damped"])
     parser.add_argument("--reward", nargs="+", choices=REWARDS, default=["flight_time", "settling_time"])
+    parser.add_argument("--sampler", choices=["default", "wide"], default="default",
+                        help="scenario sampler of training and evaluation (ScenarioSampler.preset)")
     parser.add_argument("--agents", nargs="+", choices=sorted(AGENTS), default=list(AGENTS))
     parser.add_argument("--runs", type=Path, default=Path("runs/study"),
                         help="folder of the training runs (relative: to the checkout)")
@@ -149,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     for controller in args.controller:
         for reward in args.reward:
-            study(controller, reward, args.agents, ROOT / args.runs, ROOT / args.results, args.workers)
+            study(controller, reward, args.sampler, args.agents, ROOT / args.runs, ROOT / args.results, args.workers)
 
 
 if __name__ == "__main__":
