@@ -4,7 +4,7 @@ then scored by ``evaluate.py --policy`` on 200 held-out scenarios.
     python studies/agent_study.py                                    # damped x {flight_time, settling_time}
     python studies/agent_study.py --controller damped --reward iae   # one setting
     python studies/agent_study.py --controller nmpc paper_literal --reward flight_time
-    python studies/agent_study.py --controller nmpc --sampler wide --reward settling_time   # the qualifying setting
+    python studies/agent_study.py --controller nmpc --sampler wide --reward settling_time --oracle-step 0.5
 
 For each setting, four agents, each with the package's default hyperparameters
 (``impc_gym/hyperparams/``) and training seed 1, in ``runs/study/<controller>-<reward>/<agent>``:
@@ -17,7 +17,9 @@ For each setting, four agents, each with the package's default hyperparameters
 
 Then ``evaluate.py --policy`` (all four) on ``random:200`` of ``--seed 2026``'s test stream, against
 LQR, MPC, the NMPC, the fixed grid, the best fixed ``t_o`` of a 200-scenario tuning set, the oracle
-(0.25-s grid) and the full-information fits, into ``results/agents/<controller>-<reward>``. The
+(0.25-s grid; ``--oracle-step 0.5`` for the NMPC, whose flights cost about five times the cascade's, the grid
+its landscape was measured on) and the full-information fits, into
+``results/agents/<controller>-<reward>`` (``<controller>-<sampler>-<reward>`` off the default sampler). The
 settings were fixed before any run: the step counts of the earlier runs in the README, the
 evaluation of the landscape study. A finished run (its model file present) or an existing
 evaluation is kept and not flown again; nothing is overwritten.
@@ -79,8 +81,9 @@ def run(command: list[str]) -> None:
 
 
 def study(controller: str, reward: str, sampler: str, agents: list[str], runs: Path, results: Path,
-          workers: int) -> None:
-    """Train ``agents`` for one (controller, reward, sampler) and evaluate them together."""
+          workers: int, oracle_step: float = 0.25, evaluate: bool = True) -> None:
+    """Train ``agents`` for one (controller, reward, sampler) and, if ``evaluate``, evaluate them
+    together with the oracle on a grid of ``oracle_step`` seconds."""
     setting = f"{controller}-{reward}" if sampler == "default" else f"{controller}-{sampler}-{reward}"
     folder = runs / setting
     config = env_config(controller, reward, sampler, folder)
@@ -91,13 +94,15 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
             continue
         run([sys.executable, "train.py", *AGENTS[agent], "--random-scenarios", "--env-config", str(config),
              "--seed", "1", "--out", str(out), "--no-progress-bar"])
+    if not evaluate:
+        return
     evaluation = results / setting
     if evaluation.exists():
         print(f"{evaluation}: evaluated, kept", flush=True)
         return
     policies = [arg for agent in agents for arg in ("--policy", str(folder / agent))]
     run([sys.executable, "evaluate.py", *policies, "--scenarios", "random:200", "--seed", "2026", "--tuning", "200",
-         "--oracle-step", "0.25", "--no-bound", "--workers", str(workers), "--no-progress", "--out", str(evaluation)])
+         "--oracle-step", f"{oracle_step:g}", "--no-bound", "--workers", str(workers), "--no-progress", "--out", str(evaluation)])
 
 
 TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
@@ -148,6 +153,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", type=Path, default=Path("results/agents"),
                         help="folder of the evaluations (relative: to the checkout)")
     parser.add_argument("--workers", type=int, default=2, help="processes of each evaluation")
+    parser.add_argument("--oracle-step", type=float, default=0.25,
+                        help="the oracle's t_o grid step (s); 0.5 for the NMPC, as its landscape")
+    parser.add_argument("--train-only", action="store_true",
+                        help="train, do not evaluate (e.g. to train one setting's agents in parallel processes)")
     parser.add_argument("--table", action="store_true", help="only print the table of the evaluations in --results")
     args = parser.parse_args(argv)
     if args.table:
@@ -155,7 +164,8 @@ def main(argv: list[str] | None = None) -> None:
         return
     for controller in args.controller:
         for reward in args.reward:
-            study(controller, reward, args.sampler, args.agents, ROOT / args.runs, ROOT / args.results, args.workers)
+            study(controller, reward, args.sampler, args.agents, ROOT / args.runs, ROOT / args.results, args.workers,
+                  args.oracle_step, evaluate=not args.train_only)
 
 
 if __name__ == "__main__":
