@@ -32,6 +32,16 @@ ACTIONS = ("t_o", "schedule")
 RESET_OPTIONS = ("scenario",)
 
 
+def _known_fields(key: str, value: dict, cls: type, preset: bool = False) -> dict:
+    """A copy of ``value``, the fields of the dataclass ``cls`` (and ``preset`` if ``preset``), or a
+    ``ValueError`` naming ``key`` and the unknown fields."""
+    known = {f.name for f in dataclasses.fields(cls)} | ({"preset"} if preset else set())
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise ValueError(f"{key} has unknown field(s) {unknown}; {cls.__name__} fields: {sorted(known)}")
+    return dict(value)
+
+
 def resolve_sampler(value: Any) -> ScenarioSampler | None:
     """``None`` / ``False``: the paper's scenario every episode; ``True``: ``ScenarioSampler()``;
     a :class:`ScenarioSampler`; the name of a preset (``"default"``, ``"wide"``:
@@ -46,11 +56,7 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
     if isinstance(value, str):
         return ScenarioSampler.preset(value)
     if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(ScenarioSampler)} | {"preset"}
-        unknown = sorted(set(value) - known)
-        if unknown:
-            raise ValueError(f"scenario_sampler has unknown field(s) {unknown}; ScenarioSampler fields: {sorted(known)}")
-        fields = dict(value)
+        fields = _known_fields("scenario_sampler", value, ScenarioSampler, preset=True)
         return ScenarioSampler.preset(fields.pop("preset", "default"), **fields)
     raise ValueError(f"scenario_sampler must be None, a bool, a preset name, a ScenarioSampler or a dict of its "
                      f"fields, got {type(value).__name__} {value!r}")
@@ -79,11 +85,7 @@ def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | N
     if value is None or isinstance(value, MPCSettings):
         return value
     if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(MPCSettings)} | {"preset"}
-        unknown = sorted(set(value) - known)
-        if unknown:
-            raise ValueError(f"controller_settings has unknown field(s) {unknown}; MPCSettings fields: {sorted(known)}")
-        fields = dict(value)
+        fields = _known_fields("controller_settings", value, MPCSettings, preset=True)
         try:
             return settings_from(fields.pop("preset", "damped"), **fields)
         except TypeError as e:  # a value of the wrong type that MPCSettings' own checks do not name
@@ -96,12 +98,9 @@ def _resolve_nmpc_settings(value: Any) -> NMPCSettings | None:
     if value is None or isinstance(value, NMPCSettings):
         return value
     if isinstance(value, dict):
-        known = {f.name for f in dataclasses.fields(NMPCSettings)}
-        unknown = sorted(set(value) - known)
-        if unknown:
-            raise ValueError(f"controller_settings has unknown field(s) {unknown}; NMPCSettings fields: {sorted(known)}")
+        fields = _known_fields("controller_settings", value, NMPCSettings)
         try:
-            return NMPCSettings(**value)
+            return NMPCSettings(**fields)
         except TypeError as e:
             raise ValueError(f"controller_settings: {e}") from None
     raise ValueError(f"controller_settings of the nmpc controller must be None, an NMPCSettings or a dict of its "
