@@ -1,7 +1,7 @@
 """How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios, in rounds.
 
     python studies/damped_settings.py                 # every round (compiles each structure once: ~30 min)
-    python studies/damped_settings.py --round 4       # one round (6 min here)
+    python studies/damped_settings.py --round 4       # one round (6 min here; round 5: 4 min)
     python studies/damped_settings.py --json
 
 The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u``, the
@@ -31,6 +31,14 @@ from the previous round's choice. The paper's circle is printed beside, not used
   pass (7.5e-5, 7.6e-5); on 100 tuning scenarios they tie (+0.0015 s [-0.0014, +0.0042]) with the same
   solve, so the paper's 0.1 stays; against the landed 0.3 the yaw weight 1 settles 0.175 s sooner
   [0.117, 0.263]: ``yaw_weight = 1``.
+* Round 5: the tilt cone ``max_tilt`` in {0.9, 1.0, 1.1, 1.2} rad at the round-4 choice (the
+  position MPC's input unit is ``2 max_tilt / 4``, so a wider cone also weights the tilt less). The
+  paper's circle is first crossed at 2.91 s with 1.2 against 3.36 s with 0.9, but on the tuning
+  scenarios the wider cones are slower (mean settling 2.513 / 2.515 / 2.592 / 2.750 s) and only 0.9
+  passes the agreement criterion (7.5e-5, then 1.7e-3, 1.9e-4, 4.3e-2 ``u_max``): ``max_tilt`` stays
+  0.9. (Holding altitude at a tilt needs ``1 / cos(tilt)`` of the weight in thrust: with
+  ``thrust_to_weight = 2.5`` the rotors can hold at most 1.16 rad at the nominal mass and 1.07 at
+  mass scale 1.2; on the circle the 1.2 cone tilts to 1.29 rad with the rotors saturated.)
 
 ``--tie`` compares candidates on 100 tuning scenarios (paired mean difference to the first, bootstrap
 CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve (CPU time printed).
@@ -66,6 +74,7 @@ ATTITUDE_HORIZON = 18
 
 ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.1, "r": 0.03}
 ROUND_3_CHOICE = {**ROUND_2_CHOICE, "horizon": 30, "dt": 0.05, "attitude_horizon": ATTITUDE_HORIZON}
+ROUND_4_CHOICE = {**ROUND_3_CHOICE, "attitude_r": 0.1, "yaw_weight": 1.0}
 
 AGREEMENT_LIMIT = 1e-4
 """Largest input difference to IPOPT (``u_max``) a candidate's solver may show (round 4): what
@@ -83,6 +92,7 @@ ROUNDS: dict[int, list[dict]] = {
         for n, dt in ((18, 0.05), (24, 0.05), (30, 0.05), (15, 0.1))],
     4: [{**ROUND_3_CHOICE, "attitude_r": r, "yaw_weight": yaw}
         for r, yaw in itertools.product((0.1, 0.05, 0.03), (0.3, 1.0, 3.0))],
+    5: [{**ROUND_4_CHOICE, "max_tilt": tilt} for tilt in (0.9, 1.0, 1.1, 1.2)],
 }
 """The candidates of each round (``MPCSettings`` fields on top of the ``damped`` preset)."""
 
@@ -172,7 +182,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rows.append({"round": number, **measure(changes, scenarios, paper, agreement=number >= 4)})
             if not args.json:
                 r = rows[-1]
-                shared = ROUND_3_CHOICE if number >= 4 else {"attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW}
+                shared = ({4: ROUND_3_CHOICE, 5: ROUND_4_CHOICE}.get(number)
+                          or {"attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW})
                 setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k not in shared)
                 agreement = f"  solver vs IPOPT {r['max_input_difference']:.1e} u_max" if number >= 4 else ""
                 print(f"round {number}  {setting}  crashed {r['crashed']}  reached {r['reached']}/30  "
