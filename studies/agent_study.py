@@ -21,8 +21,10 @@ LQR, MPC, the NMPC, the fixed grid, the best fixed ``t_o`` of a 200-scenario tun
 its landscape was measured on) and the full-information fits, into
 ``results/agents/<controller>-<reward>`` (``<controller>-<sampler>-<reward>`` off the default sampler). The
 settings were fixed before any run: the step counts of the earlier runs in the README, the
-evaluation of the landscape study. A finished run (its model file present) or an existing
-evaluation is kept and not flown again; nothing is overwritten.
+evaluation of the landscape study. A finished run (its model file present) or evaluation (its
+``results.json``) is kept and not flown again; one stopped part-way is continued (``train.py
+--resume`` from its last checkpoint, ``evaluate.py --resume`` reusing its flown scenarios), so a
+study longer than a session runs in pieces; nothing is overwritten.
 """
 
 from __future__ import annotations
@@ -91,18 +93,22 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
         out = folder / agent
         if finished(out):
             print(f"{out}: trained, kept", flush=True)
-            continue
-        run([sys.executable, "train.py", *AGENTS[agent], "--random-scenarios", "--env-config", str(config),
-             "--seed", "1", "--out", str(out), "--no-progress-bar"])
+        elif (out / "config.yml").exists():  # stopped part-way: continued from its last checkpoint
+            run([sys.executable, "train.py", "--resume", "--out", str(out), "--no-progress-bar"])
+        else:
+            run([sys.executable, "train.py", *AGENTS[agent], "--random-scenarios", "--env-config", str(config),
+                 "--seed", "1", "--out", str(out), "--no-progress-bar"])
     if not evaluate:
         return
     evaluation = results / setting
-    if evaluation.exists():
+    if (evaluation / "results.json").exists():
         print(f"{evaluation}: evaluated, kept", flush=True)
         return
     policies = [arg for agent in agents for arg in ("--policy", str(folder / agent))]
+    resume = ["--resume"] if evaluation.exists() else []  # stopped part-way: its flown scenarios are reused
     run([sys.executable, "evaluate.py", *policies, "--scenarios", "random:200", "--seed", "2026", "--tuning", "200",
-         "--oracle-step", f"{oracle_step:g}", "--no-bound", "--workers", str(workers), "--no-progress", "--out", str(evaluation)])
+         "--oracle-step", f"{oracle_step:g}", "--no-bound", "--workers", str(workers), "--no-progress", *resume,
+         "--out", str(evaluation)])
 
 
 TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
