@@ -12,6 +12,16 @@ from impc_gym.plant import QuadrotorParams
 from impc_gym.scenarios import Target
 
 
+def all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every entry of ``arrays`` is finite: NaN and inf propagate through the sum. Summed as
+    lists, since NumPy's reductions cost a microsecond each on arrays this small, once per control step.
+
+    Args:
+        arrays: 1-D arrays (a solver's decisions, an input, an estimate).
+    """
+    return math.isfinite(sum(sum(array.tolist()) for array in arrays))
+
+
 @dataclass
 class SolverStats:
     """Counters a controller keeps over one flight (reset by :meth:`Controller.reset`)."""

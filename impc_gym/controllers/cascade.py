@@ -8,13 +8,11 @@ same problems. ``benchmarks/bench.py`` measures both.
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled
-from impc_gym.controllers.base import EstimatingIMPC
+from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.formulation import CascadeProblems
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.settings import AttitudeResponse, MPCSettings
@@ -168,9 +166,7 @@ class CascadeMPC(EstimatingIMPC):
         """The index that shifts the outer decisions one move: one fancy index per solve, 0.1 us
         where stacking the blocks took 8 us."""
         n_pos, n_alt = self.problems.n_dec["position"], self.problems.n_dec["altitude"]
-        if self.settings.control_horizon == 1:
-            return np.arange(n_pos + n_alt)
-        moves = np.arange(n_pos).reshape(-1, 2)
+        moves = np.arange(n_pos).reshape(-1, 2)  # one move (N_u = 1): the identity
         altitude = n_pos + np.arange(n_alt)
         return np.concatenate([np.vstack([moves[1:], moves[-1:]]).ravel(), altitude[1:], altitude[-1:]])
 
@@ -195,7 +191,7 @@ class CascadeMPC(EstimatingIMPC):
         pr.outer_inputs(self._outer_z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
                         self._estimate, self.attitude_response.as_tuple())
         decisions, step = self._solve_outer(self._outer_z)
-        if math.isfinite(sum(decisions.tolist())):
+        if all_finite(decisions):
             self._warm_outer = decisions
             self._held = np.array([decisions[0], decisions[1], decisions[pr.n_dec["position"]]])
             self.stats.unconverged += int(step > self.settings.convergence_tol)
@@ -214,8 +210,7 @@ class CascadeMPC(EstimatingIMPC):
         self._calls += 1
         u, decisions, step, estimate = self._solve_inner(self._inner_z)
         self.stats.steps += 1
-        # NaN and inf propagate through the sum (of lists: NumPy's reductions cost a microsecond each here).
-        if math.isfinite(sum(u.tolist()) + sum(decisions.tolist()) + sum(estimate.tolist())):
+        if all_finite(u, decisions, estimate):
             self.u_prev = u
             self._warm_attitude = decisions
             self._estimate = estimate

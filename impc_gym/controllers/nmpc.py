@@ -19,13 +19,11 @@ shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled
-from impc_gym.controllers.base import EstimatingIMPC
+from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.reference import IpoptSubProblem
@@ -270,14 +268,14 @@ class NMPController(EstimatingIMPC):
         self.stats.steps += 1
         warm = self._warm_start(pr.shifted(self._plan))
         plan, estimate = self._solve(self._z, warm)
-        if math.isfinite(plan.sum() + estimate.sum()):  # NaN and inf propagate through the sum
+        if all_finite(plan, estimate):
             self._plan, self._estimate = plan, estimate
         else:
             self.stats.failures += 1
             self._plan = warm
         lo, hi = self.rate_limited_bounds()
         self.u_prev = np.clip(self._plan[:4] * pr.unit, lo, hi)
-        if not math.isfinite(plan.sum()):
+        if not all_finite(plan):
             self._plan = np.tile(self.u_prev / pr.unit, self.settings.horizon)
         self._x_prev = x
         return self.u_prev.copy()
