@@ -1,7 +1,7 @@
 """How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios, in rounds.
 
     python studies/damped_settings.py                 # every round (compiles each structure once: ~30 min)
-    python studies/damped_settings.py --round 4       # one round (6 min here; round 5: 4 min)
+    python studies/damped_settings.py --round 4       # one round (6 min here; round 5: 4 min; round 6: 21 min)
     python studies/damped_settings.py --json
 
 The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u``, the
@@ -40,15 +40,31 @@ from the previous round's choice. The paper's circle is printed beside, not used
   ``thrust_to_weight = 2.5`` the rotors can hold at most 1.16 rad at the nominal mass and 1.07 at
   mass scale 1.2; on the circle the 1.2 cone tilts to 1.29 rad with the rotors saturated.)
 
+* Round 6: ``q_v`` x ``R`` again, round 2's grid at the round-5 choice (run after diagnostic flights
+  of the paper's circle showed its tail shorten with ``q_v``; the choice uses the tuning scenarios
+  alone). Best mean settling within the agreement limit: 0.05 / 0.02, 2.421 s (the landed 0.1 / 0.03:
+  2.513 s); 0.05 / 0.03 (2.439 s) settles 100 tuning scenarios 0.035 s later [0.020, 0.054], and
+  against the landed choice 0.05 / 0.02 settles them 0.135 s sooner [0.080, 0.189]. ``R`` 0.02 is
+  the grid's edge, so ``R = 0.01`` was flown too: with ``q_v = 0.05`` it strays 3.8e-4 ``u_max`` from
+  IPOPT, with ``q_v = 0.02`` (2.419 s) it ties on 100 tuning scenarios (-0.037 s [-0.080, +0.012])
+  at a dearer solve: ``q_v = 0.05``, ``R = 0.02``. The paper's circle: 3.32 s (round 5's choice:
+  3.36 s; 0.02 / 0.03 would cross at 2.97 s but settles the tuning scenarios 0.054 s later).
+
 ``--tie`` compares candidates on 100 tuning scenarios (paired mean difference to the first, bootstrap
 CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve (CPU time printed).
 
     python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02, "attitude_horizon": 18, "yaw_weight": 0.3}' \
         '{"velocity_weight": 0.1, "r": 0.03, "attitude_horizon": 18, "yaw_weight": 0.3}' \
         '{"velocity_weight": 0.1, "r": 0.02, "attitude_horizon": 18, "yaw_weight": 0.3}'
-    python studies/damped_settings.py --tie '{"horizon": 18, "yaw_weight": 0.3}' '{"horizon": 30, "yaw_weight": 0.3}'
-    python studies/damped_settings.py --tie '{"attitude_r": 0.1, "yaw_weight": 1.0}' \
-        '{"attitude_r": 0.05, "yaw_weight": 1.0}' '{"attitude_r": 0.1, "yaw_weight": 0.3}'
+    python studies/damped_settings.py --tie '{"horizon": 18, "yaw_weight": 0.3, "velocity_weight": 0.1, "r": 0.03}' \
+        '{"horizon": 30, "yaw_weight": 0.3, "velocity_weight": 0.1, "r": 0.03}'
+    python studies/damped_settings.py --tie '{"attitude_r": 0.1, "yaw_weight": 1.0, "velocity_weight": 0.1, "r": 0.03}' \
+        '{"attitude_r": 0.05, "yaw_weight": 1.0, "velocity_weight": 0.1, "r": 0.03}' \
+        '{"attitude_r": 0.1, "yaw_weight": 0.3, "velocity_weight": 0.1, "r": 0.03}'
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.1, "r": 0.03}' '{"velocity_weight": 0.05, "r": 0.02}' \
+        '{"velocity_weight": 0.05, "r": 0.03}'
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02}' '{"velocity_weight": 0.05, "r": 0.03}'
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02}' '{"velocity_weight": 0.02, "r": 0.01}'
 """
 
 from __future__ import annotations
@@ -75,6 +91,9 @@ ATTITUDE_HORIZON = 18
 ROUND_2_CHOICE = {"control_horizon": 6, "velocity_weight": 0.1, "r": 0.03}
 ROUND_3_CHOICE = {**ROUND_2_CHOICE, "horizon": 30, "dt": 0.05, "attitude_horizon": ATTITUDE_HORIZON}
 ROUND_4_CHOICE = {**ROUND_3_CHOICE, "attitude_r": 0.1, "yaw_weight": 1.0}
+ROUND_5_CHOICE = {**ROUND_4_CHOICE, "max_tilt": 0.9}
+ROUND_5_FIXED = {k: v for k, v in ROUND_5_CHOICE.items() if k not in ("velocity_weight", "r")}
+"""What round 6 holds fixed: round 5's choice without the weights it searches again."""
 
 AGREEMENT_LIMIT = 1e-4
 """Largest input difference to IPOPT (``u_max``) a candidate's solver may show (round 4): what
@@ -93,6 +112,9 @@ ROUNDS: dict[int, list[dict]] = {
     4: [{**ROUND_3_CHOICE, "attitude_r": r, "yaw_weight": yaw}
         for r, yaw in itertools.product((0.1, 0.05, 0.03), (0.3, 1.0, 3.0))],
     5: [{**ROUND_4_CHOICE, "max_tilt": tilt} for tilt in (0.9, 1.0, 1.1, 1.2)],
+    6: [{**ROUND_5_CHOICE, "velocity_weight": qv, "r": r}
+        for qv, r in itertools.product((0.02, 0.05, 0.1, 0.15), (0.1, 0.05, 0.03, 0.02))]
+       + [{**ROUND_5_CHOICE, "velocity_weight": qv, "r": 0.01} for qv in (0.02, 0.05)],  # beyond the grid's edge
 }
 """The candidates of each round (``MPCSettings`` fields on top of the ``damped`` preset)."""
 
@@ -182,7 +204,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rows.append({"round": number, **measure(changes, scenarios, paper, agreement=number >= 4)})
             if not args.json:
                 r = rows[-1]
-                shared = ({4: ROUND_3_CHOICE, 5: ROUND_4_CHOICE}.get(number)
+                shared = ({4: ROUND_3_CHOICE, 5: ROUND_4_CHOICE, 6: ROUND_5_FIXED}.get(number)
                           or {"attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW})
                 setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k not in shared)
                 agreement = f"  solver vs IPOPT {r['max_input_difference']:.1e} u_max" if number >= 4 else ""

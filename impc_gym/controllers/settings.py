@@ -6,7 +6,7 @@ Two presets, so that every table can show both:
   position and altitude MPCs plan on the attitude loop's identified closed-loop response, weight the
   velocity error as well as the position error, have six free moves, and estimate the mass as well
   as the external force (offset-free under the scenario's mass and wind mismatch); their weights
-  (``q_v = 0.1``, ``R = 0.03`` on the position and altitude MPCs, the yaw weight 1 of the attitude
+  (``q_v = 0.05``, ``R = 0.02`` on the position and altitude MPCs, the yaw weight 1 of the attitude
   MPC) come from a tuning study (``studies/damped_settings.py``).
 * ``"paper_literal"``: the paper's cascade read literally (``N_u = 1``, no weight on velocity, the
   paper's ``R = 0.1``, the commanded tilt taken as realised at once, a force estimate only).
@@ -78,13 +78,16 @@ class MPCSettings:
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
             freely has nothing that damps it; but the stage cost ``q |e|^2 + q_v |ev|^2`` also gives
             the closed loop a slow pole near ``sqrt(q / q_v)`` rad/s, the tail of every approach.
-            0.1 with ``r = 0.03`` (the defaults) is the tuning study's choice (``studies/damped_settings.py``,
-            round 2: ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1; the three best, 2.65-2.67 s of mean settling,
-            tie on 100 tuning scenarios and this one is the cheapest to solve).
+            0.05 with ``r = 0.02`` (the defaults) is the tuning study's choice (``studies/damped_settings.py``,
+            round 6, the same grid as round 2, ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1, searched again after
+            the horizon, yaw weight and cone were fixed): it settles 100 tuning scenarios 0.135 s
+            sooner than round 2's 0.1 / 0.03 [0.080, 0.189]; ``r = 0.01`` beyond the grid's edge ties
+            with ``q_v = 0.02`` (-0.037 s [-0.080, +0.012]) at a dearer solve and strays 3.8e-4
+            ``u_max`` from IPOPT with ``q_v = 0.05``.
         p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
             the velocity error is ``velocity_weight`` (``P = Q`` again).
         r: weight ``R`` on the normalised input correction of the position and altitude MPCs. The
-            paper's 0.1 was set for its planner with one move and no velocity weight; 0.03 (the
+            paper's 0.1 was set for its planner with one move and no velocity weight; 0.02 (the
             default) is the tuning study's choice together with ``velocity_weight``
             (``paper_literal`` keeps 0.1).
         attitude_r: the attitude MPC's ``R``, the paper's 0.1. With ``yaw_weight = 1`` it ties
@@ -150,9 +153,9 @@ class MPCSettings:
     attitude_horizon: int | None = 18
     control_horizon: int = 6
     q: float = 1.0
-    velocity_weight: float = 0.1
+    velocity_weight: float = 0.05
     p: float = 1.0
-    r: float = 0.03
+    r: float = 0.02
     attitude_r: float = 0.1
     q_i: float = 0.0
     t_o: float = 2.4
