@@ -1,7 +1,7 @@
 """How the ``damped`` preset's free settings were chosen: MPC on 30 tuning scenarios, in rounds.
 
     python studies/damped_settings.py                 # every round (compiles each structure once: ~30 min)
-    python studies/damped_settings.py --round 4       # one round (6 min here; round 5: 4 min; round 6: 21 min)
+    python studies/damped_settings.py --round 4       # one round (6 min here; round 5: 4 min; round 6: 21 min; round 7: 8 min)
     python studies/damped_settings.py --json
 
 The choices the paper leaves open and the damped cascade adds are the control horizon ``N_u``, the
@@ -50,6 +50,13 @@ from the previous round's choice. The paper's circle is printed beside, not used
   at a dearer solve: ``q_v = 0.05``, ``R = 0.02``. The paper's circle: 3.32 s (round 5's choice:
   3.36 s; 0.02 / 0.03 would cross at 2.97 s but settles the tuning scenarios 0.054 s later).
 
+* Round 7: the move blocking (``MPCSettings.move_blocking``: the paper's one step per move with the
+  last held to the horizon's end, or blocks spread over the horizon) x ``N_u`` in {4, 6, 10} at the
+  round-6 choice. Spread blocks cross sooner (mean first crossing 2.30 s with ``N_u`` 4 or 6, against
+  2.37 s) but leave the 1-cm ball again and settle later (2.563 / 2.555 s, and 2.0e-4 ``u_max`` from
+  IPOPT with 6); spread with 10 moves settles in 2.422 s against the front-blocked 6 moves' 2.421 s
+  at a dearer solve: ``N_u = 6`` with the paper's blocking stays.
+
 ``--tie`` compares candidates on 100 tuning scenarios (paired mean difference to the first, bootstrap
 CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve (CPU time printed).
 
@@ -94,6 +101,9 @@ ROUND_4_CHOICE = {**ROUND_3_CHOICE, "attitude_r": 0.1, "yaw_weight": 1.0}
 ROUND_5_CHOICE = {**ROUND_4_CHOICE, "max_tilt": 0.9}
 ROUND_5_FIXED = {k: v for k, v in ROUND_5_CHOICE.items() if k not in ("velocity_weight", "r")}
 """What round 6 holds fixed: round 5's choice without the weights it searches again."""
+ROUND_6_CHOICE = {**ROUND_5_CHOICE, "velocity_weight": 0.05, "r": 0.02}
+ROUND_6_FIXED = {k: v for k, v in ROUND_6_CHOICE.items() if k != "control_horizon"}
+"""What round 7 holds fixed: round 6's choice without the control horizon it searches again."""
 
 AGREEMENT_LIMIT = 1e-4
 """Largest input difference to IPOPT (``u_max``) a candidate's solver may show (round 4): what
@@ -115,6 +125,8 @@ ROUNDS: dict[int, list[dict]] = {
     6: [{**ROUND_5_CHOICE, "velocity_weight": qv, "r": r}
         for qv, r in itertools.product((0.02, 0.05, 0.1, 0.15), (0.1, 0.05, 0.03, 0.02))]
        + [{**ROUND_5_CHOICE, "velocity_weight": qv, "r": 0.01} for qv in (0.02, 0.05)],  # beyond the grid's edge
+    7: [{**ROUND_6_CHOICE, "move_blocking": blocking, "control_horizon": nu}
+        for blocking, nu in itertools.product(("front", "spread"), (4, 6, 10))],
 }
 """The candidates of each round (``MPCSettings`` fields on top of the ``damped`` preset)."""
 
@@ -204,7 +216,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             rows.append({"round": number, **measure(changes, scenarios, paper, agreement=number >= 4)})
             if not args.json:
                 r = rows[-1]
-                shared = ({4: ROUND_3_CHOICE, 5: ROUND_4_CHOICE, 6: ROUND_5_FIXED}.get(number)
+                shared = ({4: ROUND_3_CHOICE, 5: ROUND_4_CHOICE, 6: ROUND_5_FIXED, 7: ROUND_6_FIXED}.get(number)
                           or {"attitude_horizon": ATTITUDE_HORIZON, **LANDED_YAW})
                 setting = "  ".join(f"{k} {v}" for k, v in changes.items() if k not in shared)
                 agreement = f"  solver vs IPOPT {r['max_input_difference']:.1e} u_max" if number >= 4 else ""

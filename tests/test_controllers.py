@@ -7,9 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
-from impc_gym.controllers.formulation import impc_weight
+from impc_gym.controllers.formulation import block_starts, impc_weight
 from impc_gym.controllers.identification import identified_response
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.reference import IpoptSubProblem, ReferenceCascadeMPC, max_input_difference
@@ -94,13 +96,29 @@ def test_changing_t_o_rebuilds_nothing():
 
 def test_mpc_settings_reject_bad_values_naming_the_field():
     for field, value in [("horizon", 1), ("dt", 0.0), ("r", -1.0), ("alpha", math.nan), ("time_reading", "later"),
-                         ("control_horizon", 50), ("dt", 0.055)]:
+                         ("control_horizon", 50), ("dt", 0.055), ("move_blocking", "back")]:
         with pytest.raises(ValueError, match=field):
             MPCSettings(**{field: value})
     with pytest.raises(ValueError, match="t_o"):
         make_controller("impc").t_o = math.inf
     with pytest.raises(ValueError, match="controller name"):
         make_controller("pid")
+
+
+@given(st.integers(2, 120), st.data())
+def test_move_blocks_cover_the_horizon_from_a_one_step_first_block(horizon, data):
+    control_horizon = data.draw(st.integers(1, horizon))
+    front = block_starts(horizon, control_horizon, spread=False)
+    spread = block_starts(horizon, control_horizon, spread=True)
+    assert front == list(range(control_horizon))  # the paper's: one step per move, the last held
+    assert len(spread) == control_horizon and spread[0] == 0
+    assert all(b > a for a, b in zip(spread, spread[1:])) and spread[-1] < horizon
+    if control_horizon > 1:
+        assert spread[1] == 1  # the first move is the one held until the next solve
+    lengths = np.diff([*spread, horizon])
+    if control_horizon < horizon:
+        assert lengths[-1] > 1  # the last move is not the only one that reaches the horizon's end alone
+        assert spread[-1] >= front[-1]
 
 
 def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):

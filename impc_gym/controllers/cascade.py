@@ -158,17 +158,19 @@ class CascadeMPC(EstimatingIMPC):
         return decisions.copy(), float(step[0])
 
     def _shifted_warm_start(self) -> np.ndarray:
-        """The previous outer decisions one move later (the last move repeated): where the new solve
-        starts, since a control step later the plan's second move is the first."""
+        """The previous outer decisions one outer step later: where the new solve starts, since a
+        step later each block of the new plan starts where the old plan had the move in force one
+        step on (the next move with the paper's blocking, the last one repeated)."""
         return self._warm_outer[self._shift_index]
 
     def _shift_order(self) -> np.ndarray:
-        """The index that shifts the outer decisions one move: one fancy index per solve, 0.1 us
+        """The index that shifts the outer decisions one outer step: one fancy index per solve, 0.1 us
         where stacking the blocks took 8 us."""
-        n_pos, n_alt = self.problems.n_dec["position"], self.problems.n_dec["altitude"]
-        moves = np.arange(n_pos).reshape(-1, 2)  # one move (N_u = 1): the identity
-        altitude = n_pos + np.arange(n_alt)
-        return np.concatenate([np.vstack([moves[1:], moves[-1:]]).ravel(), altitude[1:], altitude[-1:]])
+        pr = self.problems
+        n_pos = pr.n_dec["position"]
+        last = len(pr.block_of) - 1
+        later = np.array([pr.block_of[min(start + 1, last)] for start in pr.block_start])
+        return np.concatenate([np.stack([2 * later, 2 * later + 1], axis=1).ravel(), n_pos + later])
 
     def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         """Observer, attitude problem and mixer; returns input, decisions, last step, estimate."""

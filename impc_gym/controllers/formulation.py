@@ -2,8 +2,9 @@
 (phi, theta, psi) sub-problems, their feed-forward, bounds and reference exchange, and the mixer.
 
 Each sub-MPC is the paper's cost (section II-A) on its own nonlinear sub-model, taken from the plant's
-equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking: the input
-correction is held constant from block ``N_u - 1`` on)::
+equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking, :func:`block_starts`:
+the paper's holds the input correction constant from step ``N_u - 1`` on, ``move_blocking="spread"``
+spreads the ``N_u`` moves over the horizon)::
 
     J = sum_{k=1}^{N-1} m_k (q |e_k|^2 + q_v |ev_k|^2)  +  p |e_N|^2 + q_v |ev_N|^2  +  r sum_{j<N_u} |du_j|^2
 
@@ -51,6 +52,7 @@ from functools import cached_property
 
 import casadi as ca
 import numpy as np
+import scipy.optimize
 
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.settings import MPCSettings
@@ -74,6 +76,31 @@ POSITION_SUBSTEP = 0.05
 attitude response (9.6 rad/s) at 0.48, where RK4's error per step is ~1e-4 of the state change;
 halving it cost 20 % of a flight's time (paper circle: MPC 3.70 s with halved steps, 3.63 s with these;
 IMPC first crossings moved by up to 0.09 s, as a threshold crossing does)."""
+
+
+def block_starts(horizon: int, control_horizon: int, spread: bool) -> list[int]:
+    """First prediction step of each of the ``control_horizon`` move blocks over ``horizon`` steps.
+
+    Args:
+        horizon: prediction steps ``N``.
+        control_horizon: moves ``N_u`` (``1 <= N_u <= N``).
+        spread: ``False``: the paper's blocking, one step per move and the last move held to the end
+            of the horizon. ``True``: block lengths that grow by one ratio ``r`` from one step, so the
+            moves cover the whole horizon (``1 + r + ... + r^(N_u - 1) = N``; the block ends rounded
+            down to whole steps, each block at least one step): the plan can still change its input
+            late in the horizon, where the paper's blocking holds one move for ``N - N_u + 1`` steps.
+    """
+    if not spread or control_horizon in (1, horizon):
+        return list(range(control_horizon))
+    ratio = scipy.optimize.brentq(lambda r: sum(r**j for j in range(control_horizon)) - horizon, 1.0 + 1e-12,
+                                  float(horizon))
+    ends = np.cumsum([ratio**j for j in range(control_horizon)])
+    starts = [0]
+    for j in range(1, control_horizon):
+        # Rounded down, so rounding lengthens the later blocks; at least one step per block, and
+        # room for one step for each block after it.
+        starts.append(min(max(int(math.floor(ends[j - 1] + 1e-9)), starts[-1] + 1), horizon - (control_horizon - j)))
+    return starts
 
 
 def _clamp(x, lo, hi):
@@ -128,6 +155,9 @@ class CascadeProblems:
         self.inner_layout = Layout(x=12, u_prev=4, x_prev=12, estimate=ESTIMATE_SIZE, observe=1,
                                    inner=6 * self.n_inner, d_pos=2, d_alt=1)
         self.identified = settings.attitude_model == "identified"
+        self.block_start = block_starts(n, nu, settings.move_blocking == "spread")
+        self.block_of = [max(j for j, start in enumerate(self.block_start) if start <= k) for k in range(n)]
+        """Block of each prediction step (the move in force there)."""
 
     def unpack_outer(self, z) -> dict:
         v = self.outer_layout.unpack(z)
@@ -149,10 +179,6 @@ class CascadeProblems:
             return [1.0] * steps
         times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(steps)]
         return [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
-
-    def block(self, k, step):
-        """Index of the move-blocking block in force at prediction step ``k`` of size ``step``."""
-        return min(int(math.floor(k * step / self.s.dt + 1e-9)), self.s.control_horizon - 1)
 
     def tilt_feedforward(self, vel, acc, psi, force, mass_scale):
         """Roll, pitch and effective vertical acceleration that realise the reference acceleration
@@ -242,7 +268,7 @@ class CascadeProblems:
         xs = ca.vertcat(v["state"], v["deviation"]) if self.identified else v["state"]
         states, tilts = [], []
         for k in range(s.horizon):
-            j = self.block(k, s.dt)
+            j = self.block_of[k]
             ff = v["ff"][:, k]
             correction = d[2 * j:2 * j + 2]
             if self.identified:
@@ -284,23 +310,23 @@ class CascadeProblems:
         # takes its exact Hessian.
         penalty = 0
         for k in range(n):
-            j = self.block(k, s.dt)
+            j = self.block_of[k]
             tilt = ca.sqrt((v["ff"][0, k] + d[2 * j]) ** 2 + (v["ff"][1, k] + d[2 * j + 1]) ** 2 + 1e-12)
             penalty += CONE_WEIGHT * (ca.fmax(tilt - s.max_tilt, 0) / scale) ** 4
         return SubProblem("position", residual, scale, ca.Function("position_cone_penalty", [d, par], [penalty]))
 
     def position_setup(self, v):
         s, p = self.s, self.params
-        n, nu = s.horizon, s.control_horizon
+        n = s.horizon
         x, outer = v["x"], v["outer"]
         psi, force, mass_scale = x[5], v["force"], v["mass_scale"]
         ffs, lo, hi = [], [], []
         for k in range(n):
             ffs += [*self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi, force, mass_scale)]
-        for j in range(nu):
+        for start in self.block_start:
             for a in range(2):
-                lo.append(-s.max_tilt - ffs[3 * j + a])
-                hi.append(s.max_tilt - ffs[3 * j + a])
+                lo.append(-s.max_tilt - ffs[3 * start + a])
+                hi.append(s.max_tilt - ffs[3 * start + a])
         # The attitude's deviation from the feed-forward tilt now, and its rate.
         now = self.tilt_feedforward(outer[9:12, 0], outer[12:15, 0], psi, force, mass_scale)
         rate = [(ffs[a] - now[a]) / (s.dt / 2) for a in range(2)]
@@ -332,7 +358,7 @@ class CascadeProblems:
 
         res, xs = [], par[0:2]
         for k in range(n):
-            j = self.block(k, s.dt)
+            j = self.block_of[k]
             last = k + 1 == n
             xs = rk4_step(f, xs, ca.vertcat(ff[0, k] + d[j], ff[1, k]), s.dt)
             res.append(ca.sqrt(s.p if last else s.q * m[k + 1]) * (xs[0] - ref[0, k]))
@@ -344,21 +370,22 @@ class CascadeProblems:
 
     def altitude_setup(self, v, pos_par, pos_ff, d_pos):
         s, p = self.s, self.params
-        n, nu = s.horizon, s.control_horizon
+        n = s.horizon
         outer, mass_scale = v["outer"], v["mass_scale"]
         if self.identified:
             _, tilts = self.position_rollout(pos_par, d_pos)
         else:
-            tilts = [self.limit_tilt(pos_ff[3 * k] + d_pos[2 * self.block(k, s.dt)],
-                                     pos_ff[3 * k + 1] + d_pos[2 * self.block(k, s.dt) + 1]) for k in range(n)]
+            tilts = [self.limit_tilt(pos_ff[3 * k] + d_pos[2 * self.block_of[k]],
+                                     pos_ff[3 * k + 1] + d_pos[2 * self.block_of[k] + 1]) for k in range(n)]
         ffs = []
         for k, (phi, theta) in enumerate(tilts):
             ffs += [self.collective_feedforward(phi, theta, pos_ff[3 * k + 2], mass_scale), ca.cos(phi) * ca.cos(theta)]
         # The first move within the rotors' rate-limited windows; later ones (5 control steps on) anywhere
         # in the range the attitude reserve leaves.
         c_lo, c_hi = self.collective_bounds(v)
-        lo = [c_lo - ffs[0]] + [s.attitude_reserve * p.u_max - ffs[2 * j] for j in range(1, nu)]
-        hi = [c_hi - ffs[0]] + [(1 - s.attitude_reserve) * p.u_max - ffs[2 * j] for j in range(1, nu)]
+        later = self.block_start[1:]
+        lo = [c_lo - ffs[0]] + [s.attitude_reserve * p.u_max - ffs[2 * k] for k in later]
+        hi = [c_hi - ffs[0]] + [(1 - s.attitude_reserve) * p.u_max - ffs[2 * k] for k in later]
         x = v["x"]
         m = p.mass * mass_scale
         refs = []

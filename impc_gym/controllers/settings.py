@@ -20,6 +20,7 @@ from typing import Literal
 
 TimeReading = Literal["current", "per_stage"]
 AttitudeModel = Literal["instant", "identified"]
+MoveBlocking = Literal["front", "spread"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,12 @@ class MPCSettings:
             round 1) at half the cost of a solve.
             The attitude MPC keeps one move (freeing up to six moved its identified natural
             frequency only from 9.1 to 11.5 rad/s, measured with 6 attitude iterations).
+        move_blocking: where the ``N_u`` moves of the position and altitude MPCs act
+            (:func:`~impc_gym.controllers.formulation.block_starts`): ``"front"`` (the paper's) one
+            prediction step each, the last held to the end of the horizon; ``"spread"`` blocks
+            that grow by one ratio from one step so that the moves cover the whole horizon. The
+            paper's stays the default: spread blocks first cross the tuning scenarios sooner but
+            settle them later (``studies/damped_settings.py``, round 7).
         q: weight ``Q`` on every tracked position and angle (the paper's ones on the tracked states).
         velocity_weight: weight on the velocity error against the target's velocity (position and
             altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
@@ -152,6 +159,7 @@ class MPCSettings:
     horizon: int = 30
     attitude_horizon: int | None = 18
     control_horizon: int = 6
+    move_blocking: MoveBlocking = "front"
     q: float = 1.0
     velocity_weight: float = 0.05
     p: float = 1.0
@@ -210,6 +218,8 @@ class MPCSettings:
                                  f"{'a multiple of' if name == 'dt' else 'a divisor of'} control_dt")
         if self.time_reading not in ("current", "per_stage"):
             raise ValueError(f"MPCSettings.time_reading must be 'current' or 'per_stage', got {self.time_reading!r}")
+        if self.move_blocking not in ("front", "spread"):
+            raise ValueError(f"MPCSettings.move_blocking must be 'front' or 'spread', got {self.move_blocking!r}")
         if self.attitude_model not in ("instant", "identified"):
             raise ValueError(f"MPCSettings.attitude_model must be 'instant' or 'identified', got {self.attitude_model!r}")
         if isinstance(self.attitude_response, dict):
