@@ -83,7 +83,7 @@ def plan_against_flight(times: tuple[float, ...] = PLAN_TIMES) -> list[dict]:
         t, z, plan = min(solves, key=lambda solve: abs(solve[0] - wanted))
         par = setup(z)[0]
         predicted = np.array(rollout(par, plan[:n_pos]))
-        reference = np.array(par[problems.POSITION_STATE + 3 * n:problems.POSITION_STATE + 7 * n]).reshape(n, 4).T
+        reference = np.array(problems._position_parameters(par)["ref"])
         steps = []
         for k in range(n):
             when = t + (k + 1) * problems.s.dt

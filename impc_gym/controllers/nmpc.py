@@ -268,14 +268,15 @@ class NMPController(EstimatingIMPC):
         self.stats.steps += 1
         warm = self._warm_start(pr.shifted(self._plan))
         plan, estimate = self._solve(self._z, warm)
-        if all_finite(plan, estimate):
+        plan_finite = all_finite(plan)
+        if plan_finite and all_finite(estimate):
             self._plan, self._estimate = plan, estimate
         else:
             self.stats.failures += 1
             self._plan = warm
         lo, hi = self.rate_limited_bounds()
         self.u_prev = np.clip(self._plan[:4] * pr.unit, lo, hi)
-        if not all_finite(plan):
+        if not plan_finite:
             self._plan = np.tile(self.u_prev / pr.unit, self.settings.horizon)
         self._x_prev = x
         return self.u_prev.copy()
