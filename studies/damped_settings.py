@@ -48,7 +48,8 @@ from the previous round's choice. The paper's circle is printed beside, not used
   the grid's edge, so ``R = 0.01`` was flown too: with ``q_v = 0.05`` it strays 3.8e-4 ``u_max`` from
   IPOPT, with ``q_v = 0.02`` (2.419 s) it ties on 100 tuning scenarios (-0.037 s [-0.080, +0.012])
   at a dearer solve: ``q_v = 0.05``, ``R = 0.02``. The paper's circle: 3.32 s (round 5's choice:
-  3.36 s; 0.02 / 0.03 would cross at 2.97 s but settles the tuning scenarios 0.054 s later).
+  3.36 s; 0.02 / 0.03 would cross at 2.97 s but settles the 30 tuning scenarios 0.054 s later, and
+  100 of them 0.083 s later [0.049, 0.122]).
 
 * Round 7: the move blocking (``MPCSettings.move_blocking``: the paper's one step per move with the
   last held to the horizon's end, or blocks spread over the horizon) x ``N_u`` in {4, 6, 10} at the
@@ -72,6 +73,7 @@ CI): a difference whose CI includes 0 is a tie, and ties go to the cheaper solve
         '{"velocity_weight": 0.05, "r": 0.03}'
     python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02}' '{"velocity_weight": 0.05, "r": 0.03}'
     python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02}' '{"velocity_weight": 0.02, "r": 0.01}'
+    python studies/damped_settings.py --tie '{"velocity_weight": 0.05, "r": 0.02}' '{"velocity_weight": 0.02, "r": 0.03}'
 """
 
 from __future__ import annotations
