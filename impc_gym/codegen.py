@@ -50,6 +50,7 @@ class NumericFunction:
         self._inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         self.output_shapes = [fn.size_out(i) for i in range(fn.n_out())]
+        self._input_shapes = [fn.size_in(i) for i in range(fn.n_in())]
         for i in range(fn.n_in()):
             if not fn.sparsity_in(i).is_dense():
                 raise ValueError(f"{self.name}: input {i} must be dense")
@@ -77,7 +78,8 @@ class NumericFunction:
     def evaluate(self) -> list[np.ndarray]:
         """Evaluate on the current input buffers; returns the output buffers (overwritten next call)."""
         if not self.compiled:
-            outs = self.function(*[b.reshape(-1, 1) for b in self._inputs])
+            # CasADi's VM wants each input in its own shape (a matrix input is column-major, as stored)
+            outs = self.function(*[b.reshape(shape, order="F") for b, shape in zip(self._inputs, self._input_shapes)])
             outs = outs if isinstance(outs, tuple) else (outs,)
             for buffer, value in zip(self._outputs, outs):
                 buffer[:] = np.asarray(value, float).ravel(order="F")
