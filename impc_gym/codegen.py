@@ -8,10 +8,16 @@ Without a compiler (or with ``IMPC_GYM_JIT=0``) the same graph is evaluated by C
 machine behind the same interface: identical numbers, slower.
 
 Cache directory: ``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``.
+
+:func:`interpreted` makes the functions built inside it use the virtual machine whatever the
+environment says: where a compile takes longer than the work the functions do (a tuning trial that
+builds a controller of a new structure for a few flights), the virtual machine is the faster path.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import ctypes
 import hashlib
 import os
@@ -24,14 +30,25 @@ import casadi as ca
 import numpy as np
 
 _LIBRARIES: dict[str, ctypes.CDLL] = {}
+_INTERPRETED = contextvars.ContextVar("impc_gym_interpreted", default=False)
 
 
 def cache_dir() -> Path:
     return Path(os.environ.get("IMPC_GYM_CACHE", Path.home() / ".cache" / "impc_gym"))
 
 
+@contextlib.contextmanager
+def interpreted():
+    """Within it, :func:`compiled` evaluates by CasADi's virtual machine (identical numbers, no compile)."""
+    token = _INTERPRETED.set(True)
+    try:
+        yield
+    finally:
+        _INTERPRETED.reset(token)
+
+
 def _compiler() -> str | None:
-    if os.environ.get("IMPC_GYM_JIT", "1") == "0":
+    if _INTERPRETED.get() or os.environ.get("IMPC_GYM_JIT", "1") == "0":
         return None
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 

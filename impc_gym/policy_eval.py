@@ -70,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from impc_gym import seeding
+from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES, flight_score
 from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.io import (
     RowAppender,
@@ -96,6 +97,9 @@ TEST_STREAM = seeding.TEST
 TUNE_STREAM = seeding.TUNE
 N_BOOT = 9999
 BASELINES = ("lqr", "mpc", "nmpc")
+TUNED = "tuned"
+TUNED_METHODS = tuple(f"{role}:{TUNED}" for role in ROLES)
+"""The tuned protocol's baselines (:mod:`impc_gym.baselines`), flown on every evaluation scenario."""
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}
 CEILINGS = ("contextual_fit", "contextual_knn")
@@ -269,12 +273,14 @@ def env_reward(log, crash_distance: float, reward: str = "flight_time") -> float
 def _row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, error: str | None = None,
          reward: str = "flight_time") -> dict:
     if log is None:
-        return {"scenario": index, "method": method, "t_o": t_o, "flight_time": None, "reached": False,
+        return {"scenario": index, "method": method, "t_o": t_o, "flight_time": None, "settling_time": None,
+                "duration": None, "reached": False,
                 "crashed": False, "total_error": None, "min_error": None, "final_distance": None, "reward": None,
                 "error": error}
     m = log.metrics
     return {"scenario": index, "method": method, "t_o": None if t_o is None else float(t_o),
-            "flight_time": m["flight_time"], "reached": bool(m["reached"]), "crashed": bool(log.crashed),
+            "flight_time": m["flight_time"], "settling_time": m["settling_time"], "duration": log.scenario.duration,
+            "reached": bool(m["reached"]), "crashed": bool(log.crashed),
             "total_error": [float(v) for v in m["total_error"]], "min_error": [float(v) for v in m["min_error"]],
             "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance, reward), "error": error}
 
@@ -290,6 +296,25 @@ def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_ti
         return _row(index, method, t_o, log, config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return _row(index, method, t_o, error=f"{type(e).__name__}: {e}")
+
+
+def _fly_baseline(index, role: str, scenario, config, reward="flight_time") -> dict:
+    """One flight of the tuned protocol's baseline ``role`` (:data:`impc_gym.baselines.PROTOCOLS`), built
+    once per process; its row's method is ``<role>:tuned``."""
+    from impc_gym.simulation import run_flight
+
+    baseline = PROTOCOLS["tuned"][role]
+    method = f"{role}:{TUNED}"
+    try:
+        key = ("baseline", baseline)
+        if key not in _WORKER:
+            _WORKER[key] = {"controller": baseline.build()}
+        controller = _WORKER[key]["controller"]
+        t_o = getattr(baseline.settings, "t_o", None) if baseline.controller.endswith("impc") else None
+        log = run_flight(scenario, controller, config)
+        return _row(index, method, t_o, log, config.crash_distance, reward=reward)
+    except Exception as e:  # a failing flight is a row, not an abort
+        return _row(index, method, None, error=f"{type(e).__name__}: {e}")
 
 
 def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
@@ -361,6 +386,8 @@ def _run_task(task: dict) -> dict:
             rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
+        for role in ROLES:
+            rows.append(_fly_baseline(index, role, scenario, full, reward))
         fixed = {}
         for t in task["fixed"]:
             r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full, settings, reward)
@@ -594,6 +621,7 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
         ok = [r for r in rs if r.get("error") is None or r["method"] == "bound"]
         s: dict[str, Any] = {"n": len(rs), "errors": sum(r.get("error") is not None for r in rs)}
         s["flight_time"] = bootstrap_mean([r["flight_time"] for r in ok if r["reached"]])
+        s["settling_time"] = bootstrap_mean([r.get("settling_time") for r in ok if not r["crashed"]])
         s["success_rate"] = bootstrap_mean([float(r["reached"]) for r in ok if r.get("error") is None]) \
             if m != "bound" else bootstrap_mean([float(r["reached"]) for r in rs])
         s["crash_rate"] = bootstrap_mean([float(r["crashed"]) for r in ok if r.get("error") is None])
@@ -614,6 +642,60 @@ def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
     return out
 
 
+def protocol_methods(family: str) -> dict[str, dict[str, str]]:
+    """``{protocol: {role: method}}``: the evaluation's methods that are each protocol's baselines. Under
+    shared weights the best fixed ``J_i`` is ``best_fixed`` (the family's IMPC at the paper's
+    ``alpha`` and ``q_i``, ``t_o`` chosen on the tuning set); the other family's IMPC has no row."""
+    shared = {"lqr": "lqr", "mpc": "mpc", "nmpc": "nmpc",
+              ("best_ji" if family == "cascade" else "nmpc_best_ji"): "best_fixed"}
+    return {"shared": shared, TUNED: {role: f"{role}:{TUNED}" for role in ROLES}}
+
+
+def protocol_comparison(rows: list[dict], family: str) -> dict:
+    """Per protocol, per comparison of :data:`impc_gym.baselines.COMPARISONS` and per metric: the paired
+    mean difference (first - second, s) over the scenarios where neither flight failed, each flight
+    scored by :func:`impc_gym.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
+    protocol has no row of a role."""
+    by = {(r["scenario"], r["method"]): r for r in rows if r.get("error") is None}
+    scenarios = sorted({r["scenario"] for r in rows})
+    out: dict[str, Any] = {}
+    for protocol, methods in protocol_methods(family).items():
+        out[protocol] = {}
+        for first, second in COMPARISONS:
+            key = f"{first}-{second}"
+            if first not in methods or second not in methods:
+                out[protocol][key] = None
+                continue
+            pairs = [(by[(i, methods[first])], by[(i, methods[second])]) for i in scenarios
+                     if (i, methods[first]) in by and (i, methods[second]) in by]
+            out[protocol][key] = {
+                "methods": [methods[first], methods[second]], "pairs": len(pairs),
+                **{metric: bootstrap_mean([flight_score(a[metric], a["crashed"], a["duration"])
+                                           - flight_score(b[metric], b["crashed"], b["duration"]) for a, b in pairs])
+                   for metric in METRICS}}
+    return out
+
+
+def protocol_markdown(comparison: dict) -> str:
+    """The table of :func:`protocol_comparison`: one row per comparison and metric, one column per protocol."""
+    lines = ["| difference (s, paired) | metric | " + " | ".join(PROTOCOL_LABELS[p] for p in comparison) + " |",
+             "|" + "---|" * (2 + len(comparison))]
+    for first, second in COMPARISONS:
+        key = f"{first}-{second}"
+        for metric in METRICS:
+            cells = [("—" if comparison[p][key] is None else _ci(comparison[p][key][metric])) for p in comparison]
+            lines.append(f"| {ROLE_LABELS[first]} − {ROLE_LABELS[second]} | {metric.replace('_', ' ')} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tuning_budgets() -> dict[str, dict]:
+    """What each tuned baseline's study used (``impc_gym/tuned_presets.yml``): its command and flights."""
+    from impc_gym.controllers.tuned_presets import tuned_presets
+
+    return {role: tuned_presets(b.family)[b.preset]["study"] for role, b in PROTOCOLS[TUNED].items()}
+
+
 # ---------------------------------------------------------------------------------------------- output
 def _ci(c, fmt="{:.2f}") -> str:
     if c is None or c.get("mean") is None:
@@ -626,13 +708,15 @@ def _ci(c, fmt="{:.2f}") -> str:
 
 
 def markdown_table(summary: dict) -> str:
-    head = ("| method | flight time (s, reached) | success | reward | Δreward vs best fixed | Δreward vs MPC "
-            "| Δreward vs LQR | total error x | total error y | total error z | oracle gain captured |")
-    lines = [head, "|" + "---|" * 11]
+    head = ("| method | flight time (s, reached) | settling time (s, settled) | success | crashes | reward "
+            "| Δreward vs best fixed | Δreward vs MPC | Δreward vs LQR | total error x | total error y | total error z "
+            "| oracle gain captured |")
+    lines = [head, "|" + "---|" * 13]
     for m, s in summary.items():
         pct = "{:.0%}"
         lines.append("| " + " | ".join([
-            m, _ci(s["flight_time"]), _ci(s["success_rate"], pct), _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
+            m, _ci(s["flight_time"]), _ci(s["settling_time"]), _ci(s["success_rate"], pct), _ci(s["crash_rate"], pct),
+            _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
             _ci(s["diff_vs_mpc"]), _ci(s["diff_vs_lqr"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
             _ci(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
     return "\n".join(lines)
@@ -780,8 +864,10 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     rows.sort(key=lambda r: r["scenario"])
 
     methods = ([f"policy:{n}" for n in names] + ["best_fixed"] + list(fits)
-               + ["oracle", *BASELINES] + [f"impc@{t:g}" for t in fixed] + (["bound"] if bound else []))
+               + ["oracle", *BASELINES, *TUNED_METHODS] + [f"impc@{t:g}" for t in fixed] + (["bound"] if bound else []))
     summary = summarize(rows, methods, len(scenarios))
+    protocols = protocol_comparison(rows, family)
+    budgets = tuning_budgets()
     # the sure invariant: the oracle grid contains the fixed grid
     bound_viol = []
     for i in range(len(scenarios)):
@@ -801,6 +887,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
                          "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
         "bound": {"mode": "intercept", "intervals": bound_intervals, "time_budget_s": bound_budget, "enabled": bound,
                   "faster_than_bound": bound_viol},
+        "protocols": protocols, "tuning_budgets": budgets,
         "workers": workers, "backend": where.describe(), "wall_time_s": round(wall, 1), "summary": summary, "rows": rows,
         "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": scenarios,
     }
@@ -816,6 +903,16 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
           "Δreward: paired per scenario (positive = better than the reference); total errors over the whole "
           "flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
           table, "",
+          "## Baselines under both protocols", "",
+          "Shared weights: the LQR and MPC fly the env config's cascade settings, the NMPC its own, best fixed J_i "
+          "is `best_fixed`. Each tuned: every controller's preset of `impc-tune` (the same objective, tuning "
+          "scenarios and flights for each), best fixed J_i with t_o, alpha and q_i tuned on the tuned MPC / NMPC. "
+          "Each flight scored as the tuning objective scores it (never reached / settled: duration + 1 s; crash: "
+          "2 x duration); negative: the first is faster.", "",
+          protocol_markdown(protocols), "",
+          "Tuning flights per controller: " + "; ".join(
+              f"{ROLE_LABELS[role]} {b['flights']} ({b['trials']} trials x {b['scenarios']} scenarios)"
+              for role, b in budgets.items()) + ".", "",
           f"Tuning-set mean reward per fixed t_o: {', '.join(f'{k}: {v:.3f}' for k, v in tune_means.items())}.", "",
           *([f"contextual_fit: LinUCB's per-arm ridge model ({fits['contextual_fit']['settings']}); contextual_knn: "
              f"the best fixed t_o over the {fits['contextual_knn']['settings']['k']} nearest tuning scenarios; both "

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from impc_gym import baselines
 from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
@@ -55,6 +56,8 @@ FULL_STATE = "nmpc"
 REPRODUCTION_PRESETS = ("damped", "paper_literal", FULL_STATE)
 ROLES = {"nmpc": "mpc", "nmpc-impc": "impc"}
 """The full-state controllers' columns in the tables: the NMPC is its group's MPC, its IMPC the IMPC."""
+SHARED_T_O = 2.4
+"""The shared-weights IMPCs' ``t_o`` on the paper circle: the paper's own choice, not one tuned here."""
 PAPER_DURATION = 10.0
 """Flight duration of the reproduction, s (see the module docstring)."""
 BOUND_INTERVALS = 50
@@ -217,6 +220,44 @@ def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     return header, lines + [theirs]
 
 
+def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
+    """Every baseline of both protocols (:data:`impc_gym.baselines.PROTOCOLS`) flown on ``scenario``:
+    ``{protocol: {role: flight row}}``; the shared IMPCs at the paper's :data:`SHARED_T_O`."""
+    flights: dict[str, dict[str, dict]] = {}
+    for protocol, members in baselines.PROTOCOLS.items():
+        flights[protocol] = {}
+        for role, baseline in members.items():
+            t_o = SHARED_T_O if protocol == "shared" and baseline.controller.endswith("impc") else None
+            log = run_flight(scenario, make_controller(baseline.controller, t_o, settings=baseline.settings))
+            flights[protocol][role] = {**_flight_row(log, baseline.preset), "controller": baseline.controller,
+                                       "duration": scenario.duration,
+                                       "t_o": log.t_o if baseline.controller.endswith("impc") else None}
+    return flights
+
+
+def table_iii(flights: dict[str, dict[str, dict]]) -> tuple[list[str], list[list[str]]]:
+    """Table III: the baselines under both protocols, first crossing / settling time (s), beside the
+    paper's flight times, then the paired differences of :data:`impc_gym.baselines.COMPARISONS`."""
+
+    def times(row: dict) -> str:
+        first = "not reached" if row["flight_time"] is None else _fmt(row["flight_time"])
+        return f"{first} / {'—' if row['settling_time'] is None else _fmt(row['settling_time'])}"
+
+    def difference(protocol: str, first: str, second: str) -> str:
+        a, b = flights[protocol][first], flights[protocol][second]
+        return " / ".join(f"{baselines.flight_score(a[m], a['crashed'], a['duration']) - baselines.flight_score(b[m], b['crashed'], b['duration']):+.2f}"
+                          for m in baselines.METRICS)
+
+    header = ["protocol", *(baselines.ROLE_LABELS[role] for role in baselines.ROLES),
+              *(f"{baselines.ROLE_LABELS[a]} − {baselines.ROLE_LABELS[b]}" for a, b in baselines.COMPARISONS)]
+    lines = [[baselines.PROTOCOL_LABELS[protocol], *(times(rows[role]) for role in baselines.ROLES),
+              *(difference(protocol, a, b) for a, b in baselines.COMPARISONS)] for protocol, rows in flights.items()]
+    paper = PAPER["table_ii"]
+    lines.append(["paper (flight time)", _fmt(paper["lqr"]), _fmt(paper["mpc"]), _fmt(paper["impc"]["2.4"]), "—", "—",
+                  _fmt(paper["mpc"] - paper["lqr"]), "—", _fmt(paper["impc"]["2.4"] - paper["mpc"]), "—"])
+    return header, lines
+
+
 def _markdown(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -229,7 +270,7 @@ def _plain(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*r) for r in rows])
 
 
-def render_tables(rows: list[dict], markdown: bool) -> str:
+def render_tables(rows: list[dict], markdown: bool, flights: dict | None = None) -> str:
     render = _markdown if markdown else _plain
     h2, r2 = table_ii(rows)
     title = "## " if markdown else ""
@@ -240,6 +281,14 @@ def render_tables(rows: list[dict], markdown: bool) -> str:
                      f"{render(table_i_header(mine), table_i(mine))}\n")
     parts.append(f"{title}Table II: flight time (first time |error| < tolerance on x, y and z)\n\n{render(h2, r2)}\n")
     parts += [f"`{preset}`: {flight_time_summary(of_preset(rows, preset))}" for preset in presets_in(rows)]
+    if flights:
+        h3, r3 = table_iii(flights)
+        parts.append(f"\n{title}Table III: the baselines under both protocols, first crossing / settling time (s); "
+                     "differences scored as the tuning objective scores a flight (never reached or settled: "
+                     "duration + 1 s; crash: 2 x duration)\n\n"
+                     f"Shared weights: LQR and MPC `damped`, NMPC its defaults, IMPC at the paper's alpha, q_i and "
+                     f"t_o = {SHARED_T_O:g}. Each tuned: the presets of `impc-tune` (impc_gym/tuned_presets.yml), "
+                     f"none of them tuned on this circle.\n\n{render(h3, r3)}\n")
     return "\n".join(parts) + "\n"
 
 
@@ -444,6 +493,8 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
                                           warm_start=bounds.get("rendezvous") if mode == "intercept" else None)
         bar.update()
     rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
+    bar.set_postfix_str("both protocols' baselines")
+    flights = protocol_flights(scenario)
     bar.set_postfix_str("figures")
 
     best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}
@@ -473,12 +524,13 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         "rows": rows,
         "sweep": sweep,
         "best_impc_t_o": {preset: (b["t_o"] if b else None) for preset, b in best.items()},
+        "protocols": flights,
         "paper": PAPER,
         "notes": notes,
         "figures": written,
         "wall_time_s": None,
     }
-    tables_md = render_tables(rows, markdown=True)
+    tables_md = render_tables(rows, markdown=True, flights=flights)
     result["wall_time_s"] = round(time.perf_counter() - started, 3)
     md = ["# Paper reproduction", "",
           f"Scenario: `{json.dumps(scenario.to_dict())}`", "",
@@ -487,7 +539,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     (out / "results.md").write_text("\n".join(md))
     (out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
     if echo:
-        print(render_tables(rows, markdown=False))
+        print(render_tables(rows, markdown=False, flights=flights))
         print(f"wall time {result['wall_time_s']:.1f} s; results in {out}/")
     return result
 

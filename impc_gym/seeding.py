@@ -10,7 +10,9 @@ stream              spawn key                       what it draws
 :data:`TRAIN`       ``(TRAIN, step)``               ``train.py``'s env seed of a (re)start at ``step``
 :data:`EVAL`        ``(EVAL,)``                     ``train.py``'s held-out scenarios of ``--eval-every``
 :data:`TEST`        ``(TEST,)``                     ``evaluate.py --scenarios random:N``
-:data:`TUNE`        ``(TUNE,)``                     ``evaluate.py``'s tuning set (the best fixed ``t_o``)
+:data:`TUNE`        ``(TUNE,)``                     ``evaluate.py``'s tuning set (the best fixed ``t_o``) and
+                                                    ``impc-tune``'s tuning scenarios
+:data:`SAMPLER`     ``(SAMPLER, trials)``           ``impc-tune``'s Optuna sampler after ``trials`` complete trials
 ==================  ==============================  =========================================================
 """
 
@@ -23,6 +25,7 @@ TRAIN = 0x7241
 EVAL = 0xE7A1
 TEST = 0x7E57
 TUNE = 0x7E4E
+SAMPLER = 0x5A3E
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:

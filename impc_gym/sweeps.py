@@ -42,6 +42,7 @@ import csv
 import io
 import math
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -206,25 +207,30 @@ def search_space(agent: str, path: str | Path = SEARCH_SPACES) -> dict:
     if not isinstance(space, dict) or not space:
         raise ValueError(f"{path}: {agent}: must map hyperparameters to distributions")
     for name, spec in space.items():
-        where = f"{path}: {agent}: {name}"
-        if not isinstance(spec, dict) or spec.get("type") not in DISTRIBUTIONS:
-            raise ValueError(f"{where}: must be a mapping with type one of {list(DISTRIBUTIONS)}, got {spec!r}")
-        fields = DISTRIBUTIONS[spec["type"]]
-        unknown = sorted(set(spec) - {"type", *fields})
-        if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown} for type {spec['type']} (allowed: {list(fields)})")
-        if spec["type"] == "categorical":
-            if not isinstance(spec.get("choices"), list) or not spec["choices"]:
-                raise ValueError(f"{where}: choices must be a non-empty list")
-            continue
-        kind = int if spec["type"] == "int" else (int, float)
-        low, high = spec.get("low"), spec.get("high")
-        if not all(isinstance(v, kind) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high)) \
-                or not low < high:
-            raise ValueError(f"{where}: low and high must be finite {spec['type']}s with low < high, got {low!r}, {high!r}")
-        if not isinstance(spec.get("log", False), bool) or (spec.get("log") and low <= 0):
-            raise ValueError(f"{where}: log must be true or false, and true needs low > 0")
+        check_distribution(f"{path}: {agent}: {name}", spec)
     return space
+
+
+def check_distribution(where: str, spec: Any) -> None:
+    """``ValueError`` starting with ``where`` unless ``spec`` is a distribution :func:`suggest` draws from:
+    ``{type: float|int, low, high, log}`` or ``{type: categorical, choices}``."""
+    if not isinstance(spec, dict) or spec.get("type") not in DISTRIBUTIONS:
+        raise ValueError(f"{where}: must be a mapping with type one of {list(DISTRIBUTIONS)}, got {spec!r}")
+    fields = DISTRIBUTIONS[spec["type"]]
+    unknown = sorted(set(spec) - {"type", *fields})
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {unknown} for type {spec['type']} (allowed: {list(fields)})")
+    if spec["type"] == "categorical":
+        if not isinstance(spec.get("choices"), list) or not spec["choices"]:
+            raise ValueError(f"{where}: choices must be a non-empty list")
+        return
+    kind = int if spec["type"] == "int" else (int, float)
+    low, high = spec.get("low"), spec.get("high")
+    if not all(isinstance(v, kind) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high)) \
+            or not low < high:
+        raise ValueError(f"{where}: low and high must be finite {spec['type']}s with low < high, got {low!r}, {high!r}")
+    if not isinstance(spec.get("log", False), bool) or (spec.get("log") and low <= 0):
+        raise ValueError(f"{where}: log must be true or false, and true needs low > 0")
 
 
 def suggest(trial, space: dict) -> dict:

@@ -9,11 +9,37 @@ from impc_gym.controllers.base import Controller, SolverStats
 from impc_gym.controllers.cascade import CascadeMPC
 from impc_gym.controllers.lqr import LQRController
 from impc_gym.controllers.nmpc import NMPController
-from impc_gym.controllers.nmpc_problem import NMPCSettings
+from impc_gym.controllers.nmpc_problem import NMPC_PRESETS, NMPCSettings, nmpc_settings_from
 from impc_gym.controllers.settings import PRESETS, AttitudeResponse, MPCSettings, settings_from
 from impc_gym.plant import QuadrotorParams
 
 CONTROLLERS = ("lqr", "mpc", "impc", "nmpc", "nmpc-impc")
+
+
+def flown_settings(name: str, settings: MPCSettings | NMPCSettings | None = None,
+                   t_o: float | None = None) -> MPCSettings | NMPCSettings:
+    """The settings the controller ``name`` flies when built from ``settings`` (see
+    :func:`make_controller`): its family's defaults for ``None``; ``q_i = 0`` for ``"mpc"`` and
+    ``"nmpc"``; for ``"impc"`` and ``"nmpc-impc"`` ``settings.q_i`` (1 when it is 0) and ``t_o`` when
+    given; the LQR's unchanged.
+
+    Raises:
+        ValueError: an unknown name, or settings of the other family.
+    """
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller name must be one of {CONTROLLERS}, got {name!r}")
+    family = NMPCSettings if name in ("nmpc", "nmpc-impc") else MPCSettings
+    if settings is not None and not isinstance(settings, family):
+        raise ValueError(f"controller {name!r} takes {family.__name__}, got {type(settings).__name__}")
+    settings = settings or family()
+    if name in ("mpc", "nmpc"):
+        return dataclasses.replace(settings, q_i=0.0)
+    if name in ("impc", "nmpc-impc"):
+        changes = {"q_i": settings.q_i or 1.0}
+        if t_o is not None:
+            changes["t_o"] = float(t_o)
+        return dataclasses.replace(settings, **changes)
+    return settings
 
 
 def make_controller(name: str, t_o: float | None = None, params: QuadrotorParams | None = None,
@@ -26,30 +52,15 @@ def make_controller(name: str, t_o: float | None = None, params: QuadrotorParams
     read literally). ``"mpc"`` forces ``q_i = 0``; ``"impc"`` uses ``settings.q_i`` (1 when it is 0) and
     ``t_o`` when given. ``t_o`` can be changed later through ``controller.t_o`` without rebuilding.
     ``"nmpc"`` and ``"nmpc-impc"`` take :class:`NMPCSettings` (its defaults when ``None``) and read
-    ``q_i`` and ``t_o`` the same way.
+    ``q_i`` and ``t_o`` the same way (:func:`flown_settings`).
     """
+    settings = flown_settings(name, settings, t_o)
     if name in ("nmpc", "nmpc-impc"):
-        if settings is not None and not isinstance(settings, NMPCSettings):
-            raise ValueError(f"controller {name!r} takes NMPCSettings, got {type(settings).__name__}")
-        settings = settings or NMPCSettings()
-        changes = {"q_i": 0.0} if name == "nmpc" else {"q_i": settings.q_i or 1.0}
-        if name == "nmpc-impc" and t_o is not None:
-            changes["t_o"] = float(t_o)
-        return NMPController(params, dataclasses.replace(settings, **changes))
-    if settings is not None and not isinstance(settings, MPCSettings):
-        raise ValueError(f"controller {name!r} takes MPCSettings, got {type(settings).__name__}")
-    settings = settings or MPCSettings()
+        return NMPController(params, settings)
     if name == "lqr":
         return LQRController(params, settings)
-    if name == "mpc":
-        return CascadeMPC(params, dataclasses.replace(settings, q_i=0.0))
-    if name == "impc":
-        changes = {"q_i": settings.q_i or 1.0}
-        if t_o is not None:
-            changes["t_o"] = float(t_o)
-        return CascadeMPC(params, dataclasses.replace(settings, **changes))
-    raise ValueError(f"controller name must be one of {CONTROLLERS}, got {name!r}")
+    return CascadeMPC(params, settings)
 
 
-__all__ = ["CONTROLLERS", "PRESETS", "AttitudeResponse", "CascadeMPC", "Controller", "LQRController", "MPCSettings",
-           "NMPCSettings", "NMPController", "SolverStats", "make_controller", "settings_from"]
+__all__ = ["CONTROLLERS", "NMPC_PRESETS", "PRESETS", "AttitudeResponse", "CascadeMPC", "Controller", "LQRController", "MPCSettings",
+           "NMPCSettings", "NMPController", "SolverStats", "flown_settings", "make_controller", "nmpc_settings_from", "settings_from"]

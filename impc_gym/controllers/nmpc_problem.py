@@ -56,6 +56,7 @@ from impc_gym.controllers.formulation import CONE_WEIGHT, CascadeProblems, Layou
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
+from impc_gym.controllers.tuned_presets import with_tuned
 from impc_gym.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
 from impc_gym.scenarios import TargetTable
 
@@ -168,6 +169,25 @@ class NMPCSettings:
         """What the compiled functions depend on (``t_o``, ``alpha``, ``q_i`` are run-time parameters)."""
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0)
 
+
+
+NMPC_PRESETS: dict[str, NMPCSettings] = with_tuned("nmpc", {"default": NMPCSettings()})
+"""Named NMPC settings: ``"default"`` (the class defaults) and the tuning protocol's
+(``impc_gym/tuned_presets.yml``): ``"tuned"`` and ``"tuned_impc"`` (the best fixed ``J_i`` on top of it)."""
+
+
+def nmpc_settings_from(preset: str = "default", **changes) -> NMPCSettings:
+    """The NMPC settings of ``preset`` with ``changes`` (``NMPCSettings`` fields) applied.
+
+    Raises:
+        ValueError: an unknown preset or field, or a field out of its range.
+    """
+    if preset not in NMPC_PRESETS:
+        raise ValueError(f"nmpc preset must be one of {sorted(NMPC_PRESETS)}, got {preset!r}")
+    try:
+        return replace(NMPC_PRESETS[preset], **changes)
+    except TypeError as error:
+        raise ValueError(f"NMPCSettings: {error}") from None
 
 
 class NMPCProblem:

@@ -1,6 +1,6 @@
 """Settings of the cascade MPC / IMPC (and of the LQR that shares them), and the named presets.
 
-Two presets, so that every table can show both:
+Hand-made presets, so that every table can show both, and the tuning protocol's (below ``PRESETS``):
 
 * ``"damped"`` (the default of :func:`~impc_gym.controllers.make_controller` and of the envs): the
   position and altitude MPCs plan on the attitude loop's identified closed-loop response, weight the
@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from typing import Literal
+
+from impc_gym.controllers.tuned_presets import with_tuned
 
 TimeReading = Literal["current", "per_stage"]
 AttitudeModel = Literal["instant", "identified"]
@@ -238,12 +240,15 @@ class MPCSettings:
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None)
 
 
-PRESETS: dict[str, MPCSettings] = {
+PRESETS: dict[str, MPCSettings] = with_tuned("cascade", {
     "damped": MPCSettings(),
     "paper_literal": MPCSettings(horizon=18, control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
                                  mass_estimate=False, yaw_weight=0.3, outer_iterations=8, attitude_iterations=6),
-}
-"""Named settings: ``"damped"`` (the default) and ``"paper_literal"`` (see the module docstring)."""
+})
+"""Named settings: ``"damped"`` (the default), ``"paper_literal"`` (see the module docstring) and the
+tuning protocol's (``impc_gym/tuned_presets.yml``): ``"tuned"`` (the cascade MPC), ``"tuned_lqr"``
+(the LQR, which reads the cascade's settings) and ``"tuned_impc"`` (the best fixed ``J_i`` on top of
+``"tuned"``)."""
 
 
 def settings_from(preset: str = "damped", **changes) -> MPCSettings:

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, settings_from
+from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, nmpc_settings_from, settings_from
 from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
@@ -79,7 +79,8 @@ def resolve_controller(value: Any) -> str:
 def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | NMPCSettings | None:
     """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields,
     optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that the fields change.
-    With ``controller="nmpc"``: an :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields."""
+    With ``controller="nmpc"``: an :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields,
+    optionally with ``preset`` (:data:`~impc_gym.controllers.NMPC_PRESETS`, ``"default"`` the default)."""
     if controller == "nmpc":
         return _resolve_nmpc_settings(value)
     if value is None or isinstance(value, MPCSettings):
@@ -98,10 +99,10 @@ def _resolve_nmpc_settings(value: Any) -> NMPCSettings | None:
     if value is None or isinstance(value, NMPCSettings):
         return value
     if isinstance(value, dict):
-        fields = _known_fields("controller_settings", value, NMPCSettings)
+        fields = _known_fields("controller_settings", value, NMPCSettings, preset=True)
         try:
-            return NMPCSettings(**fields)
-        except TypeError as e:
+            return nmpc_settings_from(fields.pop("preset", "default"), **fields)
+        except ValueError as e:
             raise ValueError(f"controller_settings: {e}") from None
     raise ValueError(f"controller_settings of the nmpc controller must be None, an NMPCSettings or a dict of its "
                      f"fields, got {type(value).__name__} {value!r}")

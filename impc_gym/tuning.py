@@ -1,0 +1,519 @@
+"""Controller tuning: every controller tuned by one protocol with one budget (``impc-tune``).
+
+    impc-tune --controller lqr --out runs/tune-lqr                    # 40 trials x 20 tuning scenarios
+    impc-tune --controller mpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-mpc
+    impc-tune --controller impc --out runs/tune-impc                  # the best fixed J_i on the tuned MPC
+    impc-tune --controller mpc --out runs/tune-mpc --resume           # continue a study
+    impc-tune --controller nmpc --backend ray --workers 2 --out runs/tune-nmpc
+
+The protocol, the same for every controller of ``impc_gym/controller_spaces.yml``:
+
+* **Scenarios**: ``--scenarios random:N`` (default 20) from the TUNE seed stream of ``--seed``
+  (:mod:`impc_gym.seeding`), never the TEST stream that ``evaluate.py --scenarios random:N`` draws
+  from, and never the paper circle (refused, also inside a scenario file).
+* **Objective** (minimised): the mean over the tuning scenarios of each flight's settling time (the
+  error stays within the scenario's tolerance to the flight's end; :mod:`impc_gym.simulation`); a
+  flight that never settles scores its duration plus 1 s, a crash twice its duration, so each is
+  worse than any flight without it (:func:`impc_gym.baselines.flight_score`).
+* **Budget**: ``--trials`` (default 40) complete trials, each flying every tuning scenario once:
+  trials x scenarios closed-loop flights, written in the study's ``summary.json``. Trial 0 is the
+  entry's ``base`` preset, so a tuned preset is never worse than its base on the tuning set.
+* **Search**: Optuna's TPE over the entry's ``space``, seeded with ``--seed`` and the count of
+  complete trials, so a study resumed after a kill asks what an uninterrupted one would have asked.
+* **Choice**: the complete trial of the smallest objective; for entries with ``agreement``, the best
+  of the :data:`AGREEMENT_CANDIDATES` best trials whose fast solver agrees with IPOPT within
+  :data:`AGREEMENT_LIMIT` ``u_max`` along IPOPT's flights of the first :data:`AGREEMENT_SCENARIOS`
+  tuning scenarios, cut to :data:`AGREEMENT_DURATION` s (``benchmarks/bench.py``'s target).
+
+The study folder (``--out``, default ``runs/tune-<controller>``) holds ``study.json`` (what was
+asked: controller, entry, scenarios, seed), ``scenarios.json`` (the tuning set), ``study.db`` (the
+Optuna study, SQLite), ``flights.jsonl`` (every flight flown, with its scenario's SHA-256, appended
+as it lands), ``trials.csv``, ``agreement.json`` (the IPOPT checks), ``summary.json`` (the budget: ``flights`` =
+trials x scenarios; ``flights_flown`` adds the flights of trials a kill cut short) and ``preset.yml``: the chosen settings as an entry of
+``impc_gym/tuned_presets.yml``, with the command that regenerates it. An ``--out`` that holds anything
+is refused unless ``--resume`` (the same controller, entry, scenarios and seed; more ``--trials`` may
+be asked) or ``--overwrite`` (moves it aside to ``<out>.old-N``), as ``train.py``'s runs. A flight
+that raises is scored as a crash and counted in its trial's ``errors``; it never stops the study.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from impc_gym import seeding
+from impc_gym.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
+from impc_gym.codegen import interpreted
+from impc_gym.controllers import (
+    CONTROLLERS,
+    NMPC_PRESETS,
+    PRESETS,
+    AttitudeResponse,
+    MPCSettings,
+    NMPCSettings,
+    flown_settings,
+    make_controller,
+)
+from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference
+from impc_gym.io import (
+    RowAppender,
+    atomic_write_text,
+    check_writable_dir,
+    move_aside,
+    read_json,
+    read_yaml,
+    strict_json,
+)
+from impc_gym.parallel import Backend, import_ray, map_tasks
+from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
+from impc_gym.simulation import run_flight
+from impc_gym.sweeps import check_distribution, import_optuna, suggest
+
+SPACES_FILE = Path(__file__).resolve().parent / "controller_spaces.yml"
+DEFAULT_TRIALS = 40
+DEFAULT_SCENARIOS = "random:20"
+AGREEMENT_LIMIT = 1e-4
+AGREEMENT_CANDIDATES = 5
+AGREEMENT_SCENARIOS = 2
+AGREEMENT_DURATION = 5.0
+MAX_TRIALS = 10_000
+MAX_SCENARIOS = 10_000
+FAMILIES = {"cascade": (MPCSettings, PRESETS), "nmpc": (NMPCSettings, NMPC_PRESETS)}
+PRESET_NAMES = {baseline.controller: baseline.preset for baseline in PROTOCOLS["tuned"].values()}
+"""The preset each controller's study gives (``impc_gym/tuned_presets.yml``): the one its tuned
+baseline flies."""
+STUDY_NAME = "impc-tune-controller"
+AGREEMENT_FILE = "agreement.json"
+ENTRY_KEYS = ("controller", "settings", "base", "compile", "agreement", "space")
+
+
+# ---------------------------------------------------------------------------------------------- search spaces
+@dataclasses.dataclass(frozen=True)
+class ControllerSpace:
+    """One entry of the search-space file (its header says what each field means).
+
+    Attributes:
+        name: the entry's name (``--controller``).
+        controller: the :func:`~impc_gym.controllers.make_controller` name it flies.
+        family: ``"cascade"`` (:class:`~impc_gym.controllers.MPCSettings`) or ``"nmpc"``.
+        base: the preset the searched fields change.
+        compile: compile each trial's functions to C (else CasADi's virtual machine, same numbers).
+        agreement: the chosen trial must pass the IPOPT agreement check (cascade entries only).
+        space: ``{field: distribution}`` (:func:`impc_gym.sweeps.suggest`'s), each with its ``why``.
+    """
+
+    name: str
+    controller: str
+    family: str
+    base: str
+    compile: bool
+    agreement: bool
+    space: dict
+
+    def settings(self, params: dict) -> MPCSettings | NMPCSettings:
+        """The settings of a trial: the base preset with ``params`` (searched fields) replaced."""
+        return dataclasses.replace(FAMILIES[self.family][1][self.base], **params)
+
+    def base_params(self) -> dict:
+        """The base's value of every searched field, as the controller flies it (trial 0)."""
+        flown = flown_settings(self.controller, FAMILIES[self.family][1][self.base])
+        return {name: getattr(flown, name) for name in self.space}
+
+
+def load_spaces(path: str | Path = SPACES_FILE, only: str | None = None) -> dict[str, ControllerSpace]:
+    """Every entry of the search-space file (or the entry ``only``), checked.
+
+    Raises:
+        ValueError: a malformed entry, naming the file, the entry and the field.
+    """
+    data = read_yaml(path, "search-space file") or {}
+    if not isinstance(data, dict) or not data:
+        raise ValueError(f"{path}: must map controller names to entries")
+    if only is not None and only not in data:
+        raise ValueError(f"--controller {only!r}: {path} has entries {sorted(data)}")
+    out = {}
+    for name, entry in data.items():
+        if only is not None and name != only:
+            continue
+        where = f"{path}: {name}"
+        if not isinstance(entry, dict) or set(entry) != set(ENTRY_KEYS):
+            raise ValueError(f"{where}: must have exactly the fields {list(ENTRY_KEYS)}")
+        if entry["controller"] not in CONTROLLERS:
+            raise ValueError(f"{where}: controller must be one of {list(CONTROLLERS)}, got {entry['controller']!r}")
+        if entry["settings"] not in FAMILIES:
+            raise ValueError(f"{where}: settings must be one of {list(FAMILIES)}, got {entry['settings']!r}")
+        cls, presets = FAMILIES[entry["settings"]]
+        if entry["base"] not in presets:
+            raise ValueError(f"{where}: base must be a preset of {cls.__name__} {sorted(presets)}, "
+                             f"got {entry['base']!r}")
+        for flag in ("compile", "agreement"):
+            if not isinstance(entry[flag], bool):
+                raise ValueError(f"{where}: {flag} must be true or false, got {entry[flag]!r}")
+        if entry["agreement"] and entry["settings"] != "cascade":
+            raise ValueError(f"{where}: agreement: the IPOPT check exists for the cascade's settings only")
+        space = entry["space"]
+        if not isinstance(space, dict) or not space:
+            raise ValueError(f"{where}: space must map {cls.__name__} fields to distributions")
+        known = {f.name for f in dataclasses.fields(cls)}
+        for field, spec in space.items():
+            if field not in known:
+                raise ValueError(f"{where}: space: {field}: not a field of {cls.__name__}")
+            if not isinstance(spec, dict) or not isinstance(spec.get("why"), str) or not spec["why"].strip():
+                raise ValueError(f"{where}: space: {field}: why must give the range's reason in one line")
+            check_distribution(f"{where}: space: {field}", {k: v for k, v in spec.items() if k != "why"})
+        controller_space = ControllerSpace(name, entry["controller"], entry["settings"], entry["base"],
+                                           entry["compile"], entry["agreement"],
+                                           {k: {f: v for f, v in s.items() if f != "why"} for k, s in space.items()})
+        for field, value in controller_space.base_params().items():
+            if not in_distribution(value, controller_space.space[field]):
+                raise ValueError(f"{where}: space: {field}: the base's value {value!r} is outside the range")
+        out[name] = controller_space
+    return out
+
+
+def in_distribution(value: Any, spec: dict) -> bool:
+    """Whether ``value`` lies in the distribution ``spec``."""
+    if spec["type"] == "categorical":
+        return value in spec["choices"]
+    return spec["low"] <= value <= spec["high"]
+
+
+# ---------------------------------------------------------------------------------------------- scenarios
+def scenario_sha(scenario: dict) -> str:
+    """SHA-256 of a scenario dict (its canonical JSON): how the flights journal names what was flown."""
+    return hashlib.sha256(json.dumps(scenario, sort_keys=True).encode()).hexdigest()
+
+
+def is_paper_circle(scenario: dict) -> bool:
+    """Whether ``scenario`` is the paper's circle with its start, whatever its duration."""
+    paper = paper_scenario().to_dict()
+    return all(scenario.get(key) == paper[key] for key in paper if key != "duration")
+
+
+def tuning_scenarios(spec: str, seed: int) -> list[dict]:
+    """The tuning set: ``random:N`` (the default sampler, TUNE stream of ``seed``) or a JSON file of
+    scenario dicts (a list, or ``{"scenarios": [...]}``).
+
+    Raises:
+        ValueError: ``paper``, the paper circle inside a file, or a malformed spec or file.
+    """
+    if spec == "paper":
+        raise ValueError("--scenarios paper: the paper circle is an evaluation scenario; tuning never sees it")
+    if spec.startswith("random:"):
+        count = spec.split(":", 1)[1]
+        if not count.isdigit() or not 1 <= int(count) <= MAX_SCENARIOS:
+            raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N in [1, {MAX_SCENARIOS}]")
+        rng = seeding.stream_rng(seed, seeding.TUNE)
+        sampler = ScenarioSampler()
+        return [sampler.sample(rng).to_dict() for _ in range(int(count))]
+    path = Path(spec)
+    if not path.is_file():
+        raise ValueError(f"--scenarios {spec!r}: not random:N or an existing JSON file")
+    data = read_json(path, "scenario file")
+    if isinstance(data, dict) and "scenarios" in data:
+        data = data["scenarios"]
+    if not isinstance(data, list) or not data or len(data) > MAX_SCENARIOS:
+        raise ValueError(f"{path}: expected a JSON list of 1 to {MAX_SCENARIOS} scenario dicts")
+    out = []
+    for index, item in enumerate(data):
+        try:
+            scenario = Scenario.from_dict(item).to_dict()
+        except ValueError as e:
+            raise ValueError(f"{path}: scenario [{index}]: {e}") from None
+        if is_paper_circle(scenario):
+            raise ValueError(f"{path}: scenario [{index}]: the paper circle is an evaluation scenario; "
+                             "tuning never sees it")
+        out.append(scenario)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- flights
+_BUILT: dict[str, Any] = {}
+
+
+def fly_task(task: dict) -> dict:
+    """A task of :func:`impc_gym.parallel.map_tasks`: one tuning flight. ``task``: ``controller``,
+    ``family``, ``fields`` (the trial's settings, a dict of fields), ``compile``, ``index`` and
+    ``scenario``. The controller is built once per process and trial."""
+    key = json.dumps([task["controller"], task["fields"], task["compile"]], sort_keys=True)
+    scenario = task["scenario"]
+    row = {"scenario": task["index"], "sha256": scenario_sha(scenario), "duration": scenario["duration"]}
+    start = time.process_time()
+    try:
+        with _compiling(task["compile"]):
+            if key not in _BUILT:
+                _BUILT.clear()
+                settings = FAMILIES[task["family"]][0](**_settings_fields(task["fields"]))
+                _BUILT[key] = make_controller(task["controller"], settings=settings)
+            log = run_flight(scenario, _BUILT[key])
+        metrics = log.metrics
+        row.update(settling_time=metrics["settling_time"], flight_time=metrics["flight_time"],
+                   crashed=bool(log.crashed), error=None)
+    except Exception as e:  # a failing flight scores as a crash and is counted, never fatal
+        row.update(settling_time=None, flight_time=None, crashed=True, error=f"{type(e).__name__}: {e}")
+    row["score"] = flight_score(row["settling_time"], row["crashed"], row["duration"])
+    row["cpu_s"] = round(time.process_time() - start, 4)
+    return row
+
+
+def _compiling(compile_functions: bool):
+    """The context a flight is built and flown in: compiled functions, or CasADi's virtual machine."""
+    return contextlib.nullcontext() if compile_functions else interpreted()
+
+
+def _settings_fields(fields: dict) -> dict:
+    """A settings dict as JSON carries it, with the attitude response rebuilt as its dataclass."""
+    out = dict(fields)
+    if isinstance(out.get("attitude_response"), dict):
+        out["attitude_response"] = AttitudeResponse(**out["attitude_response"])
+    return out
+
+
+def solver_agreement(space: ControllerSpace, settings: MPCSettings, scenarios: list[dict]) -> float:
+    """Largest input difference (``u_max``) between the fast cascade and IPOPT on the same problems,
+    along IPOPT's flights of ``scenarios`` cut to :data:`AGREEMENT_DURATION` s."""
+    worst = 0.0
+    with _compiling(space.compile):
+        flown = flown_settings(space.controller, settings)
+        fast, reference = make_controller(space.controller, settings=flown), ReferenceCascadeMPC(settings=flown)
+        for scenario in scenarios:
+            short = Scenario.from_dict({**scenario, "duration": min(AGREEMENT_DURATION, scenario["duration"])})
+            worst = max(worst, max_input_difference(fast, reference, run_flight(short, reference)))
+    return worst
+
+
+# ---------------------------------------------------------------------------------------------- the study
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """What ``impc-tune`` was asked (its options, see :func:`build_parser`)."""
+
+    controller: str
+    out: Path
+    trials: int = DEFAULT_TRIALS
+    scenarios: str = DEFAULT_SCENARIOS
+    seed: int = 0
+    workers: int = 1
+    backend: str = "process"
+    address: str | None = None
+    resume: bool = False
+    overwrite: bool = False
+    spaces: Path = SPACES_FILE
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.trials <= MAX_TRIALS:
+            raise ValueError(f"--trials must be an integer in [1, {MAX_TRIALS}], got {self.trials}")
+        if self.resume and self.overwrite:
+            raise ValueError("--resume continues the study in --out, --overwrite moves it aside: choose one")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+
+
+def _study_folder(config: TuneConfig, asked: dict) -> None:
+    """Apply the output-folder rules to ``config.out`` (module docstring) and write ``study.json``."""
+    out = config.out
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, not a study folder")
+    held = out.is_dir() and any(out.iterdir())
+    if config.resume:
+        if not (out / "study.json").is_file():
+            raise ValueError(f"--resume: {out / 'study.json'} does not exist (no study in {out})")
+        before = read_json(out / "study.json", "study file")
+        differ = [k for k in asked if before.get(k) != asked[k]]
+        if differ:
+            # the search-space entry and the scenarios' hashes are named, not printed
+            shown = ", ".join(f"{k} {before.get(k)!r}" for k in differ if k in ("controller", "scenarios", "seed"))
+            raise ValueError(f"--resume: {out} holds a study of other {', '.join(differ)}"
+                             f"{f' ({shown})' if shown else ''}; continue it with the same options, or start another "
+                             "--out")
+        return
+    if held:
+        if not config.overwrite:
+            raise ValueError(f"--out {out}: holds a study already; continue it with --resume, or pass --overwrite to "
+                             f"move it aside (to {out}.old-N) and start afresh")
+        print(f"impc-tune: moved the old study in {out} to {move_aside(out)}")
+    check_writable_dir(out)
+    atomic_write_text(out / "study.json", strict_json(asked, indent=1))
+
+
+def tune(config: TuneConfig) -> dict:
+    """Run (or continue) the study of ``config`` (module docstring); returns its summary."""
+    optuna = import_optuna()
+    space = load_spaces(config.spaces, only=config.controller)[config.controller]
+    backend = Backend(config.backend, config.workers, config.address)
+    if backend.name == "ray":
+        import_ray()
+    scenarios = tuning_scenarios(config.scenarios, config.seed)
+    asked = {"controller": space.name, "entry": dataclasses.asdict(space), "scenarios": config.scenarios,
+             "seed": config.seed, "scenario_sha256": [scenario_sha(s) for s in scenarios]}
+    _study_folder(config, json.loads(strict_json(asked)))
+    out = config.out
+    atomic_write_text(out / "scenarios.json", strict_json(scenarios, indent=1))
+    study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}", direction="minimize",
+                                load_if_exists=True)
+    states = optuna.trial.TrialState
+    for trial in study.get_trials(deepcopy=False, states=(states.RUNNING,)):
+        study.tell(trial.number, state=states.FAIL)  # left running by a killed command: asked again below
+    journal = RowAppender(out / "flights.jsonl")
+    try:
+        while (done := len(study.get_trials(deepcopy=False, states=(states.COMPLETE,)))) < config.trials:
+            if done == 0 and not study.get_trials(deepcopy=False, states=(states.WAITING,)):
+                study.enqueue_trial(space.base_params())
+            study.sampler = optuna.samplers.TPESampler(seed=seeding.stream_seed(config.seed, seeding.SAMPLER, done,
+                                                                                bits=32))
+            trial = study.ask()
+            params = suggest(trial, space.space)
+            fields = json.loads(strict_json(dataclasses.asdict(space.settings(params))))
+            tasks = [{"controller": space.controller, "family": space.family, "fields": fields,
+                      "compile": space.compile, "index": i, "scenario": s} for i, s in enumerate(scenarios)]
+
+            def record(index: int, row: dict, number: int = trial.number) -> None:
+                journal.write(strict_json({"trial": number, **row}))
+
+            rows = map_tasks(fly_task, tasks, backend, on_result=record)
+            attrs = trial_measures(rows)
+            for key, value in attrs.items():
+                trial.set_user_attr(key, value)
+            study.tell(trial, attrs["objective"])
+            if config.progress:
+                print(f"trial {trial.number} ({done + 1}/{config.trials}): objective {attrs['objective']:.3f} s, "
+                      f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
+                      f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
+            write_trials(study, out)
+    finally:
+        journal.close()
+    write_trials(study, out)
+    summary = choose(study, space, scenarios, config)
+    with open(out / "flights.jsonl", encoding="utf-8") as flights:
+        summary["flights_flown"] = sum(1 for _ in flights)
+    atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
+    atomic_write_text(out / "preset.yml", preset_entry(summary))
+    if config.progress:
+        print(strict_json({k: summary[k] for k in ("controller", "preset", "flights", "chosen")}, indent=1))
+    return summary
+
+
+def trial_measures(rows: list[dict]) -> dict:
+    """A trial's objective and what it is made of, from its flights."""
+    settled = [r["settling_time"] for r in rows if r["settling_time"] is not None and not r["crashed"]]
+    reached = [r["flight_time"] for r in rows if r["flight_time"] is not None]
+    return {"objective": float(np.mean([r["score"] for r in rows])),
+            "mean_settling": float(np.mean(settled)) if settled else None,
+            "mean_first_crossing": float(np.mean(reached)) if reached else None,
+            "settled": len(settled), "reached": len(reached), "crashed": sum(r["crashed"] for r in rows),
+            "errors": sum(r["error"] is not None for r in rows), "cpu_s": round(sum(r["cpu_s"] for r in rows), 2)}
+
+
+MEASURES = ("objective", "mean_settling", "mean_first_crossing", "settled", "reached", "crashed", "errors", "cpu_s")
+
+
+def write_trials(study, out: Path) -> None:
+    """``trials.csv``: every trial, its state, its measures and its parameters."""
+    names = sorted({name for t in study.trials for name in t.params})
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["number", "state", *MEASURES, *names])
+    for t in study.trials:
+        writer.writerow([t.number, t.state.name, *("" if t.user_attrs.get(k) is None else t.user_attrs[k] for k in MEASURES),
+                         *(t.params.get(n, "") for n in names)])
+    atomic_write_text(out / "trials.csv", buffer.getvalue())
+
+
+def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig) -> dict:
+    """The chosen trial (module docstring) and the study's summary."""
+    budget = [t for t in study.trials if t.value is not None][:config.trials]  # the first --trials complete ones
+    ranked = sorted(budget, key=lambda t: (t.value, t.number))
+    chosen, checked = ranked[0], []
+    if space.agreement:
+        chosen = None
+        agreement_file = config.out / AGREEMENT_FILE
+        agreement = read_json(agreement_file, "agreement file") if agreement_file.is_file() else {}
+        for trial in ranked[:AGREEMENT_CANDIDATES]:
+            if str(trial.number) not in agreement:  # a resumed study does not check a trial twice
+                agreement[str(trial.number)] = solver_agreement(space, space.settings(trial.params),
+                                                                scenarios[:AGREEMENT_SCENARIOS])
+                atomic_write_text(agreement_file, strict_json(agreement, indent=1))
+            checked.append({"trial": trial.number, "objective": trial.value,
+                            "agreement_u_max": agreement[str(trial.number)]})
+            if agreement[str(trial.number)] <= AGREEMENT_LIMIT:
+                chosen = trial
+                break
+        if chosen is None:
+            raise ValueError(f"none of the {len(checked)} best trials agrees with IPOPT within {AGREEMENT_LIMIT:g} "
+                             f"u_max: {checked}")
+    base = budget[0]
+    command = " ".join(["impc-tune", "--controller", space.name, "--trials", str(config.trials),
+                        "--scenarios", config.scenarios, "--seed", str(config.seed), "--out", str(config.out)])
+    return {
+        "controller": space.name, "preset": PRESET_NAMES[space.controller], "family": space.family,
+        "base": space.base, "command": command, "trials": config.trials, "scenarios": len(scenarios),
+        "flights": config.trials * len(scenarios),
+        "objective": "mean settling time, s (unsettled: duration + "
+                     f"{UNREACHED_PENALTY:g} s; crash: {CRASH_FACTOR:g} x duration)",
+        "chosen": {"trial": chosen.number, "params": chosen.params,
+                   **{k: chosen.user_attrs.get(k) for k in MEASURES}},
+        "base_trial": {"trial": base.number, "params": base.params, **{k: base.user_attrs.get(k) for k in MEASURES}},
+        "agreement_checked": checked,
+    }
+
+
+def preset_entry(summary: dict) -> str:
+    """``preset.yml``: the chosen settings as an entry of ``impc_gym/tuned_presets.yml``."""
+    chosen = summary["chosen"]
+    study = {"command": summary["command"], "trials": summary["trials"], "scenarios": summary["scenarios"],
+             "flights": summary["flights"], "objective": round(chosen["objective"], 4),
+             "base_objective": round(summary["base_trial"]["objective"], 4)}
+    entry = {summary["family"]: {summary["preset"]: {"base": summary["base"], "fields": chosen["params"],
+                                                      "study": study}}}
+    return yaml.safe_dump(entry, sort_keys=False, width=1000)
+
+
+# ---------------------------------------------------------------------------------------------- command line
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="impc-tune", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--controller", required=True, help="an entry of --spaces: lqr, mpc, impc, nmpc, nmpc-impc")
+    parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="complete trials of the study")
+    parser.add_argument("--scenarios", default=DEFAULT_SCENARIOS,
+                        help="random:N (TUNE seed stream of --seed) or a JSON file of scenario dicts")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the tuning scenarios and of the sampler")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (or a local Ray's CPUs)")
+    parser.add_argument("--backend", choices=("process", "ray"), default="process", help="where the flights run")
+    parser.add_argument("--address", default=None, help="with --backend ray: a running cluster's address")
+    parser.add_argument("--out", default=None, help="the study folder (default runs/tune-<controller>)")
+    parser.add_argument("--resume", action="store_true", help="continue the study in --out")
+    parser.add_argument("--overwrite", action="store_true", help="move the study in --out aside and start afresh")
+    parser.add_argument("--spaces", default=str(SPACES_FILE), help="the search-space file")
+    parser.add_argument("--no-progress", action="store_true", help="no line per trial")
+    return parser
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``impc-tune``: exit 0 on success, 2 on a usage error (one line naming the option or file)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        config = TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
+                            trials=args.trials, scenarios=args.scenarios, seed=args.seed, workers=args.workers,
+                            backend=args.backend, address=args.address, resume=args.resume,
+                            overwrite=args.overwrite, spaces=Path(args.spaces), progress=not args.no_progress)
+        tune(config)
+    except (ValueError, ImportError) as e:
+        parser.exit(2, f"impc-tune: error: {e}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,9 @@
+#!/usr/bin/env python
+"""``python tune.py`` in a checkout: the ``impc-tune`` command (:mod:`impc_gym.tuning`)."""
+
+import sys
+
+from impc_gym.tuning import cli
+
+if __name__ == "__main__":
+    sys.exit(cli())
