@@ -1,13 +1,16 @@
 """Controller benchmark: flight wall time, per-step solve time, speed-up over IPOPT, agreement with IPOPT.
 
-    python benchmarks/bench.py            # a table
-    python benchmarks/bench.py --json     # one JSON object
+    python benchmarks/bench.py                    # a table
+    python benchmarks/bench.py --json             # one JSON object
+    python benchmarks/bench.py --protocol tuned   # the tuned presets (impc_gym/tuned_presets.yml)
 
 Figures (all on one core, in this process, medians over ``--repeats``):
 
-* ``impc_flight_ms``, ``mpc_flight_ms``, ``lqr_flight_ms``: one paper-scenario flight of 5 s with the
-  default (``damped``) settings; ``paper_literal_impc_flight_ms`` the same IMPC flight with the
-  ``paper_literal`` preset;
+* ``impc_flight_ms``, ``mpc_flight_ms``, ``lqr_flight_ms``: one paper-scenario flight of 5 s of the
+  ``--protocol``'s baselines (:data:`impc_gym.baselines.PROTOCOLS`: ``shared``, the default, flies the
+  ``damped`` settings and IMPC at ``t_o = 2.4``; ``tuned`` the tuned presets, IMPC its best fixed
+  ``J_i``); ``paper_literal_impc_flight_ms`` the IMPC flight with the ``paper_literal`` preset, the
+  machine's yardstick whatever the protocol;
 * ``reference_impc_flight_ms``: the same IMPC flight with every sub-problem solved by IPOPT
   (:class:`~impc_gym.controllers.reference.ReferenceCascadeMPC`, tolerance 1e-12), and
   ``speedup_vs_ipopt`` = reference / fast, both measured here;
@@ -23,7 +26,6 @@ Figures (all on one core, in this process, medians over ``--repeats``):
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -33,7 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from impc_gym.controllers import MPCSettings, make_controller, settings_from  # noqa: E402
+from impc_gym.baselines import PROTOCOLS  # noqa: E402
+from impc_gym.controllers import MPCSettings, flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
 from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
@@ -82,13 +85,22 @@ def main(argv=None) -> dict:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--repeats", type=int, default=15, help="flights per timing (median)")
     parser.add_argument("--horizons", type=int, nargs="*", default=[10, 18, 40, 80])
+    parser.add_argument("--protocol", choices=sorted(PROTOCOLS), default="shared",
+                        help="whose baselines fly: the shared weights or the tuned presets")
     args = parser.parse_args(argv)
 
     scenario = five_second_paper()
-    impc, mpc, lqr = (make_controller(name, t_o=2.4) for name in ("impc", "mpc", "lqr"))
+    baselines = PROTOCOLS[args.protocol]
+    shared_t_o = 2.4 if args.protocol == "shared" else None
+    impc_settings = flown_settings("impc", baselines["best_ji"].settings, shared_t_o)
+    impc = make_controller("impc", settings=impc_settings)
+    mpc, lqr = baselines["mpc"].build(), baselines["lqr"].build()
     literal = make_controller("impc", t_o=2.4, settings=settings_from("paper_literal"))
-    reference = ReferenceCascadeMPC(settings=dataclasses.replace(MPCSettings(), q_i=1.0, t_o=2.4))
+    reference = ReferenceCascadeMPC(settings=impc_settings)
     result = {
+        "protocol": args.protocol,
+        "presets": {role: baselines[role].preset for role in ("lqr", "mpc", "best_ji")},
+        "impc_t_o": impc_settings.t_o,
         "impc_flight_ms": flight_ms(impc, scenario, args.repeats),
         "mpc_flight_ms": flight_ms(mpc, scenario, args.repeats),
         "lqr_flight_ms": flight_ms(lqr, scenario, args.repeats),
@@ -125,6 +137,7 @@ def main(argv=None) -> dict:
                     print(f"{key + '.' + sub:34s} {json.dumps(v)}")
             else:
                 print(f"{key:34s} {value:.6g}" if isinstance(value, float) else f"{key:34s} {value}")
+        print(f"{'impc_flight_ms / paper_literal':34s} {result['impc_flight_ms'] / result['paper_literal_impc_flight_ms']:.3g}")
         print("targets: impc_flight_ms <= 40, speedup_vs_ipopt >= 30, max_input_diff <= 1e-4, same flight time")
     return result
 

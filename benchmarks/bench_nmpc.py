@@ -2,12 +2,15 @@
 
     python benchmarks/bench_nmpc.py            # a table
     python benchmarks/bench_nmpc.py --json     # one JSON object
+    python benchmarks/bench_nmpc.py --protocol tuned   # the tuned presets (impc_gym/tuned_presets.yml)
 
 Figures (one core, in this process; flight times are medians over ``--repeats``):
 
 * ``nmpc_flight_ms``, ``nmpc_impc_flight_ms``: one paper-scenario flight of 5 s with the real-time
-  iteration (:class:`~impc_gym.controllers.NMPController`, defaults: more iterations while the steps
-  are large; IMPC at ``t_o = 2.4``);
+  iteration (:class:`~impc_gym.controllers.NMPController`: more iterations while the steps are
+  large) of the ``--protocol``'s baselines (``shared``, the default: the NMPC's defaults, IMPC at
+  ``t_o = 2.4``; ``tuned``: the tuned presets, IMPC its best fixed ``J_i``);
+  ``paper_literal_impc_flight_ms`` the cascade's ``paper_literal`` IMPC flight, the machine's yardstick;
 * ``reference_impc_flight_ms``: the same IMPC flight with every control step's problem solved by IPOPT
   to convergence (:class:`~impc_gym.controllers.nmpc.ReferenceNMPC`), and ``speedup_vs_ipopt`` =
   reference / fast;
@@ -35,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench import five_second_paper, flight_ms, step_us  # noqa: E402
 
-from impc_gym.controllers import NMPCSettings, make_controller  # noqa: E402
+from impc_gym.baselines import PROTOCOLS  # noqa: E402
+from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.nmpc import ReferenceNMPC  # noqa: E402
 from impc_gym.scenarios import paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
@@ -45,12 +49,22 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--repeats", type=int, default=7, help="flights per timing (median)")
+    parser.add_argument("--protocol", choices=sorted(PROTOCOLS), default="shared",
+                        help="whose baselines fly: the shared weights or the tuned presets")
     args = parser.parse_args(argv)
 
     scenario = five_second_paper()
-    nmpc, impc = make_controller("nmpc"), make_controller("nmpc-impc", t_o=2.4)
-    reference = ReferenceNMPC(settings=NMPCSettings(q_i=1.0, t_o=2.4))
+    baselines = PROTOCOLS[args.protocol]
+    impc_settings = flown_settings("nmpc-impc", baselines["nmpc_best_ji"].settings,
+                                   2.4 if args.protocol == "shared" else None)
+    nmpc, impc = baselines["nmpc"].build(), make_controller("nmpc-impc", settings=impc_settings)
+    reference = ReferenceNMPC(settings=impc_settings)
+    literal = make_controller("impc", t_o=2.4, settings=settings_from("paper_literal"))
     result = {
+        "protocol": args.protocol,
+        "presets": {role: baselines[role].preset for role in ("nmpc", "nmpc_best_ji")},
+        "impc_t_o": impc_settings.t_o,
+        "paper_literal_impc_flight_ms": flight_ms(literal, scenario, args.repeats),
         "nmpc_flight_ms": flight_ms(nmpc, scenario, args.repeats),
         "nmpc_impc_flight_ms": flight_ms(impc, scenario, args.repeats),
         "reference_impc_flight_ms": flight_ms(reference, scenario, 1),
@@ -72,6 +86,8 @@ def main(argv=None) -> dict:
         print(f"{'figure':30s} value")
         for key, value in result.items():
             print(f"{key:30s} {json.dumps(value) if isinstance(value, dict) else f'{value:.6g}' if isinstance(value, float) else value}")
+        print(f"{'nmpc_impc_flight_ms / paper_literal':30s} "
+              f"{result['nmpc_impc_flight_ms'] / result['paper_literal_impc_flight_ms']:.3g}")
         print("targets: nmpc_impc_flight_ms <= 200, speedup_vs_ipopt >= 10, flight_time_difference <= 0.02, "
               "solve_us.p99 <= 5000")
     return result

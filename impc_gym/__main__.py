@@ -30,6 +30,7 @@ def overview() -> str:
         "  impc-evaluate --quick --out results/quick                the paper's experiment, a 3-s smoke run",
         "  impc-evaluate --policy runs/ucb --scenarios random:50    learned t_o vs fixed t_o, MPC, LQR, oracle",
         "  impc-plot runs/ucb [runs/...] --out curves.png           learning curves from progress.csv / eval.csv",
+        "  impc-tune --controller lqr --out runs/tune-lqr           tune a baseline by the one protocol (impc-tune --help)",
         "",
         f"Hyperparameters (rl-zoo3 format, keyed by env id): {hyperparams}",
         f"  {', '.join(sorted(p.stem for p in hyperparams.glob('*.yml')))}",

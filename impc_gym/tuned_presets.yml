@@ -1,4 +1,52 @@
-# The controller tuning protocol's presets (impc_gym.controllers.tuned_presets): written by impc-tune
-# (each study's preset.yml), one entry per study, with the command that regenerates it.
-cascade: {}
-nmpc: {}
+# The controller tuning protocol's presets (impc_gym.controllers.tuned_presets): each entry is the
+# preset.yml that `impc-tune` wrote for one study, unchanged; its study.command regenerates it.
+cascade:
+  tuned_lqr:
+    base: damped
+    fields:
+      q: 0.8548066300476067
+      velocity_weight: 0.0665896412598616
+      r: 0.07808155685979386
+      attitude_r: 0.01003525727250423
+      yaw_weight: 2.616182893190398
+      max_tilt: 0.9447355611791886
+    study:
+      command: impc-tune --controller lqr --trials 40 --scenarios random:20 --seed 0 --out runs/tune-lqr
+      trials: 40
+      scenarios: 20
+      flights: 800
+      objective: 2.114
+      base_objective: 3.6125
+  tuned:
+    base: damped
+    fields:
+      velocity_weight: 0.045386583874293944
+      r: 0.009807356469179294
+      horizon: 30
+      control_horizon: 6
+      max_tilt: 1.0060898829168734
+      yaw_weight: 0.5890790001355776
+    study:
+      command: impc-tune --controller mpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-mpc
+      trials: 40
+      scenarios: 20
+      flights: 800
+      objective: 2.1445
+      base_objective: 2.286
+nmpc:
+  tuned:
+    base: default
+    fields:
+      velocity_weight: 0.043840607894727164
+      tilt_weight: 0.19043362376320297
+      yaw_weight: 0.24352933612490818
+      r: 0.003951557925632434
+      input_change_weight: 0.024343080885214318
+      max_tilt: 1.292241947817033
+    study:
+      command: impc-tune --controller nmpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-nmpc
+      trials: 40
+      scenarios: 20
+      flights: 800
+      objective: 1.5755
+      base_objective: 2.551

@@ -23,7 +23,9 @@ The protocol, the same for every controller of ``impc_gym/controller_spaces.yml`
 * **Choice**: the complete trial of the smallest objective; for entries with ``agreement``, the best
   of the :data:`AGREEMENT_CANDIDATES` best trials whose fast solver agrees with IPOPT within
   :data:`AGREEMENT_LIMIT` ``u_max`` along IPOPT's flights of the first :data:`AGREEMENT_SCENARIOS`
-  tuning scenarios, cut to :data:`AGREEMENT_DURATION` s (``benchmarks/bench.py``'s target).
+  tuning scenarios, cut to :data:`AGREEMENT_DURATION` s (``benchmarks/bench.py``'s target), else the
+  base if it agrees: a preset whose solver strays from the optimum would not be the controller its
+  formulation describes.
 
 The study folder (``--out``, default ``runs/tune-<controller>``) holds ``study.json`` (what was
 asked: controller, entry, scenarios, seed), ``scenarios.json`` (the tuning set), ``study.db`` (the
@@ -436,11 +438,13 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
     budget = [t for t in study.trials if t.value is not None][:config.trials]  # the first --trials complete ones
     ranked = sorted(budget, key=lambda t: (t.value, t.number))
     chosen, checked = ranked[0], []
+    base = budget[0]
     if space.agreement:
         chosen = None
         agreement_file = config.out / AGREEMENT_FILE
         agreement = read_json(agreement_file, "agreement file") if agreement_file.is_file() else {}
-        for trial in ranked[:AGREEMENT_CANDIDATES]:
+        candidates = ranked[:AGREEMENT_CANDIDATES]
+        for trial in candidates + ([budget[0]] if budget[0] not in candidates else []):  # the base comes last
             if str(trial.number) not in agreement:  # a resumed study does not check a trial twice
                 agreement[str(trial.number)] = solver_agreement(space, space.settings(trial.params),
                                                                 scenarios[:AGREEMENT_SCENARIOS])
@@ -451,9 +455,8 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
                 chosen = trial
                 break
         if chosen is None:
-            raise ValueError(f"none of the {len(checked)} best trials agrees with IPOPT within {AGREEMENT_LIMIT:g} "
-                             f"u_max: {checked}")
-    base = budget[0]
+            raise ValueError(f"neither the {AGREEMENT_CANDIDATES} best trials nor the base agree with IPOPT within "
+                             f"{AGREEMENT_LIMIT:g} u_max: {checked}")
     command = " ".join(["impc-tune", "--controller", space.name, "--trials", str(config.trials),
                         "--scenarios", config.scenarios, "--seed", str(config.seed), "--out", str(config.out)])
     return {

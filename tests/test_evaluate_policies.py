@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
+
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
     {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.5},
@@ -47,6 +49,34 @@ def setup(tmp_path_factory):
             "w2": json.loads((tmp / "w2" / "results.json").read_text())}
 
 
+def test_both_protocols_are_flown_and_compared_pair_by_pair(setup):
+    res = setup["w1"]
+    rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
+    tuned = PROTOCOLS["tuned"]
+    for i in range(3):
+        mpc = rows[(i, "mpc:tuned")]
+        assert mpc["error"] is None
+        assert mpc["settling_time"] is None or mpc["settling_time"] >= mpc["flight_time"]
+        assert rows[(i, "best_ji:tuned")]["t_o"] == tuned["best_ji"].settings.t_o  # the tuned J_i, not the grid's
+    methods = {"shared": {"lqr": "lqr", "mpc": "mpc", "nmpc": "nmpc", "best_ji": "best_fixed"},
+               "tuned": {role: f"{role}:tuned" for role in ROLES}}
+    for protocol, names in methods.items():
+        for first, second in COMPARISONS:
+            got = res["protocols"][protocol][f"{first}-{second}"]
+            if first not in names or second not in names:
+                assert got is None  # the cascade's evaluation has no shared NMPC IMPC
+                continue
+            assert got["pairs"] == 3
+            for metric in METRICS:
+                want = np.mean([flight_score(rows[(i, names[first])][metric], rows[(i, names[first])]["crashed"],
+                                             rows[(i, names[first])]["duration"])
+                                - flight_score(rows[(i, names[second])][metric], rows[(i, names[second])]["crashed"],
+                                               rows[(i, names[second])]["duration"]) for i in range(3)])
+                assert got[metric]["mean"] == pytest.approx(want) and got[metric]["lo"] <= want <= got[metric]["hi"]
+    assert {b["flights"] for b in res["tuning_budgets"].values()} == {800}
+    assert "## Baselines under both protocols" in (setup["tmp"] / "w1" / "results.md").read_text()
+
+
 def test_outputs_and_structure(setup):
     out, res = setup["tmp"] / "w1", setup["w1"]
     for name in ("results.json", "results.md", "flight_times.png", "t_o_vs_oracle.png", "learning_curves.png"):
@@ -54,7 +84,7 @@ def test_outputs_and_structure(setup):
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
     methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
-               *(f"impc@{t:g}" for t in GRID)}
+               *(f"impc@{t:g}" for t in GRID), *(f"{role}:tuned" for role in ROLES)}
     assert set(res["summary"]) == methods
     for i in range(3):
         assert {r["method"] for r in res["rows"] if r["scenario"] == i} == methods
