@@ -47,6 +47,12 @@ def interpreted():
         _INTERPRETED.reset(token)
 
 
+def evaluation_mode() -> str:
+    """``"c"`` where :func:`compiled` compiles, ``"vm"`` where it evaluates by CasADi's virtual machine:
+    part of the key of every cache of compiled functions, so that each mode gets its own."""
+    return "vm" if _compiler() is None else "c"
+
+
 def _compiler() -> str | None:
     if _INTERPRETED.get() or os.environ.get("IMPC_GYM_JIT", "1") == "0":
         return None

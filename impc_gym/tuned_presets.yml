@@ -33,6 +33,19 @@ cascade:
       flights: 800
       objective: 2.1445
       base_objective: 2.286
+  tuned_impc:
+    base: tuned
+    fields:
+      t_o: 0.5282628606012539
+      alpha: 0.26160772745382205
+      q_i: 6.2832158313561575
+    study:
+      command: impc-tune --controller impc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-impc
+      trials: 40
+      scenarios: 20
+      flights: 800
+      objective: 2.13
+      base_objective: 2.191
 nmpc:
   tuned:
     base: default
@@ -50,3 +63,16 @@ nmpc:
       flights: 800
       objective: 1.5755
       base_objective: 2.551
+  tuned_impc:
+    base: tuned
+    fields:
+      t_o: 9.025171655914649
+      alpha: 0.17468771821783927
+      q_i: 0.3067607083700514
+    study:
+      command: impc-tune --controller nmpc-impc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-nmpc-impc
+      trials: 40
+      scenarios: 20
+      flights: 800
+      objective: 1.4785
+      base_objective: 1.4865

@@ -11,7 +11,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled
+from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.formulation import CascadeProblems
 from impc_gym.controllers.observer import initial_estimate
@@ -79,13 +79,13 @@ class CascadeMPC(EstimatingIMPC):
     def _functions(self) -> dict[str, NumericFunction]:
         """The compiled setups and mixer on their own (the IPOPT reference solves between them);
         compiled on first use, since the fast path has them inside its fused steps."""
-        key = ("setups", self.params, self.settings.structure)
+        key = ("setups", self.params, self.settings.structure, evaluation_mode())
         if key not in CascadeMPC._cache:
             CascadeMPC._cache[key] = {name: compiled(fn) for name, fn in self.problems.step_functions.items()}
         return CascadeMPC._cache[key]
 
     def _make_solvers(self) -> dict:
-        key = ("solvers", self.params, self.settings.structure)
+        key = ("solvers", self.params, self.settings.structure, evaluation_mode())
         if key not in CascadeMPC._cache:
             s, pr = self.settings, self.problems
             outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations}
@@ -123,7 +123,7 @@ class CascadeMPC(EstimatingIMPC):
         # Looked up per control step: the instance's own dict spares hashing the settings and params.
         if which in self._steps:
             return self._steps[which]
-        key = ("fused", which, self.params, self.settings.structure)
+        key = ("fused", which, self.params, self.settings.structure, evaluation_mode())
         if key not in CascadeMPC._cache:
             pr, fn, solvers = self.problems, self.problems.step_functions, self.solvers
             if which == "outer":

@@ -22,7 +22,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled
+from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
@@ -132,7 +132,7 @@ class NMPController(EstimatingIMPC):
         self._table = None
         # The compiled functions, looked up once per instance: building and hashing the process-wide
         # cache's key at every step cost 0.12 ms of a 0.8-ms step.
-        self._key = (self.params, settings.structure)
+        self._key = (self.params, settings.structure, evaluation_mode())
         self._own: dict[str, object] = {}
         self._reset_memory()
 
