@@ -15,6 +15,8 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --scenarios random:10000 --out results/big --backend ray --address HEAD:6379  # a cluster
     python evaluate.py --scenarios paper --out /tmp/p           # baselines, oracle and bound only
     python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
+    python evaluate.py --policy logs/ppo/impc_gym-FlightTime-v0_1 --policy ppo.zip  # rl-zoo3, plain SB3
+    python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy  # your code (agents/foreign.py)
 
 The ``t_o`` landscape (the work is done by :func:`impc_gym.landscape.run_landscape`, whose docstring
 says what is flown and computed):
@@ -79,8 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
                             "(explicit options still win)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     pol = parser.add_argument_group("learned-policy evaluation (with --policy and/or --scenarios)")
-    pol.add_argument("--policy", action="append", default=[], metavar="RUN_DIR",
-                     help="a train.py run directory (model.json or model.zip in it); repeatable")
+    pol.add_argument("--policy", action="append", default=[], metavar="POLICY",
+                     help="a train.py run directory (model.json or model.zip in it), an rl-zoo3 log folder or a "
+                          "stable-baselines3 zip (read without unpickling), or module:NAME / FILE.py:NAME, a "
+                          "function or class of yours mapping an observation to an action (your code, run because "
+                          "you named it); repeatable")
     pol.add_argument("--scenarios", default=None, metavar="SPEC",
                      help="'paper', 'random:N' (ScenarioSampler, seed stream TEST of --seed) or a JSON file "
                           "with a list of scenario dicts (default random:200 when --policy is given)")

@@ -154,7 +154,9 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
     the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
     env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable."""
-    trained = {str(run): run_config(run).get("env_kwargs") or {} for run in run_dirs}
+    # a policy whose files do not state its env config (an SB3 zip, a callable) takes the evaluation's
+    configs = {str(run): run_config(run) for run in run_dirs}
+    trained = {run: cfg.get("env_kwargs") or {} for run, cfg in configs.items() if "env_kwargs" in cfg}
     chosen = env_kwargs if env_kwargs is not None else next(iter(trained.values()), {})
     differ = [run for run, kw in trained.items() if kw != chosen]
     if differ:
@@ -172,7 +174,15 @@ def oracle_grid(step: float, fixed: tuple[float, ...] | list[float]) -> list[flo
 
 
 # ---------------------------------------------------------------------------------------------- policies
-def find_model(run_dir: str | os.PathLike) -> Path:
+def find_model(run_dir: str | os.PathLike) -> Path | str:
+    """The model of a ``--policy``: a ``train.py`` run's ``model.json`` / ``model.zip`` (or the file
+    named), an rl-zoo3 folder's zip, an SB3 zip, or a ``module:NAME`` spec as given
+    (:func:`agents.foreign.foreign_model`)."""
+    from agents.foreign import foreign_model
+
+    foreign = foreign_model(run_dir)
+    if foreign is not None:
+        return foreign
     run = Path(run_dir)
     if run.is_file():
         return run
@@ -186,8 +196,16 @@ ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
 
 def run_config(run_dir: str | os.PathLike) -> dict:
-    """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none)."""
-    cfg_path = find_model(run_dir).parent / "config.yml"
+    """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none),
+    or for a policy from elsewhere its env id, action map and, where its files state them, env kwargs
+    (:func:`agents.foreign.foreign_config`)."""
+    from agents.foreign import foreign_config
+
+    model = find_model(run_dir)
+    foreign = foreign_config(model)
+    if foreign is not None:
+        return foreign
+    cfg_path = model.parent / "config.yml"
     cfg = (read_yaml(cfg_path, "run configuration") if cfg_path.is_file() else None) or {}
     if not isinstance(cfg, dict):
         raise ValueError(f"{cfg_path}: must be a mapping of the run configuration, got {type(cfg).__name__}")
@@ -200,10 +218,19 @@ def run_env_id(run_dir: str | os.PathLike) -> str:
 
 
 def policy_names(run_dirs: list[str]) -> list[str]:
-    """One name per run: its directory's name (or the model file's directory), primed when repeated."""
+    """One name per run: its directory's name (or the model file's directory; an SB3 zip's own name,
+    a ``module:NAME`` spec's ``NAME``), primed when repeated."""
+    from agents.foreign import is_callable_spec
+    from agents.sb3_zip import is_sb3_zip
+
     names: list[str] = []
     for run in run_dirs:
-        name = Path(run).name if Path(run).is_dir() else Path(run).parent.name
+        if is_callable_spec(run):
+            name = str(run).rsplit(":", 1)[1]
+        elif Path(run).is_dir() or is_sb3_zip(run):
+            name = Path(run).stem
+        else:
+            name = Path(run).parent.name
         while name in names:
             name += "'"
         names.append(name)
@@ -213,13 +240,13 @@ def policy_names(run_dirs: list[str]) -> list[str]:
 def policy_t_os(runs: dict[str, str], scenarios: list[dict]) -> dict[str, list[float]]:
     """``{policy name: [t_o per scenario]}`` for ``{policy name: run dir}`` of ``FlightTime-v0`` runs,
     with that env's observation and action handling."""
-    from agents import load_agent
+    from agents.foreign import load_policy
     from impc_gym.envs.flight_time import FlightTimeEnv
 
     out: dict[str, list[float]] = {}
     envs: dict[tuple, Any] = {}
     for name, run in runs.items():
-        agent = load_agent(find_model(run))
+        agent = load_policy(find_model(run))
         am = agent.action_map
         key = (am.low, am.high, am.normalized)
         if key not in envs:
@@ -296,10 +323,10 @@ def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time
     """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process."""
     key = ("adaptive", model_path, json.dumps(settings, sort_keys=True), reward)
     if key not in _WORKER:
-        from agents import load_agent
+        from agents.foreign import load_policy
         from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
 
-        agent = load_agent(model_path)
+        agent = load_policy(model_path)
         am = agent.action_map
         env = FlightTimeAdaptiveEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high),
                                     controller=settings["controller"], controller_settings=settings["fields"] or None,

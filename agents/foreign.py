@@ -1,0 +1,319 @@
+"""Policies trained outside this package, flown by ``evaluate.py --policy`` beside ``train.py``'s runs.
+
+A ``--policy`` may name, besides a ``train.py`` run (:func:`agents.load_agent`):
+
+* an **rl-zoo3 log folder** (``logs/ppo/impc_gym-FlightTime-v0_1``), or any zip in one
+  (``best_model.zip``): the folder's ``<env>.zip`` by default; the env id from its ``<env>/args.yml``,
+  the env kwargs from its ``<env>/config.yml`` (else ``args.yml``), as rl-zoo3 made the training env;
+  ``<env>/vecnormalize.pkl``, when present, through the restricted reader of
+  :mod:`agents.vecnormalize`;
+* a **stable-baselines3 zip** (``model.save(...)``), read by :mod:`agents.sb3_zip`; no file says
+  which env it learned on, so that is the env whose observation space is the zip's
+  (:data:`ENV_IDS`), and the env config is ``--env-config``'s;
+* ``module:NAME`` or ``FILE.py:NAME``: a function mapping one observation to an action, or a class
+  whose instance (made without arguments) does. This is the user's own code, imported and run because
+  the user named it: nothing here can vouch for it. The named object may say ``env_id`` (default
+  ``impc_gym/FlightTime-v0``), ``env_kwargs`` (only the action's: ``normalize_action``,
+  ``t_o_range``), and ``observation_space`` / ``action_space`` to be checked; the env config is
+  ``--env-config``'s. ``examples/cleanrl_policy.py`` brings a CleanRL agent in this way.
+
+:func:`foreign_model` finds the model of such a ``--policy``, :func:`foreign_config` says what it
+needs (env id, env kwargs where its files state them, action map) after checking its spaces against
+that env's, and :func:`load_policy` loads any model into an object with ``predict`` and
+``action_map``, as :class:`agents.base.Agent`.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import importlib.util
+import inspect
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+
+from agents.base import DEFAULT_T_O_RANGE, ActionMap
+from agents.sb3_zip import DATA_NAME, MEMBER_LIMITS, is_sb3_zip, read_member, read_sb3_zip, space_from_data
+from agents.vecnormalize import read_vecnormalize
+
+ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
+ACTION_KWARGS = ("normalize_action", "t_o_range")
+ZOO_FILES = ("args.yml", "config.yml")
+ZOO_WRAPPERS = ("env_wrapper", "vec_env_wrapper", "frame_stack")
+"""rl-zoo3 hyperparameters that change what the policy sees: such a run is refused."""
+VECNORMALIZE = "vecnormalize.pkl"
+CALLABLE_SPEC = re.compile(r"(?P<module>[\w.\-/]+?):(?P<name>[A-Za-z_]\w*)")
+
+
+def is_callable_spec(spec: str | os.PathLike) -> bool:
+    """Whether ``spec`` is ``module:NAME`` or ``FILE.py:NAME`` rather than a path."""
+    return not Path(spec).exists() and CALLABLE_SPEC.fullmatch(str(spec)) is not None
+
+
+def zoo_params_dir(folder: Path) -> Path | None:
+    """The subfolder of an rl-zoo3 log folder that holds ``args.yml`` and ``config.yml`` (``None`` when
+    ``folder`` is none)."""
+    found = [d for d in sorted(folder.iterdir()) if d.is_dir() and all((d / f).is_file() for f in ZOO_FILES)] \
+        if folder.is_dir() else []
+    if len(found) > 1:
+        raise ValueError(f"--policy {folder}: more than one rl-zoo3 run in it ({[d.name for d in found]})")
+    return found[0] if found else None
+
+
+def foreign_model(spec: str | os.PathLike) -> Path | str | None:
+    """The model of a ``--policy`` that is no ``train.py`` run: an rl-zoo3 folder's ``<env>.zip``, an
+    SB3 zip itself, or a ``module:NAME`` spec as given; ``None`` for anything else."""
+    if is_callable_spec(spec):
+        return str(spec)
+    path = Path(spec)
+    params = zoo_params_dir(path) if path.is_dir() else None
+    if params is not None:
+        model = path / f"{params.name}.zip"
+        if not model.is_file():
+            raise ValueError(f"--policy {spec}: an rl-zoo3 folder without its final model {model.name}; name one "
+                             f"of its zips instead ({sorted(p.name for p in path.glob('*.zip'))})")
+        return model
+    return path if path.is_file() and is_sb3_zip(path) else None
+
+
+def read_zoo_yaml(path: Path) -> dict:
+    """rl-zoo3's ``args.yml`` / ``config.yml``: YAML whose mappings are written as
+    ``!!python/object/apply:collections.OrderedDict``, read as plain dicts (every other Python tag is
+    refused, as by ``yaml.safe_load``); ``ValueError`` naming the file."""
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def ordered_dict(loader, node):
+        args = loader.construct_sequence(node, deep=True)
+        if len(args) != 1 or not all(isinstance(p, list) and len(p) == 2 for p in args[0]):
+            raise yaml.constructor.ConstructorError(None, None, "an OrderedDict of [key, value] pairs expected",
+                                                    node.start_mark)
+        return dict(args[0])
+
+    Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=Loader)  # a SafeLoader with one more tag
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read it ({e})") from None
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not rl-zoo3's YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def zip_spaces(path: Path) -> tuple[gym.spaces.Space, gym.spaces.Space]:
+    """The observation and action spaces an SB3 zip says it was trained on (its JSON only)."""
+    import zipfile
+
+    from impc_gym.io import parse_json
+
+    source = str(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = parse_json(read_member(z, DATA_NAME, MEMBER_LIMITS[DATA_NAME], source), f"{source}:{DATA_NAME}")
+    except (zipfile.BadZipFile, OSError) as e:
+        raise ValueError(f"{source}: cannot read the zip ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}:{DATA_NAME}: must be a JSON object")
+    return (space_from_data(data.get("observation_space"), f"{source}:{DATA_NAME}.observation_space"),
+            space_from_data(data.get("action_space"), f"{source}:{DATA_NAME}.action_space"))
+
+
+@functools.cache
+def _env_spaces(env_id: str, normalized: bool, low: float, high: float) -> tuple[gym.spaces.Space, gym.spaces.Space]:
+    import impc_gym  # noqa: F401  (registers the ids)
+
+    env = gym.make(env_id, normalize_action=normalized, t_o_range=(low, high))
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def same_space(a: gym.spaces.Space, b: gym.spaces.Space) -> bool:
+    """Equal spaces: type, shape, dtype and (to float32 precision) bounds, or ``n`` and ``start``."""
+    if type(a) is not type(b) or a.shape != b.shape:
+        return False
+    if isinstance(a, gym.spaces.Box):
+        return a.dtype == b.dtype and all(np.allclose(x, y, rtol=1e-6, atol=0.0) for x, y in
+                                          ((a.low, b.low), (a.high, b.high)))
+    return a == b
+
+
+def check_spaces(spaces: tuple, env_id: str, action_map: ActionMap, source: str) -> None:
+    """``ValueError`` naming both when the policy's ``(observation, action)`` spaces (either may be
+    ``None``: not said) differ from those of ``env_id`` with ``action_map``."""
+    env = _env_spaces(env_id, action_map.normalized, action_map.low, action_map.high)
+    for what, mine, theirs in zip(("observation", "action"), spaces, env):
+        if mine is not None and not same_space(mine, theirs):
+            raise ValueError(f"--policy {source}: its {what} space {mine} is not that of {env_id} "
+                             f"(with {action_kwargs(action_map)}): {theirs}")
+
+
+def action_kwargs(action_map: ActionMap) -> dict:
+    return {"normalize_action": action_map.normalized, "t_o_range": (action_map.low, action_map.high)}
+
+
+def split_env_kwargs(kwargs: Any, source: str) -> tuple[ActionMap | None, dict]:
+    """``(action map, env config)`` of a policy's env kwargs: ``normalize_action`` / ``t_o_range`` make
+    the action map (``None`` when neither is given), the keys of an env config
+    (:data:`impc_gym.envs.base.ENV_CONFIG_KEYS`) the rest; ``ValueError`` for any other key."""
+    from impc_gym.envs.base import ENV_CONFIG_KEYS, check_env_config
+
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"{source}: env_kwargs must be a mapping, got {kwargs!r:.120}")
+    unknown = sorted(set(kwargs) - set(ACTION_KWARGS) - set(ENV_CONFIG_KEYS))
+    if unknown:
+        raise ValueError(f"{source}: env kwargs {unknown} are not evaluated here; allowed: "
+                         f"{[*ACTION_KWARGS, *ENV_CONFIG_KEYS]}")
+    action_map = None
+    if any(k in kwargs for k in ACTION_KWARGS):
+        try:
+            low, high = kwargs.get("t_o_range", DEFAULT_T_O_RANGE)
+            action_map = ActionMap(low, high, kwargs.get("normalize_action", False))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{source}: env kwargs {dict((k, kwargs[k]) for k in ACTION_KWARGS if k in kwargs)}: "
+                             f"{e}") from None
+    return action_map, check_env_config({k: v for k, v in kwargs.items() if k in ENV_CONFIG_KEYS}, source)
+
+
+def space_action_map(space: gym.spaces.Space, source: str) -> ActionMap:
+    """The action map an action space implies: ``Box(-1, 1)`` the normalized default range, another
+    ``Box(1)`` seconds within its bounds."""
+    if not isinstance(space, gym.spaces.Box) or space.shape != (1,):
+        raise ValueError(f"--policy {source}: its action space {space} is not the envs' t_o, a Box of shape (1,)")
+    low, high = float(space.low[0]), float(space.high[0])
+    return ActionMap(*DEFAULT_T_O_RANGE, True) if (low, high) == (-1.0, 1.0) else ActionMap(low, high, False)
+
+
+def _zoo_config(params: Path, model: Path) -> dict:
+    args, hyper = (read_zoo_yaml(params / f) for f in ZOO_FILES)
+    source = str(params / "config.yml")
+    wrapped = [k for k in ZOO_WRAPPERS if hyper.get(k)]
+    if wrapped:
+        raise ValueError(f"{source}: {wrapped} change the observations the policy saw; such runs are not "
+                         f"evaluated here")
+    if hyper.get("normalize") and not (params / VECNORMALIZE).is_file():
+        raise ValueError(f"{source}: normalize is set but {params / VECNORMALIZE} is missing")
+    env_id = str(args.get("env", "")).removeprefix("impc_gym:")
+    if env_id not in ENV_IDS:
+        raise ValueError(f"{params / 'args.yml'}: env {args.get('env')!r} is not one of {list(ENV_IDS)}")
+    kwargs = hyper["env_kwargs"] if "env_kwargs" in hyper else (args.get("env_kwargs") or {})
+    action_map, env_config = split_env_kwargs(kwargs, f"{source}: env_kwargs")
+    spaces = zip_spaces(model)
+    action_map = action_map or ActionMap()
+    check_spaces(spaces, env_id, action_map, str(model))
+    return {"env": env_id, "env_kwargs": env_config, "action_map": action_map.to_dict()}
+
+
+def _zip_config(model: Path) -> dict:
+    spaces = zip_spaces(model)
+    action_map = space_action_map(spaces[1], str(model))
+    for env_id in ENV_IDS:
+        if same_space(spaces[0], _env_spaces(env_id, action_map.normalized, action_map.low, action_map.high)[0]):
+            return {"env": env_id, "action_map": action_map.to_dict()}
+    theirs = "; ".join(f"{e}: {_env_spaces(e, True, *DEFAULT_T_O_RANGE)[0]}" for e in ENV_IDS)
+    raise ValueError(f"--policy {model}: its observation space {spaces[0]} is that of neither env ({theirs})")
+
+
+@functools.cache
+def resolve_callable(spec: str) -> Any:
+    """The object ``NAME`` of ``module:NAME`` (imported) or ``FILE.py:NAME`` (loaded from the file,
+    once per process): the user's code runs here."""
+    match = CALLABLE_SPEC.fullmatch(spec)
+    module_name, name = match["module"], match["name"]
+    if module_name.endswith(".py"):
+        path = Path(module_name)
+        if not path.is_file():
+            raise ValueError(f"--policy {spec}: no file {path}")
+        module_spec = importlib.util.spec_from_file_location(f"policy_{path.stem}", path)
+        module = importlib.util.module_from_spec(module_spec)
+        module_spec.loader.exec_module(module)
+    else:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as e:
+            raise ValueError(f"--policy {spec}: cannot import {module_name} ({e})") from None
+    if not hasattr(module, name):
+        raise ValueError(f"--policy {spec}: {module_name} has no {name}")
+    obj = getattr(module, name)
+    if not callable(obj):
+        raise ValueError(f"--policy {spec}: {name} is neither a function nor a class")
+    return obj
+
+
+def _callable_config(spec: str) -> dict:
+    obj = resolve_callable(spec)
+    env_id = getattr(obj, "env_id", ENV_IDS[0])
+    if env_id not in ENV_IDS:
+        raise ValueError(f"--policy {spec}: env_id {env_id!r} is not one of {list(ENV_IDS)}")
+    action_map, env_config = split_env_kwargs(getattr(obj, "env_kwargs", {}), f"--policy {spec}")
+    if env_config:
+        raise ValueError(f"--policy {spec}: env kwargs {sorted(env_config)} are the env config's: pass them "
+                         f"with --env-config")
+    action_map = action_map or ActionMap()
+    check_spaces((getattr(obj, "observation_space", None), getattr(obj, "action_space", None)), env_id, action_map,
+                 spec)
+    return {"env": env_id, "action_map": action_map.to_dict()}
+
+
+@functools.cache
+def _foreign_config(model: str) -> dict | None:
+    if is_callable_spec(model):
+        return _callable_config(model)
+    path = Path(model)
+    if not (path.is_file() and is_sb3_zip(path)):
+        return None
+    params = zoo_params_dir(path.parent)
+    return _zoo_config(params, path) if params is not None else _zip_config(path)
+
+
+def foreign_config(model: str | os.PathLike) -> dict | None:
+    """What the model of a foreign ``--policy`` (:func:`foreign_model`) needs: ``{"env": env id,
+    "action_map": ActionMap fields}`` and, where its files state them (rl-zoo3), ``"env_kwargs"``: the
+    env config it was trained with. Its spaces are checked against that env's first. ``None`` for a
+    ``train.py`` model."""
+    found = _foreign_config(str(model))
+    return None if found is None else dict(found)
+
+
+class CallablePolicy:
+    """A user's function (or instance) behind ``predict``: ``fn(obs) -> action`` for one observation."""
+
+    def __init__(self, fn, action_map: ActionMap):
+        self.fn, self.action_map = fn, action_map
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """``(fn(obs) as a float array, state)``; ``deterministic`` is the user's to honour."""
+        return np.asarray(self.fn(obs), dtype=np.float64), state
+
+
+def load_policy(model: str | os.PathLike):
+    """The policy of ``model`` (what :func:`impc_gym.policy_eval.find_model` gives): a user's callable,
+    an SB3 zip (with its rl-zoo3 folder's ``vecnormalize.pkl``, when there is one) or a ``train.py``
+    agent; each has ``predict`` and ``action_map``."""
+    config = foreign_config(model)
+    if config is None:
+        from agents import load_agent
+
+        return load_agent(model)
+    action_map = ActionMap(**config["action_map"])
+    if is_callable_spec(model):
+        obj = resolve_callable(str(model))
+        return CallablePolicy(obj() if inspect.isclass(obj) else obj, action_map)
+    params = zoo_params_dir(Path(model).parent)
+    stats = None if params is None else params / VECNORMALIZE
+    policy = read_sb3_zip(model, read_vecnormalize(stats) if stats is not None and stats.is_file() else None)
+    policy.action_map = action_map
+    return policy
+
+
+__all__ = ["CallablePolicy", "check_spaces", "foreign_config", "foreign_model", "is_callable_spec", "load_policy",
+           "read_zoo_yaml", "resolve_callable"]
