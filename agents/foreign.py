@@ -190,7 +190,10 @@ def space_action_map(space: gym.spaces.Space, source: str) -> ActionMap:
     if not isinstance(space, gym.spaces.Box) or space.shape != (1,):
         raise ValueError(f"--policy {source}: its action space {space} is not the envs' t_o, a Box of shape (1,)")
     low, high = float(space.low[0]), float(space.high[0])
-    return ActionMap(*DEFAULT_T_O_RANGE, True) if (low, high) == (-1.0, 1.0) else ActionMap(low, high, False)
+    try:
+        return ActionMap(*DEFAULT_T_O_RANGE, True) if (low, high) == (-1.0, 1.0) else ActionMap(low, high, False)
+    except ValueError as e:
+        raise ValueError(f"--policy {source}: its action space {space} is not one of t_o ({e})") from None
 
 
 def _zoo_config(params: Path, model: Path) -> dict:
@@ -215,12 +218,14 @@ def _zoo_config(params: Path, model: Path) -> dict:
 
 def _zip_config(model: Path) -> dict:
     spaces = zip_spaces(model)
+    envs = {env_id: _env_spaces(env_id, True, *DEFAULT_T_O_RANGE)[0] for env_id in ENV_IDS}
+    found = [env_id for env_id, space in envs.items() if same_space(spaces[0], space)]
+    if not found:
+        theirs = "; ".join(f"{env_id}: {space}" for env_id, space in envs.items())
+        raise ValueError(f"--policy {model}: its observation space {spaces[0]} is that of neither env ({theirs})")
     action_map = space_action_map(spaces[1], str(model))
-    for env_id in ENV_IDS:
-        if same_space(spaces[0], _env_spaces(env_id, action_map.normalized, action_map.low, action_map.high)[0]):
-            return {"env": env_id, "action_map": action_map.to_dict()}
-    theirs = "; ".join(f"{e}: {_env_spaces(e, True, *DEFAULT_T_O_RANGE)[0]}" for e in ENV_IDS)
-    raise ValueError(f"--policy {model}: its observation space {spaces[0]} is that of neither env ({theirs})")
+    check_spaces(spaces, found[0], action_map, str(model))
+    return {"env": found[0], "action_map": action_map.to_dict()}
 
 
 @functools.cache
