@@ -2,7 +2,8 @@
 
 ``make_agent(name, **hyperparams)`` builds one of :data:`AGENT_NAMES`; ``load_agent(path)`` reads any
 saved agent (JSON for bandits / policy search; for ``ppo`` / ``sac`` a zip of JSON and tensors read with
-``torch.load(weights_only=True)``: loading never unpickles code).
+``torch.load(weights_only=True)``: loading never unpickles code). Policies trained elsewhere (rl-zoo3,
+stable-baselines3 zips, a user's callable) come in through :func:`agents.foreign.load_policy`.
 Every agent has the interface of :class:`agents.base.Agent`.
 
 ======================  ==========================================================================

@@ -174,8 +174,8 @@ class SB3ZipPolicy:
     callable applied to each observation first (rl-zoo3's ``VecNormalize`` statistics,
     :func:`agents.vecnormalize.read_vecnormalize`), or ``None``."""
 
-    def __init__(self, policy, source: str, normalizer=None):
-        self.policy, self.source, self.normalizer = policy, source, normalizer
+    def __init__(self, policy, normalizer=None):
+        self.policy, self.normalizer = policy, normalizer
         self.observation_space, self.action_space = policy.observation_space, policy.action_space
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
@@ -228,7 +228,7 @@ def read_sb3_zip(path: str | os.PathLike, normalizer=None) -> SB3ZipPolicy:
         raise ValueError(f"{source}:{POLICY_NAME}: does not fit {policy_class.__name__} "
                          f"({str(e).splitlines()[0]})") from None
     policy.set_training_mode(False)
-    return SB3ZipPolicy(policy, source, normalizer)
+    return SB3ZipPolicy(policy, normalizer)
 
 
 __all__ = ["SB3ZipPolicy", "is_sb3_zip", "read_member", "read_sb3_zip", "space_from_data"]

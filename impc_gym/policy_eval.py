@@ -2,7 +2,8 @@
 
 :func:`evaluate_policies` flies, on exactly the same scenarios:
 
-* each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``): the observation is
+* each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``; or one trained
+  elsewhere, :mod:`agents.foreign`: an rl-zoo3 folder, an SB3 zip, a callable): the observation is
   the one ``FlightTime-v0`` returns from ``reset(options={"scenario": ...})`` and the action is
   ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
   ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training. A
