@@ -39,7 +39,7 @@ import numpy as np
 import yaml
 
 from agents.base import DEFAULT_T_O_RANGE, ActionMap
-from agents.sb3_zip import DATA_NAME, MEMBER_LIMITS, is_sb3_zip, read_member, read_sb3_zip, space_from_data
+from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
@@ -108,24 +108,6 @@ def read_zoo_yaml(path: Path) -> dict:
     return data
 
 
-def zip_spaces(path: Path) -> tuple[gym.spaces.Space, gym.spaces.Space]:
-    """The observation and action spaces an SB3 zip says it was trained on (its JSON only)."""
-    import zipfile
-
-    from impc_gym.io import parse_json
-
-    source = str(path)
-    try:
-        with zipfile.ZipFile(path) as z:
-            data = parse_json(read_member(z, DATA_NAME, MEMBER_LIMITS[DATA_NAME], source), f"{source}:{DATA_NAME}")
-    except (zipfile.BadZipFile, OSError) as e:
-        raise ValueError(f"{source}: cannot read the zip ({type(e).__name__}: {e})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{source}:{DATA_NAME}: must be a JSON object")
-    return (space_from_data(data.get("observation_space"), f"{source}:{DATA_NAME}.observation_space"),
-            space_from_data(data.get("action_space"), f"{source}:{DATA_NAME}.action_space"))
-
-
 @functools.cache
 def _env_spaces(env_id: str, normalized: bool, low: float, high: float) -> tuple[gym.spaces.Space, gym.spaces.Space]:
     import impc_gym  # noqa: F401  (registers the ids)
@@ -154,10 +136,11 @@ def check_spaces(spaces: tuple, env_id: str, action_map: ActionMap, source: str)
     for what, mine, theirs in zip(("observation", "action"), spaces, env):
         if mine is not None and not same_space(mine, theirs):
             raise ValueError(f"--policy {source}: its {what} space {mine} is not that of {env_id} "
-                             f"(with {action_kwargs(action_map)}): {theirs}")
+                             f"(with {_action_kwargs(action_map)}): {theirs}")
 
 
-def action_kwargs(action_map: ActionMap) -> dict:
+def _action_kwargs(action_map: ActionMap) -> dict:
+    """The env kwargs that give ``action_map``."""
     return {"normalize_action": action_map.normalized, "t_o_range": (action_map.low, action_map.high)}
 
 
@@ -210,14 +193,14 @@ def _zoo_config(params: Path, model: Path) -> dict:
         raise ValueError(f"{params / 'args.yml'}: env {args.get('env')!r} is not one of {list(ENV_IDS)}")
     kwargs = hyper["env_kwargs"] if "env_kwargs" in hyper else (args.get("env_kwargs") or {})
     action_map, env_config = split_env_kwargs(kwargs, f"{source}: env_kwargs")
-    spaces = zip_spaces(model)
+    spaces = data_spaces(read_data(model), str(model))
     action_map = action_map or ActionMap()
     check_spaces(spaces, env_id, action_map, str(model))
     return {"env": env_id, "env_kwargs": env_config, "action_map": action_map.to_dict()}
 
 
 def _zip_config(model: Path) -> dict:
-    spaces = zip_spaces(model)
+    spaces = data_spaces(read_data(model), str(model))
     envs = {env_id: _env_spaces(env_id, True, *DEFAULT_T_O_RANGE)[0] for env_id in ENV_IDS}
     found = [env_id for env_id, space in envs.items() if same_space(spaces[0], space)]
     if not found:

@@ -167,6 +167,25 @@ def policy_kwargs_from_data(entry: Any, source: str) -> dict:
     return out
 
 
+def read_data(path: str | os.PathLike) -> dict:
+    """The ``data`` member of the SB3 zip ``path`` parsed as JSON (nothing in it decoded further)."""
+    source = os.fspath(path)
+    try:
+        with zipfile.ZipFile(source) as z:
+            data = parse_json(read_member(z, DATA_NAME, MEMBER_LIMITS[DATA_NAME], source), f"{source}:{DATA_NAME}")
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, NotImplementedError) as e:
+        raise ValueError(f"{source}: cannot read the zip ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}:{DATA_NAME}: must be a JSON object")
+    return data
+
+
+def data_spaces(data: dict, source: str) -> tuple[gym.spaces.Space, gym.spaces.Space]:
+    """The observation and action spaces ``data`` (of the zip ``source``) says the policy was trained on."""
+    return (space_from_data(data.get("observation_space"), f"{source}:{DATA_NAME}.observation_space"),
+            space_from_data(data.get("action_space"), f"{source}:{DATA_NAME}.action_space"))
+
+
 class SB3ZipPolicy:
     """The policy of an SB3 zip (:func:`read_sb3_zip`), acting as SB3's ``model.predict``.
 
@@ -193,18 +212,15 @@ def read_sb3_zip(path: str | os.PathLike, normalizer=None) -> SB3ZipPolicy:
     import torch
 
     source = os.fspath(path)
+    data = read_data(source)
     try:
         with zipfile.ZipFile(source) as z:
-            data = parse_json(read_member(z, DATA_NAME, MEMBER_LIMITS[DATA_NAME], source), f"{source}:{DATA_NAME}")
             weights = read_member(z, POLICY_NAME, MEMBER_LIMITS[POLICY_NAME], source)
     except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, NotImplementedError) as e:
         raise ValueError(f"{source}: cannot read the zip ({type(e).__name__}: {e})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{source}:{DATA_NAME}: must be a JSON object")
     where = f"{source}:{DATA_NAME}"
     policy_class, on_policy = policy_class_from_data(data.get("policy_class"), f"{where}.policy_class")
-    observation_space = space_from_data(data.get("observation_space"), f"{where}.observation_space")
-    action_space = space_from_data(data.get("action_space"), f"{where}.action_space")
+    observation_space, action_space = data_spaces(data, source)
     kwargs = policy_kwargs_from_data(data.get("policy_kwargs"), f"{where}.policy_kwargs")
     if on_policy:
         if not isinstance(data.get("use_sde", False), bool):
@@ -231,4 +247,4 @@ def read_sb3_zip(path: str | os.PathLike, normalizer=None) -> SB3ZipPolicy:
     return SB3ZipPolicy(policy, normalizer)
 
 
-__all__ = ["SB3ZipPolicy", "is_sb3_zip", "read_member", "read_sb3_zip", "space_from_data"]
+__all__ = ["SB3ZipPolicy", "data_spaces", "is_sb3_zip", "read_data", "read_member", "read_sb3_zip"]
