@@ -155,7 +155,8 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
     the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
     env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable."""
-    # a policy whose files do not state its env config (an SB3 zip, a callable) takes the evaluation's
+    # a policy whose files do not state its env config (an SB3 zip, a callable, a model without config.yml)
+    # takes the evaluation's
     configs = {str(run): run_config(run) for run in run_dirs}
     trained = {run: cfg.get("env_kwargs") or {} for run, cfg in configs.items() if "env_kwargs" in cfg}
     chosen = env_kwargs if env_kwargs is not None else next(iter(trained.values()), {})
