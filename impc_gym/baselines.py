@@ -75,7 +75,9 @@ objective)."""
 
 def flight_score(time: float | None, crashed: bool, duration: float) -> float:
     """A flight's score in one of :data:`METRICS`, s: ``time``, or with the penalty of a flight that
-    never got there (``time`` ``None``) or crashed (see :data:`UNREACHED_PENALTY`, :data:`CRASH_FACTOR`)."""
+    never got there (``time`` ``None``) or crashed (see :data:`UNREACHED_PENALTY`, :data:`CRASH_FACTOR`).
+    For flights longer than :data:`UNREACHED_PENALTY` (every sampler's are) a crash scores worse than
+    any flight without one, and a flight that never got there worse than any that did."""
     if crashed:
         return CRASH_FACTOR * duration
     return duration + UNREACHED_PENALTY if time is None else float(time)

@@ -72,7 +72,9 @@ import numpy as np
 
 from impc_gym import seeding
 from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES, flight_score
+from impc_gym.controllers import make_controller
 from impc_gym.controllers.settings import MPCSettings, preset_name
+from impc_gym.envs.base import resolve_settings
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
@@ -327,23 +329,32 @@ def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_ti
         return _row(index, method, t_o, error=f"{type(e).__name__}: {e}")
 
 
-def _fly_baseline(index, role: str, scenario, config, reward="flight_time") -> dict:
-    """One flight of the tuned protocol's baseline ``role`` (:data:`impc_gym.baselines.PROTOCOLS`), built
-    once per process; its row's method is ``<role>:tuned``."""
+def _fly_baseline(index, role: str, baseline: dict, scenario, config, reward="flight_time") -> dict:
+    """One flight of the tuned protocol's baseline ``role``; ``baseline`` is :func:`tuned_baselines`'
+    entry of it (the controller and its settings' fields), built once per process; the row's method is
+    ``<role>:tuned``."""
     from impc_gym.simulation import run_flight
 
-    baseline = PROTOCOLS["tuned"][role]
     method = f"{role}:{TUNED}"
     try:
-        key = ("baseline", baseline)
+        key = ("baseline", json.dumps(baseline, sort_keys=True))
         if key not in _WORKER:
-            _WORKER[key] = {"controller": baseline.build()}
+            settings = resolve_settings(baseline["fields"], baseline["family"])
+            _WORKER[key] = {"controller": make_controller(baseline["controller"], settings=settings)}
         controller = _WORKER[key]["controller"]
-        t_o = getattr(baseline.settings, "t_o", None) if baseline.controller.endswith("impc") else None
+        t_o = baseline["fields"]["t_o"] if baseline["controller"].endswith("impc") else None
         log = run_flight(scenario, controller, config)
         return _row(index, method, t_o, log, config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return _row(index, method, None, error=f"{type(e).__name__}: {e}")
+
+
+def tuned_baselines() -> dict[str, dict]:
+    """The tuned protocol's baselines as task data: ``{role: {"controller", "family", "fields"}}``, so a
+    task's key (and an evaluation's ``--resume``) changes with the shipped presets."""
+    return {role: {"controller": b.controller, "family": "nmpc" if b.family == "nmpc" else "cascade",
+                   "fields": json.loads(strict_json(dataclasses.asdict(b.settings)))}
+            for role, b in PROTOCOLS[TUNED].items()}
 
 
 def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
@@ -415,8 +426,8 @@ def _run_task(task: dict) -> dict:
             rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
-        for role in ROLES:
-            rows.append(_fly_baseline(index, role, scenario, full, reward))
+        for role, baseline in task["tuned"].items():
+            rows.append(_fly_baseline(index, role, baseline, scenario, full, reward))
         fixed = {}
         for t in task["fixed"]:
             r = _fly(index, f"impc@{t:g}", "impc", scenario, t, full, settings, reward)
@@ -854,7 +865,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     if env_kwargs.get("action", "t_o") != "t_o":
         raise ValueError(f"--policy: runs with action {env_kwargs['action']!r} are not evaluated here yet (t_o only)")
     common = {"fixed": fixed, "controller": family, "controller_settings": settings, "reward": reward, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
-              "bound_budget": bound_budget}
+              "bound_budget": bound_budget, "tuned": tuned_baselines()}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
               "adaptive_policies": adaptive, **common}
              for i, s in enumerate(scenarios)]

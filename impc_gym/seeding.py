@@ -13,6 +13,7 @@ stream              spawn key                       what it draws
 :data:`TUNE`        ``(TUNE,)``                     ``evaluate.py``'s tuning set (the best fixed ``t_o``) and
                                                     ``impc-tune``'s tuning scenarios
 :data:`SAMPLER`     ``(SAMPLER, trials)``           ``impc-tune``'s Optuna sampler after ``trials`` complete trials
+:data:`VALIDATE`    ``(VALIDATE,)``                 ``impc-tune``'s validation scenarios of the chosen trial
 ==================  ==============================  =========================================================
 """
 
@@ -26,6 +27,7 @@ EVAL = 0xE7A1
 TEST = 0x7E57
 TUNE = 0x7E4E
 SAMPLER = 0x5A3E
+VALIDATE = 0x7A1D
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:

@@ -4,18 +4,18 @@ cascade:
   tuned_lqr:
     base: damped
     fields:
-      q: 0.8548066300476067
-      velocity_weight: 0.0665896412598616
-      r: 0.07808155685979386
-      attitude_r: 0.01003525727250423
-      yaw_weight: 2.616182893190398
-      max_tilt: 0.9447355611791886
+      q: 0.8648709474346531
+      velocity_weight: 0.05805584899840931
+      r: 0.07445532485167404
+      attitude_r: 0.02099452018048779
+      yaw_weight: 2.9279557604189006
+      max_tilt: 1.0111902485356428
     study:
-      command: impc-tune --controller lqr --trials 40 --scenarios random:20 --seed 0 --out runs/tune-lqr
+      command: impc-tune --controller lqr --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-lqr
       trials: 40
       scenarios: 20
       flights: 800
-      objective: 2.114
+      objective: 2.126
       base_objective: 3.6125
   tuned:
     base: damped
@@ -27,7 +27,7 @@ cascade:
       max_tilt: 1.0060898829168734
       yaw_weight: 0.5890790001355776
     study:
-      command: impc-tune --controller mpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-mpc
+      command: impc-tune --controller mpc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-mpc
       trials: 40
       scenarios: 20
       flights: 800
@@ -40,7 +40,7 @@ cascade:
       alpha: 0.26160772745382205
       q_i: 6.2832158313561575
     study:
-      command: impc-tune --controller impc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-impc
+      command: impc-tune --controller impc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-impc
       trials: 40
       scenarios: 20
       flights: 800
@@ -57,7 +57,7 @@ nmpc:
       input_change_weight: 0.024343080885214318
       max_tilt: 1.292241947817033
     study:
-      command: impc-tune --controller nmpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-nmpc
+      command: impc-tune --controller nmpc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-nmpc
       trials: 40
       scenarios: 20
       flights: 800
@@ -70,7 +70,7 @@ nmpc:
       alpha: 0.17468771821783927
       q_i: 0.3067607083700514
     study:
-      command: impc-tune --controller nmpc-impc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-nmpc-impc
+      command: impc-tune --controller nmpc-impc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-nmpc-impc
       trials: 40
       scenarios: 20
       flights: 800

@@ -20,18 +20,22 @@ The protocol, the same for every controller of ``impc_gym/controller_spaces.yml`
   entry's ``base`` preset, so a tuned preset is never worse than its base on the tuning set.
 * **Search**: Optuna's TPE over the entry's ``space``, seeded with ``--seed`` and the count of
   complete trials, so a study resumed after a kill asks what an uninterrupted one would have asked.
-* **Choice**: the complete trial of the smallest objective; for entries with ``agreement``, the best
-  of the :data:`AGREEMENT_CANDIDATES` best trials whose fast solver agrees with IPOPT within
-  :data:`AGREEMENT_LIMIT` ``u_max`` along IPOPT's flights of the first :data:`AGREEMENT_SCENARIOS`
-  tuning scenarios, cut to :data:`AGREEMENT_DURATION` s (``benchmarks/bench.py``'s target), else the
-  base if it agrees: a preset whose solver strays from the optimum would not be the controller its
-  formulation describes.
+* **Choice**: the best of the :data:`CANDIDATES` best trials (in order of their objective, then the
+  base) that passes the checks: it flies ``--validation`` further scenarios (default 300, the
+  VALIDATE seed stream of ``--seed``) with every target reached, no crash and no error: a mean over
+  a fixed set of 20 does not see a failure one flight in fifty, and 300 flights without one leave a
+  failure rate of 1 % a 5 % chance; and, for entries with ``agreement``, its
+  fast solver agrees with IPOPT within :data:`AGREEMENT_LIMIT` ``u_max`` along IPOPT's flights of the
+  first :data:`AGREEMENT_SCENARIOS` tuning scenarios, cut to :data:`AGREEMENT_DURATION` s
+  (``benchmarks/bench.py``'s target): a preset whose solver strays from the optimum would not be the
+  controller its formulation describes.
 
 The study folder (``--out``, default ``runs/tune-<controller>``) holds ``study.json`` (what was
 asked: controller, entry, scenarios, seed), ``scenarios.json`` (the tuning set), ``study.db`` (the
 Optuna study, SQLite), ``flights.jsonl`` (every flight flown, with its scenario's SHA-256, appended
-as it lands), ``trials.csv``, ``agreement.json`` (the IPOPT checks), ``summary.json`` (the budget: ``flights`` =
-trials x scenarios; ``flights_flown`` adds the flights of trials a kill cut short) and ``preset.yml``: the chosen settings as an entry of
+as it lands), ``trials.csv``, ``checks.json`` (the validation and IPOPT checks of the choice), ``summary.json``
+(the budget: ``flights`` = trials x scenarios; ``flights_flown`` adds the validation flights and
+those of trials a kill cut short) and ``preset.yml``: the chosen settings as an entry of
 ``impc_gym/tuned_presets.yml``, with the command that regenerates it. An ``--out`` that holds anything
 is refused unless ``--resume`` (the same controller, entry, scenarios and seed; more ``--trials`` may
 be asked) or ``--overwrite`` (moves it aside to ``<out>.old-N``), as ``train.py``'s runs. A flight
@@ -87,7 +91,6 @@ SPACES_FILE = Path(__file__).resolve().parent / "controller_spaces.yml"
 DEFAULT_TRIALS = 40
 DEFAULT_SCENARIOS = "random:20"
 AGREEMENT_LIMIT = 1e-4
-AGREEMENT_CANDIDATES = 5
 AGREEMENT_SCENARIOS = 2
 AGREEMENT_DURATION = 5.0
 MAX_TRIALS = 10_000
@@ -97,7 +100,10 @@ PRESET_NAMES = {baseline.controller: baseline.preset for baseline in PROTOCOLS["
 """The preset each controller's study gives (``impc_gym/tuned_presets.yml``): the one its tuned
 baseline flies."""
 STUDY_NAME = "impc-tune-controller"
-AGREEMENT_FILE = "agreement.json"
+CHECKS_FILE = "checks.json"
+CANDIDATES = 10
+"""The best trials checked, in order of their objective, before the base."""
+DEFAULT_VALIDATION = 300
 ENTRY_KEYS = ("controller", "settings", "base", "compile", "agreement", "space")
 
 
@@ -305,6 +311,7 @@ class TuneConfig:
     out: Path
     trials: int = DEFAULT_TRIALS
     scenarios: str = DEFAULT_SCENARIOS
+    validation: int = DEFAULT_VALIDATION
     seed: int = 0
     workers: int = 1
     backend: str = "process"
@@ -319,6 +326,8 @@ class TuneConfig:
             raise ValueError(f"--trials must be an integer in [1, {MAX_TRIALS}], got {self.trials}")
         if self.resume and self.overwrite:
             raise ValueError("--resume continues the study in --out, --overwrite moves it aside: choose one")
+        if not 0 <= self.validation <= MAX_SCENARIOS:
+            raise ValueError(f"--validation must be an integer in [0, {MAX_SCENARIOS}], got {self.validation}")
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
 
@@ -394,10 +403,9 @@ def tune(config: TuneConfig) -> dict:
                       f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
                       f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
             write_trials(study, out)
+        summary = choose(study, space, scenarios, config, journal)
     finally:
         journal.close()
-    write_trials(study, out)
-    summary = choose(study, space, scenarios, config)
     with open(out / "flights.jsonl", encoding="utf-8") as flights:
         summary["flights_flown"] = sum(1 for _ in flights)
     atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
@@ -433,43 +441,73 @@ def write_trials(study, out: Path) -> None:
     atomic_write_text(out / "trials.csv", buffer.getvalue())
 
 
-def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig) -> dict:
-    """The chosen trial (module docstring) and the study's summary."""
+def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
+    """The chosen trial (module docstring) and the study's summary. Each check's outcome is kept in
+    ``checks.json``, so a resumed study does not check a trial twice."""
     budget = [t for t in study.trials if t.value is not None][:config.trials]  # the first --trials complete ones
     ranked = sorted(budget, key=lambda t: (t.value, t.number))
-    chosen, checked = ranked[0], []
     base = budget[0]
-    if space.agreement:
-        chosen = None
-        agreement_file = config.out / AGREEMENT_FILE
-        agreement = read_json(agreement_file, "agreement file") if agreement_file.is_file() else {}
-        candidates = ranked[:AGREEMENT_CANDIDATES]
-        for trial in candidates + ([budget[0]] if budget[0] not in candidates else []):  # the base comes last
-            if str(trial.number) not in agreement:  # a resumed study does not check a trial twice
-                agreement[str(trial.number)] = solver_agreement(space, space.settings(trial.params),
-                                                                scenarios[:AGREEMENT_SCENARIOS])
-                atomic_write_text(agreement_file, strict_json(agreement, indent=1))
-            checked.append({"trial": trial.number, "objective": trial.value,
-                            "agreement_u_max": agreement[str(trial.number)]})
-            if agreement[str(trial.number)] <= AGREEMENT_LIMIT:
-                chosen = trial
-                break
-        if chosen is None:
-            raise ValueError(f"neither the {AGREEMENT_CANDIDATES} best trials nor the base agree with IPOPT within "
-                             f"{AGREEMENT_LIMIT:g} u_max: {checked}")
+    candidates = ranked[:CANDIDATES]
+    candidates += [base] if base not in candidates else []  # the base comes last
+    checks_file = config.out / CHECKS_FILE
+    checks = read_json(checks_file, "checks file") if checks_file.is_file() else {}
+    validation = validation_scenarios(config.validation, config.seed)
+    chosen, checked = None, []
+    for trial in candidates:
+        done = checks.setdefault(str(trial.number), {})
+        if validation and done.get("validation", {}).get("n") != len(validation):
+            done["validation"] = validate(space, trial, validation, config, journal)
+            atomic_write_text(checks_file, strict_json(checks, indent=1))
+        valid = not validation or done["validation"]["passed"]
+        if valid and space.agreement and "agreement_u_max" not in done:
+            done["agreement_u_max"] = solver_agreement(space, space.settings(trial.params),
+                                                       scenarios[:AGREEMENT_SCENARIOS])
+            atomic_write_text(checks_file, strict_json(checks, indent=1))
+        checked.append({"trial": trial.number, "objective": trial.value, **done})
+        if valid and (not space.agreement or done["agreement_u_max"] <= AGREEMENT_LIMIT):
+            chosen = trial
+            break
+    if chosen is None:
+        raise ValueError(f"neither the {CANDIDATES} best trials nor the base pass the checks: {checked}")
     command = " ".join(["impc-tune", "--controller", space.name, "--trials", str(config.trials),
-                        "--scenarios", config.scenarios, "--seed", str(config.seed), "--out", str(config.out)])
+                        "--scenarios", config.scenarios, "--validation", str(config.validation),
+                        "--seed", str(config.seed), "--out", str(config.out)])
     return {
         "controller": space.name, "preset": PRESET_NAMES[space.controller], "family": space.family,
         "base": space.base, "command": command, "trials": config.trials, "scenarios": len(scenarios),
-        "flights": config.trials * len(scenarios),
+        "flights": config.trials * len(scenarios), "validation_scenarios": len(validation),
         "objective": "mean settling time, s (unsettled: duration + "
                      f"{UNREACHED_PENALTY:g} s; crash: {CRASH_FACTOR:g} x duration)",
         "chosen": {"trial": chosen.number, "params": chosen.params,
                    **{k: chosen.user_attrs.get(k) for k in MEASURES}},
         "base_trial": {"trial": base.number, "params": base.params, **{k: base.user_attrs.get(k) for k in MEASURES}},
-        "agreement_checked": checked,
+        "checked": checked,
     }
+
+
+def validation_scenarios(count: int, seed: int) -> list[dict]:
+    """The validation set: ``count`` scenarios of the default sampler from the VALIDATE stream of ``seed``."""
+    rng = seeding.stream_rng(seed, seeding.VALIDATE)
+    sampler = ScenarioSampler()
+    return [sampler.sample(rng).to_dict() for _ in range(count)]
+
+
+def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
+    """``trial``'s settings flown on the validation ``scenarios`` (compiled: a hundred flights outweigh a
+    compile): it passes when every flight reaches its target without a crash or an error."""
+    fields = json.loads(strict_json(dataclasses.asdict(space.settings(trial.params))))
+    tasks = [{"controller": space.controller, "family": space.family, "fields": fields, "compile": True,
+              "index": i, "scenario": s} for i, s in enumerate(scenarios)]
+
+    def record(index: int, row: dict) -> None:
+        journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))
+
+    backend = Backend(config.backend, config.workers, config.address)
+    rows = map_tasks(fly_task, tasks, backend, on_result=record)
+    outcome = {"n": len(rows), "reached": sum(r["flight_time"] is not None for r in rows),
+               "crashed": sum(r["crashed"] for r in rows), "errors": sum(r["error"] is not None for r in rows)}
+    outcome["passed"] = outcome["reached"] == outcome["n"] and not outcome["crashed"] and not outcome["errors"]
+    return outcome
 
 
 def preset_entry(summary: dict) -> str:
@@ -491,6 +529,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="complete trials of the study")
     parser.add_argument("--scenarios", default=DEFAULT_SCENARIOS,
                         help="random:N (TUNE seed stream of --seed) or a JSON file of scenario dicts")
+    parser.add_argument("--validation", type=int, default=DEFAULT_VALIDATION,
+                        help="validation scenarios (VALIDATE seed stream of --seed) the chosen trial must fly, every "
+                             "target reached and no crash")
     parser.add_argument("--seed", type=int, default=0, help="seed of the tuning scenarios and of the sampler")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (or a local Ray's CPUs)")
     parser.add_argument("--backend", choices=("process", "ray"), default="process", help="where the flights run")
@@ -509,7 +550,8 @@ def cli(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
-                            trials=args.trials, scenarios=args.scenarios, seed=args.seed, workers=args.workers,
+                            trials=args.trials, scenarios=args.scenarios, validation=args.validation,
+                            seed=args.seed, workers=args.workers,
                             backend=args.backend, address=args.address, resume=args.resume,
                             overwrite=args.overwrite, spaces=Path(args.spaces), progress=not args.no_progress)
         tune(config)

@@ -32,10 +32,11 @@ from impc_gym.tuning import (
     scenario_sha,
     tune,
     tuning_scenarios,
+    validation_scenarios,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"controller": "lqr", "trials": 2, "scenarios": "random:2", "seed": 3}
+TINY = {"controller": "lqr", "trials": 2, "scenarios": "random:2", "validation": 2, "seed": 3}
 
 
 def _outcome(trial: dict) -> dict:
@@ -44,7 +45,7 @@ def _outcome(trial: dict) -> dict:
 
 def _tiny_command(out: Path) -> list[str]:
     return [sys.executable, "-m", "impc_gym.tuning", "--controller", "lqr", "--trials", "2", "--scenarios", "random:2",
-            "--seed", "3", "--out", str(out), "--no-progress"]
+            "--validation", "2", "--seed", "3", "--out", str(out), "--no-progress"]
 
 
 def test_a_tiny_study_killed_and_resumed_ends_as_an_uninterrupted_one_and_flies_no_evaluation_scenario(tmp_path):
@@ -61,11 +62,17 @@ def test_a_tiny_study_killed_and_resumed_ends_as_an_uninterrupted_one_and_flies_
     resumed = tune(TuneConfig(out=out, resume=True, progress=False, **TINY))
     for key in ("chosen", "base_trial"):  # the same trials; their numbers and CPU times differ
         assert _outcome(resumed[key]) == _outcome(whole[key])
-    assert resumed["flights"] == 4 and resumed["flights_flown"] >= 5  # the killed trial's flights are extra
+    assert resumed["flights"] == 4 and resumed["flights_flown"] >= 7  # plus the killed trial's and the validation's
 
-    flown = {json.loads(line)["sha256"] for line in journal.read_text().splitlines()}
+    flights = [json.loads(line) for line in journal.read_text().splitlines()]
+    flown = {f["sha256"] for f in flights}
     tuning_set = {scenario_sha(s) for s in tuning_scenarios("random:2", 3)}
-    assert flown == tuning_set
+    validation_set = {scenario_sha(s) for s in validation_scenarios(2, 3)}
+    assert {f["sha256"] for f in flights if "check" not in f} == tuning_set
+    assert {f["sha256"] for f in flights if f.get("check") == "validation"} == validation_set
+    checks = json.loads((out / "checks.json").read_text())
+    assert checks[str(resumed["chosen"]["trial"])]["validation"] == {"n": 2, "reached": 2, "crashed": 0, "errors": 0,
+                                                                     "passed": True}
     evaluation = {scenario_sha(s) for seed in (3, 2026) for s in random_scenarios(200, seed, seeding.TEST)}
     assert not flown & evaluation
     scenarios = json.loads((out / "scenarios.json").read_text())
@@ -155,7 +162,7 @@ def test_a_tuned_preset_file_with_an_unknown_base_or_field_is_an_error_naming_it
         with_tuned("cascade", dict(PRESETS), path)
 
 
-@given(settle=st.floats(0.0, 60.0), duration=st.floats(0.01, 120.0))
+@given(settle=st.floats(0.0, 60.0), duration=st.floats(1.001, 120.0))
 def test_a_crash_scores_worse_than_no_settling_which_scores_worse_than_settling(settle, duration):
     settle = min(settle, duration)
     settled = baselines.flight_score(settle, False, duration)
