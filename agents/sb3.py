@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import ActionMap, Agent, Callback, check_int, check_number, check_seed, state_array
-from impc_gym.io import atomic_file, parse_json
+from impc_gym.io import atomic_file, parse_json, read_zip_member
 
 META_NAME = "impc_agent.json"
 PARAMS_NAME = "parameters.pt"
@@ -252,7 +252,7 @@ class SB3Agent(Agent):
                 names = set(z.namelist())
                 if META_NAME not in names:
                     raise ValueError(f"{path}: not an SB3 agent file of impc_gym.agents (no {META_NAME} member)")
-                meta = parse_json(z.read(META_NAME), f"{path}:{META_NAME}")
+                meta = parse_json(read_zip_member(z, META_NAME, path), f"{path}:{META_NAME}")
                 if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
                     old = isinstance(meta, dict) and meta.get("format") == FORMAT and "data" in names
                     raise ValueError(
@@ -261,8 +261,8 @@ class SB3Agent(Agent):
                                        f"not an SB3 agent file of {FORMAT} version {FORMAT_VERSION}"))
                 if PARAMS_NAME not in names:
                     raise ValueError(f"{path}: no {PARAMS_NAME} member")
-                params_bytes = z.read(PARAMS_NAME)
-                buffer_bytes = z.read(BUFFER_NAME) if BUFFER_NAME in names else None
+                params_bytes = read_zip_member(z, PARAMS_NAME, path)
+                buffer_bytes = read_zip_member(z, BUFFER_NAME, path) if BUFFER_NAME in names else None
         except zipfile.BadZipFile as e:
             raise ValueError(f"{path}: not an SB3 agent file of impc_gym.agents (BadZipFile: {e})") from e
         except (OSError, EOFError, zipfile.LargeZipFile, NotImplementedError) as e:

@@ -8,15 +8,26 @@
   names the file and, for syntax errors, the line and column.
 * JSON is strict both ways: ``NaN`` / ``Infinity`` are refused when read and never written
   (:func:`strict_json` writes non-finite floats as ``null`` and lists where it did so).
+* What a user's file may ask for is bounded before any of it is used: a YAML file at most
+  :data:`MAX_YAML_BYTES` and :data:`MAX_DOCUMENT_NODES` values once its aliases are expanded, a JSON
+  file at most :data:`MAX_JSON_BYTES`, integers in either within :data:`MAX_INT_BITS` bits, a zip
+  member at most :data:`MAX_ZIP_MEMBER_BYTES` inflated (:func:`read_zip_member`).
+* An output folder is held by one command at a time (:func:`output_lock`), and the rule of what may
+  be done with one that holds results is written once (:func:`check_output`, :func:`prepare_output`).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import errno
+import fcntl
 import json
 import math
 import os
+import sys
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -25,6 +36,23 @@ import numpy as np
 import yaml
 
 PathLike = str | os.PathLike
+
+MAX_YAML_BYTES = 1 << 20
+"""Largest YAML file read (hyperparameters, env configs, run configurations: a few kB each)."""
+MAX_JSON_BYTES = 256 << 20
+"""Largest JSON file read (a scenario file of the largest ``random:N`` is about 40 MB)."""
+MAX_DOCUMENT_NODES = 100_000
+"""Most values a YAML or JSON document may hold once its aliases are expanded: a file that refers to
+one value many times over ("billion laughs") is refused before anything walks it."""
+MAX_INT_BITS = 128
+"""Widest integer a file may hold (a numpy bit generator's state holds 128-bit integers; every count
+is far smaller): a wider one is refused by name instead of overflowing where it becomes a float."""
+MAX_ZIP_MEMBER_BYTES = 1 << 30
+"""Largest inflated size of a member of a model zip (a SAC replay buffer of a million steps is about
+150 MB): the declared size is checked before anything is inflated."""
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -48,6 +76,7 @@ def atomic_file(path: PathLike, mode: str = "w") -> Iterator[IO]:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # the mode of any other file made here (mkstemp's is 0600)
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
             yield f
             f.flush()
@@ -85,12 +114,16 @@ def parse_json(text: str | bytes, source: PathLike) -> Any:
         raise ValueError(f"{source}: {e}") from None
 
 
-def read_text(path: PathLike, what: str = "file") -> str:
-    """The UTF-8 text of ``path``; ``ValueError`` naming it when it is missing, unreadable or not text."""
+def read_text(path: PathLike, what: str = "file", max_bytes: int | None = None) -> str:
+    """The UTF-8 text of ``path``; ``ValueError`` naming it when it is missing, unreadable, not text or
+    larger than ``max_bytes`` (``None``: any size)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such {what}")
     try:
+        size = path.stat().st_size
+        if max_bytes is not None and size > max_bytes:
+            raise ValueError(f"{path}: the {what} is {size} bytes, more than the {max_bytes} allowed")
         return path.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
@@ -99,16 +132,56 @@ def read_text(path: PathLike, what: str = "file") -> str:
 
 
 def read_json(path: PathLike, what: str = "JSON file") -> Any:
-    """Strict JSON from ``path`` (see :func:`parse_json`)."""
-    return parse_json(read_text(path, what), path)
+    """Strict JSON from ``path`` (see :func:`parse_json`), at most :data:`MAX_JSON_BYTES` and
+    :data:`MAX_DOCUMENT_NODES` values, its integers within :data:`MAX_INT_BITS` bits."""
+    data = parse_json(read_text(path, what, MAX_JSON_BYTES), path)
+    check_document(data, path)
+    return data
+
+
+def check_document(data: Any, source: PathLike) -> None:
+    """``ValueError`` starting with ``source`` when the parsed document ``data`` holds more than
+    :data:`MAX_DOCUMENT_NODES` values with every alias expanded, refers to itself, or holds an integer
+    wider than :data:`MAX_INT_BITS` bits. Each distinct object is visited once, so a document whose
+    aliases expand to billions of values is refused after reading it, not after expanding it."""
+    sizes: dict[int, int] = {}
+    open_ids: set[int] = set()
+
+    def size(value: Any, where: str) -> int:
+        if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > MAX_INT_BITS:
+            raise ValueError(f"{source}: {where or 'the document'}: an integer of {value.bit_length()} bits, wider "
+                             f"than the {MAX_INT_BITS} allowed")
+        if not isinstance(value, (dict, list)):
+            return 1
+        key = id(value)
+        if key in sizes:
+            return sizes[key]
+        if key in open_ids:
+            raise ValueError(f"{source}: {where or 'the document'} contains itself (a recursive alias)")
+        open_ids.add(key)
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        total = 1
+        for k, v in items:
+            total += size(k, where) + size(v, f"{where}.{k}" if isinstance(value, dict) else f"{where}[{k}]")
+            if total > MAX_DOCUMENT_NODES:
+                raise ValueError(f"{source}: more than {MAX_DOCUMENT_NODES} values once its aliases are expanded")
+        open_ids.discard(key)
+        sizes[key] = total
+        return total
+
+    try:
+        size(data, "")
+    except RecursionError:
+        raise ValueError(f"{source}: nested too deeply") from None
 
 
 def read_yaml(path: PathLike, what: str = "YAML file") -> Any:
-    """``yaml.safe_load`` of ``path`` (no Python objects are built); ``ValueError`` naming the file and,
-    for a syntax error, the line and column."""
-    text = read_text(path, what)
+    """``yaml.safe_load`` of ``path`` (no Python objects are built), bounded as :func:`check_document`
+    and by :data:`MAX_YAML_BYTES`; ``ValueError`` naming the file and, for a syntax error, the line
+    and column."""
+    text = read_text(path, what, MAX_YAML_BYTES)
     try:
-        return yaml.safe_load(text)
+        data = yaml.safe_load(text)
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -117,6 +190,10 @@ def read_yaml(path: PathLike, what: str = "YAML file") -> Any:
         raise ValueError(f"{path}: not valid YAML: {e}") from None
     except RecursionError:
         raise ValueError(f"{path}: YAML nested too deeply") from None
+    except ValueError as e:  # a value the resolver cannot build, e.g. an integer of more than 4300 digits
+        raise ValueError(f"{path}: not valid YAML: {e}") from None
+    check_document(data, path)
+    return data
 
 
 def finite_copy(value: Any, where: str = "", nonfinite: list[str] | None = None) -> Any:
@@ -175,7 +252,134 @@ def truncate_to(path: PathLike, size: int) -> None:
         os.fsync(f.fileno())
 
 
+# ---------------------------------------------------------------------------------------------- zip members
+def read_zip_member(archive: zipfile.ZipFile, name: str, source: PathLike) -> bytes:
+    """The bytes of member ``name`` of ``archive``; ``ValueError`` naming ``source`` when its declared
+    inflated size exceeds :data:`MAX_ZIP_MEMBER_BYTES` (``zipfile`` never inflates past the declared
+    size, so a lying header cannot get round the check)."""
+    size = archive.getinfo(name).file_size
+    if size > MAX_ZIP_MEMBER_BYTES:
+        raise ValueError(f"{source}: member {name} inflates to {size} bytes, more than the {MAX_ZIP_MEMBER_BYTES} "
+                         f"allowed")
+    return archive.read(name)
+
+
 # ---------------------------------------------------------------------------------------------- directories
+def os_error_text(error: OSError) -> str:
+    """One line for an ``OSError`` (``path: Permission denied``), without Python's ``[Errno N]``."""
+    names = [str(n) for n in (error.filename, error.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {error.strerror or error}" if names else str(error.strerror or error)
+
+
+def folder_argument(text: str) -> str:
+    """An argparse ``type`` of the output-folder options: any path but the empty one (which would
+    otherwise silently mean the default folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path; name a folder")
+    return text
+
+
+def _absolute(path: PathLike, option: str) -> Path:
+    """``path`` made absolute with ``.`` and ``..`` resolved, so that ``--out .`` has a name."""
+    absolute = Path(os.path.abspath(os.fspath(path)))
+    if not absolute.name:
+        raise ValueError(f"{option} {path}: the root directory cannot be an output folder")
+    return absolute
+
+
+@contextlib.contextmanager
+def output_lock(path: PathLike, option: str = "--out") -> Iterator[Path]:
+    """Hold the output folder ``path`` exclusively for the ``with`` block (the whole command).
+
+    The lock is an ``fcntl.flock`` on ``.<name>.lock`` beside the folder (beside, so that moving the
+    folder aside keeps it locked); the holder's pid is written in it. A second command on the same
+    folder is refused at once with a ``ValueError`` naming ``option``, the folder and that pid. On
+    leaving, the folder and the parents this call created are removed again if they are still empty
+    (a refused command leaves nothing behind), and so is the lock file. The lock is the kernel's, so
+    a command killed with ``kill -9`` holds nothing.
+
+    Args:
+        path: the output folder (it need not exist).
+        option: the command-line option that named it, for the error messages.
+
+    Yields the absolute path of the folder.
+    """
+    folder = _absolute(path, option)
+    created = [p for p in (folder, *folder.parents) if not os.path.lexists(p)]
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot create its parent folder ({os_error_text(e)})") from None
+    lock = folder.parent / f".{folder.name}.lock"
+    try:
+        fd = _take_lock(lock, option, path)
+        try:
+            yield folder
+        finally:
+            if folder in created:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()  # only an empty folder goes
+            with contextlib.suppress(OSError):
+                os.unlink(lock)  # under the lock: a command that opened it before sees a stale inode and retries
+            os.close(fd)
+    finally:
+        for made in created:
+            if made != folder:
+                with contextlib.suppress(OSError):
+                    made.rmdir()
+
+
+def _take_lock(lock: Path, option: str, path: PathLike) -> int:
+    """The open, ``flock``-ed descriptor of ``lock`` with this pid written in it (see :func:`output_lock`)."""
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ValueError(f"{option} {path}: cannot create the lock file {lock} ({os_error_text(e)})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            if e.errno not in (errno.EAGAIN, errno.EACCES):
+                raise ValueError(f"{option} {path}: cannot lock {lock} ({os_error_text(e)})") from None
+            raise ValueError(f"{option} {path}: in use by another command (pid {holder}, lock file {lock}); wait for "
+                             f"it to finish or choose another folder") from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            return fd
+        os.close(fd)  # the holder removed this file as it finished: lock the new one
+
+
+def check_output(out: PathLike, held: list[str], resume: bool, overwrite: bool, what: str) -> None:
+    """The rule of every output folder, applied before anything is read from it or changed: ``--resume``
+    and ``--overwrite`` exclude each other, and a folder that holds results (``held`` names what was
+    found there, empty for none) is refused unless one of them is given. ``what`` names the results,
+    e.g. ``"a run"``."""
+    if resume and overwrite:
+        raise ValueError(f"--resume continues {what} in --out, --overwrite moves it aside: choose one")
+    if held and not (resume or overwrite):
+        shown = ", ".join(held[:4]) + (", ..." if len(held) > 4 else "")
+        raise ValueError(f"--out {out}: holds {what} already ({shown}); continue it with --resume, or pass "
+                         f"--overwrite to move it aside (to {out}.old-N) and start afresh")
+
+
+def prepare_output(out: PathLike, held: list[str], overwrite: bool, what: str, echo: bool = True) -> Path:
+    """Make ``out`` ready to write into once every input has been checked: with ``overwrite`` a folder
+    that holds results (``held`` non-empty) is moved aside (printed with ``echo``), then the folder is
+    created and checked writable. Returns it."""
+    if overwrite and held:
+        moved = move_aside(out)
+        if echo:
+            print(f"moved the old {what.split(' ', 1)[-1]} in {out} to {moved}", file=sys.stderr)
+    return check_writable_dir(out)
+
+
 def check_writable_dir(path: PathLike, option: str = "--out") -> Path:
     """Create ``path`` (and parents) if needed and prove a file can be written there; ``ValueError``
     naming ``option`` and the path otherwise."""
@@ -191,13 +395,16 @@ def check_writable_dir(path: PathLike, option: str = "--out") -> Path:
 
 def move_aside(path: PathLike) -> Path:
     """Rename ``path`` to the first free ``<path>.old-N`` (N = 1, 2, ...) and return the new name:
-    what ``--overwrite`` does instead of deleting."""
-    path = Path(path)
+    what ``--overwrite`` does instead of deleting. ``ValueError`` when the rename is not allowed."""
+    path = _absolute(path, "--out")
     n = 1
     while True:
         target = path.with_name(f"{path.name}.old-{n}")
-        if not target.exists():
-            os.rename(path, target)
+        if not os.path.lexists(target):
+            try:
+                os.rename(path, target)
+            except OSError as e:
+                raise ValueError(f"--overwrite: cannot move {path} aside to {target} ({e.strerror or e})") from None
             _fsync_dir(path.parent)
             return target
         n += 1

@@ -83,9 +83,13 @@ TOLERANCE_RANGE = (1e-5, 10.0)
 def _number(where: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"{where} must be a number, got {type(value).__name__} {value!r}")
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond any float: name it by its size, not its 400 digits
+        raise ValueError(f"{where} must be a finite number, got an integer of {int(value).bit_length()} bits") from None
     if not math.isfinite(value):
         raise ValueError(f"{where} must be finite, got {value!r}")
-    return float(value)
+    return value
 
 
 def _vector(where: str, value: Any, size: int) -> tuple[float, ...]:

@@ -134,6 +134,17 @@ def _plant(params: QuadrotorParams, dt: float, substeps: int, scenario: Scenario
     return plant
 
 
+def check_start(scenario: Scenario, config: SimConfig) -> None:
+    """``ValueError`` when ``scenario`` starts at or beyond ``config.crash_distance`` from its target:
+    the flight would count as crashed before it began (a scenario may start up to 100 m away, so a
+    valid scenario can still be one that ``config`` cannot fly)."""
+    start_distance = math.dist(scenario.start, scenario.target.position(0.0))
+    if start_distance >= config.crash_distance:
+        raise ValueError(f"scenario.start is {start_distance:.1f} m from the target at t = 0, not within "
+                         f"SimConfig.crash_distance ({config.crash_distance:g} m): the flight would count "
+                         "as crashed before it began")
+
+
 class Flight:
     """One flight of ``controller`` through ``scenario``, advanced on demand.
 
@@ -172,12 +183,8 @@ class Flight:
         # The target on the whole plant grid, computed once (the loop reads rows).
         self.all_times = self.config.plant_dt * np.arange(self.n_control * substeps + 1)
         self.all_targets, self.all_target_velocities, _ = self.scenario.target.kinematics(self.all_times)
+        check_start(self.scenario, self.config)
         x = self.scenario.initial_state()
-        start_distance = float(np.linalg.norm(x[:3] - self.all_targets[0]))
-        if start_distance >= self.config.crash_distance:
-            raise ValueError(f"scenario.start is {start_distance:.1f} m from the target at t = 0, not within "
-                             f"SimConfig.crash_distance ({self.config.crash_distance:g} m): the flight would count "
-                             "as crashed before it began")
         self._states = [x]
         self._inputs: list[np.ndarray] = []
         self.steps = 0

@@ -18,7 +18,7 @@ from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
-from impc_gym.simulation import SimConfig
+from impc_gym.simulation import SimConfig, check_start
 
 T_O_RANGE = (0.5, 10.0)
 """Default range of the action ``t_o``, s: the paper's values (1 to 10 s) and a little below."""
@@ -259,10 +259,11 @@ class TimeParameterEnv(gym.Env):
         if given is not None:
             if not isinstance(given, (dict, Scenario)):
                 raise ValueError(f"options['scenario'] must be a scenario dict or a Scenario, got {type(given).__name__}")
-            return as_scenario(given)
-        if self.sampler is None:
-            return paper_scenario()
-        return self.sampler.sample(self.np_random)
+            scenario = as_scenario(given)
+        else:
+            scenario = paper_scenario() if self.sampler is None else self.sampler.sample(self.np_random)
+        check_start(scenario, self.sim_config)  # at reset, not at the first step
+        return scenario
 
     def action_range_text(self) -> str:
         names = (("t_o", " s"), ("alpha", " 1/s"), ("q_i", ""))[:self._action_low.size]
