@@ -58,13 +58,17 @@ def bounded(kind, low, high=None, low_open=False):
 
 def build_parser() -> argparse.ArgumentParser:
     from impc_gym import policy_eval as pe
+    from impc_gym.io import folder_argument
+    from impc_gym.parallel import MAX_WORKERS
     from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS
+    from impc_gym.scenarios import MAX_SCENARIOS
+    from impc_gym.seeding import MAX_SEED
 
     parser = argparse.ArgumentParser(
         description="Reproduce the paper's experiment (default) and write tables and figures.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     paper = parser.add_argument_group("paper reproduction (the default mode)")
-    parser.add_argument("--out", default=None,
+    parser.add_argument("--out", type=folder_argument, default=None,
                         help="output directory (default results/paper, or results/policies with --policy/--scenarios)")
     paper.add_argument("--duration", type=bounded(float, 0.0, 120.0, low_open=True), default=None,
                        help=f"flight duration, s (default {PAPER_DURATION:g}; the paper's 8-s scenario is "
@@ -87,8 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--env-config", default=None, metavar="FILE",
                      help="YAML env kwargs (scenario_sampler, controller_settings) for the scenarios and every "
                           "controller (default: those the --policy runs were trained with)")
-    pol.add_argument("--seed", type=int, default=0, help="seed of random:N and of the tuning set")
-    pol.add_argument("--workers", type=bounded(int, 1, 64), default=1,
+    pol.add_argument("--seed", type=bounded(int, 0, MAX_SEED), default=0, help="seed of random:N and of the tuning set")
+    pol.add_argument("--workers", type=bounded(int, 1, MAX_WORKERS), default=1,
                      help="parallel processes, or with --backend ray the CPUs of the local Ray (results identical to 1)")
     pol.add_argument("--backend", choices=("process", "ray"), default="process",
                      help="where the scenarios fly: a process pool of --workers, or Ray (tasks retried when a worker "
@@ -100,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fixed IMPC t_o baselines, s")
     pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=pe.DEFAULT_ORACLE_STEP,
                      help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
-    pol.add_argument("--tuning", type=bounded(int, 1, 100000), default=pe.DEFAULT_TUNING,
+    pol.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=pe.DEFAULT_TUNING,
                      help="size of the tuning set (random:M, seed stream TUNE of --seed) that picks the best fixed "
                           "t_o; for --scenarios paper the paper scenario itself")
     pol.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=pe.DEFAULT_BOUND_BUDGET,
@@ -126,19 +130,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_paper(args: argparse.Namespace) -> dict:
+    """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.io.output_lock`) and
+    checked writable before anything flies."""
+    from impc_gym.io import check_writable_dir, output_lock
     from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
 
     base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS,
                                      "sweep_t_os": SWEEP_T_OS}
-    return reproduce_paper(
-        args.out if args.out is not None else "results/paper",
-        duration=args.duration if args.duration is not None else base["duration"],
-        t_os=args.t_os if args.t_os is not None else base["t_os"],
-        bound_intervals=args.bound_intervals if args.bound_intervals is not None else base["bound_intervals"],
-        sweep_t_os=base["sweep_t_os"],
-        progress=not args.no_progress,
-        echo=True,
-    )
+    out = args.out if args.out is not None else "results/paper"
+    with output_lock(out):
+        check_writable_dir(out)
+        return reproduce_paper(
+            out,
+            duration=args.duration if args.duration is not None else base["duration"],
+            t_os=args.t_os if args.t_os is not None else base["t_os"],
+            bound_intervals=args.bound_intervals if args.bound_intervals is not None else base["bound_intervals"],
+            sweep_t_os=base["sweep_t_os"],
+            progress=not args.no_progress,
+            echo=True,
+        )
 
 
 def env_kwargs_of(args: argparse.Namespace) -> dict | None:
@@ -174,33 +184,43 @@ def run_policies(args: argparse.Namespace) -> dict:
         env_kwargs=env_kwargs, resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address)
 
 
+def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
+    """``mode(args)`` with every user error (a ``ValueError``, a missing extra, the disk's ``OSError``)
+    one line and exit code 2 (``SystemExit``)."""
+    from impc_gym.io import os_error_text
+
+    try:
+        mode(args)
+    except (ValueError, ImportError) as e:
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
+    except OSError as e:
+        parser.exit(2, f"{parser.prog}: error: {os_error_text(e)}\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    from impc_gym.policy_eval import MAX_GRID_POINTS
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    for option, values in (("--t-o", args.t_os), ("--t-o-grid", args.t_o_grid)):
+        if values is not None and len(values) > MAX_GRID_POINTS:
+            parser.error(f"{option}: {len(values)} values, at most {MAX_GRID_POINTS} are allowed")
     if args.landscape:
         if args.policy:
             parser.error("--policy: evaluate policies and fly a landscape in separate runs")
-        try:
-            run_landscape(args)
-        except ValueError as e:
-            parser.error(str(e))
-        return 0
+        return run_mode(parser, run_landscape, args)
     if args.policy or args.scenarios is not None:
         paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
                                      ("--t-o", args.t_os is not None)) if v]
         if paper_only:
             parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of --policy/--scenarios")
-        try:
-            run_policies(args)
-        except (ValueError, ImportError) as e:
-            parser.error(str(e))
-        return 0
+        return run_mode(parser, run_policies, args)
     if args.backend != "process" or args.address is not None:
         parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
     if args.resume or args.overwrite:
         parser.error("--resume, --overwrite: options of --policy/--scenarios, not of the paper reproduction")
-    run_paper(args)
-    return 0
+    return run_mode(parser, run_paper, args)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import argparse
 import contextlib
 import errno
 import fcntl
+import functools
+import inspect
 import json
 import math
 import os
@@ -327,6 +329,20 @@ def output_lock(path: PathLike, option: str = "--out") -> Iterator[Path]:
             if made != folder:
                 with contextlib.suppress(OSError):
                     made.rmdir()
+
+
+def holds_output(parameter: str):
+    """A decorator: every call of the function holds :func:`output_lock` on its argument ``parameter``
+    (the output folder) for the whole call."""
+    def decorate(function):
+        signature = inspect.signature(function)
+
+        @functools.wraps(function)
+        def locked(*args, **kwargs):
+            with output_lock(signature.bind(*args, **kwargs).arguments[parameter]):
+                return function(*args, **kwargs)
+        return locked
+    return decorate
 
 
 def _take_lock(lock: Path, option: str, path: PathLike) -> int:

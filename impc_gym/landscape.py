@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from impc_gym.io import atomic_write_text, check_writable_dir, move_aside, strict_json
+from impc_gym.io import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.progress import save_figure
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
 
@@ -65,7 +65,8 @@ PLOTTED_SCENARIOS = 12
 
 # ---------------------------------------------------------------------------------------------- the grid
 def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[dict]:
-    """The arms of ``action`` (module docstring) as ``{"t_o", "alpha", "q_i"}`` dicts.
+    """The arms of ``action`` (module docstring) as ``{"t_o", "alpha", "q_i"}`` dicts, at most
+    :data:`impc_gym.policy_eval.MAX_GRID_POINTS` of them.
 
     Args:
         action: ``"t_o"`` or ``"schedule"``.
@@ -77,10 +78,10 @@ def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[
         raise ValueError(f"landscape action must be one of {list(ACTIONS)}, got {action!r}")
     if action == "schedule":
         return [{"t_o": t, "alpha": a, "q_i": q} for t in SCHEDULE_T_OS for a in SCHEDULE_ALPHAS for q in SCHEDULE_Q_IS]
-    if not (math.isfinite(t_o_step) and t_o_step > 0):
-        raise ValueError(f"--t-o-step must be > 0 s, got {t_o_step}")
+    from impc_gym.policy_eval import grid_intervals
+
     lo, hi = T_O_RANGE
-    n = int(math.floor((hi - lo) / t_o_step + 1e-9))
+    n = grid_intervals(t_o_step, "--t-o-step", T_O_RANGE)
     return [{"t_o": round(lo + i * t_o_step, 10), "alpha": float(settings.alpha), "q_i": float(settings.q_i or 1.0)}
             for i in range(n + 1)]
 
@@ -250,6 +251,7 @@ def reward_matrix(entries: list[list[dict]], reward: str, crash_distance: float)
     return np.array([[reward_value(reward, m, crash_distance) for m in row] for row in entries], float)
 
 
+@holds_output("out_dir")
 def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: dict | None = None,
                   action: str = "t_o", t_o_step: float = DEFAULT_T_O_STEP, workers: int = 1, progress: bool = True,
                   echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False,
@@ -261,8 +263,9 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         spec: ``random:N`` (drawn from the env config's sampler), ``paper`` or a JSON scenario file, as
             :func:`impc_gym.policy_eval.load_scenarios`.
         seed: seed of ``random:N`` (the TEST stream), of the halves' split and of the bootstrap.
-        out_dir: output directory; one holding a landscape is refused unless ``resume`` (reuse its
-            ``tasks.jsonl``) or ``overwrite`` (move it aside to ``<out>.old-N``).
+        out_dir: output directory, held for the whole call (:func:`impc_gym.io.output_lock`); one
+            holding a landscape is refused unless ``resume`` (reuse its ``tasks.jsonl``) or
+            ``overwrite`` (move it aside to ``<out>.old-N`` once every input is checked).
         env_kwargs: ``scenario_sampler``, ``controller`` (``"cascade"`` or ``"nmpc"``) and
             ``controller_settings`` (an env config's); others are ignored.
         action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
@@ -281,17 +284,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
 
     t_start = time.time()
     out = Path(out_dir)
-    if resume and overwrite:
-        raise ValueError("--resume reuses the landscape in --out, --overwrite moves it aside: choose one")
     held = [n for n in (LANDSCAPE_FILE, TASKS_FILE) if (out / n).exists()]
-    if held and not resume:
-        if not overwrite:
-            raise ValueError(f"--out {out}: holds a landscape or evaluation already ({', '.join(held)}); pass --resume "
-                             f"to reuse its flown scenarios or --overwrite to move it aside (to {out}.old-N)")
-        moved = move_aside(out)
-        if echo:
-            print(f"evaluate.py: moved the old landscape in {out} to {moved}")
-    check_writable_dir(out)
+    check_output(out, held, resume, overwrite, "a landscape or evaluation")
     env_kwargs = dict(env_kwargs or {})
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
     family = resolve_controller(env_kwargs.get("controller"))
@@ -303,6 +297,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller": family, "controller_settings": settings_dict,
               "arms": arms,
               "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
+    prepare_output(out, held, overwrite, "a landscape or evaluation", echo)
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
     try:

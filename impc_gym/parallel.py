@@ -42,6 +42,8 @@ BATCH_SECONDS = 1.0
 MAX_BATCH = 256
 RAY_RETRIES = 3
 RAY_EXTRA = "pip install 'impc-gym[ray]'"
+MAX_WORKERS = 64
+"""Most processes (or CPUs of a local Ray) of ``--workers``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +53,7 @@ class Backend:
     Args:
         name: ``"process"`` or ``"ray"``.
         workers: processes of the pool (1 = this process), or the CPUs of a local Ray (``address``
-            ``None``); not used for a Ray cluster, whose CPUs are all used.
+            ``None``), at most :data:`MAX_WORKERS`; not used for a Ray cluster, whose CPUs are all used.
         address: a Ray cluster's address (``"auto"``, ``"HOST:6379"``, ``"ray://HOST:10001"``);
             ``None`` starts a local Ray. Only with ``name="ray"``.
     """
@@ -63,8 +65,8 @@ class Backend:
     def __post_init__(self):
         if self.name not in BACKENDS:
             raise ValueError(f"--backend {self.name!r}: expected one of {list(BACKENDS)}")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise ValueError(f"--workers must be an integer >= 1, got {self.workers!r}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= MAX_WORKERS:
+            raise ValueError(f"--workers must be an integer in [1, {MAX_WORKERS}], got {self.workers!r}")
         if self.address is not None and self.name != "ray":
             raise ValueError(f"--address {self.address!r}: a Ray cluster's address, only with --backend ray")
 

@@ -74,9 +74,10 @@ from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
-    check_writable_dir,
-    move_aside,
+    check_output,
+    holds_output,
     parse_json,
+    prepare_output,
     read_json,
     read_text,
     read_yaml,
@@ -85,10 +86,14 @@ from impc_gym.io import (
 )
 from impc_gym.progress import progress_bar, save_figure
 from impc_gym.rewards import DEFAULT_REWARD
+from impc_gym.scenarios import MAX_SCENARIOS
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 ORACLE_RANGE = (0.5, 10.0)
 DEFAULT_ORACLE_STEP = 0.1
+MAX_GRID_POINTS = 1000
+"""Most ``t_o`` values of a grid (the oracle's, the fixed one, the landscape's): each is a flight per
+scenario, and 1000 is a step of 0.0095 s over 0.5..10 s, finer than any reward can tell apart."""
 DEFAULT_TUNING = 50
 DEFAULT_BOUND_INTERVALS = 30
 DEFAULT_BOUND_BUDGET = 4.0
@@ -107,6 +112,8 @@ def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None)
     defaults when ``None``) from the seed stream."""
     from impc_gym.scenarios import ScenarioSampler
 
+    if not 0 <= n <= MAX_SCENARIOS:
+        raise ValueError(f"{n} scenarios asked for; at most {MAX_SCENARIOS} are drawn at a time")
     rng = seeding.stream_rng(seed, stream)
     sampler = sampler or ScenarioSampler()
     return [sampler.sample(rng).to_dict() for _ in range(int(n))]
@@ -123,8 +130,8 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
             n = int(spec.split(":", 1)[1])
         except ValueError as e:
             raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N") from e
-        if n < 1:
-            raise ValueError(f"--scenarios {spec!r}: N must be >= 1")
+        if not 1 <= n <= MAX_SCENARIOS:
+            raise ValueError(f"--scenarios {spec!r}: N must be in [1, {MAX_SCENARIOS}]")
         return random_scenarios(n, seed, TEST_STREAM, sampler)
     path = Path(spec)
     if not path.is_file():
@@ -132,8 +139,8 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
     data = read_json(path, "scenario file")
     if isinstance(data, dict) and "scenarios" in data:
         data = data["scenarios"]
-    if not isinstance(data, list) or not data:
-        raise ValueError(f"{path}: expected a non-empty JSON list of scenario dicts")
+    if not isinstance(data, list) or not data or len(data) > MAX_SCENARIOS:
+        raise ValueError(f"{path}: expected a non-empty JSON list of at most {MAX_SCENARIOS} scenario dicts")
     out = []
     for i, d in enumerate(data):
         try:
@@ -164,9 +171,22 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     return dict(chosen)
 
 
+def grid_intervals(step: float, option: str, span: tuple[float, float] = ORACLE_RANGE) -> int:
+    """The intervals of a ``t_o`` grid of ``step`` over ``span``; ``ValueError`` naming ``option`` when
+    the step is not a positive number or the grid would have more than :data:`MAX_GRID_POINTS` points."""
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        raise ValueError(f"{option} must be a number > 0 s, got {step!r}")
+    count = (span[1] - span[0]) / step
+    if not count < MAX_GRID_POINTS:
+        raise ValueError(f"{option} {step:g}: more than {MAX_GRID_POINTS} points over {span[0]:g}..{span[1]:g} s; "
+                         f"the step must be at least {(span[1] - span[0]) / (MAX_GRID_POINTS - 1):.4g} s")
+    return int(math.floor(count + 1e-9))
+
+
 def oracle_grid(step: float, fixed: tuple[float, ...] | list[float]) -> list[float]:
+    """The oracle's ``t_o`` grid: :data:`ORACLE_RANGE` in steps of ``step`` with the ``fixed`` grid added."""
     lo, hi = ORACLE_RANGE
-    n = int(math.floor((hi - lo) / step + 1e-9))
+    n = grid_intervals(step, "--oracle-step")
     grid = {round(lo + i * step, 10) for i in range(n + 1)} | {round(float(t), 10) for t in fixed}
     return sorted(grid)
 
@@ -186,12 +206,22 @@ ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
 
 def run_config(run_dir: str | os.PathLike) -> dict:
-    """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none)."""
+    """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none),
+    with train.py's own checks (:func:`impc_gym.train.check_config`): a run's ``config.yml`` that
+    ``train.py --resume`` would refuse is refused here too."""
+    from impc_gym.train import check_config
+
     cfg_path = find_model(run_dir).parent / "config.yml"
-    cfg = (read_yaml(cfg_path, "run configuration") if cfg_path.is_file() else None) or {}
-    if not isinstance(cfg, dict):
-        raise ValueError(f"{cfg_path}: must be a mapping of the run configuration, got {type(cfg).__name__}")
-    return cfg
+    if not cfg_path.is_file():
+        return {}
+    return check_config(read_yaml(cfg_path, "run configuration"), str(cfg_path))
+
+
+def content_hash(value: Any) -> str:
+    """The SHA-256 of a file's bytes (``value`` a :class:`~pathlib.Path`) or of a JSON value: what a
+    resumed evaluation compares, so that a retrained policy or a changed configuration is flown again."""
+    data = value.read_bytes() if isinstance(value, Path) else json.dumps(value, sort_keys=True).encode()
+    return hashlib.sha256(data).hexdigest()
 
 
 def run_env_id(run_dir: str | os.PathLike) -> str:
@@ -681,6 +711,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
 
 
 # ---------------------------------------------------------------------------------------------- driver
+@holds_output("out_dir")
 def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | os.PathLike, workers: int = 1,
                       t_o_grid=DEFAULT_T_O_GRID, oracle_step: float = DEFAULT_ORACLE_STEP, tuning: int = DEFAULT_TUNING,
                       bound: bool = True, bound_intervals: int = DEFAULT_BOUND_INTERVALS,
@@ -692,9 +723,11 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
     random scenarios are drawn from that sampler and every controller flies those settings.
 
-    ``out_dir`` is checked writable before anything flies; each finished scenario goes to its
-    ``tasks.jsonl`` at once (:class:`TaskJournal`). An ``out_dir`` holding an evaluation is refused
-    unless ``resume`` (reuse its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``).
+    ``out_dir`` is held for the whole call (:func:`impc_gym.io.output_lock`) and checked writable
+    before anything flies; each finished scenario goes to its ``tasks.jsonl`` at once
+    (:class:`TaskJournal`), keyed by the task with the content hashes of the policies and of the
+    resolved configuration. An ``out_dir`` holding an evaluation is refused unless ``resume`` (reuse
+    its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``, once every input is checked).
     ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``).
     ``backend`` (``"process"`` or ``"ray"``), ``workers`` and ``address`` say where the scenarios fly
     (:class:`impc_gym.parallel.Backend`); the rows are the same on every backend."""
@@ -707,23 +740,11 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
 
     t_start = time.time()
     out = Path(out_dir)
-    if resume and overwrite:
-        raise ValueError("--resume reuses the evaluation in --out, --overwrite moves it aside: choose one")
     held = [n for n in ("results.json", TASKS_FILE) if (out / n).exists()]
-    if held and not resume:
-        if not overwrite:
-            raise ValueError(f"--out {out}: holds an evaluation already ({', '.join(held)}); pass --resume to reuse "
-                             f"its flown scenarios or --overwrite to move it aside (to {out}.old-N)")
-        if echo:
-            print(f"evaluate.py: moved the old evaluation in {out} to {move_aside(out)}")
-        else:
-            move_aside(out)
-    check_writable_dir(out)
+    check_output(out, held, resume, overwrite, "an evaluation")
     fixed = [float(t) for t in t_o_grid]
-    if not fixed:
-        raise ValueError("the fixed t_o grid is empty")
-    if not oracle_step > 0:
-        raise ValueError(f"--oracle-step must be > 0, got {oracle_step}")
+    if not 1 <= len(fixed) <= MAX_GRID_POINTS:
+        raise ValueError(f"--t-o-grid: {len(fixed)} values; between 1 and {MAX_GRID_POINTS} are allowed")
     run_dirs = list(run_dirs)
     env_kwargs = resolve_env_config(run_dirs, env_kwargs)
     sampler = resolve_sampler(env_kwargs.get("scenario_sampler") or True)
@@ -732,6 +753,8 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     preset = preset_name(settings or MPCSettings()) if family == "cascade" else "nmpc"
     settings = {} if settings is None else dataclasses.asdict(settings)
     scenarios = load_scenarios(spec, seed, sampler)
+    if not 1 <= tuning <= MAX_SCENARIOS:
+        raise ValueError(f"--tuning must be in [1, {MAX_SCENARIOS}], got {tuning}")
     tune, tune_desc = tuning_scenarios(spec, seed, tuning, scenarios, sampler)
     names = policy_names(run_dirs)
     adaptive = {n: str(find_model(r)) for n, r in zip(names, run_dirs) if run_env_id(r) == ADAPTIVE_ENV}
@@ -742,14 +765,18 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         raise ValueError(f"--policy: runs with action {env_kwargs['action']!r} are not evaluated here yet (t_o only)")
     common = {"fixed": fixed, "controller": family, "controller_settings": settings, "reward": reward, "oracle_grid": grid, "bound": bound, "bound_intervals": bound_intervals,
               "bound_budget": bound_budget}
+    configuration = content_hash(env_kwargs)
+    models = {n: {"model": content_hash(find_model(r)), "config": content_hash(run_config(r))}
+              for n, r in zip(names, run_dirs)}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
-              "adaptive_policies": adaptive, **common}
+              "adaptive_policies": adaptive, "policy_sha256": models, "config_sha256": configuration, **common}
              for i, s in enumerate(scenarios)]
     same = tune is scenarios
     if not same:
         tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller": family,
-                   "controller_settings": settings, "reward": reward}
+                   "controller_settings": settings, "reward": reward, "config_sha256": configuration}
                   for i, s in enumerate(tune)]
+    prepare_output(out, held, overwrite, "an evaluation", echo)
     journal = TaskJournal(out, resume)
     try:
         results = run_tasks(tasks, workers, progress, "evaluate", journal, backend=backend, address=address)

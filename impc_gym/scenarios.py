@@ -77,6 +77,9 @@ MAX_TARGET_SPEED = 340.0
 MIN_PERIOD = 0.1
 MAX_PHASE = 1000.0
 DURATION_RANGE = (0.01, 120.0)
+MAX_SCENARIOS = 100_000
+"""Most scenarios of one scenario set (``random:N``, a scenario file, held-out or tuning sets): a set
+is built in memory before anything flies, and 100,000 flights are days of CPU time already."""
 TOLERANCE_RANGE = (1e-5, 10.0)
 
 

@@ -23,6 +23,9 @@ TRAIN = 0x7241
 EVAL = 0xE7A1
 TEST = 0x7E57
 TUNE = 0x7E4E
+MAX_SEED = 2**64 - 1
+"""Largest ``--seed`` (any non-negative integer would do for ``SeedSequence``; a bound keeps seeds
+printable and the same width in every file)."""
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:

@@ -45,12 +45,14 @@ from pathlib import Path
 
 import yaml
 
-from impc_gym.io import atomic_write_text, check_writable_dir, move_aside, read_yaml, strict_json
+from impc_gym.io import atomic_write_text, check_output, output_lock, prepare_output, read_yaml, strict_json
 
 SEARCH_SPACES = Path(__file__).resolve().parent / "search_spaces.yml"
 DISTRIBUTIONS = {"float": ("low", "high", "log"), "int": ("low", "high", "log"), "categorical": ("choices",)}
 STUDY_NAME = "impc-tune"
 SUMMARY_KEYS = ("mean_reward", "success_rate", "mean_flight_time")
+MAX_RUNS = 10_000
+"""Most runs of one study (``--seeds`` given, ``--tune`` trials)."""
 
 
 # ---------------------------------------------------------------------------------------------- one run
@@ -98,23 +100,15 @@ def run_args(args: argparse.Namespace, out: Path, **changes) -> dict:
 
 
 def study_dir(args: argparse.Namespace, kind: str) -> Path:
-    """``--out`` (default ``<log folder>/<agent>-<kind>``), refused when it holds anything unless
-    ``--resume`` or ``--overwrite`` (which moves it aside); created and checked writable."""
-    from impc_gym.train import DEFAULT_LOG_FOLDER, holds_run, prog
+    """``--out`` (default ``<log folder>/<agent>-<kind>``); nothing in it is read here."""
+    from impc_gym.train import DEFAULT_LOG_FOLDER
 
     if args.agent is None:
         raise ValueError("--agent is required with --seeds / --tune")
-    if args.resume and args.overwrite:
-        raise ValueError("--resume continues the study in --out, --overwrite moves it aside: choose one")
+    check_output(args.out, [], args.resume, args.overwrite, "the study")
     if args.out is not None and args.log_folder is not None:
         raise ValueError("--out names the study's folder, -f/--log-folder the folder of the default one: choose one")
-    out = Path(args.out or Path(args.log_folder or DEFAULT_LOG_FOLDER) / f"{args.agent}-{kind}")
-    if holds_run(out) and not args.resume:
-        if not args.overwrite:
-            raise ValueError(f"--out {out}: holds a study already; continue it with --resume, or pass --overwrite to "
-                             f"move it aside (to {out}.old-N) and start afresh")
-        print(f"{prog()}: moved the old study in {out} to {move_aside(out)}")
-    return out
+    return Path(args.out or Path(args.log_folder or DEFAULT_LOG_FOLDER) / f"{args.agent}-{kind}")
 
 
 def backend_of(args: argparse.Namespace):
@@ -127,28 +121,35 @@ def backend_of(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> dict:
-    """``train.py --seeds`` or ``--tune`` of the parsed command line."""
+    """``train.py --seeds`` or ``--tune`` of the parsed command line, its ``--out`` held for the whole
+    study (:func:`impc_gym.io.output_lock`); a folder holding anything is refused unless ``--resume``
+    or ``--overwrite`` (which moves it aside once every input is checked)."""
+    from impc_gym.train import held_files
+
     if args.seeds is not None and args.tune is not None:
         raise ValueError("--seeds and --tune: choose one (a search trains every trial with --seed)")
-    if args.seeds is not None:
-        return seed_study(args)
-    return search(args)
+    out = study_dir(args, "seeds" if args.seeds is not None else "tune")
+    with output_lock(out):
+        held = held_files(out)
+        check_output(out, held, args.resume, args.overwrite, "a study")
+        return seed_study(args, out, held) if args.seeds is not None else search(args, out, held)
 
 
 # ---------------------------------------------------------------------------------------------- seeds
-def seed_study(args: argparse.Namespace) -> dict:
-    """One run per seed of ``args.seeds`` and the summary across seeds (module docstring)."""
+def seed_study(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
+    """One run per seed of ``args.seeds`` and the summary across seeds (module docstring), in the
+    study folder ``out``, which holds ``held`` (:func:`main`)."""
     from impc_gym.parallel import map_tasks
     from impc_gym.policy_eval import bootstrap_mean
     from impc_gym.progress import progress_bar
 
     seeds = list(args.seeds)
-    if len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise ValueError(f"--seeds must be distinct integers >= 0, got {seeds}")
+    if len(set(seeds)) != len(seeds) or min(seeds) < 0 or len(seeds) > MAX_RUNS:
+        raise ValueError(f"--seeds must be at most {MAX_RUNS} distinct integers >= 0, got {len(seeds)}: "
+                         f"{seeds[:10]}{' ...' if len(seeds) > 10 else ''}")
     backend = backend_of(args)
-    out = study_dir(args, "seeds")
     tasks = [{"args": run_args(args, out / f"seed-{s}", seed=s)} for s in seeds]
-    check_writable_dir(out)
+    prepare_output(out, held, args.overwrite, "a study")
     bar = progress_bar(len(tasks), f"{args.agent} seeds", "run", not args.no_progress_bar)
     try:
         results = map_tasks(run_one, tasks, backend, on_result=lambda i, r: bar.update(1),
@@ -249,24 +250,24 @@ def import_optuna():
     return optuna
 
 
-def search(args: argparse.Namespace) -> dict:
-    """The Optuna study of ``args.tune`` trials (module docstring); returns the best trial's record."""
+def search(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
+    """The Optuna study of ``args.tune`` trials (module docstring) in the study folder ``out``, which
+    holds ``held`` (:func:`main`); returns the best trial's record."""
     from impc_gym import train
     from impc_gym.parallel import map_tasks
 
     optuna = import_optuna()
-    if args.tune < 1:
-        raise ValueError(f"--tune must be an integer >= 1, got {args.tune}")
+    if not 1 <= args.tune <= MAX_RUNS:
+        raise ValueError(f"--tune must be an integer in [1, {MAX_RUNS}], got {args.tune}")
     space = search_space(args.agent)
     backend = backend_of(args)
     env_id = train.check_env_id(args.env or train.DEFAULT_ENV, "--env")
     section = train.load_hyperparams(args.config, args.agent, env_id)
     seed = 0 if args.seed is None else args.seed
-    out = study_dir(args, "tune")
     if args.resume and not (out / "study.db").is_file():
         raise ValueError(f"--resume: {out / 'study.db'} does not exist (no study in {out})")
     run_args(args, out / "trial-check", seed=seed)  # the command line's errors before the study starts
-    check_writable_dir(out)
+    prepare_output(out, held, args.overwrite, "a study")
     study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}", direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):

@@ -96,13 +96,18 @@ from impc_gym.envs.flight_time import N_CONTEXT
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
+    check_output,
     check_writable_dir,
-    move_aside,
+    folder_argument,
+    os_error_text,
+    output_lock,
+    prepare_output,
     read_json,
     read_yaml,
     truncate_to,
 )
 from impc_gym.progress import progress_bar
+from impc_gym.scenarios import MAX_SCENARIOS
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -118,6 +123,13 @@ CONFIG_KEYS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "c
 STATE_KEYS = ("step", "model", "model_sha256", "rows", "rows_sha256", "env_rng")
 # rl-zoo3's keys of a hyperparameter section that are not arguments of the agent
 ZOO_KEYS = ("n_timesteps", "normalize", "env_kwargs")
+MAX_STEPS = 10**9
+"""Most steps of a run (and of its checkpoint and evaluation periods): years of flights."""
+MAX_N_ENVS = 64
+LIMITS = {"steps": (1, MAX_STEPS), "seed": (0, seeding.MAX_SEED), "n_envs": (1, MAX_N_ENVS), "checkpoint_every": (1, MAX_STEPS),
+          "eval_every": (0, MAX_STEPS), "eval_episodes": (1, MAX_SCENARIOS)}
+"""The range of every count of a run's configuration (``--steps`` ... ``--eval-episodes``, and the same
+fields of ``config.yml``), checked before anything is written."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -135,11 +147,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "package's env_configs/, e.g. conservative")
     p.add_argument("--config", "-conf", "--conf-file", default=None,
                    help="YAML hyperparameters keyed by env id (default: the package's hyperparams/<agent>.yml)")
-    p.add_argument("--out", default=None, help="run directory (default <log folder>/<agent>-<seed>)")
-    p.add_argument("-f", "--log-folder", default=None,
+    p.add_argument("--out", type=folder_argument, default=None, help="run directory (default <log folder>/<agent>-<seed>)")
+    p.add_argument("-f", "--log-folder", type=folder_argument, default=None,
                    help=f"folder of the default run directory <log folder>/<agent>-<seed> (default {DEFAULT_LOG_FOLDER})")
     p.add_argument("--tensorboard", action="store_true", default=None, help="tensorboard logs in <out>/tb (ppo/sac)")
-    p.add_argument("-tb", "--tensorboard-log", default=None, metavar="DIR", help="tensorboard logs in DIR (ppo/sac)")
+    p.add_argument("-tb", "--tensorboard-log", type=folder_argument, default=None, metavar="DIR", help="tensorboard logs in DIR (ppo/sac)")
     p.add_argument("--eval-every", "--eval-freq", type=int, default=None, metavar="K",
                    help="fly the held-out scenarios at the first checkpoint past every K steps (default 0: never)")
     p.add_argument("--eval-episodes", type=int, default=None, metavar="N",
@@ -249,17 +261,12 @@ def check_config(cfg: Any, source: str) -> dict:
         raise ValueError(f"{source}: agent {cfg['agent']!r} is not one of {list(AGENT_NAMES)}")
     check_env_id(cfg["env"], f"{source}: env")
     try:
-        for key, low in (("steps", 1), ("seed", 0), ("n_envs", 1), ("checkpoint_every", 1)):
-            check_int(key, cfg[key], low)
+        for key, (low, high) in LIMITS.items():
+            check_int(key, cfg[key], low, high)
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     if not isinstance(cfg["random_scenarios"], bool):
         raise ValueError(f"{source}: random_scenarios must be true or false, got {cfg['random_scenarios']!r}")
-    try:
-        check_int("eval_every", cfg["eval_every"], 0)
-        check_int("eval_episodes", cfg["eval_episodes"], 1)
-    except ValueError as e:
-        raise ValueError(f"{source}: {e}") from None
     if cfg["tensorboard"] is not None and cfg["agent"] not in SB3_NAMES:
         raise ValueError(f"{source}: tensorboard: only ppo and sac log to TensorBoard; agent {cfg['agent']!r} writes "
                          f"progress.csv and eval.csv")
@@ -280,8 +287,7 @@ def resolve_config(args) -> dict:
     if args.resume:
         if args.out is None:
             raise ValueError("--resume needs --out (the run directory)")
-        if args.overwrite:
-            raise ValueError("--resume continues the run in --out, --overwrite moves it aside: choose one")
+        check_output(args.out, [], args.resume, args.overwrite, "the run")
         path = Path(args.out) / "config.yml"
         if not path.is_file():
             raise ValueError(f"--resume: {path} does not exist (no run in {args.out})")
@@ -290,8 +296,9 @@ def resolve_config(args) -> dict:
         if args.agent is not None and args.agent != cfg["agent"]:
             raise ValueError(f"--resume: the run in {args.out} trains {cfg['agent']!r}, not {args.agent!r}")
         if args.steps is not None:
-            if args.steps < 1:
-                raise ValueError(f"--steps must be an integer >= 1, got {args.steps}")
+            if not cfg["steps"] <= args.steps <= MAX_STEPS:
+                raise ValueError(f"--steps {args.steps}: --resume may raise the run's total of {cfg['steps']} steps "
+                                 f"(up to {MAX_STEPS}), not lower it")
             cfg["steps"] = args.steps
         return cfg
     if args.agent is None:
@@ -319,11 +326,9 @@ def resolve_config(args) -> dict:
     cfg["config_file"] = None if args.config is None else str(args.config)
     if cfg["agent"] not in SB3_NAMES and cfg["n_envs"] != 1:
         raise ValueError(f"agent {cfg['agent']!r} learns on one env: use --n-envs 1")
-    for option, key, low in (("--steps", "steps", 1), ("--seed", "seed", 0), ("--n-envs", "n_envs", 1),
-                             ("--checkpoint-every", "checkpoint_every", 1), ("--eval-every", "eval_every", 0),
-                             ("--eval-episodes", "eval_episodes", 1)):
-        if cfg[key] < low:
-            raise ValueError(f"{option} must be an integer >= {low}, got {cfg[key]}")
+    for key, (low, high) in LIMITS.items():
+        if not low <= cfg[key] <= high:
+            raise ValueError(f"--{key.replace('_', '-')} must be an integer in [{low}, {high}], got {cfg[key]}")
     # the same checks as a resumed run's config.yml gets
     return check_config(cfg, "the command line")
 
@@ -603,11 +608,20 @@ def load_run(out: Path, cfg: dict):
     return agent, state, keep, eval_keep
 
 
-def holds_run(out: Path) -> bool:
-    """Whether ``--out`` holds anything (a file there is an error: it is no run directory)."""
+def held_files(out: Path) -> list[str]:
+    """The names of what ``--out`` holds (empty when it is empty or absent; a file there is an error:
+    it is no run directory)."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a run directory")
-    return out.is_dir() and any(out.iterdir())
+    try:
+        return sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot list it ({os_error_text(e)})") from None
+
+
+def holds_run(out: Path) -> bool:
+    """Whether ``--out`` holds anything (see :func:`held_files`)."""
+    return bool(held_files(out))
 
 
 # ---------------------------------------------------------------------------------------------- main
@@ -625,17 +639,31 @@ def main(argv=None) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    """One run of the parsed command line ``args`` (see the module docstring); returns its summary."""
-    cfg = resolve_config(args)
-    out = Path(args.out if args.resume else cfg["out"])
+    """One run of the parsed command line ``args`` (see the module docstring); returns its summary.
+    The run folder is held (:func:`impc_gym.io.output_lock`) from before its state is first read to
+    the end, so a second command on it is refused instead of mixing its files with this one's."""
+    # the command line's own errors first: they need no folder (a resumed run's config is in its folder)
+    cfg = None if args.resume else resolve_config(args)
+    if cfg is None and args.out is None:
+        raise ValueError("--resume needs --out (the run directory)")
+    with output_lock(args.out if cfg is None else cfg["out"]):
+        return _run(args, cfg or resolve_config(args))
+
+
+def _run(args: argparse.Namespace, cfg: dict) -> dict:
+    """:func:`run` in its locked folder, ``cfg`` the resolved configuration."""
+    out = Path(cfg["out"])
     name = cfg["agent"]
+    held = held_files(out)
     # Everything that can fail on the input is done before the first write.
     if args.resume:
         agent, state, keep, eval_keep = load_run(out, cfg)
+        check_writable_dir(out)
+        for path in (out / "progress.csv", out / "eval.csv", out / "config.yml"):
+            if path.exists() and not os.access(path, os.W_OK):
+                raise ValueError(f"--resume: {path}: not writable")
     else:
-        if holds_run(out) and not args.overwrite:
-            raise ValueError(f"--out {out}: holds a run already; continue it with --resume, or pass --overwrite to "
-                             f"move it aside (to {out}.old-N) and start afresh")
+        check_output(out, held, False, args.overwrite, "a run")
         hp = dict(cfg["hyperparams"])
         hp.setdefault("seed", agent_seed(cfg))
         if cfg["tensorboard"] is not None:
@@ -661,9 +689,7 @@ def run(args: argparse.Namespace) -> dict:
         if eval_keep is not None:
             truncate_to(out / "eval.csv", eval_keep)
     else:
-        if holds_run(out):
-            print(f"{prog()}: moved the old run in {out} to {move_aside(out)}", file=sys.stderr)
-        check_writable_dir(out)
+        prepare_output(out, held, args.overwrite, "a run")
         atomic_write_text(out / "progress.csv", HEADER + "\n")
         if cfg["eval_every"]:
             atomic_write_text(out / "eval.csv", EVAL_HEADER + "\n")
@@ -730,6 +756,9 @@ def cli(argv: list[str] | None = None) -> int:
         main(argv)
     except (ValueError, ImportError) as e:
         print(f"{prog()}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the disk: permissions, space, a file-size limit
+        print(f"{prog()}: error: {os_error_text(e)}", file=sys.stderr)
         return 2
     return 0
 
