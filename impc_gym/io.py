@@ -388,12 +388,14 @@ def check_output(out: PathLike, held: list[str], resume: bool, overwrite: bool, 
 def prepare_output(out: PathLike, held: list[str], overwrite: bool, what: str, echo: bool = True) -> Path:
     """Make ``out`` ready to write into once every input has been checked: with ``overwrite`` a folder
     that holds results (``held`` non-empty) is moved aside (printed with ``echo``), then the folder is
-    created and checked writable. Returns it."""
+    created and checked writable. Returns its absolute path, which the caller writes through (a
+    relative ``.`` would still name the folder just moved aside)."""
+    folder = _absolute(out, "--out")
     if overwrite and held:
-        moved = move_aside(out)
+        moved = move_aside(folder)
         if echo:
             print(f"moved the old {what.split(' ', 1)[-1]} in {out} to {moved}", file=sys.stderr)
-    return check_writable_dir(out)
+    return check_writable_dir(folder)
 
 
 def check_writable_dir(path: PathLike, option: str = "--out") -> Path:

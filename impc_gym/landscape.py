@@ -297,7 +297,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller": family, "controller_settings": settings_dict,
               "arms": arms,
               "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
-    prepare_output(out, held, overwrite, "a landscape or evaluation", echo)
+    out = prepare_output(out, held, overwrite, "a landscape or evaluation", echo)
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
     try:

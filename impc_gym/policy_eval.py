@@ -776,7 +776,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         tasks += [{"kind": "tune", "index": i, "scenario": s, "fixed": fixed, "controller": family,
                    "controller_settings": settings, "reward": reward, "config_sha256": configuration}
                   for i, s in enumerate(tune)]
-    prepare_output(out, held, overwrite, "an evaluation", echo)
+    out = prepare_output(out, held, overwrite, "an evaluation", echo)
     journal = TaskJournal(out, resume)
     try:
         results = run_tasks(tasks, workers, progress, "evaluate", journal, backend=backend, address=address)

@@ -149,7 +149,7 @@ def seed_study(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
                          f"{seeds[:10]}{' ...' if len(seeds) > 10 else ''}")
     backend = backend_of(args)
     tasks = [{"args": run_args(args, out / f"seed-{s}", seed=s)} for s in seeds]
-    prepare_output(out, held, args.overwrite, "a study")
+    out = prepare_output(out, held, args.overwrite, "a study")
     bar = progress_bar(len(tasks), f"{args.agent} seeds", "run", not args.no_progress_bar)
     try:
         results = map_tasks(run_one, tasks, backend, on_result=lambda i, r: bar.update(1),
@@ -267,7 +267,7 @@ def search(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
     if args.resume and not (out / "study.db").is_file():
         raise ValueError(f"--resume: {out / 'study.db'} does not exist (no study in {out})")
     run_args(args, out / "trial-check", seed=seed)  # the command line's errors before the study starts
-    prepare_output(out, held, args.overwrite, "a study")
+    out = prepare_output(out, held, args.overwrite, "a study")
     study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}", direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):

@@ -689,7 +689,7 @@ def _run(args: argparse.Namespace, cfg: dict) -> dict:
         if eval_keep is not None:
             truncate_to(out / "eval.csv", eval_keep)
     else:
-        prepare_output(out, held, args.overwrite, "a run")
+        out = prepare_output(out, held, args.overwrite, "a run")  # absolute: "--out ." may have just moved
         atomic_write_text(out / "progress.csv", HEADER + "\n")
         if cfg["eval_every"]:
             atomic_write_text(out / "eval.csv", EVAL_HEADER + "\n")
@@ -737,7 +737,7 @@ def _run(args: argparse.Namespace, cfg: dict) -> dict:
         rows = list(csv.DictReader(f))
     tail = [float(r["reward"]) for r in rows[-50:]]
     summary = {"agent": name, "steps": agent.num_steps, "wall_time_s": round(wall, 2), "rows": len(rows),
-               "mean_reward_last_50": float(np.mean(tail)) if tail else None, "out": str(out)}
+               "mean_reward_last_50": float(np.mean(tail)) if tail else None, "out": cfg["out"]}
     if name not in SB3_NAMES and not agent.contextual:
         summary["greedy_t_o"] = float(agent.action_map.to_seconds(agent.predict(np.zeros(N_CONTEXT))[0])[0]) \
             if agent.obs_dim in (None, N_CONTEXT) else None
