@@ -323,8 +323,11 @@ def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_ti
 
 
 def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
-    """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process."""
-    key = ("adaptive", model_path, json.dumps(settings, sort_keys=True), reward)
+    """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process and model
+    file version (a model rewritten in place is loaded again)."""
+    version = os.stat(model_path)
+    key = ("adaptive", model_path, version.st_ino, version.st_size, version.st_mtime_ns,
+           json.dumps(settings, sort_keys=True), reward)
     if key not in _WORKER:
         from agents import load_agent
         from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv

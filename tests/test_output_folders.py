@@ -1,0 +1,470 @@
+"""Output folders and user input, as a new user meets them: one command per folder at a time (two
+real processes), nothing moved aside unless asked and only after the inputs are checked, resumed
+evaluations that notice a changed policy, bounded counts, steps and sizes, huge integers, and every
+plain mistake a one-line error (exit code 2) with every file's bytes unchanged."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
+
+import impc_gym  # noqa: F401  (registers the envs)
+from impc_gym import io, train
+from impc_gym import policy_eval as pe
+from impc_gym.scenarios import PAPER_SCENARIO, Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+NINES = int("9" * 400)
+
+
+def command(tool: str, *argv, cwd: Path | None = None, limits=None, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python <tool> argv`` of this tree in a child process (``limits``: its ``resource`` limits)."""
+    def preexec():
+        for which, value in (limits or {}).items():
+            resource.setrlimit(which, (value, value))
+
+    return subprocess.run([sys.executable, str(ROOT / tool), *map(str, argv)], capture_output=True, text=True,
+                          env=ENV, cwd=cwd, timeout=timeout, preexec_fn=preexec if limits else None)
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess, *named: str) -> str:
+    """Exit code 2, no traceback, and one ``error:`` line naming every text of ``named``."""
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1, proc.stderr
+    for text in named:
+        assert text in errors[0], f"{text!r} not in {errors[0]!r}"
+    return errors[0]
+
+
+def usage_error(main, argv: list[str], capsys, *named: str) -> str:
+    """``main(argv)`` in this process ends in exit code 2 with one ``error:`` line naming ``named``."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    return assert_one_line_error(subprocess.CompletedProcess([], 2, "", err), *named)
+
+
+def evaluate_main(argv: list[str]) -> int:
+    from impc_gym import evaluate
+
+    return evaluate.main(argv)
+
+
+def train_cli(argv: list[str]) -> None:
+    """``impc-train``: exit codes as ``SystemExit``, like evaluate.py's."""
+    code = train.cli([*argv, "--no-progress-bar"])
+    if code:
+        raise SystemExit(code)
+
+
+@contextlib.contextmanager
+def capped(seconds: float = 120, memory: int = 3 << 30):
+    """The block gets ``seconds`` of wall time (then ``TimeoutError``) and ``memory`` bytes of data
+    beyond what the process holds now (then ``MemoryError``): a hang or a blow-up fails the test
+    instead of the machine."""
+    def expire(*_):
+        raise TimeoutError(f"still running after {seconds} s")
+
+    held = next(int(line.split()[1]) * 1024 for line in Path("/proc/self/status").read_text().splitlines()
+                if line.startswith("VmData:"))
+    old_limit = resource.getrlimit(resource.RLIMIT_DATA)
+    old_handler = signal.signal(signal.SIGALRM, expire)
+    resource.setrlimit(resource.RLIMIT_DATA, (held + memory, old_limit[1]))
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old_handler)
+        resource.setrlimit(resource.RLIMIT_DATA, old_limit)
+
+
+def scenario_file(tmp: Path, scenarios=SCENARIOS, name: str = "s.json") -> Path:
+    path = tmp / name
+    path.write_text(json.dumps(scenarios))
+    return path
+
+
+@pytest.fixture(scope="module")
+def ucb_run(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("run")
+    out = tmp / "run"
+    train.main(["--agent", "ucb", "--steps", "4", "--checkpoint-every", "2", "--out", str(out), "--config",
+                str(ucb_config(tmp)), "--no-progress-bar"])
+    return out
+
+
+# ---------------------------------------------------------------------------------------- 1. one command per folder
+def wait_for(condition, seconds: float, what: str) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} within {seconds} s")
+        time.sleep(0.1)
+
+
+@pytest.mark.slow
+def test_a_second_command_on_a_held_run_folder_is_refused_naming_the_holder(tmp_path):
+    out, config = tmp_path / "R", ucb_config(tmp_path)
+    first = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--agent", "ucb", "--random-scenarios",
+                              "--steps", "1000000", "--checkpoint-every", "10", "--seed", "1", "--out", str(out),
+                              "--config", str(config), "--no-progress-bar"],
+                             env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: (out / "checkpoint" / "state.json").is_file() or first.poll() is not None, 120,
+                 "the first run checkpointed")
+        assert first.poll() is None, first.stderr.read().decode()
+        for extra in ([], ["--overwrite"], ["--resume"]):
+            second = command("train.py", "--agent", "ucb", "--random-scenarios", "--steps", "30", "--seed", "2",
+                             "--out", out, "--config", config, "--no-progress-bar", *extra)
+            assert_one_line_error(second, str(out), f"pid {first.pid}")
+        landscape = command("evaluate.py", "--landscape", "--scenarios", "random:4", "--out", out, "--no-progress")
+        assert_one_line_error(landscape, f"pid {first.pid}")
+        assert first.poll() is None
+    finally:
+        first.kill()
+        first.wait()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".R.lock", "R", "ucb.yml"]  # nothing moved aside
+    cfg = yaml.safe_load((out / "config.yml").read_text())
+    assert (cfg["seed"], cfg["steps"]) == (1, 1000000)  # the first run's, whole
+    before = snapshot(out)
+    train.load_run(out, train.resolve_config(train.parse_args(["--resume", "--out", str(out)])))  # it validates
+    with io.output_lock(out):  # a killed holder holds nothing: its stale lock file is taken over
+        pass
+    assert snapshot(out) == before and not (tmp_path / ".R.lock").exists()
+
+
+def test_output_lock_refuses_a_second_holder_and_leaves_nothing_behind(tmp_path):
+    out = tmp_path / "new" / "E"
+    with io.output_lock(out):
+        with pytest.raises(ValueError, match=rf"in use by another command \(pid {os.getpid()}"):
+            with io.output_lock(tmp_path / "new" / "." / "E"):
+                pass
+    assert list(tmp_path.iterdir()) == []  # the parent it made, the empty folder and the lock file are gone
+
+
+# ---------------------------------------------------------------------------------------- 3. stale resumes
+def adaptive_run(tmp: Path, name: str, t_o: float) -> Path:
+    """A 3-step UCB run on FlightTimeAdaptive-v0 whose only arm is ``t_o``."""
+    config = tmp / f"{name}.yml"
+    config.write_text(f"impc_gym/FlightTimeAdaptive-v0:\n  grid: [{t_o}]\n")
+    train.main(["--agent", "ucb", "--env", "impc_gym/FlightTimeAdaptive-v0", "--config", str(config), "--steps", "3",
+                "--checkpoint-every", "3", "--out", str(tmp / name), "--no-progress-bar"])
+    return tmp / name
+
+
+def policy_rows(out: Path) -> list[dict]:
+    return [r for r in json.loads((out / "results.json").read_text())["rows"] if r["method"].startswith("policy:")]
+
+
+def test_a_resumed_evaluation_flies_a_changed_policy_again(tmp_path):
+    run, other = adaptive_run(tmp_path, "run", 1.0), adaptive_run(tmp_path, "other", 5.0)
+    scen = scenario_file(tmp_path)
+    assert evaluate_main(eval_args(run, scen, tmp_path / "E")) == 0
+    assert {r["t_o"] for r in policy_rows(tmp_path / "E")} == {1.0}
+    for name in ("model.json", "config.yml"):  # the run's policy changes in place (retrained, say)
+        shutil.copy(other / name, run / name)
+    assert evaluate_main([*eval_args(run, scen, tmp_path / "E"), "--resume"]) == 0
+    assert evaluate_main(eval_args(run, scen, tmp_path / "fresh")) == 0
+    assert policy_rows(tmp_path / "E") == policy_rows(tmp_path / "fresh")
+    assert {r["t_o"] for r in policy_rows(tmp_path / "E")} == {5.0}
+
+
+def test_resume_keys_hold_the_content_of_the_policies_and_of_the_configuration(ucb_run, tmp_path, monkeypatch):
+    tasks = []
+
+    def seen(t, *args, **kwargs):
+        tasks.extend(t)
+        raise Started
+
+    monkeypatch.setattr(pe, "run_tasks", seen)
+    with pytest.raises(Started):
+        pe.evaluate_policies([str(ucb_run)], str(scenario_file(tmp_path)), 0, tmp_path / "E", t_o_grid=GRID,
+                             oracle_step=2.0, tuning=2, bound=False, progress=False, echo=False, make_plots=False)
+    digest = pe.content_hash(ucb_run / "model.json")
+    test = [t for t in tasks if t["kind"] == "test"]
+    assert test and all(t["policy_sha256"]["run"]["model"] == digest for t in test)
+    assert all(t["config_sha256"] == pe.content_hash({}) for t in tasks)
+
+
+# ---------------------------------------------------------------------------------------- 4. unbounded inputs
+def billion_laughs(path: Path) -> Path:
+    levels = ["a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    levels += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 10)]
+    path.write_text("impc_gym/FlightTime-v0:\n  c: 0.5\n" + "".join(f"  {line}\n" for line in levels))
+    return path
+
+
+@pytest.mark.parametrize(("tool", "argv", "named"), [
+    ("evaluate", ["--scenarios", "random:99999999999999999999"], ["--scenarios", "100000"]),
+    ("evaluate", ["--scenarios", "random:4", "--oracle-step", "1e-9"], ["--oracle-step", "1000"]),
+    ("evaluate", ["--landscape", "--scenarios", "random:4", "--t-o-step", "1e-9"], ["--t-o-step", "1000"]),
+    ("train", ["--agent", "ucb", "--eval-every", "1", "--eval-episodes", "100000000000000"], ["--eval-episodes"]),
+    ("train", ["--agent", "ucb", "--steps", str(10**30)], ["--steps"]),
+    ("train", ["--agent", "ucb", "--seed", str(2**64)], ["--seed"]),
+])
+def test_a_huge_count_or_a_tiny_step_is_refused_before_any_work(tmp_path, capsys, tool, argv, named):
+    out = tmp_path / "out"
+    with capped(seconds=60, memory=1 << 30):
+        usage_error(evaluate_main if tool == "evaluate" else train_cli, [*argv, "--out", str(out)], capsys, *named)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_yaml_file_of_expanding_aliases_is_refused_as_it_is_read(tmp_path, capsys):
+    path = billion_laughs(tmp_path / "laughs.yml")  # under 1 kB, 10**10 values expanded
+    with capped(seconds=30, memory=1 << 30):
+        usage_error(train_cli, ["--agent", "ucb", "--config", str(path), "--out", str(tmp_path / "out")], capsys,
+                    str(path), "aliases")
+    (tmp_path / "big.yml").write_text("# " + "x" * io.MAX_YAML_BYTES + "\n")
+    with pytest.raises(ValueError, match="more than"):
+        io.read_yaml(tmp_path / "big.yml")
+    (tmp_path / "self.yml").write_text("a: &a [*a]\n")
+    with pytest.raises(ValueError, match="itself"):
+        io.read_yaml(tmp_path / "self.yml")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.yml", "laughs.yml", "self.yml"]
+
+
+@pytest.mark.slow
+def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unread(tmp_path, capsys):
+    from agents.sb3 import META_NAME
+
+    run = tmp_path / "run"
+    run.mkdir()
+    zeros = bytes(1 << 20)
+    with zipfile.ZipFile(run / "model.zip", "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        with z.open(META_NAME, "w", force_zip64=True) as member:
+            for _ in range((io.MAX_ZIP_MEMBER_BYTES >> 20) + 1):
+                member.write(zeros)
+    assert (run / "model.zip").stat().st_size < 8 << 20
+    before = snapshot(tmp_path)
+    with capped(seconds=60, memory=1 << 30):  # inflating it would need more than this
+        usage_error(evaluate_main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+                    str(run / "model.zip"), META_NAME, "inflates")
+    assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
+
+
+# ---------------------------------------------------------------------------------------- 5. huge integers
+def test_integers_beyond_any_float_are_named_errors_everywhere(tmp_path, capsys, ucb_run):
+    with pytest.raises(ValueError, match="scenario.duration"):
+        Scenario.from_dict({**PAPER_SCENARIO, "duration": NINES})
+    env = gym.make("impc_gym/FlightTime-v0")
+    with pytest.raises(ValueError, match="scenario.target.radius"):
+        env.reset(options={"scenario": {**PAPER_SCENARIO, "target": {**PAPER_SCENARIO["target"], "radius": NINES}}})
+    env.close()
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps([{**SCENARIOS[0], "duration": NINES}]))
+    envcfg = tmp_path / "env.yml"
+    envcfg.write_text(f"controller_settings:\n  q: {NINES}\n")
+    before = snapshot(tmp_path)
+    usage_error(evaluate_main, ["--scenarios", str(scen), "--out", str(tmp_path / "E")], capsys, str(scen), "duration")
+    usage_error(evaluate_main, ["--landscape", "--scenarios", "random:4", "--env-config", str(envcfg), "--out",
+                                str(tmp_path / "L")], capsys, str(envcfg), "q", "bits")
+    usage_error(train_cli, ["--agent", "ucb", "--env-config", str(envcfg), "--out", str(tmp_path / "R")], capsys,
+                str(envcfg), "bits")
+    assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["env.yml", "s.json"]
+
+
+# ---------------------------------------------------------------------------------------- 6. inputs before the move
+def test_overwrite_checks_every_input_before_moving_anything(tmp_path, capsys):
+    for name in ("E", "L"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "tasks.jsonl").write_text("")
+        (tmp_path / name / "results.json").write_text("{}")
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"duration": "long"}]')
+    before = snapshot(tmp_path)
+    usage_error(evaluate_main, ["--policy", str(tmp_path / "does-not-exist"), "--scenarios", "paper", "--out",
+                                str(tmp_path / "E"), "--overwrite"], capsys, "does-not-exist")
+    usage_error(evaluate_main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L"), "--overwrite"],
+                capsys, str(bad), "duration")
+    usage_error(evaluate_main, ["--scenarios", "paper", "--out", str(tmp_path / "E")], capsys, "--overwrite")
+    assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["E", "L", "bad.json"]
+
+
+# ---------------------------------------------------------------------------------------- 7. plain mistakes
+def test_plain_mistakes_are_one_line_errors_that_change_nothing(ucb_run, tmp_path, capsys):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("x")
+    before = snapshot(tmp_path)
+    usage_error(evaluate_main, ["--quick", "--out", str(a_file)], capsys, str(a_file))
+    usage_error(evaluate_main, ["--scenarios", "paper", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
+    usage_error(train_cli, ["--agent", "ucb", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
+    usage_error(train_cli, ["--agent", "ucb", "--out", str(a_file)], capsys, str(a_file), "is a file")
+    assert snapshot(tmp_path) == before and [p.name for p in tmp_path.iterdir()] == ["a-file"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="permissions do not stop root")
+def test_a_read_only_run_or_parent_is_a_one_line_error(ucb_run, tmp_path, capsys):
+    run = tmp_path / "parent" / "run"
+    shutil.copytree(ucb_run, run)
+    before = snapshot(tmp_path)
+    run.chmod(0o555)
+    try:
+        usage_error(train_cli, ["--resume", "--out", str(run), "--steps", "6"], capsys, str(run))
+        run.chmod(0o755)
+        run.parent.chmod(0o555)
+        usage_error(train_cli, ["--agent", "ucb", "--out", str(run), "--overwrite", "--config",
+                                str(ucb_run.parent / "ucb.yml")], capsys, str(run))
+    finally:
+        run.parent.chmod(0o755)
+        run.chmod(0o755)
+    assert snapshot(tmp_path) == before
+
+
+def test_a_write_past_the_file_size_limit_is_a_one_line_error(tmp_path):
+    config = ucb_config(tmp_path)
+    proc = command("train.py", "--agent", "ucb", "--steps", "40", "--checkpoint-every", "40", "--out", tmp_path / "R",
+                   "--config", config, "--no-progress-bar", limits={resource.RLIMIT_FSIZE: 600})
+    assert_one_line_error(proc, "File too large")
+
+
+# ---------------------------------------------------------------------------------------- 8. a run's config.yml
+@pytest.mark.parametrize(("field", "value"), [("env_kwargs", {"foo": 1}), ("agent", 42), ("env", [1, 2])])
+def test_evaluate_checks_a_runs_config_as_train_does(ucb_run, tmp_path, capsys, field, value):
+    run = tmp_path / "run"
+    shutil.copytree(ucb_run, run)
+    cfg = yaml.safe_load((run / "config.yml").read_text())
+    (run / "config.yml").write_text(yaml.safe_dump({**cfg, field: value}))
+    before = snapshot(tmp_path)
+    usage_error(evaluate_main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+                str(run / "config.yml"), field)
+    assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
+
+
+# ---------------------------------------------------------------------------------------- and the small ones
+def test_a_start_beyond_the_crash_distance_is_refused_at_reset():
+    far = {**PAPER_SCENARIO, "target": {"kind": "point", "position": [60.0, 0.0, 0.5]}}
+    Scenario.from_dict(far)  # a valid scenario (within the 100-m file limit) ...
+    for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
+        env = gym.make(env_id)
+        with pytest.raises(ValueError, match="crash_distance"):  # ... that no env can fly: refused at reset
+            env.reset(options={"scenario": far})
+        env.close()
+
+
+def test_an_empty_out_is_refused_not_the_default(tmp_path, capsys):
+    usage_error(train_cli, ["--agent", "ucb", "--out", ""], capsys, "--out")
+    usage_error(evaluate_main, ["--scenarios", "paper", "--out", ""], capsys, "--out")
+    assert not (Path.cwd() / "runs" / "ucb-0").exists()
+
+
+def test_out_dot_with_overwrite_moves_the_working_folder_aside(ucb_run, tmp_path):
+    work = tmp_path / "work"
+    shutil.copytree(ucb_run, work)
+    before = snapshot(work)
+    proc = command("train.py", "--agent", "ucb", "--steps", "2", "--checkpoint-every", "2", "--out", ".", "--overwrite",
+                   "--config", ucb_config(tmp_path), "--no-progress-bar", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    assert snapshot(tmp_path / "work.old-1") == before
+    assert (work / "progress.csv").read_text().count("\n") == 3
+
+
+def test_resume_may_raise_the_steps_but_not_lower_them(ucb_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(ucb_run, run)
+    before = snapshot(run)
+    usage_error(train_cli, ["--resume", "--out", str(run), "--steps", "2"], capsys, "--steps", "4")
+    assert snapshot(run) == before
+
+
+def test_atomic_files_get_the_mode_of_every_other_file(tmp_path):
+    io.atomic_write_text(tmp_path / "atomic", "x")
+    rows = io.RowAppender(tmp_path / "rows")
+    rows.close()
+    assert (tmp_path / "atomic").stat().st_mode == (tmp_path / "rows").stat().st_mode
+
+
+def test_a_refused_evaluation_leaves_no_empty_folder(tmp_path, capsys):
+    bad = scenario_file(tmp_path, [{"duration": -1}], "bad.json")
+    usage_error(evaluate_main, ["--scenarios", str(bad), "--out", str(tmp_path / "a" / "E")], capsys, str(bad))
+    usage_error(evaluate_main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L")], capsys, str(bad))
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.json"]
+
+
+# ---------------------------------------------------------------------------------------- bounds, fuzzed
+class Started(Exception):
+    """Raised where the flying would begin: every check before it has passed."""
+
+
+NUMBERS = (st.integers() | st.integers(-10**500, 10**500) | st.floats(allow_nan=True, allow_infinity=True)
+           | st.sampled_from([0, 1, -1, 2**63, 2**64, 10**6, 1e-9, 1e-300, 5e-324, 1e308]))
+TRAIN_OPTIONS = ("--steps", "--seed", "--n-envs", "--checkpoint-every", "--eval-every", "--eval-episodes")
+EVALUATE_OPTIONS = ("--seed", "--workers", "--t-o-grid", "--oracle-step", "--tuning", "--bound-budget",
+                    "--bound-intervals", "--scenarios random:")
+LANDSCAPE_OPTIONS = ("--seed", "--workers", "--t-o-step", "--scenarios random:")
+FUZZ = settings(max_examples=80, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+
+
+def numeric_argv(option: str, value) -> list[str]:
+    text = repr(value) if isinstance(value, float) else str(value)
+    return [f"{option}{text}"] if option.endswith(":") else [option, text]
+
+
+def ends_cleanly(call, what) -> None:
+    """``call()`` reaches :class:`Started` or is a usage error (exit 2) / ``ValueError``, within the
+    caps: never another exception, a hang or a blow-up."""
+    with capped(seconds=120, memory=3 << 30):
+        try:
+            call()
+        except (Started, ValueError):
+            pass
+        except SystemExit as e:
+            assert e.code == 2, what
+
+
+@FUZZ
+@given(option=st.sampled_from(TRAIN_OPTIONS), value=NUMBERS)
+def test_every_numeric_option_of_train_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, option, value):
+    monkeypatch.setattr(train, "progress_bar", lambda *a, **k: (_ for _ in ()).throw(Started()))
+    out = tmp_path_factory.mktemp("fuzz") / "R"
+    argv = ["--agent", "ucb", "--steps", "4", "--out", str(out), *numeric_argv(option, value)]
+    ends_cleanly(lambda: train_cli(argv), argv)
+
+
+@FUZZ
+@given(landscape=st.booleans(), data=st.data())
+def test_every_numeric_option_of_evaluate_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, landscape,
+                                                                           data):
+    monkeypatch.setattr(pe, "run_tasks", lambda *a, **k: (_ for _ in ()).throw(Started()))
+    option = data.draw(st.sampled_from(LANDSCAPE_OPTIONS if landscape else EVALUATE_OPTIONS))
+    out = tmp_path_factory.mktemp("fuzz") / "E"
+    base = ["--landscape", "--scenarios", "random:4"] if landscape else \
+        ["--scenarios", "random:2", "--tuning", "2", "--no-bound", "--t-o-grid", "1", "2"]
+    argv = [*base, "--no-plots", "--no-progress", "--out", str(out), *numeric_argv(option, data.draw(NUMBERS))]
+    ends_cleanly(lambda: evaluate_main(argv), argv)
+
+
+SCENARIO_FIELDS = [("duration",), ("tolerance",), ("mass_scale",), ("wind", 0), ("start", 2), ("target", "radius"),
+                   ("target", "period"), ("target", "altitude"), ("target", "phase"), ("target", "center", 1)]
+
+
+@FUZZ
+@given(path=st.sampled_from(SCENARIO_FIELDS), value=NUMBERS)
+def test_every_numeric_scenario_field_gives_a_scenario_or_a_clear_error(path, value):
+    data = json.loads(json.dumps(PAPER_SCENARIO))
+    holder = data
+    for key in path[:-1]:
+        holder = holder[key]
+    holder[path[-1]] = value
+    ends_cleanly(lambda: Scenario.from_dict(data), data)
