@@ -244,7 +244,6 @@ def test_a_yaml_file_of_expanding_aliases_is_refused_as_it_is_read(tmp_path, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.yml", "laughs.yml", "self.yml"]
 
 
-@pytest.mark.slow
 def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unread(tmp_path, capsys):
     from agents.sb3 import META_NAME
 
@@ -406,19 +405,20 @@ class Started(Exception):
     """Raised where the flying would begin: every check before it has passed."""
 
 
-NUMBERS = (st.integers() | st.integers(-10**500, 10**500) | st.floats(allow_nan=True, allow_infinity=True)
-           | st.sampled_from([0, 1, -1, 2**63, 2**64, 10**6, 1e-9, 1e-300, 5e-324, 1e308]))
+NUMBERS = (st.integers(-5, 300) | st.floats(-1.0, 20.0) | st.integers() | st.integers(-10**500, 10**500)
+           | st.floats(allow_nan=True, allow_infinity=True)
+           | st.sampled_from([0, 1, -1, 2**63, 2**64, 10**5, 10**6, 1e-9, 1e-300, 5e-324, 1e308]))
 TRAIN_OPTIONS = ("--steps", "--seed", "--n-envs", "--checkpoint-every", "--eval-every", "--eval-episodes")
 EVALUATE_OPTIONS = ("--seed", "--workers", "--t-o-grid", "--oracle-step", "--tuning", "--bound-budget",
                     "--bound-intervals", "--scenarios random:")
 LANDSCAPE_OPTIONS = ("--seed", "--workers", "--t-o-step", "--scenarios random:")
-FUZZ = settings(max_examples=80, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=120, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 def numeric_argv(option: str, value) -> list[str]:
     text = repr(value) if isinstance(value, float) else str(value)
-    return [f"{option}{text}"] if option.endswith(":") else [option, text]
+    return ["--scenarios", f"random:{text}"] if option == "--scenarios random:" else [option, text]
 
 
 def ends_cleanly(call, what) -> None:
