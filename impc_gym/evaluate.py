@@ -28,8 +28,10 @@ says what is flown and computed):
 In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
 to ``<out>/tasks.jsonl`` at once (an interrupted evaluation keeps what it flew; ``--resume`` reuses
 it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or ``--overwrite``
-(which moves it aside to ``<out>.old-N``). Every input error is a usage error naming the file, the
-item and the field; no file is read with pickle.
+(which moves it aside to ``<out>.old-N`` once every input is checked). Every ``--out`` is held by one
+command at a time (a second is refused, naming the first's pid). A scenario set holds at most
+100,000 scenarios and a ``t_o`` grid at most 1000 points. Every input error is a one-line usage error
+(exit code 2) naming the file, the item and the field; no file is read with pickle.
 """
 
 from __future__ import annotations

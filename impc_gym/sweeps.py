@@ -105,7 +105,6 @@ def study_dir(args: argparse.Namespace, kind: str) -> Path:
 
     if args.agent is None:
         raise ValueError("--agent is required with --seeds / --tune")
-    check_output(args.out, [], args.resume, args.overwrite, "the study")
     if args.out is not None and args.log_folder is not None:
         raise ValueError("--out names the study's folder, -f/--log-folder the folder of the default one: choose one")
     return Path(args.out or Path(args.log_folder or DEFAULT_LOG_FOLDER) / f"{args.agent}-{kind}")

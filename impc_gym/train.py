@@ -35,7 +35,10 @@ file is written atomically (temp file + rename); ``progress.csv`` rows are appen
 by one; a checkpoint is one unit: the model file of its step and ``checkpoint/state.json``, written
 last, which names that file with its SHA-256, the step, the number of ``progress.csv`` rows and their
 SHA-256, and the env's random-number state. All configuration errors surface before anything is
-written.
+written. The run folder is held by one command at a time (``.<name>.lock`` beside it,
+:func:`impc_gym.io.output_lock`): a second command on it is refused at once, naming the first's
+pid. Every count is bounded (:data:`LIMITS`: at most 10^9 steps, 100,000 held-out scenarios, 64 envs,
+seeds below 2^64), and every user error is one line with exit code 2.
 
 ``--resume`` validates the run first (``config.yml``; ``state.json``; the model file's hash and its
 step count against ``state.json``; the header, every row's fields and the contiguous steps of
