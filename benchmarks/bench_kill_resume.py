@@ -1,14 +1,20 @@
 #!/usr/bin/env python
 """kill -9 during ``train.py`` at random moments, then ``--resume``: the resumed run must write the
 same ``progress.csv`` and final model, byte for byte, as an uninterrupted run of the same seed.
+``--mode evaluate`` and ``--mode landscape`` do the same to ``evaluate.py`` (a policy-free evaluation,
+the ``t_o`` landscape): the resumed results must equal an uninterrupted run's in everything but the
+wall time (and the landscape's count of scenarios read from the journal).
 
     python benchmarks/bench_kill_resume.py                      # 20 trials, linucb on random scenarios
     python benchmarks/bench_kill_resume.py --trials 5 --agent ppo --steps 64 --checkpoint-every 16 --json
+    python benchmarks/bench_kill_resume.py --mode evaluate      # 20 trials of evaluate.py --scenarios random:4
+    python benchmarks/bench_kill_resume.py --mode landscape     # 20 trials of evaluate.py --landscape
 
-Each trial starts ``train.py`` in a fresh directory, waits until ``progress.csv`` holds a random
-number of rows (uniform over the run), sleeps a random part of one flight and sends SIGKILL; then it
-resumes (``--resume``, or ``--overwrite`` when the kill came before the first checkpoint, which
-leaves nothing to resume) until the run is complete, and compares both files with the reference.
+Each trial starts the command in a fresh directory, waits until its log (``progress.csv``, or the
+evaluation's ``tasks.jsonl``) holds a random number of rows (uniform over the run), sleeps a random
+part of one row's time and sends SIGKILL; then it resumes (``--resume``, or for training
+``--overwrite`` when the kill came before the first checkpoint, which leaves nothing to resume) until
+the command is complete, and compares its results with the reference.
 """
 
 from __future__ import annotations
@@ -28,6 +34,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT_FILES = ("progress.csv",)
+MODES = ("train", "evaluate", "landscape")
+EVALUATE_ARGS = ("--tuning", "2", "--no-bound", "--no-plots", "--t-o-grid", "1", "2", "4", "--oracle-step", "2.5",
+                 "--no-progress")
+LANDSCAPE_ARGS = ("--landscape", "--t-o-step", "2.5", "--no-plots", "--no-progress")
+VOLATILE = ("wall_time_s", "reused_scenarios")
+"""Fields of the results that say how the command ran, not what it computed."""
 
 
 def train_argv(agent: str, steps: int, every: int, seed: int, out: Path, config: Path | None) -> list[str]:
@@ -45,6 +57,29 @@ def rows_in(path: Path) -> int:
         return max(path.read_bytes().count(b"\n") - 1, 0)
     except FileNotFoundError:
         return 0
+
+
+def journalled(out: Path) -> int:
+    """The tasks an evaluation in ``out`` has journalled (complete lines of its ``tasks.jsonl``)."""
+    try:
+        return (out / "tasks.jsonl").read_bytes().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+def evaluate_argv(mode: str, scenarios: int, seed: int, out: Path) -> list[str]:
+    """``evaluate.py`` of ``mode`` (``"evaluate"`` or ``"landscape"``) on ``random:<scenarios>``."""
+    extra = EVALUATE_ARGS if mode == "evaluate" else LANDSCAPE_ARGS
+    return [sys.executable, str(ROOT / "evaluate.py"), "--scenarios", f"random:{scenarios}", "--seed", str(seed),
+            "--out", str(out), *extra]
+
+
+def evaluation_outcome(mode: str, out: Path) -> dict:
+    """The results of an evaluation (``results.json``) or a landscape (``landscape.json`` and
+    ``summary.json``) without the :data:`VOLATILE` fields."""
+    names = ("results.json",) if mode == "evaluate" else ("landscape.json", "summary.json")
+    return {name: {k: v for k, v in json.loads((out / name).read_text()).items() if k not in VOLATILE}
+            for name in names}
 
 
 def run(argv: list[str]) -> None:
@@ -76,6 +111,57 @@ def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config:
             run([sys.executable, str(ROOT / "train.py"), "--resume", "--out", str(out), "--no-progress-bar"])
     return {"target_rows": target, "rows_at_kill": killed_rows, "checkpoint_at_kill": checkpoint,
             "finished_before_kill": finished_first}
+
+
+def kill_evaluation(mode: str, scenarios: int, seed: int, out: Path, tasks: int, rng: np.random.Generator,
+                    task_s: float) -> dict:
+    """One trial of an evaluation or a landscape of ``tasks`` tasks: start, SIGKILL after a random
+    number of journalled tasks, then ``--resume`` to the end. Returns where it was killed."""
+    target = int(rng.integers(1, tasks))
+    argv = evaluate_argv(mode, scenarios, seed, out)
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while journalled(out) < target and proc.poll() is None:
+        time.sleep(0.002)
+    time.sleep(float(rng.uniform(0.0, task_s)))
+    finished_first = proc.poll() is not None
+    if not finished_first:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = journalled(out)
+    if proc.returncode != 0:
+        run(argv + ["--resume"])
+    return {"target_rows": target, "rows_at_kill": done, "checkpoint_at_kill": done, "finished_before_kill": finished_first}
+
+
+def kill_evaluation_trials(trials: int, mode: str = "evaluate", scenarios: int = 4, seed: int = 3,
+                           work: Path | None = None, rng_seed: int = 0) -> dict:
+    """:func:`kill_resume_trials` for ``evaluate.py`` (``mode`` ``"evaluate"`` or ``"landscape"``)
+    on ``random:<scenarios>``: ``identical`` says whether every resumed result equals the reference."""
+    own = work is None
+    work = Path(tempfile.mkdtemp(prefix="kill-resume-")) if own else Path(work)
+    try:
+        ref = work / "reference"
+        t0 = time.time()
+        run(evaluate_argv(mode, scenarios, seed, ref))
+        tasks = journalled(ref)
+        task_s = (time.time() - t0) / tasks
+        expected = evaluation_outcome(mode, ref)
+        rng = np.random.default_rng(rng_seed)
+        results = []
+        for i in range(trials):
+            out = work / f"trial-{i}"
+            info = kill_evaluation(mode, scenarios, seed, out, tasks, rng, task_s)
+            outcome = evaluation_outcome(mode, out)
+            info["identical"] = {name: outcome[name] == expected[name] for name in expected}
+            results.append(info)
+        return {"mode": mode, "scenarios": scenarios, "tasks": tasks, "seed": seed, "trials": trials,
+                "identical": all(all(r["identical"].values()) for r in results),
+                "killed_mid_run": sum(not r["finished_before_kill"] for r in results),
+                "killed_before_first_checkpoint": sum(r["rows_at_kill"] == 0 for r in results),
+                "results": results}
+    finally:
+        if own:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def kill_resume_trials(trials: int, agent: str = "linucb", steps: int = 150, every: int = 25, seed: int = 4,
@@ -111,6 +197,8 @@ def kill_resume_trials(trials: int, agent: str = "linucb", steps: int = 150, eve
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--mode", choices=MODES, default="train", help="the command killed and resumed")
+    p.add_argument("--scenarios", type=int, default=4, help="random:N of --mode evaluate / landscape")
     p.add_argument("--agent", default="linucb")
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--checkpoint-every", type=int, default=25)
@@ -119,7 +207,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     t0 = time.time()
-    res = kill_resume_trials(args.trials, args.agent, args.steps, args.checkpoint_every, args.seed, config=args.config)
+    if args.mode == "train":
+        res = kill_resume_trials(args.trials, args.agent, args.steps, args.checkpoint_every, args.seed, config=args.config)
+    else:
+        res = kill_evaluation_trials(args.trials, args.mode, args.scenarios, args.seed)
     res["wall_time_s"] = round(time.time() - t0, 1)
     if args.json:
         print(json.dumps(res, indent=1))

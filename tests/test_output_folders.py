@@ -163,6 +163,17 @@ def test_output_lock_refuses_a_second_holder_and_leaves_nothing_behind(tmp_path)
     assert list(tmp_path.iterdir()) == []  # the parent it made, the empty folder and the lock file are gone
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["evaluate", "landscape"])
+def test_kill_9_then_resume_of_an_evaluation_equals_an_uninterrupted_one(tmp_path, mode):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_kill_resume import kill_evaluation_trials
+
+    res = kill_evaluation_trials(2, mode, scenarios=4, seed=3, work=tmp_path, rng_seed=5)
+    assert res["identical"], res["results"]
+    assert res["killed_mid_run"] >= 1
+
+
 # ---------------------------------------------------------------------------------------- 3. stale resumes
 def adaptive_run(tmp: Path, name: str, t_o: float) -> Path:
     """A 3-step UCB run on FlightTimeAdaptive-v0 whose only arm is ``t_o``."""
