@@ -10,8 +10,9 @@
   (:func:`strict_json` writes non-finite floats as ``null`` and lists where it did so).
 * What a user's file may ask for is bounded before any of it is used: a YAML file at most
   :data:`MAX_YAML_BYTES` and :data:`MAX_DOCUMENT_NODES` values once its aliases are expanded, a JSON
-  file at most :data:`MAX_JSON_BYTES`, integers in either within :data:`MAX_INT_BITS` bits, a zip
-  member at most :data:`MAX_ZIP_MEMBER_BYTES` inflated (:func:`read_zip_member`).
+  file at most :data:`MAX_JSON_BYTES`, integers in either within :data:`MAX_INT_BITS` bits
+  (:func:`check_document`), a zip member at most :data:`MAX_ZIP_MEMBER_BYTES` inflated
+  (:func:`read_zip_member`).
 * An output folder is held by one command at a time (:func:`output_lock`), and the rule of what may
   be done with one that holds results is written once (:func:`check_output`, :func:`prepare_output`).
 """
@@ -44,8 +45,9 @@ MAX_YAML_BYTES = 1 << 20
 MAX_JSON_BYTES = 256 << 20
 """Largest JSON file read (a scenario file of the largest ``random:N`` is about 40 MB)."""
 MAX_DOCUMENT_NODES = 100_000
-"""Most values a YAML or JSON document may hold once its aliases are expanded: a file that refers to
-one value many times over ("billion laughs") is refused before anything walks it."""
+"""Most values a YAML document may hold once its aliases are expanded: a file that refers to one
+value many times over ("billion laughs") is refused before anything walks it. (JSON has no aliases:
+its size bounds its values.)"""
 MAX_INT_BITS = 128
 """Widest integer a file may hold (a numpy bit generator's state holds 128-bit integers; every count
 is far smaller): a wider one is refused by name instead of overflowing where it becomes a float."""
@@ -134,18 +136,19 @@ def read_text(path: PathLike, what: str = "file", max_bytes: int | None = None) 
 
 
 def read_json(path: PathLike, what: str = "JSON file") -> Any:
-    """Strict JSON from ``path`` (see :func:`parse_json`), at most :data:`MAX_JSON_BYTES` and
-    :data:`MAX_DOCUMENT_NODES` values, its integers within :data:`MAX_INT_BITS` bits."""
+    """Strict JSON from ``path`` (see :func:`parse_json`), at most :data:`MAX_JSON_BYTES`, its integers
+    within :data:`MAX_INT_BITS` bits."""
     data = parse_json(read_text(path, what, MAX_JSON_BYTES), path)
-    check_document(data, path)
+    check_document(data, path, max_nodes=None)
     return data
 
 
-def check_document(data: Any, source: PathLike) -> None:
+def check_document(data: Any, source: PathLike, max_nodes: int | None = MAX_DOCUMENT_NODES) -> None:
     """``ValueError`` starting with ``source`` when the parsed document ``data`` holds more than
-    :data:`MAX_DOCUMENT_NODES` values with every alias expanded, refers to itself, or holds an integer
-    wider than :data:`MAX_INT_BITS` bits. Each distinct object is visited once, so a document whose
-    aliases expand to billions of values is refused after reading it, not after expanding it."""
+    ``max_nodes`` values with every alias expanded (``None``: any number), refers to itself, or holds
+    an integer wider than :data:`MAX_INT_BITS` bits. Each distinct object is visited once, so a
+    document whose aliases expand to billions of values is refused after reading it, not after
+    expanding it."""
     sizes: dict[int, int] = {}
     open_ids: set[int] = set()
 
@@ -161,12 +164,12 @@ def check_document(data: Any, source: PathLike) -> None:
         if key in open_ids:
             raise ValueError(f"{source}: {where or 'the document'} contains itself (a recursive alias)")
         open_ids.add(key)
-        items = value.items() if isinstance(value, dict) else enumerate(value)
+        is_dict = isinstance(value, dict)
         total = 1
-        for k, v in items:
-            total += size(k, where) + size(v, f"{where}.{k}" if isinstance(value, dict) else f"{where}[{k}]")
-            if total > MAX_DOCUMENT_NODES:
-                raise ValueError(f"{source}: more than {MAX_DOCUMENT_NODES} values once its aliases are expanded")
+        for k, v in (value.items() if is_dict else enumerate(value)):
+            total += (size(k, where) if is_dict else 0) + size(v, (f"{where}.{k}" if where else str(k)) if is_dict else f"{where}[{k}]")
+            if max_nodes is not None and total > max_nodes:
+                raise ValueError(f"{source}: more than {max_nodes} values once its aliases are expanded")
         open_ids.discard(key)
         sizes[key] = total
         return total
