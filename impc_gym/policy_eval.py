@@ -60,6 +60,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 import os
 import time
 import traceback
@@ -174,7 +175,7 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
 def grid_intervals(step: float, option: str, span: tuple[float, float] = ORACLE_RANGE) -> int:
     """The intervals of a ``t_o`` grid of ``step`` over ``span``; ``ValueError`` naming ``option`` when
     the step is not a positive number or the grid would have more than :data:`MAX_GRID_POINTS` points."""
-    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+    if isinstance(step, bool) or not (isinstance(step, numbers.Real) and math.isfinite(step) and step > 0):
         raise ValueError(f"{option} must be a number > 0 s, got {step!r}")
     count = (span[1] - span[0]) / step
     if not count < MAX_GRID_POINTS:

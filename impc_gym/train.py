@@ -129,6 +129,7 @@ ZOO_KEYS = ("n_timesteps", "normalize", "env_kwargs")
 MAX_STEPS = 10**9
 """Most steps of a run (and of its checkpoint and evaluation periods): years of flights."""
 MAX_N_ENVS = 64
+"""Most envs of a PPO / SAC run (``--n-envs``: one process each)."""
 LIMITS = {"steps": (1, MAX_STEPS), "seed": (0, seeding.MAX_SEED), "n_envs": (1, MAX_N_ENVS), "checkpoint_every": (1, MAX_STEPS),
           "eval_every": (0, MAX_STEPS), "eval_episodes": (1, MAX_SCENARIOS)}
 """The range of every count of a run's configuration (``--steps`` ... ``--eval-episodes``, and the same
@@ -286,10 +287,9 @@ def check_config(cfg: Any, source: str) -> dict:
 
 
 def resolve_config(args) -> dict:
-    """The run configuration from the command line (or, with ``--resume``, the run's ``config.yml``), checked."""
+    """The run configuration from the command line (or, with ``--resume``, the ``config.yml`` of the run
+    in ``--out``, which :func:`run` requires), checked."""
     if args.resume:
-        if args.out is None:
-            raise ValueError("--resume needs --out (the run directory)")
         check_output(args.out, [], args.resume, args.overwrite, "the run")
         path = Path(args.out) / "config.yml"
         if not path.is_file():
@@ -657,7 +657,6 @@ def _run(args: argparse.Namespace, cfg: dict) -> dict:
     """:func:`run` in its locked folder, ``cfg`` the resolved configuration."""
     out = Path(cfg["out"])
     name = cfg["agent"]
-    held = held_files(out)
     # Everything that can fail on the input is done before the first write.
     if args.resume:
         agent, state, keep, eval_keep = load_run(out, cfg)
@@ -666,6 +665,7 @@ def _run(args: argparse.Namespace, cfg: dict) -> dict:
             if path.exists() and not os.access(path, os.W_OK):
                 raise ValueError(f"--resume: {path}: not writable")
     else:
+        held = held_files(out)
         check_output(out, held, False, args.overwrite, "a run")
         hp = dict(cfg["hyperparams"])
         hp.setdefault("seed", agent_seed(cfg))
