@@ -341,6 +341,21 @@ def test_a_read_only_run_or_parent_is_a_one_line_error(ucb_run, tmp_path, capsys
     assert snapshot(tmp_path) == before
 
 
+def test_overwrite_without_the_right_to_rename_is_a_one_line_error(ucb_run, tmp_path, capsys, monkeypatch):
+    run = tmp_path / "run"
+    shutil.copytree(ucb_run, run)
+    before = snapshot(tmp_path)
+
+    def refused(source, target):  # what a folder without write permission (or a busy mount) answers
+        raise PermissionError(13, "Permission denied", str(source), None, str(target))
+
+    monkeypatch.setattr(os, "rename", refused)
+    usage_error(train_cli, ["--agent", "ucb", "--steps", "2", "--out", str(run), "--overwrite", "--config",
+                            str(ucb_config(tmp_path))], capsys, "--overwrite", str(run), "Permission denied")
+    (tmp_path / "ucb.yml").unlink()
+    assert snapshot(tmp_path) == before
+
+
 def test_a_write_past_the_file_size_limit_is_a_one_line_error(tmp_path):
     config = ucb_config(tmp_path)
     proc = command("train.py", "--agent", "ucb", "--steps", "40", "--checkpoint-every", "40", "--out", tmp_path / "R",
