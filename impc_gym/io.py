@@ -316,22 +316,19 @@ def output_lock(path: PathLike, option: str = "--out") -> Iterator[Path]:
     except OSError as e:
         raise ValueError(f"{option} {path}: cannot create its parent folder ({os_error_text(e)})") from None
     lock = folder.parent / f".{folder.name}.lock"
+    fd = _take_lock(lock, option, path)  # refused: nothing is cleaned up, the parents may be the holder's
     try:
-        fd = _take_lock(lock, option, path)
-        try:
-            yield folder
-        finally:
-            if folder in created:
-                with contextlib.suppress(OSError):
-                    folder.rmdir()  # only an empty folder goes
-            with contextlib.suppress(OSError):
-                os.unlink(lock)  # under the lock: a command that opened it before sees a stale inode and retries
-            os.close(fd)
+        yield folder
     finally:
-        for made in created:
-            if made != folder:
-                with contextlib.suppress(OSError):
-                    made.rmdir()
+        if folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only an empty folder goes
+        with contextlib.suppress(OSError):
+            os.unlink(lock)  # under the lock: a command that opened it before sees a stale inode and retries
+        os.close(fd)
+        for made in created[1:] if folder in created else created:
+            with contextlib.suppress(OSError):
+                made.rmdir()
 
 
 def holds_output(parameter: str):
