@@ -113,10 +113,27 @@ def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config:
             "finished_before_kill": finished_first}
 
 
+def timed_reference(argv: list[str], out: Path) -> float:
+    """Run the reference evaluation and return the seconds between its journalled tasks (the time a
+    trial's kill is spread over; the start-up and the final analysis are not part of it)."""
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    seen = {}
+    while proc.poll() is None:
+        seen.setdefault(journalled(out), time.monotonic())
+        time.sleep(0.005)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr.read()[-2000:]}")
+    counted = sorted(k for k in seen if k > 0)
+    if len(counted) < 2:
+        return 0.1
+    return (seen[counted[-1]] - seen[counted[0]]) / (counted[-1] - counted[0])
+
+
 def kill_evaluation(mode: str, scenarios: int, seed: int, out: Path, tasks: int, rng: np.random.Generator,
                     task_s: float) -> dict:
-    """One trial of an evaluation or a landscape of ``tasks`` tasks: start, SIGKILL after a random
-    number of journalled tasks, then ``--resume`` to the end. Returns where it was killed."""
+    """One trial of an evaluation or a landscape of ``tasks`` tasks: start, SIGKILL a random part of
+    ``task_s`` after a random number of tasks was journalled, then ``--resume`` to the end. Returns
+    where it was killed."""
     target = int(rng.integers(1, tasks))
     argv = evaluate_argv(mode, scenarios, seed, out)
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -141,10 +158,8 @@ def kill_evaluation_trials(trials: int, mode: str = "evaluate", scenarios: int =
     work = Path(tempfile.mkdtemp(prefix="kill-resume-")) if own else Path(work)
     try:
         ref = work / "reference"
-        t0 = time.time()
-        run(evaluate_argv(mode, scenarios, seed, ref))
+        task_s = timed_reference(evaluate_argv(mode, scenarios, seed, ref), ref)
         tasks = journalled(ref)
-        task_s = (time.time() - t0) / tasks
         expected = evaluation_outcome(mode, ref)
         rng = np.random.default_rng(rng_seed)
         results = []
