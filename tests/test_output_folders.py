@@ -438,6 +438,9 @@ TRAIN_OPTIONS = ("--steps", "--seed", "--n-envs", "--checkpoint-every", "--eval-
 EVALUATE_OPTIONS = ("--seed", "--workers", "--t-o-grid", "--oracle-step", "--tuning", "--bound-budget",
                     "--bound-intervals", "--scenarios random:")
 LANDSCAPE_OPTIONS = ("--seed", "--workers", "--t-o-step", "--scenarios random:")
+PAPER_OPTIONS = ("--duration", "--t-o", "--bound-intervals")
+MODES = {"policies": (EVALUATE_OPTIONS, ["--scenarios", "random:2", "--tuning", "2", "--no-bound", "--t-o-grid", "1", "2"]),
+         "landscape": (LANDSCAPE_OPTIONS, ["--landscape", "--scenarios", "random:4"]), "paper": (PAPER_OPTIONS, [])}
 FUZZ = settings(max_examples=120, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
@@ -469,16 +472,20 @@ def test_every_numeric_option_of_train_ends_in_a_start_or_a_clear_error(tmp_path
 
 
 @FUZZ
-@given(landscape=st.booleans(), data=st.data())
-def test_every_numeric_option_of_evaluate_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, landscape,
-                                                                           data):
-    monkeypatch.setattr(pe, "run_tasks", lambda *a, **k: (_ for _ in ()).throw(Started()))
-    option = data.draw(st.sampled_from(LANDSCAPE_OPTIONS if landscape else EVALUATE_OPTIONS))
+@given(mode=st.sampled_from(sorted(MODES)), data=st.data())
+def test_every_numeric_option_of_evaluate_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, mode, data):
+    from impc_gym import evaluate, reproduction
+
+    def start(*args, **kwargs):
+        raise Started
+
+    monkeypatch.setattr(pe, "run_tasks", start)
+    monkeypatch.setattr(reproduction, "reproduce_paper", start)
+    options, base = MODES[mode]
     out = tmp_path_factory.mktemp("fuzz") / "E"
-    base = ["--landscape", "--scenarios", "random:4"] if landscape else \
-        ["--scenarios", "random:2", "--tuning", "2", "--no-bound", "--t-o-grid", "1", "2"]
-    argv = [*base, "--no-plots", "--no-progress", "--out", str(out), *numeric_argv(option, data.draw(NUMBERS))]
-    ends_cleanly(lambda: evaluate_main(argv), argv)
+    argv = [*base, "--no-progress", "--out", str(out), *numeric_argv(data.draw(st.sampled_from(options)),
+                                                                     data.draw(NUMBERS))]
+    ends_cleanly(lambda: evaluate.main(argv if mode == "paper" else [*argv, "--no-plots"]), argv)
 
 
 SCENARIO_FIELDS = [("duration",), ("tolerance",), ("mass_scale",), ("wind", 0), ("start", 2), ("target", "radius"),
