@@ -25,12 +25,12 @@ from hypothesis import strategies as st
 from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
 
 import impc_gym  # noqa: F401  (registers the envs)
-from impc_gym import io, train
+from impc_gym import evaluate, io, reproduction, train
 from impc_gym import policy_eval as pe
 from impc_gym.scenarios import PAPER_SCENARIO, Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 NINES = int("9" * 400)
 
 
@@ -64,12 +64,6 @@ def usage_error(main, argv: list[str], capsys, *named: str) -> str:
     return assert_one_line_error(subprocess.CompletedProcess([], 2, "", err), *named)
 
 
-def evaluate_main(argv: list[str]) -> int:
-    from impc_gym import evaluate
-
-    return evaluate.main(argv)
-
-
 def train_cli(argv: list[str]) -> None:
     """``impc-train``: exit codes as ``SystemExit``, like evaluate.py's."""
     code = train.cli([*argv, "--no-progress-bar"])
@@ -88,8 +82,9 @@ def capped(seconds: float = 120, memory: int = 3 << 30):
     held = next(int(line.split()[1]) * 1024 for line in Path("/proc/self/status").read_text().splitlines()
                 if line.startswith("VmData:"))
     old_limit = resource.getrlimit(resource.RLIMIT_DATA)
+    cap = held + memory if old_limit[1] == resource.RLIM_INFINITY else min(held + memory, old_limit[1])
     old_handler = signal.signal(signal.SIGALRM, expire)
-    resource.setrlimit(resource.RLIMIT_DATA, (held + memory, old_limit[1]))
+    resource.setrlimit(resource.RLIMIT_DATA, (cap, old_limit[1]))
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
         yield
@@ -191,12 +186,12 @@ def policy_rows(out: Path) -> list[dict]:
 def test_a_resumed_evaluation_flies_a_changed_policy_again(tmp_path):
     run, other = adaptive_run(tmp_path, "run", 1.0), adaptive_run(tmp_path, "other", 5.0)
     scen = scenario_file(tmp_path)
-    assert evaluate_main(eval_args(run, scen, tmp_path / "E")) == 0
+    assert evaluate.main(eval_args(run, scen, tmp_path / "E")) == 0
     assert {r["t_o"] for r in policy_rows(tmp_path / "E")} == {1.0}
     for name in ("model.json", "config.yml"):  # the run's policy changes in place (retrained, say)
         shutil.copy(other / name, run / name)
-    assert evaluate_main([*eval_args(run, scen, tmp_path / "E"), "--resume"]) == 0
-    assert evaluate_main(eval_args(run, scen, tmp_path / "fresh")) == 0
+    assert evaluate.main([*eval_args(run, scen, tmp_path / "E"), "--resume"]) == 0
+    assert evaluate.main(eval_args(run, scen, tmp_path / "fresh")) == 0
     assert policy_rows(tmp_path / "E") == policy_rows(tmp_path / "fresh")
     assert {r["t_o"] for r in policy_rows(tmp_path / "E")} == {5.0}
 
@@ -237,7 +232,7 @@ def billion_laughs(path: Path) -> Path:
 def test_a_huge_count_or_a_tiny_step_is_refused_before_any_work(tmp_path, capsys, tool, argv, named):
     out = tmp_path / "out"
     with capped(seconds=60, memory=1 << 30):
-        usage_error(evaluate_main if tool == "evaluate" else train_cli, [*argv, "--out", str(out)], capsys, *named)
+        usage_error(evaluate.main if tool == "evaluate" else train_cli, [*argv, "--out", str(out)], capsys, *named)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -268,7 +263,7 @@ def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unrea
     assert (run / "model.zip").stat().st_size < 8 << 20
     before = snapshot(tmp_path)
     with capped(seconds=60, memory=1 << 30):  # inflating it would need more than this
-        usage_error(evaluate_main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+        usage_error(evaluate.main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
                     str(run / "model.zip"), META_NAME, "inflates")
     assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
 
@@ -286,8 +281,8 @@ def test_integers_beyond_any_float_are_named_errors_everywhere(tmp_path, capsys,
     envcfg = tmp_path / "env.yml"
     envcfg.write_text(f"controller_settings:\n  q: {NINES}\n")
     before = snapshot(tmp_path)
-    usage_error(evaluate_main, ["--scenarios", str(scen), "--out", str(tmp_path / "E")], capsys, str(scen), "duration")
-    usage_error(evaluate_main, ["--landscape", "--scenarios", "random:4", "--env-config", str(envcfg), "--out",
+    usage_error(evaluate.main, ["--scenarios", str(scen), "--out", str(tmp_path / "E")], capsys, str(scen), "duration")
+    usage_error(evaluate.main, ["--landscape", "--scenarios", "random:4", "--env-config", str(envcfg), "--out",
                                 str(tmp_path / "L")], capsys, str(envcfg), "q", "bits")
     usage_error(train_cli, ["--agent", "ucb", "--env-config", str(envcfg), "--out", str(tmp_path / "R")], capsys,
                 str(envcfg), "bits")
@@ -303,11 +298,11 @@ def test_overwrite_checks_every_input_before_moving_anything(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('[{"duration": "long"}]')
     before = snapshot(tmp_path)
-    usage_error(evaluate_main, ["--policy", str(tmp_path / "does-not-exist"), "--scenarios", "paper", "--out",
+    usage_error(evaluate.main, ["--policy", str(tmp_path / "does-not-exist"), "--scenarios", "paper", "--out",
                                 str(tmp_path / "E"), "--overwrite"], capsys, "does-not-exist")
-    usage_error(evaluate_main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L"), "--overwrite"],
+    usage_error(evaluate.main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L"), "--overwrite"],
                 capsys, str(bad), "duration")
-    usage_error(evaluate_main, ["--scenarios", "paper", "--out", str(tmp_path / "E")], capsys, "--overwrite")
+    usage_error(evaluate.main, ["--scenarios", "paper", "--out", str(tmp_path / "E")], capsys, "--overwrite")
     assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["E", "L", "bad.json"]
 
 
@@ -316,8 +311,8 @@ def test_plain_mistakes_are_one_line_errors_that_change_nothing(ucb_run, tmp_pat
     a_file = tmp_path / "a-file"
     a_file.write_text("x")
     before = snapshot(tmp_path)
-    usage_error(evaluate_main, ["--quick", "--out", str(a_file)], capsys, str(a_file))
-    usage_error(evaluate_main, ["--scenarios", "paper", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
+    usage_error(evaluate.main, ["--quick", "--out", str(a_file)], capsys, str(a_file))
+    usage_error(evaluate.main, ["--scenarios", "paper", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
     usage_error(train_cli, ["--agent", "ucb", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
     usage_error(train_cli, ["--agent", "ucb", "--out", str(a_file)], capsys, str(a_file), "is a file")
     assert snapshot(tmp_path) == before and [p.name for p in tmp_path.iterdir()] == ["a-file"]
@@ -371,7 +366,7 @@ def test_evaluate_checks_a_runs_config_as_train_does(ucb_run, tmp_path, capsys, 
     cfg = yaml.safe_load((run / "config.yml").read_text())
     (run / "config.yml").write_text(yaml.safe_dump({**cfg, field: value}))
     before = snapshot(tmp_path)
-    usage_error(evaluate_main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+    usage_error(evaluate.main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
                 str(run / "config.yml"), field)
     assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
 
@@ -389,7 +384,7 @@ def test_a_start_beyond_the_crash_distance_is_refused_at_reset():
 
 def test_an_empty_out_is_refused_not_the_default(tmp_path, capsys):
     usage_error(train_cli, ["--agent", "ucb", "--out", ""], capsys, "--out")
-    usage_error(evaluate_main, ["--scenarios", "paper", "--out", ""], capsys, "--out")
+    usage_error(evaluate.main, ["--scenarios", "paper", "--out", ""], capsys, "--out")
     assert not (Path.cwd() / "runs" / "ucb-0").exists()
 
 
@@ -421,8 +416,8 @@ def test_atomic_files_get_the_mode_of_every_other_file(tmp_path):
 
 def test_a_refused_evaluation_leaves_no_empty_folder(tmp_path, capsys):
     bad = scenario_file(tmp_path, [{"duration": -1}], "bad.json")
-    usage_error(evaluate_main, ["--scenarios", str(bad), "--out", str(tmp_path / "a" / "E")], capsys, str(bad))
-    usage_error(evaluate_main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L")], capsys, str(bad))
+    usage_error(evaluate.main, ["--scenarios", str(bad), "--out", str(tmp_path / "a" / "E")], capsys, str(bad))
+    usage_error(evaluate.main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L")], capsys, str(bad))
     assert [p.name for p in tmp_path.iterdir()] == ["bad.json"]
 
 
@@ -474,8 +469,6 @@ def test_every_numeric_option_of_train_ends_in_a_start_or_a_clear_error(tmp_path
 @FUZZ
 @given(mode=st.sampled_from(sorted(MODES)), data=st.data())
 def test_every_numeric_option_of_evaluate_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, mode, data):
-    from impc_gym import evaluate, reproduction
-
     def start(*args, **kwargs):
         raise Started
 
