@@ -127,8 +127,8 @@ def main(args: argparse.Namespace) -> dict:
 
     if args.seeds is not None and args.tune is not None:
         raise ValueError("--seeds and --tune: choose one (a search trains every trial with --seed)")
-    out = study_dir(args, "seeds" if args.seeds is not None else "tune")
-    with output_lock(out):
+    # absolute: the runs' folders inside it stay right when "--out ." is moved aside
+    with output_lock(study_dir(args, "seeds" if args.seeds is not None else "tune")) as out:
         held = held_files(out)
         check_output(out, held, args.resume, args.overwrite, "a study")
         return seed_study(args, out, held) if args.seeds is not None else search(args, out, held)
@@ -148,7 +148,7 @@ def seed_study(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
                          f"{seeds[:10]}{' ...' if len(seeds) > 10 else ''}")
     backend = backend_of(args)
     tasks = [{"args": run_args(args, out / f"seed-{s}", seed=s)} for s in seeds]
-    out = prepare_output(out, held, args.overwrite, "a study")
+    prepare_output(out, held, args.overwrite, "a study")
     bar = progress_bar(len(tasks), f"{args.agent} seeds", "run", not args.no_progress_bar)
     try:
         results = map_tasks(run_one, tasks, backend, on_result=lambda i, r: bar.update(1),
@@ -266,7 +266,7 @@ def search(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
     if args.resume and not (out / "study.db").is_file():
         raise ValueError(f"--resume: {out / 'study.db'} does not exist (no study in {out})")
     run_args(args, out / "trial-check", seed=seed)  # the command line's errors before the study starts
-    out = prepare_output(out, held, args.overwrite, "a study")
+    prepare_output(out, held, args.overwrite, "a study")
     study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}", direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
