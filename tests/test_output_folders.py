@@ -269,7 +269,7 @@ def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unrea
 
 
 # ---------------------------------------------------------------------------------------- 5. huge integers
-def test_integers_beyond_any_float_are_named_errors_everywhere(tmp_path, capsys, ucb_run):
+def test_integers_beyond_any_float_are_named_errors_everywhere(tmp_path, capsys):
     with pytest.raises(ValueError, match="scenario.duration"):
         Scenario.from_dict({**PAPER_SCENARIO, "duration": NINES})
     env = gym.make("impc_gym/FlightTime-v0")
@@ -307,7 +307,7 @@ def test_overwrite_checks_every_input_before_moving_anything(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------------- 7. plain mistakes
-def test_plain_mistakes_are_one_line_errors_that_change_nothing(ucb_run, tmp_path, capsys):
+def test_plain_mistakes_are_one_line_errors_that_change_nothing(tmp_path, capsys):
     a_file = tmp_path / "a-file"
     a_file.write_text("x")
     before = snapshot(tmp_path)
