@@ -324,11 +324,11 @@ def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_ti
 
 
 def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
-    """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process and model
-    file version (a model rewritten in place is loaded again)."""
-    version = os.stat(model_path)
-    key = ("adaptive", model_path, version.st_ino, version.st_size, version.st_mtime_ns,
-           json.dumps(settings, sort_keys=True), reward)
+    """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process and version
+    of the model file (a model rewritten in place is loaded again)."""
+    stat = os.stat(model_path) if os.path.isfile(model_path) else None
+    version = None if stat is None else (stat.st_ino, stat.st_size, stat.st_mtime_ns)
+    key = ("adaptive", model_path, version, json.dumps(settings, sort_keys=True), reward)
     if key not in _WORKER:
         from agents import load_agent
         from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
