@@ -77,15 +77,22 @@ MAX_TARGET_SPEED = 340.0
 MIN_PERIOD = 0.1
 MAX_PHASE = 1000.0
 DURATION_RANGE = (0.01, 120.0)
+MAX_SCENARIOS = 100_000
+"""Most scenarios of one scenario set (``random:N``, a scenario file, held-out or tuning sets): a set
+is built in memory before anything flies, and 100,000 flights are days of CPU time already."""
 TOLERANCE_RANGE = (1e-5, 10.0)
 
 
 def _number(where: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(f"{where} must be a number, got {type(value).__name__} {value!r}")
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond any float: name it by its size, not its 400 digits
+        raise ValueError(f"{where} must be a finite number, got an integer of {int(value).bit_length()} bits") from None
     if not math.isfinite(value):
         raise ValueError(f"{where} must be finite, got {value!r}")
-    return float(value)
+    return value
 
 
 def _vector(where: str, value: Any, size: int) -> tuple[float, ...]:

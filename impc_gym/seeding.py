@@ -28,6 +28,9 @@ TEST = 0x7E57
 TUNE = 0x7E4E
 SAMPLER = 0x5A3E
 VALIDATE = 0x7A1D
+MAX_SEED = 2**64 - 1
+"""Largest ``--seed`` (any non-negative integer would do for ``SeedSequence``; a bound keeps seeds
+printable and the same width in every file)."""
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:
