@@ -458,7 +458,7 @@ def _run_task(task: dict) -> dict:
             rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
-        for role, baseline in task["tuned"].items():
+        for role, baseline in task.get("tuned", {}).items():
             rows.append(_fly_baseline(index, role, baseline, scenario, full, reward))
         fixed = {}
         for t in task["fixed"]:

@@ -138,7 +138,8 @@ def render_block(data: dict) -> str:
         "2. on the same tuning scenarios (TUNE seed stream; never an evaluation scenario, never the paper circle);",
         "3. by one objective, mean settling time (never settled: duration + 1 s; crash: 2 x duration);",
         "4. with one budget, the same number of closed-loop flights each (trial 0 is the hand-made preset);",
-        "5. Optuna TPE, seeded, resumable; a cascade preset must agree with IPOPT to 1e-4 `u_max`.",
+        "5. Optuna TPE, seeded, resumable; the choice must fly 300 validation scenarios with every target reached "
+        "and no crash, and a cascade's must agree with IPOPT to 1e-4 `u_max`.",
         "",
         "**Paper circle** (`python evaluate.py`; first crossing / settling time, s):",
         "",

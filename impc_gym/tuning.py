@@ -76,8 +76,10 @@ from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_differ
 from impc_gym.io import (
     RowAppender,
     atomic_write_text,
+    check_output,
     check_writable_dir,
-    move_aside,
+    output_lock,
+    prepare_output,
     read_json,
     read_yaml,
     strict_json,
@@ -332,12 +334,13 @@ class TuneConfig:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
 
 
-def _study_folder(config: TuneConfig, asked: dict) -> None:
-    """Apply the output-folder rules to ``config.out`` (module docstring) and write ``study.json``."""
-    out = config.out
+def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
+    """Apply the output-folder rule to ``out``, the absolute path of ``config.out`` (module docstring,
+    :func:`impc_gym.io.check_output`) and write ``study.json``; returns the folder to write through."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a study folder")
-    held = out.is_dir() and any(out.iterdir())
+    held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    check_output(out, held, config.resume, config.overwrite, "a study")
     if config.resume:
         if not (out / "study.json").is_file():
             raise ValueError(f"--resume: {out / 'study.json'} does not exist (no study in {out})")
@@ -349,14 +352,10 @@ def _study_folder(config: TuneConfig, asked: dict) -> None:
             raise ValueError(f"--resume: {out} holds a study of other {', '.join(differ)}"
                              f"{f' ({shown})' if shown else ''}; continue it with the same options, or start another "
                              "--out")
-        return
-    if held:
-        if not config.overwrite:
-            raise ValueError(f"--out {out}: holds a study already; continue it with --resume, or pass --overwrite to "
-                             f"move it aside (to {out}.old-N) and start afresh")
-        print(f"impc-tune: moved the old study in {out} to {move_aside(out)}")
-    check_writable_dir(out)
-    atomic_write_text(out / "study.json", strict_json(asked, indent=1))
+        return check_writable_dir(out)
+    folder = prepare_output(out, held, config.overwrite, "a study")
+    atomic_write_text(folder / "study.json", strict_json(asked, indent=1))
+    return folder
 
 
 def tune(config: TuneConfig) -> dict:
@@ -369,8 +368,14 @@ def tune(config: TuneConfig) -> dict:
     scenarios = tuning_scenarios(config.scenarios, config.seed)
     asked = {"controller": space.name, "entry": dataclasses.asdict(space), "scenarios": config.scenarios,
              "seed": config.seed, "scenario_sha256": [scenario_sha(s) for s in scenarios]}
-    _study_folder(config, json.loads(strict_json(asked)))
-    out = config.out
+    with output_lock(config.out) as folder:
+        return _tune_in(config, folder, space, scenarios, asked, backend, optuna)
+
+
+def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios: list[dict], asked: dict,
+             backend: Backend, optuna) -> dict:
+    """:func:`tune` in its locked study folder (``folder``, the absolute path of ``config.out``)."""
+    out = _study_folder(config, folder, json.loads(strict_json(asked)))
     atomic_write_text(out / "scenarios.json", strict_json(scenarios, indent=1))
     study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}", direction="minimize",
                                 load_if_exists=True)
@@ -403,7 +408,7 @@ def tune(config: TuneConfig) -> dict:
                       f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
                       f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
             write_trials(study, out)
-        summary = choose(study, space, scenarios, config, journal)
+        summary = choose(study, space, scenarios, config, out, journal)
     finally:
         journal.close()
     with open(out / "flights.jsonl", encoding="utf-8") as flights:
@@ -441,15 +446,16 @@ def write_trials(study, out: Path) -> None:
     atomic_write_text(out / "trials.csv", buffer.getvalue())
 
 
-def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
+def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig, out: Path,
+           journal: RowAppender) -> dict:
     """The chosen trial (module docstring) and the study's summary. Each check's outcome is kept in
-    ``checks.json``, so a resumed study does not check a trial twice."""
+    ``checks.json`` in ``out``, so a resumed study does not check a trial twice."""
     budget = [t for t in study.trials if t.value is not None][:config.trials]  # the first --trials complete ones
     ranked = sorted(budget, key=lambda t: (t.value, t.number))
     base = budget[0]
     candidates = ranked[:CANDIDATES]
     candidates += [base] if base not in candidates else []  # the base comes last
-    checks_file = config.out / CHECKS_FILE
+    checks_file = out / CHECKS_FILE
     checks = read_json(checks_file, "checks file") if checks_file.is_file() else {}
     validation = validation_scenarios(config.validation, config.seed)
     chosen, checked = None, []

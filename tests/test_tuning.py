@@ -181,3 +181,13 @@ def test_the_interpreted_path_flies_as_the_compiled_one(name):
     u_max = make_controller("lqr").params.u_max
     assert np.abs(vm.inputs[0] - compiled.inputs[0]).max() <= 1e-9 * u_max
     assert np.abs(vm.inputs - compiled.inputs).max() <= 1e-6 * u_max
+
+
+def test_a_study_folder_held_by_another_command_is_refused_and_left_alone(tmp_path):
+    from impc_gym.io import output_lock
+
+    out = tmp_path / "held"
+    with output_lock(out):
+        with pytest.raises(ValueError, match="in use by another command"):
+            tune(TuneConfig(out=out, progress=False, **TINY))
+    assert not out.exists()
