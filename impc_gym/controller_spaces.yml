@@ -12,6 +12,7 @@
 #               benchmark target), checked on the best trials in order
 #   space:      {field: {type: float|int|categorical, low, high, log | choices, why}}: each range fixed
 #               before any search, with its reason; the fields not listed keep the base's values.
+#   fixed:      (optional) {field: {value, why}}: set on the base for every trial and in the preset.
 # Adding a controller is one entry here (plus its settings dataclass, if it is a new one).
 
 lqr:
@@ -40,6 +41,8 @@ mpc:
   base: damped
   compile: false
   agreement: true
+  fixed:
+    outer_iterations: {value: 50, why: "the space's wider cones and lighter yaw weights make hard steps need more Gauss-Newton iterations than damped's 20 (benchmarks/bench.py's paper flight: a solve stopped at 20 strayed 2.9e-3 u_max from IPOPT); a solve stops at step_tol, so a cap that is not reached costs nothing"}
   space:
     velocity_weight: {type: float, low: 0.01, high: 0.3, log: true,
                       why: "velocity weight, round 2's grid (0.02-0.15) widened by a factor 2 at both ends"}

@@ -122,6 +122,7 @@ class ControllerSpace:
         compile: compile each trial's functions to C (else CasADi's virtual machine, same numbers).
         agreement: the chosen trial must pass the IPOPT agreement check (cascade entries only).
         space: ``{field: distribution}`` (:func:`impc_gym.sweeps.suggest`'s), each with its ``why``.
+        fixed: ``{field: value}`` set on the base for every trial and in the preset, not searched.
     """
 
     name: str
@@ -131,14 +132,15 @@ class ControllerSpace:
     compile: bool
     agreement: bool
     space: dict
+    fixed: dict = dataclasses.field(default_factory=dict)
 
     def settings(self, params: dict) -> MPCSettings | NMPCSettings:
-        """The settings of a trial: the base preset with ``params`` (searched fields) replaced."""
-        return dataclasses.replace(FAMILIES[self.family][1][self.base], **params)
+        """The settings of a trial: the base preset with the fixed fields and ``params`` (searched) replaced."""
+        return dataclasses.replace(FAMILIES[self.family][1][self.base], **self.fixed, **params)
 
     def base_params(self) -> dict:
         """The base's value of every searched field, as the controller flies it (trial 0)."""
-        flown = flown_settings(self.controller, FAMILIES[self.family][1][self.base])
+        flown = flown_settings(self.controller, self.settings({}))
         return {name: getattr(flown, name) for name in self.space}
 
 
@@ -158,8 +160,8 @@ def load_spaces(path: str | Path = SPACES_FILE, only: str | None = None) -> dict
         if only is not None and name != only:
             continue
         where = f"{path}: {name}"
-        if not isinstance(entry, dict) or set(entry) != set(ENTRY_KEYS):
-            raise ValueError(f"{where}: must have exactly the fields {list(ENTRY_KEYS)}")
+        if not isinstance(entry, dict) or not set(ENTRY_KEYS) <= set(entry) <= {*ENTRY_KEYS, "fixed"}:
+            raise ValueError(f"{where}: must have the fields {list(ENTRY_KEYS)} (and optionally fixed)")
         if entry["controller"] not in CONTROLLERS:
             raise ValueError(f"{where}: controller must be one of {list(CONTROLLERS)}, got {entry['controller']!r}")
         if entry["settings"] not in FAMILIES:
@@ -183,9 +185,21 @@ def load_spaces(path: str | Path = SPACES_FILE, only: str | None = None) -> dict
             if not isinstance(spec, dict) or not isinstance(spec.get("why"), str) or not spec["why"].strip():
                 raise ValueError(f"{where}: space: {field}: why must give the range's reason in one line")
             check_distribution(f"{where}: space: {field}", {k: v for k, v in spec.items() if k != "why"})
+        fixed = entry.get("fixed") or {}
+        if not isinstance(fixed, dict) or set(fixed) & set(space):
+            raise ValueError(f"{where}: fixed must map fields that are not searched to {{value, why}}")
+        for field, spec in fixed.items():
+            if field not in known or not isinstance(spec, dict) or set(spec) != {"value", "why"} \
+                    or not isinstance(spec["why"], str) or not spec["why"].strip():
+                raise ValueError(f"{where}: fixed: {field}: must be a {cls.__name__} field with a value and its why")
         controller_space = ControllerSpace(name, entry["controller"], entry["settings"], entry["base"],
                                            entry["compile"], entry["agreement"],
-                                           {k: {f: v for f, v in s.items() if f != "why"} for k, s in space.items()})
+                                           {k: {f: v for f, v in s.items() if f != "why"} for k, s in space.items()},
+                                           {k: s["value"] for k, s in fixed.items()})
+        try:
+            controller_space.settings({})
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}: fixed: {e}") from None
         for field, value in controller_space.base_params().items():
             if not in_distribution(value, controller_space.space[field]):
                 raise ValueError(f"{where}: space: {field}: the base's value {value!r} is outside the range")
@@ -480,7 +494,8 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
                         "--seed", str(config.seed), "--out", str(config.out)])
     return {
         "controller": space.name, "preset": PRESET_NAMES[space.controller], "family": space.family,
-        "base": space.base, "command": command, "trials": config.trials, "scenarios": len(scenarios),
+        "base": space.base, "fixed": space.fixed, "command": command, "trials": config.trials,
+        "scenarios": len(scenarios),
         "flights": config.trials * len(scenarios), "validation_scenarios": len(validation),
         "objective": "mean settling time, s (unsettled: duration + "
                      f"{UNREACHED_PENALTY:g} s; crash: {CRASH_FACTOR:g} x duration)",
@@ -522,7 +537,8 @@ def preset_entry(summary: dict) -> str:
     study = {"command": summary["command"], "trials": summary["trials"], "scenarios": summary["scenarios"],
              "flights": summary["flights"], "objective": round(chosen["objective"], 4),
              "base_objective": round(summary["base_trial"]["objective"], 4)}
-    entry = {summary["family"]: {summary["preset"]: {"base": summary["base"], "fields": chosen["params"],
+    fields = {**summary["fixed"], **chosen["params"]}
+    entry = {summary["family"]: {summary["preset"]: {"base": summary["base"], "fields": fields,
                                                       "study": study}}}
     return yaml.safe_dump(entry, sort_keys=False, width=1000)
 

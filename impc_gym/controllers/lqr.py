@@ -3,7 +3,8 @@
 Each of the cascade's three sub-problems is replaced by an infinite-horizon discrete LQR on the same
 sub-model linearised at hover, with the MPC's weights (``q`` on the tracked output, ``velocity_weight``
 on the position's and altitude's rates as the MPC's velocity error, nothing on the angles' rates as
-the paper's Q; ``r`` on the input in the paper's normalised units):
+the paper's Q; ``r`` on the input in the paper's normalised units; weights of its own come from the
+tuning protocol, the ``"tuned_lqr"`` preset of :data:`~impc_gym.controllers.PRESETS`):
 
 * position, per axis: ``p'' = a - (A/m) p'``, input the horizontal acceleration correction (one
   normalised unit = the acceleration of one unit of the position MPC's tilt input, ``g * 2 max_tilt / 5``);
