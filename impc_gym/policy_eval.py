@@ -506,10 +506,19 @@ def _bound_row(index, scenario, intervals, budget, reward="flight_time") -> dict
 TASKS_FILE = "tasks.jsonl"
 
 
+def failed_flights(result: dict) -> int:
+    """How many flights of a task's result failed (an error row other than an unsolved bound, or a tuning
+    flight without a reward): such a result is journalled but not reused by ``resume``, which flies it
+    again (the failure may have been the machine's: a compile that broke, memory)."""
+    rows = sum(bool(r.get("error")) and r.get("method") != "bound" for r in result.get("rows", []))
+    return rows + sum(v is None for v in result.get("rewards", {}).values())
+
+
 class TaskJournal:
     """``tasks.jsonl`` in the output directory: one JSON line per finished task (``{"key": SHA-256 of
     the task, "result": ...}``), appended and fsynced as each finishes, so an interrupted evaluation
-    keeps what it flew and ``resume`` reuses the results of tasks with the same key."""
+    keeps what it flew and ``resume`` reuses the results of tasks with the same key, except those
+    with a failed flight (:func:`failed_flights`)."""
 
     def __init__(self, out: Path, resume: bool):
         self.path = out / TASKS_FILE
@@ -526,7 +535,8 @@ class TaskJournal:
             entry = parse_json(line, f"{self.path}: line {number}")
             if not (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("result"), dict)):
                 raise ValueError(f"{self.path}: line {number}: expected {{\"key\": ..., \"result\": {{...}}}}")
-            done[entry["key"]] = entry["result"]
+            if not failed_flights(entry["result"]):  # a task with a failed flight is flown again
+                done[entry["key"]] = entry["result"]
         if text and not text.endswith("\n"):
             # drop the cut line now, or the next append would continue it
             truncate_to(self.path, len(text.encode()) - len(lines[-1].encode()))

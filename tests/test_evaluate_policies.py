@@ -308,3 +308,18 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
             assert row["reward"] == pytest.approx(ret)
         else:
             assert row["reward"] < -scenario["duration"] <= ret + 1e-9
+
+
+def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_path):
+    from impc_gym import policy_eval as pe
+
+    journal = pe.TaskJournal(tmp_path, resume=False)
+    ok = {"kind": "test", "index": 0, "rows": [{"method": "mpc", "error": None}, {"method": "bound", "error": "cap"}]}
+    bad = {"kind": "test", "index": 1, "rows": [{"method": "nmpc", "error": "RuntimeError: no compiler"}]}
+    journal.record({"index": 0}, ok)
+    journal.record({"index": 1}, bad)
+    journal.record({"index": 2}, {"kind": "tune", "index": 2, "rewards": {"1": -2.0, "2.4": None}})
+    journal.close()
+    resumed = pe.TaskJournal(tmp_path, resume=True)
+    resumed.close()
+    assert list(resumed.done.values()) == [ok]

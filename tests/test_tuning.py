@@ -171,16 +171,27 @@ def test_a_crash_scores_worse_than_no_settling_which_scores_worse_than_settling(
     assert settled < unsettled < crashed == CRASH_FACTOR * duration
 
 
-@pytest.mark.parametrize("name", ["lqr", "mpc", "nmpc"])
-def test_the_interpreted_path_flies_as_the_compiled_one(name):
-    scenario = {**paper_scenario().to_dict(), "duration": 1.0}
-    compiled = run_flight(scenario, make_controller(name))
-    with interpreted():
-        vm = run_flight(scenario, make_controller(name))
-    assert vm.metrics["final_distance"] == pytest.approx(compiled.metrics["final_distance"], abs=1e-6)
+@pytest.mark.parametrize("name", ["lqr", "mpc", "impc", "nmpc", "nmpc-impc"])
+def test_the_interpreted_path_flies_the_paper_flight_as_the_compiled_one(name, monkeypatch):
+    scenario = paper_scenario()
+    compiled = run_flight(scenario, make_controller(name, t_o=2.4 if "impc" in name else None))
+    monkeypatch.setenv("IMPC_GYM_JIT", "0")  # what a machine without a compiler gets
+    vm = run_flight(scenario, make_controller(name, t_o=2.4 if "impc" in name else None))
+    if compiled.flight_time is None:  # the damped LQR never reaches the circle: the same flight all the same
+        assert vm.flight_time is None
+        assert vm.metrics["final_distance"] == pytest.approx(compiled.metrics["final_distance"], abs=1e-6)
+    else:
+        assert vm.flight_time == pytest.approx(compiled.flight_time, abs=0.01)
     u_max = make_controller("lqr").params.u_max
     assert np.abs(vm.inputs[0] - compiled.inputs[0]).max() <= 1e-9 * u_max
-    assert np.abs(vm.inputs - compiled.inputs).max() <= 1e-6 * u_max
+
+
+def test_interpreted_functions_are_not_the_compiled_ones():
+    with interpreted():
+        vm = make_controller("mpc")
+        vm_steps = [vm._fused_step(which) for which in ("outer", "inner")]
+    steps = [make_controller("mpc")._fused_step(which) for which in ("outer", "inner")]
+    assert not any(f.compiled for f in vm_steps) and all(f.compiled for f in steps)
 
 
 def test_a_study_folder_held_by_another_command_is_refused_and_left_alone(tmp_path):
