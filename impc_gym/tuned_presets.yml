@@ -20,6 +20,7 @@ cascade:
   tuned:
     base: damped
     fields:
+      outer_iterations: 50
       velocity_weight: 0.045386583874293944
       r: 0.009807356469179294
       horizon: 30
@@ -36,15 +37,15 @@ cascade:
   tuned_impc:
     base: tuned
     fields:
-      t_o: 0.5282628606012539
-      alpha: 0.26160772745382205
-      q_i: 6.2832158313561575
+      t_o: 0.5366444109983246
+      alpha: 0.22913581864872176
+      q_i: 0.9430388296918821
     study:
       command: impc-tune --controller impc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-impc
       trials: 40
       scenarios: 20
       flights: 800
-      objective: 2.13
+      objective: 2.137
       base_objective: 2.191
 nmpc:
   tuned:
