@@ -250,7 +250,7 @@ def import_optuna():
     try:
         import optuna
     except ImportError as e:
-        raise ImportError("--tune needs Optuna: pip install 'impc-gym[tune]'") from e
+        raise ImportError("train.py --tune and impc-tune need Optuna: pip install 'impc-gym[tune]'") from e
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     return optuna
 

@@ -233,9 +233,10 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     assert str(venv) in found.stdout  # the installed copy, not the checkout
     run([str(venv / "bin" / "python"), "-c", "from impc_gym import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
-    run([str(venv / "bin" / "impc-tune"), "--controller", "lqr", "--trials", "1", "--scenarios", "random:1",
-         "--out", "T", "--no-progress"], cwd=elsewhere)  # the controller spaces and tuned presets are shipped
-    assert "tuned_lqr" in (elsewhere / "T" / "preset.yml").read_text()
+    run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.tuning import load_spaces; from impc_gym.controllers import "
+         "NMPC_PRESETS, PRESETS; assert len(load_spaces()) == 5 and 'tuned_impc' in PRESETS and 'tuned' in NMPC_PRESETS"],
+        cwd=elsewhere)  # the controller spaces and the tuned presets are shipped (a study needs the tune extra)
     print(f"fresh venv + pip install .: {installed:.1f} s; all: {time.time() - t0:.1f} s")
 
 
