@@ -129,7 +129,7 @@ def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None)
 
 def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
     """``paper``, ``random:N`` or a JSON file (a list of scenario dicts, or ``{"scenarios": [...]}``)."""
-    from impc_gym.scenarios import Scenario, paper_scenario
+    from impc_gym.scenarios import paper_scenario
 
     if spec == "paper":
         return [paper_scenario().to_dict()]
@@ -141,9 +141,16 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
         if not 1 <= n <= MAX_SCENARIOS:
             raise ValueError(f"--scenarios {spec!r}: N must be in [1, {MAX_SCENARIOS}]")
         return random_scenarios(n, seed, TEST_STREAM, sampler)
-    path = Path(spec)
-    if not path.is_file():
+    if not Path(spec).is_file():
         raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
+    return scenario_file(Path(spec))
+
+
+def scenario_file(path: Path) -> list[dict]:
+    """The scenario dicts of a JSON file (a list, or ``{"scenarios": [...]}``), each checked by
+    :meth:`~impc_gym.scenarios.Scenario.from_dict`; errors name the file and the item."""
+    from impc_gym.scenarios import Scenario
+
     data = read_json(path, "scenario file")
     if isinstance(data, dict) and "scenarios" in data:
         data = data["scenarios"]

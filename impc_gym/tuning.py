@@ -85,7 +85,8 @@ from impc_gym.io import (
     strict_json,
 )
 from impc_gym.parallel import Backend, import_ray, map_tasks
-from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
+from impc_gym.policy_eval import random_scenarios, scenario_file
+from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight
 from impc_gym.sweeps import check_distribution, import_optuna, suggest
 
@@ -239,28 +240,18 @@ def tuning_scenarios(spec: str, seed: int) -> list[dict]:
         count = spec.split(":", 1)[1]
         if not count.isdigit() or not 1 <= int(count) <= MAX_SCENARIOS:
             raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N in [1, {MAX_SCENARIOS}]")
-        rng = seeding.stream_rng(seed, seeding.TUNE)
-        sampler = ScenarioSampler()
-        return [sampler.sample(rng).to_dict() for _ in range(int(count))]
+        return random_scenarios(int(count), seed, seeding.TUNE)
     path = Path(spec)
     if not path.is_file():
         raise ValueError(f"--scenarios {spec!r}: not random:N or an existing JSON file")
-    data = read_json(path, "scenario file")
-    if isinstance(data, dict) and "scenarios" in data:
-        data = data["scenarios"]
-    if not isinstance(data, list) or not data or len(data) > MAX_SCENARIOS:
+    scenarios = scenario_file(path)
+    if len(scenarios) > MAX_SCENARIOS:
         raise ValueError(f"{path}: expected a JSON list of 1 to {MAX_SCENARIOS} scenario dicts")
-    out = []
-    for index, item in enumerate(data):
-        try:
-            scenario = Scenario.from_dict(item).to_dict()
-        except ValueError as e:
-            raise ValueError(f"{path}: scenario [{index}]: {e}") from None
+    for index, scenario in enumerate(scenarios):
         if is_paper_circle(scenario):
             raise ValueError(f"{path}: scenario [{index}]: the paper circle is an evaluation scenario; "
                              "tuning never sees it")
-        out.append(scenario)
-    return out
+    return scenarios
 
 
 # ---------------------------------------------------------------------------------------------- flights
@@ -508,9 +499,7 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
 
 def validation_scenarios(count: int, seed: int) -> list[dict]:
     """The validation set: ``count`` scenarios of the default sampler from the VALIDATE stream of ``seed``."""
-    rng = seeding.stream_rng(seed, seeding.VALIDATE)
-    sampler = ScenarioSampler()
-    return [sampler.sample(rng).to_dict() for _ in range(count)]
+    return random_scenarios(count, seed, seeding.VALIDATE)
 
 
 def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
