@@ -30,7 +30,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from impc_gym.io import atomic_write_text, read_json
+from impc_gym.utils.files import atomic_write_text, read_json
 
 FORMAT = "impc_gym.agents"
 FORMAT_VERSION = 1

@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import ActionMap, Agent, Callback, check_int, check_number, check_seed, state_array
-from impc_gym.io import atomic_file, parse_json, read_zip_member
+from impc_gym.utils.files import atomic_file, parse_json, read_zip_member
 
 META_NAME = "impc_agent.json"
 PARAMS_NAME = "parameters.pt"

@@ -36,7 +36,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from impc_gym.io import parse_json
+from impc_gym.utils.files import parse_json
 
 DATA_NAME = "data"
 POLICY_NAME = "policy.pth"

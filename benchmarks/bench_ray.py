@@ -7,7 +7,7 @@ Usage::
     python benchmarks/bench_ray.py --json
 
 The work is evaluate.py's t_o sweep task (:func:`impc_gym.policy_eval._run_task`, kind ``tune``: IMPC
-flights that stop at the first reach, reward per t_o), run by :func:`impc_gym.parallel.map_tasks`:
+flights that stop at the first reach, reward per t_o), run by :func:`impc_gym.utils.parallel.map_tasks`:
 
 * ``sweep``: ``--flights`` flights, each its own task (the finest grain, the hardest case for Ray):
   random scenarios (seed stream TEST of ``--seed``) x the fixed t_o grid. Flown with ``--workers``
@@ -42,8 +42,8 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import impc_gym  # noqa: F401
 
-from impc_gym import parallel
 from impc_gym import policy_eval as pe
+from impc_gym.utils import parallel
 
 
 def sweep_tasks(flights: int, seed: int, t_os) -> list[dict]:

@@ -62,11 +62,11 @@ def bounded(kind, low, high=None, low_open=False):
 
 def build_parser() -> argparse.ArgumentParser:
     from impc_gym import policy_eval as pe
-    from impc_gym.io import folder_argument
-    from impc_gym.parallel import MAX_WORKERS
     from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS
     from impc_gym.scenarios import MAX_SCENARIOS
     from impc_gym.seeding import MAX_SEED
+    from impc_gym.utils.files import folder_argument
+    from impc_gym.utils.parallel import MAX_WORKERS
 
     parser = argparse.ArgumentParser(
         description="Reproduce the paper's experiment (default) and write tables and figures.",
@@ -137,10 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_paper(args: argparse.Namespace) -> dict:
-    """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.io.output_lock`) and
+    """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.utils.files.output_lock`) and
     checked writable before anything flies."""
-    from impc_gym.io import check_writable_dir, output_lock
     from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
+    from impc_gym.utils.files import check_writable_dir, output_lock
 
     base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS,
                                      "sweep_t_os": SWEEP_T_OS}
@@ -194,7 +194,7 @@ def run_policies(args: argparse.Namespace) -> dict:
 def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
     """``mode(args)`` with every user error (a ``ValueError``, a missing extra, the disk's ``OSError``)
     one line and exit code 2 (``SystemExit``)."""
-    from impc_gym.io import os_error_text
+    from impc_gym.utils.files import os_error_text
 
     try:
         mode(args)

@@ -44,9 +44,9 @@ from typing import Any
 
 import numpy as np
 
-from impc_gym.io import atomic_write_text, check_output, holds_output, prepare_output, strict_json
-from impc_gym.progress import save_figure
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
+from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
+from impc_gym.utils.progress import save_figure
 
 ACTIONS = ("t_o", "schedule")
 DEFAULT_T_O_STEP = 0.25
@@ -263,7 +263,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         spec: ``random:N`` (drawn from the env config's sampler), ``paper`` or a JSON scenario file, as
             :func:`impc_gym.policy_eval.load_scenarios`.
         seed: seed of ``random:N`` (the TEST stream), of the halves' split and of the bootstrap.
-        out_dir: output directory, held for the whole call (:func:`impc_gym.io.output_lock`); one
+        out_dir: output directory, held for the whole call (:func:`impc_gym.utils.files.output_lock`); one
             holding a landscape is refused unless ``resume`` (reuse its ``tasks.jsonl``) or
             ``overwrite`` (move it aside to ``<out>.old-N`` once every input is checked).
         env_kwargs: ``scenario_sampler``, ``controller`` (``"cascade"`` or ``"nmpc"``) and
@@ -271,7 +271,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
         t_o_step: step of the ``t_o`` grid, s.
         workers: processes of :func:`~impc_gym.policy_eval.run_tasks`, or the CPUs of a local Ray.
-        backend: ``"process"`` or ``"ray"`` (:mod:`impc_gym.parallel`; one task per scenario, its
+        backend: ``"process"`` or ``"ray"`` (:mod:`impc_gym.utils.parallel`; one task per scenario, its
             whole grid); the curves do not depend on it.
         address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
     """
@@ -450,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
     directories (their ``summary.json``), nothing flown."""
     import argparse
 
-    from impc_gym.io import read_json
+    from impc_gym.utils.files import read_json
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("dirs", nargs="+", help="output directories of evaluate.py --landscape")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_gym.progress import save_figure
+from impc_gym.utils.progress import save_figure
 
 
 def running_mean(values: np.ndarray, window: int) -> np.ndarray:

@@ -49,7 +49,7 @@ Seed streams (:mod:`impc_gym.seeding`). ``random:N`` with seed ``S`` draws from
 ``SeedSequence(S, spawn_key=(TUNE_STREAM,))``; ``train.py``'s streams have other first spawn-key
 words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
-Parallelism: scenarios are independent tasks of :func:`impc_gym.parallel.map_tasks` (a process pool,
+Parallelism: scenarios are independent tasks of :func:`impc_gym.utils.parallel.map_tasks` (a process pool,
 or Ray on this machine or a cluster) whose module-level worker :func:`_run_task` builds its
 controllers once per process; every flight resets its controller, so the rows do not depend on the
 backend, the number of workers or the order of the tasks.
@@ -76,7 +76,9 @@ from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS,
 from impc_gym.controllers import make_controller
 from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.envs.base import resolve_settings
-from impc_gym.io import (
+from impc_gym.rewards import DEFAULT_REWARD
+from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
     check_output,
@@ -89,9 +91,7 @@ from impc_gym.io import (
     strict_json,
     truncate_to,
 )
-from impc_gym.progress import progress_bar, save_figure
-from impc_gym.rewards import DEFAULT_REWARD
-from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.utils.progress import progress_bar, save_figure
 
 DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
 ORACLE_RANGE = (0.5, 10.0)
@@ -562,7 +562,7 @@ class TaskJournal:
 
 def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journal: TaskJournal | None = None,
               backend: str = "process", address: str | None = None) -> list[dict]:
-    """Results of :func:`_run_task` in task order, run by :func:`impc_gym.parallel.map_tasks`.
+    """Results of :func:`_run_task` in task order, run by :func:`impc_gym.utils.parallel.map_tasks`.
 
     Args:
         tasks: the task dicts (see :func:`_run_task`).
@@ -574,7 +574,7 @@ def run_tasks(tasks: list[dict], workers: int, progress: bool, desc: str, journa
         backend: ``"process"`` or ``"ray"``.
         address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
     """
-    from impc_gym.parallel import Backend, map_tasks
+    from impc_gym.utils.parallel import Backend, map_tasks
 
     where = Backend(backend, workers, address)
     bar = progress_bar(len(tasks), desc, "scenario", progress)
@@ -866,16 +866,16 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     ``controller_settings``, as ``--env-config``) default to those the runs were trained with: the
     random scenarios are drawn from that sampler and every controller flies those settings.
 
-    ``out_dir`` is held for the whole call (:func:`impc_gym.io.output_lock`) and checked writable
+    ``out_dir`` is held for the whole call (:func:`impc_gym.utils.files.output_lock`) and checked writable
     before anything flies; each finished scenario goes to its ``tasks.jsonl`` at once
     (:class:`TaskJournal`), keyed by the task with the content hashes of the policies and of the
     resolved configuration. An ``out_dir`` holding an evaluation is refused unless ``resume`` (reuse
     its finished tasks) or ``overwrite`` (move it aside to ``<out>.old-N``, once every input is checked).
     ``results.json`` is strict JSON (non-finite values written as null and listed under ``nonfinite``).
     ``backend`` (``"process"`` or ``"ray"``), ``workers`` and ``address`` say where the scenarios fly
-    (:class:`impc_gym.parallel.Backend`); the rows are the same on every backend."""
+    (:class:`impc_gym.utils.parallel.Backend`); the rows are the same on every backend."""
     from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
-    from impc_gym.parallel import Backend, import_ray
+    from impc_gym.utils.parallel import Backend, import_ray
 
     where = Backend(backend, workers, address)
     if where.name == "ray":

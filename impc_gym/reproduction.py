@@ -44,9 +44,9 @@ from impc_gym import baselines
 from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.progress import progress_bar, save_figure
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
+from impc_gym.utils.progress import progress_bar, save_figure
 
 PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
 SWEEP_T_OS = tuple(0.25 * k for k in range(1, 41))

@@ -5,7 +5,7 @@
     impc-train --agent linucb --random-scenarios --steps 600 --tune 20 --out runs/linucb-tune --resume  # continue the study
 
 Every run is an ordinary ``train.py`` run (:func:`impc_gym.train.run`) in its own folder, flown as a
-task of :func:`impc_gym.parallel.map_tasks` (``--backend process`` with ``--workers`` processes, or
+task of :func:`impc_gym.utils.parallel.map_tasks` (``--backend process`` with ``--workers`` processes, or
 ``--backend ray`` on a local Ray or the cluster at ``--address``). Each run is scored by its *final
 evaluation*: the last row of its ``eval.csv``, the greedy policy on the run's held-out scenarios
 (``--eval-episodes`` of them from the EVAL seed stream, never trained on); ``--eval-every`` defaults
@@ -46,7 +46,7 @@ from typing import Any
 
 import yaml
 
-from impc_gym.io import atomic_write_text, check_output, output_lock, prepare_output, read_yaml, strict_json
+from impc_gym.utils.files import atomic_write_text, check_output, output_lock, prepare_output, read_yaml, strict_json
 
 SEARCH_SPACES = Path(__file__).resolve().parent / "search_spaces.yml"
 DISTRIBUTIONS = {"float": ("low", "high", "log"), "int": ("low", "high", "log"), "categorical": ("choices",)}
@@ -68,7 +68,7 @@ def final_evaluation(out: Path) -> dict:
 
 
 def run_one(task: dict) -> dict:
-    """A task of :func:`impc_gym.parallel.map_tasks`: the train.py run of ``task["args"]`` (a dict of
+    """A task of :func:`impc_gym.utils.parallel.map_tasks`: the train.py run of ``task["args"]`` (a dict of
     parsed command-line arguments), continued from its checkpoint when its folder holds one (a study
     resumed, or this task retried after its worker died), started again when it holds a run without
     one; returns ``{"summary": train's summary, "final": its final evaluation}``."""
@@ -112,7 +112,7 @@ def study_dir(args: argparse.Namespace, kind: str) -> Path:
 
 
 def backend_of(args: argparse.Namespace):
-    from impc_gym.parallel import Backend, import_ray
+    from impc_gym.utils.parallel import Backend, import_ray
 
     backend = Backend(args.backend, args.workers, args.address)
     if backend.name == "ray":
@@ -122,7 +122,7 @@ def backend_of(args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> dict:
     """``train.py --seeds`` or ``--tune`` of the parsed command line, its ``--out`` held for the whole
-    study (:func:`impc_gym.io.output_lock`); a folder holding anything is refused unless ``--resume``
+    study (:func:`impc_gym.utils.files.output_lock`); a folder holding anything is refused unless ``--resume``
     or ``--overwrite`` (which moves it aside once every input is checked)."""
     from impc_gym.train import held_files
 
@@ -139,9 +139,9 @@ def main(args: argparse.Namespace) -> dict:
 def seed_study(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
     """One run per seed of ``args.seeds`` and the summary across seeds (module docstring), in the
     study folder ``out``, which holds ``held`` (:func:`main`)."""
-    from impc_gym.parallel import map_tasks
     from impc_gym.policy_eval import bootstrap_mean
-    from impc_gym.progress import progress_bar
+    from impc_gym.utils.parallel import map_tasks
+    from impc_gym.utils.progress import progress_bar
 
     seeds = list(args.seeds)
     if len(set(seeds)) != len(seeds) or min(seeds) < 0 or len(seeds) > MAX_RUNS:
@@ -259,7 +259,7 @@ def search(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
     """The Optuna study of ``args.tune`` trials (module docstring) in the study folder ``out``, which
     holds ``held`` (:func:`main`); returns the best trial's record."""
     from impc_gym import train
-    from impc_gym.parallel import map_tasks
+    from impc_gym.utils.parallel import map_tasks
 
     optuna = import_optuna()
     if not 1 <= args.tune <= MAX_RUNS:

@@ -36,7 +36,7 @@ by one; a checkpoint is one unit: the model file of its step and ``checkpoint/st
 last, which names that file with its SHA-256, the step, the number of ``progress.csv`` rows and their
 SHA-256, and the env's random-number state. All configuration errors surface before anything is
 written. The run folder is held by one command at a time (``.<name>.lock`` beside it,
-:func:`impc_gym.io.output_lock`): a second command on it is refused at once, naming the first's
+:func:`impc_gym.utils.files.output_lock`): a second command on it is refused at once, naming the first's
 pid. Every count is bounded (:data:`LIMITS`: at most 10^9 steps, 100,000 held-out scenarios, 64 envs,
 seeds below 2^64), and every user error is one line with exit code 2.
 
@@ -96,7 +96,8 @@ from agents.base import check_int
 from impc_gym import seeding
 from impc_gym.envs.base import check_env_config, load_env_config
 from impc_gym.envs.flight_time import N_CONTEXT
-from impc_gym.io import (
+from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
     check_output,
@@ -109,8 +110,7 @@ from impc_gym.io import (
     read_yaml,
     truncate_to,
 )
-from impc_gym.progress import progress_bar
-from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.utils.progress import progress_bar
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -643,7 +643,7 @@ def main(argv=None) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """One run of the parsed command line ``args`` (see the module docstring); returns its summary.
-    The run folder is held (:func:`impc_gym.io.output_lock`) from before its state is first read to
+    The run folder is held (:func:`impc_gym.utils.files.output_lock`) from before its state is first read to
     the end, so a second command on it is refused instead of mixing its files with this one's."""
     # the command line's own errors first: they need no folder (a resumed run's config is in its folder)
     cfg = None if args.resume else resolve_config(args)

@@ -73,7 +73,11 @@ from impc_gym.controllers import (
     make_controller,
 )
 from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference
-from impc_gym.io import (
+from impc_gym.policy_eval import random_scenarios, scenario_file
+from impc_gym.scenarios import Scenario, paper_scenario
+from impc_gym.simulation import run_flight
+from impc_gym.sweeps import check_distribution, import_optuna, suggest
+from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
     check_output,
@@ -84,11 +88,7 @@ from impc_gym.io import (
     read_yaml,
     strict_json,
 )
-from impc_gym.parallel import Backend, import_ray, map_tasks
-from impc_gym.policy_eval import random_scenarios, scenario_file
-from impc_gym.scenarios import Scenario, paper_scenario
-from impc_gym.simulation import run_flight
-from impc_gym.sweeps import check_distribution, import_optuna, suggest
+from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 
 SPACES_FILE = Path(__file__).resolve().parent / "controller_spaces.yml"
 DEFAULT_TRIALS = 40
@@ -259,7 +259,7 @@ _BUILT: dict[str, Any] = {}
 
 
 def fly_task(task: dict) -> dict:
-    """A task of :func:`impc_gym.parallel.map_tasks`: one tuning flight. ``task``: ``controller``,
+    """A task of :func:`impc_gym.utils.parallel.map_tasks`: one tuning flight. ``task``: ``controller``,
     ``family``, ``fields`` (the trial's settings, a dict of fields), ``compile``, ``index`` and
     ``scenario``. The controller is built once per process and trial."""
     key = json.dumps([task["controller"], task["fields"], task["compile"]], sort_keys=True)
@@ -341,7 +341,7 @@ class TuneConfig:
 
 def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
     """Apply the output-folder rule to ``out``, the absolute path of ``config.out`` (module docstring,
-    :func:`impc_gym.io.check_output`) and write ``study.json``; returns the folder to write through."""
+    :func:`impc_gym.utils.files.check_output`) and write ``study.json``; returns the folder to write through."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a study folder")
     held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []

@@ -1,4 +1,4 @@
-"""impc_gym.parallel without Ray: results in task order on every process backend, failures handed to
+"""impc_gym.utils.parallel without Ray: results in task order on every process backend, failures handed to
 the caller, the Ray batch sizes, argument checks."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from impc_gym import parallel
+from impc_gym.utils import parallel
 
 
 def square_or_fail(task: int) -> int:

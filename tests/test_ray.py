@@ -13,8 +13,8 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
 
-from impc_gym import parallel  # noqa: E402
 from impc_gym import policy_eval as pe  # noqa: E402
+from impc_gym.utils import parallel  # noqa: E402
 
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.0},

@@ -23,8 +23,8 @@ from hypothesis import strategies as st
 
 import impc_gym  # noqa: F401
 from agents import load_agent
-from impc_gym.io import parse_json, read_json, read_yaml, strict_json
 from impc_gym.scenarios import Scenario
+from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
 from impc_gym import train  # noqa: E402

@@ -195,7 +195,7 @@ def test_interpreted_functions_are_not_the_compiled_ones():
 
 
 def test_a_study_folder_held_by_another_command_is_refused_and_left_alone(tmp_path):
-    from impc_gym.io import output_lock
+    from impc_gym.utils.files import output_lock
 
     out = tmp_path / "held"
     with output_lock(out):

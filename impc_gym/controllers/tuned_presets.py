@@ -15,7 +15,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from impc_gym.io import read_yaml
+from impc_gym.utils.files import read_yaml
 
 TUNED_PRESETS_FILE = Path(__file__).resolve().parents[1] / "tuned_presets.yml"
 FAMILIES = ("cascade", "nmpc")

@@ -14,11 +14,11 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, nmpc_settings_from, settings_from
-from impc_gym.io import read_yaml
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.simulation import SimConfig, check_start
+from impc_gym.utils.files import read_yaml
 
 T_O_RANGE = (0.5, 10.0)
 """Default range of the action ``t_o``, s: the paper's values (1 to 10 s) and a little below."""

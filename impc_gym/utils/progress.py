@@ -6,6 +6,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from impc_gym.utils.files import atomic_file
+
 
 class _Silent:
     """The part of tqdm's interface the commands use, doing nothing."""
@@ -34,8 +36,6 @@ def progress_bar(total: int, desc: str, unit: str, enabled: bool = True):
 def save_figure(fig, directory: Path, name: str) -> str:
     """Lay out, write ``directory / name`` (110 dpi, atomically) and close ``fig``; returns ``name``."""
     import matplotlib.pyplot as plt
-
-    from impc_gym.io import atomic_file
 
     fig.tight_layout()
     with atomic_file(Path(directory) / name, "wb") as f:

@@ -1,0 +1,1 @@
+"""Small utilities below every layer: atomic and checked files, progress bars, process pools."""
