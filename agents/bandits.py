@@ -1,6 +1,6 @@
 """Bandits over a grid of ``t_o`` values for ``impc_gym/FlightTime-v0``.
 
-Every arm is one ``t_o`` (seconds) of ``grid`` (default :data:`DEFAULT_GRID`); each episode pulls one
+Every arm is one ``t_o`` (seconds) of ``grid`` (default :data:`DEFAULT_T_O_GRID`); each episode pulls one
 arm, flies it and records the return (``-flight_time``, or the env's penalty). All of them first
 pull every arm once (round robin), then:
 
@@ -29,14 +29,13 @@ from abc import abstractmethod
 import numpy as np
 
 from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
-
-DEFAULT_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
+from impc_gym.schedule import DEFAULT_T_O_GRID
 
 
 class GridBandit(EpisodicAgent):
     """Shared statistics of the grid bandits: pulls, sum and sum of squares of returns per arm."""
 
-    def __init__(self, grid=DEFAULT_GRID, seed: int | None = None):
+    def __init__(self, grid=DEFAULT_T_O_GRID, seed: int | None = None):
         super().__init__(seed)
         if not isinstance(grid, (list, tuple, np.ndarray)) or len(grid) < 1:
             raise ValueError(f"hyperparameter grid must be a non-empty list of t_o values (s), got {grid!r}")
@@ -97,7 +96,7 @@ class GridBandit(EpisodicAgent):
 class EpsilonGreedy(GridBandit):
     name = "epsilon_greedy"
 
-    def __init__(self, grid=DEFAULT_GRID, epsilon: float = 0.1, decay: float = 1.0, seed: int | None = None):
+    def __init__(self, grid=DEFAULT_T_O_GRID, epsilon: float = 0.1, decay: float = 1.0, seed: int | None = None):
         super().__init__(grid, seed)
         self.epsilon, self.decay = check_number("epsilon", epsilon, 0.0, 1.0), check_number("decay", decay, 0.0, 1.0, True)
         self._hyperparams.update(epsilon=self.epsilon, decay=self.decay)
@@ -112,7 +111,7 @@ class EpsilonGreedy(GridBandit):
 class UCB1(GridBandit):
     name = "ucb"
 
-    def __init__(self, grid=DEFAULT_GRID, c: float = 1.0, reward_range=None, seed: int | None = None):
+    def __init__(self, grid=DEFAULT_T_O_GRID, c: float = 1.0, reward_range=None, seed: int | None = None):
         super().__init__(grid, seed)
         self.c = check_number("c", c, 0.0)
         if reward_range is not None:
@@ -157,7 +156,7 @@ class UCB1(GridBandit):
 class GaussianThompson(GridBandit):
     name = "thompson"
 
-    def __init__(self, grid=DEFAULT_GRID, mu0: float = -5.0, kappa0: float = 1e-3, alpha0: float = 1.0,
+    def __init__(self, grid=DEFAULT_T_O_GRID, mu0: float = -5.0, kappa0: float = 1e-3, alpha0: float = 1.0,
                  beta0: float = 1.0, seed: int | None = None):
         super().__init__(grid, seed)
         self.mu0, self.kappa0 = check_number("mu0", mu0), check_number("kappa0", kappa0, 0.0, low_open=True)
@@ -187,7 +186,7 @@ class LinUCB(GridBandit):
     name = "linucb"
     contextual = True
 
-    def __init__(self, grid=DEFAULT_GRID, alpha: float = 1.0, ridge: float = 1.0, reward_floor=None,
+    def __init__(self, grid=DEFAULT_T_O_GRID, alpha: float = 1.0, ridge: float = 1.0, reward_floor=None,
                  n_standardize: int = 200, seed: int | None = None):
         super().__init__(grid, seed)
         self.alpha, self.ridge = check_number("alpha", alpha, 0.0), check_number("ridge", ridge, 0.0, low_open=True)
@@ -278,4 +277,4 @@ class LinUCB(GridBandit):
 
 
 BANDITS: dict[str, type[GridBandit]] = {c.name: c for c in (EpsilonGreedy, UCB1, GaussianThompson, LinUCB)}
-__all__ = ["BANDITS", "DEFAULT_GRID", "EpsilonGreedy", "GaussianThompson", "GridBandit", "LinUCB", "UCB1"]
+__all__ = ["BANDITS", "EpsilonGreedy", "GaussianThompson", "GridBandit", "LinUCB", "UCB1"]

@@ -30,11 +30,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.files import atomic_write_text, read_json
 
 FORMAT = "impc_gym.agents"
 FORMAT_VERSION = 1
-DEFAULT_T_O_RANGE = (0.5, 10.0)
 
 Callback = Callable[[dict], Any]
 """Called after each finished episode with ``{"step", "reward", "flight_time", "t_o"}``."""
@@ -45,8 +45,8 @@ class ActionMap:
     """How ``t_o`` in seconds maps to the env's action: identity (``normalized=False``) or the
     linear map of ``[low, high]`` onto ``[-1, 1]`` of ``normalize_action=True``."""
 
-    low: float = DEFAULT_T_O_RANGE[0]
-    high: float = DEFAULT_T_O_RANGE[1]
+    low: float = T_O_RANGE[0]
+    high: float = T_O_RANGE[1]
     normalized: bool = False
 
     def __post_init__(self) -> None:
@@ -77,7 +77,7 @@ class ActionMap:
         space = getattr(env, "single_action_space", None) or env.action_space
         low, high = float(np.min(space.low)), float(np.max(space.high))
         if low == -1.0 and high == 1.0:
-            return cls(*DEFAULT_T_O_RANGE, True)
+            return cls(*T_O_RANGE, True)
         return cls(low, high, False)
 
     def to_env(self, t_o) -> np.ndarray:

@@ -38,9 +38,10 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from agents.base import DEFAULT_T_O_RANGE, ActionMap
+from agents.base import ActionMap
 from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
+from impc_gym.schedule import T_O_RANGE
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
 ACTION_KWARGS = ("normalize_action", "t_o_range")
@@ -159,7 +160,7 @@ def split_env_kwargs(kwargs: Any, source: str) -> tuple[ActionMap | None, dict]:
     action_map = None
     if any(k in kwargs for k in ACTION_KWARGS):
         try:
-            low, high = kwargs.get("t_o_range", DEFAULT_T_O_RANGE)
+            low, high = kwargs.get("t_o_range", T_O_RANGE)
             action_map = ActionMap(low, high, kwargs.get("normalize_action", False))
         except (TypeError, ValueError) as e:
             raise ValueError(f"{source}: env kwargs {dict((k, kwargs[k]) for k in ACTION_KWARGS if k in kwargs)}: "
@@ -174,7 +175,7 @@ def space_action_map(space: gym.spaces.Space, source: str) -> ActionMap:
         raise ValueError(f"--policy {source}: its action space {space} is not the envs' t_o, a Box of shape (1,)")
     low, high = float(space.low[0]), float(space.high[0])
     try:
-        return ActionMap(*DEFAULT_T_O_RANGE, True) if (low, high) == (-1.0, 1.0) else ActionMap(low, high, False)
+        return ActionMap(*T_O_RANGE, True) if (low, high) == (-1.0, 1.0) else ActionMap(low, high, False)
     except ValueError as e:
         raise ValueError(f"--policy {source}: its action space {space} is not one of t_o ({e})") from None
 
@@ -201,7 +202,7 @@ def _zoo_config(params: Path, model: Path) -> dict:
 
 def _zip_config(model: Path) -> dict:
     spaces = data_spaces(read_data(model), str(model))
-    envs = {env_id: _env_spaces(env_id, True, *DEFAULT_T_O_RANGE)[0] for env_id in ENV_IDS}
+    envs = {env_id: _env_spaces(env_id, True, *T_O_RANGE)[0] for env_id in ENV_IDS}
     found = [env_id for env_id, space in envs.items() if same_space(spaces[0], space)]
     if not found:
         theirs = "; ".join(f"{env_id}: {space}" for env_id, space in envs.items())

@@ -43,6 +43,7 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     import impc_gym  # noqa: F401
 
 from impc_gym import policy_eval as pe
+from impc_gym.schedule import DEFAULT_T_O_GRID
 from impc_gym.utils import parallel
 
 
@@ -93,7 +94,7 @@ def main(argv=None) -> dict:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     ray = parallel.import_ray()
-    tasks = sweep_tasks(args.flights, args.seed, pe.DEFAULT_T_O_GRID)
+    tasks = sweep_tasks(args.flights, args.seed, DEFAULT_T_O_GRID)
     pool, on_ray = parallel.Backend("process", args.workers), parallel.Backend("ray", args.workers)
     out: dict = {"flights": len(tasks), "workers": args.workers, "repeats": args.repeats}
 
@@ -143,7 +144,7 @@ def main(argv=None) -> dict:
                            "flight_ms_pool": round(1e3 * args.workers / out["flights_per_s"]["pool"], 1)}
 
         if args.big_flights:
-            grid = pe.oracle_grid(pe.DEFAULT_ORACLE_STEP, pe.DEFAULT_T_O_GRID)
+            grid = pe.oracle_grid(pe.DEFAULT_ORACLE_STEP, DEFAULT_T_O_GRID)
             scenarios = pe.random_scenarios(-(-args.big_flights // len(grid)), args.seed + 1)
             big = [{"kind": "tune", "index": i, "scenario": s, "fixed": grid, "controller_settings": {}}
                    for i, s in enumerate(scenarios)]

@@ -41,6 +41,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from impc_gym.schedule import DEFAULT_T_O_GRID
+
 QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
 
 
@@ -107,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--address", default=None, metavar="ADDR",
                      help="with --backend ray: the address of a running Ray cluster (e.g. HEAD:6379, or auto); "
                           "default: start a local Ray with --workers CPUs")
-    pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(pe.DEFAULT_T_O_GRID),
+    pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(DEFAULT_T_O_GRID),
                      help="fixed IMPC t_o baselines, s")
     pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=pe.DEFAULT_ORACLE_STEP,
                      help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")

@@ -45,12 +45,12 @@ from typing import Any
 import numpy as np
 
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
+from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.progress import save_figure
 
 ACTIONS = ("t_o", "schedule")
 DEFAULT_T_O_STEP = 0.25
-T_O_RANGE = (0.5, 10.0)
 SCHEDULE_T_OS = (0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0)
 SCHEDULE_ALPHAS = (0.25, 0.5, 1.0)
 """IMPC exponent rates of the schedule grid, 1/s (the paper's 0.5 in the middle)."""

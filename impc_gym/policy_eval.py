@@ -78,6 +78,7 @@ from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.envs.base import resolve_settings
 from impc_gym.rewards import DEFAULT_REWARD
 from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.schedule import DEFAULT_T_O_GRID, T_O_RANGE
 from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
@@ -93,8 +94,6 @@ from impc_gym.utils.files import (
 )
 from impc_gym.utils.progress import progress_bar, save_figure
 
-DEFAULT_T_O_GRID = (0.5, 1.0, 1.5, 2.0, 2.4, 3.0, 4.0, 5.0, 7.0, 10.0)
-ORACLE_RANGE = (0.5, 10.0)
 DEFAULT_ORACLE_STEP = 0.1
 MAX_GRID_POINTS = 1000
 """Most ``t_o`` values of a grid (the oracle's, the fixed one, the landscape's): each is a flight per
@@ -189,7 +188,7 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     return dict(chosen)
 
 
-def grid_intervals(step: float, option: str, span: tuple[float, float] = ORACLE_RANGE) -> int:
+def grid_intervals(step: float, option: str, span: tuple[float, float] = T_O_RANGE) -> int:
     """The intervals of a ``t_o`` grid of ``step`` over ``span``; ``ValueError`` naming ``option`` when
     the step is not a positive number or the grid would have more than :data:`MAX_GRID_POINTS` points."""
     if isinstance(step, bool) or not (isinstance(step, numbers.Real) and math.isfinite(step) and step > 0):
@@ -202,8 +201,8 @@ def grid_intervals(step: float, option: str, span: tuple[float, float] = ORACLE_
 
 
 def oracle_grid(step: float, fixed: tuple[float, ...] | list[float]) -> list[float]:
-    """The oracle's ``t_o`` grid: :data:`ORACLE_RANGE` in steps of ``step`` with the ``fixed`` grid added."""
-    lo, hi = ORACLE_RANGE
+    """The oracle's ``t_o`` grid: :data:`T_O_RANGE` in steps of ``step`` with the ``fixed`` grid added."""
+    lo, hi = T_O_RANGE
     n = grid_intervals(step, "--oracle-step")
     grid = {round(lo + i * step, 10) for i in range(n + 1)} | {round(float(t), 10) for t in fixed}
     return sorted(grid)
@@ -838,7 +837,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
             if pr:
                 x, y = np.array(pr).T
                 ax.scatter(x, y, s=12, alpha=0.6)
-            ax.plot(ORACLE_RANGE, ORACLE_RANGE, "k--", lw=0.8)
+            ax.plot(T_O_RANGE, T_O_RANGE, "k--", lw=0.8)
             ax.set_xlabel("oracle t_o (s)")
             ax.set_ylabel("policy t_o (s)")
             ax.set_title(p, fontsize=9)

@@ -17,16 +17,10 @@ from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, nmp
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
+from impc_gym.schedule import ALPHA_RANGE, Q_I_RANGE, T_O_RANGE
 from impc_gym.simulation import SimConfig, check_start
 from impc_gym.utils.files import read_yaml
 
-T_O_RANGE = (0.5, 10.0)
-"""Default range of the action ``t_o``, s: the paper's values (1 to 10 s) and a little below."""
-ALPHA_RANGE = (0.1, 2.0)
-"""Range of ``alpha`` (1/s) in the ``"schedule"`` action: the paper's 0.5 with a factor 5 down and 4 up
-(at 2 /s and ``t_o = 10`` s the early weight ``e^(alpha t_o)`` is already 5e8 times ``Q_i``)."""
-Q_I_RANGE = (0.1, 10.0)
-"""Range of ``Q_i`` in the ``"schedule"`` action: a decade either side of the default 1."""
 ACTIONS = ("t_o", "schedule")
 
 RESET_OPTIONS = ("scenario",)
