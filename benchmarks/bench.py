@@ -12,7 +12,7 @@ Figures (all on one core, in this process, medians over ``--repeats``):
   ``J_i``); ``paper_literal_impc_flight_ms`` the IMPC flight with the ``paper_literal`` preset, the
   machine's yardstick whatever the protocol;
 * ``reference_impc_flight_ms``: the same IMPC flight with every sub-problem solved by IPOPT
-  (:class:`~impc_gym.controllers.reference.ReferenceCascadeMPC`, tolerance 1e-12), and
+  (:class:`~impc_gym.controllers.cascade.ipopt_reference.ReferenceCascadeMPC`, tolerance 1e-12), and
   ``speedup_vs_ipopt`` = reference / fast, both measured here;
 * ``max_input_diff``: replaying the IPOPT flight, the fast solver is handed the reference's state
   and memory at every control step; the largest input difference, as a fraction of ``u_max``;
@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.controllers import MPCSettings, flown_settings, make_controller, settings_from  # noqa: E402
-from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
+from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
 from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 

@@ -12,7 +12,7 @@ Figures (one core, in this process; flight times are medians over ``--repeats``)
   ``t_o = 2.4``; ``tuned``: the tuned presets, IMPC its best fixed ``J_i``);
   ``paper_literal_impc_flight_ms`` the cascade's ``paper_literal`` IMPC flight, the machine's yardstick;
 * ``reference_impc_flight_ms``: the same IMPC flight with every control step's problem solved by IPOPT
-  to convergence (:class:`~impc_gym.controllers.nmpc.ReferenceNMPC`), and ``speedup_vs_ipopt`` =
+  to convergence (:class:`~impc_gym.controllers.nmpc.ipopt_reference.ReferenceNMPC`), and ``speedup_vs_ipopt`` =
   reference / fast;
 * ``flight_time_fast``, ``flight_time_ipopt``, ``flight_time_difference``: the two closed loops' first
   crossings on the paper circle (8 s), and ``closed_loop_max_input_diff`` their largest input
@@ -40,7 +40,7 @@ from bench import five_second_paper, flight_ms, step_us  # noqa: E402
 
 from impc_gym.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
-from impc_gym.controllers.nmpc import ReferenceNMPC  # noqa: E402
+from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC  # noqa: E402
 from impc_gym.scenarios import paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 

@@ -275,7 +275,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             whole grid); the curves do not depend on it.
         address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
     """
-    from impc_gym.controllers.settings import preset_name
+    from impc_gym.controllers.cascade.settings import preset_name
     from impc_gym.envs.base import resolve_controller, resolve_sampler
     from impc_gym.envs.flight_time import context_features
     from impc_gym.policy_eval import TASKS_FILE, TaskJournal, load_scenarios, run_tasks

@@ -74,7 +74,7 @@ import numpy as np
 from impc_gym import seeding
 from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES, flight_score
 from impc_gym.controllers import make_controller
-from impc_gym.controllers.settings import MPCSettings, preset_name
+from impc_gym.controllers.cascade.settings import MPCSettings, preset_name
 from impc_gym.envs.base import resolve_settings
 from impc_gym.rewards import DEFAULT_REWARD
 from impc_gym.scenarios import MAX_SCENARIOS

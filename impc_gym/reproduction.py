@@ -3,7 +3,7 @@
 :func:`reproduce_paper` flies the paper's scenario (a 5 m circle of period 5 s at 0.5 m altitude,
 start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of the paper, for each
 controller preset (``damped``, the default, and ``paper_literal``, the paper's cascade read
-literally; :mod:`impc_gym.controllers.settings`) and for the full-state NMPC and its IMPC (row group
+literally; :mod:`impc_gym.controllers.cascade.settings`) and for the full-state NMPC and its IMPC (row group
 ``nmpc``: its MPC and IMPC columns are ``make_controller("nmpc")`` and ``"nmpc-impc"``, no LQR), sweeps IMPC's ``t_o`` on a fine grid (0.25 s), solves
 the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
 

@@ -72,7 +72,7 @@ from impc_gym.controllers import (
     flown_settings,
     make_controller,
 )
-from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference
+from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
 from impc_gym.policy_eval import random_scenarios, scenario_file
 from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight

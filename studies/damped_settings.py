@@ -90,7 +90,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import make_controller, settings_from  # noqa: E402
-from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
+from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
 from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 

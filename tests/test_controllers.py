@@ -11,10 +11,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
-from impc_gym.controllers.formulation import block_starts, impc_weight
-from impc_gym.controllers.identification import identified_response
+from impc_gym.controllers.cascade.identification import identified_response
+from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
+from impc_gym.controllers.cascade.problem import block_starts
+from impc_gym.controllers.impc import impc_weight
+from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.observer import initial_estimate
-from impc_gym.controllers.reference import IpoptSubProblem, ReferenceCascadeMPC, max_input_difference
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario

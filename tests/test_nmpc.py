@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from impc_gym.controllers import NMPController, NMPCSettings, make_controller
-from impc_gym.controllers.nmpc import ReferenceNMPC, condensed_gauss_newton_model
+from impc_gym.controllers.nmpc.controller import condensed_gauss_newton_model
+from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, paper_scenario

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from impc_gym.codegen import compiled
-from impc_gym.controllers.reference import IpoptSubProblem
+from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.solver import NewtonSolver, SubProblem, active_set_box_qp, box_qp_enumeration
 
 SIZES = (4, 12, 36)

@@ -1,16 +1,22 @@
-"""Controllers: LQR, standard MPC and IMPC (the paper's three-MPC cascade), the full-state NMPC and its
-IMPC (one 12-state problem over the rotor inputs), and a factory by name."""
+"""Controllers: LQR, standard MPC and IMPC (the paper's three-MPC cascade, :mod:`.cascade`), the
+full-state NMPC and its IMPC (one 12-state problem over the rotor inputs, :mod:`.nmpc`), and a factory
+by name.
+
+Beside the two families sit what they share: the controller interface (:mod:`.base`), the IMPC
+term (:mod:`.impc`), the feed-forward tilt and tilt cone (:mod:`.tilt`), packed inputs
+(:mod:`.layout`), the observer, the fast solver and its IPOPT yardstick (:mod:`.ipopt`), the tuned
+presets' file, and the LQR baseline."""
 
 from __future__ import annotations
 
 import dataclasses
 
 from impc_gym.controllers.base import Controller, SolverStats
-from impc_gym.controllers.cascade import CascadeMPC
+from impc_gym.controllers.cascade.controller import CascadeMPC
+from impc_gym.controllers.cascade.settings import PRESETS, AttitudeResponse, MPCSettings, settings_from
 from impc_gym.controllers.lqr import LQRController
-from impc_gym.controllers.nmpc import NMPController
-from impc_gym.controllers.nmpc_problem import NMPC_PRESETS, NMPCSettings, nmpc_settings_from
-from impc_gym.controllers.settings import PRESETS, AttitudeResponse, MPCSettings, settings_from
+from impc_gym.controllers.nmpc.controller import NMPController
+from impc_gym.controllers.nmpc.settings import NMPC_PRESETS, NMPCSettings, nmpc_settings_from
 from impc_gym.plant import QuadrotorParams
 
 CONTROLLERS = ("lqr", "mpc", "impc", "nmpc", "nmpc-impc")

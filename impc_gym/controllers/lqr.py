@@ -29,9 +29,9 @@ import scipy.signal
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
-from impc_gym.controllers.formulation import CascadeProblems
+from impc_gym.controllers.cascade.problem import CascadeProblems
+from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import ForceObserver
-from impc_gym.controllers.settings import MPCSettings
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
 from impc_gym.scenarios import TargetTable
 

@@ -1,8 +1,8 @@
 """The runtime of the full-state NMPC and its IMPC: one problem over the four rotor inputs, solved every
-control step by real-time iteration, and the IPOPT reference that solves the same problem to convergence.
+control step by real-time iteration.
 
 Real-time iteration (as acados' RTI): each control step makes Gauss-Newton iterations on the problem
-of :mod:`impc_gym.controllers.nmpc_problem`, from the previous step's solution shifted by one control
+of :mod:`impc_gym.controllers.nmpc.problem`, from the previous step's solution shifted by one control
 period: one, and more (at most ``NMPCSettings.iterations``) while a step exceeds
 ``NMPCSettings.step_tol``. One iteration a step tracks the moving optimum rather than reaching it, and
 lags it most in a flight's transient, where the steps are large: there the extra iterations go (1.15
@@ -13,8 +13,9 @@ previous QP ended; its step is taken in full when it passes Armijo's test on the
 (the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton model are
 one generated C function, the QP with the cost of its full step another and the cost a third
 (:mod:`impc_gym.codegen`), so an iteration is two calls from Python (more when its step is shortened).
-:class:`ReferenceNMPC` solves each step's problem by IPOPT to convergence, warm-started from the same
-shifted solution; ``benchmarks/bench_nmpc.py`` compares the two closed loops.
+:class:`~impc_gym.controllers.nmpc.ipopt_reference.ReferenceNMPC` solves each step's problem by IPOPT
+to convergence, warm-started from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the
+two closed loops.
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
-from impc_gym.controllers.nmpc_problem import TRACKED, NMPCProblem, NMPCSettings
+from impc_gym.controllers.nmpc.problem import TRACKED, NMPCProblem
+from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
-from impc_gym.controllers.reference import IpoptSubProblem
 from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
 from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
 
@@ -280,24 +281,3 @@ class NMPController(EstimatingIMPC):
             self._plan = np.tile(self.u_prev / pr.unit, self.settings.horizon)
         self._x_prev = x
         return self.u_prev.copy()
-
-
-class ReferenceNMPC(NMPController):
-    """The NMPC with each control step's problem solved by IPOPT to convergence (tolerance 1e-12), from
-    the same shifted warm start: the yardstick for the real-time iteration, two orders of magnitude
-    slower. An IPOPT failure never raises: its last iterate is used if finite, and
-    :attr:`ipopt_failures` counts it."""
-
-    def __init__(self, params: QuadrotorParams | None = None, settings: NMPCSettings | None = None):
-        super().__init__(params, settings)
-        self.name = f"{self.name}_ipopt"
-        self._ipopt = IpoptSubProblem(self.problem.problem)
-
-    def _solve(self, z: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        par, lo, hi, estimate = self._setup()(z)
-        plan, _ = self._ipopt.solve(par, lo, hi, warm)
-        return plan, estimate
-
-    @property
-    def ipopt_failures(self) -> int:
-        return self._ipopt.failures

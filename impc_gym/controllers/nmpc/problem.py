@@ -26,7 +26,7 @@ The cost, a sum of squares (Gauss-Newton applies)::
   measured, not decided, so it is left out (as in the cascade); ``u_(-1)`` is the previous input.
 * ``u_ff,k``: the feed-forward input, the four equal rotor inputs whose thrust realises the target's
   acceleration (against drag and the estimated force, for the estimated mass) at the middle of stage
-  ``k`` (the cascade's :meth:`~impc_gym.controllers.formulation.CascadeProblems.tilt_feedforward`):
+  ``k`` (:func:`~impc_gym.controllers.tilt.tilt_feedforward`, as the cascade's):
   the cascade's reading of the input cost, so there is no steady lag behind a moving target. The
   torques of the feed-forward tilt's own motion are left to the feedback (on the paper's circle the
   tilt turns at 1 rad/s: a negligible torque).
@@ -35,28 +35,27 @@ The cost, a sum of squares (Gauss-Newton applies)::
   flatness-based quadrotor NMPC.
 * ``excess_k``: the planned tilt ``sqrt(phi_k^2 + theta_k^2)`` beyond ``max_tilt``, ``unit`` one
   normalised tilt unit (``2 max_tilt / 5``): the cascade's tilt-cone penalty
-  (:data:`~impc_gym.controllers.formulation.CONE_WEIGHT`). Without it the IMPC's large early weights
+  (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`). Without it the IMPC's large early weights
   (``m_k`` up to ~150 at ``t_o = 10``) planned the vehicle past 90 degrees of roll within a second.
-* IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (the cascade's
-  :func:`~impc_gym.controllers.formulation.impc_weight`, ``t_k`` the flight time or ``t + k dt``);
+* IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (:mod:`impc_gym.controllers.impc`,
+  as the cascade's; ``t_k`` the flight time or ``t + k dt``);
   ``q_i = 0`` is the standard NMPC. ``t_o``, ``alpha``, ``q_i`` are run-time parameters.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
 from functools import cached_property
-from typing import Literal
 
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.formulation import CONE_WEIGHT, CascadeProblems, Layout, impc_weight
+from impc_gym.controllers.impc import stage_multipliers
+from impc_gym.controllers.layout import Layout
+from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
-from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
-from impc_gym.controllers.tuned_presets import with_tuned
+from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
 from impc_gym.scenarios import TargetTable
 
@@ -65,129 +64,8 @@ TARGET_ROWS = 12
 ``t + (k + 1/2) dt`` (the feed-forward of stage k: the input is held over the stage, and the input that
 best reproduces the reference over it is the one required at its middle)."""
 
-TimeReading = Literal["current", "per_stage"]
-
 TRACKED = (0, 1, 2, 6, 7, 8, 5, 3, 4)
 """State indices whose error the cost weighs: position, velocity, yaw, roll and pitch."""
-
-@dataclass(frozen=True)
-class NMPCSettings:
-    """Settings of the full-state NMPC and its IMPC (they differ only in ``q_i``).
-
-    ``q``, ``p``, ``yaw_weight`` are the cascade's (:class:`~impc_gym.controllers.settings.MPCSettings`
-    defaults). ``r`` and ``velocity_weight`` were chosen on the NMPC alone (``q_i = 0``) on the paper
-    circle, before any IMPC flight, from the sweep in the README ("Full-state NMPC"): the cascade's
-    0.1 and 0.15 first crossed at 3.08 s; ``r`` weighs here the four rotor inputs themselves, not a
-    sub-MPC's tilt or collective, so the cascade's value carries no meaning over.
-
-    Attributes:
-        control_dt: control period, s; the NMPC is solved every control step and the plant's rate
-            limit applies per ``control_dt``.
-        dt: prediction step, s (horizon ``N dt``); a multiple of ``control_dt``.
-        horizon: prediction horizon ``N``, the paper's 18.
-        substeps: RK4 steps per prediction step.
-        q: weight on the position error (the paper's Q).
-        velocity_weight: weight on the velocity error against the target's.
-        p: terminal weight on the position error (the paper's ``P = Q``).
-        yaw_weight: weight on the yaw angle (reference 0), relative to ``q``: the cascade's yaw weight.
-            Roll and pitch are weighted by ``tilt_weight`` against the feed-forward tilt only.
-        tilt_weight: weight on roll and pitch against the feed-forward tilt, relative to ``q``. Without
-            it (0) the horizon's last stages, where a tilt barely moves the position any more, swung
-            the plan into the tilt cone and the cone's penalty held the paper circle 1.2 cm off the
-            target (first crossing 2.86 s, settled at 6.65 s); 0.1 (and 1) removed that.
-        max_tilt: tilt beyond which the cone penalty acts, rad: 1.2 keeps 0.37 rad (21 degrees) from the
-            crash rule's 90 degrees and the Euler angles' singularity. The cascade's 0.9, which its
-            attitude loop needs for yaw authority, slowed the paper circle to 3.53 s; 1.3 gave 2.47 s.
-        r: weight on each normalised rotor input's deviation from the feed-forward input.
-        input_change_weight: weight on the normalised input increments between stages: damps the
-            plan's rotor chatter, which the rate limit alone allows (0.1, as the prototype that
-            reached 2.38 s; its choice, fixed before any IMPC comparison).
-        q_i, t_o, alpha, time_reading: the IMPC term (see the module docstring); ``q_i = 0`` is the NMPC.
-        mass_estimate, observer_gain: the observer (force and mass-scale filter, or a lumped force
-            with ``observer_gain``), the cascade's :mod:`~impc_gym.controllers.observer`.
-        iterations: most Gauss-Newton iterations per control step; 1 is the pure real-time
-            iteration (the next step continues from where this one stopped, on the shifted
-            solution).
-        step_tol: a control step's iterations stop once a step is below this (largest change of a
-            normalised input; 0.1 is a tenth of the rate limit per control step): one iteration a
-            step tracks the moving optimum and lags it, most in a flight's transient, where the
-            steps are large. The IMPC's paper circle (``t_o = 2.4``) was first crossed at 2.21 s with
-            one iteration a step, at 2.17 s (as IPOPT's closed loop) with 0.1 and up to 10, at 1.15
-            iterations a step on average over a 5-s flight (0.2: 2.18 s, 1.06; 0.03: 2.17 s, 1.37).
-        qp_iterations: most active-set iterations of the box QP of one iteration (40 left a QP
-            unfinished often enough that the paper flight crashed, when each active-set iteration
-            added or released a single bound).
-    """
-
-    control_dt: float = 0.01
-    dt: float = 0.05
-    horizon: int = 18
-    substeps: int = 1
-    q: float = 1.0
-    velocity_weight: float = 0.05
-    p: float = 1.0
-    yaw_weight: float = 0.3
-    max_tilt: float = 1.2
-    tilt_weight: float = 0.1
-    r: float = 0.01
-    input_change_weight: float = 0.1
-    q_i: float = 0.0
-    t_o: float = 2.4
-    alpha: float = 0.5
-    time_reading: TimeReading = "current"
-    mass_estimate: bool = True
-    observer_gain: float = 0.3
-    iterations: int = 10
-    step_tol: float = 0.1
-    qp_iterations: int = 150
-
-    def __post_init__(self) -> None:
-        checks = {"control_dt": (1e-3, 0.5), "dt": (1e-3, 0.5), "q": (0.0, 1e6), "velocity_weight": (0.0, 1e6),
-                  "p": (0.0, 1e6), "yaw_weight": (0.0, 1e6), "max_tilt": (0.05, 1.4), "tilt_weight": (0.0, 1e6), "r": (1e-9, 1e6), "input_change_weight": (0.0, 1e6),
-                  "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0),
-                  "step_tol": (0.0, 5.0)}
-        for name, (lo, hi) in checks.items():
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-                    and lo <= value <= hi):
-                raise ValueError(f"NMPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
-        for name, lo, hi in (("horizon", 2, 200), ("substeps", 1, 20), ("iterations", 1, 1000),
-                             ("qp_iterations", 1, 1000)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-                raise ValueError(f"NMPCSettings.{name} must be an integer in [{lo}, {hi}], got {value!r}")
-        ratio = self.dt / self.control_dt
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"NMPCSettings.dt ({self.dt}) must be a multiple of control_dt ({self.control_dt})")
-        if self.time_reading not in ("current", "per_stage"):
-            raise ValueError(f"NMPCSettings.time_reading must be 'current' or 'per_stage', got {self.time_reading!r}")
-        if not isinstance(self.mass_estimate, bool):
-            raise ValueError(f"NMPCSettings.mass_estimate must be true or false, got {self.mass_estimate!r}")
-
-    @property
-    def structure(self) -> NMPCSettings:
-        """What the compiled functions depend on (``t_o``, ``alpha``, ``q_i`` are run-time parameters)."""
-        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0)
-
-
-
-NMPC_PRESETS: dict[str, NMPCSettings] = with_tuned("nmpc", {"default": NMPCSettings()})
-"""Named NMPC settings: ``"default"`` (the class defaults) and the tuning protocol's
-(``impc_gym/tuned_presets.yml``): ``"tuned"`` and ``"tuned_impc"`` (the best fixed ``J_i`` on top of it)."""
-
-
-def nmpc_settings_from(preset: str = "default", **changes) -> NMPCSettings:
-    """The NMPC settings of ``preset`` with ``changes`` (``NMPCSettings`` fields) applied.
-
-    Raises:
-        ValueError: an unknown preset or field, or a field out of its range.
-    """
-    if preset not in NMPC_PRESETS:
-        raise ValueError(f"nmpc preset must be one of {sorted(NMPC_PRESETS)}, got {preset!r}")
-    try:
-        return replace(NMPC_PRESETS[preset], **changes)
-    except TypeError as error:
-        raise ValueError(f"NMPCSettings: {error}") from None
 
 
 class NMPCProblem:
@@ -223,8 +101,6 @@ class NMPCProblem:
                              f"(QuadrotorParams.rate_limit {params.rate_limit:g} x dt / control_dt), less than the "
                              f"input range {PAPER_INPUT_SCALE:g}: the box on the inputs would not imply it. "
                              "Use a longer NMPCSettings.dt or a larger rate limit.")
-        # The cascade's feed-forward tilt and collective (they read the params only).
-        self._cascade = CascadeProblems(params, MPCSettings(control_dt=settings.control_dt, dt=settings.dt))
 
     # -- the problem ------------------------------------------------------------------------------
     def _parameters(self, par) -> dict:
@@ -290,7 +166,7 @@ class NMPCProblem:
     def tracked_residuals(self, x, weights, reference):
         """The residuals on one predicted state: the weighted :data:`TRACKED` errors and the tilt cone's."""
         scale = 2 * self.s.max_tilt / PAPER_INPUT_SCALE
-        excess = ca.fmax(ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12) - self.s.max_tilt, 0) / scale
+        excess = tilt_excess(x[3], x[4], self.s.max_tilt, scale)
         return ca.vertcat(weights * (x[list(TRACKED)] - reference), math.sqrt(CONE_WEIGHT) * excess**2)
 
     @cached_property
@@ -316,13 +192,11 @@ class NMPCProblem:
         force, mass_scale = estimate[0:3], estimate[3]
         feedforward, tilts = [], []
         for k in range(n):
-            phi, theta, g_eff = self._cascade.tilt_feedforward(target[6:9, k], target[9:12, k], v["x"][5], force,
-                                                               mass_scale)
-            feedforward.append(self._cascade.collective_feedforward(phi, theta, g_eff, mass_scale) / self.unit)
+            phi, theta, g_eff = tilt_feedforward(p, target[6:9, k], target[9:12, k], v["x"][5], force, mass_scale)
+            feedforward.append(collective_feedforward(p, phi, theta, g_eff, mass_scale) / self.unit)
             tilts += [phi, theta]
         # The multiplier of the state error at node k + 1 (stage k's end), as the cascade weighs node k.
-        times = [v["t"] + ((k + 1) * s.dt if s.time_reading == "per_stage" else 0.0) for k in range(n)]
-        weights = [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
+        weights = stage_multipliers(v["t"], v["t_o"], v["alpha"], v["q_i"], s.time_reading, s.dt, n, first=1)
         refs = ca.reshape(target[0:6, 1:], 6 * n, 1)
         u_prev = v["u_prev"] / self.unit
         par = ca.vertcat(v["x"], u_prev, force, mass_scale, *feedforward, *weights, refs, *tilts)

@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
+from impc_gym.controllers.impc import TimeReading
 from impc_gym.controllers.tuned_presets import with_tuned
 
-TimeReading = Literal["current", "per_stage"]
 AttitudeModel = Literal["instant", "identified"]
 MoveBlocking = Literal["front", "spread"]
 
@@ -77,7 +77,7 @@ class MPCSettings:
             The attitude MPC keeps one move (freeing up to six moved its identified natural
             frequency only from 9.1 to 11.5 rad/s, measured with 6 attitude iterations).
         move_blocking: where the ``N_u`` moves of the position and altitude MPCs act
-            (:func:`~impc_gym.controllers.formulation.block_starts`): ``"front"`` (the paper's) one
+            (:func:`~impc_gym.controllers.cascade.problem.block_starts`): ``"front"`` (the paper's) one
             prediction step each, the last held to the end of the horizon; ``"spread"`` blocks
             that grow by one ratio from one step so that the moves cover the whole horizon. The
             paper's stays the default: spread blocks first cross the tuning scenarios sooner but
@@ -114,7 +114,7 @@ class MPCSettings:
             loop's closed-loop response, :class:`AttitudeResponse`).
         attitude_response: the response the position MPC plans with; ``None`` identifies it from this
             controller's own attitude MPC and mixer when the controller is built
-            (:mod:`impc_gym.controllers.identification`), so it follows the inner loop's settings.
+            (:mod:`impc_gym.controllers.cascade.identification`), so it follows the inner loop's settings.
         mass_estimate: estimate the vehicle's mass scale together with the external force (an
             extended Kalman filter, :mod:`impc_gym.controllers.observer`) and use it in every
             sub-model; off, one lumped force is estimated with ``observer_gain``.

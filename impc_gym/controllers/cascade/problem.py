@@ -11,7 +11,8 @@ spreads the ``N_u`` moves over the horizon)::
 * ``e_k`` are the tracked outputs minus the reference (x, y / z / phi, theta, psi), ``ev_k`` the
   velocity error against the target's velocity (position and altitude, weight ``velocity_weight``);
   the state error at ``k = 0`` is measured, not decided, so it is left out. With the identified
-  attitude model the position MPC adds a penalty on planned tilt beyond the cone (:data:`CONE_WEIGHT`).
+  attitude model the position MPC adds a penalty on planned tilt beyond the cone
+  (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`).
 * The decision ``du`` is the input *relative to the feed-forward input* that the target's motion
   requires on the same sub-model (tilt for its acceleration, thrust for its vertical motion, torques
   for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
@@ -19,25 +20,25 @@ spreads the ``N_u`` moves over the horizon)::
 * ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
   each sub-MPC's input range), so one weight means the same in all three (``r`` on the position
   and altitude MPCs, ``attitude_r`` on the attitude MPC; the paper has 0.1 for all).
-* IMPC adds ``J_i``: ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|``, with ``t_k`` the current
-  flight time ``t`` (the paper's wording, default) or ``t + k dt`` (``time_reading="per_stage"``),
-  on the position and altitude MPCs, whose errors are the distance to the target (the attitude
+* IMPC adds ``J_i`` (:mod:`impc_gym.controllers.impc`): ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|``,
+  with ``t_k`` the current flight time ``t`` (the paper's wording, default) or ``t + k dt``
+  (``time_reading="per_stage"``), on the position and altitude MPCs, whose errors are the distance to the target (the attitude
   MPC too with ``impc_on_attitude``). MPC is the same controller with ``q_i = 0``; nothing else
   differs.
 
 How the position MPC predicts the tilt (``attitude_model``): ``"instant"`` takes the commanded tilt
 as realised at once (the paper read literally: a planner with free moves then plans faster than the
 attitude loop follows); ``"identified"`` plans on the attitude loop's closed-loop response to its
-correction, :class:`~impc_gym.controllers.settings.AttitudeResponse`, identified from this very
-attitude MPC and mixer (:mod:`impc_gym.controllers.identification`). The realised tilt is then the
+correction, :class:`~impc_gym.controllers.cascade.settings.AttitudeResponse`, identified from this very
+attitude MPC and mixer (:mod:`impc_gym.controllers.cascade.identification`). The realised tilt is then the
 feed-forward tilt (which the attitude MPC follows by itself, with its torque feed-forward) plus a
 second-order response ``delta`` to the correction, whose initial state is measured.
 
-Rates and exchange of references: the position and altitude MPCs are solved every ``dt`` (0.05 s)
-and their first moves held; the attitude MPC and the mixer run every ``control_dt`` (0.01 s). The
+Rates and exchange of references: the position and altitude MPCs are solved every ``dt`` and their
+first moves held; the attitude MPC and the mixer run every ``control_dt``. The
 position MPC assumes the altitude loop delivers the vertical acceleration of the reference, so its
 thrust is ``m g_eff / (cos phi cos theta)``; its first tilt correction (scaled into a tilt cone) is
-the attitude MPC's reference on top of the feed-forward (``psi_ref = 0``), and its predicted tilt
+the attitude MPC's reference on top of the feed-forward tilt (:mod:`impc_gym.controllers.tilt`, ``psi_ref = 0``), and its predicted tilt
 is what the altitude MPC compensates. The altitude MPC chooses the collective ``c`` (mean rotor
 input), its first move inside a share of the rotors' rate-limited windows; the attitude MPC then
 chooses the differential inputs inside a box that keeps every rotor inside its bounds around that
@@ -54,9 +55,12 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
+from impc_gym.controllers.cascade.settings import MPCSettings
+from impc_gym.controllers.impc import stage_multipliers
+from impc_gym.controllers.layout import Layout
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
-from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
+from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
 from impc_gym.scenarios import Target, TargetTable
 
@@ -64,18 +68,11 @@ OUTER_COLUMN = 15
 """Target rows per outer grid point k: position at ``t + k dt``, velocity and acceleration at
 ``t + (k + 1/2) dt``, velocity and acceleration at ``t + k dt``."""
 
-CONE_WEIGHT = 3e4
-"""Weight of the position MPC's tilt-cone penalty ``CONE_WEIGHT * (excess / unit)^4`` (``excess`` the
-planned tilt beyond ``max_tilt``, ``unit`` one normalised input unit): without it the plan leaves the
-cone while catching up on a fast circle, the attitude loop is handed a scaled-down reference and the
-vehicle overshoots. The quartic is as stiff as a quadratic of weight 100 at 0.05 rad over the cone
-and, unlike it, has a continuous Jacobian, which Gauss-Newton and IPOPT need near the cone."""
-
 POSITION_SUBSTEP = 0.05
-"""Largest RK4 step of the position model, s. One step of 0.05 s keeps ``omega * h`` of the identified
-attitude response (9.6 rad/s) at 0.48, where RK4's error per step is ~1e-4 of the state change;
-halving it cost 20 % of a flight's time (paper circle: MPC 3.70 s with halved steps, 3.63 s with these;
-IMPC first crossings moved by up to 0.09 s, as a threshold crossing does)."""
+"""Largest RK4 step of the position model, s. The reason for this value: at the identified attitude
+response's natural frequency (about 10 rad/s) it keeps ``omega * h`` near 0.5, where RK4's error per
+step is ~1e-4 of the state change; halved steps double the position model's cost and moved flight
+times only as much as any change moves a threshold crossing."""
 
 
 def block_starts(horizon: int, control_horizon: int, spread: bool) -> list[int]:
@@ -106,26 +103,6 @@ def block_starts(horizon: int, control_horizon: int, spread: bool) -> list[int]:
 def _clamp(x, lo, hi):
     """``x`` clipped into ``[lo, hi]`` (``hi`` when ``lo > hi``)."""
     return ca.fmin(ca.fmax(x, lo), hi)
-
-
-def impc_weight(t, t_o, alpha, q_i):
-    """The IMPC stage-weight multiplier ``1 + q_i |exp(-alpha (t - t_o)) - 1|`` (numbers or CasADi)."""
-    return 1 + q_i * ca.fabs(ca.exp(-alpha * (t - t_o)) - 1)
-
-
-class Layout:
-    """Named slices of a packed input vector (the compiled functions take one flat vector)."""
-
-    def __init__(self, **sizes: int):
-        self.slices: dict[str, slice] = {}
-        offset = 0
-        for name, size in sizes.items():
-            self.slices[name] = slice(offset, offset + size)
-            offset += size
-        self.size = offset
-
-    def unpack(self, z) -> dict:
-        return {name: z[sl] for name, sl in self.slices.items()}
 
 
 class CascadeProblems:
@@ -173,26 +150,10 @@ class CascadeProblems:
     def multipliers(self, v, step, impc: bool = True, steps: int | None = None):
         """Stage weight multipliers ``m_k``, k < ``steps`` (default ``N``): the IMPC term where
         ``impc``, else 1."""
-        s = self.s
-        steps = steps or s.horizon
+        steps = steps or self.s.horizon
         if not impc:
             return [1.0] * steps
-        times = [v["t"] + (k * step if s.time_reading == "per_stage" else 0.0) for k in range(steps)]
-        return [impc_weight(tk, v["t_o"], v["alpha"], v["q_i"]) for tk in times]
-
-    def tilt_feedforward(self, vel, acc, psi, force, mass_scale):
-        """Roll, pitch and effective vertical acceleration that realise the reference acceleration
-        against drag and the estimated external force, for the estimated mass."""
-        p = self.params
-        m = p.mass * mass_scale
-        ax = acc[0] + (p.linear_drag[0] * vel[0] - force[0]) / m
-        ay = acc[1] + (p.linear_drag[1] * vel[1] - force[1]) / m
-        g_eff = p.g + acc[2] + (p.linear_drag[2] * vel[2] - force[2]) / m
-        a1 = ca.cos(psi) * ax + ca.sin(psi) * ay
-        a2 = -ca.sin(psi) * ax + ca.cos(psi) * ay
-        theta = ca.atan2(a1, g_eff)
-        phi = ca.atan(-a2 * ca.cos(theta) / g_eff)
-        return phi, theta, g_eff
+        return stage_multipliers(v["t"], v["t_o"], v["alpha"], v["q_i"], self.s.time_reading, step, steps)
 
     def limit_tilt(self, phi, theta):
         """Scale a roll/pitch reference into the tilt cone ``sqrt(phi^2 + theta^2) <= max_tilt``.
@@ -220,11 +181,6 @@ class CascadeProblems:
         c_lo = ca.fmax(ca.sum1(lo_rot + reserve) / 4, s.attitude_reserve * p.u_max)
         c_hi = ca.fmin(ca.sum1(hi_rot - reserve) / 4, (1 - s.attitude_reserve) * p.u_max)
         return ca.fmin(c_lo, c_hi), c_hi
-
-    def collective_feedforward(self, phi, theta, g_eff, mass_scale):
-        """Collective (mean rotor input) whose thrust gives vertical acceleration ``g_eff - g`` at this tilt."""
-        p = self.params
-        return mass_scale * p.mass * g_eff / (4 * p.thrust_coeff * ca.cos(phi) * ca.cos(theta))
 
     # -- position ---------------------------------------------------------------------------------
     POSITION_STATE = 16
@@ -311,8 +267,8 @@ class CascadeProblems:
         penalty = 0
         for k in range(n):
             j = self.block_of[k]
-            tilt = ca.sqrt((v["ff"][0, k] + d[2 * j]) ** 2 + (v["ff"][1, k] + d[2 * j + 1]) ** 2 + 1e-12)
-            penalty += CONE_WEIGHT * (ca.fmax(tilt - s.max_tilt, 0) / scale) ** 4
+            penalty += CONE_WEIGHT * tilt_excess(v["ff"][0, k] + d[2 * j], v["ff"][1, k] + d[2 * j + 1], s.max_tilt,
+                                                 scale) ** 4
         return SubProblem("position", residual, scale, ca.Function("position_cone_penalty", [d, par], [penalty]))
 
     def position_setup(self, v):
@@ -322,13 +278,13 @@ class CascadeProblems:
         psi, force, mass_scale = x[5], v["force"], v["mass_scale"]
         ffs, lo, hi = [], [], []
         for k in range(n):
-            ffs += [*self.tilt_feedforward(outer[3:6, k], outer[6:9, k], psi, force, mass_scale)]
+            ffs += [*tilt_feedforward(self.params, outer[3:6, k], outer[6:9, k], psi, force, mass_scale)]
         for start in self.block_start:
             for a in range(2):
                 lo.append(-s.max_tilt - ffs[3 * start + a])
                 hi.append(s.max_tilt - ffs[3 * start + a])
         # The attitude's deviation from the feed-forward tilt now, and its rate.
-        now = self.tilt_feedforward(outer[9:12, 0], outer[12:15, 0], psi, force, mass_scale)
+        now = tilt_feedforward(self.params, outer[9:12, 0], outer[12:15, 0], psi, force, mass_scale)
         rate = [(ffs[a] - now[a]) / (s.dt / 2) for a in range(2)]
         deviation = [x[3] - now[0], x[9] - rate[0], x[4] - now[1], x[10] - rate[1]]
         refs = []
@@ -379,7 +335,7 @@ class CascadeProblems:
                                      pos_ff[3 * k + 1] + d_pos[2 * self.block_of[k] + 1]) for k in range(n)]
         ffs = []
         for k, (phi, theta) in enumerate(tilts):
-            ffs += [self.collective_feedforward(phi, theta, pos_ff[3 * k + 2], mass_scale), ca.cos(phi) * ca.cos(theta)]
+            ffs += [collective_feedforward(self.params, phi, theta, pos_ff[3 * k + 2], mass_scale), ca.cos(phi) * ca.cos(theta)]
         # The first move within the rotors' rate-limited windows; later ones (5 control steps on) anywhere
         # in the range the attitude reserve leaves.
         c_lo, c_hi = self.collective_bounds(v)
@@ -403,13 +359,13 @@ class CascadeProblems:
         with the instant model the commanded one (the two are the same in that model).
         """
         inner = v["inner"]
-        phi, theta, g_eff = self.tilt_feedforward(inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"], v["mass_scale"])
+        phi, theta, g_eff = tilt_feedforward(self.params, inner[0:3, 1], inner[3:6, 1], v["x"][5], v["force"], v["mass_scale"])
         if self.identified:
             phi, theta = v["x"][3], v["x"][4]
         else:
             phi, theta = self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1])
         c_lo, c_hi = self.collective_bounds(v)
-        return ca.fmin(ca.fmax(self.collective_feedforward(phi, theta, g_eff, v["mass_scale"]) + v["d_alt"], c_lo), c_hi)
+        return ca.fmin(ca.fmax(collective_feedforward(self.params, phi, theta, g_eff, v["mass_scale"]) + v["d_alt"], c_lo), c_hi)
 
     # -- attitude ---------------------------------------------------------------------------------
     @cached_property
@@ -451,7 +407,7 @@ class CascadeProblems:
         psi = v["x"][5]
         angles = []
         for j in range(self.n_inner):  # grid index j <-> time t + (j - 1) h
-            phi, theta, _ = self.tilt_feedforward(inner[0:3, j], inner[3:6, j], psi, v["force"], v["mass_scale"])
+            phi, theta, _ = tilt_feedforward(self.params, inner[0:3, j], inner[3:6, j], psi, v["force"], v["mass_scale"])
             # The position MPC's first move, held between its solves (psi_ref = 0).
             angles.append((*self.limit_tilt(phi + v["d_pos"][0], theta + v["d_pos"][1]), 0.0))
         ffs, refs = [], []
@@ -558,9 +514,13 @@ class CascadeProblems:
         u = ca.vertcat(c - dtheta + dpsi, c - dphi - dpsi, c + dtheta + dpsi, c + dphi - dpsi)
         return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
 
-    def tables(self, target: Target) -> tuple[TargetTable, TargetTable]:
-        """Lookup tables of ``target`` on the outer (``dt / 2``) and attitude (``attitude_dt``) grids."""
-        return TargetTable(target, self.s.dt / 2), TargetTable(target, self.s.attitude_dt)
+    def outer_table(self, target: Target) -> TargetTable:
+        """Lookup table of ``target`` on the outer grid (``dt / 2``), which :meth:`outer_inputs` reads."""
+        return TargetTable(target, self.s.dt / 2)
+
+    def inner_table(self, target: Target) -> TargetTable:
+        """Lookup table of ``target`` on the attitude grid (``attitude_dt``), which :meth:`inner_inputs` reads."""
+        return TargetTable(target, self.s.attitude_dt)
 
     def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, estimate,
                      response) -> None:

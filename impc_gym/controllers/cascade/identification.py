@@ -8,8 +8,8 @@ for steps of the roll and of the pitch correction, and fits
 Because it flies the controller's own inner loop, the model follows any change to the attitude
 MPC's settings; :func:`identified_response` caches the fit per process and settings.
 
-    python -m impc_gym.controllers.identification            # the fit for the default settings
-    python -m impc_gym.controllers.identification --json --plot attitude_steps.png
+    python -m impc_gym.controllers.cascade.identification            # the fit for the default settings
+    python -m impc_gym.controllers.cascade.identification --json --plot attitude_steps.png
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
-from impc_gym.controllers.settings import PRESETS, AttitudeResponse, MPCSettings
+from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
+from impc_gym.controllers.cascade.settings import PRESETS, AttitudeResponse, MPCSettings
 from impc_gym.plant import Plant, QuadrotorParams
 from impc_gym.scenarios import PointTarget
 
@@ -32,7 +33,8 @@ STEP_AMPLITUDES = (0.05, 0.2, 0.4, 0.6)
 """Correction steps, rad: from small corrections to the large ones of an aggressive start."""
 
 STEP_DURATION = 0.6
-"""Seconds recorded per step: several time constants of a loop of ~0.1 s."""
+"""Seconds recorded per step: several time constants of an attitude loop of about 0.1 s (the reason for
+this value)."""
 
 
 @dataclass(frozen=True)
@@ -74,11 +76,8 @@ def step_responses(params: QuadrotorParams, settings: MPCSettings,
     Returns:
         times ``(n,)`` after the step (s) and angles ``(2 * len(amplitudes), n)`` (rad).
     """
-    from impc_gym.controllers.cascade import CascadeMPC
-
-    # The controller itself, with a placeholder response so that nothing recurses: the response is a
-    # run-time parameter of the outer step, which these steps bypass (and never compile).
-    controller = CascadeMPC(params, dataclasses.replace(settings, attitude_response=AttitudeResponse()))
+    # The cascade's own inner loop, without the outer MPCs these steps bypass.
+    controller = AttitudeLoop(params, settings)
     substeps = max(1, math.ceil(settings.control_dt / Plant.MAX_DT - 1e-9))
     plant = Plant(params, settings.control_dt / substeps, substeps)  # one call per control step
     count = int(round(STEP_DURATION / settings.control_dt))

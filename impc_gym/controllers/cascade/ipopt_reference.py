@@ -1,60 +1,24 @@
-"""Reference implementation of the cascade: the *same* optimisation problems solved by IPOPT.
+"""The cascade with its *same* optimisation problems solved by IPOPT: the fast solver's yardstick.
 
-:class:`ReferenceCascadeMPC` shares everything with :class:`~impc_gym.controllers.cascade.CascadeMPC`
+:class:`ReferenceCascadeMPC` shares everything with :class:`~impc_gym.controllers.cascade.controller.CascadeMPC`
 (the packed inputs, the residual functions, the bounds, the reference exchange, the mixer, the
-observer) except the solver: each sub-problem ``min |r(d, p)|^2, lo <= d <= hi`` is a CasADi
-``Opti`` problem, built once with ``p``, ``lo`` and ``hi`` as parameters and solved by IPOPT with tight
-tolerances at every step, warm-started like the fast solver. It is the yardstick for the fast
-projected Gauss-Newton solver (tests and ``benchmarks/bench.py``), not something to fly with: it is
-two orders of magnitude slower. An IPOPT failure never raises: the last iterate is used if finite,
-and the step counts as a failure.
+observer) except the solver: each sub-problem is solved by IPOPT
+(:class:`~impc_gym.controllers.ipopt.IpoptSubProblem`) at every step, warm-started like the fast
+solver. It is the yardstick for the fast projected Gauss-Newton solver (tests and
+``benchmarks/bench.py``), not something to fly with: it is orders of magnitude slower. An IPOPT
+failure never raises: the last iterate is used if finite, and the step counts as a failure.
 """
 
 from __future__ import annotations
 
 import copy
 
-import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.cascade import CascadeMPC
-from impc_gym.controllers.settings import MPCSettings
-from impc_gym.controllers.solver import SubProblem
+from impc_gym.controllers.cascade.controller import CascadeMPC
+from impc_gym.controllers.cascade.settings import MPCSettings
+from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.plant import QuadrotorParams
-
-IPOPT_OPTIONS = {"ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10, "ipopt.print_level": 0, "print_time": False,
-                 "ipopt.max_iter": 500, "ipopt.sb": "yes"}
-
-
-class IpoptSubProblem:
-    """The sub-problem's cost (``|r(d, p)|^2`` plus its penalty) over ``lo <= d <= hi`` as an ``Opti``
-    problem built once."""
-
-    def __init__(self, problem: SubProblem):
-        n = problem.residual.size1_in(0)
-        opti = ca.Opti()
-        self.d = opti.variable(n)
-        self.p = opti.parameter(problem.residual.size1_in(1))
-        self.lo = opti.parameter(n)
-        self.hi = opti.parameter(n)
-        opti.minimize(problem.cost(self.d, self.p))
-        opti.subject_to(opti.bounded(self.lo, self.d, self.hi))
-        opti.solver("ipopt", IPOPT_OPTIONS)
-        self.opti = opti
-        self.failures = 0
-
-    def solve(self, par, lo, hi, warm) -> tuple[np.ndarray, float]:
-        """The solution and a last-step measure of 0 (IPOPT converged) or inf (it did not)."""
-        opti = self.opti
-        opti.set_value(self.p, par)
-        opti.set_value(self.lo, lo)
-        opti.set_value(self.hi, hi)
-        opti.set_initial(self.d, np.clip(warm, lo, hi))
-        try:
-            return np.atleast_1d(np.asarray(opti.solve().value(self.d), float)).ravel(), 0.0
-        except RuntimeError:
-            self.failures += 1
-            return np.atleast_1d(np.asarray(opti.debug.value(self.d), float)).ravel(), float("inf")
 
 
 class ReferenceCascadeMPC(CascadeMPC):
