@@ -5,11 +5,10 @@ optional convex penalty that is cheap to differentiate twice).
 (Gauss-)Newton iterations whose local quadratic model is minimised over the bounds exactly. The
 model's Hessian is generalised Gauss-Newton: ``J'J`` for the least squares plus the exact Hessian of
 ``phi``. A penalty written as a residual ``sqrt(phi)`` would get only its Gauss-Newton part, which
-for a quartic ``w e^4`` is a third of its curvature. On the 100 position problems of the paper flight
-(the tilt cone's quartic active in 38), Gauss-Newton took 8.4 iterations on average with the cone as
-a residual (20, the cap, at most; first moves up to 7e-2 normalised units from the converged
-solution) and 4.7 with it as a penalty (19 at most; 4e-5 units), as many as Newton's exact Hessian
-needed (4.6), at a sixth of the cost per iteration. The quadratic model is minimised:
+for a quartic ``w e^4`` is a third of its curvature: with the tilt cone as a residual, the position
+problems needed about twice the iterations and some stopped at the cap far from the solution; as a
+penalty they need as many as with Newton's exact Hessian, at a fraction of the cost per iteration.
+The quadratic model is minimised:
 
 * up to three decisions, by enumerating the ``3^n`` active sets (:func:`box_qp_enumeration`),
   branch-free and cheap;
@@ -192,8 +191,8 @@ def active_set_box_qp(n: int, max_iterations: int) -> ca.Function:
 
     At most ``max_iterations`` iterations; the result is feasible even when ``optimal`` is 0. Built as
     CasADi conditional calls, so the generated C stops as soon as the QP is solved: in blocks of
-    :data:`QP_BLOCK` iterations, each skipped whole once solved (skipping 149 single iterations
-    one by one cost 13 us of a 78-us QP).
+    :data:`QP_BLOCK` iterations, each skipped whole once solved (skipping single iterations one by
+    one costs a noticeable share of a QP).
     """
     iteration = _active_set_iteration(n)
     syms = [ca.MX.sym(name, *shape) for name, shape in

@@ -14,10 +14,10 @@ Hand-made presets, so that every table can show both, and the tuning protocol's 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
+from impc_gym.controllers.checks import check_number
 from impc_gym.controllers.impc import TimeReading
 from impc_gym.controllers.tuned_presets import with_tuned
 
@@ -41,10 +41,7 @@ class AttitudeResponse:
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("gain", 0.2, 5.0), ("natural_frequency", 0.5, 500.0), ("damping", 0.05, 20.0)):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-                    and lo <= value <= hi):
-                raise ValueError(f"AttitudeResponse.{name} must be in [{lo}, {hi}], got {value!r}")
+            check_number("AttitudeResponse", name, getattr(self, name), lo, hi)
 
     def as_tuple(self) -> tuple[float, float, float]:
         return (float(self.gain), float(self.natural_frequency), float(self.damping))
@@ -63,19 +60,17 @@ class MPCSettings:
         attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster); divides
             ``control_dt``.
         horizon: prediction horizon ``N`` of the position and altitude MPCs (steps of ``dt``). The
-            paper's is 18 (0.9 s, ``paper_literal``); 30 (1.5 s, the default) settled 100 tuning
-            scenarios 0.035 s sooner on average than 18, CI [0.016, 0.076], at 1.4x the CPU time
-            (``studies/damped_settings.py``, round 3 and its tie-break); 24 steps, or 15 of 0.1 s, did
-            no better on the 30 of round 3.
+            paper's is 18 (``paper_literal``); 30 (the default) settled the tuning scenarios sooner than
+            18, at more CPU time, and 24 steps, or 15 of 0.1 s, did no better: the reason for the
+            default (``studies/damped_settings.py``, round 3 and its tie-break).
         attitude_horizon: prediction horizon of the attitude MPC (steps of ``attitude_dt``), the paper's
-            18 (0.18 s): with its one move, this horizon sets the inner loop's bandwidth (30 steps
-            slowed its identified natural frequency from 9.6 to 6.0 rad/s); ``None`` shares ``horizon``.
+            18: with its one move, this horizon sets the inner loop's bandwidth (longer horizons slow
+            its identified response); ``None`` shares ``horizon``.
         control_horizon: control horizon ``N_u`` of the position and altitude MPCs (move blocking: the
             last move is held to the end of the horizon). The paper's is 1; ``N`` frees every move.
             6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``,
-            round 1) at half the cost of a solve.
-            The attitude MPC keeps one move (freeing up to six moved its identified natural
-            frequency only from 9.1 to 11.5 rad/s, measured with 6 attitude iterations).
+            round 1) at a cheaper solve. The attitude MPC keeps one move (more free moves sped its
+            identified response up only a little).
         move_blocking: where the ``N_u`` moves of the position and altitude MPCs act
             (:func:`~impc_gym.controllers.cascade.problem.block_starts`): ``"front"`` (the paper's) one
             prediction step each, the last held to the end of the horizon; ``"spread"`` blocks
@@ -88,11 +83,9 @@ class MPCSettings:
             freely has nothing that damps it; but the stage cost ``q |e|^2 + q_v |ev|^2`` also gives
             the closed loop a slow pole near ``sqrt(q / q_v)`` rad/s, the tail of every approach.
             0.05 with ``r = 0.02`` (the defaults) is the tuning study's choice (``studies/damped_settings.py``,
-            round 6, the same grid as round 2, ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1, searched again after
-            the horizon, yaw weight and cone were fixed): it settles 100 tuning scenarios 0.135 s
-            sooner than round 2's 0.1 / 0.03 [0.080, 0.189]; ``r = 0.01`` beyond the grid's edge ties
-            with ``q_v = 0.02`` (-0.037 s [-0.080, +0.012]) at a dearer solve and strays 3.8e-4
-            ``u_max`` from IPOPT with ``q_v = 0.05``.
+            round 6, the grid ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1, searched again after the horizon, yaw
+            weight and cone were fixed); ``r = 0.01`` beyond the grid's edge settled no sooner, at a
+            dearer solve that strays further from IPOPT.
         p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
             the velocity error is ``velocity_weight`` (``P = Q`` again).
         r: weight ``R`` on the normalised input correction of the position and altitude MPCs. The
@@ -100,8 +93,8 @@ class MPCSettings:
             default) is the tuning study's choice together with ``velocity_weight``
             (``paper_literal`` keeps 0.1).
         attitude_r: the attitude MPC's ``R``, the paper's 0.1. With ``yaw_weight = 1`` it ties
-            with 0.05 (settling on 100 tuning scenarios: +0.0015 s [-0.0014, +0.0042]) and the
-            paper's value stays; 0.03 lets the fast solver stray 4.7e-4 ``u_max`` from IPOPT.
+            with 0.05 on the tuning scenarios and the paper's value stays; smaller values let the
+            fast solver stray from IPOPT beyond the 1e-4 ``u_max`` the protocol allows.
         q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
         t_o: IMPC optimal time, s.
         alpha: IMPC exponent rate, 1/s (the paper's 0.5).
@@ -127,12 +120,10 @@ class MPCSettings:
             large step the Euler yaw couples in, the yaw loop takes the rotors and the vehicle tumbles.
         yaw_weight: weight of the yaw error relative to roll and pitch in the attitude MPC (and LQR).
             1 (the tuning study's round 4; ``paper_literal`` keeps the 0.3 it was built with): with
-            0.3 the attitude cost is nearly flat along the yaw differential, so the fast solver's
-            inputs strayed 2.5e-4 to 4.8e-4 ``u_max`` from IPOPT's on tuning flights (solutions
-            1.2e-7 apart in cost differ by 4e-4 ``u_max``), and the catch-up's yaw excursions of
-            0.1-0.3 rad cost tilt authority: 1 settles 100 tuning scenarios 0.175 s sooner
-            [0.117, 0.263] and agrees with IPOPT to 7.5e-5 ``u_max``. 3 takes authority from roll
-            and pitch (2.70 s on 30 tuning scenarios).
+            0.3 the attitude cost is nearly flat along the yaw differential, so solutions almost
+            equal in cost differ in their inputs, the fast solver strayed from IPOPT beyond 1e-4
+            ``u_max``, and the catch-up's yaw excursions cost tilt authority; 1 settles the tuning
+            scenarios sooner and agrees with IPOPT. 3 takes authority from roll and pitch.
         attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
             the range) kept free of the collective, so a saturated altitude loop never starves the
             attitude loop.
@@ -142,10 +133,10 @@ class MPCSettings:
             decisions before Newton's exact Hessian takes over (where positive definite); ``None``
             (default): generalised Gauss-Newton throughout. With the tilt-cone penalty's exact
             Hessian in the Gauss-Newton model (:mod:`impc_gym.controllers.solver`), the position
-            problems of the paper flight need as many iterations without Newton's Hessian as with
-            it (4.7 and 4.6 on average), each a sixth of the cost.
-        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8: with
-            the landed 6 one attitude solve of the paper flight stopped 1.1e-4 ``u_max`` from IPOPT's).
+            problems need about as many iterations without Newton's Hessian as with it, each much
+            cheaper.
+        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8, the
+            reason: with 6 an attitude solve of the paper flight stopped beyond 1e-4 ``u_max`` from IPOPT's).
         qp_iterations: most active-set iterations of one quadratic subproblem with more than three
             decisions (each adds or releases one bound; smaller problems are solved by enumeration).
         step_tol: a (Gauss-)Newton solve stops when its step is below this, normalised input units.
@@ -199,9 +190,7 @@ class MPCSettings:
             "convergence_tol": (self.convergence_tol, 0.0, 1e3), "observer_gain": (self.observer_gain, 0.0, 1.0),
         }
         for name, (value, lo, hi) in checks.items():
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-                    and lo <= value <= hi):
-                raise ValueError(f"MPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
+            check_number("MPCSettings", name, value, lo, hi)
         for name, value, lo, hi in (("horizon", self.horizon, 2, 200), ("control_horizon", self.control_horizon, 1, 200),
                                     ("outer_iterations", self.outer_iterations, 1, 100),
                                     *((("newton_after", self.newton_after, 0, 100),) if self.newton_after is not None else ()),

@@ -5,8 +5,7 @@ Real-time iteration (as acados' RTI): each control step makes Gauss-Newton itera
 of :mod:`impc_gym.controllers.nmpc.problem`, from the previous step's solution shifted by one control
 period: one, and more (at most ``NMPCSettings.iterations``) while a step exceeds
 ``NMPCSettings.step_tol``. One iteration a step tracks the moving optimum rather than reaching it, and
-lags it most in a flight's transient, where the steps are large: there the extra iterations go (1.15
-iterations a step on average over the paper flight's first 5 s). Each iteration's QP (bounds only,
+lags it most in a flight's transient, where the steps are large: there the extra iterations go. Each iteration's QP (bounds only,
 with the condensed Hessian of :func:`condensed_gauss_newton_model`) is solved exactly by the project's
 active-set method (:func:`~impc_gym.controllers.solver.active_set_box_qp`), started where the step's
 previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else shortened
@@ -46,12 +45,12 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     l_(k+1)``; the upper triangle is the mirror of the lower.
 
     Why so: forming the ``4 (k+1)``-square products ``(C_k G_k)' (C_k G_k)`` and adding them into the
-    72-square Hessian took 0.36 ms of a 0.73-ms control step. The recursions work on one input's
-    ``12 x 4`` column block at a time, by two small generated kernels mapped over the blocks (a loop
-    in the C, on the stages' sparse Jacobians): 0.09 ms, where the same products as sparse matrix
-    operations of the whole blocks took 0.16 ms. Every stage is a call of one small generated
-    function: the C stays small where differentiating the whole rollout symbolically generated
-    23 MB that the compiler could not digest in ten minutes.
+    Hessian took about half of a control step. The recursions work on one input's ``12 x 4`` column
+    block at a time, by two small generated kernels mapped over the blocks (a loop in the C, on the
+    stages' sparse Jacobians), several times cheaper, and cheaper than the same products as sparse
+    matrix operations of the whole blocks. Every stage is a call of one small generated function:
+    the C stays small where differentiating the whole rollout symbolically generated more code than
+    the compiler could digest.
     """
     n, nd = problem.s.horizon, problem.n_dec
     n_par = problem.problem.residual.size1_in(1)
@@ -132,7 +131,7 @@ class NMPController(EstimatingIMPC):
         self._z = np.zeros(self.problem.layout.size)
         self._table = None
         # The compiled functions, looked up once per instance: building and hashing the process-wide
-        # cache's key at every step cost 0.12 ms of a 0.8-ms step.
+        # cache's key at every step cost a sizeable share of a step.
         self._key = (self.params, settings.structure, evaluation_mode())
         self._own: dict[str, object] = {}
         self._reset_memory()
@@ -161,8 +160,7 @@ class NMPController(EstimatingIMPC):
         its full step ``(hessian, gradient, lo - d, hi - d, s0, d, parameter) -> (step, iterations,
         optimal, cost at d + step)``, and the cost ``(d, parameter) -> |r|^2`` for the line search's
         shorter steps. The model and the QP are separate calls rather than one fused function: fused,
-        one step in ten took ten times as long (4.5 ms against 0.5 ms on the paper flight), for reasons
-        in the generated code not pinned down."""
+        one step in ten took ten times as long, for reasons in the generated code not pinned down."""
         if "rti" in self._own:
             return self._own["rti"]
         key = ("rti", *self._key)
@@ -201,7 +199,7 @@ class NMPController(EstimatingIMPC):
             hess, grad, lo, hi, estimate, par, value = model.evaluate()
             # The QP starts where the last one ended (the part of its step the line search cut off):
             # on the bounds it found, which a shortened step leaves. From the plan itself, the first
-            # step's later iterations rebuilt their working sets, 30-38 factorisations each.
+            # step's later iterations rebuilt their working sets, dozens of factorisations each.
             for buffer, value_in in zip(qp.inputs, (hess, grad, lo, hi, rest, plan, par)):
                 buffer[:] = value_in
             step, _, optimal, full = qp.evaluate()
@@ -244,9 +242,9 @@ class NMPController(EstimatingIMPC):
         """The shifted previous solution, or, after a step whose QP stopped at its iteration cap, the
         feed-forward plan (every rotor at the feed-forward input of its stage) where that costs less
         on this step's problem: a plan whose tail has swung into the tilt cone after a transient is a
-        poor start that one iteration a step does not leave (on 3 of 113 random scenarios the plan's
-        last stage stayed rolled 1.3 rad off the feed-forward tilt, its QPs stopped at the cap, and
-        the vehicle hovered 2.5-2.8 cm off a point target). Only then: the check costs a setup and two
+        poor start that one iteration a step does not leave (on a few random scenarios the plan's
+        last stage stayed rolled far off the feed-forward tilt, its QPs stopped at the cap, and the
+        vehicle hovered centimetres off a point target). Only then: the check costs a setup and two
         cost evaluations."""
         if not self._qp_unfinished:
             return shifted

@@ -13,7 +13,7 @@ from impc_gym.plant import QuadrotorParams
 
 class ReferenceNMPC(NMPController):
     """The NMPC with each control step's problem solved by IPOPT to convergence (tolerance 1e-12), from
-    the same shifted warm start: the yardstick for the real-time iteration, two orders of magnitude
+    the same shifted warm start: the yardstick for the real-time iteration, orders of magnitude
     slower. An IPOPT failure never raises: its last iterate is used if finite, and
     :attr:`ipopt_failures` counts it."""
 

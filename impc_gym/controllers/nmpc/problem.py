@@ -209,8 +209,8 @@ class NMPCProblem:
     @cached_property
     def _table_stride(self) -> int:
         """Rows of :meth:`table` per half stage: its grid divides both the control period (the flight
-        times it is read at, so it reads rows instead of evaluating the target: 25 against 8 us a
-        step) and the half stage (the times it is read for)."""
+        times it is read at, so it reads rows instead of evaluating the target, several times
+        cheaper) and the half stage (the times it is read for)."""
         half = self.s.dt / 2 / self.s.control_dt
         per_control = next((m for m in range(1, 101) if abs(half * m - round(half * m)) < 1e-9), None)
         return 1 if per_control is None else round(half * per_control)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
+from impc_gym.controllers.checks import check_number
 from impc_gym.controllers.impc import TimeReading
 from impc_gym.controllers.tuned_presets import with_tuned
 
@@ -15,8 +15,8 @@ class NMPCSettings:
 
     ``q``, ``p``, ``yaw_weight`` are the cascade's (:class:`~impc_gym.controllers.cascade.settings.MPCSettings`
     defaults). ``r`` and ``velocity_weight`` were chosen on the NMPC alone (``q_i = 0``) on the paper
-    circle, before any IMPC flight, from the sweep in the README ("Full-state NMPC"): the cascade's
-    0.1 and 0.15 first crossed at 3.08 s; ``r`` weighs here the four rotor inputs themselves, not a
+    circle, before any IMPC flight, from the sweep in the README ("Full-state NMPC"), where the
+    cascade's values were slower; ``r`` weighs here the four rotor inputs themselves, not a
     sub-MPC's tilt or collective, so the cascade's value carries no meaning over.
 
     Attributes:
@@ -32,15 +32,15 @@ class NMPCSettings:
             Roll and pitch are weighted by ``tilt_weight`` against the feed-forward tilt only.
         tilt_weight: weight on roll and pitch against the feed-forward tilt, relative to ``q``. Without
             it (0) the horizon's last stages, where a tilt barely moves the position any more, swung
-            the plan into the tilt cone and the cone's penalty held the paper circle 1.2 cm off the
-            target (first crossing 2.86 s, settled at 6.65 s); 0.1 (and 1) removed that.
+            the plan into the tilt cone and the cone's penalty held the paper circle about a centimetre
+            off the target; 0.1 (the reason for the default; 1 as well) removed that.
         max_tilt: tilt beyond which the cone penalty acts, rad: 1.2 keeps 0.37 rad (21 degrees) from the
             crash rule's 90 degrees and the Euler angles' singularity. The cascade's 0.9, which its
-            attitude loop needs for yaw authority, slowed the paper circle to 3.53 s; 1.3 gave 2.47 s.
+            attitude loop needs for yaw authority, slowed the paper circle markedly.
         r: weight on each normalised rotor input's deviation from the feed-forward input.
         input_change_weight: weight on the normalised input increments between stages: damps the
-            plan's rotor chatter, which the rate limit alone allows (0.1, as the prototype that
-            reached 2.38 s; its choice, fixed before any IMPC comparison).
+            plan's rotor chatter, which the rate limit alone allows (0.1, the first prototype's choice,
+            fixed before any IMPC comparison).
         q_i, t_o, alpha, time_reading: the IMPC term (see the module docstring); ``q_i = 0`` is the NMPC.
         mass_estimate, observer_gain: the observer (force and mass-scale filter, or a lumped force
             with ``observer_gain``), the cascade's :mod:`~impc_gym.controllers.observer`.
@@ -50,12 +50,12 @@ class NMPCSettings:
         step_tol: a control step's iterations stop once a step is below this (largest change of a
             normalised input; 0.1 is a tenth of the rate limit per control step): one iteration a
             step tracks the moving optimum and lags it, most in a flight's transient, where the
-            steps are large. The IMPC's paper circle (``t_o = 2.4``) was first crossed at 2.21 s with
-            one iteration a step, at 2.17 s (as IPOPT's closed loop) with 0.1 and up to 10, at 1.15
-            iterations a step on average over a 5-s flight (0.2: 2.18 s, 1.06; 0.03: 2.17 s, 1.37).
-        qp_iterations: most active-set iterations of the box QP of one iteration (40 left a QP
-            unfinished often enough that the paper flight crashed, when each active-set iteration
-            added or released a single bound).
+            steps are large. With 0.1 and up to 10 iterations the IMPC's paper circle is first crossed
+            as by IPOPT's closed loop, at little more than one iteration a step on average; one
+            iteration a step crossed later, and tighter tolerances bought nothing.
+        qp_iterations: most active-set iterations of the box QP of one iteration (a cap of 40 left a
+            QP unfinished often enough that the paper flight crashed, when each active-set iteration
+            added or released a single bound: the reason for the larger default).
     """
 
     control_dt: float = 0.01
@@ -86,10 +86,7 @@ class NMPCSettings:
                   "q_i": (0.0, 1e6), "t_o": (0.0, 100.0), "alpha": (0.0, 10.0), "observer_gain": (0.0, 1.0),
                   "step_tol": (0.0, 5.0)}
         for name, (lo, hi) in checks.items():
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-                    and lo <= value <= hi):
-                raise ValueError(f"NMPCSettings.{name} must be in [{lo}, {hi}], got {value!r}")
+            check_number("NMPCSettings", name, getattr(self, name), lo, hi)
         for name, lo, hi in (("horizon", 2, 200), ("substeps", 1, 20), ("iterations", 1, 1000),
                              ("qp_iterations", 1, 1000)):
             value = getattr(self, name)
