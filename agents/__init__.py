@@ -24,8 +24,9 @@ import os
 import zipfile
 
 from agents.bandits import BANDITS
-from agents.base import Agent, EpisodicAgent
+from agents.base import Agent, EpisodicAgent, read_agent_json
 from agents.policy_search import POLICY_SEARCH
+from agents.sb3 import SB3_AGENTS, SB3Agent
 
 AGENTS: dict[str, type[EpisodicAgent]] = {**BANDITS, **POLICY_SEARCH}
 SB3_NAMES = ("ppo", "sac")
@@ -33,15 +34,16 @@ AGENT_NAMES = (*AGENTS, *SB3_NAMES)
 
 
 def agent_class(name: str) -> type[Agent]:
+    """The class of the agent ``name``; ``ValueError`` naming the known ones."""
     if name in AGENTS:
         return AGENTS[name]
     if name in SB3_NAMES:
-        from agents.sb3 import SB3_AGENTS  # imports torch: only when asked for
         return SB3_AGENTS[name]
     raise ValueError(f"unknown agent {name!r}; known: {list(AGENT_NAMES)}")
 
 
 def allowed_hyperparams(name: str) -> list[str]:
+    """The hyperparameters the agent ``name`` accepts."""
     cls = agent_class(name)
     if name in SB3_NAMES:
         own = [k for k in inspect.signature(cls.__init__).parameters if k not in ("self", "kwargs")]
@@ -58,6 +60,7 @@ def validate_hyperparams(name: str, hyperparams: dict) -> None:
 
 
 def make_agent(name: str, **hyperparams) -> Agent:
+    """A new agent ``name`` of ``hyperparams`` (checked by :func:`validate_hyperparams`)."""
     validate_hyperparams(name, hyperparams)
     return agent_class(name)(**hyperparams)
 
@@ -66,9 +69,11 @@ def load_agent(path: str | os.PathLike) -> Agent:
     """Any saved agent: a PPO/SAC zip (:meth:`agents.sb3.SB3Agent.load`) or JSON; ``ValueError``
     naming the file when it is neither, or damaged."""
     if zipfile.is_zipfile(path):
-        from agents.sb3 import SB3Agent
         return SB3Agent.load(path)
-    return EpisodicAgent.load(path)
+    kind = read_agent_json(path)["kind"]
+    if kind not in AGENTS:
+        raise ValueError(f"{path}: unknown agent kind {kind!r}; known: {sorted(AGENTS)}")
+    return AGENTS[kind].load(path)
 
 
 __all__ = ["AGENTS", "AGENT_NAMES", "Agent", "agent_class", "allowed_hyperparams", "load_agent", "make_agent",

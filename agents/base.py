@@ -288,11 +288,8 @@ class EpisodicAgent(Agent):
         data = read_agent_json(path)
         if cls.name and data["kind"] != cls.name:
             raise ValueError(f"{path}: holds a {data['kind']!r} agent, not {cls.name!r}")
-        if not cls.name:  # EpisodicAgent.load: dispatch on the kind
-            from agents import AGENTS
-            if data["kind"] not in AGENTS:
-                raise ValueError(f"{path}: unknown agent kind {data['kind']!r}; known: {sorted(AGENTS)}")
-            return AGENTS[data["kind"]].load(path)
+        if not cls.name:
+            raise TypeError("EpisodicAgent.load: a saved agent of any kind loads through agents.load_agent")
         if not isinstance(data["hyperparams"], dict) or not isinstance(data["state"], dict):
             raise ValueError(f"{path}: corrupted {cls.name!r} agent file (hyperparams and state must be objects)")
         try:

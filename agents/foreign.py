@@ -38,9 +38,12 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
+import impc_gym  # noqa: F401  (registers the ids)
+from agents import load_agent
 from agents.base import ActionMap
 from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
+from impc_gym.envs.base import ENV_CONFIG_KEYS, check_env_config
 from impc_gym.schedule import T_O_RANGE
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
@@ -111,8 +114,6 @@ def read_zoo_yaml(path: Path) -> dict:
 
 @functools.cache
 def _env_spaces(env_id: str, normalized: bool, low: float, high: float) -> tuple[gym.spaces.Space, gym.spaces.Space]:
-    import impc_gym  # noqa: F401  (registers the ids)
-
     env = gym.make(env_id, normalize_action=normalized, t_o_range=(low, high))
     try:
         return env.observation_space, env.action_space
@@ -149,8 +150,6 @@ def split_env_kwargs(kwargs: Any, source: str) -> tuple[ActionMap | None, dict]:
     """``(action map, env config)`` of a policy's env kwargs: ``normalize_action`` / ``t_o_range`` make
     the action map (``None`` when neither is given), the keys of an env config
     (:data:`impc_gym.envs.base.ENV_CONFIG_KEYS`) the rest; ``ValueError`` for any other key."""
-    from impc_gym.envs.base import ENV_CONFIG_KEYS, check_env_config
-
     if not isinstance(kwargs, dict):
         raise ValueError(f"{source}: env_kwargs must be a mapping, got {kwargs!r:.120}")
     unknown = sorted(set(kwargs) - set(ACTION_KWARGS) - set(ENV_CONFIG_KEYS))
@@ -290,8 +289,6 @@ def load_policy(model: str | os.PathLike):
     agent; each has ``predict`` and ``action_map``."""
     config = foreign_config(model)
     if config is None:
-        from agents import load_agent
-
         return load_agent(model)
     action_map = ActionMap(**config["action_map"])
     if is_callable_spec(model):

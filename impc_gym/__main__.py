@@ -5,15 +5,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import impc_gym
+from agents import AGENT_NAMES
+from impc_gym.envs import ENV_IDS
+
 PACKAGE = Path(__file__).resolve().parent
 
 
 def overview() -> str:
     """The text ``python -m impc_gym`` prints: version, envs, agents, commands, shipped files."""
-    import impc_gym
-    from agents import AGENT_NAMES
-    from impc_gym.envs import ENV_IDS
-
     hyperparams = PACKAGE / "hyperparams"
     env_configs = PACKAGE / "env_configs"
     lines = [
@@ -44,6 +44,7 @@ def overview() -> str:
 
 
 def main() -> int:
+    """Print :func:`overview`."""
     print(overview())
     return 0
 

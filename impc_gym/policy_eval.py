@@ -234,9 +234,10 @@ def run_config(run_dir: str | os.PathLike) -> dict:
     """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none),
     or for a policy from elsewhere its env id, action map and, where its files state them, env kwargs
     (:func:`agents.foreign.foreign_config`); a run's ``config.yml`` is checked as ``train.py`` checks it
-    (:func:`impc_gym.train.check_config`): one that ``train.py --resume`` would refuse is refused here too."""
+    (:meth:`impc_gym.experiments.run_config.RunConfig.from_dict`): one that ``train.py --resume`` would
+    refuse is refused here too."""
     from agents.foreign import foreign_config
-    from impc_gym.train import check_config
+    from impc_gym.experiments.run_config import RunConfig
 
     model = find_model(run_dir)
     foreign = foreign_config(model)
@@ -245,7 +246,7 @@ def run_config(run_dir: str | os.PathLike) -> dict:
     cfg_path = model.parent / "config.yml"
     if not cfg_path.is_file():
         return {}
-    return check_config(read_yaml(cfg_path, "run configuration"), str(cfg_path))
+    return RunConfig.from_dict(read_yaml(cfg_path, "run configuration"), str(cfg_path)).to_dict()
 
 
 def content_hash(value: Any) -> str:
@@ -845,7 +846,7 @@ def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], 
 
     trained = [(run, p) for run, p in zip(run_dirs, policies) if (Path(run) / "progress.csv").is_file()]
     if trained:
-        from impc_gym.plot import plot_learning_curves
+        from impc_gym.experiments.curves import plot_learning_curves
 
         plot_learning_curves([r for r, _ in trained], out / "learning_curves.png", labels=[p for _, p in trained])
         made.append("learning_curves.png")

@@ -73,10 +73,10 @@ from impc_gym.controllers import (
     make_controller,
 )
 from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference
+from impc_gym.experiments.sweeps import check_distribution, import_optuna, suggest
 from impc_gym.policy_eval import random_scenarios, scenario_file
 from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight
-from impc_gym.sweeps import check_distribution, import_optuna, suggest
 from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
@@ -122,7 +122,7 @@ class ControllerSpace:
         base: the preset the searched fields change.
         compile: compile each trial's functions to C (else CasADi's virtual machine, same numbers).
         agreement: the chosen trial must pass the IPOPT agreement check (cascade entries only).
-        space: ``{field: distribution}`` (:func:`impc_gym.sweeps.suggest`'s), each with its ``why``.
+        space: ``{field: distribution}`` (:func:`impc_gym.experiments.sweeps.suggest`'s), each with its ``why``.
         fixed: ``{field: value}`` set on the base for every trial and in the preset, not searched.
     """
 

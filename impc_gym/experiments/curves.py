@@ -1,6 +1,4 @@
-"""Learning curves of ``train.py`` runs from their files, without flying anything (``impc-plot``).
-
-    impc-plot runs/linucb-rand3000 runs/ppo-rand3000 --out curves.png
+"""Learning curves of training runs from their files, without flying anything (``impc-plot``).
 
 One PNG of two panels against the flights (episodes) flown in training: the episode reward and the
 ``t_o`` of ``progress.csv`` (on ``FlightTimeAdaptive-v0``, PPO's and SAC's last decision), each a running mean over
@@ -11,13 +9,12 @@ A malformed file is a ``ValueError`` naming it and the line.
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from impc_gym.experiments.run_dir import EVAL_COLUMNS, EVAL_FILE, PROGRESS_COLUMNS, PROGRESS_FILE, parse_rows
 from impc_gym.utils.progress import save_figure
 
 
@@ -35,10 +32,8 @@ def read_curves(run_dir: str | os.PathLike) -> dict:
     """A run's ``progress.csv`` and, when present, ``eval.csv`` as arrays against the flights:
     ``{"flights", "reward", "t_o"}`` and ``{"eval_flights", "eval_reward", "eval_t_o"}`` (empty
     without ``eval.csv``). ``ValueError`` naming the file and the line for a malformed one."""
-    from impc_gym.train import EVAL_COLUMNS, PROGRESS_COLUMNS, parse_rows
-
     run = Path(run_dir)
-    progress = run / "progress.csv"
+    progress = run / PROGRESS_FILE
     if not progress.is_file():
         raise ValueError(f"{progress}: missing ({run} is no train.py run directory)")
     rows = parse_rows(progress, PROGRESS_COLUMNS, "non-decreasing")[0]
@@ -47,7 +42,7 @@ def read_curves(run_dir: str | os.PathLike) -> dict:
               "reward": np.array([r["reward"] for r in rows], dtype=float),
               "t_o": np.array([np.nan if r["t_o"] is None else r["t_o"] for r in rows], dtype=float),
               "eval_flights": np.array([]), "eval_reward": np.array([]), "eval_t_o": np.array([])}
-    evals = run / "eval.csv"
+    evals = run / EVAL_FILE
     if evals.is_file():
         erows = parse_rows(evals, EVAL_COLUMNS, "increasing")[0]
         # an evaluation at step s ran after the episodes that ended by then
@@ -59,7 +54,14 @@ def read_curves(run_dir: str | os.PathLike) -> dict:
 
 def plot_learning_curves(run_dirs: list[str], out: str | os.PathLike, labels: list[str] | None = None,
                          window: int | None = None) -> Path:
-    """Draw the runs' curves (module docstring) into the PNG ``out`` (written atomically); returns its path."""
+    """Draw the runs' curves (module docstring) into a PNG, written atomically; returns its path.
+
+    Args:
+        run_dirs: the run folders.
+        out: the PNG to write.
+        labels: the runs' names in the legend (default their folders' names).
+        window: episodes of the running mean (default :func:`default_window` of each run's).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,27 +87,3 @@ def plot_learning_curves(run_dirs: list[str], out: str | os.PathLike, labels: li
     out = Path(out)
     save_figure(fig, out.parent, out.name)
     return out
-
-
-def cli(argv: list[str] | None = None) -> int:
-    """The ``impc-plot`` command."""
-    p = argparse.ArgumentParser(prog="impc-plot", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", metavar="RUN", help="train.py run directories")
-    p.add_argument("--out", default="learning_curves.png", help="the PNG to write (default learning_curves.png)")
-    p.add_argument("--window", type=int, default=None,
-                   help="episodes of the running mean (default a fifth of each run's, at most 50)")
-    args = p.parse_args(argv)
-    if args.window is not None and args.window < 1:
-        p.error(f"--window must be an integer >= 1, got {args.window}")
-    if Path(args.out).suffix.lower() != ".png":
-        p.error(f"--out {args.out}: must name a .png file")
-    try:
-        print(plot_learning_curves(args.runs, args.out, window=args.window))
-    except ValueError as e:
-        p.error(str(e))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(cli())

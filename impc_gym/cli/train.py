@@ -1,0 +1,141 @@
+"""Train an agent to choose the IMPC time parameter ``t_o`` (``impc-train``, or ``python train.py`` in a checkout).
+
+One run (:mod:`impc_gym.experiments.training`) in a run folder (:mod:`impc_gym.experiments.run_dir`),
+or, with ``--seeds`` / ``--tune``, many ordinary runs each in its own folder
+(:mod:`impc_gym.experiments.sweeps`). The command line becomes a checked
+:class:`~impc_gym.experiments.run_config.RunConfig` before anything is written; every user error
+is one line with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from agents import AGENT_NAMES
+from impc_gym.experiments import sweeps, training
+from impc_gym.experiments.run_config import (
+    DEFAULT_ENV,
+    DEFAULT_EVAL_EPISODES,
+    DEFAULT_LOG_FOLDER,
+    DEFAULT_STEPS,
+    RunConfig,
+    new_config,
+)
+from impc_gym.utils.files import check_output, folder_argument, os_error_text
+
+RUN_OPTIONS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "env_config", "config", "out", "log_folder",
+               "tensorboard", "tensorboard_log", "eval_every", "eval_episodes", "checkpoint_every")
+"""The options of the command line that configure a run (:func:`~impc_gym.experiments.run_config.new_config`)."""
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The parsed ``impc-train`` command line ``argv`` (default ``sys.argv[1:]``)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--agent", "--algo", choices=AGENT_NAMES, help="agent name (required unless --resume)")
+    p.add_argument("--env", default=None, help=f"env id (default {DEFAULT_ENV})")
+    p.add_argument("--steps", "-n", "--n-timesteps", type=int, default=None,
+                   help=f"total steps = flights on FlightTime-v0 (default: n_timesteps of the hyperparameters, else "
+                        f"{DEFAULT_STEPS})")
+    p.add_argument("--seed", type=int, default=None, help="seed of agent and env (default 0)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel envs for ppo/sac (SubprocVecEnv; default 1)")
+    p.add_argument("--random-scenarios", action="store_true", default=None, help="scenario_sampler=True (default: the paper's scenario)")
+    p.add_argument("--env-config", default=None, metavar="FILE",
+                   help="YAML env keyword arguments (scenario_sampler, controller_settings), or the name of one of the "
+                        "package's env_configs/, e.g. conservative")
+    p.add_argument("--config", "-conf", "--conf-file", default=None,
+                   help="YAML hyperparameters keyed by env id (default: the package's hyperparams/<agent>.yml)")
+    p.add_argument("--out", type=folder_argument, default=None, help="run directory (default <log folder>/<agent>-<seed>)")
+    p.add_argument("-f", "--log-folder", type=folder_argument, default=None,
+                   help=f"folder of the default run directory <log folder>/<agent>-<seed> (default {DEFAULT_LOG_FOLDER})")
+    p.add_argument("--tensorboard", action="store_true", default=None, help="tensorboard logs in <out>/tb (ppo/sac)")
+    p.add_argument("-tb", "--tensorboard-log", type=folder_argument, default=None, metavar="DIR", help="tensorboard logs in DIR (ppo/sac)")
+    p.add_argument("--eval-every", "--eval-freq", type=int, default=None, metavar="K",
+                   help="fly the held-out scenarios at the first checkpoint past every K steps (default 0: never)")
+    p.add_argument("--eval-episodes", type=int, default=None, metavar="N",
+                   help=f"held-out scenarios of each evaluation (default {DEFAULT_EVAL_EPISODES})")
+    p.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints (default 50)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run, after moving that run aside to <out>.old-N")
+    p.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar")
+    many = p.add_argument_group("many runs (impc_gym.sweeps): a seed study or a hyperparameter search")
+    many.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+                      help="one run per seed, in <out>/seed-<SEED> (default out <log folder>/<agent>-seeds), and a "
+                           "summary of their final evaluations (seeds.json, seeds.md)")
+    many.add_argument("--tune", type=int, default=None, metavar="TRIALS",
+                      help="an Optuna search of the agent's hyperparameters (impc_gym/search_spaces.yml) over TRIALS "
+                           "runs, scored on held-out scenarios; writes trials.csv and best.yml into --out "
+                           "(default <log folder>/<agent>-tune); --resume continues the study")
+    many.add_argument("--backend", choices=("process", "ray"), default="process",
+                      help="where the runs of --seeds / --tune go: a process pool of --workers, or Ray")
+    many.add_argument("--workers", type=int, default=1,
+                      help="runs at a time (processes, or the CPUs of a local Ray)")
+    many.add_argument("--address", default=None, metavar="ADDR",
+                      help="with --backend ray: a running Ray cluster's address (default: a local Ray)")
+    return p.parse_args(argv)
+
+
+def run_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`~impc_gym.experiments.run_config.new_config` of the parsed
+    command line ``args``."""
+    return {key: getattr(args, key) for key in RUN_OPTIONS}
+
+
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The checked configuration of the new run the parsed command line ``args`` asks for."""
+    return new_config(**run_options(args))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """One run (or, with ``--seeds`` / ``--tune``, many) of the command line ``argv``; returns the
+    run's summary (a study's record)."""
+    args = parse_args(argv)
+    if args.seeds is not None or args.tune is not None:
+        return study(args)
+    if args.backend != "process" or args.address is not None or args.workers != 1:
+        raise ValueError("--backend, --address, --workers: options of --seeds / --tune (a single run learns in "
+                         "one process; PPO / SAC take --n-envs)")
+    if not args.resume:
+        # the command line's own errors first: they need no folder
+        return training.train(run_config(args), args.overwrite, not args.no_progress_bar)
+    if args.out is None:
+        raise ValueError("--resume needs --out (the run directory)")
+    check_output(args.out, [], True, args.overwrite, "the run")
+    return training.resume(args.out, args.agent, args.steps, not args.no_progress_bar)
+
+
+def study(args: argparse.Namespace) -> dict:
+    """``--seeds`` or ``--tune`` of the parsed command line ``args``."""
+    if args.seeds is not None and args.tune is not None:
+        raise ValueError("--seeds and --tune: choose one (a search trains every trial with --seed)")
+    options = {key: getattr(args, key) for key in RUN_OPTIONS if key not in ("out", "log_folder")}
+    where = sweeps.Study(out=args.out, log_folder=args.log_folder, resume=args.resume, overwrite=args.overwrite,
+                         backend=args.backend, workers=args.workers, address=args.address,
+                         show_progress=not args.no_progress_bar)
+    if args.seeds is not None:
+        return sweeps.seed_study(options, args.seeds, where)
+    return sweeps.search(options, args.tune, where)
+
+
+def prog() -> str:
+    """The command's name as typed (``impc-train``, ``train.py``)."""
+    return Path(sys.argv[0]).name or "impc-train"
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """The ``impc-train`` command: :func:`main`, with a ``ValueError`` reported as a usage error (exit 2)."""
+    try:
+        main(argv)
+    except (ValueError, ImportError) as e:
+        print(f"{prog()}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the disk: permissions, space, a file-size limit
+        print(f"{prog()}: error: {os_error_text(e)}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,1 @@
+"""The experiments: training runs and their folders, sweeps, evaluations, learning curves."""
