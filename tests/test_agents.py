@@ -286,7 +286,7 @@ def test_load_wrong_kind_or_corrupted_is_value_error(tmp_path):
 
 # ---------------------------------------------------------------------------------------- config
 def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
-    from impc_gym import train
+    from impc_gym.experiments import run_config
 
     with pytest.raises(ValueError, match=r"'bogus'.*allowed: \[.*'c'"):
         make_agent("ucb", bogus=1)
@@ -295,16 +295,16 @@ def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
     cfg = tmp_path / "ucb.yml"
     cfg.write_text("impc_gym/FlightTime-v0:\n  c: 0.5\n  epsilom: 0.1\n")
     with pytest.raises(ValueError, match="'epsilom'"):
-        train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0")
-    assert train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTimeAdaptive-v0") == {}
+        run_config.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0")
+    assert run_config.load_hyperparams(cfg, "ucb", "impc_gym/FlightTimeAdaptive-v0") == {}
 
 
 @pytest.mark.parametrize("name", AGENT_NAMES)
 def test_shipped_hyperparams_files_are_valid(name):
-    from impc_gym import train
+    from impc_gym.experiments import run_config
 
     for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
-        train.load_hyperparams(None, name, env_id)
+        run_config.load_hyperparams(None, name, env_id)
 
 
 # ---------------------------------------------------------------------------------------- train.py
@@ -316,27 +316,28 @@ def read_steps(path):
 
 
 def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
-    from impc_gym import train
+    from impc_gym.cli import train
+    from impc_gym.experiments.run_dir import ProgressWriter
 
     cfg = tmp_path / "ucb.yml"
     cfg.write_text(f"impc_gym/FlightTime-v0:\n  grid: {SHORT_GRID}\n")
     out = tmp_path / "run"
     argv = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "3", "--out", str(out), "--config", str(cfg),
             "--no-progress-bar"]
-    original = train.ProgressWriter.__call__
+    original = ProgressWriter.__call__
 
     def crash_at_5(self, rec):
         if rec["step"] == 5:
             raise KeyboardInterrupt("stopped")
         original(self, rec)
 
-    monkeypatch.setattr(train.ProgressWriter, "__call__", crash_at_5)
+    monkeypatch.setattr(ProgressWriter, "__call__", crash_at_5)
     with pytest.raises(KeyboardInterrupt):
         train.main(argv)
     before = read_steps(out / "progress.csv")
     assert [int(r["step"]) for r in before] == [1, 2, 3, 4]
     assert json.loads((out / "checkpoint" / "state.json").read_text())["step"] == 3
-    monkeypatch.setattr(train.ProgressWriter, "__call__", original)
+    monkeypatch.setattr(ProgressWriter, "__call__", original)
 
     summary = train.main(["--resume", "--out", str(out), "--no-progress-bar"])
     rows = read_steps(out / "progress.csv")
@@ -353,7 +354,7 @@ def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
 
 
 def test_train_sb3_agent_writes_zip(tmp_path):
-    from impc_gym import train
+    from impc_gym.cli import train
 
     out = tmp_path / "ppo"
     cfg = tmp_path / "ppo.yml"

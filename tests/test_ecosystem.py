@@ -15,7 +15,10 @@ import numpy as np
 import pytest
 import yaml
 
-from impc_gym import seeding, train
+from impc_gym import seeding
+from impc_gym.cli import train
+from impc_gym.experiments import run_config, run_dir, training
+from impc_gym.experiments.run_config import RunConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT_GRID = [1.0, 2.4, 5.0]
@@ -79,9 +82,9 @@ def test_n_envs_2_learns_on_a_subproc_vec_env_of_monitors(tmp_path, env_config):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    cfg = yaml.safe_load(yaml.safe_dump(train.resolve_config(train.parse_args(
-        ["--agent", "ppo", "--n-envs", "2", "--env-config", str(env_config), "--out", str(tmp_path / "r")]))))
-    venv = train.make_env(cfg)
+    cfg = train.run_config(train.parse_args(
+        ["--agent", "ppo", "--n-envs", "2", "--env-config", str(env_config), "--out", str(tmp_path / "r")]))
+    venv = training.make_env(RunConfig.from_dict(yaml.safe_load(yaml.safe_dump(cfg.to_dict())), "config.yml"))
     try:
         assert isinstance(venv, SubprocVecEnv)
         assert venv.env_is_wrapped(Monitor) == [True, True]
@@ -100,17 +103,17 @@ def test_a_ppo_run_on_two_subproc_envs_loads_and_resumes_to_the_same_files(tmp_p
             "--config", str(cfg), "--no-progress-bar"]
     train.main([*argv, "--out", str(tmp_path / "whole")])
     assert load_agent(tmp_path / "whole" / "model.zip").model.n_envs == 2
-    original = train.save_checkpoint
+    original = run_dir.save_checkpoint
 
-    def killed_at_16(agent, out, cfg, env):
+    def killed_at_16(agent, out, env_rng):
         if agent.num_steps == 16:
             raise KeyboardInterrupt("killed")
-        original(agent, out, cfg, env)
+        original(agent, out, env_rng)
 
-    monkeypatch.setattr(train, "save_checkpoint", killed_at_16)
+    monkeypatch.setattr(training, "save_checkpoint", killed_at_16)
     with pytest.raises(KeyboardInterrupt):
         train.main([*argv, "--out", str(tmp_path / "cut")])
-    monkeypatch.setattr(train, "save_checkpoint", original)
+    monkeypatch.setattr(training, "save_checkpoint", original)
     train.main(["--resume", "--out", str(tmp_path / "cut"), "--no-progress-bar"])
     for name in ("progress.csv", "model.zip"):
         assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
@@ -123,19 +126,19 @@ def test_a_killed_run_with_evaluations_resumes_to_the_same_files(tmp_path, env_c
     argv = ["--agent", "ucb", "--steps", "8", "--checkpoint-every", "2", "--eval-every", "4", "--eval-episodes", "2",
             "--env-config", str(env_config), "--config", str(cfg), "--no-progress-bar"]
     train.main([*argv, "--out", str(tmp_path / "whole")])
-    original = train.save_checkpoint
+    original = run_dir.save_checkpoint
 
-    def killed_before_the_last_checkpoint(agent, out, cfg, env):
+    def killed_before_the_last_checkpoint(agent, out, env_rng):
         if agent.num_steps == 8:  # its evaluation's eval.csv row is written, the checkpoint is not
             raise KeyboardInterrupt("killed")
-        original(agent, out, cfg, env)
+        original(agent, out, env_rng)
 
-    monkeypatch.setattr(train, "save_checkpoint", killed_before_the_last_checkpoint)
+    monkeypatch.setattr(training, "save_checkpoint", killed_before_the_last_checkpoint)
     cut = tmp_path / "cut"
     with pytest.raises(KeyboardInterrupt):
         train.main([*argv, "--out", str(cut)])
     assert [int(r["step"]) for r in rows(cut / "eval.csv")] == [4, 8]
-    monkeypatch.setattr(train, "save_checkpoint", original)
+    monkeypatch.setattr(training, "save_checkpoint", original)
     train.main(["--resume", "--out", str(cut), "--no-progress-bar"])
     for name in ("progress.csv", "eval.csv", "model.json"):
         assert (cut / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
@@ -150,8 +153,8 @@ def test_evaluations_touch_no_training_state(tmp_path, env_config):
     train.main([*common, "--eval-every", "2", "--eval-episodes", "2", "--out", str(tmp_path / "evaluated")])
     for name in ("progress.csv", "model.json"):
         assert (tmp_path / "plain" / name).read_bytes() == (tmp_path / "evaluated" / name).read_bytes()
-    held_out = train.eval_scenarios(train.check_config(yaml.safe_load((tmp_path / "evaluated" / "config.yml")
-                                                                      .read_text()), "config.yml"))
+    held_out = training.eval_scenarios(RunConfig.from_dict(yaml.safe_load((tmp_path / "evaluated" / "config.yml")
+                                                                          .read_text()), "config.yml"))
     assert len(held_out) == 2 and held_out[0]["duration"] == 2.0
 
 
@@ -164,16 +167,16 @@ def test_a_resumed_config_is_checked_like_a_fresh_one(tmp_path):
         with pytest.raises(ValueError, match=rf"{out / 'config.yml'}.*{field}"):
             train.main(["--resume", "--out", str(out), "--no-progress-bar"])
         with pytest.raises(ValueError, match=rf"the command line: {field}"):
-            train.check_config({**cfg, field: value}, "the command line")
+            RunConfig.from_dict({**cfg, field: value}, "the command line")
 
 
 # ---------------------------------------------------------------------------------------------- rl-zoo3 and its spellings
 def test_shipped_ppo_hyperparams_are_rl_zoo3s_format():
-    section = train.load_hyperparams(None, "ppo", "impc_gym/FlightTime-v0")
+    section = run_config.load_hyperparams(None, "ppo", "impc_gym/FlightTime-v0")
     assert {"n_timesteps", "policy", "normalize"} <= set(section)
-    cfg = train.resolve_config(train.parse_args(["--algo", "ppo", "--out", "x"]))
-    assert cfg["steps"] == section["n_timesteps"]  # n_timesteps is the default budget
-    assert "n_timesteps" not in cfg["hyperparams"] and cfg["hyperparams"]["policy"] == "MlpPolicy"
+    cfg = train.run_config(train.parse_args(["--algo", "ppo", "--out", "x"]))
+    assert cfg.steps == section["n_timesteps"]  # n_timesteps is the default budget
+    assert "n_timesteps" not in cfg.hyperparams and cfg.hyperparams["policy"] == "MlpPolicy"
 
 
 @pytest.mark.parametrize("text, named", [
@@ -185,17 +188,17 @@ def test_zoo_keys_train_py_cannot_honour_are_refused(tmp_path, text, named):
     cfg = tmp_path / "ppo.yml"
     cfg.write_text(f"impc_gym/FlightTime-v0:\n  {text}\n")
     with pytest.raises(ValueError, match=rf"{cfg}.*{named}"):
-        train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0")
+        run_config.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0")
 
 
 def test_rl_zoo3_spellings_mean_the_same(tmp_path):
     args = train.parse_args(["--algo", "ucb", "-n", "4", "-f", str(tmp_path / "logs"), "--seed", "3"])
-    cfg = train.resolve_config(args)
-    assert (cfg["agent"], cfg["steps"], cfg["out"]) == ("ucb", 4, str(tmp_path / "logs" / "ucb-3"))
-    cfg = train.resolve_config(train.parse_args(["--algo", "ppo", "-tb", str(tmp_path / "tb"), "--out", "x"]))
-    assert cfg["tensorboard"] == str(tmp_path / "tb")
+    cfg = train.run_config(args)
+    assert (cfg.agent, cfg.steps, cfg.out) == ("ucb", 4, str(tmp_path / "logs" / "ucb-3"))
+    cfg = train.run_config(train.parse_args(["--algo", "ppo", "-tb", str(tmp_path / "tb"), "--out", "x"]))
+    assert cfg.tensorboard == str(tmp_path / "tb")
     with pytest.raises(ValueError, match="tensorboard"):
-        train.resolve_config(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
+        train.run_config(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
 
 
 @pytest.mark.slow
@@ -231,7 +234,7 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     assert "impc-train" in answer and "impc_gym/FlightTimeAdaptive-v0" in answer
     found = run([str(venv / "bin" / "python"), "-c", "import impc_gym, os; print(impc_gym.__file__)"], cwd=elsewhere)
     assert str(venv) in found.stdout  # the installed copy, not the checkout
-    run([str(venv / "bin" / "python"), "-c", "from impc_gym import sweeps; sweeps.search_space('linucb')"],
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
     run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
     run([str(venv / "bin" / "python"), "-c", "from impc_gym.tuning import load_spaces; from impc_gym.controllers import "
@@ -275,15 +278,16 @@ def test_examples_run(tmp_path):
 
 
 def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
-    from impc_gym import plot
+    from impc_gym.cli import plot
+    from impc_gym.experiments import curves
 
     a, b = tmp_path / "a", tmp_path / "b"
     common = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "2", "--env-config", str(env_config),
               "--no-progress-bar"]
     train.main([*common, "--out", str(a), "--eval-every", "2", "--eval-episodes", "1"])
     train.main([*common, "--out", str(b)])
-    curves = plot.read_curves(a)
-    assert list(curves["eval_flights"]) == [2, 4, 6] and curves["flights"][-1] == 6
+    read = curves.read_curves(a)
+    assert list(read["eval_flights"]) == [2, 4, 6] and read["flights"][-1] == 6
     assert plot.cli([str(a), str(b), "--out", str(tmp_path / "c.png"), "--window", "2"]) == 0
     assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with open(b / "progress.csv", "a") as f:
@@ -291,7 +295,7 @@ def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
     with pytest.raises(SystemExit):
         plot.cli([str(b), "--out", str(tmp_path / "d.png")])
     with pytest.raises(ValueError, match=rf"{b / 'progress.csv'}: line 8"):
-        plot.read_curves(b)
+        curves.read_curves(b)
 
 
 # ---------------------------------------------------------------------------------------------- statistics and seeds
@@ -314,10 +318,9 @@ def test_intervals_are_scipys_paired_bca_bootstrap():
 
 
 def test_train_seeds_are_seed_sequence_children():
-    cfg = {"seed": 7}
     want = np.random.SeedSequence(7, spawn_key=(seeding.TRAIN, 50)).generate_state(1, np.uint64)[0]
-    assert train.env_seed(cfg, 50) == int(want)
-    assert len({train.env_seed(cfg, s) for s in range(100)}) == 100
-    assert train.agent_seed(cfg) < 2**32
+    assert training.env_seed(7, 50) == int(want)
+    assert len({training.env_seed(7, s) for s in range(100)}) == 100
+    assert training.agent_seed(7) < 2**32
     keys = (seeding.AGENT, seeding.TRAIN, seeding.EVAL, seeding.TEST, seeding.TUNE)
     assert len(set(keys)) == len(keys)

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
@@ -28,7 +29,7 @@ def _evaluate_module():
 def setup(tmp_path_factory):
     """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario) and a scenario file."""
     tmp = tmp_path_factory.mktemp("evalpol")
-    from impc_gym import train
+    from impc_gym.cli import train
 
     cfg = tmp / "ucb.yml"
     cfg.write_text("impc_gym/FlightTime-v0:\n  grid: [1.0, 2.4, 5.0]\n  c: 0.5\n")
@@ -206,8 +207,10 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     """``--env-config`` is stored in the run, shapes its env, and evaluate.py flies the run's scenarios
     and baselines with it; a run is never evaluated against baselines of another config."""
     from impc_gym import policy_eval as pe
-    from impc_gym import train
+    from impc_gym.cli import train
     from impc_gym.controllers import MPCSettings, make_controller
+    from impc_gym.experiments import training
+    from impc_gym.experiments.run_config import RunConfig
     from impc_gym.simulation import SimConfig, run_flight
 
     env_cfg = tmp_path / "env.yml"
@@ -217,10 +220,10 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     run = tmp_path / "run"
     train.main(["--agent", "ucb", "--steps", "2", "--config", str(agent_cfg), "--env-config", str(env_cfg),
                 "--out", str(run), "--no-progress-bar"])
-    cfg = train.yaml.safe_load((run / "config.yml").read_text())
+    cfg = yaml.safe_load((run / "config.yml").read_text())
     assert cfg["env_kwargs"] == {"scenario_sampler": {"tolerance": 0.05, "duration": 1.5},
                                  "controller_settings": {"r": 10.0}}
-    env = train.make_env(cfg).unwrapped
+    env = training.make_env(RunConfig.from_dict(cfg, "config.yml")).unwrapped
     assert env.controller.settings.r == 10.0 and env.sampler.tolerance == 0.05
 
     res = pe.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", t_o_grid=[1.0], oracle_step=9.5,
@@ -280,7 +283,7 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
 
     from agents import load_agent
     from impc_gym import policy_eval as pe
-    from impc_gym import train
+    from impc_gym.cli import train
 
     cfg = tmp_path / "ppo.yml"
     cfg.write_text("impc_gym/FlightTimeAdaptive-v0:\n  n_steps: 8\n  batch_size: 8\n  n_epochs: 1\n")

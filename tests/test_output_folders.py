@@ -25,8 +25,10 @@ from hypothesis import strategies as st
 from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
 
 import impc_gym  # noqa: F401  (registers the envs)
-from impc_gym import evaluate, io, reproduction, train
+from impc_gym import evaluate, io, reproduction
 from impc_gym import policy_eval as pe
+from impc_gym.cli import train
+from impc_gym.experiments import run_config, run_dir
 from impc_gym.scenarios import PAPER_SCENARIO, Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,7 +145,7 @@ def test_a_second_command_on_a_held_run_folder_is_refused_naming_the_holder(tmp_
     cfg = yaml.safe_load((out / "config.yml").read_text())
     assert (cfg["seed"], cfg["steps"]) == (1, 1000000)  # the first run's, whole
     before = snapshot(out)
-    train.load_run(out, train.resolve_config(train.parse_args(["--resume", "--out", str(out)])))  # it validates
+    run_dir.load_checkpoint(run_config.resumed_config(out))  # it validates
     with io.output_lock(out):  # a killed holder holds nothing: its stale lock file is taken over
         pass
     assert snapshot(out) == before and not (tmp_path / ".R.lock").exists()

@@ -115,7 +115,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp
 
 
 def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tmp_path):
-    from impc_gym import train
+    from impc_gym.cli import train
 
     common = ["--agent", "ucb", "--steps", "4", "--checkpoint-every", "4", "--eval-every", "4", "--no-progress-bar"]
     study = train.main([*common, "--seeds", "0", "1", "--backend", "ray", "--out", str(tmp_path / "study")])

@@ -27,7 +27,9 @@ from impc_gym.scenarios import Scenario
 from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
-from impc_gym import train  # noqa: E402
+from impc_gym.cli import train  # noqa: E402
+from impc_gym.experiments import run_config, run_dir  # noqa: E402
+from impc_gym.experiments.run_dir import ProgressWriter  # noqa: E402
 
 GRID = [1.0, 2.4, 5.0]
 SCENARIOS = [
@@ -344,7 +346,7 @@ def test_a_damaged_run_is_refused_naming_file_and_line_and_nothing_changes(ucb_r
 
 def test_rows_after_the_checkpoint_and_a_cut_last_row_are_flown_again(tmp_path, monkeypatch):
     out = tmp_path / "run"
-    original = train.ProgressWriter.__call__
+    original = ProgressWriter.__call__
 
     def half_row_at_5(self, rec):
         if rec["step"] == 5:  # what a kill in the middle of a write leaves
@@ -353,10 +355,10 @@ def test_rows_after_the_checkpoint_and_a_cut_last_row_are_flown_again(tmp_path, 
             raise KeyboardInterrupt
         original(self, rec)
 
-    monkeypatch.setattr(train.ProgressWriter, "__call__", half_row_at_5)
+    monkeypatch.setattr(ProgressWriter, "__call__", half_row_at_5)
     with pytest.raises(KeyboardInterrupt):
         train_ucb(tmp_path, out)
-    monkeypatch.setattr(train.ProgressWriter, "__call__", original)
+    monkeypatch.setattr(ProgressWriter, "__call__", original)
     resume(out)
     reference = tmp_path / "reference"
     train_ucb(tmp_path, reference)
@@ -416,7 +418,7 @@ def test_results_json_is_strict_and_flags_non_finite_values():
 def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
     bad = tmp_path / "bad.yml"
     bad.write_text("impc_gym/FlightTime-v0:\n  c: [0.5\n")
-    assert_refused(lambda: train.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
+    assert_refused(lambda: run_config.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
     scen = tmp_path / "s.json"
     scen.write_text('[{"duration": 2.0},\n {"duration": }]')
     from impc_gym.policy_eval import load_scenarios
@@ -439,19 +441,19 @@ def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
 def test_hyperparameter_values_are_type_and_range_checked(tmp_path, text, named):
     cfg = tmp_path / "ucb.yml"
     cfg.write_text(f"impc_gym/FlightTime-v0:\n  {text}\n")
-    assert_refused(lambda: train.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0"), str(cfg),
+    assert_refused(lambda: run_config.load_hyperparams(cfg, "ucb", "impc_gym/FlightTime-v0"), str(cfg),
                    "'impc_gym/FlightTime-v0'", *named)
 
 
 def test_sb3_hyperparameters_and_a_misspelt_env_section(tmp_path):
     cfg = tmp_path / "ppo.yml"
     cfg.write_text("impc_gym/FlightTime-v0:\n  learning_rate: -1\n")
-    assert_refused(lambda: train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), str(cfg), "learning_rate")
+    assert_refused(lambda: run_config.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), str(cfg), "learning_rate")
     cfg.write_text("impc_gym/FlightTime-v0:\n  n_epochs: 2.5\n")
-    assert_refused(lambda: train.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), "n_epochs", "integer")
+    assert_refused(lambda: run_config.load_hyperparams(cfg, "ppo", "impc_gym/FlightTime-v0"), "n_epochs", "integer")
     typo = tmp_path / "typo.yml"
     typo.write_text("impc_gym/FlightTim-v0:\n  c: 0.1\n")
-    assert_refused(lambda: train.load_hyperparams(typo, "ucb", "impc_gym/FlightTime-v0"), str(typo), "FlightTim-v0",
+    assert_refused(lambda: run_config.load_hyperparams(typo, "ucb", "impc_gym/FlightTime-v0"), str(typo), "FlightTim-v0",
                    "not a registered env")
 
 
@@ -552,7 +554,7 @@ def test_malformed_hyperparameter_files_give_value_errors_naming_the_file(tmp_pa
     path = tmp_path / "hp.yml"
     valid = (ROOT / "hyperparams" / f"{agent}.yml").read_bytes()
     path.write_bytes(mutate(valid, data.draw))
-    assert_value_error_naming(lambda: train.load_hyperparams(path, agent, "impc_gym/FlightTime-v0"), path)
+    assert_value_error_naming(lambda: run_config.load_hyperparams(path, agent, "impc_gym/FlightTime-v0"), path)
 
 
 @MALFORMED
@@ -566,8 +568,7 @@ def test_malformed_run_folders_give_value_errors_naming_the_file_and_change_noth
     before = snapshot(run)
 
     def validate():
-        args = train.parse_args(["--resume", "--out", str(run)])
-        train.load_run(run, train.resolve_config(args))
+        run_dir.load_checkpoint(run_config.resumed_config(run))
 
     assert_value_error_naming(validate, target)
     assert snapshot(run) == before

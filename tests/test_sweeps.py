@@ -9,7 +9,9 @@ import yaml
 
 pytest.importorskip("optuna", reason="train.py --tune needs Optuna: pip install 'impc-gym[tune]'")
 
-from impc_gym import sweeps, train  # noqa: E402
+from agents import AGENT_NAMES  # noqa: E402
+from impc_gym.cli import train  # noqa: E402
+from impc_gym.experiments import sweeps  # noqa: E402
 
 TINY = ["--agent", "linucb", "--random-scenarios", "--steps", "6", "--checkpoint-every", "6", "--eval-episodes", "2",
         "--no-progress-bar"]
@@ -56,7 +58,7 @@ def test_the_search_space_file_is_checked_naming_agent_and_field(tmp_path):
     with pytest.raises(ValueError, match="no search space for agent 'ucb'"):
         path.write_text("{linucb: {alpha: {type: float, low: 0.1, high: 1.0}}}")
         sweeps.search_space("ucb", path)
-    for agent in train.AGENT_NAMES:  # the packaged file is valid for every agent
+    for agent in AGENT_NAMES:  # the packaged file is valid for every agent
         assert sweeps.search_space(agent)
 
 

@@ -60,7 +60,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in an --out that holds a run, after moving that run aside to <out>.old-N")
     p.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar")
-    many = p.add_argument_group("many runs (impc_gym.sweeps): a seed study or a hyperparameter search")
+    many = p.add_argument_group("many runs (impc_gym.experiments.sweeps): a seed study or a hyperparameter search")
     many.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
                       help="one run per seed, in <out>/seed-<SEED> (default out <log folder>/<agent>-seeds), and a "
                            "summary of their final evaluations (seeds.json, seeds.md)")

@@ -141,7 +141,7 @@ def new_agent(cfg: RunConfig):
     """The untrained agent of ``cfg``: its hyperparameters, its seed from the AGENT stream unless they
     set one, and for PPO / SAC the run's TensorBoard folder."""
     hp = dict(cfg.hyperparams)
-    hp.setdefault("seed", agent_seed(cfg))
+    hp.setdefault("seed", agent_seed(cfg.seed))
     if cfg.tensorboard is not None:
         hp.setdefault("tensorboard_log", cfg.tensorboard)
     return make_agent(cfg.agent, **hp)
@@ -161,7 +161,7 @@ def training_env(cfg: RunConfig, agent, state: dict | None):
     elif state is not None:
         restore_env_rng(env, state["env_rng"], str(Path(cfg.out) / "checkpoint" / "state.json"))
     else:
-        env.reset(seed=env_seed(cfg, 0))
+        env.reset(seed=env_seed(cfg.seed, 0))
     return env
 
 
@@ -187,7 +187,7 @@ def learn(agent, env, cfg: RunConfig, out: Path, evaluation: tuple | None, show_
     try:
         while agent.num_steps < cfg.steps:
             if cfg.agent in SB3_NAMES:  # the same restart as a resumed run makes (module docstring)
-                env.seed(env_seed(cfg, agent.num_steps))
+                env.seed(env_seed(cfg.seed, agent.num_steps))
                 agent.restart_episodes()
             before = agent.num_steps
             chunk = min(cfg.checkpoint_every - agent.num_steps % cfg.checkpoint_every, cfg.steps - agent.num_steps)
@@ -244,14 +244,14 @@ def make_one_env(env_id: str, **kwargs) -> gym.Env:
     return gym.make(env_id, **kwargs)
 
 
-def env_seed(cfg: RunConfig, step: int) -> int:
-    """The env seed of a (re)start at ``step``: stream ``(TRAIN, step)`` of the run's seed."""
-    return seeding.stream_seed(cfg.seed, seeding.TRAIN, step)
+def env_seed(seed: int, step: int) -> int:
+    """The env seed of a (re)start at ``step``: stream ``(TRAIN, step)`` of the run's ``seed``."""
+    return seeding.stream_seed(seed, seeding.TRAIN, step)
 
 
-def agent_seed(cfg: RunConfig) -> int:
-    """The agent's seed: stream ``(AGENT,)`` of the run's seed (32 bits: SB3 seeds ``numpy.random`` with it)."""
-    return seeding.stream_seed(cfg.seed, seeding.AGENT, bits=32)
+def agent_seed(seed: int) -> int:
+    """The agent's seed: stream ``(AGENT,)`` of the run's ``seed`` (32 bits: SB3 seeds ``numpy.random`` with it)."""
+    return seeding.stream_seed(seed, seeding.AGENT, bits=32)
 
 
 def env_rng_state(env, cfg: RunConfig) -> dict | None:
