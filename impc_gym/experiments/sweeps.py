@@ -105,7 +105,7 @@ def run_one(task: dict) -> dict:
     return {"summary": summary, "final": final_evaluation(out)}
 
 
-def run_config(options: dict, out: Path, **changes) -> RunConfig:
+def study_run_config(options: dict, out: Path, **changes) -> RunConfig:
     """The configuration of one run of the study: ``options`` (the keyword arguments of
     :func:`~impc_gym.experiments.run_config.new_config` the study was given) in ``out``, with
     ``changes``; checked (``ValueError`` before anything is written)."""
@@ -118,8 +118,8 @@ def run_config(options: dict, out: Path, **changes) -> RunConfig:
 
 
 def run_task(options: dict, out: Path, **changes) -> dict:
-    """The task of :func:`run_one` for the run of :func:`run_config`."""
-    return {"config": run_config(options, out, **changes), "steps": options.get("steps")}
+    """The task of :func:`run_one` for the run of :func:`study_run_config`."""
+    return {"config": study_run_config(options, out, **changes), "steps": options.get("steps")}
 
 
 def backend_of(study: Study) -> Backend:
@@ -289,7 +289,7 @@ def search(options: dict, trials: int, study: Study) -> dict:
         seed = 0 if options["seed"] is None else options["seed"]
         if study.resume and not (out / "study.db").is_file():
             raise ValueError(f"--resume: {out / 'study.db'} does not exist (no study in {out})")
-        run_config(options, out / "trial-check", seed=seed)  # the command line's errors before the study starts
+        study_run_config(options, out / "trial-check", seed=seed)  # the command line's errors before the study starts
         prepare_output(out, held, study.overwrite, "a study")
         optuna_study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}",
                                            direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed),
@@ -299,8 +299,9 @@ def search(options: dict, trials: int, study: Study) -> dict:
         finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
         while (done := len(optuna_study.get_trials(deepcopy=False, states=finished))) < trials:
             asked = [optuna_study.ask() for _ in range(min(study.workers, trials - done))]
-            _search_round(optuna, optuna_study, asked, options, dict(space=space, out=out, env_id=env_id,
-                                                                     section=section, seed=seed, backend=backend))
+            tasks = _trial_tasks(asked, options, space, out, env_id, section, seed)
+            results = map_tasks(run_one, tasks, backend, on_failure=lambda i, e: {"error": f"{type(e).__name__}: {e}"})
+            _tell_results(optuna, optuna_study, asked, results)
             write_search_results(optuna_study, out, env_id, section)
         write_search_results(optuna_study, out, env_id, section)
         best = best_trial(optuna_study)
@@ -310,18 +311,22 @@ def search(options: dict, trials: int, study: Study) -> dict:
         return record
 
 
-def _search_round(optuna, optuna_study, asked: list, options: dict, context: dict) -> None:
-    """Run the ``asked`` trials of the search at once and tell ``optuna_study`` their results;
-    ``context`` holds the search's space, folder, env id, hyperparameter section, seed and backend."""
-    out, env_id = context["out"], context["env_id"]
+def _trial_tasks(asked: list, options: dict, space: dict, out: Path, env_id: str, section: dict, seed: int) -> list[dict]:
+    """The tasks of :func:`run_one` for the ``asked`` trials: each trial's hyperparameters drawn from
+    ``space`` over the hyperparameter ``section`` of ``env_id``, written to its file in ``out``."""
     tasks = []
     for trial in asked:
-        params = suggest(trial, context["space"])
+        params = suggest(trial, space)
         config = out / f"trial-{trial.number:04d}.yml"
-        atomic_write_text(config, yaml.safe_dump({env_id: {**context["section"], **params}}, sort_keys=False))
+        atomic_write_text(config, yaml.safe_dump({env_id: {**section, **params}}, sort_keys=False))
         trial.set_user_attr("run", str(out / f"trial-{trial.number:04d}"))
-        tasks.append(run_task(options, out / f"trial-{trial.number:04d}", seed=context["seed"], config=str(config)))
-    results = map_tasks(run_one, tasks, context["backend"], on_failure=lambda i, e: {"error": f"{type(e).__name__}: {e}"})
+        tasks.append(run_task(options, out / f"trial-{trial.number:04d}", seed=seed, config=str(config)))
+    return tasks
+
+
+def _tell_results(optuna, optuna_study, asked: list, results: list[dict]) -> None:
+    """Tell ``optuna_study`` the ``results`` of :func:`run_one` for the ``asked`` trials: a failed run,
+    or one without a final evaluation, is a failed trial."""
     for trial, result in zip(asked, results):
         if "error" in result or result["final"]["mean_reward"] is None:
             trial.set_user_attr("error", result.get("error", "no final evaluation"))
