@@ -82,7 +82,7 @@ def test_n_envs_2_learns_on_a_subproc_vec_env_of_monitors(tmp_path, env_config):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    cfg = train.run_config(train.parse_args(
+    cfg = train.config_from_args(train.parse_args(
         ["--agent", "ppo", "--n-envs", "2", "--env-config", str(env_config), "--out", str(tmp_path / "r")]))
     venv = training.make_env(RunConfig.from_dict(yaml.safe_load(yaml.safe_dump(cfg.to_dict())), "config.yml"))
     try:
@@ -174,7 +174,7 @@ def test_a_resumed_config_is_checked_like_a_fresh_one(tmp_path):
 def test_shipped_ppo_hyperparams_are_rl_zoo3s_format():
     section = run_config.load_hyperparams(None, "ppo", "impc_gym/FlightTime-v0")
     assert {"n_timesteps", "policy", "normalize"} <= set(section)
-    cfg = train.run_config(train.parse_args(["--algo", "ppo", "--out", "x"]))
+    cfg = train.config_from_args(train.parse_args(["--algo", "ppo", "--out", "x"]))
     assert cfg.steps == section["n_timesteps"]  # n_timesteps is the default budget
     assert "n_timesteps" not in cfg.hyperparams and cfg.hyperparams["policy"] == "MlpPolicy"
 
@@ -193,12 +193,12 @@ def test_zoo_keys_train_py_cannot_honour_are_refused(tmp_path, text, named):
 
 def test_rl_zoo3_spellings_mean_the_same(tmp_path):
     args = train.parse_args(["--algo", "ucb", "-n", "4", "-f", str(tmp_path / "logs"), "--seed", "3"])
-    cfg = train.run_config(args)
+    cfg = train.config_from_args(args)
     assert (cfg.agent, cfg.steps, cfg.out) == ("ucb", 4, str(tmp_path / "logs" / "ucb-3"))
-    cfg = train.run_config(train.parse_args(["--algo", "ppo", "-tb", str(tmp_path / "tb"), "--out", "x"]))
+    cfg = train.config_from_args(train.parse_args(["--algo", "ppo", "-tb", str(tmp_path / "tb"), "--out", "x"]))
     assert cfg.tensorboard == str(tmp_path / "tb")
     with pytest.raises(ValueError, match="tensorboard"):
-        train.run_config(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
+        train.config_from_args(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
 
 
 @pytest.mark.slow

@@ -83,7 +83,7 @@ def run_options(args: argparse.Namespace) -> dict:
     return {key: getattr(args, key) for key in RUN_OPTIONS}
 
 
-def run_config(args: argparse.Namespace) -> RunConfig:
+def config_from_args(args: argparse.Namespace) -> RunConfig:
     """The checked configuration of the new run the parsed command line ``args`` asks for."""
     return new_config(**run_options(args))
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
                          "one process; PPO / SAC take --n-envs)")
     if not args.resume:
         # the command line's own errors first: they need no folder
-        return training.train(run_config(args), args.overwrite, not args.no_progress_bar)
+        return training.train(config_from_args(args), args.overwrite, not args.no_progress_bar)
     if args.out is None:
         raise ValueError("--resume needs --out (the run directory)")
     check_output(args.out, [], True, args.overwrite, "the run")
@@ -110,7 +110,7 @@ def study(args: argparse.Namespace) -> dict:
     """``--seeds`` or ``--tune`` of the parsed command line ``args``."""
     if args.seeds is not None and args.tune is not None:
         raise ValueError("--seeds and --tune: choose one (a search trains every trial with --seed)")
-    options = {key: getattr(args, key) for key in RUN_OPTIONS if key not in ("out", "log_folder")}
+    options = {key: value for key, value in run_options(args).items() if key not in ("out", "log_folder")}
     where = sweeps.Study(out=args.out, log_folder=args.log_folder, resume=args.resume, overwrite=args.overwrite,
                          backend=args.backend, workers=args.workers, address=args.address,
                          show_progress=not args.no_progress_bar)
