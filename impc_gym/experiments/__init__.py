@@ -1,0 +1,1 @@
+"""The experiments: what is flown, measured and written for the evaluation, the studies and training."""
