@@ -1,0 +1,201 @@
+"""What an evaluation reports from its rows: the per-method summary with bootstrap intervals, the
+baselines' paired comparisons under both protocols, the markdown tables and the figures.
+
+Every mean comes with its 95 % BCa interval over scenarios (:mod:`impc_gym.experiments.stats`), and
+every difference is paired per scenario, so that two methods are compared on the same flights.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from impc_gym.controllers.tuned_presets import tuned_presets
+from impc_gym.experiments.baselines import (
+    COMPARISONS,
+    METRICS,
+    PROTOCOL_LABELS,
+    PROTOCOLS,
+    ROLE_LABELS,
+    ROLES,
+    flight_score,
+)
+from impc_gym.experiments.contextual import CEILINGS
+from impc_gym.experiments.evaluation_flights import TUNED
+from impc_gym.experiments.stats import bootstrap_mean, gain_share
+from impc_gym.plot import plot_learning_curves
+from impc_gym.schedule import T_O_RANGE
+from impc_gym.utils.progress import save_figure
+
+
+def summarize(rows: list[dict], methods: list[str], n_scen: int) -> dict:
+    """Per method of ``methods``: its means (flight and settling time, success and crash rates, reward,
+    total errors, ``t_o``) and its paired reward differences against the best fixed ``t_o``, the MPC
+    and the LQR; for policies and ceilings, the share of the oracle's gain they capture.
+
+    Args:
+        rows: the evaluation's rows.
+        methods: the methods to summarise, in the table's order.
+        n_scen: the number of scenarios (kept for the callers; the rows say it too).
+    """
+    by = {m: {} for m in methods}
+    for r in rows:
+        if r["method"] in by:
+            by[r["method"]][r["scenario"]] = r
+    out: dict[str, Any] = {}
+    ref = {k: by.get(k, {}) for k in ("best_fixed", "mpc", "lqr", "oracle")}
+    for m in methods:
+        rs = [by[m][i] for i in sorted(by[m])]
+        ok = [r for r in rs if r.get("error") is None or r["method"] == "bound"]
+        s: dict[str, Any] = {"n": len(rs), "errors": sum(r.get("error") is not None for r in rs)}
+        s["flight_time"] = bootstrap_mean([r["flight_time"] for r in ok if r["reached"]])
+        s["settling_time"] = bootstrap_mean([r.get("settling_time") for r in ok if not r["crashed"]])
+        s["success_rate"] = bootstrap_mean([float(r["reached"]) for r in ok if r.get("error") is None]) \
+            if m != "bound" else bootstrap_mean([float(r["reached"]) for r in rs])
+        s["crash_rate"] = bootstrap_mean([float(r["crashed"]) for r in ok if r.get("error") is None])
+        s["reward"] = bootstrap_mean([r["reward"] for r in ok if r.get("reward") is not None])
+        s["total_error"] = [bootstrap_mean([r["total_error"][k] for r in ok if r.get("total_error")]) for k in range(3)]
+        s["t_o_mean"] = bootstrap_mean([r["t_o"] for r in rs if r.get("t_o") is not None])
+        for name, refrows in (("best_fixed", ref["best_fixed"]), ("mpc", ref["mpc"]), ("lqr", ref["lqr"])):
+            common = [i for i in by[m] if i in refrows and by[m][i].get("reward") is not None
+                      and refrows[i].get("reward") is not None]
+            s[f"diff_vs_{name}"] = bootstrap_mean([by[m][i]["reward"] - refrows[i]["reward"] for i in common])
+        if m.startswith("policy:") or m in CEILINGS:
+            common = [i for i in by[m] if all(i in ref[k] and ref[k][i].get("reward") is not None for k in ("best_fixed", "oracle"))
+                      and by[m][i].get("reward") is not None]
+            s["oracle_gain_share"] = gain_share([by[m][i]["reward"] for i in common],
+                                                [ref["best_fixed"][i]["reward"] for i in common],
+                                                [ref["oracle"][i]["reward"] for i in common])
+        out[m] = s
+    return out
+
+
+def protocol_methods(family: str) -> dict[str, dict[str, str]]:
+    """``{protocol: {role: method}}``: the evaluation's methods that are each protocol's baselines. Under
+    shared weights the best fixed ``J_i`` is ``best_fixed`` (the family's IMPC at the paper's
+    ``alpha`` and ``q_i``, ``t_o`` chosen on the tuning set); the other family's IMPC has no row."""
+    shared = {"lqr": "lqr", "mpc": "mpc", "nmpc": "nmpc",
+              ("best_ji" if family == "cascade" else "nmpc_best_ji"): "best_fixed"}
+    return {"shared": shared, TUNED: {role: f"{role}:{TUNED}" for role in ROLES}}
+
+
+def protocol_comparison(rows: list[dict], family: str) -> dict:
+    """Per protocol, per comparison of :data:`impc_gym.baselines.COMPARISONS` and per metric: the paired
+    mean difference (first - second, s) over the scenarios where neither flight failed, each flight
+    scored by :func:`impc_gym.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
+    protocol has no row of a role."""
+    by = {(r["scenario"], r["method"]): r for r in rows if r.get("error") is None}
+    scenarios = sorted({r["scenario"] for r in rows})
+    out: dict[str, Any] = {}
+    for protocol, methods in protocol_methods(family).items():
+        out[protocol] = {}
+        for first, second in COMPARISONS:
+            key = f"{first}-{second}"
+            if first not in methods or second not in methods:
+                out[protocol][key] = None
+                continue
+            pairs = [(by[(i, methods[first])], by[(i, methods[second])]) for i in scenarios
+                     if (i, methods[first]) in by and (i, methods[second]) in by]
+            out[protocol][key] = {
+                "methods": [methods[first], methods[second]], "pairs": len(pairs),
+                **{metric: bootstrap_mean([flight_score(a[metric], a["crashed"], a["duration"])
+                                           - flight_score(b[metric], b["crashed"], b["duration"]) for a, b in pairs])
+                   for metric in METRICS}}
+    return out
+
+
+def protocol_markdown(comparison: dict) -> str:
+    """The table of :func:`protocol_comparison`: one row per comparison and metric, one column per protocol."""
+    lines = ["| difference (s, paired) | metric | " + " | ".join(PROTOCOL_LABELS[p] for p in comparison) + " |",
+             "|" + "---|" * (2 + len(comparison))]
+    for first, second in COMPARISONS:
+        key = f"{first}-{second}"
+        for metric in METRICS:
+            cells = [("—" if comparison[p][key] is None else _ci(comparison[p][key][metric])) for p in comparison]
+            lines.append(f"| {ROLE_LABELS[first]} − {ROLE_LABELS[second]} | {metric.replace('_', ' ')} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def tuning_budgets() -> dict[str, dict]:
+    """What each tuned baseline's study used (``impc_gym/tuned_presets.yml``): its command and flights."""
+    return {role: tuned_presets(b.family)[b.preset]["study"] for role, b in PROTOCOLS[TUNED].items()}
+
+
+def _ci(c, fmt="{:.2f}") -> str:
+    if c is None or c.get("mean") is None:
+        return "—"
+
+    def bound(v):
+        return "—" if v is None else fmt.format(v)
+
+    return f"{fmt.format(c['mean'])} [{bound(c['lo'])}, {bound(c['hi'])}]"
+
+
+def markdown_table(summary: dict) -> str:
+    """The results table of :func:`summarize`'s ``summary``: one row per method."""
+    head = ("| method | flight time (s, reached) | settling time (s, settled) | success | crashes | reward "
+            "| Δreward vs best fixed | Δreward vs MPC | Δreward vs LQR | total error x | total error y | total error z "
+            "| oracle gain captured |")
+    lines = [head, "|" + "---|" * 13]
+    for m, s in summary.items():
+        pct = "{:.0%}"
+        lines.append("| " + " | ".join([
+            m, _ci(s["flight_time"]), _ci(s["settling_time"]), _ci(s["success_rate"], pct), _ci(s["crash_rate"], pct),
+            _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
+            _ci(s["diff_vs_mpc"]), _ci(s["diff_vs_lqr"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
+            _ci(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
+    return "\n".join(lines)
+
+
+def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], run_dirs: list[str]) -> list[str]:
+    """The figures of an evaluation in ``out``: flight times per method, each policy's ``t_o`` against
+    the oracle's, and the learning curves of the runs trained here; returns their file names.
+
+    Args:
+        out: the output folder.
+        rows: the evaluation's rows.
+        methods: the methods, in the figure's order.
+        policies: the policies' names.
+        run_dirs: their ``--policy`` paths, in the same order.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    data = [[r["flight_time"] for r in rows if r["method"] == m and r["reached"] and r["flight_time"] is not None]
+            for m in methods]
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(methods) + 2), 4.5))
+    keep = [(m, d) for m, d in zip(methods, data) if d]
+    if keep:
+        ax.boxplot([d for _, d in keep], showmeans=True)
+        ax.set_xticks(range(1, len(keep) + 1), [m for m, _ in keep], rotation=60, ha="right", fontsize=8)
+    ax.set_ylabel("flight time (s), reached flights")
+    ax.set_title("flight time per method")
+    made.append(save_figure(fig, out, "flight_times.png"))
+
+    if policies:
+        orc = {r["scenario"]: r["t_o"] for r in rows if r["method"] == "oracle"}
+        fig, axes = plt.subplots(1, len(policies), figsize=(4.2 * len(policies), 4), squeeze=False)
+        for ax, p in zip(axes[0], policies):
+            pr = [(orc[r["scenario"]], r["t_o"]) for r in rows if r["method"] == f"policy:{p}"
+                  and orc.get(r["scenario"]) is not None and r["t_o"] is not None]
+            if pr:
+                x, y = np.array(pr).T
+                ax.scatter(x, y, s=12, alpha=0.6)
+            ax.plot(T_O_RANGE, T_O_RANGE, "k--", lw=0.8)
+            ax.set_xlabel("oracle t_o (s)")
+            ax.set_ylabel("policy t_o (s)")
+            ax.set_title(p, fontsize=9)
+        made.append(save_figure(fig, out, "t_o_vs_oracle.png"))
+
+    trained = [(run, p) for run, p in zip(run_dirs, policies) if (Path(run) / "progress.csv").is_file()]
+    if trained:
+        plot_learning_curves([r for r, _ in trained], out / "learning_curves.png", labels=[p for _, p in trained])
+        made.append("learning_curves.png")
+    return made
+

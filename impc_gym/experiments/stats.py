@@ -1,0 +1,73 @@
+"""Bootstrap statistics of paired per-scenario samples: a mean and a share of a gain, each with its
+95 % BCa interval, the scenarios resampled together so that differences stay paired."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from scipy.stats import DegenerateDataWarning, bootstrap
+
+N_BOOT = 9999
+
+
+def _interval(samples: tuple[np.ndarray, ...], statistic, n: int, seed: int) -> tuple[float | None, float | None]:
+    """95 % BCa interval of ``statistic`` over the paired ``samples`` (resampled together, scenario by
+    scenario). A sample without spread (every flight reached, say) has a point interval: each
+    resample gives the same value, and BCa's acceleration would divide by zero."""
+    if samples[0].size < 2 or all(np.ptp(x) == 0 for x in samples):
+        value = float(statistic(*samples, axis=-1))
+        return value, value
+    with warnings.catch_warnings():
+        # a statistic that no resample changes (a policy that always flies the best fixed t_o, say)
+        # has no BCa interval; it is the point interval below
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # BCa's acceleration 0/0 on such a statistic
+        res = bootstrap(samples, statistic, n_resamples=n, paired=True, vectorized=True, method="BCa",
+                        confidence_level=0.95, rng=np.random.default_rng(seed))
+    if np.ptp(res.bootstrap_distribution) == 0:
+        value = float(res.bootstrap_distribution[0])
+        return value, value
+    lo, hi = (float(v) for v in (res.confidence_interval.low, res.confidence_interval.high))
+    return (lo if math.isfinite(lo) else None), (hi if math.isfinite(hi) else None)
+
+
+def bootstrap_mean(x, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    """Mean of the finite values of ``x`` with its 95 % BCa bootstrap interval; ``None`` when there are
+    none. A paired difference is the mean of the per-scenario differences.
+
+    Args:
+        x: the values (``None`` and non-finite ones are left out).
+        n: bootstrap resamples.
+        seed: of the resampling, so the interval is reproducible.
+    """
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
+    if x.size == 0:
+        return None
+    lo, hi = _interval((x,), np.mean, n, seed)
+    return {"mean": float(x.mean()), "lo": lo, "hi": hi, "n": int(x.size)}
+
+
+def _share(pol: np.ndarray, best: np.ndarray, orc: np.ndarray, axis: int = -1) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (pol.mean(axis) - best.mean(axis)) / (orc.mean(axis) - best.mean(axis))
+
+
+def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
+    """``(mean pol - mean best) / (mean oracle - mean best)`` with a paired 95 % BCa bootstrap interval
+    (the three rewards of a scenario are resampled together).
+
+    Args:
+        pol, best, orc: per scenario, the rewards of the policy, the best fixed choice and the oracle.
+        n: bootstrap resamples.
+        seed: of the resampling.
+    """
+    a = np.array([pol, best, orc], float)
+    if a.shape[1] == 0:
+        return None
+    if not a[2].mean() - a[1].mean() > 1e-12:
+        return {"mean": None, "lo": None, "hi": None, "n": int(a.shape[1]), "note": "oracle gain is zero"}
+    lo, hi = _interval(tuple(a), _share, n, seed)
+    return {"mean": float(_share(*a)), "lo": lo, "hi": hi, "n": int(a.shape[1])}
+
