@@ -22,13 +22,13 @@ features (the 17 of ``FlightTime-v0``'s observation, :func:`~impc_gym.envs.fligh
 and chooses, per held-out scenario, the arm of the best predicted reward; the best fixed arm is chosen
 on the other half too. The share of the oracle's gain captured, ``(mean chosen - mean fixed) /
 (mean oracle - mean fixed)`` over all held-out scenarios, comes with a paired 95 % BCa interval over
-scenarios (:func:`impc_gym.policy_eval.gain_share`). Predictors (:data:`PREDICTORS`, scikit-learn,
+scenarios (:func:`impc_gym.experiments.stats.gain_share`). Predictors (:data:`PREDICTORS`, scikit-learn,
 the ``study`` extra): ``knn`` (k nearest neighbours on standardised features, k = 10) and ``forest``
 (a random forest, 200 trees, at least 3 scenarios per leaf). Every policy that sees only t = 0
 features and is trained on that many scenarios is bounded by what these full-information fits reach,
 up to their model class.
 
-Flights go through :func:`impc_gym.policy_eval.run_tasks` (one task per scenario, a process pool,
+Flights go through :func:`impc_gym.experiments.tasks.run_tasks` (one task per scenario, a process pool,
 the ``tasks.jsonl`` journal, so an interrupted run resumes); a failed flight is an ``error`` entry and
 its scenario is left out of the analysis (counted), never an abort.
 """
@@ -43,9 +43,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import spearmanr
 
+from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
+from impc_gym.controllers.settings import preset_name
+from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
+from impc_gym.envs.flight_time import context_features
+from impc_gym.experiments.grids import grid_intervals
+from impc_gym.experiments.scenario_sets import load_scenarios
+from impc_gym.experiments.stats import bootstrap_mean, gain_share
+from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
+from impc_gym.scenarios import Scenario
 from impc_gym.schedule import T_O_RANGE
+from impc_gym.simulation import SimConfig, run_flight
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.progress import save_figure
 
@@ -66,7 +77,7 @@ PLOTTED_SCENARIOS = 12
 # ---------------------------------------------------------------------------------------------- the grid
 def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[dict]:
     """The arms of ``action`` (module docstring) as ``{"t_o", "alpha", "q_i"}`` dicts, at most
-    :data:`impc_gym.policy_eval.MAX_GRID_POINTS` of them.
+    :data:`impc_gym.experiments.grids.MAX_GRID_POINTS` of them.
 
     Args:
         action: ``"t_o"`` or ``"schedule"``.
@@ -78,8 +89,6 @@ def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[
         raise ValueError(f"landscape action must be one of {list(ACTIONS)}, got {action!r}")
     if action == "schedule":
         return [{"t_o": t, "alpha": a, "q_i": q} for t in SCHEDULE_T_OS for a in SCHEDULE_ALPHAS for q in SCHEDULE_Q_IS]
-    from impc_gym.policy_eval import grid_intervals
-
     lo, hi = T_O_RANGE
     n = grid_intervals(t_o_step, "--t-o-step", T_O_RANGE)
     return [{"t_o": round(lo + i * t_o_step, 10), "alpha": float(settings.alpha), "q_i": float(settings.q_i or 1.0)}
@@ -88,12 +97,9 @@ def arm_grid(action: str, settings, t_o_step: float = DEFAULT_T_O_STEP) -> list[
 
 # ---------------------------------------------------------------------------------------------- flights
 def fly_landscape_task(task: dict) -> dict:
-    """One scenario of the landscape (a task of :func:`impc_gym.policy_eval.run_tasks`): the MPC and
+    """One scenario of the landscape (a task of :func:`impc_gym.experiments.tasks.run_tasks`): the MPC and
     every arm, full flights -> ``{"kind", "index", "mpc": measures, "arms": [measures per arm]}``;
     a failed flight is ``{"error": ...}`` in place of its measures."""
-    from impc_gym.controllers import make_controller
-    from impc_gym.simulation import SimConfig, run_flight
-
     family = task.get("controller", "cascade")
     settings = family_settings(task["controller_settings"], family)
     standard, impc = ("mpc", "impc") if family == "cascade" else ("nmpc", "nmpc-impc")
@@ -115,9 +121,6 @@ def fly_landscape_task(task: dict) -> dict:
 def family_settings(value, family: str):
     """The settings of the env's controller ``family`` (``"cascade"`` or ``"nmpc"``) from an env
     config's ``controller_settings`` (their defaults when ``None``)."""
-    from impc_gym.controllers import MPCSettings, NMPCSettings
-    from impc_gym.envs.base import resolve_settings
-
     return resolve_settings(value, family) or (NMPCSettings() if family == "nmpc" else MPCSettings())
 
 
@@ -184,8 +187,6 @@ def ceiling(features: np.ndarray, rewards: np.ndarray, predictor: str, seed: int
     """The full-information ceiling of ``predictor``: the share of the oracle's gain captured on
     held-out halves with its paired 95 % BCa CI (``share``), and the held-out gain of the choices over
     the fixed arm in reward units (``gain``, paired CI)."""
-    from impc_gym.policy_eval import bootstrap_mean, gain_share
-
     rewards = np.asarray(rewards, float)
     chosen, fixed = cross_fitted_choices(features, rewards, predictor, seed)
     rows = np.arange(rewards.shape[0])
@@ -207,10 +208,6 @@ def analyse(arms: list[dict], features: np.ndarray, rewards: np.ndarray, mpc: np
         seed: of the split and of the bootstrap.
         predictors: names of :data:`PREDICTORS`.
     """
-    from scipy.stats import spearmanr
-
-    from impc_gym.policy_eval import bootstrap_mean
-
     rewards = np.asarray(rewards, float)
     means = rewards.mean(axis=0)
     best = int(np.argmax(means))
@@ -261,7 +258,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
 
     Args:
         spec: ``random:N`` (drawn from the env config's sampler), ``paper`` or a JSON scenario file, as
-            :func:`impc_gym.policy_eval.load_scenarios`.
+            :func:`impc_gym.experiments.scenario_sets.load_scenarios`.
         seed: seed of ``random:N`` (the TEST stream), of the halves' split and of the bootstrap.
         out_dir: output directory, held for the whole call (:func:`impc_gym.utils.files.output_lock`); one
             holding a landscape is refused unless ``resume`` (reuse its ``tasks.jsonl``) or
@@ -270,18 +267,11 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             ``controller_settings`` (an env config's); others are ignored.
         action: ``"t_o"`` or ``"schedule"`` (:func:`arm_grid`).
         t_o_step: step of the ``t_o`` grid, s.
-        workers: processes of :func:`~impc_gym.policy_eval.run_tasks`, or the CPUs of a local Ray.
+        workers: processes of :func:`~impc_gym.experiments.tasks.run_tasks`, or the CPUs of a local Ray.
         backend: ``"process"`` or ``"ray"`` (:mod:`impc_gym.utils.parallel`; one task per scenario, its
             whole grid); the curves do not depend on it.
         address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
     """
-    from impc_gym.controllers.settings import preset_name
-    from impc_gym.envs.base import resolve_controller, resolve_sampler
-    from impc_gym.envs.flight_time import context_features
-    from impc_gym.policy_eval import TASKS_FILE, TaskJournal, load_scenarios, run_tasks
-    from impc_gym.scenarios import Scenario
-    from impc_gym.simulation import SimConfig
-
     t_start = time.time()
     out = Path(out_dir)
     held = [n for n in (LANDSCAPE_FILE, TASKS_FILE) if (out / n).exists()]
@@ -301,14 +291,32 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
     try:
-        results = run_tasks(tasks, workers, progress, "landscape", journal, backend=backend, address=address)
+        results = run_tasks(fly_landscape_task, tasks, workers, progress, "landscape", journal, backend=backend,
+                            address=address)
     finally:
         journal.close()
-
-    def complete(r: dict) -> bool:
-        return "arms" in r and "error" not in r["mpc"] and all("error" not in m for m in r["arms"])
-
     kept = [r for r in results if complete(r)]
+    meta = {"scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "n_complete": len(kept),
+            "failed_scenarios": [r["index"] for r in results if not complete(r)], "env_kwargs": env_kwargs,
+            "sampler": dataclasses.asdict(sampler),
+            "controller_preset": preset_name(settings) if family == "cascade" else "nmpc", "action": action,
+            "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
+            "crash_distance": crash_distance, "flights": sum(1 + len(arms) for _ in scenarios),
+            "reused_scenarios": reused, "workers": workers}
+    table = reward_table(arms, scenarios, kept, crash_distance, seed)
+    meta["wall_time_s"] = round(time.time() - t_start, 1)
+    return write_landscape(out, meta, table, scenarios, results, kept, make_plots, echo)
+
+
+def complete(result: dict) -> bool:
+    """Whether every flight of a landscape task's ``result`` succeeded (else its scenario is left out)."""
+    return "arms" in result and "error" not in result["mpc"] and all("error" not in m for m in result["arms"])
+
+
+def reward_table(arms: list[dict], scenarios: list[dict], kept: list[dict], crash_distance: float,
+                 seed: int) -> dict:
+    """Per reward of :data:`impc_gym.rewards.REWARDS`, :func:`analyse`'s row of the complete scenarios'
+    results ``kept`` (``None`` with fewer than 4 of them)."""
     features = np.array([context_features(Scenario.from_dict(scenarios[r["index"]])) for r in kept], float)
     entries = [r["arms"] for r in kept]
     table = {}
@@ -316,19 +324,29 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         rewards = reward_matrix(entries, reward, crash_distance)
         mpc = np.array([reward_value(reward, r["mpc"], crash_distance) for r in kept], float)
         table[reward] = analyse(arms, features, rewards, mpc, seed) if len(kept) >= 4 else None
-    flights = sum(1 + len(arms) for _ in scenarios)
-    wall = time.time() - t_start
-    meta = {"scenarios_spec": spec, "seed": seed, "n_scenarios": len(scenarios), "n_complete": len(kept),
-            "failed_scenarios": [r["index"] for r in results if not complete(r)], "env_kwargs": env_kwargs,
-            "sampler": dataclasses.asdict(sampler), "controller_preset": preset_name(settings) if family == "cascade" else "nmpc", "action": action,
-            "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
-            "crash_distance": crash_distance, "flights": flights, "reused_scenarios": reused, "workers": workers,
-            "wall_time_s": round(wall, 1)}
+    return table
+
+
+def write_landscape(out: Path, meta: dict, table: dict, scenarios: list[dict], results: list[dict],
+                    kept: list[dict], make_plots: bool, echo: bool) -> dict:
+    """Write ``landscape.json``, ``summary.json``, ``landscape.md`` and the plots into ``out``; returns
+    the summary.
+
+    Args:
+        out: the output folder (absolute).
+        meta: what was flown (the fields both files share).
+        table: :func:`reward_table`'s.
+        scenarios: the scenario dicts.
+        results: every task's result, in order.
+        kept: the complete ones.
+        make_plots: draw :func:`plot_curves`.
+        echo: print the table.
+    """
     curves = {**meta, "scenarios": scenarios, "results": results}
     summary = {**meta, "table": table}
     md = markdown(summary)
     if make_plots and kept:
-        summary["plots"] = plot_curves(out, arms, kept, crash_distance)
+        summary["plots"] = plot_curves(out, meta["arms"], kept, meta["crash_distance"])
         md += "\nPlots: " + ", ".join(f"`{p}`" for p in summary["plots"]) + ".\n"
     atomic_write_text(out / LANDSCAPE_FILE, strict_json(curves))
     atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
@@ -444,26 +462,3 @@ def combined_table(summaries: list[dict]) -> str:
                 *(_ci(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
     return "\n".join(lines) + "\n"
 
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m impc_gym.landscape DIR [DIR ...]``: the combined table of the landscapes in the
-    directories (their ``summary.json``), nothing flown."""
-    import argparse
-
-    from impc_gym.utils.files import read_json
-
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("dirs", nargs="+", help="output directories of evaluate.py --landscape")
-    args = parser.parse_args(argv)
-    summaries = []
-    for d in args.dirs:
-        path = Path(d) / "summary.json"
-        if not path.is_file():
-            parser.error(f"{d}: no summary.json (not an evaluate.py --landscape output)")
-        summaries.append(read_json(path, "landscape summary"))
-    print(combined_table(summaries), end="")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

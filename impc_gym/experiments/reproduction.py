@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from impc_gym import baselines
 from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
+from impc_gym.experiments import baselines
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
@@ -297,17 +297,23 @@ def render_tables(rows: list[dict], markdown: bool, flights: dict | None = None)
 
 def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundResult], rows: list[dict],
              best_key, params: QuadrotorParams, sweep: dict) -> list[str]:
+    """Figs. 4-5 (MPC against the best IMPC of the first preset), the 3-D paths and the sweep against
+    ``t_o``, written into ``out``; returns their file names."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    written = []
     mpc, impc = logs.get(("mpc", None)), logs.get(best_key)
     pair = [(log, label, color) for log, label, color in
             ((mpc, "MPC", "tab:blue"), (impc, f"IMPC (t_o = {_t_o_key(best_key[1])})" if impc else "", "tab:red"))
             if log is not None]
+    return [_errors_figure(plt, out, pair), _inputs_figure(plt, out, pair, params),
+            _paths_figure(plt, out, scenario, logs, bounds), _sweep_figure(plt, out, scenario, rows, sweep)]
 
+
+def _errors_figure(plt, out: Path, pair: list[tuple]) -> str:
+    """Fig. 4: per-axis errors and the attitude of the ``(log, label, color)`` flights of ``pair``."""
     # Fig. 4: per-axis errors and the attitude.
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
     for log, label, color in pair:
@@ -329,8 +335,11 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle("Errors and attitude, MPC vs IMPC (dotted: flight time); attitude references are not logged")
-    written.append(save_figure(fig, out, "errors.png"))
+    return save_figure(fig, out, "errors.png")
 
+
+def _inputs_figure(plt, out: Path, pair: list[tuple], params: QuadrotorParams) -> str:
+    """Fig. 5: the rotor inputs of ``pair``'s flights in the paper's normalised units."""
     # Fig. 5: rotor inputs in the paper's normalised units.
     fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True)
     for log, label, color in pair:
@@ -347,8 +356,11 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
         ax.set_xlabel("time, s")
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.suptitle("Rotor inputs (squared speeds, normalised to the paper's 0..5 range)")
-    written.append(save_figure(fig, out, "inputs.png"))
+    return save_figure(fig, out, "inputs.png")
 
+
+def _paths_figure(plt, out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundResult]) -> str:
+    """The 3-D paths of every run of the first preset, with the target and the bounds' trajectories."""
     # 3D paths of every run, with the target and the bound trajectories.
     fig = plt.figure(figsize=(9, 7.5))
     ax = fig.add_subplot(projection="3d")
@@ -375,8 +387,11 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     ax.set_zlabel("z, m")
     ax.legend(loc="upper left", fontsize=7)
     ax.set_title("Paths of all controllers and the time-optimal bounds")
-    written.append(save_figure(fig, out, "paths3d.png"))
+    return save_figure(fig, out, "paths3d.png")
 
+
+def _sweep_figure(plt, out: Path, scenario: Scenario, rows: list[dict], sweep: dict) -> str:
+    """First crossing, settling time and IAE against ``t_o``, per preset, on the fine sweep."""
     # First crossing, settling time and IAE against t_o, per preset, on the fine sweep.
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
     metrics = (("flight_time", "first crossing (the paper's flight time), s"), ("settling_time", "settling time, s"),
@@ -407,8 +422,7 @@ def _figures(out: Path, scenario: Scenario, logs: dict, bounds: dict[str, BoundR
     axes[2].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle("IMPC against t_o on the paper's circle (0.25-s grid)")
     fig.tight_layout()
-    written.append(save_figure(fig, out, "flight_time_vs_t_o.png"))
-    return written
+    return save_figure(fig, out, "flight_time_vs_t_o.png")
 
 
 # ------------------------------------------------------------------ the whole reproduction
@@ -452,8 +466,51 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
             raise ValueError(f"preset must be one of {sorted(PRESETS)} or {FULL_STATE!r}, got {preset!r}")
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
     bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES), "reproduction", "run", progress)
-    full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
+    rows, logs, sweep, params = fly_presets(scenario, presets, runs, sweep_t_os, bar)
+    bounds = solve_bounds(scenario, params, bound_intervals, bar)
+    rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
+    bar.set_postfix_str("both protocols' baselines")
+    flights = protocol_flights(scenario)
+    bar.set_postfix_str("figures")
 
+    best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}
+    best_key = ("impc", best[presets[0]]["t_o"]) if best[presets[0]] else None
+    written = _figures(out, scenario, logs, bounds, rows, best_key, params, sweep) if figures else []
+    bar.close()
+    result = {
+        "scenario": scenario.to_dict(),
+        "t_os": t_os,
+        "alpha": MPCSettings().alpha,
+        "bound_intervals": bound_intervals,
+        "presets": presets,
+        "rows": rows,
+        "sweep": sweep,
+        "best_impc_t_o": {preset: (b["t_o"] if b else None) for preset, b in best.items()},
+        "protocols": flights,
+        "paper": PAPER,
+        "notes": reproduction_notes(scenario, presets, bound_intervals),
+        "figures": written,
+        "wall_time_s": None,
+    }
+    return write_reproduction(out, result, scenario, started, echo)
+
+
+def fly_presets(scenario: Scenario, presets: list[str], runs: list[tuple], sweep_t_os: list[float],
+                bar) -> tuple[list[dict], dict, dict[str, dict], QuadrotorParams]:
+    """Every run of Tables I and II and the fine sweep of ``t_o``, per preset.
+
+    Args:
+        scenario: the scenario flown.
+        presets: the presets (the first one's logs are kept for Figs. 4-5).
+        runs: ``(controller, t_o)`` pairs of the tables.
+        sweep_t_os: the sweep's ``t_o`` grid.
+        bar: the progress bar, moved once per flight.
+
+    Returns:
+        The rows, the first preset's logs by ``(controller, t_o)``, the sweep's curves by preset and the
+        plant's parameters.
+    """
+    full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
     rows: list[dict] = []
     logs: dict = {}
     sweep: dict[str, dict] = {}
@@ -483,26 +540,24 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
                 curve[key].append(row[key])
             bar.update()
         sweep[preset] = curve
+    return rows, logs, sweep, params
 
+
+def solve_bounds(scenario: Scenario, params: QuadrotorParams, intervals: int, bar) -> dict[str, BoundResult]:
+    """Both readings of the time-optimal bound. Rendezvous first: its solution warm-starts intercept and
+    is feasible for it, so the intercept time is never above the rendezvous time."""
     bounds: dict[str, BoundResult] = {}
-    # Rendezvous first: its solution warm-starts intercept and is feasible for it, so the intercept
-    # time is never above the rendezvous time.
     for mode in reversed(BOUND_MODES):
         bar.set_postfix_str(f"bound {mode}")
-        bounds[mode] = time_optimal_bound(scenario, mode, params=params, intervals=bound_intervals,
+        bounds[mode] = time_optimal_bound(scenario, mode, params=params, intervals=intervals,
                                           warm_start=bounds.get("rendezvous") if mode == "intercept" else None)
         bar.update()
-    rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
-    bar.set_postfix_str("both protocols' baselines")
-    flights = protocol_flights(scenario)
-    bar.set_postfix_str("figures")
+    return bounds
 
-    best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}
-    best_key = ("impc", best[presets[0]]["t_o"]) if best[presets[0]] else None
-    written = _figures(out, scenario, logs, bounds, rows, best_key, params, sweep) if figures else []
-    bar.close()
 
-    notes = [
+def reproduction_notes(scenario: Scenario, presets: list[str], bound_intervals: int) -> list[str]:
+    """The notes of ``results.{json,md}``: the choices the paper does not state."""
+    return [
         f"Scenario: the paper's circle with duration {scenario.duration:g} s (paper_scenario() defaults to 8 s; "
         "10 s lets slower controllers finish).",
         "Total error: per-axis sum of |error| over every 0.01-s control step; the paper's sampling is unknown, "
@@ -515,26 +570,17 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         "Bounds: open-loop minimum time on the true plant (known mass and wind), "
         f"{bound_intervals} shooting intervals; see impc_gym/bound.py for how close to a strict lower bound it is.",
     ]
-    result = {
-        "scenario": scenario.to_dict(),
-        "t_os": t_os,
-        "alpha": MPCSettings().alpha,
-        "bound_intervals": bound_intervals,
-        "presets": presets,
-        "rows": rows,
-        "sweep": sweep,
-        "best_impc_t_o": {preset: (b["t_o"] if b else None) for preset, b in best.items()},
-        "protocols": flights,
-        "paper": PAPER,
-        "notes": notes,
-        "figures": written,
-        "wall_time_s": None,
-    }
+
+
+def write_reproduction(out: Path, result: dict, scenario: Scenario, started: float, echo: bool) -> dict:
+    """Write ``results.{md,json}`` of ``result`` into ``out`` (its wall time set from ``started``, a
+    ``time.perf_counter()``) and print the tables with ``echo``; returns ``result``."""
+    rows, flights = result["rows"], result["protocols"]
     tables_md = render_tables(rows, markdown=True, flights=flights)
     result["wall_time_s"] = round(time.perf_counter() - started, 3)
     md = ["# Paper reproduction", "",
           f"Scenario: `{json.dumps(scenario.to_dict())}`", "",
-          tables_md, "## Notes", ""] + [f"- {n}" for n in notes] + [
+          tables_md, "## Notes", ""] + [f"- {n}" for n in result["notes"]] + [
           "", f"Wall time: {result['wall_time_s']:.1f} s.", ""]
     (out / "results.md").write_text("\n".join(md))
     (out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
