@@ -38,9 +38,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench import five_second_paper, flight_ms, step_us  # noqa: E402
 
-from impc_gym.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.nmpc import ReferenceNMPC  # noqa: E402
+from impc_gym.experiments.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.scenarios import paper_scenario  # noqa: E402
 from impc_gym.simulation import run_flight  # noqa: E402
 

@@ -6,7 +6,7 @@ Usage::
     python benchmarks/bench_ray.py --big-flights 0    # the comparison only
     python benchmarks/bench_ray.py --json
 
-The work is evaluate.py's t_o sweep task (:func:`impc_gym.policy_eval._run_task`, kind ``tune``: IMPC
+The work is evaluate.py's t_o sweep task (:func:`impc_gym.experiments.policy_eval._run_task`, kind ``tune``: IMPC
 flights that stop at the first reach, reward per t_o), run by :func:`impc_gym.utils.parallel.map_tasks`:
 
 * ``sweep``: ``--flights`` flights, each its own task (the finest grain, the hardest case for Ray):
@@ -42,14 +42,14 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import impc_gym  # noqa: F401
 
-from impc_gym import policy_eval as pe
+from impc_gym.experiments import evaluation_flights, grids, scenario_sets
 from impc_gym.schedule import DEFAULT_T_O_GRID
 from impc_gym.utils import parallel
 
 
 def sweep_tasks(flights: int, seed: int, t_os) -> list[dict]:
     """One-flight tasks: scenarios x ``t_os``, ``flights`` of them in all."""
-    scenarios = pe.random_scenarios(-(-flights // len(t_os)), seed)
+    scenarios = scenario_sets.random_scenarios(-(-flights // len(t_os)), seed)
     tasks = [{"kind": "tune", "index": k, "scenario": s, "fixed": [t], "controller_settings": {}}
              for k, (s, t) in enumerate((s, t) for s in scenarios for t in t_os)]
     return tasks[:flights]
@@ -59,7 +59,7 @@ def timed(tasks: list[dict], backend: parallel.Backend) -> tuple[float, list, li
     """Wall time (s), results, and the time after the start at which each result came (in arrival order)."""
     start = time.perf_counter()
     arrivals: list[float] = []
-    results = parallel.map_tasks(pe._run_task, tasks, backend,
+    results = parallel.map_tasks(evaluation_flights.fly_evaluation_task, tasks, backend,
                                  on_result=lambda i, r: arrivals.append(time.perf_counter() - start))
     return time.perf_counter() - start, results, arrivals
 
@@ -144,8 +144,8 @@ def main(argv=None) -> dict:
                            "flight_ms_pool": round(1e3 * args.workers / out["flights_per_s"]["pool"], 1)}
 
         if args.big_flights:
-            grid = pe.oracle_grid(pe.DEFAULT_ORACLE_STEP, DEFAULT_T_O_GRID)
-            scenarios = pe.random_scenarios(-(-args.big_flights // len(grid)), args.seed + 1)
+            grid = grids.oracle_grid(grids.DEFAULT_ORACLE_STEP, DEFAULT_T_O_GRID)
+            scenarios = scenario_sets.random_scenarios(-(-args.big_flights // len(grid)), args.seed + 1)
             big = [{"kind": "tune", "index": i, "scenario": s, "fixed": grid, "controller_settings": {}}
                    for i, s in enumerate(scenarios)]
             note(f"landscape sweep: {len(big)} scenarios x {len(grid)} t_o ...")

@@ -11,7 +11,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from agents import load_agent
-from impc_gym.policy_eval import find_model, run_config
+from impc_gym.experiments.policies import find_model, run_config
 from impc_gym.train import check_config, env_kwargs
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -13,7 +13,7 @@ to the run's steps here (one evaluation, at the end).
 
 Seeds: ``<out>/seed-<S>`` per seed; ``<out>/seeds.json`` and ``seeds.md`` hold each run's final
 evaluation and, across the seeds, the mean with its 95 % BCa bootstrap interval
-(:func:`impc_gym.policy_eval.bootstrap_mean`) of the mean reward, success rate and flight time. Each
+(:func:`impc_gym.experiments.stats.bootstrap_mean`) of the mean reward, success rate and flight time. Each
 seed draws its own training and held-out scenarios, so the interval covers both sources of spread.
 
 Search: an Optuna study (TPE sampler seeded with ``--seed``; ``<out>/study.db``, SQLite) over the
@@ -40,16 +40,14 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import math
 from pathlib import Path
-from typing import Any
 
 import yaml
 
+from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.utils.files import atomic_write_text, check_output, output_lock, prepare_output, read_yaml, strict_json
 
 SEARCH_SPACES = Path(__file__).resolve().parent / "search_spaces.yml"
-DISTRIBUTIONS = {"float": ("low", "high", "log"), "int": ("low", "high", "log"), "categorical": ("choices",)}
 STUDY_NAME = "impc-tune"
 SUMMARY_KEYS = ("mean_reward", "success_rate", "mean_flight_time")
 MAX_RUNS = 10_000
@@ -139,7 +137,7 @@ def main(args: argparse.Namespace) -> dict:
 def seed_study(args: argparse.Namespace, out: Path, held: list[str]) -> dict:
     """One run per seed of ``args.seeds`` and the summary across seeds (module docstring), in the
     study folder ``out``, which holds ``held`` (:func:`main`)."""
-    from impc_gym.policy_eval import bootstrap_mean
+    from impc_gym.experiments.stats import bootstrap_mean
     from impc_gym.utils.parallel import map_tasks
     from impc_gym.utils.progress import progress_bar
 
@@ -209,50 +207,6 @@ def search_space(agent: str, path: str | Path = SEARCH_SPACES) -> dict:
     for name, spec in space.items():
         check_distribution(f"{path}: {agent}: {name}", spec)
     return space
-
-
-def check_distribution(where: str, spec: Any) -> None:
-    """``ValueError`` starting with ``where`` unless ``spec`` is a distribution :func:`suggest` draws from:
-    ``{type: float|int, low, high, log}`` or ``{type: categorical, choices}``."""
-    if not isinstance(spec, dict) or spec.get("type") not in DISTRIBUTIONS:
-        raise ValueError(f"{where}: must be a mapping with type one of {list(DISTRIBUTIONS)}, got {spec!r}")
-    fields = DISTRIBUTIONS[spec["type"]]
-    unknown = sorted(set(spec) - {"type", *fields})
-    if unknown:
-        raise ValueError(f"{where}: unknown field(s) {unknown} for type {spec['type']} (allowed: {list(fields)})")
-    if spec["type"] == "categorical":
-        if not isinstance(spec.get("choices"), list) or not spec["choices"]:
-            raise ValueError(f"{where}: choices must be a non-empty list")
-        return
-    kind = int if spec["type"] == "int" else (int, float)
-    low, high = spec.get("low"), spec.get("high")
-    if not all(isinstance(v, kind) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high)) \
-            or not low < high:
-        raise ValueError(f"{where}: low and high must be finite {spec['type']}s with low < high, got {low!r}, {high!r}")
-    if not isinstance(spec.get("log", False), bool) or (spec.get("log") and low <= 0):
-        raise ValueError(f"{where}: log must be true or false, and true needs low > 0")
-
-
-def suggest(trial, space: dict) -> dict:
-    """The hyperparameters of an Optuna ``trial`` drawn from ``space``."""
-    params = {}
-    for name, spec in space.items():
-        if spec["type"] == "categorical":
-            params[name] = trial.suggest_categorical(name, spec["choices"])
-        elif spec["type"] == "int":
-            params[name] = trial.suggest_int(name, spec["low"], spec["high"], log=spec.get("log", False))
-        else:
-            params[name] = trial.suggest_float(name, float(spec["low"]), float(spec["high"]), log=spec.get("log", False))
-    return params
-
-
-def import_optuna():
-    try:
-        import optuna
-    except ImportError as e:
-        raise ImportError("train.py --tune and impc-tune need Optuna: pip install 'impc-gym[tune]'") from e
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    return optuna
 
 
 def search(args: argparse.Namespace, out: Path, held: list[str]) -> dict:

@@ -473,7 +473,7 @@ def eval_scenarios(cfg: dict) -> list[dict]:
     """The run's held-out scenarios: ``eval_episodes`` of its sampler from the EVAL stream of its seed,
     or the paper's scenario when it trains on that one."""
     from impc_gym.envs.base import resolve_sampler
-    from impc_gym.policy_eval import random_scenarios
+    from impc_gym.experiments.scenario_sets import random_scenarios
     from impc_gym.scenarios import paper_scenario
 
     sampler = resolve_sampler(env_kwargs(cfg)["scenario_sampler"])

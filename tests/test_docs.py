@@ -7,8 +7,8 @@ import json
 import pytest
 
 from impc_gym import report
-from impc_gym.baselines import PROTOCOLS, ROLES
 from impc_gym.controllers.tuned_presets import tuned_presets
+from impc_gym.experiments.baselines import PROTOCOLS, ROLES
 
 
 def test_the_baselines_page_and_the_readme_block_are_the_rendering_of_the_committed_data():

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from impc_gym import seeding, train
+from impc_gym.experiments import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT_GRID = [1.0, 2.4, 5.0]
@@ -234,7 +235,7 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     run([str(venv / "bin" / "python"), "-c", "from impc_gym import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
     run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
-    run([str(venv / "bin" / "python"), "-c", "from impc_gym.tuning import load_spaces; from impc_gym.controllers import "
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning import load_spaces; from impc_gym.controllers import "
          "NMPC_PRESETS, PRESETS; assert len(load_spaces()) == 5 and 'tuned_impc' in PRESETS and 'tuned' in NMPC_PRESETS"],
         cwd=elsewhere)  # the controller spaces and the tuned presets are shipped (a study needs the tune extra)
     print(f"fresh venv + pip install .: {installed:.1f} s; all: {time.time() - t0:.1f} s")
@@ -298,19 +299,18 @@ def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
 def test_intervals_are_scipys_paired_bca_bootstrap():
     from scipy.stats import bootstrap
 
-    from impc_gym import policy_eval as pe
 
     x = np.random.default_rng(4).normal(0.03, 0.2, 120)
-    got = pe.bootstrap_mean(x)
+    got = stats.bootstrap_mean(x)
     want = bootstrap((x,), np.mean, n_resamples=9999, method="BCa", rng=np.random.default_rng(0)).confidence_interval
-    assert pe.N_BOOT >= 9999 and (got["lo"], got["hi"]) == pytest.approx((want.low, want.high))
-    assert pe.bootstrap_mean(x) == got  # same seed, same interval
-    assert pe.bootstrap_mean([1.0] * 30) == {"mean": 1.0, "lo": 1.0, "hi": 1.0, "n": 30}
+    assert stats.N_BOOT >= 9999 and (got["lo"], got["hi"]) == pytest.approx((want.low, want.high))
+    assert stats.bootstrap_mean(x) == got  # same seed, same interval
+    assert stats.bootstrap_mean([1.0] * 30) == {"mean": 1.0, "lo": 1.0, "hi": 1.0, "n": 30}
     best = np.random.default_rng(5).normal(-4.0, 0.5, 120)
-    share = pe.gain_share(best + 0.5 * (x + 0.2), best, best + x + 0.2)
+    share = stats.gain_share(best + 0.5 * (x + 0.2), best, best + x + 0.2)
     assert share["lo"] < share["mean"] < share["hi"]
     # a policy that always flies the best fixed t_o: no resample moves its share off 0
-    assert pe.gain_share(best, best, best + x + 0.2) == {"mean": 0.0, "lo": 0.0, "hi": 0.0, "n": 120}
+    assert stats.gain_share(best, best, best + x + 0.2) == {"mean": 0.0, "lo": 0.0, "hi": 0.0, "n": 120}
 
 
 def test_train_seeds_are_seed_sequence_children():

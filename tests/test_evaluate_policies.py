@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
+from impc_gym.experiments import contextual, evaluation_flights, policies, policy_eval, scenario_sets, tasks
+from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
@@ -21,7 +22,7 @@ ROW_KEYS = {"scenario", "method", "t_o", "flight_time", "reached", "crashed", "t
 
 
 def _evaluate_module():
-    return importlib.import_module("impc_gym.evaluate")
+    return importlib.import_module("impc_gym.cli.evaluate")
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +159,6 @@ def test_two_workers_give_identical_rows(setup):
 
 def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
     import impc_gym.simulation as sim
-    from impc_gym import policy_eval as pe
 
     real = sim.run_flight
 
@@ -170,26 +170,25 @@ def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
     monkeypatch.setattr(sim, "run_flight", flaky)
     task = {"kind": "test", "index": 0, "scenario": SCENARIOS[0], "policies": {}, "fixed": [2.4], "controller_settings": {},
             "oracle_grid": [1.0, 2.4], "bound": False, "bound_intervals": 20, "bound_budget": 1.0}
-    out = pe._run_task(task)
+    out = evaluation_flights.fly_evaluation_task(task)
     by = {r["method"]: r for r in out["rows"]}
     assert "RuntimeError: boom" in by["lqr"]["error"] and by["lqr"]["reward"] is None
     assert by["mpc"]["error"] is None and by["oracle"]["reward"] is not None
 
 
 def test_seed_streams_and_spec_errors(tmp_path):
-    from impc_gym import policy_eval as pe
 
-    a = pe.load_scenarios("random:3", 5)
-    assert a == pe.load_scenarios("random:3", 5)
-    assert a != pe.random_scenarios(3, 5, pe.TUNE_STREAM)
+    a = scenario_sets.load_scenarios("random:3", 5)
+    assert a == scenario_sets.load_scenarios("random:3", 5)
+    assert a != scenario_sets.random_scenarios(3, 5, scenario_sets.TUNE_STREAM)
     # training's env stream: reset(seed=s) draws from default_rng(SeedSequence(s)), not this one
     from impc_gym.scenarios import ScenarioSampler
     assert a[0] != ScenarioSampler().sample(np.random.default_rng(5)).to_dict()
-    assert len(pe.load_scenarios("paper", 0)) == 1
+    assert len(scenario_sets.load_scenarios("paper", 0)) == 1
     with pytest.raises(ValueError):
-        pe.load_scenarios("random:x", 0)
+        scenario_sets.load_scenarios("random:x", 0)
     with pytest.raises(ValueError):
-        pe.load_scenarios(str(tmp_path / "missing.json"), 0)
+        scenario_sets.load_scenarios(str(tmp_path / "missing.json"), 0)
 
 
 def test_no_arguments_still_runs_the_paper(monkeypatch):
@@ -205,7 +204,6 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
 def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):
     """``--env-config`` is stored in the run, shapes its env, and evaluate.py flies the run's scenarios
     and baselines with it; a run is never evaluated against baselines of another config."""
-    from impc_gym import policy_eval as pe
     from impc_gym import train
     from impc_gym.controllers import MPCSettings, make_controller
     from impc_gym.simulation import SimConfig, run_flight
@@ -223,8 +221,8 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     env = train.make_env(cfg).unwrapped
     assert env.controller.settings.r == 10.0 and env.sampler.tolerance == 0.05
 
-    res = pe.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", t_o_grid=[1.0], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False)
+    res = policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[1.0], oracle_step=9.5,
+                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
     assert res["env_kwargs"] == cfg["env_kwargs"]
     scenario = res["scenarios"][0]
     assert scenario["tolerance"] == 0.05 and scenario["duration"] == 1.5
@@ -235,7 +233,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     assert mpc_row["final_distance"] != float(default.metrics["final_distance"])
 
     with pytest.raises(ValueError, match="trained with env kwargs"):
-        pe.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", env_kwargs={}, progress=False, echo=False)
+        policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", policy_eval.EvaluationOptions(env_kwargs={}, progress=False, echo=False))
 
 
 @pytest.mark.parametrize("text, named", [("controller: {r: 1}\n", "controller"),
@@ -255,9 +253,8 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     """Tuning scenarios: points at 2-8 m whose best t_o is 1 s when near and 5 s when far (a step in
     the distance feature, which a per-arm linear model can only approximate); the k-NN ceiling picks
     1 s for near evaluation scenarios and 5 s for far ones."""
-    from impc_gym import policy_eval as pe
 
-    monkeypatch.setitem(pe.CONTEXTUAL_KNN, "k", 5)
+    monkeypatch.setitem(contextual.CONTEXTUAL_KNN, "k", 5)
     rng = np.random.default_rng(0)
 
     def point(d):
@@ -267,10 +264,10 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     tune = [point(d) for d in distances]
     tune_rewards = [{"1": -3.0 if d < 5 else -4.0, "5": -3.5} for d in distances]
     test = [point(d) for d in (2.5, 3.5, 6.5, 7.5)]
-    fits = pe.contextual_fits(tune, tune_rewards, [1.0, 5.0], test)
+    fits = contextual.contextual_fits(tune, tune_rewards, [1.0, 5.0], test)
     assert fits["contextual_knn"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
     assert fits["contextual_knn"]["n_fit"] == 60 and fits["contextual_fit"]["n_fit"] == 60
-    assert pe.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
+    assert contextual.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
 
 
 def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
@@ -279,22 +276,21 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
     import gymnasium as gym
 
     from agents import load_agent
-    from impc_gym import policy_eval as pe
     from impc_gym import train
 
     cfg = tmp_path / "ppo.yml"
     cfg.write_text("impc_gym/FlightTimeAdaptive-v0:\n  n_steps: 8\n  batch_size: 8\n  n_epochs: 1\n")
     run = tmp_path / "ppo-adaptive"
-    train.main(["--agent", "ppo", "--env", pe.ADAPTIVE_ENV, "--steps", "8", "--config", str(cfg), "--out", str(run),
+    train.main(["--agent", "ppo", "--env", policies.ADAPTIVE_ENV, "--steps", "8", "--config", str(cfg), "--out", str(run),
                 "--no-progress-bar"])
-    assert pe.run_env_id(run) == pe.ADAPTIVE_ENV
+    assert policies.run_env_id(run) == policies.ADAPTIVE_ENV
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS[:2]))
-    res = pe.evaluate_policies([str(run)], str(spec), 0, tmp_path / "eval", t_o_grid=[2.4], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False)
+    res = policy_eval.evaluate_policies([str(run)], str(spec), 0, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5,
+                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
     rows = [r for r in res["rows"] if r["method"] == "policy:ppo-adaptive"]
     agent = load_agent(run / "model.zip")
-    env = gym.make(pe.ADAPTIVE_ENV, normalize_action=True).unwrapped
+    env = gym.make(policies.ADAPTIVE_ENV, normalize_action=True).unwrapped
     for row, scenario in zip(rows, SCENARIOS[:2]):
         obs, _ = env.reset(options={"scenario": scenario})
         ret, chosen, done = 0.0, [], False
@@ -311,15 +307,14 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
 
 
 def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_path):
-    from impc_gym import policy_eval as pe
 
-    journal = pe.TaskJournal(tmp_path, resume=False)
+    journal = tasks.TaskJournal(tmp_path, resume=False)
     ok = {"kind": "test", "index": 0, "rows": [{"method": "mpc", "error": None}, {"method": "bound", "error": "cap"}]}
     bad = {"kind": "test", "index": 1, "rows": [{"method": "nmpc", "error": "RuntimeError: no compiler"}]}
     journal.record({"index": 0}, ok)
     journal.record({"index": 1}, bad)
     journal.record({"index": 2}, {"kind": "tune", "index": 2, "rewards": {"1": -2.0, "2.4": None}})
     journal.close()
-    resumed = pe.TaskJournal(tmp_path, resume=True)
+    resumed = tasks.TaskJournal(tmp_path, resume=True)
     resumed.close()
     assert list(resumed.done.values()) == [ok]

@@ -21,7 +21,7 @@ import impc_gym  # noqa: F401
 from agents.foreign import foreign_config, foreign_model, load_policy
 from agents.sb3_zip import read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
-from impc_gym import policy_eval as pe
+from impc_gym.experiments import policies, policy_eval
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHT, ADAPTIVE = "impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"
@@ -146,29 +146,29 @@ def test_the_env_and_its_kwargs_come_from_the_policys_files(tmp_path):
     ppo = sb3_model("PPO")
     folder = zoo_folder(tmp_path / "a", ppo, env_kwargs={"normalize_action": True, "scenario_sampler": True,
                                                          "reward": "iae"})
-    assert pe.run_config(folder)["env_kwargs"] == {"scenario_sampler": True, "reward": "iae"}
-    assert pe.run_env_id(folder) == FLIGHT
+    assert policies.run_config(folder)["env_kwargs"] == {"scenario_sampler": True, "reward": "iae"}
+    assert policies.run_env_id(folder) == FLIGHT
     # a plain zip says no env: the env is the one whose observation space is the zip's
     sb3_model("PPO", ADAPTIVE).save(tmp_path / "adaptive.zip")
-    assert pe.run_config(tmp_path / "adaptive.zip") == {
+    assert policies.run_config(tmp_path / "adaptive.zip") == {
         "env": ADAPTIVE, "action_map": {"low": 0.5, "high": 10.0, "normalized": True}}
-    assert pe.resolve_env_config([str(tmp_path / "adaptive.zip")], {"reward": "itae"}) == {"reward": "itae"}
+    assert policies.resolve_env_config([str(tmp_path / "adaptive.zip")], {"reward": "itae"}) == {"reward": "itae"}
     with pytest.raises(ValueError, match="trained with env kwargs"):
-        pe.resolve_env_config([str(folder)], {"reward": "itae"})
-    assert pe.policy_names([str(folder), str(tmp_path / "adaptive.zip"), "pkg.mod:Policy"]) == [
+        policies.resolve_env_config([str(folder)], {"reward": "itae"})
+    assert policies.policy_names([str(folder), str(tmp_path / "adaptive.zip"), "pkg.mod:Policy"]) == [
         "impc_gym-FlightTime-v0_1", "adaptive", "Policy"]
 
 
 def test_a_spaces_mismatch_names_both(tmp_path):
     wrong = zoo_folder(tmp_path / "a", sb3_model("PPO"), env_id=ADAPTIVE)  # a FlightTime-v0 model said adaptive
     with pytest.raises(ValueError, match=r"(?s)observation space Box\(.*is not that of impc_gym/FlightTimeAdaptive-v0"):
-        pe.run_config(wrong)
+        policies.run_config(wrong)
     seconds = zoo_folder(tmp_path / "b", sb3_model("PPO"), env_kwargs={})  # trained on [-1, 1], said seconds
     with pytest.raises(ValueError, match=r"(?s)action space Box\(-1.0, 1.0.*normalize_action': False.*Box\(0.5, 10.0"):
-        pe.run_config(seconds)
+        policies.run_config(seconds)
     sb3_model("PPO", "Pendulum-v1").save(tmp_path / "pendulum.zip")
     with pytest.raises(ValueError, match=r"(?s)observation space Box\(.*\(3,\).*is that of neither env"):
-        pe.run_config(tmp_path / "pendulum.zip")
+        policies.run_config(tmp_path / "pendulum.zip")
 
 
 def test_a_callable_policy_states_its_env_and_is_checked(tmp_path, monkeypatch):
@@ -181,14 +181,14 @@ def test_a_callable_policy_states_its_env_and_is_checked(tmp_path, monkeypatch):
         "class Configured:\n    env_kwargs = {'reward': 'iae'}\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     policy = load_policy("mine:fixed")
-    assert pe.run_env_id("mine:fixed") == ADAPTIVE and policy.action_map.normalized
+    assert policies.run_env_id("mine:fixed") == ADAPTIVE and policy.action_map.normalized
     np.testing.assert_array_equal(policy.predict(np.zeros(17, np.float32))[0], [0.0])
     with pytest.raises(ValueError, match=r"its observation space Box\(-1.0, 1.0, \(3,\).*not that of impc_gym/Fli"):
-        pe.run_config(f"{tmp_path}/mine.py:Wide")
+        policies.run_config(f"{tmp_path}/mine.py:Wide")
     with pytest.raises(ValueError, match="reward.*--env-config"):
-        pe.run_config("mine:Configured")
+        policies.run_config("mine:Configured")
     with pytest.raises(ValueError, match="mine has no absent"):
-        pe.run_config("mine:absent")
+        policies.run_config("mine:absent")
 
 
 # ---------------------------------------------------------------------------------------------- nothing runs
@@ -271,9 +271,9 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
     cleanrl = f"{ROOT / 'examples' / 'cleanrl_policy.py'}:CleanRLPolicy"
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
-    res = pe.evaluate_policies([str(folder), str(tmp_path / "adaptive.zip"), cleanrl], str(spec), 0, tmp_path / "ev",
-                               t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, progress=False, echo=False,
-                               make_plots=False)
+    res = policy_eval.evaluate_policies([str(folder), str(tmp_path / "adaptive.zip"), cleanrl], str(spec), 0, tmp_path / "ev",
+                               policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, progress=False, echo=False,
+                               make_plots=False))
     policies = ["policy:impc_gym-FlightTime-v0_1", "policy:adaptive", "policy:CleanRLPolicy"]
     assert list(res["summary"])[:3] == policies and {"best_fixed", "oracle", "lqr", "mpc", "nmpc"} <= set(res["summary"])
     for p in policies:

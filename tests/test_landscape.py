@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import impc_gym  # noqa: F401  (registers the environments)
-from impc_gym import evaluate
-from impc_gym.landscape import LANDSCAPE_FILE, arm_grid, ceiling, interior_extrema
+from impc_gym.cli import evaluate
+from impc_gym.experiments.landscape import LANDSCAPE_FILE, arm_grid, ceiling, interior_extrema
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import REWARDS, flight_measures, reward_value
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario

@@ -25,9 +25,11 @@ from hypothesis import strategies as st
 from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
 
 import impc_gym  # noqa: F401  (registers the envs)
-from impc_gym import evaluate, io, reproduction, train
-from impc_gym import policy_eval as pe
+from impc_gym import train
+from impc_gym.cli import evaluate
+from impc_gym.experiments import landscape, policies, policy_eval
 from impc_gym.scenarios import PAPER_SCENARIO, Scenario
+from impc_gym.utils import files
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
@@ -144,16 +146,16 @@ def test_a_second_command_on_a_held_run_folder_is_refused_naming_the_holder(tmp_
     assert (cfg["seed"], cfg["steps"]) == (1, 1000000)  # the first run's, whole
     before = snapshot(out)
     train.load_run(out, train.resolve_config(train.parse_args(["--resume", "--out", str(out)])))  # it validates
-    with io.output_lock(out):  # a killed holder holds nothing: its stale lock file is taken over
+    with files.output_lock(out):  # a killed holder holds nothing: its stale lock file is taken over
         pass
     assert snapshot(out) == before and not (tmp_path / ".R.lock").exists()
 
 
 def test_output_lock_refuses_a_second_holder_and_leaves_nothing_behind(tmp_path):
     out = tmp_path / "new" / "E"
-    with io.output_lock(out):
+    with files.output_lock(out):
         with pytest.raises(ValueError, match=rf"in use by another command \(pid {os.getpid()}"):
-            with io.output_lock(tmp_path / "new" / "." / "E"):
+            with files.output_lock(tmp_path / "new" / "." / "E"):
                 pass
     assert list(tmp_path.iterdir()) == []  # the parent it made, the empty folder and the lock file are gone
 
@@ -199,18 +201,18 @@ def test_a_resumed_evaluation_flies_a_changed_policy_again(tmp_path):
 def test_resume_keys_hold_the_content_of_the_policies_and_of_the_configuration(ucb_run, tmp_path, monkeypatch):
     tasks = []
 
-    def seen(t, *args, **kwargs):
+    def seen(worker, t, *args, **kwargs):
         tasks.extend(t)
         raise Started
 
-    monkeypatch.setattr(pe, "run_tasks", seen)
+    monkeypatch.setattr(policy_eval, "run_tasks", seen)
     with pytest.raises(Started):
-        pe.evaluate_policies([str(ucb_run)], str(scenario_file(tmp_path)), 0, tmp_path / "E", t_o_grid=GRID,
-                             oracle_step=2.0, tuning=2, bound=False, progress=False, echo=False, make_plots=False)
-    digest = pe.content_hash(ucb_run / "model.json")
+        policy_eval.evaluate_policies([str(ucb_run)], str(scenario_file(tmp_path)), 0, tmp_path / "E", policy_eval.EvaluationOptions(t_o_grid=GRID,
+                             oracle_step=2.0, tuning=2, bound=False, progress=False, echo=False, make_plots=False))
+    digest = policies.content_hash(ucb_run / "model.json")
     test = [t for t in tasks if t["kind"] == "test"]
     assert test and all(t["policy_sha256"]["run"]["model"] == digest for t in test)
-    assert all(t["config_sha256"] == pe.content_hash({}) for t in tasks)
+    assert all(t["config_sha256"] == policies.content_hash({}) for t in tasks)
 
 
 # ---------------------------------------------------------------------------------------- 4. unbounded inputs
@@ -241,12 +243,12 @@ def test_a_yaml_file_of_expanding_aliases_is_refused_as_it_is_read(tmp_path, cap
     with capped(seconds=30, memory=1 << 30):
         usage_error(train_cli, ["--agent", "ucb", "--config", str(path), "--out", str(tmp_path / "out")], capsys,
                     str(path), "aliases")
-    (tmp_path / "big.yml").write_text("# " + "x" * io.MAX_YAML_BYTES + "\n")
+    (tmp_path / "big.yml").write_text("# " + "x" * files.MAX_YAML_BYTES + "\n")
     with pytest.raises(ValueError, match="more than"):
-        io.read_yaml(tmp_path / "big.yml")
+        files.read_yaml(tmp_path / "big.yml")
     (tmp_path / "self.yml").write_text("a: &a [*a]\n")
     with pytest.raises(ValueError, match="itself"):
-        io.read_yaml(tmp_path / "self.yml")
+        files.read_yaml(tmp_path / "self.yml")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.yml", "laughs.yml", "self.yml"]
 
 
@@ -258,7 +260,7 @@ def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unrea
     zeros = bytes(1 << 20)
     with zipfile.ZipFile(run / "model.zip", "w", zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         with z.open(META_NAME, "w", force_zip64=True) as member:
-            for _ in range((io.MAX_ZIP_MEMBER_BYTES >> 20) + 1):
+            for _ in range((files.MAX_ZIP_MEMBER_BYTES >> 20) + 1):
                 member.write(zeros)
     assert (run / "model.zip").stat().st_size < 8 << 20
     before = snapshot(tmp_path)
@@ -408,8 +410,8 @@ def test_resume_may_raise_the_steps_but_not_lower_them(ucb_run, tmp_path, capsys
 
 
 def test_atomic_files_get_the_mode_of_every_other_file(tmp_path):
-    io.atomic_write_text(tmp_path / "atomic", "x")
-    rows = io.RowAppender(tmp_path / "rows")
+    files.atomic_write_text(tmp_path / "atomic", "x")
+    rows = files.RowAppender(tmp_path / "rows")
     rows.close()
     assert (tmp_path / "atomic").stat().st_mode == (tmp_path / "rows").stat().st_mode
 
@@ -472,8 +474,9 @@ def test_every_numeric_option_of_evaluate_ends_in_a_start_or_a_clear_error(tmp_p
     def start(*args, **kwargs):
         raise Started
 
-    monkeypatch.setattr(pe, "run_tasks", start)
-    monkeypatch.setattr(reproduction, "reproduce_paper", start)
+    monkeypatch.setattr(policy_eval, "run_tasks", start)
+    monkeypatch.setattr(landscape, "run_tasks", start)
+    monkeypatch.setattr(evaluate, "reproduce_paper", start)
     options, base = MODES[mode]
     out = tmp_path_factory.mktemp("fuzz") / "E"
     argv = [*base, "--no-progress", "--out", str(out), *numeric_argv(data.draw(st.sampled_from(options)),

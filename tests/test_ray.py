@@ -13,7 +13,8 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
 
-from impc_gym import policy_eval as pe  # noqa: E402
+from impc_gym.experiments import evaluation_flights  # noqa: E402
+from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
 from impc_gym.utils import parallel  # noqa: E402
 
 SCENARIOS = [
@@ -41,7 +42,7 @@ def sweep_tasks(n: int) -> list[dict]:
 
 
 def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path):
-    from impc_gym.evaluate import main
+    from impc_gym.cli.evaluate import main
 
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
@@ -64,27 +65,27 @@ def fly_or_die(task: dict) -> dict:
     if task["task"]["index"] in task["kill"] and not marker.exists():
         marker.write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
-    return {"result": pe._run_task(task["task"]), "pid": os.getpid()}
+    return {"result": evaluation_flights.fly_evaluation_task(task["task"]), "pid": os.getpid()}
 
 
 def test_a_killed_worker_has_its_tasks_retried_with_every_row_once(local_ray, tmp_path):
     sweeps = sweep_tasks(6)
-    expected = [pe._run_task(t) for t in sweeps]
+    expected = [evaluation_flights.fly_evaluation_task(t) for t in sweeps]
     killed = [1, 4]
     tasks = [{"task": t, "markers": str(tmp_path), "kill": killed} for t in sweeps]
-    journal = pe.TaskJournal(tmp_path, resume=False)
+    journal = TaskJournal(tmp_path, resume=False)
     results = parallel.map_tasks(fly_or_die, tasks, parallel.Backend("ray"),
                                  on_result=lambda i, r: journal.record(sweeps[i], r["result"]))
     journal.close()
     for i in killed:  # the worker really died: the task finished in another process
         assert int((tmp_path / f"killed-{i}").read_text()) != results[i]["pid"]
     assert [r["result"] for r in results] == expected
-    lines = [json.loads(line) for line in (tmp_path / pe.TASKS_FILE).read_text().splitlines()]
-    assert sorted(entry["key"] for entry in lines) == sorted(pe.TaskJournal.key(t) for t in sweeps)
-    assert {entry["key"]: entry["result"] for entry in lines} == {pe.TaskJournal.key(t): r for t, r in zip(sweeps, expected)}
+    lines = [json.loads(line) for line in (tmp_path / TASKS_FILE).read_text().splitlines()]
+    assert sorted(entry["key"] for entry in lines) == sorted(TaskJournal.key(t) for t in sweeps)
+    assert {entry["key"]: entry["result"] for entry in lines} == {TaskJournal.key(t): r for t, r in zip(sweeps, expected)}
 
 
-class StopAfter(pe.TaskJournal):
+class StopAfter(TaskJournal):
     """A journal that raises ``KeyboardInterrupt`` (Ctrl-C) once it has recorded ``n`` results."""
 
     def __init__(self, out: Path, n: int):
@@ -100,17 +101,17 @@ class StopAfter(pe.TaskJournal):
 
 def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp_path):
     tasks = sweep_tasks(6)
-    expected = [pe._run_task(t) for t in tasks]
+    expected = [evaluation_flights.fly_evaluation_task(t) for t in tasks]
     journal = StopAfter(tmp_path, 2)
     with pytest.raises(KeyboardInterrupt):
-        pe.run_tasks(tasks, 2, False, "sweep", journal, backend="ray")
+        run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", journal, backend="ray")
     journal.close()
-    assert (tmp_path / pe.TASKS_FILE).read_text().count("\n") == 2
-    resumed = pe.TaskJournal(tmp_path, resume=True)
+    assert (tmp_path / TASKS_FILE).read_text().count("\n") == 2
+    resumed = TaskJournal(tmp_path, resume=True)
     assert len(resumed.done) == 2
-    assert pe.run_tasks(tasks, 2, False, "sweep", resumed, backend="ray") == expected
+    assert run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", resumed, backend="ray") == expected
     resumed.close()
-    assert (tmp_path / pe.TASKS_FILE).read_text().count("\n") == 6
+    assert (tmp_path / TASKS_FILE).read_text().count("\n") == 6
     assert ray.is_initialized()  # the caller's session is left running
 
 
@@ -130,8 +131,8 @@ def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tm
 
 
 def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path):
-    from impc_gym.evaluate import main
-    from impc_gym.landscape import LANDSCAPE_FILE
+    from impc_gym.cli.evaluate import main
+    from impc_gym.experiments.landscape import LANDSCAPE_FILE
 
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")

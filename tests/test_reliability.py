@@ -28,6 +28,7 @@ from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
 from impc_gym import train  # noqa: E402
+from impc_gym.experiments import evaluation_flights, policy_eval  # noqa: E402
 
 GRID = [1.0, 2.4, 5.0]
 SCENARIOS = [
@@ -37,7 +38,7 @@ SCENARIOS = [
 
 
 def evaluate_module():
-    return importlib.import_module("impc_gym.evaluate")
+    return importlib.import_module("impc_gym.cli.evaluate")
 
 
 def snapshot(directory: Path) -> dict[str, bytes]:
@@ -225,10 +226,9 @@ def eval_args(run: Path, scen: Path, out: Path) -> list[str]:
 
 
 def test_an_unwritable_out_is_refused_before_flying(ucb_run, tmp_path, monkeypatch):
-    from impc_gym import policy_eval as pe
 
     flown = []
-    monkeypatch.setattr(pe, "_run_task", lambda task: flown.append(task))
+    monkeypatch.setattr(policy_eval, "fly_evaluation_task", lambda task: flown.append(task))
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     scen = tmp_path / "s.json"
@@ -239,14 +239,13 @@ def test_an_unwritable_out_is_refused_before_flying(ucb_run, tmp_path, monkeypat
 
 
 def test_an_interrupted_evaluation_keeps_its_rows_and_resumes(ucb_run, tmp_path, monkeypatch):
-    from impc_gym import policy_eval as pe
 
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps(SCENARIOS))
     ev = evaluate_module()
     whole = tmp_path / "whole"
     assert ev.main(eval_args(ucb_run, scen, whole)) == 0
-    real, calls = pe._run_task, []
+    real, calls = evaluation_flights.fly_evaluation_task, []
 
     def stop_at_third(task):
         calls.append(task["index"])
@@ -254,7 +253,7 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resumes(ucb_run, tmp_path,
             raise KeyboardInterrupt
         return real(task)
 
-    monkeypatch.setattr(pe, "_run_task", stop_at_third)
+    monkeypatch.setattr(policy_eval, "fly_evaluation_task", stop_at_third)
     cut = tmp_path / "cut"
     with pytest.raises(KeyboardInterrupt):
         ev.main(eval_args(ucb_run, scen, cut))
@@ -262,7 +261,7 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resumes(ucb_run, tmp_path,
     with pytest.raises(SystemExit):  # neither --resume nor --overwrite: the partial evaluation is kept
         ev.main(eval_args(ucb_run, scen, cut))
     calls.clear()
-    monkeypatch.setattr(pe, "_run_task", lambda task: calls.append(task) or real(task))
+    monkeypatch.setattr(policy_eval, "fly_evaluation_task", lambda task: calls.append(task) or real(task))
     assert ev.main([*eval_args(ucb_run, scen, cut), "--resume"]) == 0
     assert len(calls) == 2  # four tasks (2 test + 2 tuning scenarios), two reused
     strict = json.loads((cut / "results.json").read_text(), parse_constant=pytest.fail)
@@ -419,7 +418,7 @@ def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
     assert_refused(lambda: train.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
     scen = tmp_path / "s.json"
     scen.write_text('[{"duration": 2.0},\n {"duration": }]')
-    from impc_gym.policy_eval import load_scenarios
+    from impc_gym.experiments.scenario_sets import load_scenarios
 
     assert_refused(lambda: load_scenarios(str(scen), 0), str(scen), "line 2")
     deep = tmp_path / "deep.json"
@@ -456,7 +455,7 @@ def test_sb3_hyperparameters_and_a_misspelt_env_section(tmp_path):
 
 
 def test_a_bad_scenario_in_a_list_names_its_index(tmp_path):
-    from impc_gym.policy_eval import load_scenarios
+    from impc_gym.experiments.scenario_sets import load_scenarios
 
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps([SCENARIOS[0], SCENARIOS[1], {"target": {"kind": "circle", "radius": -1.0}}]))
@@ -538,7 +537,7 @@ def assert_value_error_naming(call, path: Path) -> None:
 @MALFORMED
 @given(data=st.data())
 def test_malformed_scenario_files_give_value_errors_naming_the_file(tmp_path, data):
-    from impc_gym.policy_eval import load_scenarios
+    from impc_gym.experiments.scenario_sets import load_scenarios
 
     path = tmp_path / "scenarios.json"
     path.write_bytes(mutate(json.dumps(SCENARIOS, indent=1).encode(), data.draw))

@@ -16,14 +16,13 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from impc_gym import baselines, seeding
+from impc_gym import seeding
 from impc_gym.codegen import interpreted
 from impc_gym.controllers import NMPC_PRESETS, PRESETS, make_controller
 from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
-from impc_gym.policy_eval import random_scenarios
-from impc_gym.scenarios import paper_scenario
-from impc_gym.simulation import run_flight
-from impc_gym.tuning import (
+from impc_gym.experiments import baselines
+from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.tuning import (
     CRASH_FACTOR,
     PRESET_NAMES,
     TuneConfig,
@@ -34,6 +33,8 @@ from impc_gym.tuning import (
     tuning_scenarios,
     validation_scenarios,
 )
+from impc_gym.scenarios import paper_scenario
+from impc_gym.simulation import run_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"controller": "lqr", "trials": 2, "scenarios": "random:2", "validation": 2, "seed": 3}
@@ -44,7 +45,7 @@ def _outcome(trial: dict) -> dict:
 
 
 def _tiny_command(out: Path) -> list[str]:
-    return [sys.executable, "-m", "impc_gym.tuning", "--controller", "lqr", "--trials", "2", "--scenarios", "random:2",
+    return [sys.executable, "-m", "impc_gym.cli.tune", "--controller", "lqr", "--trials", "2", "--scenarios", "random:2",
             "--validation", "2", "--seed", "3", "--out", str(out), "--no-progress"]
 
 

@@ -5,8 +5,8 @@ time-optimal bound) into ``results/paper/``.
     python evaluate.py --quick --out /tmp/r # a 3-s smoke run (t_o in {1, 2.4}, 20 bound intervals)
     python evaluate.py --duration 8 --t-o 1 2 3
 
-The work is done by :func:`impc_gym.reproduction.reproduce_paper`; this file only parses arguments.
-Learned ``t_o`` policies (the work is done by :func:`impc_gym.policy_eval.evaluate_policies`,
+The work is done by :func:`impc_gym.experiments.reproduction.reproduce_paper`; this file only parses arguments.
+Learned ``t_o`` policies (the work is done by :func:`impc_gym.experiments.policy_eval.evaluate_policies`,
 whose docstring lists the methods, the seed streams and the outputs):
 
     python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
@@ -18,7 +18,7 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --policy logs/ppo/impc_gym-FlightTime-v0_1 --policy ppo.zip  # rl-zoo3, plain SB3
     python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy  # your code (agents/foreign.py)
 
-The ``t_o`` landscape (the work is done by :func:`impc_gym.landscape.run_landscape`, whose docstring
+The ``t_o`` landscape (the work is done by :func:`impc_gym.experiments.landscape.run_landscape`, whose docstring
 says what is flown and computed):
 
     python evaluate.py --landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
@@ -41,7 +41,22 @@ from __future__ import annotations
 import argparse
 import sys
 
+from impc_gym.envs.base import load_env_config, resolve_sampler
+from impc_gym.experiments import landscape
+from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
+from impc_gym.experiments.policy_eval import (
+    DEFAULT_BOUND_BUDGET,
+    DEFAULT_BOUND_INTERVALS,
+    DEFAULT_TUNING,
+    EvaluationOptions,
+    evaluate_policies,
+)
+from impc_gym.experiments.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
+from impc_gym.scenarios import MAX_SCENARIOS
 from impc_gym.schedule import DEFAULT_T_O_GRID
+from impc_gym.seeding import MAX_SEED
+from impc_gym.utils.files import check_writable_dir, folder_argument, os_error_text, output_lock
+from impc_gym.utils.parallel import MAX_WORKERS
 
 QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
 
@@ -63,13 +78,6 @@ def bounded(kind, low, high=None, low_open=False):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from impc_gym import policy_eval as pe
-    from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS
-    from impc_gym.scenarios import MAX_SCENARIOS
-    from impc_gym.seeding import MAX_SEED
-    from impc_gym.utils.files import folder_argument
-    from impc_gym.utils.parallel import MAX_WORKERS
-
     parser = argparse.ArgumentParser(
         description="Reproduce the paper's experiment (default) and write tables and figures.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -83,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"IMPC t_o values (default {' '.join(f'{t:g}' for t in PAPER_T_OS)})")
     parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=None,
                         help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS}; "
-                             f"{pe.DEFAULT_BOUND_INTERVALS} with --policy/--scenarios)")
+                             f"{DEFAULT_BOUND_INTERVALS} with --policy/--scenarios)")
     paper.add_argument("--quick", action="store_true",
                        help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals "
                             "(explicit options still win)")
@@ -111,12 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "default: start a local Ray with --workers CPUs")
     pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(DEFAULT_T_O_GRID),
                      help="fixed IMPC t_o baselines, s")
-    pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=pe.DEFAULT_ORACLE_STEP,
+    pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=DEFAULT_ORACLE_STEP,
                      help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
-    pol.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=pe.DEFAULT_TUNING,
+    pol.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=DEFAULT_TUNING,
                      help="size of the tuning set (random:M, seed stream TUNE of --seed) that picks the best fixed "
                           "t_o; for --scenarios paper the paper scenario itself")
-    pol.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=pe.DEFAULT_BOUND_BUDGET,
+    pol.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=DEFAULT_BOUND_BUDGET,
                      help="wall-time cap of each bound solve, s")
     pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
     pol.add_argument("--no-plots", action="store_true", help="no figures")
@@ -141,9 +149,6 @@ def build_parser() -> argparse.ArgumentParser:
 def run_paper(args: argparse.Namespace) -> dict:
     """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.utils.files.output_lock`) and
     checked writable before anything flies."""
-    from impc_gym.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
-    from impc_gym.utils.files import check_writable_dir, output_lock
-
     base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS,
                                      "sweep_t_os": SWEEP_T_OS}
     out = args.out if args.out is not None else "results/paper"
@@ -163,8 +168,6 @@ def run_paper(args: argparse.Namespace) -> dict:
 def env_kwargs_of(args: argparse.Namespace) -> dict | None:
     """The env kwargs of ``--env-config`` (``None`` without it) with ``--sampler`` in place of its
     ``scenario_sampler``."""
-    from impc_gym.envs.base import load_env_config, resolve_sampler
-
     env_kwargs = None if args.env_config is None else load_env_config(args.env_config)
     if args.sampler is not None:
         resolve_sampler(args.sampler)  # a bad name is a usage error here, naming the presets
@@ -173,31 +176,27 @@ def env_kwargs_of(args: argparse.Namespace) -> dict | None:
 
 
 def run_landscape(args: argparse.Namespace) -> dict:
-    from impc_gym.landscape import run_landscape as landscape
-
-    return landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
+    return landscape.run_landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
                      action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
                      progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
                      overwrite=args.overwrite, backend=args.backend, address=args.address)
 
 
 def run_policies(args: argparse.Namespace) -> dict:
-    from impc_gym import policy_eval as pe
-
-    env_kwargs = env_kwargs_of(args)
-    return pe.evaluate_policies(
-        args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies", workers=args.workers,
-        t_o_grid=args.t_o_grid, oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
-        bound_intervals=args.bound_intervals if args.bound_intervals is not None else pe.DEFAULT_BOUND_INTERVALS,
+    options = EvaluationOptions(
+        workers=args.workers, t_o_grid=tuple(args.t_o_grid), oracle_step=args.oracle_step, tuning=args.tuning,
+        bound=not args.no_bound,
+        bound_intervals=args.bound_intervals if args.bound_intervals is not None else DEFAULT_BOUND_INTERVALS,
         bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
-        env_kwargs=env_kwargs, resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address)
+        env_kwargs=env_kwargs_of(args), resume=args.resume, overwrite=args.overwrite, backend=args.backend,
+        address=args.address)
+    return evaluate_policies(args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies",
+                             options)
 
 
 def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
     """``mode(args)`` with every user error (a ``ValueError``, a missing extra, the disk's ``OSError``)
     one line and exit code 2 (``SystemExit``)."""
-    from impc_gym.utils.files import os_error_text
-
     try:
         mode(args)
     except (ValueError, ImportError) as e:
@@ -208,8 +207,6 @@ def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    from impc_gym.policy_eval import MAX_GRID_POINTS
-
     parser = build_parser()
     args = parser.parse_args(argv)
     for option, values in (("--t-o", args.t_os), ("--t-o-grid", args.t_o_grid)):

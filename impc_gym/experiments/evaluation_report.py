@@ -82,9 +82,9 @@ def protocol_methods(family: str) -> dict[str, dict[str, str]]:
 
 
 def protocol_comparison(rows: list[dict], family: str) -> dict:
-    """Per protocol, per comparison of :data:`impc_gym.baselines.COMPARISONS` and per metric: the paired
+    """Per protocol, per comparison of :data:`impc_gym.experiments.baselines.COMPARISONS` and per metric: the paired
     mean difference (first - second, s) over the scenarios where neither flight failed, each flight
-    scored by :func:`impc_gym.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
+    scored by :func:`impc_gym.experiments.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
     protocol has no row of a role."""
     by = {(r["scenario"], r["method"]): r for r in rows if r.get("error") is None}
     scenarios = sorted({r["scenario"] for r in rows})

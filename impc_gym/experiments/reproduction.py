@@ -221,7 +221,7 @@ def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
-    """Every baseline of both protocols (:data:`impc_gym.baselines.PROTOCOLS`) flown on ``scenario``:
+    """Every baseline of both protocols (:data:`impc_gym.experiments.baselines.PROTOCOLS`) flown on ``scenario``:
     ``{protocol: {role: flight row}}``; the shared IMPCs at the paper's :data:`SHARED_T_O`."""
     flights: dict[str, dict[str, dict]] = {}
     for protocol, members in baselines.PROTOCOLS.items():
@@ -237,7 +237,7 @@ def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
 
 def table_iii(flights: dict[str, dict[str, dict]]) -> tuple[list[str], list[list[str]]]:
     """Table III: the baselines under both protocols, first crossing / settling time (s), beside the
-    paper's flight times, then the paired differences of :data:`impc_gym.baselines.COMPARISONS`."""
+    paper's flight times, then the paired differences of :data:`impc_gym.experiments.baselines.COMPARISONS`."""
 
     def times(row: dict) -> str:
         first = "not reached" if row["flight_time"] is None else _fmt(row["flight_time"])

@@ -14,7 +14,7 @@ The protocol, the same for every controller of ``impc_gym/controller_spaces.yml`
 * **Objective** (minimised): the mean over the tuning scenarios of each flight's settling time (the
   error stays within the scenario's tolerance to the flight's end; :mod:`impc_gym.simulation`); a
   flight that never settles scores its duration plus 1 s, a crash twice its duration, so each is
-  worse than any flight without it (:func:`impc_gym.baselines.flight_score`).
+  worse than any flight without it (:func:`impc_gym.experiments.baselines.flight_score`).
 * **Budget**: ``--trials`` (default 40) complete trials, each flying every tuning scenario once:
   trials x scenarios closed-loop flights, written in the study's ``summary.json``. Trial 0 is the
   entry's ``base`` preset, so a tuned preset is never worse than its base on the tuning set.
@@ -44,14 +44,12 @@ that raises is scored as a crash and counted in its trial's ``errors``; it never
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import dataclasses
 import hashlib
 import io
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -60,7 +58,6 @@ import numpy as np
 import yaml
 
 from impc_gym import seeding
-from impc_gym.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.codegen import interpreted
 from impc_gym.controllers import (
     CONTROLLERS,
@@ -73,10 +70,11 @@ from impc_gym.controllers import (
     make_controller,
 )
 from impc_gym.controllers.reference import ReferenceCascadeMPC, max_input_difference
-from impc_gym.policy_eval import random_scenarios, scenario_file
+from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
+from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
+from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
 from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight
-from impc_gym.sweeps import check_distribution, import_optuna, suggest
 from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,
@@ -90,7 +88,7 @@ from impc_gym.utils.files import (
 )
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 
-SPACES_FILE = Path(__file__).resolve().parent / "controller_spaces.yml"
+SPACES_FILE = Path(__file__).resolve().parents[1] / "controller_spaces.yml"
 DEFAULT_TRIALS = 40
 DEFAULT_SCENARIOS = "random:20"
 AGREEMENT_LIMIT = 1e-4
@@ -122,7 +120,7 @@ class ControllerSpace:
         base: the preset the searched fields change.
         compile: compile each trial's functions to C (else CasADi's virtual machine, same numbers).
         agreement: the chosen trial must pass the IPOPT agreement check (cascade entries only).
-        space: ``{field: distribution}`` (:func:`impc_gym.sweeps.suggest`'s), each with its ``why``.
+        space: ``{field: distribution}`` (:func:`impc_gym.experiments.optuna_space.suggest`'s), each with its ``why``.
         fixed: ``{field: value}`` set on the base for every trial and in the preset, not searched.
     """
 
@@ -283,6 +281,21 @@ def fly_task(task: dict) -> dict:
     return row
 
 
+def flight_tasks(space: ControllerSpace, params: dict, scenarios: list[dict], compile_functions: bool) -> list[dict]:
+    """The tasks of :func:`fly_task` that fly the settings of ``params`` (a trial's searched fields) on
+    every scenario of ``scenarios``.
+
+    Args:
+        space: the study's entry.
+        params: the trial's parameters.
+        scenarios: the scenario dicts.
+        compile_functions: compile the controller's functions to C (else CasADi's virtual machine).
+    """
+    fields = json.loads(strict_json(dataclasses.asdict(space.settings(params))))
+    return [{"controller": space.controller, "family": space.family, "fields": fields, "compile": compile_functions,
+             "index": i, "scenario": s} for i, s in enumerate(scenarios)]
+
+
 def _compiling(compile_functions: bool):
     """The context a flight is built and flown in: compiled functions, or CasADi's virtual machine."""
     return contextlib.nullcontext() if compile_functions else interpreted()
@@ -312,7 +325,7 @@ def solver_agreement(space: ControllerSpace, settings: MPCSettings, scenarios: l
 # ---------------------------------------------------------------------------------------------- the study
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
-    """What ``impc-tune`` was asked (its options, see :func:`build_parser`)."""
+    """What ``impc-tune`` was asked (its options, see :func:`impc_gym.cli.tune.build_parser`)."""
 
     controller: str
     out: Path
@@ -396,9 +409,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
                                                                                 bits=32))
             trial = study.ask()
             params = suggest(trial, space.space)
-            fields = json.loads(strict_json(dataclasses.asdict(space.settings(params))))
-            tasks = [{"controller": space.controller, "family": space.family, "fields": fields,
-                      "compile": space.compile, "index": i, "scenario": s} for i, s in enumerate(scenarios)]
+            tasks = flight_tasks(space, params, scenarios, space.compile)
 
             def record(index: int, row: dict, number: int = trial.number) -> None:
                 journal.write(strict_json({"trial": number, **row}))
@@ -505,9 +516,7 @@ def validation_scenarios(count: int, seed: int) -> list[dict]:
 def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
     """``trial``'s settings flown on the validation ``scenarios`` (compiled: a hundred flights outweigh a
     compile): it passes when every flight reaches its target without a crash or an error."""
-    fields = json.loads(strict_json(dataclasses.asdict(space.settings(trial.params))))
-    tasks = [{"controller": space.controller, "family": space.family, "fields": fields, "compile": True,
-              "index": i, "scenario": s} for i, s in enumerate(scenarios)]
+    tasks = flight_tasks(space, trial.params, scenarios, True)
 
     def record(index: int, row: dict) -> None:
         journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))
@@ -530,46 +539,3 @@ def preset_entry(summary: dict) -> str:
     entry = {summary["family"]: {summary["preset"]: {"base": summary["base"], "fields": fields,
                                                       "study": study}}}
     return yaml.safe_dump(entry, sort_keys=False, width=1000)
-
-
-# ---------------------------------------------------------------------------------------------- command line
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="impc-tune", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--controller", required=True, help="an entry of --spaces: lqr, mpc, impc, nmpc, nmpc-impc")
-    parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="complete trials of the study")
-    parser.add_argument("--scenarios", default=DEFAULT_SCENARIOS,
-                        help="random:N (TUNE seed stream of --seed) or a JSON file of scenario dicts")
-    parser.add_argument("--validation", type=int, default=DEFAULT_VALIDATION,
-                        help="validation scenarios (VALIDATE seed stream of --seed) the chosen trial must fly, every "
-                             "target reached and no crash")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the tuning scenarios and of the sampler")
-    parser.add_argument("--workers", type=int, default=1, help="parallel processes (or a local Ray's CPUs)")
-    parser.add_argument("--backend", choices=("process", "ray"), default="process", help="where the flights run")
-    parser.add_argument("--address", default=None, help="with --backend ray: a running cluster's address")
-    parser.add_argument("--out", default=None, help="the study folder (default runs/tune-<controller>)")
-    parser.add_argument("--resume", action="store_true", help="continue the study in --out")
-    parser.add_argument("--overwrite", action="store_true", help="move the study in --out aside and start afresh")
-    parser.add_argument("--spaces", default=str(SPACES_FILE), help="the search-space file")
-    parser.add_argument("--no-progress", action="store_true", help="no line per trial")
-    return parser
-
-
-def cli(argv: list[str] | None = None) -> int:
-    """``impc-tune``: exit 0 on success, 2 on a usage error (one line naming the option or file)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        config = TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
-                            trials=args.trials, scenarios=args.scenarios, validation=args.validation,
-                            seed=args.seed, workers=args.workers,
-                            backend=args.backend, address=args.address, resume=args.resume,
-                            overwrite=args.overwrite, spaces=Path(args.spaces), progress=not args.no_progress)
-        tune(config)
-    except (ValueError, ImportError) as e:
-        parser.exit(2, f"impc-tune: error: {e}\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(cli())

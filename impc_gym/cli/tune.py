@@ -1,0 +1,65 @@
+"""``impc-tune``: the controller tuning protocol's command line (:mod:`impc_gym.experiments.tuning` runs
+the study and its docstring says what the protocol is)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from impc_gym.experiments import tuning
+from impc_gym.experiments.tuning import (
+    DEFAULT_SCENARIOS,
+    DEFAULT_TRIALS,
+    DEFAULT_VALIDATION,
+    SPACES_FILE,
+    TuneConfig,
+    tune,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``impc-tune``."""
+    parser = argparse.ArgumentParser(prog="impc-tune", description=tuning.__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--controller", required=True, help="an entry of --spaces: lqr, mpc, impc, nmpc, nmpc-impc")
+    parser.add_argument("--trials", type=int, default=DEFAULT_TRIALS, help="complete trials of the study")
+    parser.add_argument("--scenarios", default=DEFAULT_SCENARIOS,
+                        help="random:N (TUNE seed stream of --seed) or a JSON file of scenario dicts")
+    parser.add_argument("--validation", type=int, default=DEFAULT_VALIDATION,
+                        help="validation scenarios (VALIDATE seed stream of --seed) the chosen trial must fly, every "
+                             "target reached and no crash")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the tuning scenarios and of the sampler")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (or a local Ray's CPUs)")
+    parser.add_argument("--backend", choices=("process", "ray"), default="process", help="where the flights run")
+    parser.add_argument("--address", default=None, help="with --backend ray: a running cluster's address")
+    parser.add_argument("--out", default=None, help="the study folder (default runs/tune-<controller>)")
+    parser.add_argument("--resume", action="store_true", help="continue the study in --out")
+    parser.add_argument("--overwrite", action="store_true", help="move the study in --out aside and start afresh")
+    parser.add_argument("--spaces", default=str(SPACES_FILE), help="the search-space file")
+    parser.add_argument("--no-progress", action="store_true", help="no line per trial")
+    return parser
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``impc-tune``: exit 0 on success, 2 on a usage error (one line naming the option or file).
+
+    Args:
+        argv: the arguments (``None``: the command line's).
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        config = TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
+                            trials=args.trials, scenarios=args.scenarios, validation=args.validation,
+                            seed=args.seed, workers=args.workers,
+                            backend=args.backend, address=args.address, resume=args.resume,
+                            overwrite=args.overwrite, spaces=Path(args.spaces), progress=not args.no_progress)
+        tune(config)
+    except (ValueError, ImportError) as e:
+        parser.exit(2, f"impc-tune: error: {e}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
