@@ -88,19 +88,28 @@ def run(argv: list[str]) -> None:
         raise RuntimeError(f"{' '.join(argv)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
 
 
-def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config: Path | None,
-               rng: np.random.Generator, flight_s: float) -> dict:
-    """One trial: start, SIGKILL after a random number of rows, resume to the end. Returns where it was killed."""
-    target = int(rng.integers(1, steps))
-    proc = subprocess.Popen(train_argv(agent, steps, every, seed, out, config), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while rows_in(out / "progress.csv") < target and proc.poll() is None:
+def kill_after(argv: list[str], count, target: int, rng: np.random.Generator,
+               spread: float) -> tuple[subprocess.Popen, bool]:
+    """Start ``argv`` and SIGKILL it a random part of ``spread`` seconds after ``count()`` (rows or
+    journalled tasks) reaches ``target``, unless it finished first; returns the ended process and
+    whether it finished before the kill."""
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while count() < target and proc.poll() is None:
         time.sleep(0.002)
-    time.sleep(float(rng.uniform(0.0, flight_s)))
+    time.sleep(float(rng.uniform(0.0, spread)))
     finished_first = proc.poll() is not None
     if not finished_first:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    return proc, finished_first
+
+
+def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config: Path | None,
+               rng: np.random.Generator, flight_s: float) -> dict:
+    """One trial: start, SIGKILL after a random number of rows, resume to the end. Returns where it was killed."""
+    target = int(rng.integers(1, steps))
+    _, finished_first = kill_after(train_argv(agent, steps, every, seed, out, config),
+                                   lambda: rows_in(out / "progress.csv"), target, rng, flight_s)
     killed_rows = rows_in(out / "progress.csv")
     state = out / "checkpoint" / "state.json"
     checkpoint = json.loads(state.read_text())["step"] if state.is_file() else None
@@ -136,14 +145,7 @@ def kill_evaluation(mode: str, scenarios: int, seed: int, out: Path, tasks: int,
     where it was killed."""
     target = int(rng.integers(1, tasks))
     argv = evaluate_argv(mode, scenarios, seed, out)
-    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while journalled(out) < target and proc.poll() is None:
-        time.sleep(0.002)
-    time.sleep(float(rng.uniform(0.0, task_s)))
-    finished_first = proc.poll() is not None
-    if not finished_first:
-        os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    proc, finished_first = kill_after(argv, lambda: journalled(out), target, rng, task_s)
     done = journalled(out)
     if proc.returncode != 0:
         run(argv + ["--resume"])
