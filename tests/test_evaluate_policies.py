@@ -158,16 +158,14 @@ def test_two_workers_give_identical_rows(setup):
 
 
 def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
-    import impc_gym.simulation as sim
-
-    real = sim.run_flight
+    real = evaluation_flights.run_flight
 
     def flaky(scenario, controller, config=None, params=None):
         if type(controller).__name__ == "LQRController":
             raise RuntimeError("boom")
         return real(scenario, controller, config, params)
 
-    monkeypatch.setattr(sim, "run_flight", flaky)
+    monkeypatch.setattr(evaluation_flights, "run_flight", flaky)  # the worker's own reference
     task = {"kind": "test", "index": 0, "scenario": SCENARIOS[0], "policies": {}, "fixed": [2.4], "controller_settings": {},
             "oracle_grid": [1.0, 2.4], "bound": False, "bound_intervals": 20, "bound_budget": 1.0}
     out = evaluation_flights.fly_evaluation_task(task)
@@ -307,7 +305,6 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
 
 
 def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_path):
-
     journal = tasks.TaskJournal(tmp_path, resume=False)
     ok = {"kind": "test", "index": 0, "rows": [{"method": "mpc", "error": None}, {"method": "bound", "error": "cap"}]}
     bad = {"kind": "test", "index": 1, "rows": [{"method": "nmpc", "error": "RuntimeError: no compiler"}]}
@@ -315,6 +312,6 @@ def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_pat
     journal.record({"index": 1}, bad)
     journal.record({"index": 2}, {"kind": "tune", "index": 2, "rewards": {"1": -2.0, "2.4": None}})
     journal.close()
-    resumed = tasks.TaskJournal(tmp_path, resume=True)
+    resumed = tasks.TaskJournal(tmp_path, resume=True, reusable=evaluation_flights.reusable)
     resumed.close()
     assert list(resumed.done.values()) == [ok]
