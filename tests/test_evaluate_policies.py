@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from impc_gym import seeding
 from impc_gym.experiments import contextual, evaluation_flights, policies, policy_eval, scenario_sets, tasks
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
@@ -178,7 +179,7 @@ def test_seed_streams_and_spec_errors(tmp_path):
 
     a = scenario_sets.load_scenarios("random:3", 5)
     assert a == scenario_sets.load_scenarios("random:3", 5)
-    assert a != scenario_sets.random_scenarios(3, 5, scenario_sets.TUNE_STREAM)
+    assert a != scenario_sets.random_scenarios(3, 5, seeding.TUNE)
     # training's env stream: reset(seed=s) draws from default_rng(SeedSequence(s)), not this one
     from impc_gym.scenarios import ScenarioSampler
     assert a[0] != ScenarioSampler().sample(np.random.default_rng(5)).to_dict()

@@ -44,8 +44,8 @@ log; the tuning and oracle sweeps stop at the first reach only for ``flight_time
 has a reward for ``flight_time`` only.
 
 Seed streams (:mod:`impc_gym.seeding`). ``random:N`` (:mod:`impc_gym.experiments.scenario_sets`) with seed ``S`` draws from
-``numpy.random.default_rng(SeedSequence(S, spawn_key=(TEST_STREAM,)))`` and the tuning set from
-``SeedSequence(S, spawn_key=(TUNE_STREAM,))``; ``train.py``'s streams have other first spawn-key
+``numpy.random.default_rng(SeedSequence(S, spawn_key=(seeding.TEST,)))`` and the tuning set from
+``SeedSequence(S, spawn_key=(seeding.TUNE,))``; ``train.py``'s streams have other first spawn-key
 words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
 The evaluation is three steps, each its own function: :func:`plan_evaluation` checks every input and
@@ -64,6 +64,7 @@ from pathlib import Path
 
 import numpy as np
 
+from impc_gym import seeding
 from impc_gym.controllers.settings import MPCSettings, preset_name
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.experiments.baselines import ROLE_LABELS, ROLES
@@ -95,7 +96,7 @@ from impc_gym.experiments.policies import (
     run_config,
     run_env_id,
 )
-from impc_gym.experiments.scenario_sets import TEST_STREAM, TUNE_STREAM, load_scenarios, random_scenarios
+from impc_gym.experiments.scenario_sets import load_scenarios, random_scenarios
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.rewards import DEFAULT_REWARD
 from impc_gym.scenarios import MAX_SCENARIOS
@@ -180,8 +181,8 @@ def tuning_scenarios(spec: str, seed: int, n: int, test: list[dict], sampler=Non
     ``test`` itself, else ``n`` scenarios of ``sampler`` from the TUNE stream of ``seed``."""
     if spec == "paper":
         return test, "the paper scenario itself"
-    return (random_scenarios(n, seed, TUNE_STREAM, sampler),
-            f"random:{n}, seed {seed}, stream TUNE_STREAM={TUNE_STREAM:#x}")
+    return (random_scenarios(n, seed, seeding.TUNE, sampler),
+            f"random:{n}, seed {seed}, stream TUNE_STREAM={seeding.TUNE:#x}")
 
 
 def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: EvaluationOptions) -> EvaluationPlan:
@@ -357,7 +358,7 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         "tuning": {"set": plan.tune_desc, "n": len(plan.tune), "mean_reward": tune_means,
                    "best_fixed_t_o": float(best_key)},
         **{name: ({k: v for k, v in fits[name].items() if k != "t_o"} if name in fits else None) for name in CEILINGS},
-        "seed_streams": {"test": TEST_STREAM, "tune": TUNE_STREAM,
+        "seed_streams": {"test": seeding.TEST, "tune": seeding.TUNE,
                          "rule": "default_rng(SeedSequence(seed, spawn_key=(stream,)))"},
         "bound": {"mode": "intercept", "intervals": options.bound_intervals, "time_budget_s": options.bound_budget,
                   "enabled": options.bound, "faster_than_bound": bound_viol},

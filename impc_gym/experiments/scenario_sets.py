@@ -15,11 +15,8 @@ from impc_gym import seeding
 from impc_gym.scenarios import MAX_SCENARIOS, Scenario, ScenarioSampler, paper_scenario
 from impc_gym.utils.files import read_json
 
-TEST_STREAM = seeding.TEST
-TUNE_STREAM = seeding.TUNE
 
-
-def random_scenarios(n: int, seed: int, stream: int = TEST_STREAM, sampler=None) -> list[dict]:
+def random_scenarios(n: int, seed: int, stream: int = seeding.TEST, sampler=None) -> list[dict]:
     """``n`` scenario dicts drawn from one seed stream.
 
     Args:
@@ -53,7 +50,7 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
             raise ValueError(f"--scenarios {spec!r}: expected random:N with an integer N") from e
         if not 1 <= n <= MAX_SCENARIOS:
             raise ValueError(f"--scenarios {spec!r}: N must be in [1, {MAX_SCENARIOS}]")
-        return random_scenarios(n, seed, TEST_STREAM, sampler)
+        return random_scenarios(n, seed, seeding.TEST, sampler)
     if not Path(spec).is_file():
         raise ValueError(f"--scenarios {spec!r}: not 'paper', 'random:N' or an existing JSON file")
     return scenario_file(Path(spec))
