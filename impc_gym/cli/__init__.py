@@ -1,1 +1,1 @@
-"""The command lines (``impc-train``, ``impc-plot``, ...): argparse in front of the experiments."""
+"""The command lines: argument parsing above the experiments (``impc-train``, ``impc-evaluate``, ``impc-tune``, ``impc-plot``)."""

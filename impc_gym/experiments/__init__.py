@@ -1,1 +1,1 @@
-"""The experiments: training runs and their folders, sweeps, evaluations, learning curves."""
+"""The experiments: training runs and their folders, sweeps, evaluations, studies and learning curves."""

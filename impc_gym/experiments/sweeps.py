@@ -36,15 +36,14 @@ import contextlib
 import csv
 import dataclasses
 import io
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import yaml
 
 from impc_gym.experiments import training
+from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.run_config import (
     DEFAULT_ENV,
     DEFAULT_LOG_FOLDER,
@@ -60,7 +59,6 @@ from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 from impc_gym.utils.progress import progress_bar
 
 SEARCH_SPACES = Path(__file__).resolve().parent.parent / "search_spaces.yml"
-DISTRIBUTIONS = {"float": ("low", "high", "log"), "int": ("low", "high", "log"), "categorical": ("choices",)}
 STUDY_NAME = "impc-tune"
 SUMMARY_KEYS = ("mean_reward", "success_rate", "mean_flight_time")
 MAX_RUNS = 10_000
@@ -222,51 +220,6 @@ def search_space(agent: str, path: str | Path = SEARCH_SPACES) -> dict:
     for name, spec in space.items():
         check_distribution(f"{path}: {agent}: {name}", spec)
     return space
-
-
-def check_distribution(where: str, spec: Any) -> None:
-    """``ValueError`` starting with ``where`` unless ``spec`` is a distribution :func:`suggest` draws from:
-    ``{type: float|int, low, high, log}`` or ``{type: categorical, choices}``."""
-    if not isinstance(spec, dict) or spec.get("type") not in DISTRIBUTIONS:
-        raise ValueError(f"{where}: must be a mapping with type one of {list(DISTRIBUTIONS)}, got {spec!r}")
-    fields = DISTRIBUTIONS[spec["type"]]
-    unknown = sorted(set(spec) - {"type", *fields})
-    if unknown:
-        raise ValueError(f"{where}: unknown field(s) {unknown} for type {spec['type']} (allowed: {list(fields)})")
-    if spec["type"] == "categorical":
-        if not isinstance(spec.get("choices"), list) or not spec["choices"]:
-            raise ValueError(f"{where}: choices must be a non-empty list")
-        return
-    kind = int if spec["type"] == "int" else (int, float)
-    low, high = spec.get("low"), spec.get("high")
-    if not all(isinstance(v, kind) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high)) \
-            or not low < high:
-        raise ValueError(f"{where}: low and high must be finite {spec['type']}s with low < high, got {low!r}, {high!r}")
-    if not isinstance(spec.get("log", False), bool) or (spec.get("log") and low <= 0):
-        raise ValueError(f"{where}: log must be true or false, and true needs low > 0")
-
-
-def suggest(trial, space: dict) -> dict:
-    """The hyperparameters of an Optuna ``trial`` drawn from ``space``."""
-    params = {}
-    for name, spec in space.items():
-        if spec["type"] == "categorical":
-            params[name] = trial.suggest_categorical(name, spec["choices"])
-        elif spec["type"] == "int":
-            params[name] = trial.suggest_int(name, spec["low"], spec["high"], log=spec.get("log", False))
-        else:
-            params[name] = trial.suggest_float(name, float(spec["low"]), float(spec["high"]), log=spec.get("log", False))
-    return params
-
-
-def import_optuna():
-    """Optuna, quiet but for warnings; an ``ImportError`` that names the extra to install without it."""
-    try:
-        import optuna
-    except ImportError as e:
-        raise ImportError("train.py --tune and impc-tune need Optuna: pip install 'impc-gym[tune]'") from e
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    return optuna
 
 
 def search(options: dict, trials: int, study: Study) -> dict:

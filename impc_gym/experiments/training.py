@@ -61,7 +61,7 @@ from impc_gym.experiments.run_dir import (
     model_name,
     save_checkpoint,
 )
-from impc_gym.policy_eval import random_scenarios
+from impc_gym.experiments.scenario_sets import random_scenarios
 from impc_gym.scenarios import paper_scenario
 from impc_gym.utils.files import (
     RowAppender,

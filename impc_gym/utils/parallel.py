@@ -173,10 +173,9 @@ def next_batch_size(seconds_per_task: float | None, left: int, cpus: int) -> int
 
 
 def package_dir() -> str:
-    """The directory of the ``impc_gym`` package this process imports."""
-    import impc_gym
-
-    return str(Path(impc_gym.__file__).resolve().parent)
+    """The directory of the ``impc_gym`` package this process imports (a Ray worker imports this
+    module by name, so the answer is the worker's own package)."""
+    return str(Path(__file__).resolve().parents[1])
 
 
 def check_workers_import_this_package(ray) -> None:
