@@ -17,12 +17,22 @@ Target kinds and their fields:
                ``p(t) = center + radius (cos w, sin w cos w)``.
 ``line``       ``start`` [x, y, z] (m), ``velocity`` [vx, vy, vz] (m/s).
 ``point``      ``position`` [x, y, z] (m).
+``manoeuvre``  ``start`` [x, y, z] (m), ``velocity`` [vx, vy] (m/s), ``jump_rate`` (1/s),
+               ``max_accel`` (m/s^2), ``max_speed`` (m/s), ``seed``, ``horizon`` (s): a
+               horizontal random manoeuvre (:class:`ManoeuvringTarget`), at constant altitude.
 =============  ======================================================================
 
 Scenario fields: ``start`` [x, y, z] (the quadrotor starts there at rest, level), ``mass_scale``
 (true mass over nominal, in [0.5, 2]), ``wind`` (constant force, N, each |F| <= 5), ``duration``
 (s, in [0.01, 120]), ``tolerance`` (m, in [1e-5, 10]): the reach threshold of the paper's flight-time
 metric. Any other key, a wrong type or a non-finite number raises ``ValueError`` naming the field.
+
+What the controller knows of the target: ``target_knowledge`` ``"trajectory"`` (the default: its whole
+future, as the paper) or ``"measured"``: only its position and velocity measured at each control step,
+with Gaussian ``measurement_noise`` [position m, velocity m/s] (default [0, 0]) drawn from
+``measurement_seed``, and the horizon predicted by the ``prediction`` model (``"constant_velocity"`` or
+``"constant_acceleration"``; :mod:`impc_gym.prediction`). The three fields exist only with
+``"measured"``: a trajectory scenario neither reads nor writes them, so its dict is the paper's layout.
 
 Physical plausibility: values no quadrotor experiment means are refused (``ValueError`` naming the
 field and the range) rather than flown as an instant crash. z is up and ``z = 0`` is the ground
@@ -40,6 +50,10 @@ start distance              the start is within 100 m of the target at t = 0 (tw
 target speed                peak speed <= 340 m/s (the speed of sound; the fastest quadrotors fly
                             about 130 m/s): ``radius |w|`` on a circle, ``sqrt(2) radius |w|`` on the
                             figure-eight, ``|velocity|`` on a line
+manoeuvre                   ``jump_rate <= 10`` /s (a jump per ten control steps is already noise,
+                            not manoeuvres), ``max_accel <= 100`` m/s^2 (10 g, beyond any quadrotor),
+                            the start speed within ``max_speed``; its path stays inside the
+                            horizontal extent up to ``horizon``, which covers the flight
 period                      ``|period| >= 0.1`` s (ten control steps of 0.01 s per revolution; a faster
                             target is not resolved by the controller)
 phase                       ``|phase| <= 1000`` rad (an angle; larger values only lose precision)
@@ -75,6 +89,18 @@ MAX_HORIZONTAL = 1000.0
 MAX_START_DISTANCE = 100.0
 MAX_TARGET_SPEED = 340.0
 MIN_PERIOD = 0.1
+MAX_JUMP_RATE = 10.0
+MAX_TARGET_ACCEL = 100.0
+TARGET_KINDS = ("circle", "lemniscate", "line", "point", "manoeuvre")
+KNOWLEDGE_MODES = ("trajectory", "measured")
+PREDICTION_MODELS = ("constant_velocity", "constant_acceleration")
+"""The horizon models of :mod:`impc_gym.prediction` (named here, where scenarios are validated)."""
+MAX_MEASUREMENT_NOISE = (10.0, 10.0)
+"""Position (m) and velocity (m/s) noise: beyond 10 the measurement says nothing about a target
+within the 100-m start distance."""
+KNOWLEDGE_DEFAULTS: dict[str, Any] = {"target_knowledge": "trajectory", "measurement_noise": [0.0, 0.0],
+                                      "prediction": "constant_velocity", "measurement_seed": 0}
+"""The knowledge fields of a scenario dict (module docstring), written only when ``"measured"``."""
 MAX_PHASE = 1000.0
 DURATION_RANGE = (0.01, 120.0)
 MAX_SCENARIOS = 100_000
@@ -114,6 +140,14 @@ def _position(where: str, value: Any) -> tuple[float, float, float]:
         _within(f"{where}[{i}]", v, -MAX_HORIZONTAL, MAX_HORIZONTAL, "m")
     _within(f"{where}[2] (altitude)", p[2], 0.0, MAX_ALTITUDE, "m")
     return p
+
+
+def _integer(where: str, value: Any, low: int, high: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{where} must be an integer, got {type(value).__name__} {value!r}")
+    if not low <= int(value) <= high:
+        raise ValueError(f"{where} must be in [{low}, {high}], got {value!r}")
+    return int(value)
 
 
 def _check_keys(where: str, data: Any, allowed: set[str]) -> None:
@@ -207,6 +241,116 @@ class PointTarget(Target):
         return {"kind": "point", "position": list(self.position_)}
 
 
+@dataclass(frozen=True)
+class ManoeuvringTarget(Target):
+    """A target that cruises and changes its acceleration at random times: a pursuit's quarry.
+
+    The random-manoeuvre model: from ``start`` with horizontal ``velocity`` and no acceleration, the
+    acceleration jumps at the events of a Poisson process of rate ``jump_rate`` (1/s); each new
+    acceleration is horizontal, of magnitude uniform in ``[0, max_accel]`` (m/s^2) and of uniform
+    direction, and holds until the next jump, except that the speed never exceeds ``max_speed``
+    (m/s): where it would, the target cruises at that speed (zero acceleration) until the next jump.
+    The altitude stays at ``start[2]``, so no manoeuvre takes it into the ground. The jumps are drawn
+    once from ``seed`` up to ``horizon`` (s; no jump after it), so ``kinematics`` is closed-form,
+    piecewise quadratic, and the same seed gives the same path. Before ``t = 0`` it cruises.
+
+    It does not evade: a target that reacts to the vehicle would need the vehicle's state, which a
+    :class:`Target` (a function of time only) does not have.
+    """
+
+    start: tuple[float, float, float] = (5.0, 0.0, 0.5)
+    velocity: tuple[float, float] = (0.0, 1.0)
+    jump_rate: float = 0.5
+    max_accel: float = 3.0
+    max_speed: float = 5.0
+    seed: int = 0
+    horizon: float = DURATION_RANGE[1]
+    kind: str = "manoeuvre"
+    _knots: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_knots", self._generate())
+
+    def jumps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The model's jump times (s) and the accelerations they draw, ``(n,)`` and ``(n, 2)``: the raw
+        draws, before the speed limit (for checking the model's statistics)."""
+        rng = np.random.default_rng(self.seed)
+        times: list[float] = []
+        t = 0.0
+        while self.jump_rate > 0:
+            t += float(rng.exponential(1.0 / self.jump_rate))
+            if t > self.horizon:
+                break
+            times.append(t)
+        magnitude = self.max_accel * rng.uniform(0.0, 1.0, len(times))
+        angle = rng.uniform(0.0, 2 * math.pi, len(times))
+        return np.asarray(times), np.stack([magnitude * np.cos(angle), magnitude * np.sin(angle)], -1)
+
+    def _generate(self) -> tuple[np.ndarray, ...]:
+        """Knot times and the position, velocity and acceleration (horizontal) at each knot."""
+        jump_times, accels = self.jumps()
+        times, positions, velocities, accelerations = [0.0], [np.asarray(self.start[:2], float)], \
+            [np.asarray(self.velocity, float)], [np.zeros(2)]
+        for t_jump, a in zip(jump_times, accels):
+            self._cruise_at_limit(times, positions, velocities, accelerations, t_jump)
+            _advance(times, positions, velocities, accelerations, t_jump, a)
+        self._cruise_at_limit(times, positions, velocities, accelerations, math.inf)
+        return tuple(np.asarray(x) for x in (times, positions, velocities, accelerations))
+
+    def _cruise_at_limit(self, times, positions, velocities, accelerations, t_end: float) -> None:
+        """Add the knot where the last segment reaches ``max_speed`` before ``t_end``, if it does."""
+        v, a = velocities[-1], accelerations[-1]
+        aa, va = float(a @ a), float(v @ a)
+        if aa == 0.0:
+            return
+        room = max(self.max_speed**2 - float(v @ v), 0.0)
+        tau = (-va + math.sqrt(va * va + aa * room)) / aa  # |v + a tau| = max_speed, tau >= 0
+        if times[-1] + tau < t_end:
+            _advance(times, positions, velocities, accelerations, times[-1] + tau, np.zeros(2))
+            speed = float(np.linalg.norm(velocities[-1]))
+            if speed > self.max_speed:  # rounding only: keep the limit exact
+                velocities[-1] = velocities[-1] * (self.max_speed / speed)
+
+    def kinematics(self, t):
+        t = np.asarray(t, float)
+        knot_t, knot_p, knot_v, knot_a = self._knots
+        i = np.clip(np.searchsorted(knot_t, t, side="right") - 1, 0, None)
+        dt = (t - knot_t[i])[:, None]
+        a = knot_a[i]
+        pos = knot_p[i] + knot_v[i] * dt + 0.5 * a * dt * dt
+        vel = knot_v[i] + a * dt
+        z = np.full((t.shape[0], 1), self.start[2])
+        zeros = np.zeros((t.shape[0], 1))
+        return np.hstack([pos, z]), np.hstack([vel, zeros]), np.hstack([a, zeros])
+
+    def horizontal_extent(self) -> float:
+        """The largest ``|x|`` or ``|y|`` of the path over ``[0, horizon]``, m (each segment's ends and
+        its turning points, where one axis's velocity crosses zero)."""
+        knot_t, knot_p, knot_v, knot_a = self._knots
+        ends = np.append(knot_t[1:], math.inf)
+        candidates = [knot_t[knot_t <= self.horizon], [self.horizon]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            turns = knot_t[:, None] - knot_v / knot_a
+        inside = (turns > knot_t[:, None]) & (turns < ends[:, None]) & (turns <= self.horizon)
+        candidates.append(turns[inside])
+        return float(np.abs(self.kinematics(np.concatenate(candidates))[0][:, :2]).max())
+
+    def to_dict(self):
+        return {"kind": "manoeuvre", "start": list(self.start), "velocity": list(self.velocity),
+                "jump_rate": self.jump_rate, "max_accel": self.max_accel, "max_speed": self.max_speed,
+                "seed": self.seed, "horizon": self.horizon}
+
+
+def _advance(times, positions, velocities, accelerations, t: float, new_accel: np.ndarray) -> None:
+    """Append the knot at time ``t`` that the last segment reaches, with acceleration ``new_accel``."""
+    dt = t - times[-1]
+    p, v, a = positions[-1], velocities[-1], accelerations[-1]
+    times.append(t)
+    positions.append(p + v * dt + 0.5 * a * dt * dt)
+    velocities.append(v + a * dt)
+    accelerations.append(new_accel)
+
+
 class TargetTable:
     """A target's kinematics sampled on the grid ``t = i * step``, extended on demand.
 
@@ -282,7 +426,60 @@ def target_from_dict(data: Any) -> Target:
     if kind == "point":
         _check_keys(where, data, {"kind", "position"})
         return PointTarget(_position(f"{where}.position", data.get("position", [5.0, 0.0, 0.5])))
-    raise ValueError(f"{where}.kind must be one of 'circle', 'lemniscate', 'line', 'point', got {kind!r}")
+    if kind == "manoeuvre":
+        return _manoeuvre_from_dict(where, data)
+    raise ValueError(f"{where}.kind must be one of {', '.join(map(repr, TARGET_KINDS))}, got {kind!r}")
+
+
+def _manoeuvre_from_dict(where: str, data: dict) -> ManoeuvringTarget:
+    """A :class:`ManoeuvringTarget` inside the plausibility ranges (module docstring)."""
+    defaults = ManoeuvringTarget.__dataclass_fields__
+    _check_keys(where, data, {"kind", "start", "velocity", "jump_rate", "max_accel", "max_speed", "seed", "horizon"})
+    d = {name: data.get(name, defaults[name].default) for name in
+         ("start", "velocity", "jump_rate", "max_accel", "max_speed", "seed", "horizon")}
+    max_speed = _within(f"{where}.max_speed", _number(f"{where}.max_speed", d["max_speed"]), 0.0,
+                        MAX_TARGET_SPEED, "m/s")
+    velocity = _vector(f"{where}.velocity", d["velocity"], 2)
+    if math.hypot(*velocity) > max_speed:
+        raise ValueError(f"{where}.velocity has speed {math.hypot(*velocity):.4g} m/s, above its max_speed "
+                         f"{max_speed:g} m/s")
+    target = ManoeuvringTarget(
+        _position(f"{where}.start", d["start"]), velocity,
+        _within(f"{where}.jump_rate", _number(f"{where}.jump_rate", d["jump_rate"]), 0.0, MAX_JUMP_RATE, "/s"),
+        _within(f"{where}.max_accel", _number(f"{where}.max_accel", d["max_accel"]), 0.0, MAX_TARGET_ACCEL,
+                "m/s^2"),
+        max_speed, _integer(f"{where}.seed", d["seed"], 0, 2**63 - 1),
+        _within(f"{where}.horizon", _number(f"{where}.horizon", d["horizon"]), *DURATION_RANGE, "s"))
+    extent = target.horizontal_extent()
+    if extent > MAX_HORIZONTAL:
+        raise ValueError(f"{where} reaches |x| or |y| = {extent:.4g} m before its horizon {target.horizon:g} s, "
+                         f"beyond {MAX_HORIZONTAL:g} m")
+    return target
+
+
+def target_knowledge(where: str, data: dict) -> tuple[str, tuple[float, float], str, int]:
+    """The knowledge fields of ``data`` (module docstring), validated: ``target_knowledge``,
+    ``measurement_noise``, ``prediction``, ``measurement_seed``; ``ValueError`` naming the field.
+
+    Args:
+        where: the name of ``data`` in error messages (``"scenario"``, ``"scenario_sampler"``).
+        data: a dict holding some of the fields; missing ones take :data:`KNOWLEDGE_DEFAULTS`.
+    """
+    d = {**KNOWLEDGE_DEFAULTS, **{k: v for k, v in data.items() if k in KNOWLEDGE_DEFAULTS}}
+    mode = d["target_knowledge"]
+    if mode not in KNOWLEDGE_MODES:
+        raise ValueError(f"{where}.target_knowledge must be one of {list(KNOWLEDGE_MODES)}, got {mode!r}")
+    if mode == "trajectory":
+        given = sorted(set(data) & (set(KNOWLEDGE_DEFAULTS) - {"target_knowledge"}))
+        if given:
+            raise ValueError(f"{where}.{given[0]} applies only with target_knowledge 'measured' (the trajectory "
+                             "is known exactly)")
+    noise = _vector(f"{where}.measurement_noise", d["measurement_noise"], 2)
+    for i, (value, unit) in enumerate(zip(noise, ("m", "m/s"))):
+        _within(f"{where}.measurement_noise[{i}]", value, 0.0, MAX_MEASUREMENT_NOISE[i], unit)
+    if d["prediction"] not in PREDICTION_MODELS:
+        raise ValueError(f"{where}.prediction must be one of {list(PREDICTION_MODELS)}, got {d['prediction']!r}")
+    return mode, noise, d["prediction"], _integer(f"{where}.measurement_seed", d["measurement_seed"], 0, 2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -295,6 +492,10 @@ class Scenario:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     duration: float = 8.0
     tolerance: float = 0.01
+    target_knowledge: str = "trajectory"
+    measurement_noise: tuple[float, float] = (0.0, 0.0)
+    prediction: str = "constant_velocity"
+    measurement_seed: int = 0
 
     MASS_SCALE_RANGE = (0.5, 2.0)
     MAX_WIND = 5.0
@@ -303,7 +504,8 @@ class Scenario:
     @classmethod
     def from_dict(cls, data: Any) -> Scenario:
         """Validate a scenario dict (see the module docstring) and build it."""
-        _check_keys("scenario", data, set(PAPER_SCENARIO))
+        _check_keys("scenario", data, set(PAPER_SCENARIO) | set(KNOWLEDGE_DEFAULTS))
+        knowledge = target_knowledge("scenario", data)
         d = {**PAPER_SCENARIO, **data}
         mass_scale = _number("scenario.mass_scale", d["mass_scale"])
         lo, hi = cls.MASS_SCALE_RANGE
@@ -326,11 +528,17 @@ class Scenario:
             if not 0.0 <= z_end <= MAX_ALTITUDE:
                 raise ValueError(f"scenario.target.velocity[2] takes the line target to z = {z_end:.4g} m at the "
                                  f"end of the {duration:g} s flight, outside [0, {MAX_ALTITUDE:g}] m")
-        return cls(target, start, mass_scale, wind, duration, tolerance)
+        if isinstance(target, ManoeuvringTarget) and target.horizon < duration:
+            raise ValueError(f"scenario.target.horizon ({target.horizon:g} s) must cover the {duration:g} s flight")
+        return cls(target, start, mass_scale, wind, duration, tolerance, *knowledge)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"target": self.target.to_dict(), "start": list(self.start), "mass_scale": self.mass_scale,
+        data = {"target": self.target.to_dict(), "start": list(self.start), "mass_scale": self.mass_scale,
                 "wind": list(self.wind), "duration": self.duration, "tolerance": self.tolerance}
+        if self.target_knowledge != "trajectory":
+            data.update(target_knowledge=self.target_knowledge, measurement_noise=list(self.measurement_noise),
+                        prediction=self.prediction, measurement_seed=self.measurement_seed)
+        return data
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
@@ -343,8 +551,10 @@ class Scenario:
 
 SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
-    "wide": {"start_distance_range": (0.5, 15.0), "kind_weights": (0.35, 0.15, 0.25, 0.25),
+    "wide": {"start_distance_range": (0.5, 15.0), "kind_weights": (0.35, 0.15, 0.25, 0.25, 0.0),
              "line_speed_range": (0.0, 7.0), "duration": 12.0},
+    "pursuit": {"kind_weights": (0.0, 0.0, 0.0, 0.0, 1.0), "line_speed_range": (0.5, 3.0), "duration": 12.0,
+                "target_knowledge": "measured", "prediction": "constant_acceleration"},
 }
 """Named :class:`ScenarioSampler` field sets (see its docstring)."""
 
@@ -370,7 +580,8 @@ class ScenarioSampler:
     Ranges (uniform unless said otherwise):
 
     ===================  ===============================================================
-    target kind          ``kind_weights`` (circle, lemniscate, line, point), default 50/20/20/10 %
+    target kind          ``kind_weights`` (circle, lemniscate, line, point, manoeuvre), default
+                         50/20/20/10/0 %
     radius               ``radius_range`` (m), default [2, 6]
     period               from a peak target acceleration drawn in ``peak_accel_range`` (m/s^2),
                          default [1, 6], and a peak speed of at most ``max_speed`` (7 m/s);
@@ -381,6 +592,13 @@ class ScenarioSampler:
     line                 starts 2..8 m away at an altitude in the range; speed in
                          ``line_speed_range`` (m/s), default [0.5, 3]
     point                2..8 m away
+    manoeuvre            starts as a line (2..8 m away, speed in ``line_speed_range``), jumps at a
+                         rate in ``manoeuvre_rate_range`` (1/s), default [0.2, 1], with a
+                         ``max_accel`` in ``manoeuvre_accel_range`` (m/s^2), default [1, 4], the
+                         speed limit ``max_speed``, a drawn seed and the flight as its horizon
+    knowledge            ``target_knowledge`` (default ``"trajectory"``); with ``"measured"``,
+                         ``measurement_noise`` and ``prediction`` as given and a drawn
+                         ``measurement_seed``
     start                ``start_distance_range`` ``None`` (default): the origin (as the paper);
                          a pair (m): a distance drawn in it from the target at t = 0, in a random
                          horizontal direction, at the target's altitude
@@ -401,7 +619,8 @@ class ScenarioSampler:
     ``{preset: wide, ...}`` in an env config, ``--sampler wide`` on the command line): ``default``
     (the fields' defaults) and ``wide``, chases whose length varies widely: starts 0.5-15 m from
     the target, a quarter of the targets static (points) and lines of 0-7 m/s, 12-s flights so
-    that the long chases can finish.
+    that the long chases can finish; ``pursuit``, manoeuvring targets only, known by measurement
+    (no noise) and predicted with a constant acceleration, in 12-s flights.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)
@@ -413,9 +632,14 @@ class ScenarioSampler:
     wind_max: float = 0.3
     duration: float = 8.0
     tolerance: float = 0.01
-    kind_weights: tuple[float, float, float, float] = (0.5, 0.2, 0.2, 0.1)
+    kind_weights: tuple[float, float, float, float, float] = (0.5, 0.2, 0.2, 0.1, 0.0)
     line_speed_range: tuple[float, float] = (0.5, 3.0)
     start_distance_range: tuple[float, float] | None = None
+    manoeuvre_rate_range: tuple[float, float] = (0.2, 1.0)
+    manoeuvre_accel_range: tuple[float, float] = (1.0, 4.0)
+    target_knowledge: str = "trajectory"
+    measurement_noise: tuple[float, float] = (0.0, 0.0)
+    prediction: str = "constant_velocity"
 
     @classmethod
     def preset(cls, name: str, **changes: Any) -> ScenarioSampler:
@@ -429,7 +653,9 @@ class ScenarioSampler:
         docstring), so that every draw is a valid scenario; ``ValueError`` naming the field."""
         where = "scenario_sampler"
         bounds = {"radius_range": (1e-6, MAX_HORIZONTAL, "m"), "peak_accel_range": (1e-6, 1e3, "m/s^2"),
-                  "altitude_range": (0.0, MAX_ALTITUDE, "m"), "mass_scale_range": (*Scenario.MASS_SCALE_RANGE, "")}
+                  "altitude_range": (0.0, MAX_ALTITUDE, "m"), "mass_scale_range": (*Scenario.MASS_SCALE_RANGE, ""),
+                  "manoeuvre_rate_range": (0.0, MAX_JUMP_RATE, "/s"),
+                  "manoeuvre_accel_range": (0.0, MAX_TARGET_ACCEL, "m/s^2")}
         for name, (low, high, unit) in bounds.items():
             pair = _vector(f"{where}.{name}", getattr(self, name), 2)
             for i, v in enumerate(pair):
@@ -441,10 +667,14 @@ class ScenarioSampler:
         _within(f"{where}.wind_max", _number(f"{where}.wind_max", self.wind_max), 0.0, Scenario.MAX_WIND, "N")
         _within(f"{where}.duration", _number(f"{where}.duration", self.duration), *DURATION_RANGE, "s")
         _within(f"{where}.tolerance", _number(f"{where}.tolerance", self.tolerance), *TOLERANCE_RANGE, "m")
-        weights = _vector(f"{where}.kind_weights", self.kind_weights, 4)
+        weights = _vector(f"{where}.kind_weights", self.kind_weights, len(TARGET_KINDS))
         if min(weights) < 0 or sum(weights) <= 0:
-            raise ValueError(f"{where}.kind_weights (circle, lemniscate, line, point) must be >= 0 with a positive "
+            raise ValueError(f"{where}.kind_weights ({', '.join(TARGET_KINDS)}) must be >= 0 with a positive "
                              f"sum, got {list(weights)}")
+        knowledge = {"target_knowledge": self.target_knowledge, "prediction": self.prediction,
+                     "measurement_noise": list(self.measurement_noise)}
+        target_knowledge(where, {k: v for k, v in knowledge.items()
+                                 if self.target_knowledge != "trajectory" or v != KNOWLEDGE_DEFAULTS[k]})
         speeds = _vector(f"{where}.line_speed_range", self.line_speed_range, 2)
         for i, v in enumerate(speeds):
             _within(f"{where}.line_speed_range[{i}]", v, 0.0, MAX_TARGET_SPEED, "m/s")
@@ -464,7 +694,7 @@ class ScenarioSampler:
 
     def sample_dict(self, rng: np.random.Generator) -> dict[str, Any]:
         weights = np.asarray(self.kind_weights, float)
-        kind = rng.choice(["circle", "lemniscate", "line", "point"], p=weights / weights.sum())
+        kind = rng.choice(list(TARGET_KINDS), p=weights / weights.sum())
         altitude = float(rng.uniform(*self.altitude_range))
         if kind in ("circle", "lemniscate"):
             radius = float(rng.uniform(*self.radius_range))
@@ -481,10 +711,12 @@ class ScenarioSampler:
             distance = float(rng.uniform(2.0, 8.0))
             bearing = float(rng.uniform(0, 2 * math.pi))
             where = [distance * math.cos(bearing), distance * math.sin(bearing), altitude]
-            if kind == "line":
+            if kind in ("line", "manoeuvre"):
                 heading = float(rng.uniform(0, 2 * math.pi))
                 speed = float(rng.uniform(*self.line_speed_range))
                 target = {"kind": "line", "start": where, "velocity": [speed * math.cos(heading), speed * math.sin(heading), 0.0]}
+                if kind == "manoeuvre":
+                    target = self._manoeuvre(rng, where, target["velocity"][:2])
             else:
                 target = {"kind": "point", "position": where}
         wind = [float(w) for w in rng.uniform(-self.wind_max, self.wind_max, 2)] + [0.0]
@@ -495,8 +727,21 @@ class ScenarioSampler:
             bearing = float(rng.uniform(0, 2 * math.pi))
             x, y, z = target_from_dict(target).position(0.0)
             start = [float(x) + distance * math.cos(bearing), float(y) + distance * math.sin(bearing), float(z)]
-        return {"target": target, "start": start, "mass_scale": mass_scale,
+        data = {"target": target, "start": start, "mass_scale": mass_scale,
                 "wind": wind, "duration": self.duration, "tolerance": self.tolerance}
+        if self.target_knowledge != "trajectory":  # drawn last, as the start
+            data.update(target_knowledge=self.target_knowledge, measurement_noise=list(self.measurement_noise),
+                        prediction=self.prediction, measurement_seed=int(rng.integers(2**63 - 1)))
+        return data
+
+    def _manoeuvre(self, rng: np.random.Generator, start: list[float], velocity: list[float]) -> dict[str, Any]:
+        """A manoeuvring target's dict from ``start`` and ``velocity``, drawn as the docstring says; its
+        speed limit covers its start speed, and its horizon is the flight."""
+        return {"kind": "manoeuvre", "start": start, "velocity": velocity,
+                "jump_rate": float(rng.uniform(*self.manoeuvre_rate_range)),
+                "max_accel": float(rng.uniform(*self.manoeuvre_accel_range)),
+                "max_speed": max(self.max_speed, math.hypot(*velocity)), "seed": int(rng.integers(2**63 - 1)),
+                "horizon": self.duration}
 
     def sample(self, rng: np.random.Generator) -> Scenario:
         return Scenario.from_dict(self.sample_dict(rng))
