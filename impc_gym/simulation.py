@@ -25,6 +25,7 @@ import numpy as np
 
 from impc_gym.controllers.base import Controller
 from impc_gym.plant import Plant, QuadrotorParams
+from impc_gym.prediction import known_target
 from impc_gym.scenarios import Scenario, as_scenario
 
 
@@ -151,7 +152,8 @@ class Flight:
     Args:
         scenario: a :class:`~impc_gym.scenarios.Scenario`, a scenario dict, or ``None`` (the paper's).
         controller: any :class:`~impc_gym.controllers.base.Controller`; :meth:`Controller.reset` is
-            called here.
+            called here, with what the scenario's ``target_knowledge`` lets it know of the target
+            (:func:`~impc_gym.prediction.known_target`).
         config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance, stop at reach).
         params: the plant's physical parameters (the controller's by default); the scenario's
             ``mass_scale`` and ``wind`` apply to the plant only.
@@ -178,7 +180,7 @@ class Flight:
         self.substeps = substeps
         self.plant = _plant(params, self.config.plant_dt, substeps, self.scenario)
         self.n_control = int(math.ceil(self.scenario.duration / self.control_dt - 1e-9))
-        controller.reset(self.scenario.target)
+        controller.reset(known_target(self.scenario))
 
         # The target on the whole plant grid, computed once (the loop reads rows).
         self.all_times = self.config.plant_dt * np.arange(self.n_control * substeps + 1)

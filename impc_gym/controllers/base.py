@@ -52,7 +52,12 @@ class Controller(ABC):
         self.u_prev = params.hover_input()
 
     def reset(self, target: Target, u0: np.ndarray | None = None) -> None:
-        """Start a flight toward ``target``; ``u0`` is the input in force before it (hover by default)."""
+        """Start a flight toward ``target``; ``u0`` is the input in force before it (hover by default).
+
+        ``target`` is what the flight lets the controller know (:func:`impc_gym.prediction.known_target`):
+        the target itself, or a :class:`~impc_gym.prediction.MeasuredTarget`; a controller reads either
+        through :func:`impc_gym.prediction.target_table`.
+        """
         self.target = target
         self.u_prev = self.params.hover_input() if u0 is None else np.asarray(u0, float).copy()
         self.stats = SolverStats()

@@ -58,6 +58,7 @@ from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+from impc_gym.prediction import target_table
 from impc_gym.scenarios import Target, TargetTable
 
 OUTER_COLUMN = 15
@@ -560,7 +561,7 @@ class CascadeProblems:
 
     def tables(self, target: Target) -> tuple[TargetTable, TargetTable]:
         """Lookup tables of ``target`` on the outer (``dt / 2``) and attitude (``attitude_dt``) grids."""
-        return TargetTable(target, self.s.dt / 2), TargetTable(target, self.s.attitude_dt)
+        return target_table(target, self.s.dt / 2), target_table(target, self.s.attitude_dt)
 
     def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, estimate,
                      response) -> None:

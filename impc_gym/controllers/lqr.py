@@ -33,6 +33,7 @@ from impc_gym.controllers.formulation import CascadeProblems
 from impc_gym.controllers.observer import ForceObserver
 from impc_gym.controllers.settings import MPCSettings
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
+from impc_gym.prediction import target_table
 from impc_gym.scenarios import TargetTable
 
 
@@ -110,7 +111,7 @@ class LQRController(Controller):
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
         self.observer.reset()
-        self._table = TargetTable(target, self.control_dt)
+        self._table = target_table(target, self.control_dt)
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         p = self.params

@@ -58,6 +58,7 @@ from impc_gym.controllers.settings import MPCSettings
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tuned_presets import with_tuned
 from impc_gym.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
+from impc_gym.prediction import target_table
 from impc_gym.scenarios import TargetTable
 
 TARGET_ROWS = 12
@@ -343,7 +344,7 @@ class NMPCProblem:
 
     def table(self, target) -> TargetTable:
         """The target's kinematics on the grid :meth:`write_inputs` reads."""
-        return TargetTable(target, self.s.dt / 2 / self._table_stride)
+        return target_table(target, self.s.dt / 2 / self._table_stride)
 
     def write_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, estimate, observe, table: TargetTable, t_o, alpha,
                      q_i) -> None:
