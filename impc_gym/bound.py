@@ -45,7 +45,15 @@ import casadi as ca
 import numpy as np
 
 from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams, casadi_dynamics, rk4_step
-from impc_gym.scenarios import LineTarget, PeriodicTarget, PointTarget, Scenario, Target, as_scenario
+from impc_gym.scenarios import (
+    LineTarget,
+    ManoeuvringTarget,
+    PeriodicTarget,
+    PointTarget,
+    Scenario,
+    Target,
+    as_scenario,
+)
 
 BoundMode = Literal["intercept", "rendezvous"]
 
@@ -99,7 +107,8 @@ class BoundResult:
 def target_position_expr(target: Target, t):
     """The target's position at time ``t`` (a CasADi scalar or a number) as a 3x1 CasADi expression.
 
-    Same closed forms as ``target.kinematics`` (circle, lemniscate of Gerono, line, point).
+    Same closed forms as ``target.kinematics`` (circle, lemniscate of Gerono, line, point, the
+    manoeuvre's pieces).
     """
     return _target_expr(target, t)[0]
 
@@ -130,6 +139,16 @@ def _target_expr(target: Target, t):
         return ca.DM(target.start) + v * t, v + 0 * t
     if isinstance(target, PointTarget):
         return ca.DM(target.position_) + 0 * t, ca.DM.zeros(3) + 0 * t
+    if isinstance(target, ManoeuvringTarget):  # piecewise quadratic: the piece whose knot t has passed
+        pos = vel = None
+        for knot, p, v, a in zip(*target.segments()):
+            d = t - knot
+            piece_pos = ca.vertcat(ca.DM(p) + ca.DM(v) * d + 0.5 * ca.DM(a) * d * d, target.start[2])
+            piece_vel = ca.vertcat(ca.DM(v) + ca.DM(a) * d, 0)
+            first = pos is None
+            pos = piece_pos if first else ca.if_else(t >= knot, piece_pos, pos)
+            vel = piece_vel if first else ca.if_else(t >= knot, piece_vel, vel)
+        return pos, vel
     raise TypeError(f"no symbolic form for target {type(target).__name__}")
 
 

@@ -311,6 +311,11 @@ class ManoeuvringTarget(Target):
             if speed > self.max_speed:  # rounding only: keep the limit exact
                 velocities[-1] = velocities[-1] * (self.max_speed / speed)
 
+    def segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The path's pieces: knot times ``(n,)`` (the first 0) and the horizontal position,
+        velocity and acceleration at each knot ``(n, 2)``; between knots the acceleration holds."""
+        return self._knots
+
     def kinematics(self, t):
         t = np.asarray(t, float)
         knot_t, knot_p, knot_v, knot_a = self._knots

@@ -20,6 +20,8 @@ TARGETS = [
     {"kind": "lemniscate", "radius": 3.7, "period": 9.0, "altitude": 0.3, "center": [0.5, -1.5], "phase": 4.0},
     {"kind": "line", "start": [5.0, -2.0, 0.5], "velocity": [-0.3, 1.2, 0.1]},
     {"kind": "point", "position": [1.5, -2.0, 0.8]},
+    {"kind": "manoeuvre", "start": [1.0, 2.0, 1.5], "velocity": [0.5, -1.0], "jump_rate": 1.5, "max_accel": 4.0,
+     "max_speed": 3.0, "seed": 9, "horizon": 30.0},
 ]
 
 
