@@ -558,8 +558,8 @@ SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "wide": {"start_distance_range": (0.5, 15.0), "kind_weights": (0.35, 0.15, 0.25, 0.25, 0.0),
              "line_speed_range": (0.0, 7.0), "duration": 12.0},
-    "pursuit": {"kind_weights": (0.0, 0.0, 0.0, 0.0, 1.0), "line_speed_range": (0.5, 3.0), "duration": 12.0,
-                "target_knowledge": "measured", "prediction": "constant_acceleration"},
+    "pursuit": {"kind_weights": (0.0, 0.0, 0.0, 0.0, 1.0), "duration": 12.0, "target_knowledge": "measured",
+                "prediction": "constant_acceleration"},
 }
 """Named :class:`ScenarioSampler` field sets (see its docstring)."""
 
@@ -719,9 +719,11 @@ class ScenarioSampler:
             if kind in ("line", "manoeuvre"):
                 heading = float(rng.uniform(0, 2 * math.pi))
                 speed = float(rng.uniform(*self.line_speed_range))
-                target = {"kind": "line", "start": where, "velocity": [speed * math.cos(heading), speed * math.sin(heading), 0.0]}
-                if kind == "manoeuvre":
-                    target = self._manoeuvre(rng, where, target["velocity"][:2])
+                velocity = [speed * math.cos(heading), speed * math.sin(heading)]
+                if kind == "line":
+                    target = {"kind": "line", "start": where, "velocity": velocity + [0.0]}
+                else:
+                    target = self._manoeuvre(rng, where, velocity)
             else:
                 target = {"kind": "point", "position": where}
         wind = [float(w) for w in rng.uniform(-self.wind_max, self.wind_max, 2)] + [0.0]
