@@ -2,7 +2,8 @@
 modules is imported inside a function unless it needs an optional heavy dependency at its top.
 
 Layers, bottom to top (a module may import its own layer or a lower one):
-utilities; the core (plant, scenarios, rewards, the schedule's ranges, seeding, code generation);
+utilities; the core (plant, scenarios, what a controller knows of the target, rewards, the schedule's ranges,
+seeding, code generation);
 the controllers; the closed loop (simulation, the time-optimal bound); the envs (and the package's
 ``__init__``, which registers them); the agents; the experiments; the command line."""
 
@@ -18,7 +19,7 @@ PACKAGES = ("impc_gym", "agents")
 LAYERS = (
     ("impc_gym.utils",),
     ("impc_gym.codegen", "impc_gym.seeding", "impc_gym.plant", "impc_gym.scenarios", "impc_gym.rewards",
-     "impc_gym.schedule"),
+     "impc_gym.schedule", "impc_gym.prediction"),
     ("impc_gym.controllers",),
     ("impc_gym.simulation", "impc_gym.bound"),
     ("impc_gym.envs", "=impc_gym"),

@@ -62,6 +62,7 @@ from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+from impc_gym.prediction import target_table
 from impc_gym.scenarios import Target, TargetTable
 
 OUTER_COLUMN = 15
@@ -515,12 +516,13 @@ class CascadeProblems:
         return ca.fmin(ca.fmax(u, lo_rot), hi_rot)
 
     def outer_table(self, target: Target) -> TargetTable:
-        """Lookup table of ``target`` on the outer grid (``dt / 2``), which :meth:`outer_inputs` reads."""
-        return TargetTable(target, self.s.dt / 2)
+        """Lookup table of ``target`` on the outer grid (``dt / 2``), which :meth:`outer_inputs` reads
+        (what the controller knows of it: :func:`impc_gym.prediction.target_table`)."""
+        return target_table(target, self.s.dt / 2)
 
     def inner_table(self, target: Target) -> TargetTable:
         """Lookup table of ``target`` on the attitude grid (``attitude_dt``), which :meth:`inner_inputs` reads."""
-        return TargetTable(target, self.s.attitude_dt)
+        return target_table(target, self.s.attitude_dt)
 
     def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, estimate,
                      response) -> None:
