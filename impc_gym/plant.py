@@ -6,13 +6,13 @@ derivatives, in that order. Input ``u`` (4): squared rotor speeds ``w_i^2`` in r
 The equations are written once, in :func:`state_derivative`, against a tiny math backend so that the
 same source yields CasADi expressions (for the MPCs and the time-optimal bound) and a vectorised
 NumPy path (for batch checks). Simulation uses the CasADi expression compiled to C
-(:mod:`impc_gym.codegen`), because a Python-level RK4 step costs tens of microseconds.
+(:mod:`impc_gym.codegen`), because a Python-level RK4 step is far slower than the compiled one.
 
 Input bounds. The paper prints ``0 <= u_i <= 5`` and ``|delta u_i| <= 1`` "rad/s" although ``u`` is a
 squared speed. We read those numbers as *normalised* units: ``u_norm = 5 * u / u_max``, where
 ``u_max = thrust_to_weight * u_hover`` (``u_hover = m g / (4 k)``). With the default thrust-to-weight
-ratio of 2 the hover input sits at ``u_norm = 2.5``, the middle of the printed range, and the rate
-limit of 1 normalised unit per control step is ``u_max / 5`` per step.
+ratio of 2.5 the hover input sits at ``u_norm = 2``, and the rate limit of 1 normalised unit per
+control step is ``u_max / 5`` per step.
 """
 
 from __future__ import annotations

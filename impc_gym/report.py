@@ -1,39 +1,91 @@
-"""The baselines' results as committed data, and the pages rendered from it, so no number is copied by hand.
+"""Every results table of the docs, rendered from a results file committed in ``docs/data/``, and the
+CLI reference, rendered from the commands' own ``--help``: so no figure or option is copied by hand.
 
-    python -m impc_gym.report collect --paper results/paper --random results/random200 \\
-        --out docs/data/baselines.json        # extract what the pages show from two evaluations
-    python -m impc_gym.report render             # rewrite docs/baselines.md and README's block from it
-    python -m impc_gym.report check              # exit 1 if a page differs from its rendering (CI's test)
+    python -m impc_gym.report collect paper          # results/paper/results.json -> docs/data/paper.json
+    python -m impc_gym.report collect bench bench_nmpc baselines   # the others (sources: --help)
+    python -m impc_gym.report render                 # rewrite every rendered page and block
+    python -m impc_gym.report check                  # exit 1 if one differs from its rendering (CI's test)
 
-``collect`` reads the ``results.json`` of ``python evaluate.py`` (the paper circle: Table III's flights of
-both protocols) and of ``python evaluate.py --scenarios random:N`` (the per-method summary of the
-baselines and the paired comparisons of both protocols), with the tuned presets' studies
-(``impc_gym/tuned_presets.yml``), into one small JSON file. ``render`` turns that file into the page
-``docs/baselines.md`` and the block between ``<!-- baselines:begin -->`` and ``<!-- baselines:end -->``
-of ``README.md``.
+Each ``docs/data/<name>.json`` is one :data:`SOURCES` entry: the command that made its raw results
+(named in every table rendered from it) and how ``collect`` extracts what the pages show. A page is
+either rendered whole (:data:`PAGES`) or holds blocks between ``<!-- <name>:begin -->`` and
+``<!-- <name>:end -->`` lines (:data:`BLOCKS`); everything outside a block is written by hand and
+holds no measured figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
+import functools
+import io
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
 from impc_gym.controllers.tuned_presets import tuned_presets
+from impc_gym.evaluate import main as evaluate_main
+from impc_gym.reproduction import table_i, table_i_header, table_ii, table_iii
+from impc_gym.train import main as train_main
+from impc_gym.tuning import main as tune_main
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "docs" / "data" / "baselines.json"
-PAGE = ROOT / "docs" / "baselines.md"
+DOCS = ROOT / "docs"
+DATA_DIR = DOCS / "data"
 README = ROOT / "README.md"
-BEGIN, END = "<!-- baselines:begin -->", "<!-- baselines:end -->"
 PAPER_FLIGHT_TIMES = {"lqr": 2.83, "mpc": 2.75, "best_ji": 2.42}
 """The paper's Table II for the roles it has (IMPC at its t_o = 2.4)."""
+WALL_TIME_KEYS = frozenset({"wall_time_s", "solve_time_s", "figures"})
+"""Keys of ``evaluate.py``'s results that change from run to run (times of this machine, file lists):
+never committed, never compared."""
+CLI_COMMANDS = (("python train.py", "train.py", train_main),
+                ("python evaluate.py", "evaluate.py", evaluate_main),
+                ("python tune.py", "tune.py", tune_main))
+"""The commands of the CLI reference: how it is typed, its program name, its ``main(argv)``."""
+HELP_COLUMNS = "100"
+"""The terminal width the CLI reference is rendered at, so it does not depend on the terminal."""
 
 
-def collect(paper_dir: Path, random_dir: Path) -> dict:
-    """The pages' data from the two evaluations' ``results.json`` (module docstring).
+# ------------------------------------------------------------------ collect: raw results -> docs/data
+
+
+def _without_wall_times(value):
+    """``value`` with every :data:`WALL_TIME_KEYS` entry dropped, at any depth."""
+    if isinstance(value, dict):
+        return {k: _without_wall_times(v) for k, v in value.items() if k not in WALL_TIME_KEYS}
+    if isinstance(value, list):
+        return [_without_wall_times(v) for v in value]
+    return value
+
+
+def collect_paper(paper_dir: Path) -> dict:
+    """What the pages show of ``python evaluate.py``'s ``results.json`` in ``paper_dir``: its flights
+    (Tables I-III and the ``t_o`` sweep), without wall times."""
+    result = read_json(paper_dir / "results.json", "paper reproduction results")
+    keep = ("scenario", "t_os", "alpha", "bound_intervals", "presets", "rows", "sweep", "best_impc_t_o",
+            "protocols")
+    missing = [key for key in keep if key not in result]
+    if missing:
+        raise ValueError(f"{paper_dir / 'results.json'}: no {', '.join(missing)}; run python evaluate.py again")
+    return _without_wall_times({key: result[key] for key in keep})
+
+
+def collect_benchmark(json_file: Path) -> dict:
+    """A benchmark's ``--json`` output (one JSON object), as printed."""
+    result = read_json(json_file, "benchmark results")
+    if not isinstance(result, dict) or "protocol" not in result:
+        raise ValueError(f"{json_file}: not the --json output of a benchmark")
+    return result
+
+
+def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
+    """The baselines page's data from the two evaluations' ``results.json``: the paper circle's flights
+    of both protocols, the random scenarios' per-method summary and paired comparisons, and the tuned
+    presets' studies (``impc_gym/tuned_presets.yml``).
 
     Raises:
         ValueError: a results file without the protocols' data (made before both protocols existed).
@@ -64,6 +116,45 @@ def collect(paper_dir: Path, random_dir: Path) -> dict:
     }
 
 
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """One results file of ``docs/data/``: the command(s) that made its raw results, the ``collect``
+    options that name those results (option -> default path) and the function that extracts them."""
+
+    name: str
+    command: str
+    inputs: dict[str, str]
+    extract: Callable[..., dict]
+
+    @property
+    def path(self) -> Path:
+        return DATA_DIR / f"{self.name}.json"
+
+
+RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
+                  "--workers 2 --out results/random200")
+SOURCES = {source.name: source for source in (
+    Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
+    Source("bench", "python benchmarks/bench.py --json > results/bench.json", {"bench": "results/bench.json"},
+           collect_benchmark),
+    Source("bench_nmpc", "python benchmarks/bench_nmpc.py --json > results/bench_nmpc.json",
+           {"bench_nmpc": "results/bench_nmpc.json"}, collect_benchmark),
+    Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
+           {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
+)}
+"""Every results file of ``docs/data/``, by name."""
+
+
+def collect(name: str, paths: dict[str, Path]) -> dict:
+    """The data of :data:`SOURCES` ``[name]`` from the raw results at ``paths`` (its inputs' options),
+    with the command that made them."""
+    source = SOURCES[name]
+    return {"command": source.command, **source.extract(*(paths[option] for option in source.inputs))}
+
+
+# ------------------------------------------------------------------ tables
+
+
 def _num(value, fmt: str = "{:.2f}") -> str:
     return "—" if value is None else fmt.format(value)
 
@@ -74,103 +165,194 @@ def _ci(stat, fmt: str = "{:.2f}") -> str:
     return f"{fmt.format(stat['mean'])} [{_num(stat['lo'], fmt)}, {_num(stat['hi'], fmt)}]"
 
 
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table of ``header`` and ``rows`` (cells as text)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def wrapped(command: str, width: int = 96) -> str:
+    """``command`` broken at spaces into shell continuation lines of at most ``width`` characters."""
+    lines, line = [], ""
+    for word in command.split(" "):
+        if line and len(line) + 1 + len(word) > width - 2:
+            lines.append(line + " \\")
+            line = "    " + word
+        else:
+            line = f"{line} {word}" if line else word
+    return "\n".join([*lines, line])
+
+
+def made_by(command: str, name: str) -> str:
+    """What follows a table: the command whose results it shows, then how they reach the page."""
+    return "\n".join([f"Made by (then `python -m impc_gym.report collect {name}` and `render`):", "", "```bash",
+                      *(wrapped(part) for part in command.split(" && ")), "```"])
+
+
 def circle_table(data: dict) -> str:
     """The paper circle: each protocol's baselines, first crossing / settling time (s)."""
-    flights = data["paper_circle"]["flights"]
-    lines = ["| protocol | " + " | ".join(ROLE_LABELS[r] for r in ROLES) + " |", "|" + "---|" * (len(ROLES) + 1)]
-    for protocol, rows in flights.items():
+    rows = []
+    for protocol, flights in data["paper_circle"]["flights"].items():
         cells = []
         for role in ROLES:
-            row = rows[role]
+            row = flights[role]
             first = "not reached" if row["flight_time"] is None else _num(row["flight_time"])
             cells.append(f"{first} / {_num(row['settling_time'])}" + (" (crashed)" if row["crashed"] else ""))
-        lines.append(f"| {PROTOCOL_LABELS[protocol]} | " + " | ".join(cells) + " |")
-    lines.append("| paper (flight time) | " + " | ".join(_num(PAPER_FLIGHT_TIMES.get(r)) for r in ROLES) + " |")
-    return "\n".join(lines)
+        rows.append([PROTOCOL_LABELS[protocol], *cells])
+    rows.append(["paper (flight time)", *(_num(PAPER_FLIGHT_TIMES.get(r)) for r in ROLES)])
+    return markdown_table(["protocol", *(ROLE_LABELS[r] for r in ROLES)], rows)
 
 
 def random_table(data: dict) -> str:
     """The random scenarios: each protocol's baselines, mean [95 % BCa CI]."""
-    methods = data["random"]["methods"]
-    lines = ["| protocol | baseline | first crossing (s, reached) | settling (s, settled) | reached | crashed |",
-             "|---|---|---|---|---|---|"]
-    for protocol, roles in methods.items():
-        for role in ROLES:
-            if role in roles:
-                s = roles[role]
-                lines.append(f"| {PROTOCOL_LABELS[protocol]} | {ROLE_LABELS[role]} | {_ci(s['flight_time'])} | "
-                             f"{_ci(s['settling_time'])} | {_ci(s['success_rate'], '{:.0%}')} | "
-                             f"{_ci(s['crash_rate'], '{:.0%}')} |")
-    return "\n".join(lines)
+    rows = []
+    for protocol, roles in data["random"]["methods"].items():
+        for role in (r for r in ROLES if r in roles):
+            s = roles[role]
+            rows.append([PROTOCOL_LABELS[protocol], ROLE_LABELS[role], _ci(s["flight_time"]), _ci(s["settling_time"]),
+                         _ci(s["success_rate"], "{:.0%}"), _ci(s["crash_rate"], "{:.0%}")])
+    return markdown_table(["protocol", "baseline", "first crossing (s, reached)", "settling (s, settled)", "reached",
+                           "crashed"], rows)
 
 
 def comparison_table(data: dict) -> str:
     """The random scenarios' paired differences under both protocols."""
     comparisons = data["random"]["comparisons"]
-    lines = ["| difference (s, paired, scored) | metric | " + " | ".join(PROTOCOL_LABELS[p] for p in comparisons) + " |",
-             "|" + "---|" * (2 + len(comparisons))]
-    for first, second in COMPARISONS:
-        for metric in METRICS:
-            cells = [_ci((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons]
-            lines.append(f"| {ROLE_LABELS[first]} − {ROLE_LABELS[second]} | {metric.replace('_', ' ')} | "
-                         + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    rows = [[f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]}", metric.replace("_", " "),
+             *(_ci((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons)]
+            for first, second in COMPARISONS for metric in METRICS]
+    return markdown_table(["difference (s)", "metric", *(PROTOCOL_LABELS[p] for p in comparisons)], rows)
 
 
 def budget_table(data: dict) -> str:
     """What each tuned preset's study used, and the command that regenerates it."""
-    lines = ["| baseline | preset | flights (trials x scenarios) | objective (s): base -> tuned | command |",
-             "|---|---|---|---|---|"]
-    for role, study in data["tuning"].items():
-        lines.append(f"| {ROLE_LABELS[role]} | `{study['preset']}` | {study['flights']} ({study['trials']} x "
-                     f"{study['scenarios']}) | {study['base_objective']:.3f} -> {study['objective']:.3f} | "
-                     f"`{study['command']}` |")
-    return "\n".join(lines)
+    rows = [[ROLE_LABELS[role], f"`{study['preset']}`", f"{study['flights']} ({study['trials']} x {study['scenarios']})",
+             f"{study['base_objective']:.3f} -> {study['objective']:.3f}", f"`{study['command']}`"]
+            for role, study in data["tuning"].items()]
+    return markdown_table(["baseline", "preset", "flights (trials x scenarios)", "objective (s): base -> tuned",
+                           "command"], rows)
 
 
-def render_block(data: dict) -> str:
-    """README's block: the protocol in five lines, both tables, the commands."""
+def paper_tables(data: dict) -> str:
+    """The reproduction's Tables I (per preset), II and III, as ``results.md`` has them."""
+    rows = data["rows"]
+    parts = []
+    for preset in data["presets"]:
+        mine = [r for r in rows if r.get("preset") in (preset, None)]
+        parts += [f"**Table I (`{preset}`)**: tracking error, MPC vs IMPC at its best `t_o` (per-axis sum and "
+                  "minimum of |error| over the 0.01-s control steps).", "",
+                  markdown_table(table_i_header(mine), table_i(mine)), ""]
+    parts += ["**Table II**: flight time (s), the first time the error is below 1 cm on x, y and z at once; "
+              "the bounds are the time-optimal intercept and rendezvous.", "",
+              markdown_table(*table_ii(rows)), "",
+              "**Table III**: the baselines under both protocols, first crossing / settling time (s), and their "
+              "paired differences (first / settling), scored as the tuning objective scores a flight.", "",
+              markdown_table(*table_iii(data["protocols"])), "", made_by(data["command"], "paper")]
+    return "\n".join(parts)
+
+
+def sweep_table(data: dict) -> str:
+    """The reproduction's fine ``t_o`` sweep: per preset, first crossing / settling time at each ``t_o``."""
+    header = ["t_o (s)", *(f"`{preset}`" for preset in data["sweep"])]
+    t_os = next(iter(data["sweep"].values()))["t_o"]
+    rows = [[f"{t_o:g}", *(f"{_num(curve['flight_time'][k])} / {_num(curve['settling_time'][k])}"
+                           for curve in data["sweep"].values())] for k, t_o in enumerate(t_os)]
+    return "\n".join(["First crossing / settling time (s) of IMPC at every `t_o` of the sweep:", "",
+                      markdown_table(header, rows), "", made_by(data["command"], "paper")])
+
+
+BENCHMARK_FIGURES = {
+    "impc_flight_ms": ("IMPC flight, 5 s of the paper's scenario (ms)", "<= 40"),
+    "mpc_flight_ms": ("MPC flight (ms)", ""),
+    "lqr_flight_ms": ("LQR flight (ms; its law runs in Python)", ""),
+    "nmpc_flight_ms": ("NMPC flight, 5 s of the paper's scenario (ms)", ""),
+    "nmpc_impc_flight_ms": ("NMPC-IMPC flight (ms)", "<= 200"),
+    "paper_literal_impc_flight_ms": ("`paper_literal` IMPC flight (ms), the machine's yardstick", ""),
+    "reference_impc_flight_ms": ("the same IMPC flight with IPOPT (ms)", ""),
+    "speedup_vs_ipopt": ("speed-up over IPOPT, same run", ">= 30 (cascade), >= 10 (NMPC)"),
+    "max_input_diff": ("largest input difference, fast vs IPOPT from the same state (fraction of `u_max`)",
+                       "<= 1e-4"),
+    "closed_loop_max_input_diff": ("largest input difference of the two closed loops (fraction of `u_max`)", ""),
+    "flight_time_fast": ("paper circle, first crossing of the fast closed loop (s)", ""),
+    "flight_time_ipopt": ("paper circle, first crossing of the IPOPT closed loop (s)", ""),
+    "flight_time_difference": ("their difference (s)", "<= 0.02"),
+    "same_flight_time": ("the two closed loops' first crossings are equal", "true"),
+    "ipopt_failures": ("IPOPT failures (last iterate used)", ""),
+    "solve_us": ("one control step (us)", "NMPC p99 <= 5000"),
+    "outer_solve_us": ("the outer (position + altitude) solves alone (us)", ""),
+    "horizon_scaling": ("IMPC flight (ms) and median step (us) for horizon N", ""),
+}
+"""What each figure of the benchmarks' ``--json`` output is, and its target (the benchmarks' docstrings)."""
+
+
+def _flat(key: str, value) -> list[tuple[str, object]]:
+    """``(dotted key, leaf)`` pairs of a nested ``--json`` value."""
+    if isinstance(value, dict):
+        return [pair for sub, v in value.items() for pair in _flat(f"{key}.{sub}", v)]
+    return [(key, value)]
+
+
+def _value(value) -> str:
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "—"}[value]
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def benchmark_table(data: dict, name: str) -> str:
+    """A benchmark's ``--json`` figures (the results file ``name``): what each is, its key, the value
+    measured and its target."""
+    rows = []
+    for key, value in data.items():
+        if key in ("command", "protocol", "presets"):
+            continue
+        label, target = BENCHMARK_FIGURES.get(key, ("", ""))
+        pairs = _flat(key, value)
+        rows += [[label if k == 0 else "", f"`{flat}`", _value(leaf), target if k == 0 else ""]
+                 for k, (flat, leaf) in enumerate(pairs)]
+    presets = ", ".join(f"{role} `{preset}`" for role, preset in data["presets"].items())
+    return "\n".join([f"Protocol `{data['protocol']}` ({presets}):", "",
+                      markdown_table(["figure", "`--json` key", "measured", "target"], rows), "",
+                      made_by(data["command"], name)])
+
+
+# ------------------------------------------------------------------ the baselines' page and README block
+
+
+def baselines_block(data: dict) -> str:
+    """README's headline results: the paper circle and the paired differences of both protocols."""
     r = data["random"]
     return "\n".join([
-        "**The tuning protocol** (`impc-tune`, `impc_gym/controller_spaces.yml`):",
-        "1. every controller (LQR, cascade MPC, NMPC) and the best fixed `J_i` on top of the tuned MPC / NMPC "
-        "(`t_o`, `alpha`, `q_i`) is searched over ranges fixed, with their reasons, before any search;",
-        "2. on the same tuning scenarios (TUNE seed stream; never an evaluation scenario, never the paper circle);",
-        "3. by one objective, mean settling time (never settled: duration + 1 s; crash: 2 x duration);",
-        "4. with one budget, the same number of closed-loop flights each (trial 0 is the hand-made preset);",
-        "5. Optuna TPE, seeded, resumable; the choice must fly 300 validation scenarios with every target reached "
-        "and no crash, and a cascade's must agree with IPOPT to 1e-4 `u_max`.",
-        "",
         "**Paper circle** (`python evaluate.py`; first crossing / settling time, s):",
         "",
         circle_table(data),
         "",
-        f"**{r['spec']}, seed {r['seed']}** (`python evaluate.py --scenarios {r['spec']} --seed {r['seed']} "
-        "--oracle-step 0.5 --no-bound --workers 2 --out results/random200`), paired differences, each flight "
-        "scored as the objective scores it (negative: the first is faster), mean [95 % BCa CI]:",
+        f"**{r['spec']}, seed {r['seed']}**: paired differences, each flight scored as the tuning",
+        "objective scores it (negative: the first is faster), mean [95 % BCa CI]:",
         "",
         comparison_table(data),
         "",
-        "Tuning budgets: " + "; ".join(f"{ROLE_LABELS[role]} {s['flights']} flights"
-                                       for role, s in data["tuning"].items())
-        + ". Every figure and command: [docs/baselines.md](docs/baselines.md).",
+        "Tuning budgets: " + "; ".join(f"{ROLE_LABELS[role]} {s['flights']}" for role, s in data["tuning"].items())
+        + " flights.",
+        "",
+        made_by(SOURCES["baselines"].command, "baselines"),
     ])
 
 
-def render_page(data: dict) -> str:
+def baselines_page(data: dict) -> str:
     """``docs/baselines.md``."""
     r = data["random"]
     return "\n".join([
         "# Baselines under both protocols",
         "",
         "Rendered by `python -m impc_gym.report render` from `docs/data/baselines.json` (made by "
-        "`python -m impc_gym.report collect`); do not edit by hand.",
+        "`python -m impc_gym.report collect baselines` from the results of "
+        f"`{SOURCES['baselines'].command}`); do not edit by hand.",
         "",
         "* **shared weights** (the structure ablation): the LQR flies the cascade MPC's `damped` weights, the NMPC "
         "its defaults (whose `q` and `q_v` are the cascade's), IMPC the paper's `alpha` and `q_i` (on the circle at "
         "the paper's `t_o = 2.4`; on random scenarios at the `t_o` that is best on the evaluation's tuning set).",
-        "* **each tuned** (the fair comparison): the presets of `impc-tune`, one protocol and one budget for all "
-        "(`impc_gym/tuning.py`).",
+        "* **each tuned** (the fair comparison): the presets of `python tune.py`, one protocol and one budget for "
+        "all ([the tuning protocol](evaluation.md#tuning-the-controllers-python-tunepy)).",
         "",
         "## The tuned presets",
         "",
@@ -184,8 +366,7 @@ def render_page(data: dict) -> str:
         "",
         f"## {r['n']} random scenarios",
         "",
-        f"`python evaluate.py --scenarios {r['spec']} --seed {r['seed']} --oracle-step 0.5 --no-bound --workers 2 "
-        f"--out results/random200` (shared best fixed `t_o = {r['best_fixed_t_o']:g}` from the tuning set "
+        f"`{RANDOM_COMMAND}` (shared best fixed `t_o = {r['best_fixed_t_o']:g}` from the tuning set "
         f"{r['tuning_set']}):",
         "",
         random_table(data),
@@ -198,44 +379,135 @@ def render_page(data: dict) -> str:
     ])
 
 
-def replace_block(text: str, block: str, where: Path) -> str:
-    """``text`` with the part between :data:`BEGIN` and :data:`END` replaced by ``block``."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"{where}: needs one {BEGIN} line and, after it, one {END} line")
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    return f"{head}{BEGIN}\n{block}\n{END}{tail}"
+# ------------------------------------------------------------------ the CLI reference
 
 
-def rendered(data_path: Path = DATA) -> dict[Path, str]:
-    """``{page: its text as rendered from the data}``."""
-    data = read_json(data_path, "baselines results")
-    return {PAGE: render_page(data), README: replace_block(README.read_text(encoding="utf-8"), render_block(data), README)}
+def help_text(program: str, main: Callable[[list[str]], object]) -> str:
+    """The ``--help`` of the command whose ``main(argv)`` is ``main``, as ``program`` at
+    :data:`HELP_COLUMNS` columns (argparse reads the width from ``COLUMNS``, the default program
+    name from ``sys.argv[0]``)."""
+    out = io.StringIO()
+    saved_columns, saved_argv0 = os.environ.get("COLUMNS"), sys.argv[0]
+    os.environ["COLUMNS"], sys.argv[0] = HELP_COLUMNS, program
+    try:
+        with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+            main(["--help"])
+    finally:
+        sys.argv[0] = saved_argv0
+        if saved_columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = saved_columns
+    return out.getvalue().rstrip() + "\n"
+
+
+def cli_page() -> str:
+    """``docs/cli.md``: every command's ``--help``."""
+    parts = ["# Command-line reference", "",
+             "Generated by `python -m impc_gym.report render` from each command's `--help` (at "
+             f"{HELP_COLUMNS} columns); do not edit by hand. Installed, the commands are `impc-train`, "
+             "`impc-evaluate` and `impc-tune`; [training](training.md), [evaluation](evaluation.md) and "
+             "[the landscape study](landscape.md) show them at work.", ""]
+    parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _ in CLI_COMMANDS]
+    for command, program, main in CLI_COMMANDS:
+        parts += ["", f"## {command}", "", "```text", help_text(program, main).rstrip(), "```"]
+    return "\n".join(parts) + "\n"
+
+
+# ------------------------------------------------------------------ pages and blocks
+
+
+@dataclasses.dataclass(frozen=True)
+class Block:
+    """A rendered part of a hand-written page: between ``<!-- name:begin -->`` and ``<!-- name:end -->``."""
+
+    page: Path
+    name: str
+    data: str
+    render: Callable[[dict], str]
+
+
+BLOCKS = (
+    Block(README, "baselines", "baselines", baselines_block),
+    Block(DOCS / "results.md", "paper", "paper", paper_tables),
+    Block(DOCS / "results.md", "sweep", "paper", sweep_table),
+    Block(DOCS / "benchmarks.md", "bench", "bench", functools.partial(benchmark_table, name="bench")),
+    Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
+)
+"""Every rendered block, with the :data:`SOURCES` entry it shows."""
+PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
+         DOCS / "cli.md": lambda data: cli_page()}
+"""Every page rendered whole, from all the data."""
+
+
+def replace_block(text: str, name: str, block: str, where: Path) -> str:
+    """``text`` with the part between the ``name`` block's begin and end lines replaced by ``block``."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f"{where}: needs one {begin} line and, after it, one {end} line")
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f"{head}{begin}\n{block}\n{end}{tail}"
+
+
+def load_data(data_dir: Path = DATA_DIR) -> dict[str, dict]:
+    """Every committed results file, by :data:`SOURCES` name."""
+    return {name: read_json(data_dir / f"{name}.json", f"{name} results") for name in SOURCES}
+
+
+def rendered(data_dir: Path = DATA_DIR) -> dict[Path, str]:
+    """``{page: its text as rendered from the data}``, for every rendered page and every page with blocks."""
+    data = load_data(data_dir)
+    pages = {page: render(data) for page, render in PAGES.items()}
+    for block in BLOCKS:
+        text = pages.get(block.page) or block.page.read_text(encoding="utf-8")
+        pages[block.page] = replace_block(text, block.name, block.render(data[block.data]), block.page)
+    return pages
+
+
+def stale_pages(data_dir: Path = DATA_DIR) -> list[Path]:
+    """The pages that differ from their rendering."""
+    return [page for page, text in rendered(data_dir).items()
+            if not page.exists() or page.read_text(encoding="utf-8") != text]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m impc_gym.report", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    grab = sub.add_parser("collect", help="extract the pages' data from raw results into docs/data/")
+    grab.add_argument("names", nargs="*", metavar="NAME",
+                      help=f"which results files to collect: {', '.join(SOURCES)} (default baselines)")
+    options = {option: default for source in SOURCES.values() for option, default in source.inputs.items()}
+    for option, default in options.items():
+        grab.add_argument(f"--{option.replace('_', '-')}", type=Path, default=Path(default),
+                          help=f"raw results of {option} (default {default})")
+    sub.add_parser("render", help="rewrite every rendered page and block from docs/data/")
+    sub.add_parser("check", help="exit 1 if a page differs from its rendering")
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m impc_gym.report", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    grab = sub.add_parser("collect", help="extract the pages' data from two evaluations")
-    grab.add_argument("--paper", type=Path, default=Path("results/paper"))
-    grab.add_argument("--random", type=Path, default=Path("results/random200"))
-    grab.add_argument("--out", type=Path, default=DATA)
-    sub.add_parser("render", help="rewrite the pages from the data")
-    sub.add_parser("check", help="exit 1 if a page differs from its rendering")
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         if args.command == "collect":
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(args.out, strict_json(collect(args.paper, args.random), indent=1))
-            print(f"wrote {args.out}")
+            DATA_DIR.mkdir(parents=True, exist_ok=True)
+            unknown = sorted(set(args.names) - set(SOURCES))
+            if unknown:
+                raise ValueError(f"no results file named {', '.join(unknown)}; one of {', '.join(SOURCES)}")
+            for name in args.names or ["baselines"]:
+                paths = {option: getattr(args, option) for option in SOURCES[name].inputs}
+                atomic_write_text(SOURCES[name].path, strict_json(collect(name, paths), indent=1))
+                print(f"wrote {SOURCES[name].path}")
         elif args.command == "render":
             for page, text in rendered().items():
                 atomic_write_text(page, text)
                 print(f"wrote {page}")
         else:
-            stale = [str(page) for page, text in rendered().items() if page.read_text(encoding="utf-8") != text]
+            stale = stale_pages()
             if stale:
-                print(f"stale: {', '.join(stale)}; run python -m impc_gym.report render")
+                print(f"stale: {', '.join(map(str, stale))}; run python -m impc_gym.report render")
                 return 1
     except ValueError as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")

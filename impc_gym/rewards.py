@@ -48,8 +48,8 @@ REWARDS = ("flight_time", "settling_time", "iae", "itae")
 """The reward names the environments take (``reward=``) and the landscape study scores."""
 
 DEFAULT_REWARD = "flight_time"
-"""The environments' default (the paper's metric; the landscape study's reason is in the README,
-"Learning t_o")."""
+"""The environments' default (the paper's metric; the landscape study's reason is in
+``docs/landscape.md``)."""
 
 COARSE_RADIUS = 0.1
 """Radius of the coarse ball of ``coarse_time``, m."""

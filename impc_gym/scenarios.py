@@ -391,11 +391,9 @@ class ScenarioSampler:
 
     These ranges make flights differ in length and in how hard the controller must push early, while
     every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
-    6.3 m/s, is harder than any of them). Measured on them (README): on the ``paper_literal`` cascade
-    the IMPC's ``t_o`` changes most flights by hundredths of a second and no scenario feature predicts
-    a better ``t_o`` than the best fixed one (with a conservative MPC, ``env_configs/conservative.yml``,
-    by seconds, but no more predictably); on the default ``damped`` cascade no fixed ``t_o`` beats the
-    MPC and a per-scenario oracle would gain 0.09 s on average.
+    6.3 m/s, is harder than any of them). How much ``t_o`` matters on them, and whether a scenario's
+    features predict the best one, is what ``python evaluate.py --landscape`` measures
+    (``docs/landscape.md``).
 
     Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`; ``scenario_sampler: wide`` or
     ``{preset: wide, ...}`` in an env config, ``--sampler wide`` on the command line): ``default``

@@ -51,7 +51,7 @@ class FlightTimeEnv(TimeParameterEnv):
     The paper reports that the best ``t_o`` lies close to the flight time itself, so it depends on the
     scenario: that is what the agent is to learn. The cascade is the ``damped`` preset unless
     ``controller_settings`` says otherwise (``{"preset": "paper_literal"}`` for the paper's cascade
-    read literally). On the default sampler the measured dependence is weak on both: see the README.
+    read literally). How strongly it depends on the scenario is what ``docs/landscape.md`` measures.
 
     ## Action Space
 
@@ -106,7 +106,7 @@ class FlightTimeEnv(TimeParameterEnv):
     Every unreached flight is worse than every reached one under ``flight_time`` and ``settling_time``,
     and a near miss beats a far one; ``iae`` and ``itae`` need no reach. ``flight_time`` stops the
     flight at the first crossing; the other rewards fly the whole ``duration``. The default stays the
-    paper's ``flight_time``: the landscape study (README, "Learning t_o") found no reward whose
+    paper's ``flight_time``: the landscape study (``docs/landscape.md``) found no reward whose
     full-information ceiling makes ``t_o`` learnable enough to switch the default for.
 
     ## Starting State and Episode End
