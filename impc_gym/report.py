@@ -27,10 +27,10 @@ from pathlib import Path
 
 from impc_gym.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
 from impc_gym.controllers.tuned_presets import tuned_presets
-from impc_gym.evaluate import main as evaluate_main
+from impc_gym.evaluate import main as evaluate_command
 from impc_gym.reproduction import table_i, table_i_header, table_ii, table_iii
-from impc_gym.train import main as train_main
-from impc_gym.tuning import main as tune_main
+from impc_gym.train import cli as train_command
+from impc_gym.tuning import cli as tune_command
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,10 +42,11 @@ PAPER_FLIGHT_TIMES = {"lqr": 2.83, "mpc": 2.75, "best_ji": 2.42}
 WALL_TIME_KEYS = frozenset({"wall_time_s", "solve_time_s", "figures"})
 """Keys of ``evaluate.py``'s results that change from run to run (times of this machine, file lists):
 never committed, never compared."""
-CLI_COMMANDS = (("python train.py", "train.py", train_main),
-                ("python evaluate.py", "evaluate.py", evaluate_main),
-                ("python tune.py", "tune.py", tune_main))
-"""The commands of the CLI reference: how it is typed, its program name, its ``main(argv)``."""
+CLI_COMMANDS = (("python train.py", "train.py", train_command),
+                ("python evaluate.py", "evaluate.py", evaluate_command),
+                ("python tune.py", "tune.py", tune_command))
+"""The commands of the CLI reference: how it is typed, its program name, and the function
+``train.py`` / ``evaluate.py`` / ``tune.py`` call with ``argv``."""
 HELP_COLUMNS = "100"
 """The terminal width the CLI reference is rendered at, so it does not depend on the terminal."""
 
@@ -382,8 +383,8 @@ def baselines_page(data: dict) -> str:
 # ------------------------------------------------------------------ the CLI reference
 
 
-def help_text(program: str, main: Callable[[list[str]], object]) -> str:
-    """The ``--help`` of the command whose ``main(argv)`` is ``main``, as ``program`` at
+def help_text(program: str, command: Callable[[list[str]], object]) -> str:
+    """The ``--help`` of ``command(argv)``, run as ``program`` at
     :data:`HELP_COLUMNS` columns (argparse reads the width from ``COLUMNS``, the default program
     name from ``sys.argv[0]``)."""
     out = io.StringIO()
@@ -391,7 +392,7 @@ def help_text(program: str, main: Callable[[list[str]], object]) -> str:
     os.environ["COLUMNS"], sys.argv[0] = HELP_COLUMNS, program
     try:
         with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
-            main(["--help"])
+            command(["--help"])
     finally:
         sys.argv[0] = saved_argv0
         if saved_columns is None:
@@ -409,8 +410,8 @@ def cli_page() -> str:
              "`impc-evaluate` and `impc-tune`; [training](training.md), [evaluation](evaluation.md) and "
              "[the landscape study](landscape.md) show them at work.", ""]
     parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _ in CLI_COMMANDS]
-    for command, program, main in CLI_COMMANDS:
-        parts += ["", f"## {command}", "", "```text", help_text(program, main).rstrip(), "```"]
+    for typed, program, command in CLI_COMMANDS:
+        parts += ["", f"## {typed}", "", "```text", help_text(program, command).rstrip(), "```"]
     return "\n".join(parts) + "\n"
 
 
