@@ -263,27 +263,34 @@ def sweep_table(data: dict) -> str:
 
 
 BENCHMARK_FIGURES = {
-    "impc_flight_ms": ("IMPC flight, 5 s of the paper's scenario (ms)", "<= 40"),
-    "mpc_flight_ms": ("MPC flight (ms)", ""),
-    "lqr_flight_ms": ("LQR flight (ms; its law runs in Python)", ""),
-    "nmpc_flight_ms": ("NMPC flight, 5 s of the paper's scenario (ms)", ""),
-    "nmpc_impc_flight_ms": ("NMPC-IMPC flight (ms)", "<= 200"),
-    "paper_literal_impc_flight_ms": ("`paper_literal` IMPC flight (ms), the machine's yardstick", ""),
-    "reference_impc_flight_ms": ("the same IMPC flight with IPOPT (ms)", ""),
-    "speedup_vs_ipopt": ("speed-up over IPOPT, same run", ">= 30 (cascade), >= 10 (NMPC)"),
-    "max_input_diff": ("largest input difference, fast vs IPOPT from the same state (fraction of `u_max`)",
-                       "<= 1e-4"),
-    "closed_loop_max_input_diff": ("largest input difference of the two closed loops (fraction of `u_max`)", ""),
-    "flight_time_fast": ("paper circle, first crossing of the fast closed loop (s)", ""),
-    "flight_time_ipopt": ("paper circle, first crossing of the IPOPT closed loop (s)", ""),
-    "flight_time_difference": ("their difference (s)", "<= 0.02"),
-    "same_flight_time": ("the two closed loops' first crossings are equal", "true"),
-    "ipopt_failures": ("IPOPT failures (last iterate used)", ""),
-    "solve_us": ("one control step (us)", "NMPC p99 <= 5000"),
-    "outer_solve_us": ("the outer (position + altitude) solves alone (us)", ""),
-    "horizon_scaling": ("IMPC flight (ms) and median step (us) for horizon N", ""),
+    "impc_t_o": "IMPC's `t_o` (s)",
+    "impc_flight_ms": "IMPC flight, 5 s of the paper's scenario (ms)",
+    "mpc_flight_ms": "MPC flight (ms)",
+    "lqr_flight_ms": "LQR flight (ms; its law runs in Python)",
+    "nmpc_flight_ms": "NMPC flight, 5 s of the paper's scenario (ms)",
+    "nmpc_impc_flight_ms": "NMPC-IMPC flight (ms)",
+    "paper_literal_impc_flight_ms": "`paper_literal` IMPC flight (ms), the machine's yardstick",
+    "reference_impc_flight_ms": "the same IMPC flight with IPOPT (ms)",
+    "speedup_vs_ipopt": "speed-up over IPOPT, same run",
+    "max_input_diff": "largest input difference, fast vs IPOPT from the same state (fraction of `u_max`)",
+    "closed_loop_max_input_diff": "largest input difference of the two closed loops (fraction of `u_max`)",
+    "flight_time_fast": "paper circle, first crossing of the fast closed loop (s)",
+    "flight_time_ipopt": "paper circle, first crossing of the IPOPT closed loop (s)",
+    "flight_time_difference": "their difference (s)",
+    "same_flight_time": "the two closed loops' first crossings are equal",
+    "ipopt_failures": "IPOPT failures (last iterate used)",
+    "solve_us": "one control step: median, p99, max (us)",
+    "outer_solve_us": "the outer (position + altitude) solves alone (us)",
+    "horizon_scaling": "IMPC flight (ms) and median step (us) for horizon N",
 }
-"""What each figure of the benchmarks' ``--json`` output is, and its target (the benchmarks' docstrings)."""
+"""What each figure of the benchmarks' ``--json`` output is (their docstrings say more)."""
+BENCHMARK_TARGETS = {
+    "bench": {"impc_flight_ms": "<= 40", "speedup_vs_ipopt": ">= 30", "max_input_diff": "<= 1e-4",
+              "same_flight_time": "true"},
+    "bench_nmpc": {"nmpc_impc_flight_ms": "<= 200", "speedup_vs_ipopt": ">= 10", "flight_time_difference": "<= 0.02",
+                   "solve_us.p99": "<= 5000"},
+}
+"""The targets the benchmarks' docstrings set, by results file and dotted ``--json`` key."""
 
 
 def _flat(key: str, value) -> list[tuple[str, object]]:
@@ -306,10 +313,8 @@ def benchmark_table(data: dict, name: str) -> str:
     for key, value in data.items():
         if key in ("command", "protocol", "presets"):
             continue
-        label, target = BENCHMARK_FIGURES.get(key, ("", ""))
-        pairs = _flat(key, value)
-        rows += [[label if k == 0 else "", f"`{flat}`", _value(leaf), target if k == 0 else ""]
-                 for k, (flat, leaf) in enumerate(pairs)]
+        rows += [[BENCHMARK_FIGURES.get(key, "") if k == 0 else "", f"`{flat}`", _value(leaf),
+                  BENCHMARK_TARGETS[name].get(flat, "")] for k, (flat, leaf) in enumerate(_flat(key, value))]
     presets = ", ".join(f"{role} `{preset}`" for role, preset in data["presets"].items())
     return "\n".join([f"Protocol `{data['protocol']}` ({presets}):", "",
                       markdown_table(["figure", "`--json` key", "measured", "target"], rows), "",
