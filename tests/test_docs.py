@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -20,6 +21,11 @@ from impc_gym.controllers.tuned_presets import tuned_presets
 README_LINES, README_WIDTH, PAGE_LINES = 150, 100, 250
 PAGES = sorted(report.DOCS.rglob("*.md"))
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+BOUND_TOLERANCE = 1e-6
+"""How far a fresh reproduction's time-optimal bound may lie from the committed one (relative and
+absolute). The bounds are IPOPT optima solved within a wall-time budget (``impc_gym/bound.py``): the
+optimum moves in its last digits from run to run, and which initial guesses are tried depends on the
+machine's load, so only the bound's time and success are compared."""
 
 
 def test_every_rendered_page_and_block_is_the_rendering_of_the_committed_data():
@@ -77,10 +83,29 @@ def test_every_relative_link_resolves_to_a_file_of_the_repository(page):
         assert path.exists() and report.ROOT in path.parents, f"{page}: link {target} resolves to no file"
 
 
+def _differences(new, old, where: str, tolerance: float | None) -> list[str]:
+    """Where ``new`` and ``old`` differ (JSON values): exactly, or numbers within a relative and
+    absolute ``tolerance``."""
+    if isinstance(old, dict) and isinstance(new, dict) and new.keys() == old.keys():
+        return [d for key in old for d in _differences(new[key], old[key], f"{where}.{key}", tolerance)]
+    if isinstance(old, list) and isinstance(new, list) and len(new) == len(old):
+        return [d for k, (a, b) in enumerate(zip(new, old)) for d in _differences(a, b, f"{where}[{k}]", tolerance)]
+    numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (new, old))
+    if tolerance is not None and numbers and math.isclose(new, old, rel_tol=tolerance, abs_tol=tolerance):
+        return []
+    return [] if new == old else [f"{where}: {new!r} != {old!r}"]
+
+
+def _bound(row: dict) -> dict:
+    """What is compared of a time-optimal bound's row (:data:`BOUND_TOLERANCE`)."""
+    return {"controller": row["controller"], "flight_time": row["flight_time"], "reached": row["reached"]}
+
+
 @pytest.mark.slow
 def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
-    """``python evaluate.py`` from scratch; its flights (every row, the sweep, both protocols' baselines)
-    must equal ``docs/data/paper.json`` exactly, wall times aside."""
+    """``python evaluate.py`` from scratch: every flight (the rows, the sweep, both protocols'
+    baselines) equals ``docs/data/paper.json`` exactly, wall times aside; the time-optimal bounds, IPOPT
+    optima and not flights, to :data:`BOUND_TOLERANCE`."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(report.ROOT), os.environ.get("PYTHONPATH", "")])}
     started = time.perf_counter()
     subprocess.run([sys.executable, str(report.ROOT / "evaluate.py"), "--out", str(tmp_path / "paper"), "--no-progress"],
@@ -88,7 +113,12 @@ def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
     print(f"python evaluate.py: {time.perf_counter() - started:.0f} s")
     fresh = report.collect("paper", {"paper": tmp_path / "paper"})
     committed = json.loads(report.SOURCES["paper"].path.read_text())
-    assert fresh.keys() == committed.keys()
-    for k, (new, old) in enumerate(zip(fresh["rows"], committed["rows"], strict=True)):
-        assert new == old, f"row {k} ({old['preset']} {old['controller']} t_o={old['t_o']}) differs"
-    assert fresh == committed
+    assert fresh.keys() == committed.keys() and len(fresh["rows"]) == len(committed["rows"])
+    differences = [d for key in committed if key != "rows" for d in _differences(fresh[key], committed[key], key, None)]
+    for k, (new, old) in enumerate(zip(fresh["rows"], committed["rows"])):
+        where = f"rows[{k}] ({old['preset']} {old['controller']} t_o={old['t_o']})"
+        if old["controller"].startswith("bound_"):
+            differences += _differences(_bound(new), _bound(old), where, BOUND_TOLERANCE)
+        else:
+            differences += _differences(new, old, where, None)
+    assert not differences, "\n".join(differences)
