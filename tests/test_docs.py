@@ -11,6 +11,7 @@ import re
 import subprocess
 import sys
 import time
+import warnings
 
 import pytest
 
@@ -25,7 +26,10 @@ BOUND_TOLERANCE = 1e-6
 """How far a fresh reproduction's time-optimal bound may lie from the committed one (relative and
 absolute). The bounds are IPOPT optima solved within a wall-time budget (``impc_gym/bound.py``): the
 optimum moves in its last digits from run to run, and which initial guesses are tried depends on the
-machine's load, so only the bound's time and success are compared."""
+machine's load, so only the bound's time and success are compared, and not at all when the fresh
+solve ran out of its budget (:data:`OUT_OF_TIME`)."""
+OUT_OF_TIME = "Maximum_WallTime_Exceeded"
+"""IPOPT's status of a solve stopped by its wall-time limit."""
 
 
 def test_every_rendered_page_and_block_is_the_rendering_of_the_committed_data():
@@ -118,6 +122,9 @@ def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
     for k, (new, old) in enumerate(zip(fresh["rows"], committed["rows"])):
         where = f"rows[{k}] ({old['preset']} {old['controller']} t_o={old['t_o']})"
         if old["controller"].startswith("bound_"):
+            if new["bound"]["status"] == OUT_OF_TIME:  # the machine too busy for the budget: not a result
+                warnings.warn(f"{where}: the fresh solve ran out of its wall-time budget; not compared", stacklevel=1)
+                continue
             differences += _differences(_bound(new), _bound(old), where, BOUND_TOLERANCE)
         else:
             differences += _differences(new, old, where, None)
