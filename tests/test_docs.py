@@ -112,8 +112,9 @@ def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
     optima and not flights, to :data:`BOUND_TOLERANCE`."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(report.ROOT), os.environ.get("PYTHONPATH", "")])}
     started = time.perf_counter()
-    subprocess.run([sys.executable, str(report.ROOT / "evaluate.py"), "--out", str(tmp_path / "paper"), "--no-progress"],
-                   cwd=tmp_path, env=env, check=True, capture_output=True, timeout=1800)
+    run = subprocess.run([sys.executable, str(report.ROOT / "evaluate.py"), "--out", str(tmp_path / "paper"),
+                          "--no-progress"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, f"python evaluate.py exited {run.returncode}:\n{run.stderr[-3000:]}"
     print(f"python evaluate.py: {time.perf_counter() - started:.0f} s")
     fresh = report.collect("paper", {"paper": tmp_path / "paper"})
     committed = json.loads(report.SOURCES["paper"].path.read_text())
