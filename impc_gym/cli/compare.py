@@ -25,12 +25,17 @@ RUN_TEXT_FILES = ("progress.csv", "eval.csv")
 RUN_JSON_FILES = ("model.json", "checkpoint/state.json")
 
 
-def without_times(value: Any) -> Any:
-    """``value`` with every :data:`MEASURED_TIMES` field removed, at any depth."""
+def without_times(value: Any, keys: frozenset[str] = MEASURED_TIMES) -> Any:
+    """``value`` with every field named in ``keys`` removed, at any depth.
+
+    Args:
+        value: a JSON-like value (dicts, lists, scalars).
+        keys: the field names to drop (default: :data:`MEASURED_TIMES`).
+    """
     if isinstance(value, dict):
-        return {key: without_times(item) for key, item in value.items() if key not in MEASURED_TIMES}
+        return {key: without_times(item, keys) for key, item in value.items() if key not in keys}
     if isinstance(value, list):
-        return [without_times(item) for item in value]
+        return [without_times(item, keys) for item in value]
     return value
 
 
