@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import impc_gym.controllers.formulation as formulation
+import impc_gym.controllers.cascade.problem as cascade_problem
 import impc_gym.controllers.lqr as lqr
-import impc_gym.controllers.nmpc_problem as nmpc_problem
+import impc_gym.controllers.nmpc.problem as nmpc_problem
 import impc_gym.simulation as simulation
 from impc_gym.controllers import make_controller
 from impc_gym.prediction import MeasuredTarget, PredictingTable, known_target, target_table
@@ -142,7 +142,7 @@ def test_trajectory_default_flies_the_paper_as_reading_the_target_directly(name,
     new = run_flight(None, controller)
     # The code path before measured targets existed: the target itself and a TargetTable of it.
     monkeypatch.setattr(simulation, "known_target", lambda scenario: scenario.target)
-    for module in (formulation, lqr, nmpc_problem):
+    for module in (cascade_problem, lqr, nmpc_problem):
         monkeypatch.setattr(module, "target_table", TargetTable)
     old = run_flight(None, controller)
     np.testing.assert_array_equal(new.states, old.states)
