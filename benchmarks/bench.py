@@ -56,6 +56,11 @@ def flight_ms(controller, scenario, repeats: int) -> float:
     return 1e3 * float(np.median(times))
 
 
+def flight_times_ms(controllers: dict, scenario, repeats: int) -> dict:
+    """``{"<name>_flight_ms": median flight time}`` of each named controller, in order."""
+    return {f"{name}_flight_ms": flight_ms(controller, scenario, repeats) for name, controller in controllers.items()}
+
+
 def _percentiles(samples: list[float]) -> dict:
     samples = 1e6 * np.asarray(samples)
     return {"median": float(np.median(samples)), "p99": float(np.percentile(samples, 99)), "max": float(samples.max())}
@@ -101,10 +106,7 @@ def main(argv=None) -> dict:
         "protocol": args.protocol,
         "presets": {role: baselines[role].preset for role in ("lqr", "mpc", "best_ji")},
         "impc_t_o": impc_settings.t_o,
-        "impc_flight_ms": flight_ms(impc, scenario, args.repeats),
-        "mpc_flight_ms": flight_ms(mpc, scenario, args.repeats),
-        "lqr_flight_ms": flight_ms(lqr, scenario, args.repeats),
-        "paper_literal_impc_flight_ms": flight_ms(literal, scenario, args.repeats),
+        **flight_times_ms({"impc": impc, "mpc": mpc, "lqr": lqr, "paper_literal_impc": literal}, scenario, args.repeats),
         "reference_impc_flight_ms": flight_ms(reference, scenario, 2),
     }
     result["speedup_vs_ipopt"] = result["reference_impc_flight_ms"] / result["impc_flight_ms"]

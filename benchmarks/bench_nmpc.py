@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench import five_second_paper, flight_ms, step_us  # noqa: E402
+from bench import five_second_paper, flight_ms, flight_times_ms, step_us  # noqa: E402
 
 from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC  # noqa: E402
@@ -64,9 +64,7 @@ def main(argv=None) -> dict:
         "protocol": args.protocol,
         "presets": {role: baselines[role].preset for role in ("nmpc", "nmpc_best_ji")},
         "impc_t_o": impc_settings.t_o,
-        "paper_literal_impc_flight_ms": flight_ms(literal, scenario, args.repeats),
-        "nmpc_flight_ms": flight_ms(nmpc, scenario, args.repeats),
-        "nmpc_impc_flight_ms": flight_ms(impc, scenario, args.repeats),
+        **flight_times_ms({"paper_literal_impc": literal, "nmpc": nmpc, "nmpc_impc": impc}, scenario, args.repeats),
         "reference_impc_flight_ms": flight_ms(reference, scenario, 1),
     }
     result["speedup_vs_ipopt"] = result["reference_impc_flight_ms"] / result["nmpc_impc_flight_ms"]

@@ -67,12 +67,15 @@ def collect_paper(paper_dir: Path) -> dict:
     return without_times({key: result[key] for key in keep}, WALL_TIME_KEYS)
 
 
-def collect_benchmark(json_file: Path) -> dict:
-    """A benchmark's ``--json`` output (one JSON object), as printed."""
-    result = read_json(json_file, "benchmark results")
-    if not isinstance(result, dict) or "protocol" not in result:
-        raise ValueError(f"{json_file}: not the --json output of a benchmark")
-    return result
+def collect_benchmark(shared_file: Path, tuned_file: Path) -> dict:
+    """A benchmark's ``--json`` outputs (one JSON object each) under both protocols, as printed: the
+    shared weights' and the tuned presets' run of the same benchmark."""
+    runs = {}
+    for protocol, path in (("shared", shared_file), ("tuned", tuned_file)):
+        runs[protocol] = read_json(path, f"benchmark results ({protocol})")
+        if not isinstance(runs[protocol], dict) or runs[protocol].get("protocol") != protocol:
+            raise ValueError(f"{path}: not the --json output of a benchmark run with --protocol {protocol}")
+    return runs
 
 
 def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
@@ -128,10 +131,13 @@ RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracl
                   "--workers 2 --out results/random200")
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
-    Source("bench", "python benchmarks/bench.py --json > results/bench.json", {"bench": "results/bench.json"},
+    Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
+           "python benchmarks/bench.py --json --protocol tuned > results/bench-tuned.json",
+           {"bench": "results/bench.json", "bench_tuned": "results/bench-tuned.json"}, collect_benchmark),
+    Source("bench_nmpc", "python benchmarks/bench_nmpc.py --json > results/bench_nmpc.json && "
+           "python benchmarks/bench_nmpc.py --json --protocol tuned > results/bench_nmpc-tuned.json",
+           {"bench_nmpc": "results/bench_nmpc.json", "bench_nmpc_tuned": "results/bench_nmpc-tuned.json"},
            collect_benchmark),
-    Source("bench_nmpc", "python benchmarks/bench_nmpc.py --json > results/bench_nmpc.json",
-           {"bench_nmpc": "results/bench_nmpc.json"}, collect_benchmark),
     Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
            {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
 )}
@@ -299,18 +305,23 @@ def _value(value) -> str:
 
 
 def benchmark_table(data: dict, name: str) -> str:
-    """A benchmark's ``--json`` figures (the results file ``name``): what each is, its key, the value
-    measured and its target."""
-    rows = []
-    for key, value in data.items():
-        if key in ("command", "protocol", "presets"):
-            continue
-        rows += [[BENCHMARK_FIGURES.get(key, "") if k == 0 else "", f"`{flat}`", _value(leaf),
-                  BENCHMARK_TARGETS[name].get(flat, "")] for k, (flat, leaf) in enumerate(_flat(key, value))]
-    presets = ", ".join(f"{role} `{preset}`" for role, preset in data["presets"].items())
-    return "\n".join([f"Protocol `{data['protocol']}` ({presets}):", "",
-                      markdown_table(["figure", "`--json` key", "measured", "target"], rows), "",
-                      made_by(data["command"], name)])
+    """A benchmark's ``--json`` figures (the results file ``name``) under both protocols: what each
+    is, its key, the value measured with the shared weights and with the tuned presets (one run each),
+    and its target."""
+    runs = {protocol: {flat: leaf for key, value in run.items() if key not in ("protocol", "presets")
+                       for flat, leaf in _flat(key, value)}
+            for protocol, run in data.items() if protocol != "command"}
+    keys = list(dict.fromkeys(key for figures in runs.values() for key in figures))
+    # A figure's description goes on the first row of its keys (``solve_us.median``, ``.p99``, ...).
+    firsts = {key: index == 0 or keys[index - 1].split(".")[0] != key.split(".")[0] for index, key in enumerate(keys)}
+    rows = [[BENCHMARK_FIGURES.get(key.split(".")[0], "") if firsts[key] else "", f"`{key}`",
+             *(_value(figures.get(key)) for figures in runs.values()), BENCHMARK_TARGETS[name].get(key, "")]
+            for key in keys]
+    presets = "; ".join(f"`{protocol}`: " + ", ".join(f"{role} `{preset}`" for role, preset in run["presets"].items())
+                        for protocol, run in data.items() if protocol != "command")
+    return "\n".join([f"Presets ({presets}):", "",
+                      markdown_table(["figure", "`--json` key", *(f"{p} (one run)" for p in runs), "target"], rows),
+                      "", made_by(data["command"], name)])
 
 
 # ------------------------------------------------------------------ the baselines' page and README block

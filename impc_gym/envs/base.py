@@ -70,36 +70,32 @@ def resolve_controller(value: Any) -> str:
     return value
 
 
+SETTINGS_FAMILIES = {
+    "cascade": (MPCSettings, settings_from, "damped", TypeError, "controller_settings"),
+    "nmpc": (NMPCSettings, nmpc_settings_from, "default", ValueError, "controller_settings of the nmpc controller"),
+}
+"""Per controller family: its settings class, the function that builds one from a preset, the default
+preset, the error its construction raises that names no field itself (re-raised naming
+``controller_settings``; the cascade's range checks name their field already), and how an error of the
+wrong type names the argument."""
+
+
 def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | NMPCSettings | None:
     """``None`` (the defaults), an :class:`~impc_gym.controllers.MPCSettings`, or a dict of its fields,
     optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that the fields change.
     With ``controller="nmpc"``: an :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields,
     optionally with ``preset`` (:data:`~impc_gym.controllers.NMPC_PRESETS`, ``"default"`` the default)."""
-    if controller == "nmpc":
-        return _resolve_nmpc_settings(value)
-    if value is None or isinstance(value, MPCSettings):
+    family, from_preset, default_preset, unnamed_error, name = SETTINGS_FAMILIES[controller]
+    if value is None or isinstance(value, family):
         return value
     if isinstance(value, dict):
-        fields = _known_fields("controller_settings", value, MPCSettings, preset=True)
+        fields = _known_fields("controller_settings", value, family, preset=True)
         try:
-            return settings_from(fields.pop("preset", "damped"), **fields)
-        except TypeError as e:  # a value of the wrong type that MPCSettings' own checks do not name
+            return from_preset(fields.pop("preset", default_preset), **fields)
+        except unnamed_error as e:
             raise ValueError(f"controller_settings: {e}") from None
-    raise ValueError(f"controller_settings must be None, an MPCSettings or a dict of its fields, "
+    raise ValueError(f"{name} must be None, an {family.__name__} or a dict of its fields, "
                      f"got {type(value).__name__} {value!r}")
-
-
-def _resolve_nmpc_settings(value: Any) -> NMPCSettings | None:
-    if value is None or isinstance(value, NMPCSettings):
-        return value
-    if isinstance(value, dict):
-        fields = _known_fields("controller_settings", value, NMPCSettings, preset=True)
-        try:
-            return nmpc_settings_from(fields.pop("preset", "default"), **fields)
-        except ValueError as e:
-            raise ValueError(f"controller_settings: {e}") from None
-    raise ValueError(f"controller_settings of the nmpc controller must be None, an NMPCSettings or a dict of its "
-                     f"fields, got {type(value).__name__} {value!r}")
 
 
 ENV_CONFIG_KEYS = ("scenario_sampler", "controller", "controller_settings", "reward", "action")

@@ -63,15 +63,8 @@ from impc_gym.experiments.run_dir import (
 )
 from impc_gym.experiments.scenario_sets import random_scenarios
 from impc_gym.scenarios import paper_scenario
-from impc_gym.utils.files import (
-    RowAppender,
-    atomic_write_text,
-    check_output,
-    check_writable_dir,
-    output_lock,
-    prepare_output,
-    truncate_to,
-)
+from impc_gym.utils import files
+from impc_gym.utils.files import RowAppender, atomic_write_text, truncate_to
 from impc_gym.utils.progress import progress_bar
 
 
@@ -83,7 +76,7 @@ def train(cfg: RunConfig, overwrite: bool = False, show_progress: bool = True) -
         overwrite: start afresh in a ``cfg.out`` that holds a run, after moving that run aside.
         show_progress: draw a progress bar.
     """
-    with output_lock(cfg.out):
+    with files.output_lock(cfg.out):
         return _run(cfg, False, overwrite, show_progress)
 
 
@@ -100,7 +93,7 @@ def resume(out: str | os.PathLike, agent: str | None = None, steps: int | None =
         steps: when given, the run's new total of steps (it may only rise).
         show_progress: draw a progress bar.
     """
-    with output_lock(out):
+    with files.output_lock(out):
         return _run(resumed_config(out, agent, steps), True, False, show_progress)
 
 
@@ -110,13 +103,13 @@ def _run(cfg: RunConfig, resume: bool, overwrite: bool, show_progress: bool) -> 
     # Everything that can fail on the input is done before the first write.
     if resume:
         agent, state, keep, eval_keep = load_checkpoint(cfg)
-        check_writable_dir(out)
+        files.check_writable_dir(out)
         for path in (out / PROGRESS_FILE, out / EVAL_FILE, out / CONFIG_FILE):
             if path.exists() and not os.access(path, os.W_OK):
                 raise ValueError(f"--resume: {path}: not writable")
     else:
         state, held = None, held_files(out)
-        check_output(out, held, False, overwrite, "a run")
+        files.check_output(out, held, False, overwrite, "a run")
         agent = new_agent(cfg)
     env = training_env(cfg, agent, state)
     evaluation = (gym.make(cfg.env, **cfg.gym_kwargs()), eval_scenarios(cfg)) if cfg.eval_every else None
@@ -125,7 +118,7 @@ def _run(cfg: RunConfig, resume: bool, overwrite: bool, show_progress: bool) -> 
         if eval_keep is not None:
             truncate_to(out / EVAL_FILE, eval_keep)
     else:
-        out = prepare_output(out, held, overwrite, "a run")  # absolute: "--out ." may have just moved
+        out = files.prepare_output(out, held, overwrite, "a run")  # absolute: "--out ." may have just moved
         atomic_write_text(out / PROGRESS_FILE, PROGRESS_HEADER + "\n")
         if cfg.eval_every:
             atomic_write_text(out / EVAL_FILE, EVAL_HEADER + "\n")
