@@ -73,7 +73,8 @@ def main(argv=None) -> dict:
     result["flight_time_fast"] = fast_log.flight_time
     result["flight_time_ipopt"] = reference_log.flight_time
     if fast_log.flight_time is not None and reference_log.flight_time is not None:
-        result["flight_time_difference"] = abs(fast_log.flight_time - reference_log.flight_time)
+        # Rounded as the flight times are (to 1e-9 s), so that two control steps read 0.02, not 0.02 + 2e-17.
+        result["flight_time_difference"] = round(abs(fast_log.flight_time - reference_log.flight_time), 9)
     result["closed_loop_max_input_diff"] = float(np.abs(reference_log.inputs - fast_log.inputs).max() / impc.params.u_max)
     result["ipopt_failures"] = reference.ipopt_failures
     result["solve_us"] = step_us(impc, scenario)

@@ -8,15 +8,12 @@ for steps of the roll and of the pitch correction, and fits
 Because it flies the controller's own inner loop, the model follows any change to the attitude
 MPC's settings; :func:`identified_response` caches the fit per process and settings.
 
-    python -m impc_gym.controllers.cascade.identification            # the fit for the default settings
-    python -m impc_gym.controllers.cascade.identification --json --plot attitude_steps.png
+Its command line is ``python -m impc_gym.cli.identify``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 
@@ -25,7 +22,7 @@ import scipy.optimize
 import scipy.signal
 
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
-from impc_gym.controllers.cascade.settings import PRESETS, AttitudeResponse, MPCSettings
+from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.plant import Plant, QuadrotorParams
 from impc_gym.scenarios import PointTarget
 
@@ -168,30 +165,3 @@ def plot(identification: Identification, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description="Identify the attitude loop's closed-loop response and print the fit.")
-    parser.add_argument("--preset", default="damped", choices=sorted(PRESETS), help="controller settings preset")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--plot", metavar="PNG", help="write the measured steps against both fits")
-    args = parser.parse_args(argv)
-    identification = identified_response(QuadrotorParams(), PRESETS[args.preset])
-    summary = identification.summary()
-    if args.plot:
-        plot(identification, args.plot)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        r = identification.response
-        print(f"second order: gain {r.gain:.4f}, natural frequency {r.natural_frequency:.3f} rad/s, "
-              f"damping {r.damping:.3f}; rms {1e3 * summary['rms']:.2f} mrad, max {1e3 * summary['max_error']:.2f} mrad")
-        fo = summary["first_order"]
-        print(f"first order:  gain {fo['gain']:.4f}, tau {fo['tau']:.4f} s; rms {1e3 * fo['rms']:.2f} mrad, "
-              f"max {1e3 * fo['max_error']:.2f} mrad")
-        print(f"steps: {list(identification.amplitudes)} rad on roll and pitch, {STEP_DURATION} s each")
-    return summary
-
-
-if __name__ == "__main__":
-    main()
