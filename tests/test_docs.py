@@ -15,7 +15,7 @@ import warnings
 
 import pytest
 
-from impc_gym import report
+from impc_gym.cli import report
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import PROTOCOLS, ROLES
 

@@ -280,6 +280,8 @@ BENCHMARK_FIGURES = {
     "solve_us": "one control step: median, p99, max (us)",
     "outer_solve_us": "the outer (position + altitude) solves alone (us)",
     "horizon_scaling": "IMPC flight (ms) and median step (us) for horizon N",
+    "impc_flight_ms/yardstick": "the IMPC flight in `paper_literal` flights (same run)",
+    "nmpc_impc_flight_ms/yardstick": "the NMPC-IMPC flight in `paper_literal` flights (same run)",
 }
 """What each figure of the benchmarks' ``--json`` output is (their docstrings say more)."""
 BENCHMARK_TARGETS = {
@@ -289,6 +291,9 @@ BENCHMARK_TARGETS = {
                    "solve_us.p99": "<= 5000"},
 }
 """The targets the benchmarks' docstrings set, by results file and dotted ``--json`` key."""
+BENCHMARK_FLIGHTS = {"bench": "impc_flight_ms", "bench_nmpc": "nmpc_impc_flight_ms"}
+"""The flight whose time each benchmark's target bounds: the pages show it also as a multiple of the
+same run's ``paper_literal`` flight, which a shared machine's load slows alike."""
 
 
 def _flat(key: str, value) -> list[tuple[str, object]]:
@@ -311,6 +316,9 @@ def benchmark_table(data: dict, name: str) -> str:
     runs = {protocol: {flat: leaf for key, value in run.items() if key not in ("protocol", "presets")
                        for flat, leaf in _flat(key, value)}
             for protocol, run in data.items() if protocol != "command"}
+    flight = BENCHMARK_FLIGHTS[name]
+    for figures in runs.values():  # the figure of the target in the machine's yardstick, this run's own
+        figures[f"{flight}/yardstick"] = figures[flight] / figures["paper_literal_impc_flight_ms"]
     keys = list(dict.fromkeys(key for figures in runs.values() for key in figures))
     # A figure's description goes on the first row of its keys (``solve_us.median``, ``.p99``, ...).
     firsts = {key: index == 0 or keys[index - 1].split(".")[0] != key.split(".")[0] for index, key in enumerate(keys)}

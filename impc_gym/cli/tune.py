@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default=None, help="the study folder (default runs/tune-<controller>)")
     parser.add_argument("--resume", action="store_true", help="continue the study in --out")
     parser.add_argument("--overwrite", action="store_true", help="move the study in --out aside and start afresh")
-    parser.add_argument("--spaces", default=str(SPACES_FILE), help="the search-space file")
+    parser.add_argument("--spaces", default=None,
+                        help="the search-space file (when not given: the package's controller_spaces.yml)")
     parser.add_argument("--no-progress", action="store_true", help="no line per trial")
     return parser
 
@@ -54,7 +55,8 @@ def cli(argv: list[str] | None = None) -> int:
                             trials=args.trials, scenarios=args.scenarios, validation=args.validation,
                             seed=args.seed, workers=args.workers,
                             backend=args.backend, address=args.address, resume=args.resume,
-                            overwrite=args.overwrite, spaces=Path(args.spaces), progress=not args.no_progress)
+                            overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
+                            progress=not args.no_progress)
         tune(config)
     except (ValueError, ImportError) as e:
         parser.exit(2, f"impc-tune: error: {e}\n")
