@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from impc_gym.codegen import interpreted
 from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
 from impc_gym.controllers.cascade.identification import identified_response
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
@@ -234,9 +235,13 @@ def test_the_same_inputs_every_time():
 
 
 def test_per_stage_time_reading_changes_the_flight_and_is_a_parameter():
+    # Two seconds on CasADi's virtual machine (identical numbers): the readings differ from the first
+    # solve on, and a compile of the per-stage structure would cost more than the flights.
     settings = dataclasses.replace(MPCSettings(), time_reading="per_stage")
-    current = run_flight(None, make_controller("impc", t_o=2.4))
-    per_stage = run_flight(None, make_controller("impc", t_o=2.4, settings=settings))
+    short = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 2.0})
+    with interpreted():
+        current = run_flight(short, make_controller("impc", t_o=2.4))
+        per_stage = run_flight(short, make_controller("impc", t_o=2.4, settings=settings))
     assert not np.array_equal(current.inputs, per_stage.inputs)
 
 

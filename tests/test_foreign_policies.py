@@ -21,6 +21,7 @@ import impc_gym  # noqa: F401
 from agents.foreign import foreign_config, foreign_model, load_policy
 from agents.sb3_zip import read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
+from impc_gym.cli import evaluate
 from impc_gym.experiments import policies, policy_eval
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -237,8 +238,6 @@ def test_crafted_zips_and_vecnormalize_never_run_code(tmp_path, observations):
         load_policy(clean)
     scen = tmp_path / "scenarios.json"
     scen.write_text(json.dumps(SCENARIOS[:1]))
-    from impc_gym import evaluate
-
     with pytest.raises(SystemExit) as info:
         evaluate.main(["--policy", str(folder), "--scenarios", str(scen), "--out", str(tmp_path / "ev"), "--no-bound",
                        "--no-plots", "--no-progress", "--tuning", "1", "--t-o-grid", "2.4"])

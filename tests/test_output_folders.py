@@ -26,7 +26,7 @@ from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
 
 import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.cli import evaluate, train
-from impc_gym.experiments import landscape, policies, policy_eval, run_config, run_dir
+from impc_gym.experiments import landscape, policies, policy_eval, run_config, run_dir, training
 from impc_gym.scenarios import PAPER_SCENARIO, Scenario
 from impc_gym.utils import files
 
@@ -461,7 +461,7 @@ def ends_cleanly(call, what) -> None:
 @FUZZ
 @given(option=st.sampled_from(TRAIN_OPTIONS), value=NUMBERS)
 def test_every_numeric_option_of_train_ends_in_a_start_or_a_clear_error(tmp_path_factory, monkeypatch, option, value):
-    monkeypatch.setattr(train, "progress_bar", lambda *a, **k: (_ for _ in ()).throw(Started()))
+    monkeypatch.setattr(training, "progress_bar", lambda *a, **k: (_ for _ in ()).throw(Started()))
     out = tmp_path_factory.mktemp("fuzz") / "R"
     argv = ["--agent", "ucb", "--steps", "4", "--out", str(out), *numeric_argv(option, value)]
     ends_cleanly(lambda: train_cli(argv), argv)
