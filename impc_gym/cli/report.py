@@ -32,6 +32,7 @@ from impc_gym.cli.tune import cli as tune_command
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
+from impc_gym.experiments.stats import format_interval
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -158,12 +159,6 @@ def _num(value, fmt: str = "{:.2f}") -> str:
     return "—" if value is None else fmt.format(value)
 
 
-def _ci(stat, fmt: str = "{:.2f}") -> str:
-    if not stat or stat.get("mean") is None:
-        return "—"
-    return f"{fmt.format(stat['mean'])} [{_num(stat['lo'], fmt)}, {_num(stat['hi'], fmt)}]"
-
-
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     """A Markdown table of ``header`` and ``rows`` (cells as text)."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -208,8 +203,8 @@ def random_table(data: dict) -> str:
     for protocol, roles in data["random"]["methods"].items():
         for role in (r for r in ROLES if r in roles):
             s = roles[role]
-            rows.append([PROTOCOL_LABELS[protocol], ROLE_LABELS[role], _ci(s["flight_time"]), _ci(s["settling_time"]),
-                         _ci(s["success_rate"], "{:.0%}"), _ci(s["crash_rate"], "{:.0%}")])
+            rows.append([PROTOCOL_LABELS[protocol], ROLE_LABELS[role], format_interval(s["flight_time"]), format_interval(s["settling_time"]),
+                         format_interval(s["success_rate"], "{:.0%}"), format_interval(s["crash_rate"], "{:.0%}")])
     return markdown_table(["protocol", "baseline", "first crossing (s, reached)", "settling (s, settled)", "reached",
                            "crashed"], rows)
 
@@ -218,7 +213,7 @@ def comparison_table(data: dict) -> str:
     """The random scenarios' paired differences under both protocols."""
     comparisons = data["random"]["comparisons"]
     rows = [[f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]}", metric.replace("_", " "),
-             *(_ci((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons)]
+             *(format_interval((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons)]
             for first, second in COMPARISONS for metric in METRICS]
     return markdown_table(["difference (s)", "metric", *(PROTOCOL_LABELS[p] for p in comparisons)], rows)
 

@@ -25,7 +25,7 @@ from impc_gym.experiments.baselines import (
 from impc_gym.experiments.contextual import CEILINGS
 from impc_gym.experiments.curves import plot_learning_curves
 from impc_gym.experiments.evaluation_flights import TUNED
-from impc_gym.experiments.stats import bootstrap_mean, gain_share
+from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.progress import save_figure
 
@@ -113,7 +113,7 @@ def protocol_markdown(comparison: dict) -> str:
     for first, second in COMPARISONS:
         key = f"{first}-{second}"
         for metric in METRICS:
-            cells = [("—" if comparison[p][key] is None else _ci(comparison[p][key][metric])) for p in comparison]
+            cells = [("—" if comparison[p][key] is None else format_interval(comparison[p][key][metric])) for p in comparison]
             lines.append(f"| {ROLE_LABELS[first]} − {ROLE_LABELS[second]} | {metric.replace('_', ' ')} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -122,16 +122,6 @@ def protocol_markdown(comparison: dict) -> str:
 def tuning_budgets() -> dict[str, dict]:
     """What each tuned baseline's study used (``impc_gym/tuned_presets.yml``): its command and flights."""
     return {role: tuned_presets(b.family)[b.preset]["study"] for role, b in PROTOCOLS[TUNED].items()}
-
-
-def _ci(c, fmt="{:.2f}") -> str:
-    if c is None or c.get("mean") is None:
-        return "—"
-
-    def bound(v):
-        return "—" if v is None else fmt.format(v)
-
-    return f"{fmt.format(c['mean'])} [{bound(c['lo'])}, {bound(c['hi'])}]"
 
 
 def markdown_table(summary: dict) -> str:
@@ -143,10 +133,10 @@ def markdown_table(summary: dict) -> str:
     for m, s in summary.items():
         pct = "{:.0%}"
         lines.append("| " + " | ".join([
-            m, _ci(s["flight_time"]), _ci(s["settling_time"]), _ci(s["success_rate"], pct), _ci(s["crash_rate"], pct),
-            _ci(s["reward"]), _ci(s["diff_vs_best_fixed"]),
-            _ci(s["diff_vs_mpc"]), _ci(s["diff_vs_lqr"]), *(_ci(c, "{:.1f}") for c in s["total_error"]),
-            _ci(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
+            m, format_interval(s["flight_time"]), format_interval(s["settling_time"]), format_interval(s["success_rate"], pct), format_interval(s["crash_rate"], pct),
+            format_interval(s["reward"]), format_interval(s["diff_vs_best_fixed"]),
+            format_interval(s["diff_vs_mpc"]), format_interval(s["diff_vs_lqr"]), *(format_interval(c, "{:.1f}") for c in s["total_error"]),
+            format_interval(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
     return "\n".join(lines)
 
 

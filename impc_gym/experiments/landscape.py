@@ -51,7 +51,7 @@ from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_sett
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
-from impc_gym.experiments.stats import bootstrap_mean, gain_share
+from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
 from impc_gym.scenarios import Scenario
@@ -357,11 +357,8 @@ def write_landscape(out: Path, meta: dict, table: dict, scenarios: list[dict], r
 
 
 # ---------------------------------------------------------------------------------------------- output
-def _ci(c: dict | None, fmt: str = "{:+.3f}") -> str:
-    if c is None or c.get("mean") is None:
-        return "—"
-    lo, hi = c.get("lo"), c.get("hi")
-    return f"{fmt.format(c['mean'])} [{'—' if lo is None else fmt.format(lo)}, {'—' if hi is None else fmt.format(hi)}]"
+SIGNED = "{:+.3f}"
+"""The format of the landscape's gains (s), signed: a gain and a loss read apart."""
 
 
 def _arm_text(arm: dict, action: str) -> str:
@@ -391,11 +388,11 @@ def markdown(summary: dict) -> str:
             continue
         extrema = (f"{row['interior_extrema_mean']:.1f}; {row['two_or_more_extrema']:.0%}"
                    if "interior_extrema_mean" in row else "—")
-        ceilings = [_ci(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in PREDICTORS]
+        ceilings = [format_interval(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in PREDICTORS]
         lines.append("| " + " | ".join([
             reward, "—" if row["mpc_reward"] is None else f"{row['mpc_reward']:.3f}",
             _arm_text(row["best_fixed"], action), f"{row['best_fixed_reward']:.3f}", f"{row['oracle_reward']:.3f}",
-            _ci(row["oracle_gain"]), "—" if row["oracle_gain_pct"] is None else f"{row['oracle_gain_pct']:.1f} %",
+            format_interval(row["oracle_gain"], SIGNED), "—" if row["oracle_gain_pct"] is None else f"{row['oracle_gain_pct']:.1f} %",
             extrema, *ceilings]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -458,7 +455,7 @@ def combined_table(summaries: list[dict]) -> str:
             extrema = f"{row['two_or_more_extrema']:.0%}" if "two_or_more_extrema" in row else "—"
             lines.append("| " + " | ".join([
                 s["controller_preset"], sampler, s["action"], str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
-                _ci(row["best_fixed_vs_mpc"]), _ci(row["oracle_gain"]), f"{row['oracle_gain_pct']:.1f}", extrema,
-                *(_ci(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
+                format_interval(row["best_fixed_vs_mpc"], SIGNED), format_interval(row["oracle_gain"], SIGNED), f"{row['oracle_gain_pct']:.1f}", extrema,
+                *(format_interval(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
     return "\n".join(lines) + "\n"
 

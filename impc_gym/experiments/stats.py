@@ -71,3 +71,19 @@ def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
     lo, hi = _interval(tuple(a), _share, n, seed)
     return {"mean": float(_share(*a)), "lo": lo, "hi": hi, "n": int(a.shape[1])}
 
+
+def format_interval(stat: dict | None, fmt: str = "{:.2f}") -> str:
+    """``mean [lo, hi]`` of a :func:`bootstrap_mean`-style dict for a table, each number by ``fmt``;
+    ``—`` for a missing statistic or a missing bound (an interval of too few samples).
+
+    Args:
+        stat: ``{"mean", "lo", "hi"}`` or ``None``.
+        fmt: the format of each number.
+    """
+    if not stat or stat.get("mean") is None:
+        return "—"
+
+    def bound(value):
+        return "—" if value is None else fmt.format(value)
+
+    return f"{fmt.format(stat['mean'])} [{bound(stat.get('lo'))}, {bound(stat.get('hi'))}]"
