@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import casadi as ca
+import daqp
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -122,6 +123,41 @@ def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(referen
         at_optimum, _ = one._solve(z, expected)
         assert np.abs(at_optimum - expected).max() * UNIT <= 1e-4 * P.u_max
     assert compared >= 4
+
+
+def test_daqp_and_the_projects_active_set_method_fly_the_same_flight():
+    """Both QP solvers solve each iteration's box QP exactly, so the closed loops agree to rounding
+    (DAQP stops at its tolerances, the project's method at its own): the paper circle's IMPC flight,
+    whose first steps change dozens of bounds per QP, within 1e-9 u_max and first crossed at the same
+    time; neither leaves a QP unsolved."""
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 3.0})
+    logs, controllers = {}, {}
+    for solver in ("daqp", "active_set"):
+        controllers[solver] = make_controller("nmpc-impc", t_o=2.4, settings=NMPCSettings(q_i=1.0, qp_solver=solver))
+        logs[solver] = run_flight(scenario, controllers[solver])
+    assert np.abs(logs["daqp"].inputs - logs["active_set"].inputs).max() <= 1e-9 * P.u_max
+    assert logs["daqp"].flight_time == logs["active_set"].flight_time is not None
+    assert controllers["daqp"].stats.unconverged == controllers["active_set"].stats.unconverged == 0
+    assert controllers["daqp"].qp_fallbacks == 0
+
+
+def test_a_qp_daqp_leaves_unsolved_is_solved_by_the_projects_method_and_counted(monkeypatch):
+    """DAQP reporting a failure (exit flag below 1) on every QP: each is solved by the project's
+    active-set method instead, counted, and the flight is the active-set flight."""
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 0.3})
+    expected = run_flight(scenario, make_controller("nmpc", settings=NMPCSettings(qp_solver="active_set")))
+    solve = daqp.solve
+    monkeypatch.setattr(daqp, "solve", lambda *args, **kwargs: (*solve(*args, **kwargs)[:2], -4, {}))
+    controller = make_controller("nmpc")
+    log = run_flight(scenario, controller)
+    assert controller.qp_fallbacks >= controller.stats.steps == len(log.inputs)
+    np.testing.assert_array_equal(log.inputs, expected.inputs)
+    assert log.solver_failures == 0
+
+
+def test_an_unknown_qp_solver_is_refused():
+    with pytest.raises(ValueError, match="NMPCSettings.qp_solver"):
+        NMPCSettings(qp_solver="osqp")
 
 
 def test_bounds_and_rate_limits_hold_in_a_hard_flight():

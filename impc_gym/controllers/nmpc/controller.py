@@ -5,13 +5,13 @@ Real-time iteration (as acados' RTI): each control step makes Gauss-Newton itera
 of :mod:`impc_gym.controllers.nmpc.problem`, from the previous step's solution shifted by one control
 period: one, and more (at most ``NMPCSettings.iterations``) while a step exceeds
 ``NMPCSettings.step_tol``. One iteration a step tracks the moving optimum rather than reaching it, and
-lags it most in a flight's transient, where the steps are large: there the extra iterations go. Each iteration's QP (bounds only,
-with the condensed Hessian of :func:`condensed_gauss_newton_model`) is solved exactly by the project's
-active-set method (:func:`~impc_gym.controllers.solver.active_set_box_qp`), started where the step's
-previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else shortened
-(the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton model are
-one generated C function, the QP with the cost of its full step another and the cost a third
-(:mod:`impc_gym.codegen`), so an iteration is two calls from Python (more when its step is shortened).
+lags it most in a flight's transient, where the steps are large: there the extra iterations go. Each
+iteration's QP (bounds only, with the condensed Hessian of :func:`condensed_gauss_newton_model`) is
+solved exactly, by DAQP or the project's active-set method (``NMPCSettings.qp_solver``), started where
+the step's previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else
+shortened (the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton
+model are one generated C function and the cost another (:mod:`impc_gym.codegen`); the project's QP is
+a third, with the cost of its full step.
 :class:`~impc_gym.controllers.nmpc.ipopt_reference.ReferenceNMPC` solves each step's problem by IPOPT
 to convergence, warm-started from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the
 two closed loops.
@@ -20,6 +20,7 @@ two closed loops.
 from __future__ import annotations
 
 import casadi as ca
+import daqp
 import numpy as np
 
 from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
@@ -148,19 +149,17 @@ class NMPController(EstimatingIMPC):
         self._calls = 0
         self.restarts = 0  # control steps whose warm start was the feed-forward plan (see _warm_start)
         self._qp_unfinished = False
+        self.qp_fallbacks = 0  # QPs DAQP left unsolved, solved by the project's method (see _qp_step)
 
     @property
     def plan(self) -> np.ndarray:
         """The last solution: the planned inputs (rad^2/s^2), one row per stage."""
         return self._plan.reshape(self.settings.horizon, 4) * self.problem.unit
 
-    def _functions(self) -> tuple[NumericFunction, NumericFunction, NumericFunction]:
+    def _functions(self) -> tuple[NumericFunction, NumericFunction]:
         """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
-        parameter, cost)`` (observer, setup and the Gauss-Newton model), the box QP with the cost of
-        its full step ``(hessian, gradient, lo - d, hi - d, s0, d, parameter) -> (step, iterations,
-        optimal, cost at d + step)``, and the cost ``(d, parameter) -> |r|^2`` for the line search's
-        shorter steps. The model and the QP are separate calls rather than one fused function: fused,
-        one step in ten took ten times as long, for reasons in the generated code not pinned down."""
+        parameter, cost)`` (observer, setup and the Gauss-Newton model), and the cost ``(d, parameter)
+        -> |r|^2`` (the QP's full step and the line search's shorter ones)."""
         if "rti" in self._own:
             return self._own["rti"]
         key = ("rti", *self._key)
@@ -169,19 +168,59 @@ class NMPController(EstimatingIMPC):
             z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
             par, lo, hi, estimate = self._setup_function()(z)
             hess, grad = condensed_gauss_newton_model(pr)(d, par)
-            n_par = pr.problem.residual.size1_in(1)
-            d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", n_par)
-            cost_fn = ca.Function("nmpc_cost", [d_s, par_s], [pr.problem.cost(d_s, par_s)], {"cse": True})
+            cost_fn = self._cost_function()
             model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost_fn(d, par)])
-            qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
-            qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
-            par_m = ca.MX.sym("p", n_par)
-            step, count, optimal = qp(*qp_in)
-            qp_step = ca.Function("nmpc_qp_step", [*qp_in, d, par_m], [step, count, optimal, cost_fn(d + step, par_m)])
-            NMPController._cache[key] = (compiled(model), compiled(qp_step), compiled(cost_fn))
+            NMPController._cache[key] = (compiled(model), compiled(cost_fn))
             NMPController.builds += 1
         self._own["rti"] = NMPController._cache[key]
         return self._own["rti"]
+
+    def _cost_function(self) -> ca.Function:
+        pr = self.problem
+        n_par = pr.problem.residual.size1_in(1)
+        d_s, par_s = ca.SX.sym("d", pr.n_dec), ca.SX.sym("p", n_par)
+        return ca.Function("nmpc_cost", [d_s, par_s], [pr.problem.cost(d_s, par_s)], {"cse": True})
+
+    def _active_set_qp(self) -> NumericFunction:
+        """The project's box QP with the cost of its full step, ``(hessian, gradient, lo - d, hi - d,
+        s0, d, parameter) -> (step, iterations, optimal, cost at d + step)``: one generated function.
+        Built on first use (with ``qp_solver="daqp"`` only for a QP DAQP did not solve). The model and
+        the QP are separate calls rather than one fused function: fused, one step in ten took ten
+        times as long, for reasons in the generated code not pinned down."""
+        if "qp" not in self._own:
+            key = ("qp", *self._key)
+            if key not in NMPController._cache:
+                pr = self.problem
+                cost_fn = self._cost_function()
+                qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
+                qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
+                d, par = ca.MX.sym("d", pr.n_dec), ca.MX.sym("p", cost_fn.size1_in(1))
+                step, count, optimal = qp(*qp_in)
+                NMPController._cache[key] = compiled(
+                    ca.Function("nmpc_qp_step", [*qp_in, d, par], [step, count, optimal, cost_fn(d + step, par)]))
+            self._own["qp"] = NMPController._cache[key]
+        return self._own["qp"]
+
+    def _qp_step(self, hess, grad, lo, hi, start, plan, par) -> tuple[np.ndarray, bool, float]:
+        """The minimiser of the Gauss-Newton model over the inputs' box, from ``start`` (the part of the
+        last step the line search cut off, whose bounds it found): ``(step, solved, cost at plan +
+        step)``. A QP DAQP leaves unsolved (its exit flag below 1) is solved by the project's method
+        and counted in :attr:`qp_fallbacks`."""
+        if self.settings.qp_solver == "daqp":
+            n = plan.size
+            step, _, flag, _ = daqp.solve(hess.reshape(n, n), grad, np.zeros((0, n)), hi, lo,
+                                          primal_start=np.clip(start, lo, hi))
+            if flag >= 1:
+                cost = self._functions()[1]
+                cost.inputs[0][:] = plan + step
+                cost.inputs[1][:] = par
+                return step, True, float(cost.evaluate()[0][0])
+            self.qp_fallbacks += 1
+        qp = self._active_set_qp()
+        for buffer, value_in in zip(qp.inputs, (hess, grad, lo, hi, start, plan, par)):
+            buffer[:] = value_in
+        step, _, optimal, full = qp.evaluate()
+        return step.copy(), bool(optimal[0] != 0), float(full[0])
 
     def _setup_function(self) -> ca.Function:
         z = ca.SX.sym("z", self.problem.layout.size)
@@ -191,7 +230,7 @@ class NMPController(EstimatingIMPC):
         """The new plan (normalised inputs) after ``settings.iterations`` Gauss-Newton iterations from
         ``warm`` (fewer once a step is below ``settings.step_tol``), and the updated estimate."""
         s = self.settings
-        model, qp, cost = self._functions()
+        model, cost = self._functions()
         plan, rest = warm, np.zeros_like(warm)
         model.inputs[0][:] = z
         for _ in range(s.iterations):
@@ -200,13 +239,11 @@ class NMPController(EstimatingIMPC):
             # The QP starts where the last one ended (the part of its step the line search cut off):
             # on the bounds it found, which a shortened step leaves. From the plan itself, the first
             # step's later iterations rebuilt their working sets, dozens of factorisations each.
-            for buffer, value_in in zip(qp.inputs, (hess, grad, lo, hi, rest, plan, par)):
-                buffer[:] = value_in
-            step, _, optimal, full = qp.evaluate()
-            self._qp_unfinished = optimal[0] == 0
+            step, solved, full = self._qp_step(hess, grad, lo, hi, rest, plan, par)
+            self._qp_unfinished = not solved
             self.stats.unconverged += int(self._qp_unfinished)
             slope = 2 * float(grad @ step)
-            accepted = full[0] <= value[0] + ARMIJO * slope
+            accepted = full <= value[0] + ARMIJO * slope
             length = 1.0 if accepted else self._step_length(cost, plan, step, par, float(value[0]), slope)
             rest, delta = (1 - length) * step, length * step
             plan = plan + delta
@@ -252,7 +289,7 @@ class NMPController(EstimatingIMPC):
         par = self._setup()(self._z)[0]
         head = pr.PARAMETER_HEAD
         feedforward = np.repeat(par[head:head + self.settings.horizon], 4)
-        cost = self._functions()[2]
+        cost = self._functions()[1]
         if cost(feedforward, par)[0][0] < cost(shifted, par)[0][0]:
             self.restarts += 1
             return feedforward

@@ -9,6 +9,10 @@ from impc_gym.controllers.impc import TimeReading
 from impc_gym.controllers.tuned_presets import with_tuned
 
 
+QP_SOLVERS = ("daqp", "active_set")
+"""The box-QP solvers of :attr:`NMPCSettings.qp_solver`."""
+
+
 @dataclass(frozen=True)
 class NMPCSettings:
     """Settings of the full-state NMPC and its IMPC (they differ only in ``q_i``).
@@ -53,9 +57,18 @@ class NMPCSettings:
             steps are large. With 0.1 and up to 10 iterations the IMPC's paper circle is first crossed
             as by IPOPT's closed loop, at little more than one iteration a step on average; one
             iteration a step crossed later, and tighter tolerances bought nothing.
-        qp_iterations: most active-set iterations of the box QP of one iteration (a cap of 40 left a
+        qp_solver: the solver of each iteration's box QP: ``"daqp"`` (the DAQP library's dual
+            active-set method, whose factorisation is updated as bounds enter and leave the working
+            set, so a QP that changes dozens of bounds, as a flight's first steps do, costs a fraction
+            of the project's method; the reason for the default) or ``"active_set"`` (the project's
+            primal active-set method, generated as C, :func:`~impc_gym.controllers.solver.active_set_box_qp`,
+            which factorises the whole reduced Hessian at every iteration). Both solve the QP exactly;
+            a QP DAQP does not solve is solved by the project's method (``stats.unconverged`` counts
+            the ones neither finished).
+        qp_iterations: most iterations of the project's active-set method on one QP (a cap of 40 left a
             QP unfinished often enough that the paper flight crashed, when each active-set iteration
-            added or released a single bound: the reason for the larger default).
+            added or released a single bound: the reason for the larger default). DAQP keeps its own
+            limit and cycling guard.
     """
 
     control_dt: float = 0.01
@@ -78,6 +91,7 @@ class NMPCSettings:
     observer_gain: float = 0.3
     iterations: int = 10
     step_tol: float = 0.1
+    qp_solver: str = "daqp"
     qp_iterations: int = 150
 
     def __post_init__(self) -> None:
@@ -97,6 +111,8 @@ class NMPCSettings:
             raise ValueError(f"NMPCSettings.dt ({self.dt}) must be a multiple of control_dt ({self.control_dt})")
         if self.time_reading not in ("current", "per_stage"):
             raise ValueError(f"NMPCSettings.time_reading must be 'current' or 'per_stage', got {self.time_reading!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"NMPCSettings.qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}")
         if not isinstance(self.mass_estimate, bool):
             raise ValueError(f"NMPCSettings.mass_estimate must be true or false, got {self.mass_estimate!r}")
 
