@@ -8,7 +8,6 @@ from impc_gym.controllers.checks import check_number
 from impc_gym.controllers.impc import TimeReading
 from impc_gym.controllers.tuned_presets import with_tuned
 
-
 QP_SOLVERS = ("daqp", "active_set")
 """The box-QP solvers of :attr:`NMPCSettings.qp_solver`."""
 
