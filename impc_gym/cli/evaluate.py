@@ -26,7 +26,14 @@ says what is flown and computed):
     python evaluate.py --landscape --landscape-action schedule --scenarios random:40 --out /tmp/s
     python evaluate.py --landscape --scenarios random:250 --backend ray --workers 2 --out /tmp/big  # 10,000 flights on Ray
 
-``--landscape`` selects that mode; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
+The cost of not knowing the target's future (the work is done by
+:func:`impc_gym.experiments.knowledge_cost.run_knowledge_cost`): every baseline of both protocols flies each
+scenario as drawn (measured) and with the trajectory known, paired per scenario:
+
+    python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 --workers 2 \
+        --out results/pursuit-knowledge
+
+``--landscape`` and ``--knowledge-cost`` select their modes; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
 In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
 to ``<out>/tasks.jsonl`` at once (an interrupted evaluation keeps what it flew; ``--resume`` reuses
 it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or ``--overwrite``
@@ -39,10 +46,11 @@ command at a time (a second is refused, naming the first's pid). A scenario set 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 
 from impc_gym.envs.base import load_env_config, resolve_sampler
-from impc_gym.experiments import landscape
+from impc_gym.experiments import knowledge_cost, landscape
 from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
 from impc_gym.experiments.policy_eval import (
     DEFAULT_BOUND_BUDGET,
@@ -52,7 +60,7 @@ from impc_gym.experiments.policy_eval import (
     evaluate_policies,
 )
 from impc_gym.experiments.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
-from impc_gym.scenarios import MAX_SCENARIOS
+from impc_gym.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
 from impc_gym.schedule import DEFAULT_T_O_GRID
 from impc_gym.seeding import MAX_SEED
 from impc_gym.utils.files import check_writable_dir, folder_argument, os_error_text, output_lock
@@ -129,8 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
     pol.add_argument("--no-plots", action="store_true", help="no figures")
     pol.add_argument("--sampler", default=None, metavar="NAME",
-                     help="ScenarioSampler preset of random:N ('default' or 'wide': starts 0.5-15 m, static to 7 m/s "
-                          "targets, 12-s flights); replaces the env config's scenario_sampler")
+                     help="ScenarioSampler preset of random:N, one of " + ", ".join(map(repr, SAMPLER_PRESETS))
+                          + " (impc_gym.scenarios.SAMPLER_PRESETS); replaces the env config's scenario_sampler")
     land = parser.add_argument_group("t_o landscape (with --landscape; --scenarios, --env-config, --sampler, --seed, "
                                      "--workers, --out, --resume, --overwrite, --no-plots as above)")
     land.add_argument("--landscape", action="store_true",
@@ -139,6 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
     land.add_argument("--t-o-step", type=bounded(float, 0.0, 10.0, low_open=True), default=0.25,
                       help="step of the t_o grid over 0.5..10 s (action t_o)")
+    cost = parser.add_argument_group("cost of not knowing the future (with --knowledge-cost; --scenarios, --env-config, "
+                                     "--sampler, --seed, --workers, --backend, --address, --t-o-grid, --tuning, --out, "
+                                     "--resume, --overwrite as above)")
+    cost.add_argument("--knowledge-cost", action="store_true",
+                      help="fly every baseline of both protocols on each scenario as drawn (target_knowledge "
+                           "measured) and with the trajectory known, and write the paired cost per controller "
+                           "(default --scenarios random:200, --out results/knowledge-cost)")
     pol.add_argument("--resume", action="store_true",
                      help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
     pol.add_argument("--overwrite", action="store_true",
@@ -194,6 +209,15 @@ def run_policies(args: argparse.Namespace) -> dict:
                              options)
 
 
+def run_knowledge_cost(args: argparse.Namespace) -> dict:
+    options = EvaluationOptions(
+        workers=args.workers, t_o_grid=tuple(args.t_o_grid), tuning=args.tuning, bound=False,
+        progress=not args.no_progress, echo=True, make_plots=False, env_kwargs=env_kwargs_of(args),
+        resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address)
+    return knowledge_cost.run_knowledge_cost(args.scenarios or "random:200", args.seed,
+                                             args.out or "results/knowledge-cost", options, command=args.command_line)
+
+
 def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
     """``mode(args)`` with every user error (a ``ValueError``, a missing extra, the disk's ``OSError``)
     one line and exit code 2 (``SystemExit``)."""
@@ -206,21 +230,32 @@ def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) ->
     return 0
 
 
+def refuse_paper_options(parser: argparse.ArgumentParser, args: argparse.Namespace, mode: str) -> None:
+    """A usage error when ``args`` hold an option of the paper reproduction alone, naming ``mode``."""
+    paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
+                                 ("--t-o", args.t_os is not None)) if v]
+    if paper_only:
+        parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of {mode}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["python", "evaluate.py", *(sys.argv[1:] if argv is None else argv)])
     for option, values in (("--t-o", args.t_os), ("--t-o-grid", args.t_o_grid)):
         if values is not None and len(values) > MAX_GRID_POINTS:
             parser.error(f"{option}: {len(values)} values, at most {MAX_GRID_POINTS} are allowed")
+    if args.knowledge_cost:
+        if args.policy or args.landscape:
+            parser.error("--knowledge-cost: flies the baselines only; --policy and --landscape are other runs")
+        refuse_paper_options(parser, args, "--knowledge-cost")
+        return run_mode(parser, run_knowledge_cost, args)
     if args.landscape:
         if args.policy:
             parser.error("--policy: evaluate policies and fly a landscape in separate runs")
         return run_mode(parser, run_landscape, args)
     if args.policy or args.scenarios is not None:
-        paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
-                                     ("--t-o", args.t_os is not None)) if v]
-        if paper_only:
-            parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of --policy/--scenarios")
+        refuse_paper_options(parser, args, "--policy/--scenarios")
         return run_mode(parser, run_policies, args)
     if args.backend != "process" or args.address is not None:
         parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
