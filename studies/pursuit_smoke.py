@@ -7,7 +7,8 @@ The scenarios are those of ``evaluate.py --scenarios random:N --seed S --sampler
 stream of the seed). Each is flown twice per controller: as drawn (``target_knowledge: measured``) and
 with its knowledge fields removed (the trajectory known, as every other scenario). The table gives the
 reach rate and the mean first crossing of each, and the paired difference on the scenarios both reach:
-what not knowing the target's future costs that controller. A smoke measurement, not the study.
+what not knowing the target's future costs that controller. A smoke measurement; the study is
+``evaluate.py --knowledge-cost`` (``docs/pursuit.md``).
 """
 
 from __future__ import annotations
@@ -17,14 +18,10 @@ import argparse
 import numpy as np
 
 from impc_gym.controllers import make_controller
+from impc_gym.experiments.knowledge_cost import trajectory_twin
 from impc_gym.experiments.scenario_sets import random_scenarios
-from impc_gym.scenarios import KNOWLEDGE_DEFAULTS, ScenarioSampler
+from impc_gym.scenarios import ScenarioSampler
 from impc_gym.simulation import run_flight
-
-
-def with_trajectory_known(scenario: dict) -> dict:
-    """``scenario`` without its knowledge fields: the same flight with the target's future known."""
-    return {key: value for key, value in scenario.items() if key not in KNOWLEDGE_DEFAULTS}
 
 
 def first_crossings(name: str, scenarios: list[dict]) -> np.ndarray:
@@ -46,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--controllers", nargs="+", default=["mpc", "nmpc"], help="default: mpc nmpc")
     args = parser.parse_args(argv)
     measured = random_scenarios(args.n, args.seed, sampler=ScenarioSampler.preset("pursuit"))
-    known = [with_trajectory_known(scenario) for scenario in measured]
+    known = [trajectory_twin(scenario) for scenario in measured]
     print(f"pursuit sampler, {args.n} scenarios, seed {args.seed}; first crossing in s (mean over the reached)")
     print(f"{'controller':<11}{'knowledge':<12}{'reached':>9}{'first crossing':>16}{'paired cost':>13}")
     for name in args.controllers:

@@ -3,6 +3,7 @@ CLI reference, rendered from the commands' own ``--help``: so no figure or optio
 
     python -m impc_gym.cli.report collect paper          # results/paper/results.json -> docs/data/paper.json
     python -m impc_gym.cli.report collect bench bench_nmpc baselines   # the others (sources: --help)
+    python -m impc_gym.cli.report collect pursuit --pursuit-knowledge results/pursuit-knowledge
     python -m impc_gym.cli.report render                 # rewrite every rendered page and block
     python -m impc_gym.cli.report check                  # exit 1 if one differs from its rendering (CI's test)
 
@@ -31,6 +32,7 @@ from impc_gym.cli.train import cli as train_command
 from impc_gym.cli.tune import cli as tune_command
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
+from impc_gym.experiments.knowledge_cost import knowledge_cost_table
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
 from impc_gym.experiments.stats import format_interval
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
@@ -113,6 +115,19 @@ def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
     }
 
 
+def collect_pursuit(knowledge_dir: Path) -> dict:
+    """The pursuit page's data from ``evaluate.py --knowledge-cost``'s ``results.json`` in
+    ``knowledge_dir``: what was flown and the per-baseline summary (not the rows), under
+    ``knowledge_cost`` so that the page's other studies can sit beside it."""
+    path = knowledge_dir / "results.json"
+    result = read_json(path, "knowledge-cost results")
+    keep = ("scenarios_spec", "seed", "n_scenarios", "measured_scenarios", "env_kwargs", "tuning", "summary")
+    missing = [key for key in keep if key not in result]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)}; not the results of evaluate.py --knowledge-cost")
+    return {"knowledge_cost": {key: result[key] for key in keep}}
+
+
 @dataclasses.dataclass(frozen=True)
 class Source:
     """One results file of ``docs/data/``: the command(s) that made its raw results, the ``collect``
@@ -130,6 +145,10 @@ class Source:
 
 RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
                   "--workers 2 --out results/random200")
+PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:6 --seed 2026 "
+                   "--workers 1 --out results/pursuit-knowledge")
+"""The run behind ``docs/data/pursuit.json``: a small one that shows the table's shape; the study's is
+``--scenarios random:200 --workers 2`` (change this, re-run, collect and render)."""
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
@@ -141,6 +160,7 @@ SOURCES = {source.name: source for source in (
            collect_benchmark),
     Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
            {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
+    Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
 )}
 """Every results file of ``docs/data/``, by name."""
 
@@ -391,6 +411,21 @@ def baselines_page(data: dict) -> str:
     ])
 
 
+def knowledge_cost_block(data: dict) -> str:
+    """The pursuit page's table: each baseline flown measured and with the trajectory known, paired."""
+    cost = data["knowledge_cost"]
+    return "\n".join([
+        f"**{cost['scenarios_spec']}, seed {cost['seed']}** ({cost['measured_scenarios']} of {cost['n_scenarios']} "
+        f"scenarios measured; shared-weights best fixed `t_o = {cost['tuning']['best_fixed_t_o']:g}` s from the tuning "
+        f"set {cost['tuning']['set']}). Mean [95 % BCa CI]; first crossing over the reached flights, settling time "
+        "over the settled ones; the cost is paired per scenario over the [pairs] that got there both ways:",
+        "",
+        knowledge_cost_table(cost["summary"]),
+        "",
+        made_by(data["command"], "pursuit"),
+    ])
+
+
 # ------------------------------------------------------------------ the CLI reference
 
 
@@ -445,6 +480,7 @@ BLOCKS = (
     Block(DOCS / "results.md", "sweep", "paper", sweep_table),
     Block(DOCS / "benchmarks.md", "bench", "bench", functools.partial(benchmark_table, name="bench")),
     Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
+    Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
