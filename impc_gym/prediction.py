@@ -149,6 +149,13 @@ class PredictingTable:
         self._covariance = (np.eye(self._order) - gain @ h) @ p
         self._t = t
 
+    @property
+    def acceleration_estimate(self) -> np.ndarray:
+        """The filter's estimate of the target's acceleration after the last measurement, ``(3,)``
+        m/s^2 (x, y, z; zero under ``constant_velocity``, which estimates none, and before the first
+        measurement): what the target has been doing, as the controller knows it. A copy."""
+        return self._estimate[2].copy() if self._order == 3 else np.zeros(3)
+
     def window(self, t: float, first: int, count: int) -> np.ndarray:
         """``(count, 9)`` rows of predicted position, velocity, acceleration."""
         if t != self._t:

@@ -25,6 +25,7 @@ says what is flown and computed):
     python evaluate.py --landscape --env-config paper_literal --sampler wide --scenarios random:60 --out /tmp/l
     python evaluate.py --landscape --landscape-action schedule --scenarios random:40 --out /tmp/s
     python evaluate.py --landscape --scenarios random:250 --backend ray --workers 2 --out /tmp/big  # 10,000 flights on Ray
+    python evaluate.py --landscape --sampler pursuit --switch-at 1.0 --scenarios random:60 --out /tmp/w  # re-chosen at 1 s
 
 ``--landscape`` selects that mode; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
 In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
@@ -139,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
     land.add_argument("--t-o-step", type=bounded(float, 0.0, 10.0, low_open=True), default=0.25,
                       help="step of the t_o grid over 0.5..10 s (action t_o)")
+    land.add_argument("--switch-at", type=bounded(float, 0.0, 120.0, low_open=True), default=None, metavar="T",
+                      help="fly every arm with the controller settings' t_o until T s, then with its own, and fit the "
+                           "ceilings on the adaptive env's observation at T (default: arms from t = 0, t = 0 features)")
     pol.add_argument("--resume", action="store_true",
                      help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
     pol.add_argument("--overwrite", action="store_true",
@@ -179,7 +183,7 @@ def run_landscape(args: argparse.Namespace) -> dict:
     return landscape.run_landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
                      action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
                      progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
-                     overwrite=args.overwrite, backend=args.backend, address=args.address)
+                     overwrite=args.overwrite, backend=args.backend, address=args.address, switch_at=args.switch_at)
 
 
 def run_policies(args: argparse.Namespace) -> dict:

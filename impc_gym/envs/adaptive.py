@@ -14,6 +14,7 @@ from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.scenarios import Scenario
+from impc_gym.schedule import T_O_RANGE
 from impc_gym.simulation import Flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
@@ -26,6 +27,24 @@ def _bounds(t_o_low: float, t_o_high: float) -> tuple[np.ndarray, np.ndarray]:
     low = -high
     low[12], low[13] = 0.0, t_o_low
     return low, high
+
+
+def flight_observation(flight: Flight, t_o: float, t_o_range: tuple[float, float] = T_O_RANGE) -> np.ndarray:
+    """The env's observation (the class docstring's table) of ``flight`` at its current time: one
+    function for the env and for whoever must see a flight as the env's agent does at that moment
+    (the landscape's in-flight features, :mod:`impc_gym.experiments.landscape`).
+
+    Args:
+        flight: the flight, at the time to observe (:attr:`~impc_gym.simulation.Flight.t`).
+        t_o: the ``t_o`` flown up to now (row 13).
+        t_o_range: the env's ``t_o_range``, the bounds of row 13.
+    """
+    x = flight.state
+    target_pos, target_vel = flight.target_now()
+    obs = np.concatenate([x[0:3] - target_pos, x[6:9] - target_vel, x[3:6], x[9:12], [flight.t, t_o], target_vel])
+    obs = np.nan_to_num(obs, nan=0.0, posinf=np.inf, neginf=-np.inf)
+    low, high = _bounds(*t_o_range)
+    return np.clip(obs, low, high).astype(np.float32)
 
 
 class FlightTimeAdaptiveEnv(TimeParameterEnv):
@@ -155,13 +174,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self._accrued = 0.0  # the running reward paid out so far (rewards other than flight_time)
 
     def _observation(self) -> np.ndarray:
-        f = self.flight
-        x = f.state
-        target_pos, target_vel = f.target_now()
-        obs = np.concatenate([x[0:3] - target_pos, x[6:9] - target_vel, x[3:6], x[9:12], [f.t, self._t_o], target_vel])
-        obs = np.nan_to_num(obs, nan=0.0, posinf=np.inf, neginf=-np.inf)
-        space = self.observation_space
-        return np.clip(obs, space.low, space.high).astype(np.float32)
+        return flight_observation(self.flight, self._t_o, (self.t_o_low, self.t_o_high))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -28,6 +28,18 @@ the ``study`` extra): ``knn`` (k nearest neighbours on standardised features, k 
 features and is trained on that many scenarios is bounded by what these full-information fits reach,
 up to their model class.
 
+**Re-choosing once during the flight** (``switch_at=T``, ``evaluate.py --landscape --switch-at T``,
+action ``t_o`` only): every arm is flown with one *base* ``t_o``, the controller settings' ``t_o``
+(2.4 s by default; the counterpart of ``FlightTimeAdaptive-v0``'s ``initial_t_o``), until flight
+time ``T``, then with the arm's ``t_o`` to the end, through the controller's ``t_o`` as the adaptive
+env sets it (no rebuild). Until ``T`` every arm is the same flight, so a scenario first crossed by
+then has equal ``flight_time`` rewards in every arm: it is kept (its flat row adds no oracle gain) and
+counted (``reached_before_switch``). The ceiling's features are then what the adaptive env's agent
+sees at ``T``: its observation of the base flight (:func:`~impc_gym.envs.adaptive.flight_observation`,
+17 rows), and with the env kwarg ``target_estimate`` four more (:func:`target_estimate_rows`). The
+ceiling so bounds a policy that flies the base ``t_o`` and re-chooses ``t_o`` once, at ``T``, from
+what it has seen by then; the MPC reference is flown whole, as without a switch.
+
 Flights go through :func:`impc_gym.experiments.tasks.run_tasks` (one task per scenario, a process pool,
 the ``tasks.jsonl`` journal, so an interrupted run resumes); a failed flight is an ``error`` entry and
 its scenario is left out of the analysis (counted), never an abort.
@@ -47,16 +59,18 @@ from scipy.stats import spearmanr
 
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
+from impc_gym.envs.adaptive import flight_observation
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
 from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.prediction import PredictingTable, known_target
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
 from impc_gym.scenarios import Scenario
 from impc_gym.schedule import T_O_RANGE
-from impc_gym.simulation import SimConfig, run_flight
+from impc_gym.simulation import Flight, FlightLog, SimConfig, run_flight
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.progress import save_figure
 
@@ -71,6 +85,9 @@ PREDICTORS = ("knn", "forest")
 KNN_NEIGHBOURS = 10
 FOREST = {"n_estimators": 200, "min_samples_leaf": 3}
 LANDSCAPE_FILE = "landscape.json"
+IN_FLIGHT_ROWS, ESTIMATE_ROWS = 17, 4
+"""Rows of the in-flight features: ``FlightTimeAdaptive-v0``'s observation, and what ``target_estimate``
+adds (:func:`target_estimate_rows`)."""
 PLOTTED_SCENARIOS = 12
 
 
@@ -104,18 +121,101 @@ def fly_landscape_task(task: dict) -> dict:
     settings = family_settings(task["controller_settings"], family)
     standard, impc = ("mpc", "impc") if family == "cascade" else ("nmpc", "nmpc-impc")
     config = SimConfig(stop_at_reach=False)
+    switch_at = task.get("switch_at")
+    seen: list[list[float]] = []  # the in-flight features at the switch, one per arm flown
 
     def fly(name: str, arm: dict | None) -> dict:
         try:
             changed = settings if arm is None else dataclasses.replace(settings, alpha=arm["alpha"], q_i=arm["q_i"])
-            controller = make_controller(name, t_o=None if arm is None else arm["t_o"], settings=changed)
-            log = run_flight(task["scenario"], controller, config)
+            if arm is None or switch_at is None:
+                controller = make_controller(name, t_o=None if arm is None else arm["t_o"], settings=changed)
+                log = run_flight(task["scenario"], controller, config)
+            else:
+                controller = make_controller(name, t_o=settings.t_o, settings=changed)
+                log, features = fly_switching(task["scenario"], controller, config, switch_at, arm["t_o"],
+                                              tuple(task["t_o_range"]), task["target_estimate"])
+                seen.append(features.tolist())
             return flight_measures(log, controller.params.u_hover, task["coarse_radius"])
         except Exception as e:  # a failed flight is an entry, not an abort
             return {"error": f"{type(e).__name__}: {e}"}
 
-    return {"kind": "landscape", "index": task["index"], "mpc": fly(standard, None),
-            "arms": [fly(impc, arm) for arm in task["arms"]]}
+    result = {"kind": "landscape", "index": task["index"], "mpc": fly(standard, None),
+              "arms": [fly(impc, arm) for arm in task["arms"]]}
+    if switch_at is not None:
+        result["features"] = seen[0] if seen else None
+    return result
+
+
+def fly_switching(scenario: dict, controller, config: SimConfig, switch_at: float, t_o: float,
+                  t_o_range: tuple[float, float] = T_O_RANGE, target_estimate: bool = False) -> tuple[FlightLog, np.ndarray]:
+    """One flight that re-chooses ``t_o`` once: ``controller`` flies with the ``t_o`` it was built with
+    (the base) until ``switch_at``, then with ``t_o`` to the end -> ``(log, features)``, the features
+    being :func:`in_flight_features` at ``switch_at`` (what an agent deciding there has seen).
+
+    Args:
+        scenario: the scenario (dict or :class:`~impc_gym.scenarios.Scenario`).
+        controller: an IMPC controller, built with the base ``t_o``.
+        config: the closed loop's settings.
+        switch_at: flight time of the switch, s (the control steps that start before it fly the base).
+        t_o: the ``t_o`` flown from ``switch_at`` on, s.
+        t_o_range: the adaptive env's ``t_o_range`` (the bounds of the observation's ``t_o`` row).
+        target_estimate: add :func:`target_estimate_rows` to the features.
+    """
+    base = controller.t_o
+    flight = Flight(scenario, controller, config)
+    flight.advance_until(switch_at)
+    features = in_flight_features(flight, base, t_o_range, target_estimate)
+    controller.t_o = t_o
+    flight.advance_until(flight.scenario.duration)
+    return flight.log(), features
+
+
+def in_flight_features(flight: Flight, t_o: float, t_o_range: tuple[float, float] = T_O_RANGE,
+                       target_estimate: bool = False) -> np.ndarray:
+    """What ``FlightTimeAdaptive-v0``'s agent sees of ``flight`` now: the env's observation
+    (:func:`~impc_gym.envs.adaptive.flight_observation`), with :func:`target_estimate_rows` appended
+    when ``target_estimate``.
+
+    Args:
+        flight: the flight at the time of the decision.
+        t_o: the ``t_o`` flown so far.
+        t_o_range: the env's ``t_o_range``.
+        target_estimate: the env kwarg of the same name.
+    """
+    rows = flight_observation(flight, t_o, t_o_range)
+    if not target_estimate:
+        return rows
+    return np.concatenate([rows, target_estimate_rows(flight)]).astype(np.float32)
+
+
+def target_estimate_rows(flight: Flight) -> np.ndarray:
+    """The target's acceleration as the controller can know it at the flight's current time, and
+    whether the target is measured, ``(4,)``: for a known trajectory its true acceleration and 0; for
+    a measured target the estimate of a :class:`~impc_gym.prediction.PredictingTable` fed the
+    measurement of every control step so far (the scenario's noise, model and seed: the controller's
+    filter on the controller's measurements) and 1. Never a later time's truth."""
+    target = known_target(flight.scenario)
+    if flight.scenario.target_knowledge == "trajectory":
+        return np.append(target.kinematics(np.array([flight.t]))[2][0], 0.0)
+    table = PredictingTable(target, flight.control_dt)
+    for step in range(flight.steps + 1):
+        table.window(step * flight.control_dt, 0, 1)
+    return np.append(table.acceleration_estimate, 1.0)
+
+
+def check_switch(switch_at: float | None, action: str, control_dt: float) -> float | None:
+    """``switch_at`` as a float (``None`` stays ``None``) when valid for the landscape: the ``t_o``
+    action, a positive, finite multiple of the controller's ``control_dt`` (so the switch falls on a
+    control step, where the adaptive env decides); ``ValueError`` naming ``switch_at`` otherwise."""
+    if switch_at is None:
+        return None
+    if action != "t_o":
+        raise ValueError(f"switch_at needs the t_o action (alpha and q_i are built into the controller), got {action!r}")
+    value = float(switch_at)
+    steps = round(value / control_dt) if math.isfinite(value) else 0
+    if steps < 1 or not math.isclose(steps * control_dt, value, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"switch_at must be a positive multiple of the control step {control_dt:g} s, got {switch_at!r}")
+    return value
 
 
 def family_settings(value, family: str):
@@ -252,7 +352,7 @@ def reward_matrix(entries: list[list[dict]], reward: str, crash_distance: float)
 def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: dict | None = None,
                   action: str = "t_o", t_o_step: float = DEFAULT_T_O_STEP, workers: int = 1, progress: bool = True,
                   echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False,
-                  backend: str = "process", address: str | None = None) -> dict:
+                  backend: str = "process", address: str | None = None, switch_at: float | None = None) -> dict:
     """Fly the landscape of ``spec``'s scenarios and write ``landscape.json`` (the curves),
     ``summary.json`` and ``landscape.md`` (the table) and ``landscape_<reward>.png`` into ``out_dir``.
 
@@ -271,6 +371,9 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         backend: ``"process"`` or ``"ray"`` (:mod:`impc_gym.utils.parallel`; one task per scenario, its
             whole grid); the curves do not depend on it.
         address: with ``backend="ray"``, a running cluster's address (``None``: a local Ray).
+        switch_at: ``None`` (the arms flown from t = 0, the t = 0 features), or the flight time (s) at
+            which each arm's ``t_o`` replaces the base (module docstring); the ceiling then fits the
+            in-flight features at that time (with ``target_estimate`` from ``env_kwargs``, 21 rows).
     """
     t_start = time.time()
     out = Path(out_dir)
@@ -281,11 +384,13 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     family = resolve_controller(env_kwargs.get("controller"))
     settings = family_settings(env_kwargs.get("controller_settings"), family)
     arms = arm_grid(action, settings, t_o_step)
+    switch_at = check_switch(switch_at, action, settings.control_dt)
+    switching = switch_options(switch_at, env_kwargs)
     scenarios = load_scenarios(spec, seed, sampler)
     crash_distance = SimConfig().crash_distance
     settings_dict = dataclasses.asdict(settings)
     tasks = [{"kind": "landscape", "index": i, "scenario": s, "controller": family, "controller_settings": settings_dict,
-              "arms": arms,
+              "arms": arms, **switching,
               "coarse_radius": COARSE_RADIUS} for i, s in enumerate(scenarios)]
     out = prepare_output(out, held, overwrite, "a landscape or evaluation", echo)
     journal = TaskJournal(out, resume)
@@ -303,7 +408,10 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
             "crash_distance": crash_distance, "flights": sum(1 + len(arms) for _ in scenarios),
             "reused_scenarios": reused, "workers": workers}
-    table = reward_table(arms, scenarios, kept, crash_distance, seed)
+    if switch_at is not None:
+        meta.update(switch_meta(switch_at, settings.t_o, switching["target_estimate"], kept))
+    table = reward_table(arms, ceiling_features(scenarios, kept, switch_at), kept, crash_distance, seed,
+                         count_flat=switch_at is not None)
     meta["wall_time_s"] = round(time.time() - t_start, 1)
     return write_landscape(out, meta, table, scenarios, results, kept, make_plots, echo)
 
@@ -313,17 +421,58 @@ def complete(result: dict) -> bool:
     return "arms" in result and "error" not in result["mpc"] and all("error" not in m for m in result["arms"])
 
 
-def reward_table(arms: list[dict], scenarios: list[dict], kept: list[dict], crash_distance: float,
-                 seed: int) -> dict:
+def switch_options(switch_at: float | None, env_kwargs: dict) -> dict:
+    """The task fields of a switching landscape (none without ``switch_at``, so that the tasks, and the
+    journal's keys, of a landscape flown from t = 0 stay as they were): the switch time, the env's
+    ``t_o_range`` and its ``target_estimate`` (``ValueError`` unless a bool)."""
+    if switch_at is None:
+        return {}
+    estimate = env_kwargs.get("target_estimate", False)
+    if not isinstance(estimate, (bool, np.bool_)):
+        raise ValueError(f"env kwargs: target_estimate must be true or false, got {estimate!r}")
+    t_o_range = [float(v) for v in env_kwargs.get("t_o_range") or T_O_RANGE]
+    return {"switch_at": switch_at, "t_o_range": t_o_range, "target_estimate": bool(estimate)}
+
+
+def switch_meta(switch_at: float, base_t_o: float, target_estimate: bool, kept: list[dict]) -> dict:
+    """What a switching landscape states: the switch time, the base ``t_o``, the feature set, and how
+    many complete scenarios were first crossed by the switch (the same flight in every arm until then)."""
+    reached = sum(1 for r in kept if r["arms"] and r["arms"][0]["first_crossing"] is not None
+                  and r["arms"][0]["first_crossing"] <= switch_at + 1e-9)
+    return {"switch_at": switch_at, "base_t_o": float(base_t_o), "features": "in_flight",
+            "n_features": IN_FLIGHT_ROWS + (ESTIMATE_ROWS if target_estimate else 0),
+            "target_estimate": target_estimate, "reached_before_switch": reached}
+
+
+def ceiling_features(scenarios: list[dict], kept: list[dict], switch_at: float | None) -> np.ndarray:
+    """``(n, d)`` features of the complete scenarios ``kept`` for the ceiling: the t = 0 features of
+    ``FlightTime-v0`` without a switch, else the in-flight features each task recorded at the switch."""
+    if switch_at is None:
+        return np.array([context_features(Scenario.from_dict(scenarios[r["index"]])) for r in kept], float)
+    return np.array([r["features"] for r in kept], float).reshape(len(kept), -1)
+
+
+def reward_table(arms: list[dict], features: np.ndarray, kept: list[dict], crash_distance: float,
+                 seed: int, count_flat: bool = False) -> dict:
     """Per reward of :data:`impc_gym.rewards.REWARDS`, :func:`analyse`'s row of the complete scenarios'
-    results ``kept`` (``None`` with fewer than 4 of them)."""
-    features = np.array([context_features(Scenario.from_dict(scenarios[r["index"]])) for r in kept], float)
+    results ``kept`` (``None`` with fewer than 4 of them).
+
+    Args:
+        arms: the arms.
+        features: ``(len(kept), d)`` the ceiling's features (:func:`ceiling_features`).
+        kept: the complete scenarios' task results.
+        crash_distance: of the rewards' crash penalty, m.
+        seed: of the split and of the bootstrap.
+        count_flat: add ``flat_rows``, the scenarios whose reward is the same in every arm.
+    """
     entries = [r["arms"] for r in kept]
     table = {}
     for reward in REWARDS:
         rewards = reward_matrix(entries, reward, crash_distance)
         mpc = np.array([reward_value(reward, r["mpc"], crash_distance) for r in kept], float)
         table[reward] = analyse(arms, features, rewards, mpc, seed) if len(kept) >= 4 else None
+        if count_flat and table[reward] is not None:
+            table[reward]["flat_rows"] = int(np.sum(np.ptp(rewards, axis=1) == 0))
     return table
 
 
@@ -365,6 +514,34 @@ def _arm_text(arm: dict, action: str) -> str:
     return f"{arm['t_o']:g}" if action == "t_o" else f"{arm['t_o']:g} / {arm['alpha']:g} / {arm['q_i']:g}"
 
 
+def feature_set(summary: dict) -> str:
+    """The ceiling's feature set of a landscape summary, short: ``t = 0`` or ``at T s (rows)``."""
+    if summary.get("switch_at") is None:
+        return "t = 0"
+    return f"at {summary['switch_at']:g} s ({summary['n_features']})"
+
+
+def feature_text(summary: dict) -> str:
+    """The ceiling's feature set of a landscape summary, in words."""
+    if summary.get("switch_at") is None:
+        return "t = 0 features"
+    extra = " + the target's estimated acceleration and a measured flag" if summary["target_estimate"] else ""
+    return (f"in-flight features at t = {summary['switch_at']:g} s (FlightTimeAdaptive-v0's observation of the "
+            f"base flight{extra}: {summary['n_features']} rows)")
+
+
+def switch_text(summary: dict) -> str:
+    """The markdown sentences of a switching landscape (empty without a switch)."""
+    if summary.get("switch_at") is None:
+        return ""
+    flat = {reward: row["flat_rows"] for reward, row in summary["table"].items() if row and "flat_rows" in row}
+    return (f" Every arm flew t_o = {summary['base_t_o']:g} s (the settings' t_o) until t = {summary['switch_at']:g} s, "
+            f"then its own t_o: the ceiling bounds a policy that re-chooses t_o once, there. "
+            f"{summary['reached_before_switch']} of {summary['n_complete']} scenarios were first crossed by then "
+            "(kept, flat in flight_time); scenarios with the same reward in every arm: "
+            + (", ".join(f"{reward} {n}" for reward, n in flat.items()) or "none") + ".")
+
+
 def markdown(summary: dict) -> str:
     """The landscape table (one row per reward) with how it was made."""
     action = summary["action"]
@@ -379,7 +556,7 @@ def markdown(summary: dict) -> str:
              "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
              "paired 95 % BCa CI; % of the best fixed arm's mean. Ceiling share: the share of the oracle's gain over "
              "the best fixed arm captured on held-out halves by k-NN / random forest fitted on the other half's "
-             "curves from the t = 0 features, 95 % BCa CI.", "",
+             f"curves from the {feature_text(summary)}, 95 % BCa CI.{switch_text(summary)}", "",
              f"| reward | MPC | {arm_head} | best fixed | oracle | oracle gain [CI] | gain % | extrema (mean; >= 2) "
              "| ceiling k-NN [CI] | ceiling forest [CI] |", "|" + "---|" * 10]
     for reward, row in summary["table"].items():
@@ -444,8 +621,8 @@ def qualifies(row: dict) -> bool:
 
 def combined_table(summaries: list[dict]) -> str:
     """One markdown table of several landscapes' ``summary.json`` (controller x sampler x reward)."""
-    lines = ["| controller | sampler | action | N | reward | best fixed | best fixed - MPC [CI] | oracle gain [CI] | gain % "
-             "| >= 2 extrema | ceiling k-NN [CI] | ceiling forest [CI] | qualifies |", "|" + "---|" * 13]
+    lines = ["| controller | sampler | action | features | N | reward | best fixed | best fixed - MPC [CI] | oracle gain [CI] "
+             "| gain % | >= 2 extrema | ceiling k-NN [CI] | ceiling forest [CI] | qualifies |", "|" + "---|" * 14]
     for s in summaries:
         sampler = s["env_kwargs"].get("scenario_sampler")
         sampler = sampler if isinstance(sampler, str) else ("default" if sampler in (None, True) else "custom")
@@ -454,7 +631,7 @@ def combined_table(summaries: list[dict]) -> str:
                 continue
             extrema = f"{row['two_or_more_extrema']:.0%}" if "two_or_more_extrema" in row else "—"
             lines.append("| " + " | ".join([
-                s["controller_preset"], sampler, s["action"], str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
+                s["controller_preset"], sampler, s["action"], feature_set(s), str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
                 format_interval(row["best_fixed_vs_mpc"], SIGNED), format_interval(row["oracle_gain"], SIGNED), f"{row['oracle_gain_pct']:.1f}", extrema,
                 *(format_interval(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
     return "\n".join(lines) + "\n"
