@@ -16,11 +16,24 @@ from hypothesis import strategies as st
 
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.cli import evaluate
-from impc_gym.experiments.landscape import LANDSCAPE_FILE, arm_grid, ceiling, interior_extrema
+from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.experiments.landscape import (
+    IN_FLIGHT_ROWS,
+    LANDSCAPE_FILE,
+    arm_grid,
+    ceiling,
+    ceiling_features,
+    combined_table,
+    fly_switching,
+    interior_extrema,
+    switch_meta,
+    switch_options,
+    target_estimate_rows,
+)
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import REWARDS, flight_measures, reward_value
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario
-from impc_gym.simulation import FlightLog, compute_metrics
+from impc_gym.simulation import FlightLog, SimConfig, compute_metrics
 
 pytest.importorskip("sklearn", reason="the landscape's predictors need scikit-learn (the study extra)")
 
@@ -121,13 +134,80 @@ def test_interior_extrema():
     assert interior_extrema(np.r_[3.0, 2.9, 3.3, 3.34, 3.33, 3.34]) == 1  # a dip, then a plateau's 0.01 s
 
 
-def test_arm_grids():
-    from impc_gym.controllers import MPCSettings
+def test_in_flight_features_reach_the_ceiling_and_t0_features_do_not():
+    # The best arm is a function of a feature seen only during the flight; at t = 0 nothing tells it.
+    features, rewards = synthetic_landscape(True)
+    kept = [{"index": i, "features": row.tolist()} for i, row in enumerate(features)]
+    seen = ceiling_features([], kept, switch_at=1.0)
+    np.testing.assert_array_equal(seen, features)
+    at_zero = np.random.default_rng(9).uniform(0, 1, features.shape)  # unrelated to the curves
+    assert ceiling(seen, rewards, "knn")["share"]["lo"] > 0.5
+    assert ceiling(at_zero, rewards, "knn")["share"]["lo"] < 0
 
+
+def test_arm_grids():
     t_o = arm_grid("t_o", MPCSettings())
     assert [a["t_o"] for a in t_o][:3] == [0.5, 0.75, 1.0] and len(t_o) == 39 and t_o[-1]["t_o"] == 10.0
     schedule = arm_grid("schedule", MPCSettings())
     assert len(schedule) == 63 and len({(a["t_o"], a["alpha"], a["q_i"]) for a in schedule}) == 63
+
+
+# ---------------------------------------------------------------------------------------------- the switch
+SWITCH_AT = 0.5
+PURSUIT = {"target": {"kind": "manoeuvre", "start": [2.0, -1.0, 0.5], "velocity": [1.0, 0.5], "jump_rate": 2.0,
+                      "max_accel": 3.0, "max_speed": 4.0, "seed": 11, "horizon": 20.0},
+           "duration": 1.0, "target_knowledge": "measured", "measurement_noise": [0.01, 0.02],
+           "prediction": "constant_acceleration", "measurement_seed": 5}
+
+
+def switched(t_o: float):
+    controller = make_controller("impc", t_o=MPCSettings().t_o)
+    return fly_switching(PURSUIT, controller, SimConfig(), SWITCH_AT, t_o)
+
+
+def test_switched_arms_are_the_base_flight_until_the_switch():
+    base, base_features = switched(MPCSettings().t_o)
+    other, other_features = switched(8.0)
+    n = round(SWITCH_AT / DT)  # plant index of the switch; the state there is the last one the base t_o made
+    np.testing.assert_array_equal(other.states[:n + 1], base.states[:n + 1])
+    np.testing.assert_array_equal(other.inputs[:n], base.inputs[:n])
+    assert np.abs(other.states[n + 1:] - base.states[n + 1:]).max() > 1e-6  # the new t_o flies differently
+    np.testing.assert_array_equal(other_features, base_features)
+
+
+def test_in_flight_features_are_the_adaptive_envs_observation():
+    env = gym.make(ADAPTIVE, reward="iae", decision_period=0.25, initial_t_o=MPCSettings().t_o).unwrapped
+    env.reset(options={"scenario": PURSUIT})
+    for _ in range(round(SWITCH_AT / 0.25)):
+        obs, *_, info = env.step(np.array([MPCSettings().t_o]))
+    assert info["t"] == pytest.approx(SWITCH_AT)
+    _, features = switched(3.0)
+    assert features.shape == (IN_FLIGHT_ROWS,) and features[12] == pytest.approx(SWITCH_AT)
+    np.testing.assert_array_equal(features, obs)
+
+
+def test_target_estimate_rows_show_the_known_or_the_filtered_acceleration():
+    from types import SimpleNamespace
+
+    circle = {"target": {"kind": "circle", "radius": 3.0, "period": 6.0, "altitude": 1.0}, "duration": 2.0}
+    steps = 150  # 1.5 s of measurements
+    known = SimpleNamespace(scenario=Scenario.from_dict(circle), steps=steps, control_dt=DT, t=steps * DT)
+    rows = target_estimate_rows(known)
+    centripetal = 3.0 * (2 * math.pi / 6.0) ** 2
+    assert rows[3] == 0.0 and np.linalg.norm(rows[:3]) == pytest.approx(centripetal)
+    measured = dict(circle, target_knowledge="measured", prediction="constant_acceleration")
+    rows = target_estimate_rows(SimpleNamespace(**{**vars(known), "scenario": Scenario.from_dict(measured)}))
+    truth = known.scenario.target.kinematics(np.array([known.t]))[2][0]
+    assert rows[3] == 1.0 and np.linalg.norm(rows[:3] - truth) < 0.1 * centripetal  # the filter has found it
+    velocity_only = dict(measured, prediction="constant_velocity")
+    rows = target_estimate_rows(SimpleNamespace(**{**vars(known), "scenario": Scenario.from_dict(velocity_only)}))
+    assert rows.tolist() == [0.0, 0.0, 0.0, 1.0]  # that model estimates no acceleration
+    options = switch_options(SWITCH_AT, {"target_estimate": True})
+    assert options == {"switch_at": SWITCH_AT, "t_o_range": [0.5, 10.0], "target_estimate": True}
+    assert switch_meta(SWITCH_AT, 2.4, True, [])["n_features"] == IN_FLIGHT_ROWS + 4
+    assert switch_options(None, {"target_estimate": True}) == {}  # a landscape from t = 0 keeps its tasks
+    with pytest.raises(ValueError, match="target_estimate must be true or false"):
+        switch_options(SWITCH_AT, {"target_estimate": "yes"})
 
 
 # ---------------------------------------------------------------------------------------------- the envs
@@ -247,3 +327,18 @@ def test_landscape_command(tmp_path, capsys):
     assert "holds a landscape" in capsys.readouterr().err
     assert evaluate.main(argv + ["--resume", "--no-plots"]) == 0  # every scenario from the journal
     assert json.loads((out / "summary.json").read_text())["table"] == summary["table"]
+    assert "switch_at" not in summary and "features" not in row  # from t = 0: the files as before
+    switching = tmp_path / "switch"
+    argv = [*argv[:-1], str(switching), "--switch-at", "0.5", "--no-plots"]
+    assert evaluate.main(argv) == 0
+    summary = json.loads((switching / "summary.json").read_text())
+    assert summary["switch_at"] == 0.5 and summary["base_t_o"] == 2.4 and summary["n_features"] == IN_FLIGHT_ROWS
+    results = json.loads((switching / LANDSCAPE_FILE).read_text())["results"]
+    assert all(len(r["features"]) == IN_FLIGHT_ROWS and r["features"][12] == 0.5 for r in results)
+    reached = sum(r["arms"][0]["first_crossing"] is not None and r["arms"][0]["first_crossing"] <= 0.5 for r in results)
+    assert summary["reached_before_switch"] == reached <= summary["table"]["flight_time"]["flat_rows"]
+    assert "until t = 0.5 s" in (switching / "landscape.md").read_text()
+    assert "| at 0.5 s (17) |" in combined_table([summary])
+    with pytest.raises(SystemExit):  # the schedule's alpha and q_i cannot change midway
+        evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--landscape-action", "schedule"])
+    assert "switch_at needs the t_o action" in capsys.readouterr().err
