@@ -142,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="step of the t_o grid over 0.5..10 s (action t_o)")
     land.add_argument("--switch-at", type=bounded(float, 0.0, 120.0, low_open=True), default=None, metavar="T",
                       help="fly every arm with the controller settings' t_o until T s, then with its own, and fit the "
-                           "ceilings on the adaptive env's observation at T (default: arms from t = 0, t = 0 features)")
+                           "ceilings on the adaptive env's observation at T (None: arms and features from t = 0)")
     pol.add_argument("--resume", action="store_true",
                      help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
     pol.add_argument("--overwrite", action="store_true",
