@@ -23,6 +23,10 @@ The models (one linear Kalman filter per axis; the axes share the model, so they
 
 Noise: the measurement at ``t`` draws from ``(measurement_seed, t in microseconds)``, so every table of
 one controller sees the same measurement at the same time, and the same scenario flies the same.
+
+:class:`TargetTracker` is what an observer beside the controller (an env's observation) may know of the
+target at a control step: the present of a known trajectory, or the filter's estimate from the
+measurements so far.
 """
 
 from __future__ import annotations
@@ -149,6 +153,16 @@ class PredictingTable:
         self._covariance = (np.eye(self._order) - gain @ h) @ p
         self._t = t
 
+    def estimate(self, t: float) -> np.ndarray:
+        """The filter's estimate at flight time ``t`` after the measurement at ``t``, ``(3, 3)``: rows
+        position, velocity, acceleration (zero under ``constant_velocity``), columns x, y, z. It is
+        where every predicted row starts from, so it is what the controller knows of the target at ``t``.
+
+        Args:
+            t: flight time, s, not before the last measurement.
+        """
+        return self.window(t, 0, 1)[0].reshape(3, 3)
+
     def window(self, t: float, first: int, count: int) -> np.ndarray:
         """``(count, 9)`` rows of predicted position, velocity, acceleration."""
         if t != self._t:
@@ -157,3 +171,54 @@ class PredictingTable:
         pos, vel = self._estimate[0], self._estimate[1]
         acc = self._estimate[2] if self._order == 3 else np.zeros(3)
         return np.hstack([pos + vel * d + 0.5 * acc * d * d, vel + acc * d, np.broadcast_to(acc, (count, 3))])
+
+
+class TargetTracker:
+    """What a controller knows of its target at each control step, for an observer that must show no
+    more (the adaptive env's observation, the once-per-flight features of ``FlightTime-v0``).
+
+    With a known trajectory: the target's position, velocity and acceleration at the step's time, the
+    present (never a later time). With a :class:`MeasuredTarget`: the estimate of a filter fed the
+    measurement at every control step ``k * control_dt`` up to the asked one. Those are the times, and
+    so the noise draws, at which a controller measuring once per control step (the NMPC, the
+    cascade's attitude loop) measures; the filter is the same, so its estimate is the controller's.
+    Measurements skipped between two questions are folded in on the next one, so the answer does not
+    depend on how often it is asked.
+
+    Args:
+        target: what the controller is handed at ``reset`` (:func:`known_target`).
+        control_dt: the controller's control period, s.
+    """
+
+    def __init__(self, target: Target | MeasuredTarget, control_dt: float):
+        if not control_dt > 0:
+            raise ValueError(f"control_dt must be a positive number of seconds, got {control_dt!r}")
+        self.target = target
+        self.control_dt = float(control_dt)
+        self._table = PredictingTable(target, self.control_dt) if isinstance(target, MeasuredTarget) else None
+        self._steps = -1
+        self._known = np.zeros((3, 3))
+
+    @property
+    def measured(self) -> bool:
+        """Whether the target is only measured (its estimate is shown), not known."""
+        return self._table is not None
+
+    def at(self, steps: int) -> np.ndarray:
+        """What is known at flight time ``steps * control_dt``, ``(3, 3)``: rows position, velocity,
+        acceleration, columns x, y, z.
+
+        Args:
+            steps: control steps flown, not fewer than at the previous question of a measured target.
+        """
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"steps must be a count of control steps (>= 0), got {steps}")
+        if self._table is None:
+            return np.vstack(self.target.kinematics(np.array([steps * self.control_dt])))
+        if steps < self._steps:
+            raise ValueError(f"the tracker has measured up to step {self._steps}; asked at step {steps}")
+        for k in range(self._steps + 1, steps + 1):
+            self._known = self._table.estimate(k * self.control_dt)
+        self._steps = steps
+        return self._known.copy()

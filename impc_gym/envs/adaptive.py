@@ -12,20 +12,31 @@ from gymnasium import spaces
 
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.render import flight_frame
+from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 _POS, _VEL, _ANGLE_RP, _ANGLE_Y, _RATE, _TARGET_VEL = 50.0, 30.0, math.pi / 2, math.pi, 20.0, 20.0
+_TARGET_ACCEL = 50.0
+N_OBSERVATION, N_TARGET_ESTIMATE = 17, 4
+"""Rows of the observation, and the rows ``target_estimate=True`` adds (acceleration, knowledge flag)."""
 
 
-def _bounds(t_o_low: float, t_o_high: float) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(t_o_low: float, t_o_high: float, target_estimate: bool = False) -> tuple[np.ndarray, np.ndarray]:
     high = np.array([_POS] * 3 + [_VEL] * 3 + [_ANGLE_RP, _ANGLE_RP, _ANGLE_Y] + [_RATE] * 3
-                    + [Scenario.MAX_DURATION, t_o_high] + [_TARGET_VEL] * 3, dtype=np.float32)
+                    + [Scenario.MAX_DURATION, t_o_high] + [_TARGET_VEL] * 3
+                    + ([_TARGET_ACCEL] * 3 + [1.0] if target_estimate else []), dtype=np.float32)
     low = -high
     low[12], low[13] = 0.0, t_o_low
+    if target_estimate:
+        low[-1] = 0.0
     return low, high
+
+
+ADAPTIVE_KWARGS = ("decision_period", "initial_t_o", "target_estimate")
+"""The keyword arguments of this env beyond :class:`~impc_gym.envs.base.TimeParameterEnv`'s."""
 
 
 class FlightTimeAdaptiveEnv(TimeParameterEnv):
@@ -48,8 +59,9 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ## Observation Space
 
-    ``Box(low, high, (17,), float32)``, at the current flight time ``t`` (errors are quadrotor minus
-    target), clipped into the bounds (non-finite entries, possible only after a crash, read 0):
+    ``Box(low, high, (17,), float32)`` (``(21,)`` with ``target_estimate=True``), at the current flight
+    time ``t`` (errors are quadrotor minus target), clipped into the bounds (non-finite entries,
+    possible only after a crash, read 0):
 
     | Num   | Observation                                    | Unit   | Min      | Max       |
     |-------|------------------------------------------------|--------|----------|-----------|
@@ -60,9 +72,21 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     | 12    | time since the start ``t``                     | s      | 0        | 120       |
     | 13    | current ``t_o`` (the last action's; at reset ``initial_t_o``) | s | 0.5 | 10  |
     | 14-16 | target velocity (x, y, z)                      | m/s    | -20      | 20        |
+    | 17-19 | target acceleration (x, y, z), ``target_estimate=True`` only | m/s^2 | -50 | 50     |
+    | 20    | 1 if the target is measured, 0 if its trajectory is known (``target_estimate=True`` only) | - | 0 | 1 |
 
     Row 13's bounds follow ``t_o_range``. The scenario's mass scale and wind are not observed
     (``info["scenario"]`` at reset has them); the errors show their effect.
+
+    The target's rows (0-5, 14-19) show what the controller knows of the target at ``t``, never a
+    later time (:class:`~impc_gym.prediction.TargetTracker`). With the scenario's ``target_knowledge:
+    "trajectory"`` that is the target's true state at ``t`` (the acceleration the trajectory's). With
+    ``"measured"`` it is the controller's filter estimate after the measurement at ``t``: the same
+    measurements (noise included) the controller's filter folds in, so the errors are quadrotor minus
+    estimated target; the acceleration is the filter's estimate (zero with the ``constant_velocity``
+    prediction, which estimates none). The estimate, not the raw noisy measurement: it is what the
+    controller plans from, and it carries what the target has been doing (its recent accelerations).
+    ``info["distance"]`` stays the true distance (the env's measure, not an observation).
 
     ## Rewards
 
@@ -102,14 +126,18 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     ## Arguments
 
     ``gymnasium.make("impc_gym/FlightTimeAdaptive-v0", decision_period=0.25, initial_t_o=2.4,
-    scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0), render_mode=None,
-    sim_config=None, controller_settings=None, params=None, reward="flight_time", controller="cascade")``:
+    target_estimate=False, scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0),
+    render_mode=None, sim_config=None, controller_settings=None, params=None, reward="flight_time",
+    controller="cascade")``:
 
     * ``decision_period``: seconds between decisions, a positive multiple of the controller's
       ``control_dt`` (0.01 s).
     * ``initial_t_o``: the ``t_o`` shown in the reset observation (no flight has happened yet; the
       first action sets the ``t_o`` of the first period). Within ``t_o_range``; 2.4 s is the paper's
       best value.
+    * ``target_estimate``: add rows 17-20 (the target's acceleration as the controller knows it, and
+      whether the target is measured). ``False`` (default) keeps the 17 rows, so models trained on
+      them still fit.
     * the others as in :class:`~impc_gym.envs.base.TimeParameterEnv` (scenario source, action
       normalisation, rendering, simulation and controller settings, reward); ``action`` must be
       ``"t_o"`` (the ``"schedule"`` action is ``FlightTime-v0``'s: ``alpha`` and ``q_i`` are settings
@@ -124,8 +152,13 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, **kwargs: Any):
-        check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ("decision_period", "initial_t_o"))
+    def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, target_estimate: bool = False,
+                 **kwargs: Any):
+        check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ADAPTIVE_KWARGS)
+        if not isinstance(target_estimate, (bool, np.bool_)):
+            raise ValueError(f"target_estimate must be true or false, got {type(target_estimate).__name__} "
+                             f"{target_estimate!r}")
+        self.target_estimate = bool(target_estimate)
         super().__init__(**kwargs)
         if self.action_kind != "t_o":
             raise ValueError(f"impc_gym/FlightTimeAdaptive-v0: action must be 't_o', got {self.action_kind!r} "
@@ -146,9 +179,10 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
             raise ValueError(f"initial_t_o must be in t_o_range [{self.t_o_low:g}, {self.t_o_high:g}] s, "
                              f"got {initial_t_o!r}")
         self.initial_t_o = initial
-        low, high = _bounds(self.t_o_low, self.t_o_high)
+        low, high = _bounds(self.t_o_low, self.t_o_high, self.target_estimate)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.flight: Flight | None = None
+        self._tracker: TargetTracker | None = None
         self._over = True
         self._t_o = initial
         self._t_o_history: list[tuple[float, float]] = []
@@ -157,8 +191,16 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     def _observation(self) -> np.ndarray:
         f = self.flight
         x = f.state
-        target_pos, target_vel = f.target_now()
-        obs = np.concatenate([x[0:3] - target_pos, x[6:9] - target_vel, x[3:6], x[9:12], [f.t, self._t_o], target_vel])
+        tracker = self._tracker
+        if tracker.measured:
+            target_pos, target_vel, target_acc = tracker.at(f.steps)
+        else:
+            target_pos, target_vel = f.target_now()
+            target_acc = tracker.at(f.steps)[2] if self.target_estimate else None
+        rows = [x[0:3] - target_pos, x[6:9] - target_vel, x[3:6], x[9:12], [f.t, self._t_o], target_vel]
+        if self.target_estimate:
+            rows += [target_acc, [float(tracker.measured)]]
+        obs = np.concatenate(rows)
         obs = np.nan_to_num(obs, nan=0.0, posinf=np.inf, neginf=-np.inf)
         space = self.observation_space
         return np.clip(obs, space.low, space.high).astype(np.float32)
@@ -169,6 +211,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self._t_o = self.initial_t_o
         self.controller.t_o = self._t_o
         self.flight = Flight(self.scenario, self.controller, self.sim_config)
+        self._tracker = TargetTracker(known_target(self.scenario), self.flight.control_dt)
         self._over = False
         self._t_o_history = []
         self._accrued = 0.0
