@@ -98,7 +98,9 @@ def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | N
                      f"got {type(value).__name__} {value!r}")
 
 
-ENV_CONFIG_KEYS = ("scenario_sampler", "controller", "controller_settings", "reward", "action")
+ENV_CONFIG_KEYS = ("scenario_sampler", "controller", "controller_settings", "reward", "action", "target_estimate")
+ENV_SPECIFIC_KEYS = {"target_estimate": "impc_gym/FlightTimeAdaptive-v0"}
+"""The env config keys that only one env takes, and that env's id."""
 ENV_CONFIGS = Path(__file__).resolve().parent.parent / "env_configs"
 """The env configs shipped with the package (``--env-config NAME``)."""
 
@@ -107,7 +109,8 @@ def load_env_config(path: str | os.PathLike) -> dict:
     """The env keyword arguments of a YAML env config (``scenario_sampler``: a dict of
     :class:`~impc_gym.scenarios.ScenarioSampler` fields, a preset name or a bool;
     ``controller_settings``: a dict of :class:`~impc_gym.controllers.MPCSettings` fields; ``reward``:
-    one of :data:`impc_gym.rewards.REWARDS`; ``action``: ``"t_o"`` or ``"schedule"``), validated: a bad key or value raises
+    one of :data:`impc_gym.rewards.REWARDS`; ``action``: ``"t_o"`` or ``"schedule"``; ``target_estimate``:
+    true or false, ``FlightTimeAdaptive-v0`` only), validated: a bad key or value raises
     ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``. A bare
     name that is no file (``conservative``) is one of the package's ``env_configs/`` (:data:`ENV_CONFIGS`)."""
     path = Path(path)
@@ -135,6 +138,8 @@ def check_env_config(data: Any, source: str) -> dict:
             check_reward(data["reward"])
         if "action" in data:
             check_action(data["action"])
+        if not isinstance(data.get("target_estimate", False), bool):
+            raise ValueError(f"target_estimate must be true or false, got {data['target_estimate']!r}")
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     return data

@@ -12,6 +12,7 @@ from gymnasium import spaces
 from impc_gym.controllers import make_controller
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
 from impc_gym.envs.render import flight_frame
+from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
 from impc_gym.scenarios import Scenario
 from impc_gym.simulation import Flight
@@ -26,8 +27,20 @@ N_CONTEXT = CONTEXT_HIGH.size
 
 
 def context_features(scenario: Scenario) -> np.ndarray:
-    """The 17 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32)."""
-    pos, vel, acc = (a[0] for a in scenario.target.kinematics(np.zeros(1)))
+    """The 17 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32).
+
+    The target's features are what the controller knows of it at ``t = 0``
+    (:class:`~impc_gym.prediction.TargetTracker`): its true state with a known trajectory, the filter's
+    estimate after the first measurement with a measured one (no acceleration yet; the true one, a
+    circle's say, would show its future path).
+
+    Args:
+        scenario: the scenario about to be flown.
+    """
+    if scenario.target_knowledge == "trajectory":
+        pos, vel, acc = (a[0] for a in scenario.target.kinematics(np.zeros(1)))
+    else:
+        pos, vel, acc = TargetTracker(known_target(scenario), 1.0).at(0)
     offset = np.asarray(scenario.start) - pos
     distance = float(np.linalg.norm(offset))
     # The target's rate of approach to the (resting) start: what a linear model of the reward cannot
@@ -90,6 +103,14 @@ class FlightTimeEnv(TimeParameterEnv):
 
     The scenario is not otherwise observed (e.g. a circle's radius and period follow from the
     velocity and acceleration at ``t = 0``); ``info["scenario"]`` has all of it.
+
+    A pursuit (``target_knowledge: "measured"``) shows what the controller knows at ``t = 0``: rows
+    0-5 from the first measurement of the target's position and velocity (noise included, as the
+    controller's filter takes it), rows 6-8 the filter's acceleration, zero (it has seen no change
+    of velocity yet). Nothing of the target's future: a ``manoeuvre`` target's jump times and
+    accelerations, drawn from its ``seed``, are not observed. Its model's ``jump_rate``,
+    ``max_accel`` and ``max_speed`` are a prior a pursuer may know, not its future; the 17 features
+    have no rows for them (``info["scenario"]`` has them, and all the rest, as for every target).
 
     ## Rewards
 

@@ -121,28 +121,29 @@ def tuned_baselines() -> dict[str, dict]:
             for role, b in PROTOCOLS[TUNED].items()}
 
 
-def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time"):
+def _adaptive_policy(model_path: str, settings: dict, reward: str = "flight_time", target_estimate: bool = False):
     """``(agent, FlightTimeAdaptive-v0 env)`` for an adaptive run, built once per process and version
-    of the model file (a model rewritten in place is loaded again)."""
+    of the model file (a model rewritten in place is loaded again); ``target_estimate`` as the run
+    was trained with (the env's observation rows)."""
     stat = os.stat(model_path) if os.path.isfile(model_path) else None
     version = None if stat is None else (stat.st_ino, stat.st_size, stat.st_mtime_ns)
-    key = ("adaptive", model_path, version, json.dumps(settings, sort_keys=True), reward)
+    key = ("adaptive", model_path, version, json.dumps(settings, sort_keys=True), reward, target_estimate)
     if key not in _WORKER:
         agent = load_policy(model_path)
         am = agent.action_map
         env = FlightTimeAdaptiveEnv(normalize_action=am.normalized, t_o_range=(am.low, am.high),
                                     controller=settings["controller"], controller_settings=settings["fields"] or None,
-                                    reward=reward)
+                                    reward=reward, target_estimate=target_estimate)
         _WORKER[key] = {"agent": agent, "env": env}
     return _WORKER[key]["agent"], _WORKER[key]["env"]
 
 
-def _fly_adaptive(index, method, model_path, scenario, settings, reward="flight_time") -> dict:
+def _fly_adaptive(index, method, model_path, scenario, settings, reward="flight_time", target_estimate=False) -> dict:
     """One flight of a ``FlightTimeAdaptive-v0`` policy, acting as in training: SB3 policies choose at
     every decision, episodic agents once at reset (held). The row's ``t_o`` is the mean of the choices;
     the env stops the flight at the first reach, so its total errors cover that part only."""
     try:
-        agent, env = _adaptive_policy(model_path, settings, reward)
+        agent, env = _adaptive_policy(model_path, settings, reward, target_estimate)
         obs, _ = env.reset(options={"scenario": scenario})
         action = None
         chosen = []
@@ -178,7 +179,8 @@ def fly_evaluation_task(task: dict) -> dict:
         for name, t in task["policies"].items():
             rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings, reward))
         for name, path in task.get("adaptive_policies", {}).items():
-            rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward))
+            rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward,
+                                      task.get("target_estimate", False)))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
         for role, baseline in task.get("tuned", {}).items():

@@ -126,7 +126,7 @@ class EvaluationOptions:
         progress: show a progress bar.
         echo: print the markdown report.
         make_plots: write the figures.
-        env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward`` (an env
+        env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward``, ``target_estimate`` (an env
             config's); ``None``: those the policies were trained with.
         resume: reuse the finished tasks of an evaluation in the output folder.
         overwrite: move an evaluation in the output folder aside first.
@@ -220,6 +220,8 @@ def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: Evaluati
     common = {"fixed": fixed, "controller": family, "controller_settings": settings, "reward": reward,
               "oracle_grid": grid, "bound": options.bound, "bound_intervals": options.bound_intervals,
               "bound_budget": options.bound_budget, "tuned": tuned_baselines()}
+    if env_kwargs.get("target_estimate"):  # only then: the tasks of every other evaluation keep their keys
+        common["target_estimate"] = True
     configuration = content_hash(env_kwargs)
     models = {n: {"model": content_hash(find_model(r)), "config": content_hash(run_config(r))}
               for n, r in zip(names, run_dirs)}

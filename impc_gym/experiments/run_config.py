@@ -25,7 +25,7 @@ import impc_gym  # noqa: F401  (registers the envs)
 from agents import AGENT_NAMES, SB3_NAMES, make_agent, validate_hyperparams
 from agents.base import check_int
 from impc_gym import seeding
-from impc_gym.envs.base import check_env_config, load_env_config
+from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.scenarios import MAX_SCENARIOS
 from impc_gym.utils.files import read_yaml
 
@@ -129,6 +129,9 @@ def _check_fields(data: dict, source: str) -> None:
             raise ValueError(f"{source}: {key} must be a string or null, got {data[key]!r}")
     check_n_envs(data["agent"], data["n_envs"], f"{source}: ")
     check_env_config(data["env_kwargs"], f"{source}: env_kwargs")
+    for key, env_id in ENV_SPECIFIC_KEYS.items():
+        if key in data["env_kwargs"] and data["env"] != env_id:
+            raise ValueError(f"{source}: env_kwargs: {key} is an argument of {env_id} only, not of {data['env']}")
     if not isinstance(data["hyperparams"], dict):
         raise ValueError(f"{source}: hyperparams must be a mapping")
     check_hyperparams(data["agent"], data["hyperparams"], f"{source}: hyperparams")
