@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.cli import evaluate
 from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE
 from impc_gym.experiments.landscape import (
-    IN_FLIGHT_ROWS,
     LANDSCAPE_FILE,
     arm_grid,
     ceiling,
@@ -28,7 +28,6 @@ from impc_gym.experiments.landscape import (
     interior_extrema,
     switch_meta,
     switch_options,
-    target_estimate_rows,
 )
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import REWARDS, flight_measures, reward_value
@@ -175,36 +174,27 @@ def test_switched_arms_are_the_base_flight_until_the_switch():
     np.testing.assert_array_equal(other_features, base_features)
 
 
-def test_in_flight_features_are_the_adaptive_envs_observation():
-    env = gym.make(ADAPTIVE, reward="iae", decision_period=0.25, initial_t_o=MPCSettings().t_o).unwrapped
+@pytest.mark.parametrize("target_estimate", [False, True])
+def test_in_flight_features_are_the_adaptive_envs_observation(target_estimate):
+    """The landscape's features at the switch are exactly what the adaptive env's agent sees there, with
+    or without the target-estimate rows (a measured, noisy target: its estimate, never the truth)."""
+    env = gym.make(ADAPTIVE, reward="iae", decision_period=0.25, initial_t_o=MPCSettings().t_o,
+                   target_estimate=target_estimate).unwrapped
     env.reset(options={"scenario": PURSUIT})
     for _ in range(round(SWITCH_AT / 0.25)):
         obs, *_, info = env.step(np.array([MPCSettings().t_o]))
     assert info["t"] == pytest.approx(SWITCH_AT)
-    _, features = switched(3.0)
-    assert features.shape == (IN_FLIGHT_ROWS,) and features[12] == pytest.approx(SWITCH_AT)
+    controller = make_controller("impc", t_o=MPCSettings().t_o)
+    _, features = fly_switching(PURSUIT, controller, SimConfig(), SWITCH_AT, 3.0, target_estimate=target_estimate)
+    assert features.shape == (N_OBSERVATION + (N_TARGET_ESTIMATE if target_estimate else 0),)
+    assert features[12] == pytest.approx(SWITCH_AT)
     np.testing.assert_array_equal(features, obs)
 
 
-def test_target_estimate_rows_show_the_known_or_the_filtered_acceleration():
-    from types import SimpleNamespace
-
-    circle = {"target": {"kind": "circle", "radius": 3.0, "period": 6.0, "altitude": 1.0}, "duration": 2.0}
-    steps = 150  # 1.5 s of measurements
-    known = SimpleNamespace(scenario=Scenario.from_dict(circle), steps=steps, control_dt=DT, t=steps * DT)
-    rows = target_estimate_rows(known)
-    centripetal = 3.0 * (2 * math.pi / 6.0) ** 2
-    assert rows[3] == 0.0 and np.linalg.norm(rows[:3]) == pytest.approx(centripetal)
-    measured = dict(circle, target_knowledge="measured", prediction="constant_acceleration")
-    rows = target_estimate_rows(SimpleNamespace(**{**vars(known), "scenario": Scenario.from_dict(measured)}))
-    truth = known.scenario.target.kinematics(np.array([known.t]))[2][0]
-    assert rows[3] == 1.0 and np.linalg.norm(rows[:3] - truth) < 0.1 * centripetal  # the filter has found it
-    velocity_only = dict(measured, prediction="constant_velocity")
-    rows = target_estimate_rows(SimpleNamespace(**{**vars(known), "scenario": Scenario.from_dict(velocity_only)}))
-    assert rows.tolist() == [0.0, 0.0, 0.0, 1.0]  # that model estimates no acceleration
+def test_the_switch_options_carry_target_estimate_only_when_switching():
     options = switch_options(SWITCH_AT, {"target_estimate": True})
     assert options == {"switch_at": SWITCH_AT, "t_o_range": [0.5, 10.0], "target_estimate": True}
-    assert switch_meta(SWITCH_AT, 2.4, True, [])["n_features"] == IN_FLIGHT_ROWS + 4
+    assert switch_meta(SWITCH_AT, 2.4, True, [])["n_features"] == N_OBSERVATION + N_TARGET_ESTIMATE
     assert switch_options(None, {"target_estimate": True}) == {}  # a landscape from t = 0 keeps its tasks
     with pytest.raises(ValueError, match="target_estimate must be true or false"):
         switch_options(SWITCH_AT, {"target_estimate": "yes"})
@@ -332,9 +322,9 @@ def test_landscape_command(tmp_path, capsys):
     argv = [*argv[:-1], str(switching), "--switch-at", "0.5", "--no-plots"]
     assert evaluate.main(argv) == 0
     summary = json.loads((switching / "summary.json").read_text())
-    assert summary["switch_at"] == 0.5 and summary["base_t_o"] == 2.4 and summary["n_features"] == IN_FLIGHT_ROWS
+    assert summary["switch_at"] == 0.5 and summary["base_t_o"] == 2.4 and summary["n_features"] == N_OBSERVATION
     results = json.loads((switching / LANDSCAPE_FILE).read_text())["results"]
-    assert all(len(r["features"]) == IN_FLIGHT_ROWS and r["features"][12] == 0.5 for r in results)
+    assert all(len(r["features"]) == N_OBSERVATION and r["features"][12] == 0.5 for r in results)
     reached = sum(r["arms"][0]["first_crossing"] is not None and r["arms"][0]["first_crossing"] <= 0.5 for r in results)
     assert summary["reached_before_switch"] == reached <= summary["table"]["flight_time"]["flat_rows"]
     assert "until t = 0.5 s" in (switching / "landscape.md").read_text()

@@ -145,10 +145,8 @@ class Source:
 
 RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
                   "--workers 2 --out results/random200")
-PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:6 --seed 2026 "
-                   "--workers 1 --out results/pursuit-knowledge")
-"""The run behind ``docs/data/pursuit.json``: a small one that shows the table's shape; the study's is
-``--scenarios random:200 --workers 2`` (change this, re-run, collect and render)."""
+PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
+                   "--workers 2 --out results/pursuit-knowledge")
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "

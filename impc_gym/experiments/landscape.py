@@ -36,7 +36,7 @@ env sets it (no rebuild). Until ``T`` every arm is the same flight, so a scenari
 then has equal ``flight_time`` rewards in every arm: it is kept (its flat row adds no oracle gain) and
 counted (``reached_before_switch``). The ceiling's features are then what the adaptive env's agent
 sees at ``T``: its observation of the base flight (:func:`~impc_gym.envs.adaptive.flight_observation`,
-17 rows), and with the env kwarg ``target_estimate`` four more (:func:`target_estimate_rows`). The
+17 rows), and with the env kwarg ``target_estimate`` four more (the target's acceleration as known, a flag). The
 ceiling so bounds a policy that flies the base ``t_o`` and re-chooses ``t_o`` once, at ``T``, from
 what it has seen by then; the MPC reference is flown whole, as without a switch.
 
@@ -59,14 +59,14 @@ from scipy.stats import spearmanr
 
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
-from impc_gym.envs.adaptive import flight_observation
+from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE, flight_observation
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
 from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
-from impc_gym.prediction import PredictingTable, known_target
+from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
 from impc_gym.scenarios import Scenario
 from impc_gym.schedule import T_O_RANGE
@@ -85,9 +85,6 @@ PREDICTORS = ("knn", "forest")
 KNN_NEIGHBOURS = 10
 FOREST = {"n_estimators": 200, "min_samples_leaf": 3}
 LANDSCAPE_FILE = "landscape.json"
-IN_FLIGHT_ROWS, ESTIMATE_ROWS = 17, 4
-"""Rows of the in-flight features: ``FlightTimeAdaptive-v0``'s observation, and what ``target_estimate``
-adds (:func:`target_estimate_rows`)."""
 PLOTTED_SCENARIOS = 12
 
 
@@ -159,7 +156,7 @@ def fly_switching(scenario: dict, controller, config: SimConfig, switch_at: floa
         switch_at: flight time of the switch, s (the control steps that start before it fly the base).
         t_o: the ``t_o`` flown from ``switch_at`` on, s.
         t_o_range: the adaptive env's ``t_o_range`` (the bounds of the observation's ``t_o`` row).
-        target_estimate: add :func:`target_estimate_rows` to the features.
+        target_estimate: the env kwarg of the same name (four more feature rows).
     """
     base = controller.t_o
     flight = Flight(scenario, controller, config)
@@ -173,34 +170,18 @@ def fly_switching(scenario: dict, controller, config: SimConfig, switch_at: floa
 def in_flight_features(flight: Flight, t_o: float, t_o_range: tuple[float, float] = T_O_RANGE,
                        target_estimate: bool = False) -> np.ndarray:
     """What ``FlightTimeAdaptive-v0``'s agent sees of ``flight`` now: the env's observation
-    (:func:`~impc_gym.envs.adaptive.flight_observation`), with :func:`target_estimate_rows` appended
-    when ``target_estimate``.
+    (:func:`~impc_gym.envs.adaptive.flight_observation`), its target rows from a
+    :class:`~impc_gym.prediction.TargetTracker` fed every control step's measurement so far (the
+    env's, and so the controller's, estimate of a measured target).
 
     Args:
         flight: the flight at the time of the decision.
         t_o: the ``t_o`` flown so far.
         t_o_range: the env's ``t_o_range``.
-        target_estimate: the env kwarg of the same name.
+        target_estimate: the env kwarg of the same name (four more rows).
     """
-    rows = flight_observation(flight, t_o, t_o_range)
-    if not target_estimate:
-        return rows
-    return np.concatenate([rows, target_estimate_rows(flight)]).astype(np.float32)
-
-
-def target_estimate_rows(flight: Flight) -> np.ndarray:
-    """The target's acceleration as the controller can know it at the flight's current time, and
-    whether the target is measured, ``(4,)``: for a known trajectory its true acceleration and 0; for
-    a measured target the estimate of a :class:`~impc_gym.prediction.PredictingTable` fed the
-    measurement of every control step so far (the scenario's noise, model and seed: the controller's
-    filter on the controller's measurements) and 1. Never a later time's truth."""
-    target = known_target(flight.scenario)
-    if flight.scenario.target_knowledge == "trajectory":
-        return np.append(target.kinematics(np.array([flight.t]))[2][0], 0.0)
-    table = PredictingTable(target, flight.control_dt)
-    for step in range(flight.steps + 1):
-        table.window(step * flight.control_dt, 0, 1)
-    return np.append(table.acceleration_estimate, 1.0)
+    tracker = TargetTracker(known_target(flight.scenario), flight.control_dt)
+    return flight_observation(flight, tracker, t_o, target_estimate, t_o_range)
 
 
 def check_switch(switch_at: float | None, action: str, control_dt: float) -> float | None:
@@ -440,7 +421,7 @@ def switch_meta(switch_at: float, base_t_o: float, target_estimate: bool, kept: 
     reached = sum(1 for r in kept if r["arms"] and r["arms"][0]["first_crossing"] is not None
                   and r["arms"][0]["first_crossing"] <= switch_at + 1e-9)
     return {"switch_at": switch_at, "base_t_o": float(base_t_o), "features": "in_flight",
-            "n_features": IN_FLIGHT_ROWS + (ESTIMATE_ROWS if target_estimate else 0),
+            "n_features": N_OBSERVATION + (N_TARGET_ESTIMATE if target_estimate else 0),
             "target_estimate": target_estimate, "reached_before_switch": reached}
 
 
