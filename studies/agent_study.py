@@ -35,7 +35,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from impc_gym.experiments.stats import format_interval  # noqa: E402
+from impc_gym.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
 
 AGENTS: dict[str, list[str]] = {
     "linucb": ["--agent", "linucb", "--steps", "2000"],
@@ -50,19 +56,28 @@ CONTROLLERS: dict[str, dict] = {
     "damped": {},
     "paper_literal": {"controller_settings": {"preset": "paper_literal"}},
     "nmpc": {"controller": "nmpc"},
+    "tuned": {"controller_settings": {"preset": "tuned_impc"}},
+    "nmpc_tuned": {"controller": "nmpc", "controller_settings": {"preset": "tuned_impc"}},
 }
-"""The env config of each controller (besides the reward)."""
+"""The env config of each controller (besides the reward): ``tuned`` and ``nmpc_tuned`` are the fair
+protocol's best fixed ``J_i`` (docs/baselines.md), whose tuned ``alpha`` and ``q_i`` the agents keep."""
+
+IN_FLIGHT_AGENTS = ("ppo_adaptive",)
+"""The agents of ``FlightTimeAdaptive-v0``: on a sampler of measured targets their env config adds
+``target_estimate`` (what the controller has seen of the target's acceleration), which the
+once-per-flight env does not take."""
 
 REWARDS = ("flight_time", "settling_time", "iae", "itae")
 
 
-def env_config(controller: str, reward: str, sampler: str, folder: Path) -> Path:
+def env_config(controller: str, reward: str, sampler: str, folder: Path, in_flight: bool = False) -> Path:
     """Write (once) and return the env config of one setting: the controller's keys, the reward and
-    the scenario sampler (``ScenarioSampler.preset`` name; ``default`` adds no key)."""
-    import yaml
-
-    path = folder / "env_config.yml"
+    the scenario sampler (``ScenarioSampler.preset`` name; ``default`` adds no key); ``in_flight``: the
+    config of :data:`IN_FLIGHT_AGENTS`, with ``target_estimate`` on a sampler of measured targets."""
+    path = folder / ("env_config_in_flight.yml" if in_flight else "env_config.yml")
     config = {**CONTROLLERS[controller], "reward": reward, **({} if sampler == "default" else {"scenario_sampler": sampler})}
+    if in_flight and ScenarioSampler.preset(sampler).target_knowledge == "measured":
+        config["target_estimate"] = True
     if path.exists():
         if yaml.safe_load(path.read_text()) != config:
             raise SystemExit(f"{path}: holds another setting than {config}; move it away first")
@@ -88,8 +103,8 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
     together with the oracle on a grid of ``oracle_step`` seconds."""
     setting = f"{controller}-{reward}" if sampler == "default" else f"{controller}-{sampler}-{reward}"
     folder = runs / setting
-    config = env_config(controller, reward, sampler, folder)
     for agent in agents:
+        config = env_config(controller, reward, sampler, folder, in_flight=agent in IN_FLIGHT_AGENTS)
         out = folder / agent
         if finished(out):
             print(f"{out}: trained, kept", flush=True)
@@ -116,14 +131,6 @@ TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_kn
 """The rows of :func:`table`, each shown when its evaluation has it (an agent's is its run folder's ``policy:`` row)."""
 
 
-def _interval(stat: dict | None, sign: bool = True) -> str:
-    """``mean [lo, hi]`` of a summary statistic, two decimals (empty when absent)."""
-    if stat is None:
-        return ""
-    form = "{:+.2f}" if sign else "{:.2f}"
-    return f"{form.format(stat['mean'])} [{form.format(stat['lo'])}, {form.format(stat['hi'])}]"
-
-
 def table(results: Path) -> str:
     """A markdown table of every evaluation under ``results``: per method, mean reward, reach rate,
     paired differences to the best fixed ``t_o`` and to the MPC, and the share of the oracle's gain
@@ -141,9 +148,9 @@ def table(results: Path) -> str:
             label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
             gain = stats.get("oracle_gain_share")
             share = f"{100 * gain['mean']:.0f} % [{100 * gain['lo']:.0f}, {100 * gain['hi']:.0f}]" if gain else ""
-            lines.append(f"| {path.parent.name} | {label} | {_interval(stats['reward'], sign=False)} | "
-                         f"{100 * stats['success_rate']['mean']:.0f} % | {_interval(stats.get('diff_vs_best_fixed'))} | "
-                         f"{_interval(stats.get('diff_vs_mpc'))} | {share} |")
+            lines.append(f"| {path.parent.name} | {label} | {format_interval(stats['reward'])} | "
+                         f"{100 * stats['success_rate']['mean']:.0f} % | {format_interval(stats.get('diff_vs_best_fixed'), '{:+.2f}')} | "
+                         f"{format_interval(stats.get('diff_vs_mpc'), '{:+.2f}')} | {share} |")
     return "\n".join(lines)
 
 
@@ -151,7 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--controller", nargs="+", choices=sorted(CONTROLLERS), default=["damped"])
     parser.add_argument("--reward", nargs="+", choices=REWARDS, default=["flight_time", "settling_time"])
-    parser.add_argument("--sampler", choices=["default", "wide"], default="default",
+    parser.add_argument("--sampler", choices=sorted(SAMPLER_PRESETS), default="default",
                         help="scenario sampler of training and evaluation (ScenarioSampler.preset)")
     parser.add_argument("--agents", nargs="+", choices=sorted(AGENTS), default=list(AGENTS))
     parser.add_argument("--runs", type=Path, default=Path("runs/study"),
