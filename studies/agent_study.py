@@ -40,7 +40,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from impc_gym.experiments.stats import format_interval  # noqa: E402
+from impc_gym.experiments.evaluation_report import agent_table  # noqa: E402
 from impc_gym.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
 
 AGENTS: dict[str, list[str]] = {
@@ -126,32 +126,10 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
          "--out", str(evaluation)])
 
 
-TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
-              "oracle", "mpc", "lqr", "nmpc")
-"""The rows of :func:`table`, each shown when its evaluation has it (an agent's is its run folder's ``policy:`` row)."""
-
-
 def table(results: Path) -> str:
-    """A markdown table of every evaluation under ``results``: per method, mean reward, reach rate,
-    paired differences to the best fixed ``t_o`` and to the MPC, and the share of the oracle's gain
-    over the best fixed ``t_o`` that it captures (mean [95 % CI] over the 200 scenarios)."""
-    lines = ["| setting | method | reward | reached | Δ vs best fixed | Δ vs MPC | oracle gain captured |",
-             "|---|---|---|---|---|---|---|"]
-    for path in sorted(results.glob("*/results.json")):
-        data = json.loads(path.read_text())
-        summary = data["summary"]
-        for row in TABLE_ROWS:
-            key = f"policy:{row}" if row in AGENTS else row
-            if key not in summary:
-                continue
-            stats = summary[key]
-            label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
-            gain = stats.get("oracle_gain_share")
-            share = f"{100 * gain['mean']:.0f} % [{100 * gain['lo']:.0f}, {100 * gain['hi']:.0f}]" if gain else ""
-            lines.append(f"| {path.parent.name} | {label} | {format_interval(stats['reward'])} | "
-                         f"{100 * stats['success_rate']['mean']:.0f} % | {format_interval(stats.get('diff_vs_best_fixed'), '{:+.2f}')} | "
-                         f"{format_interval(stats.get('diff_vs_mpc'), '{:+.2f}')} | {share} |")
-    return "\n".join(lines)
+    """The agent study's table (:func:`~impc_gym.experiments.evaluation_report.agent_table`) of every
+    evaluation under ``results``."""
+    return agent_table({path.parent.name: json.loads(path.read_text()) for path in sorted(results.glob("*/results.json"))})
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,7 +10,15 @@ import pytest
 import yaml
 
 from impc_gym import seeding
-from impc_gym.experiments import contextual, evaluation_flights, policies, policy_eval, scenario_sets, tasks
+from impc_gym.experiments import (
+    contextual,
+    evaluation_flights,
+    evaluation_report,
+    policies,
+    policy_eval,
+    scenario_sets,
+    tasks,
+)
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
 SCENARIOS = [
@@ -319,3 +327,24 @@ def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_pat
     resumed = tasks.TaskJournal(tmp_path, resume=True, reusable=evaluation_flights.reusable)
     resumed.close()
     assert list(resumed.done.values()) == [ok]
+
+
+def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_intervals():
+    """The agent study's table: an agent's ``policy:`` row and the fixed rivals, in the table's order,
+    a method the evaluation lacks left out, the best fixed row naming its ``t_o``."""
+    def stat(mean):
+        return {"mean": mean, "lo": mean - 0.1, "hi": mean + 0.1}
+
+    summary = {
+        "policy:linucb": {"reward": stat(-2.3), "success_rate": stat(0.99), "diff_vs_best_fixed": stat(-0.02),
+                          "diff_vs_mpc": stat(0.01), "oracle_gain_share": stat(0.25)},
+        "best_fixed": {"reward": stat(-2.28), "success_rate": stat(1.0), "diff_vs_best_fixed": None,
+                       "diff_vs_mpc": stat(0.03)},
+        "mpc": {"reward": stat(-2.31), "success_rate": stat(1.0)},
+    }
+    table = evaluation_report.agent_table({"tuned-pursuit": {"summary": summary, "tuning": {"best_fixed_t_o": 1.5}}})
+    rows = table.splitlines()[2:]
+    assert [row.split(" | ")[1] for row in rows] == ["linucb", "best_fixed (`t_o = 1.5`)", "mpc"]
+    assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | -0.02 [-0.12, +0.08] "
+                       "| +0.01 [-0.09, +0.11] | 25% [15%, 35%] |")
+    assert rows[1].endswith("| 100 % | — | +0.03 [-0.07, +0.13] | — |")

@@ -140,6 +140,35 @@ def markdown_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+AGENT_TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
+                    "oracle", "mpc", "lqr", "nmpc")
+"""The rows of :func:`agent_table`: the agent study's run folders (``policy:<name>`` rows), the
+full-information fits, the fixed rivals and the baselines, each shown when the evaluation has it."""
+
+
+def agent_table(evaluations: dict[str, dict]) -> str:
+    """A markdown table of agent-study evaluations (``setting -> evaluate.py --policy``'s results, or
+    their ``summary`` and ``tuning``): per method the mean reward, the reach rate, the paired
+    differences to the best fixed ``t_o`` and to the MPC, and the share of the oracle's gain over the
+    best fixed ``t_o`` captured (mean [95 % BCa CI] over the scenarios)."""
+    lines = ["| setting | method | reward | reached | Δ vs best fixed | Δ vs MPC | oracle gain captured |",
+             "|---|---|---|---|---|---|---|"]
+    for setting, data in evaluations.items():
+        summary = data["summary"]
+        for row in AGENT_TABLE_ROWS:
+            key = f"policy:{row}" if f"policy:{row}" in summary else row
+            if key not in summary:
+                continue
+            stats = summary[key]
+            label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
+            lines.append(f"| {setting} | {label} | {format_interval(stats['reward'])} | "
+                         f"{100 * stats['success_rate']['mean']:.0f} % | "
+                         f"{format_interval(stats.get('diff_vs_best_fixed'), '{:+.2f}')} | "
+                         f"{format_interval(stats.get('diff_vs_mpc'), '{:+.2f}')} | "
+                         f"{format_interval(stats.get('oracle_gain_share'), '{:.0%}')} |")
+    return "\n".join(lines)
+
+
 def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], run_dirs: list[str]) -> list[str]:
     """The figures of an evaluation in ``out``: flight times per method, each policy's ``t_o`` against
     the oracle's, and the learning curves of the runs trained here; returns their file names.
