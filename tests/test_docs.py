@@ -130,3 +130,18 @@ def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
         else:
             differences += _differences(new, old, where, None)
     assert not differences, "\n".join(differences)
+
+
+def test_the_pursuit_landscapes_name_their_qualifying_rows():
+    """The sentence under the pursuit landscapes counts every row and names the ones with an oracle
+    gain of at least 5 % and a ceiling whose CI lies above 0, and only those."""
+    def row(gain_pct, ceiling_lo):
+        return {"oracle_gain_pct": gain_pct, "ceilings": {"knn": {"share": {"mean": 0.5, "lo": ceiling_lo, "hi": 0.9}}}}
+
+    summaries = [{"controller_preset": "tuned_impc", "switch_at": None,
+                  "table": {"flight_time": row(8.0, 0.1), "iae": row(8.0, -0.1), "itae": None}},
+                 {"controller_preset": "nmpc", "switch_at": 1.0, "n_features": 21,
+                  "table": {"flight_time": row(3.0, 0.2)}}]
+    assert report.qualifying_rows(summaries) == "**Qualifying rows: 1 of 3**: tuned_impc t = 0 flight_time."
+    summaries[0]["table"]["flight_time"] = row(8.0, 0.0)
+    assert report.qualifying_rows(summaries) == "**Qualifying rows: none of 3.**"

@@ -4,6 +4,7 @@ CLI reference, rendered from the commands' own ``--help``: so no figure or optio
     python -m impc_gym.cli.report collect paper          # results/paper/results.json -> docs/data/paper.json
     python -m impc_gym.cli.report collect bench bench_nmpc baselines   # the others (sources: --help)
     python -m impc_gym.cli.report collect pursuit --pursuit-knowledge results/pursuit-knowledge
+    python -m impc_gym.cli.report collect pursuit_landscape     # the four pursuit landscapes (defaults)
     python -m impc_gym.cli.report render                 # rewrite every rendered page and block
     python -m impc_gym.cli.report check                  # exit 1 if one differs from its rendering (CI's test)
 
@@ -33,6 +34,7 @@ from impc_gym.cli.tune import cli as tune_command
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
 from impc_gym.experiments.knowledge_cost import knowledge_cost_table
+from impc_gym.experiments.landscape import QUALIFYING_GAIN_PCT, combined_table, feature_set, qualifies
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
 from impc_gym.experiments.stats import format_interval
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
@@ -128,6 +130,21 @@ def collect_pursuit(knowledge_dir: Path) -> dict:
     return {"knowledge_cost": {key: result[key] for key in keep}}
 
 
+def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
+    """The pursuit page's landscapes: each ``evaluate.py --landscape`` folder's ``summary.json``, without
+    the per-scenario choices of its ceilings (the curves stay in the folder's ``landscape.json``)."""
+    summaries = []
+    for folder in landscape_dirs:
+        summary = read_json(folder / "summary.json", "landscape summary")
+        if "table" not in summary:
+            raise ValueError(f"{folder / 'summary.json'}: no table; not the summary of evaluate.py --landscape")
+        for row in summary["table"].values():
+            for ceiling in (row or {}).get("ceilings", {}).values():
+                ceiling.pop("chosen", None)
+        summaries.append(summary)
+    return {"landscapes": summaries}
+
+
 @dataclasses.dataclass(frozen=True)
 class Source:
     """One results file of ``docs/data/``: the command(s) that made its raw results, the ``collect``
@@ -147,6 +164,22 @@ RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracl
                   "--workers 2 --out results/random200")
 PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
                    "--workers 2 --out results/pursuit-knowledge")
+PURSUIT_LANDSCAPES = {
+    "landscape_cascade": "--env-config pursuit --scenarios random:80",
+    "landscape_cascade_in_flight": "--env-config pursuit_in_flight --switch-at 1.0 --scenarios random:80",
+    "landscape_nmpc": "--env-config pursuit_nmpc --scenarios random:40 --t-o-step 0.5",
+    "landscape_nmpc_in_flight": "--env-config pursuit_nmpc_in_flight --switch-at 1.0 --scenarios random:40 --t-o-step 0.5",
+}
+"""The pursuit landscapes: ``collect`` option -> ``evaluate.py --landscape`` arguments (besides seed, workers, out)."""
+
+
+def _landscape_out(option: str) -> str:
+    return "results/pursuit-" + option.replace("_", "-")
+
+
+PURSUIT_LANDSCAPE_COMMAND = " && ".join(
+    f"python evaluate.py --landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
+    for option, arguments in PURSUIT_LANDSCAPES.items())
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
@@ -159,6 +192,8 @@ SOURCES = {source.name: source for source in (
     Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
            {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
     Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
+    Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
+           collect_pursuit_landscape),
 )}
 """Every results file of ``docs/data/``, by name."""
 
@@ -424,6 +459,33 @@ def knowledge_cost_block(data: dict) -> str:
     ])
 
 
+def qualifying_rows(summaries: list[dict]) -> str:
+    """One sentence: which rows of the landscapes' table qualify for an agent study (none, or each by
+    controller, features and reward)."""
+    rows = [f"{s['controller_preset']} {feature_set(s)} {reward}" for s in summaries
+            for reward, row in s["table"].items() if row is not None and qualifies(row)]
+    total = sum(row is not None for s in summaries for row in s["table"].values())
+    if not rows:
+        return f"**Qualifying rows: none of {total}.**"
+    return f"**Qualifying rows: {len(rows)} of {total}**: " + "; ".join(rows) + "."
+
+
+def pursuit_landscape_block(data: dict) -> str:
+    """The pursuit page's landscapes: oracle gain and ceilings from t = 0 and in-flight features."""
+    return "\n".join([
+        "Rewards are minus the metric (s; m s and m s² for IAE and ITAE); oracle gain and ceiling shares are mean [95 % BCa CI] over the "
+        "scenarios (ceilings cross-fitted on halves); a row qualifies with an oracle gain of at least "
+        f"{QUALIFYING_GAIN_PCT:g} % and a ceiling whose CI lies above 0. `nmpc` rows are the NMPC's best fixed "
+        "`J_i` (`pursuit_nmpc*` env configs), the others the cascade's (`pursuit*`).",
+        "",
+        combined_table(data["landscapes"]).rstrip("\n"),
+        "",
+        qualifying_rows(data["landscapes"]),
+        "",
+        made_by(data["command"], "pursuit_landscape"),
+    ])
+
+
 # ------------------------------------------------------------------ the CLI reference
 
 
@@ -479,6 +541,7 @@ BLOCKS = (
     Block(DOCS / "benchmarks.md", "bench", "bench", functools.partial(benchmark_table, name="bench")),
     Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
     Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
+    Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
