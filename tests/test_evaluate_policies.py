@@ -348,3 +348,28 @@ def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_inte
     assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | -0.02 [-0.12, +0.08] "
                        "| +0.01 [-0.09, +0.11] | 25% [15%, 35%] |")
     assert rows[1].endswith("| 100 % | — | +0.03 [-0.07, +0.13] | — |")
+
+
+def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_bandit(tmp_path, setup):
+    """``target_estimate`` shapes only the adaptive env's observation: a run trained with it is
+    evaluated together with a once-per-flight run (the env kwargs otherwise equal), each policy
+    observing as it was trained, and the evaluation's env kwargs do not carry the key."""
+    from impc_gym.cli import train
+
+    hyper = tmp_path / "ppo.yml"
+    hyper.write_text("impc_gym/FlightTimeAdaptive-v0:\n  n_steps: 8\n  batch_size: 8\n  n_epochs: 1\n")
+    env_config = tmp_path / "estimate.yml"
+    env_config.write_text("target_estimate: true\n")
+    run = tmp_path / "ppo-estimate"
+    train.main(["--agent", "ppo", "--env", policies.ADAPTIVE_ENV, "--steps", "8", "--config", str(hyper),
+                "--env-config", str(env_config), "--out", str(run), "--no-progress-bar"])
+    assert policies.observes_target_estimate(run, None)
+    assert not policies.observes_target_estimate(setup["run"], {"target_estimate": True})  # its config says
+    assert policies.resolve_env_config([str(run), str(setup["run"])], None) == {}
+    spec = tmp_path / "scenarios.json"
+    spec.write_text(json.dumps(SCENARIOS[:1]))
+    res = policy_eval.evaluate_policies([str(run), str(setup["run"])], str(spec), 0, tmp_path / "eval",
+                                        policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False,
+                                                                      progress=False, echo=False, make_plots=False))
+    rows = {r["method"]: r for r in res["rows"]}
+    assert rows["policy:ppo-estimate"]["error"] is None and rows["policy:ucb-tiny"]["error"] is None

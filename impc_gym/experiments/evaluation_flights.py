@@ -180,7 +180,7 @@ def fly_evaluation_task(task: dict) -> dict:
             rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings, reward))
         for name, path in task.get("adaptive_policies", {}).items():
             rows.append(_fly_adaptive(index, f"policy:{name}", path, scenario, settings, reward,
-                                      task.get("target_estimate", False)))
+                                      name in task.get("target_estimate_policies", ())))
         for b in BASELINES:
             rows.append(_fly(index, b, b, scenario, None, full, settings, reward))
         for role, baseline in task.get("tuned", {}).items():

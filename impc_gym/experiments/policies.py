@@ -20,6 +20,7 @@ import numpy as np
 
 from agents.foreign import foreign_config, foreign_model, is_callable_spec, load_policy
 from agents.sb3_zip import is_sb3_zip
+from impc_gym.envs.base import ENV_SPECIFIC_KEYS
 from impc_gym.envs.flight_time import FlightTimeEnv
 from impc_gym.experiments.run_config import RunConfig
 from impc_gym.utils.files import read_yaml
@@ -30,18 +31,39 @@ ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
     the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
-    env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable."""
+    env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable.
+    Keys that shape only one env's observation (:data:`~impc_gym.envs.base.ENV_SPECIFIC_KEYS`, such as
+    the adaptive env's ``target_estimate``) are neither compared nor returned: they change no scenario
+    and no controller, and each policy flies with its own (:func:`observes_target_estimate`)."""
     # a policy whose files do not state its env config (an SB3 zip, a callable, a model without config.yml)
     # takes the evaluation's
     configs = {str(run): run_config(run) for run in run_dirs}
-    trained = {run: cfg.get("env_kwargs") or {} for run, cfg in configs.items() if "env_kwargs" in cfg}
-    chosen = env_kwargs if env_kwargs is not None else next(iter(trained.values()), {})
+    trained = {run: _shared_kwargs(cfg.get("env_kwargs") or {}) for run, cfg in configs.items() if "env_kwargs" in cfg}
+    chosen = _shared_kwargs(env_kwargs) if env_kwargs is not None else next(iter(trained.values()), {})
     differ = [run for run, kw in trained.items() if kw != chosen]
     if differ:
         raise ValueError(f"--policy {', '.join(differ)}: trained with env kwargs {[trained[r] for r in differ]}, "
                          f"not the evaluation's {chosen}; evaluate runs of one env config together "
                          f"(or pass the same --env-config)")
     return dict(chosen)
+
+
+def _shared_kwargs(env_kwargs: dict) -> dict:
+    return {key: value for key, value in env_kwargs.items() if key not in ENV_SPECIFIC_KEYS}
+
+
+def observes_target_estimate(run_dir: str | os.PathLike, env_kwargs: dict | None) -> bool:
+    """Whether the adaptive policy of ``run_dir`` sees the target-estimate rows: as its run was trained
+    (its ``config.yml``'s env kwargs), or, for a policy whose files do not say, as the evaluation's
+    ``--env-config`` (``env_kwargs``) says.
+
+    Args:
+        run_dir: a ``--policy``.
+        env_kwargs: the ``--env-config``'s env kwargs, or ``None``.
+    """
+    trained = run_config(run_dir).get("env_kwargs")
+    source = trained if trained is not None else (env_kwargs or {})
+    return bool(source.get("target_estimate", False))
 
 
 

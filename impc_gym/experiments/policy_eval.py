@@ -90,6 +90,7 @@ from impc_gym.experiments.policies import (
     ADAPTIVE_ENV,
     content_hash,
     find_model,
+    observes_target_estimate,
     policy_names,
     policy_t_os,
     resolve_env_config,
@@ -126,8 +127,9 @@ class EvaluationOptions:
         progress: show a progress bar.
         echo: print the markdown report.
         make_plots: write the figures.
-        env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward``, ``target_estimate`` (an env
-            config's); ``None``: those the policies were trained with.
+        env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward`` (an env
+            config's); ``None``: those the policies were trained with. Its ``target_estimate`` applies
+            only to adaptive policies whose files do not say how they were trained.
         resume: reuse the finished tasks of an evaluation in the output folder.
         overwrite: move an evaluation in the output folder aside first.
         backend: ``"process"`` or ``"ray"`` (:class:`impc_gym.utils.parallel.Backend`).
@@ -220,8 +222,9 @@ def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: Evaluati
     common = {"fixed": fixed, "controller": family, "controller_settings": settings, "reward": reward,
               "oracle_grid": grid, "bound": options.bound, "bound_intervals": options.bound_intervals,
               "bound_budget": options.bound_budget, "tuned": tuned_baselines()}
-    if env_kwargs.get("target_estimate"):  # only then: the tasks of every other evaluation keep their keys
-        common["target_estimate"] = True
+    estimating = sorted(n for n, r in zip(names, run_dirs) if n in adaptive and observes_target_estimate(r, options.env_kwargs))
+    if estimating:  # only then: the tasks of every other evaluation keep their keys
+        common["target_estimate_policies"] = estimating
     configuration = content_hash(env_kwargs)
     models = {n: {"model": content_hash(find_model(r)), "config": content_hash(run_config(r))}
               for n, r in zip(names, run_dirs)}
