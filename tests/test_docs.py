@@ -145,3 +145,24 @@ def test_the_pursuit_landscapes_name_their_qualifying_rows():
     assert report.qualifying_rows(summaries) == "**Qualifying rows: 1 of 3**: tuned_impc t = 0 flight_time."
     summaries[0]["table"]["flight_time"] = row(8.0, 0.0)
     assert report.qualifying_rows(summaries) == "**Qualifying rows: none of 3.**"
+
+
+def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
+    """The sentences under the pursuit agents' table: a setting that does not qualify says ``t_o`` is
+    not learnable in pursuit either, whatever an agent did; one that qualifies says whether the best
+    agent learned it."""
+    def stat(mean, lo):
+        return {"mean": mean, "lo": lo, "hi": mean + 0.1}
+
+    verdict = {"oracle_gain": stat(0.1, 0.05), "oracle_gain_pct": 4.0,
+               "ceilings": {"contextual_knn": stat(0.2, -0.1)}, "qualifies": False, "best_agent": "ppo",
+               "best_agent_share": stat(0.1, -0.2), "best_agent_vs_best_fixed": stat(0.01, -0.02),
+               "beats_best_fixed": False, "learned": False}
+    text = report.verdict_sentences(verdict)
+    assert "does not qualify" in text and "(4.0 % of the best fixed mean)" in text and "`ppo`" in text
+    assert text.endswith("**`t_o` is not learnable in pursuit either**: the setting does not qualify and no agent "
+                         "beats the best fixed `t_o` with a CI above 0.")
+    verdict.update(qualifies=True)
+    assert "**No agent learned `t_o` in pursuit**" in report.verdict_sentences(verdict)
+    verdict.update(learned=True)
+    assert "**An agent learned `t_o` in pursuit**" in report.verdict_sentences(verdict)

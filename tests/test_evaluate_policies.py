@@ -350,6 +350,37 @@ def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_inte
     assert rows[1].endswith("| 100 % | — | +0.03 [-0.07, +0.13] | — |")
 
 
+def test_the_agent_verdict_credits_an_agent_only_with_half_of_a_supported_ceiling():
+    """A setting qualifies with an oracle gain of at least 5 % of the best fixed reward and a ceiling
+    whose CI lies above 0; the best agent (by mean reward, not by share) learned ``t_o`` only if it
+    then captures half of that ceiling's share with a CI above 0."""
+    def stat(mean, lo):
+        return {"mean": mean, "lo": lo, "hi": mean + 0.1}
+
+    def summary(gain, agent_share, agent_lo, ceiling_lo=0.2):
+        return {
+            "best_fixed": {"reward": stat(-2.0, -2.1)},
+            "oracle": {"reward": stat(-2.0 + gain, -2.1 + gain), "diff_vs_best_fixed": stat(gain, gain / 2)},
+            "contextual_knn": {"reward": stat(-1.9, -2.0), "oracle_gain_share": stat(0.6, ceiling_lo)},
+            "contextual_fit": {"reward": stat(-2.0, -2.1), "oracle_gain_share": stat(0.1, -0.3)},
+            "policy:best": {"reward": stat(-1.9, -2.0), "oracle_gain_share": stat(agent_share, agent_lo),
+                            "diff_vs_best_fixed": stat(0.05, agent_lo)},
+            "policy:worse": {"reward": stat(-1.95, -2.0), "oracle_gain_share": stat(0.9, 0.5),
+                             "diff_vs_best_fixed": stat(0.09, 0.04)},
+        }
+
+    verdict = evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=0.1))
+    assert verdict["oracle_gain_pct"] == pytest.approx(10.0) and verdict["qualifies"]
+    assert verdict["best_agent"] == "best" and verdict["learned"] and verdict["beats_best_fixed"]
+    assert not evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.25, agent_lo=0.1))["learned"]
+    assert not evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=-0.1))["learned"]
+    unsupported = evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=0.1, ceiling_lo=0.0))
+    assert not unsupported["qualifies"] and not unsupported["learned"]
+    small = evaluation_report.agent_verdict(summary(gain=0.08, agent_share=0.9, agent_lo=0.5))
+    assert small["oracle_gain_pct"] == pytest.approx(4.0)
+    assert not small["qualifies"] and not small["learned"] and small["beats_best_fixed"]
+
+
 def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_bandit(tmp_path, setup):
     """``target_estimate`` shapes only the adaptive env's observation: a run trained with it is
     evaluated together with a once-per-flight run (the env kwargs otherwise equal), each policy

@@ -5,6 +5,7 @@ CLI reference, rendered from the commands' own ``--help``: so no figure or optio
     python -m impc_gym.cli.report collect bench bench_nmpc baselines   # the others (sources: --help)
     python -m impc_gym.cli.report collect pursuit --pursuit-knowledge results/pursuit-knowledge
     python -m impc_gym.cli.report collect pursuit_landscape     # the four pursuit landscapes (defaults)
+    python -m impc_gym.cli.report collect pursuit_agents        # the pursuit agent study's evaluation
     python -m impc_gym.cli.report render                 # rewrite every rendered page and block
     python -m impc_gym.cli.report check                  # exit 1 if one differs from its rendering (CI's test)
 
@@ -33,6 +34,7 @@ from impc_gym.cli.train import cli as train_command
 from impc_gym.cli.tune import cli as tune_command
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
+from impc_gym.experiments.evaluation_report import AGENT_TABLE_ROWS, agent_table, agent_verdict
 from impc_gym.experiments.knowledge_cost import knowledge_cost_table
 from impc_gym.experiments.landscape import QUALIFYING_GAIN_PCT, combined_table, feature_set, qualifies
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
@@ -145,6 +147,21 @@ def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
     return {"landscapes": summaries}
 
 
+def collect_pursuit_agents(agents_dir: Path) -> dict:
+    """The pursuit page's agent study: what ``evaluate.py --policy`` in ``agents_dir`` flew and the
+    summary rows of its table (:data:`~impc_gym.experiments.evaluation_report.AGENT_TABLE_ROWS`), without
+    the per-scenario rows."""
+    path = agents_dir / "results.json"
+    result = read_json(path, "agent-study evaluation results")
+    keep = ("scenarios_spec", "seed", "n_scenarios", "env_kwargs", "controller_preset", "oracle_step", "tuning", "summary")
+    missing = [key for key in keep if key not in result]
+    if missing or not any(name.startswith("policy:") for name in result["summary"]):
+        raise ValueError(f"{path}: no {', '.join(missing) or 'policy row'}; not the results of evaluate.py --policy")
+    shown = {f"policy:{row}" for row in AGENT_TABLE_ROWS} | set(AGENT_TABLE_ROWS)
+    summary = {name: stats for name, stats in result["summary"].items() if name in shown}
+    return {"setting": agents_dir.name, **{key: result[key] for key in keep if key != "summary"}, "summary": summary}
+
+
 @dataclasses.dataclass(frozen=True)
 class Source:
     """One results file of ``docs/data/``: the command(s) that made its raw results, the ``collect``
@@ -180,6 +197,7 @@ def _landscape_out(option: str) -> str:
 PURSUIT_LANDSCAPE_COMMAND = " && ".join(
     f"python evaluate.py --landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
     for option, arguments in PURSUIT_LANDSCAPES.items())
+PURSUIT_AGENTS_COMMAND = "python studies/agent_study.py --controller tuned --sampler pursuit --reward flight_time"
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
@@ -194,6 +212,8 @@ SOURCES = {source.name: source for source in (
     Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
     Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
            collect_pursuit_landscape),
+    Source("pursuit_agents", PURSUIT_AGENTS_COMMAND, {"pursuit_agents": "results/agents/tuned-pursuit-flight_time"},
+           collect_pursuit_agents),
 )}
 """Every results file of ``docs/data/``, by name."""
 
@@ -486,6 +506,52 @@ def pursuit_landscape_block(data: dict) -> str:
     ])
 
 
+def verdict_sentences(verdict: dict) -> str:
+    """What :func:`~impc_gym.experiments.evaluation_report.agent_verdict` found, in words: whether the
+    setting qualifies (with the oracle's gain and the ceilings) and what the best agent did against it."""
+    pct = "{:.0%}"
+    ceilings = ", ".join(f"{name} {format_interval(share, pct)}" for name, share in verdict["ceilings"].items())
+    gain_pct = "—" if verdict["oracle_gain_pct"] is None else f"{verdict['oracle_gain_pct']:.1f}"
+    setting = (f"The oracle's gain over the best fixed `t_o` is {format_interval(verdict['oracle_gain'], '{:+.3f}')} s "
+               f"({gain_pct} % of the best fixed mean); the full-information ceilings capture {ceilings} of it, so the "
+               f"setting {'qualifies' if verdict['qualifies'] else 'does not qualify'} ({QUALIFYING_GAIN_PCT:g} % and a "
+               "ceiling's CI above 0).")
+    if verdict["best_agent"] is None:
+        return setting
+    agent = (f"The best agent, `{verdict['best_agent']}`, differs from the best fixed `t_o` by "
+             f"{format_interval(verdict['best_agent_vs_best_fixed'], '{:+.3f}')} s and captures "
+             f"{format_interval(verdict['best_agent_share'], pct)} of the oracle's gain.")
+    if verdict["learned"]:
+        conclusion = "**An agent learned `t_o` in pursuit**: it captures at least half of a ceiling's share, its CI above 0."
+    elif verdict["qualifies"]:
+        conclusion = ("**No agent learned `t_o` in pursuit**: the best captures less than half of the ceiling's share, "
+                      "or its CI reaches 0.")
+    else:
+        beaten = ("one beats the best fixed `t_o` with a CI above 0, by less than a qualifying gain"
+                  if verdict["beats_best_fixed"] else "no agent beats the best fixed `t_o` with a CI above 0")
+        conclusion = f"**`t_o` is not learnable in pursuit either**: the setting does not qualify and {beaten}."
+    return " ".join([setting, agent, conclusion])
+
+
+def pursuit_agents_block(data: dict) -> str:
+    """The pursuit page's agent study: the agents against the best fixed ``t_o``, the oracle and the
+    baselines on the held-out scenarios, and what that says about learning ``t_o`` there."""
+    tuning = data["tuning"]
+    return "\n".join([
+        f"**{data['scenarios_spec']}, seed {data['seed']}** ({data['n_scenarios']} held-out scenarios of the `pursuit` "
+        f"sampler; the best fixed `t_o` of `{data['controller_preset']}` chosen on the tuning set {tuning['set']}; the "
+        f"oracle on a {data['oracle_step']:g}-s grid). The reward is minus the first crossing (s; a flight that never "
+        "reaches is scored as the reward defines). Mean [95 % BCa CI]; every difference is paired per scenario; "
+        "rows `…:tuned` are the fair protocol's baselines, `mpc`, `lqr` and `nmpc` the shared weights':",
+        "",
+        agent_table({data["setting"]: data}),
+        "",
+        verdict_sentences(agent_verdict(data["summary"])),
+        "",
+        made_by(data["command"], "pursuit_agents"),
+    ])
+
+
 # ------------------------------------------------------------------ the CLI reference
 
 
@@ -542,6 +608,7 @@ BLOCKS = (
     Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
     Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
     Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
+    Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents", pursuit_agents_block),
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),

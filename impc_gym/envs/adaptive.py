@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate
 from impc_gym.envs.render import flight_frame
 from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
@@ -184,10 +184,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, target_estimate: bool = False,
                  **kwargs: Any):
         check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ADAPTIVE_KWARGS)
-        if not isinstance(target_estimate, (bool, np.bool_)):
-            raise ValueError(f"target_estimate must be true or false, got {type(target_estimate).__name__} "
-                             f"{target_estimate!r}")
-        self.target_estimate = bool(target_estimate)
+        self.target_estimate = check_target_estimate(target_estimate)
         super().__init__(**kwargs)
         if self.action_kind != "t_o":
             raise ValueError(f"impc_gym/FlightTimeAdaptive-v0: action must be 't_o', got {self.action_kind!r} "

@@ -138,8 +138,7 @@ def check_env_config(data: Any, source: str) -> dict:
             check_reward(data["reward"])
         if "action" in data:
             check_action(data["action"])
-        if not isinstance(data.get("target_estimate", False), bool):
-            raise ValueError(f"target_estimate must be true or false, got {data['target_estimate']!r}")
+        check_target_estimate(data.get("target_estimate", False))
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     return data
@@ -150,6 +149,14 @@ def check_action(action: object) -> str:
     if not isinstance(action, str) or action not in ACTIONS:
         raise ValueError(f"action must be one of {list(ACTIONS)}, got {action!r}")
     return action
+
+
+def check_target_estimate(value: object) -> bool:
+    """``value`` as a ``bool`` when it is one (Python's or NumPy's, as a vectorised env passes it);
+    ``ValueError`` otherwise, so that a YAML string such as ``"no"`` is not taken as true."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"target_estimate must be true or false, got {type(value).__name__} {value!r}")
+    return bool(value)
 
 
 def check_env_kwargs(env_name: str, kwargs: dict, own: tuple[str, ...] = ()) -> None:

@@ -25,6 +25,7 @@ from impc_gym.experiments.baselines import (
 from impc_gym.experiments.contextual import CEILINGS
 from impc_gym.experiments.curves import plot_learning_curves
 from impc_gym.experiments.evaluation_flights import TUNED
+from impc_gym.experiments.landscape import qualifies
 from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.progress import save_figure
@@ -140,10 +141,17 @@ def markdown_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+TUNED_METHODS = tuple(f"{role}:{TUNED}" for role in ROLES)
+"""The tuned protocol's baselines (:mod:`impc_gym.experiments.baselines`), flown on every evaluation scenario."""
 AGENT_TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
-                    "oracle", "mpc", "lqr", "nmpc")
+                    "oracle", "mpc", "lqr", "nmpc", *TUNED_METHODS)
 """The rows of :func:`agent_table`: the agent study's run folders (``policy:<name>`` rows), the
-full-information fits, the fixed rivals and the baselines, each shown when the evaluation has it."""
+full-information fits, the fixed rivals and the baselines of both protocols, each shown when the
+evaluation has it."""
+AGENT_SUCCESS_SHARE = 0.5
+"""The part of a full-information ceiling's share of the oracle's gain that the best agent must
+capture, with its own share's CI above 0, for ``t_o`` to count as learned: half, so that an agent
+is credited only with a gain of the size the ceiling says is there, not with any sliver above 0."""
 
 
 def agent_table(evaluations: dict[str, dict]) -> str:
@@ -167,6 +175,46 @@ def agent_table(evaluations: dict[str, dict]) -> str:
                          f"{format_interval(stats.get('diff_vs_mpc'), '{:+.2f}')} | "
                          f"{format_interval(stats.get('oracle_gain_share'), '{:.0%}')} |")
     return "\n".join(lines)
+
+
+def agent_verdict(summary: dict) -> dict:
+    """Whether an agent-study evaluation's setting is worth learning and whether an agent learned it.
+
+    The setting qualifies as a landscape row does (:func:`impc_gym.experiments.landscape.qualifies`):
+    the oracle's paired gain over the best fixed ``t_o`` is at least
+    :data:`~impc_gym.experiments.landscape.QUALIFYING_GAIN_PCT` % of the best fixed mean reward's
+    magnitude and a full-information ceiling's share of it has a CI above 0. The best agent
+    is the ``policy:`` row of the highest mean reward; it learned ``t_o`` when the setting qualifies
+    and the agent captures at least :data:`AGENT_SUCCESS_SHARE` of the largest such ceiling's share,
+    its own share's CI above 0. It beats the best fixed ``t_o`` when its paired difference's CI lies
+    above 0, which an agent may do on a setting that does not qualify.
+
+    Args:
+        summary: an evaluation's ``summary`` (:func:`summarize`), with its ``best_fixed`` and
+            ``oracle`` rows.
+
+    Returns:
+        ``{"oracle_gain", "oracle_gain_pct", "ceilings": {name: share}, "qualifies", "best_agent",
+        "best_agent_share", "best_agent_vs_best_fixed", "beats_best_fixed", "learned"}``; the
+        agent's entries are ``None`` without a ``policy:`` row.
+    """
+    gain = summary["oracle"]["diff_vs_best_fixed"]
+    best_fixed = summary["best_fixed"]["reward"]["mean"]
+    gain_pct = 100.0 * gain["mean"] / abs(best_fixed) if best_fixed else None
+    ceilings = {name: summary[name].get("oracle_gain_share") for name in CEILINGS if name in summary}
+    row = {"oracle_gain_pct": gain_pct, "ceilings": {name: {"share": share} for name, share in ceilings.items()}}
+    setting_qualifies = qualifies(row)
+    agents = [name for name in summary if name.startswith("policy:")]
+    best = max(agents, key=lambda name: summary[name]["reward"]["mean"], default=None)
+    share = summary[best].get("oracle_gain_share") if best else None
+    versus = summary[best].get("diff_vs_best_fixed") if best else None
+    supported = [c["mean"] for c in ceilings.values() if c and c.get("lo") is not None and c["lo"] > 0]
+    learned = bool(setting_qualifies and share and share.get("lo") is not None and share["lo"] > 0
+                   and share["mean"] >= AGENT_SUCCESS_SHARE * max(supported))
+    return {"oracle_gain": gain, "oracle_gain_pct": gain_pct, "ceilings": ceilings, "qualifies": setting_qualifies,
+            "best_agent": best and best.removeprefix("policy:"), "best_agent_share": share,
+            "best_agent_vs_best_fixed": versus,
+            "beats_best_fixed": bool(versus and versus.get("lo") is not None and versus["lo"] > 0), "learned": learned}
 
 
 def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], run_dirs: list[str]) -> list[str]:

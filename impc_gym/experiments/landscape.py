@@ -60,7 +60,7 @@ from scipy.stats import spearmanr
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE, flight_observation
-from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
+from impc_gym.envs.base import check_target_estimate, resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
@@ -408,11 +408,12 @@ def switch_options(switch_at: float | None, env_kwargs: dict) -> dict:
     ``t_o_range`` and its ``target_estimate`` (``ValueError`` unless a bool)."""
     if switch_at is None:
         return {}
-    estimate = env_kwargs.get("target_estimate", False)
-    if not isinstance(estimate, (bool, np.bool_)):
-        raise ValueError(f"env kwargs: target_estimate must be true or false, got {estimate!r}")
+    try:
+        estimate = check_target_estimate(env_kwargs.get("target_estimate", False))
+    except ValueError as error:
+        raise ValueError(f"env kwargs: {error}") from None
     t_o_range = [float(v) for v in env_kwargs.get("t_o_range") or T_O_RANGE]
-    return {"switch_at": switch_at, "t_o_range": t_o_range, "target_estimate": bool(estimate)}
+    return {"switch_at": switch_at, "t_o_range": t_o_range, "target_estimate": estimate}
 
 
 def switch_meta(switch_at: float, base_t_o: float, target_estimate: bool, kept: list[dict]) -> dict:

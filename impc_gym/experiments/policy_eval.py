@@ -67,17 +67,17 @@ import numpy as np
 from impc_gym import seeding
 from impc_gym.controllers.cascade.settings import MPCSettings, preset_name
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
-from impc_gym.experiments.baselines import ROLE_LABELS, ROLES
+from impc_gym.experiments.baselines import ROLE_LABELS
 from impc_gym.experiments.contextual import CEILINGS, contextual_fits
 from impc_gym.experiments.evaluation_flights import (
     BASELINES,
-    TUNED,
     fly_evaluation_task,
     lost_task,
     reusable,
     tuned_baselines,
 )
 from impc_gym.experiments.evaluation_report import (
+    TUNED_METHODS,
     markdown_table,
     plots,
     protocol_comparison,
@@ -108,8 +108,6 @@ from impc_gym.utils.parallel import Backend, import_ray
 DEFAULT_TUNING = 50
 DEFAULT_BOUND_INTERVALS = 30
 DEFAULT_BOUND_BUDGET = 4.0
-TUNED_METHODS = tuple(f"{role}:{TUNED}" for role in ROLES)
-"""The tuned protocol's baselines (:mod:`impc_gym.experiments.baselines`), flown on every evaluation scenario."""
 
 
 @dataclasses.dataclass(frozen=True)
