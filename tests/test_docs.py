@@ -157,12 +157,16 @@ def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
     verdict = {"oracle_gain": stat(0.1, 0.05), "oracle_gain_pct": 4.0,
                "ceilings": {"contextual_knn": stat(0.2, -0.1)}, "qualifies": False, "best_agent": "ppo",
                "best_agent_share": stat(0.1, -0.2), "best_agent_vs_best_fixed": stat(0.01, -0.02),
-               "beats_best_fixed": False, "learned": False}
+               "beat_best_fixed": [], "learned": False}
     text = report.verdict_sentences(verdict)
     assert "does not qualify" in text and "(4.0 % of the best fixed mean)" in text and "`ppo`" in text
-    assert text.endswith("**`t_o` is not learnable in pursuit either**: the setting does not qualify and no agent "
+    assert text.endswith("**`t_o` is not learnable in pursuit either**: the setting does not qualify, and no agent "
                          "beats the best fixed `t_o` with a CI above 0.")
-    verdict.update(qualifies=True)
-    assert "**No agent learned `t_o` in pursuit**" in report.verdict_sentences(verdict)
+    verdict.update(qualifies=True, beat_best_fixed=["linucb"])
+    assert report.verdict_sentences(verdict).endswith(
+        "**No agent learned `t_o` in pursuit**: its share's CI reaches 0, and `linucb` beat the best fixed `t_o` with a "
+        "CI above 0.")
+    verdict.update(best_agent_share=stat(0.1, 0.05))
+    assert "its share is less than half of the ceiling's" in report.verdict_sentences(verdict)
     verdict.update(learned=True)
     assert "**An agent learned `t_o` in pursuit**" in report.verdict_sentences(verdict)

@@ -371,14 +371,15 @@ def test_the_agent_verdict_credits_an_agent_only_with_half_of_a_supported_ceilin
 
     verdict = evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=0.1))
     assert verdict["oracle_gain_pct"] == pytest.approx(10.0) and verdict["qualifies"]
-    assert verdict["best_agent"] == "best" and verdict["learned"] and verdict["beats_best_fixed"]
+    assert verdict["best_agent"] == "best" and verdict["learned"] and verdict["beat_best_fixed"] == ["best", "worse"]
     assert not evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.25, agent_lo=0.1))["learned"]
     assert not evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=-0.1))["learned"]
     unsupported = evaluation_report.agent_verdict(summary(gain=0.2, agent_share=0.35, agent_lo=0.1, ceiling_lo=0.0))
     assert not unsupported["qualifies"] and not unsupported["learned"]
     small = evaluation_report.agent_verdict(summary(gain=0.08, agent_share=0.9, agent_lo=0.5))
     assert small["oracle_gain_pct"] == pytest.approx(4.0)
-    assert not small["qualifies"] and not small["learned"] and small["beats_best_fixed"]
+    assert not small["qualifies"] and not small["learned"]
+    assert evaluation_report.agent_verdict(summary(gain=0.08, agent_share=0.9, agent_lo=-0.1))["beat_best_fixed"] == ["worse"]
 
 
 def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_bandit(tmp_path, setup):

@@ -24,6 +24,7 @@ from impc_gym.experiments.landscape import (
     ceiling,
     ceiling_features,
     combined_table,
+    controller_label,
     fly_switching,
     interior_extrema,
     switch_meta,
@@ -332,3 +333,14 @@ def test_landscape_command(tmp_path, capsys):
     with pytest.raises(SystemExit):  # the schedule's alpha and q_i cannot change midway
         evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--landscape-action", "schedule"])
     assert "switch_at needs the t_o action" in capsys.readouterr().err
+
+
+def test_the_combined_table_names_the_env_configs_preset_beside_the_structural_one():
+    """A landscape of the fair protocol's best fixed ``J_i`` reads ``tuned (tuned_impc)``: the cascade's
+    structural preset alone would not say that the tuned weights, ``alpha`` and ``q_i`` flew."""
+    assert controller_label({"controller_preset": "tuned", "env_kwargs": {"controller_settings": {"preset": "tuned_impc"}}}) \
+        == "tuned (tuned_impc)"
+    assert controller_label({"controller_preset": "damped", "env_kwargs": {}}) == "damped"
+    assert controller_label({"controller_preset": "paper_literal",
+                             "env_kwargs": {"controller_settings": {"preset": "paper_literal", "alpha": 2.0}}}) \
+        == "paper_literal"

@@ -36,7 +36,13 @@ from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
 from impc_gym.experiments.evaluation_report import AGENT_TABLE_ROWS, agent_table, agent_verdict
 from impc_gym.experiments.knowledge_cost import knowledge_cost_table
-from impc_gym.experiments.landscape import QUALIFYING_GAIN_PCT, combined_table, feature_set, qualifies
+from impc_gym.experiments.landscape import (
+    QUALIFYING_GAIN_PCT,
+    combined_table,
+    controller_label,
+    feature_set,
+    qualifies,
+)
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
 from impc_gym.experiments.stats import format_interval
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
@@ -521,15 +527,18 @@ def verdict_sentences(verdict: dict) -> str:
     agent = (f"The best agent, `{verdict['best_agent']}`, differs from the best fixed `t_o` by "
              f"{format_interval(verdict['best_agent_vs_best_fixed'], '{:+.3f}')} s and captures "
              f"{format_interval(verdict['best_agent_share'], pct)} of the oracle's gain.")
+    beat = ", ".join(f"`{name}`" for name in verdict["beat_best_fixed"])
+    beaten = f"{beat} beat the best fixed `t_o` with a CI above 0" if beat else \
+        "no agent beats the best fixed `t_o` with a CI above 0"
+    share = verdict["best_agent_share"]
     if verdict["learned"]:
         conclusion = "**An agent learned `t_o` in pursuit**: it captures at least half of a ceiling's share, its CI above 0."
     elif verdict["qualifies"]:
-        conclusion = ("**No agent learned `t_o` in pursuit**: the best captures less than half of the ceiling's share, "
-                      "or its CI reaches 0.")
+        why = ("its share's CI reaches 0" if share is None or share.get("lo") is None or share["lo"] <= 0
+               else "its share is less than half of the ceiling's")
+        conclusion = f"**No agent learned `t_o` in pursuit**: {why}, and {beaten}."
     else:
-        beaten = ("one beats the best fixed `t_o` with a CI above 0, by less than a qualifying gain"
-                  if verdict["beats_best_fixed"] else "no agent beats the best fixed `t_o` with a CI above 0")
-        conclusion = f"**`t_o` is not learnable in pursuit either**: the setting does not qualify and {beaten}."
+        conclusion = f"**`t_o` is not learnable in pursuit either**: the setting does not qualify, and {beaten}."
     return " ".join([setting, agent, conclusion])
 
 
@@ -539,10 +548,11 @@ def pursuit_agents_block(data: dict) -> str:
     tuning = data["tuning"]
     return "\n".join([
         f"**{data['scenarios_spec']}, seed {data['seed']}** ({data['n_scenarios']} held-out scenarios of the `pursuit` "
-        f"sampler; the best fixed `t_o` of `{data['controller_preset']}` chosen on the tuning set {tuning['set']}; the "
+        f"sampler; the best fixed `t_o` of `{controller_label(data)}` chosen on the tuning set {tuning['set']}; the "
         f"oracle on a {data['oracle_step']:g}-s grid). The reward is minus the first crossing (s; a flight that never "
         "reaches is scored as the reward defines). Mean [95 % BCa CI]; every difference is paired per scenario; "
-        "rows `…:tuned` are the fair protocol's baselines, `mpc`, `lqr` and `nmpc` the shared weights':",
+        "rows `…:tuned` are the fair protocol's baselines; `lqr` and `mpc` fly the env config's cascade settings (its "
+        "MPC is the tuned MPC), `nmpc` the NMPC's defaults:",
         "",
         agent_table({data["setting"]: data}),
         "",

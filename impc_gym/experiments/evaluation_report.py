@@ -186,8 +186,8 @@ def agent_verdict(summary: dict) -> dict:
     magnitude and a full-information ceiling's share of it has a CI above 0. The best agent
     is the ``policy:`` row of the highest mean reward; it learned ``t_o`` when the setting qualifies
     and the agent captures at least :data:`AGENT_SUCCESS_SHARE` of the largest such ceiling's share,
-    its own share's CI above 0. It beats the best fixed ``t_o`` when its paired difference's CI lies
-    above 0, which an agent may do on a setting that does not qualify.
+    its own share's CI above 0. An agent beats the best fixed ``t_o`` when its paired difference's CI
+    lies above 0, which it may do on a setting that does not qualify.
 
     Args:
         summary: an evaluation's ``summary`` (:func:`summarize`), with its ``best_fixed`` and
@@ -195,8 +195,8 @@ def agent_verdict(summary: dict) -> dict:
 
     Returns:
         ``{"oracle_gain", "oracle_gain_pct", "ceilings": {name: share}, "qualifies", "best_agent",
-        "best_agent_share", "best_agent_vs_best_fixed", "beats_best_fixed", "learned"}``; the
-        agent's entries are ``None`` without a ``policy:`` row.
+        "best_agent_share", "best_agent_vs_best_fixed", "beat_best_fixed" (the agents that do),
+        "learned"}``; the best agent's entries are ``None`` without a ``policy:`` row.
     """
     gain = summary["oracle"]["diff_vs_best_fixed"]
     best_fixed = summary["best_fixed"]["reward"]["mean"]
@@ -211,10 +211,12 @@ def agent_verdict(summary: dict) -> dict:
     supported = [c["mean"] for c in ceilings.values() if c and c.get("lo") is not None and c["lo"] > 0]
     learned = bool(setting_qualifies and share and share.get("lo") is not None and share["lo"] > 0
                    and share["mean"] >= AGENT_SUCCESS_SHARE * max(supported))
+    beat = [name.removeprefix("policy:") for name in agents
+            if (summary[name].get("diff_vs_best_fixed") or {}).get("lo") is not None
+            and summary[name]["diff_vs_best_fixed"]["lo"] > 0]
     return {"oracle_gain": gain, "oracle_gain_pct": gain_pct, "ceilings": ceilings, "qualifies": setting_qualifies,
             "best_agent": best and best.removeprefix("policy:"), "best_agent_share": share,
-            "best_agent_vs_best_fixed": versus,
-            "beats_best_fixed": bool(versus and versus.get("lo") is not None and versus["lo"] > 0), "learned": learned}
+            "best_agent_vs_best_fixed": versus, "beat_best_fixed": beat, "learned": learned}
 
 
 def plots(out: Path, rows: list[dict], methods: list[str], policies: list[str], run_dirs: list[str]) -> list[str]:

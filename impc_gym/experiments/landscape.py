@@ -601,6 +601,16 @@ def qualifies(row: dict) -> bool:
     return (row["oracle_gain_pct"] or 0.0) >= QUALIFYING_GAIN_PCT and any(s["lo"] > 0 for s in shares)
 
 
+def controller_label(summary: dict) -> str:
+    """The controller of a landscape's ``summary.json`` for a table: the cascade's structural preset
+    (or ``nmpc``), and the env config's named preset where it names another (``tuned (tuned_impc)``),
+    since the structural preset alone does not say which weights, ``alpha`` and ``q_i`` flew."""
+    settings = (summary.get("env_kwargs") or {}).get("controller_settings")
+    named = settings.get("preset") if isinstance(settings, dict) else None
+    base = summary["controller_preset"]
+    return base if named in (None, base) else f"{base} ({named})"
+
+
 def combined_table(summaries: list[dict]) -> str:
     """One markdown table of several landscapes' ``summary.json`` (controller x sampler x reward)."""
     lines = ["| controller | sampler | action | features | N | reward | best fixed | best fixed - MPC [CI] | oracle gain [CI] "
@@ -613,7 +623,7 @@ def combined_table(summaries: list[dict]) -> str:
                 continue
             extrema = f"{row['two_or_more_extrema']:.0%}" if "two_or_more_extrema" in row else "—"
             lines.append("| " + " | ".join([
-                s["controller_preset"], sampler, s["action"], feature_set(s), str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
+                controller_label(s), sampler, s["action"], feature_set(s), str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
                 format_interval(row["best_fixed_vs_mpc"], SIGNED), format_interval(row["oracle_gain"], SIGNED), f"{row['oracle_gain_pct']:.1f}", extrema,
                 *(format_interval(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
     return "\n".join(lines) + "\n"
