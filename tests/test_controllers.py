@@ -20,7 +20,7 @@ from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
+from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.simulation import run_flight
 
 P = QuadrotorParams()
@@ -180,7 +180,7 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
         d_fast, _ = fast["altitude"].solve(par, lo, hi, np.zeros(n_alt))
         d_ref, _ = ipopt["altitude"].solve(par, lo, hi, np.zeros(n_alt))
         assert abs(d_fast[0] - d_ref[0]) < 1e-4 * P.u_max
-        par, lo, hi, collective, feedforward, _ = fn["inner_setup"](z_inner)
+        par, lo, hi, collective, feedforward, *_ = fn["inner_setup"](z_inner)
         d_fast, _ = fast["attitude"].solve(par, lo, hi, np.zeros(3))
         d_ref, _ = ipopt["attitude"].solve(par, lo, hi, np.zeros(3))
         u_prev = z_inner[pr.inner_layout.slices["u_prev"]]
@@ -209,10 +209,10 @@ def test_a_failing_solver_never_raises_and_the_log_counts_it(monkeypatch):
     real_inner, real_outer = controller._solve_inner, controller._solve_outer
     calls = {"inner": 0, "outer": 0}
 
-    def flaky_inner(z):
+    def flaky_inner(z, warm=None):
         calls["inner"] += 1
-        u, d, step, estimate = real_inner(z)
-        return (np.full_like(u, np.nan), d, step, estimate) if calls["inner"] % 7 == 0 else (u, d, step, estimate)
+        solve = real_inner(z, warm)
+        return solve._replace(u=np.full_like(solve.u, np.nan)) if calls["inner"] % 7 == 0 else solve
 
     def flaky_outer(z):
         calls["outer"] += 1
@@ -320,3 +320,30 @@ def test_offset_free_tracking_of_fast_circles_under_mass_and_wind_mismatch(targe
     assert error.max() <= 0.003  # steady error at most 3 mm: the 1-cm metric measures arrival
     assert controller.mass_scale_estimate == pytest.approx(mass_scale, rel=0.02)
     np.testing.assert_allclose(controller.force_estimate[:2], wind[:2], atol=0.03)
+
+
+# A manoeuvring target whose trajectory is known (the pursuit sampler's scenario 151 of random:200, seed
+# 2026, as its trajectory twin): 2.8 m off at 2.3 m/s, its acceleration jumping by 0.18 m/s^2 at 0.084 s.
+EARLY_JUMP = {"target": {"kind": "manoeuvre", "start": [1.705558776364618, 2.2049410088020176, 1.933177355095049],
+                         "velocity": [2.080684582273044, -1.0744819059324964], "jump_rate": 0.28879779418481555,
+                         "max_accel": 1.0558618648842233, "max_speed": 7.0, "seed": 7112677132320786352, "horizon": 12.0},
+              "mass_scale": 0.9141068647548785, "wind": [0.28865359314578215, -0.17840434426698468, 0.0], "duration": 3.0}
+
+
+def test_a_known_acceleration_jump_does_not_tumble_the_cascade():
+    # The jump makes the attitude feed-forward an impulse of several times the rotors' range; carried
+    # over as relative decisions, the warm start after it stalled the attitude solver where its
+    # Euler-angle model is singular, the inputs repeated and the vehicle tumbled 0.26 s in.
+    target = as_scenario(EARLY_JUMP).target
+    assert 0 < target.jumps()[0][0] < 0.1
+    controller = make_controller("mpc")
+    log = run_flight(EARLY_JUMP, controller)
+    assert not log.crashed and log.reached
+    assert np.abs(log.states[:, 3:5]).max() < controller.settings.max_tilt + 0.2
+
+
+def test_a_hover_needs_no_restart_and_holds():
+    controller = make_controller("mpc")
+    log = run_flight({"target": {"kind": "point", "position": [0.0, 0.0, 0.0]}, "duration": 2.0}, controller)
+    assert controller.stats.restarts == 0 and controller.stats.failures == 0
+    assert np.abs(log.states[:, 0:3]).max() < 1e-3

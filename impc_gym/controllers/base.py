@@ -31,6 +31,9 @@ class SolverStats:
     """Control steps whose optimisation failed (non-finite or an exception) and used the fallback."""
     unconverged: int = 0
     """Control steps whose solution was applied although the solver had not met its tolerance."""
+    restarts: int = 0
+    """Control steps whose solve stalled and was solved again from other starts (the cascade's
+    attitude MPC, where its Euler-angle model is singular)."""
 
 
 class Controller(ABC):

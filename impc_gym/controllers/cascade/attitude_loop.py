@@ -9,6 +9,9 @@ from (:mod:`impc_gym.controllers.cascade.identification`); the whole cascade
 
 from __future__ import annotations
 
+import itertools
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
@@ -20,6 +23,42 @@ from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
 
+ACCELERATION_JUMP = 0.05
+"""Second difference of the target's acceleration (m/s^2) beyond which the attitude feed-forward is an
+impulse (:meth:`~impc_gym.controllers.cascade.problem.CascadeProblems.acceleration_jump`). The reason for
+the value: the impulse grows with the jump, about 17 rotor rate limits per m/s^2, so a smaller jump
+moves the feed-forward by less than one rate limit; the sampler's smooth targets stay 25 times below."""
+
+STALLED_COST = 1e6
+"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason
+for the value: a prediction whose angles stay within half a turn of the reference costs at most about
+2e3 (18 stages, three axes, weights 1, errors up to pi); beyond 1e6 the predicted pitch has passed
+90 degrees within the horizon, the model's rates blow up there (costs of 1e9 to 1e114 were measured)
+and Gauss-Newton steps shrink to nothing far from any minimum."""
+
+
+class InnerSolve(NamedTuple):
+    """One solve of the inner step (:meth:`AttitudeLoop._solve_inner`)."""
+
+    u: np.ndarray
+    """Rotor inputs."""
+    decisions: np.ndarray
+    """Attitude decisions: differentials relative to ``feedforward``."""
+    step: float
+    """The solver's last step, normalised input units."""
+    estimate: np.ndarray
+    """The observer's updated estimate."""
+    feedforward: np.ndarray
+    """The torque feed-forward of the first stage, rotor input units."""
+    impulse: bool
+    """The feed-forward is an impulse of a target acceleration jump (:data:`ACCELERATION_JUMP`)."""
+    cost: float
+    """The attitude cost of ``decisions``."""
+    lo: np.ndarray
+    """Lower bounds of the decisions."""
+    hi: np.ndarray
+    """Upper bounds of the decisions."""
+
 
 class AttitudeLoop(Controller):
     """Observer, attitude MPC and mixer of the cascade of ``settings``, flying held outer moves.
@@ -28,6 +67,19 @@ class AttitudeLoop(Controller):
     built once per :class:`MPCSettings` structure and compiled to C as one function. A non-finite
     solution is a failure: the previous input is kept and ``stats.failures`` counts it; a finite one
     whose last step exceeds ``convergence_tol`` is applied and ``stats.unconverged`` counts it.
+
+    The attitude decisions are differentials relative to the torque feed-forward, and each solve is
+    warm-started from the previous one. Two safeguards act only where that warm start misleads the
+    local solver, so smooth references whose solves stay sane fly exactly as without them:
+
+    * where a known target's acceleration jumps, its reference tilt steps and the feed-forward (the
+      torque of the tilt's second difference) is an impulse of one step, several times the rotors'
+      range; decisions relative to it, carried over to the next step relative to a feed-forward
+      without it, would stand for a differential nobody asked for. Across an impulse the warm start
+      is therefore the previous differentials re-expressed on the new feed-forward
+      (:meth:`_solve_inner`).
+    * a solve that stalled where the Euler-angle model is singular is solved again from other
+      starts (:meth:`_safeguarded_solve`).
 
     Args:
         params: the nominal quadrotor.
@@ -63,6 +115,8 @@ class AttitudeLoop(Controller):
 
     def _reset_memory(self) -> None:
         self._warm_attitude = np.zeros(self.problems.n_dec["attitude"])
+        self._feedforward = np.zeros(self.problems.n_dec["attitude"])  # what the warm start is relative to
+        self._feedforward_impulse = False
         self._held = np.zeros(3)  # roll, pitch and collective corrections of the outer MPCs' first moves
         self._estimate = initial_estimate()
         self._x_prev = np.zeros(12)
@@ -87,24 +141,61 @@ class AttitudeLoop(Controller):
         if which != "inner":
             raise ValueError(f"the attitude loop has an inner step only, not {which!r}")
         pr, fn = self.problems, self.problems.step_functions
-        z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", pr.n_dec["attitude"])
-        par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
-        d_att, last_step, _ = self.solvers["attitude"].function(warm, par, lo, hi)
+        n = pr.n_dec["attitude"]
+        z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", n)
+        previous, previous_impulse = ca.MX.sym("previous_feedforward", n), ca.MX.sym("previous_impulse")
+        carried = ca.MX.sym("carried")
+        par, lo, hi, collective, feedforward, estimate, acceleration_jump = fn["inner_setup"](z)
+        # The decisions are relative to the feed-forward. Where it is an impulse now or was one in the
+        # previous step, the carried-over decisions are re-expressed as the differentials they were.
+        impulse = acceleration_jump > ACCELERATION_JUMP
+        shift = ca.logic_and(ca.logic_and(z[pr.inner_layout.slices["observe"]] > 0, carried > 0),
+                             ca.logic_or(impulse, previous_impulse > 0))
+        start = ca.if_else(shift, warm + previous - feedforward, warm, True)
+        d_att, last_step, _ = self.solvers["attitude"].function(start, par, lo, hi)
         u = fn["mix"](z[pr.inner_layout.slices["u_prev"]], collective, feedforward + d_att[:3])
-        return ca.Function("cascade_inner_step", [z, warm], [u, d_att, last_step, estimate])
+        cost = pr.attitude.cost(d_att, par)
+        return ca.Function("cascade_inner_step", [z, warm, previous, previous_impulse, carried],
+                           [u, d_att, last_step, estimate, feedforward, impulse, cost, lo, hi])
 
     def _inner_buffer(self) -> np.ndarray:
         """Where the packed inner input is written: straight into the compiled step's input."""
         return self._fused_step("inner").inputs[0]
 
-    def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Observer, attitude problem and mixer; returns input, decisions, last step, estimate."""
+    def _solve_inner(self, z: np.ndarray, warm: np.ndarray | None = None) -> InnerSolve:
+        """Observer, attitude problem and mixer, from the previous decisions (carried over across a
+        feed-forward impulse as the differentials they were) or, when given, from ``warm``."""
         step_fn = self._fused_step("inner")
         if z is not step_fn.inputs[0]:
             step_fn.inputs[0][:] = z
-        step_fn.inputs[1][:] = self._warm_attitude
-        u, d_att, step, estimate = step_fn.evaluate()
-        return u.copy(), d_att.copy(), float(step[0]), estimate.copy()
+        step_fn.inputs[1][:] = self._warm_attitude if warm is None else warm
+        step_fn.inputs[2][:] = self._feedforward
+        step_fn.inputs[3][:] = float(self._feedforward_impulse)
+        step_fn.inputs[4][:] = float(warm is None)
+        u, d_att, step, estimate, feedforward, impulse, cost, lo, hi = (a.copy() for a in step_fn.evaluate())
+        return InnerSolve(u, d_att, float(step[0]), estimate, feedforward, bool(impulse[0] > 0), float(cost[0]), lo, hi)
+
+    def _safeguarded_solve(self, z: np.ndarray) -> InnerSolve:
+        """:meth:`_solve_inner`; a solve that stalled where the Euler-angle model is singular
+        (:data:`STALLED_COST`) is solved again from the feed-forward (zero decisions) and from each
+        corner of the decisions' box, and the cheapest kept (``stats.restarts`` counts it).
+
+        Why: the attitude MPC's one move is held over its horizon, so from a fast tilt rate near the
+        tilt cone its prediction can pass 90 degrees of pitch; there the local solver stops on
+        nothing (its steps vanish) and every later warm start inherits the stall, the inputs repeat
+        and the vehicle tumbles. The cheapest start is where the rotors brake hardest, and a solve
+        from it reaches sane costs again.
+        """
+        solve = self._solve_inner(z)
+        if solve.cost < STALLED_COST:
+            return solve
+        self.stats.restarts += 1
+        corners = itertools.product(*zip(solve.lo, solve.hi))
+        for start in (np.zeros_like(solve.decisions), *(np.array(corner) for corner in corners)):
+            other = self._solve_inner(z, start)
+            if other.cost < solve.cost:
+                solve = other
+        return solve
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         return self.compute_inner(t, x)
@@ -124,11 +215,13 @@ class AttitudeLoop(Controller):
         pr.inner_inputs(self._inner_z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0),
                         self._inner_table, self._held)
         self._calls += 1
-        u, decisions, step, estimate = self._solve_inner(self._inner_z)
+        solve = self._safeguarded_solve(self._inner_z)
+        u, decisions, step, estimate = solve.u, solve.decisions, solve.step, solve.estimate
         self.stats.steps += 1
         if all_finite(u, decisions, estimate):
             self.u_prev = u
             self._warm_attitude = decisions
+            self._feedforward, self._feedforward_impulse = solve.feedforward, solve.impulse
             self._estimate = estimate
             self.stats.unconverged += int(step > self.settings.convergence_tol)
         else:

@@ -429,6 +429,20 @@ class CascadeProblems:
                          *self.multipliers(v, h, impc=s.impc_on_attitude, steps=n))
         return par, lo, hi, ffs
 
+    def acceleration_jump(self, v):
+        """The second difference of the target's acceleration over the attitude grid around now
+        (``t - h``, ``t``, ``t + h``), m/s^2, largest axis.
+
+        The attitude MPC's torque feed-forward is the torque of the reference tilt's second
+        difference over the same three points. Where the target's acceleration jumps between them (a
+        manoeuvring target whose trajectory is known), the reference tilt steps and the feed-forward
+        is an impulse of several times the rotors' range; a smooth target's acceleration changes its
+        slope by a tiny share of that per step (``h^2 a''``: at most about 2e-3 m/s^2 for the
+        sampler's circles).
+        """
+        a = v["inner"][3:6, 0:3]
+        return ca.norm_inf(a[:, 2] - 2 * a[:, 1] + a[:, 0])
+
     def differential_box(self, v, collective):
         """Bounds on the roll, pitch and yaw differential inputs that keep every rotor inside its
         rate-limited bounds around ``collective``.
@@ -502,7 +516,8 @@ class CascadeProblems:
         altitude_setup = ca.Function("altitude_setup", [z, d_pos], [par, lo, hi])
         z = ca.SX.sym("z", self.inner_layout.size)
         v, collective, par, lo, hi, att_ff = self.inner_setup(z)
-        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["estimate"]])
+        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["estimate"],
+                                                       self.acceleration_jump(v)])
         u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
         mix = ca.Function("mix", [u_prev, c, d], [self.mix({"u_prev": u_prev}, c, d)])
         return {"position_setup": position_setup, "altitude_setup": altitude_setup, "inner_setup": inner_setup,
