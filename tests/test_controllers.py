@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from impc_gym.codegen import interpreted
 from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
+from impc_gym.controllers.cascade.attitude_loop import STALLED_COST, InnerSolve
 from impc_gym.controllers.cascade.identification import identified_response
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
 from impc_gym.controllers.cascade.problem import block_starts
@@ -180,7 +181,7 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
         d_fast, _ = fast["altitude"].solve(par, lo, hi, np.zeros(n_alt))
         d_ref, _ = ipopt["altitude"].solve(par, lo, hi, np.zeros(n_alt))
         assert abs(d_fast[0] - d_ref[0]) < 1e-4 * P.u_max
-        par, lo, hi, collective, feedforward, *_ = fn["inner_setup"](z_inner)
+        par, lo, hi, collective, feedforward, _ = fn["inner_setup"](z_inner)
         d_fast, _ = fast["attitude"].solve(par, lo, hi, np.zeros(3))
         d_ref, _ = ipopt["attitude"].solve(par, lo, hi, np.zeros(3))
         u_prev = z_inner[pr.inner_layout.slices["u_prev"]]
@@ -331,9 +332,10 @@ EARLY_JUMP = {"target": {"kind": "manoeuvre", "start": [1.705558776364618, 2.204
 
 
 def test_a_known_acceleration_jump_does_not_tumble_the_cascade():
-    # The jump makes the attitude feed-forward an impulse of several times the rotors' range; carried
-    # over as relative decisions, the warm start after it stalled the attitude solver where its
-    # Euler-angle model is singular, the inputs repeated and the vehicle tumbled 0.26 s in.
+    # The jump steps the reference tilt, whose second difference made the attitude feed-forward an
+    # impulse of several times the rotors' range: its kick, and the warm start relative to it, drove
+    # the pitch rate up until the attitude solver stalled where its Euler-angle model is singular,
+    # the inputs repeated and the vehicle tumbled 0.26 s in.
     target = as_scenario(EARLY_JUMP).target
     assert 0 < target.jumps()[0][0] < 0.1
     controller = make_controller("mpc")
@@ -347,3 +349,22 @@ def test_a_hover_needs_no_restart_and_holds():
     log = run_flight({"target": {"kind": "point", "position": [0.0, 0.0, 0.0]}, "duration": 2.0}, controller)
     assert controller.stats.restarts == 0 and controller.stats.failures == 0
     assert np.abs(log.states[:, 0:3]).max() < 1e-3
+
+
+def test_a_stalled_attitude_solve_is_solved_again_and_the_cheapest_start_kept(monkeypatch):
+    # A stall (a cost no prediction within half a turn of the reference reaches) is solved again from
+    # the feed-forward and each corner of the box; a sane solve is applied as it is.
+    controller = make_controller("mpc")
+    lo, hi = -np.ones(3), np.ones(3)
+
+    def solve(z, warm=None):
+        decisions = np.full(3, 0.5) if warm is None else np.asarray(warm, float)
+        cost = 10 * STALLED_COST if warm is None else 1.0 + float(np.sum((decisions - np.array([1.0, -1.0, 1.0])) ** 2))
+        return InnerSolve(np.zeros(4), decisions, 0.0, np.zeros(4), cost, lo, hi)
+
+    monkeypatch.setattr(controller, "_solve_inner", solve)
+    best = controller._safeguarded_solve(np.zeros(1))
+    np.testing.assert_array_equal(best.decisions, [1.0, -1.0, 1.0])
+    assert best.cost == 1.0 and controller.stats.restarts == 1
+    monkeypatch.setattr(controller, "_solve_inner", lambda z, warm=None: solve(z, np.zeros(3)))
+    assert controller._safeguarded_solve(np.zeros(1)).cost < STALLED_COST and controller.stats.restarts == 1

@@ -23,12 +23,6 @@ from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
 
-ACCELERATION_JUMP = 0.05
-"""Second difference of the target's acceleration (m/s^2) beyond which the attitude feed-forward is an
-impulse (:meth:`~impc_gym.controllers.cascade.problem.CascadeProblems.acceleration_jump`). The reason for
-the value: the impulse grows with the jump, about 17 rotor rate limits per m/s^2, so a smaller jump
-moves the feed-forward by less than one rate limit; the sampler's smooth targets stay 25 times below."""
-
 STALLED_COST = 1e6
 """Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason
 for the value: a prediction whose angles stay within half a turn of the reference costs at most about
@@ -48,10 +42,6 @@ class InnerSolve(NamedTuple):
     """The solver's last step, normalised input units."""
     estimate: np.ndarray
     """The observer's updated estimate."""
-    feedforward: np.ndarray
-    """The torque feed-forward of the first stage, rotor input units."""
-    impulse: bool
-    """The feed-forward is an impulse of a target acceleration jump (:data:`ACCELERATION_JUMP`)."""
     cost: float
     """The attitude cost of ``decisions``."""
     lo: np.ndarray
@@ -68,18 +58,8 @@ class AttitudeLoop(Controller):
     solution is a failure: the previous input is kept and ``stats.failures`` counts it; a finite one
     whose last step exceeds ``convergence_tol`` is applied and ``stats.unconverged`` counts it.
 
-    The attitude decisions are differentials relative to the torque feed-forward, and each solve is
-    warm-started from the previous one. Two safeguards act only where that warm start misleads the
-    local solver, so smooth references whose solves stay sane fly exactly as without them:
-
-    * where a known target's acceleration jumps, its reference tilt steps and the feed-forward (the
-      torque of the tilt's second difference) is an impulse of one step, several times the rotors'
-      range; decisions relative to it, carried over to the next step relative to a feed-forward
-      without it, would stand for a differential nobody asked for. Across an impulse the warm start
-      is therefore the previous differentials re-expressed on the new feed-forward
-      (:meth:`_solve_inner`).
-    * a solve that stalled where the Euler-angle model is singular is solved again from other
-      starts (:meth:`_safeguarded_solve`).
+    A solve that stalled where the Euler-angle model is singular is solved again from other starts
+    (:meth:`_safeguarded_solve`); a solve that did not stall is applied as it is.
 
     Args:
         params: the nominal quadrotor.
@@ -115,8 +95,6 @@ class AttitudeLoop(Controller):
 
     def _reset_memory(self) -> None:
         self._warm_attitude = np.zeros(self.problems.n_dec["attitude"])
-        self._feedforward = np.zeros(self.problems.n_dec["attitude"])  # what the warm start is relative to
-        self._feedforward_impulse = False
         self._held = np.zeros(3)  # roll, pitch and collective corrections of the outer MPCs' first moves
         self._estimate = initial_estimate()
         self._x_prev = np.zeros(12)
@@ -141,39 +119,25 @@ class AttitudeLoop(Controller):
         if which != "inner":
             raise ValueError(f"the attitude loop has an inner step only, not {which!r}")
         pr, fn = self.problems, self.problems.step_functions
-        n = pr.n_dec["attitude"]
-        z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", n)
-        previous, previous_impulse = ca.MX.sym("previous_feedforward", n), ca.MX.sym("previous_impulse")
-        carried = ca.MX.sym("carried")
-        par, lo, hi, collective, feedforward, estimate, acceleration_jump = fn["inner_setup"](z)
-        # The decisions are relative to the feed-forward. Where it is an impulse now or was one in the
-        # previous step, the carried-over decisions are re-expressed as the differentials they were.
-        impulse = acceleration_jump > ACCELERATION_JUMP
-        shift = ca.logic_and(ca.logic_and(z[pr.inner_layout.slices["observe"]] > 0, carried > 0),
-                             ca.logic_or(impulse, previous_impulse > 0))
-        start = ca.if_else(shift, warm + previous - feedforward, warm, True)
-        d_att, last_step, _ = self.solvers["attitude"].function(start, par, lo, hi)
+        z, warm = ca.MX.sym("z", pr.inner_layout.size), ca.MX.sym("warm", pr.n_dec["attitude"])
+        par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
+        d_att, last_step, _ = self.solvers["attitude"].function(warm, par, lo, hi)
         u = fn["mix"](z[pr.inner_layout.slices["u_prev"]], collective, feedforward + d_att[:3])
         cost = pr.attitude.cost(d_att, par)
-        return ca.Function("cascade_inner_step", [z, warm, previous, previous_impulse, carried],
-                           [u, d_att, last_step, estimate, feedforward, impulse, cost, lo, hi])
+        return ca.Function("cascade_inner_step", [z, warm], [u, d_att, last_step, estimate, cost, lo, hi])
 
     def _inner_buffer(self) -> np.ndarray:
         """Where the packed inner input is written: straight into the compiled step's input."""
         return self._fused_step("inner").inputs[0]
 
     def _solve_inner(self, z: np.ndarray, warm: np.ndarray | None = None) -> InnerSolve:
-        """Observer, attitude problem and mixer, from the previous decisions (carried over across a
-        feed-forward impulse as the differentials they were) or, when given, from ``warm``."""
+        """Observer, attitude problem and mixer, from ``warm`` (the previous decisions when ``None``)."""
         step_fn = self._fused_step("inner")
         if z is not step_fn.inputs[0]:
             step_fn.inputs[0][:] = z
         step_fn.inputs[1][:] = self._warm_attitude if warm is None else warm
-        step_fn.inputs[2][:] = self._feedforward
-        step_fn.inputs[3][:] = float(self._feedforward_impulse)
-        step_fn.inputs[4][:] = float(warm is None)
-        u, d_att, step, estimate, feedforward, impulse, cost, lo, hi = (a.copy() for a in step_fn.evaluate())
-        return InnerSolve(u, d_att, float(step[0]), estimate, feedforward, bool(impulse[0] > 0), float(cost[0]), lo, hi)
+        u, d_att, step, estimate, cost, lo, hi = (a.copy() for a in step_fn.evaluate())
+        return InnerSolve(u, d_att, float(step[0]), estimate, float(cost[0]), lo, hi)
 
     def _safeguarded_solve(self, z: np.ndarray) -> InnerSolve:
         """:meth:`_solve_inner`; a solve that stalled where the Euler-angle model is singular
@@ -221,7 +185,6 @@ class AttitudeLoop(Controller):
         if all_finite(u, decisions, estimate):
             self.u_prev = u
             self._warm_attitude = decisions
-            self._feedforward, self._feedforward_impulse = solve.feedforward, solve.impulse
             self._estimate = estimate
             self.stats.unconverged += int(step > self.settings.convergence_tol)
         else:

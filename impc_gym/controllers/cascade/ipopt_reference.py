@@ -15,7 +15,7 @@ import copy
 
 import numpy as np
 
-from impc_gym.controllers.cascade.attitude_loop import ACCELERATION_JUMP, InnerSolve
+from impc_gym.controllers.cascade.attitude_loop import InnerSolve
 from impc_gym.controllers.cascade.controller import CascadeMPC
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.ipopt import IpoptSubProblem
@@ -50,26 +50,18 @@ class ReferenceCascadeMPC(CascadeMPC):
 
     def _solve_inner(self, z: np.ndarray, warm: np.ndarray | None = None) -> InnerSolve:
         fn = self._functions
-        par, lo, hi, collective, feedforward, estimate, acceleration_jump = fn["inner_setup"](z)
-        feedforward = np.asarray(feedforward, float).ravel()
-        impulse = float(np.asarray(acceleration_jump).ravel()[0]) > ACCELERATION_JUMP
-        if warm is None:
-            warm = self._warm_attitude
-            if self._calls > 1 and (impulse or self._feedforward_impulse):  # as the compiled step carries it over
-                warm = warm + self._feedforward - feedforward
-        d_att, step = self.solvers["attitude"].solve(par, lo, hi, warm)
+        par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
+        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude if warm is None else warm)
         (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
-        return InnerSolve(np.asarray(u, float).ravel(), np.asarray(d_att, float).ravel(), step,
-                          np.asarray(estimate, float).ravel(), feedforward, impulse,
-                          float(self.problems.attitude.cost(d_att, par)), np.asarray(lo, float).ravel(),
-                          np.asarray(hi, float).ravel())
+        return InnerSolve(*(np.asarray(a, float).ravel() for a in (u, d_att)), step, np.asarray(estimate, float).ravel(),
+                          float(self.problems.attitude.cost(d_att, par)), *(np.asarray(a, float).ravel() for a in (lo, hi)))
 
     @property
     def ipopt_failures(self) -> int:
         return sum(s.failures for s in self.solvers.values())
 
 
-CASCADE_MEMORY = ("u_prev", "_warm_outer", "_warm_attitude", "_feedforward", "_feedforward_impulse", "_held", "_estimate", "_x_prev", "_calls")
+CASCADE_MEMORY = ("u_prev", "_warm_outer", "_warm_attitude", "_held", "_estimate", "_x_prev", "_calls")
 """Everything a cascade carries from one control step to the next."""
 
 

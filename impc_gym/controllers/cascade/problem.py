@@ -65,6 +65,13 @@ from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_d
 from impc_gym.prediction import target_table
 from impc_gym.scenarios import Target, TargetTable
 
+ACCELERATION_JUMP = 0.05
+"""Second difference of the target's acceleration over three attitude grid points (m/s^2) beyond which
+it jumps between them (:meth:`CascadeProblems.acceleration_jump`). The reason for the value: the
+sampler's smooth targets stay below 2e-3 m/s^2 (``h^2 a''``), and the impulse a jump would put into the
+torque feed-forward grows by about 17 rotor rate limits per m/s^2, so a smaller jump moves it by less
+than one rate limit."""
+
 OUTER_COLUMN = 15
 """Target rows per outer grid point k: position at ``t + k dt``, velocity and acceleration at
 ``t + (k + 1/2) dt``, velocity and acceleration at ``t + k dt``."""
@@ -418,8 +425,14 @@ class CascadeProblems:
             deta = [(angles[i + 1][a] - angles[i - 1][a]) / (2 * h) for a in range(3)]
             ddeta = [(angles[i + 1][a] - 2 * angles[i][a] + angles[i - 1][a]) / h**2 for a in range(3)]
             tau = torque_for_euler_motion(eta, deta, ddeta, p)
-            ffs += [tau[0] / (2 * p.arm_length * p.thrust_coeff), tau[1] / (2 * p.arm_length * p.thrust_coeff),
-                    tau[2] / (4 * p.drag_coeff)]
+            stage_ff = [tau[0] / (2 * p.arm_length * p.thrust_coeff), tau[1] / (2 * p.arm_length * p.thrust_coeff),
+                        tau[2] / (4 * p.drag_coeff)]
+            # Where the target's acceleration jumps, the reference tilt steps and this torque is an
+            # impulse of one stage, many times the rotors' range: a kick no rotor can give, whose
+            # clipped remainder knocks the vehicle off the target at every jump (and tumbled it after
+            # early ones). The stage then gets none; the attitude MPC follows the step by feedback.
+            jump = self.acceleration_jump(v, i) > ACCELERATION_JUMP
+            ffs += [ca.if_else(jump, 0.0, f, True) for f in stage_ff]
             refs += list(angles[k + 2])
         box_lo, box_hi = self.differential_box(v, collective)
         lo = ca.vertcat(*[box_lo[a] - ffs[a] for a in range(3)])
@@ -429,18 +442,12 @@ class CascadeProblems:
                          *self.multipliers(v, h, impc=s.impc_on_attitude, steps=n))
         return par, lo, hi, ffs
 
-    def acceleration_jump(self, v):
-        """The second difference of the target's acceleration over the attitude grid around now
-        (``t - h``, ``t``, ``t + h``), m/s^2, largest axis.
-
-        The attitude MPC's torque feed-forward is the torque of the reference tilt's second
-        difference over the same three points. Where the target's acceleration jumps between them (a
-        manoeuvring target whose trajectory is known), the reference tilt steps and the feed-forward
-        is an impulse of several times the rotors' range; a smooth target's acceleration changes its
-        slope by a tiny share of that per step (``h^2 a''``: at most about 2e-3 m/s^2 for the
-        sampler's circles).
-        """
-        a = v["inner"][3:6, 0:3]
+    def acceleration_jump(self, v, i):
+        """The second difference of the target's acceleration over the attitude grid points
+        ``i - 1, i, i + 1`` (the three the torque feed-forward of stage ``i - 1`` differentiates the
+        reference tilt over), m/s^2, largest axis: zero for a piecewise-constant acceleration except
+        around a jump, where it is the jump."""
+        a = v["inner"][3:6, i - 1:i + 2]
         return ca.norm_inf(a[:, 2] - 2 * a[:, 1] + a[:, 0])
 
     def differential_box(self, v, collective):
@@ -516,8 +523,7 @@ class CascadeProblems:
         altitude_setup = ca.Function("altitude_setup", [z, d_pos], [par, lo, hi])
         z = ca.SX.sym("z", self.inner_layout.size)
         v, collective, par, lo, hi, att_ff = self.inner_setup(z)
-        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["estimate"],
-                                                       self.acceleration_jump(v)])
+        inner_setup = ca.Function("inner_setup", [z], [par, lo, hi, collective, ca.vertcat(*att_ff[0:3]), v["estimate"]])
         u_prev, c, d = ca.SX.sym("u_prev", 4), ca.SX.sym("c"), ca.SX.sym("d", 3)
         mix = ca.Function("mix", [u_prev, c, d], [self.mix({"u_prev": u_prev}, c, d)])
         return {"position_setup": position_setup, "altitude_setup": altitude_setup, "inner_setup": inner_setup,
