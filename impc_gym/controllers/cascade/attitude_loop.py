@@ -9,6 +9,9 @@ from (:mod:`impc_gym.controllers.cascade.identification`); the whole cascade
 
 from __future__ import annotations
 
+import itertools
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
@@ -20,6 +23,32 @@ from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
 
+STALLED_COST = 1e6
+"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason
+for the value: a prediction whose angles stay within half a turn of the reference costs at most about
+2e3 (18 stages, three axes, weights 1, errors up to pi); beyond 1e6 the predicted pitch has passed
+90 degrees within the horizon, the model's rates blow up there (costs of 1e9 to 1e114 were measured)
+and Gauss-Newton steps shrink to nothing far from any minimum."""
+
+
+class InnerSolve(NamedTuple):
+    """One solve of the inner step (:meth:`AttitudeLoop._solve_inner`)."""
+
+    u: np.ndarray
+    """Rotor inputs."""
+    decisions: np.ndarray
+    """Attitude decisions: differentials relative to ``feedforward``."""
+    step: float
+    """The solver's last step, normalised input units."""
+    estimate: np.ndarray
+    """The observer's updated estimate."""
+    cost: float
+    """The attitude cost of ``decisions``."""
+    lo: np.ndarray
+    """Lower bounds of the decisions."""
+    hi: np.ndarray
+    """Upper bounds of the decisions."""
+
 
 class AttitudeLoop(Controller):
     """Observer, attitude MPC and mixer of the cascade of ``settings``, flying held outer moves.
@@ -28,6 +57,9 @@ class AttitudeLoop(Controller):
     built once per :class:`MPCSettings` structure and compiled to C as one function. A non-finite
     solution is a failure: the previous input is kept and ``stats.failures`` counts it; a finite one
     whose last step exceeds ``convergence_tol`` is applied and ``stats.unconverged`` counts it.
+
+    A solve that stalled where the Euler-angle model is singular is solved again from other starts
+    (:meth:`_safeguarded_solve`); a solve that did not stall is applied as it is.
 
     Args:
         params: the nominal quadrotor.
@@ -91,20 +123,43 @@ class AttitudeLoop(Controller):
         par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
         d_att, last_step, _ = self.solvers["attitude"].function(warm, par, lo, hi)
         u = fn["mix"](z[pr.inner_layout.slices["u_prev"]], collective, feedforward + d_att[:3])
-        return ca.Function("cascade_inner_step", [z, warm], [u, d_att, last_step, estimate])
+        cost = pr.attitude.cost(d_att, par)
+        return ca.Function("cascade_inner_step", [z, warm], [u, d_att, last_step, estimate, cost, lo, hi])
 
     def _inner_buffer(self) -> np.ndarray:
         """Where the packed inner input is written: straight into the compiled step's input."""
         return self._fused_step("inner").inputs[0]
 
-    def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Observer, attitude problem and mixer; returns input, decisions, last step, estimate."""
+    def _solve_inner(self, z: np.ndarray, warm: np.ndarray | None = None) -> InnerSolve:
+        """Observer, attitude problem and mixer, from ``warm`` (the previous decisions when ``None``)."""
         step_fn = self._fused_step("inner")
         if z is not step_fn.inputs[0]:
             step_fn.inputs[0][:] = z
-        step_fn.inputs[1][:] = self._warm_attitude
-        u, d_att, step, estimate = step_fn.evaluate()
-        return u.copy(), d_att.copy(), float(step[0]), estimate.copy()
+        step_fn.inputs[1][:] = self._warm_attitude if warm is None else warm
+        u, d_att, step, estimate, cost, lo, hi = (a.copy() for a in step_fn.evaluate())
+        return InnerSolve(u, d_att, float(step[0]), estimate, float(cost[0]), lo, hi)
+
+    def _safeguarded_solve(self, z: np.ndarray) -> InnerSolve:
+        """:meth:`_solve_inner`; a solve that stalled where the Euler-angle model is singular
+        (:data:`STALLED_COST`) is solved again from the feed-forward (zero decisions) and from each
+        corner of the decisions' box, and the cheapest kept (``stats.restarts`` counts it).
+
+        Why: the attitude MPC's one move is held over its horizon, so from a fast tilt rate near the
+        tilt cone its prediction can pass 90 degrees of pitch; there the local solver stops on
+        nothing (its steps vanish) and every later warm start inherits the stall, the inputs repeat
+        and the vehicle tumbles. The cheapest start is where the rotors brake hardest, and a solve
+        from it reaches sane costs again.
+        """
+        solve = self._solve_inner(z)
+        if solve.cost < STALLED_COST:
+            return solve
+        self.stats.restarts += 1
+        corners = itertools.product(*zip(solve.lo, solve.hi))
+        for start in (np.zeros_like(solve.decisions), *(np.array(corner) for corner in corners)):
+            other = self._solve_inner(z, start)
+            if other.cost < solve.cost:
+                solve = other
+        return solve
 
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         return self.compute_inner(t, x)
@@ -124,7 +179,8 @@ class AttitudeLoop(Controller):
         pr.inner_inputs(self._inner_z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0),
                         self._inner_table, self._held)
         self._calls += 1
-        u, decisions, step, estimate = self._solve_inner(self._inner_z)
+        solve = self._safeguarded_solve(self._inner_z)
+        u, decisions, step, estimate = solve.u, solve.decisions, solve.step, solve.estimate
         self.stats.steps += 1
         if all_finite(u, decisions, estimate):
             self.u_prev = u

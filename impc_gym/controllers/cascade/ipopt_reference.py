@@ -15,6 +15,7 @@ import copy
 
 import numpy as np
 
+from impc_gym.controllers.cascade.attitude_loop import InnerSolve
 from impc_gym.controllers.cascade.controller import CascadeMPC
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.ipopt import IpoptSubProblem
@@ -47,12 +48,13 @@ class ReferenceCascadeMPC(CascadeMPC):
         d_alt, step_alt = self.solvers["altitude"].solve(par, lo, hi, warm[n_pos:])
         return np.concatenate([d_pos, d_alt]), max(step_pos, step_alt)
 
-    def _solve_inner(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _solve_inner(self, z: np.ndarray, warm: np.ndarray | None = None) -> InnerSolve:
         fn = self._functions
         par, lo, hi, collective, feedforward, estimate = fn["inner_setup"](z)
-        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude)
+        d_att, step = self.solvers["attitude"].solve(par, lo, hi, self._warm_attitude if warm is None else warm)
         (u,) = fn["mix"](self.u_prev, collective, feedforward + d_att[:3])
-        return u, d_att, step, estimate
+        return InnerSolve(*(np.asarray(a, float).ravel() for a in (u, d_att)), step, np.asarray(estimate, float).ravel(),
+                          float(self.problems.attitude.cost(d_att, par)), *(np.asarray(a, float).ravel() for a in (lo, hi)))
 
     @property
     def ipopt_failures(self) -> int:
