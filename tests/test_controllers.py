@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from impc_gym.codegen import interpreted
-from impc_gym.controllers import CascadeMPC, MPCSettings, make_controller, settings_from
+from impc_gym.controllers import CascadeMPC, MPCSettings, lqr, make_controller, settings_from
 from impc_gym.controllers.cascade.attitude_loop import STALLED_COST, InnerSolve
 from impc_gym.controllers.cascade.identification import identified_response
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
@@ -342,6 +342,20 @@ def test_a_known_acceleration_jump_does_not_tumble_the_cascade():
     log = run_flight(EARLY_JUMP, controller)
     assert not log.crashed and log.reached
     assert np.abs(log.states[:, 3:5]).max() < controller.settings.max_tilt + 0.2
+
+
+def test_the_lqr_follows_a_known_acceleration_jump_without_a_torque_impulse(monkeypatch):
+    # The LQR's torque feed-forward differentiates the reference tilt as the cascade's does; at a jump
+    # of a known target's acceleration the tilt steps and the feed-forward would be an impulse. With
+    # it gated off, the rotors' largest change around the jump is well below the ungated one's.
+    def largest_change_at_the_jump():
+        log = run_flight(EARLY_JUMP, make_controller("lqr"))
+        steps = np.abs(np.diff(np.asarray(log.inputs), axis=0)).max(axis=1)
+        return steps[5:12].max()  # control steps 0.05-0.12 s, around the jump at 0.084 s
+
+    gated = largest_change_at_the_jump()
+    monkeypatch.setattr(lqr, "ACCELERATION_JUMP", np.inf)
+    assert gated < 0.6 * largest_change_at_the_jump()
 
 
 def test_a_hover_needs_no_restart_and_holds():

@@ -29,7 +29,7 @@ import scipy.signal
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
-from impc_gym.controllers.cascade.problem import CascadeProblems
+from impc_gym.controllers.cascade.problem import ACCELERATION_JUMP, CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import ForceObserver
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
@@ -126,6 +126,11 @@ class LQRController(Controller):
         rate_ff = (tilts[2] - tilts[0]) / (2 * self.control_dt)
         accel_ff = (tilts[2] - 2 * tilts[1] + tilts[0]) / self.control_dt**2
         (diff_ff,) = self._torque_ff(tilts[1], rate_ff, accel_ff)
+        if np.abs(rows[2, 6:9] - 2 * rows[1, 6:9] + rows[0, 6:9]).max() > ACCELERATION_JUMP:
+            # The target's acceleration jumps between these rows: the tilt steps, and its second
+            # difference would ask for a torque impulse no rotor can give. As in the cascade, the
+            # step is followed by feedback alone.
+            diff_ff = np.zeros(3)
         # Desired acceleration: the target's, against drag and the force, plus the position LQRs.
         a = acc + (np.asarray(p.linear_drag) * vel - force) / mass
         for i in (0, 1):
