@@ -44,7 +44,7 @@ from impc_gym.experiments.landscape import (
     qualifies,
 )
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
-from impc_gym.experiments.stats import format_interval
+from impc_gym.experiments.stats import above_zero, format_interval
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -530,12 +530,11 @@ def verdict_sentences(verdict: dict) -> str:
     beat = ", ".join(f"`{name}`" for name in verdict["beat_best_fixed"])
     beaten = f"{beat} beat the best fixed `t_o` with a CI above 0" if beat else \
         "no agent beats the best fixed `t_o` with a CI above 0"
-    share = verdict["best_agent_share"]
     if verdict["learned"]:
         conclusion = "**An agent learned `t_o` in pursuit**: it captures at least half of a ceiling's share, its CI above 0."
     elif verdict["qualifies"]:
-        why = ("its share's CI reaches 0" if share is None or share.get("lo") is None or share["lo"] <= 0
-               else "its share is less than half of the ceiling's")
+        why = ("its share is less than half of the ceiling's" if above_zero(verdict["best_agent_share"])
+               else "its share's CI reaches 0")
         conclusion = f"**No agent learned `t_o` in pursuit**: {why}, and {beaten}."
     else:
         conclusion = f"**`t_o` is not learnable in pursuit either**: the setting does not qualify, and {beaten}."

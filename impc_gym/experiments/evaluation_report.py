@@ -26,7 +26,7 @@ from impc_gym.experiments.contextual import CEILINGS
 from impc_gym.experiments.curves import plot_learning_curves
 from impc_gym.experiments.evaluation_flights import TUNED
 from impc_gym.experiments.landscape import qualifies
-from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
+from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, gain_share
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.progress import save_figure
 
@@ -208,12 +208,9 @@ def agent_verdict(summary: dict) -> dict:
     best = max(agents, key=lambda name: summary[name]["reward"]["mean"], default=None)
     share = summary[best].get("oracle_gain_share") if best else None
     versus = summary[best].get("diff_vs_best_fixed") if best else None
-    supported = [c["mean"] for c in ceilings.values() if c and c.get("lo") is not None and c["lo"] > 0]
-    learned = bool(setting_qualifies and share and share.get("lo") is not None and share["lo"] > 0
-                   and share["mean"] >= AGENT_SUCCESS_SHARE * max(supported))
-    beat = [name.removeprefix("policy:") for name in agents
-            if (summary[name].get("diff_vs_best_fixed") or {}).get("lo") is not None
-            and summary[name]["diff_vs_best_fixed"]["lo"] > 0]
+    supported = [c["mean"] for c in ceilings.values() if above_zero(c)]
+    learned = setting_qualifies and above_zero(share) and share["mean"] >= AGENT_SUCCESS_SHARE * max(supported)
+    beat = [name.removeprefix("policy:") for name in agents if above_zero(summary[name].get("diff_vs_best_fixed"))]
     return {"oracle_gain": gain, "oracle_gain_pct": gain_pct, "ceilings": ceilings, "qualifies": setting_qualifies,
             "best_agent": best and best.removeprefix("policy:"), "best_agent_share": share,
             "best_agent_vs_best_fixed": versus, "beat_best_fixed": beat, "learned": learned}

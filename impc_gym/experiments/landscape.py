@@ -64,7 +64,7 @@ from impc_gym.envs.base import check_target_estimate, resolve_controller, resolv
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
-from impc_gym.experiments.stats import bootstrap_mean, format_interval, gain_share
+from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
@@ -597,8 +597,7 @@ share whose CI lies above 0)."""
 def qualifies(row: dict) -> bool:
     """Whether a table row has an oracle gain of at least :data:`QUALIFYING_GAIN_PCT` % and a
     predictor whose ceiling share has a CI above 0."""
-    shares = [c["share"] for c in row["ceilings"].values() if c["share"] and c["share"].get("lo") is not None]
-    return (row["oracle_gain_pct"] or 0.0) >= QUALIFYING_GAIN_PCT and any(s["lo"] > 0 for s in shares)
+    return (row["oracle_gain_pct"] or 0.0) >= QUALIFYING_GAIN_PCT and any(above_zero(c["share"]) for c in row["ceilings"].values())
 
 
 def controller_label(summary: dict) -> str:

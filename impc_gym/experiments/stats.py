@@ -72,6 +72,17 @@ def gain_share(pol, best, orc, n: int = N_BOOT, seed: int = 0) -> dict | None:
     return {"mean": float(_share(*a)), "lo": lo, "hi": hi, "n": int(a.shape[1])}
 
 
+def above_zero(stat: dict | None) -> bool:
+    """Whether the interval of a :func:`bootstrap_mean`-style dict lies above 0: ``False`` for a
+    missing statistic or a missing lower bound, so that an interval too few samples leave open never
+    counts as evidence.
+
+    Args:
+        stat: ``{"mean", "lo", "hi"}`` or ``None``.
+    """
+    return bool(stat) and stat.get("lo") is not None and stat["lo"] > 0
+
+
 def format_interval(stat: dict | None, fmt: str = "{:.2f}") -> str:
     """``mean [lo, hi]`` of a :func:`bootstrap_mean`-style dict for a table, each number by ``fmt``;
     ``—`` for a missing statistic or a missing bound (an interval of too few samples).
