@@ -2,16 +2,34 @@
 
 Why: calling a CasADi ``Function`` from Python costs 15-50 microseconds of argument conversion,
 more than the arithmetic of one controller step. :func:`compiled` generates C once with CasADi's
-code generator, compiles it with ``cc -O2 -shared`` into a cache directory keyed by a hash of the
-source, and calls the symbol through ctypes on preallocated NumPy buffers (about 2 microseconds).
-Without a compiler (or with ``IMPC_GYM_JIT=0``) the same graph is evaluated by CasADi's virtual
-machine behind the same interface: identical numbers, slower.
+code generator, compiles it with ``cc -O1 -shared`` into a cache directory, and calls the symbol
+through ctypes on preallocated NumPy buffers (about 2 microseconds). Without a compiler (or with
+``IMPC_GYM_JIT=0``) the same graph is evaluated by CasADi's virtual machine behind the same
+interface: identical numbers, slower.
 
-Cache directory: ``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``.
+The cache (``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``):
+
+* **Keyed by what determines the code**, not by the code: the caller names the function and gives
+  the values it is built from (plant parameters, the settings' structure), and the key adds the
+  engine's fingerprint (:func:`engine_fingerprint`: CasADi's version, the compiler flags and the
+  source of the modules that formulate compiled functions). A cached library is loaded without
+  building the symbolic function, generating C or hashing it: a controller of a cached structure is
+  ready in milliseconds.
+* **Compiled once** however many processes start together: the first takes a lock on the library
+  (``fcntl.flock``), the others wait for it and load what it wrote. A library is compiled in a
+  build folder of its process and renamed into place with its checksum beside it, so a compile
+  killed at any point leaves no partial ``.so`` (and the next compile removes the folders of dead
+  processes); a library whose checksum does not match (a truncated or corrupted file) is rebuilt.
+* **Says what it does**: each compile prints one line to stderr before it starts, and
+  :func:`on_compile` lets a progress display count compiles as steps of their own.
+
+Optimisation level: ``-O1``. The generated functions are long straight-line code (the position
+problem's Gauss-Newton model alone is some 80k lines), on which ``-O2`` spends minutes and several
+hundred MB per file for flights that run no faster (``benchmarks/bench_coldstart.py`` measures both
+through ``IMPC_GYM_CFLAGS``).
 
 :func:`interpreted` makes the functions built inside it use the virtual machine whatever the
-environment says: where a compile takes longer than the work the functions do (a tuning trial that
-builds a controller of a new structure for a few flights), the virtual machine is the faster path.
+environment says.
 """
 
 from __future__ import annotations
@@ -19,21 +37,40 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import ctypes
+import fcntl
 import hashlib
+import json
 import os
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+DEFAULT_CFLAGS = "-O1"
+"""Compiler flags of the generated C (``$IMPC_GYM_CFLAGS`` overrides them; part of the cache key)."""
+
+FINGERPRINTED_SOURCES = ("codegen.py", "plant.py", "controllers")
+"""Package files and folders whose source formulates compiled functions: a change in any of them
+changes every library's key, so an edited checkout never loads a library of older code."""
+
 _LIBRARIES: dict[str, ctypes.CDLL] = {}
+_LOADED: dict[tuple[str, str], NumericFunction] = {}
 _INTERPRETED = contextvars.ContextVar("impc_gym_interpreted", default=False)
+_COMPILE_LISTENERS: list[Callable[[CompileEvent], None]] = []
+_FAILED_COMPILERS: set[str] = set()
 
 
 def cache_dir() -> Path:
+    """Where the compiled libraries live: ``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``."""
     return Path(os.environ.get("IMPC_GYM_CACHE", Path.home() / ".cache" / "impc_gym"))
 
 
@@ -48,38 +85,109 @@ def interpreted():
 
 
 def evaluation_mode() -> str:
-    """``"c"`` where :func:`compiled` compiles, ``"vm"`` where it evaluates by CasADi's virtual machine:
-    part of the key of every cache of compiled functions, so that each mode gets its own."""
+    """``"c"`` where :func:`compiled` compiles, ``"vm"`` where it evaluates by CasADi's virtual machine
+    (no compiler, ``IMPC_GYM_JIT=0``, inside :func:`interpreted`, or a compiler that failed in this
+    process): part of the key of every cache of compiled functions, so that each mode gets its own."""
     return "vm" if _compiler() is None else "c"
+
+
+def cflags() -> list[str]:
+    """The compiler flags of the generated C."""
+    return shlex.split(os.environ.get("IMPC_GYM_CFLAGS", DEFAULT_CFLAGS))
 
 
 def _compiler() -> str | None:
     if _INTERPRETED.get() or os.environ.get("IMPC_GYM_JIT", "1") == "0":
         return None
-    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    found = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    return None if found is None or found in _FAILED_COMPILERS else found
+
+
+@cache
+def _source_fingerprint() -> str:
+    package = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for entry in FINGERPRINTED_SOURCES:
+        path = package / entry
+        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            digest.update(file.relative_to(package).as_posix().encode() + b"\0" + file.read_bytes())
+    return digest.hexdigest()
+
+
+def engine_fingerprint() -> str:
+    """What every compiled library depends on beside its own key: CasADi's version, the compiler
+    flags and the source of the modules that formulate compiled functions (read once per process)."""
+    return hashlib.sha256(f"{ca.__version__}|{' '.join(cflags())}|{_source_fingerprint()}".encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class CompileEvent:
+    """What :func:`on_compile` listeners hear: a compile of ``name`` starting (``seconds`` is None)
+    or finished (``seconds`` its wall time, ``ok`` whether it produced a library)."""
+
+    name: str
+    description: str
+    seconds: float | None = None
+    ok: bool = True
+
+
+@contextlib.contextmanager
+def on_compile(listener: Callable[[CompileEvent], None]) -> Iterator[None]:
+    """Within it, ``listener`` hears every compile of this process start and finish (a progress bar
+    counts them as steps)."""
+    _COMPILE_LISTENERS.append(listener)
+    try:
+        yield
+    finally:
+        _COMPILE_LISTENERS.remove(listener)
+
+
+def _announce(event: CompileEvent) -> None:
+    for listener in list(_COMPILE_LISTENERS):
+        listener(event)
 
 
 class NumericFunction:
     """A CasADi function with dense column-vector inputs and outputs, callable on NumPy arrays.
 
-    ``f(a, b, ...)`` copies the inputs into preallocated buffers, evaluates, and returns the outputs
-    as new flat arrays (column-major for matrix outputs, as CasADi stores them).
+    Built from a compiled library alone (its sizes read from the library's own exports), or from a
+    CasADi function evaluated by the virtual machine. ``f(a, b, ...)`` copies the inputs into
+    preallocated buffers, evaluates, and returns the outputs as new flat arrays (column-major for
+    matrix outputs, as CasADi stores them).
+
+    Args:
+        name: the function's name (its symbol in the library).
+        library: the loaded library, or ``None`` to evaluate ``function`` by the virtual machine.
+        function: the CasADi function (required without a library).
     """
 
-    def __init__(self, fn: ca.Function, library: ctypes.CDLL | None):
-        self.function = fn
-        self.name = fn.name()
+    def __init__(self, name: str, library: ctypes.CDLL | None = None, function: ca.Function | None = None):
+        self.name = name
+        self.function = function
         self.compiled = library is not None
-        self._inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        self.output_shapes = [fn.size_out(i) for i in range(fn.n_out())]
-        self._input_shapes = [fn.size_in(i) for i in range(fn.n_in())]
-        for i in range(fn.n_in()):
-            if not fn.sparsity_in(i).is_dense():
-                raise ValueError(f"{self.name}: input {i} must be dense")
         if library is None:
-            return
-        int_type = ctypes.c_longlong if library[f"{self.name}_casadi_int_size"]() == 8 else ctypes.c_int  # noqa
+            if function is None:
+                raise ValueError(f"{name}: a NumericFunction needs a library or a CasADi function")
+            in_shapes = [function.size_in(i) for i in range(function.n_in())]
+            out_shapes = [function.size_out(i) for i in range(function.n_out())]
+            dense = [function.sparsity_in(i).is_dense() for i in range(function.n_in())]
+            self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+            self._outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        else:
+            in_shapes, out_shapes, dense, in_nnz, out_nnz = _library_shapes(library, name)
+            self._inputs = [np.zeros(n) for n in in_nnz]
+            self._outputs = [np.zeros(n) for n in out_nnz]
+        self.output_shapes = out_shapes
+        self._input_shapes = in_shapes
+        for i, is_dense in enumerate(dense):
+            if not is_dense:
+                raise ValueError(f"{name}: input {i} must be dense")
+        self._library = library
+        if library is not None:
+            self._bind(library)
+
+    def _bind(self, library: ctypes.CDLL) -> None:
+        int_type = ctypes.c_longlong if library[f"{self.name}_casadi_int_size"]() == 8 else ctypes.c_int
         sizes = [int_type() for _ in range(4)]
         getattr(library, f"{self.name}_work")(*[ctypes.byref(s) for s in sizes])
         n_arg, n_res, n_iw, n_w = (s.value for s in sizes)
@@ -92,6 +200,18 @@ class NumericFunction:
         self._eval = getattr(library, self.name)
         self._eval.restype = ctypes.c_int
         self._eval.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, dptr, ctypes.c_int]
+
+    def fresh(self) -> NumericFunction:
+        """A twin with buffers of its own (the same library or CasADi function): instances that
+        evaluate interleaved must not share input buffers."""
+        twin = object.__new__(NumericFunction)
+        twin.name, twin.function, twin.compiled, twin._library = self.name, self.function, self.compiled, self._library
+        twin.output_shapes, twin._input_shapes = self.output_shapes, self._input_shapes
+        twin._inputs = [np.zeros_like(b) for b in self._inputs]
+        twin._outputs = [np.zeros_like(b) for b in self._outputs]
+        if self.compiled:
+            twin._bind(self._library)
+        return twin
 
     @property
     def inputs(self) -> list[np.ndarray]:
@@ -120,6 +240,32 @@ class NumericFunction:
         return [b.copy() for b in self.evaluate()]
 
 
+def _library_shapes(library: ctypes.CDLL, name: str):
+    """Input and output shapes, densities and nonzero counts from a generated library's exports."""
+    wide = library[f"{name}_casadi_int_size"]() == 8
+    int_type = ctypes.c_longlong if wide else ctypes.c_int
+    counts = []
+    for suffix in ("n_in", "n_out"):
+        getter = getattr(library, f"{name}_{suffix}")
+        getter.restype = int_type
+        counts.append(int(getter()))
+    patterns = []
+    for suffix, count in (("sparsity_in", counts[0]), ("sparsity_out", counts[1])):
+        getter = getattr(library, f"{name}_{suffix}")
+        getter.restype, getter.argtypes = ctypes.POINTER(int_type), [int_type]
+        for i in range(count):
+            pointer = getter(i)
+            n_row, n_col = int(pointer[0]), int(pointer[1])
+            # CasADi's compressed column storage: {rows, cols, 1} marks a dense pattern (a column
+            # pointer list starts at 0), else {rows, cols, colind[cols + 1]..., row...}.
+            nonzeros = n_row * n_col if int(pointer[2]) == 1 else int(pointer[2 + n_col])
+            patterns.append((suffix, (n_row, n_col), nonzeros))
+    ins = [p for p in patterns if p[0] == "sparsity_in"]
+    outs = [p for p in patterns if p[0] == "sparsity_out"]
+    return ([p[1] for p in ins], [p[1] for p in outs], [p[2] == p[1][0] * p[1][1] for p in ins],
+            [p[2] for p in ins], [p[2] for p in outs])
+
+
 def _generate_source(fn: ca.Function) -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{fn.name()}.c"
@@ -134,39 +280,162 @@ def _generate_source(fn: ca.Function) -> bytes:
         return (Path(tmp) / name).read_bytes()
 
 
-def _build(fn: ca.Function, source: bytes, opt_level: str, cc: str) -> Path | None:
-    key = hashlib.sha256(source + ca.__version__.encode() + opt_level.encode()).hexdigest()[:20]
-    directory = cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
-    library = directory / f"{fn.name()}_{key}.so"
-    if library.exists():
-        return library
-    unique = f"{os.getpid()}_{id(fn)}"
-    c_file = directory / f"{fn.name()}_{key}.{unique}.c"
-    partial = directory / f"{fn.name()}_{key}.{unique}.tmp"
+def library_key(name: str, key: object) -> str:
+    """The cache key of the library of ``name`` built from ``key`` (any value whose ``repr`` names
+    everything the function depends on: dataclasses of numbers and strings)."""
+    return hashlib.sha256(f"{name}|{key!r}|{engine_fingerprint()}".encode()).hexdigest()[:20]
+
+
+def _checksum(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _valid(library: Path) -> bool:
+    """The library exists and matches the checksum written beside it when it was compiled."""
+    sidecar = library.with_suffix(".sha256")
     try:
-        c_file.write_bytes(source)
-        subprocess.run([cc, opt_level, "-fPIC", "-shared", "-o", str(partial), str(c_file), "-lm"],
+        return sidecar.read_text().strip() == _checksum(library)
+    except OSError:
+        return False
+
+
+def _remove_dead_builds(directory: Path) -> None:
+    """Build folders of processes that no longer run (killed mid-compile)."""
+    for build in directory.glob(".build-*"):
+        try:
+            pid = int(build.name.split("-")[1])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(build, ignore_errors=True)
+        except (ValueError, IndexError, PermissionError, OSError):
+            continue
+
+
+def _compile(fn: ca.Function, library: Path, cc: str, description: str) -> bool:
+    """Generate and compile ``fn`` into ``library`` (with its checksum); ``False`` when the compiler fails."""
+    directory = library.parent
+    _remove_dead_builds(directory)
+    build = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=directory))
+    try:
+        source = build / f"{fn.name()}.c"
+        source.write_bytes(_generate_source(fn))
+        partial = build / library.name
+        size_mb = source.stat().st_size / 1e6
+        print(f"impc_gym: compiling {description} ({size_mb:.1f} MB of C), once for this structure "
+              f"(cached in {directory}); about {max(1, round(8 * size_mb))} s", file=sys.stderr, flush=True)
+        subprocess.run([cc, *cflags(), "-fPIC", "-shared", "-o", str(partial), str(source), "-lm"],
                        check=True, capture_output=True)
-        os.replace(partial, library)  # atomic: a concurrent worker never loads a half-written file
+        sidecar = build / library.with_suffix(".sha256").name
+        sidecar.write_text(_checksum(partial))
+        # The checksum first, then the library: a library in place always has its checksum.
+        os.replace(sidecar, library.with_suffix(".sha256"))
+        os.replace(partial, library)
+        return True
     except (OSError, subprocess.CalledProcessError):
-        return None
+        return False
     finally:
-        c_file.unlink(missing_ok=True)
-        partial.unlink(missing_ok=True)
-    return library
+        shutil.rmtree(build, ignore_errors=True)
 
 
-def compiled(fn: ca.Function, opt_level: str = "-O2") -> NumericFunction:
-    """``fn`` compiled to C and loaded (or evaluated by the CasADi VM when no compiler is available)."""
-    cc = _compiler()
-    if cc is None:
-        return NumericFunction(fn, None)
-    source = _generate_source(fn)
-    path = _build(fn, source, opt_level, cc)
-    if path is None:
-        return NumericFunction(fn, None)
+@contextlib.contextmanager
+def _locked(library: Path) -> Iterator[None]:
+    """Exclusive hold on ``library`` among processes sharing the cache (released at exit or death)."""
+    lock_path = library.with_suffix(".lock")
+    with open(lock_path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _load(path: Path) -> ctypes.CDLL:
     key = str(path)
     if key not in _LIBRARIES:
         _LIBRARIES[key] = ctypes.CDLL(key)
-    return NumericFunction(fn, _LIBRARIES[key])
+    return _LIBRARIES[key]
+
+
+def compiled(build: ca.Function | Callable[[], ca.Function], key: object = None, name: str | None = None,
+             description: str | None = None) -> NumericFunction:
+    """``build``'s function compiled to C and loaded (or evaluated by the CasADi VM without a compiler).
+
+    Args:
+        build: the CasADi function, or a callable that builds it: with ``key`` and ``name`` given, a
+            cached library is loaded without calling it.
+        key: what the function is built from (its ``repr`` enters the cache key; see
+            :func:`library_key`). ``None``: the key is the generated source itself (which needs
+            ``build`` called and its C generated every time).
+        name: the function's name; required with ``key``.
+        description: what the function is, for the line printed when it compiles.
+
+    A function compiled once in this process is loaded once: each call returns a
+    :meth:`NumericFunction.fresh` twin with buffers of its own.
+    """
+    if key is not None and name is None:
+        raise ValueError("compiled: a key needs the function's name")
+    cc = _compiler()
+    if cc is None:
+        fn = build() if callable(build) and not isinstance(build, ca.Function) else build
+        return NumericFunction(fn.name(), None, fn)
+    fn = None
+    if key is None:
+        fn = build() if not isinstance(build, ca.Function) else build
+        name = fn.name()
+        digest = hashlib.sha256(_generate_source(fn) + engine_fingerprint().encode()).hexdigest()[:20]
+    else:
+        digest = library_key(name, key)
+    if (name, digest) in _LOADED:
+        return _LOADED[(name, digest)].fresh()
+    directory = cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    library = directory / f"{name}_{digest}.so"
+    if not _valid(library):
+        with _locked(library):
+            if not _valid(library):
+                if fn is None:
+                    fn = build() if not isinstance(build, ca.Function) else build
+                label = description or name
+                _announce(CompileEvent(name, label))
+                start = time.perf_counter()
+                ok = _compile(fn, library, cc, label)
+                _announce(CompileEvent(name, label, time.perf_counter() - start, ok))
+                if not ok:
+                    _FAILED_COMPILERS.add(cc)
+                    print(f"impc_gym: the C compiler {cc} failed on {label}; this process evaluates by "
+                          "CasADi's virtual machine instead (identical numbers, slower)", file=sys.stderr, flush=True)
+                    return NumericFunction(name, None, fn)
+    loaded = NumericFunction(name, _load(library), fn)
+    _LOADED[(name, digest)] = loaded
+    return loaded.fresh()
+
+
+def cached_data(name: str, key: object, compute: Callable[[], dict]) -> dict:
+    """``compute()``'s JSON-ready result, kept in the cache beside the libraries under the same
+    kind of key (:func:`library_key`): for numbers a process would otherwise derive by flying its
+    compiled functions (the attitude loop's identified response), which depend on exactly what
+    those functions do. A missing or unreadable file is computed again and rewritten atomically;
+    JSON is read as data, nothing in it runs.
+
+    Args:
+        name: what the data is (part of the file name).
+        key: what it is computed from (its ``repr`` enters the key).
+        compute: computes it when it is not cached.
+    """
+    directory = cache_dir()
+    path = directory / f"{name}_{library_key(name, key)}.json"
+    try:
+        value = json.loads(path.read_text())
+        if isinstance(value, dict):
+            return value
+    except (OSError, ValueError):
+        pass
+    value = compute()
+    directory.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    try:
+        partial.write_text(json.dumps(value))
+        os.replace(partial, path)
+    except OSError:
+        partial.unlink(missing_ok=True)  # an unwritable cache costs a recomputation, not the result
+    return value

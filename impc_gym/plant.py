@@ -247,7 +247,9 @@ class Plant:
         self.substeps = int(substeps)
         self.mass_scale = float(mass_scale)
         self.wind = np.asarray(wind, dtype=float).reshape(3)
-        self._advance = compiled(casadi_integrator(params, self.dt, self.substeps))
+        self._advance = compiled(lambda: casadi_integrator(params, self.dt, self.substeps),
+                                 key=(params, self.dt, self.substeps), name=f"quad_rk4_{self.substeps}",
+                                 description="the plant's RK4 integrator")
 
     def advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """States after each of the ``substeps`` plant steps, shape ``(substeps, 12)``."""

@@ -25,7 +25,6 @@ import math
 import casadi as ca
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
@@ -42,7 +41,10 @@ def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: f
     ``q`` on ``y``, ``q_rate`` on ``y'`` and ``r`` on ``w``."""
     a = np.array([[0.0, 1.0], [0.0, -damping]])
     b = np.array([[0.0], [gain]])
-    ad, bd, *_ = scipy.signal.cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt)
+    # Zero-order hold: the exponential of the augmented matrix, as scipy.signal.cont2discrete computes it
+    # (scipy.signal itself takes most of a second to import).
+    held = scipy.linalg.expm(dt * np.vstack((np.hstack((a, b)), np.zeros((1, 3)))))
+    ad, bd = held[:2, :2], held[:2, 2:]
     p = scipy.linalg.solve_discrete_are(ad, bd, np.diag([q, q_rate]), np.array([[r]]))
     return np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
 
@@ -92,8 +94,10 @@ class LQRController(Controller):
         self.k_att = [double_integrator_lqr(torque_per_unit[i] / p.inertia[i], 0.0, weights[i], s.attitude_r / unit**2, dt)
                       for i in range(3)]
         self.problems = CascadeProblems(params, s)
-        self._mixer = compiled(self.problems.saturating_mixer())
-        self._torque_ff = compiled(differential_feedforward(params))
+        self._mixer = compiled(self.problems.saturating_mixer, key=(params, s.structure), name="saturating_mixer",
+                               description="the LQR's saturating mixer")
+        self._torque_ff = compiled(lambda: differential_feedforward(params), key=params, name="differential_feedforward",
+                                   description="the LQR's torque feed-forward")
         self.observer = ForceObserver(params, dt, s.observer_gain, s.mass_estimate)
         self._table: TargetTable | None = None
 

@@ -124,11 +124,16 @@ class ForceObserver:
     def __init__(self, params: QuadrotorParams, control_dt: float, gain: float = 0.3, mass_estimate: bool = False):
         self.gain = check_gain(gain)
         self.mass_estimate = bool(mass_estimate)
+        self._update = compiled(lambda: self._update_function(params, control_dt),
+                                key=(params, control_dt, self.gain, self.mass_estimate), name="force_observer",
+                                description="the force observer")
+        self.reset()
+
+    def _update_function(self, params: QuadrotorParams, control_dt: float) -> ca.Function:
         x, x_prev = ca.SX.sym("x", 12), ca.SX.sym("x_prev", 12)
         u_prev, estimate, observe = ca.SX.sym("u_prev", 4), ca.SX.sym("estimate", ESTIMATE_SIZE), ca.SX.sym("observe")
         expr = estimate_update(params, control_dt, self.gain, self.mass_estimate, x, x_prev, u_prev, estimate, observe)
-        self._update = compiled(ca.Function("force_observer", [x, x_prev, u_prev, estimate, observe], [expr]))
-        self.reset()
+        return ca.Function("force_observer", [x, x_prev, u_prev, estimate, observe], [expr])
 
     def reset(self) -> None:
         self.estimate = initial_estimate()

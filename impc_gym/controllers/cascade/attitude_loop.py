@@ -76,10 +76,17 @@ class AttitudeLoop(Controller):
         super().__init__(params, settings.control_dt)
         self.settings = settings
         self.problems = CascadeProblems(params, settings)
-        self.solvers = self._make_solvers()
         self._steps: dict[str, NumericFunction] = {}
         self._inner_z = self._inner_buffer()
         self._reset_memory()
+
+    @property
+    def solvers(self) -> dict:
+        """The sub-problems' solvers by name, built on first use: a controller whose fused steps are
+        cached on disk never formulates them."""
+        if "_solvers" not in self.__dict__:
+            self._solvers = self._make_solvers()
+        return self._solvers
 
     def _make_solvers(self) -> dict:
         key = ("attitude solver", self.params, self.settings.structure, evaluation_mode())
@@ -110,7 +117,9 @@ class AttitudeLoop(Controller):
             return self._steps[which]
         key = ("fused", which, self.params, self.settings.structure, evaluation_mode())
         if key not in AttitudeLoop._cache:
-            AttitudeLoop._cache[key] = compiled(self._step_function(which))
+            AttitudeLoop._cache[key] = compiled(lambda: self._step_function(which), key=key[1:4],
+                                                name=f"cascade_{which}_step",
+                                                description=f"the cascade MPC's {which} control step")
         self._steps[which] = AttitudeLoop._cache[key]
         return self._steps[which]
 

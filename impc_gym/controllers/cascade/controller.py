@@ -16,7 +16,7 @@ import numpy as np
 from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
-from impc_gym.controllers.cascade.identification import identified_response
+from impc_gym.controllers.cascade.response_cache import attitude_response
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
@@ -70,7 +70,7 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
             return s.attitude_response
         if s.attitude_model == "instant":
             return AttitudeResponse()  # unused by the instant model
-        return identified_response(self.params, s).response
+        return attitude_response(self.params, s)
 
     @property
     def _functions(self) -> dict[str, NumericFunction]:
@@ -78,7 +78,9 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
         compiled on first use, since the fast path has them inside its fused steps."""
         key = ("setups", self.params, self.settings.structure, evaluation_mode())
         if key not in CascadeMPC._cache:
-            CascadeMPC._cache[key] = {name: compiled(fn) for name, fn in self.problems.step_functions.items()}
+            CascadeMPC._cache[key] = {name: compiled(lambda name=name: self.problems.step_functions[name],
+                                                     key=key[1:3], name=name, description=f"the cascade's {name}")
+                                      for name in ("position_setup", "altitude_setup", "inner_setup", "mix")}
         return CascadeMPC._cache[key]
 
     def _make_solvers(self) -> dict:

@@ -53,7 +53,6 @@ from functools import cached_property
 
 import casadi as ca
 import numpy as np
-import scipy.optimize
 
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.impc import stage_multipliers
@@ -97,8 +96,9 @@ def block_starts(horizon: int, control_horizon: int, spread: bool) -> list[int]:
     """
     if not spread or control_horizon in (1, horizon):
         return list(range(control_horizon))
-    ratio = scipy.optimize.brentq(lambda r: sum(r**j for j in range(control_horizon)) - horizon, 1.0 + 1e-12,
-                                  float(horizon))
+    # The ratio is the root above 1 of r^N_u - N r + N - 1 = (r - 1) (1 + r + ... + r^(N_u - 1) - N).
+    roots = np.roots([1.0] + [0.0] * (control_horizon - 2) + [-float(horizon), horizon - 1.0])
+    ratio = float(max(root.real for root in roots if abs(root.imag) < 1e-9))
     ends = np.cumsum([ratio**j for j in range(control_horizon)])
     starts = [0]
     for j in range(1, control_horizon):

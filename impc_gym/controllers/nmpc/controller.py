@@ -164,16 +164,21 @@ class NMPController(EstimatingIMPC):
             return self._own["rti"]
         key = ("rti", *self._key)
         if key not in NMPController._cache:
-            pr = self.problem
-            z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
-            par, lo, hi, estimate = self._setup_function()(z)
-            hess, grad = condensed_gauss_newton_model(pr)(d, par)
-            cost_fn = self._cost_function()
-            model = ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost_fn(d, par)])
-            NMPController._cache[key] = (compiled(model), compiled(cost_fn))
+            NMPController._cache[key] = (
+                compiled(self._model_function, key=self._key[:2], name="nmpc_model",
+                         description="the NMPC's setup and Gauss-Newton model"),
+                compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
             NMPController.builds += 1
         self._own["rti"] = NMPController._cache[key]
         return self._own["rti"]
+
+    def _model_function(self) -> ca.Function:
+        pr = self.problem
+        z, d = ca.MX.sym("z", pr.layout.size), ca.MX.sym("d", pr.n_dec)
+        par, lo, hi, estimate = self._setup_function()(z)
+        hess, grad = condensed_gauss_newton_model(pr)(d, par)
+        cost_fn = self._cost_function()
+        return ca.Function("nmpc_model", [z, d], [hess, grad, lo - d, hi - d, estimate, par, cost_fn(d, par)])
 
     def _cost_function(self) -> ca.Function:
         pr = self.problem
@@ -190,16 +195,19 @@ class NMPController(EstimatingIMPC):
         if "qp" not in self._own:
             key = ("qp", *self._key)
             if key not in NMPController._cache:
-                pr = self.problem
-                cost_fn = self._cost_function()
-                qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
-                qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
-                d, par = ca.MX.sym("d", pr.n_dec), ca.MX.sym("p", cost_fn.size1_in(1))
-                step, count, optimal = qp(*qp_in)
-                NMPController._cache[key] = compiled(
-                    ca.Function("nmpc_qp_step", [*qp_in, d, par], [step, count, optimal, cost_fn(d + step, par)]))
+                NMPController._cache[key] = compiled(self._qp_step_function, key=self._key[:2], name="nmpc_qp_step",
+                                                     description="the NMPC's box QP")
             self._own["qp"] = NMPController._cache[key]
         return self._own["qp"]
+
+    def _qp_step_function(self) -> ca.Function:
+        pr = self.problem
+        cost_fn = self._cost_function()
+        qp = active_set_box_qp(pr.n_dec, self.settings.qp_iterations)
+        qp_in = [ca.MX.sym(qp.name_in(i), qp.sparsity_in(i)) for i in range(qp.n_in())]
+        d, par = ca.MX.sym("d", pr.n_dec), ca.MX.sym("p", cost_fn.size1_in(1))
+        step, count, optimal = qp(*qp_in)
+        return ca.Function("nmpc_qp_step", [*qp_in, d, par], [step, count, optimal, cost_fn(d + step, par)])
 
     def _qp_step(self, hess, grad, lo, hi, start, plan, par) -> tuple[np.ndarray, bool, float]:
         """The minimiser of the Gauss-Newton model over the inputs' box, from ``start`` (the part of the
@@ -271,7 +279,8 @@ class NMPController(EstimatingIMPC):
         if "setup" not in self._own:
             key = ("setup", *self._key)
             if key not in NMPController._cache:
-                NMPController._cache[key] = compiled(self._setup_function())
+                NMPController._cache[key] = compiled(self._setup_function, key=self._key[:2], name="nmpc_setup",
+                                                     description="the NMPC's setup")
             self._own["setup"] = NMPController._cache[key]
         return self._own["setup"]
 
