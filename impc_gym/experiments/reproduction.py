@@ -41,12 +41,13 @@ from typing import Any
 import numpy as np
 
 from impc_gym.bound import BoundResult, time_optimal_bound
+from impc_gym.codegen import on_compile
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
 from impc_gym.experiments import baselines
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
-from impc_gym.utils.progress import progress_bar, save_figure
+from impc_gym.utils.progress import CompileSteps, progress_bar, save_figure
 
 PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
 SWEEP_T_OS = tuple(0.25 * k for k in range(1, 41))
@@ -465,12 +466,15 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
         if preset not in PRESETS and preset != FULL_STATE:
             raise ValueError(f"preset must be one of {sorted(PRESETS)} or {FULL_STATE!r}, got {preset!r}")
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
-    bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES), "reproduction", "run", progress)
-    rows, logs, sweep, params = fly_presets(scenario, presets, runs, sweep_t_os, bar)
-    bounds = solve_bounds(scenario, params, bound_intervals, bar)
-    rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
-    bar.set_postfix_str("both protocols' baselines")
-    flights = protocol_flights(scenario)
+    bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES) + 1, "reproduction", "run",
+                       progress)
+    with on_compile(CompileSteps(bar)):
+        rows, logs, sweep, params = fly_presets(scenario, presets, runs, sweep_t_os, bar)
+        bounds = solve_bounds(scenario, params, bound_intervals, bar)
+        rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]
+        bar.set_postfix_str("both protocols' baselines")
+        flights = protocol_flights(scenario)
+    bar.update()
     bar.set_postfix_str("figures")
 
     best = {preset: best_impc(of_preset(rows, preset)) for preset in presets}

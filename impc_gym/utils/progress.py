@@ -18,6 +18,11 @@ class _Silent:
     def set_postfix_str(self, s: str) -> None:
         pass
 
+    def refresh(self) -> None:
+        pass
+
+    total = 0
+
     def close(self) -> None:
         pass
 
@@ -31,6 +36,23 @@ def progress_bar(total: int, desc: str, unit: str, enabled: bool = True):
             return _Silent()
         return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr)
     return _Silent()
+
+
+class CompileSteps:
+    """A listener of :func:`impc_gym.codegen.on_compile` that counts each compile as one more step of
+    ``bar`` and names it while it runs, so that a bar does not sit still (or at 100 %) for the minute
+    a cold cache takes."""
+
+    def __init__(self, bar):
+        self.bar = bar
+
+    def __call__(self, event) -> None:
+        if event.seconds is None:
+            self.bar.total += 1
+            self.bar.set_postfix_str(f"compiling {event.description} (once)")
+            self.bar.refresh()
+        else:
+            self.bar.update()
 
 
 def save_figure(fig, directory: Path, name: str) -> str:

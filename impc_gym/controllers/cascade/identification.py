@@ -6,7 +6,11 @@ for steps of the roll and of the pitch correction, and fits
 ``delta'' = omega^2 (gain * ref - delta) - 2 damping omega delta'`` to the angles by least squares
 (SciPy), with a first-order fit (``delta' = (gain * ref - delta) / tau``) beside it for comparison.
 Because it flies the controller's own inner loop, the model follows any change to the attitude
-MPC's settings; :func:`identified_response` caches the fit per process and settings.
+MPC's settings; :func:`identified_response` caches the fit per process and settings, and
+:func:`attitude_response` keeps the fitted response on disk beside the compiled functions it was
+flown with (:func:`~impc_gym.codegen.cached_data`), so a controller of a cached structure is built
+without flying or fitting anything. SciPy's ``signal`` and ``optimize`` modules are imported by the
+fit itself: they take about a second to import, and only a cold cache needs them.
 
 Its command line is ``python -m impc_gym.cli.identify``.
 """
@@ -16,15 +20,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.optimize
-import scipy.signal
 
+from impc_gym.codegen import cached_data, evaluation_mode
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.plant import Plant, QuadrotorParams
 from impc_gym.scenarios import PointTarget
+
+if TYPE_CHECKING:
+    import scipy.signal
 
 STEP_AMPLITUDES = (0.05, 0.2, 0.4, 0.6)
 """Correction steps, rad: from small corrections to the large ones of an aggressive start."""
@@ -96,15 +103,21 @@ def step_responses(params: QuadrotorParams, settings: MPCSettings,
 
 
 def _second_order(gain: float, omega: float, damping: float) -> scipy.signal.lti:
+    import scipy.signal  # heavy to import, needed only on a cold cache (module docstring)
+
     return scipy.signal.lti([gain * omega**2], [1.0, 2 * damping * omega, omega**2])
 
 
 def _first_order(gain: float, tau: float) -> scipy.signal.lti:
+    import scipy.signal
+
     return scipy.signal.lti([gain], [tau, 1.0])
 
 
 def _model_steps(system, times: np.ndarray, amplitudes: tuple[float, ...]) -> np.ndarray:
     """``system``'s responses to the steps, roll steps then pitch steps, as :func:`step_responses` flies them."""
+    import scipy.signal
+
     refs = np.concatenate([np.asarray(amplitudes)] * 2)
     _, unit = scipy.signal.step(system, T=np.concatenate([[0.0], times]))
     return refs[:, None] * unit[None, 1:]
@@ -112,6 +125,8 @@ def _model_steps(system, times: np.ndarray, amplitudes: tuple[float, ...]) -> np
 
 def fit(times: np.ndarray, measured: np.ndarray, amplitudes: tuple[float, ...]) -> Identification:
     """Least-squares fits of the second- and first-order responses to the measured steps."""
+    import scipy.optimize  # heavy to import, needed only on a cold cache (module docstring)
+
     res2 = scipy.optimize.least_squares(lambda th: (_model_steps(_second_order(*th), times, amplitudes) - measured).ravel(),
                                         x0=[1.0, 15.0, 0.9], bounds=([0.2, 0.5, 0.05], [5.0, 500.0, 20.0]))
     res1 = scipy.optimize.least_squares(lambda th: (_model_steps(_first_order(*th), times, amplitudes) - measured).ravel(),
@@ -136,6 +151,22 @@ def identified_response(params: QuadrotorParams | None = None, settings: MPCSett
         times, measured = step_responses(params, settings)
         _IDENTIFIED[key] = fit(times, measured, STEP_AMPLITUDES)
     return _IDENTIFIED[key]
+
+
+def attitude_response(params: QuadrotorParams, settings: MPCSettings) -> AttitudeResponse:
+    """The second-order response the position MPC of ``settings`` plans with, identified from its own
+    attitude loop (:func:`identified_response`) once per structure and machine, and kept on disk.
+
+    Args:
+        params: the nominal quadrotor.
+        settings: the cascade's settings (their structure is the key).
+    """
+
+    def identify() -> dict:
+        return dataclasses.asdict(identified_response(params, settings).response)
+
+    fields = cached_data("attitude_response", (params, settings.structure, evaluation_mode()), identify)
+    return AttitudeResponse(float(fields["gain"]), float(fields["natural_frequency"]), float(fields["damping"]))
 
 
 def plot(identification: Identification, path: str) -> None:
