@@ -382,3 +382,64 @@ def test_a_stalled_attitude_solve_is_solved_again_and_the_cheapest_start_kept(mo
     assert best.cost == 1.0 and controller.stats.restarts == 1
     monkeypatch.setattr(controller, "_solve_inner", lambda z, warm=None: solve(z, np.zeros(3)))
     assert controller._safeguarded_solve(np.zeros(1)).cost < STALLED_COST and controller.stats.restarts == 1
+
+
+RUNTIME_CHANGES = st.fixed_dictionaries({
+    "q": st.floats(0.1, 10.0), "p": st.floats(0.1, 10.0), "r": st.floats(1e-3, 1.0),
+    "velocity_weight": st.floats(1e-3, 1.0), "attitude_r": st.floats(1e-3, 1.0), "yaw_weight": st.floats(0.1, 3.0),
+    "outer_iterations": st.integers(1, 50)})
+
+
+@given(changes=RUNTIME_CHANGES)
+def test_weights_tilt_cone_and_iteration_cap_are_not_part_of_the_structure(changes):
+    base = settings_from("damped")
+    assert dataclasses.replace(base, **changes).structure == base.structure
+
+
+def test_every_tuned_cascade_preset_reuses_the_library_of_its_structure():
+    # tuned and tuned_impc fly the damped preset's structure (horizon 30, six moves); the LQR reads
+    # the cascade's settings for its mixer and observer only.
+    structures = {name: settings_from(name).structure for name in ("damped", "tuned", "tuned_impc", "tuned_lqr")}
+    assert len(set(structures.values())) == 1
+
+
+def test_runtime_weights_reach_the_compiled_steps():
+    scenario = as_scenario({**paper_scenario().to_dict(), "duration": 1.5})
+    base = run_flight(scenario, make_controller("mpc", settings=settings_from("damped"))).inputs
+    builds = CascadeMPC.builds
+    for change in ({"max_tilt": 0.5}, {"r": 0.2}, {"yaw_weight": 3.0}, {"q": 4.0}, {"outer_iterations": 1}):
+        other = run_flight(scenario, make_controller("mpc", settings=settings_from("damped", **change))).inputs
+        assert not np.array_equal(base, other), change
+    assert CascadeMPC.builds == builds  # one structure, no new step built
+
+
+def test_spread_move_blocking_equals_the_root_finder():
+    import scipy.optimize
+
+    def reference(horizon, control_horizon):
+        if control_horizon in (1, horizon):
+            return list(range(control_horizon))
+        ratio = scipy.optimize.brentq(lambda r: sum(r**j for j in range(control_horizon)) - horizon, 1.0 + 1e-12,
+                                      float(horizon))
+        ends = np.cumsum([ratio**j for j in range(control_horizon)])
+        starts = [0]
+        for j in range(1, control_horizon):
+            starts.append(min(max(int(math.floor(ends[j - 1] + 1e-9)), starts[-1] + 1), horizon - (control_horizon - j)))
+        return starts
+
+    for horizon in range(2, 81):
+        for control_horizon in range(1, min(horizon, 20) + 1):
+            assert block_starts(horizon, control_horizon, True) == reference(horizon, control_horizon)
+
+
+@given(gain=st.floats(0.01, 50.0), damping=st.floats(0.0, 5.0), dt=st.floats(1e-3, 0.2))
+def test_lqr_zero_order_hold_equals_scipy_signal(gain, damping, dt):
+    import scipy.linalg
+    import scipy.signal
+
+    a = np.array([[0.0, 1.0], [0.0, -damping]])
+    b = np.array([[0.0], [gain]])
+    ad, bd, *_ = scipy.signal.cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt)
+    p = scipy.linalg.solve_discrete_are(ad, bd, np.diag([1.0, 0.1]), np.array([[0.05]]))
+    expected = np.linalg.solve(0.05 + bd.T @ p @ bd, bd.T @ p @ ad)
+    assert np.array_equal(lqr.double_integrator_lqr(gain, damping, 1.0, 0.05, dt, 0.1), expected)

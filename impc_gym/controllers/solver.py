@@ -60,15 +60,20 @@ class SubProblem:
     Attributes:
         name: names the generated functions.
         residual: ``(d, p) -> r``, the least-squares residuals.
-        scale: one normalised input unit, in the decision's physical unit (the solver's step measure).
+        scale: one normalised input unit, in the decision's physical unit (the solver's step measure):
+            a number, or ``p -> scale`` where it depends on run-time parameters (the tilt cone).
         penalty: ``(d, p) -> phi``, a scalar, convex in ``d`` and cheap to differentiate twice (it
             should not pass through a model rollout), whose exact Hessian the solver uses; ``None``: none.
     """
 
     name: str
     residual: ca.Function
-    scale: float
+    scale: float | ca.Function
     penalty: ca.Function | None = None
+
+    def unit(self, par):
+        """The normalised input unit at parameters ``par`` (symbolic or numeric)."""
+        return self.scale(par) if isinstance(self.scale, ca.Function) else self.scale
 
     def cost(self, d, par):
         """``|r(d, p)|^2 + phi(d, p)`` (symbolic or numeric)."""
@@ -291,7 +296,7 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: in
         hess = ca.if_else(test, h_exact, hess)
     if n <= 3:
         d_next = d + box_qp_enumeration(hess, grad, lo - d, hi - d)
-        step = ca.mmax(ca.fabs(d_next - d)) / problem.scale
+        step = ca.mmax(ca.fabs(d_next - d)) / problem.unit(par)
         return ca.Function(f"{problem.name}_newton_iteration", [d, par, lo, hi], [d_next, step], {"cse": True})
     model = ca.Function(f"{problem.name}_gauss_newton_model", [d, par], [hess, grad, value], {"cse": True})
     cost = ca.Function(f"{problem.name}_cost", [d, par], [value], {"cse": True})
@@ -309,22 +314,28 @@ def newton_iteration(problem: SubProblem, exact_hessian: bool, qp_iterations: in
     # Short-circuited: the shorter trials are evaluated only when the full step fails (rarely).
     length = ca.if_else(full_step, 1.0, shorter(d_m, delta, par_m, cost_m, slope), True)
     d_next = d_m + length * delta
-    step = length * ca.mmax(ca.fabs(delta)) / problem.scale
+    step = length * ca.mmax(ca.fabs(delta)) / problem.unit(par_m)
     return ca.Function(f"{problem.name}_newton_iteration", [d_m, par_m, lo_m, hi_m], [d_next, step])
 
 
 def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_tol: float,
-                            late_iteration: ca.Function | None = None, switch_after: int = 0) -> ca.Function:
+                            late_iteration: ca.Function | None = None, switch_after: int = 0,
+                            runtime_cap: bool = False) -> ca.Function:
     """``(d0, p, lo, hi) -> (d, step, iterations)``: ``iteration`` repeated from ``clip(d0, lo, hi)``
     until its step is below ``step_tol``, or the contraction of the last two steps predicts that the
     next would be (saving the iteration that would only confirm it), or ``max_iterations``; from
     iteration ``switch_after`` on, ``late_iteration`` instead when given.
+
+    With ``runtime_cap`` the function takes a fifth input, ``cap``: at most ``cap`` (at most
+    ``max_iterations``) iterations run, so one compiled function serves every cap up to
+    ``max_iterations`` and stops where a function built with that cap would.
 
     Built as a CasADi graph of conditional calls, so the compiled C code stops early by itself: no
     Python in the loop.
     """
     d0, par = ca.MX.sym("d0", iteration.size1_in(0)), ca.MX.sym("p", iteration.size1_in(1))
     lo, hi = ca.MX.sym("lo", iteration.size1_in(2)), ca.MX.sym("hi", iteration.size1_in(3))
+    cap = ca.MX.sym("cap")
     # The keep/run wrappers in the iteration's own symbol type: SX ones are inlined into the generated
     # C of a small problem (three times faster than MX calls there).
     sym = ca.SX.sym if iteration.is_a("SXFunction") else ca.MX.sym
@@ -341,6 +352,8 @@ def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_to
     d = ca.fmin(ca.fmax(d0, lo), hi)
     step, previous, active, count = ca.MX(ca.inf), ca.MX(ca.inf), ca.MX(1), ca.MX(0)
     for k in range(max_iterations):
+        if runtime_cap:
+            active = ca.logic_and(active, k < cap)
         d, new_step = (early if k < switch_after or late_iteration is None else late)(active, d, par, lo, hi, step)
         count = count + active
         # "not >" also stops on NaN, which the caller rejects.
@@ -349,7 +362,8 @@ def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_to
         previous = ca.if_else(active, new_step, previous)
         step = new_step
         active = ca.logic_and(active, ca.logic_not(converged))
-    return ca.Function(f"{iteration.name()}_solve", [d0, par, lo, hi], [d, step, count])
+    inputs = [d0, par, lo, hi, cap] if runtime_cap else [d0, par, lo, hi]
+    return ca.Function(f"{iteration.name()}_solve", inputs, [d, step, count])
 
 
 class NewtonSolver:
@@ -365,14 +379,21 @@ class NewtonSolver:
             cheap Gauss-Newton iterations solve most problems; the few that are still moving after
             them (large residuals, where Gauss-Newton converges only linearly) get quadratic
             convergence. ``None``: ``exact_hessian`` throughout.
+        capacity: with a number, :attr:`function` takes the iteration cap as a fifth input, up to
+            ``capacity`` (:func:`iterate_until_converged`'s ``runtime_cap``); ``None``: the cap is
+            ``max_iterations``, built in.
     """
 
     def __init__(self, problem: SubProblem, max_iterations: int, exact_hessian: bool, step_tol: float = 1e-4,
-                 qp_iterations: int = 80, newton_after: int | None = None):
+                 qp_iterations: int = 80, newton_after: int | None = None, capacity: int | None = None):
         iteration = newton_iteration(problem, exact_hessian, qp_iterations)
         late = newton_iteration(problem, True, qp_iterations) if newton_after is not None else None
-        self.function = iterate_until_converged(iteration, max_iterations, step_tol, late, newton_after or 0)
+        if capacity is not None and capacity < max_iterations:
+            raise ValueError(f"NewtonSolver: capacity {capacity} is below max_iterations {max_iterations}")
+        self.function = iterate_until_converged(iteration, capacity or max_iterations, step_tol, late,
+                                                newton_after or 0, runtime_cap=capacity is not None)
         self.max_iterations = max_iterations
+        self.capacity = capacity
         self.step_tol = step_tol
 
     @cached_property
@@ -382,5 +403,6 @@ class NewtonSolver:
 
     def solve(self, par: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> tuple[np.ndarray, float]:
         """The solution and the size of its last step (a standalone solve, outside a control step)."""
-        d, step, _ = self._solve(warm, par, lo, hi)
+        caps = () if self.capacity is None else (self.max_iterations,)
+        d, step, _ = self._solve(warm, par, lo, hi, *caps)
         return d, float(step[0])

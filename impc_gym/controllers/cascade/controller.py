@@ -17,6 +17,7 @@ from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.identification import attitude_response
+from impc_gym.controllers.cascade.problem import RUNTIME_FIELDS
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.plant import QuadrotorParams
@@ -87,7 +88,8 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
         key = ("outer solvers", self.params, self.settings.structure, evaluation_mode())
         if key not in CascadeMPC._cache:
             s, pr = self.settings, self.problems
-            outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations}
+            outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations,
+                     "capacity": s.structure.outer_iterations}
 
             def newton(n: int) -> dict:
                 # Up to three decisions the exact Hessian is cheap: Newton throughout. Beyond, its
@@ -116,10 +118,11 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
         pr, fn, solvers = self.problems, self.problems.step_functions, self.solvers
         n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
         z, warm = ca.MX.sym("z", pr.outer_layout.size), ca.MX.sym("warm", n_pos + n_alt)
+        cap = z[pr.outer_layout.slices["tuning"]][RUNTIME_FIELDS.index("outer_iterations")]
         par, lo, hi = fn["position_setup"](z)
-        d_pos, step_pos, _ = solvers["position"].function(warm[:n_pos], par, lo, hi)
+        d_pos, step_pos, _ = solvers["position"].function(warm[:n_pos], par, lo, hi, cap)
         par, lo, hi = fn["altitude_setup"](z, d_pos)
-        d_alt, step_alt, _ = solvers["altitude"].function(warm[n_pos:], par, lo, hi)
+        d_alt, step_alt, _ = solvers["altitude"].function(warm[n_pos:], par, lo, hi, cap)
         CascadeMPC.builds += 1
         return ca.Function("cascade_outer_step", [z, warm], [ca.vertcat(d_pos, d_alt), ca.fmax(step_pos, step_alt)])
 

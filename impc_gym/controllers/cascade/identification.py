@@ -146,7 +146,7 @@ def identified_response(params: QuadrotorParams | None = None, settings: MPCSett
     """The attitude response of the inner loop of ``settings`` (cached per process)."""
     params = params or QuadrotorParams()
     settings = settings or MPCSettings()
-    key = (params, settings.structure)
+    key = (params, settings.without_impc)
     if key not in _IDENTIFIED:
         times, measured = step_responses(params, settings)
         _IDENTIFIED[key] = fit(times, measured, STEP_AMPLITUDES)
@@ -165,7 +165,7 @@ def attitude_response(params: QuadrotorParams, settings: MPCSettings) -> Attitud
     def identify() -> dict:
         return dataclasses.asdict(identified_response(params, settings).response)
 
-    fields = cached_data("attitude_response", (params, settings.structure, evaluation_mode()), identify)
+    fields = cached_data("attitude_response", (params, settings.without_impc, evaluation_mode()), identify)
     return AttitudeResponse(float(fields["gain"]), float(fields["natural_frequency"]), float(fields["damping"]))
 
 

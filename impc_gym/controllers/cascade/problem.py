@@ -71,6 +71,20 @@ sampler's smooth targets stay below 2e-3 m/s^2 (``h^2 a''``), and the impulse a 
 torque feed-forward grows by about 17 rotor rate limits per m/s^2, so a smaller jump moves it by less
 than one rate limit."""
 
+RUNTIME_FIELDS = ("q", "p", "r", "velocity_weight", "attitude_r", "yaw_weight", "outer_iterations")
+""":class:`MPCSettings` fields that are run-time inputs of the compiled functions, not part of their
+code (:attr:`MPCSettings.structure`): every weight and the tilt cone a tuning varies, and the outer
+problems' iteration cap (up to :data:`~impc_gym.controllers.cascade.settings.OUTER_ITERATION_CAPACITY`)."""
+
+POSITION_WEIGHTS = ("q", "p", "velocity_weight", "r")
+"""The run-time settings the position problem's residual reads, at the end of its parameters."""
+
+OUTER_WEIGHTS = ("q", "p", "velocity_weight", "r")
+"""The same for the altitude problem."""
+
+ATTITUDE_WEIGHTS = ("q", "p", "yaw_weight", "attitude_r")
+"""The same for the attitude problem."""
+
 OUTER_COLUMN = 15
 """Target rows per outer grid point k: position at ``t + k dt``, velocity and acceleration at
 ``t + (k + 1/2) dt``, velocity and acceleration at ``t + k dt``."""
@@ -136,22 +150,30 @@ class CascadeProblems:
         self.n_inner = self.attitude_steps + 3
         self.n_dec = {"position": 2 * nu, "altitude": nu, "attitude": 3}
         self.outer_layout = Layout(x=12, u_prev=4, t=1, t_o=1, alpha=1, q_i=1, estimate=4, response=3,
-                                   outer=OUTER_COLUMN * self.n_outer)
+                                   tuning=len(RUNTIME_FIELDS), outer=OUTER_COLUMN * self.n_outer)
         self.inner_layout = Layout(x=12, u_prev=4, x_prev=12, estimate=ESTIMATE_SIZE, observe=1,
-                                   inner=6 * self.n_inner, d_pos=2, d_alt=1)
+                                   tuning=len(RUNTIME_FIELDS), inner=6 * self.n_inner, d_pos=2, d_alt=1)
+        self.tuning = np.array([float(getattr(settings, name)) for name in RUNTIME_FIELDS])
+        """The run-time settings (:data:`RUNTIME_FIELDS`) as the packed inputs carry them."""
         self.identified = settings.attitude_model == "identified"
         self.block_start = block_starts(n, nu, settings.move_blocking == "spread")
         self.block_of = [max(j for j, start in enumerate(self.block_start) if start <= k) for k in range(n)]
         """Block of each prediction step (the move in force there)."""
 
+    @staticmethod
+    def _tuning(v) -> dict:
+        return {name: v["tuning"][i] for i, name in enumerate(RUNTIME_FIELDS)}
+
     def unpack_outer(self, z) -> dict:
         v = self.outer_layout.unpack(z)
+        v["w"] = self._tuning(v)
         v["outer"] = ca.reshape(v["outer"], OUTER_COLUMN, self.n_outer)  # column k: row k of the block
         v["force"], v["mass_scale"] = v["estimate"][0:3], v["estimate"][3]
         return v
 
     def unpack_inner(self, z) -> dict:
         v = self.inner_layout.unpack(z)
+        v["w"] = self._tuning(v)
         v["inner"] = ca.reshape(v["inner"], 6, self.n_inner)
         return v
 
@@ -198,9 +220,11 @@ class CascadeProblems:
 
     def _position_parameters(self, par):
         n, o = self.s.horizon, self.POSITION_STATE
+        w = o + 8 * n
         return {"state": par[0:4], "psi": par[4], "force": par[5:7], "drag": par[7:9], "deviation": par[9:13],
                 "response": par[13:16], "ff": ca.reshape(par[o:o + 3 * n], 3, n),
-                "ref": ca.reshape(par[o + 3 * n:o + 7 * n], 4, n), "m": par[o + 7 * n:o + 8 * n]}
+                "ref": ca.reshape(par[o + 3 * n:o + 7 * n], 4, n), "m": par[o + 7 * n:w],
+                "w": {name: par[w + i] for i, name in enumerate(POSITION_WEIGHTS)}}
 
     def position_rollout(self, par, d):
         """The position model from the packed parameters under the tilt corrections ``d``: states
@@ -253,17 +277,18 @@ class CascadeProblems:
         s = self.s
         n = s.horizon
         d = ca.SX.sym("d", self.n_dec["position"])
-        par = ca.SX.sym("p", self.POSITION_STATE + 8 * n)
+        par = ca.SX.sym("p", self.POSITION_STATE + 8 * n + len(POSITION_WEIGHTS))
         v = self._position_parameters(par)
+        w = v["w"]
         states, _ = self.position_rollout(par, d)
         res = []
         for k, xs in enumerate(states):
             last = k + 1 == n
-            res.append(ca.sqrt(s.p if last else s.q * v["m"][k + 1]) * (xs[0:2] - v["ref"][0:2, k]))
+            res.append(ca.sqrt(w["p"] if last else w["q"] * v["m"][k + 1]) * (xs[0:2] - v["ref"][0:2, k]))
             if s.velocity_weight > 0:
-                res.append(ca.sqrt(s.velocity_weight * (1 if last else v["m"][k + 1])) * (xs[2:4] - v["ref"][2:4, k]))
+                res.append(ca.sqrt(w["velocity_weight"] * (1 if last else v["m"][k + 1])) * (xs[2:4] - v["ref"][2:4, k]))
         scale = 2 * s.max_tilt / PAPER_INPUT_SCALE
-        res.append(math.sqrt(s.r) * d / scale)
+        res.append(ca.sqrt(w["r"]) * d / scale)
         residual = ca.Function("position_residual", [d, par], [ca.vertcat(*res)])
         if not self.identified:
             return SubProblem("position", residual, scale)
@@ -300,7 +325,8 @@ class CascadeProblems:
             refs += [outer[0, k], outer[1, k], outer[9, k], outer[10, k]]
         m = p.mass * mass_scale
         par = ca.vertcat(x[0], x[1], x[6], x[7], psi, force[0] / m, force[1] / m, p.linear_drag[0] / m,
-                         p.linear_drag[1] / m, *deviation, v["response"], *ffs, *refs, *self.multipliers(v, s.dt))
+                         p.linear_drag[1] / m, *deviation, v["response"], *ffs, *refs, *self.multipliers(v, s.dt),
+                         *(v["w"][name] for name in POSITION_WEIGHTS))
         return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
 
     # -- altitude ---------------------------------------------------------------------------------
@@ -310,12 +336,13 @@ class CascadeProblems:
         n = s.horizon
         d = ca.SX.sym("d", self.n_dec["altitude"])
         # parameters: z, vz, F_z / m, drag_z / m, thrust per collective / m; per k<N: c_ff, cos(phi) cos(theta);
-        # per k=1..N: z_ref, vz_ref; multipliers k<N
+        # per k=1..N: z_ref, vz_ref; multipliers k<N; the weights (OUTER_WEIGHTS)
         o = 5
-        par = ca.SX.sym("p", o + 2 * n + 2 * n + n)
+        par = ca.SX.sym("p", o + 2 * n + 2 * n + n + len(OUTER_WEIGHTS))
         ff = ca.reshape(par[o:o + 2 * n], 2, n)
         ref = ca.reshape(par[o + 2 * n:o + 4 * n], 2, n)
-        m = par[o + 4 * n:]
+        m = par[o + 4 * n:o + 5 * n]
+        w = {name: par[o + 5 * n + i] for i, name in enumerate(OUTER_WEIGHTS)}
 
         def f(xs, a):
             return ca.vertcat(xs[1], par[4] * a[0] * a[1] - p.g - par[3] * xs[1] + par[2])
@@ -325,11 +352,11 @@ class CascadeProblems:
             j = self.block_of[k]
             last = k + 1 == n
             xs = rk4_step(f, xs, ca.vertcat(ff[0, k] + d[j], ff[1, k]), s.dt)
-            res.append(ca.sqrt(s.p if last else s.q * m[k + 1]) * (xs[0] - ref[0, k]))
+            res.append(ca.sqrt(w["p"] if last else w["q"] * m[k + 1]) * (xs[0] - ref[0, k]))
             if s.velocity_weight > 0:
-                res.append(ca.sqrt(s.velocity_weight * (1 if last else m[k + 1])) * (xs[1] - ref[1, k]))
+                res.append(ca.sqrt(w["velocity_weight"] * (1 if last else m[k + 1])) * (xs[1] - ref[1, k]))
         scale = p.u_max / PAPER_INPUT_SCALE
-        res.append(math.sqrt(s.r) * d / scale)
+        res.append(ca.sqrt(w["r"]) * d / scale)
         return SubProblem("altitude", ca.Function("altitude_residual", [d, par], [ca.vertcat(*res)]), scale)
 
     def altitude_setup(self, v, pos_par, pos_ff, d_pos):
@@ -340,7 +367,8 @@ class CascadeProblems:
             _, tilts = self.position_rollout(pos_par, d_pos)
         else:
             tilts = [self.limit_tilt(pos_ff[3 * k] + d_pos[2 * self.block_of[k]],
-                                     pos_ff[3 * k + 1] + d_pos[2 * self.block_of[k] + 1]) for k in range(n)]
+                                     pos_ff[3 * k + 1] + d_pos[2 * self.block_of[k] + 1])
+                     for k in range(n)]
         ffs = []
         for k, (phi, theta) in enumerate(tilts):
             ffs += [collective_feedforward(self.params, phi, theta, pos_ff[3 * k + 2], mass_scale), ca.cos(phi) * ca.cos(theta)]
@@ -356,7 +384,7 @@ class CascadeProblems:
         for k in range(1, n + 1):
             refs += [outer[2, k], outer[11, k]]
         par = ca.vertcat(x[2], x[8], v["force"][2] / m, p.linear_drag[2] / m, 4 * p.thrust_coeff / m, *ffs, *refs,
-                         *self.multipliers(v, s.dt))
+                         *self.multipliers(v, s.dt), *(v["w"][name] for name in OUTER_WEIGHTS))
         return par, ca.vertcat(*lo), ca.vertcat(*hi), ffs
 
     def held_collective(self, v):
@@ -381,11 +409,13 @@ class CascadeProblems:
         s, p = self.s, self.params
         n = self.attitude_steps
         d = ca.SX.sym("d", 3)
-        # parameters: eta, deta (6); per k<N: differential feed-forward (3); per k=1..N: angle refs (3); multipliers
-        par = ca.SX.sym("p", 6 + 3 * n + 3 * n + n)
+        # parameters: eta, deta (6); per k<N: differential feed-forward (3); per k=1..N: angle refs (3); multipliers;
+        # the weights (ATTITUDE_WEIGHTS)
+        par = ca.SX.sym("p", 6 + 3 * n + 3 * n + n + len(ATTITUDE_WEIGHTS))
         ff = ca.reshape(par[6:6 + 3 * n], 3, n)
         ref = ca.reshape(par[6 + 3 * n:6 + 6 * n], 3, n)
-        m = par[6 + 6 * n:]
+        m = par[6 + 6 * n:6 + 7 * n]
+        w = {name: par[6 + 7 * n + i] for i, name in enumerate(ATTITUDE_WEIGHTS)}
 
         def f(xs, diff):
             # The plant's own equations; the collective does not enter the rotational dynamics.
@@ -401,10 +431,10 @@ class CascadeProblems:
             # (this rollout dominates the controller's arithmetic) and stable on the fast rotational modes.
             rates = xs[3:6] + h * f(xs, ff[:, k] + d)[3:6]
             xs = ca.vertcat(xs[0:3] + h * rates, rates)
-            weight = s.p if k + 1 == n else s.q * m[k + 1]
-            res.append(ca.sqrt(weight) * (xs[0:3] - ref[:, k]) * ca.DM([1, 1, s.yaw_weight]))
+            weight = w["p"] if k + 1 == n else w["q"] * m[k + 1]
+            res.append(ca.sqrt(weight) * (xs[0:3] - ref[:, k]) * ca.vertcat(1, 1, w["yaw_weight"]))
         scale = p.u_max / PAPER_INPUT_SCALE
-        res.append(math.sqrt(s.attitude_r) * d / scale)
+        res.append(ca.sqrt(w["attitude_r"]) * d / scale)
         return SubProblem("attitude", ca.Function("attitude_residual", [d, par], [ca.vertcat(*res)]), scale)
 
     def attitude_setup(self, v, collective):
@@ -439,7 +469,8 @@ class CascadeProblems:
         hi = ca.vertcat(*[box_hi[a] - ffs[a] for a in range(3)])
         x = v["x"]
         par = ca.vertcat(x[3], x[4], x[5], x[9], x[10], x[11], *ffs, *refs,
-                         *self.multipliers(v, h, impc=s.impc_on_attitude, steps=n))
+                         *self.multipliers(v, h, impc=s.impc_on_attitude, steps=n),
+                         *(v["w"][name] for name in ATTITUDE_WEIGHTS))
         return par, lo, hi, ffs
 
     def acceleration_jump(self, v, i):
@@ -558,6 +589,7 @@ class CascadeProblems:
         rows = table.window(t, 0, 2 * self.n_outer)
         z[sl["x"]], z[sl["u_prev"]], z[sl["estimate"]], z[sl["response"]] = x, u_prev, estimate[0:4], response
         z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, t_o, alpha, q_i
+        z[sl["tuning"]] = self.tuning
         outer = z[sl["outer"]].reshape(self.n_outer, OUTER_COLUMN)
         outer[:, 0:3] = rows[0::2, 0:3]
         outer[:, 3:9] = rows[1::2, 3:9]
@@ -568,4 +600,5 @@ class CascadeProblems:
         sl = self.inner_layout.slices
         z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["estimate"]] = x, u_prev, x_prev, estimate
         z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]] = observe, held[:2], held[2]
+        z[sl["tuning"]] = self.tuning
         z[sl["inner"]].reshape(self.n_inner, 6)[:] = table.window(t, -1, self.n_inner)[:, 3:9]

@@ -25,6 +25,12 @@ AttitudeModel = Literal["instant", "identified"]
 MoveBlocking = Literal["front", "spread"]
 
 
+OUTER_ITERATION_CAPACITY = 50
+"""Outer (position and altitude) iterations every compiled structure can run: the cap is a run-time
+input up to it, so the default 20 and the tuning protocol's 50 share one library; a solve that
+converges sooner skips the rest at the cost of a branch each."""
+
+
 @dataclass(frozen=True)
 class AttitudeResponse:
     """Closed-loop response of the attitude loop to a step of its roll or pitch reference, as the
@@ -224,8 +230,20 @@ class MPCSettings:
 
     @property
     def structure(self) -> MPCSettings:
-        """What the compiled problems depend on (``t_o``, ``alpha``, ``q_i`` and the attitude response
-        are run-time parameters)."""
+        """What the compiled problems' code depends on: these settings with every run-time input at one
+        value. Run-time inputs are ``t_o``, ``alpha``, ``q_i``, the attitude response, the weights and
+        the tilt cone (:data:`~impc_gym.controllers.cascade.problem.RUNTIME_FIELDS`: a tuning trial or
+        a tuned preset reuses the library of its structure) and the outer iteration cap, whose
+        compiled capacity is :data:`OUTER_ITERATION_CAPACITY` (or the cap, when larger). Whether
+        ``velocity_weight`` is zero stays structural: a zero weight has no residual at all."""
+        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None, q=1.0, p=1.0, r=1.0,
+                       velocity_weight=1.0 if self.velocity_weight > 0 else 0.0, attitude_r=1.0, yaw_weight=1.0,
+                       outer_iterations=max(self.outer_iterations, OUTER_ITERATION_CAPACITY))
+
+    @property
+    def without_impc(self) -> MPCSettings:
+        """These settings without the IMPC term's parameters and a given attitude response: what the
+        attitude loop's behaviour (and so its identified response) depends on."""
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None)
 
 
