@@ -56,7 +56,8 @@ import casadi as ca
 import numpy as np
 
 DEFAULT_CFLAGS = "-O1"
-"""Compiler flags of the generated C (``$IMPC_GYM_CFLAGS`` overrides them; part of the cache key)."""
+"""Compiler flags of the generated C (``$IMPC_GYM_CFLAGS`` overrides them; part of the cache key).
+``-fopenmp`` is added for the batch entry points (:class:`BatchFunction`); it changes no arithmetic."""
 
 FINGERPRINTED_SOURCES = ("codegen.py", "plant.py", "controllers")
 """Package files and folders whose source formulates compiled functions: a change in any of them
@@ -240,6 +241,57 @@ class NumericFunction:
         return [b.copy() for b in self.evaluate()]
 
 
+class BatchFunction:
+    """A compiled function evaluated on many lanes per call (:func:`_batch_source`): one row of each
+    input and output block per lane, each lane bit-identical to a single call.
+
+    Without a library (CasADi's virtual machine) the lanes are evaluated one by one.
+
+    Args:
+        single: the function, as :func:`compiled` returns it.
+        lanes: the most lanes of one call (the rows of the blocks).
+        threads: OpenMP threads of one call (1: the calling thread only, no thread is started).
+    """
+
+    def __init__(self, single: NumericFunction, lanes: int, threads: int = 1):
+        self.single = single
+        self.name = single.name
+        self.lanes = int(lanes)
+        self.threads = max(1, int(threads))
+        self.inputs = [np.zeros((self.lanes, b.size)) for b in single.inputs]
+        """Input blocks: write lane ``l``'s inputs into row ``l``, then :meth:`evaluate`."""
+        self.outputs = [np.zeros((self.lanes, b.size)) for b in single._outputs]
+        """Output blocks, row ``l`` lane ``l``'s outputs (overwritten by the next call)."""
+        self._batch = None
+        if single.compiled:
+            library = single._library
+            self._batch = getattr(library, f"{self.name}_batch")
+            int_type = ctypes.c_longlong if library[f"{self.name}_casadi_int_size"]() == 8 else ctypes.c_int
+            dptr = ctypes.POINTER(ctypes.c_double)
+            self._batch.restype = ctypes.c_int
+            self._batch.argtypes = [int_type, ctypes.c_void_p, ctypes.c_void_p, dptr, ctypes.c_void_p, ctypes.c_int]
+            self._in_ptrs = (dptr * max(len(self.inputs), 1))(*[b.ctypes.data_as(dptr) for b in self.inputs])
+            self._out_ptrs = (dptr * max(len(self.outputs), 1))(*[b.ctypes.data_as(dptr) for b in self.outputs])
+            self._work = np.zeros(self.lanes * max(single._w.size, 1))
+            self._work_ptr = self._work.ctypes.data_as(dptr)
+            self._iwork = (int_type * max(self.lanes * len(single._iw), 1))()
+
+    def evaluate(self, lanes: int) -> list[np.ndarray]:
+        """Evaluate the first ``lanes`` rows; returns the output blocks."""
+        if not 0 <= lanes <= self.lanes:
+            raise ValueError(f"{self.name}: {lanes} lanes, the blocks hold {self.lanes}")
+        if self._batch is None:
+            for lane in range(lanes):
+                for buffer, block in zip(self.single.inputs, self.inputs):
+                    buffer[:] = block[lane]
+                for block, value in zip(self.outputs, self.single.evaluate()):
+                    block[lane] = value
+            return self.outputs
+        if self._batch(lanes, self._in_ptrs, self._out_ptrs, self._work_ptr, self._iwork, self.threads) != 0:
+            raise RuntimeError(f"{self.name}: a lane returned a nonzero status")
+        return self.outputs
+
+
 def _library_shapes(library: ctypes.CDLL, name: str):
     """Input and output shapes, densities and nonzero counts from a generated library's exports."""
     wide = library[f"{name}_casadi_int_size"]() == 8
@@ -266,6 +318,32 @@ def _library_shapes(library: ctypes.CDLL, name: str):
             [p[2] for p in ins], [p[2] for p in outs])
 
 
+def _batch_source(fn: ca.Function) -> str:
+    """C of ``NAME_batch(lanes, inputs, outputs, work, iwork, threads)``: ``fn`` evaluated on ``lanes``
+    rows of row-major input and output blocks (lane ``l``'s input ``i`` at ``inputs[i] + l * nnz_in(i)``),
+    each lane with its own work arrays, the lanes spread over ``threads`` OpenMP threads. The lanes
+    run the very code a single call runs, so each lane's numbers are the single call's."""
+    name = fn.name()
+    n_in, n_out = fn.n_in(), fn.n_out()
+    sz_arg, sz_res, sz_iw, sz_w = max(fn.sz_arg(), 1), max(fn.sz_res(), 1), fn.sz_iw(), fn.sz_w()
+    set_args = "".join(f"    arg[{i}] = inputs[{i}] + lane * {fn.nnz_in(i)};\n" for i in range(n_in))
+    set_res = "".join(f"    res[{i}] = outputs[{i}] + lane * {fn.nnz_out(i)};\n" for i in range(n_out))
+    return f"""
+CASADI_SYMBOL_EXPORT int {name}_batch(casadi_int lanes, const casadi_real** inputs, casadi_real** outputs,
+                                      casadi_real* work, casadi_int* iwork, int threads) {{
+  int failed = 0;
+  casadi_int lane;
+  #pragma omp parallel for num_threads(threads) schedule(static) reduction(|:failed)
+  for (lane = 0; lane < lanes; ++lane) {{
+    const casadi_real* arg[{sz_arg}];
+    casadi_real* res[{sz_res}];
+{set_args}{set_res}    failed |= {name}(arg, res, iwork + lane * {sz_iw}, work + lane * {sz_w}, 0) != 0;
+  }}
+  return failed;
+}}
+"""
+
+
 def _generate_source(fn: ca.Function) -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{fn.name()}.c"
@@ -277,7 +355,7 @@ def _generate_source(fn: ca.Function) -> bytes:
             gen.generate()
         finally:
             os.chdir(cwd)
-        return (Path(tmp) / name).read_bytes()
+        return (Path(tmp) / name).read_bytes() + _batch_source(fn).encode()
 
 
 def library_key(name: str, key: object) -> str:
@@ -323,7 +401,7 @@ def _compile(fn: ca.Function, library: Path, cc: str, description: str) -> bool:
         size_mb = source.stat().st_size / 1e6
         print(f"impc_gym: compiling {description} ({size_mb:.1f} MB of C), once for this structure "
               f"(cached in {directory}); about {max(1, round(8 * size_mb))} s", file=sys.stderr, flush=True)
-        subprocess.run([cc, *cflags(), "-fPIC", "-shared", "-o", str(partial), str(source), "-lm"],
+        subprocess.run([cc, *cflags(), "-fopenmp", "-fPIC", "-shared", "-o", str(partial), str(source), "-lm"],
                        check=True, capture_output=True)
         sidecar = build / library.with_suffix(".sha256").name
         sidecar.write_text(_checksum(partial))

@@ -148,7 +148,7 @@ class AttitudeLoop(Controller):
         u, d_att, step, estimate, cost, lo, hi = (a.copy() for a in step_fn.evaluate())
         return InnerSolve(u, d_att, float(step[0]), estimate, float(cost[0]), lo, hi)
 
-    def _safeguarded_solve(self, z: np.ndarray) -> InnerSolve:
+    def _safeguarded_solve(self, z: np.ndarray, first: InnerSolve | None = None) -> InnerSolve:
         """:meth:`_solve_inner`; a solve that stalled where the Euler-angle model is singular
         (:data:`STALLED_COST`) is solved again from the feed-forward (zero decisions) and from each
         corner of the decisions' box, and the cheapest kept (``stats.restarts`` counts it).
@@ -158,8 +158,12 @@ class AttitudeLoop(Controller):
         nothing (its steps vanish) and every later warm start inherits the stall, the inputs repeat
         and the vehicle tumbles. The cheapest start is where the rotors brake hardest, and a solve
         from it reaches sane costs again.
+
+        Args:
+            z: the packed inner input.
+            first: the solve from the warm start, when it is already done (a batch of flights).
         """
-        solve = self._solve_inner(z)
+        solve = self._solve_inner(z) if first is None else first
         if solve.cost < STALLED_COST:
             return solve
         self.stats.restarts += 1

@@ -160,6 +160,13 @@ class CascadeProblems:
         self.block_of = [max(j for j, start in enumerate(self.block_start) if start <= k) for k in range(n)]
         """Block of each prediction step (the move in force there)."""
 
+    def _outer_weights(self, runtime: dict) -> dict:
+        """The position and altitude problems' weights: the run-time inputs ``runtime``, or the
+        settings' own numbers where they are compiled in (:attr:`MPCSettings.outer_weights_at_run_time`)."""
+        if self.s.outer_weights_at_run_time:
+            return runtime
+        return {name: getattr(self.s, name) for name in runtime}
+
     @staticmethod
     def _tuning(v) -> dict:
         return {name: v["tuning"][i] for i, name in enumerate(RUNTIME_FIELDS)}
@@ -279,7 +286,7 @@ class CascadeProblems:
         d = ca.SX.sym("d", self.n_dec["position"])
         par = ca.SX.sym("p", self.POSITION_STATE + 8 * n + len(POSITION_WEIGHTS))
         v = self._position_parameters(par)
-        w = v["w"]
+        w = self._outer_weights(v["w"])
         states, _ = self.position_rollout(par, d)
         res = []
         for k, xs in enumerate(states):
@@ -342,7 +349,7 @@ class CascadeProblems:
         ff = ca.reshape(par[o:o + 2 * n], 2, n)
         ref = ca.reshape(par[o + 2 * n:o + 4 * n], 2, n)
         m = par[o + 4 * n:o + 5 * n]
-        w = {name: par[o + 5 * n + i] for i, name in enumerate(OUTER_WEIGHTS)}
+        w = self._outer_weights({name: par[o + 5 * n + i] for i, name in enumerate(OUTER_WEIGHTS)})
 
         def f(xs, a):
             return ca.vertcat(xs[1], par[4] * a[0] * a[1] - p.g - par[3] * xs[1] + par[2])

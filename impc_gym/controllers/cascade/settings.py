@@ -231,14 +231,28 @@ class MPCSettings:
     @property
     def structure(self) -> MPCSettings:
         """What the compiled problems' code depends on: these settings with every run-time input at one
-        value. Run-time inputs are ``t_o``, ``alpha``, ``q_i``, the attitude response, the weights and
-        the tilt cone (:data:`~impc_gym.controllers.cascade.problem.RUNTIME_FIELDS`: a tuning trial or
-        a tuned preset reuses the library of its structure) and the outer iteration cap, whose
-        compiled capacity is :data:`OUTER_ITERATION_CAPACITY` (or the cap, when larger). Whether
-        ``velocity_weight`` is zero stays structural: a zero weight has no residual at all."""
-        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None, q=1.0, p=1.0, r=1.0,
-                       velocity_weight=1.0 if self.velocity_weight > 0 else 0.0, attitude_r=1.0, yaw_weight=1.0,
-                       outer_iterations=max(self.outer_iterations, OUTER_ITERATION_CAPACITY))
+        value. Run-time inputs are ``t_o``, ``alpha``, ``q_i``, the attitude response, the weights
+        (:data:`~impc_gym.controllers.cascade.problem.RUNTIME_FIELDS`; the outer problems' only where
+        :attr:`outer_weights_at_run_time`), so a tuning trial or a tuned preset reuses the library of
+        its structure, and the outer iteration cap, whose compiled capacity is
+        :data:`OUTER_ITERATION_CAPACITY` (or the cap, when larger). The tilt cone is compiled in: as
+        a run-time input its input unit's derivative would round differently and move every flight's
+        last digits. Whether ``velocity_weight`` is zero stays structural: a zero weight has no
+        residual at all."""
+        outer = {"q": 1.0, "p": 1.0, "r": 1.0, "velocity_weight": 1.0 if self.velocity_weight > 0 else 0.0}
+        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None, attitude_r=1.0, yaw_weight=1.0,
+                       outer_iterations=max(self.outer_iterations, OUTER_ITERATION_CAPACITY),
+                       **(outer if self.outer_weights_at_run_time else {}))
+
+    @property
+    def outer_weights_at_run_time(self) -> bool:
+        """Whether the position and altitude problems read ``q``, ``p``, ``r`` and ``velocity_weight``
+        at run time: where both are solved by Gauss-Newton throughout (more than three decisions each,
+        so ``control_horizon >= 4``, and no ``newton_after``). Newton's exact Hessian of a run-time
+        weight's term rounds differently from that of a compiled-in one (the same numbers to the last
+        digit but one), so where a problem uses it the weights stay compiled in and every flight stays
+        what it was."""
+        return self.control_horizon > 3 and self.newton_after is None
 
     @property
     def without_impc(self) -> MPCSettings:
