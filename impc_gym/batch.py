@@ -130,15 +130,28 @@ class CascadeBatch:
         self.inputs = np.zeros((lanes, longest, 4))
         self.mass_scale = np.array([flight.plant.mass_scale for flight in self.flights])
         self.wind = np.array([flight.plant.wind for flight in self.flights])
+        # What Flight.step judges after each block: the target on the plant grid (padded past a shorter
+        # flight's end), the rules' numbers and each lane's verdicts so far.
+        self.targets = np.zeros((lanes, longest * self.substeps + 1, 3))
+        for lane, flight in enumerate(self.flights):
+            self.targets[lane, :len(flight.all_targets)] = flight.all_targets
+        self.tolerance = np.array([flight.scenario.tolerance for flight in self.flights])
+        self.crash_distance = np.array([flight.config.crash_distance for flight in self.flights])
+        self.stop_at_reach = np.array([flight.config.stop_at_reach for flight in self.flights])
+        self.n_control = np.array([flight.n_control for flight in self.flights])
+        self.reach = np.array([-1 if flight.reach_index is None else flight.reach_index for flight in self.flights])
+        self.crashed = np.zeros(lanes, bool)
+        self.stopped = np.zeros(lanes, bool)
 
     def run(self) -> None:
         """Fly every lane to its end and write the results into the flights and their controllers."""
-        active = np.array([j for j, flight in enumerate(self.flights) if not flight.done], int)
+        active = np.arange(len(self.flights))
         while active.size:
             self._control_step(active)
             self._plant_step(active)
             self.steps += 1
-            active = np.array([j for j in active if not self.flights[j].done], int)
+            done = self.crashed[active] | self.stopped[active] | (self.steps >= self.n_control[active])
+            active = active[~done]
         self._write_back()
 
     # ---------------------------------------------------------------------------------- control
@@ -210,7 +223,8 @@ class CascadeBatch:
 
     # ---------------------------------------------------------------------------------- plant
     def _plant_step(self, active: np.ndarray) -> None:
-        """Every active lane's ``Flight.step`` after its control: the plant, the reach and the crash rule."""
+        """Every active lane's ``Flight.step`` after its control: the plant, then the reach, the crash
+        rule and the stop at the reach, judged as :meth:`Flight.step` judges them."""
         n, sub, k = active.size, self.substeps, self.steps
         x_in, u_in, mass_in, wind_in = (block[:n] for block in self.plant.inputs)
         x_in[:], u_in[:], mass_in[:, 0], wind_in[:] = (self.state[active], self.u_prev[active],
@@ -219,34 +233,40 @@ class CascadeBatch:
         blocks = self.plant.evaluate(n)[0][:n].reshape(n, sub, 12)
         self.states[active, k * sub + 1:(k + 1) * sub + 1] = blocks
         self.state[active] = blocks[:, -1]
-        for row, lane in enumerate(active):
-            self._judge(self.flights[lane], blocks[row], k)
+        targets = self.targets[active, k * sub + 1:(k + 1) * sub + 1]
+        inside = np.all(np.abs(blocks[:, :, 0:3] - targets) < self.tolerance[active, None, None], axis=2)
+        hit = inside.any(axis=1)
+        first = active[hit & (self.reach[active] < 0)]
+        self.reach[first] = k * sub + 1 + inside[hit & (self.reach[active] < 0)].argmax(axis=1)
+        unsound = ~np.isfinite(blocks).all(axis=(1, 2)) | (np.abs(blocks[:, :, 3:5]) >= math.pi / 2).any(axis=(1, 2))
+        crashed = unsound | self._too_far(active, blocks[:, -1, 0:3], targets[:, -1])
+        self.crashed[active[crashed]] = True
+        self.stopped[active[~crashed & hit & self.stop_at_reach[active]]] = True
 
-    @staticmethod
-    def _judge(flight: Flight, block: np.ndarray, k: int) -> None:
-        """``Flight.step``'s bookkeeping of the block just flown (reach, crash, stop)."""
-        sub = flight.substeps
-        flight.steps += 1
-        targets = flight.all_targets[k * sub + 1:(k + 1) * sub + 1]
-        tol = flight.scenario.tolerance
-        inside = np.all(np.abs(block[:, 0:3] - targets) < tol, axis=1)
-        hit = int(np.argmax(inside)) if inside.any() else None
-        if hit is not None and flight.reach_index is None:
-            flight.reach_index = k * sub + 1 + hit
-        rows = block.tolist()
-        crashed = any(not all(map(math.isfinite, row)) or abs(row[3]) >= math.pi / 2 or abs(row[4]) >= math.pi / 2
-                      for row in rows) or math.dist(rows[-1][:3], targets[-1].tolist()) > flight.config.crash_distance
-        if crashed:
-            flight.crashed = True
-        elif hit is not None and flight.config.stop_at_reach:
-            flight._stopped_at_reach = True
+    def _too_far(self, active: np.ndarray, positions: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """The crash rule's distance test, ``math.dist(position, target) > crash_distance`` per lane (the
+        rows within rounding of the threshold measured by ``math.dist`` itself, as the single flight does)."""
+        limit = self.crash_distance[active]
+        distance = np.sqrt(np.sum((positions - targets) ** 2, axis=1))
+        far = distance > limit
+        for row in np.flatnonzero(np.abs(distance - limit) <= 1e-9 * limit):
+            far[row] = math.dist(positions[row].tolist(), targets[row].tolist()) > limit[row]
+        return far
 
     # ---------------------------------------------------------------------------------- results
+    def steps_of(self, lane: int) -> int:
+        """Control steps lane ``lane`` flew (its inputs' count)."""
+        return int(self.counts["steps"][lane])
+
     def _write_back(self) -> None:
         """The flights' logs and the controllers' memories and counters, as their single flights leave them."""
         sub = self.substeps
         for lane, (flight, controller) in enumerate(zip(self.flights, self.controllers)):
-            steps = flight.steps
+            steps = self.steps_of(lane)
+            flight.steps = steps
+            flight.crashed = bool(self.crashed[lane])
+            flight._stopped_at_reach = bool(self.stopped[lane])
+            flight.reach_index = None if self.reach[lane] < 0 else int(self.reach[lane])
             flight._states = list(self.states[lane, :steps * sub + 1])
             flight._inputs = list(self.inputs[lane, :steps])
             controller.u_prev = self.u_prev[lane].copy()

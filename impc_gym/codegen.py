@@ -272,9 +272,10 @@ class BatchFunction:
             self._batch.argtypes = [int_type, ctypes.c_void_p, ctypes.c_void_p, dptr, ctypes.c_void_p, ctypes.c_int]
             self._in_ptrs = (dptr * max(len(self.inputs), 1))(*[b.ctypes.data_as(dptr) for b in self.inputs])
             self._out_ptrs = (dptr * max(len(self.outputs), 1))(*[b.ctypes.data_as(dptr) for b in self.outputs])
-            self._work = np.zeros(self.lanes * max(single._w.size, 1))
+            # Per lane the work the library reports (at least one entry each, as the batch entry point strides).
+            self._work = np.zeros(self.lanes * single._w.size)
             self._work_ptr = self._work.ctypes.data_as(dptr)
-            self._iwork = (int_type * max(self.lanes * len(single._iw), 1))()
+            self._iwork = (int_type * (self.lanes * len(single._iw)))()
 
     def evaluate(self, lanes: int) -> list[np.ndarray]:
         """Evaluate the first ``lanes`` rows; returns the output blocks."""
@@ -324,20 +325,24 @@ def _batch_source(fn: ca.Function) -> str:
     each lane with its own work arrays, the lanes spread over ``threads`` OpenMP threads. The lanes
     run the very code a single call runs, so each lane's numbers are the single call's."""
     name = fn.name()
-    n_in, n_out = fn.n_in(), fn.n_out()
-    sz_arg, sz_res, sz_iw, sz_w = max(fn.sz_arg(), 1), max(fn.sz_res(), 1), fn.sz_iw(), fn.sz_w()
-    set_args = "".join(f"    arg[{i}] = inputs[{i}] + lane * {fn.nnz_in(i)};\n" for i in range(n_in))
-    set_res = "".join(f"    res[{i}] = outputs[{i}] + lane * {fn.nnz_out(i)};\n" for i in range(n_out))
+    set_args = "".join(f"    arg[{i}] = inputs[{i}] + lane * {fn.nnz_in(i)};\n" for i in range(fn.n_in()))
+    set_res = "".join(f"    res[{i}] = outputs[{i}] + lane * {fn.nnz_out(i)};\n" for i in range(fn.n_out()))
+    # The work sizes the generated code reports (``NAME_work``), which the caller's arrays hold per lane.
     return f"""
 CASADI_SYMBOL_EXPORT int {name}_batch(casadi_int lanes, const casadi_real** inputs, casadi_real** outputs,
                                       casadi_real* work, casadi_int* iwork, int threads) {{
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, lane;
   int failed = 0;
-  casadi_int lane;
+  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  if (sz_arg < 1) sz_arg = 1;
+  if (sz_res < 1) sz_res = 1;
+  if (sz_iw < 1) sz_iw = 1;
+  if (sz_w < 1) sz_w = 1;
   #pragma omp parallel for num_threads(threads) schedule(static) reduction(|:failed)
   for (lane = 0; lane < lanes; ++lane) {{
-    const casadi_real* arg[{sz_arg}];
-    casadi_real* res[{sz_res}];
-{set_args}{set_res}    failed |= {name}(arg, res, iwork + lane * {sz_iw}, work + lane * {sz_w}, 0) != 0;
+    const casadi_real* arg[sz_arg];
+    casadi_real* res[sz_res];
+{set_args}{set_res}    failed |= {name}(arg, res, iwork + lane * sz_iw, work + lane * sz_w, 0) != 0;
   }}
   return failed;
 }}
