@@ -45,6 +45,7 @@ from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 from impc_gym.envs.base import ENV_CONFIG_KEYS, check_env_config
 from impc_gym.schedule import T_O_RANGE
+from impc_gym.utils.files import BoundedLoader, quoted, read_mapping
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
 ACTION_KWARGS = ("normalize_action", "t_o_range")
@@ -86,30 +87,27 @@ def foreign_model(spec: str | os.PathLike) -> Path | str | None:
     return path if path.is_file() and is_sb3_zip(path) else None
 
 
+class ZooLoader(BoundedLoader):
+    """The package's bounded safe loader with the one Python tag rl-zoo3 writes,
+    ``!!python/object/apply:collections.OrderedDict``, read as a plain dict (every other Python tag is
+    refused, as by ``yaml.safe_load``)."""
+
+
+def _ordered_dict(loader: ZooLoader, node: yaml.Node) -> dict:
+    args = loader.construct_sequence(node, deep=True)
+    if len(args) != 1 or not isinstance(args[0], list) or not all(isinstance(p, list) and len(p) == 2 for p in args[0]):
+        raise yaml.constructor.ConstructorError(None, None, "an OrderedDict of [key, value] pairs expected",
+                                                node.start_mark)
+    return dict(args[0])
+
+
+ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
 def read_zoo_yaml(path: Path) -> dict:
-    """rl-zoo3's ``args.yml`` / ``config.yml``: YAML whose mappings are written as
-    ``!!python/object/apply:collections.OrderedDict``, read as plain dicts (every other Python tag is
-    refused, as by ``yaml.safe_load``); ``ValueError`` naming the file."""
-    class Loader(yaml.SafeLoader):
-        pass
-
-    def ordered_dict(loader, node):
-        args = loader.construct_sequence(node, deep=True)
-        if len(args) != 1 or not all(isinstance(p, list) and len(p) == 2 for p in args[0]):
-            raise yaml.constructor.ConstructorError(None, None, "an OrderedDict of [key, value] pairs expected",
-                                                    node.start_mark)
-        return dict(args[0])
-
-    Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
-    try:
-        data = yaml.load(path.read_text(encoding="utf-8"), Loader=Loader)  # a SafeLoader with one more tag
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: cannot read it ({e})") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not rl-zoo3's YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: must be a mapping, got {type(data).__name__}")
-    return data
+    """rl-zoo3's ``args.yml`` / ``config.yml`` (:class:`ZooLoader`), bounded as every YAML file the
+    package reads (:func:`impc_gym.utils.files.read_mapping`); ``ValueError`` naming the file."""
+    return read_mapping(path, "rl-zoo3 file", "option names to values", ZooLoader)
 
 
 @functools.cache
@@ -151,7 +149,7 @@ def split_env_kwargs(kwargs: Any, source: str) -> tuple[ActionMap | None, dict]:
     the action map (``None`` when neither is given), the keys of an env config
     (:data:`impc_gym.envs.base.ENV_CONFIG_KEYS`) the rest; ``ValueError`` for any other key."""
     if not isinstance(kwargs, dict):
-        raise ValueError(f"{source}: env_kwargs must be a mapping, got {kwargs!r:.120}")
+        raise ValueError(f"{source}: env_kwargs must be a mapping, got {quoted(kwargs)}")
     unknown = sorted(set(kwargs) - set(ACTION_KWARGS) - set(ENV_CONFIG_KEYS))
     if unknown:
         raise ValueError(f"{source}: env kwargs {unknown} are not evaluated here; allowed: "
@@ -296,7 +294,9 @@ def load_policy(model: str | os.PathLike):
         return CallablePolicy(obj() if inspect.isclass(obj) else obj, action_map)
     params = zoo_params_dir(Path(model).parent)
     stats = None if params is None else params / VECNORMALIZE
-    policy = read_sb3_zip(model, read_vecnormalize(stats) if stats is not None and stats.is_file() else None)
+    observations = _env_spaces(config["env"], action_map.normalized, action_map.low, action_map.high)[0]
+    policy = read_sb3_zip(model, read_vecnormalize(stats, observations) if stats is not None and stats.is_file()
+                          else None)
     policy.action_map = action_map
     return policy
 

@@ -21,6 +21,7 @@ import pickle
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 MAX_BYTES = 64 << 20
@@ -90,9 +91,16 @@ def _number(state: dict, key: str, source: str, low: float) -> float:
     return float(value)
 
 
-def read_vecnormalize(path: str | os.PathLike) -> ObsNormalizer:
+def read_vecnormalize(path: str | os.PathLike, observation_space: gym.spaces.Box) -> ObsNormalizer:
     """The observation normalization of rl-zoo3's ``vecnormalize.pkl`` at ``path`` (module docstring);
-    ``ValueError`` naming the file for a refused name, a damaged file or statistics that do not fit."""
+    ``ValueError`` naming the file and the field for a refused name, a damaged file or statistics that
+    do not fit.
+
+    Args:
+        path: the file.
+        observation_space: the space of the env the policy is flown on: ``obs_rms.mean`` and
+            ``obs_rms.var`` must be float arrays of its shape (checked before their values are).
+    """
     source = str(path)
     size = Path(path).stat().st_size
     if size > MAX_BYTES:
@@ -110,11 +118,17 @@ def read_vecnormalize(path: str | os.PathLike) -> ObsNormalizer:
         raise ValueError(f"{source}: no VecNormalize with one RunningMeanStd obs_rms in it")
     mean, var = stats.get("mean"), stats.get("var")
     for key, value in (("obs_rms.mean", mean), ("obs_rms.var", var)):
-        if not isinstance(value, np.ndarray) or value.dtype.kind != "f" or value.ndim != 1 \
-                or not np.isfinite(value).all():
-            raise ValueError(f"{source}: {key} must be a finite 1-d float array, got {value!r:.80}")
-    if mean.shape != var.shape or (var < 0).any():
-        raise ValueError(f"{source}: obs_rms.var must be >= 0 and of mean's shape {mean.shape}")
+        if not isinstance(value, np.ndarray) or value.dtype.kind != "f":
+            raise ValueError(f"{source}: {key} must be a float array (the observations are "
+                             f"{observation_space.dtype}), got {type(value).__name__} "
+                             f"{getattr(value, 'dtype', '')}".rstrip())
+        if value.shape != observation_space.shape:
+            raise ValueError(f"{source}: {key} has shape {value.shape}, not the observation space's "
+                             f"{observation_space.shape}")
+        if not np.isfinite(value).all():
+            raise ValueError(f"{source}: {key} must be finite")
+    if (var < 0).any():
+        raise ValueError(f"{source}: obs_rms.var must be >= 0")
     norm_obs = state.get("norm_obs", True)
     if not isinstance(norm_obs, (bool, np.bool_)):
         raise ValueError(f"{source}: norm_obs must be true or false, got {norm_obs!r:.80}")

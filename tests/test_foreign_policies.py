@@ -124,7 +124,7 @@ def test_vecnormalize_statistics_normalize_as_sb3s(tmp_path, observations):
 
     vec_normalize().save(tmp_path / "vecnormalize.pkl")
     theirs = VecNormalize.load(tmp_path / "vecnormalize.pkl", DummyVecEnv([lambda: gym.make(FLIGHT)]))
-    ours = read_vecnormalize(tmp_path / "vecnormalize.pkl")
+    ours = read_vecnormalize(tmp_path / "vecnormalize.pkl", gym.make(FLIGHT).observation_space)
     np.testing.assert_array_equal(ours(observations), theirs.normalize_obs(observations))
     assert not np.array_equal(ours(observations), observations)
 
@@ -283,7 +283,7 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
     # the zoo policy's t_o is SB3's action on rl-zoo3's normalized observation
     env = gym.make(FLIGHT, normalize_action=True).unwrapped
     model, stats = PPO.load(folder / "impc_gym-FlightTime-v0.zip", device="cpu"), read_vecnormalize(
-        folder / "impc_gym-FlightTime-v0" / "vecnormalize.pkl")
+        folder / "impc_gym-FlightTime-v0" / "vecnormalize.pkl", env.observation_space)
     for row, scenario in zip([r for r in res["rows"] if r["method"] == policies[0]], SCENARIOS):
         obs, _ = env.reset(options={"scenario": scenario})
         assert row["t_o"] == env.t_o_from_action(model.predict(stats(obs), deterministic=True)[0])[0]

@@ -50,6 +50,7 @@ import argparse
 import shlex
 import sys
 
+from impc_gym.cli.exits import run_command, typed_command
 from impc_gym.envs.base import load_env_config, resolve_sampler
 from impc_gym.experiments import knowledge_cost, landscape
 from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
@@ -64,7 +65,7 @@ from impc_gym.experiments.reproduction import BOUND_INTERVALS, PAPER_DURATION, P
 from impc_gym.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
 from impc_gym.schedule import DEFAULT_T_O_GRID
 from impc_gym.seeding import MAX_SEED
-from impc_gym.utils.files import check_writable_dir, folder_argument, os_error_text, output_lock
+from impc_gym.utils.files import check_writable_dir, folder_argument, output_lock
 from impc_gym.utils.parallel import MAX_WORKERS
 
 QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
@@ -223,15 +224,21 @@ def run_knowledge_cost(args: argparse.Namespace) -> dict:
 
 
 def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
-    """``mode(args)`` with every user error (a ``ValueError``, a missing extra, the disk's ``OSError``)
-    one line and exit code 2 (``SystemExit``)."""
-    try:
-        mode(args)
-    except (ValueError, ImportError) as e:
-        parser.exit(2, f"{parser.prog}: error: {e}\n")
-    except OSError as e:
-        parser.exit(2, f"{parser.prog}: error: {os_error_text(e)}\n")
+    """``mode(args)`` ending as :func:`impc_gym.cli.exits.run_command` says: a user error one line and
+    exit code 2, an interrupt one line naming the command that resumes and 130 / 143 (a code other
+    than 0 as ``SystemExit``)."""
+    code = run_command(parser.prog, lambda: mode(args), lambda: after_interrupt(mode, args))
+    if code:
+        parser.exit(code)
     return 0
+
+
+def after_interrupt(mode, args: argparse.Namespace) -> str:
+    """What to do after ``mode(args)`` was interrupted: resume it with ``--resume``, or start the
+    paper reproduction (which has no ``--resume``) again."""
+    if mode is run_paper:
+        return f"start again with {typed_command(args.argv)}"
+    return f"resume with {typed_command(args.argv, drop=('--overwrite',), add=('--resume',))}"
 
 
 def refuse_paper_options(parser: argparse.ArgumentParser, args: argparse.Namespace, mode: str) -> None:
@@ -245,7 +252,8 @@ def refuse_paper_options(parser: argparse.ArgumentParser, args: argparse.Namespa
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    args.command_line = shlex.join(["python", "evaluate.py", *(sys.argv[1:] if argv is None else argv)])
+    args.argv = sys.argv[1:] if argv is None else list(argv)
+    args.command_line = shlex.join(["python", "evaluate.py", *args.argv])
     for option, values in (("--t-o", args.t_os), ("--t-o-grid", args.t_o_grid)):
         if values is not None and len(values) > MAX_GRID_POINTS:
             parser.error(f"{option}: {len(values)} values, at most {MAX_GRID_POINTS} are allowed")

@@ -4,7 +4,8 @@ One run (:mod:`impc_gym.experiments.training`) in a run folder (:mod:`impc_gym.e
 or, with ``--seeds`` / ``--tune``, many ordinary runs each in its own folder
 (:mod:`impc_gym.experiments.sweeps`). The command line becomes a checked
 :class:`~impc_gym.experiments.run_config.RunConfig` before anything is written; every user error
-is one line with exit code 2.
+is one line with exit code 2, an interrupt (Ctrl-C, SIGTERM) one line naming the command that resumes,
+exit code 130 / 143 (:mod:`impc_gym.cli.exits`).
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ import sys
 from pathlib import Path
 
 from agents import AGENT_NAMES
+from impc_gym.cli.exits import has_option, run_command, typed_command
 from impc_gym.experiments import sweeps, training
 from impc_gym.experiments.run_config import (
+    CONFIG_FILE,
     DEFAULT_ENV,
     DEFAULT_EVAL_EPISODES,
     DEFAULT_LOG_FOLDER,
@@ -23,7 +26,7 @@ from impc_gym.experiments.run_config import (
     RunConfig,
     new_config,
 )
-from impc_gym.utils.files import check_output, folder_argument, os_error_text
+from impc_gym.utils.files import check_output, folder_argument
 
 RUN_OPTIONS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "env_config", "config", "out", "log_folder",
                "tensorboard", "tensorboard_log", "eval_every", "eval_episodes", "checkpoint_every")
@@ -124,17 +127,29 @@ def prog() -> str:
     return Path(sys.argv[0]).name or "impc-train"
 
 
-def cli(argv: list[str] | None = None) -> int:
-    """The ``impc-train`` command: :func:`main`, with a ``ValueError`` reported as a usage error (exit 2)."""
+def after_interrupt(argv: list[str]) -> str:
+    """What to do after the command line ``argv`` was interrupted: resume it (``--resume``, the run
+    folder named), or start it again when its single run's folder holds no run yet."""
     try:
-        main(argv)
-    except (ValueError, ImportError) as e:
-        print(f"{prog()}: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # the disk: permissions, space, a file-size limit
-        print(f"{prog()}: error: {os_error_text(e)}", file=sys.stderr)
-        return 2
-    return 0
+        args = parse_args(argv)
+        single = args.seeds is None and args.tune is None
+        out = Path(args.out if args.out is not None else config_from_args(args).out) if single else None
+    except (ValueError, SystemExit):  # interrupted before the command line was checked
+        return f"start again with {typed_command(argv)}"
+    if single and not (out / CONFIG_FILE).is_file():
+        return f"nothing to resume in {out}; start again with {typed_command(argv)}"
+    named = argv if has_option(argv, "--out") or not single else [*argv, "--out", str(out)]
+    return f"resume with {typed_command(named, drop=('--overwrite',), add=('--resume',))}"
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """The ``impc-train`` command: :func:`main`, ending as :func:`impc_gym.cli.exits.run_command` says.
+
+    Args:
+        argv: the arguments (``None``: the command line's).
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return run_command(prog(), lambda: main(argv), lambda: after_interrupt(argv))
 
 
 if __name__ == "__main__":

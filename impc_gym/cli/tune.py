@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from impc_gym.cli.exits import run_command, typed_command
 from impc_gym.experiments import tuning
 from impc_gym.experiments.tuning import (
     DEFAULT_SCENARIOS,
@@ -42,25 +43,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def config_of(args: argparse.Namespace) -> TuneConfig:
+    """The study the parsed command line ``args`` asks for."""
+    return TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
+                      trials=args.trials, scenarios=args.scenarios, validation=args.validation, seed=args.seed,
+                      workers=args.workers, backend=args.backend, address=args.address, resume=args.resume,
+                      overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
+                      progress=not args.no_progress)
+
+
+def after_interrupt(args: argparse.Namespace, argv: list[str]) -> str:
+    """What to do after the study of ``args`` (the command line ``argv``) was interrupted: resume it,
+    or start it again when its folder holds no study yet."""
+    out = Path(args.out or f"runs/tune-{args.controller}")
+    if not (out / "study.json").is_file():
+        return f"nothing to resume in {out}; start again with {typed_command(argv)}"
+    return f"resume with {typed_command(argv, drop=('--overwrite',), add=('--resume',))}"
+
+
 def cli(argv: list[str] | None = None) -> int:
-    """``impc-tune``: exit 0 on success, 2 on a usage error (one line naming the option or file).
+    """``impc-tune``: ends as :func:`impc_gym.cli.exits.run_command` says (0 done, 2 a usage error in one
+    line naming the option or file, 130 / 143 interrupted).
 
     Args:
         argv: the arguments (``None``: the command line's).
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        config = TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
-                            trials=args.trials, scenarios=args.scenarios, validation=args.validation,
-                            seed=args.seed, workers=args.workers,
-                            backend=args.backend, address=args.address, resume=args.resume,
-                            overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
-                            progress=not args.no_progress)
-        tune(config)
-    except (ValueError, ImportError) as e:
-        parser.exit(2, f"impc-tune: error: {e}\n")
-    return 0
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    return run_command("impc-tune", lambda: tune(config_of(args)), lambda: after_interrupt(args, argv))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
 from impc_gym.schedule import ALPHA_RANGE, Q_I_RANGE, T_O_RANGE
 from impc_gym.simulation import SimConfig, check_start
-from impc_gym.utils.files import read_yaml
+from impc_gym.utils.files import quoted, read_mapping
 
 ACTIONS = ("t_o", "schedule")
 
@@ -53,7 +53,7 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
         fields = _known_fields("scenario_sampler", value, ScenarioSampler, preset=True)
         return ScenarioSampler.preset(fields.pop("preset", "default"), **fields)
     raise ValueError(f"scenario_sampler must be None, a bool, a preset name, a ScenarioSampler or a dict of its "
-                     f"fields, got {type(value).__name__} {value!r}")
+                     f"fields, got {type(value).__name__} {quoted(value)}")
 
 
 CONTROLLER_FAMILIES = {"cascade": "impc", "nmpc": "nmpc-impc"}
@@ -66,7 +66,7 @@ def resolve_controller(value: Any) -> str:
     if value is None:
         return "cascade"
     if not isinstance(value, str) or value not in CONTROLLER_FAMILIES:
-        raise ValueError(f"controller must be one of {sorted(CONTROLLER_FAMILIES)}, got {value!r}")
+        raise ValueError(f"controller must be one of {sorted(CONTROLLER_FAMILIES)}, got {quoted(value)}")
     return value
 
 
@@ -95,7 +95,7 @@ def resolve_settings(value: Any, controller: str = "cascade") -> MPCSettings | N
         except unnamed_error as e:
             raise ValueError(f"controller_settings: {e}") from None
     raise ValueError(f"{name} must be None, an {family.__name__} or a dict of its fields, "
-                     f"got {type(value).__name__} {value!r}")
+                     f"got {type(value).__name__} {quoted(value)}")
 
 
 ENV_CONFIG_KEYS = ("scenario_sampler", "controller", "controller_settings", "reward", "action", "target_estimate")
@@ -120,7 +120,8 @@ def load_env_config(path: str | os.PathLike) -> dict:
     if not path.is_file():
         names = sorted(p.stem for p in ENV_CONFIGS.glob("*.yml"))
         raise ValueError(f"env config {path}: no such file (nor one of the package's env configs {names})")
-    return check_env_config(read_yaml(path, "env config") or {}, f"env config {path}")
+    return check_env_config(read_mapping(path, "env config", f"keys among {list(ENV_CONFIG_KEYS)} to values"),
+                            f"env config {path}")
 
 
 def check_env_config(data: Any, source: str) -> dict:
@@ -147,16 +148,22 @@ def check_env_config(data: Any, source: str) -> dict:
 def check_action(action: object) -> str:
     """``action`` when it is one of :data:`ACTIONS`; ``ValueError`` otherwise."""
     if not isinstance(action, str) or action not in ACTIONS:
-        raise ValueError(f"action must be one of {list(ACTIONS)}, got {action!r}")
+        raise ValueError(f"action must be one of {list(ACTIONS)}, got {quoted(action)}")
     return action
 
 
-def check_target_estimate(value: object) -> bool:
-    """``value`` as a ``bool`` when it is one (Python's or NumPy's, as a vectorised env passes it);
-    ``ValueError`` otherwise, so that a YAML string such as ``"no"`` is not taken as true."""
+def check_flag(name: str, value: object) -> bool:
+    """``value`` of the env argument ``name`` as a ``bool`` when it is one (Python's or NumPy's, as a
+    vectorised env passes it); ``ValueError`` otherwise, so that a string such as ``"no"`` or ``"yes"``
+    is not taken as true."""
     if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"target_estimate must be true or false, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{name} must be true or false, got {type(value).__name__} {quoted(value)}")
     return bool(value)
+
+
+def check_target_estimate(value: object) -> bool:
+    """``target_estimate`` as a ``bool`` (:func:`check_flag`)."""
+    return check_flag("target_estimate", value)
 
 
 def check_env_kwargs(env_name: str, kwargs: dict, own: tuple[str, ...] = ()) -> None:
@@ -217,19 +224,20 @@ class TimeParameterEnv(gym.Env):
                  controller: str = "cascade"):
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got "
+                             f"{quoted(render_mode)}")
         self.render_mode = render_mode
         self.sampler = resolve_sampler(scenario_sampler)
         try:
             lo, hi = (float(v) for v in t_o_range)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"t_o_range must be two numbers (low, high) in s, got {t_o_range!r}") from e
+            raise ValueError(f"t_o_range must be two numbers (low, high) in s, got {quoted(t_o_range)}") from e
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 100.0):
-            raise ValueError(f"t_o_range must satisfy 0 <= low < high <= 100 s, got {t_o_range!r}")
+            raise ValueError(f"t_o_range must satisfy 0 <= low < high <= 100 s, got {quoted(t_o_range)}")
         self.t_o_low, self.t_o_high = lo, hi
         self.reward_name = check_reward(reward)
         self.action_kind = check_action(action)
-        self.normalize_action = bool(normalize_action)
+        self.normalize_action = check_flag("normalize_action", normalize_action)
         self._action_low = np.array([lo] + ([ALPHA_RANGE[0], Q_I_RANGE[0]] if action == "schedule" else []))
         self._action_high = np.array([hi] + ([ALPHA_RANGE[1], Q_I_RANGE[1]] if action == "schedule" else []))
         size = self._action_low.size
@@ -282,17 +290,17 @@ class TimeParameterEnv(gym.Env):
         try:
             a = np.asarray(action)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"action {action!r} is not a number; expected {self.action_range_text()}") from e
+            raise ValueError(f"action {quoted(action)} is not a number; expected {self.action_range_text()}") from e
         if a.dtype.kind not in "iuf":
-            raise ValueError(f"action {action!r} is not a real number (dtype {a.dtype}); expected "
+            raise ValueError(f"action {quoted(action)} is not a real number (dtype {a.dtype}); expected "
                              f"{self.action_range_text()}")
         a = a.astype(np.float64)
         size = self._action_low.size
         if a.shape not in ((size,),) + (((),) if size == 1 else ()):
-            raise ValueError(f"action {action!r} has shape {a.shape}; expected {self.action_range_text()}")
+            raise ValueError(f"action {quoted(action)} has shape {a.shape}; expected {self.action_range_text()}")
         value = a.reshape(-1)
         if not np.all(np.isfinite(value)):
-            raise ValueError(f"action {action!r} is not finite; expected {self.action_range_text()}")
+            raise ValueError(f"action {quoted(action)} is not finite; expected {self.action_range_text()}")
         lo, hi = self._action_low, self._action_high
         if self.normalize_action:
             clipped = bool(np.any((value < -1.0) | (value > 1.0)))

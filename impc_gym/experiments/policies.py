@@ -23,7 +23,7 @@ from agents.sb3_zip import is_sb3_zip
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS
 from impc_gym.envs.flight_time import FlightTimeEnv
 from impc_gym.experiments.run_config import RunConfig
-from impc_gym.utils.files import read_yaml
+from impc_gym.utils.files import read_mapping
 
 ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
 
@@ -97,7 +97,7 @@ def run_config(run_dir: str | os.PathLike) -> dict:
     cfg_path = model.parent / "config.yml"
     if not cfg_path.is_file():
         return {}
-    return RunConfig.from_dict(read_yaml(cfg_path, "run configuration"), str(cfg_path)).to_dict()
+    return RunConfig.from_dict(read_mapping(cfg_path, "run configuration", "its fields to values"), str(cfg_path)).to_dict()
 
 
 def content_hash(value: Any) -> str:

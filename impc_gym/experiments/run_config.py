@@ -27,7 +27,7 @@ from agents.base import check_int
 from impc_gym import seeding
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.scenarios import MAX_SCENARIOS
-from impc_gym.utils.files import read_yaml
+from impc_gym.utils.files import read_mapping
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -164,9 +164,7 @@ def load_hyperparams(path: str | os.PathLike | None, agent: str, env_id: str) ->
         path = default
     if not Path(path).is_file():
         raise ValueError(f"--config {path}: no such file")
-    data = read_yaml(path, "hyperparameter file") or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: must map env ids to hyperparameter dicts, got {type(data).__name__}")
+    data = read_mapping(path, "hyperparameter file", "env ids to hyperparameter dicts")
     for key in data:
         check_env_id(key, f"{path}: section {key!r}")
     section = data.get(env_id) or {}
@@ -282,7 +280,7 @@ def resumed_config(out: str | os.PathLike, agent: str | None = None, steps: int 
     path = Path(out) / CONFIG_FILE
     if not path.is_file():
         raise ValueError(f"--resume: {path} does not exist (no run in {out})")
-    cfg = RunConfig.from_dict(read_yaml(path, "run configuration"), str(path))
+    cfg = RunConfig.from_dict(read_mapping(path, "run configuration", "its fields to values"), str(path))
     if agent is not None and agent != cfg.agent:
         raise ValueError(f"--resume: the run in {out} trains {cfg.agent!r}, not {agent!r}")
     if steps is not None:

@@ -54,7 +54,7 @@ from impc_gym.experiments.run_config import (
 )
 from impc_gym.experiments.run_dir import final_evaluation, has_checkpoint, held_files, holds_run
 from impc_gym.experiments.stats import bootstrap_mean
-from impc_gym.utils.files import atomic_write_text, check_output, output_lock, prepare_output, read_yaml, strict_json
+from impc_gym.utils.files import atomic_write_text, check_output, output_lock, prepare_output, read_mapping, strict_json
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 from impc_gym.utils.progress import progress_bar
 
@@ -209,9 +209,7 @@ def seeds_markdown(summary: dict) -> str:
 def search_space(agent: str, path: str | Path = SEARCH_SPACES) -> dict:
     """``{hyperparameter: distribution}`` of ``agent`` in the search-space file, checked: a bad entry is
     a ``ValueError`` naming the file, the agent, the hyperparameter and the field."""
-    data = read_yaml(path, "search-space file") or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: must map agent names to search spaces, got {type(data).__name__}")
+    data = read_mapping(path, "search-space file", "agent names to search spaces")
     if agent not in data:
         raise ValueError(f"{path}: no search space for agent {agent!r}; agents with one: {sorted(data)}")
     space = data[agent]

@@ -83,7 +83,7 @@ from impc_gym.utils.files import (
     output_lock,
     prepare_output,
     read_json,
-    read_yaml,
+    read_mapping,
     strict_json,
 )
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
@@ -149,9 +149,9 @@ def load_spaces(path: str | Path = SPACES_FILE, only: str | None = None) -> dict
     Raises:
         ValueError: a malformed entry, naming the file, the entry and the field.
     """
-    data = read_yaml(path, "search-space file") or {}
-    if not isinstance(data, dict) or not data:
-        raise ValueError(f"{path}: must map controller names to entries")
+    data = read_mapping(path, "search-space file", "controller names to entries")
+    if not data:
+        raise ValueError(f"{path}: the search-space file must map controller names to entries; it maps none")
     if only is not None and only not in data:
         raise ValueError(f"--controller {only!r}: {path} has entries {sorted(data)}")
     out = {}

@@ -4,17 +4,23 @@
   (a reader, or a process killed at any moment, sees the old file or the new one, never a mix).
 * Appended rows (:class:`RowAppender`) are flushed and fsynced one by one: a kill loses at most
   the row being written.
-* Reads never execute code (``yaml.safe_load``, JSON) and every failure is a ``ValueError`` that
-  names the file and, for syntax errors, the line and column.
+* Reads never execute code (YAML's safe loader, JSON) and every failure is a ``ValueError`` that
+  names the file and, for syntax errors, the line and column; an error quotes at most a short prefix
+  of a value (:func:`quoted`).
 * JSON is strict both ways: ``NaN`` / ``Infinity`` are refused when read and never written
   (:func:`strict_json` writes non-finite floats as ``null`` and lists where it did so).
-* What a user's file may ask for is bounded before any of it is used: a YAML file at most
-  :data:`MAX_YAML_BYTES` and :data:`MAX_DOCUMENT_NODES` values once its aliases are expanded, a JSON
-  file at most :data:`MAX_JSON_BYTES`, integers in either within :data:`MAX_INT_BITS` bits
-  (:func:`check_document`), a zip member at most :data:`MAX_ZIP_MEMBER_BYTES` inflated
-  (:func:`read_zip_member`).
-* An output folder is held by one command at a time (:func:`output_lock`), and the rule of what may
-  be done with one that holds results is written once (:func:`check_output`, :func:`prepare_output`).
+* What a user's file may ask for is bounded before any of it is used, by one reader of each kind: a
+  YAML file (:func:`read_yaml`, with :class:`BoundedLoader`) at most :data:`MAX_YAML_BYTES` (its size
+  is checked before it is read) and :data:`MAX_DOCUMENT_NODES` values once its aliases are expanded
+  (counted as it is composed, so an alias bomb is refused before it is built), a JSON file
+  (:func:`read_json`, :func:`parse_json`) at most :data:`MAX_JSON_BYTES`, either nested at most
+  :data:`MAX_NESTING` deep with integers within :data:`MAX_INT_BITS` bits (:func:`check_document`),
+  a zip member at most :data:`MAX_ZIP_MEMBER_BYTES` inflated (:func:`read_zip_member`). A file that
+  must hold a mapping and is empty is refused as any other non-mapping (:func:`read_mapping`).
+* An ``OSError`` of a write (a full disk, a file-size limit) names the file written.
+* An output folder is held by one command at a time (:func:`output_lock`), whichever path names it
+  (the lock is keyed by the folder it resolves to), and the rule of what may be done with one that
+  holds results is written once (:func:`check_output`, :func:`prepare_output`).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import inspect
 import json
 import math
 import os
+import reprlib
 import sys
 import tempfile
 import zipfile
@@ -46,8 +53,11 @@ MAX_JSON_BYTES = 256 << 20
 """Largest JSON file read (a scenario file of the largest ``random:N`` is about 40 MB)."""
 MAX_DOCUMENT_NODES = 100_000
 """Most values a YAML document may hold once its aliases are expanded: a file that refers to one
-value many times over ("billion laughs") is refused before anything walks it. (JSON has no aliases:
-its size bounds its values.)"""
+value many times over ("billion laughs") is refused while it is composed, before anything is built
+or walks it. (JSON has no aliases: its size bounds its values.)"""
+MAX_NESTING = 100
+"""Deepest nesting of lists and mappings in a YAML or JSON file (the package's own files nest fewer
+than ten deep); deeper is refused by name, not by Python's recursion limit."""
 MAX_INT_BITS = 128
 """Widest integer a file may hold (a numpy bit generator's state holds 128-bit integers; every count
 is far smaller): a wider one is refused by name instead of overflowing where it becomes a float."""
@@ -74,22 +84,36 @@ def _fsync_dir(directory: Path) -> None:
 
 
 @contextlib.contextmanager
+def naming_os_errors(path: PathLike) -> Iterator[None]:
+    """Raise an ``OSError`` of the ``with`` block that names no file again naming ``path``: a write's
+    "No space left on device" or "File too large" names none, and a user must know which file it was."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        raise OSError(e.errno, e.strerror or str(e), os.fspath(path)) from None
+
+
+@contextlib.contextmanager
 def atomic_file(path: PathLike, mode: str = "w") -> Iterator[IO]:
     """Open a temp file beside ``path`` for writing (``mode`` ``"w"`` or ``"wb"``); on a clean exit it
-    is fsynced and renamed onto ``path``, on an exception it is removed and ``path`` is untouched."""
+    is fsynced and renamed onto ``path``, on an exception it is removed and ``path`` is untouched (an
+    ``OSError`` names ``path``: :func:`naming_os_errors`)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)  # the mode of any other file made here (mkstemp's is 0600)
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with naming_os_errors(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            os.fchmod(fd, 0o666 & ~_UMASK)  # the mode of any other file made here (mkstemp's is 0600)
+            with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
+                yield f
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
     _fsync_dir(path.parent)
 
 
@@ -105,9 +129,10 @@ def _refuse_constant(name: str) -> float:
 
 
 def parse_json(text: str | bytes, source: PathLike) -> Any:
-    """Parse strict JSON (no ``NaN``/``Infinity``); ``ValueError`` naming ``source`` and the line."""
+    """Parse strict JSON (no ``NaN``/``Infinity``), bounded as :func:`check_document`; ``ValueError``
+    naming ``source`` and the line."""
     try:
-        return json.loads(text, parse_constant=_refuse_constant)
+        data = json.loads(text, parse_constant=_refuse_constant)
     except json.JSONDecodeError as e:
         raise ValueError(f"{source}: not valid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
     except UnicodeDecodeError as e:
@@ -116,11 +141,14 @@ def parse_json(text: str | bytes, source: PathLike) -> Any:
         raise ValueError(f"{source}: JSON nested too deeply") from None
     except ValueError as e:  # the non-finite constants
         raise ValueError(f"{source}: {e}") from None
+    check_document(data, source)
+    return data
 
 
 def read_text(path: PathLike, what: str = "file", max_bytes: int | None = None) -> str:
     """The UTF-8 text of ``path``; ``ValueError`` naming it when it is missing, unreadable, not text or
-    larger than ``max_bytes`` (``None``: any size)."""
+    larger than ``max_bytes`` (``None``: any size). The size is checked before anything is read, and no
+    more than ``max_bytes`` characters are read after it (a file that grows meanwhile is refused too)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such {what}")
@@ -128,7 +156,11 @@ def read_text(path: PathLike, what: str = "file", max_bytes: int | None = None) 
         size = path.stat().st_size
         if max_bytes is not None and size > max_bytes:
             raise ValueError(f"{path}: the {what} is {size} bytes, more than the {max_bytes} allowed")
-        return path.read_text(encoding="utf-8")
+        with open(path, encoding="utf-8") as f:
+            text = f.read(-1 if max_bytes is None else max_bytes + 1)
+        if max_bytes is not None and len(text) > max_bytes:
+            raise ValueError(f"{path}: the {what} grew past the {max_bytes} bytes allowed as it was read")
+        return text
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except OSError as e:
@@ -138,67 +170,132 @@ def read_text(path: PathLike, what: str = "file", max_bytes: int | None = None) 
 def read_json(path: PathLike, what: str = "JSON file") -> Any:
     """Strict JSON from ``path`` (see :func:`parse_json`), at most :data:`MAX_JSON_BYTES`, its integers
     within :data:`MAX_INT_BITS` bits."""
-    data = parse_json(read_text(path, what, MAX_JSON_BYTES), path)
-    check_document(data, path, max_nodes=None)
-    return data
+    return parse_json(read_text(path, what, MAX_JSON_BYTES), path)
 
 
-def check_document(data: Any, source: PathLike, max_nodes: int | None = MAX_DOCUMENT_NODES) -> None:
-    """``ValueError`` starting with ``source`` when the parsed document ``data`` holds more than
-    ``max_nodes`` values with every alias expanded (``None``: any number), refers to itself, or holds
-    an integer wider than :data:`MAX_INT_BITS` bits. Each distinct object is visited once, so a
-    document whose aliases expand to billions of values is refused after reading it, not after
-    expanding it."""
-    sizes: dict[int, int] = {}
-    open_ids: set[int] = set()
-
-    def size(value: Any, where: str) -> int:
+def check_document(data: Any, source: PathLike) -> None:
+    """``ValueError`` starting with ``source`` and naming the place when the parsed document ``data``
+    nests lists and mappings more than :data:`MAX_NESTING` deep or holds an integer wider than
+    :data:`MAX_INT_BITS` bits. (A YAML document's aliases are bounded as it is composed,
+    :class:`BoundedLoader`, so the values walked here are at most :data:`MAX_DOCUMENT_NODES`.)"""
+    def check(value: Any, where: str, depth: int) -> None:
         if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > MAX_INT_BITS:
             raise ValueError(f"{source}: {where or 'the document'}: an integer of {value.bit_length()} bits, wider "
                              f"than the {MAX_INT_BITS} allowed")
         if not isinstance(value, (dict, list)):
-            return 1
-        key = id(value)
-        if key in sizes:
-            return sizes[key]
-        if key in open_ids:
-            raise ValueError(f"{source}: {where or 'the document'} contains itself (a recursive alias)")
-        open_ids.add(key)
-        is_dict = isinstance(value, dict)
-        total = 1
-        for k, v in (value.items() if is_dict else enumerate(value)):
-            total += (size(k, where) if is_dict else 0) + size(v, (f"{where}.{k}" if where else str(k)) if is_dict else f"{where}[{k}]")
-            if max_nodes is not None and total > max_nodes:
-                raise ValueError(f"{source}: more than {max_nodes} values once its aliases are expanded")
-        open_ids.discard(key)
-        sizes[key] = total
-        return total
+            return
+        if depth == MAX_NESTING:
+            raise ValueError(f"{source}: {where or 'the document'}: nested more than {MAX_NESTING} deep")
+        if isinstance(value, dict):
+            for k, v in value.items():
+                check(k, where, depth + 1)
+                check(v, f"{where}.{k}" if where else str(k), depth + 1)
+        else:
+            for i, v in enumerate(value):
+                check(v, f"{where}[{i}]", depth + 1)
 
-    try:
-        size(data, "")
-    except RecursionError:
-        raise ValueError(f"{source}: nested too deeply") from None
+    check(data, "", 0)
 
 
-def read_yaml(path: PathLike, what: str = "YAML file") -> Any:
-    """``yaml.safe_load`` of ``path`` (no Python objects are built), bounded as :func:`check_document`
-    and by :data:`MAX_YAML_BYTES`; ``ValueError`` naming the file and, for a syntax error, the line
-    and column."""
+class DocumentRefused(yaml.MarkedYAMLError):
+    """A YAML document beyond :class:`BoundedLoader`'s bounds (valid YAML, but more than is read)."""
+
+    def __init__(self, problem: str, mark):
+        super().__init__(problem=problem, problem_mark=mark)
+
+
+class BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader (no Python objects are built) that counts what it composes, before anything
+    is constructed: every alias counts as the values its anchor stands for, so a document that refers
+    to one value many times over ("billion laughs") is refused once its expansion passes
+    :data:`MAX_DOCUMENT_NODES`, and one nested more than :data:`MAX_NESTING` deep or holding an alias
+    inside its own anchor is refused too; each with :class:`DocumentRefused`. PyYAML's own guidance for
+    untrusted input is the safe loader; the counts bound what that loader would build."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._values = 0  # composed so far, each alias counted as its anchor's values
+        self._depth = 0
+        self._anchor_values: dict[str, int] = {}
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            if event.anchor in self.anchors and event.anchor not in self._anchor_values:
+                raise DocumentRefused(f"the alias *{event.anchor} lies inside its own anchor (a recursive alias)",
+                                      event.start_mark)
+            self._count(self._anchor_values.get(event.anchor, 0), event)  # an undefined one: PyYAML's error
+            return super().compose_node(parent, index)
+        if self._depth == MAX_NESTING and not isinstance(event, yaml.ScalarEvent):
+            raise DocumentRefused(f"nested more than {MAX_NESTING} deep", event.start_mark)
+        before = self._values
+        self._count(1, event)
+        self._depth += 1
+        node = super().compose_node(parent, index)
+        self._depth -= 1
+        if event.anchor is not None:
+            self._anchor_values[event.anchor] = self._values - before
+        return node
+
+    def _count(self, values: int, event) -> None:
+        self._values += values
+        if self._values > MAX_DOCUMENT_NODES:
+            raise DocumentRefused(f"more than {MAX_DOCUMENT_NODES} values once its aliases are expanded",
+                                  event.start_mark)
+
+
+def read_yaml(path: PathLike, what: str = "YAML file", loader: type[BoundedLoader] = BoundedLoader) -> Any:
+    """The YAML document of ``path`` read by ``loader`` (:class:`BoundedLoader`, or a subclass of it
+    with more tags), at most :data:`MAX_YAML_BYTES` (checked before it is read) and bounded as
+    :func:`check_document`; ``None`` for an empty file. ``ValueError`` naming the file and, for a
+    syntax error or a bound, the line and column."""
     text = read_text(path, what, MAX_YAML_BYTES)
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=loader)
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ValueError(f"{path}: not valid YAML{where}: {e.problem or e.context}") from None
+        kind = "refused" if isinstance(e, DocumentRefused) else "not valid YAML"
+        raise ValueError(f"{path}: {kind}{where}: {e.problem or e.context}") from None
     except yaml.YAMLError as e:
         raise ValueError(f"{path}: not valid YAML: {e}") from None
-    except RecursionError:
-        raise ValueError(f"{path}: YAML nested too deeply") from None
     except ValueError as e:  # a value the resolver cannot build, e.g. an integer of more than 4300 digits
         raise ValueError(f"{path}: not valid YAML: {e}") from None
     check_document(data, path)
     return data
+
+
+def read_mapping(path: PathLike, what: str, content: str, loader: type[BoundedLoader] = BoundedLoader) -> dict:
+    """The mapping of the YAML file ``path`` (:func:`read_yaml`): the one rule of every file that must
+    hold a mapping. ``ValueError`` naming the file when it holds anything else, an empty file (no
+    document) included.
+
+    Args:
+        path: the file.
+        what: what the file is, for the messages (``"env config"``).
+        content: what it must map, for the messages (``"env ids to hyperparameter dicts"``).
+        loader: as :func:`read_yaml`'s.
+    """
+    data = read_yaml(path, what, loader)
+    if not isinstance(data, dict):
+        got = "it is empty" if data is None else f"it holds a {type(data).__name__}"
+        raise ValueError(f"{path}: the {what} must map {content}; {got}")
+    return data
+
+
+_QUOTE = reprlib.Repr()
+_QUOTE.maxlevel, _QUOTE.maxstring, _QUOTE.maxother, _QUOTE.maxlong = 2, 40, 40, 40
+_QUOTE.maxdict = _QUOTE.maxlist = _QUOTE.maxtuple = _QUOTE.maxset = _QUOTE.maxfrozenset = 4
+QUOTE_CHARS = 120
+"""Longest quotation of a value in an error message (:func:`quoted`)."""
+
+
+def quoted(value: Any) -> str:
+    """The ``repr`` of ``value`` for an error message, at most :data:`QUOTE_CHARS` characters: nested
+    containers, long lists and long strings are cut short (``reprlib``) before they are written out, so
+    a value of a billion elements (an alias bomb's) costs no more to quote than a small one."""
+    text = _QUOTE.repr(value)
+    return text if len(text) <= QUOTE_CHARS else text[:QUOTE_CHARS - 3] + "..."
 
 
 def finite_copy(value: Any, where: str = "", nonfinite: list[str] | None = None) -> Any:
@@ -240,18 +337,20 @@ class RowAppender:
         self._f = open(self.path, "a", encoding="utf-8", newline="")
 
     def write(self, line: str) -> None:
-        """Append one line (``line`` without its newline)."""
-        self._f.write(line + "\n")
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        """Append one line (``line`` without its newline); an ``OSError`` names the file."""
+        with naming_os_errors(self.path):
+            self._f.write(line + "\n")
+            self._f.flush()
+            os.fsync(self._f.fileno())
 
     def close(self) -> None:
-        self._f.close()
+        with naming_os_errors(self.path):
+            self._f.close()
 
 
 def truncate_to(path: PathLike, size: int) -> None:
     """Cut ``path`` to its first ``size`` bytes (durably): how a run drops rows past its checkpoint."""
-    with open(path, "r+b") as f:
+    with naming_os_errors(path), open(path, "r+b") as f:
         f.truncate(size)
         f.flush()
         os.fsync(f.fileno())
@@ -285,8 +384,10 @@ def folder_argument(text: str) -> str:
 
 
 def _absolute(path: PathLike, option: str) -> Path:
-    """``path`` made absolute with ``.`` and ``..`` resolved, so that ``--out .`` has a name."""
-    absolute = Path(os.path.abspath(os.fspath(path)))
+    """``path`` made absolute with symbolic links, ``.`` and ``..`` resolved (``os.path.realpath``): the
+    one name of the folder whichever path names it (a lock keyed by it is found through every path),
+    and ``--out .`` has a name."""
+    absolute = Path(os.path.realpath(os.fspath(path)))
     if not absolute.name:
         raise ValueError(f"{option} {path}: the root directory cannot be an output folder")
     return absolute
@@ -296,8 +397,10 @@ def _absolute(path: PathLike, option: str) -> Path:
 def output_lock(path: PathLike, option: str = "--out") -> Iterator[Path]:
     """Hold the output folder ``path`` exclusively for the ``with`` block (the whole command).
 
-    The lock is an ``fcntl.flock`` on ``.<name>.lock`` beside the folder (beside, so that moving the
-    folder aside keeps it locked); the holder's pid is written in it. A second command on the same
+    The lock is an ``fcntl.flock`` on ``.<name>.lock`` beside the folder that ``path`` resolves to
+    (symbolic links followed, as SQLite keys its locks by the file: a symlink to a held folder, or a
+    path through a symlinked parent, finds the same lock; beside, so that moving the folder aside keeps
+    it locked); the holder's pid is written in it. A second command on the same
     folder is refused at once with a ``ValueError`` naming ``option``, the folder and that pid. On
     leaving, the folder and the parents this call created are removed again if they are still empty
     (a refused command leaves nothing behind), and so is the lock file. The lock is the kernel's, so
@@ -307,7 +410,7 @@ def output_lock(path: PathLike, option: str = "--out") -> Iterator[Path]:
         path: the output folder (it need not exist).
         option: the command-line option that named it, for the error messages.
 
-    Yields the absolute path of the folder.
+    Yields the resolved absolute path of the folder (the one to write through).
     """
     folder = _absolute(path, option)
     created = [p for p in (folder, *folder.parents) if not os.path.lexists(p)]

@@ -32,6 +32,7 @@ import collections
 import dataclasses
 import math
 import os
+import signal
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -121,11 +122,17 @@ def map_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], backend: Backend =
     return results
 
 
+def _ignore_ctrl_c() -> None:
+    """A pool worker's start: Ctrl-C reaches the terminal's whole process group, and the parent, which
+    gets it too, cancels the workers' tasks; a worker that raised it as well would only print its traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _pool_map(fn, tasks, workers: int, finish) -> None:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_ignore_ctrl_c)
     try:
         futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         for fut in as_completed(futures):
