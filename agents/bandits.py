@@ -30,6 +30,7 @@ import numpy as np
 
 from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
 from impc_gym.schedule import DEFAULT_T_O_GRID
+from impc_gym.utils.files import quoted
 
 
 class GridBandit(EpisodicAgent):
@@ -38,7 +39,7 @@ class GridBandit(EpisodicAgent):
     def __init__(self, grid=DEFAULT_T_O_GRID, seed: int | None = None):
         super().__init__(seed)
         if not isinstance(grid, (list, tuple, np.ndarray)) or len(grid) < 1:
-            raise ValueError(f"hyperparameter grid must be a non-empty list of t_o values (s), got {grid!r}")
+            raise ValueError(f"hyperparameter grid must be a non-empty list of t_o values (s), got {quoted(grid)}")
         g = [check_number(f"grid[{i}]", v, 0.0) for i, v in enumerate(grid)]
         self.grid = np.array(g)
         self.counts = np.zeros(len(g))
@@ -116,10 +117,10 @@ class UCB1(GridBandit):
         self.c = check_number("c", c, 0.0)
         if reward_range is not None:
             if not isinstance(reward_range, (list, tuple)) or len(reward_range) != 2:
-                raise ValueError(f"hyperparameter reward_range must be null or [low, high], got {reward_range!r}")
+                raise ValueError(f"hyperparameter reward_range must be null or [low, high], got {quoted(reward_range)}")
             lo, hi = (check_number(f"reward_range[{i}]", v) for i, v in enumerate(reward_range))
             if not lo < hi:
-                raise ValueError(f"hyperparameter reward_range needs low < high, got {reward_range!r}")
+                raise ValueError(f"hyperparameter reward_range needs low < high, got {quoted(reward_range)}")
             reward_range = [lo, hi]
         self.reward_range = reward_range
         self.seen_min, self.seen_max = math.inf, -math.inf

@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from impc_gym.schedule import T_O_RANGE
-from impc_gym.utils.files import atomic_write_text, read_json
+from impc_gym.utils.files import atomic_write_text, quoted, read_json
 
 FORMAT = "impc_gym.agents"
 FORMAT_VERSION = 1
@@ -56,7 +56,7 @@ class ActionMap:
         if not self.low < self.high:
             raise ValueError(f"action_map needs low < high, got low={self.low!r}, high={self.high!r}")
         if not isinstance(self.normalized, (bool, np.bool_)):
-            raise ValueError(f"action_map.normalized must be true or false, got {self.normalized!r}")
+            raise ValueError(f"action_map.normalized must be true or false, got {quoted(self.normalized)}")
         self.normalized = bool(self.normalized)
 
     @classmethod
@@ -331,25 +331,25 @@ def check_number(name: str, value: Any, low: float = -math.inf, high: float = ma
     """``value`` as a float when it is a finite real number (not a bool or a string) in the interval
     from ``low`` to ``high`` (open ends as flagged); else ``ValueError`` naming the hyperparameter."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{name} must be a number, got {type(value).__name__} {quoted(value)}")
     try:
         v = float(value)
     except OverflowError:  # an integer beyond float range
         v = math.inf
     if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite, got {quoted(value)}")
     if v < low or v > high or (low_open and v == low) or (high_open and v == high):
-        raise ValueError(f"{name} must be in {_interval(low, high, low_open, high_open)}, got {value!r}")
+        raise ValueError(f"{name} must be in {_interval(low, high, low_open, high_open)}, got {quoted(value)}")
     return v
 
 
 def check_int(name: str, value: Any, low: int = 0, high: float = math.inf) -> int:
     """``value`` when it is an integer (not a bool, not a float) in ``[low, high]``; else ``ValueError``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{name} must be an integer, got {type(value).__name__} {quoted(value)}")
     if not low <= value <= high:
         raise ValueError(f"{name} must be an integer in {_interval(low, high, False, False)}, "
-                         f"got {value!r}")
+                         f"got {quoted(value)}")
     return int(value)
 
 

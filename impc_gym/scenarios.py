@@ -73,6 +73,8 @@ from typing import Any
 
 import numpy as np
 
+from impc_gym.utils.files import quoted
+
 PAPER_SCENARIO: dict[str, Any] = {
     "target": {"kind": "circle", "radius": 5.0, "period": 5.0, "altitude": 0.5, "center": [0.0, 0.0], "phase": 0.0},
     "start": [0.0, 0.0, 0.0],
@@ -111,25 +113,25 @@ TOLERANCE_RANGE = (1e-5, 10.0)
 
 def _number(where: str, value: Any) -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{where} must be a number, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{where} must be a number, got {type(value).__name__} {quoted(value)}")
     try:
         value = float(value)
     except OverflowError:  # an integer beyond any float: name it by its size, not its 400 digits
         raise ValueError(f"{where} must be a finite number, got an integer of {int(value).bit_length()} bits") from None
     if not math.isfinite(value):
-        raise ValueError(f"{where} must be finite, got {value!r}")
+        raise ValueError(f"{where} must be finite, got {quoted(value)}")
     return value
 
 
 def _vector(where: str, value: Any, size: int) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != size:
-        raise ValueError(f"{where} must be a list of {size} numbers, got {value!r}")
+        raise ValueError(f"{where} must be a list of {size} numbers, got {quoted(value)}")
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
 
 
 def _within(where: str, value: float, low: float, high: float, unit: str) -> float:
     if not low <= value <= high:
-        raise ValueError(f"{where} must be in [{low:g}, {high:g}] {unit}, got {value!r}")
+        raise ValueError(f"{where} must be in [{low:g}, {high:g}] {unit}, got {quoted(value)}")
     return value
 
 
@@ -144,9 +146,9 @@ def _position(where: str, value: Any) -> tuple[float, float, float]:
 
 def _integer(where: str, value: Any, low: int, high: int) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{where} must be an integer, got {type(value).__name__} {value!r}")
+        raise ValueError(f"{where} must be an integer, got {type(value).__name__} {quoted(value)}")
     if not low <= int(value) <= high:
-        raise ValueError(f"{where} must be in [{low}, {high}], got {value!r}")
+        raise ValueError(f"{where} must be in [{low}, {high}], got {quoted(value)}")
     return int(value)
 
 
@@ -433,7 +435,7 @@ def target_from_dict(data: Any) -> Target:
         return PointTarget(_position(f"{where}.position", data.get("position", [5.0, 0.0, 0.5])))
     if kind == "manoeuvre":
         return _manoeuvre_from_dict(where, data)
-    raise ValueError(f"{where}.kind must be one of {', '.join(map(repr, TARGET_KINDS))}, got {kind!r}")
+    raise ValueError(f"{where}.kind must be one of {', '.join(map(repr, TARGET_KINDS))}, got {quoted(kind)}")
 
 
 def _manoeuvre_from_dict(where: str, data: dict) -> ManoeuvringTarget:
@@ -473,7 +475,7 @@ def target_knowledge(where: str, data: dict) -> tuple[str, tuple[float, float], 
     d = {**KNOWLEDGE_DEFAULTS, **{k: v for k, v in data.items() if k in KNOWLEDGE_DEFAULTS}}
     mode = d["target_knowledge"]
     if mode not in KNOWLEDGE_MODES:
-        raise ValueError(f"{where}.target_knowledge must be one of {list(KNOWLEDGE_MODES)}, got {mode!r}")
+        raise ValueError(f"{where}.target_knowledge must be one of {list(KNOWLEDGE_MODES)}, got {quoted(mode)}")
     if mode == "trajectory":
         given = sorted(set(data) & (set(KNOWLEDGE_DEFAULTS) - {"target_knowledge"}))
         if given:
@@ -483,7 +485,7 @@ def target_knowledge(where: str, data: dict) -> tuple[str, tuple[float, float], 
     for i, (value, unit) in enumerate(zip(noise, ("m", "m/s"))):
         _within(f"{where}.measurement_noise[{i}]", value, 0.0, MAX_MEASUREMENT_NOISE[i], unit)
     if d["prediction"] not in PREDICTION_MODELS:
-        raise ValueError(f"{where}.prediction must be one of {list(PREDICTION_MODELS)}, got {d['prediction']!r}")
+        raise ValueError(f"{where}.prediction must be one of {list(PREDICTION_MODELS)}, got {quoted(d['prediction'])}")
     return mode, noise, d["prediction"], _integer(f"{where}.measurement_seed", d["measurement_seed"], 0, 2**63 - 1)
 
 
@@ -648,7 +650,7 @@ class ScenarioSampler:
     def preset(cls, name: str, **changes: Any) -> ScenarioSampler:
         """The named preset (:data:`SAMPLER_PRESETS`) with ``changes`` to its fields."""
         if name not in SAMPLER_PRESETS:
-            raise ValueError(f"scenario_sampler preset must be one of {sorted(SAMPLER_PRESETS)}, got {name!r}")
+            raise ValueError(f"scenario_sampler preset must be one of {sorted(SAMPLER_PRESETS)}, got {quoted(name)}")
         return cls(**{**SAMPLER_PRESETS[name], **changes})
 
     def __post_init__(self) -> None:

@@ -13,7 +13,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -22,7 +21,17 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_reliability import GRID, SCENARIOS, eval_args, snapshot, ucb_config
+from test_reliability import (
+    ENV,
+    GRID,
+    SCENARIOS,
+    assert_one_line_error,
+    command,
+    eval_args,
+    snapshot,
+    ucb_config,
+    wait_for,
+)
 
 import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.cli import evaluate, train
@@ -31,29 +40,7 @@ from impc_gym.scenarios import PAPER_SCENARIO, Scenario
 from impc_gym.utils import files
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 NINES = int("9" * 400)
-
-
-def command(tool: str, *argv, cwd: Path | None = None, limits=None, timeout: float = 120) -> subprocess.CompletedProcess:
-    """``python <tool> argv`` of this tree in a child process (``limits``: its ``resource`` limits)."""
-    def preexec():
-        for which, value in (limits or {}).items():
-            resource.setrlimit(which, (value, value))
-
-    return subprocess.run([sys.executable, str(ROOT / tool), *map(str, argv)], capture_output=True, text=True,
-                          env=ENV, cwd=cwd, timeout=timeout, preexec_fn=preexec if limits else None)
-
-
-def assert_one_line_error(proc: subprocess.CompletedProcess, *named: str) -> str:
-    """Exit code 2, no traceback, and one ``error:`` line naming every text of ``named``."""
-    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
-    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
-    assert len(errors) == 1, proc.stderr
-    for text in named:
-        assert text in errors[0], f"{text!r} not in {errors[0]!r}"
-    return errors[0]
 
 
 def usage_error(main, argv: list[str], capsys, *named: str) -> str:
@@ -111,14 +98,6 @@ def ucb_run(tmp_path_factory) -> Path:
 
 
 # ---------------------------------------------------------------------------------------- 1. one command per folder
-def wait_for(condition, seconds: float, what: str) -> None:
-    deadline = time.monotonic() + seconds
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} within {seconds} s")
-        time.sleep(0.1)
-
-
 @pytest.mark.slow
 def test_a_second_command_on_a_held_run_folder_is_refused_naming_the_holder(tmp_path):
     out, config = tmp_path / "R", ucb_config(tmp_path)

@@ -9,9 +9,15 @@ import hashlib
 import importlib
 import io
 import json
+import os
 import pickle
+import resource
+import shlex
 import shutil
+import signal
+import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -27,6 +33,7 @@ from impc_gym.scenarios import Scenario
 from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 from impc_gym.cli import train  # noqa: E402
 from impc_gym.experiments import evaluation_flights, policy_eval, run_config, run_dir  # noqa: E402
 from impc_gym.experiments.run_dir import ProgressWriter  # noqa: E402
@@ -69,6 +76,36 @@ def ucb_run(tmp_path_factory) -> Path:
 
 def resume(out: Path) -> None:
     train.main(["--resume", "--out", str(out), "--no-progress-bar"])
+
+
+def command(tool: str, *argv, cwd: Path | None = None, limits=None, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``python <tool> argv`` of this tree in a child process (``limits``: its ``resource`` limits)."""
+    def preexec():
+        for which, value in (limits or {}).items():
+            resource.setrlimit(which, (value, value))
+
+    return subprocess.run([sys.executable, str(ROOT / tool), *map(str, argv)], capture_output=True, text=True,
+                          env=ENV, cwd=cwd, timeout=timeout, preexec_fn=preexec if limits else None)
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess, *named: str) -> str:
+    """Exit code 2, no traceback, and one ``error:`` line naming every text of ``named``."""
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1, proc.stderr
+    for text in named:
+        assert text in errors[0], f"{text!r} not in {errors[0]!r}"
+    return errors[0]
+
+
+
+def wait_for(condition, seconds: float, what: str) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} within {seconds} s")
+        time.sleep(0.1)
 
 
 def assert_refused(call, *named: str) -> str:
@@ -256,8 +293,9 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resumes(ucb_run, tmp_path,
 
     monkeypatch.setattr(policy_eval, "fly_evaluation_task", stop_at_third)
     cut = tmp_path / "cut"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(SystemExit) as interrupted:
         ev.main(eval_args(ucb_run, scen, cut))
+    assert interrupted.value.code == 130
     assert (cut / "tasks.jsonl").read_text().count("\n") == 2
     with pytest.raises(SystemExit):  # neither --resume nor --overwrite: the partial evaluation is kept
         ev.main(eval_args(ucb_run, scen, cut))
@@ -570,3 +608,241 @@ def test_malformed_run_folders_give_value_errors_naming_the_file_and_change_noth
 
     assert_value_error_naming(validate, target)
     assert snapshot(run) == before
+
+
+# ---------------------------------------------------------------------------------------- symlinks, bounds, interrupts
+@pytest.mark.slow
+def test_a_symlink_to_a_running_commands_out_finds_its_lock(tmp_path):
+    out, config = tmp_path / "R", ucb_config(tmp_path)
+    first = subprocess.Popen([sys.executable, str(ROOT / "train.py"), "--agent", "ucb", "--random-scenarios",
+                              "--steps", "1000000", "--checkpoint-every", "5", "--out", "R", "--config", str(config),
+                              "--no-progress-bar"], cwd=tmp_path, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: (out / "checkpoint" / "state.json").is_file() or first.poll() is not None, 120,
+                 "the first run checkpointed")
+        assert first.poll() is None, first.stderr.read().decode()
+        (tmp_path / "link").symlink_to("R")  # as `ln -s R link`
+        (tmp_path / "parent").symlink_to(tmp_path)
+        for via in ("link", "parent/R", "parent/link"):
+            assert_one_line_error(command("train.py", "--resume", "--out", via, "--no-progress-bar", cwd=tmp_path),
+                                  f"--out {via}", f"pid {first.pid}")
+        assert_one_line_error(command("tune.py", "--controller", "lqr", "--resume", "--out", "link", "--no-progress",
+                                      cwd=tmp_path), f"pid {first.pid}")
+        assert_one_line_error(command("evaluate.py", "--landscape", "--scenarios", "random:2", "--resume", "--out",
+                                      "link", "--no-progress", cwd=tmp_path), f"pid {first.pid}")
+        assert first.poll() is None
+    finally:
+        first.terminate()
+        first.wait()
+    assert first.returncode == 128 + signal.SIGTERM
+    steps = [int(line.split(",")[0]) for line in (out / "progress.csv").read_text().splitlines()[1:]]
+    assert steps == list(range(1, len(steps) + 1))  # one writer: every step once, in order
+    run_dir.load_checkpoint(run_config.resumed_config(out))  # and it resumes
+
+
+BOUNDED_READ = """
+import json, resource, signal, sys, time
+from pathlib import Path
+from agents.foreign import read_zoo_yaml
+held = next(int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmSize:"))
+resource.setrlimit(resource.RLIMIT_AS, (held + (300 << 20), resource.getrlimit(resource.RLIMIT_AS)[1]))
+signal.alarm(5)  # SIGALRM ends the process: a read that takes 5 s fails the test
+start = time.perf_counter()
+try:
+    read_zoo_yaml(Path(sys.argv[1]))
+except ValueError as e:
+    print(json.dumps({"error": str(e), "seconds": time.perf_counter() - start}))
+"""
+
+
+def alias_bomb(path: Path) -> Path:
+    """rl-zoo3's config.yml whose env_kwargs.scenario_sampler expands to 10**10 values (under 1 kB)."""
+    levels = ["- &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"] + [f"- &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 10)]
+    path.write_text("!!python/object/apply:collections.OrderedDict\n- - - bomb\n    - " + "\n      ".join(levels)
+                    + "\n  - - env_kwargs\n    - scenario_sampler: *a9\n")
+    return path
+
+
+def sparse_2_gb(path: Path) -> Path:
+    """A file of 2 GB that holds no data blocks (a hole): cheap to make, expensive to read whole."""
+    with open(path, "wb") as f:
+        f.truncate(2 << 30)
+    return path
+
+
+@pytest.mark.parametrize("make", [alias_bomb, sparse_2_gb], ids=["alias bomb", "2 GB sparse"])
+def test_a_foreign_config_is_refused_within_5_s_and_300_mb(tmp_path, make):
+    path = make(tmp_path / "config.yml")
+    proc = subprocess.run([sys.executable, "-c", BOUNDED_READ, str(path)], capture_output=True, text=True, env=ENV,
+                          timeout=120)
+    assert proc.returncode == 0 and proc.stdout, (proc.returncode, proc.stderr[-2000:])
+    error = json.loads(proc.stdout)["error"]
+    assert error.startswith(str(path)) and ("aliases" in error or "bytes" in error) and len(error) < 300, error
+
+
+def test_bad_values_are_quoted_short_however_large(tmp_path):
+    from impc_gym.envs.base import check_env_config
+
+    bomb = [1] * 10
+    for _ in range(9):
+        bomb = [bomb] * 10  # 10**10 values, shared
+    for value in (bomb, "x" * 10**7, list(range(10**6))):
+        message = assert_refused(lambda value=value: check_env_config({"scenario_sampler": value}, "cfg"), "cfg", "scenario_sampler")
+        assert len(message) < 400, message
+    deep = "[" * 150 + "]" * 150
+    (tmp_path / "deep.yml").write_text(deep)
+    assert_refused(lambda: read_yaml(tmp_path / "deep.yml"), str(tmp_path / "deep.yml"), "nested more than 100")
+    assert_refused(lambda: parse_json(deep, "deep.json"), "deep.json", "nested more than 100")
+
+
+class _ClassName:
+    """A class reference written into a pickle by name (the class need not exist here)."""
+
+    def __init__(self, module: str, name: str):
+        self.module, self.name = module, name
+
+    def __call__(self):
+        raise AssertionError("never called: only pickled")
+
+
+class _Instance:
+    """An instance of the class ``name`` with ``state``, as pickle writes one."""
+
+    def __init__(self, name: _ClassName, state: dict):
+        self.name, self.state = name, state
+
+    def __reduce__(self):
+        return self.name, (), self.state
+
+
+class _Writer(pickle._Pickler):
+    dispatch = {**pickle._Pickler.dispatch,
+                _ClassName: lambda self, c: self.write(pickle.GLOBAL + f"{c.module}\n{c.name}\n".encode())}
+
+
+class _Unfilled:
+    """An array of ``n`` float64 made at load by ``numpy.ndarray(shape)``: 1.6 GB announced in a few bytes."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __reduce__(self):
+        return np.ndarray, ((self.n,),)
+
+
+def vecnormalize_pickle(path: Path, mean, var) -> Path:
+    """A ``vecnormalize.pkl`` of admitted names only, with ``obs_rms`` holding ``mean`` and ``var``."""
+    rms = _Instance(_ClassName("stable_baselines3.common.running_mean_std", "RunningMeanStd"),
+                    {"mean": mean, "var": var, "count": 1.0})
+    top = _Instance(_ClassName("stable_baselines3.common.vec_env.vec_normalize", "VecNormalize"),
+                    {"obs_rms": rms, "norm_obs": True, "epsilon": 1e-8, "clip_obs": 10.0})
+    buffer = io.BytesIO()
+    _Writer(buffer, protocol=4).dump(top)
+    path.write_bytes(buffer.getvalue())
+    return path
+
+
+def test_vecnormalize_statistics_must_fit_the_envs_observations(tmp_path):
+    from agents.vecnormalize import read_vecnormalize
+
+    n = 17
+    space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)  # FlightTime-v0's observations
+    good = read_vecnormalize(vecnormalize_pickle(tmp_path / "ok.pkl", np.zeros(n), np.ones(n)), space)
+    assert good(np.ones(n, dtype=np.float32)).shape == (n,)
+    for name, mean, var, named in [("huge", _Unfilled(200_000_000), np.ones(n), ["obs_rms.mean", "(200000000,)"]),
+                                   ("long", np.zeros(n), np.ones(n + 1), ["obs_rms.var", f"({n + 1},)", f"({n},)"]),
+                                   ("ints", np.zeros(n, dtype=np.int64), np.ones(n), ["obs_rms.mean", "float"])]:
+        path = vecnormalize_pickle(tmp_path / f"{name}.pkl", mean, var)
+        assert path.stat().st_size < 4096
+        assert_refused(lambda path=path: read_vecnormalize(path, space), str(path), *named)
+
+
+def test_an_empty_file_is_refused_wherever_a_mapping_is_required(tmp_path, capsys):
+    from impc_gym.cli import tune as tune_cli
+
+    empty = tmp_path / "empty.yml"
+    empty.write_text("# nothing but a comment\n")
+    out = str(tmp_path / "out")
+    for name, run in [("train --env-config", lambda: train.cli(["--agent", "ucb", "--env-config", str(empty),
+                                                                  "--out", out, "--no-progress-bar"])),
+                      ("train --config", lambda: train.cli(["--agent", "ucb", "--config", str(empty), "--out", out,
+                                                              "--no-progress-bar"])),
+                      ("evaluate --env-config", lambda: evaluate_module().main(["--scenarios", "random:2",
+                                                                                "--env-config", str(empty), "--out",
+                                                                                out, "--no-progress"])),
+                      ("tune --spaces", lambda: tune_cli.cli(["--controller", "lqr", "--spaces", str(empty), "--out",
+                                                              out, "--no-progress"]))]:
+        try:
+            code = run()
+        except SystemExit as e:
+            code = e.code
+        lines = capsys.readouterr().err.splitlines()
+        assert code == 2 and len(lines) == 1, (name, code, lines)
+        assert f"{empty}: the " in lines[0] and "it is empty" in lines[0], (name, lines)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.yml"]
+
+
+def interrupt_case(tool: str, tmp: Path) -> tuple[list[str], Path]:
+    """A small command of ``tool`` run in ``tmp`` and the log whose first row says it is under way."""
+    if tool == "train.py":
+        return ["--agent", "ucb", "--random-scenarios", "--steps", "150", "--checkpoint-every", "5", "--seed", "4",
+                "--out", "R", "--config", str(ucb_config(tmp)), "--no-progress-bar"], tmp / "R" / "progress.csv"
+    if tool == "evaluate.py":
+        return ["--scenarios", "random:4", "--out", "E", "--tuning", "2", "--no-bound", "--no-plots", "--t-o-grid",
+                "1", "2", "4", "--oracle-step", "2.5", "--no-progress"], tmp / "E" / "tasks.jsonl"
+    return ["--controller", "lqr", "--trials", "3", "--scenarios", "random:3", "--validation", "2", "--seed", "3",
+            "--out", "T", "--no-progress"], tmp / "T" / "flights.jsonl"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("tool", "signum"), [("train.py", signal.SIGINT), ("evaluate.py", signal.SIGTERM),
+                                              ("tune.py", signal.SIGINT)])
+def test_an_interrupt_is_one_line_naming_the_resume_that_then_completes(tmp_path, tool, signum):
+    argv, log = interrupt_case(tool, tmp_path)
+    process = subprocess.Popen([sys.executable, str(ROOT / tool), *argv], cwd=tmp_path, env=ENV,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: (log.is_file() and log.read_text().count("\n") >= 2) or process.poll() is not None, 120,
+             f"{tool} under way")
+    process.send_signal(signum)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 128 + signum, err[-2000:]
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err[-2000:]
+    assert err.startswith(f"{tool}: interrupted; resume with python {ROOT / tool} "), err
+    resume = shlex.split(err.split("resume with ", 1)[1])
+    assert resume[-1] == "--resume" and resume[2:-1] == argv
+    again = subprocess.run([sys.executable, *resume[1:]], cwd=tmp_path, env=ENV, capture_output=True, text=True,
+                           timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    if tool == "train.py":  # every step once, as an uninterrupted run writes them
+        whole = tmp_path / "whole"
+        train.main([*argv[:argv.index("--out")], "--out", str(whole), *argv[argv.index("--out") + 2:]])
+        assert (tmp_path / "R" / "progress.csv").read_bytes() == (whole / "progress.csv").read_bytes()
+
+
+def test_a_write_that_fails_names_its_file(tmp_path, monkeypatch):
+    from impc_gym.utils import files
+
+    rows = files.RowAppender("/dev/full")
+    with pytest.raises(OSError) as full:
+        rows.write("a row")
+    assert full.value.filename == "/dev/full" and files.os_error_text(full.value).startswith("/dev/full: No space")
+    with pytest.raises(OSError):
+        rows.close()  # its buffer still holds the row: closing fails as writing did, naming the file too
+    target = tmp_path / "results.json"
+    target.write_text("old")
+
+    def disk_full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(files.os, "fsync", disk_full)
+    with pytest.raises(OSError) as failed:
+        files.atomic_write_text(target, "new")
+    assert files.os_error_text(failed.value) == f"{target}: No space left on device"
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
+
+
+@pytest.mark.parametrize("env_id", ["impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"])
+@pytest.mark.parametrize("value", ["yes", "no", 1, None])
+def test_env_flags_are_strict_booleans(env_id, value):
+    assert_refused(lambda: gym.make(env_id, normalize_action=value), "normalize_action", "true or false")
+    assert gym.make(env_id, normalize_action=np.bool_(True)).unwrapped.normalize_action is True

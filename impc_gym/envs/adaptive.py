@@ -17,6 +17,7 @@ from impc_gym.rewards import flight_measures, reward_value, running_reward, unre
 from impc_gym.scenarios import Scenario
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.simulation import Flight
+from impc_gym.utils.files import quoted
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 _POS, _VEL, _ANGLE_RP, _ANGLE_Y, _RATE, _TARGET_VEL = 50.0, 30.0, math.pi / 2, math.pi, 20.0, 20.0
@@ -192,18 +193,18 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         control_dt = self.controller.control_dt
         for name, value in (("decision_period", decision_period), ("initial_t_o", initial_t_o)):
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-                raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {value!r}")
+                raise ValueError(f"{name} must be a number of seconds, got {type(value).__name__} {quoted(value)}")
         period = float(decision_period)
         steps = round(period / control_dt) if math.isfinite(period) else 0
         if steps < 1 or not math.isclose(steps * control_dt, period, rel_tol=1e-9, abs_tol=1e-12):
             raise ValueError(f"decision_period must be a positive multiple of the control step {control_dt} s, "
-                             f"got {decision_period!r}")
+                             f"got {quoted(decision_period)}")
         self.decision_period = period
         self.decision_steps = steps
         initial = float(initial_t_o)
         if not (math.isfinite(initial) and self.t_o_low <= initial <= self.t_o_high):
             raise ValueError(f"initial_t_o must be in t_o_range [{self.t_o_low:g}, {self.t_o_high:g}] s, "
-                             f"got {initial_t_o!r}")
+                             f"got {quoted(initial_t_o)}")
         self.initial_t_o = initial
         low, high = _bounds(self.t_o_low, self.t_o_high, self.target_estimate)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)

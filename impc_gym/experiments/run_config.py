@@ -27,7 +27,7 @@ from agents.base import check_int
 from impc_gym import seeding
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.scenarios import MAX_SCENARIOS
-from impc_gym.utils.files import read_mapping
+from impc_gym.utils.files import quoted, read_mapping
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -120,13 +120,13 @@ def _check_fields(data: dict, source: str) -> None:
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     if not isinstance(data["random_scenarios"], bool):
-        raise ValueError(f"{source}: random_scenarios must be true or false, got {data['random_scenarios']!r}")
+        raise ValueError(f"{source}: random_scenarios must be true or false, got {quoted(data['random_scenarios'])}")
     if data["tensorboard"] is not None and data["agent"] not in SB3_NAMES:
         raise ValueError(f"{source}: tensorboard: only ppo and sac log to TensorBoard; agent {data['agent']!r} writes "
                          f"progress.csv and eval.csv")
     for key in ("out", "env_config", "config_file", "tensorboard"):
         if data[key] is not None and not isinstance(data[key], str):
-            raise ValueError(f"{source}: {key} must be a string or null, got {data[key]!r}")
+            raise ValueError(f"{source}: {key} must be a string or null, got {quoted(data[key])}")
     check_n_envs(data["agent"], data["n_envs"], f"{source}: ")
     check_env_config(data["env_kwargs"], f"{source}: env_kwargs")
     for key, env_id in ENV_SPECIFIC_KEYS.items():
@@ -195,12 +195,12 @@ def check_zoo_keys(agent: str, section: dict, source: str) -> None:
             raise ValueError(f"{source}: {e}") from None
     if section.get("normalize", False) is not False:
         raise ValueError(f"{source}: normalize must be false: train.py does not wrap the env in VecNormalize "
-                         f"(got {section['normalize']!r})")
+                         f"(got {quoted(section['normalize'])})")
     if "env_kwargs" in section:
         wanted = {"normalize_action": True} if agent in SB3_NAMES else {}
         if section["env_kwargs"] != wanted:
             raise ValueError(f"{source}: env_kwargs must be {wanted} for agent {agent!r} (train.py makes the env with "
-                             f"it; set other env arguments with --env-config), got {section['env_kwargs']!r}")
+                             f"it; set other env arguments with --env-config), got {quoted(section['env_kwargs'])}")
 
 
 def check_hyperparams(agent: str, hyperparams: dict, source: str) -> None:

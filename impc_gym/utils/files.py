@@ -222,7 +222,7 @@ class BoundedLoader(yaml.SafeLoader):
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent):
             if event.anchor in self.anchors and event.anchor not in self._anchor_values:
-                raise DocumentRefused(f"the alias *{event.anchor} lies inside its own anchor (a recursive alias)",
+                raise DocumentRefused(f"&{event.anchor} contains itself (the recursive alias *{event.anchor})",
                                       event.start_mark)
             self._count(self._anchor_values.get(event.anchor, 0), event)  # an undefined one: PyYAML's error
             return super().compose_node(parent, index)
