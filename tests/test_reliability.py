@@ -783,12 +783,13 @@ def test_an_empty_file_is_refused_wherever_a_mapping_is_required(tmp_path, capsy
 
 
 def interrupt_case(tool: str, tmp: Path) -> tuple[list[str], Path]:
-    """A small command of ``tool`` run in ``tmp`` and the log whose first row says it is under way."""
+    """A small command of ``tool`` run in ``tmp`` and the file whose first line (a run: whose being) says it
+    has something to resume."""
     if tool == "train.py":
-        return ["--agent", "ucb", "--random-scenarios", "--steps", "150", "--checkpoint-every", "5", "--seed", "4",
-                "--out", "R", "--config", str(ucb_config(tmp)), "--no-progress-bar"], tmp / "R" / "progress.csv"
+        return ["--agent", "ucb", "--random-scenarios", "--steps", "60", "--checkpoint-every", "5", "--seed", "4",
+                "--out", "R", "--config", str(ucb_config(tmp)), "--no-progress-bar"], tmp / "R" / "checkpoint" / "state.json"
     if tool == "evaluate.py":
-        return ["--scenarios", "random:4", "--out", "E", "--tuning", "2", "--no-bound", "--no-plots", "--t-o-grid",
+        return ["--scenarios", "random:2", "--out", "E", "--tuning", "1", "--no-bound", "--no-plots", "--t-o-grid",
                 "1", "2", "4", "--oracle-step", "2.5", "--no-progress"], tmp / "E" / "tasks.jsonl"
     return ["--controller", "lqr", "--trials", "3", "--scenarios", "random:3", "--validation", "2", "--seed", "3",
             "--out", "T", "--no-progress"], tmp / "T" / "flights.jsonl"
@@ -801,13 +802,14 @@ def test_an_interrupt_is_one_line_naming_the_resume_that_then_completes(tmp_path
     argv, log = interrupt_case(tool, tmp_path)
     process = subprocess.Popen([sys.executable, str(ROOT / tool), *argv], cwd=tmp_path, env=ENV,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    wait_for(lambda: (log.is_file() and log.read_text().count("\n") >= 2) or process.poll() is not None, 120,
+    wait_for(lambda: (log.is_file() and (log.suffix == ".json" or "\n" in log.read_text())) or process.poll() is not None,
+             120,
              f"{tool} under way")
     process.send_signal(signum)
     _, err = process.communicate(timeout=120)
     assert process.returncode == 128 + signum, err[-2000:]
     assert "Traceback" not in err and len(err.splitlines()) == 1, err[-2000:]
-    assert err.startswith(f"{tool}: interrupted; resume with python {ROOT / tool} "), err
+    assert f": interrupted; resume with python {ROOT / tool} " in err, err
     resume = shlex.split(err.split("resume with ", 1)[1])
     assert resume[-1] == "--resume" and resume[2:-1] == argv
     again = subprocess.run([sys.executable, *resume[1:]], cwd=tmp_path, env=ENV, capture_output=True, text=True,

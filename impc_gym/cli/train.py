@@ -18,7 +18,6 @@ from agents import AGENT_NAMES
 from impc_gym.cli.exits import has_option, run_command, typed_command
 from impc_gym.experiments import sweeps, training
 from impc_gym.experiments.run_config import (
-    CONFIG_FILE,
     DEFAULT_ENV,
     DEFAULT_EVAL_EPISODES,
     DEFAULT_LOG_FOLDER,
@@ -26,6 +25,7 @@ from impc_gym.experiments.run_config import (
     RunConfig,
     new_config,
 )
+from impc_gym.experiments.run_dir import has_checkpoint, held_files
 from impc_gym.utils.files import check_output, folder_argument
 
 RUN_OPTIONS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "env_config", "config", "out", "log_folder",
@@ -129,15 +129,16 @@ def prog() -> str:
 
 def after_interrupt(argv: list[str]) -> str:
     """What to do after the command line ``argv`` was interrupted: resume it (``--resume``, the run
-    folder named), or start it again when its single run's folder holds no run yet."""
+    folder named), or start it again when its single run's folder holds no checkpoint yet."""
     try:
         args = parse_args(argv)
         single = args.seeds is None and args.tune is None
         out = Path(args.out if args.out is not None else config_from_args(args).out) if single else None
     except (ValueError, SystemExit):  # interrupted before the command line was checked
         return f"start again with {typed_command(argv)}"
-    if single and not (out / CONFIG_FILE).is_file():
-        return f"nothing to resume in {out}; start again with {typed_command(argv)}"
+    if single and not has_checkpoint(out):  # what --resume needs; --overwrite moves the rest aside
+        again = typed_command(argv, drop=("--resume",), add=("--overwrite",) if held_files(out) else ())
+        return f"nothing to resume in {out} (no checkpoint yet); start again with {again}"
     named = argv if has_option(argv, "--out") or not single else [*argv, "--out", str(out)]
     return f"resume with {typed_command(named, drop=('--overwrite',), add=('--resume',))}"
 
