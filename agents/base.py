@@ -312,7 +312,7 @@ def state_array(name: str, value: Any, shape: tuple[int, ...] | None = None, non
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"state {name} must hold numbers, got {value!r:.80}") from None
+        raise ValueError(f"state {name} must hold numbers, got {quoted(value)}") from None
     if shape is not None and a.shape != shape:
         raise ValueError(f"state {name} has shape {a.shape}, expected {shape}")
     if not np.isfinite(a).all():

@@ -335,7 +335,7 @@ def test_a_write_past_the_file_size_limit_is_a_one_line_error(tmp_path):
     config = ucb_config(tmp_path)
     proc = command("train.py", "--agent", "ucb", "--steps", "40", "--checkpoint-every", "40", "--out", tmp_path / "R",
                    "--config", config, "--no-progress-bar", limits={resource.RLIMIT_FSIZE: 600})
-    assert_one_line_error(proc, "File too large")
+    assert_one_line_error(proc, "File too large", str(tmp_path / "R"))  # the file that hit the limit is named
 
 
 # ---------------------------------------------------------------------------------------- 8. a run's config.yml
