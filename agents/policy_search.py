@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
+from impc_gym.utils.files import quoted
 
 
 def _exp_weights(adv: np.ndarray, temperature: float) -> np.ndarray:
@@ -48,7 +49,7 @@ class CrossEntropy(EpisodicAgent):
         self.smoothing = check_number("smoothing", smoothing, 0.0, 1.0, low_open=True)
         self.min_std = check_number("min_std", min_std, 0.0)
         if weighting not in ("elite", "exp"):
-            raise ValueError(f"hyperparameter weighting must be 'elite' or 'exp', got {weighting!r}")
+            raise ValueError(f"hyperparameter weighting must be 'elite' or 'exp', got {quoted(weighting)}")
         self.weighting = weighting
         self.batch: list[list[float]] = []  # [t_o, return] of the current batch
         self._hyperparams = {"init_mean": self.mean, "init_std": self.sd, "pop_size": self.pop_size,

@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import ActionMap, Agent, Callback, check_int, check_number, check_seed, state_array
-from impc_gym.utils.files import atomic_file, parse_json, read_zip_member
+from impc_gym.utils.files import atomic_file, parse_json, quoted, read_zip_member
 
 META_NAME = "impc_agent.json"
 PARAMS_NAME = "parameters.pt"
@@ -152,13 +152,13 @@ class SB3Agent(Agent):
         if unknown:
             raise ValueError(f"{self.name}: unknown hyperparameter(s) {unknown}; allowed: {self.allowed_keys()}")
         if not isinstance(policy, str):
-            raise ValueError(f"hyperparameter policy must be the name of an SB3 policy, got {policy!r}")
+            raise ValueError(f"hyperparameter policy must be the name of an SB3 policy, got {quoted(policy)}")
         for key, value in algo_kwargs.items():
             try:
                 json.dumps(value, allow_nan=False)
             except (TypeError, ValueError):
                 raise ValueError(f"hyperparameter {key} must be plain data (numbers, strings, lists, dicts) so "
-                                 f"that the model can be saved and rebuilt, got {value!r}") from None
+                                 f"that the model can be saved and rebuilt, got {quoted(value)}") from None
         check_sb3_hyperparams({**algo_kwargs, "verbose": verbose})
         self.policy, self.seed, self.tensorboard_log, self.device = policy, check_seed(seed), tensorboard_log, device
         self.verbose = verbose
@@ -270,9 +270,9 @@ class SB3Agent(Agent):
         kind = meta.get("kind")
         target = SB3_AGENTS.get(kind)
         if target is None:
-            raise ValueError(f"{path}: unknown SB3 agent kind {kind!r}")
+            raise ValueError(f"{path}: unknown SB3 agent kind {quoted(kind)}")
         if cls.algo_name and target is not cls:
-            raise ValueError(f"{path}: holds a {kind!r} agent, not {cls.name!r}")
+            raise ValueError(f"{path}: holds a {quoted(kind)} agent, not {cls.name!r}")
         try:
             agent = target._rebuild(meta, params_bytes, buffer_bytes, device)
         except Exception as e:  # torch and SB3 raise many kinds on a damaged file

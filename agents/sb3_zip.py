@@ -36,7 +36,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from impc_gym.utils.files import parse_json
+from impc_gym.utils.files import parse_json, quoted
 
 DATA_NAME = "data"
 POLICY_NAME = "policy.pth"
@@ -108,7 +108,7 @@ def space_from_data(entry: Any, source: str) -> gym.spaces.Space:
         if dtype not in ("float32", "float64") or not (isinstance(shape, list) and all(
                 isinstance(n, int) and n >= 1 for n in shape)):
             raise ValueError(f"{source}: a Box needs dtype float32/float64 and a shape of positive ints, "
-                             f"got {dtype!r}, {shape!r}")
+                             f"got {quoted(dtype)}, {quoted(shape)}")
         shape = tuple(shape)
         low = _array(_readable(entry, "low", source), shape, dtype, f"{source}.low")
         high = _array(_readable(entry, "high", source), shape, dtype, f"{source}.high")
@@ -121,7 +121,7 @@ def space_from_data(entry: Any, source: str) -> gym.spaces.Space:
         if n < 1:
             raise ValueError(f"{source}: a Discrete needs n >= 1, got {n}")
         return gym.spaces.Discrete(n, start=start)
-    raise ValueError(f"{source}: only Box and Discrete spaces are read, got {kind!r}")
+    raise ValueError(f"{source}: only Box and Discrete spaces are read, got {quoted(kind)}")
 
 
 def policy_class_from_data(entry: Any, source: str) -> tuple[type, bool]:
@@ -155,13 +155,13 @@ def policy_kwargs_from_data(entry: Any, source: str) -> dict:
         if key == "activation_fn":
             match = re.fullmatch(r"<class 'torch\.nn\.modules\.activation\.(\w+)'>", str(value))
             if not match or match.group(1) not in ACTIVATIONS:
-                raise ValueError(f"{source}.activation_fn: {value!r} is not one of torch.nn's {list(ACTIVATIONS)}")
+                raise ValueError(f"{source}.activation_fn: {quoted(value)} is not one of torch.nn's {list(ACTIVATIONS)}")
             out[key] = getattr(torch.nn, match.group(1))
         elif key == "features_extractor_class":
             if value != "<class 'stable_baselines3.common.torch_layers.FlattenExtractor'>":
-                raise ValueError(f"{source}.features_extractor_class: only FlattenExtractor is read, got {value!r}")
+                raise ValueError(f"{source}.features_extractor_class: only FlattenExtractor is read, got {quoted(value)}")
         elif isinstance(value, str) and value.startswith("<"):
-            raise ValueError(f"{source}.{key}: {value!r} exists only pickled; refused")
+            raise ValueError(f"{source}.{key}: {quoted(value)} exists only pickled; refused")
         else:
             out[key] = value
     return out
