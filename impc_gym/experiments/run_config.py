@@ -27,7 +27,7 @@ from agents.base import check_int
 from impc_gym import seeding
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.scenarios import MAX_SCENARIOS
-from impc_gym.utils.files import read_yaml
+from impc_gym.utils.files import quoted, read_mapping
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
@@ -120,13 +120,13 @@ def _check_fields(data: dict, source: str) -> None:
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None
     if not isinstance(data["random_scenarios"], bool):
-        raise ValueError(f"{source}: random_scenarios must be true or false, got {data['random_scenarios']!r}")
+        raise ValueError(f"{source}: random_scenarios must be true or false, got {quoted(data['random_scenarios'])}")
     if data["tensorboard"] is not None and data["agent"] not in SB3_NAMES:
         raise ValueError(f"{source}: tensorboard: only ppo and sac log to TensorBoard; agent {data['agent']!r} writes "
                          f"progress.csv and eval.csv")
     for key in ("out", "env_config", "config_file", "tensorboard"):
         if data[key] is not None and not isinstance(data[key], str):
-            raise ValueError(f"{source}: {key} must be a string or null, got {data[key]!r}")
+            raise ValueError(f"{source}: {key} must be a string or null, got {quoted(data[key])}")
     check_n_envs(data["agent"], data["n_envs"], f"{source}: ")
     check_env_config(data["env_kwargs"], f"{source}: env_kwargs")
     for key, env_id in ENV_SPECIFIC_KEYS.items():
@@ -164,9 +164,7 @@ def load_hyperparams(path: str | os.PathLike | None, agent: str, env_id: str) ->
         path = default
     if not Path(path).is_file():
         raise ValueError(f"--config {path}: no such file")
-    data = read_yaml(path, "hyperparameter file") or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: must map env ids to hyperparameter dicts, got {type(data).__name__}")
+    data = read_mapping(path, "hyperparameter file", "env ids to hyperparameter dicts")
     for key in data:
         check_env_id(key, f"{path}: section {key!r}")
     section = data.get(env_id) or {}
@@ -197,12 +195,12 @@ def check_zoo_keys(agent: str, section: dict, source: str) -> None:
             raise ValueError(f"{source}: {e}") from None
     if section.get("normalize", False) is not False:
         raise ValueError(f"{source}: normalize must be false: train.py does not wrap the env in VecNormalize "
-                         f"(got {section['normalize']!r})")
+                         f"(got {quoted(section['normalize'])})")
     if "env_kwargs" in section:
         wanted = {"normalize_action": True} if agent in SB3_NAMES else {}
         if section["env_kwargs"] != wanted:
             raise ValueError(f"{source}: env_kwargs must be {wanted} for agent {agent!r} (train.py makes the env with "
-                             f"it; set other env arguments with --env-config), got {section['env_kwargs']!r}")
+                             f"it; set other env arguments with --env-config), got {quoted(section['env_kwargs'])}")
 
 
 def check_hyperparams(agent: str, hyperparams: dict, source: str) -> None:
@@ -282,7 +280,7 @@ def resumed_config(out: str | os.PathLike, agent: str | None = None, steps: int 
     path = Path(out) / CONFIG_FILE
     if not path.is_file():
         raise ValueError(f"--resume: {path} does not exist (no run in {out})")
-    cfg = RunConfig.from_dict(read_yaml(path, "run configuration"), str(path))
+    cfg = RunConfig.from_dict(read_mapping(path, "run configuration", "its fields to values"), str(path))
     if agent is not None and agent != cfg.agent:
         raise ValueError(f"--resume: the run in {out} trains {cfg.agent!r}, not {agent!r}")
     if steps is not None:
