@@ -5,8 +5,11 @@ a :class:`~impc_gym.scenarios.TargetTable`. With ``"measured"`` it is handed a :
 instead, and :func:`target_table` gives it a :class:`PredictingTable` with the same ``window``
 interface: asked at flight time ``t``, the table measures the target's position and velocity at ``t``
 (the true values plus Gaussian noise), updates a Kalman filter and answers every requested row, past
-or future, from the filter's estimate extrapolated by the scenario's ``prediction`` model. It never
-evaluates the target at any time but the measurement's.
+or future, from the filter's estimate extrapolated by the scenario's ``prediction`` model. The
+estimate at ``t`` folds in the measurements up to ``t`` and no later one. Without
+``MeasuredTarget.control_times`` the table never evaluates the target at any time but the
+measurement's; with them (a flight's control steps, :func:`known_target`) it measures and filters a
+few of those times ahead, and answers each of them as it would have when asked (the same numbers).
 
 The models (one linear Kalman filter per axis; the axes share the model, so they share the covariance):
 
@@ -31,7 +34,7 @@ measurements so far.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,33 +62,48 @@ class MeasuredTarget:
         noise: standard deviations of the position (m) and velocity (m/s) measurements.
         prediction: the horizon model, one of :data:`~impc_gym.scenarios.PREDICTION_MODELS`.
         seed: the noise's seed (the scenario's ``measurement_seed``).
+        control_times: the flight's control-step times (s, increasing), at which its controller
+            will measure: a table measures and filters a few of them ahead and computes its rows for
+            them at once (:class:`PredictingTable`). A question at any other time is answered too.
     """
 
     truth: Target
     noise: tuple[float, float] = (0.0, 0.0)
     prediction: str = "constant_velocity"
     seed: int = 0
+    control_times: tuple[float, ...] = field(default=(), repr=False, compare=False)
+    _control_index: dict[float, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTION_MODELS:
             raise ValueError(f"prediction must be one of {list(PREDICTION_MODELS)}, got {self.prediction!r}")
+        object.__setattr__(self, "_control_index", {t: i for i, t in enumerate(self.control_times)})
+
+    def control_step(self, t: float) -> int | None:
+        """The index of ``t`` in :attr:`control_times` (``None`` when it is not one of them)."""
+        return self._control_index.get(t)
 
     def measure(self, t: float) -> np.ndarray:
         """The measured position and velocity at flight time ``t`` (>= 0), a ``(2, 3)`` array."""
-        pos, vel, _ = self.truth.kinematics(np.array([float(t)]))
-        z = np.vstack([pos, vel])
+        z = self.truth.kinematics_at(float(t))[:2]
         if any(self.noise):
             rng = np.random.default_rng([self.seed, round(t * 1e6)])
             z += np.asarray(self.noise)[:, None] * rng.standard_normal((2, 3))
         return z
 
 
-def known_target(scenario: Scenario) -> Target | MeasuredTarget:
+def known_target(scenario: Scenario, control_times: tuple[float, ...] = ()) -> Target | MeasuredTarget:
     """What a controller flying ``scenario`` is handed at ``reset``: the target itself when its
-    trajectory is known, else a :class:`MeasuredTarget` of the scenario's noise, model and seed."""
+    trajectory is known, else a :class:`MeasuredTarget` of the scenario's noise, model and seed.
+
+    Args:
+        scenario: the flight's scenario.
+        control_times: the flight's control-step times, s (:attr:`MeasuredTarget.control_times`).
+    """
     if scenario.target_knowledge == "trajectory":
         return scenario.target
-    return MeasuredTarget(scenario.target, scenario.measurement_noise, scenario.prediction, scenario.measurement_seed)
+    return MeasuredTarget(scenario.target, scenario.measurement_noise, scenario.prediction, scenario.measurement_seed,
+                          tuple(control_times))
 
 
 def target_table(target: Target | MeasuredTarget, step: float) -> TargetTable | PredictingTable:
@@ -114,15 +132,66 @@ def _model(prediction: str, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return f, q
 
 
+class _FilterStep:
+    """One measurement in a filter's history of measurement times, with what it does to the estimate.
+
+    A Kalman filter's covariance and gains depend on the model, the measurement variances and the
+    times measured at, never on the measurements. Every flight of one controller measures at the same
+    times, so the steps are computed once and shared: the step after this one at time ``t`` is
+    ``following[t]``. Applying a step is then the estimate's update alone.
+
+    Attributes:
+        t: the measurement's time, s (``None`` at the root, before the first measurement).
+        transition: the model's transition from the previous measurement (``None`` at the first).
+        gain: the Kalman gain of this measurement (``None`` at the first).
+        covariance: the estimate's covariance after this measurement.
+        following: the steps measured next, by their time.
+    """
+
+    __slots__ = ("t", "transition", "gain", "covariance", "following")
+
+    def __init__(self, t: float | None, transition: np.ndarray | None, gain: np.ndarray | None,
+                 covariance: np.ndarray | None):
+        self.t, self.transition, self.gain, self.covariance = t, transition, gain, covariance
+        self.following: dict[float, _FilterStep] = {}
+
+
+_FILTER_ROOTS: dict[tuple, _FilterStep] = {}
+"""The shared histories (:class:`_FilterStep`), one root per model and measurement variances."""
+MAX_SHARED_STEPS = 100_000
+"""Most filter steps kept for sharing (about 1 kB each); beyond it the shared histories are dropped
+and grown again, so memory stays bounded however many control grids and noise levels are flown."""
+_shared_steps = 0
+
+
+def _filter_root(prediction: str, variance: np.ndarray) -> _FilterStep:
+    """The root of the shared history of a filter with model ``prediction`` and measurement ``variance``."""
+    key = (prediction, *variance.tolist())
+    if key not in _FILTER_ROOTS:
+        _FILTER_ROOTS[key] = _FilterStep(None, None, None, None)
+    return _FILTER_ROOTS[key]
+
+
 class PredictingTable:
     """A :class:`~impc_gym.scenarios.TargetTable` for a measured target: ``window(t, first, count)``
     measures at ``t`` (once per new ``t``), filters, and predicts the rows at
     ``t + step * (first + arange(count))`` from the estimate (module docstring).
 
+    When ``t`` is one of the target's ``control_times``, the table filters ahead: it measures at the
+    control times that follow with the stride of its last two questions (every control step for a
+    loop asked every step, every fifth for one asked every fifth), up to :attr:`MAX_AHEAD` of them,
+    and computes a window's rows for all of them in one pass. Each question at a time of that run
+    reads its rows; any other question drops the run and measures when asked. The numbers are the
+    same either way: every estimate is computed by the same operations from the same measurements.
+
     Args:
-        target: the measured target (noise, model, seed).
+        target: the measured target (noise, model, seed, control times).
         step: the spacing of the rows, s.
     """
+
+    MAX_AHEAD = 64
+    """Most control times filtered ahead at once; a run starts at 2 and doubles while it is read to
+    its end, so a flight that stops early filters at most about as many steps again as it flew."""
 
     def __init__(self, target: MeasuredTarget, step: float):
         self.target = target
@@ -131,27 +200,92 @@ class PredictingTable:
         variance = np.maximum(np.square(target.noise), MIN_VARIANCE)
         self._noise_covariance = np.diag(variance)
         self._observe = np.eye(2, self._order)
-        self._t: float | None = None
+        self._step = _filter_root(target.prediction, variance)
         self._estimate = np.zeros((self._order, 3))  # rows: position, velocity(, acceleration); columns: axes
-        self._covariance = np.zeros((self._order, self._order))
+        self._offsets: dict[tuple[int, int], np.ndarray] = {}
+        self._control_step: int | None = None  # index in the control times of the last question
+        # The run filtered ahead: its steps, the estimates after them (padded to (3, 3)), the rows of
+        # each window asked of it, the run's length to come and where the questions are in it.
+        self._run: list[_FilterStep] = []
+        self._run_states = np.zeros((0, 3, 3))
+        self._run_rows: dict[tuple[int, int], np.ndarray] = {}
+        self._run_length = 1
+        self._run_at = -1
+
+    @property
+    def _t(self) -> float | None:
+        """The last measurement's time (``None`` before the first)."""
+        return self._step.t
+
+    def _next_step(self, step: _FilterStep, t: float) -> _FilterStep:
+        """The filter's step measuring at ``t`` after ``step``, computed on its first use."""
+        global _shared_steps
+        following = step.following.get(t)
+        if following is not None:
+            return following
+        if step.t is None:
+            covariance = np.diag([*np.diag(self._noise_covariance), INITIAL_ACCEL_STD**2][:self._order])
+            following = _FilterStep(t, None, None, covariance)
+        else:
+            f, q = _model(self.target.prediction, t - step.t)
+            p = f @ step.covariance @ f.T + q
+            h = self._observe
+            gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + self._noise_covariance)
+            following = _FilterStep(t, f, gain, (np.eye(self._order) - gain @ h) @ p)
+        if _shared_steps >= MAX_SHARED_STEPS:
+            _FILTER_ROOTS.clear()
+            _shared_steps = 0
+        step.following[t] = following
+        _shared_steps += 1
+        return following
+
+    def _filtered(self, estimate: np.ndarray, step: _FilterStep, t: float) -> tuple[np.ndarray, _FilterStep]:
+        """The estimate and the filter's step after folding the measurement at ``t`` into ``estimate``
+        (the filter at ``step``)."""
+        z = self.target.measure(t)
+        step = self._next_step(step, t)
+        if step.transition is None:
+            estimate = estimate.copy()
+            estimate[:2] = z
+        else:
+            x = step.transition @ estimate
+            estimate = x + step.gain @ (z - self._observe @ x)
+        return estimate, step
 
     def _update(self, t: float) -> None:
-        """Fold the measurement at ``t`` into the estimate."""
-        z = self.target.measure(t)
-        if self._t is None:
-            self._estimate[:2] = z
-            self._covariance = np.diag([*np.diag(self._noise_covariance), INITIAL_ACCEL_STD**2][:self._order])
-            self._t = t
-            return
-        if t < self._t:
-            raise ValueError(f"the target was measured at t = {self._t:g} s already; asked at t = {t:g} s")
-        f, q = _model(self.target.prediction, t - self._t)
-        x, p = f @ self._estimate, f @ self._covariance @ f.T + q
-        h = self._observe
-        gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + self._noise_covariance)
-        self._estimate = x + gain @ (z - h @ x)
-        self._covariance = (np.eye(self._order) - gain @ h) @ p
-        self._t = t
+        """Fold the measurement at ``t`` into the estimate, from the run filtered ahead when ``t`` is
+        its next time, else by filtering a new run from ``t`` (or ``t`` alone, not a control time)."""
+        if self._step.t is not None and t < self._step.t:
+            raise ValueError(f"the target was measured at t = {self._step.t:g} s already; asked at t = {t:g} s")
+        index = self.target.control_step(t)
+        if self._run_at + 1 < len(self._run) and self._run[self._run_at + 1].t == t:
+            self._run_at += 1
+        else:
+            if self._run and self._run_at + 1 < len(self._run):
+                self._run_length = 2  # a question off the run: start short again
+            elif self._run:
+                self._run_length = min(2 * self._run_length, self.MAX_AHEAD)
+            stride = 1 if index is None or self._control_step is None else max(index - self._control_step, 1)
+            self._filter_run(t, index, stride)
+        self._step = self._run[self._run_at]
+        self._estimate = self._run_states[self._run_at, :self._order]
+        self._control_step = index
+
+    def _filter_run(self, t: float, index: int | None, stride: int) -> None:
+        """Measure and filter at ``t`` and, when it is a control time (``index``), at the control
+        times every ``stride`` after it, :attr:`_run_length` times in all."""
+        times = [t]
+        if index is not None:
+            later = self.target.control_times[index + stride::stride]
+            times.extend(later[:self._run_length - 1])
+        states = np.zeros((len(times), 3, 3))  # the estimate with a zero acceleration under constant_velocity
+        steps = []
+        estimate, step = self._estimate, self._step
+        for k, time in enumerate(times):
+            estimate, step = self._filtered(estimate, step, time)
+            states[k, :self._order] = estimate
+            steps.append(step)
+        self._run, self._run_states, self._run_rows, self._run_at = steps, states, {}, 0
 
     def estimate(self, t: float) -> np.ndarray:
         """The filter's estimate at flight time ``t`` after the measurement at ``t``, ``(3, 3)``: rows
@@ -164,13 +298,33 @@ class PredictingTable:
         return self.window(t, 0, 1)[0].reshape(3, 3)
 
     def window(self, t: float, first: int, count: int) -> np.ndarray:
-        """``(count, 9)`` rows of predicted position, velocity, acceleration."""
-        if t != self._t:
+        """``(count, 9)`` rows of predicted position, velocity, acceleration (read-only: the rows of
+        the whole run filtered ahead are computed at once)."""
+        if t != self._step.t:
             self._update(float(t))
-        d = (self.step * (first + np.arange(count)))[:, None]
-        pos, vel = self._estimate[0], self._estimate[1]
-        acc = self._estimate[2] if self._order == 3 else np.zeros(3)
-        return np.hstack([pos + vel * d + 0.5 * acc * d * d, vel + acc * d, np.broadcast_to(acc, (count, 3))])
+        rows = self._run_rows.get((first, count))
+        if rows is None:
+            rows = self._run_rows[first, count] = self._predict(first, count)
+        return rows[self._run_at]
+
+    def _predict(self, first: int, count: int) -> np.ndarray:
+        """The window ``(first, count)`` of every estimate of the run, ``(run, count, 9)``."""
+        d = self._offsets.get((first, count))
+        if d is None:
+            d = self._offsets[first, count] = (self.step * (first + np.arange(count)))[:, None]
+        # p + v d + a d^2 / 2, v + a d and a, each in the order of those formulas (the same bits as
+        # evaluating them one by one), with the fewest NumPy calls: rows (p, v) + (v, a) d at once.
+        states = self._run_states.reshape(-1, 1, 9)
+        rows = np.empty((states.shape[0], count, 9))
+        moving = rows[:, :, 0:6]
+        np.multiply(states[:, :, 3:9], d, out=moving)
+        np.add(states[:, :, 0:6], moving, out=moving)
+        curve = 0.5 * states[:, :, 6:9] * d
+        curve *= d
+        rows[:, :, 0:3] += curve
+        rows[:, :, 6:9] = states[:, :, 6:9]
+        rows.flags.writeable = False
+        return rows
 
 
 class TargetTracker:

@@ -64,6 +64,7 @@ duration, tolerance         as above: at least one control step, at most two min
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import numbers
@@ -170,6 +171,16 @@ class Target(ABC):
     def position(self, t: float) -> np.ndarray:
         return self.kinematics(np.atleast_1d(float(t)))[0][0]
 
+    def kinematics_at(self, t: float) -> np.ndarray:
+        """Position, velocity and acceleration at the one time ``t`` (s), a ``(3, 3)`` array (rows
+        position, velocity, acceleration), equal to ``kinematics`` at ``[t]``. A measurement asks for
+        one time per control step; a subclass may answer it without NumPy's per-call overhead.
+
+        Args:
+            t: flight time, s.
+        """
+        return np.vstack(self.kinematics(np.array([float(t)])))
+
     @abstractmethod
     def to_dict(self) -> dict[str, Any]:
         """The target as a JSON-ready dict that :func:`target_from_dict` reads back."""
@@ -267,9 +278,14 @@ class ManoeuvringTarget(Target):
     horizon: float = DURATION_RANGE[1]
     kind: str = "manoeuvre"
     _knots: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+    _scalar_knots: tuple[list, list] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_knots", self._generate())
+        knot_t, knot_p, knot_v, knot_a = self._knots
+        # The knots as Python floats, for ``kinematics_at``: knot times, and per knot (p, v, a) pairs.
+        object.__setattr__(self, "_scalar_knots", (knot_t.tolist(), list(zip(knot_p.tolist(), knot_v.tolist(),
+                                                                               knot_a.tolist()))))
 
     def jumps(self) -> tuple[np.ndarray, np.ndarray]:
         """The model's jump times (s) and the accelerations they draw, ``(n,)`` and ``(n, 2)``: the raw
@@ -327,6 +343,17 @@ class ManoeuvringTarget(Target):
         z = np.full((t.shape[0], 1), self.start[2])
         zeros = np.zeros((t.shape[0], 1))
         return np.hstack([pos, z]), np.hstack([vel, zeros]), np.hstack([a, zeros])
+
+    def kinematics_at(self, t):
+        # Plain floats in the operation order of ``kinematics`` (each NumPy elementwise operation is
+        # one correctly rounded float operation), so both give the same bits.
+        t = float(t)
+        knot_times, knots = self._scalar_knots
+        i = max(bisect.bisect_right(knot_times, t) - 1, 0)
+        dt = t - knot_times[i]
+        (px, py), (vx, vy), (ax, ay) = knots[i]
+        return np.array([[px + vx * dt + 0.5 * ax * dt * dt, py + vy * dt + 0.5 * ay * dt * dt, self.start[2]],
+                         [vx + ax * dt, vy + ay * dt, 0.0], [ax, ay, 0.0]])
 
     def horizontal_extent(self) -> float:
         """The largest ``|x|`` or ``|y|`` of the path over ``[0, horizon]``, m (each segment's ends and

@@ -180,7 +180,7 @@ class Flight:
         self.substeps = substeps
         self.plant = _plant(params, self.config.plant_dt, substeps, self.scenario)
         self.n_control = int(math.ceil(self.scenario.duration / self.control_dt - 1e-9))
-        controller.reset(known_target(self.scenario))
+        controller.reset(known_target(self.scenario, tuple(i * self.control_dt for i in range(self.n_control))))
 
         # The target on the whole plant grid, computed once (the loop reads rows).
         self.all_times = self.config.plant_dt * np.arange(self.n_control * substeps + 1)
