@@ -141,7 +141,7 @@ def test_trajectory_default_flies_the_paper_as_reading_the_target_directly(name,
     controller = make_controller(name)
     new = run_flight(None, controller)
     # The code path before measured targets existed: the target itself and a TargetTable of it.
-    monkeypatch.setattr(simulation, "known_target", lambda scenario: scenario.target)
+    monkeypatch.setattr(simulation, "known_target", lambda scenario, control_times=(): scenario.target)
     for module in (cascade_problem, lqr, nmpc_problem):
         monkeypatch.setattr(module, "target_table", TargetTable)
     old = run_flight(None, controller)
