@@ -200,22 +200,18 @@ class PredictingTable:
         variance = np.maximum(np.square(target.noise), MIN_VARIANCE)
         self._noise_covariance = np.diag(variance)
         self._observe = np.eye(2, self._order)
-        self._step = _filter_root(target.prediction, variance)
-        self._estimate = np.zeros((self._order, 3))  # rows: position, velocity(, acceleration); columns: axes
         self._offsets: dict[tuple[int, int], np.ndarray] = {}
-        self._control_step: int | None = None  # index in the control times of the last question
-        # The run filtered ahead: its steps, the estimates after them (padded to (3, 3)), the rows of
-        # each window asked of it, the run's length to come and where the questions are in it.
-        self._run: list[_FilterStep] = []
-        self._run_states = np.zeros((0, 3, 3))
+        # The run filtered ahead (the last question's step and estimate start it before the first):
+        # its times, filter steps and estimates, its control-time indices, the rows of each window
+        # asked of it (transposed: run, column, row), where the questions are in it and its length
+        # to come.
+        self._run_times: list[float | None] = [None]
+        self._run_steps = [_filter_root(target.prediction, variance)]
+        self._run_estimates = [np.zeros((self._order, 3))]  # rows: position, velocity(, acceleration); columns: axes
+        self._run_indices: list[int | None] = [None]
         self._run_rows: dict[tuple[int, int], np.ndarray] = {}
+        self._run_at = 0
         self._run_length = 1
-        self._run_at = -1
-
-    @property
-    def _t(self) -> float | None:
-        """The last measurement's time (``None`` before the first)."""
-        return self._step.t
 
     def _next_step(self, step: _FilterStep, t: float) -> _FilterStep:
         """The filter's step measuring at ``t`` after ``step``, computed on its first use."""
@@ -239,53 +235,40 @@ class PredictingTable:
         _shared_steps += 1
         return following
 
-    def _filtered(self, estimate: np.ndarray, step: _FilterStep, t: float) -> tuple[np.ndarray, _FilterStep]:
-        """The estimate and the filter's step after folding the measurement at ``t`` into ``estimate``
-        (the filter at ``step``)."""
-        z = self.target.measure(t)
-        step = self._next_step(step, t)
-        if step.transition is None:
-            estimate = estimate.copy()
-            estimate[:2] = z
-        else:
-            x = step.transition @ estimate
-            estimate = x + step.gain @ (z - self._observe @ x)
-        return estimate, step
-
     def _update(self, t: float) -> None:
-        """Fold the measurement at ``t`` into the estimate, from the run filtered ahead when ``t`` is
-        its next time, else by filtering a new run from ``t`` (or ``t`` alone, not a control time)."""
-        if self._step.t is not None and t < self._step.t:
-            raise ValueError(f"the target was measured at t = {self._step.t:g} s already; asked at t = {t:g} s")
-        index = self.target.control_step(t)
-        if self._run_at + 1 < len(self._run) and self._run[self._run_at + 1].t == t:
-            self._run_at += 1
-        else:
-            if self._run and self._run_at + 1 < len(self._run):
-                self._run_length = 2  # a question off the run: start short again
-            elif self._run:
-                self._run_length = min(2 * self._run_length, self.MAX_AHEAD)
-            stride = 1 if index is None or self._control_step is None else max(index - self._control_step, 1)
-            self._filter_run(t, index, stride)
-        self._step = self._run[self._run_at]
-        self._estimate = self._run_states[self._run_at, :self._order]
-        self._control_step = index
-
-    def _filter_run(self, t: float, index: int | None, stride: int) -> None:
-        """Measure and filter at ``t`` and, when it is a control time (``index``), at the control
-        times every ``stride`` after it, :attr:`_run_length` times in all."""
-        times = [t]
+        """Fold the measurement at ``t`` into the estimate: from the run filtered ahead when ``t`` is
+        its next time, else by filtering a new run from ``t`` (``t`` alone when it is no control time)."""
+        at = self._run_at
+        if at + 1 < len(self._run_times) and self._run_times[at + 1] == t:
+            self._run_at = at + 1
+            return
+        last = self._run_times[at]
+        if last is not None and t < last:
+            raise ValueError(f"the target was measured at t = {last:g} s already; asked at t = {t:g} s")
+        # A question off the run starts short again; a run read to its end doubles.
+        self._run_length = 2 if at + 1 < len(self._run_times) else min(2 * self._run_length, self.MAX_AHEAD)
+        index, previous = self.target.control_step(t), self._run_indices[at]
+        times, indices = [t], [index]
         if index is not None:
-            later = self.target.control_times[index + stride::stride]
-            times.extend(later[:self._run_length - 1])
-        states = np.zeros((len(times), 3, 3))  # the estimate with a zero acceleration under constant_velocity
-        steps = []
-        estimate, step = self._estimate, self._step
-        for k, time in enumerate(times):
-            estimate, step = self._filtered(estimate, step, time)
-            states[k, :self._order] = estimate
+            stride = 1 if previous is None else max(index - previous, 1)
+            indices.extend(range(index + stride, len(self.target.control_times), stride)[:self._run_length - 1])
+            times.extend(self.target.control_times[i] for i in indices[1:])
+        estimate, step = self._run_estimates[at], self._run_steps[at]
+        steps, estimates = [], []
+        observe = self._observe
+        for time in times:
+            z = self.target.measure(time)
+            step = self._next_step(step, time)
+            if step.transition is None:
+                estimate = estimate.copy()
+                estimate[:2] = z
+            else:
+                x = step.transition @ estimate
+                estimate = x + step.gain @ (z - observe @ x)
             steps.append(step)
-        self._run, self._run_states, self._run_rows, self._run_at = steps, states, {}, 0
+            estimates.append(estimate)
+        self._run_times, self._run_steps, self._run_estimates, self._run_indices = times, steps, estimates, indices
+        self._run_rows, self._run_at = {}, 0
 
     def estimate(self, t: float) -> np.ndarray:
         """The filter's estimate at flight time ``t`` after the measurement at ``t``, ``(3, 3)``: rows
@@ -300,29 +283,31 @@ class PredictingTable:
     def window(self, t: float, first: int, count: int) -> np.ndarray:
         """``(count, 9)`` rows of predicted position, velocity, acceleration (read-only: the rows of
         the whole run filtered ahead are computed at once)."""
-        if t != self._step.t:
+        if t != self._run_times[self._run_at]:
             self._update(float(t))
         rows = self._run_rows.get((first, count))
         if rows is None:
             rows = self._run_rows[first, count] = self._predict(first, count)
-        return rows[self._run_at]
+        return rows[self._run_at].T
 
     def _predict(self, first: int, count: int) -> np.ndarray:
-        """The window ``(first, count)`` of every estimate of the run, ``(run, count, 9)``."""
+        """The window ``(first, count)`` of every estimate of the run, transposed: ``(run, 9, count)``."""
         d = self._offsets.get((first, count))
         if d is None:
-            d = self._offsets[first, count] = (self.step * (first + np.arange(count)))[:, None]
+            d = self._offsets[first, count] = self.step * (first + np.arange(count))
+        states = np.zeros((len(self._run_estimates), 9, 1))  # zero acceleration under constant_velocity
+        states[:, :3 * self._order, 0] = np.reshape(self._run_estimates, (-1, 3 * self._order))
         # p + v d + a d^2 / 2, v + a d and a, each in the order of those formulas (the same bits as
-        # evaluating them one by one), with the fewest NumPy calls: rows (p, v) + (v, a) d at once.
-        states = self._run_states.reshape(-1, 1, 9)
-        rows = np.empty((states.shape[0], count, 9))
-        moving = rows[:, :, 0:6]
-        np.multiply(states[:, :, 3:9], d, out=moving)
-        np.add(states[:, :, 0:6], moving, out=moving)
-        curve = 0.5 * states[:, :, 6:9] * d
+        # evaluating them one by one), with the fewest NumPy calls (rows (p, v) + (v, a) d at once)
+        # along the long axis, the window's rows.
+        rows = np.empty((states.shape[0], 9, count))
+        moving = rows[:, 0:6]
+        np.multiply(states[:, 3:9], d, out=moving)
+        np.add(states[:, 0:6], moving, out=moving)
+        curve = 0.5 * states[:, 6:9] * d
         curve *= d
-        rows[:, :, 0:3] += curve
-        rows[:, :, 6:9] = states[:, :, 6:9]
+        rows[:, 0:3] += curve
+        rows[:, 6:9] = states[:, 6:9]
         rows.flags.writeable = False
         return rows
 
