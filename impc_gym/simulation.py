@@ -153,7 +153,8 @@ class Flight:
         scenario: a :class:`~impc_gym.scenarios.Scenario`, a scenario dict, or ``None`` (the paper's).
         controller: any :class:`~impc_gym.controllers.base.Controller`; :meth:`Controller.reset` is
             called here, with what the scenario's ``target_knowledge`` lets it know of the target
-            (:func:`~impc_gym.prediction.known_target`).
+            (:func:`~impc_gym.prediction.known_target`, told the flight's control times, at which a
+            measured target's tables then filter ahead).
         config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance, stop at reach).
         params: the plant's physical parameters (the controller's by default); the scenario's
             ``mass_scale`` and ``wind`` apply to the plant only.
