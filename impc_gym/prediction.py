@@ -73,22 +73,32 @@ class MeasuredTarget:
     seed: int = 0
     control_times: tuple[float, ...] = field(default=(), repr=False, compare=False)
     _control_index: dict[float, int] = field(init=False, repr=False, compare=False)
+    _measured: dict[float, np.ndarray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTION_MODELS:
             raise ValueError(f"prediction must be one of {list(PREDICTION_MODELS)}, got {self.prediction!r}")
         object.__setattr__(self, "_control_index", {t: i for i, t in enumerate(self.control_times)})
+        # The measurements taken, by time: a controller's tables measure at many of the same times
+        # (the cascade's position loop at every fifth of its attitude loop's), and a noise draw
+        # costs more than the filter's step.
+        object.__setattr__(self, "_measured", {})
 
     def control_step(self, t: float) -> int | None:
         """The index of ``t`` in :attr:`control_times` (``None`` when it is not one of them)."""
         return self._control_index.get(t)
 
     def measure(self, t: float) -> np.ndarray:
-        """The measured position and velocity at flight time ``t`` (>= 0), a ``(2, 3)`` array."""
-        z = self.truth.kinematics_at(float(t))[:2]
-        if any(self.noise):
-            rng = np.random.default_rng([self.seed, round(t * 1e6)])
-            z += np.asarray(self.noise)[:, None] * rng.standard_normal((2, 3))
+        """The measured position and velocity at flight time ``t`` (>= 0), a read-only ``(2, 3)`` array."""
+        t = float(t)
+        z = self._measured.get(t)
+        if z is None:
+            z = self.truth.kinematics_at(t)[:2]
+            if any(self.noise):
+                rng = np.random.default_rng([self.seed, round(t * 1e6)])
+                z += np.asarray(self.noise)[:, None] * rng.standard_normal((2, 3))
+            z.flags.writeable = False
+            self._measured[t] = z
         return z
 
 

@@ -91,6 +91,15 @@ def test_the_rows_handed_out_cannot_be_written():
         rows[0, 0] = 1.0
 
 
+def test_a_measurement_is_taken_once_per_time_and_cannot_be_written():
+    sensor = MeasuredTarget(manoeuvre(2), (0.1, 0.3), "constant_velocity", 4)
+    z = sensor.measure(0.37)
+    assert sensor.measure(0.37) is z
+    assert np.array_equal(z, MeasuredTarget(manoeuvre(2), (0.1, 0.3), "constant_velocity", 4).measure(0.37))
+    with pytest.raises(ValueError, match="read-only"):
+        z[0, 0] = 1.0
+
+
 def test_filtering_ahead_never_reads_the_future_into_an_answer():
     """Tables of a target and of its twin that changes course at SWITCH, both filtering ahead past it,
     answer the same until SWITCH and differently after it."""
