@@ -57,31 +57,35 @@ def manoeuvre(seed: int) -> ManoeuvringTarget:
                              float(rng.uniform(1, 5)), 6.0, seed, 20.0)
 
 
-questions = st.lists(st.tuples(st.integers(1, 7), st.booleans(), st.sampled_from([(-1, 21), (0, 62), (0, 1), (-1, 3)])),
-                     min_size=1, max_size=60)
+# Runs of questions: each asks every ``gap``-th control time ``repeats`` times (the first of them
+# between two control times when ``between``), reading one window shape; a new run changes the stride.
+question_runs = st.lists(st.tuples(st.integers(1, 6), st.integers(1, 80), st.booleans(),
+                                   st.sampled_from([(-1, 21), (0, 62), (0, 1), (-1, 3)])), min_size=1, max_size=6)
 
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32), prediction_model=st.sampled_from(["constant_velocity", "constant_acceleration"]),
        noise=st.sampled_from([(0.0, 0.0), (0.02, 0.05), (0.3, 0.0)]), control_dt=st.sampled_from([0.01, 0.02, 0.005]),
-       step=st.sampled_from([0.01, 0.025]), asked=questions)
+       step=st.sampled_from([0.01, 0.025]), runs=question_runs)
 def test_the_table_answers_as_a_plain_filter_asked_at_the_same_times(seed, prediction_model, noise, control_dt, step,
-                                                                      asked):
-    """Questions at control times with changing strides (each drops a run filtered ahead), between
-    control times, and windows of several shapes: every row equal, bit for bit, to the plain filter's."""
+                                                                      runs):
+    """Questions at control times in runs of changing strides (each change drops what was filtered
+    ahead; long runs read runs of up to MAX_AHEAD), between control times, and windows of several
+    shapes: every row equal, bit for bit, to the plain filter's."""
     truth = manoeuvre(seed)
-    times = tuple(i * control_dt for i in range(500))
+    times = tuple(i * control_dt for i in range(6 * 80 * 6 + 1))  # room for the longest runs
     planned = MeasuredTarget(truth, noise, prediction_model, seed, times)
     fast, plain = PredictingTable(planned, step), PlainFilter(planned, step)
     unplanned = PredictingTable(MeasuredTarget(truth, noise, prediction_model, seed), step)
     index = 0
-    for gap, between, (first, count) in asked:
-        index += gap
-        t = times[index] + (control_dt / 3 if between else 0.0)
-        expected = plain.window(t, first, count)
-        assert np.array_equal(fast.window(t, first, count), expected)
-        assert np.array_equal(unplanned.window(t, first, count), expected)
-        assert np.array_equal(fast.estimate(t), plain.window(t, 0, 1)[0].reshape(3, 3))
+    for gap, repeats, between, (first, count) in runs:
+        for k in range(repeats):
+            index += gap
+            t = times[index] + (control_dt / 3 if between and k == 0 else 0.0)
+            expected = plain.window(t, first, count)
+            assert np.array_equal(fast.window(t, first, count), expected)
+            assert np.array_equal(unplanned.window(t, first, count), expected)
+            assert np.array_equal(fast.estimate(t), plain.window(t, 0, 1)[0].reshape(3, 3))
 
 
 def test_the_rows_handed_out_cannot_be_written():
