@@ -65,6 +65,13 @@ class Controller(ABC):
         self.u_prev = self.params.hover_input() if u0 is None else np.asarray(u0, float).copy()
         self.stats = SolverStats()
 
+    def prepare(self) -> None:
+        """Load (or compile, once per structure) every compiled function a flight of this controller
+        calls, now rather than at the flight's first steps: a command can compile the structures it
+        will fly in the background while it flies others. Controllers that build theirs when
+        constructed have nothing left to do."""
+        return None
+
     @abstractmethod
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         """Input (4 squared rotor speeds) to hold over ``[t, t + control_dt)`` for measured state ``x``."""

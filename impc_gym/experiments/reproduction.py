@@ -44,6 +44,7 @@ from impc_gym.bound import BoundResult, time_optimal_bound
 from impc_gym.codegen import on_compile
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
 from impc_gym.experiments import baselines
+from impc_gym.experiments.warmup import compiled_ahead
 from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.simulation import FlightLog, run_flight
@@ -219,6 +220,18 @@ def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     theirs += [_fmt(paper["impc"].get(_t_o_key(r["t_o"]))) for r in of_preset(rows, presets[0]) if r["controller"] == "impc"]
     theirs += ["—"] * len(BOUND_MODES)
     return header, lines + [theirs]
+
+
+def structures_flown(presets: list[str]) -> list:
+    """Builders of one controller per compiled structure the reproduction flies, in its order: the
+    presets' controllers, then both protocols' baselines."""
+    full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
+    builders = [lambda name=name, preset=preset: make_controller(full_state.get(name, name) if preset == FULL_STATE
+                                                                else name, settings=_settings(preset))
+                for preset in presets for name in ("lqr", "mpc") if not (preset == FULL_STATE and name == "lqr")]
+    builders += [lambda baseline=baseline: make_controller(baseline.controller, settings=baseline.settings)
+                 for members in baselines.PROTOCOLS.values() for baseline in members.values()]
+    return builders
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
@@ -468,7 +481,7 @@ def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAP
     runs = [("lqr", None), ("mpc", None)] + [("impc", t) for t in t_os]
     bar = progress_bar(len(presets) * (len(runs) + len(sweep_t_os)) + len(BOUND_MODES) + 1, "reproduction", "run",
                        progress)
-    with on_compile(CompileSteps(bar)):
+    with on_compile(CompileSteps(bar)), compiled_ahead(structures_flown(presets)):
         rows, logs, sweep, params = fly_presets(scenario, presets, runs, sweep_t_os, bar)
         bounds = solve_bounds(scenario, params, bound_intervals, bar)
         rows += [_bound_row(bounds[mode]) for mode in BOUND_MODES]

@@ -149,6 +149,10 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
         later = np.array([pr.block_of[min(start + 1, last)] for start in pr.block_start])
         return np.concatenate([np.stack([2 * later, 2 * later + 1], axis=1).ravel(), n_pos + later])
 
+    def prepare(self) -> None:
+        self._fused_step("outer")
+        self._fused_step("inner")
+
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         if self._calls % self.outer_every == 0:
             self.solve_outer(t, x)

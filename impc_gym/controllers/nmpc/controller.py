@@ -275,6 +275,10 @@ class NMPController(EstimatingIMPC):
                 return length
         return LINE_SEARCH[-1]
 
+    def prepare(self) -> None:
+        self._functions()
+        self._setup()
+
     def _setup(self) -> NumericFunction:
         if "setup" not in self._own:
             key = ("setup", *self._key)
