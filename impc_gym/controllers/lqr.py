@@ -24,7 +24,6 @@ import math
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
@@ -39,6 +38,10 @@ from impc_gym.scenarios import TargetTable
 def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: float, q_rate: float = 0.0) -> np.ndarray:
     """LQR gain ``K`` (1 x 2) of ``y'' = gain * w - damping * y'`` sampled with zero-order hold, weights
     ``q`` on ``y``, ``q_rate`` on ``y'`` and ``r`` on ``w``."""
+    # SciPy's linalg takes a third of a second to import, longer than building an env whose compiled
+    # functions are cached; only an LQR's construction needs it, so it is imported here.
+    import scipy.linalg
+
     a = np.array([[0.0, 1.0], [0.0, -damping]])
     b = np.array([[0.0], [gain]])
     # Zero-order hold: the exponential of the augmented matrix, as scipy.signal.cont2discrete computes it
