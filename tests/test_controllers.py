@@ -397,10 +397,12 @@ def test_weights_tilt_cone_and_iteration_cap_are_not_part_of_the_structure(chang
 
 
 def test_every_tuned_cascade_preset_reuses_the_library_of_its_structure():
-    # tuned and tuned_impc fly the damped preset's structure (horizon 30, six moves); the LQR reads
-    # the cascade's settings for its mixer and observer only.
-    structures = {name: settings_from(name).structure for name in ("damped", "tuned", "tuned_impc", "tuned_lqr")}
-    assert len(set(structures.values())) == 1
+    # tuned_impc flies tuned's structure; the tuned cascade and LQR differ from damped in their
+    # weights (run-time inputs) and their tilt cones only, which are compiled in.
+    assert settings_from("tuned_impc").structure == settings_from("tuned").structure
+    for name in ("tuned", "tuned_lqr"):
+        tuned = settings_from(name)
+        assert dataclasses.replace(settings_from("damped"), max_tilt=tuned.max_tilt).structure == tuned.structure
 
 
 def test_runtime_weights_reach_the_compiled_steps():
