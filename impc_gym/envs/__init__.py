@@ -7,13 +7,20 @@
                                        ``decision_period`` s; reward ``-time spent`` per step.
 =====================================  ==========================================================
 
-Both are registered by ``import impc_gym``; the class docstrings are their manuals.
+``impc_gym/FlightTimeNormalized-v0`` and ``impc_gym/FlightTimeAdaptiveNormalized-v0`` are the two
+with ``normalize_action=True`` fixed (:class:`FlightTimeNormalizedEnv`,
+:class:`FlightTimeAdaptiveNormalizedEnv`). All are registered by ``import impc_gym``; the class
+docstrings are their manuals. ``gymnasium.make_vec`` of any of them returns its native vector env
+(:mod:`impc_gym.envs.vector`).
 """
 
-from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
-from impc_gym.envs.base import T_O_RANGE, TimeParameterEnv
-from impc_gym.envs.flight_time import FlightTimeEnv
+from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv, FlightTimeAdaptiveNormalizedEnv
+from impc_gym.envs.base import NORMALIZED_IDS, T_O_RANGE, TimeParameterEnv
+from impc_gym.envs.flight_time import FlightTimeEnv, FlightTimeNormalizedEnv
 
-ENV_IDS = {"impc_gym/FlightTime-v0": FlightTimeEnv, "impc_gym/FlightTimeAdaptive-v0": FlightTimeAdaptiveEnv}
+ENV_IDS = {"impc_gym/FlightTime-v0": FlightTimeEnv, "impc_gym/FlightTimeAdaptive-v0": FlightTimeAdaptiveEnv,
+           "impc_gym/FlightTimeNormalized-v0": FlightTimeNormalizedEnv,
+           "impc_gym/FlightTimeAdaptiveNormalized-v0": FlightTimeAdaptiveNormalizedEnv}
 
-__all__ = ["ENV_IDS", "T_O_RANGE", "FlightTimeAdaptiveEnv", "FlightTimeEnv", "TimeParameterEnv"]
+__all__ = ["ENV_IDS", "NORMALIZED_IDS", "T_O_RANGE", "FlightTimeAdaptiveEnv", "FlightTimeAdaptiveNormalizedEnv",
+           "FlightTimeEnv", "FlightTimeNormalizedEnv", "TimeParameterEnv"]

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate, normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
@@ -177,9 +177,10 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
     path flown so far, the per-axis error and the chosen ``t_o`` over time.
+    ``render_mode="human"``: the same image in a matplotlib window, redrawn by ``reset`` and ``step``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
 
     def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, target_estimate: bool = False,
                  **kwargs: Any):
@@ -228,6 +229,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self._over = False
         self._t_o_history = []
         self._accrued = 0.0
+        self.render_human()
         return self._observation(), {"scenario": self.scenario.to_dict(), "t": 0.0, "t_o": self._t_o}
 
     def step(self, action):
@@ -258,6 +260,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
             m = f.log().metrics
             info.update(total_error=list(m["total_error"]), min_error=list(m["min_error"]),
                         final_distance=float(m["final_distance"]), scenario=self.scenario.to_dict())
+        self.render_human()
         return self._observation(), float(reward), terminated, truncated, info
 
     def _fly_to_reach(self, t_start: float) -> tuple[float, bool, bool]:
@@ -286,8 +289,8 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         reward, self._accrued = value - self._accrued, value
         return reward, over, False
 
-    def render(self):
-        if self.render_mode is None or self.flight is None:
+    def frame(self) -> np.ndarray | None:
+        if self.flight is None:
             return None
         f, s = self.flight, self.scenario
         path = s.target.kinematics(np.linspace(0.0, s.duration, 400))[0]
@@ -301,3 +304,13 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
                  + (f", flight time {ft:.2f} s" if ft is not None else "") + (" (crashed)" if f.crashed else ""))
         return flight_frame(f.all_times[:n], states[:, :3], f.all_targets[:n], path, s.tolerance, title,
                             times, values)
+
+
+class FlightTimeAdaptiveNormalizedEnv(FlightTimeAdaptiveEnv):
+    """``impc_gym/FlightTimeAdaptiveNormalized-v0``: :class:`FlightTimeAdaptiveEnv` with
+    ``normalize_action=True`` fixed (the action in ``[-1, 1]`` maps linearly onto ``t_o_range``);
+    ``normalize_action=False`` is refused in one line naming ``impc_gym/FlightTimeAdaptive-v0``. Every
+    other argument as :class:`FlightTimeAdaptiveEnv`'s."""
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(**normalized_kwargs("impc_gym/FlightTimeAdaptiveNormalized-v0", kwargs))

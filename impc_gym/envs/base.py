@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import inspect
 import math
 import os
@@ -14,6 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, nmpc_settings_from, settings_from
+from impc_gym.envs.render import FrameWindow
 from impc_gym.plant import QuadrotorParams
 from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
 from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
@@ -165,7 +167,31 @@ def check_env_kwargs(env_name: str, kwargs: dict, own: tuple[str, ...] = ()) -> 
     allowed = [*own, *(k for k in inspect.signature(TimeParameterEnv.__init__).parameters if k != "self")]
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise ValueError(f"{env_name}: unknown keyword argument(s) {unknown}; allowed: {allowed}")
+        close = [m for k in unknown for m in difflib.get_close_matches(k, allowed, n=1)]
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ValueError(f"{env_name}: unknown keyword argument(s) {unknown}{hint}; allowed: {allowed}")
+
+
+NORMALIZED_IDS = {"impc_gym/FlightTimeNormalized-v0": "impc_gym/FlightTime-v0",
+                  "impc_gym/FlightTimeAdaptiveNormalized-v0": "impc_gym/FlightTimeAdaptive-v0"}
+"""The normalised-action ids and the plain id each one is with ``normalize_action=True`` fixed: the
+ids a client that passes no env kwargs (CleanRL, rl-zoo3's ``record_video``) uses as they are."""
+
+
+def normalized_kwargs(env_id: str, kwargs: dict) -> dict:
+    """``kwargs`` of the normalised-action id ``env_id`` (:data:`NORMALIZED_IDS`) with
+    ``normalize_action=True``; ``ValueError`` in one line naming the plain id for
+    ``normalize_action=False``, which that id is."""
+    if kwargs.get("normalize_action", True) is not True:
+        raise ValueError(f"{env_id}: the action is normalised to [-1, 1] by the id; for t_o in seconds make "
+                         f"{NORMALIZED_IDS[env_id]} (normalize_action={kwargs['normalize_action']!r} is not taken)")
+    return {**kwargs, "normalize_action": True}
+
+
+def plain_env_id(env_id: str) -> tuple[str, bool]:
+    """``(plain id, normalised)`` of a registered id: a normalised-action id's plain twin and ``True``,
+    any other id itself and ``False``."""
+    return (NORMALIZED_IDS[env_id], True) if env_id in NORMALIZED_IDS else (env_id, False)
 
 
 class TimeParameterEnv(gym.Env):
@@ -182,7 +208,8 @@ class TimeParameterEnv(gym.Env):
             linearly onto ``[t_o_low, t_o_high]`` (``-1 -> t_o_low``, ``1 -> t_o_high``), the space
             Stable-Baselines3 and gymnasium's checker recommend.
         t_o_range: ``(t_o_low, t_o_high)`` in seconds, default ``(0.5, 10.0)``; within ``[0, 100]``.
-        render_mode: ``None`` or ``"rgb_array"``.
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the frame) or ``"human"`` (the
+            frame in a matplotlib window, redrawn by every ``reset`` and ``step``).
         sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
             ``stop_at_reach`` is set by the reward: ``True`` for ``flight_time``, ``False`` (the whole
             duration) for the others.
@@ -208,7 +235,7 @@ class TimeParameterEnv(gym.Env):
     ``"schedule"``) raises ``ValueError``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
 
     def __init__(self, scenario_sampler: bool | ScenarioSampler | dict | None = None, normalize_action: bool = False,
                  t_o_range: tuple[float, float] = T_O_RANGE, render_mode: str | None = None,
@@ -219,6 +246,7 @@ class TimeParameterEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
+        self._window = FrameWindow(type(self).__name__) if render_mode == "human" else None
         self.sampler = resolve_sampler(scenario_sampler)
         try:
             lo, hi = (float(v) for v in t_o_range)
@@ -310,3 +338,29 @@ class TimeParameterEnv(gym.Env):
             raise ValueError(f"t_o_from_action: the action is {self.action_kind!r}; use values_from_action")
         values, clipped = self.values_from_action(action)
         return float(values[0]), clipped
+
+    def frame(self) -> np.ndarray | None:
+        """The ``rgb_array`` image of the env's current state (``None`` before the first ``reset``)."""
+        raise NotImplementedError
+
+    def render(self) -> np.ndarray | None:
+        """``render_mode="rgb_array"``: :meth:`frame`; ``"human"``: draws it in the window and returns
+        ``None``; ``None`` without a render mode."""
+        if self.render_mode is None:
+            return None
+        image = self.frame()
+        if self.render_mode == "human":
+            if image is not None:
+                self._window.show(image)
+            return None
+        return image
+
+    def render_human(self) -> None:
+        """Redraw the window of ``render_mode="human"`` (what ``reset`` and ``step`` call; nothing otherwise)."""
+        if self.render_mode == "human":
+            self.render()
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+        super().close()

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import make_controller
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
@@ -158,9 +158,10 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
     path and the per-axis error of the last flight (before the step: the target's path).
+    ``render_mode="human"``: the same image in a matplotlib window, redrawn by ``reset`` and ``step``.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1}
 
     def __init__(self, **kwargs: Any):
         check_env_kwargs("impc_gym/FlightTime-v0", kwargs)
@@ -176,6 +177,7 @@ class FlightTimeEnv(TimeParameterEnv):
         self._obs = context_features(self.scenario)
         self._log = None
         self._flown = False
+        self.render_human()
         return self._obs.copy(), {"scenario": self.scenario.to_dict()}
 
     def step(self, action):
@@ -217,10 +219,11 @@ class FlightTimeEnv(TimeParameterEnv):
         }
         if self.action_kind == "schedule":
             info.update(alpha=float(values[1]), q_i=float(values[2]))
+        self.render_human()
         return self._obs.copy(), float(reward), True, False, info
 
-    def render(self):
-        if self.render_mode is None or self.scenario is None:
+    def frame(self) -> np.ndarray | None:
+        if self.scenario is None:
             return None
         s = self.scenario
         path = s.target.kinematics(np.linspace(0.0, s.duration, 400))[0]
@@ -232,3 +235,13 @@ class FlightTimeEnv(TimeParameterEnv):
         title = (f"t_o = {log.t_o:.2f} s, " + (f"flight time {ft:.2f} s" if ft is not None else "not reached")
                  + (" (crashed)" if log.crashed else ""))
         return flight_frame(log.times, log.states[:, :3], log.targets, path, s.tolerance, title)
+
+
+class FlightTimeNormalizedEnv(FlightTimeEnv):
+    """``impc_gym/FlightTimeNormalized-v0``: :class:`FlightTimeEnv` with ``normalize_action=True`` fixed,
+    for clients that pass no env kwargs: the action ``Box(-1, 1, (1,), float32)`` maps linearly onto
+    ``t_o_range`` (``-1 -> 0.5 s``, ``1 -> 10 s``); ``normalize_action=False`` is refused in one line
+    naming ``impc_gym/FlightTime-v0``. Every other argument as :class:`FlightTimeEnv`'s."""
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(**normalized_kwargs("impc_gym/FlightTimeNormalized-v0", kwargs))

@@ -1,7 +1,8 @@
 """``rgb_array`` frames of a flight: top view of the path and the per-axis tracking error.
 
 Drawn with matplotlib's Agg canvas directly (no ``pyplot``: no global figure state, no display),
-imported on first use so that creating an environment does not load matplotlib.
+imported on first use so that creating an environment does not load matplotlib. ``render_mode="human"``
+shows the same frames in a pyplot window (:class:`FrameWindow`), with no other dependency.
 """
 
 from __future__ import annotations
@@ -61,3 +62,35 @@ def flight_frame(times: np.ndarray, positions: np.ndarray, targets: np.ndarray, 
     fig.tight_layout()
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+class FrameWindow:
+    """A pyplot window that shows frames (``render_mode="human"``), opened at the first frame and
+    again if the user closed it; pyplot is imported on first use."""
+
+    def __init__(self, title: str):
+        self.title = title
+        self._figure = None
+        self._image = None
+
+    def show(self, frame: np.ndarray) -> None:
+        """Draw ``frame`` (an ``(H, W, 3)`` image) and let the window process its events."""
+        import matplotlib.pyplot as plt
+
+        if self._figure is None or not plt.fignum_exists(self._figure.number):
+            self._figure = plt.figure(self.title, figsize=(WIDTH / DPI, HEIGHT / DPI), dpi=DPI)
+            axes = self._figure.add_axes((0.0, 0.0, 1.0, 1.0))
+            axes.set_axis_off()
+            self._image = axes.imshow(frame)
+            plt.show(block=False)
+        else:
+            self._image.set_data(frame)
+        self._figure.canvas.draw_idle()
+        self._figure.canvas.flush_events()
+
+    def close(self) -> None:
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = None
