@@ -17,6 +17,7 @@ import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.controllers import make_controller
 from impc_gym.envs import FlightTimeAdaptiveEnv, FlightTimeEnv
 from impc_gym.envs.flight_time import context_features
+from impc_gym.envs.vector import TimeParameterVectorEnv
 from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
 from impc_gym.simulation import Flight, SimConfig, run_flight
 
@@ -331,7 +332,27 @@ def test_rgb_array_render(env_id):
     plain.reset(seed=0)
     assert plain.render() is None
     with pytest.raises(ValueError, match="render_mode"):
-        (FlightTimeEnv if env_id == BANDIT else FlightTimeAdaptiveEnv)(render_mode="human")
+        (FlightTimeEnv if env_id == BANDIT else FlightTimeAdaptiveEnv)(render_mode="ansi")
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_human_render_draws_the_frames_in_a_pyplot_window(env_id, monkeypatch):
+    """``render_mode="human"`` needs matplotlib only (no pygame): reset and step redraw one window
+    holding the rgb_array frame."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    matplotlib.use("Agg")
+    monkeypatch.setattr(plt, "show", lambda **kwargs: None)  # Agg has no window to show
+    env = gym.make(env_id, render_mode="human")
+    env.reset(seed=0)
+    window = env.unwrapped._window
+    assert window._figure is not None and plt.fignum_exists(window._figure.number)
+    env.step(np.array([2.4]))
+    assert env.render() is None
+    np.testing.assert_array_equal(window._image.get_array(), env.unwrapped.frame())
+    env.close()
+    assert window._figure is None
 
 
 @settings(max_examples=40, deadline=None)
@@ -350,3 +371,160 @@ def test_the_invariant_features_do_not_change_when_the_scene_turns_about_the_ver
     offset, vel = -np.array(start, float), np.array([*velocity, 0.0])
     assert base[13] == pytest.approx(np.linalg.norm(offset), abs=1e-5)
     assert base[16] == pytest.approx(offset @ vel / np.linalg.norm(offset), abs=1e-5)  # > 0: target comes closer
+
+
+# ---------------------------------------------------------------- the native vector envs
+
+NORMALIZED = ["impc_gym/FlightTimeNormalized-v0", "impc_gym/FlightTimeAdaptiveNormalized-v0"]
+# Short random chases (radius 3-5 m): a lane's flight takes a few tens of milliseconds.
+SHORT = ScenarioSampler(radius_range=(3.0, 5.0), wind_max=0.2)
+
+
+@pytest.mark.parametrize("env_id", IDS + NORMALIZED)
+@pytest.mark.parametrize("mode", [None, "vector_entry_point"])
+def test_make_vec_returns_the_native_same_step_vector_env(env_id, mode):
+    envs = gym.make_vec(env_id, num_envs=3, vectorization_mode=mode)
+    try:
+        assert isinstance(envs, TimeParameterVectorEnv)
+        assert envs.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+        single = gym.make(env_id)
+        assert envs.single_observation_space == single.observation_space
+        assert envs.single_action_space == single.action_space
+        assert envs.action_space == gym.vector.utils.batch_space(single.action_space, 3)
+        assert envs.observation_space.contains(envs.reset(seed=0)[0])
+        assert "same-step autoreset" in TimeParameterVectorEnv.__doc__
+    finally:
+        envs.close()
+
+
+def lane_steps(env_id, seed, actions, **kwargs):
+    """What one plain env does under the vector env's seeding rule: reset with ``seed``, then a
+    reset without a seed whenever an episode ends: ``[(obs, reward, terminated, truncated, info)]``."""
+    env = gym.make(env_id, **kwargs)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        next_obs = env.reset()[0] if terminated or truncated else obs
+        out.append((obs, reward, terminated, truncated, info, next_obs))
+    env.close()
+    return out
+
+
+def lane_info(infos, i):
+    """Lane ``i``'s entries of a vector info dict (the keys its mask marks), as plain Python values
+    (the batched arrays hold a float as ``np.float64``, a list as an object)."""
+    def plain(value):
+        return value.item() if isinstance(value, np.generic) else value
+    return {k: (lane_info(v, i) if isinstance(v, dict) else plain(v[i])) for k, v in infos.items()
+            if not k.startswith("_") and infos[f"_{k}"][i]}
+
+
+def test_bandit_lanes_fly_exactly_the_plain_envs_flights_and_never_a_reset_step():
+    n = 3
+    actions = np.array([[[1.0], [2.4], [6.0]], [[3.0], [0.5], [9.0]]], dtype=np.float32)
+    envs = gym.make_vec(BANDIT, num_envs=n, scenario_sampler=SHORT)
+    obs, _ = envs.reset(seed=40)
+    results = [envs.step(a) for a in actions]
+    envs.close()
+    for i in range(n):
+        plain = lane_steps(BANDIT, 40 + i, actions[:, i], scenario_sampler=SHORT)
+        np.testing.assert_array_equal(obs[i], plain[0])
+        for k, (next_obs, rewards, terminated, truncated, infos) in enumerate(results):
+            p_obs, p_reward, p_terminated, p_truncated, p_info, p_next = plain[k + 1]
+            assert rewards[i] == p_reward < 0  # a flight's reward, never a reset step's 0
+            assert terminated[i] and p_terminated and not truncated[i]
+            np.testing.assert_array_equal(next_obs[i], p_next)  # the next scenario's observation
+            np.testing.assert_array_equal(infos["final_obs"][i], p_obs)
+            assert_same(lane_info(infos["final_info"], i), p_info)
+
+
+def test_adaptive_lanes_reset_where_their_episode_ends_and_match_the_plain_env():
+    actions = np.array([[[1.0], [6.0]]] * 4, dtype=np.float32)  # the 0.6-s flights end at the third step
+    envs = gym.make_vec(ADAPTIVE, num_envs=2)
+    envs.reset(seed=3, options={"scenario": UNREACHABLE})
+    results = [envs.step(a) for a in actions]
+    envs.close()
+    ended = [bool(r[2][0] or r[3][0]) for r in results]
+    assert ended == [False, False, True, False]
+    for i in range(2):
+        plain = lane_steps(ADAPTIVE, 3 + i, actions[:3, i])
+        env = gym.make(ADAPTIVE)
+        env.reset(seed=3 + i, options={"scenario": UNREACHABLE})
+        for k in range(3):
+            p_obs, p_reward, p_terminated, p_truncated, p_info = env.step(actions[k, i])
+            next_obs, rewards, terminated, truncated, infos = results[k]
+            assert (rewards[i], terminated[i], truncated[i]) == (p_reward, p_terminated, p_truncated)
+            if k < 2:
+                np.testing.assert_array_equal(next_obs[i], p_obs)
+                assert "final_info" not in infos
+            else:
+                np.testing.assert_array_equal(infos["final_obs"][i], p_obs)
+                assert_same(lane_info(infos["final_info"], i), p_info)
+                np.testing.assert_array_equal(next_obs[i], env.reset()[0])  # the sampler's next scenario
+        assert len(plain) == 4
+
+
+def test_vector_env_checks_as_gymnasiums_env_checker_does_for_one_env():
+    """gymnasium has no checker for vector envs: the checks of ``check_env`` that apply to one,
+    namely seeded determinism, observations inside the space, data not reused, and a bad call refused."""
+    def run(seed):
+        envs = gym.make_vec(BANDIT, num_envs=2, scenario_sampler=SHORT)
+        obs, info = envs.reset(seed=seed)
+        first = obs.copy()
+        step = envs.step(np.array([[2.0], [4.0]], dtype=np.float32))
+        assert np.array_equal(obs, first)  # the step did not write into the returned reset observation
+        assert envs.observation_space.contains(step[0]) and step[1].dtype == np.float64
+        assert step[2].dtype == np.bool_ and step[3].dtype == np.bool_
+        with pytest.raises(ValueError, match="one row per lane"):
+            envs.step(np.array([[2.0]], dtype=np.float32))
+        envs.close()
+        return obs, info, step
+
+    assert gym.utils.env_checker.data_equivalence(run(5), run(5), exact=True)
+    assert not np.array_equal(run(5)[0], run(6)[0])
+    envs = gym.make_vec(BANDIT, num_envs=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        envs.step(np.array([[2.0], [4.0]], dtype=np.float32))
+    with pytest.raises(ValueError, match="num_envs"):
+        gym.make_vec(BANDIT, num_envs=0)
+
+
+def test_episode_statistics_count_one_episode_per_flight():
+    """CleanRL's loop (gymnasium's vector RecordEpisodeStatistics) logs every flight as an episode."""
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(gym.make_vec(BANDIT, num_envs=2, scenario_sampler=SHORT))
+    envs.reset(seed=1)
+    returns = []
+    for _ in range(2):
+        _, rewards, _, _, infos = envs.step(np.array([[2.0], [4.0]], dtype=np.float32))
+        assert infos["_episode"].all()
+        np.testing.assert_array_equal(infos["episode"]["r"], rewards)
+        np.testing.assert_array_equal(infos["episode"]["l"], [1, 1])
+        returns += list(infos["episode"]["r"])
+    envs.close()
+    assert len(returns) == 4 and all(r < 0 for r in returns)
+
+
+@pytest.mark.parametrize("env_id", NORMALIZED)
+def test_normalized_ids_fix_the_action_map(env_id):
+    plain_id = env_id.replace("Normalized", "")
+    env = gym.make(env_id)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    assert env.unwrapped.t_o_from_action(np.array([-1.0]))[0] == 0.5
+    assert env.unwrapped.t_o_from_action(np.array([1.0]))[0] == 10.0
+    assert gym.make(env_id, normalize_action=True).action_space == env.action_space
+    with pytest.raises(ValueError, match=f"for t_o in seconds make {plain_id}"):
+        gym.make(env_id, normalize_action=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(gym.make(env_id, scenario_sampler=True).unwrapped)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_a_wrong_id_or_kwarg_says_which_to_use():
+    with pytest.raises(ValueError, match=r"did you mean normalize_action\?"):
+        gym.make(BANDIT, normalise_action=True)
+    with pytest.raises(gym.error.NameNotFound, match="Did you mean: `FlightTimeNormalized`"):
+        gym.make("impc_gym/FlightTimeNormalised-v0")
+    with pytest.raises(ValueError, match="render_mode must be None or one of"):
+        gym.make(BANDIT, render_mode="ansi")
