@@ -9,13 +9,23 @@ A ``--policy`` may name, besides a ``train.py`` run (:func:`agents.load_agent`):
   :mod:`agents.vecnormalize`;
 * a **stable-baselines3 zip** (``model.save(...)``), read by :mod:`agents.sb3_zip`; no file says
   which env it learned on, so that is the env whose observation space is the zip's
-  (:data:`ENV_IDS`), and the env config is ``--env-config``'s;
-* ``module:NAME`` or ``FILE.py:NAME``: a function mapping one observation to an action, or a class
-  whose instance (made without arguments) does. This is the user's own code, imported and run because
-  the user named it: nothing here can vouch for it. The named object may say ``env_id`` (default
-  ``impc_gym/FlightTime-v0``), ``env_kwargs`` (only the action's: ``normalize_action``,
+  (:data:`ENV_IDS`), and the env config is ``--env-config``'s. A zip trained behind SB3's
+  ``VecNormalize`` (its ``data`` holds the ``_last_original_obs`` SB3 keeps only then) acts on the
+  statistics of ``model.zip?vecnormalize=FILE``, else of a ``vecnormalize.pkl`` beside it (both read
+  by the restricted reader of :mod:`agents.vecnormalize`); without either it acts on raw
+  observations, and a one-line warning says so;
+* ``module:NAME`` or ``FILE.py:NAME``, optionally with ``?key=value&...``: a function mapping one
+  observation to an action, or a class whose instance (made with the query's keys as string keyword
+  arguments, ``FILE.py:Actor?path=actor.pt`` makes ``Actor(path="actor.pt")``) does. This is the
+  user's own code, imported and run because the user named it: nothing here can vouch for it. The
+  named object may say ``env_id`` (default ``impc_gym/FlightTime-v0``; a normalised-action id
+  means ``normalize_action=True``), ``env_kwargs`` (only the action's: ``normalize_action``,
   ``t_o_range``), and ``observation_space`` / ``action_space`` to be checked; the env config is
-  ``--env-config``'s. ``examples/cleanrl_policy.py`` brings a CleanRL agent in this way.
+  ``--env-config``'s. ``examples/cleanrl_ppo.py`` (its ``CleanRLActor``) and
+  ``examples/cleanrl_policy.py`` bring CleanRL agents in this way.
+
+Every file a query names that exists (a checkpoint, a ``vecnormalize.pkl``) is part of the policy's
+content (:func:`model_files`): a resumed evaluation flies a changed one again.
 
 :func:`foreign_model` finds the model of such a ``--policy``, :func:`foreign_config` says what it
 needs (env id, env kwargs where its files state them, action map) after checking its spaces against
@@ -29,8 +39,10 @@ import functools
 import importlib
 import importlib.util
 import inspect
+import logging
 import os
 import re
+import urllib.parse
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +55,7 @@ from agents import load_agent
 from agents.base import ActionMap
 from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
-from impc_gym.envs.base import ENV_CONFIG_KEYS, check_env_config
+from impc_gym.envs.base import ENV_CONFIG_KEYS, NORMALIZED_IDS, check_env_config, plain_env_id
 from impc_gym.schedule import T_O_RANGE
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
@@ -53,11 +65,50 @@ ZOO_WRAPPERS = ("env_wrapper", "vec_env_wrapper", "frame_stack")
 """rl-zoo3 hyperparameters that change what the policy sees: such a run is refused."""
 VECNORMALIZE = "vecnormalize.pkl"
 CALLABLE_SPEC = re.compile(r"(?P<module>[\w.\-/]+?):(?P<name>[A-Za-z_]\w*)")
+ZIP_QUERY_KEYS = ("vecnormalize",)
+"""The query keys of an SB3 zip's ``--policy`` (``model.zip?vecnormalize=FILE``)."""
+LOG = logging.getLogger("impc_gym.policies")
+
+
+def split_query(spec: str | os.PathLike) -> tuple[str, dict[str, str]]:
+    """``(source, {key: value})`` of ``SOURCE?key=value&...`` (``(spec, {})`` without a query, or when
+    ``spec`` is an existing path); ``ValueError`` naming ``spec`` for a malformed or repeated key."""
+    text = str(spec)
+    if "?" not in text or Path(text).exists():
+        return text, {}
+    source, _, query = text.partition("?")
+    try:
+        pairs = urllib.parse.parse_qsl(query, keep_blank_values=True, strict_parsing=True)
+    except ValueError:
+        raise ValueError(f"--policy {spec}: {query!r} is not key=value[&key=value...]") from None
+    keys = [k for k, _ in pairs]
+    repeated = sorted({k for k in keys if keys.count(k) > 1})
+    bad = [k for k in keys if not k.isidentifier()]
+    if repeated or bad:
+        raise ValueError(f"--policy {spec}: query keys must be distinct Python names, got {keys}")
+    return source, dict(pairs)
 
 
 def is_callable_spec(spec: str | os.PathLike) -> bool:
-    """Whether ``spec`` is ``module:NAME`` or ``FILE.py:NAME`` rather than a path."""
-    return not Path(spec).exists() and CALLABLE_SPEC.fullmatch(str(spec)) is not None
+    """Whether ``spec`` is ``module:NAME`` or ``FILE.py:NAME`` (with an optional ``?query``) rather than a path."""
+    source, _ = split_query(spec)
+    return not Path(source).exists() and CALLABLE_SPEC.fullmatch(source) is not None
+
+
+def model_files(model: str | os.PathLike) -> list[Path]:
+    """The files the actions of ``model`` (what :func:`foreign_model` gives, or a ``train.py`` model)
+    depend on, as far as this package can tell: the model file, a ``FILE.py`` named, every file a query
+    names, and the statistics an SB3 zip acts on."""
+    source, query = split_query(model)
+    files = [Path(source)] if Path(source).is_file() else []
+    if is_callable_spec(model):
+        module = CALLABLE_SPEC.fullmatch(source)["module"]
+        files = [Path(module)] if module.endswith(".py") and Path(module).is_file() else []
+    files += [Path(v) for v in query.values() if v and Path(v).is_file()]
+    config = foreign_config(model)
+    if config is not None and config.get("vecnormalize"):
+        files.append(Path(config["vecnormalize"]))
+    return list(dict.fromkeys(files))
 
 
 def zoo_params_dir(folder: Path) -> Path | None:
@@ -72,8 +123,17 @@ def zoo_params_dir(folder: Path) -> Path | None:
 
 def foreign_model(spec: str | os.PathLike) -> Path | str | None:
     """The model of a ``--policy`` that is no ``train.py`` run: an rl-zoo3 folder's ``<env>.zip``, an
-    SB3 zip itself, or a ``module:NAME`` spec as given; ``None`` for anything else."""
+    SB3 zip itself (a ``model.zip?vecnormalize=FILE`` spec as given), or a ``module:NAME`` spec as
+    given; ``None`` for anything else."""
     if is_callable_spec(spec):
+        return str(spec)
+    source, query = split_query(spec)
+    if query:
+        unknown = sorted(set(query) - set(ZIP_QUERY_KEYS))
+        if not (Path(source).is_file() and is_sb3_zip(source)):
+            raise ValueError(f"--policy {spec}: a ?query follows an SB3 zip or module:NAME / FILE.py:NAME only")
+        if unknown:
+            raise ValueError(f"--policy {spec}: unknown query key(s) {unknown}; an SB3 zip takes {list(ZIP_QUERY_KEYS)}")
         return str(spec)
     path = Path(spec)
     params = zoo_params_dir(path) if path.is_dir() else None
@@ -188,19 +248,49 @@ def _zoo_config(params: Path, model: Path) -> dict:
                          f"evaluated here")
     if hyper.get("normalize") and not (params / VECNORMALIZE).is_file():
         raise ValueError(f"{source}: normalize is set but {params / VECNORMALIZE} is missing")
-    env_id = str(args.get("env", "")).removeprefix("impc_gym:")
+    env_id, normalized = plain_env_id(str(args.get("env", "")).removeprefix("impc_gym:"))
     if env_id not in ENV_IDS:
-        raise ValueError(f"{params / 'args.yml'}: env {args.get('env')!r} is not one of {list(ENV_IDS)}")
+        raise ValueError(f"{params / 'args.yml'}: env {args.get('env')!r} is not one of "
+                         f"{[*ENV_IDS, *NORMALIZED_IDS]}")
     kwargs = hyper["env_kwargs"] if "env_kwargs" in hyper else (args.get("env_kwargs") or {})
+    kwargs = {**kwargs, "normalize_action": True} if normalized else kwargs
     action_map, env_config = split_env_kwargs(kwargs, f"{source}: env_kwargs")
     spaces = data_spaces(read_data(model), str(model))
     action_map = action_map or ActionMap()
     check_spaces(spaces, env_id, action_map, str(model))
-    return {"env": env_id, "env_kwargs": env_config, "action_map": action_map.to_dict()}
+    stats = params / VECNORMALIZE
+    return {"env": env_id, "env_kwargs": env_config, "action_map": action_map.to_dict(),
+            **({"vecnormalize": str(stats)} if stats.is_file() else {})}
 
 
-def _zip_config(model: Path) -> dict:
-    spaces = data_spaces(read_data(model), str(model))
+def trained_normalized(data: dict) -> bool:
+    """Whether an SB3 zip's ``data`` says its training ran behind ``VecNormalize``: SB3 keeps the
+    unnormalised last observation (``_last_original_obs``) then only."""
+    return data.get("_last_original_obs") is not None
+
+
+def zip_statistics(model: Path, query: dict[str, str], normalized: bool, spec: str) -> str | None:
+    """The ``vecnormalize.pkl`` an SB3 zip acts on (module docstring), or ``None``; the warnings of a
+    zip trained behind ``VecNormalize`` without one, and of statistics beside a zip trained without."""
+    if query.get("vecnormalize"):
+        stats = Path(query["vecnormalize"])
+        if not stats.is_file():
+            raise ValueError(f"--policy {spec}: no file {stats}")
+        return str(stats)
+    beside = model.parent / VECNORMALIZE
+    if normalized and beside.is_file():
+        return str(beside)
+    if normalized:
+        LOG.warning(f"--policy {spec}: trained behind VecNormalize, but no {VECNORMALIZE} beside it nor "
+                    f"?vecnormalize=FILE: it acts on raw observations")
+    elif beside.is_file():
+        LOG.warning(f"--policy {spec}: {beside} is not used: the zip says its training did not normalise observations")
+    return None
+
+
+def _zip_config(model: Path, query: dict[str, str], spec: str) -> dict:
+    data = read_data(model)
+    spaces = data_spaces(data, str(model))
     envs = {env_id: _env_spaces(env_id, True, *T_O_RANGE)[0] for env_id in ENV_IDS}
     found = [env_id for env_id, space in envs.items() if same_space(spaces[0], space)]
     if not found:
@@ -208,14 +298,15 @@ def _zip_config(model: Path) -> dict:
         raise ValueError(f"--policy {model}: its observation space {spaces[0]} is that of neither env ({theirs})")
     action_map = space_action_map(spaces[1], str(model))
     check_spaces(spaces, found[0], action_map, str(model))
-    return {"env": found[0], "action_map": action_map.to_dict()}
+    stats = zip_statistics(model, query, trained_normalized(data), spec)
+    return {"env": found[0], "action_map": action_map.to_dict(), **({"vecnormalize": stats} if stats else {})}
 
 
 @functools.cache
 def resolve_callable(spec: str) -> Any:
     """The object ``NAME`` of ``module:NAME`` (imported) or ``FILE.py:NAME`` (loaded from the file,
     once per process): the user's code runs here."""
-    match = CALLABLE_SPEC.fullmatch(spec)
+    match = CALLABLE_SPEC.fullmatch(split_query(spec)[0])
     module_name, name = match["module"], match["name"]
     if module_name.endswith(".py"):
         path = Path(module_name)
@@ -239,10 +330,15 @@ def resolve_callable(spec: str) -> Any:
 
 def _callable_config(spec: str) -> dict:
     obj = resolve_callable(spec)
-    env_id = getattr(obj, "env_id", ENV_IDS[0])
+    env_id, normalized = plain_env_id(getattr(obj, "env_id", ENV_IDS[0]))
     if env_id not in ENV_IDS:
-        raise ValueError(f"--policy {spec}: env_id {env_id!r} is not one of {list(ENV_IDS)}")
-    action_map, env_config = split_env_kwargs(getattr(obj, "env_kwargs", {}), f"--policy {spec}")
+        raise ValueError(f"--policy {spec}: env_id {env_id!r} is not one of {[*ENV_IDS, *NORMALIZED_IDS]}")
+    if split_query(spec)[1] and not inspect.isclass(obj):
+        raise ValueError(f"--policy {spec}: a ?query gives keyword arguments to a class; "
+                         f"{getattr(obj, '__name__', obj)!r} is none")
+    kwargs = getattr(obj, "env_kwargs", {})
+    kwargs = {**kwargs, "normalize_action": True} if normalized and isinstance(kwargs, dict) else kwargs
+    action_map, env_config = split_env_kwargs(kwargs, f"--policy {spec}")
     if env_config:
         raise ValueError(f"--policy {spec}: env kwargs {sorted(env_config)} are the env config's: pass them "
                          f"with --env-config")
@@ -256,17 +352,19 @@ def _callable_config(spec: str) -> dict:
 def _foreign_config(model: str) -> dict | None:
     if is_callable_spec(model):
         return _callable_config(model)
-    path = Path(model)
+    source, query = split_query(model)
+    path = Path(source)
     if not (path.is_file() and is_sb3_zip(path)):
         return None
     params = zoo_params_dir(path.parent)
-    return _zoo_config(params, path) if params is not None else _zip_config(path)
+    return _zoo_config(params, path) if params is not None else _zip_config(path, query, model)
 
 
 def foreign_config(model: str | os.PathLike) -> dict | None:
     """What the model of a foreign ``--policy`` (:func:`foreign_model`) needs: ``{"env": env id,
-    "action_map": ActionMap fields}`` and, where its files state them (rl-zoo3), ``"env_kwargs"``: the
-    env config it was trained with. Its spaces are checked against that env's first. ``None`` for a
+    "action_map": ActionMap fields}``, where its files state them (rl-zoo3), ``"env_kwargs"``: the
+    env config it was trained with, and for an SB3 zip that acts on ``VecNormalize`` statistics,
+    ``"vecnormalize"``: their file. Its spaces are checked against that env's first. ``None`` for a
     ``train.py`` model."""
     found = _foreign_config(str(model))
     return None if found is None else dict(found)
@@ -293,13 +391,17 @@ def load_policy(model: str | os.PathLike):
     action_map = ActionMap(**config["action_map"])
     if is_callable_spec(model):
         obj = resolve_callable(str(model))
-        return CallablePolicy(obj() if inspect.isclass(obj) else obj, action_map)
-    params = zoo_params_dir(Path(model).parent)
-    stats = None if params is None else params / VECNORMALIZE
-    policy = read_sb3_zip(model, read_vecnormalize(stats) if stats is not None and stats.is_file() else None)
+        kwargs = split_query(model)[1]
+        try:
+            instance = obj(**kwargs) if inspect.isclass(obj) else obj
+        except TypeError as e:
+            raise ValueError(f"--policy {model}: {e}") from None
+        return CallablePolicy(instance, action_map)
+    stats = config.get("vecnormalize")
+    policy = read_sb3_zip(split_query(model)[0], read_vecnormalize(stats) if stats else None)
     policy.action_map = action_map
     return policy
 
 
 __all__ = ["CallablePolicy", "check_spaces", "foreign_config", "foreign_model", "is_callable_spec", "load_policy",
-           "read_zoo_yaml", "resolve_callable"]
+           "model_files", "read_zoo_yaml", "resolve_callable", "split_query"]

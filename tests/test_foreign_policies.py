@@ -137,7 +137,8 @@ def test_a_zoo_folder_with_vecnormalize_acts_as_rl_zoo3_would(tmp_path, observat
     model = foreign_model(folder)
     assert model == folder / "impc_gym-FlightTime-v0.zip"
     assert foreign_config(model) == {"env": FLIGHT, "env_kwargs": {},
-                                     "action_map": {"low": 0.5, "high": 10.0, "normalized": True}}
+                                     "action_map": {"low": 0.5, "high": 10.0, "normalized": True},
+                                     "vecnormalize": str(model.parent / "impc_gym-FlightTime-v0" / "vecnormalize.pkl")}
     theirs = PPO.load(model, device="cpu").predict(stats.normalize_obs(observations), deterministic=True)[0]
     np.testing.assert_array_equal(load_policy(model).predict(observations)[0], theirs)
 

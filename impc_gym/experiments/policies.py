@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.foreign import foreign_config, foreign_model, is_callable_spec, load_policy
+from agents.foreign import foreign_config, foreign_model, is_callable_spec, load_policy, model_files, split_query
 from agents.sb3_zip import is_sb3_zip
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS
 from impc_gym.envs.flight_time import FlightTimeEnv
@@ -107,6 +107,17 @@ def content_hash(value: Any) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def policy_content_hash(model: Path | str) -> str:
+    """The SHA-256 of a policy's model (:func:`find_model`): of the model file itself for a
+    ``train.py`` run or a plain SB3 zip (:func:`content_hash`), else of its spec and every file its
+    actions depend on (:func:`agents.foreign.model_files`: a checkpoint named by a query, the
+    ``FILE.py``, the ``VecNormalize`` statistics)."""
+    files = model_files(model)
+    if isinstance(model, Path) and files == [model]:
+        return content_hash(model)
+    return content_hash({"spec": str(model), "files": {str(f): content_hash(f) for f in files}})
+
+
 def run_env_id(run_dir: str | os.PathLike) -> str:
     """The env id a run was trained on (``FlightTime-v0`` when its configuration does not say)."""
     return run_config(run_dir).get("env", "impc_gym/FlightTime-v0")
@@ -117,10 +128,11 @@ def policy_names(run_dirs: list[str]) -> list[str]:
     a ``module:NAME`` spec's ``NAME``), primed when repeated."""
     names: list[str] = []
     for run in run_dirs:
+        source = split_query(run)[0]
         if is_callable_spec(run):
-            name = str(run).rsplit(":", 1)[1]
-        elif Path(run).is_dir() or is_sb3_zip(run):
-            name = Path(run).stem
+            name = source.rsplit(":", 1)[1]
+        elif Path(source).is_dir() or is_sb3_zip(source):
+            name = Path(source).stem
         else:
             name = Path(run).parent.name
         while name in names:

@@ -91,6 +91,7 @@ from impc_gym.experiments.policies import (
     content_hash,
     find_model,
     observes_target_estimate,
+    policy_content_hash,
     policy_names,
     policy_t_os,
     resolve_env_config,
@@ -224,7 +225,7 @@ def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: Evaluati
     if estimating:  # only then: the tasks of every other evaluation keep their keys
         common["target_estimate_policies"] = estimating
     configuration = content_hash(env_kwargs)
-    models = {n: {"model": content_hash(find_model(r)), "config": content_hash(run_config(r))}
+    models = {n: {"model": policy_content_hash(find_model(r)), "config": content_hash(run_config(r))}
               for n, r in zip(names, run_dirs)}
     tasks = [{"kind": "test", "index": i, "scenario": s, "policies": {n: t[i] for n, t in pol.items()},
               "adaptive_policies": adaptive, "policy_sha256": models, "config_sha256": configuration, **common}
