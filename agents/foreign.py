@@ -42,6 +42,7 @@ import inspect
 import logging
 import os
 import re
+import sys
 import urllib.parse
 from pathlib import Path
 from typing import Any
@@ -314,6 +315,8 @@ def resolve_callable(spec: str) -> Any:
             raise ValueError(f"--policy {spec}: no file {path}")
         module_spec = importlib.util.spec_from_file_location(f"policy_{path.stem}", path)
         module = importlib.util.module_from_spec(module_spec)
+        # registered first, as an import would: dataclasses and pickling look their module up there
+        sys.modules[module_spec.name] = module
         module_spec.loader.exec_module(module)
     else:
         try:
