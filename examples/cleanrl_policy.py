@@ -1,7 +1,8 @@
-"""A CleanRL agent evaluated by evaluate.py --policy against the baselines.
+"""A checkpoint of CleanRL's own ppo_continuous_action.py evaluated by evaluate.py --policy against the baselines.
 
     python examples/cleanrl_policy.py                              # writes runs/cleanrl/FlightTime-v0.cleanrl_model
     python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy --scenarios random:20 --out /tmp/c
+    python evaluate.py --policy "examples/cleanrl_policy.py:CleanRLPolicy?checkpoint=runs/RUN/ppo_continuous_action.cleanrl_model"
     python examples/cleanrl_policy.py --env impc_gym/FlightTimeAdaptive-v0   # the re-choosing env
     python evaluate.py --policy examples/cleanrl_policy.py:CleanRLAdaptivePolicy --scenarios random:20 --out /tmp/a
 
@@ -9,10 +10,12 @@
 MLPs of 64 tanh units, orthogonal ``layer_init``, a state-independent ``actor_logstd``), so the
 ``.cleanrl_model`` that script saves (``torch.save(agent.state_dict(), ...)``) loads into it. Run
 without arguments, this file saves an initialised, untrained agent of that layout (seeded) in the
-place the policy classes read; point ``checkpoint`` at your own run's file instead. Train with
-``normalize_action=True`` (the action is t_o mapped onto [-1, 1]). CleanRL's ``NormalizeObservation``
-statistics are not part of its checkpoint: a policy trained behind that wrapper needs them applied in
-``__call__`` too.
+place the policy classes read by default; ``?checkpoint=FILE`` names your run's file (CleanRL writes
+it into a timestamped folder). Train on ``impc_gym/FlightTimeNormalized-v0`` (the action is t_o
+mapped onto [-1, 1]). CleanRL's ``NormalizeObservation`` statistics are not part of its checkpoint,
+while its ppo_continuous_action.py always trains behind that wrapper: these classes act on raw
+observations and say so in one line on stderr. ``examples/cleanrl_ppo.py`` is the package's
+CleanRL-layout PPO whose checkpoint carries its statistics.
 
 The policy classes are your code as far as evaluate.py is concerned: it imports this file, makes the
 class without arguments and calls it with each observation; ``env_id`` and ``env_kwargs`` say which
@@ -20,6 +23,7 @@ env it acts in (agents/foreign.py).
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +56,11 @@ class CleanRLPolicy:
     env_kwargs = {"normalize_action": True}
     checkpoint = Path("runs/cleanrl/FlightTime-v0.cleanrl_model")
 
-    def __init__(self):
-        state = torch.load(self.checkpoint, map_location="cpu", weights_only=True)
+    def __init__(self, checkpoint: str | None = None):
+        checkpoint = Path(checkpoint) if checkpoint else self.checkpoint
+        state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        print(f"{checkpoint}: a CleanRL checkpoint holds no NormalizeObservation statistics; acting on raw "
+              f"observations (wrong if its run normalised them)", file=sys.stderr)
         n_act, n_obs = state["actor_mean.4.weight"].shape[0], state["actor_mean.0.weight"].shape[1]
         self.agent = Agent(n_obs, n_act)
         self.agent.load_state_dict(state)

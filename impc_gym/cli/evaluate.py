@@ -17,6 +17,9 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
     python evaluate.py --policy logs/ppo/impc_gym-FlightTime-v0_1 --policy ppo.zip  # rl-zoo3, plain SB3
     python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy  # your code (agents/foreign.py)
+    python evaluate.py --policy "examples/cleanrl_ppo.py:CleanRLActor?path=runs/RUN/actor.pt"  # a checkpoint
+    python evaluate.py --policy model.zip   # SB3; a vecnormalize.pkl beside it (or model.zip?vecnormalize=FILE)
+    python evaluate.py --policy runs/linucb --quick --workers 2  # a quick look first, then the printed full command
 
 The ``t_o`` landscape (the work is done by :func:`impc_gym.experiments.landscape.run_landscape`, whose docstring
 says what is flown and computed):
@@ -68,6 +71,11 @@ from impc_gym.utils.files import check_writable_dir, folder_argument, os_error_t
 from impc_gym.utils.parallel import MAX_WORKERS
 
 QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
+POLICY_QUICK = {"scenarios": "random:10", "tuning": 10, "oracle_step": 0.5, "no_bound": True}
+"""``--quick`` with ``--policy`` / ``--scenarios``: a small scenario and tuning set, a coarse oracle grid,
+no bound (each where its option is left at its default)."""
+POLICY_FULL = "random:200"
+"""The scenario set of the full protocol ``--quick`` prints the command of."""
 
 
 def bounded(kind, low, high=None, low_open=False):
@@ -102,8 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS}; "
                              f"{DEFAULT_BOUND_INTERVALS} with --policy/--scenarios)")
     paper.add_argument("--quick", action="store_true",
-                       help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals "
-                            "(explicit options still win)")
+                       help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals; with --policy / "
+                            f"--scenarios: --scenarios {POLICY_QUICK['scenarios']} --tuning {POLICY_QUICK['tuning']} "
+                            f"--oracle-step {POLICY_QUICK['oracle_step']} --no-bound, and the full protocol's command "
+                            "printed at the end (explicit options still win)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     pol = parser.add_argument_group("learned-policy evaluation (with --policy and/or --scenarios)")
     pol.add_argument("--policy", action="append", default=[], metavar="POLICY",
@@ -201,6 +211,30 @@ def run_landscape(args: argparse.Namespace) -> dict:
                      overwrite=args.overwrite, backend=args.backend, address=args.address, switch_at=args.switch_at)
 
 
+def apply_policy_quick(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Put :data:`POLICY_QUICK` into ``args`` where the option has its default value."""
+    for key, value in POLICY_QUICK.items():
+        if getattr(args, key) == parser.get_default(key):
+            setattr(args, key, value)
+
+
+def full_protocol_command(args: argparse.Namespace) -> str:
+    """The command of the full evaluation that a ``--quick`` look stands in for: the same policies,
+    env config, sampler, seed and workers on :data:`POLICY_FULL` with every default."""
+    words = ["python", "evaluate.py"]
+    for policy in args.policy:
+        words += ["--policy", policy]
+    full = args.full_scenarios or POLICY_FULL
+    words += ["--scenarios", full, "--seed", str(args.seed)]
+    for option, value in (("--env-config", args.env_config), ("--sampler", args.sampler)):
+        if value is not None:
+            words += [option, value]
+    if args.workers > 1:
+        words += ["--workers", str(args.workers)]
+    words += ["--out", str(args.out or "results/policies") + "-full"]
+    return shlex.join(words)
+
+
 def run_policies(args: argparse.Namespace) -> dict:
     options = EvaluationOptions(
         workers=args.workers, t_o_grid=tuple(args.t_o_grid), oracle_step=args.oracle_step, tuning=args.tuning,
@@ -209,8 +243,12 @@ def run_policies(args: argparse.Namespace) -> dict:
         bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
         env_kwargs=env_kwargs_of(args), resume=args.resume, overwrite=args.overwrite, backend=args.backend,
         address=args.address)
-    return evaluate_policies(args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies",
-                             options)
+    result = evaluate_policies(args.policy, args.scenarios or "random:200", args.seed,
+                               args.out or "results/policies", options)
+    if args.quick:
+        print(f"A quick look ({args.scenarios}, tuning set {args.tuning}, oracle step {args.oracle_step:g} s"
+              f"{', no bound' if args.no_bound else ''}). The full protocol:\n  {full_protocol_command(args)}")
+    return result
 
 
 def run_knowledge_cost(args: argparse.Namespace) -> dict:
@@ -259,7 +297,11 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("--policy: evaluate policies and fly a landscape in separate runs")
         return run_mode(parser, run_landscape, args)
     if args.policy or args.scenarios is not None:
+        quick, args.quick = args.quick, False
         refuse_paper_options(parser, args, "--policy/--scenarios")
+        args.quick, args.full_scenarios = quick, args.scenarios
+        if quick:
+            apply_policy_quick(parser, args)
         return run_mode(parser, run_policies, args)
     if args.backend != "process" or args.address is not None:
         parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
