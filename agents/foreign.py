@@ -255,6 +255,10 @@ def _zoo_config(params: Path, model: Path) -> dict:
                          f"{[*ENV_IDS, *NORMALIZED_IDS]}")
     kwargs = hyper["env_kwargs"] if "env_kwargs" in hyper else (args.get("env_kwargs") or {})
     kwargs = {**kwargs, "normalize_action": True} if normalized else kwargs
+    if isinstance(kwargs, dict) and isinstance(kwargs.get("scenario_sampler"), bool):
+        # the default sampler or the paper's scenario: where training drew from, not what the
+        # evaluation flies (its --scenarios), as train.py's --random-scenarios
+        kwargs = {k: v for k, v in kwargs.items() if k != "scenario_sampler"}
     action_map, env_config = split_env_kwargs(kwargs, f"{source}: env_kwargs")
     spaces = data_spaces(read_data(model), str(model))
     action_map = action_map or ActionMap()

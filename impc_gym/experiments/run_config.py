@@ -200,9 +200,13 @@ def check_zoo_keys(agent: str, section: dict, source: str) -> None:
                          f"(got {section['normalize']!r})")
     if "env_kwargs" in section:
         wanted = {"normalize_action": True} if agent in SB3_NAMES else {}
-        if section["env_kwargs"] != wanted:
-            raise ValueError(f"{source}: env_kwargs must be {wanted} for agent {agent!r} (train.py makes the env with "
-                             f"it; set other env arguments with --env-config), got {section['env_kwargs']!r}")
+        kwargs = section["env_kwargs"]
+        sampler = kwargs.get("scenario_sampler", False) if isinstance(kwargs, dict) else None
+        if not isinstance(kwargs, dict) or not isinstance(sampler, bool) \
+                or {k: v for k, v in kwargs.items() if k != "scenario_sampler"} != wanted:
+            raise ValueError(f"{source}: env_kwargs must be {wanted}, optionally with scenario_sampler: true or false "
+                             f"(rl-zoo3's spelling of --random-scenarios), for agent {agent!r} (train.py makes the env "
+                             f"with it; set other env arguments with --env-config), got {kwargs!r}")
 
 
 def check_hyperparams(agent: str, hyperparams: dict, source: str) -> None:
@@ -229,7 +233,8 @@ def new_config(agent: str | None, *, env: str | None = None, steps: int | None =
         steps: total steps (default: ``n_timesteps`` of the hyperparameters, else :data:`DEFAULT_STEPS`).
         seed: root seed (default 0).
         n_envs: parallel envs of PPO / SAC (default 1).
-        random_scenarios: random scenarios instead of the paper's.
+        random_scenarios: random scenarios instead of the paper's (default: the hyperparameters'
+            ``env_kwargs.scenario_sampler``, true in the shipped PPO and SAC files, else false).
         env_config: a YAML env config, or the name of one the package ships.
         config: the hyperparameter file (default the package's ``hyperparams/<agent>.yml``).
         out: the run folder (default ``<log_folder>/<agent>-<seed>``); not with ``log_folder``.
@@ -253,7 +258,9 @@ def new_config(agent: str | None, *, env: str | None = None, steps: int | None =
     env_id = check_env_id(env or DEFAULT_ENV, "--env")
     section = load_hyperparams(config, agent, env_id)
     cfg = {"agent": agent, "env": env_id, "steps": given(steps, section.get("n_timesteps", DEFAULT_STEPS)),
-           "seed": given(seed, 0), "n_envs": given(n_envs, 1), "random_scenarios": bool(random_scenarios),
+           "seed": given(seed, 0), "n_envs": given(n_envs, 1),
+           # the hyperparameters' env_kwargs.scenario_sampler (rl-zoo3's spelling) is --random-scenarios' default
+           "random_scenarios": bool(random_scenarios) or (section.get("env_kwargs") or {}).get("scenario_sampler", False),
            "checkpoint_every": given(checkpoint_every, DEFAULT_CHECKPOINT_EVERY)}
     cfg["out"] = out or str(Path(log_folder or DEFAULT_LOG_FOLDER) / f"{agent}-{cfg['seed']}")
     cfg["tensorboard"] = str(Path(cfg["out"]) / "tb") if tensorboard else tensorboard_log

@@ -1,5 +1,7 @@
 # SB3 PPO, in rl-zoo3's format (python -m rl_zoo3.train --algo ppo --env impc_gym/FlightTime-v0
-# --gym-packages impc_gym -conf <this file>). The env is made with normalize_action=True.
+# --gym-packages impc_gym -conf <this file>). The env is made with normalize_action=True
+# on random scenarios (scenario_sampler: true: those evaluate.py --scenarios random:N draws; train.py reads it
+# as --random-scenarios).
 # n_timesteps: the budgets of the README's agent study. One-step episodes: gamma does not matter there.
 impc_gym/FlightTime-v0:
   n_timesteps: 3072
@@ -7,6 +9,7 @@ impc_gym/FlightTime-v0:
   normalize: false
   env_kwargs:
     normalize_action: true
+    scenario_sampler: true
   n_steps: 64
   batch_size: 64
   n_epochs: 10
@@ -18,6 +21,7 @@ impc_gym/FlightTimeAdaptive-v0:
   normalize: false
   env_kwargs:
     normalize_action: true
+    scenario_sampler: true
   n_steps: 128
   batch_size: 64
   n_epochs: 10
