@@ -179,6 +179,16 @@ def test_shipped_ppo_hyperparams_are_rl_zoo3s_format():
     assert "n_timesteps" not in cfg.hyperparams and cfg.hyperparams["policy"] == "MlpPolicy"
 
 
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_shipped_sb3_hyperparams_train_on_the_random_scenarios_evaluations_fly(algo):
+    """rl-zoo3 makes its env with the file's env_kwargs; train.py reads scenario_sampler as --random-scenarios."""
+    for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
+        section = run_config.load_hyperparams(None, algo, env_id)
+        assert section["env_kwargs"] == {"normalize_action": True, "scenario_sampler": True}
+    cfg = train.config_from_args(train.parse_args(["--algo", algo, "--out", "x"]))
+    assert cfg.random_scenarios and cfg.gym_kwargs()["scenario_sampler"] is True
+
+
 @pytest.mark.parametrize("text, named", [
     ("normalize: true", "normalize"),
     ("env_kwargs: {scenario_sampler: true}", "env_kwargs"),
@@ -250,6 +260,10 @@ def test_the_version_and_the_shipped_files():
     from impc_gym.envs.base import load_env_config
 
     assert impc_gym.__version__ == importlib.metadata.version("impc-gym")
+    assert (ROOT / "impc_gym" / "py.typed").is_file() and "MIT License" in (ROOT / "LICENSE").read_text()
+    pyproject = (ROOT / "pyproject.toml").read_text()  # tomllib is Python 3.11's; the package runs on 3.10
+    assert 'license = "MIT"' in pyproject and "authors = " in pyproject and '"Typing :: Typed"' in pyproject
+    assert 'impc_gym = ["py.typed"' in pyproject
     assert load_env_config("conservative") == load_env_config(ROOT / "impc_gym" / "env_configs" / "conservative.yml")
     with pytest.raises(ValueError, match="conservative"):
         load_env_config("no-such-config")
@@ -323,3 +337,26 @@ def test_train_seeds_are_seed_sequence_children():
     assert training.agent_seed(7) < 2**32
     keys = (seeding.AGENT, seeding.TRAIN, seeding.EVAL, seeding.TEST, seeding.TUNE)
     assert len(set(keys)) == len(keys)
+
+
+@pytest.mark.slow
+def test_the_zoo_shim_records_a_video_of_a_zoo_ppo_and_enjoy_runs_it(tmp_path):
+    """rl-zoo3 trains PPO with the shipped hyperparameters; ``python -m impc_gym.zoo record_video``
+    (rl-zoo3's has no --gym-packages, nor the run's env_kwargs) writes its video, enjoy replays it."""
+    pytest.importorskip("rl_zoo3")
+    run([sys.executable, "-m", "impc_gym.zoo", "train", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0", "-n", "64",
+         "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"), "-f", "logs", "--eval-freq", "-1"], cwd=tmp_path)
+    run([sys.executable, "-m", "impc_gym.zoo", "record_video", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
+         "-f", "logs", "-n", "2", "-o", "videos"], cwd=tmp_path)
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000, videos
+    done = run([sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
+                "--gym-packages", "impc_gym", "-f", "logs", "-n", "2", "--no-render"], cwd=tmp_path)
+    assert "2 Episodes" in done.stdout
+
+
+def test_the_zoo_shim_names_its_commands(capsys):
+    from impc_gym import zoo
+
+    assert zoo.main(["play"]) == 2
+    assert "record_video" in capsys.readouterr().err
