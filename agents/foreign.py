@@ -286,16 +286,26 @@ def zip_statistics(model: Path, query: dict[str, str], normalized: bool, spec: s
     if normalized and beside.is_file():
         return str(beside)
     if normalized:
-        LOG.warning(f"--policy {spec}: trained behind VecNormalize, but no {VECNORMALIZE} beside it nor "
-                    f"?vecnormalize=FILE: it acts on raw observations")
+        warn_once(f"--policy {spec}: trained behind VecNormalize, but no {VECNORMALIZE} beside it nor "
+                  f"?vecnormalize=FILE: it acts on raw observations")
     elif beside.is_file():
-        LOG.warning(f"--policy {spec}: {beside} is not used: the zip says its training did not normalise observations")
+        warn_once(f"--policy {spec}: {beside} is not used: the zip says its training did not normalise observations")
     return None
 
 
-def _zip_config(model: Path, query: dict[str, str], spec: str) -> dict:
-    data = read_data(model)
-    spaces = data_spaces(data, str(model))
+@functools.cache
+def warn_once(message: str) -> None:
+    """Log ``message`` as a warning, once per process (a policy is looked up many times)."""
+    LOG.warning(message)
+
+
+@functools.cache
+def _trained_normalized(model: str) -> bool:
+    return trained_normalized(read_data(model))
+
+
+def _zip_config(model: Path) -> dict:
+    spaces = data_spaces(read_data(model), str(model))
     envs = {env_id: _env_spaces(env_id, True, *T_O_RANGE)[0] for env_id in ENV_IDS}
     found = [env_id for env_id, space in envs.items() if same_space(spaces[0], space)]
     if not found:
@@ -303,8 +313,7 @@ def _zip_config(model: Path, query: dict[str, str], spec: str) -> dict:
         raise ValueError(f"--policy {model}: its observation space {spaces[0]} is that of neither env ({theirs})")
     action_map = space_action_map(spaces[1], str(model))
     check_spaces(spaces, found[0], action_map, str(model))
-    stats = zip_statistics(model, query, trained_normalized(data), spec)
-    return {"env": found[0], "action_map": action_map.to_dict(), **({"vecnormalize": stats} if stats else {})}
+    return {"env": found[0], "action_map": action_map.to_dict()}
 
 
 @functools.cache
@@ -359,12 +368,11 @@ def _callable_config(spec: str) -> dict:
 def _foreign_config(model: str) -> dict | None:
     if is_callable_spec(model):
         return _callable_config(model)
-    source, query = split_query(model)
-    path = Path(source)
+    path = Path(split_query(model)[0])
     if not (path.is_file() and is_sb3_zip(path)):
         return None
     params = zoo_params_dir(path.parent)
-    return _zoo_config(params, path) if params is not None else _zip_config(path, query, model)
+    return _zoo_config(params, path) if params is not None else _zip_config(path)
 
 
 def foreign_config(model: str | os.PathLike) -> dict | None:
@@ -374,7 +382,15 @@ def foreign_config(model: str | os.PathLike) -> dict | None:
     ``"vecnormalize"``: their file. Its spaces are checked against that env's first. ``None`` for a
     ``train.py`` model."""
     found = _foreign_config(str(model))
-    return None if found is None else dict(found)
+    if found is None:
+        return None
+    config = dict(found)
+    source, query = split_query(model)
+    if not is_callable_spec(model) and zoo_params_dir(Path(source).parent) is None:
+        # looked up on every call: statistics put beside a zip (or removed) count at once
+        stats = zip_statistics(Path(source), query, _trained_normalized(source), str(model))
+        config.update({"vecnormalize": stats} if stats else {})
+    return config
 
 
 class CallablePolicy:

@@ -305,3 +305,160 @@ def test_rl_zoo3_then_evaluate_gives_the_table(tmp_path):
                            "--no-progress", "--out", str(tmp_path / "ev")], cwd=tmp_path, check=True,
                           capture_output=True, text=True)
     assert "| policy:impc_gym-FlightTime-v0_1 |" in done.stdout and "| oracle |" in done.stdout
+
+
+# ---------------------------------------------------------------------------------------------- SB3 + VecNormalize
+def sb3_trained_behind_vecnormalize(folder: Path):
+    """PPO trained a few steps behind VecNormalize, saved as SB3's docs do: ``model.zip`` and
+    ``vecnormalize.pkl`` side by side."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(make_vec_env("impc_gym/FlightTimeNormalized-v0", n_envs=2, seed=0,
+                                     env_kwargs={"scenario_sampler": SHORT_SAMPLER}))
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu").learn(16)
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(folder / "model.zip")
+    venv.save(folder / "vecnormalize.pkl")
+    return folder / "model.zip"
+
+
+SHORT_SAMPLER = {"radius_range": [3.0, 5.0], "duration": 3.0}
+
+
+def test_an_sb3_zip_acts_on_the_vecnormalize_statistics_beside_it_as_sb3s_own_load(tmp_path, observations, caplog):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    zip_path = sb3_trained_behind_vecnormalize(tmp_path / "run")
+    theirs_stats = VecNormalize.load(str(tmp_path / "run" / "vecnormalize.pkl"),
+                                     make_vec_env("impc_gym/FlightTimeNormalized-v0", n_envs=1))
+    theirs_stats.training = False
+    theirs = PPO.load(zip_path, device="cpu").predict(theirs_stats.normalize_obs(observations), deterministic=True)[0]
+    ours = load_policy(policies.find_model(str(zip_path)))
+    actions = ours.predict(observations)[0]
+    np.testing.assert_array_equal(actions, theirs)
+    for obs in observations[:5]:  # one at a time, as evaluate.py asks
+        np.testing.assert_array_equal(ours.predict(obs)[0],
+                                      PPO.load(zip_path, device="cpu").predict(theirs_stats.normalize_obs(obs),
+                                                                               deterministic=True)[0])
+    assert len(np.unique(actions)) > 50  # 100 observations, distinct actions: the comparison has teeth
+    raw = PPO.load(zip_path, device="cpu").predict(observations, deterministic=True)[0]
+    assert not np.array_equal(raw, theirs)  # the statistics matter
+    # the same statistics named by the query, from anywhere
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "run" / "vecnormalize.pkl").rename(elsewhere / "stats.pkl")
+    spec = f"{zip_path}?vecnormalize={elsewhere / 'stats.pkl'}"
+    assert policies.policy_names([spec]) == ["model"]
+    named = load_policy(policies.find_model(spec))
+    np.testing.assert_array_equal(named.predict(observations)[0], actions)
+    # without them: acts on raw observations, and says so in one line
+    with caplog.at_level("WARNING", logger="impc_gym.policies"):
+        alone = load_policy(policies.find_model(str(zip_path)))
+    warned = [r.getMessage() for r in caplog.records]
+    assert len(warned) == 1 and "\n" not in warned[0] and "trained behind VecNormalize" in warned[0], warned
+    np.testing.assert_array_equal(alone.predict(observations)[0], raw)
+
+
+def test_statistics_beside_a_zip_trained_without_normalisation_are_not_used(tmp_path, observations, caplog):
+    from stable_baselines3 import PPO
+
+    folder = tmp_path / "plain"
+    folder.mkdir()
+    model = PPO("MlpPolicy", gym.make("impc_gym/FlightTimeNormalized-v0", scenario_sampler=SHORT_SAMPLER),
+                n_steps=8, batch_size=8, n_epochs=1, seed=0, device="cpu").learn(8)
+    model.save(folder / "model.zip")
+    vec_normalize().save(folder / "vecnormalize.pkl")
+    with caplog.at_level("WARNING", logger="impc_gym.policies"):
+        ours = load_policy(policies.find_model(str(folder / "model.zip")))
+    assert any("is not used" in r.getMessage() for r in caplog.records)
+    np.testing.assert_array_equal(ours.predict(observations)[0],
+                                  PPO.load(folder / "model.zip", device="cpu").predict(observations, deterministic=True)[0])
+    with pytest.raises(ValueError, match="unknown query key"):
+        policies.find_model(f"{folder / 'model.zip'}?stats=x")
+    with pytest.raises(ValueError, match="no file"):
+        load_policy(policies.find_model(f"{folder / 'model.zip'}?vecnormalize={tmp_path / 'none.pkl'}"))
+
+
+def test_a_retrained_checkpoint_or_new_statistics_change_the_policys_hash(tmp_path):
+    checkpoint = tmp_path / "actor.pt"
+    checkpoint.write_bytes(b"one")
+    spec = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLActor?path={checkpoint}"
+    first = policies.policy_content_hash(policies.find_model(spec))
+    checkpoint.write_bytes(b"two")
+    assert policies.policy_content_hash(policies.find_model(spec)) != first
+
+
+def test_a_normalised_id_names_the_action_map(tmp_path, monkeypatch):
+    module = tmp_path / "normalised_policy.py"
+    module.write_text("import numpy as np\nclass Half:\n    env_id = 'impc_gym/FlightTimeNormalized-v0'\n"
+                      "    def __init__(self, scale='0.5'):\n        self.scale = float(scale)\n"
+                      "    def __call__(self, obs):\n        return np.array([self.scale])\n")
+    spec = f"{module}:Half?scale=-1"
+    assert foreign_config(spec)["action_map"] == {"low": 0.5, "high": 10.0, "normalized": True}
+    assert policies.policy_t_os({"half": spec}, SCENARIOS[:1]) == {"half": [0.5]}  # -1 -> the range's low end
+    with pytest.raises(ValueError, match="unexpected keyword argument 'size'"):
+        load_policy(f"{module}:Half?size=2")
+    with pytest.raises(ValueError, match="key=value"):
+        foreign_model(f"{module}:Half?scale")
+
+
+# ---------------------------------------------------------------------------------------------- CleanRL, end to end
+@pytest.mark.slow
+def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_full_table(tmp_path):
+    """examples/cleanrl_ppo.py as shipped: a few hundred steps on the native vector env, one logged
+    episode per flight, then ``evaluate.py --policy FILE.py:CleanRLActor?path=...`` into the table."""
+    checkpoint = tmp_path / "actor.pt"
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), "--total-timesteps", "256",
+                           "--num-envs", "8", "--num-steps", "16", "--update-epochs", "2", "--save-path",
+                           str(checkpoint)], cwd=tmp_path, check=True, capture_output=True, text=True)
+    episodes = [line for line in done.stdout.splitlines() if line.startswith("global_step=")]
+    assert len(episodes) == 256  # every flight one episode, none a reset step
+    assert all(float(line.split("episodic_return=")[1]) < 0 for line in episodes)
+    state = torch.load(checkpoint, weights_only=True)
+    assert state["normalize_observation"] and state["obs_var"].shape == (17,)
+    spec = tmp_path / "scenarios.json"
+    spec.write_text(json.dumps(SCENARIOS))
+    policy = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLActor?path={checkpoint}"
+    assert evaluate.main(["--policy", policy, "--scenarios", str(spec), "--tuning", "1", "--no-bound", "--t-o-grid",
+                          "2.4", "--oracle-step", "9.5", "--no-plots", "--no-progress", "--out",
+                          str(tmp_path / "ev")]) == 0
+    res = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert "| policy:CleanRLActor |" in (tmp_path / "ev" / "results.md").read_text()
+    assert {"policy:CleanRLActor", "best_fixed", "oracle", "lqr", "mpc", "nmpc"} <= set(res["summary"])
+    # its t_o is the actor's action on the observation normalised with the checkpoint's statistics
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        from cleanrl_ppo import Agent
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    actor = Agent(17, 1).actor_mean
+    actor.load_state_dict(state["actor_mean"])
+    env = gym.make("impc_gym/FlightTimeNormalized-v0").unwrapped
+    for row, scenario in zip([r for r in res["rows"] if r["method"] == "policy:CleanRLActor"], SCENARIOS):
+        obs, _ = env.reset(options={"scenario": scenario})
+        norm = np.clip((obs - state["obs_mean"].numpy()) / np.sqrt(state["obs_var"].numpy() + state["obs_epsilon"]),
+                       -10, 10).astype(np.float32)
+        with torch.no_grad():
+            action = actor(torch.as_tensor(norm)).numpy()
+        assert row["t_o"] == env.t_o_from_action(action.astype(np.float64))[0]
+
+
+def test_a_cleanrl_checkpoint_that_normalised_without_statistics_is_refused(tmp_path):
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        from cleanrl_ppo import Agent
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    checkpoint = tmp_path / "actor.pt"
+    torch.save({"actor_mean": Agent(17, 1).actor_mean.state_dict(), "normalize_observation": True,
+                "env_id": "impc_gym/FlightTimeNormalized-v0"}, checkpoint)
+    policy = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLActor?path={checkpoint}"
+    with pytest.raises(ValueError, match="normalised observations, but it holds no observation statistics"):
+        load_policy(policy)
+    adaptive = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLAdaptiveActor?path={checkpoint}"
+    with pytest.raises(ValueError, match="use the actor class of that env"):
+        load_policy(adaptive)
