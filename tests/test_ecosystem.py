@@ -360,3 +360,23 @@ def test_the_zoo_shim_names_its_commands(capsys):
 
     assert zoo.main(["play"]) == 2
     assert "record_video" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- evaluate.py --quick
+def test_a_quick_policy_look_is_small_and_names_the_full_protocol(monkeypatch, capsys):
+    from impc_gym.cli import evaluate
+
+    seen = {}
+    monkeypatch.setattr(evaluate, "evaluate_policies", lambda runs, spec, seed, out, options: seen.update(
+        runs=runs, spec=spec, options=options) or {})
+    assert evaluate.main(["--policy", "runs/a b", "--quick", "--workers", "2", "--seed", "7", "--tuning", "3"]) == 0
+    options = seen["options"]
+    assert seen["spec"] == "random:10" and options.oracle_step == 0.5 and not options.bound
+    assert options.tuning == 3  # an explicit option wins
+    out = capsys.readouterr().out.splitlines()
+    assert out[-1].strip() == ("python evaluate.py --policy 'runs/a b' --scenarios random:200 --seed 7 --workers 2 "
+                               "--out results/policies-full")
+    evaluate.main(["--policy", "p", "--scenarios", "random:40", "--quick"])
+    assert seen["spec"] == "random:40" and "--scenarios random:40" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        evaluate.main(["--policy", "p", "--quick", "--duration", "3"])  # still a paper option

@@ -148,7 +148,9 @@ def test_the_env_and_its_kwargs_come_from_the_policys_files(tmp_path):
     ppo = sb3_model("PPO")
     folder = zoo_folder(tmp_path / "a", ppo, env_kwargs={"normalize_action": True, "scenario_sampler": True,
                                                          "reward": "iae"})
-    assert policies.run_config(folder)["env_kwargs"] == {"scenario_sampler": True, "reward": "iae"}
+    # scenario_sampler true or false is where training drew from (train.py's --random-scenarios), not
+    # what the evaluation flies: a zoo run of the shipped hyperparameters is evaluated beside train.py's
+    assert policies.run_config(folder)["env_kwargs"] == {"reward": "iae"}
     assert policies.run_env_id(folder) == FLIGHT
     # a plain zip says no env: the env is the one whose observation space is the zip's
     sb3_model("PPO", ADAPTIVE).save(tmp_path / "adaptive.zip")
