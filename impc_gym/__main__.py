@@ -20,7 +20,8 @@ def overview() -> str:
         f"impc_gym {impc_gym.__version__}: learning the time parameter t_o of a time-optimal MPC (IMPC) for a quadrotor",
         "",
         "Environments (registered by `import impc_gym`, or gymnasium.make(\"impc_gym:<id>\") without an import):",
-        *(f"  {env_id:32s} {cls.__name__}" for env_id, cls in ENV_IDS.items()),
+        *(f"  {env_id:40s} {cls.__name__}" for env_id, cls in ENV_IDS.items()),
+        "  gymnasium.make_vec(<id>, num_envs=N): the native vector env (same-step autoreset)",
         "",
         f"Agents: {', '.join(AGENT_NAMES)} (ppo and sac need the train extra: pip install 'impc-gym[train]')",
         "",
@@ -38,7 +39,11 @@ def overview() -> str:
         "",
         "rl-zoo3 (pip install 'impc-gym[zoo]'):",
         "  python -m rl_zoo3.train --algo ppo --env impc_gym/FlightTime-v0 --gym-packages impc_gym \\",
-        f"      -conf {hyperparams / 'ppo.yml'} -n 2000",
+        f"      -conf {hyperparams / 'ppo.yml'} -n 2000 -f logs",
+        "  python -m impc_gym.zoo record_video --algo ppo --env impc_gym/FlightTime-v0 -f logs -n 5 -o videos",
+        "",
+        "CleanRL: python examples/cleanrl_ppo.py (a checkout), then",
+        "  impc-evaluate --policy \"examples/cleanrl_ppo.py:CleanRLActor?path=runs/<run>/actor.pt\" --quick",
     ]
     return "\n".join(lines)
 

@@ -380,3 +380,11 @@ def test_a_quick_policy_look_is_small_and_names_the_full_protocol(monkeypatch, c
     assert seen["spec"] == "random:40" and "--scenarios random:40" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         evaluate.main(["--policy", "p", "--quick", "--duration", "3"])  # still a paper option
+
+
+def test_the_cleanrl_style_loop_logs_one_episode_per_flight(tmp_path):
+    done = run([sys.executable, str(ROOT / "examples" / "vector_episodes.py"), "--num-envs", "2", "--steps", "2"],
+               cwd=tmp_path)
+    episodes = [line for line in done.stdout.splitlines() if line.startswith("global_step=")]
+    assert [line.split(",")[0] for line in episodes] == ["global_step=2"] * 2 + ["global_step=4"] * 2
+    assert all(float(line.split("episodic_return=")[1].split(",")[0]) < 0 for line in episodes)
