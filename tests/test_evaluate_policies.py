@@ -206,7 +206,7 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
     monkeypatch.setattr(ev, "run_policies", lambda args: pytest.fail("policy mode without --policy/--scenarios"))
     assert ev.main([]) == 0 and "out" in called
     with pytest.raises(SystemExit):
-        ev.main(["--scenarios", "paper", "--quick"])
+        ev.main(["--scenarios", "paper", "--quick", "--duration", "3"])
 
 
 def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):
