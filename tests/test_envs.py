@@ -515,6 +515,8 @@ def test_normalized_ids_fix_the_action_map(env_id):
     assert gym.make(env_id, normalize_action=True).action_space == env.action_space
     with pytest.raises(ValueError, match=f"for t_o in seconds make {plain_id}"):
         gym.make(env_id, normalize_action=False)
+    with pytest.raises(ValueError, match=f"^{env_id}: unknown keyword argument"):
+        gym.make(env_id, t_o_rnge=(1, 2))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         gym_check_env(gym.make(env_id, scenario_sampler=True).unwrapped)

@@ -181,14 +181,16 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+    env_id = "impc_gym/FlightTimeAdaptive-v0"
+    """The registered id of the class (what its errors name)."""
 
     def __init__(self, decision_period: float = 0.25, initial_t_o: float = 2.4, target_estimate: bool = False,
                  **kwargs: Any):
-        check_env_kwargs("impc_gym/FlightTimeAdaptive-v0", kwargs, ADAPTIVE_KWARGS)
+        check_env_kwargs(self.env_id, kwargs, ADAPTIVE_KWARGS)
         self.target_estimate = check_target_estimate(target_estimate)
         super().__init__(**kwargs)
         if self.action_kind != "t_o":
-            raise ValueError(f"impc_gym/FlightTimeAdaptive-v0: action must be 't_o', got {self.action_kind!r} "
+            raise ValueError(f"{self.env_id}: action must be 't_o', got {self.action_kind!r} "
                              "(the schedule action is FlightTime-v0's)")
         control_dt = self.controller.control_dt
         for name, value in (("decision_period", decision_period), ("initial_t_o", initial_t_o)):
@@ -312,5 +314,7 @@ class FlightTimeAdaptiveNormalizedEnv(FlightTimeAdaptiveEnv):
     ``normalize_action=False`` is refused in one line naming ``impc_gym/FlightTimeAdaptive-v0``. Every
     other argument as :class:`FlightTimeAdaptiveEnv`'s."""
 
+    env_id = "impc_gym/FlightTimeAdaptiveNormalized-v0"
+
     def __init__(self, **kwargs: Any):
-        super().__init__(**normalized_kwargs("impc_gym/FlightTimeAdaptiveNormalized-v0", kwargs))
+        super().__init__(**normalized_kwargs(self.env_id, kwargs))

@@ -162,9 +162,11 @@ class FlightTimeEnv(TimeParameterEnv):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1}
+    env_id = "impc_gym/FlightTime-v0"
+    """The registered id of the class (what its errors name)."""
 
     def __init__(self, **kwargs: Any):
-        check_env_kwargs("impc_gym/FlightTime-v0", kwargs)
+        check_env_kwargs(self.env_id, kwargs)
         super().__init__(**kwargs)
         self.observation_space = spaces.Box(CONTEXT_LOW, CONTEXT_HIGH, dtype=np.float32)
         self._obs: np.ndarray | None = None
@@ -243,5 +245,7 @@ class FlightTimeNormalizedEnv(FlightTimeEnv):
     ``t_o_range`` (``-1 -> 0.5 s``, ``1 -> 10 s``); ``normalize_action=False`` is refused in one line
     naming ``impc_gym/FlightTime-v0``. Every other argument as :class:`FlightTimeEnv`'s."""
 
+    env_id = "impc_gym/FlightTimeNormalized-v0"
+
     def __init__(self, **kwargs: Any):
-        super().__init__(**normalized_kwargs("impc_gym/FlightTimeNormalized-v0", kwargs))
+        super().__init__(**normalized_kwargs(self.env_id, kwargs))
