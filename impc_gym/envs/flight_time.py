@@ -9,13 +9,13 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.controllers import make_controller
+from impc_gym.controllers import Controller, make_controller
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.prediction import TargetTracker, known_target
 from impc_gym.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
 from impc_gym.scenarios import Scenario
-from impc_gym.simulation import Flight
+from impc_gym.simulation import FlightLog, run_flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 _SPEED_MAX, _ACCEL_MAX = 20.0 * math.sqrt(3), 50.0 * math.sqrt(3)
@@ -24,6 +24,17 @@ CONTEXT_HIGH = np.array([50.0] * 3 + [20.0] * 3 + [50.0] * 3 + [Scenario.MASS_SC
 CONTEXT_LOW = np.array([-50.0] * 3 + [-20.0] * 3 + [-50.0] * 3 + [Scenario.MASS_SCALE_RANGE[0]] + [-Scenario.MAX_WIND] * 3
                        + [0.0, 0.0, 0.0, -_SPEED_MAX], dtype=np.float32)
 N_CONTEXT = CONTEXT_HIGH.size
+
+
+@dataclasses.dataclass(frozen=True)
+class PendingFlight:
+    """A flight :meth:`FlightTimeEnv.step` is about to fly: its scenario, its controller (set to the
+    action) and the action's values (``t_o``, or the schedule) and whether they were clipped."""
+
+    scenario: Scenario
+    controller: Controller
+    values: np.ndarray
+    clipped: bool
 
 
 def context_features(scenario: Scenario) -> np.ndarray:
@@ -183,6 +194,17 @@ class FlightTimeEnv(TimeParameterEnv):
         return self._obs.copy(), {"scenario": self.scenario.to_dict()}
 
     def step(self, action):
+        flight = self.flight_for(action)
+        return self.outcome(run_flight(flight.scenario, flight.controller, self.sim_config), flight)
+
+    def flight_for(self, action) -> PendingFlight:
+        """What :meth:`step` flies for ``action``: the scenario, the controller set to the action's
+        ``t_o`` (and schedule), and the action's values. :meth:`step` is ``outcome(run_flight(...))``
+        of it; a vector env flies many of them at once (:mod:`impc_gym.batch`).
+
+        Args:
+            action: the step's action (see the class docstring).
+        """
         if self.scenario is None or self._flown:
             raise RuntimeError("FlightTime-v0: call reset() before step() (every episode is one step)")
         values, clipped = self.values_from_action(action)
@@ -196,9 +218,16 @@ class FlightTimeEnv(TimeParameterEnv):
         else:
             controller = self.controller
             controller.t_o = t_o
-        flight = Flight(self.scenario, controller, self.sim_config)
-        flight.advance_until(self.scenario.duration)
-        log = flight.log()
+        return PendingFlight(self.scenario, controller, values, clipped)
+
+    def outcome(self, log: FlightLog, flight: PendingFlight):
+        """:meth:`step`'s return for ``flight`` (from :meth:`flight_for`) flown into ``log``.
+
+        Args:
+            log: the flight's log.
+            flight: what was flown.
+        """
+        controller, values, clipped, t_o = flight.controller, flight.values, flight.clipped, float(flight.values[0])
         self._log, self._flown = log, True
         m = log.metrics
         measures = flight_measures(log, controller.params.u_hover)

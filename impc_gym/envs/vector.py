@@ -8,6 +8,7 @@ gymnasium's default next-step autoreset (``SyncVectorEnv`` / ``AsyncVectorEnv``)
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 from gymnasium.wrappers import TimeLimit
 
+from impc_gym.batch import fly
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv, FlightTimeAdaptiveNormalizedEnv
 from impc_gym.envs.base import TimeParameterEnv
 from impc_gym.envs.flight_time import FlightTimeEnv, FlightTimeNormalizedEnv
@@ -119,13 +121,46 @@ class TimeParameterVectorEnv(VectorEnv):
 
 class FlightTimeVectorEnv(TimeParameterVectorEnv):
     """``make_vec("impc_gym/FlightTime-v0", num_envs=N)``: N :class:`FlightTimeEnv` lanes (see
-    :class:`TimeParameterVectorEnv`)."""
+    :class:`TimeParameterVectorEnv`), whose flights are flown together: one compiled call per control
+    step for every lane (:func:`impc_gym.batch.fly`, on ``threads`` OpenMP threads), each lane's
+    flight bit-identical to the plain env's. Lanes the batch cannot fly together (another controller
+    family, a measured target) are flown one by one, with the same results.
+
+    Args:
+        num_envs: the number of lanes, >= 1.
+        max_episode_steps: as :class:`TimeParameterVectorEnv`.
+        threads: threads of each batched call, >= 1 (default: the cores this process may use, at
+            most ``num_envs``).
+        **kwargs: the env's keyword arguments, the same for every lane.
+    """
 
     lane_class = FlightTimeEnv
 
+    def __init__(self, num_envs: int, max_episode_steps: int | None = None, threads: int | None = None,
+                 **kwargs: Any):
+        super().__init__(num_envs, max_episode_steps, **kwargs)
+        if threads is None:
+            threads = min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1,
+                          self.num_envs)
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        self.threads = int(threads)
 
-class FlightTimeNormalizedVectorEnv(TimeParameterVectorEnv):
-    """``make_vec("impc_gym/FlightTimeNormalized-v0", num_envs=N)``: N :class:`FlightTimeNormalizedEnv` lanes."""
+    def _fly_lanes(self, actions: np.ndarray) -> tuple[list, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        if any(limited is not lane for limited, lane in zip(self._limited, self.lanes)):
+            return super()._fly_lanes(actions)
+        pending = [lane.flight_for(action) for lane, action in zip(self.lanes, iterate(self.action_space, actions))]
+        logs = fly([p.scenario for p in pending], [p.controller for p in pending], self.lanes[0].sim_config,
+                   threads=self.threads)
+        observations, rewards, terminations, truncations, infos = zip(
+            *(lane.outcome(log, p) for lane, log, p in zip(self.lanes, logs, pending)))
+        return (list(observations), np.array(rewards, dtype=np.float64), np.array(terminations, dtype=bool),
+                np.array(truncations, dtype=bool), list(infos))
+
+
+class FlightTimeNormalizedVectorEnv(FlightTimeVectorEnv):
+    """``make_vec("impc_gym/FlightTimeNormalized-v0", num_envs=N)``: N :class:`FlightTimeNormalizedEnv` lanes,
+    flown together as :class:`FlightTimeVectorEnv`'s."""
 
     lane_class = FlightTimeNormalizedEnv
 
