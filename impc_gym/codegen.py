@@ -63,6 +63,12 @@ FINGERPRINTED_SOURCES = ("codegen.py", "plant.py", "controllers")
 """Package files and folders whose source formulates compiled functions: a change in any of them
 changes every library's key, so an edited checkout never loads a library of older code."""
 
+# OpenMP threads of a batch call sleep between calls rather than spin (unless the user says otherwise):
+# spinning threads take a core from the interpreter's work between calls, and on a loaded machine
+# from the other processes, which made a two-thread batch several times slower than one thread.
+# Read by libgomp when the first library that uses it loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 _LIBRARIES: dict[str, ctypes.CDLL] = {}
 _LOADED: dict[tuple[str, str], NumericFunction] = {}
 _INTERPRETED = contextvars.ContextVar("impc_gym_interpreted", default=False)
