@@ -4,7 +4,7 @@ modules is imported inside a function unless it needs an optional heavy dependen
 Layers, bottom to top (a module may import its own layer or a lower one):
 utilities; the core (plant, scenarios, what a controller knows of the target, rewards, the schedule's ranges,
 seeding, code generation);
-the controllers; the closed loop (simulation, the time-optimal bound); the envs (and the package's
+the controllers; the closed loop (simulation, the time-optimal bound, the flight store); the envs (and the package's
 ``__init__``, which registers them); the agents; the experiments; the command line."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ LAYERS = (
     ("impc_gym.codegen", "impc_gym.seeding", "impc_gym.plant", "impc_gym.scenarios", "impc_gym.rewards",
      "impc_gym.schedule", "impc_gym.prediction"),
     ("impc_gym.controllers",),
-    ("impc_gym.simulation", "impc_gym.bound"),
+    ("impc_gym.simulation", "impc_gym.bound", "impc_gym.flight_store"),
     ("impc_gym.envs", "=impc_gym"),
     ("agents",),
     ("impc_gym.experiments",),

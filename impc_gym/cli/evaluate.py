@@ -162,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
     pol.add_argument("--overwrite", action="store_true",
                      help="move an evaluation already in --out aside (to <out>.old-N) and start afresh")
+    parser.add_argument("--no-store", action="store_true",
+                        help="with --policy/--scenarios, --landscape or --knowledge-cost: fly every flight, neither "
+                             "reading nor writing the flight store ($IMPC_GYM_STORE, default ~/.cache/impc_gym/flights)")
     return parser
 
 
@@ -198,7 +201,8 @@ def run_landscape(args: argparse.Namespace) -> dict:
     return landscape.run_landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
                      action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
                      progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
-                     overwrite=args.overwrite, backend=args.backend, address=args.address, switch_at=args.switch_at)
+                     overwrite=args.overwrite, backend=args.backend, address=args.address, switch_at=args.switch_at,
+                     store=not args.no_store)
 
 
 def run_policies(args: argparse.Namespace) -> dict:
@@ -208,7 +212,7 @@ def run_policies(args: argparse.Namespace) -> dict:
         bound_intervals=args.bound_intervals if args.bound_intervals is not None else DEFAULT_BOUND_INTERVALS,
         bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
         env_kwargs=env_kwargs_of(args), resume=args.resume, overwrite=args.overwrite, backend=args.backend,
-        address=args.address)
+        address=args.address, store=not args.no_store)
     return evaluate_policies(args.policy, args.scenarios or "random:200", args.seed, args.out or "results/policies",
                              options)
 
@@ -217,7 +221,8 @@ def run_knowledge_cost(args: argparse.Namespace) -> dict:
     options = EvaluationOptions(
         workers=args.workers, t_o_grid=tuple(args.t_o_grid), tuning=args.tuning, bound=False,
         progress=not args.no_progress, echo=True, make_plots=False, env_kwargs=env_kwargs_of(args),
-        resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address)
+        resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address,
+        store=not args.no_store)
     return knowledge_cost.run_knowledge_cost(args.scenarios or "random:200", args.seed,
                                              args.out or "results/knowledge-cost", options, command=args.command_line)
 
@@ -263,8 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_mode(parser, run_policies, args)
     if args.backend != "process" or args.address is not None:
         parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
-    if args.resume or args.overwrite:
-        parser.error("--resume, --overwrite: options of --policy/--scenarios, not of the paper reproduction")
+    if args.resume or args.overwrite or args.no_store:
+        parser.error("--resume, --overwrite, --no-store: options of --policy/--scenarios, not of the paper reproduction")
     return run_mode(parser, run_paper, args)
 
 

@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spaces", default=None,
                         help="the search-space file (when not given: the package's controller_spaces.yml)")
     parser.add_argument("--no-progress", action="store_true", help="no line per trial")
+    parser.add_argument("--no-store", action="store_true",
+                        help="fly every flight, neither reading nor writing the flight store ($IMPC_GYM_STORE, default "
+                             "~/.cache/impc_gym/flights): same settings and scenario otherwise give the stored flight")
     return parser
 
 
@@ -56,7 +59,7 @@ def cli(argv: list[str] | None = None) -> int:
                             seed=args.seed, workers=args.workers,
                             backend=args.backend, address=args.address, resume=args.resume,
                             overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, store=not args.no_store)
         tune(config)
     except (ValueError, ImportError) as e:
         parser.exit(2, f"impc-tune: error: {e}\n")

@@ -22,11 +22,12 @@ import numpy as np
 from agents.base import EpisodicAgent
 from agents.foreign import load_policy
 from impc_gym.bound import time_optimal_bound
-from impc_gym.controllers import make_controller
+from impc_gym.controllers import flown_settings, make_controller
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
 from impc_gym.envs.base import CONTROLLER_FAMILIES, resolve_settings
 from impc_gym.experiments.baselines import PROTOCOLS
-from impc_gym.rewards import flight_measures, needs_full_flight, reward_value
+from impc_gym.flight_store import controller_flight, flight_record, recall
+from impc_gym.rewards import needs_full_flight, reward_value
 from impc_gym.simulation import SimConfig, run_flight
 from impc_gym.utils.files import strict_json
 
@@ -37,78 +38,89 @@ TUNED = "tuned"
 _WORKER: dict[Any, dict] = {}
 
 
-def _controllers(settings: dict) -> dict:
-    """LQR, MPC, NMPC and the IMPC, built once per process. ``settings``: ``{"controller": the env's
+def _controller_of(settings: dict, row: str) -> tuple[str, Any]:
+    """The :func:`~impc_gym.controllers.make_controller` name and settings of the row's controller
+    ``row`` (``"lqr"``, ``"mpc"``, ``"nmpc"`` or ``"impc"``). ``settings``: ``{"controller": the env's
     controller family, "fields": its settings (a dict of fields)}``; the family's own controllers fly
-    those settings, the other family's fly their defaults."""
-    key = json.dumps(settings, sort_keys=True)
+    those settings, the other family's fly their defaults (``None``)."""
+    family, fields = settings["controller"], settings["fields"]
+    key = ("settings", json.dumps(settings, sort_keys=True))
     if key not in _WORKER:
-        family, fields = settings["controller"], settings["fields"]
-        own = resolve_settings(fields, family)
-        cascade, nmpc = (own, None) if family == "cascade" else (None, own)
-        _WORKER[key] = {name: make_controller(name, settings=cascade) for name in ("lqr", "mpc")}
-        _WORKER[key]["nmpc"] = make_controller("nmpc", settings=nmpc)
-        _WORKER[key]["impc"] = make_controller(CONTROLLER_FAMILIES[family], settings=own)
-    return _WORKER[key]
+        _WORKER[key] = {"own": resolve_settings(fields, family)}
+    own = _WORKER[key]["own"]
+    if row == "impc":
+        return CONTROLLER_FAMILIES[family], own
+    return row, own if (family == "nmpc") == (row == "nmpc") else None
 
 
-def env_reward(log, crash_distance: float, reward: str = "flight_time") -> float:
-    """The env's reward ``reward`` (:data:`impc_gym.rewards.REWARDS`) of a flight log."""
-    return float(reward_value(reward, flight_measures(log), crash_distance))
+def _controller(name: str, settings) -> Any:
+    """``make_controller(name, settings=settings)``, built once per process (and reset by every flight)."""
+    key = ("controller", name, json.dumps(None if settings is None else dataclasses.asdict(settings), sort_keys=True))
+    if key not in _WORKER:
+        _WORKER[key] = {"controller": make_controller(name, settings=settings)}
+    return _WORKER[key]["controller"]
 
 
-def flight_row(index: int, method: str, t_o, log=None, crash_distance: float = 50.0, error: str | None = None,
-               reward: str = "flight_time") -> dict:
-    """A row of the evaluation: one method's flight of scenario ``index``, or without ``log`` an empty
-    row (a failed flight, with its ``error``), so that every row has the same fields.
+def flight_row(index: int, method: str, t_o, record: dict | None = None, crash_distance: float = 50.0,
+               error: str | None = None, reward: str = "flight_time") -> dict:
+    """A row of the evaluation: one method's flight of scenario ``index``, or without ``record`` an
+    empty row (a failed flight, with its ``error``), so that every row has the same fields.
 
     Args:
         index: the scenario's index in the evaluation set.
         method: the row's method (``policy:NAME``, ``mpc``, ``impc@T``, ...).
         t_o: the ``t_o`` flown (``None`` for controllers without one).
-        log: the flight's :class:`~impc_gym.simulation.FlightLog`.
+        record: the flight's :func:`~impc_gym.flight_store.flight_record` (flown or stored).
         crash_distance: of the reward (:func:`impc_gym.rewards.reward_value`).
         error: what went wrong, if anything.
         reward: the reward's name.
     """
-    if log is None:
+    if record is None:
         return {"scenario": index, "method": method, "t_o": t_o, "flight_time": None, "settling_time": None,
                 "duration": None, "reached": False,
                 "crashed": False, "total_error": None, "min_error": None, "final_distance": None, "reward": None,
                 "error": error}
-    m = log.metrics
+    m, measures = record["summary"], record["measures"]
     return {"scenario": index, "method": method, "t_o": None if t_o is None else float(t_o),
-            "flight_time": m["flight_time"], "settling_time": m["settling_time"], "duration": log.scenario.duration,
-            "reached": bool(m["reached"]), "crashed": bool(log.crashed),
+            "flight_time": m["flight_time"], "settling_time": m["settling_time"], "duration": measures["duration"],
+            "reached": bool(m["reached"]), "crashed": bool(m["crashed"]),
             "total_error": [float(v) for v in m["total_error"]], "min_error": [float(v) for v in m["min_error"]],
-            "final_distance": float(m["final_distance"]), "reward": env_reward(log, crash_distance, reward), "error": error}
+            "final_distance": float(m["final_distance"]),
+            "reward": float(reward_value(reward, measures, crash_distance)), "error": error}
 
 
-def _fly(index, method, name, scenario, t_o, config, settings, reward="flight_time") -> dict:
+def fly_recorded(scenario: dict, name: str, settings, t_o: float | None, config: SimConfig) -> dict:
+    """The record of ``make_controller(name, settings=settings)`` flying ``scenario`` at ``t_o``
+    (``None``: the settings') with ``config``: from the flight store
+    (:func:`~impc_gym.flight_store.recall`, no controller built), or flown by this process's controller."""
+    def fly() -> dict:
+        controller = _controller(name, settings)
+        if controller.t_o is not None:  # an IMPC: this flight's t_o, whatever its last flight flew
+            controller.t_o = flown_settings(name, settings, t_o).t_o
+        return flight_record(run_flight(scenario, controller, config), controller.params.u_hover)
+
+    return recall(scenario, controller_flight(name, settings, t_o, config), fly)
+
+
+def _fly(index, method, row, scenario, t_o, config, settings, reward="flight_time") -> dict:
     try:
-        ctrl = _controllers(settings)[name]
-        if t_o is not None:
-            ctrl.t_o = float(t_o)
-        log = run_flight(scenario, ctrl, config)
-        return flight_row(index, method, t_o, log, config.crash_distance, reward=reward)
+        record = fly_recorded(scenario, *_controller_of(settings, row), t_o, config)
+        return flight_row(index, method, t_o, record, config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return flight_row(index, method, t_o, error=f"{type(e).__name__}: {e}")
 
 
 def _fly_baseline(index, role: str, baseline: dict, scenario, config, reward="flight_time") -> dict:
     """One flight of the tuned protocol's baseline ``role``; ``baseline`` is :func:`tuned_baselines`'
-    entry of it (the controller and its settings' fields), built once per process; the row's method is
-    ``<role>:tuned``."""
+    entry of it (the controller and its settings' fields); the row's method is ``<role>:tuned``."""
     method = f"{role}:{TUNED}"
     try:
         key = ("baseline", json.dumps(baseline, sort_keys=True))
         if key not in _WORKER:
-            settings = resolve_settings(baseline["fields"], baseline["family"])
-            _WORKER[key] = {"controller": make_controller(baseline["controller"], settings=settings)}
-        controller = _WORKER[key]["controller"]
+            _WORKER[key] = {"settings": resolve_settings(baseline["fields"], baseline["family"])}
         t_o = baseline["fields"]["t_o"] if baseline["controller"].endswith("impc") else None
-        log = run_flight(scenario, controller, config)
-        return flight_row(index, method, t_o, log, config.crash_distance, reward=reward)
+        record = fly_recorded(scenario, baseline["controller"], _WORKER[key]["settings"], None, config)
+        return flight_row(index, method, t_o, record, config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return flight_row(index, method, None, error=f"{type(e).__name__}: {e}")
 
@@ -154,8 +166,9 @@ def _fly_adaptive(index, method, model_path, scenario, settings, reward="flight_
             chosen.append(info["t_o"])
             if terminated or truncated:
                 break
-        return flight_row(index, method, float(np.mean(chosen)), env.flight.log(), env.sim_config.crash_distance,
-                    reward=reward)
+        log = env.flight.log()
+        return flight_row(index, method, float(np.mean(chosen)), flight_record(log, env.controller.params.u_hover),
+                          env.sim_config.crash_distance, reward=reward)
     except Exception as e:  # a failing flight is a row, not an abort
         return flight_row(index, method, None, error=f"{type(e).__name__}: {e}")
 

@@ -40,6 +40,7 @@ from impc_gym.experiments.policy_eval import (
 )
 from impc_gym.experiments.stats import bootstrap_mean, format_interval
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.flight_store import StoreStats
 from impc_gym.scenarios import KNOWLEDGE_DEFAULTS
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
@@ -188,17 +189,18 @@ def run_knowledge_cost(spec: str, seed: int, out_dir: str | os.PathLike, options
     plan, tasks = plan_knowledge_cost(spec, seed, options)
     out = prepare_output(out, held, options.overwrite, "a knowledge-cost evaluation", options.echo)
     journal = TaskJournal(out, options.resume, reusable)
+    store = options.flight_store()
     try:
         results = run_tasks(fly_task, tasks, options.workers, options.progress, "knowledge cost", journal,
-                            backend=options.backend, address=options.address, lost=lost_task)
+                            backend=options.backend, address=options.address, lost=lost_task, store=store)
     finally:
         journal.close()
     return write_knowledge_cost(out, plan, tasks, results, command, f"{where.describe()}, {time.time() - started:.1f} s",
-                                options.echo)
+                                options.echo, None if store is None else store.stats)
 
 
 def write_knowledge_cost(out: Path, plan: EvaluationPlan, tasks: list[dict], results: list[dict], command: str | None,
-                         wall: str, echo: bool) -> dict:
+                         wall: str, echo: bool, store: StoreStats | None = None) -> dict:
     """Summarise the results of :func:`plan_knowledge_cost`'s ``tasks`` and write ``results.{json,md}``.
 
     Args:
@@ -208,6 +210,8 @@ def write_knowledge_cost(out: Path, plan: EvaluationPlan, tasks: list[dict], res
         command: the command line, recorded.
         wall: where and how long it flew, for ``results.md`` only.
         echo: print ``results.md``.
+        store: what the tasks got from the flight store (``None``: flown without it), recorded as
+            ``flight_store``.
     """
     n = len(plan.scenarios)
     drawn = [r for r, task in zip(results, tasks) if task["kind"] == "test" and task["knowledge"] == KNOWLEDGE[0]]
@@ -221,6 +225,7 @@ def write_knowledge_cost(out: Path, plan: EvaluationPlan, tasks: list[dict], res
               "env_kwargs": plan.env_kwargs, "controller_preset": plan.preset, "fixed_grid": plan.fixed,
               "tuning": {"set": plan.tune_desc, "n": len(plan.tune), "mean_reward": tune_means,
                          "best_fixed_t_o": float(best_key)},
+              "flight_store": None if store is None else dataclasses.asdict(store),
               "summary": summary, "rows": rows, "scenarios": plan.scenarios}
     lines = [f"# The cost of not knowing the future: {plan.spec} (seed {plan.seed}, {n} scenarios, "
              f"{result['measured_scenarios']} measured)", "",
@@ -229,7 +234,8 @@ def write_knowledge_cost(out: Path, plan: EvaluationPlan, tasks: list[dict], res
              f"Shared-weights best fixed J_i: t_o = {best_key} s, best on the tuning set ({plan.tune_desc}). "
              "Mean [95 % BCa CI]; first crossing over the reached flights, settling time over the settled ones; the "
              "cost is paired per scenario over the [pairs] that got there both ways.", "",
-             knowledge_cost_table(summary), "", f"Flown on {wall}."]
+             knowledge_cost_table(summary), "",
+             f"Flown on {wall}. " + (store.describe() if store is not None else "Flight store not used.")]
     atomic_write_text(out / "results.md", "\n".join(lines) + "\n")
     atomic_write_text(out / "results.json", strict_json(result, indent=1))
     if echo:

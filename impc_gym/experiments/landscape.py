@@ -66,8 +66,9 @@ from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
 from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.flight_store import FlightStore, StoreStats, controller_flight, flight_record, recall, source_digest
 from impc_gym.prediction import TargetTracker, known_target
-from impc_gym.rewards import COARSE_RADIUS, REWARDS, flight_measures, reward_value
+from impc_gym.rewards import COARSE_RADIUS, REWARDS, reward_value
 from impc_gym.scenarios import Scenario
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.simulation import Flight, FlightLog, SimConfig, run_flight
@@ -86,6 +87,9 @@ KNN_NEIGHBOURS = 10
 FOREST = {"n_estimators": 200, "min_samples_leaf": 3}
 LANDSCAPE_FILE = "landscape.json"
 PLOTTED_SCENARIOS = 12
+OBSERVATION_SOURCES = ("envs/adaptive.py", "envs/flight_time.py", "envs/base.py", "experiments/landscape.py")
+"""The files (relative to the package) whose code makes a switching flight's features: part of its
+key in the flight store, beside the flight engine."""
 
 
 # ---------------------------------------------------------------------------------------------- the grid
@@ -125,14 +129,28 @@ def fly_landscape_task(task: dict) -> dict:
         try:
             changed = settings if arm is None else dataclasses.replace(settings, alpha=arm["alpha"], q_i=arm["q_i"])
             if arm is None or switch_at is None:
-                controller = make_controller(name, t_o=None if arm is None else arm["t_o"], settings=changed)
-                log = run_flight(task["scenario"], controller, config)
-            else:
+                t_o = None if arm is None else arm["t_o"]
+
+                def fly_it() -> dict:
+                    controller = make_controller(name, t_o=t_o, settings=changed)
+                    return flight_record(run_flight(task["scenario"], controller, config), controller.params.u_hover,
+                                         task["coarse_radius"])
+
+                return recall(task["scenario"], controller_flight(name, changed, t_o, config, task["coarse_radius"]),
+                              fly_it)["measures"]
+            switch = {"at": switch_at, "t_o": arm["t_o"], "t_o_range": list(task["t_o_range"]),
+                      "target_estimate": task["target_estimate"], "observation": source_digest(OBSERVATION_SOURCES)}
+
+            def fly_switched() -> dict:
                 controller = make_controller(name, t_o=settings.t_o, settings=changed)
                 log, features = fly_switching(task["scenario"], controller, config, switch_at, arm["t_o"],
                                               tuple(task["t_o_range"]), task["target_estimate"])
-                seen.append(features.tolist())
-            return flight_measures(log, controller.params.u_hover, task["coarse_radius"])
+                return flight_record(log, controller.params.u_hover, task["coarse_radius"], features=features.tolist())
+
+            record = recall(task["scenario"], controller_flight(name, changed, settings.t_o, config, task["coarse_radius"],
+                                                                switch=switch), fly_switched)
+            seen.append(record["features"])
+            return record["measures"]
         except Exception as e:  # a failed flight is an entry, not an abort
             return {"error": f"{type(e).__name__}: {e}"}
 
@@ -333,7 +351,8 @@ def reward_matrix(entries: list[list[dict]], reward: str, crash_distance: float)
 def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: dict | None = None,
                   action: str = "t_o", t_o_step: float = DEFAULT_T_O_STEP, workers: int = 1, progress: bool = True,
                   echo: bool = True, make_plots: bool = True, resume: bool = False, overwrite: bool = False,
-                  backend: str = "process", address: str | None = None, switch_at: float | None = None) -> dict:
+                  backend: str = "process", address: str | None = None, switch_at: float | None = None,
+                  store: bool = True) -> dict:
     """Fly the landscape of ``spec``'s scenarios and write ``landscape.json`` (the curves),
     ``summary.json`` and ``landscape.md`` (the table) and ``landscape_<reward>.png`` into ``out_dir``.
 
@@ -355,6 +374,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         switch_at: ``None`` (the arms flown from t = 0, the t = 0 features), or the flight time (s) at
             which each arm's ``t_o`` replaces the base (module docstring); the ceiling then fits the
             in-flight features at that time (with ``target_estimate`` from ``env_kwargs``, 21 rows).
+        store: read and write the flight store (:mod:`impc_gym.flight_store`); ``False`` flies
+            everything. What it gave is ``flight_store`` in ``summary.json`` and ``landscape.json``.
     """
     t_start = time.time()
     out = Path(out_dir)
@@ -376,9 +397,10 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
     out = prepare_output(out, held, overwrite, "a landscape or evaluation", echo)
     journal = TaskJournal(out, resume)
     reused = sum(TaskJournal.key(t) in journal.done for t in tasks)
+    flights = FlightStore() if store else None
     try:
         results = run_tasks(fly_landscape_task, tasks, workers, progress, "landscape", journal, backend=backend,
-                            address=address)
+                            address=address, store=flights)
     finally:
         journal.close()
     kept = [r for r in results if complete(r)]
@@ -388,7 +410,8 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
             "controller_preset": preset_name(settings) if family == "cascade" else "nmpc", "action": action,
             "t_o_step": t_o_step if action == "t_o" else None, "arms": arms, "coarse_radius": COARSE_RADIUS,
             "crash_distance": crash_distance, "flights": sum(1 + len(arms) for _ in scenarios),
-            "reused_scenarios": reused, "workers": workers}
+            "reused_scenarios": reused, "workers": workers,
+            "flight_store": None if flights is None else dataclasses.asdict(flights.stats)}
     if switch_at is not None:
         meta.update(switch_meta(switch_at, settings.t_o, switching["target_estimate"], kept))
     table = reward_table(arms, ceiling_features(scenarios, kept, switch_at), kept, crash_distance, seed,
@@ -524,6 +547,14 @@ def switch_text(summary: dict) -> str:
             + (", ".join(f"{reward} {n}" for reward, n in flat.items()) or "none") + ".")
 
 
+def store_text(summary: dict) -> str:
+    """The sentence on the flight store of a landscape summary (empty for those that predate it)."""
+    if "flight_store" not in summary:
+        return ""
+    store = summary["flight_store"]
+    return " " + (StoreStats(**store).describe() if store else "Flight store not used.")
+
+
 def markdown(summary: dict) -> str:
     """The landscape table (one row per reward) with how it was made."""
     action = summary["action"]
@@ -533,7 +564,7 @@ def markdown(summary: dict) -> str:
              f"{summary['n_complete']} of {summary['n_scenarios']} scenarios complete, {len(summary['arms'])} arms + MPC, "
              f"{summary['flights']} full flights in {summary['wall_time_s']:.0f} s with {summary['workers']} worker(s)"
              f"{' (' + str(summary['reused_scenarios']) + ' scenarios read from tasks.jsonl)' if summary['reused_scenarios'] else ''}. "
-             f"Sampler: {summary['sampler']}.", "",
+             f"Sampler: {summary['sampler']}.{store_text(summary)}", "",
              "Rewards are minus the metric (s, m s or m s^2), penalties for unreached flights included "
              "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
              "paired 95 % BCa CI; % of the best fixed arm's mean. Ceiling share: the share of the oracle's gain over "

@@ -99,6 +99,7 @@ from impc_gym.experiments.policies import (
 )
 from impc_gym.experiments.scenario_sets import load_scenarios, random_scenarios
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.flight_store import FlightStore, StoreStats
 from impc_gym.rewards import DEFAULT_REWARD
 from impc_gym.scenarios import MAX_SCENARIOS
 from impc_gym.schedule import DEFAULT_T_O_GRID
@@ -132,6 +133,9 @@ class EvaluationOptions:
         overwrite: move an evaluation in the output folder aside first.
         backend: ``"process"`` or ``"ray"`` (:class:`impc_gym.utils.parallel.Backend`).
         address: with ``backend="ray"``, a running cluster's address.
+        store: read and write the flight store (:mod:`impc_gym.flight_store`, at its
+            :func:`~impc_gym.flight_store.store_root`): a flight already flown with the same engine,
+            scenario and settings is taken from it; ``False`` flies everything.
     """
 
     workers: int = 1
@@ -149,6 +153,11 @@ class EvaluationOptions:
     overwrite: bool = False
     backend: str = "process"
     address: str | None = None
+    store: bool = True
+
+    def flight_store(self) -> FlightStore | None:
+        """The flight store these options fly with (``None``: none)."""
+        return FlightStore() if self.store else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -320,16 +329,17 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     plan = plan_evaluation(run_dirs, spec, seed, options)
     out = prepare_output(out, held, options.overwrite, "an evaluation", options.echo)
     journal = TaskJournal(out, options.resume, reusable)
+    store = options.flight_store()
     try:
         results = run_tasks(fly_evaluation_task, plan.tasks, options.workers, options.progress, "evaluate", journal,
-                            backend=options.backend, address=options.address, lost=lost_task)
+                            backend=options.backend, address=options.address, lost=lost_task, store=store)
     finally:
         journal.close()
-    return write_results(out, plan, options, results, where, t_start)
+    return write_results(out, plan, options, results, where, t_start, None if store is None else store.stats)
 
 
 def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, results: list[dict],
-                  where: Backend, t_start: float) -> dict:
+                  where: Backend, t_start: float, store: StoreStats | None = None) -> dict:
     """Summarise the tasks' ``results`` and write ``results.{json,md}`` and the figures into ``out``;
     returns the content of ``results.json``.
 
@@ -340,6 +350,8 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         results: its tasks' results, in task order.
         where: where the tasks flew.
         t_start: ``time.time()`` at the start, for the wall time.
+        store: what the tasks got from the flight store (``None``: flown without it); recorded as
+            ``flight_store`` (:class:`~impc_gym.flight_store.StoreStats`' fields, or null).
     """
     test = [r for r in results if r["kind"] == "test"]
     tune_rewards, tune_means, best_key = choose_best_fixed(plan, results)
@@ -366,7 +378,8 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         "bound": {"mode": "intercept", "intervals": options.bound_intervals, "time_budget_s": options.bound_budget,
                   "enabled": options.bound, "faster_than_bound": bound_viol},
         "protocols": protocols, "tuning_budgets": budgets,
-        "workers": options.workers, "backend": where.describe(), "wall_time_s": round(wall, 1), "summary": summary,
+        "workers": options.workers, "backend": where.describe(), "wall_time_s": round(wall, 1),
+        "flight_store": None if store is None else dataclasses.asdict(store), "summary": summary,
         "rows": rows, "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": plan.scenarios,
     }
     md = results_markdown(plan, options, result, fits, wall, where)
@@ -417,4 +430,5 @@ def results_markdown(plan: EvaluationPlan, options: EvaluationOptions, result: d
             f"Rows with errors: {sum(r.get('error') is not None and r['method'] != 'bound' for r in rows)}; "
             f"bound failures: {sum(r['method'] == 'bound' and not r['reached'] for r in rows)}; "
             f"scenarios where a flight beat the bound: {len(result['bound']['faster_than_bound'])}.", "",
-            f"Wall time {wall:.1f} s ({where.describe()})."]
+            f"Wall time {wall:.1f} s ({where.describe()}). "
+            + (StoreStats(**result["flight_store"]).describe() if result["flight_store"] else "Flight store not used.")]

@@ -14,6 +14,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from impc_gym.flight_store import FlightStore, stored_worker
 from impc_gym.utils.files import RowAppender, parse_json, read_text, strict_json, truncate_to
 from impc_gym.utils.parallel import Backend, map_tasks
 from impc_gym.utils.progress import progress_bar
@@ -85,7 +86,7 @@ class TaskJournal:
 
 def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, desc: str,
               journal: TaskJournal | None = None, backend: str = "process", address: str | None = None,
-              lost: Callable[[dict, BaseException], dict] = lost_result) -> list[dict]:
+              lost: Callable[[dict, BaseException], dict] = lost_result, store: FlightStore | None = None) -> list[dict]:
     """Results of ``worker`` on ``tasks`` in task order, run by :func:`impc_gym.utils.parallel.map_tasks`.
 
     Args:
@@ -99,6 +100,9 @@ def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, d
         backend: ``"process"`` or ``"ray"``.
         address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
         lost: the result standing for a task whose worker died, from the task and the error.
+        store: the flight store: each task is shipped with its scenario's stored flights (read here,
+            before dispatch), ``worker`` runs in :func:`~impc_gym.flight_store.stored_worker`, and the
+            flights it flew are written here as its result comes (``None``: every flight is flown).
     """
     where = Backend(backend, workers, address)
     bar = progress_bar(len(tasks), desc, "scenario", progress)
@@ -115,6 +119,8 @@ def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, d
     dead: set[int] = set()
 
     def finish(j: int, result: dict) -> None:
+        if store is not None and j not in dead:  # a lost task's result is the runner's, not the worker's
+            result = store.keep(result)
         results[pending[j]] = result
         if journal is not None and j not in dead:  # a lost task is flown again by a resume
             journal.record(tasks[pending[j]], result)
@@ -124,8 +130,11 @@ def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, d
         dead.add(j)
         return lost(tasks[pending[j]], e)
 
+    dispatched = [tasks[i] for i in pending]
+    if store is not None:
+        worker, dispatched = stored_worker(worker), [store.ship(t) for t in dispatched]
     try:
-        map_tasks(worker, [tasks[i] for i in pending], where, on_result=finish, on_failure=failed)
+        map_tasks(worker, dispatched, where, on_result=finish, on_failure=failed)
     finally:
         bar.close()
     return results  # type: ignore[return-value]

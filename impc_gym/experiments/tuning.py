@@ -73,6 +73,7 @@ from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, ma
 from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
+from impc_gym.flight_store import FlightStore, controller_flight, flight_record, recall, stored_worker
 from impc_gym.scenarios import Scenario, paper_scenario
 from impc_gym.simulation import run_flight
 from impc_gym.utils.files import (
@@ -259,26 +260,54 @@ _BUILT: dict[str, Any] = {}
 def fly_task(task: dict) -> dict:
     """A task of :func:`impc_gym.utils.parallel.map_tasks`: one tuning flight. ``task``: ``controller``,
     ``family``, ``fields`` (the trial's settings, a dict of fields), ``compile``, ``index`` and
-    ``scenario``. The controller is built once per process and trial."""
+    ``scenario``. The controller is built once per process and trial; the flight comes from the flight
+    store when the task was shipped with it (:func:`fly_tasks`), and ``cpu_s`` is what this process
+    spent on it."""
     key = json.dumps([task["controller"], task["fields"], task["compile"]], sort_keys=True)
     scenario = task["scenario"]
     row = {"scenario": task["index"], "sha256": scenario_sha(scenario), "duration": scenario["duration"]}
     start = time.process_time()
     try:
         with _compiling(task["compile"]):
-            if key not in _BUILT:
-                _BUILT.clear()
-                settings = FAMILIES[task["family"]][0](**_settings_fields(task["fields"]))
-                _BUILT[key] = make_controller(task["controller"], settings=settings)
-            log = run_flight(scenario, _BUILT[key])
-        metrics = log.metrics
-        row.update(settling_time=metrics["settling_time"], flight_time=metrics["flight_time"],
-                   crashed=bool(log.crashed), error=None)
+            settings = FAMILIES[task["family"]][0](**_settings_fields(task["fields"]))
+
+            def fly() -> dict:
+                if key not in _BUILT:
+                    _BUILT.clear()
+                    _BUILT[key] = make_controller(task["controller"], settings=settings)
+                return flight_record(run_flight(scenario, _BUILT[key]), _BUILT[key].params.u_hover)
+
+            summary = recall(scenario, controller_flight(task["controller"], settings), fly)["summary"]
+        row.update(settling_time=summary["settling_time"], flight_time=summary["flight_time"],
+                   crashed=bool(summary["crashed"]), error=None)
     except Exception as e:  # a failing flight scores as a crash and is counted, never fatal
         row.update(settling_time=None, flight_time=None, crashed=True, error=f"{type(e).__name__}: {e}")
     row["score"] = flight_score(row["settling_time"], row["crashed"], row["duration"])
     row["cpu_s"] = round(time.process_time() - start, 4)
     return row
+
+
+def fly_tasks(tasks: list[dict], backend: Backend, store: FlightStore | None, on_row) -> list[dict]:
+    """The rows of :func:`fly_task` on ``tasks`` (in order), run by :func:`~impc_gym.utils.parallel.map_tasks`.
+
+    Args:
+        tasks: of :func:`flight_tasks` (one ``compile`` for all).
+        backend: where they fly.
+        store: the flight store (read here before dispatch, written here as rows come), or ``None``.
+        on_row: ``(index, row)`` as each row comes.
+    """
+    if store is None:
+        return map_tasks(fly_task, tasks, backend, on_result=on_row)
+    with _compiling(all(task["compile"] for task in tasks)):  # the engine the workers will fly
+        shipped = [store.ship(task) for task in tasks]
+    rows: list[dict] = [{} for _ in tasks]
+
+    def keep(index: int, outcome: dict) -> None:
+        rows[index] = store.keep(outcome)
+        on_row(index, rows[index])
+
+    map_tasks(stored_worker(fly_task), shipped, backend, on_result=keep)
+    return rows
 
 
 def flight_tasks(space: ControllerSpace, params: dict, scenarios: list[dict], compile_functions: bool) -> list[dict]:
@@ -340,6 +369,7 @@ class TuneConfig:
     overwrite: bool = False
     spaces: Path = SPACES_FILE
     progress: bool = True
+    store: bool = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.trials <= MAX_TRIALS:
@@ -401,6 +431,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
     for trial in study.get_trials(deepcopy=False, states=(states.RUNNING,)):
         study.tell(trial.number, state=states.FAIL)  # left running by a killed command: asked again below
     journal = RowAppender(out / "flights.jsonl")
+    store = FlightStore() if config.store else None
     try:
         while (done := len(study.get_trials(deepcopy=False, states=(states.COMPLETE,)))) < config.trials:
             if done == 0 and not study.get_trials(deepcopy=False, states=(states.WAITING,)):
@@ -414,7 +445,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
             def record(index: int, row: dict, number: int = trial.number) -> None:
                 journal.write(strict_json({"trial": number, **row}))
 
-            rows = map_tasks(fly_task, tasks, backend, on_result=record)
+            rows = fly_tasks(tasks, backend, store, record)
             attrs = trial_measures(rows)
             for key, value in attrs.items():
                 trial.set_user_attr(key, value)
@@ -424,9 +455,10 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
                       f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
                       f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
             write_trials(study, out)
-        summary = choose(study, space, scenarios, config, out, journal)
+        summary = choose(study, space, scenarios, config, out, journal, store)
     finally:
         journal.close()
+    summary["flight_store"] = None if store is None else dataclasses.asdict(store.stats)
     with open(out / "flights.jsonl", encoding="utf-8") as flights:
         summary["flights_flown"] = sum(1 for _ in flights)
     atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
@@ -463,7 +495,7 @@ def write_trials(study, out: Path) -> None:
 
 
 def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneConfig, out: Path,
-           journal: RowAppender) -> dict:
+           journal: RowAppender, store: FlightStore | None = None) -> dict:
     """The chosen trial (module docstring) and the study's summary. Each check's outcome is kept in
     ``checks.json`` in ``out``, so a resumed study does not check a trial twice."""
     budget = [t for t in study.trials if t.value is not None][:config.trials]  # the first --trials complete ones
@@ -478,7 +510,7 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
     for trial in candidates:
         done = checks.setdefault(str(trial.number), {})
         if validation and done.get("validation", {}).get("n") != len(validation):
-            done["validation"] = validate(space, trial, validation, config, journal)
+            done["validation"] = validate(space, trial, validation, config, journal, store)
             atomic_write_text(checks_file, strict_json(checks, indent=1))
         valid = not validation or done["validation"]["passed"]
         if valid and space.agreement and "agreement_u_max" not in done:
@@ -513,7 +545,8 @@ def validation_scenarios(count: int, seed: int) -> list[dict]:
     return random_scenarios(count, seed, seeding.VALIDATE)
 
 
-def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender) -> dict:
+def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender,
+             store: FlightStore | None = None) -> dict:
     """``trial``'s settings flown on the validation ``scenarios`` (compiled: a hundred flights outweigh a
     compile): it passes when every flight reaches its target without a crash or an error."""
     tasks = flight_tasks(space, trial.params, scenarios, True)
@@ -522,7 +555,7 @@ def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneC
         journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))
 
     backend = Backend(config.backend, config.workers, config.address)
-    rows = map_tasks(fly_task, tasks, backend, on_result=record)
+    rows = fly_tasks(tasks, backend, store, record)
     outcome = {"n": len(rows), "reached": sum(r["flight_time"] is not None for r in rows),
                "crashed": sum(r["crashed"] for r in rows), "errors": sum(r["error"] is not None for r in rows)}
     outcome["passed"] = outcome["reached"] == outcome["n"] and not outcome["crashed"] and not outcome["errors"]
