@@ -17,7 +17,10 @@ A changed engine, scenario or setting is another key: that flight is flown again
 flight is its :func:`flight_record`: the log's :meth:`~impc_gym.simulation.FlightLog.summary` and its
 :func:`~impc_gym.rewards.flight_measures` (with the controller's hover input and the coarse radius),
 plus what a consumer adds (the landscape's observation at a switch), all a consumer needs to rebuild
-its rows. A flight that raised is never stored; nor is one whose record is not finite JSON.
+its rows. A flight that raised is never stored; nor is one whose record is not finite JSON. The
+evaluation's time-optimal bound goes through the store too, as ``{"bound": {"flight_time"}}`` keyed by
+its mode, shooting intervals and wall-time cap (a solved bound only: a failed solve may have been the
+machine's, and is solved again).
 
 Files. The store is a folder (:func:`store_root`: ``$IMPC_GYM_STORE``, else
 ``~/.cache/impc_gym/flights``) of JSON-lines files, one per engine: ``flights-<first 16 hex digits of
@@ -235,6 +238,8 @@ _SUMMARY = {"controller": lambda v: isinstance(v, str), "t_o": lambda v: _number
 _MEASURES = {**{name: lambda v: _number(v, True) for name in ("first_crossing", "settling_time", "coarse_time", "effort")},
              **{name: _number for name in ("iae", "itae", "end_time", "duration", "final_distance")},
              "crashed": lambda v: isinstance(v, bool), "solver_failures": _SUMMARY["solver_failures"]}
+_BOUND = {"flight_time": _number}
+"""A solved time-optimal bound's record (:func:`impc_gym.bound.time_optimal_bound`)."""
 _EXTRA = {"features": lambda v: isinstance(v, list) and all(map(_number, v))}
 """The fields a consumer may add to a record, and their checks."""
 
@@ -245,6 +250,8 @@ def _fields_ok(value: Any, checks: dict) -> bool:
 
 def record_problem(record: Any) -> str | None:
     """What is wrong with a stored record (``None``: nothing): its fields and their types."""
+    if isinstance(record, dict) and set(record) == {"bound"}:
+        return None if _fields_ok(record["bound"], _BOUND) else "record.bound: expected {\"flight_time\": a number}"
     if not isinstance(record, dict) or not {"summary", "measures"} <= set(record) <= {"summary", "measures", *_EXTRA}:
         return f"record: expected the fields summary, measures (and optionally {', '.join(_EXTRA)})"
     if not _fields_ok(record["summary"], _SUMMARY):

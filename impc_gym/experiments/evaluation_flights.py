@@ -224,20 +224,32 @@ def fly_evaluation_task(task: dict) -> dict:
                 "rewards": {}, "oracle_rewards": []}
 
 
+class BoundNotSolved(Exception):
+    """A bound solve that failed (not stored: the wall-time cap may have been the machine's)."""
+
+
 def bound_row(index, scenario, intervals, budget, reward="flight_time") -> dict:
+    """The ``bound`` row of scenario ``index``: the time-optimal intercept bound with ``intervals``
+    shooting intervals and a wall-time cap of ``budget`` s, solved or taken from the flight store
+    (a solved bound only)."""
     row = flight_row(index, "bound", None)
-    try:
+
+    def solve() -> dict:
         res = time_optimal_bound(scenario, "intercept", intervals=int(intervals), time_budget=float(budget))
-        if res.success and res.flight_time is not None:
-            # the bound is one of the first crossing; it has no settling time or error integral
-            row.update(flight_time=float(res.flight_time), reached=True,
-                       reward=-float(res.flight_time) if reward == "flight_time" else None)
-        else:
-            row["error"] = f"bound not solved: {res.status}"
+        if not (res.success and res.flight_time is not None):
+            raise BoundNotSolved(f"bound not solved: {res.status}")
+        return {"bound": {"flight_time": float(res.flight_time)}}
+
+    try:
+        flight = {"bound": "intercept", "intervals": int(intervals), "time_budget": float(budget)}
+        flight_time = recall(scenario, flight, solve)["bound"]["flight_time"]
+        # the bound is one of the first crossing; it has no settling time or error integral
+        row.update(flight_time=flight_time, reached=True, reward=-flight_time if reward == "flight_time" else None)
+    except BoundNotSolved as e:
+        row["error"] = str(e)
     except Exception as e:
         row["error"] = f"{type(e).__name__}: {e}"
     return row
-
 
 
 def failed_flights(result: dict) -> int:
