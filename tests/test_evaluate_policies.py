@@ -54,7 +54,8 @@ def setup(tmp_path_factory):
               "--no-progress"]
     ev = _evaluate_module()
     assert ev.main([*common, "--out", str(tmp / "w1"), "--workers", "1"]) == 0
-    assert ev.main([*common, "--out", str(tmp / "w2"), "--workers", "2", "--no-bound", "--no-plots"]) == 0
+    # w2 flies everything (no store), in two processes: the rows are the flights', not the store's
+    assert ev.main([*common, "--out", str(tmp / "w2"), "--workers", "2", "--no-bound", "--no-plots", "--no-store"]) == 0
     return {"tmp": tmp, "run": run,
             "w1": json.loads((tmp / "w1" / "results.json").read_text()),
             "w2": json.loads((tmp / "w2" / "results.json").read_text())}

@@ -15,6 +15,7 @@ ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip i
 
 from impc_gym.experiments import evaluation_flights  # noqa: E402
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
+from impc_gym.flight_store import STORE_ENV  # noqa: E402
 from impc_gym.utils import parallel  # noqa: E402
 
 SCENARIOS = [
@@ -41,16 +42,18 @@ def sweep_tasks(n: int) -> list[dict]:
              "controller_settings": {}} for i in range(n)]
 
 
-def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path):
+def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, monkeypatch):
     from impc_gym.cli.evaluate import main
 
+    monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))  # Ray flies every flight, through an empty store
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
     common = ["--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
               "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
-    assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1"]) == 0
+    assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1", "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
     pool, on_ray = (json.loads((tmp_path / name / "results.json").read_text()) for name in ("pool", "ray"))
+    assert on_ray["flight_store"]["hits"] + on_ray["flight_store"]["flown"] > 0 and pool["flight_store"] is None
     # lqr, mpc, nmpc, the five tuned baselines, 3 fixed, best fixed, 2 ceilings, oracle per scenario
     assert len(pool["rows"]) == 3 * 15
     assert on_ray["rows"] == pool["rows"]
@@ -130,15 +133,16 @@ def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tm
     assert "Across seeds" in (tmp_path / "study" / "seeds.md").read_text()
 
 
-def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path):
+def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path, monkeypatch):
     from impc_gym.cli.evaluate import main
     from impc_gym.experiments.landscape import LANDSCAPE_FILE
 
+    monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")
     common = ["--landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
               "--seed", "1", "--no-progress", "--no-plots"]
-    assert main([*common, "--out", str(tmp_path / "pool")]) == 0
+    assert main([*common, "--out", str(tmp_path / "pool"), "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
     pool, on_ray = (json.loads((tmp_path / name / LANDSCAPE_FILE).read_text()) for name in ("pool", "ray"))
     assert len(pool["results"]) == 3 and on_ray["results"] == pool["results"]
