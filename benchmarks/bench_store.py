@@ -16,12 +16,15 @@ one-scenario evaluation without the store):
 * ``second``: policy P2 with the store ``first`` filled: only P2's flights are new;
 * ``no_store``: P2 again with ``--no-store``: everything flown, the reference for the rows.
 
-P1 and P2 are constant policies (``FILE.py:NAME`` callables written to the temporary folder, normalised
-actions -0.5 and 0.25: ``t_o`` 2.875 s and 6.4375 s, on neither the fixed grid nor the oracle's). Printed
+P1 and P2 are constant policies (``FILE.py:NAME`` callables written to the temporary folder, whose
+action is ``t_o`` itself: 2.875 s and 6.4375 s, on neither the fixed grid nor the oracle's). Printed
 figures: each command's wall time (the process, imports included) and the evaluation's own
 ``wall_time_s``; ``ratio`` = second / first (the target: <= 0.10); the store's statistics of each
-run (``flight_store`` in ``results.json``); and whether the second run's rows, summary and protocol
-comparison equal those of ``no_store``.
+run (``flight_store`` in ``results.json``); and whether the second run's rows, summary, protocol
+comparison and tuning equal those of ``no_store``, the time-optimal bound's rows apart: a bound solve
+has a wall-time cap, so a solve that ran out of time in one command and not in the other (the
+machine was busier) differs in its own row whatever the store; those are counted in
+``bound_rows_differing`` with the statuses.
 """
 
 from __future__ import annotations
@@ -40,11 +43,11 @@ POLICIES = """import numpy as np
 
 
 def first(observation):
-    return np.array([-0.5], dtype=np.float32)
+    return np.array([2.875], dtype=np.float32)
 
 
 def second(observation):
-    return np.array([0.25], dtype=np.float32)
+    return np.array([6.4375], dtype=np.float32)
 """
 
 
@@ -81,7 +84,13 @@ def main(argv: list[str] | None = None) -> dict:
         first_wall, first = evaluate(p1, tmp / "first", options, env)
         second_wall, second = evaluate(p2, tmp / "second", options, env)
         bare_wall, bare = evaluate(p2, tmp / "no_store", options, env, "--no-store")
-    same = {key: second[key] == bare[key] for key in ("rows", "summary", "protocols", "tuning")}
+    def without_bound(result: dict) -> dict:
+        return {"rows": [r for r in result["rows"] if r["method"] != "bound"],
+                "summary": {k: v for k, v in result["summary"].items() if k != "bound"},
+                "protocols": result["protocols"], "tuning": result["tuning"]}
+
+    same = {key: value == without_bound(bare)[key] for key, value in without_bound(second).items()}
+    bounds = [(a, b) for a, b in zip(second["rows"], bare["rows"]) if a["method"] == "bound" and a != b]
     figures = {
         "command": f"python evaluate.py --policy P {' '.join(options)} --out DIR",
         "first_s": round(first_wall, 2), "second_s": round(second_wall, 2), "no_store_s": round(bare_wall, 2),
@@ -90,7 +99,10 @@ def main(argv: list[str] | None = None) -> dict:
                                    "no_store": bare["wall_time_s"]},
         "evaluation_ratio": round(second["wall_time_s"] / first["wall_time_s"], 4) if first["wall_time_s"] else None,
         "flight_store": {"first": first["flight_store"], "second": second["flight_store"]},
-        "same_as_no_store": same, "target_ratio": 0.10,
+        "same_as_no_store": same,
+        "bound_rows_differing": [{"scenario": a["scenario"], "stored": a["error"] or a["flight_time"],
+                                  "no_store": b["error"] or b["flight_time"]} for a, b in bounds],
+        "target_ratio": 0.10,
     }
     print(json.dumps(figures, indent=None if args.json else 1))
     return figures
