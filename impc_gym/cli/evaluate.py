@@ -42,6 +42,11 @@ it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or
 command at a time (a second is refused, naming the first's pid). A scenario set holds at most
 100,000 scenarios and a ``t_o`` grid at most 1000 points. Every input error is a one-line usage error
 (exit code 2) naming the file, the item and the field; no file is read with pickle.
+
+In every mode but the paper reproduction each flight is flown once: a flight already in the flight
+store (:mod:`impc_gym.flight_store`; ``$IMPC_GYM_STORE``, default ``~/.cache/impc_gym/flights``) with the
+same engine, scenario and settings is taken from it, and ``results.json`` says how many
+(``flight_store``); ``--no-store`` flies everything.
 """
 
 from __future__ import annotations

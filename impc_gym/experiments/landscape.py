@@ -41,8 +41,9 @@ ceiling so bounds a policy that flies the base ``t_o`` and re-chooses ``t_o`` on
 what it has seen by then; the MPC reference is flown whole, as without a switch.
 
 Flights go through :func:`impc_gym.experiments.tasks.run_tasks` (one task per scenario, a process pool,
-the ``tasks.jsonl`` journal, so an interrupted run resumes); a failed flight is an ``error`` entry and
-its scenario is left out of the analysis (counted), never an abort.
+the ``tasks.jsonl`` journal, so an interrupted run resumes) and the flight store
+(:mod:`impc_gym.flight_store`: a flight already flown is not flown again); a failed flight is an
+``error`` entry and its scenario is left out of the analysis (counted), never an abort.
 """
 
 from __future__ import annotations

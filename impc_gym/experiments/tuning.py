@@ -40,6 +40,9 @@ those of trials a kill cut short) and ``preset.yml``: the chosen settings as an 
 is refused unless ``--resume`` (the same controller, entry, scenarios and seed; more ``--trials`` may
 be asked) or ``--overwrite`` (moves it aside to ``<out>.old-N``), as ``train.py``'s runs. A flight
 that raises is scored as a crash and counted in its trial's ``errors``; it never stops the study.
+A flight of settings already flown on the same scenario (by any study or evaluation, with the same
+engine) is taken from the flight store (:mod:`impc_gym.flight_store`; ``TuneConfig.store``,
+``--no-store`` flies everything); ``summary.json`` says how many (``flight_store``).
 """
 
 from __future__ import annotations
