@@ -3,7 +3,10 @@
 same ``progress.csv`` and final model, byte for byte, as an uninterrupted run of the same seed.
 ``--mode evaluate`` and ``--mode landscape`` do the same to ``evaluate.py`` (a policy-free evaluation,
 the ``t_o`` landscape): the resumed results must equal an uninterrupted run's in everything but the
-wall time (and the landscape's count of scenarios read from the journal).
+wall time, the landscape's count of scenarios read from the journal and the flight store's statistics.
+Each evaluation trial (the killed command and its resume) and the reference fly with a flight store of
+their own, empty at the start (``$IMPC_GYM_STORE`` in the work folder): every flight is flown, and the
+resume reads what the killed command stored, cut last line included.
 
     python benchmarks/bench_kill_resume.py                      # 20 trials, linucb on random scenarios
     python benchmarks/bench_kill_resume.py --trials 5 --agent ppo --steps 64 --checkpoint-every 16 --json
@@ -38,7 +41,7 @@ MODES = ("train", "evaluate", "landscape")
 EVALUATE_ARGS = ("--tuning", "2", "--no-bound", "--no-plots", "--t-o-grid", "1", "2", "4", "--oracle-step", "2.5",
                  "--no-progress")
 LANDSCAPE_ARGS = ("--landscape", "--t-o-step", "2.5", "--no-plots", "--no-progress")
-VOLATILE = ("wall_time_s", "reused_scenarios")
+VOLATILE = ("wall_time_s", "reused_scenarios", "flight_store")
 """Fields of the results that say how the command ran, not what it computed."""
 
 
@@ -82,18 +85,23 @@ def evaluation_outcome(mode: str, out: Path) -> dict:
             for name in names}
 
 
-def run(argv: list[str]) -> None:
-    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+def with_store(store: Path) -> dict:
+    """This process's environment with ``store`` as the flight store's folder."""
+    return {**os.environ, "IMPC_GYM_STORE": str(store)}
+
+
+def run(argv: list[str], env: dict | None = None) -> None:
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
 
 
 def kill_after(argv: list[str], count, target: int, rng: np.random.Generator,
-               spread: float) -> tuple[subprocess.Popen, bool]:
-    """Start ``argv`` and SIGKILL it a random part of ``spread`` seconds after ``count()`` (rows or
-    journalled tasks) reaches ``target``, unless it finished first; returns the ended process and
-    whether it finished before the kill."""
-    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+               spread: float, env: dict | None = None) -> tuple[subprocess.Popen, bool]:
+    """Start ``argv`` (in ``env``, ``None``: this process's) and SIGKILL it a random part of ``spread``
+    seconds after ``count()`` (rows or journalled tasks) reaches ``target``, unless it finished first;
+    returns the ended process and whether it finished before the kill."""
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     while count() < target and proc.poll() is None:
         time.sleep(0.002)
     time.sleep(float(rng.uniform(0.0, spread)))
@@ -122,10 +130,10 @@ def kill_trial(agent: str, steps: int, every: int, seed: int, out: Path, config:
             "finished_before_kill": finished_first}
 
 
-def timed_reference(argv: list[str], out: Path) -> float:
-    """Run the reference evaluation and return the seconds between its journalled tasks (the time a
-    trial's kill is spread over; the start-up and the final analysis are not part of it)."""
-    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+def timed_reference(argv: list[str], out: Path, env: dict | None = None) -> float:
+    """Run the reference evaluation (in ``env``) and return the seconds between its journalled tasks
+    (the time a trial's kill is spread over; the start-up and the final analysis are not part of it)."""
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     seen = {}
     while proc.poll() is None:
         seen.setdefault(journalled(out), time.monotonic())
@@ -145,10 +153,11 @@ def kill_evaluation(mode: str, scenarios: int, seed: int, out: Path, tasks: int,
     where it was killed."""
     target = int(rng.integers(1, tasks))
     argv = evaluate_argv(mode, scenarios, seed, out)
-    proc, finished_first = kill_after(argv, lambda: journalled(out), target, rng, task_s)
+    env = with_store(out.parent / f"{out.name}-store")
+    proc, finished_first = kill_after(argv, lambda: journalled(out), target, rng, task_s, env)
     done = journalled(out)
     if proc.returncode != 0:
-        run(argv + ["--resume"])
+        run(argv + ["--resume"], env)
     return {"target_rows": target, "rows_at_kill": done, "checkpoint_at_kill": done, "finished_before_kill": finished_first}
 
 
@@ -160,7 +169,7 @@ def kill_evaluation_trials(trials: int, mode: str = "evaluate", scenarios: int =
     work = Path(tempfile.mkdtemp(prefix="kill-resume-")) if own else Path(work)
     try:
         ref = work / "reference"
-        task_s = timed_reference(evaluate_argv(mode, scenarios, seed, ref), ref)
+        task_s = timed_reference(evaluate_argv(mode, scenarios, seed, ref), ref, with_store(work / "reference-store"))
         tasks = journalled(ref)
         expected = evaluation_outcome(mode, ref)
         rng = np.random.default_rng(rng_seed)
