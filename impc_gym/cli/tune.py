@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spaces", default=None,
                         help="the search-space file (when not given: the package's controller_spaces.yml)")
     parser.add_argument("--no-progress", action="store_true", help="no line per trial")
+    parser.add_argument("--no-store", action="store_true",
+                        help="fly every flight, neither reading nor writing the flight store ($IMPC_GYM_STORE, default "
+                             "~/.cache/impc_gym/flights): same settings and scenario otherwise give the stored flight")
     return parser
 
 
@@ -49,7 +52,7 @@ def config_of(args: argparse.Namespace) -> TuneConfig:
                       trials=args.trials, scenarios=args.scenarios, validation=args.validation, seed=args.seed,
                       workers=args.workers, backend=args.backend, address=args.address, resume=args.resume,
                       overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, store=not args.no_store)
 
 
 def after_interrupt(args: argparse.Namespace, argv: list[str]) -> str:
