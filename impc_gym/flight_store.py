@@ -164,6 +164,18 @@ class _Session:
 _SESSION: _Session | None = None
 
 
+def is_known(scenario: dict, flight: dict) -> bool:
+    """Whether :func:`recall` of this flight would take its record from the store (the task was
+    shipped with it, or flew it already), so a caller flying many flights at once can leave it out.
+
+    Args:
+        scenario: the scenario dict flown.
+        flight: the rest of the flight's inputs (:func:`controller_flight`).
+    """
+    session = _SESSION
+    return session is not None and flight_key(engine_fingerprint(), scenario_sha256(scenario), flight) in session.known
+
+
 def recall(scenario: dict, flight: dict, fly: Callable[[], dict]) -> dict:
     """The record of the flight of ``scenario`` that ``flight`` (:func:`controller_flight`) describes:
     the stored one when the task was shipped with it, else ``fly()``'s (a :func:`flight_record`),

@@ -21,12 +21,13 @@ import numpy as np
 
 from agents.base import EpisodicAgent
 from agents.foreign import load_policy
+from impc_gym.batch import fly
 from impc_gym.bound import time_optimal_bound
 from impc_gym.controllers import flown_settings, make_controller
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
 from impc_gym.envs.base import CONTROLLER_FAMILIES, resolve_settings
 from impc_gym.experiments.baselines import PROTOCOLS
-from impc_gym.flight_store import controller_flight, flight_record, recall
+from impc_gym.flight_store import canonical_json, controller_flight, flight_record, is_known, recall, scenario_sha256
 from impc_gym.rewards import needs_full_flight, reward_value
 from impc_gym.simulation import SimConfig, run_flight
 from impc_gym.utils.files import strict_json
@@ -36,6 +37,9 @@ TUNED = "tuned"
 
 # Per-process caches of the worker: controllers keyed by their settings, adaptive policies by model and settings.
 _WORKER: dict[Any, dict] = {}
+# Records flown by fly_together for fly_recorded, by their scenario's hash and their flight's canonical
+# JSON (each taken once; emptied after each task).
+_BATCHED: dict[str, dict] = {}
 
 
 def _controller_of(settings: dict, row: str) -> tuple[str, Any]:
@@ -89,17 +93,52 @@ def flight_row(index: int, method: str, t_o, record: dict | None = None, crash_d
             "reward": float(reward_value(reward, measures, crash_distance)), "error": error}
 
 
+def fly_together(scenario: dict, name: str, settings, flights: list[tuple[float, SimConfig]]) -> None:
+    """Fly the ``(t_o, config)`` flights of ``make_controller(name, settings=settings)`` on ``scenario``
+    that the flight store does not hold all at once (:func:`impc_gym.batch.fly`: one compiled call per
+    control step for all of them, each lane the very flight :func:`fly_recorded` would fly), and
+    leave their records for :func:`fly_recorded`, which then flies none of them again.
+
+    Args:
+        scenario: the scenario dict flown.
+        name: the :func:`~impc_gym.controllers.make_controller` name.
+        settings: its settings.
+        flights: the ``t_o`` and closed-loop settings of each flight.
+    """
+    wanted: dict[SimConfig, dict[tuple[str, str], float]] = {}
+    scenario_sha = scenario_sha256(scenario)
+    for t_o, config in flights:
+        flight = controller_flight(name, settings, t_o, config)
+        key = (scenario_sha, canonical_json(flight))
+        if key not in _BATCHED and not is_known(scenario, flight):
+            wanted.setdefault(config, {})[key] = t_o
+    for config, lanes in wanted.items():
+        controllers = [make_controller(name, t_o, settings=settings) for t_o in lanes.values()]
+        try:
+            logs = fly([scenario] * len(controllers), controllers, config)
+        except Exception:  # noqa: BLE001  (each flight is then flown alone, and its failure is its row)
+            continue
+        for key, log, controller in zip(lanes, logs, controllers):
+            _BATCHED[key] = flight_record(log, controller.params.u_hover)
+
+
 def fly_recorded(scenario: dict, name: str, settings, t_o: float | None, config: SimConfig) -> dict:
     """The record of ``make_controller(name, settings=settings)`` flying ``scenario`` at ``t_o``
     (``None``: the settings') with ``config``: from the flight store
-    (:func:`~impc_gym.flight_store.recall`, no controller built), or flown by this process's controller."""
+    (:func:`~impc_gym.flight_store.recall`, no controller built), from :func:`fly_together`, or flown
+    by this process's controller."""
+    flight = controller_flight(name, settings, t_o, config)
+
     def fly() -> dict:
+        batched = _BATCHED.pop((scenario_sha256(scenario), canonical_json(flight)), None)
+        if batched is not None:
+            return batched
         controller = _controller(name, settings)
         if controller.t_o is not None:  # an IMPC: this flight's t_o, whatever its last flight flew
             controller.t_o = flown_settings(name, settings, t_o).t_o
         return flight_record(run_flight(scenario, controller, config), controller.params.u_hover)
 
-    return recall(scenario, controller_flight(name, settings, t_o, config), fly)
+    return recall(scenario, flight, fly)
 
 
 def _fly(index, method, row, scenario, t_o, config, settings, reward="flight_time") -> dict:
@@ -182,12 +221,17 @@ def fly_evaluation_task(task: dict) -> dict:
     # the sweeps stop at the first crossing only when the reward ends there
     full, short = SimConfig(stop_at_reach=False), SimConfig(stop_at_reach=not needs_full_flight(reward))
     try:
+        impc = _controller_of(settings, "impc")
         if task["kind"] == "tune":
+            fly_together(scenario, *impc, [(t, short) for t in task["fixed"]])
             rewards = {}
             for t in task["fixed"]:
                 r = _fly(index, f"impc@{t:g}", "impc", scenario, t, short, settings, reward)
                 rewards[f"{t:g}"] = r["reward"]
             return {"kind": "tune", "index": index, "rewards": rewards}
+        fixed_t = {round(float(t), 10) for t in task["fixed"]}
+        fly_together(scenario, *impc, [(t, full) for t in (*task["policies"].values(), *task["fixed"])]
+                     + [(t, short) for t in task["oracle_grid"] if round(t, 10) not in fixed_t])
         rows = []
         for name, t in task["policies"].items():
             rows.append(_fly(index, f"policy:{name}", "impc", scenario, t, full, settings, reward))
@@ -222,6 +266,8 @@ def fly_evaluation_task(task: dict) -> dict:
         return {"kind": task["kind"], "index": index, "rows": [flight_row(index, "task", None, error=f"{type(e).__name__}: {e}\n"
                                                                     + traceback.format_exc(limit=3))],
                 "rewards": {}, "oracle_rewards": []}
+    finally:
+        _BATCHED.clear()
 
 
 class BoundNotSolved(Exception):
