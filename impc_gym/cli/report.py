@@ -25,6 +25,7 @@ import functools
 import io
 import os
 import sys
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 
@@ -44,7 +45,7 @@ from impc_gym.experiments.landscape import (
     qualifies,
 )
 from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
-from impc_gym.experiments.stats import above_zero, format_interval
+from impc_gym.experiments.stats import above_zero, format_interval, format_rate_stat
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -283,9 +284,10 @@ def random_table(data: dict) -> str:
         for role in (r for r in ROLES if r in roles):
             s = roles[role]
             rows.append([PROTOCOL_LABELS[protocol], ROLE_LABELS[role], format_interval(s["flight_time"]), format_interval(s["settling_time"]),
-                         format_interval(s["success_rate"], "{:.0%}"), format_interval(s["crash_rate"], "{:.0%}")])
-    return markdown_table(["protocol", "baseline", "first crossing (s, reached)", "settling (s, settled)", "reached",
-                           "crashed"], rows)
+                         format_rate_stat(s["success_rate"], f"{protocol} {role} success_rate"),
+                         format_rate_stat(s["crash_rate"], f"{protocol} {role} crash_rate")])
+    return markdown_table(["protocol", "baseline", "first crossing (s, reached)", "settling (s, settled)",
+                           "reached (% [Wilson 95 % CI])", "crashed (% [Wilson 95 % CI])"], rows)
 
 
 def comparison_table(data: dict) -> str:
@@ -295,6 +297,22 @@ def comparison_table(data: dict) -> str:
              *(format_interval((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons)]
             for first, second in COMPARISONS for metric in METRICS]
     return markdown_table(["difference (s)", "metric", *(PROTOCOL_LABELS[p] for p in comparisons)], rows)
+
+
+def crash_sentence(data: dict) -> str:
+    """The random scenarios' crashes of every baseline, by protocol, as count (rate [95 % Wilson CI]):
+    the baselines apart from the most common count by name, then "the others" (or "all"); wrapped at
+    the README's width."""
+    r = data["random"]
+    parts = []
+    for protocol, roles in r["methods"].items():
+        groups: dict[str, list[str]] = {}
+        for role in (x for x in ROLES if x in roles):
+            groups.setdefault(format_rate_stat(roles[role]["crash_rate"], f"{protocol} {role} crash_rate"), []).append(ROLE_LABELS[role])
+        common = max(groups, key=lambda rate: len(groups[rate]))
+        named = [f"{', '.join(labels)} {rate}" for rate, labels in groups.items() if rate != common]
+        parts.append(f"{PROTOCOL_LABELS[protocol]}: " + ", ".join([*named, f"{'the others' if named else 'all'} {common}"]))
+    return textwrap.fill(f"Crashes on {r['spec']}, count (% [95 % Wilson CI]): " + "; ".join(parts) + ".", width=100)
 
 
 def budget_table(data: dict) -> str:
@@ -421,6 +439,8 @@ def baselines_block(data: dict) -> str:
         "objective scores it (negative: the first is faster), mean [95 % BCa CI]:",
         "",
         comparison_table(data),
+        "",
+        crash_sentence(data),
         "",
         "Tuning budgets: " + "; ".join(f"{ROLE_LABELS[role]} {s['flights']}" for role, s in data["tuning"].items())
         + " flights.",

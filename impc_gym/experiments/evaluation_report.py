@@ -26,7 +26,7 @@ from impc_gym.experiments.contextual import CEILINGS
 from impc_gym.experiments.curves import plot_learning_curves
 from impc_gym.experiments.evaluation_flights import TUNED
 from impc_gym.experiments.landscape import qualifies
-from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, gain_share
+from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, format_rate_stat, gain_share
 from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.progress import save_figure
 
@@ -127,14 +127,16 @@ def tuning_budgets() -> dict[str, dict]:
 
 def markdown_table(summary: dict) -> str:
     """The results table of :func:`summarize`'s ``summary``: one row per method."""
-    head = ("| method | flight time (s, reached) | settling time (s, settled) | success | crashes | reward "
+    head = ("| method | flight time (s, reached) | settling time (s, settled) | success (% [Wilson 95 % CI]) "
+            "| crashes (% [Wilson 95 % CI]) | reward "
             "| Δreward vs best fixed | Δreward vs MPC | Δreward vs LQR | total error x | total error y | total error z "
             "| oracle gain captured |")
     lines = [head, "|" + "---|" * 13]
     for m, s in summary.items():
         pct = "{:.0%}"
         lines.append("| " + " | ".join([
-            m, format_interval(s["flight_time"]), format_interval(s["settling_time"]), format_interval(s["success_rate"], pct), format_interval(s["crash_rate"], pct),
+            m, format_interval(s["flight_time"]), format_interval(s["settling_time"]),
+            format_rate_stat(s["success_rate"], f"{m} success_rate"), format_rate_stat(s["crash_rate"], f"{m} crash_rate"),
             format_interval(s["reward"]), format_interval(s["diff_vs_best_fixed"]),
             format_interval(s["diff_vs_mpc"]), format_interval(s["diff_vs_lqr"]), *(format_interval(c, "{:.1f}") for c in s["total_error"]),
             format_interval(s.get("oracle_gain_share"), pct) if "oracle_gain_share" in s else ""]) + " |")
@@ -157,10 +159,10 @@ is credited only with a gain of the size the ceiling says is there, not with any
 def agent_table(evaluations: dict[str, dict]) -> str:
     """A markdown table of agent-study evaluations (``setting -> evaluate.py --policy``'s results, or
     their ``summary`` and ``tuning``): per method the mean reward, the reach rate, the paired
-    differences to the best fixed ``t_o`` and to the MPC, and the share of the oracle's gain over the
+    differences to the best fixed ``t_o`` and to the MPC, the crash rate (95 % Wilson interval) and the share of the oracle's gain over the
     best fixed ``t_o`` captured (mean [95 % BCa CI] over the scenarios)."""
-    lines = ["| setting | method | reward | reached | Δ vs best fixed | Δ vs MPC | oracle gain captured |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| setting | method | reward | reached | crashed (% [Wilson 95 % CI]) | Δ vs best fixed | Δ vs MPC "
+             "| oracle gain captured |", "|---|---|---|---|---|---|---|---|"]
     for setting, data in evaluations.items():
         summary = data["summary"]
         for row in AGENT_TABLE_ROWS:
@@ -171,6 +173,7 @@ def agent_table(evaluations: dict[str, dict]) -> str:
             label = f"{row} (`t_o = {data['tuning']['best_fixed_t_o']:g}`)" if row == "best_fixed" else row
             lines.append(f"| {setting} | {label} | {format_interval(stats['reward'])} | "
                          f"{100 * stats['success_rate']['mean']:.0f} % | "
+                         f"{format_rate_stat(stats.get('crash_rate'), f'{setting} {row} crash_rate')} | "
                          f"{format_interval(stats.get('diff_vs_best_fixed'), '{:+.2f}')} | "
                          f"{format_interval(stats.get('diff_vs_mpc'), '{:+.2f}')} | "
                          f"{format_interval(stats.get('oracle_gain_share'), '{:.0%}')} |")

@@ -38,7 +38,7 @@ from impc_gym.experiments.policy_eval import (
     evaluation_rows,
     plan_evaluation,
 )
-from impc_gym.experiments.stats import bootstrap_mean, format_interval
+from impc_gym.experiments.stats import bootstrap_mean, format_interval, format_rate
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.scenarios import KNOWLEDGE_DEFAULTS
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
@@ -138,8 +138,8 @@ def knowledge_summary(rows: list[dict], n_scenarios: int, family: str) -> dict:
 
 def knowledge_cost_table(summary: dict) -> str:
     """The markdown table of :func:`knowledge_summary`: per protocol and baseline, reached and crashed
-    (measured / trajectory), and per metric the two means and the paired cost with its pair count."""
-    header = ["protocol", "baseline", "reached (measured / trajectory)", "crashed"]
+    (measured / trajectory; crashes with their rate's 95 % Wilson interval), and per metric the two means and the paired cost with its pair count."""
+    header = ["protocol", "baseline", "reached (measured / trajectory)", "crashed, % [Wilson 95 % CI] (measured / trajectory)"]
     for metric in METRICS:
         label = METRIC_LABELS[metric]
         header += [f"{label}, measured (s)", f"{label}, trajectory (s)", f"{label}: measured − trajectory (s) [pairs]"]
@@ -150,7 +150,7 @@ def knowledge_cost_table(summary: dict) -> str:
             measured, trajectory = figures["measured"], figures["trajectory"]
             cells = [PROTOCOL_LABELS[protocol], ROLE_LABELS[role],
                      f"{measured['reached']}/{figures['n']} / {trajectory['reached']}/{figures['n']}",
-                     f"{measured['crashed']} / {trajectory['crashed']}"]
+                     f"{format_rate(measured['crashed'], measured['flights'])} / {format_rate(trajectory['crashed'], trajectory['flights'])}"]
             for metric in METRICS:
                 cost = figures["cost"][metric]
                 cells += [format_interval(measured[metric]), format_interval(trajectory[metric]),

@@ -1,5 +1,7 @@
 """Bootstrap statistics of paired per-scenario samples: a mean and a share of a gain, each with its
-95 % BCa interval, the scenarios resampled together so that differences stay paired."""
+95 % BCa interval, the scenarios resampled together so that differences stay paired; and the
+binomial interval of a rate (crashes, reached flights), which a bootstrap cannot give: 0 crashes
+in 200 flights resample to the point interval [0, 0], while the rate is only bounded below 1.9 %."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import math
 import warnings
 
 import numpy as np
-from scipy.stats import DegenerateDataWarning, bootstrap
+from scipy.stats import DegenerateDataWarning, binomtest, bootstrap
 
 N_BOOT = 9999
 
@@ -98,3 +100,56 @@ def format_interval(stat: dict | None, fmt: str = "{:.2f}") -> str:
         return "—" if value is None else fmt.format(value)
 
     return f"{fmt.format(stat['mean'])} [{bound(stat.get('lo'))}, {bound(stat.get('hi'))}]"
+
+
+def rate_interval(k: int, n: int) -> dict:
+    """The rate ``k / n`` of an event (a crash, say) with its 95 % Wilson score interval (``scipy.stats.binomtest``).
+
+    Args:
+        k: how many of the ``n`` flights had the event.
+        n: the flights (``>= 1``).
+    """
+    if not (isinstance(n, (int, np.integer)) and isinstance(k, (int, np.integer)) and 0 <= k <= n and n >= 1):
+        raise ValueError(f"a rate needs integers 0 <= k <= n, n >= 1; got k={k!r}, n={n!r}")
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return {"k": int(k), "n": int(n), "rate": k / n, "lo": float(ci.low), "hi": float(ci.high)}
+
+
+def count_of(stat: dict, name: str) -> int:
+    """The number of events behind a :func:`bootstrap_mean` of 0/1 values (``mean * n``), checked whole.
+
+    Args:
+        stat: ``{"mean", "n", ...}`` of a rate.
+        name: what it is, for the error.
+    """
+    k = stat["mean"] * stat["n"]
+    if abs(k - round(k)) > 1e-6:
+        raise ValueError(f"{name}: mean {stat['mean']!r} of n = {stat['n']!r} is not a count over n flights")
+    return int(round(k))
+
+
+def format_rate(k: int, n: int) -> str:
+    """``k/n (rate % [lo, hi])`` for a table: a count with its rate and 95 % Wilson interval, in %
+    (``—`` without flights).
+
+    Args:
+        k: the events.
+        n: the flights.
+    """
+    if n == 0:
+        return "—"
+    r = rate_interval(k, n)
+    return f"{k}/{n} ({100 * r['rate']:.1f} % [{100 * r['lo']:.1f}, {100 * r['hi']:.1f}])"
+
+
+def format_rate_stat(stat: dict | None, name: str) -> str:
+    """:func:`format_rate` of a :func:`bootstrap_mean` of 0/1 values (its count recovered by
+    :func:`count_of`); ``—`` for a missing statistic.
+
+    Args:
+        stat: ``{"mean", "n", ...}`` or ``None``.
+        name: what it is, for the error of a mean that is no count.
+    """
+    if not stat:
+        return "—"
+    return format_rate(count_of(stat, name), int(stat["n"]))
