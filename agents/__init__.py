@@ -13,6 +13,7 @@ Every agent has the interface of :class:`agents.base.Agent`.
 ``linucb``              :class:`agents.bandits.LinUCB` (contextual)
 ``cem``                 :class:`agents.policy_search.CrossEntropy`
 ``linear_gaussian``     :class:`agents.policy_search.LinearGaussian` (contextual)
+``contextual_gp``       :class:`agents.contextual_gp.ContextualGP` (contextual; needs scikit-learn)
 ``ppo`` / ``sac``       :class:`agents.sb3.PPOAgent` / :class:`agents.sb3.SACAgent`
 ======================  ==========================================================================
 """
@@ -25,10 +26,11 @@ import zipfile
 
 from agents.bandits import BANDITS
 from agents.base import Agent, EpisodicAgent, read_agent_json
+from agents.contextual_gp import GP_AGENTS
 from agents.policy_search import POLICY_SEARCH
 from agents.sb3 import SB3_AGENTS, SB3Agent
 
-AGENTS: dict[str, type[EpisodicAgent]] = {**BANDITS, **POLICY_SEARCH}
+AGENTS: dict[str, type[EpisodicAgent]] = {**BANDITS, **POLICY_SEARCH, **GP_AGENTS}
 SB3_NAMES = ("ppo", "sac")
 AGENT_NAMES = (*AGENTS, *SB3_NAMES)
 

@@ -19,7 +19,7 @@ from agents.base import ActionMap
 from impc_gym.envs.flight_time import CONTEXT_HIGH, CONTEXT_LOW, N_CONTEXT
 
 SHORT_GRID = [0.5, 1.5, 3.0, 5.0, 10.0]
-EPISODIC = ["epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian"]
+EPISODIC = ["epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian", "contextual_gp"]
 GRID_AGENTS = ["epsilon_greedy", "ucb", "thompson", "linucb"]
 
 
@@ -84,6 +84,8 @@ def small_hp(name):
         return {"pop_size": 5, "seed": 0}
     if name == "linear_gaussian":
         return {"batch_size": 8, "n_standardize": 20, "seed": 0}
+    if name == "contextual_gp":
+        return {"n_initial": 4, "refit_every": 5, "t_o_points": 20, "n_standardize": 20, "seed": 0}
     if name == "ppo":
         return {"n_steps": 8, "batch_size": 8, "n_epochs": 1, "seed": 0}
     if name == "sac":
@@ -118,7 +120,8 @@ def test_interface_shapes_and_units(name, normalize):
 
 
 def test_make_agent_knows_every_name():
-    assert set(AGENT_NAMES) == {"epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian", "ppo", "sac"}
+    assert set(AGENT_NAMES) == {"epsilon_greedy", "ucb", "thompson", "linucb", "cem", "linear_gaussian", "contextual_gp",
+                                "ppo", "sac"}
     with pytest.raises(ValueError, match="unknown agent"):
         make_agent("dqn")
 
@@ -227,6 +230,71 @@ def test_linear_gaussian_follows_the_context():
         obs = np.zeros(N_CONTEXT)
         obs[0], obs[9] = feature, 1.0
         assert float(agent.predict(obs)[0][0]) == pytest.approx(2.0 + 0.5 * feature, abs=0.2)
+
+
+GP_PULLS = 150
+"""Pulls after which the contextual GP's greedy t_o must be within :data:`GP_TOLERANCE` of the optimum."""
+GP_TOLERANCE = 0.3
+
+
+def feature_dependent_bandit(noise_seed: int = 7) -> FakeFlightEnv:
+    """A contextual bandit known in closed form: ``r = -(t_o - (2 + 3 x))^2 + N(0, 0.1^2)`` with
+    ``x = sigmoid(obs[0])`` in (0, 1), so the best t_o runs from 2 to 5 s with the first feature."""
+    noise = np.random.default_rng(noise_seed)
+    return FakeFlightEnv(reward_fn=lambda t_o, obs: -(t_o - best_t_o(obs)) ** 2 + 0.1 * noise.normal())
+
+
+def best_t_o(obs) -> np.ndarray:
+    return 2.0 + 3.0 / (1.0 + np.exp(-np.asarray(obs)[..., 0]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_contextual_gp_finds_the_best_t_o_of_a_feature_dependent_bandit(seed):
+    """After GP_PULLS pulls the greedy t_o is within GP_TOLERANCE s of the optimum on every one of 50
+    held-out contexts whose feature lies within 2 sd of the training draws' (the t_o grid's step is
+    0.1 s; beyond, a GP of 150 pulls extrapolates); a context-blind choice misses most of them by far more."""
+    env = feature_dependent_bandit()
+    env.reset(seed=seed)
+    agent = make_agent("contextual_gp", n_standardize=50, seed=seed).learn(env, GP_PULLS)
+    rng = np.random.default_rng(100 + seed)
+    held_out = rng.normal(size=(50, N_CONTEXT))
+    held_out[:, 0], held_out[:, 9] = rng.uniform(-2.0, 2.0, 50), 1.0
+    chosen = agent.action_map.to_seconds(agent.predict(held_out)[0]).reshape(-1)
+    error = np.abs(chosen - best_t_o(held_out))
+    assert error.max() < GP_TOLERANCE, (error.max(), error.mean())
+    blind = np.abs(np.median(best_t_o(held_out)) - best_t_o(held_out))
+    assert (blind > GP_TOLERANCE).mean() > 0.5  # the context matters in this bandit
+
+
+def test_contextual_gp_is_reproducible_and_a_malformed_file_is_refused_naming_file_and_field(tmp_path):
+    runs = []
+    for _ in range(2):
+        env = feature_dependent_bandit()
+        env.reset(seed=3)
+        rows = []
+        agent = make_agent("contextual_gp", **small_hp("contextual_gp")).learn(env, 12, callback=rows.append)
+        runs.append((rows, agent))
+    assert runs[0][0] == runs[1][0] and runs[0][1].kernel_params == runs[1][1].kernel_params  # same seed, same result
+    path = tmp_path / "gp.json"
+    runs[0][1].save(path)
+    data = json.loads(path.read_text())
+    assert len(data["state"]["t_os"]) == 12 and data["state"]["kernel_params"]["noise"] > 0  # data, not a pickle
+    for field, value in (("returns", [1.0, 2.0]), ("kernel_params", {"amplitude": 1.0}), ("t_os", "x")):
+        broken = json.loads(path.read_text())
+        broken["state"][field] = value
+        bad = tmp_path / f"bad-{field}.json"
+        bad.write_text(json.dumps(broken))
+        with pytest.raises(ValueError) as info:
+            load_agent(bad)
+        message = str(info.value)
+        assert str(bad) in message and field in message and "\n" not in message, message
+    broken = json.loads(path.read_text())
+    broken["state"]["kernel_params"]["length_scales"][0] = -1.0
+    bad = tmp_path / "bad-length.json"
+    bad.write_text(json.dumps(broken))
+    with pytest.raises(ValueError, match=r"bad-length\.json.*kernel_params\.length_scales must be > 0"):
+        load_agent(bad)
 
 
 # ---------------------------------------------------------------------------------------- save/load

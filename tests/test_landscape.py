@@ -27,6 +27,7 @@ from impc_gym.experiments.landscape import (
     controller_label,
     fly_switching,
     interior_extrema,
+    shown_predictors,
     switch_meta,
     switch_options,
 )
@@ -112,14 +113,14 @@ def synthetic_landscape(structured: bool, n: int = 80, seed: int = 3):
     return features, rewards
 
 
-@pytest.mark.parametrize("predictor", ["knn", "forest"])
+@pytest.mark.parametrize("predictor", ["knn", "forest", "gp"])
 def test_ceiling_captures_a_learnable_landscape(predictor):
     features, rewards = synthetic_landscape(True)
     share = ceiling(features, rewards, predictor)["share"]
     assert share["mean"] > 0.7 and share["lo"] > 0.5
 
 
-@pytest.mark.parametrize("predictor", ["knn", "forest"])
+@pytest.mark.parametrize("predictor", ["knn", "forest", "gp"])
 def test_ceiling_is_near_zero_on_noise(predictor):
     features, rewards = synthetic_landscape(False)
     share = ceiling(features, rewards, predictor)["share"]
@@ -344,3 +345,11 @@ def test_the_combined_table_names_the_env_configs_preset_beside_the_structural_o
     assert controller_label({"controller_preset": "paper_literal",
                              "env_kwargs": {"controller_settings": {"preset": "paper_literal", "alpha": 2.0}}}) \
         == "paper_literal"
+
+
+def test_the_tables_show_a_ceiling_column_for_each_predictor_a_landscape_holds():
+    """A landscape made before the GP ceiling existed keeps its columns; one with it shows the GP's."""
+    old = {"table": {"iae": {"ceilings": {"knn": {}, "forest": {}}}, "itae": None}}
+    new = {"table": {"iae": {"ceilings": {"knn": {}, "forest": {}, "gp": {}}}}}
+    assert shown_predictors([old]) == ["knn", "forest"]
+    assert shown_predictors([old, new]) == ["knn", "forest", "gp"]

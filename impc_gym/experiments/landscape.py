@@ -23,8 +23,10 @@ and chooses, per held-out scenario, the arm of the best predicted reward; the be
 on the other half too. The share of the oracle's gain captured, ``(mean chosen - mean fixed) /
 (mean oracle - mean fixed)`` over all held-out scenarios, comes with a paired 95 % BCa interval over
 scenarios (:func:`impc_gym.experiments.stats.gain_share`). Predictors (:data:`PREDICTORS`, scikit-learn,
-the ``study`` extra): ``knn`` (k nearest neighbours on standardised features, k = 10) and ``forest``
-(a random forest, 200 trees, at least 3 scenarios per leaf). Every policy that sees only t = 0
+the ``study`` extra): ``knn`` (k nearest neighbours on standardised features, k = 10), ``forest``
+(a random forest, 200 trees, at least 3 scenarios per leaf) and ``gp`` (Gaussian-process regression
+on standardised features, the contextual GP agent's kernel :func:`agents.contextual_gp.gp_kernel`,
+its hyperparameters fitted by maximum marginal likelihood, one kernel for all arms' outputs). Every policy that sees only t = 0
 features and is trained on that many scenarios is bounded by what these full-information fits reach,
 up to their model class.
 
@@ -51,12 +53,14 @@ import dataclasses
 import math
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.stats import spearmanr
 
+from agents.contextual_gp import gp_kernel
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE, flight_observation
@@ -81,7 +85,8 @@ SCHEDULE_ALPHAS = (0.25, 0.5, 1.0)
 """IMPC exponent rates of the schedule grid, 1/s (the paper's 0.5 in the middle)."""
 SCHEDULE_Q_IS = (0.3, 1.0, 3.0)
 """IMPC weights ``Q_i`` of the schedule grid (the default 1 in the middle, a factor ~3 either way)."""
-PREDICTORS = ("knn", "forest")
+PREDICTORS = ("knn", "forest", "gp")
+PREDICTOR_LABELS = {"knn": "k-NN", "forest": "forest", "gp": "GP"}
 KNN_NEIGHBOURS = 10
 FOREST = {"n_estimators": 200, "min_samples_leaf": 3}
 LANDSCAPE_FILE = "landscape.json"
@@ -229,8 +234,15 @@ def interior_extrema(curve: np.ndarray, rel_tol: float = 0.05) -> int:
     return count
 
 
-def make_predictor(name: str, seed: int, n_fit: int):
-    """A fresh scikit-learn regressor of :data:`PREDICTORS` (multi-output: a whole curve per scenario)."""
+def make_predictor(name: str, seed: int, n_fit: int, n_features: int):
+    """A fresh scikit-learn regressor of :data:`PREDICTORS` (multi-output: a whole curve per scenario).
+
+    Args:
+        name: one of :data:`PREDICTORS`.
+        seed: of the forest.
+        n_fit: the scenarios it is fitted on (k-NN's k is at most that).
+        n_features: the features per scenario (the GP's length scales).
+    """
     try:
         from sklearn.ensemble import RandomForestRegressor
         from sklearn.neighbors import KNeighborsRegressor
@@ -242,6 +254,11 @@ def make_predictor(name: str, seed: int, n_fit: int):
         return make_pipeline(StandardScaler(), KNeighborsRegressor(n_neighbors=min(KNN_NEIGHBOURS, n_fit)))
     if name == "forest":
         return RandomForestRegressor(**FOREST, random_state=seed, n_jobs=1)
+    if name == "gp":
+        from sklearn.gaussian_process import GaussianProcessRegressor
+
+        return make_pipeline(StandardScaler(), GaussianProcessRegressor(gp_kernel(n_features), normalize_y=True,
+                                                                        n_restarts_optimizer=0))
     raise ValueError(f"predictor must be one of {list(PREDICTORS)}, got {name!r}")
 
 
@@ -259,7 +276,11 @@ def cross_fitted_choices(features: np.ndarray, rewards: np.ndarray, predictor: s
     for fit, held in (halves, halves[::-1]):
         fixed[held] = int(np.argmax(rewards[fit].mean(axis=0)))
         centred = rewards[fit] - rewards[fit].mean(axis=1, keepdims=True)
-        model = make_predictor(predictor, seed, fit.size).fit(features[fit], centred)
+        model = make_predictor(predictor, seed, fit.size, features.shape[1])
+        with warnings.catch_warnings():
+            # a GP length scale at its bound (a feature without influence) is an answer, not a failure
+            warnings.filterwarnings("ignore", message=".*close to the specified (upper|lower) bound.*")
+            model.fit(features[fit], centred)
         chosen[held] = np.argmax(np.asarray(model.predict(features[held])).reshape(held.size, -1), axis=1)
     return chosen, fixed
 
@@ -527,6 +548,7 @@ def switch_text(summary: dict) -> str:
 def markdown(summary: dict) -> str:
     """The landscape table (one row per reward) with how it was made."""
     action = summary["action"]
+    shown = shown_predictors([summary])
     arm_head = "best fixed t_o (s)" if action == "t_o" else "best fixed t_o / alpha / q_i"
     lines = [f"# Landscape: {summary['scenarios_spec']} (seed {summary['seed']}), controller "
              f"`{summary['controller_preset']}`, action `{action}`", "",
@@ -537,17 +559,17 @@ def markdown(summary: dict) -> str:
              "Rewards are minus the metric (s, m s or m s^2), penalties for unreached flights included "
              "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
              "paired 95 % BCa CI; % of the best fixed arm's mean. Ceiling share: the share of the oracle's gain over "
-             "the best fixed arm captured on held-out halves by k-NN / random forest fitted on the other half's "
-             f"curves from the {feature_text(summary)}, 95 % BCa CI.{switch_text(summary)}", "",
-             f"| reward | MPC | {arm_head} | best fixed | oracle | oracle gain [CI] | gain % | extrema (mean; >= 2) "
-             "| ceiling k-NN [CI] | ceiling forest [CI] |", "|" + "---|" * 10]
+             f"the best fixed arm captured on held-out halves by {' / '.join(PREDICTOR_LABELS[p] for p in shown)} fitted "
+             f"on the other half's curves from the {feature_text(summary)}, 95 % BCa CI.{switch_text(summary)}", "",
+             f"| reward | MPC | {arm_head} | best fixed | oracle | oracle gain [CI] | gain % | extrema (mean; >= 2) | "
+             + " | ".join(f"ceiling {PREDICTOR_LABELS[p]} [CI]" for p in shown) + " |", "|" + "---|" * (8 + len(shown))]
     for reward, row in summary["table"].items():
         if row is None:
-            lines.append(f"| {reward} | too few complete scenarios |" + " |" * 8)
+            lines.append(f"| {reward} | too few complete scenarios |" + " |" * (6 + len(shown)))
             continue
         extrema = (f"{row['interior_extrema_mean']:.1f}; {row['two_or_more_extrema']:.0%}"
                    if "interior_extrema_mean" in row else "—")
-        ceilings = [format_interval(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in PREDICTORS]
+        ceilings = [format_interval(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in shown]
         lines.append("| " + " | ".join([
             reward, "—" if row["mpc_reward"] is None else f"{row['mpc_reward']:.3f}",
             _arm_text(row["best_fixed"], action), f"{row['best_fixed_reward']:.3f}", f"{row['oracle_reward']:.3f}",
@@ -610,10 +632,19 @@ def controller_label(summary: dict) -> str:
     return base if named in (None, base) else f"{base} ({named})"
 
 
+def shown_predictors(summaries: list[dict]) -> list[str]:
+    """The :data:`PREDICTORS` whose ceiling some row of ``summaries`` holds (a landscape made before a
+    predictor existed has no column of it), in their order."""
+    held = {p for s in summaries for row in s["table"].values() if row for p in row.get("ceilings", {})}
+    return [p for p in PREDICTORS if p in held]
+
+
 def combined_table(summaries: list[dict]) -> str:
     """One markdown table of several landscapes' ``summary.json`` (controller x sampler x reward)."""
+    shown = shown_predictors(summaries)
     lines = ["| controller | sampler | action | features | N | reward | best fixed | best fixed - MPC [CI] | oracle gain [CI] "
-             "| gain % | >= 2 extrema | ceiling k-NN [CI] | ceiling forest [CI] | qualifies |", "|" + "---|" * 14]
+             "| gain % | >= 2 extrema | " + " | ".join(f"ceiling {PREDICTOR_LABELS[p]} [CI]" for p in shown) + " | qualifies |",
+             "|" + "---|" * (12 + len(shown))]
     for s in summaries:
         sampler = s["env_kwargs"].get("scenario_sampler")
         sampler = sampler if isinstance(sampler, str) else ("default" if sampler in (None, True) else "custom")
@@ -624,6 +655,7 @@ def combined_table(summaries: list[dict]) -> str:
             lines.append("| " + " | ".join([
                 controller_label(s), sampler, s["action"], feature_set(s), str(row["n"]), reward, _arm_text(row["best_fixed"], s["action"]),
                 format_interval(row["best_fixed_vs_mpc"], SIGNED), format_interval(row["oracle_gain"], SIGNED), f"{row['oracle_gain_pct']:.1f}", extrema,
-                *(format_interval(row["ceilings"][p]["share"], "{:.2f}") for p in PREDICTORS), "yes" if qualifies(row) else "no"]) + " |")
+                *(format_interval(row["ceilings"][p]["share"], "{:.2f}") if p in row["ceilings"] else "—" for p in shown),
+                "yes" if qualifies(row) else "no"]) + " |")
     return "\n".join(lines) + "\n"
 
