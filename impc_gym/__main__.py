@@ -23,7 +23,8 @@ def overview() -> str:
         *(f"  {env_id:40s} {cls.__name__}" for env_id, cls in ENV_IDS.items()),
         "  gymnasium.make_vec(<id>, num_envs=N): the native vector env (same-step autoreset)",
         "",
-        f"Agents: {', '.join(AGENT_NAMES)} (ppo and sac need the train extra: pip install 'impc-gym[train]')",
+        f"Agents: {', '.join(AGENT_NAMES)} (ppo, sac and contextual_gp need the train extra: "
+        "pip install 'impc-gym[train]')",
         "",
         "Commands:",
         "  impc-train --agent ucb --steps 300 --out runs/ucb       train an agent (impc-train --help)",

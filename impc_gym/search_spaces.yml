@@ -26,6 +26,9 @@ linear_gaussian:
   init_sigma: {type: float, low: 0.5, high: 4.0, log: true}
   batch_size: {type: int, low: 20, high: 200, log: true}
   temperature: {type: float, low: 0.1, high: 2.0, log: true}
+contextual_gp:
+  beta_scale: {type: float, low: 0.02, high: 2.0, log: true}
+  refit_every: {type: int, low: 10, high: 100, log: true}
 ppo:
   learning_rate: {type: float, low: 0.00003, high: 0.003, log: true}
   n_steps: {type: categorical, choices: [64, 128, 256]}

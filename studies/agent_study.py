@@ -6,16 +6,17 @@ then scored by ``evaluate.py --policy`` on 200 held-out scenarios.
     python studies/agent_study.py --controller nmpc paper_literal --reward flight_time
     python studies/agent_study.py --controller nmpc --sampler wide --reward settling_time --oracle-step 0.5
 
-For each setting, four agents, each with the package's default hyperparameters
+For each setting, five agents, each with the package's default hyperparameters
 (``impc_gym/hyperparams/``) and training seed 1, in ``runs/study/<controller>-<reward>/<agent>``:
 
 * ``linucb``: disjoint LinUCB on the scenario's features, 2000 flights;
 * ``linear_gaussian``: a linear-Gaussian policy on the same features by reward-weighted regression,
   2000 flights;
+* ``contextual_gp``: contextual GP-UCB over the same features and ``t_o``, 2000 flights;
 * ``ppo``: PPO choosing ``t_o`` once per flight, 3072 flights (two envs);
 * ``ppo_adaptive``: PPO re-choosing ``t_o`` every 0.25 s on ``FlightTimeAdaptive-v0``, 40,000 decisions.
 
-Then ``evaluate.py --policy`` (all four) on ``random:200`` of ``--seed 2026``'s test stream, against
+Then ``evaluate.py --policy`` (all five) on ``random:200`` of ``--seed 2026``'s test stream, against
 LQR, MPC, the NMPC, the fixed grid, the best fixed ``t_o`` of a 200-scenario tuning set, the oracle
 (0.25-s grid; ``--oracle-step 0.5`` for the NMPC, whose flights cost about five times the cascade's, the grid
 its landscape was measured on) and the full-information fits, into
@@ -46,6 +47,7 @@ from impc_gym.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
 AGENTS: dict[str, list[str]] = {
     "linucb": ["--agent", "linucb", "--steps", "2000"],
     "linear_gaussian": ["--agent", "linear_gaussian", "--steps", "2000"],
+    "contextual_gp": ["--agent", "contextual_gp", "--steps", "2000"],
     "ppo": ["--agent", "ppo", "--steps", "3072", "--n-envs", "2"],
     "ppo_adaptive": ["--agent", "ppo", "--env", "impc_gym/FlightTimeAdaptive-v0", "--steps", "40000", "--n-envs", "2",
                      "--checkpoint-every", "4000"],

@@ -94,7 +94,8 @@ def test_outputs_and_structure(setup):
         assert (out / name).is_file(), name
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
-    methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "contextual_gpr",
+               "oracle", "bound",
                *(f"impc@{t:g}" for t in GRID), *(f"{role}:tuned" for role in ROLES)}
     assert set(res["summary"]) == methods
     for i in range(3):
@@ -112,7 +113,7 @@ def test_outputs_and_structure(setup):
     # the ceilings are fitted on the full tuning sweep; their rows are the impc@T rows of their choice
     assert res["contextual_fit"]["n_fit"] == 2 and res["contextual_knn"] == {"n_fit": 2, "settings": {"k": 2}}
     rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
-    for name in ("contextual_fit", "contextual_knn"):
+    for name in ("contextual_fit", "contextual_knn", "contextual_gpr"):
         for i in range(3):
             fit = rows[(i, name)]
             assert fit["t_o"] in GRID and {**fit, "method": "x"} == {**rows[(i, f"impc@{fit['t_o']:g}")], "method": "x"}
@@ -262,7 +263,7 @@ def test_a_bad_env_config_names_the_field(tmp_path, text, named):
 def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     """Tuning scenarios: points at 2-8 m whose best t_o is 1 s when near and 5 s when far (a step in
     the distance feature, which a per-arm linear model can only approximate); the k-NN ceiling picks
-    1 s for near evaluation scenarios and 5 s for far ones."""
+    1 s for near evaluation scenarios and 5 s for far ones, and so does the GP regression's."""
 
     monkeypatch.setitem(contextual.CONTEXTUAL_KNN, "k", 5)
     rng = np.random.default_rng(0)
@@ -276,6 +277,7 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     test = [point(d) for d in (2.5, 3.5, 6.5, 7.5)]
     fits = contextual.contextual_fits(tune, tune_rewards, [1.0, 5.0], test)
     assert fits["contextual_knn"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
+    assert fits["contextual_gpr"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
     assert fits["contextual_knn"]["n_fit"] == 60 and fits["contextual_fit"]["n_fit"] == 60
     assert contextual.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
 

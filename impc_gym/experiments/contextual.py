@@ -8,6 +8,10 @@ tuning sweep (every fixed ``t_o`` flown on every tuning scenario).
 * ``contextual_knn``: the nonlinear counterpart, per evaluation scenario the fixed ``t_o`` with the best
   mean reward over its ``k`` nearest tuning scenarios (:data:`CONTEXTUAL_KNN`; Euclidean distance
   between observations standardised on the tuning set): a local average that needs no model class.
+* ``contextual_gpr``: Gaussian-process regression of the whole reward curve (each scenario's rewards
+  minus their mean, as the landscape's ceilings) on the observation, the landscape's ``gp``
+  predictor (:func:`impc_gym.experiments.landscape.fit_predictor`), its best predicted fixed ``t_o``
+  per evaluation scenario: the full-information counterpart of the ``contextual_gp`` agent.
 """
 
 from __future__ import annotations
@@ -17,17 +21,18 @@ import numpy as np
 from agents.bandits import LinUCB
 from agents.base import Standardizer
 from impc_gym.envs.flight_time import context_features
+from impc_gym.experiments.landscape import fit_predictor
 from impc_gym.scenarios import Scenario
 
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}
-CEILINGS = ("contextual_fit", "contextual_knn")
+CEILINGS = ("contextual_fit", "contextual_knn", "contextual_gpr")
 
 
 def contextual_fits(tune: list[dict], tune_rewards: list[dict], fixed: list[float],
                     scenarios: list[dict]) -> dict[str, dict]:
     """The full-information ceilings fitted on the tuning sweep (see the module docstring):
-    ``{"contextual_fit": ..., "contextual_knn": ...}``, each ``{"t_o": [per evaluation scenario],
+    ``{"contextual_fit": ..., "contextual_knn": ..., "contextual_gpr": ...}``, each ``{"t_o": [per evaluation scenario],
     "n_fit", "settings"}``; empty when fewer than two tuning scenarios have every fixed ``t_o`` flown.
 
     Args:
@@ -57,7 +62,10 @@ def contextual_fits(tune: list[dict], tune_rewards: list[dict], fixed: list[floa
     for q in z_test:
         nearest = np.argsort(np.linalg.norm(z - q, axis=1), kind="stable")[:k]
         knn.append(fixed[int(np.argmax(rewards[nearest].mean(axis=0)))])
+    gp = fit_predictor("gp", 0, obs, rewards - rewards.mean(axis=1, keepdims=True))
+    gpr = [fixed[int(i)] for i in np.argmax(np.asarray(gp.predict(test_obs)).reshape(len(scenarios), -1), axis=1)]
     n = len(complete)
     return {"contextual_fit": {"t_o": linear, "n_fit": n, "settings": dict(CONTEXTUAL_FIT)},
-            "contextual_knn": {"t_o": knn, "n_fit": n, "settings": {"k": k}}}
+            "contextual_knn": {"t_o": knn, "n_fit": n, "settings": {"k": k}},
+            "contextual_gpr": {"t_o": gpr, "n_fit": n, "settings": {"kernel": "ConstantKernel * Matern(2.5, ARD) + WhiteKernel"}}}
 

@@ -145,8 +145,8 @@ def markdown_table(summary: dict) -> str:
 
 TUNED_METHODS = tuple(f"{role}:{TUNED}" for role in ROLES)
 """The tuned protocol's baselines (:mod:`impc_gym.experiments.baselines`), flown on every evaluation scenario."""
-AGENT_TABLE_ROWS = ("linucb", "linear_gaussian", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit", "best_fixed",
-                    "oracle", "mpc", "lqr", "nmpc", *TUNED_METHODS)
+AGENT_TABLE_ROWS = ("linucb", "linear_gaussian", "contextual_gp", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit",
+                    "contextual_gpr", "best_fixed", "oracle", "mpc", "lqr", "nmpc", *TUNED_METHODS)
 """The rows of :func:`agent_table`: the agent study's run folders (``policy:<name>`` rows), the
 full-information fits, the fixed rivals and the baselines of both protocols, each shown when the
 evaluation has it."""

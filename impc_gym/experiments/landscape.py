@@ -262,6 +262,22 @@ def make_predictor(name: str, seed: int, n_fit: int, n_features: int):
     raise ValueError(f"predictor must be one of {list(PREDICTORS)}, got {name!r}")
 
 
+def fit_predictor(name: str, seed: int, features: np.ndarray, targets: np.ndarray):
+    """:func:`make_predictor` ``name`` fitted on ``features`` ``(n, d)`` -> ``targets`` ``(n, arms)``.
+
+    Args:
+        name: one of :data:`PREDICTORS`.
+        seed: of the forest.
+        features: the scenarios' features.
+        targets: their reward curves.
+    """
+    model = make_predictor(name, seed, features.shape[0], features.shape[1])
+    with warnings.catch_warnings():
+        # a GP length scale at its bound (a feature without influence) is an answer, not a failure
+        warnings.filterwarnings("ignore", message=".*close to the specified (upper|lower) bound.*")
+        return model.fit(features, targets)
+
+
 def cross_fitted_choices(features: np.ndarray, rewards: np.ndarray, predictor: str,
                          seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``(chosen arm, best fixed arm)`` per scenario, each fitted on the other half of a seeded
@@ -276,11 +292,7 @@ def cross_fitted_choices(features: np.ndarray, rewards: np.ndarray, predictor: s
     for fit, held in (halves, halves[::-1]):
         fixed[held] = int(np.argmax(rewards[fit].mean(axis=0)))
         centred = rewards[fit] - rewards[fit].mean(axis=1, keepdims=True)
-        model = make_predictor(predictor, seed, fit.size, features.shape[1])
-        with warnings.catch_warnings():
-            # a GP length scale at its bound (a feature without influence) is an answer, not a failure
-            warnings.filterwarnings("ignore", message=".*close to the specified (upper|lower) bound.*")
-            model.fit(features[fit], centred)
+        model = fit_predictor(predictor, seed, features[fit], centred)
         chosen[held] = np.argmax(np.asarray(model.predict(features[held])).reshape(held.size, -1), axis=1)
     return chosen, fixed
 

@@ -28,6 +28,9 @@
   scenarios (Euclidean distance between observations standardised on the
   tuning set). A local average that needs no model class: it finds any structure that is smooth in
   the features, given enough tuning scenarios;
+* ``contextual_gpr`` (random tuning sets only): Gaussian-process regression of the reward curves on
+  the same sweep (:mod:`impc_gym.experiments.contextual`), the full-information counterpart of the
+  ``contextual_gp`` agent;
 * ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
   grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
   the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
@@ -411,7 +414,8 @@ def results_markdown(plan: EvaluationPlan, options: EvaluationOptions, result: d
                 for role, b in budgets.items()) + ".", "",
             f"Tuning-set mean reward per fixed t_o: {', '.join(f'{k}: {v:.3f}' for k, v in tune_means.items())}.", "",
             *([f"contextual_fit: LinUCB's per-arm ridge model ({fits['contextual_fit']['settings']}); contextual_knn: "
-               f"the best fixed t_o over the {fits['contextual_knn']['settings']['k']} nearest tuning scenarios; both "
+               f"the best fixed t_o over the {fits['contextual_knn']['settings']['k']} nearest tuning scenarios; "
+               "contextual_gpr: GP regression of the reward curves; all "
                f"fitted with full information on {fits['contextual_fit']['n_fit']} tuning scenarios x "
                f"{len(plan.fixed)} fixed t_o = {fits['contextual_fit']['n_fit'] * len(plan.fixed)} flights.", ""]
               if fits else []),
