@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from impc_gym import seeding
 from impc_gym.cli import train
@@ -328,6 +330,25 @@ def test_intervals_are_scipys_paired_bca_bootstrap():
     assert share["lo"] < share["mean"] < share["hi"]
     # a policy that always flies the best fixed t_o: no resample moves its share off 0
     assert stats.gain_share(best, best, best + x + 0.2) == {"mean": 0.0, "lo": 0.0, "hi": 0.0, "n": 120}
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 2000), data=st.data())
+def test_rates_have_wilson_intervals_that_bound_a_rate_a_bootstrap_would_call_zero(n, data):
+    k = data.draw(st.integers(0, n))
+    r = stats.rate_interval(k, n)
+    z2 = 1.959963984540054 ** 2
+    centre, half = (k + z2 / 2) / (n + z2), np.sqrt(z2) / (n + z2) * np.sqrt(k * (n - k) / n + z2 / 4)
+    assert (r["lo"], r["hi"]) == pytest.approx((centre - half, centre + half), abs=1e-12)  # Wilson's score interval
+    assert r["lo"] <= k / n <= r["hi"] and (k > 0 or r["hi"] > 0)  # 0 of n still bounds the rate above 0
+    assert stats.count_of({"mean": k / n, "n": n}, "x") == k
+    assert stats.format_rate(k, n).startswith(f"{k}/{n} (")
+
+
+def test_a_mean_that_is_no_count_is_refused_naming_it():
+    with pytest.raises(ValueError, match="tuned lqr crash_rate: mean 0.0123 of n = 200 is not a count"):
+        stats.format_rate_stat({"mean": 0.0123, "n": 200}, "tuned lqr crash_rate")
+    assert stats.format_rate(0, 200) == "0/200 (0.0 % [0.0, 1.9])" and stats.format_rate(0, 0) == "—"
 
 
 def test_train_seeds_are_seed_sequence_children():
