@@ -119,9 +119,6 @@ class ContextualGP(EpisodicAgent):
     def _targets(self) -> np.ndarray:
         return self.returns if self.reward_floor is None else np.maximum(self.returns, self.reward_floor)
 
-    def _kernel(self, params: dict | None, d: int):
-        return gp_kernel(d, params)
-
     def _refit_hyperparams(self) -> None:
         """Maximum marginal likelihood on the latest ``max_fit_points`` pulls from two starts, the last
         fit and the prior's defaults, keeping the likelier: started only from the last fit, a fit on
@@ -132,7 +129,7 @@ class ContextualGP(EpisodicAgent):
         starts = [None] if self.kernel_params is None else [self.kernel_params, None]
         best = None
         for start in starts:
-            gp = GaussianProcessRegressor(self._kernel(start, x.shape[1]), normalize_y=True, n_restarts_optimizer=0)
+            gp = GaussianProcessRegressor(gp_kernel(x.shape[1], start), normalize_y=True, n_restarts_optimizer=0)
             with warnings.catch_warnings():
                 # a length scale at its bound (an input without influence) is an answer, not a failure
                 warnings.simplefilter("ignore", ConvergenceWarning)
@@ -151,7 +148,7 @@ class ContextualGP(EpisodicAgent):
             return
         GaussianProcessRegressor, *_ = _sklearn()
         x = self.inputs(self.contexts, self.t_os)
-        self._model = GaussianProcessRegressor(self._kernel(self.kernel_params, x.shape[1]), optimizer=None,
+        self._model = GaussianProcessRegressor(gp_kernel(x.shape[1], self.kernel_params), optimizer=None,
                                                normalize_y=True).fit(x, self._targets())
 
     def _posterior(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,9 +184,6 @@ class ContextualGP(EpisodicAgent):
         if self._model is None:
             return np.full(obs.shape[0], 0.5 * (self.action_map.low + self.action_map.high))
         return self.t_o_grid[np.argmax(self._posterior(obs)[0], axis=1)]
-
-    def _sample(self, obs):
-        return np.array([self._explore(o)[0] for o in obs])
 
     def _get_state(self):
         return {"standardizer": self.std.to_dict(), "contexts": self.contexts, "t_os": self.t_os,
