@@ -333,12 +333,14 @@ def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_pat
 
 def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_intervals():
     """The agent study's table: an agent's ``policy:`` row and the fixed rivals, in the table's order,
-    a method the evaluation lacks left out, the best fixed row naming its ``t_o``."""
+    a method the evaluation lacks left out, the best fixed row naming its ``t_o``, crashes as a count
+    with the rate's Wilson interval."""
     def stat(mean):
         return {"mean": mean, "lo": mean - 0.1, "hi": mean + 0.1}
 
     summary = {
-        "policy:linucb": {"reward": stat(-2.3), "success_rate": stat(0.99), "diff_vs_best_fixed": stat(-0.02),
+        "policy:linucb": {"reward": stat(-2.3), "success_rate": stat(0.99), "crash_rate": {"mean": 0.005, "n": 200},
+                          "diff_vs_best_fixed": stat(-0.02),
                           "diff_vs_mpc": stat(0.01), "oracle_gain_share": stat(0.25)},
         "best_fixed": {"reward": stat(-2.28), "success_rate": stat(1.0), "diff_vs_best_fixed": None,
                        "diff_vs_mpc": stat(0.03)},
@@ -347,9 +349,9 @@ def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_inte
     table = evaluation_report.agent_table({"tuned-pursuit": {"summary": summary, "tuning": {"best_fixed_t_o": 1.5}}})
     rows = table.splitlines()[2:]
     assert [row.split(" | ")[1] for row in rows] == ["linucb", "best_fixed (`t_o = 1.5`)", "mpc"]
-    assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | -0.02 [-0.12, +0.08] "
+    assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | 1/200 (0.5 % [0.1, 2.8]) | -0.02 [-0.12, +0.08] "
                        "| +0.01 [-0.09, +0.11] | 25% [15%, 35%] |")
-    assert rows[1].endswith("| 100 % | — | +0.03 [-0.07, +0.13] | — |")
+    assert rows[1].endswith("| 100 % | — | — | +0.03 [-0.07, +0.13] | — |")
 
 
 def test_the_agent_verdict_credits_an_agent_only_with_half_of_a_supported_ceiling():
