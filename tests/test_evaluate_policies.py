@@ -95,7 +95,8 @@ def test_outputs_and_structure(setup):
         assert (out / name).is_file(), name
     assert res["n_scenarios"] == 3 and len(res["scenarios"]) == 3
     assert res["oracle_grid"][0] == 0.5 and set(GRID) <= set(res["oracle_grid"])
-    methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "oracle", "bound",
+    methods = {"policy:ucb-tiny", "lqr", "mpc", "nmpc", "best_fixed", "contextual_fit", "contextual_knn", "contextual_gpr",
+               "oracle", "bound",
                *(f"impc@{t:g}" for t in GRID), *(f"{role}:tuned" for role in ROLES)}
     assert set(res["summary"]) == methods
     for i in range(3):
@@ -113,7 +114,7 @@ def test_outputs_and_structure(setup):
     # the ceilings are fitted on the full tuning sweep; their rows are the impc@T rows of their choice
     assert res["contextual_fit"]["n_fit"] == 2 and res["contextual_knn"] == {"n_fit": 2, "settings": {"k": 2}}
     rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
-    for name in ("contextual_fit", "contextual_knn"):
+    for name in ("contextual_fit", "contextual_knn", "contextual_gpr"):
         for i in range(3):
             fit = rows[(i, name)]
             assert fit["t_o"] in GRID and {**fit, "method": "x"} == {**rows[(i, f"impc@{fit['t_o']:g}")], "method": "x"}
@@ -263,7 +264,7 @@ def test_a_bad_env_config_names_the_field(tmp_path, text, named):
 def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     """Tuning scenarios: points at 2-8 m whose best t_o is 1 s when near and 5 s when far (a step in
     the distance feature, which a per-arm linear model can only approximate); the k-NN ceiling picks
-    1 s for near evaluation scenarios and 5 s for far ones."""
+    1 s for near evaluation scenarios and 5 s for far ones, and so does the GP regression's."""
 
     monkeypatch.setitem(contextual.CONTEXTUAL_KNN, "k", 5)
     rng = np.random.default_rng(0)
@@ -277,6 +278,7 @@ def test_the_nearest_neighbour_ceiling_follows_a_planted_structure(monkeypatch):
     test = [point(d) for d in (2.5, 3.5, 6.5, 7.5)]
     fits = contextual.contextual_fits(tune, tune_rewards, [1.0, 5.0], test)
     assert fits["contextual_knn"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
+    assert fits["contextual_gpr"]["t_o"] == [1.0, 1.0, 5.0, 5.0]
     assert fits["contextual_knn"]["n_fit"] == 60 and fits["contextual_fit"]["n_fit"] == 60
     assert contextual.contextual_fits(tune[:1], tune_rewards[:1], [1.0, 5.0], test) == {}
 
@@ -332,12 +334,14 @@ def test_a_journalled_task_with_a_failed_flight_is_flown_again_on_resume(tmp_pat
 
 def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_intervals():
     """The agent study's table: an agent's ``policy:`` row and the fixed rivals, in the table's order,
-    a method the evaluation lacks left out, the best fixed row naming its ``t_o``."""
+    a method the evaluation lacks left out, the best fixed row naming its ``t_o``, crashes as a count
+    with the rate's Wilson interval."""
     def stat(mean):
         return {"mean": mean, "lo": mean - 0.1, "hi": mean + 0.1}
 
     summary = {
-        "policy:linucb": {"reward": stat(-2.3), "success_rate": stat(0.99), "diff_vs_best_fixed": stat(-0.02),
+        "policy:linucb": {"reward": stat(-2.3), "success_rate": stat(0.99), "crash_rate": {"mean": 0.005, "n": 200},
+                          "diff_vs_best_fixed": stat(-0.02),
                           "diff_vs_mpc": stat(0.01), "oracle_gain_share": stat(0.25)},
         "best_fixed": {"reward": stat(-2.28), "success_rate": stat(1.0), "diff_vs_best_fixed": None,
                        "diff_vs_mpc": stat(0.03)},
@@ -346,9 +350,9 @@ def test_the_agent_table_shows_each_method_the_evaluation_has_once_with_its_inte
     table = evaluation_report.agent_table({"tuned-pursuit": {"summary": summary, "tuning": {"best_fixed_t_o": 1.5}}})
     rows = table.splitlines()[2:]
     assert [row.split(" | ")[1] for row in rows] == ["linucb", "best_fixed (`t_o = 1.5`)", "mpc"]
-    assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | -0.02 [-0.12, +0.08] "
+    assert rows[0] == ("| tuned-pursuit | linucb | -2.30 [-2.40, -2.20] | 99 % | 1/200 (0.5 % [0.1, 2.8]) | -0.02 [-0.12, +0.08] "
                        "| +0.01 [-0.09, +0.11] | 25% [15%, 35%] |")
-    assert rows[1].endswith("| 100 % | — | +0.03 [-0.07, +0.13] | — |")
+    assert rows[1].endswith("| 100 % | — | — | +0.03 [-0.07, +0.13] | — |")
 
 
 def test_the_agent_verdict_credits_an_agent_only_with_half_of_a_supported_ceiling():
