@@ -37,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import ctypes
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -48,7 +49,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -127,7 +127,7 @@ def engine_fingerprint() -> str:
     return hashlib.sha256(f"{ca.__version__}|{' '.join(cflags())}|{_source_fingerprint()}".encode()).hexdigest()[:16]
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class CompileEvent:
     """What :func:`on_compile` listeners hear: a compile of ``name`` starting (``seconds`` is None)
     or finished (``seconds`` its wall time, ``ok`` whether it produced a library)."""
@@ -427,11 +427,20 @@ def _compile(fn: ca.Function, library: Path, cc: str, description: str) -> bool:
 
 
 @contextlib.contextmanager
-def _locked(library: Path) -> Iterator[None]:
-    """Exclusive hold on ``library`` among processes sharing the cache (released at exit or death)."""
+def _locked(library: Path, name: str, label: str) -> Iterator[None]:
+    """Exclusive hold on ``library`` among processes sharing the cache (released at exit or death);
+    a wait for another process's compile is said on stderr and heard by :func:`on_compile`'s listeners."""
     lock_path = library.with_suffix(".lock")
     with open(lock_path, "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"impc_gym: waiting for another process compiling {label}", file=sys.stderr, flush=True)
+            waiting = CompileEvent(name, f"{label} (another process)")
+            _announce(waiting)
+            start = time.perf_counter()
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            _announce(dataclasses.replace(waiting, seconds=time.perf_counter() - start))
         try:
             yield
         finally:
@@ -480,11 +489,11 @@ def compiled(build: ca.Function | Callable[[], ca.Function], key: object = None,
     directory.mkdir(parents=True, exist_ok=True)
     library = directory / f"{name}_{digest}.so"
     if not _valid(library):
-        with _locked(library):
+        label = description or name
+        with _locked(library, name, label):
             if not _valid(library):
                 if fn is None:
                     fn = build() if not isinstance(build, ca.Function) else build
-                label = description or name
                 _announce(CompileEvent(name, label))
                 start = time.perf_counter()
                 ok = _compile(fn, library, cc, label)

@@ -67,8 +67,9 @@ def test_two_processes_on_an_empty_cache_compile_once(tmp_path):
     for stdout, _ in outputs:
         value, was_compiled = stdout.split()
         assert float(value) == pytest.approx(expected(), rel=1e-14) and was_compiled == "True"
-    # Exactly one process said it compiles; the other waited and loaded.
-    assert sum("compiling a probe" in stderr for _, stderr in outputs) == 1
+    # Exactly one process said it compiles; the other said it waits for it (or came after it), and loaded.
+    assert sum("impc_gym: compiling a probe" in stderr for _, stderr in outputs) == 1
+    assert sum("waiting for another process compiling a probe" in stderr for _, stderr in outputs) <= 1
 
 
 def test_a_compile_killed_by_sigkill_leaves_the_cache_usable(tmp_path):

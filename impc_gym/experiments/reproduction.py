@@ -222,16 +222,18 @@ def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     return header, lines + [theirs]
 
 
-def structures_flown(presets: list[str]) -> list:
-    """Builders of one controller per compiled structure the reproduction flies, in its order: the
-    presets' controllers, then both protocols' baselines."""
-    full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
-    builders = [lambda name=name, preset=preset: make_controller(full_state.get(name, name) if preset == FULL_STATE
-                                                                else name, settings=_settings(preset))
-                for preset in presets for name in ("lqr", "mpc") if not (preset == FULL_STATE and name == "lqr")]
-    builders += [lambda baseline=baseline: make_controller(baseline.controller, settings=baseline.settings)
-                 for members in baselines.PROTOCOLS.values() for baseline in members.values()]
-    return builders
+def structures_flown(presets: list[str]) -> list[tuple[str, MPCSettings | NMPCSettings]]:
+    """One ``(make_controller name, settings)`` per compiled structure the reproduction flies, in its
+    order: the presets' controllers, then both protocols' baselines."""
+    flown = [("nmpc", _settings(preset)) if preset == FULL_STATE else (name, _settings(preset))
+             for preset in presets for name in ("lqr", "mpc") if not (preset == FULL_STATE and name == "lqr")]
+    flown += [(baseline.controller, baseline.settings) for members in baselines.PROTOCOLS.values()
+              for baseline in members.values()]
+    unique = []
+    for name, settings in flown:
+        if (name, settings) not in unique:
+            unique.append((name, settings))
+    return unique
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:

@@ -1,37 +1,46 @@
-"""Compiling the structures a command will fly while it flies: one background thread per core that is
-free, each preparing controllers (:meth:`~impc_gym.controllers.base.Controller.prepare`) in the order
-the command will need them.
+"""Compiling the structures a command will fly while it flies: background processes that build the
+controllers of those structures (:meth:`~impc_gym.controllers.base.Controller.prepare`) in the order
+the command will need them, each compiling what the shared cache does not hold yet.
 
 Why: a cold cache compiles a library per structure (tens of seconds each for the cascade's outer
 step), and a command that flies its structures one after another on one core would wait for each in
-turn. The compiler runs as a separate process, so a thread waiting for it leaves the interpreter to
-the flights; processes that share the cache wait for each other's compiles instead of repeating them
-(:func:`impc_gym.codegen.compiled`), and so does the command itself when it reaches a structure that
-is still compiling.
+turn. Processes, not threads: a controller's compiled functions share their buffers within a
+process, and CasADi's symbolic layer is not safe to share between threads. Processes that share the
+cache wait for each other's compiles instead of repeating them (:func:`impc_gym.codegen.compiled`),
+so the command, when it reaches a structure still compiling, waits for it and loads it.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+from collections.abc import Iterator, Sequence
+from typing import Any
 
-from impc_gym.controllers import Controller
+from impc_gym.controllers import make_controller
+
+
+def _prepare(controllers: list[tuple[str, Any]]) -> None:
+    for name, settings in controllers:
+        make_controller(name, settings=settings).prepare()
 
 
 @contextlib.contextmanager
-def compiled_ahead(builders: Sequence[Callable[[], Controller]], threads: int = 2) -> Iterator[None]:
-    """Within it, ``builders``' controllers are built and prepared on ``threads`` background threads.
+def compiled_ahead(controllers: Sequence[tuple[str, Any]], processes: int = 2) -> Iterator[None]:
+    """Within it, ``controllers`` (``(make_controller name, settings)`` pairs, in the order the command
+    flies them) are built and prepared by ``processes`` background processes.
 
     Args:
-        builders: callables that build one controller each, in the order the command flies them.
-        threads: background threads (each compiles one library at a time).
+        controllers: the controllers whose structures the command will fly.
+        processes: background processes (each compiles one library at a time); 0 compiles nothing ahead.
     """
-    pool = ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="impc-compile")
-    futures = [pool.submit(lambda build=build: build().prepare()) for build in builders]
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter: no state of this one is shared
+    workers = [context.Process(target=_prepare, args=(list(controllers[i::processes]),), daemon=True)
+               for i in range(min(processes, len(controllers)))]
+    for worker in workers:
+        worker.start()
     try:
         yield
     finally:
-        pool.shutdown(wait=True)
-        for future in futures:
-            future.result()  # a bug in a build is raised, not lost (a failed compile falls back by itself)
+        for worker in workers:
+            worker.join()  # a compile it left half-done is the command's to redo: nothing is lost
