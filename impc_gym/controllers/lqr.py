@@ -97,7 +97,10 @@ class LQRController(Controller):
         self.k_att = [double_integrator_lqr(torque_per_unit[i] / p.inertia[i], 0.0, weights[i], s.attitude_r / unit**2, dt)
                       for i in range(3)]
         self.problems = CascadeProblems(params, s)
-        self._mixer = compiled(self.problems.saturating_mixer, key=(params, s.structure), name="saturating_mixer",
+        # The mixer reads the plant and these three fields only (CascadeProblems.collective_bounds and
+        # differential_box): every cascade structure with the same three shares it.
+        mixer_key = (params, s.attitude_reserve, s.yaw_share, s.yaw_authority)
+        self._mixer = compiled(self.problems.saturating_mixer, key=mixer_key, name="saturating_mixer",
                                description="the LQR's saturating mixer")
         self._torque_ff = compiled(lambda: differential_feedforward(params), key=params, name="differential_feedforward",
                                    description="the LQR's torque feed-forward")

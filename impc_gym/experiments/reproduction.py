@@ -233,7 +233,10 @@ def structures_flown(presets: list[str]) -> list[tuple[str, MPCSettings | NMPCSe
     for name, settings in flown:
         if (name, settings) not in unique:
             unique.append((name, settings))
-    return unique
+    # The cascades' outer steps first (the largest compiles, one to each process), the NMPCs', then
+    # the LQRs' small functions, which the flights reach soonest and compile in moments.
+    order = {"mpc": 0, "impc": 0, "nmpc": 1, "nmpc-impc": 1, "lqr": 2}
+    return sorted(unique, key=lambda pair: order[pair[0]])
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
