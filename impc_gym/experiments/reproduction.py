@@ -233,10 +233,16 @@ def structures_flown(presets: list[str]) -> list[tuple[str, MPCSettings | NMPCSe
     for name, settings in flown:
         if (name, settings) not in unique:
             unique.append((name, settings))
-    # The cascades' outer steps first (the largest compiles, one to each process), the NMPCs', then
-    # the LQRs' small functions, which the flights reach soonest and compile in moments.
+    # The largest compiles first (the cascades' outer steps, by the size of the outer problems, one to
+    # each process), the NMPCs' next, the LQRs' small functions last (a flight compiles them in moments).
     order = {"mpc": 0, "impc": 0, "nmpc": 1, "nmpc-impc": 1, "lqr": 2}
-    return sorted(unique, key=lambda pair: order[pair[0]])
+    return sorted(unique, key=lambda pair: (order[pair[0]], -compile_size(pair[1])))
+
+
+def compile_size(settings: MPCSettings | NMPCSettings) -> int:
+    """How large a structure's compiled outer step is, roughly: the outer problems' decisions times
+    their horizon (what the position problem's Gauss-Newton model grows with)."""
+    return settings.horizon * getattr(settings, "control_horizon", settings.horizon)
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
@@ -533,12 +539,16 @@ def fly_presets(scenario: Scenario, presets: list[str], runs: list[tuple], sweep
         plant's parameters.
     """
     full_state = {"mpc": "nmpc", "impc": "nmpc-impc"}
-    rows: list[dict] = []
+    rows_of: dict[str, list[dict]] = {}
     logs: dict = {}
     sweep: dict[str, dict] = {}
     params = None
-    for preset in presets:
+    # Flown smallest structure first (the full-state NMPC last), so that on a cold cache the flights
+    # of a quickly compiled structure run while the larger ones compile ahead; the rows keep the
+    # presets' order.
+    for preset in sorted(presets, key=lambda p: (p == FULL_STATE, compile_size(_settings(p)))):
         settings = _settings(preset)
+        rows = rows_of.setdefault(preset, [])
         for name, t_o in runs:
             bar.set_postfix_str(f"{preset} {name}" if t_o is None else f"{preset} {name} t_o={_t_o_key(t_o)}")
             if preset == FULL_STATE and name == "lqr":
@@ -562,7 +572,7 @@ def fly_presets(scenario: Scenario, presets: list[str], runs: list[tuple], sweep
                 curve[key].append(row[key])
             bar.update()
         sweep[preset] = curve
-    return rows, logs, sweep, params
+    return [row for preset in presets for row in rows_of[preset]], logs, {p: sweep[p] for p in presets}, params
 
 
 def solve_bounds(scenario: Scenario, params: QuadrotorParams, intervals: int, bar) -> dict[str, BoundResult]:
