@@ -409,7 +409,7 @@ def test_runtime_weights_reach_the_compiled_steps():
     scenario = as_scenario({**paper_scenario().to_dict(), "duration": 1.5})
     base = run_flight(scenario, make_controller("mpc", settings=settings_from("damped"))).inputs
     builds = CascadeMPC.builds
-    for change in ({"max_tilt": 0.5}, {"r": 0.2}, {"yaw_weight": 3.0}, {"q": 4.0}, {"outer_iterations": 1}):
+    for change in ({"attitude_r": 0.5}, {"r": 0.2}, {"yaw_weight": 3.0}, {"q": 4.0}, {"outer_iterations": 1}):
         other = run_flight(scenario, make_controller("mpc", settings=settings_from("damped", **change))).inputs
         assert not np.array_equal(base, other), change
     assert CascadeMPC.builds == builds  # one structure, no new step built

@@ -25,7 +25,7 @@ LAYERS = (
     ("impc_gym.envs", "=impc_gym"),
     ("agents",),
     ("impc_gym.experiments",),
-    ("impc_gym.cli", "impc_gym.__main__"),
+    ("impc_gym.cli", "impc_gym.__main__", "impc_gym.zoo"),
 )
 HEAVY = {"torch", "stable_baselines3", "sb3_contrib", "rl_zoo3", "ray", "optuna", "sklearn"}
 

@@ -54,8 +54,8 @@ def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, mo
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
     pool, on_ray = (json.loads((tmp_path / name / "results.json").read_text()) for name in ("pool", "ray"))
     assert on_ray["flight_store"]["hits"] + on_ray["flight_store"]["flown"] > 0 and pool["flight_store"] is None
-    # lqr, mpc, nmpc, the five tuned baselines, 3 fixed, best fixed, 2 ceilings, oracle per scenario
-    assert len(pool["rows"]) == 3 * 15
+    # lqr, mpc, nmpc, the five tuned baselines, 3 fixed, best fixed, 3 ceilings, oracle per scenario
+    assert len(pool["rows"]) == 3 * 16
     assert on_ray["rows"] == pool["rows"]
     assert on_ray["oracle_rewards"] == pool["oracle_rewards"] and on_ray["tuning"] == pool["tuning"]
     assert "Ray" in on_ray["backend"] and pool["backend"] == "this process"
