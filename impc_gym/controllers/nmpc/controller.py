@@ -276,8 +276,9 @@ class NMPController(EstimatingIMPC):
         return LINE_SEARCH[-1]
 
     def prepare(self) -> None:
+        # The model and cost every step calls; the set-up alone and the project's QP are built on
+        # first use only (a step whose QP stopped at its cap, one DAQP did not solve).
         self._functions()
-        self._setup()
 
     def _setup(self) -> NumericFunction:
         if "setup" not in self._own:
