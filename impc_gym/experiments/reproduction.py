@@ -223,20 +223,26 @@ def table_ii(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 def structures_flown(presets: list[str]) -> list[tuple[str, MPCSettings | NMPCSettings]]:
-    """One ``(make_controller name, settings)`` per compiled structure the reproduction flies, in its
-    order: the presets' controllers, then both protocols' baselines."""
-    flown = [("nmpc", _settings(preset)) if preset == FULL_STATE else (name, _settings(preset))
-             for preset in presets for name in ("lqr", "mpc") if not (preset == FULL_STATE and name == "lqr")]
+    """One ``(make_controller name, settings)`` per compiled structure the reproduction flies, in the
+    order its flights reach them (:func:`flight_order`), but for the first preset's (which the
+    command compiles itself while the others compile ahead): the presets' MPCs, then both
+    protocols' baselines. The LQRs' few small functions are left to the flights."""
+    flown = [("nmpc" if preset == FULL_STATE else "mpc", _settings(preset)) for preset in flight_order(presets)[1:]]
     flown += [(baseline.controller, baseline.settings) for members in baselines.PROTOCOLS.values()
-              for baseline in members.values()]
-    unique = []
+              for baseline in members.values() if baseline.controller != "lqr"]
+    unique, structures = [], set()
     for name, settings in flown:
-        if (name, settings) not in unique:
+        if settings.structure not in structures:
+            structures.add(settings.structure)
             unique.append((name, settings))
-    # The largest compiles first (the cascades' outer steps, by the size of the outer problems, one to
-    # each process), the NMPCs' next, the LQRs' small functions last (a flight compiles them in moments).
-    order = {"mpc": 0, "impc": 0, "nmpc": 1, "nmpc-impc": 1, "lqr": 2}
-    return sorted(unique, key=lambda pair: (order[pair[0]], -compile_size(pair[1])))
+    return unique
+
+
+def flight_order(presets: list[str]) -> list[str]:
+    """The order the reproduction flies ``presets`` in: smallest structure first, the full-state NMPC
+    last, so that on a cold cache the flights of a quickly compiled structure run while the larger
+    ones compile ahead (the rows keep the presets' order)."""
+    return sorted(presets, key=lambda preset: (preset == FULL_STATE, compile_size(_settings(preset))))
 
 
 def compile_size(settings: MPCSettings | NMPCSettings) -> int:
@@ -543,10 +549,7 @@ def fly_presets(scenario: Scenario, presets: list[str], runs: list[tuple], sweep
     logs: dict = {}
     sweep: dict[str, dict] = {}
     params = None
-    # Flown smallest structure first (the full-state NMPC last), so that on a cold cache the flights
-    # of a quickly compiled structure run while the larger ones compile ahead; the rows keep the
-    # presets' order.
-    for preset in sorted(presets, key=lambda p: (p == FULL_STATE, compile_size(_settings(p)))):
+    for preset in flight_order(presets):
         settings = _settings(preset)
         rows = rows_of.setdefault(preset, [])
         for name, t_o in runs:
