@@ -233,7 +233,8 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     t0 = time.time()
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", str(venv)], cwd=tmp_path)
-    run([str(venv / "bin" / "pip"), "install", "--quiet", str(ROOT)], cwd=tmp_path, timeout=900)
+    # --no-compile: the few modules the commands import are compiled as they are
+    run([str(venv / "bin" / "pip"), "install", "--quiet", "--no-compile", str(ROOT)], cwd=tmp_path, timeout=900)
     installed = time.time() - t0
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
