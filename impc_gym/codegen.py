@@ -454,6 +454,11 @@ def _load(path: Path) -> ctypes.CDLL:
     return _LIBRARIES[key]
 
 
+def _function_of(build: ca.Function | Callable[[], ca.Function]) -> ca.Function:
+    """The CasADi function ``build`` is, or builds."""
+    return build if isinstance(build, ca.Function) else build()
+
+
 def compiled(build: ca.Function | Callable[[], ca.Function], key: object = None, name: str | None = None,
              description: str | None = None) -> NumericFunction:
     """``build``'s function compiled to C and loaded (or evaluated by the CasADi VM without a compiler).
@@ -474,11 +479,11 @@ def compiled(build: ca.Function | Callable[[], ca.Function], key: object = None,
         raise ValueError("compiled: a key needs the function's name")
     cc = _compiler()
     if cc is None:
-        fn = build() if callable(build) and not isinstance(build, ca.Function) else build
+        fn = _function_of(build)
         return NumericFunction(fn.name(), None, fn)
     fn = None
     if key is None:
-        fn = build() if not isinstance(build, ca.Function) else build
+        fn = _function_of(build)
         name = fn.name()
         digest = hashlib.sha256(_generate_source(fn) + engine_fingerprint().encode()).hexdigest()[:20]
     else:
@@ -493,7 +498,7 @@ def compiled(build: ca.Function | Callable[[], ca.Function], key: object = None,
         with _locked(library, name, label):
             if not _valid(library):
                 if fn is None:
-                    fn = build() if not isinstance(build, ca.Function) else build
+                    fn = _function_of(build)
                 _announce(CompileEvent(name, label))
                 start = time.perf_counter()
                 ok = _compile(fn, library, cc, label)

@@ -130,7 +130,8 @@ def fly_recorded(scenario: dict, name: str, settings, t_o: float | None, config:
     flight = controller_flight(name, settings, t_o, config)
 
     def fly() -> dict:
-        batched = _BATCHED.pop((scenario_sha256(scenario), canonical_json(flight)), None)
+        # Only a task that flew some flights together hashes its scenario here.
+        batched = _BATCHED.pop((scenario_sha256(scenario), canonical_json(flight)), None) if _BATCHED else None
         if batched is not None:
             return batched
         controller = _controller(name, settings)
