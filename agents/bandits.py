@@ -29,7 +29,7 @@ from abc import abstractmethod
 import numpy as np
 
 from agents.base import EpisodicAgent, Standardizer, check_int, check_number, state_array
-from impc_gym.schedule import DEFAULT_T_O_GRID
+from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.utils.files import quoted
 
 

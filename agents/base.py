@@ -30,7 +30,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from impc_gym.schedule import T_O_RANGE
+from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.utils.files import atomic_write_text, quoted, read_json
 
 FORMAT = "impc_gym.agents"

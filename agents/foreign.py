@@ -56,8 +56,8 @@ from agents import load_agent
 from agents.base import ActionMap
 from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
+from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.envs.base import ENV_CONFIG_KEYS, NORMALIZED_IDS, check_env_config, plain_env_id
-from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.files import BoundedLoader, quoted, read_mapping
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")

@@ -37,9 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import MPCSettings, flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
+from impc_gym.core.scenarios import Scenario, paper_scenario  # noqa: E402
 from impc_gym.experiments.baselines import PROTOCOLS  # noqa: E402
-from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
-from impc_gym.simulation import run_flight  # noqa: E402
+from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 
 def five_second_paper() -> Scenario:

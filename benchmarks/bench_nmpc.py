@@ -40,9 +40,9 @@ from bench import five_second_paper, flight_ms, flight_times_ms, step_us  # noqa
 
 from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC  # noqa: E402
+from impc_gym.core.scenarios import paper_scenario  # noqa: E402
 from impc_gym.experiments.baselines import PROTOCOLS  # noqa: E402
-from impc_gym.scenarios import paper_scenario  # noqa: E402
-from impc_gym.simulation import run_flight  # noqa: E402
+from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 
 def main(argv=None) -> dict:

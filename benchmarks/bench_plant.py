@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 try:
-    from impc_gym.plant import Plant, QuadrotorParams
+    from impc_gym.core.plant import Plant, QuadrotorParams
 except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from impc_gym.plant import Plant, QuadrotorParams
+    from impc_gym.core.plant import Plant, QuadrotorParams
 
 TARGET_MS = 5.0
 

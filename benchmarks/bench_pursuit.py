@@ -12,7 +12,7 @@ each is the same scenario with ``target_knowledge: "trajectory"``
 reach) by one controller (``--controller``, the cascade ``mpc`` by default), a measured flight and its
 twin one after the other, ``--repeats`` times over the scenarios, so that the machine's drift reaches
 both alike. A warm-up pair first pays the controller's one-off construction and the filter's gains,
-which every later flight on the same control grid and noise shares (:mod:`impc_gym.prediction`); its
+which every later flight on the same control grid and noise shares (:mod:`impc_gym.core.prediction`); its
 times are reported apart. ``ratio`` is the median measured flight's time over the median twin's.
 """
 
@@ -33,10 +33,10 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import make_controller
+from impc_gym.core.scenarios import ScenarioSampler
 from impc_gym.experiments.knowledge_cost import trajectory_twin
 from impc_gym.experiments.scenario_sets import random_scenarios
-from impc_gym.scenarios import ScenarioSampler
-from impc_gym.simulation import run_flight
+from impc_gym.simulation.flight import run_flight
 
 
 def timed_flight(scenario: dict, controller) -> float:

@@ -42,8 +42,8 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import impc_gym  # noqa: F401
 
+from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.experiments import evaluation_flights, grids, scenario_sets
-from impc_gym.schedule import DEFAULT_T_O_GRID
 from impc_gym.utils import parallel
 
 

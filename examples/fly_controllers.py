@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from impc_gym.controllers import CONTROLLERS, make_controller  # noqa: E402
-from impc_gym.simulation import run_flight  # noqa: E402
+from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 parser.add_argument("--duration", type=float, default=8.0, help="flight duration, s")

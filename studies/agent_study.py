@@ -41,8 +41,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from impc_gym.core.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
 from impc_gym.experiments.evaluation_report import agent_table  # noqa: E402
-from impc_gym.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
 
 AGENTS: dict[str, list[str]] = {
     "linucb": ["--agent", "linucb", "--steps", "2000"],

@@ -29,8 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import make_controller, settings_from  # noqa: E402
-from impc_gym.scenarios import Scenario, paper_scenario  # noqa: E402
-from impc_gym.simulation import run_flight  # noqa: E402
+from impc_gym.core.scenarios import Scenario, paper_scenario  # noqa: E402
+from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 CANDIDATES: dict[str, dict] = {
     "damped (default)": {},

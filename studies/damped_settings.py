@@ -91,8 +91,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from impc_gym.controllers import make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
-from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario  # noqa: E402
-from impc_gym.simulation import run_flight  # noqa: E402
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, paper_scenario  # noqa: E402
+from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 ATTITUDE_HORIZON = 18
 """The paper's N for the attitude MPC, kept whatever the outer horizon (it sets the inner loop)."""

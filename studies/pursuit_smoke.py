@@ -18,10 +18,10 @@ import argparse
 import numpy as np
 
 from impc_gym.controllers import make_controller
+from impc_gym.core.scenarios import ScenarioSampler
 from impc_gym.experiments.knowledge_cost import trajectory_twin
 from impc_gym.experiments.scenario_sets import random_scenarios
-from impc_gym.scenarios import ScenarioSampler
-from impc_gym.simulation import run_flight
+from impc_gym.simulation.flight import run_flight
 
 
 def first_crossings(name: str, scenarios: list[dict]) -> np.ndarray:

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from impc_gym.flight_store import STORE_ENV
+from impc_gym.simulation.store import STORE_ENV
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from impc_gym.controllers.base import Controller
-from impc_gym.plant import QuadrotorParams, state_derivative_numpy
+from impc_gym.core.plant import QuadrotorParams, state_derivative_numpy
 
 
 def mixer_matrix(params: QuadrotorParams) -> np.ndarray:

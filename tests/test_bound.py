@@ -8,11 +8,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from impc_gym.bound import BoundResult, target_position_expr, target_velocity_expr, time_optimal_bound
 from impc_gym.controllers import make_controller
-from impc_gym.plant import QuadrotorParams
-from impc_gym.scenarios import Scenario, target_from_dict
-from impc_gym.simulation import run_flight
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.scenarios import Scenario, target_from_dict
+from impc_gym.simulation.bound import BoundResult, target_position_expr, target_velocity_expr, time_optimal_bound
+from impc_gym.simulation.flight import run_flight
 
 TARGETS = [
     {"kind": "circle", "radius": 5.0, "period": 5.0, "altitude": 0.5, "center": [0.0, 0.0], "phase": 0.0},

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from impc_gym import codegen
+from impc_gym.core import codegen
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = textwrap.dedent("""
     import sys
     import casadi as ca
-    from impc_gym.codegen import compiled
+    from impc_gym.core.codegen import compiled
 
     def build():
         x = ca.SX.sym("x")

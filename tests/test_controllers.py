@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from impc_gym.codegen import interpreted
 from impc_gym.controllers import CascadeMPC, MPCSettings, lqr, make_controller, settings_from
 from impc_gym.controllers.cascade.attitude_loop import STALLED_COST, InnerSolve
 from impc_gym.controllers.cascade.identification import identified_response
@@ -20,9 +19,10 @@ from impc_gym.controllers.impc import impc_weight
 from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
-from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
-from impc_gym.simulation import run_flight
+from impc_gym.core.codegen import interpreted
+from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
+from impc_gym.simulation.flight import run_flight
 
 P = QuadrotorParams()
 OFFSET_POINT = {"target": {"kind": "point", "position": [1.0, -0.5, 0.5]}, "duration": 6.0, "wind": [0.0, 0.0, 0.0]}
@@ -290,7 +290,7 @@ def test_the_identified_attitude_model_reproduces_the_inner_loops_steps():
 
 @pytest.mark.parametrize("name", ["mpc", "impc"])
 def test_free_moves_converge_on_random_scenarios(name):
-    from impc_gym.scenarios import ScenarioSampler
+    from impc_gym.core.scenarios import ScenarioSampler
 
     controller = make_controller(name, t_o=1.0)
     assert controller.settings.control_horizon > 1

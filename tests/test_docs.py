@@ -24,7 +24,7 @@ PAGES = sorted(report.DOCS.rglob("*.md"))
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 BOUND_TOLERANCE = 1e-6
 """How far a fresh reproduction's time-optimal bound may lie from the committed one (relative and
-absolute). The bounds are IPOPT optima solved within a wall-time budget (``impc_gym/bound.py``): the
+absolute). The bounds are IPOPT optima solved within a wall-time budget (``impc_gym/simulation/bound.py``): the
 optimum moves in its last digits from run to run, and which initial guesses are tried depends on the
 machine's load, so only the bound's time and success are compared, and not at all when the fresh
 solve ran out of its budget (:data:`OUT_OF_TIME`)."""

@@ -17,8 +17,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym import seeding
 from impc_gym.cli import train
+from impc_gym.core import seeding
 from impc_gym.experiments import run_config, run_dir, stats, training
 from impc_gym.experiments.run_config import RunConfig
 

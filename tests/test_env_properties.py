@@ -16,14 +16,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import impc_gym  # noqa: F401  (registers the environments)
-from impc_gym.scenarios import Scenario
+from impc_gym.core.scenarios import Scenario
 
 EXAMPLES = int(os.environ.get("IMPC_GYM_PROPERTY_EXAMPLES", "200"))
 PROPERTY = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 coordinate = st.floats(-20.0, 20.0, allow_nan=False)
-altitude = st.floats(0.0, 20.0)  # z >= 0: nothing flies below ground (impc_gym.scenarios)
+altitude = st.floats(0.0, 20.0)  # z >= 0: nothing flies below ground (impc_gym.core.scenarios)
 vector3 = st.tuples(coordinate, coordinate, altitude).map(list)
 
 

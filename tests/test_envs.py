@@ -15,11 +15,11 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.controllers import make_controller
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, paper_scenario
 from impc_gym.envs import FlightTimeAdaptiveEnv, FlightTimeEnv
 from impc_gym.envs.flight_time import context_features
 from impc_gym.envs.vector import TimeParameterVectorEnv
-from impc_gym.scenarios import Scenario, ScenarioSampler, paper_scenario
-from impc_gym.simulation import Flight, SimConfig, run_flight
+from impc_gym.simulation.flight import Flight, SimConfig, run_flight
 
 BANDIT = "impc_gym/FlightTime-v0"
 ADAPTIVE = "impc_gym/FlightTimeAdaptive-v0"

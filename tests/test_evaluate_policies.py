@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from impc_gym import seeding
+from impc_gym.core import seeding
 from impc_gym.experiments import (
     contextual,
     evaluation_flights,
@@ -192,7 +192,7 @@ def test_seed_streams_and_spec_errors(tmp_path):
     assert a == scenario_sets.load_scenarios("random:3", 5)
     assert a != scenario_sets.random_scenarios(3, 5, seeding.TUNE)
     # training's env stream: reset(seed=s) draws from default_rng(SeedSequence(s)), not this one
-    from impc_gym.scenarios import ScenarioSampler
+    from impc_gym.core.scenarios import ScenarioSampler
     assert a[0] != ScenarioSampler().sample(np.random.default_rng(5)).to_dict()
     assert len(scenario_sets.load_scenarios("paper", 0)) == 1
     with pytest.raises(ValueError):
@@ -218,7 +218,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     from impc_gym.controllers import MPCSettings, make_controller
     from impc_gym.experiments import training
     from impc_gym.experiments.run_config import RunConfig
-    from impc_gym.simulation import SimConfig, run_flight
+    from impc_gym.simulation.flight import SimConfig, run_flight
 
     env_cfg = tmp_path / "env.yml"
     env_cfg.write_text("scenario_sampler: {tolerance: 0.05, duration: 1.5}\ncontroller_settings: {r: 10.0}\n")

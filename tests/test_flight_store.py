@@ -13,11 +13,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym import flight_store
-from impc_gym.codegen import interpreted
 from impc_gym.controllers import PRESETS, MPCSettings
+from impc_gym.core.codegen import interpreted
 from impc_gym.experiments import evaluation_flights, landscape, tuning
-from impc_gym.flight_store import (
+from impc_gym.simulation.flight import SimConfig
+from impc_gym.simulation.flight import store as flight_store
+from impc_gym.simulation.store import (
     SHIPPED,
     FlightStore,
     controller_flight,
@@ -28,7 +29,6 @@ from impc_gym.flight_store import (
     store_file,
     stored_worker,
 )
-from impc_gym.simulation import SimConfig
 from impc_gym.utils.files import strict_json
 from impc_gym.utils.parallel import Backend
 

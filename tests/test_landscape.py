@@ -17,6 +17,9 @@ from hypothesis import strategies as st
 import impc_gym  # noqa: F401  (registers the environments)
 from impc_gym.cli import evaluate
 from impc_gym.controllers import MPCSettings, make_controller
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.rewards import REWARDS, flight_measures, reward_value
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, as_scenario
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE
 from impc_gym.experiments.landscape import (
     LANDSCAPE_FILE,
@@ -31,10 +34,7 @@ from impc_gym.experiments.landscape import (
     switch_meta,
     switch_options,
 )
-from impc_gym.plant import QuadrotorParams
-from impc_gym.rewards import REWARDS, flight_measures, reward_value
-from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario
-from impc_gym.simulation import FlightLog, SimConfig, compute_metrics
+from impc_gym.simulation.flight import FlightLog, SimConfig, compute_metrics
 
 pytest.importorskip("sklearn", reason="the landscape's predictors need scikit-learn (the study extra)")
 

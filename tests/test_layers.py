@@ -18,10 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("impc_gym", "agents")
 LAYERS = (
     ("impc_gym.utils",),
-    ("impc_gym.codegen", "impc_gym.seeding", "impc_gym.plant", "impc_gym.scenarios", "impc_gym.rewards",
-     "impc_gym.schedule", "impc_gym.prediction"),
+    ("impc_gym.core",),
     ("impc_gym.controllers",),
-    ("impc_gym.simulation", "impc_gym.bound", "impc_gym.batch", "impc_gym.flight_store"),
+    ("impc_gym.simulation",),
     ("impc_gym.envs", "=impc_gym"),
     ("agents",),
     ("impc_gym.experiments",),

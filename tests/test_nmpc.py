@@ -16,9 +16,9 @@ from impc_gym.controllers import NMPController, NMPCSettings, make_controller
 from impc_gym.controllers.nmpc.controller import condensed_gauss_newton_model
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC
 from impc_gym.controllers.observer import initial_estimate
-from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.scenarios import Scenario, paper_scenario
-from impc_gym.simulation import run_flight
+from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.core.scenarios import Scenario, paper_scenario
+from impc_gym.simulation.flight import run_flight
 
 P = QuadrotorParams()
 UNIT = P.u_max / PAPER_INPUT_SCALE

@@ -10,7 +10,7 @@ from helpers import numpy_rk4, rotor_inputs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym.plant import (
+from impc_gym.core.plant import (
     Plant,
     QuadrotorParams,
     casadi_dynamics,

@@ -10,12 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_pursuit import SWITCH, DivergingTarget
 
-import impc_gym.prediction as prediction
-import impc_gym.simulation as simulation
+import impc_gym.core.prediction as prediction
+import impc_gym.simulation.flight as simulation
 from impc_gym.controllers import make_controller
-from impc_gym.prediction import INITIAL_ACCEL_STD, MIN_VARIANCE, MeasuredTarget, PredictingTable
-from impc_gym.scenarios import ManoeuvringTarget, Scenario, ScenarioSampler, target_from_dict
-from impc_gym.simulation import run_flight
+from impc_gym.core.prediction import INITIAL_ACCEL_STD, MIN_VARIANCE, MeasuredTarget, PredictingTable
+from impc_gym.core.scenarios import ManoeuvringTarget, Scenario, ScenarioSampler, target_from_dict
+from impc_gym.simulation.flight import run_flight
 
 
 class PlainFilter:
@@ -143,7 +143,7 @@ def pursuit_scenarios(n: int, **changes) -> list[dict]:
 
 
 def unplanned_known_target(scenario: Scenario, control_times=()):
-    """:func:`~impc_gym.prediction.known_target` without the control times: every table measures when asked."""
+    """:func:`~impc_gym.core.prediction.known_target` without the control times: every table measures when asked."""
     return prediction.known_target(scenario)
 
 

@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 import impc_gym.controllers.cascade.problem as cascade_problem
 import impc_gym.controllers.lqr as lqr
 import impc_gym.controllers.nmpc.problem as nmpc_problem
-import impc_gym.simulation as simulation
+import impc_gym.simulation.flight as simulation
 from impc_gym.controllers import make_controller
-from impc_gym.prediction import MeasuredTarget, PredictingTable, known_target, target_table
-from impc_gym.scenarios import (
+from impc_gym.core.prediction import MeasuredTarget, PredictingTable, known_target, target_table
+from impc_gym.core.scenarios import (
     PAPER_SCENARIO,
     ManoeuvringTarget,
     Scenario,
@@ -27,7 +27,7 @@ from impc_gym.scenarios import (
     paper_scenario,
     target_from_dict,
 )
-from impc_gym.simulation import run_flight
+from impc_gym.simulation.flight import run_flight
 
 MANOEUVRE = {"kind": "manoeuvre", "start": [3.0, -2.0, 1.0], "velocity": [1.0, 0.5], "jump_rate": 1.0,
              "max_accel": 3.0, "max_speed": 4.0, "seed": 11, "horizon": 20.0}

@@ -15,7 +15,7 @@ ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip i
 
 from impc_gym.experiments import evaluation_flights  # noqa: E402
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
-from impc_gym.flight_store import STORE_ENV  # noqa: E402
+from impc_gym.simulation.store import STORE_ENV  # noqa: E402
 from impc_gym.utils import parallel  # noqa: E402
 
 SCENARIOS = [

@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 import impc_gym  # noqa: F401
 from agents import load_agent
-from impc_gym.scenarios import Scenario
+from impc_gym.core.scenarios import Scenario
 from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -431,8 +431,8 @@ def test_implausible_scenarios_are_refused_naming_the_field(data, field):
 
 
 def test_the_paper_scenario_and_the_samplers_stay_valid():
+    from impc_gym.core.scenarios import ScenarioSampler, paper_scenario
     from impc_gym.envs.base import load_env_config, resolve_sampler
-    from impc_gym.scenarios import ScenarioSampler, paper_scenario
 
     paper_scenario()
     conservative = resolve_sampler(load_env_config(ROOT / "env_configs" / "conservative.yml")["scenario_sampler"])

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym.scenarios import (
+from impc_gym.core.scenarios import (
     PAPER_SCENARIO,
     LineTarget,
     PeriodicTarget,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from helpers import CascadePD, ConstantController, NaNController
 
-from impc_gym.plant import QuadrotorParams
-from impc_gym.simulation import SimConfig, compute_metrics, run_flight
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.simulation.flight import SimConfig, compute_metrics, run_flight
 
 P = QuadrotorParams()
 
@@ -228,7 +228,7 @@ def test_a_start_beyond_the_crash_distance_is_an_error_not_an_instant_crash():
     import pytest
 
     from impc_gym.controllers import make_controller
-    from impc_gym.simulation import SimConfig, run_flight
+    from impc_gym.simulation.flight import SimConfig, run_flight
 
     scenario = {"target": {"kind": "point", "position": [60.0, 0.0, 1.0]}, "duration": 1.0}
     with pytest.raises(ValueError, match="crash_distance"):

@@ -9,9 +9,9 @@ import scipy.optimize
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym.codegen import compiled
 from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.solver import NewtonSolver, SubProblem, active_set_box_qp, box_qp_enumeration
+from impc_gym.core.codegen import compiled
 
 SIZES = (4, 12, 36)
 _QPS: dict[int, object] = {}

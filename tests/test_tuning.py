@@ -16,10 +16,11 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from impc_gym import seeding
-from impc_gym.codegen import interpreted
 from impc_gym.controllers import NMPC_PRESETS, PRESETS, make_controller
 from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
+from impc_gym.core import seeding
+from impc_gym.core.codegen import interpreted
+from impc_gym.core.scenarios import paper_scenario
 from impc_gym.experiments import baselines
 from impc_gym.experiments.scenario_sets import random_scenarios
 from impc_gym.experiments.tuning import (
@@ -33,8 +34,7 @@ from impc_gym.experiments.tuning import (
     tuning_scenarios,
     validation_scenarios,
 )
-from impc_gym.scenarios import paper_scenario
-from impc_gym.simulation import run_flight
+from impc_gym.simulation.flight import run_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"controller": "lqr", "trials": 2, "scenarios": "random:2", "validation": 2, "seed": 3}

@@ -47,7 +47,7 @@ command at a time (a second is refused, naming the first's pid). A scenario set 
 (exit code 2) naming the file, the item and the field; no file is read with pickle.
 
 In every mode but the paper reproduction each flight is flown once: a flight already in the flight
-store (:mod:`impc_gym.flight_store`; ``$IMPC_GYM_STORE``, default ``~/.cache/impc_gym/flights``) with the
+store (:mod:`impc_gym.simulation.store`; ``$IMPC_GYM_STORE``, default ``~/.cache/impc_gym/flights``) with the
 same engine, scenario and settings is taken from it, and ``results.json`` says how many
 (``flight_store``); ``--no-store`` flies everything.
 """
@@ -59,6 +59,9 @@ import shlex
 import sys
 
 from impc_gym.cli.exits import run_command, typed_command
+from impc_gym.core.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
+from impc_gym.core.schedule import DEFAULT_T_O_GRID
+from impc_gym.core.seeding import MAX_SEED
 from impc_gym.envs.base import load_env_config, resolve_sampler
 from impc_gym.experiments import knowledge_cost, landscape
 from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
@@ -70,9 +73,6 @@ from impc_gym.experiments.policy_eval import (
     evaluate_policies,
 )
 from impc_gym.experiments.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
-from impc_gym.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
-from impc_gym.schedule import DEFAULT_T_O_GRID
-from impc_gym.seeding import MAX_SEED
 from impc_gym.utils.files import check_writable_dir, folder_argument, output_lock
 from impc_gym.utils.parallel import MAX_WORKERS
 
@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--no-plots", action="store_true", help="no figures")
     pol.add_argument("--sampler", default=None, metavar="NAME",
                      help="ScenarioSampler preset of random:N, one of " + ", ".join(map(repr, SAMPLER_PRESETS))
-                          + " (impc_gym.scenarios.SAMPLER_PRESETS); replaces the env config's scenario_sampler")
+                          + " (impc_gym.core.scenarios.SAMPLER_PRESETS); replaces the env config's scenario_sampler")
     land = parser.add_argument_group("t_o landscape (with --landscape; --scenarios, --env-config, --sampler, --seed, "
                                      "--workers, --out, --resume, --overwrite, --no-plots as above)")
     land.add_argument("--landscape", action="store_true",

@@ -14,7 +14,7 @@ import json
 
 from impc_gym.controllers.cascade.identification import STEP_DURATION, identified_response, plot
 from impc_gym.controllers.cascade.settings import PRESETS
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.plant import QuadrotorParams
 
 
 def main(argv: list[str] | None = None) -> dict:

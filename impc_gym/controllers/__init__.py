@@ -17,7 +17,7 @@ from impc_gym.controllers.cascade.settings import PRESETS, AttitudeResponse, MPC
 from impc_gym.controllers.lqr import LQRController
 from impc_gym.controllers.nmpc.controller import NMPController
 from impc_gym.controllers.nmpc.settings import NMPC_PRESETS, NMPCSettings, nmpc_settings_from
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.plant import QuadrotorParams
 
 CONTROLLERS = ("lqr", "mpc", "impc", "nmpc", "nmpc-impc")
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from impc_gym.plant import QuadrotorParams
-from impc_gym.scenarios import Target
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.scenarios import Target
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
@@ -57,9 +57,9 @@ class Controller(ABC):
     def reset(self, target: Target, u0: np.ndarray | None = None) -> None:
         """Start a flight toward ``target``; ``u0`` is the input in force before it (hover by default).
 
-        ``target`` is what the flight lets the controller know (:func:`impc_gym.prediction.known_target`):
-        the target itself, or a :class:`~impc_gym.prediction.MeasuredTarget`; a controller reads either
-        through :func:`impc_gym.prediction.target_table`.
+        ``target`` is what the flight lets the controller know (:func:`impc_gym.core.prediction.known_target`):
+        the target itself, or a :class:`~impc_gym.core.prediction.MeasuredTarget`; a controller reads either
+        through :func:`impc_gym.core.prediction.target_table`.
         """
         self.target = target
         self.u_prev = self.params.hover_input() if u0 is None else np.asarray(u0, float).copy()

@@ -25,14 +25,14 @@ import math
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import compiled
 from impc_gym.controllers.base import Controller
 from impc_gym.controllers.cascade.problem import ACCELERATION_JUMP, CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import ForceObserver
-from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
-from impc_gym.prediction import target_table
-from impc_gym.scenarios import TargetTable
+from impc_gym.core.codegen import compiled
+from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
+from impc_gym.core.prediction import target_table
+from impc_gym.core.scenarios import TargetTable
 
 
 def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: float, q_rate: float = 0.0) -> np.ndarray:

@@ -24,8 +24,8 @@ import math
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import compiled
-from impc_gym.plant import Plant, QuadrotorParams, casadi_integrator
+from impc_gym.core.codegen import compiled
+from impc_gym.core.plant import Plant, QuadrotorParams, casadi_integrator
 
 FORCE_LIMIT = 5.0
 """Bound on each component of the estimate, N: keeps a crash transient from winding it up."""

@@ -35,7 +35,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled
+from impc_gym.core.codegen import NumericFunction, compiled
 
 LINE_SEARCH = tuple(0.5**k for k in range(9))
 """Step lengths tried along a Gauss-Newton step, longest first (the last is taken if none passes)."""

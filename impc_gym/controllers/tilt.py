@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.plant import QuadrotorParams
 
 CONE_WEIGHT = 3e4
 """Weight of the tilt-cone penalty ``CONE_WEIGHT * (excess / unit)^4`` (``excess`` the planned tilt

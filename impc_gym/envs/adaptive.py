@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.rewards import flight_measures, reward_value, running_reward, unreached_reward
+from impc_gym.core.scenarios import Scenario
+from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate, normalized_kwargs
 from impc_gym.envs.render import flight_frame
-from impc_gym.prediction import TargetTracker, known_target
-from impc_gym.rewards import flight_measures, reward_value, running_reward, unreached_reward
-from impc_gym.scenarios import Scenario
-from impc_gym.schedule import T_O_RANGE
-from impc_gym.simulation import Flight
+from impc_gym.simulation.flight import Flight
 from impc_gym.utils.files import quoted
 
 # Observation bounds (see the class docstring); observations are clipped into them.
@@ -48,8 +48,8 @@ def flight_observation(flight: Flight, tracker: TargetTracker, t_o: float, targe
     (the landscape's in-flight features, :mod:`impc_gym.experiments.landscape`).
 
     Args:
-        flight: the flight, at the time to observe (:attr:`~impc_gym.simulation.Flight.t`).
-        tracker: what the controller knows of the target (a :class:`~impc_gym.prediction.TargetTracker`
+        flight: the flight, at the time to observe (:attr:`~impc_gym.simulation.flight.Flight.t`).
+        tracker: what the controller knows of the target (a :class:`~impc_gym.core.prediction.TargetTracker`
             of the flight's scenario; a measured target's rows show its estimate, never the truth).
         t_o: the ``t_o`` flown up to now (row 13).
         target_estimate: add rows 17-20 (the target's acceleration as known, and the knowledge flag).
@@ -109,7 +109,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     (``info["scenario"]`` at reset has them); the errors show their effect.
 
     The target's rows (0-5, 14-19) show what the controller knows of the target at ``t``, never a
-    later time (:class:`~impc_gym.prediction.TargetTracker`). With the scenario's ``target_knowledge:
+    later time (:class:`~impc_gym.core.prediction.TargetTracker`). With the scenario's ``target_knowledge:
     "trajectory"`` that is the target's true state at ``t`` (the acceleration the trajectory's). With
     ``"measured"`` it is the controller's filter estimate after the measurement at ``t``: the same
     measurements (noise included) the controller's filter folds in, so the errors are quadrotor minus
@@ -120,7 +120,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ## Rewards
 
-    ``reward=`` as in ``FlightTime-v0`` (its docstring's table, :mod:`impc_gym.rewards`), paid out so
+    ``reward=`` as in ``FlightTime-v0`` (its docstring's table, :mod:`impc_gym.core.rewards`), paid out so
     that an episode's return is the whole flight's reward for the rewards other than ``flight_time``:
     ``iae`` / ``itae``: minus the step's part of the integral (trapezoid on the plant grid; on a crash
     the rest of the duration's penalty with it); ``settling_time``: 0 until the last step, which pays

@@ -15,12 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller, nmpc_settings_from, settings_from
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
+from impc_gym.core.schedule import ALPHA_RANGE, Q_I_RANGE, T_O_RANGE
 from impc_gym.envs.render import FrameWindow
-from impc_gym.plant import QuadrotorParams
-from impc_gym.rewards import DEFAULT_REWARD, check_reward, needs_full_flight
-from impc_gym.scenarios import Scenario, ScenarioSampler, as_scenario, paper_scenario
-from impc_gym.schedule import ALPHA_RANGE, Q_I_RANGE, T_O_RANGE
-from impc_gym.simulation import SimConfig, check_start
+from impc_gym.simulation.flight import SimConfig, check_start
 from impc_gym.utils.files import quoted, read_mapping
 
 ACTIONS = ("t_o", "schedule")
@@ -41,7 +41,7 @@ def _known_fields(key: str, value: dict, cls: type, preset: bool = False) -> dic
 def resolve_sampler(value: Any) -> ScenarioSampler | None:
     """``None`` / ``False``: the paper's scenario every episode; ``True``: ``ScenarioSampler()``;
     a :class:`ScenarioSampler`; the name of a preset (``"default"``, ``"wide"``:
-    :data:`~impc_gym.scenarios.SAMPLER_PRESETS`); or a dict of its fields, optionally with ``preset``
+    :data:`~impc_gym.core.scenarios.SAMPLER_PRESETS`); or a dict of its fields, optionally with ``preset``
     that the fields change."""
     if value is None or value is False:
         return None
@@ -109,9 +109,9 @@ ENV_CONFIGS = Path(__file__).resolve().parent.parent / "env_configs"
 
 def load_env_config(path: str | os.PathLike) -> dict:
     """The env keyword arguments of a YAML env config (``scenario_sampler``: a dict of
-    :class:`~impc_gym.scenarios.ScenarioSampler` fields, a preset name or a bool;
+    :class:`~impc_gym.core.scenarios.ScenarioSampler` fields, a preset name or a bool;
     ``controller_settings``: a dict of :class:`~impc_gym.controllers.MPCSettings` fields; ``reward``:
-    one of :data:`impc_gym.rewards.REWARDS`; ``action``: ``"t_o"`` or ``"schedule"``; ``target_estimate``:
+    one of :data:`impc_gym.core.rewards.REWARDS`; ``action``: ``"t_o"`` or ``"schedule"``; ``target_estimate``:
     true or false, ``FlightTimeAdaptive-v0`` only), validated: a bad key or value raises
     ``ValueError`` naming it. ``train.py`` and ``evaluate.py`` read it with ``--env-config``. A bare
     name that is no file (``conservative``) is one of the package's ``env_configs/`` (:data:`ENV_CONFIGS`)."""
@@ -207,7 +207,7 @@ class TimeParameterEnv(gym.Env):
     Arguments shared by both:
         scenario_sampler: where scenarios come from when ``reset`` gets no ``options["scenario"]``:
             ``None`` / ``False`` (default) the paper's experiment every episode; ``True`` random ones
-            from :class:`~impc_gym.scenarios.ScenarioSampler` with its default ranges; a
+            from :class:`~impc_gym.core.scenarios.ScenarioSampler` with its default ranges; a
             ``ScenarioSampler`` (or a dict of its fields) for other ranges. Draws use
             ``self.np_random``, so ``reset(seed=...)`` fixes them.
         normalize_action: ``False`` (default): the action is ``t_o`` in seconds,
@@ -217,10 +217,10 @@ class TimeParameterEnv(gym.Env):
         t_o_range: ``(t_o_low, t_o_high)`` in seconds, default ``(0.5, 10.0)``; within ``[0, 100]``.
         render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the frame) or ``"human"`` (the
             frame in a matplotlib window, redrawn by every ``reset`` and ``step``).
-        sim_config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance); its
+        sim_config: :class:`~impc_gym.simulation.flight.SimConfig` (plant step, crash distance); its
             ``stop_at_reach`` is set by the reward: ``True`` for ``flight_time``, ``False`` (the whole
             duration) for the others.
-        reward: one of :data:`impc_gym.rewards.REWARDS` (``"flight_time"``, the default,
+        reward: one of :data:`impc_gym.core.rewards.REWARDS` (``"flight_time"``, the default,
             ``"settling_time"``, ``"iae"``, ``"itae"``); the subclasses' docstrings give each one's
             value and its penalty for an unreached flight.
         action: ``"t_o"`` (default) or ``"schedule"`` (``FlightTime-v0`` only): the action is
@@ -235,7 +235,7 @@ class TimeParameterEnv(gym.Env):
             the fields change (the ``damped`` defaults when ``None``); ``q_i`` is 1 when it is 0, as in
             ``make_controller("impc")``. With ``controller="nmpc"``: an
             :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields.
-        params: the quadrotor's :class:`~impc_gym.plant.QuadrotorParams` (defaults when ``None``).
+        params: the quadrotor's :class:`~impc_gym.core.plant.QuadrotorParams` (defaults when ``None``).
 
     Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
     action that is not one finite number (shape ``(1,)``, or a scalar; shape ``(3,)`` for

@@ -10,12 +10,12 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import Controller, make_controller
+from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
+from impc_gym.core.scenarios import Scenario
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, normalized_kwargs
 from impc_gym.envs.render import flight_frame
-from impc_gym.prediction import TargetTracker, known_target
-from impc_gym.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
-from impc_gym.scenarios import Scenario
-from impc_gym.simulation import FlightLog, run_flight
+from impc_gym.simulation.flight import FlightLog, run_flight
 
 # Observation bounds (see the class docstring); observations are clipped into them.
 _SPEED_MAX, _ACCEL_MAX = 20.0 * math.sqrt(3), 50.0 * math.sqrt(3)
@@ -41,7 +41,7 @@ def context_features(scenario: Scenario) -> np.ndarray:
     """The 17 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32).
 
     The target's features are what the controller knows of it at ``t = 0``
-    (:class:`~impc_gym.prediction.TargetTracker`): its true state with a known trajectory, the filter's
+    (:class:`~impc_gym.core.prediction.TargetTracker`): its true state with a known trajectory, the filter's
     estimate after the first measurement with a measured one (no acceleration yet; the true one, a
     circle's say, would show its future path).
 
@@ -125,7 +125,7 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ## Rewards
 
-    ``reward=`` (:mod:`impc_gym.rewards`; higher is better; ``duration`` is the scenario's, ``D`` the
+    ``reward=`` (:mod:`impc_gym.core.rewards`; higher is better; ``duration`` is the scenario's, ``D`` the
     ``crash_distance``, 50 m by default, ``d`` the final distance to the target clipped to ``D``):
 
     | ``reward``               | value                       | unreached / crashed flight                 |
@@ -152,7 +152,7 @@ class FlightTimeEnv(TimeParameterEnv):
     ``step``: ``reward_name``, ``flight_time`` (s, ``None`` when not reached), ``settling_time``,
     ``iae``, ``itae`` (over the flight flown: up to the first crossing for ``flight_time``), ``reached``, ``crashed``,
     ``final_distance`` (m), ``total_error`` and ``min_error`` (per-axis lists over the control steps
-    flown, :func:`impc_gym.simulation.compute_metrics`), ``solver_failures``, ``t_o`` (the value
+    flown, :func:`impc_gym.simulation.flight.compute_metrics`), ``solver_failures``, ``t_o`` (the value
     flown, s), ``t_o_clipped``, ``scenario``. No wall-clock figures: equal seeds and actions give
     equal infos.
 
@@ -200,7 +200,7 @@ class FlightTimeEnv(TimeParameterEnv):
     def flight_for(self, action) -> PendingFlight:
         """What :meth:`step` flies for ``action``: the scenario, the controller set to the action's
         ``t_o`` (and schedule), and the action's values. :meth:`step` is ``outcome(run_flight(...))``
-        of it; a vector env flies many of them at once (:mod:`impc_gym.batch`).
+        of it; a vector env flies many of them at once (:mod:`impc_gym.simulation.batch`).
 
         Args:
             action: the step's action (see the class docstring).

@@ -16,10 +16,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 from gymnasium.wrappers import TimeLimit
 
-from impc_gym.batch import fly
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv, FlightTimeAdaptiveNormalizedEnv
 from impc_gym.envs.base import TimeParameterEnv
 from impc_gym.envs.flight_time import FlightTimeEnv, FlightTimeNormalizedEnv
+from impc_gym.simulation.batch import fly
 
 
 class TimeParameterVectorEnv(VectorEnv):
@@ -122,7 +122,7 @@ class TimeParameterVectorEnv(VectorEnv):
 class FlightTimeVectorEnv(TimeParameterVectorEnv):
     """``make_vec("impc_gym/FlightTime-v0", num_envs=N)``: N :class:`FlightTimeEnv` lanes (see
     :class:`TimeParameterVectorEnv`), whose flights are flown together: one compiled call per control
-    step for every lane (:func:`impc_gym.batch.fly`, on ``threads`` OpenMP threads), each lane's
+    step for every lane (:func:`impc_gym.simulation.batch.fly`, on ``threads`` OpenMP threads), each lane's
     flight bit-identical to the plain env's. Lanes the batch cannot fly together (another controller
     family, a measured target) are flown one by one, with the same results.
 

@@ -20,9 +20,9 @@ import numpy as np
 
 from agents.bandits import LinUCB
 from agents.base import Standardizer
+from impc_gym.core.scenarios import Scenario
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.landscape import fit_predictor
-from impc_gym.scenarios import Scenario
 
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}

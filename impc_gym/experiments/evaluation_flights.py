@@ -21,15 +21,22 @@ import numpy as np
 
 from agents.base import EpisodicAgent
 from agents.foreign import load_policy
-from impc_gym.batch import fly
-from impc_gym.bound import time_optimal_bound
 from impc_gym.controllers import flown_settings, make_controller
+from impc_gym.core.rewards import needs_full_flight, reward_value
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
 from impc_gym.envs.base import CONTROLLER_FAMILIES, resolve_settings
 from impc_gym.experiments.baselines import PROTOCOLS
-from impc_gym.flight_store import canonical_json, controller_flight, flight_record, is_known, recall, scenario_sha256
-from impc_gym.rewards import needs_full_flight, reward_value
-from impc_gym.simulation import SimConfig, run_flight
+from impc_gym.simulation.batch import fly
+from impc_gym.simulation.bound import time_optimal_bound
+from impc_gym.simulation.flight import SimConfig, run_flight
+from impc_gym.simulation.store import (
+    canonical_json,
+    controller_flight,
+    flight_record,
+    is_known,
+    recall,
+    scenario_sha256,
+)
 from impc_gym.utils.files import strict_json
 
 BASELINES = ("lqr", "mpc", "nmpc")
@@ -74,8 +81,8 @@ def flight_row(index: int, method: str, t_o, record: dict | None = None, crash_d
         index: the scenario's index in the evaluation set.
         method: the row's method (``policy:NAME``, ``mpc``, ``impc@T``, ...).
         t_o: the ``t_o`` flown (``None`` for controllers without one).
-        record: the flight's :func:`~impc_gym.flight_store.flight_record` (flown or stored).
-        crash_distance: of the reward (:func:`impc_gym.rewards.reward_value`).
+        record: the flight's :func:`~impc_gym.simulation.store.flight_record` (flown or stored).
+        crash_distance: of the reward (:func:`impc_gym.core.rewards.reward_value`).
         error: what went wrong, if anything.
         reward: the reward's name.
     """
@@ -95,7 +102,7 @@ def flight_row(index: int, method: str, t_o, record: dict | None = None, crash_d
 
 def fly_together(scenario: dict, name: str, settings, flights: list[tuple[float, SimConfig]]) -> None:
     """Fly the ``(t_o, config)`` flights of ``make_controller(name, settings=settings)`` on ``scenario``
-    that the flight store does not hold all at once (:func:`impc_gym.batch.fly`: one compiled call per
+    that the flight store does not hold all at once (:func:`impc_gym.simulation.batch.fly`: one compiled call per
     control step for all of them, each lane the very flight :func:`fly_recorded` would fly), and
     leave their records for :func:`fly_recorded`, which then flies none of them again.
 
@@ -125,7 +132,7 @@ def fly_together(scenario: dict, name: str, settings, flights: list[tuple[float,
 def fly_recorded(scenario: dict, name: str, settings, t_o: float | None, config: SimConfig) -> dict:
     """The record of ``make_controller(name, settings=settings)`` flying ``scenario`` at ``t_o``
     (``None``: the settings') with ``config``: from the flight store
-    (:func:`~impc_gym.flight_store.recall`, no controller built), from :func:`fly_together`, or flown
+    (:func:`~impc_gym.simulation.store.recall`, no controller built), from :func:`fly_together`, or flown
     by this process's controller."""
     flight = controller_flight(name, settings, t_o, config)
 

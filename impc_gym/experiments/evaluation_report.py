@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from impc_gym.controllers.tuned_presets import tuned_presets
+from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.experiments.baselines import (
     COMPARISONS,
     METRICS,
@@ -27,7 +28,6 @@ from impc_gym.experiments.curves import plot_learning_curves
 from impc_gym.experiments.evaluation_flights import TUNED
 from impc_gym.experiments.landscape import qualifies
 from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, format_rate_stat, gain_share
-from impc_gym.schedule import T_O_RANGE
 from impc_gym.utils.progress import save_figure
 
 

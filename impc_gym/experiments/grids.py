@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 
-from impc_gym.schedule import T_O_RANGE
+from impc_gym.core.schedule import T_O_RANGE
 
 DEFAULT_ORACLE_STEP = 0.1
 MAX_GRID_POINTS = 1000

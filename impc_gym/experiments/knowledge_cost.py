@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from impc_gym.core.scenarios import KNOWLEDGE_DEFAULTS
 from impc_gym.experiments.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
 from impc_gym.experiments.evaluation_flights import fly_evaluation_task as fly_task
 from impc_gym.experiments.evaluation_flights import lost_task, reusable
@@ -40,8 +41,7 @@ from impc_gym.experiments.policy_eval import (
 )
 from impc_gym.experiments.stats import bootstrap_mean, format_interval, format_rate
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
-from impc_gym.flight_store import StoreStats
-from impc_gym.scenarios import KNOWLEDGE_DEFAULTS
+from impc_gym.simulation.store import StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
 

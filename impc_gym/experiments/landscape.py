@@ -3,7 +3,7 @@ per-scenario oracle's gain a predictor could capture from the scenario's feature
 
 :func:`run_landscape` (``evaluate.py --landscape``) flies each scenario with the MPC (the reference)
 and with the IMPC at every *arm* of a grid, for the whole ``duration`` (no stop at the first
-crossing), and records per flight the measures of :func:`impc_gym.rewards.flight_measures`
+crossing), and records per flight the measures of :func:`impc_gym.core.rewards.flight_measures`
 (first crossing, settling time, coarse 10-cm reach, IAE, ITAE, effort). Arms:
 
 * ``action="t_o"``: ``t_o`` from 0.5 to 10 s in steps of ``t_o_step`` (0.25 s), ``alpha`` and ``q_i``
@@ -11,7 +11,7 @@ crossing), and records per flight the measures of :func:`impc_gym.rewards.flight
 * ``action="schedule"``: the whole IMPC weight schedule, the full factorial grid
   :data:`SCHEDULE_T_OS` x :data:`SCHEDULE_ALPHAS` x :data:`SCHEDULE_Q_IS` (63 arms).
 
-Then, per reward of :data:`impc_gym.rewards.REWARDS` (the reward of every arm from the same
+Then, per reward of :data:`impc_gym.core.rewards.REWARDS` (the reward of every arm from the same
 flights), :func:`analyse` reports the best fixed arm (highest mean reward over all scenarios), the
 oracle (the best arm per scenario) and its gain over the best fixed arm (absolute and in % of the
 best fixed arm's mean, paired BCa CI over scenarios), the curves' smoothness (interior extrema per
@@ -44,7 +44,7 @@ what it has seen by then; the MPC reference is flown whole, as without a switch.
 
 Flights go through :func:`impc_gym.experiments.tasks.run_tasks` (one task per scenario, a process pool,
 the ``tasks.jsonl`` journal, so an interrupted run resumes) and the flight store
-(:mod:`impc_gym.flight_store`: a flight already flown is not flown again); a failed flight is an
+(:mod:`impc_gym.simulation.store`: a flight already flown is not flown again); a failed flight is an
 ``error`` entry and its scenario is left out of the analysis (counted), never an abort.
 """
 
@@ -64,6 +64,10 @@ from scipy.stats import spearmanr
 from agents.contextual_gp import gp_kernel
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
+from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.rewards import COARSE_RADIUS, REWARDS, reward_value
+from impc_gym.core.scenarios import Scenario
+from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE, flight_observation
 from impc_gym.envs.base import check_target_estimate, resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.envs.flight_time import context_features
@@ -71,12 +75,8 @@ from impc_gym.experiments.grids import grid_intervals
 from impc_gym.experiments.scenario_sets import load_scenarios
 from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, gain_share
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
-from impc_gym.flight_store import FlightStore, StoreStats, controller_flight, flight_record, recall, source_digest
-from impc_gym.prediction import TargetTracker, known_target
-from impc_gym.rewards import COARSE_RADIUS, REWARDS, reward_value
-from impc_gym.scenarios import Scenario
-from impc_gym.schedule import T_O_RANGE
-from impc_gym.simulation import Flight, FlightLog, SimConfig, run_flight
+from impc_gym.simulation.flight import Flight, FlightLog, SimConfig, run_flight
+from impc_gym.simulation.store import FlightStore, StoreStats, controller_flight, flight_record, recall, source_digest
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.progress import save_figure
 
@@ -174,7 +174,7 @@ def fly_switching(scenario: dict, controller, config: SimConfig, switch_at: floa
     being :func:`in_flight_features` at ``switch_at`` (what an agent deciding there has seen).
 
     Args:
-        scenario: the scenario (dict or :class:`~impc_gym.scenarios.Scenario`).
+        scenario: the scenario (dict or :class:`~impc_gym.core.scenarios.Scenario`).
         controller: an IMPC controller, built with the base ``t_o``.
         config: the closed loop's settings.
         switch_at: flight time of the switch, s (the control steps that start before it fly the base).
@@ -195,7 +195,7 @@ def in_flight_features(flight: Flight, t_o: float, t_o_range: tuple[float, float
                        target_estimate: bool = False) -> np.ndarray:
     """What ``FlightTimeAdaptive-v0``'s agent sees of ``flight`` now: the env's observation
     (:func:`~impc_gym.envs.adaptive.flight_observation`), its target rows from a
-    :class:`~impc_gym.prediction.TargetTracker` fed every control step's measurement so far (the
+    :class:`~impc_gym.core.prediction.TargetTracker` fed every control step's measurement so far (the
     env's, and so the controller's, estimate of a measured target).
 
     Args:
@@ -408,7 +408,7 @@ def run_landscape(spec: str, seed: int, out_dir: str | os.PathLike, env_kwargs: 
         switch_at: ``None`` (the arms flown from t = 0, the t = 0 features), or the flight time (s) at
             which each arm's ``t_o`` replaces the base (module docstring); the ceiling then fits the
             in-flight features at that time (with ``target_estimate`` from ``env_kwargs``, 21 rows).
-        store: read and write the flight store (:mod:`impc_gym.flight_store`); ``False`` flies
+        store: read and write the flight store (:mod:`impc_gym.simulation.store`); ``False`` flies
             everything. What it gave is ``flight_store`` in ``summary.json`` and ``landscape.json``.
     """
     t_start = time.time()
@@ -493,7 +493,7 @@ def ceiling_features(scenarios: list[dict], kept: list[dict], switch_at: float |
 
 def reward_table(arms: list[dict], features: np.ndarray, kept: list[dict], crash_distance: float,
                  seed: int, count_flat: bool = False) -> dict:
-    """Per reward of :data:`impc_gym.rewards.REWARDS`, :func:`analyse`'s row of the complete scenarios'
+    """Per reward of :data:`impc_gym.core.rewards.REWARDS`, :func:`analyse`'s row of the complete scenarios'
     results ``kept`` (``None`` with fewer than 4 of them).
 
     Args:
@@ -601,7 +601,7 @@ def markdown(summary: dict) -> str:
              f"{' (' + str(summary['reused_scenarios']) + ' scenarios read from tasks.jsonl)' if summary['reused_scenarios'] else ''}. "
              f"Sampler: {summary['sampler']}.{store_text(summary)}", "",
              "Rewards are minus the metric (s, m s or m s^2), penalties for unreached flights included "
-             "(impc_gym/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
+             "(impc_gym/core/rewards.py). Oracle gain: mean over scenarios of (best arm per scenario - best fixed arm), "
              "paired 95 % BCa CI; % of the best fixed arm's mean. Ceiling share: the share of the oracle's gain over "
              f"the best fixed arm captured on held-out halves by {' / '.join(PREDICTOR_LABELS[p] for p in shown)} fitted "
              f"on the other half's curves from the {feature_text(summary)}, 95 % BCa CI.{switch_text(summary)}", "",

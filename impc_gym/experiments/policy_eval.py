@@ -13,7 +13,7 @@
 * ``lqr``, ``mpc`` (the cascade's) and ``nmpc`` (the full-state NMPC, :class:`~impc_gym.controllers.NMPController`;
   with the env config's ``controller: nmpc`` the IMPC rows below are its IMPC's, on its settings, and
   LQR and MPC keep the cascade's defaults);
-* ``impc@T`` for each ``T`` of the fixed grid (default :data:`impc_gym.schedule.DEFAULT_T_O_GRID`);
+* ``impc@T`` for each ``T`` of the fixed grid (default :data:`impc_gym.core.schedule.DEFAULT_T_O_GRID`);
 * ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
   scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
   scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
@@ -35,18 +35,18 @@
   grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
   the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
   is flown again in full for the error totals;
-* ``bound``: the time-optimal intercept bound (:func:`impc_gym.bound.time_optimal_bound`) with a
+* ``bound``: the time-optimal intercept bound (:func:`impc_gym.simulation.bound.time_optimal_bound`) with a
   wall-time cap; a failed solve is a row with ``reached=False`` and an ``error``, never fatal.
 
 Flights other than the oracle sweep run the whole scenario duration (``stop_at_reach=False``) so that
 ``total_error`` / ``min_error`` are over the whole flight; the flight time (first reach) is the same
 either way. The reward is ``FlightTime-v0``'s ``reward`` of the env config (``flight_time`` by
-default: ``-flight_time`` when reached, else :func:`impc_gym.rewards.unreached_reward`; a crash after
-a reach does not change it), computed by :func:`impc_gym.rewards.reward_value` from each flight's
+default: ``-flight_time`` when reached, else :func:`impc_gym.core.rewards.unreached_reward`; a crash after
+a reach does not change it), computed by :func:`impc_gym.core.rewards.reward_value` from each flight's
 log; the tuning and oracle sweeps stop at the first reach only for ``flight_time``. The ``bound`` row
 has a reward for ``flight_time`` only.
 
-Seed streams (:mod:`impc_gym.seeding`). ``random:N`` (:mod:`impc_gym.experiments.scenario_sets`) with seed ``S`` draws from
+Seed streams (:mod:`impc_gym.core.seeding`). ``random:N`` (:mod:`impc_gym.experiments.scenario_sets`) with seed ``S`` draws from
 ``numpy.random.default_rng(SeedSequence(S, spawn_key=(seeding.TEST,)))`` and the tuning set from
 ``SeedSequence(S, spawn_key=(seeding.TUNE,))``; ``train.py``'s streams have other first spawn-key
 words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
@@ -67,8 +67,11 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_gym import seeding
 from impc_gym.controllers.cascade.settings import MPCSettings, preset_name
+from impc_gym.core import seeding
+from impc_gym.core.rewards import DEFAULT_REWARD
+from impc_gym.core.scenarios import MAX_SCENARIOS
+from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.experiments.baselines import ROLE_LABELS
 from impc_gym.experiments.contextual import CEILINGS, contextual_fits
@@ -103,10 +106,7 @@ from impc_gym.experiments.policies import (
 )
 from impc_gym.experiments.scenario_sets import load_scenarios, random_scenarios
 from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
-from impc_gym.flight_store import FlightStore, StoreStats
-from impc_gym.rewards import DEFAULT_REWARD
-from impc_gym.scenarios import MAX_SCENARIOS
-from impc_gym.schedule import DEFAULT_T_O_GRID
+from impc_gym.simulation.store import FlightStore, StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
 
@@ -137,8 +137,8 @@ class EvaluationOptions:
         overwrite: move an evaluation in the output folder aside first.
         backend: ``"process"`` or ``"ray"`` (:class:`impc_gym.utils.parallel.Backend`).
         address: with ``backend="ray"``, a running cluster's address.
-        store: read and write the flight store (:mod:`impc_gym.flight_store`, at its
-            :func:`~impc_gym.flight_store.store_root`): a flight already flown with the same engine,
+        store: read and write the flight store (:mod:`impc_gym.simulation.store`, at its
+            :func:`~impc_gym.simulation.store.store_root`): a flight already flown with the same engine,
             scenario and settings is taken from it; ``False`` flies everything.
     """
 
@@ -355,7 +355,7 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         where: where the tasks flew.
         t_start: ``time.time()`` at the start, for the wall time.
         store: what the tasks got from the flight store (``None``: flown without it); recorded as
-            ``flight_store`` (:class:`~impc_gym.flight_store.StoreStats`' fields, or null).
+            ``flight_store`` (:class:`~impc_gym.simulation.store.StoreStats`' fields, or null).
     """
     test = [r for r in results if r["kind"] == "test"]
     tune_rewards, tune_means, best_key = choose_best_fixed(plan, results)
@@ -411,7 +411,7 @@ def results_markdown(plan: EvaluationPlan, options: EvaluationOptions, result: d
             f"Best fixed t_o = {best_key} s, chosen on the tuning set ({plan.tune_desc}). Oracle: best t_o of "
             f"{grid[0]:g}..{grid[-1]:g} step {options.oracle_step:g} (plus the fixed grid) per scenario. Bound: "
             f"time-optimal intercept, {options.bound_intervals} intervals, {options.bound_budget:g} s cap.", "",
-            f"Mean [95 % bootstrap CI]. Reward = FlightTime-v0's `{plan.reward}` (impc_gym/rewards.py, penalties "
+            f"Mean [95 % bootstrap CI]. Reward = FlightTime-v0's `{plan.reward}` (impc_gym/core/rewards.py, penalties "
             "included); Δreward: paired per scenario (positive = better than the reference); total errors over the "
             "whole flight; oracle gain captured = (policy - best fixed) / (oracle - best fixed) in mean reward.", "",
             markdown_table(result["summary"]), "",

@@ -5,11 +5,11 @@ start at the origin at rest) with LQR, standard MPC and IMPC at each ``t_o`` of 
 controller preset (``damped``, the default, and ``paper_literal``, the paper's cascade read
 literally; :mod:`impc_gym.controllers.cascade.settings`) and for the full-state NMPC and its IMPC (row group
 ``nmpc``: its MPC and IMPC columns are ``make_controller("nmpc")`` and ``"nmpc-impc"``, no LQR), sweeps IMPC's ``t_o`` on a fine grid (0.25 s), solves
-the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes to ``out_dir``:
+the two readings of the time-optimal bound (:mod:`impc_gym.simulation.bound`), and writes to ``out_dir``:
 
 * ``results.json``: ``rows`` (one per run: ``preset``; ``controller`` in ``lqr``, ``mpc``, ``impc``,
   ``bound_intercept``, ``bound_rendezvous``; ``t_o``; the flight metrics of
-  :mod:`impc_gym.simulation` with ``iae``; ``solver_failures``), ``sweep`` (per preset, IMPC's first
+  :mod:`impc_gym.simulation.flight` with ``iae``; ``solver_failures``), ``sweep`` (per preset, IMPC's first
   crossing, settling time and IAE on the fine ``t_o`` grid), ``best_impc_t_o`` (per preset),
   ``scenario``, ``paper`` (the published numbers), ``notes`` and ``wall_time_s``;
 * ``results.md``: Table I (total and min error per axis, MPC vs the best IMPC, per preset) and Table II
@@ -19,7 +19,7 @@ the two readings of the time-optimal bound (:mod:`impc_gym.bound`), and writes t
 
 Choices (the paper gives none of them):
 
-* Duration 10 s instead of the 8 s default of :func:`~impc_gym.scenarios.paper_scenario`: with our
+* Duration 10 s instead of the 8 s default of :func:`~impc_gym.core.scenarios.paper_scenario`: with our
   model some controllers need more than 8 s to get within 1 cm, and a flight that is cut off reports
   no flight time at all. The total errors are sums over every 0.01-s control step of the whole flight,
   so they grow with the duration and with the step count; the paper's sampling is unknown and its
@@ -40,14 +40,14 @@ from typing import Any
 
 import numpy as np
 
-from impc_gym.bound import BoundResult, time_optimal_bound
-from impc_gym.codegen import on_compile
 from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_controller
+from impc_gym.core.codegen import on_compile
+from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
+from impc_gym.core.scenarios import Scenario, as_scenario, paper_scenario
 from impc_gym.experiments import baselines
 from impc_gym.experiments.warmup import compiled_ahead
-from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams
-from impc_gym.scenarios import Scenario, as_scenario, paper_scenario
-from impc_gym.simulation import FlightLog, run_flight
+from impc_gym.simulation.bound import BoundResult, time_optimal_bound
+from impc_gym.simulation.flight import FlightLog, run_flight
 from impc_gym.utils.progress import CompileSteps, progress_bar, save_figure
 
 PAPER_T_OS = (1.0, 2.0, 2.4, 5.0, 10.0)
@@ -603,7 +603,7 @@ def reproduction_notes(scenario: Scenario, presets: list[str], bound_intervals: 
         "Presets: " + "; ".join(f"{p} = {_settings(p)}" for p in presets) + ".",
         "IAE: integral of the distance to the target over the flight (m s).",
         "Bounds: open-loop minimum time on the true plant (known mass and wind), "
-        f"{bound_intervals} shooting intervals; see impc_gym/bound.py for how close to a strict lower bound it is.",
+        f"{bound_intervals} shooting intervals; see impc_gym/simulation/bound.py for how close to a strict lower bound it is.",
     ]
 
 

@@ -24,9 +24,9 @@ import gymnasium as gym
 import impc_gym  # noqa: F401  (registers the envs)
 from agents import AGENT_NAMES, SB3_NAMES, make_agent, validate_hyperparams
 from agents.base import check_int
-from impc_gym import seeding
+from impc_gym.core import seeding
+from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
-from impc_gym.scenarios import MAX_SCENARIOS
 from impc_gym.utils.files import quoted, read_mapping
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
@@ -58,7 +58,7 @@ class RunConfig:
     steps: int
     """Total steps (= flights on ``FlightTime-v0``); a resumed run may raise it."""
     seed: int
-    """Root of the run's seed streams (:mod:`impc_gym.seeding`): agent, training env, held-out scenarios."""
+    """Root of the run's seed streams (:mod:`impc_gym.core.seeding`): agent, training env, held-out scenarios."""
     n_envs: int
     """Parallel envs of PPO / SAC; the episodic agents learn on one."""
     random_scenarios: bool

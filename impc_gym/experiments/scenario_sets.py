@@ -3,7 +3,7 @@
 Every command that flies a set of scenarios (evaluation, landscape, tuning, training's evaluation
 set) reads it here, so that one spec means the same scenarios everywhere. ``random:N`` with seed
 ``S`` draws from ``numpy.random.default_rng(SeedSequence(S, spawn_key=(stream,)))``
-(:mod:`impc_gym.seeding`); each use has its own stream, so no evaluation scenario is ever a tuning or
+(:mod:`impc_gym.core.seeding`); each use has its own stream, so no evaluation scenario is ever a tuning or
 training one, whatever the seeds.
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from impc_gym import seeding
-from impc_gym.scenarios import MAX_SCENARIOS, Scenario, ScenarioSampler, paper_scenario
+from impc_gym.core import seeding
+from impc_gym.core.scenarios import MAX_SCENARIOS, Scenario, ScenarioSampler, paper_scenario
 from impc_gym.utils.files import read_json
 
 
@@ -20,10 +20,10 @@ def random_scenarios(n: int, seed: int, stream: int = seeding.TEST, sampler=None
     """``n`` scenario dicts drawn from one seed stream.
 
     Args:
-        n: how many, at most :data:`~impc_gym.scenarios.MAX_SCENARIOS`.
+        n: how many, at most :data:`~impc_gym.core.scenarios.MAX_SCENARIOS`.
         seed: the seed of the stream.
-        stream: the first spawn-key word (:mod:`impc_gym.seeding`), which keeps the uses apart.
-        sampler: a :class:`~impc_gym.scenarios.ScenarioSampler`, its defaults when ``None``.
+        stream: the first spawn-key word (:mod:`impc_gym.core.seeding`), which keeps the uses apart.
+        sampler: a :class:`~impc_gym.core.scenarios.ScenarioSampler`, its defaults when ``None``.
     """
     if not 0 <= n <= MAX_SCENARIOS:
         raise ValueError(f"{n} scenarios asked for; at most {MAX_SCENARIOS} are drawn at a time")
@@ -58,7 +58,7 @@ def load_scenarios(spec: str, seed: int, sampler=None) -> list[dict]:
 
 def scenario_file(path: Path) -> list[dict]:
     """The scenario dicts of a JSON file (a list, or ``{"scenarios": [...]}``), each checked by
-    :meth:`~impc_gym.scenarios.Scenario.from_dict`; errors name the file and the item."""
+    :meth:`~impc_gym.core.scenarios.Scenario.from_dict`; errors name the file and the item."""
     data = read_json(path, "scenario file")
     if isinstance(data, dict) and "scenarios" in data:
         data = data["scenarios"]

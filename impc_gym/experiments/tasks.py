@@ -14,7 +14,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from impc_gym.flight_store import FlightStore, stored_worker
+from impc_gym.simulation.store import FlightStore, stored_worker
 from impc_gym.utils.files import RowAppender, parse_json, read_text, strict_json, truncate_to
 from impc_gym.utils.parallel import Backend, map_tasks
 from impc_gym.utils.progress import progress_bar
@@ -101,7 +101,7 @@ def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, d
         address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
         lost: the result standing for a task whose worker died, from the task and the error.
         store: the flight store: each task is shipped with its scenario's stored flights (read here,
-            before dispatch), ``worker`` runs in :func:`~impc_gym.flight_store.stored_worker`, and the
+            before dispatch), ``worker`` runs in :func:`~impc_gym.simulation.store.stored_worker`, and the
             flights it flew are written here as its result comes (``None``: every flight is flown).
     """
     where = Backend(backend, workers, address)

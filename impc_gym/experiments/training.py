@@ -22,7 +22,7 @@ episodic agents reseed their env from ``seed`` at the start only. All configurat
 before anything is written, and the run folder is held by one command at a time
 (:func:`impc_gym.utils.files.output_lock`).
 
-Seeds (:mod:`impc_gym.seeding`): the agent's seed is drawn from ``SeedSequence(seed,
+Seeds (:mod:`impc_gym.core.seeding`): the agent's seed is drawn from ``SeedSequence(seed,
 spawn_key=(AGENT,))`` (unless the hyperparameters set ``seed``), the env's seed of a (re)start at
 ``step`` from ``SeedSequence(seed, spawn_key=(TRAIN, step))`` (SB3 gives vector env ``i`` that seed
 ``+ i``), the held-out evaluation scenarios from ``spawn_key=(EVAL,)``; the evaluation's scenario
@@ -44,7 +44,8 @@ import numpy as np
 import yaml
 
 from agents import SB3_NAMES, make_agent
-from impc_gym import seeding
+from impc_gym.core import seeding
+from impc_gym.core.scenarios import paper_scenario
 from impc_gym.envs.base import resolve_sampler
 from impc_gym.envs.flight_time import N_CONTEXT
 from impc_gym.experiments.run_config import CONFIG_FILE, RunConfig, resumed_config
@@ -62,7 +63,6 @@ from impc_gym.experiments.run_dir import (
     save_checkpoint,
 )
 from impc_gym.experiments.scenario_sets import random_scenarios
-from impc_gym.scenarios import paper_scenario
 from impc_gym.utils import files
 from impc_gym.utils.files import RowAppender, atomic_write_text, truncate_to
 from impc_gym.utils.progress import progress_bar

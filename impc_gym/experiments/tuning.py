@@ -9,10 +9,10 @@
 The protocol, the same for every controller of ``impc_gym/controller_spaces.yml``:
 
 * **Scenarios**: ``--scenarios random:N`` (default 20) from the TUNE seed stream of ``--seed``
-  (:mod:`impc_gym.seeding`), never the TEST stream that ``evaluate.py --scenarios random:N`` draws
+  (:mod:`impc_gym.core.seeding`), never the TEST stream that ``evaluate.py --scenarios random:N`` draws
   from, and never the paper circle (refused, also inside a scenario file).
 * **Objective** (minimised): the mean over the tuning scenarios of each flight's settling time (the
-  error stays within the scenario's tolerance to the flight's end; :mod:`impc_gym.simulation`); a
+  error stays within the scenario's tolerance to the flight's end; :mod:`impc_gym.simulation.flight`); a
   flight that never settles scores its duration plus 1 s, a crash twice its duration, so each is
   worse than any flight without it (:func:`impc_gym.experiments.baselines.flight_score`).
 * **Budget**: ``--trials`` (default 40) complete trials, each flying every tuning scenario once:
@@ -41,7 +41,7 @@ is refused unless ``--resume`` (the same controller, entry, scenarios and seed; 
 be asked) or ``--overwrite`` (moves it aside to ``<out>.old-N``), as ``train.py``'s runs. A flight
 that raises is scored as a crash and counted in its trial's ``errors``; it never stops the study.
 A flight of settings already flown on the same scenario (by any study or evaluation, with the same
-engine) is taken from the flight store (:mod:`impc_gym.flight_store`; ``TuneConfig.store``,
+engine) is taken from the flight store (:mod:`impc_gym.simulation.store`; ``TuneConfig.store``,
 ``--no-store`` flies everything); ``summary.json`` says how many (``flight_store``).
 """
 
@@ -60,8 +60,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from impc_gym import seeding
-from impc_gym.codegen import interpreted
 from impc_gym.controllers import (
     CONTROLLERS,
     NMPC_PRESETS,
@@ -73,12 +71,14 @@ from impc_gym.controllers import (
     make_controller,
 )
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
+from impc_gym.core import seeding
+from impc_gym.core.codegen import interpreted
+from impc_gym.core.scenarios import Scenario, paper_scenario
 from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
-from impc_gym.flight_store import FlightStore, controller_flight, flight_record, recall, stored_worker
-from impc_gym.scenarios import Scenario, paper_scenario
-from impc_gym.simulation import run_flight
+from impc_gym.simulation.flight import run_flight
+from impc_gym.simulation.store import FlightStore, controller_flight, flight_record, recall, stored_worker
 from impc_gym.utils.files import (
     RowAppender,
     atomic_write_text,

@@ -6,7 +6,7 @@ Why: a cold cache compiles a library per structure (tens of seconds each for the
 step), and a command that flies its structures one after another on one core would wait for each in
 turn. Processes, not threads: a controller's compiled functions share their buffers within a
 process, and CasADi's symbolic layer is not safe to share between threads. Processes that share the
-cache wait for each other's compiles instead of repeating them (:func:`impc_gym.codegen.compiled`),
+cache wait for each other's compiles instead of repeating them (:func:`impc_gym.core.codegen.compiled`),
 so the command, when it reaches a structure still compiling, waits for it and loads it.
 """
 

@@ -39,7 +39,7 @@ def progress_bar(total: int, desc: str, unit: str, enabled: bool = True):
 
 
 class CompileSteps:
-    """A listener of :func:`impc_gym.codegen.on_compile` that counts each compile as one more step of
+    """A listener of :func:`impc_gym.core.codegen.on_compile` that counts each compile as one more step of
     ``bar`` and names it while it runs, so that a bar does not sit still (or at 100 %) for the minute
     a cold cache takes."""
 

@@ -15,13 +15,13 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import Controller, all_finite
 from impc_gym.controllers.cascade.problem import CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
+from impc_gym.core.plant import QuadrotorParams
 
 STALLED_COST = 1e6
 """Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason

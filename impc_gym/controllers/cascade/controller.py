@@ -13,14 +13,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.identification import attitude_response
 from impc_gym.controllers.cascade.problem import RUNTIME_FIELDS
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.controllers.solver import NewtonSolver
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
+from impc_gym.core.plant import QuadrotorParams
 
 
 class CascadeMPC(AttitudeLoop, EstimatingIMPC):

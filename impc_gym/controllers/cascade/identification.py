@@ -8,7 +8,7 @@ for steps of the roll and of the pitch correction, and fits
 Because it flies the controller's own inner loop, the model follows any change to the attitude
 MPC's settings; :func:`identified_response` caches the fit per process and settings, and
 :func:`attitude_response` keeps the fitted response on disk beside the compiled functions it was
-flown with (:func:`~impc_gym.codegen.cached_data`), so a controller of a cached structure is built
+flown with (:func:`~impc_gym.core.codegen.cached_data`), so a controller of a cached structure is built
 without flying or fitting anything. SciPy's ``signal`` and ``optimize`` modules are imported by the
 fit itself: they take about a second to import, and only a cold cache needs them.
 
@@ -24,11 +24,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from impc_gym.codegen import cached_data, evaluation_mode
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
-from impc_gym.plant import Plant, QuadrotorParams
-from impc_gym.scenarios import PointTarget
+from impc_gym.core.codegen import cached_data, evaluation_mode
+from impc_gym.core.plant import Plant, QuadrotorParams
+from impc_gym.core.scenarios import PointTarget
 
 if TYPE_CHECKING:
     import scipy.signal

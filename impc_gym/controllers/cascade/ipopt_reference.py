@@ -19,7 +19,7 @@ from impc_gym.controllers.cascade.attitude_loop import InnerSolve
 from impc_gym.controllers.cascade.controller import CascadeMPC
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.ipopt import IpoptSubProblem
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.plant import QuadrotorParams
 
 
 class ReferenceCascadeMPC(CascadeMPC):
@@ -73,7 +73,7 @@ def max_input_difference(fast: CascadeMPC, reference: ReferenceCascadeMPC, log) 
     Args:
         fast: the compiled cascade.
         reference: the IPOPT cascade with the same settings that flew ``log``.
-        log: the reference's :class:`~impc_gym.simulation.FlightLog`.
+        log: the reference's :class:`~impc_gym.simulation.flight.FlightLog`.
     """
     reference.reset(log.scenario.target)
     fast.reset(log.scenario.target)

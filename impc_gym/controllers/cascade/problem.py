@@ -60,9 +60,9 @@ from impc_gym.controllers.layout import Layout
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
-from impc_gym.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
-from impc_gym.prediction import target_table
-from impc_gym.scenarios import Target, TargetTable
+from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
+from impc_gym.core.prediction import target_table
+from impc_gym.core.scenarios import Target, TargetTable
 
 ACCELERATION_JUMP = 0.05
 """Second difference of the target's acceleration over three attitude grid points (m/s^2) beyond which
@@ -576,7 +576,7 @@ class CascadeProblems:
 
     def outer_table(self, target: Target) -> TargetTable:
         """Lookup table of ``target`` on the outer grid (``dt / 2``), which :meth:`outer_inputs` reads
-        (what the controller knows of it: :func:`impc_gym.prediction.target_table`)."""
+        (what the controller knows of it: :func:`impc_gym.core.prediction.target_table`)."""
         return target_table(target, self.s.dt / 2)
 
     def inner_table(self, target: Target) -> TargetTable:

@@ -10,7 +10,7 @@ iteration's QP (bounds only, with the condensed Hessian of :func:`condensed_gaus
 solved exactly, by DAQP or the project's active-set method (``NMPCSettings.qp_solver``), started where
 the step's previous QP ended; its step is taken in full when it passes Armijo's test on the cost, else
 shortened (the cascade solver's backtracking). The observer, the problem's setup and the Gauss-Newton
-model are one generated C function and the cost another (:mod:`impc_gym.codegen`); the project's QP is
+model are one generated C function and the cost another (:mod:`impc_gym.core.codegen`); the project's QP is
 a third, with the cost of its full step.
 :class:`~impc_gym.controllers.nmpc.ipopt_reference.ReferenceNMPC` solves each step's problem by IPOPT
 to convergence, warm-started from the same shifted solution; ``benchmarks/bench_nmpc.py`` compares the
@@ -23,13 +23,13 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from impc_gym.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.controllers.base import EstimatingIMPC, all_finite
 from impc_gym.controllers.nmpc.problem import TRACKED, NMPCProblem
 from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
 from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
-from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
+from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
+from impc_gym.core.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
 
 
 def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:

@@ -8,7 +8,7 @@ import numpy as np
 from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.nmpc.controller import NMPController
 from impc_gym.controllers.nmpc.settings import NMPCSettings
-from impc_gym.plant import QuadrotorParams
+from impc_gym.core.plant import QuadrotorParams
 
 
 class ReferenceNMPC(NMPController):

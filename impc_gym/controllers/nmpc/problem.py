@@ -1,6 +1,6 @@
 """Formulation of the full-state nonlinear MPC: one 12-state problem over the four rotor inputs.
 
-The plant's own equations (:func:`~impc_gym.plant.state_derivative`, with the observer's force and
+The plant's own equations (:func:`~impc_gym.core.plant.state_derivative`, with the observer's force and
 mass-scale estimate in place of the unknown wind and mass) are integrated by RK4 over ``N`` stages of
 ``dt`` from the measured state (single shooting: the decisions are the inputs alone, so the problem
 is a bound-constrained least-squares problem that :mod:`impc_gym.controllers.solver` solves).
@@ -56,9 +56,9 @@ from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
-from impc_gym.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
-from impc_gym.prediction import target_table
-from impc_gym.scenarios import TargetTable
+from impc_gym.core.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
+from impc_gym.core.prediction import target_table
+from impc_gym.core.scenarios import TargetTable
 
 TARGET_ROWS = 12
 """Target rows per node k: position and velocity at ``t + k dt``, velocity and acceleration at

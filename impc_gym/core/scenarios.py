@@ -31,7 +31,7 @@ What the controller knows of the target: ``target_knowledge`` ``"trajectory"`` (
 future, as the paper) or ``"measured"``: only its position and velocity measured at each control step,
 with Gaussian ``measurement_noise`` [position m, velocity m/s] (default [0, 0]) drawn from
 ``measurement_seed``, and the horizon predicted by the ``prediction`` model (``"constant_velocity"`` or
-``"constant_acceleration"``; :mod:`impc_gym.prediction`). The three fields exist only with
+``"constant_acceleration"``; :mod:`impc_gym.core.prediction`). The three fields exist only with
 ``"measured"``: a trajectory scenario neither reads nor writes them, so its dict is the paper's layout.
 
 Physical plausibility: values no quadrotor experiment means are refused (``ValueError`` naming the
@@ -97,7 +97,7 @@ MAX_TARGET_ACCEL = 100.0
 TARGET_KINDS = ("circle", "lemniscate", "line", "point", "manoeuvre")
 KNOWLEDGE_MODES = ("trajectory", "measured")
 PREDICTION_MODELS = ("constant_velocity", "constant_acceleration")
-"""The horizon models of :mod:`impc_gym.prediction` (named here, where scenarios are validated)."""
+"""The horizon models of :mod:`impc_gym.core.prediction` (named here, where scenarios are validated)."""
 MAX_MEASUREMENT_NOISE = (10.0, 10.0)
 """Position (m) and velocity (m/s) noise: beyond 10 the measurement says nothing about a target
 within the 100-m start distance."""

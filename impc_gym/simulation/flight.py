@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from impc_gym.controllers.base import Controller
-from impc_gym.plant import Plant, QuadrotorParams
-from impc_gym.prediction import known_target
-from impc_gym.scenarios import Scenario, as_scenario
+from impc_gym.core.plant import Plant, QuadrotorParams
+from impc_gym.core.prediction import known_target
+from impc_gym.core.scenarios import Scenario, as_scenario
 
 
 @dataclass(frozen=True)
@@ -150,12 +150,12 @@ class Flight:
     """One flight of ``controller`` through ``scenario``, advanced on demand.
 
     Args:
-        scenario: a :class:`~impc_gym.scenarios.Scenario`, a scenario dict, or ``None`` (the paper's).
+        scenario: a :class:`~impc_gym.core.scenarios.Scenario`, a scenario dict, or ``None`` (the paper's).
         controller: any :class:`~impc_gym.controllers.base.Controller`; :meth:`Controller.reset` is
             called here, with what the scenario's ``target_knowledge`` lets it know of the target
-            (:func:`~impc_gym.prediction.known_target`, told the flight's control times, at which a
+            (:func:`~impc_gym.core.prediction.known_target`, told the flight's control times, at which a
             measured target's tables then filter ahead).
-        config: :class:`~impc_gym.simulation.SimConfig` (plant step, crash distance, stop at reach).
+        config: :class:`~impc_gym.simulation.flight.SimConfig` (plant step, crash distance, stop at reach).
         params: the plant's physical parameters (the controller's by default); the scenario's
             ``mass_scale`` and ``wind`` apply to the plant only.
 
@@ -289,7 +289,7 @@ class Flight:
 
     # ------------------------------------------------------------------ results
     def log(self) -> FlightLog:
-        """The flight so far as :func:`~impc_gym.simulation.run_flight` would log it."""
+        """The flight so far as :func:`~impc_gym.simulation.flight.run_flight` would log it."""
         controller, sub = self.controller, self.substeps
         states = np.asarray(self._states)
         times = self.all_times[:len(states)]

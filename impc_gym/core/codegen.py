@@ -59,7 +59,7 @@ DEFAULT_CFLAGS = "-O1"
 """Compiler flags of the generated C (``$IMPC_GYM_CFLAGS`` overrides them; part of the cache key).
 ``-fopenmp`` is added for the batch entry points (:class:`BatchFunction`); it changes no arithmetic."""
 
-FINGERPRINTED_SOURCES = ("codegen.py", "plant.py", "controllers")
+FINGERPRINTED_SOURCES = ("core/codegen.py", "core/plant.py", "controllers")
 """Package files and folders whose source formulates compiled functions: a change in any of them
 changes every library's key, so an edited checkout never loads a library of older code."""
 
@@ -112,7 +112,7 @@ def _compiler() -> str | None:
 
 @cache
 def _source_fingerprint() -> str:
-    package = Path(__file__).resolve().parent
+    package = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     for entry in FINGERPRINTED_SOURCES:
         path = package / entry

@@ -1,16 +1,16 @@
 """Many flights advanced together: one compiled call per control step for all of them.
 
-A single :class:`~impc_gym.simulation.Flight` spends about a third of its time in Python around its
+A single :class:`~impc_gym.simulation.flight.Flight` spends about a third of its time in Python around its
 compiled calls (packing inputs, checking outputs, logging), once per control step. :func:`fly`
 advances N flights of cascade controllers of one structure in lock step instead: their memories
 are rows of arrays, their inputs are packed for all lanes at once, the outer step, the inner step
 and the plant are each one call of the library's batch entry point
-(:class:`~impc_gym.codegen.BatchFunction`, optionally on several OpenMP threads), and a lane whose
+(:class:`~impc_gym.core.codegen.BatchFunction`, optionally on several OpenMP threads), and a lane whose
 flight ends (reached with ``stop_at_reach``, crashed, or its duration flown) leaves the batch.
 
 Every lane runs the very code its single flight runs, in the same order, with the same fallbacks
 (the attitude solve's restarts, a non-finite solution kept out): each flight's log is the one
-:func:`~impc_gym.simulation.run_flight` returns, bit for bit (``tests/test_batch.py``). Flights the
+:func:`~impc_gym.simulation.flight.run_flight` returns, bit for bit (``tests/test_batch.py``). Flights the
 batch cannot fly together (another controller family, mixed structures, a measured target, whose
 table follows the measurements step by step) are flown one by one.
 """
@@ -22,14 +22,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from impc_gym.codegen import BatchFunction
 from impc_gym.controllers.base import Controller, all_finite
 from impc_gym.controllers.cascade.attitude_loop import STALLED_COST, InnerSolve
 from impc_gym.controllers.cascade.controller import CascadeMPC
 from impc_gym.controllers.cascade.problem import OUTER_COLUMN
-from impc_gym.plant import QuadrotorParams
-from impc_gym.scenarios import Scenario
-from impc_gym.simulation import Flight, FlightLog, SimConfig
+from impc_gym.core.codegen import BatchFunction
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.scenarios import Scenario
+from impc_gym.simulation.flight import Flight, FlightLog, SimConfig
 
 SAFE_MAGNITUDE = 1e300
 """Below it in every entry, a row's sum cannot overflow: such rows pass the finiteness test of
@@ -48,7 +48,7 @@ def fly(scenarios: Sequence[Scenario | dict | None], controllers: Sequence[Contr
         threads: OpenMP threads of each batched call (1: this thread only).
 
     Returns:
-        Each flight's log, as :func:`~impc_gym.simulation.run_flight` would return it.
+        Each flight's log, as :func:`~impc_gym.simulation.flight.run_flight` would return it.
     """
     if len(scenarios) != len(controllers):
         raise ValueError(f"fly: {len(scenarios)} scenarios for {len(controllers)} controllers")

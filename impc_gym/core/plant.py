@@ -6,7 +6,7 @@ derivatives, in that order. Input ``u`` (4): squared rotor speeds ``w_i^2`` in r
 The equations are written once, in :func:`state_derivative`, against a tiny math backend so that the
 same source yields CasADi expressions (for the MPCs and the time-optimal bound) and a vectorised
 NumPy path (for batch checks). Simulation uses the CasADi expression compiled to C
-(:mod:`impc_gym.codegen`), because a Python-level RK4 step is far slower than the compiled one.
+(:mod:`impc_gym.core.codegen`), because a Python-level RK4 step is far slower than the compiled one.
 
 Input bounds. The paper prints ``0 <= u_i <= 5`` and ``|delta u_i| <= 1`` "rad/s" although ``u`` is a
 squared speed. We read those numbers as *normalised* units: ``u_norm = 5 * u / u_max``, where
@@ -26,7 +26,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from impc_gym.codegen import compiled
+from impc_gym.core.codegen import compiled
 
 STATE_SIZE = 12
 INPUT_SIZE = 4

@@ -87,7 +87,7 @@ def first_time_within(times: np.ndarray, positions: np.ndarray, targets: np.ndar
 
 
 def flight_measures(log, u_hover: float | None = None, coarse_radius: float = COARSE_RADIUS) -> dict:
-    """The measures of the module docstring for a :class:`~impc_gym.simulation.FlightLog`, with
+    """The measures of the module docstring for a :class:`~impc_gym.simulation.flight.FlightLog`, with
     ``crashed``, ``duration``, ``final_distance`` and ``solver_failures`` (JSON-ready).
 
     Args:
@@ -123,7 +123,7 @@ def unreached_reward(duration: float, final_distance: float, crashed: bool, cras
 
 def reward_value(reward: str, measures: dict, crash_distance: float) -> float:
     """The reward ``reward`` (:data:`REWARDS`) of a finished flight from its :func:`flight_measures`,
-    penalties included (module docstring); ``crash_distance`` as in :class:`~impc_gym.simulation.SimConfig`."""
+    penalties included (module docstring); ``crash_distance`` as in :class:`~impc_gym.simulation.flight.SimConfig`."""
     check_reward(reward)
     m = measures
     duration, crashed = m["duration"], m["crashed"]

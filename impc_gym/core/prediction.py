@@ -1,7 +1,7 @@
 """What a controller knows of the target it chases: the whole trajectory, or measurements and a prediction.
 
 With ``target_knowledge: "trajectory"`` (the paper's case) a controller reads the target's future from
-a :class:`~impc_gym.scenarios.TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget`
+a :class:`~impc_gym.core.scenarios.TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget`
 instead, and :func:`target_table` gives it a :class:`PredictingTable` with the same ``window``
 interface: asked at flight time ``t``, the table measures the target's position and velocity at ``t``
 (the true values plus Gaussian noise), updates a Kalman filter and answers every requested row, past
@@ -20,7 +20,7 @@ The models (one linear Kalman filter per axis; the axes share the model, so they
     state (position, velocity, acceleration) driven by white jerk of density :data:`JERK_DENSITY`; the
     acceleration is estimated from how the measured velocity changes, and the prediction is the
     parabola ``p + v d + a d^2 / 2``. Chosen over a constant turn rate because the manoeuvring target
-    (:class:`~impc_gym.scenarios.ManoeuvringTarget`) holds a constant acceleration between its jumps,
+    (:class:`~impc_gym.core.scenarios.ManoeuvringTarget`) holds a constant acceleration between its jumps,
     so this model is exact there and its filter is linear (a turn-rate model needs an extended filter
     and is exact only for turns at constant speed, which the manoeuvres are not).
 
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from impc_gym.scenarios import PREDICTION_MODELS, Scenario, Target, TargetTable
+from impc_gym.core.scenarios import PREDICTION_MODELS, Scenario, Target, TargetTable
 
 ACCEL_DENSITY = 4.0
 """White-acceleration density of the constant-velocity filter, m^2/s^3: about a 2 m/s^2 change of
@@ -60,7 +60,7 @@ class MeasuredTarget:
     Args:
         truth: the target that flies; read only at a measurement's time.
         noise: standard deviations of the position (m) and velocity (m/s) measurements.
-        prediction: the horizon model, one of :data:`~impc_gym.scenarios.PREDICTION_MODELS`.
+        prediction: the horizon model, one of :data:`~impc_gym.core.scenarios.PREDICTION_MODELS`.
         seed: the noise's seed (the scenario's ``measurement_seed``).
         control_times: the flight's control-step times (s, increasing), at which its controller
             will measure: a table measures and filters a few of them ahead and computes its rows for
@@ -183,7 +183,7 @@ def _filter_root(prediction: str, variance: np.ndarray) -> _FilterStep:
 
 
 class PredictingTable:
-    """A :class:`~impc_gym.scenarios.TargetTable` for a measured target: ``window(t, first, count)``
+    """A :class:`~impc_gym.core.scenarios.TargetTable` for a measured target: ``window(t, first, count)``
     measures at ``t`` (once per new ``t``), filters, and predicts the rows at
     ``t + step * (first + arange(count))`` from the estimate (module docstring).
 

@@ -9,7 +9,7 @@ so this module solves that optimum as a free-final-time optimal control problem:
     subject to
         X_0 = the scenario's start, at rest and level;
         X_{k+1} = RK4(f, X_k, U_k, h)   (``substeps`` RK4 steps per interval) on
-                  :func:`impc_gym.plant.casadi_dynamics` with the scenario's ``mass_scale`` and
+                  :func:`impc_gym.core.plant.casadi_dynamics` with the scenario's ``mass_scale`` and
                   ``wind``: the bound knows the *true* plant, which the controllers do not;
         0 <= U_k <= u_max;
         |U_k - U_{k-1}| <= du_max * h / 0.01 s, with U_{-1} the hover input, because the plant's rate
@@ -20,7 +20,7 @@ so this module solves that optimum as a free-final-time optimal control problem:
 
 It is solved by multiple shooting with IPOPT. The target's position at the unknown ``T`` enters
 symbolically through :func:`target_position_expr`, a CasADi transcription of the closed forms in
-:mod:`impc_gym.scenarios`.
+:mod:`impc_gym.core.scenarios`.
 
 What kind of bound it is. ``intercept`` relaxes the metric only by measuring continuously in time
 (the simulation samples every 0.01 s), so it is a lower bound on every controller's flight time up to
@@ -44,8 +44,8 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from impc_gym.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams, casadi_dynamics, rk4_step
-from impc_gym.scenarios import (
+from impc_gym.core.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams, casadi_dynamics, rk4_step
+from impc_gym.core.scenarios import (
     LineTarget,
     ManoeuvringTarget,
     PeriodicTarget,

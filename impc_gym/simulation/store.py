@@ -4,18 +4,18 @@ A flight is named by its *key*, the SHA-256 of the canonical JSON (sorted keys, 
 
 * ``engine``: :func:`engine_fingerprint`, the SHA-256 of the flight engine's source files
   (:data:`ENGINE_SOURCES`: the package's core modules, the closed loop, this module and every
-  controller) with the CasADi and NumPy versions and :func:`impc_gym.codegen.evaluation_mode`;
+  controller) with the CasADi and NumPy versions and :func:`impc_gym.core.codegen.evaluation_mode`;
 * ``scenario_sha256``: :func:`scenario_sha256`, the SHA-256 of the scenario dict's canonical JSON;
 * ``flight``: everything else the flight depends on, from :func:`controller_flight`: the controller's
   name, the settings dataclass it flies (:func:`~impc_gym.controllers.flown_settings`, with the
-  ``t_o`` it flies), its model's parameters, the :class:`~impc_gym.simulation.SimConfig`, the coarse radius of
+  ``t_o`` it flies), its model's parameters, the :class:`~impc_gym.simulation.flight.SimConfig`, the coarse radius of
   the measures, and any
   knob of the consumer (a switch of ``t_o`` during the flight, with the digest of the code that
   observes it).
 
 A changed engine, scenario or setting is another key: that flight is flown again. What is kept of a
-flight is its :func:`flight_record`: the log's :meth:`~impc_gym.simulation.FlightLog.summary` and its
-:func:`~impc_gym.rewards.flight_measures` (with the controller's hover input and the coarse radius),
+flight is its :func:`flight_record`: the log's :meth:`~impc_gym.simulation.flight.FlightLog.summary` and its
+:func:`~impc_gym.core.rewards.flight_measures` (with the controller's hover input and the coarse radius),
 plus what a consumer adds (the landscape's observation at a switch), all a consumer needs to rebuild
 its rows. A flight that raised is never stored; nor is one whose record is not finite JSON. The
 evaluation's time-optimal bound goes through the store too, as ``{"bound": {"flight_time"}}`` keyed by
@@ -63,17 +63,17 @@ from typing import Any
 import casadi
 import numpy as np
 
-from impc_gym.codegen import evaluation_mode
 from impc_gym.controllers import MPCSettings, NMPCSettings, flown_settings
-from impc_gym.plant import QuadrotorParams
-from impc_gym.rewards import COARSE_RADIUS, flight_measures
-from impc_gym.simulation import FlightLog, SimConfig
+from impc_gym.core.codegen import evaluation_mode
+from impc_gym.core.plant import QuadrotorParams
+from impc_gym.core.rewards import COARSE_RADIUS, flight_measures
+from impc_gym.simulation.flight import FlightLog, SimConfig
 
 STORE_ENV = "IMPC_GYM_STORE"
 """The environment variable naming the store's folder."""
 DEFAULT_ROOT = Path("~/.cache/impc_gym/flights")
-PACKAGE = Path(__file__).resolve().parent
-ENGINE_SOURCES = ("*.py", "controllers/**/*.py")
+PACKAGE = Path(__file__).resolve().parents[1]
+ENGINE_SOURCES = ("core/*.py", "simulation/*.py", "controllers/**/*.py")
 """Globs, relative to the package, of the files whose content is the engine: the core modules
 (plant, scenarios, prediction, rewards, code generation, the closed loop, the bound, this module) and
 every controller (the presets' values are part of the key as the settings flown)."""
@@ -114,7 +114,7 @@ def source_digest(globs: tuple[str, ...]) -> str:
 def engine_fingerprint() -> str:
     """The flight engine here and now: the SHA-256 of :data:`ENGINE_SOURCES`' digest, the CasADi and
     NumPy versions, and the evaluation mode of compiled functions (``"c"`` or ``"vm"``, which a
-    :func:`impc_gym.codegen.interpreted` block changes: so it is read at each call)."""
+    :func:`impc_gym.core.codegen.interpreted` block changes: so it is read at each call)."""
     return sha256_text(canonical_json({"sources": source_digest(ENGINE_SOURCES), "casadi": casadi.__version__,
                                        "numpy": np.__version__, "evaluation_mode": evaluation_mode()}))
 
@@ -135,9 +135,9 @@ def controller_flight(controller: str, settings: MPCSettings | NMPCSettings | No
         settings: the settings it is built with (``None``: its family's defaults).
         t_o: the ``t_o`` it flies (``None``: the settings'); with ``settings``, it gives the settings
             flown (:func:`~impc_gym.controllers.flown_settings`), the key's ``settings``.
-        config: the closed loop's settings (``None``: :class:`~impc_gym.simulation.SimConfig`'s defaults).
+        config: the closed loop's settings (``None``: :class:`~impc_gym.simulation.flight.SimConfig`'s defaults).
         coarse_radius: of the record's measures.
-        params: the controller's and the plant's parameters (``None``: :class:`~impc_gym.plant.QuadrotorParams`'s).
+        params: the controller's and the plant's parameters (``None``: :class:`~impc_gym.core.plant.QuadrotorParams`'s).
         knobs: any other input of the flight, as JSON values (the consumer's own, e.g. a switch).
     """
     flown = flown_settings(controller, settings, t_o)
@@ -251,7 +251,7 @@ _MEASURES = {**{name: lambda v: _number(v, True) for name in ("first_crossing", 
              **{name: _number for name in ("iae", "itae", "end_time", "duration", "final_distance")},
              "crashed": lambda v: isinstance(v, bool), "solver_failures": _SUMMARY["solver_failures"]}
 _BOUND = {"flight_time": _number}
-"""A solved time-optimal bound's record (:func:`impc_gym.bound.time_optimal_bound`)."""
+"""A solved time-optimal bound's record (:func:`impc_gym.simulation.bound.time_optimal_bound`)."""
 _EXTRA = {"features": lambda v: isinstance(v, list) and all(map(_number, v))}
 """The fields a consumer may add to a record, and their checks."""
 
