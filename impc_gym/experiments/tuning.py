@@ -73,7 +73,7 @@ from impc_gym.controllers import (
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
-from impc_gym.core.scenarios import Scenario, paper_scenario
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, paper_scenario
 from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
@@ -108,7 +108,18 @@ STUDY_NAME = "impc-tune-controller"
 CHECKS_FILE = "checks.json"
 CANDIDATES = 10
 """The best trials checked, in order of their objective, before the base."""
-DEFAULT_VALIDATION = 300
+DEFAULT_VALIDATION = 1000
+"""Validation flights of the chosen trial: none of 1,000 crashing bounds the crash rate below 0.3 % at
+95 % confidence (the rule of three), where 300 left 1 %."""
+VALIDATION_SAMPLERS = ("default", "wide")
+"""The samplers of the validation set, in turn: the tuning set's, and chases of every length."""
+STRESS_ALTITUDES = (0.2, 3.0)
+"""Target altitudes of the validation flights (m): the samplers' [0.2, 2.0] and half as far again, for
+the climb a far target asks while the controller tilts to chase it."""
+STRESS_MASS_SCALES = (0.75, 1.25)
+"""Mass scales of the validation flights: beyond both ends of the samplers' [0.8, 1.2]."""
+STRESS_WIND = 0.5
+"""Wind force on each horizontal axis of a validation flight (N): beyond the samplers' 0.3."""
 ENTRY_KEYS = ("controller", "settings", "base", "compile", "agreement", "space")
 
 
@@ -544,8 +555,20 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
 
 
 def validation_scenarios(count: int, seed: int) -> list[dict]:
-    """The validation set: ``count`` scenarios of the default sampler from the VALIDATE stream of ``seed``."""
-    return random_scenarios(count, seed, seeding.VALIDATE)
+    """The validation set: ``count`` scenarios from the VALIDATE stream of ``seed``, drawn in turn from
+    each sampler of :data:`VALIDATION_SAMPLERS` with targets up to :data:`STRESS_ALTITUDES` high, and
+    pushed to the edges of the vehicle's uncertainty: a mass scale of :data:`STRESS_MASS_SCALES` and a
+    wind of :data:`STRESS_WIND` N on each horizontal axis, their signs drawn. A setting is chosen to fly scenarios nobody drew for it, so it is validated where
+    tuning scenarios are hardest and a little beyond (module docstring)."""
+    rng = seeding.stream_rng(seed, seeding.VALIDATE)
+    samplers = [ScenarioSampler.preset(name, altitude_range=STRESS_ALTITUDES) for name in VALIDATION_SAMPLERS]
+    scenarios = []
+    for index in range(count):
+        data = samplers[index % len(samplers)].sample_dict(rng)
+        data["mass_scale"] = float(rng.choice(STRESS_MASS_SCALES))
+        data["wind"] = [float(sign) * STRESS_WIND for sign in rng.choice((-1.0, 1.0), 2)] + [0.0]
+        scenarios.append(Scenario.from_dict(data).to_dict())
+    return scenarios
 
 
 def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender,
