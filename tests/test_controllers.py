@@ -158,7 +158,6 @@ def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):
 @pytest.mark.parametrize("preset", ["damped", "paper_literal"])
 def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
     controller = make_controller("impc", settings=settings_from(preset))
-    fn = controller._functions
     pr = controller.problems
     ipopt = {name: IpoptSubProblem(getattr(pr, name)) for name in ("position", "altitude", "attitude")}
     # The fast solver from a cold start, with its flight iteration cap tripled and a tenth of its step
@@ -169,8 +168,18 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
              "qp_iterations": s.qp_iterations}
     fast = {"position": NewtonSolver(pr.position, **outer), "altitude": NewtonSolver(pr.altitude, **outer),
             "attitude": NewtonSolver(pr.attitude, 2 * s.attitude_iterations, False)}
-    n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
     rng = np.random.default_rng(7)
+    # These solver variants are no flight's structure: CasADi's virtual machine evaluates them (the same
+    # arithmetic as their compiled code) instead of a minute of compiling that no flight would reuse.
+    with interpreted():
+        _compare_with_ipopt(controller, fast, ipopt, rng)
+    assert sum(solver.failures for solver in ipopt.values()) == 0
+
+
+def _compare_with_ipopt(controller, fast: dict, ipopt: dict, rng: np.random.Generator) -> None:
+    """The first moves of ``fast`` and ``ipopt`` on 30 random problems agree (the caller's comment)."""
+    fn, pr = controller._functions, controller.problems
+    n_pos, n_alt = pr.n_dec["position"], pr.n_dec["altitude"]
     compared = 0
     for z_outer, z_inner in _random_cases(controller, 30, rng):
         par, lo, hi = fn["position_setup"](z_outer)
@@ -190,7 +199,6 @@ def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
         assert np.abs(u_fast - u_ref).max() < 1e-4 * P.u_max
         compared += 1
     assert compared == 30
-    assert sum(solver.failures for solver in ipopt.values()) == 0
 
 
 def test_fast_cascade_stays_with_ipopt_along_a_random_flight():

@@ -232,9 +232,18 @@ def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
 def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     t0 = time.time()
     venv = tmp_path / "venv"
-    run([sys.executable, "-m", "venv", str(venv)], cwd=tmp_path)
-    # --no-compile: the few modules the commands import are compiled as they are
-    run([str(venv / "bin" / "pip"), "install", "--quiet", "--no-compile", str(ROOT)], cwd=tmp_path, timeout=900)
+    run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp_path)
+    # The dependencies come from this interpreter's site-packages (a path file; installing them again
+    # would take a minute and test pip): what is tested is the package as its wheel ships it, which
+    # must be the copy the commands run (asserted below). --no-compile: the few modules the commands
+    # import are compiled as they are.
+    site = venv / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+    (site / "dependencies.pth").write_text("\n".join(p for p in sys.path if p.endswith("site-packages")) + "\n")
+    # The wheel is built by this interpreter's setuptools and installed alone by its pip.
+    run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "--wheel-dir",
+         str(tmp_path / "wheel"), str(ROOT)], cwd=tmp_path, timeout=900)
+    run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "--quiet", "--no-compile",
+         "--no-deps", *map(str, (tmp_path / "wheel").glob("impc_gym-*.whl"))], cwd=tmp_path, timeout=900)
     installed = time.time() - t0
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
