@@ -16,14 +16,13 @@ import impc_gym.controllers.lqr as lqr
 import impc_gym.controllers.nmpc.problem as nmpc_problem
 import impc_gym.simulation.flight as simulation
 from impc_gym.controllers import make_controller
-from impc_gym.core.prediction import MeasuredTarget, PredictingTable, known_target, target_table
+from impc_gym.core.prediction import MeasuredTarget, PredictingTable, TargetTable, known_target, target_table
 from impc_gym.core.scenarios import (
     PAPER_SCENARIO,
     ManoeuvringTarget,
     Scenario,
     ScenarioSampler,
     Target,
-    TargetTable,
     paper_scenario,
     target_from_dict,
 )

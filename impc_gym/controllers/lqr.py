@@ -31,8 +31,7 @@ from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import ForceObserver
 from impc_gym.core.codegen import compiled
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams, torque_for_euler_motion
-from impc_gym.core.prediction import target_table
-from impc_gym.core.scenarios import TargetTable
+from impc_gym.core.prediction import TargetTable, target_table
 
 
 def double_integrator_lqr(gain: float, damping: float, q: float, r: float, dt: float, q_rate: float = 0.0) -> np.ndarray:

@@ -1,7 +1,7 @@
 """What a controller knows of the target it chases: the whole trajectory, or measurements and a prediction.
 
 With ``target_knowledge: "trajectory"`` (the paper's case) a controller reads the target's future from
-a :class:`~impc_gym.core.scenarios.TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget`
+a :class:`TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget`
 instead, and :func:`target_table` gives it a :class:`PredictingTable` with the same ``window``
 interface: asked at flight time ``t``, the table measures the target's position and velocity at ``t``
 (the true values plus Gaussian noise), updates a Kalman filter and answers every requested row, past
@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from impc_gym.core.scenarios import PREDICTION_MODELS, Scenario, Target, TargetTable
+from impc_gym.core.scenarios import PREDICTION_MODELS, Scenario, Target
 
 ACCEL_DENSITY = 4.0
 """White-acceleration density of the constant-velocity filter, m^2/s^3: about a 2 m/s^2 change of
@@ -51,6 +51,42 @@ MIN_VARIANCE = 1e-12
 innovation covariance invertible."""
 INITIAL_ACCEL_STD = 5.0
 """Standard deviation of the unknown acceleration at the first measurement, m/s^2."""
+
+
+class TargetTable:
+    """A target's kinematics sampled on the grid ``t = i * step``, extended on demand.
+
+    Controllers ask for the target at many overlapping times every step; evaluating the closed form
+    each time costs more than the optimisation. ``window(t, first, count)`` returns rows for times
+    ``t + step * (first + arange(count))`` from the table when ``t`` lies on the grid, and evaluates
+    the closed form otherwise.
+    """
+
+    CHUNK = 4096
+
+    def __init__(self, target: Target, step: float):
+        self.target = target
+        self.step = float(step)
+        self._start = -64  # grid index of row 0: a few steps of negative time for backward windows
+        self._rows = np.empty((0, 9))
+
+    def _extend(self, last_index: int) -> None:
+        count = max(last_index - self._start + 1, self._rows.shape[0] + self.CHUNK)
+        times = self.step * (self._start + np.arange(count))
+        self._rows = np.hstack(self.target.kinematics(times))
+
+    def window(self, t: float, first: int, count: int) -> np.ndarray:
+        """``(count, 9)`` rows of position, velocity, acceleration."""
+        ratio = t / self.step
+        index = round(ratio)
+        if abs(ratio - index) > 1e-6:
+            return np.hstack(self.target.kinematics(t + self.step * (first + np.arange(count))))
+        i0 = index + first - self._start
+        if i0 < 0:
+            return np.hstack(self.target.kinematics(t + self.step * (first + np.arange(count))))
+        if i0 + count > self._rows.shape[0]:
+            self._extend(index + first + count)
+        return self._rows[i0:i0 + count]
 
 
 @dataclass(frozen=True)
@@ -183,7 +219,7 @@ def _filter_root(prediction: str, variance: np.ndarray) -> _FilterStep:
 
 
 class PredictingTable:
-    """A :class:`~impc_gym.core.scenarios.TargetTable` for a measured target: ``window(t, first, count)``
+    """A :class:`TargetTable` for a measured target: ``window(t, first, count)``
     measures at ``t`` (once per new ``t``), filters, and predicts the rows at
     ``t + step * (first + arange(count))`` from the estimate (module docstring).
 
@@ -371,3 +407,15 @@ class TargetTracker:
             self._known = self._table.estimate(k * self.control_dt)
         self._steps = steps
         return self._known.copy()
+
+
+def target_tracker(scenario: Scenario, control_dt: float) -> TargetTracker:
+    """What the controller flying ``scenario`` knows of its target at each control step: a
+    :class:`TargetTracker` of :func:`known_target`. The one way an observer (the envs' observations,
+    the landscape's in-flight features) sees the target, so none can show more than the controller knows.
+
+    Args:
+        scenario: the flight's scenario.
+        control_dt: the controller's control period, s (> 0).
+    """
+    return TargetTracker(known_target(scenario), control_dt)

@@ -385,42 +385,6 @@ def _advance(times, positions, velocities, accelerations, t: float, new_accel: n
     accelerations.append(new_accel)
 
 
-class TargetTable:
-    """A target's kinematics sampled on the grid ``t = i * step``, extended on demand.
-
-    Controllers ask for the target at many overlapping times every step; evaluating the closed form
-    each time costs more than the optimisation. ``window(t, first, count)`` returns rows for times
-    ``t + step * (first + arange(count))`` from the table when ``t`` lies on the grid, and evaluates
-    the closed form otherwise.
-    """
-
-    CHUNK = 4096
-
-    def __init__(self, target: Target, step: float):
-        self.target = target
-        self.step = float(step)
-        self._start = -64  # grid index of row 0: a few steps of negative time for backward windows
-        self._rows = np.empty((0, 9))
-
-    def _extend(self, last_index: int) -> None:
-        count = max(last_index - self._start + 1, self._rows.shape[0] + self.CHUNK)
-        times = self.step * (self._start + np.arange(count))
-        self._rows = np.hstack(self.target.kinematics(times))
-
-    def window(self, t: float, first: int, count: int) -> np.ndarray:
-        """``(count, 9)`` rows of position, velocity, acceleration."""
-        ratio = t / self.step
-        index = round(ratio)
-        if abs(ratio - index) > 1e-6:
-            return np.hstack(self.target.kinematics(t + self.step * (first + np.arange(count))))
-        i0 = index + first - self._start
-        if i0 < 0:
-            return np.hstack(self.target.kinematics(t + self.step * (first + np.arange(count))))
-        if i0 + count > self._rows.shape[0]:
-            self._extend(index + first + count)
-        return self._rows[i0:i0 + count]
-
-
 def target_from_dict(data: Any) -> Target:
     """Build a target from its dict; missing fields take the paper's defaults."""
     where = "scenario.target"

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.prediction import TargetTracker, target_tracker
 from impc_gym.core.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.core.scenarios import Scenario
 from impc_gym.core.schedule import T_O_RANGE
@@ -228,7 +228,7 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
         self._t_o = self.initial_t_o
         self.controller.t_o = self._t_o
         self.flight = Flight(self.scenario, self.controller, self.sim_config)
-        self._tracker = TargetTracker(known_target(self.scenario), self.flight.control_dt)
+        self._tracker = target_tracker(self.scenario, self.flight.control_dt)
         self._over = False
         self._t_o_history = []
         self._accrued = 0.0

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from impc_gym.controllers import Controller, make_controller
-from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.prediction import target_tracker
 from impc_gym.core.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
 from impc_gym.core.scenarios import Scenario
 from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, normalized_kwargs
@@ -41,17 +41,14 @@ def context_features(scenario: Scenario) -> np.ndarray:
     """The 17 features of :class:`FlightTimeEnv`'s observation, clipped into its box (float32).
 
     The target's features are what the controller knows of it at ``t = 0``
-    (:class:`~impc_gym.core.prediction.TargetTracker`): its true state with a known trajectory, the filter's
+    (:func:`~impc_gym.core.prediction.target_tracker`): its true state with a known trajectory, the filter's
     estimate after the first measurement with a measured one (no acceleration yet; the true one, a
     circle's say, would show its future path).
 
     Args:
         scenario: the scenario about to be flown.
     """
-    if scenario.target_knowledge == "trajectory":
-        pos, vel, acc = (a[0] for a in scenario.target.kinematics(np.zeros(1)))
-    else:
-        pos, vel, acc = TargetTracker(known_target(scenario), 1.0).at(0)
+    pos, vel, acc = target_tracker(scenario, 1.0).at(0)  # at t = 0 the control period does not matter
     offset = np.asarray(scenario.start) - pos
     distance = float(np.linalg.norm(offset))
     # The target's rate of approach to the (resting) start: what a linear model of the reward cannot

@@ -64,7 +64,7 @@ from scipy.stats import spearmanr
 from agents.contextual_gp import gp_kernel
 from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.controllers.cascade.settings import preset_name
-from impc_gym.core.prediction import TargetTracker, known_target
+from impc_gym.core.prediction import target_tracker
 from impc_gym.core.rewards import COARSE_RADIUS, REWARDS, reward_value
 from impc_gym.core.scenarios import Scenario
 from impc_gym.core.schedule import T_O_RANGE
@@ -204,8 +204,7 @@ def in_flight_features(flight: Flight, t_o: float, t_o_range: tuple[float, float
         t_o_range: the env's ``t_o_range``.
         target_estimate: the env kwarg of the same name (four more rows).
     """
-    tracker = TargetTracker(known_target(flight.scenario), flight.control_dt)
-    return flight_observation(flight, tracker, t_o, target_estimate, t_o_range)
+    return flight_observation(flight, target_tracker(flight.scenario, flight.control_dt), t_o, target_estimate, t_o_range)
 
 
 def check_switch(switch_at: float | None, action: str, control_dt: float) -> float | None:

@@ -61,8 +61,8 @@ from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
-from impc_gym.core.prediction import target_table
-from impc_gym.core.scenarios import Target, TargetTable
+from impc_gym.core.prediction import TargetTable, target_table
+from impc_gym.core.scenarios import Target
 
 ACCELERATION_JUMP = 0.05
 """Second difference of the target's acceleration over three attitude grid points (m/s^2) beyond which

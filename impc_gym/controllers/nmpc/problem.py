@@ -57,8 +57,7 @@ from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.core.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
-from impc_gym.core.prediction import target_table
-from impc_gym.core.scenarios import TargetTable
+from impc_gym.core.prediction import TargetTable, target_table
 
 TARGET_ROWS = 12
 """Target rows per node k: position and velocity at ``t + k dt``, velocity and acceleration at
