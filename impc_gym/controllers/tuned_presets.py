@@ -6,12 +6,15 @@ The file is data that ``impc-tune`` writes (each study's ``preset.yml``): per se
 :class:`~impc_gym.controllers.NMPCSettings`) a mapping of preset names to ``base`` (the preset the
 study's fields change, possibly one of the same file defined above it), ``fields`` (the chosen
 values) and ``study`` (the command that regenerates it and what it measured). This module reads
-and checks it; :func:`with_tuned` adds a family's tuned presets to its hand-made ones.
+and checks it; :func:`with_tuned` adds a family's tuned presets to its hand-made ones, and
+:class:`Presets` does so on first use (importing the package reads no file).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator, Mapping
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -60,3 +63,34 @@ def with_tuned(family: str, presets: dict[str, Any], path: str | Path = TUNED_PR
         except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: {family}: {name}: fields: {error}") from None
     return out
+
+
+class Presets(Mapping[str, Any]):
+    """A family's settings by name: its hand-made presets and, after them, the file's tuned ones
+    (:func:`with_tuned`), read and checked when first looked up, not at import, so that a package
+    import reads no file and a malformed file is reported where a preset is asked for.
+
+    Args:
+        family: the settings family in the file (one of :data:`FAMILIES`).
+        presets: the family's hand-made settings by name.
+        path: the tuned-presets file.
+    """
+
+    def __init__(self, family: str, presets: dict[str, Any], path: str | Path = TUNED_PRESETS_FILE):
+        self._family, self._hand_made, self._path = family, dict(presets), path
+
+    @cached_property
+    def _presets(self) -> dict[str, Any]:
+        return with_tuned(self._family, self._hand_made, self._path)
+
+    def __getitem__(self, name: str) -> Any:
+        return self._presets[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._presets)
+
+    def __len__(self) -> int:
+        return len(self._presets)
+
+    def __repr__(self) -> str:
+        return f"Presets({self._family!r}, {sorted(self._hand_made)} and the tuned ones of {self._path})"

@@ -14,12 +14,13 @@ Hand-made presets, so that every table can show both, and the tuning protocol's 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 from impc_gym.controllers.checks import check_number
 from impc_gym.controllers.impc import TimeReading
-from impc_gym.controllers.tuned_presets import with_tuned
+from impc_gym.controllers.tuned_presets import Presets
 
 AttitudeModel = Literal["instant", "identified"]
 MoveBlocking = Literal["front", "spread"]
@@ -261,13 +262,13 @@ class MPCSettings:
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, attitude_response=None)
 
 
-PRESETS: dict[str, MPCSettings] = with_tuned("cascade", {
+PRESETS: Mapping[str, MPCSettings] = Presets("cascade", {
     "damped": MPCSettings(),
     "paper_literal": MPCSettings(horizon=18, control_horizon=1, velocity_weight=0.0, r=0.1, attitude_model="instant",
                                  mass_estimate=False, yaw_weight=0.3, outer_iterations=8, attitude_iterations=6),
 })
 """Named settings: ``"damped"`` (the default), ``"paper_literal"`` (see the module docstring) and the
-tuning protocol's (``impc_gym/tuned_presets.yml``): ``"tuned"`` (the cascade MPC), ``"tuned_lqr"``
+tuning protocol's (``impc_gym/tuned_presets.yml``, read on first use): ``"tuned"`` (the cascade MPC), ``"tuned_lqr"``
 (the LQR, which reads the cascade's settings) and ``"tuned_impc"`` (the best fixed ``J_i`` on top of
 ``"tuned"``)."""
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 from impc_gym.controllers.checks import check_number
 from impc_gym.controllers.impc import TimeReading
-from impc_gym.controllers.tuned_presets import with_tuned
+from impc_gym.controllers.tuned_presets import Presets
 
 QP_SOLVERS = ("daqp", "active_set")
 """The box-QP solvers of :attr:`NMPCSettings.qp_solver`."""
@@ -122,9 +123,9 @@ class NMPCSettings:
 
 
 
-NMPC_PRESETS: dict[str, NMPCSettings] = with_tuned("nmpc", {"default": NMPCSettings()})
+NMPC_PRESETS: Mapping[str, NMPCSettings] = Presets("nmpc", {"default": NMPCSettings()})
 """Named NMPC settings: ``"default"`` (the class defaults) and the tuning protocol's
-(``impc_gym/tuned_presets.yml``): ``"tuned"`` and ``"tuned_impc"`` (the best fixed ``J_i`` on top of it)."""
+(``impc_gym/tuned_presets.yml``, read on first use): ``"tuned"`` and ``"tuned_impc"`` (the best fixed ``J_i`` on top of it)."""
 
 
 def nmpc_settings_from(preset: str = "default", **changes) -> NMPCSettings:
