@@ -4,12 +4,31 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from impc_gym.core.plant import QuadrotorParams
 from impc_gym.core.scenarios import Target
+
+Built = TypeVar("Built")
+
+
+def cached(store: dict, key: Hashable, build: Callable[[], Built]) -> Built:
+    """``store[key]``, set to ``build()`` the first time it is asked for: the one way the controllers
+    keep what they compile or formulate per structure (a process builds each once, however many
+    controllers of that structure it makes).
+
+    Args:
+        store: the cache (a class's dict, shared by its instances, or an instance's own).
+        key: what the value is built from (the structure, the plant, the evaluation mode).
+        build: builds the value when it is not in ``store``.
+    """
+    if key not in store:
+        store[key] = build()
+    return store[key]
 
 
 def all_finite(*arrays: np.ndarray) -> bool:

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.base import Controller, all_finite
+from impc_gym.controllers.base import Controller, all_finite, cached
 from impc_gym.controllers.cascade.problem import CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import initial_estimate
@@ -90,10 +90,8 @@ class AttitudeLoop(Controller):
 
     def _make_solvers(self) -> dict:
         key = ("attitude solver", self.params, self.settings.structure, evaluation_mode())
-        if key not in AttitudeLoop._cache:
-            s, pr = self.settings, self.problems
-            AttitudeLoop._cache[key] = {"attitude": NewtonSolver(pr.attitude, s.attitude_iterations, exact_hessian=False)}
-        return AttitudeLoop._cache[key]
+        return cached(AttitudeLoop._cache, key, lambda: {
+            "attitude": NewtonSolver(self.problems.attitude, self.settings.attitude_iterations, exact_hessian=False)})
 
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
@@ -116,11 +114,9 @@ class AttitudeLoop(Controller):
         if which in self._steps:
             return self._steps[which]
         key = ("fused", which, self.params, self.settings.structure, evaluation_mode())
-        if key not in AttitudeLoop._cache:
-            AttitudeLoop._cache[key] = compiled(lambda: self._step_function(which), key=key[1:4],
-                                                name=f"cascade_{which}_step",
-                                                description=f"the cascade MPC's {which} control step")
-        self._steps[which] = AttitudeLoop._cache[key]
+        self._steps[which] = cached(AttitudeLoop._cache, key, lambda: compiled(
+            lambda: self._step_function(which), key=key[1:4], name=f"cascade_{which}_step",
+            description=f"the cascade MPC's {which} control step"))
         return self._steps[which]
 
     def _step_function(self, which: str) -> ca.Function:

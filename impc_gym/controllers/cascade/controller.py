@@ -13,7 +13,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.base import EstimatingIMPC, all_finite
+from impc_gym.controllers.base import EstimatingIMPC, all_finite, cached
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.identification import attitude_response
 from impc_gym.controllers.cascade.problem import RUNTIME_FIELDS
@@ -78,16 +78,15 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
         """The compiled setups and mixer on their own (the IPOPT reference solves between them);
         compiled on first use, since the fast path has them inside its fused steps."""
         key = ("setups", self.params, self.settings.structure, evaluation_mode())
-        if key not in CascadeMPC._cache:
-            CascadeMPC._cache[key] = {name: compiled(lambda name=name: self.problems.step_functions[name],
-                                                     key=key[1:3], name=name, description=f"the cascade's {name}")
-                                      for name in ("position_setup", "altitude_setup", "inner_setup", "mix")}
-        return CascadeMPC._cache[key]
+        return cached(CascadeMPC._cache, key, lambda: {
+            name: compiled(lambda name=name: self.problems.step_functions[name], key=key[1:3], name=name,
+                           description=f"the cascade's {name}")
+            for name in ("position_setup", "altitude_setup", "inner_setup", "mix")})
 
     def _make_solvers(self) -> dict:
-        key = ("outer solvers", self.params, self.settings.structure, evaluation_mode())
-        if key not in CascadeMPC._cache:
-            s, pr = self.settings, self.problems
+        s, pr = self.settings, self.problems
+
+        def build() -> dict:
             outer = {"max_iterations": s.outer_iterations, "step_tol": s.step_tol, "qp_iterations": s.qp_iterations,
                      "capacity": s.structure.outer_iterations}
 
@@ -97,11 +96,13 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
                 # threshold; optionally Newton only after ``newton_after`` of them).
                 return {"exact_hessian": True} if n <= 3 else {"exact_hessian": False, "newton_after": s.newton_after}
 
-            CascadeMPC._cache[key] = {
+            return {
                 "position": NewtonSolver(pr.position, **newton(pr.n_dec["position"]), **outer),
                 "altitude": NewtonSolver(pr.altitude, **newton(pr.n_dec["altitude"]), **outer),
             }
-        return {**CascadeMPC._cache[key], **super()._make_solvers()}
+
+        key = ("outer solvers", self.params, self.settings.structure, evaluation_mode())
+        return {**cached(CascadeMPC._cache, key, build), **super()._make_solvers()}
 
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)

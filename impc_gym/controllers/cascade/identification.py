@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from impc_gym.controllers.base import cached
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.core.codegen import cached_data, evaluation_mode
@@ -146,11 +147,8 @@ def identified_response(params: QuadrotorParams | None = None, settings: MPCSett
     """The attitude response of the inner loop of ``settings`` (cached per process)."""
     params = params or QuadrotorParams()
     settings = settings or MPCSettings()
-    key = (params, settings.without_impc)
-    if key not in _IDENTIFIED:
-        times, measured = step_responses(params, settings)
-        _IDENTIFIED[key] = fit(times, measured, STEP_AMPLITUDES)
-    return _IDENTIFIED[key]
+    return cached(_IDENTIFIED, (params, settings.without_impc),
+                  lambda: fit(*step_responses(params, settings), STEP_AMPLITUDES))
 
 
 def attitude_response(params: QuadrotorParams, settings: MPCSettings) -> AttitudeResponse:

@@ -23,7 +23,7 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from impc_gym.controllers.base import EstimatingIMPC, all_finite
+from impc_gym.controllers.base import EstimatingIMPC, all_finite, cached
 from impc_gym.controllers.nmpc.problem import TRACKED, NMPCProblem
 from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
@@ -160,17 +160,13 @@ class NMPController(EstimatingIMPC):
         """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
         parameter, cost)`` (observer, setup and the Gauss-Newton model), and the cost ``(d, parameter)
         -> |r|^2`` (the QP's full step and the line search's shorter ones)."""
-        if "rti" in self._own:
-            return self._own["rti"]
-        key = ("rti", *self._key)
-        if key not in NMPController._cache:
-            NMPController._cache[key] = (
-                compiled(self._model_function, key=self._key[:2], name="nmpc_model",
-                         description="the NMPC's setup and Gauss-Newton model"),
-                compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
+        def build() -> tuple[NumericFunction, NumericFunction]:
             NMPController.builds += 1
-        self._own["rti"] = NMPController._cache[key]
-        return self._own["rti"]
+            return (compiled(self._model_function, key=self._key[:2], name="nmpc_model",
+                             description="the NMPC's setup and Gauss-Newton model"),
+                    compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
+
+        return cached(self._own, "rti", lambda: cached(NMPController._cache, ("rti", *self._key), build))
 
     def _model_function(self) -> ca.Function:
         pr = self.problem
@@ -192,13 +188,8 @@ class NMPController(EstimatingIMPC):
         Built on first use (with ``qp_solver="daqp"`` only for a QP DAQP did not solve). The model and
         the QP are separate calls rather than one fused function: fused, one step in ten took ten
         times as long, for reasons in the generated code not pinned down."""
-        if "qp" not in self._own:
-            key = ("qp", *self._key)
-            if key not in NMPController._cache:
-                NMPController._cache[key] = compiled(self._qp_step_function, key=self._key[:2], name="nmpc_qp_step",
-                                                     description="the NMPC's box QP")
-            self._own["qp"] = NMPController._cache[key]
-        return self._own["qp"]
+        return cached(self._own, "qp", lambda: cached(NMPController._cache, ("qp", *self._key), lambda: compiled(
+            self._qp_step_function, key=self._key[:2], name="nmpc_qp_step", description="the NMPC's box QP")))
 
     def _qp_step_function(self) -> ca.Function:
         pr = self.problem
@@ -281,13 +272,8 @@ class NMPController(EstimatingIMPC):
         self._functions()
 
     def _setup(self) -> NumericFunction:
-        if "setup" not in self._own:
-            key = ("setup", *self._key)
-            if key not in NMPController._cache:
-                NMPController._cache[key] = compiled(self._setup_function, key=self._key[:2], name="nmpc_setup",
-                                                     description="the NMPC's setup")
-            self._own["setup"] = NMPController._cache[key]
-        return self._own["setup"]
+        return cached(self._own, "setup", lambda: cached(NMPController._cache, ("setup", *self._key), lambda: compiled(
+            self._setup_function, key=self._key[:2], name="nmpc_setup", description="the NMPC's setup")))
 
     def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
         """The shifted previous solution, or, after a step whose QP stopped at its iteration cap, the
