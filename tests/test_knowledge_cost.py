@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from impc_gym.core.scenarios import Scenario, ScenarioSampler
+from impc_gym.core.scenarios import Scenario, ScenarioSampler, TargetKnowledge
 from impc_gym.experiments import knowledge_cost
 from impc_gym.experiments.baselines import METRICS, PROTOCOLS, ROLES
 from impc_gym.experiments.policy_eval import EvaluationOptions
@@ -52,9 +52,8 @@ def test_the_twin_differs_only_in_what_the_controller_knows():
     scenarios = random_scenarios(3, 2026, sampler=ScenarioSampler.preset("pursuit"))
     for scenario in scenarios:
         drawn, twin = Scenario.from_dict(scenario), Scenario.from_dict(knowledge_cost.trajectory_twin(scenario))
-        assert drawn.target_knowledge == "measured" and twin.target_knowledge == "trajectory"
-        assert twin == dataclasses.replace(drawn, target_knowledge="trajectory", measurement_noise=(0.0, 0.0),
-                                           prediction="constant_velocity", measurement_seed=0)
+        assert drawn.target_knowledge.measured and twin.target_knowledge == TargetKnowledge()
+        assert twin == dataclasses.replace(drawn, target_knowledge=TargetKnowledge())
     _, tasks = knowledge_cost.plan_knowledge_cost("random:3", 2026, EvaluationOptions(
         t_o_grid=(2.4,), tuning=1, env_kwargs={"scenario_sampler": "pursuit"}))
     tests = [task for task in tasks if task["kind"] == "test"]

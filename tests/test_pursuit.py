@@ -23,6 +23,7 @@ from impc_gym.core.scenarios import (
     Scenario,
     ScenarioSampler,
     Target,
+    TargetKnowledge,
     paper_scenario,
     target_from_dict,
 )
@@ -129,7 +130,7 @@ def test_a_target_whose_future_changes_is_flown_identically_until_the_change(nam
 
 def test_trajectory_knowledge_hands_the_controller_the_target_and_a_plain_table():
     scenario = paper_scenario()
-    assert scenario.target_knowledge == "trajectory"
+    assert scenario.target_knowledge == TargetKnowledge()
     assert known_target(scenario) is scenario.target
     assert type(target_table(scenario.target, 0.05)) is TargetTable
     assert scenario.to_dict() == PAPER_SCENARIO
@@ -254,7 +255,7 @@ def test_pursuit_sampler_draws_measured_manoeuvring_targets_reproducibly():
     for data in draws:
         scenario = Scenario.from_dict(data)
         assert scenario.to_dict() == data
-        assert scenario.target.kind == "manoeuvre" and scenario.target_knowledge == "measured"
+        assert scenario.target.kind == "manoeuvre" and scenario.target_knowledge.measured
         assert sampler.manoeuvre_rate_range[0] <= scenario.target.jump_rate <= sampler.manoeuvre_rate_range[1]
         assert scenario.target.horizon == scenario.duration
     with pytest.raises(ValueError, match="scenario_sampler.measurement_noise"):

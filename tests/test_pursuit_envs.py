@@ -17,7 +17,7 @@ from test_pursuit import MANOEUVRE, DivergingTarget
 
 import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.core.prediction import MeasuredTarget, TargetTracker, known_target
-from impc_gym.core.scenarios import Scenario, paper_scenario, target_from_dict
+from impc_gym.core.scenarios import Scenario, TargetKnowledge, paper_scenario, target_from_dict
 from impc_gym.envs.flight_time import context_features
 from impc_gym.experiments.run_config import new_config
 
@@ -172,7 +172,7 @@ def test_bandit_features_of_a_measured_target_are_its_first_estimate():
     # A noise-free measured target at t = 0 with no acceleration shows what its trajectory would.
     quiet = Scenario(target=target_from_dict(MANOEUVRE), **{**KNOWLEDGE, "measurement_noise": (0.0, 0.0)})
     np.testing.assert_array_equal(context_features(quiet),
-                                  context_features(dataclasses.replace(quiet, target_knowledge="trajectory")))
+                                  context_features(dataclasses.replace(quiet, target_knowledge=TargetKnowledge())))
 
 
 def test_the_tracker_of_a_known_trajectory_is_its_present():

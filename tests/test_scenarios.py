@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -12,16 +14,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from impc_gym.core.scenarios import (
+    KNOWLEDGE_MODES,
     PAPER_SCENARIO,
+    PREDICTION_MODELS,
+    SAMPLER_PRESETS,
     LineTarget,
     PeriodicTarget,
     PointTarget,
     Scenario,
     ScenarioSampler,
+    TargetKnowledge,
     as_scenario,
     paper_scenario,
     target_from_dict,
 )
+from impc_gym.simulation.store import scenario_sha256
 
 TARGETS = {
     "circle": {"kind": "circle", "radius": 3.0, "period": 6.0, "altitude": 1.2, "center": [0.5, -1.0], "phase": 0.3},
@@ -353,3 +360,76 @@ def test_sampled_scenarios_validate_and_cover_all_kinds():
             assert 2.0 - 1e-9 <= np.linalg.norm(p0[:2]) <= 8.0 + 1e-9
     assert set(kinds) == {"circle", "lemniscate", "line", "point"}
     assert sampler.sample(np.random.default_rng(1)) == Scenario.from_dict(sampler.sample_dict(np.random.default_rng(1)))
+
+
+# ---------------------------------------------------------------- validated on construction
+
+MEASURED_KNOWLEDGE = st.builds(
+    lambda noise, prediction: {"target_knowledge": "measured", "measurement_noise": noise, "prediction": prediction},
+    st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 10.0)), st.sampled_from(PREDICTION_MODELS))
+
+
+@settings(max_examples=80, deadline=None)
+@given(preset=st.sampled_from(sorted(SAMPLER_PRESETS)), knowledge=st.just({}) | MEASURED_KNOWLEDGE,
+       seed=st.integers(0, 2**32 - 1))
+def test_any_valid_scenario_dict_round_trips(preset, knowledge, seed):
+    data = ScenarioSampler.preset(preset, **knowledge).sample_dict(np.random.default_rng(seed))
+    scenario = Scenario.from_dict(data)
+    assert scenario.to_dict() == data
+    assert scenario_sha256(Scenario.from_dict(json.loads(scenario.to_json())).to_dict()) == scenario_sha256(data)
+    # Built from its own fields (validated again), it is the same scenario.
+    assert Scenario(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(Scenario)}) == scenario
+    assert TargetKnowledge.from_dict(data) == scenario.target_knowledge
+
+
+def test_the_dict_format_and_its_hash_are_the_flight_stores():
+    # The flight store keys flights by the SHA-256 of this exact dict: its layout must not change.
+    data = Scenario.from_dict({"target": {"kind": "point", "position": [1.0, 2.0, 0.5]}, "target_knowledge": "measured",
+                               "measurement_noise": [0.05, 0.1], "measurement_seed": 3}).to_dict()
+    assert list(data) == ["target", "start", "mass_scale", "wind", "duration", "tolerance", "target_knowledge",
+                          "measurement_noise", "prediction", "measurement_seed"]
+    assert scenario_sha256(paper_scenario().to_dict()) == \
+        "2e2fc59c6438ec477ff1475a0a4c4479d413527fc195429888d32e3795e323a2"
+    assert "target_knowledge" not in paper_scenario().to_dict()
+
+
+BAD_KNOWLEDGE = st.one_of(
+    st.tuples(st.just("target_knowledge"), st.text(max_size=10).filter(lambda v: v not in KNOWLEDGE_MODES)),
+    st.tuples(st.just("prediction"), st.text(max_size=10).filter(lambda v: v not in PREDICTION_MODELS)),
+    st.tuples(st.just("measurement_noise"), st.one_of(
+        st.tuples(st.floats(max_value=-1e-9, allow_nan=False), st.just(0.0)),
+        st.tuples(st.just(0.0), st.floats(min_value=10.001, allow_infinity=False)),
+        st.lists(st.floats(0.0, 1.0), min_size=3, max_size=4).map(tuple))),
+    st.tuples(st.just("measurement_seed"), st.integers(max_value=-1) | st.integers(min_value=2**63) | st.just(1.5)),
+)
+FIELD_OF = {"target_knowledge": "mode", "measurement_noise": "measurement_noise", "prediction": "prediction",
+            "measurement_seed": "measurement_seed"}
+
+
+@settings(max_examples=120, deadline=None)
+@given(bad=BAD_KNOWLEDGE)
+def test_an_invalid_knowledge_value_raises_naming_the_field(bad):
+    name, value = bad
+    data = {"target_knowledge": "measured", name: list(value) if isinstance(value, tuple) else value}
+    with pytest.raises(ValueError, match=rf"scenario\.{name}"):
+        Scenario.from_dict(data)
+    with pytest.raises(ValueError, match=rf"scenario\.{name}"):
+        TargetKnowledge(**{"mode": "measured", FIELD_OF[name]: value})
+
+
+def test_a_scenario_built_directly_is_validated():
+    with pytest.raises(ValueError, match=r"scenario\.target_knowledge.*'trajectory', 'measured'") as info:
+        Scenario(target_knowledge="mesured")
+    assert "mesured" in str(info.value)
+    with pytest.raises(ValueError, match=r"scenario\.target_knowledge must be one of \['trajectory', 'measured'\]"):
+        Scenario(target_knowledge=TargetKnowledge("mesured"))
+    with pytest.raises(ValueError, match=r"scenario\.measurement_noise applies only with target_knowledge 'measured'"):
+        TargetKnowledge("trajectory", (0.1, 0.0))
+    for changes, field in [({"mass_scale": 3.0}, "scenario.mass_scale"), ({"wind": (9.0, 0.0, 0.0)}, "scenario.wind"),
+                           ({"duration": 0.0}, "scenario.duration"), ({"start": (0.0, 0.0, -1.0)}, "scenario.start"),
+                           ({"start": (200.0, 0.0, 0.0)}, "scenario.start"), ({"target": "circle"}, "scenario.target")]:
+        with pytest.raises(ValueError, match=re.escape(field)):
+            Scenario(**changes)
+    # Lists are read as the tuples from_dict makes: the same scenario either way.
+    assert Scenario(start=[0, 0, 0], wind=[0.1, 0, 0]) == Scenario(start=(0.0, 0.0, 0.0), wind=(0.1, 0.0, 0.0))
+    assert TargetKnowledge("measured", [0.1, 0.2]).measurement_noise == (0.1, 0.2)

@@ -146,9 +146,10 @@ def known_target(scenario: Scenario, control_times: tuple[float, ...] = ()) -> T
         scenario: the flight's scenario.
         control_times: the flight's control-step times, s (:attr:`MeasuredTarget.control_times`).
     """
-    if scenario.target_knowledge == "trajectory":
+    knowledge = scenario.target_knowledge
+    if not knowledge.measured:
         return scenario.target
-    return MeasuredTarget(scenario.target, scenario.measurement_noise, scenario.prediction, scenario.measurement_seed,
+    return MeasuredTarget(scenario.target, knowledge.measurement_noise, knowledge.prediction, knowledge.measurement_seed,
                           tuple(control_times))
 
 

@@ -455,7 +455,7 @@ def _manoeuvre_from_dict(where: str, data: dict) -> ManoeuvringTarget:
     return target
 
 
-def target_knowledge(where: str, data: dict) -> tuple[str, tuple[float, float], str, int]:
+def _knowledge_fields(where: str, data: dict) -> tuple[str, tuple[float, float], str, int]:
     """The knowledge fields of ``data`` (module docstring), validated: ``target_knowledge``,
     ``measurement_noise``, ``prediction``, ``measurement_seed``; ``ValueError`` naming the field.
 
@@ -481,61 +481,127 @@ def target_knowledge(where: str, data: dict) -> tuple[str, tuple[float, float], 
 
 
 @dataclass(frozen=True)
+class TargetKnowledge:
+    """What the controller knows of the target, validated on construction (``ValueError`` naming the
+    scenario dict's field, as :meth:`Scenario.from_dict` does). The measurement fields apply only to
+    ``"measured"``: with ``"trajectory"`` they must keep their defaults, which the dict leaves out.
+    """
+
+    mode: str = "trajectory"
+    """``"trajectory"``: the target's whole future is known, as in the paper; ``"measured"``: only its
+    position and velocity, measured at each control step (the dict's ``target_knowledge``)."""
+    measurement_noise: tuple[float, float] = (0.0, 0.0)
+    """Standard deviations of the position (m) and velocity (m/s) measurements, each in [0, 10]."""
+    prediction: str = "constant_velocity"
+    """The horizon model, one of :data:`PREDICTION_MODELS` (:mod:`impc_gym.core.prediction`)."""
+    measurement_seed: int = 0
+    """Seed of the measurement noise, in [0, 2^63 - 1]: the same seed, the same measurements."""
+
+    def __post_init__(self) -> None:
+        given = {"target_knowledge": self.mode, "measurement_noise": self.measurement_noise,
+                 "prediction": self.prediction, "measurement_seed": self.measurement_seed}
+        if self.mode == "trajectory":  # the defaults are what a trajectory scenario's dict leaves out
+            given = {k: v for k, v in given.items()
+                     if (list(v) if isinstance(v, (list, tuple)) else v) != KNOWLEDGE_DEFAULTS[k]}
+        _, noise, _, seed = _knowledge_fields("scenario", given)
+        object.__setattr__(self, "measurement_noise", noise)
+        object.__setattr__(self, "measurement_seed", seed)
+
+    @property
+    def measured(self) -> bool:
+        """Whether the target is only measured (its trajectory is not known)."""
+        return self.mode == "measured"
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "scenario") -> TargetKnowledge:
+        """The knowledge fields of a scenario dict (the others are ignored), validated.
+
+        Args:
+            data: the scenario dict; missing fields take :data:`KNOWLEDGE_DEFAULTS`.
+            where: the name of ``data`` in error messages.
+        """
+        return cls(*_knowledge_fields(where, data))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as the scenario dict holds them: none with a known trajectory."""
+        if not self.measured:
+            return {}
+        return {"target_knowledge": self.mode, "measurement_noise": list(self.measurement_noise),
+                "prediction": self.prediction, "measurement_seed": self.measurement_seed}
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """One flight: a target, a start position (at rest, level) and the plant's mismatch."""
+    """One flight: a target, a start position (at rest, level), the plant's mismatch and what the
+    controller knows of the target. Validated on construction (``ValueError`` naming the field;
+    module docstring); :meth:`from_dict` reads the JSON form.
+    """
 
     target: Target = field(default_factory=PeriodicTarget)
+    """The moving target (:func:`target_from_dict` validates a target's own fields)."""
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Start position [x, y, z], m, within 100 m of the target at t = 0; the quadrotor starts at rest, level."""
     mass_scale: float = 1.0
+    """True mass over nominal, in [0.5, 2]: the controller plans with the nominal mass."""
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Constant external force, N, each component in [-5, 5]."""
     duration: float = 8.0
+    """Flight duration, s, in [0.01, 120]."""
     tolerance: float = 0.01
-    target_knowledge: str = "trajectory"
-    measurement_noise: tuple[float, float] = (0.0, 0.0)
-    prediction: str = "constant_velocity"
-    measurement_seed: int = 0
+    """Reach threshold of the flight-time metric, m, in [1e-5, 10]."""
+    target_knowledge: TargetKnowledge = field(default_factory=TargetKnowledge)
+    """What the controller knows of the target (:class:`TargetKnowledge`)."""
 
     MASS_SCALE_RANGE = (0.5, 2.0)
     MAX_WIND = 5.0
     MAX_DURATION = DURATION_RANGE[1]
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.target, Target):
+            raise ValueError(f"scenario.target must be a Target, got {type(self.target).__name__}")
+        if not isinstance(self.target_knowledge, TargetKnowledge):
+            raise ValueError(f"scenario.target_knowledge must be a TargetKnowledge (its mode one of "
+                             f"{list(KNOWLEDGE_MODES)}), got {type(self.target_knowledge).__name__} "
+                             f"{quoted(self.target_knowledge)}")
+        mass_scale = _number("scenario.mass_scale", self.mass_scale)
+        lo, hi = self.MASS_SCALE_RANGE
+        if not lo <= mass_scale <= hi:
+            raise ValueError(f"scenario.mass_scale must be in [{lo}, {hi}], got {mass_scale}")
+        wind = _vector("scenario.wind", self.wind, 3)
+        if max(abs(w) for w in wind) > self.MAX_WIND:
+            raise ValueError(f"scenario.wind entries must be in [-{self.MAX_WIND}, {self.MAX_WIND}] N, got {list(wind)}")
+        duration = _within("scenario.duration", _number("scenario.duration", self.duration), *DURATION_RANGE, "s")
+        tolerance = _within("scenario.tolerance", _number("scenario.tolerance", self.tolerance), *TOLERANCE_RANGE,
+                            "m")
+        start = _position("scenario.start", self.start)
+        distance = math.dist(start, self.target.position(0.0))
+        if distance > MAX_START_DISTANCE:
+            raise ValueError(f"scenario.start is {distance:.4g} m from the target at t = 0, farther than "
+                             f"{MAX_START_DISTANCE:g} m")
+        if isinstance(self.target, LineTarget):
+            z_end = self.target.start[2] + self.target.velocity[2] * duration
+            if not 0.0 <= z_end <= MAX_ALTITUDE:
+                raise ValueError(f"scenario.target.velocity[2] takes the line target to z = {z_end:.4g} m at the "
+                                 f"end of the {duration:g} s flight, outside [0, {MAX_ALTITUDE:g}] m")
+        if isinstance(self.target, ManoeuvringTarget) and self.target.horizon < duration:
+            raise ValueError(f"scenario.target.horizon ({self.target.horizon:g} s) must cover the {duration:g} s flight")
+        for name, value in (("start", start), ("mass_scale", mass_scale), ("wind", wind), ("duration", duration),
+                            ("tolerance", tolerance)):
+            object.__setattr__(self, name, value)
+
     @classmethod
     def from_dict(cls, data: Any) -> Scenario:
         """Validate a scenario dict (see the module docstring) and build it."""
         _check_keys("scenario", data, set(PAPER_SCENARIO) | set(KNOWLEDGE_DEFAULTS))
-        knowledge = target_knowledge("scenario", data)
+        knowledge = TargetKnowledge.from_dict(data)
         d = {**PAPER_SCENARIO, **data}
-        mass_scale = _number("scenario.mass_scale", d["mass_scale"])
-        lo, hi = cls.MASS_SCALE_RANGE
-        if not lo <= mass_scale <= hi:
-            raise ValueError(f"scenario.mass_scale must be in [{lo}, {hi}], got {mass_scale}")
-        wind = _vector("scenario.wind", d["wind"], 3)
-        if max(abs(w) for w in wind) > cls.MAX_WIND:
-            raise ValueError(f"scenario.wind entries must be in [-{cls.MAX_WIND}, {cls.MAX_WIND}] N, got {list(wind)}")
-        duration = _within("scenario.duration", _number("scenario.duration", d["duration"]), *DURATION_RANGE, "s")
-        tolerance = _within("scenario.tolerance", _number("scenario.tolerance", d["tolerance"]), *TOLERANCE_RANGE,
-                            "m")
-        target = target_from_dict(d["target"])
-        start = _position("scenario.start", d["start"])
-        distance = math.dist(start, target.position(0.0))
-        if distance > MAX_START_DISTANCE:
-            raise ValueError(f"scenario.start is {distance:.4g} m from the target at t = 0, farther than "
-                             f"{MAX_START_DISTANCE:g} m")
-        if isinstance(target, LineTarget):
-            z_end = target.start[2] + target.velocity[2] * duration
-            if not 0.0 <= z_end <= MAX_ALTITUDE:
-                raise ValueError(f"scenario.target.velocity[2] takes the line target to z = {z_end:.4g} m at the "
-                                 f"end of the {duration:g} s flight, outside [0, {MAX_ALTITUDE:g}] m")
-        if isinstance(target, ManoeuvringTarget) and target.horizon < duration:
-            raise ValueError(f"scenario.target.horizon ({target.horizon:g} s) must cover the {duration:g} s flight")
-        return cls(target, start, mass_scale, wind, duration, tolerance, *knowledge)
+        return cls(target_from_dict(d["target"]), d["start"], d["mass_scale"], d["wind"], d["duration"], d["tolerance"],
+                   knowledge)
 
     def to_dict(self) -> dict[str, Any]:
         data = {"target": self.target.to_dict(), "start": list(self.start), "mass_scale": self.mass_scale,
                 "wind": list(self.wind), "duration": self.duration, "tolerance": self.tolerance}
-        if self.target_knowledge != "trajectory":
-            data.update(target_knowledge=self.target_knowledge, measurement_noise=list(self.measurement_noise),
-                        prediction=self.prediction, measurement_seed=self.measurement_seed)
+        data.update(self.target_knowledge.to_dict())
         return data
 
     def to_json(self) -> str:
@@ -669,8 +735,8 @@ class ScenarioSampler:
                              f"sum, got {list(weights)}")
         knowledge = {"target_knowledge": self.target_knowledge, "prediction": self.prediction,
                      "measurement_noise": list(self.measurement_noise)}
-        target_knowledge(where, {k: v for k, v in knowledge.items()
-                                 if self.target_knowledge != "trajectory" or v != KNOWLEDGE_DEFAULTS[k]})
+        _knowledge_fields(where, {k: v for k, v in knowledge.items()
+                                  if self.target_knowledge != "trajectory" or v != KNOWLEDGE_DEFAULTS[k]})
         speeds = _vector(f"{where}.line_speed_range", self.line_speed_range, 2)
         for i, v in enumerate(speeds):
             _within(f"{where}.line_speed_range[{i}]", v, 0.0, MAX_TARGET_SPEED, "m/s")

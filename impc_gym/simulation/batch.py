@@ -66,7 +66,7 @@ def fly(scenarios: Sequence[Scenario | dict | None], controllers: Sequence[Contr
 def batchable(flights: Sequence[Flight]) -> bool:
     """Whether :class:`CascadeBatch` can fly ``flights`` together: cascade controllers (not a
     subclass) of one plant and structure, known trajectories, one plant step."""
-    if any(type(flight.controller) is not CascadeMPC or flight.scenario.target_knowledge != "trajectory"
+    if any(type(flight.controller) is not CascadeMPC or flight.scenario.target_knowledge.measured
            for flight in flights):
         return False
     keys = {(flight.controller.params, flight.controller.settings.structure, flight.plant.params, flight.plant.dt,
