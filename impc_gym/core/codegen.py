@@ -1,11 +1,10 @@
 """Compile CasADi functions to C with the machine's C compiler and call them through ctypes.
 
-Why: calling a CasADi ``Function`` from Python costs 15-50 microseconds of argument conversion,
-more than the arithmetic of one controller step. :func:`compiled` generates C once with CasADi's
-code generator, compiles it with ``cc -O1 -shared`` into a cache directory, and calls the symbol
-through ctypes on preallocated NumPy buffers (about 2 microseconds). Without a compiler (or with
-``IMPC_GYM_JIT=0``) the same graph is evaluated by CasADi's virtual machine behind the same
-interface: identical numbers, slower.
+Why: calling a CasADi ``Function`` from Python costs more in argument conversion than the arithmetic
+of one controller step. :func:`compiled` generates C once with CasADi's code generator, compiles it
+with ``cc -O1 -shared`` into a cache directory, and calls the symbol through ctypes on preallocated
+NumPy buffers. Without a compiler (or with ``IMPC_GYM_JIT=0``) the same graph is evaluated by
+CasADi's virtual machine behind the same interface: identical numbers, slower.
 
 The cache (``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``):
 
@@ -13,23 +12,18 @@ The cache (``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``):
   the values it is built from (plant parameters, the settings' structure), and the key adds the
   engine's fingerprint (:func:`engine_fingerprint`: CasADi's version, the compiler flags and the
   source of the modules that formulate compiled functions). A cached library is loaded without
-  building the symbolic function, generating C or hashing it: a controller of a cached structure is
-  ready in milliseconds.
+  building the symbolic function, generating C or hashing it.
 * **Compiled once** however many processes start together: the first takes a lock on the library
   (``fcntl.flock``), the others wait for it and load what it wrote. A library is compiled in a
-  build folder of its process and renamed into place with its checksum beside it, so a compile
-  killed at any point leaves no partial ``.so`` (and the next compile removes the folders of dead
-  processes); a library whose checksum does not match (a truncated or corrupted file) is rebuilt.
+  build folder of its process and renamed into place with its checksum beside it, so a killed
+  compile leaves no partial ``.so``; a library whose checksum does not match is rebuilt.
 * **Says what it does**: each compile prints one line to stderr before it starts, and
   :func:`on_compile` lets a progress display count compiles as steps of their own.
 
-Optimisation level: ``-O1``. The generated functions are long straight-line code (the position
-problem's Gauss-Newton model alone is some 80k lines), on which ``-O2`` spends minutes and several
-hundred MB per file for flights that run no faster (``benchmarks/bench_coldstart.py`` measures both
-through ``IMPC_GYM_CFLAGS``).
-
-:func:`interpreted` makes the functions built inside it use the virtual machine whatever the
-environment says.
+Optimisation level: ``-O1``, because the generated functions are long straight-line code on which
+higher levels cost far more compile time and memory for no faster flights (``docs/controllers.md``;
+``IMPC_GYM_CFLAGS`` overrides it). :func:`interpreted` makes the functions built inside it use the
+virtual machine whatever the environment says.
 """
 
 from __future__ import annotations

@@ -1,15 +1,13 @@
 """What a controller knows of the target it chases: the whole trajectory, or measurements and a prediction.
 
 With ``target_knowledge: "trajectory"`` (the paper's case) a controller reads the target's future from
-a :class:`TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget`
-instead, and :func:`target_table` gives it a :class:`PredictingTable` with the same ``window``
-interface: asked at flight time ``t``, the table measures the target's position and velocity at ``t``
-(the true values plus Gaussian noise), updates a Kalman filter and answers every requested row, past
-or future, from the filter's estimate extrapolated by the scenario's ``prediction`` model. The
-estimate at ``t`` folds in the measurements up to ``t`` and no later one. Without
-``MeasuredTarget.control_times`` the table never evaluates the target at any time but the
-measurement's; with them (a flight's control steps, :func:`known_target`) it measures and filters a
-few of those times ahead, and answers each of them as it would have when asked (the same numbers).
+a :class:`TargetTable`. With ``"measured"`` it is handed a :class:`MeasuredTarget` instead, and
+:func:`target_table` gives it a :class:`PredictingTable` with the same ``window`` interface: asked at
+flight time ``t``, the table measures the target's position and velocity at ``t`` (the true values plus
+Gaussian noise), updates a Kalman filter and answers every requested row, past or future, from the
+filter's estimate extrapolated by the scenario's ``prediction`` model. The estimate at ``t`` folds in
+the measurements up to ``t`` and no later one (filtered ahead at a flight's known control times, with
+the same numbers as when asked).
 
 The models (one linear Kalman filter per axis; the axes share the model, so they share the covariance):
 
@@ -18,18 +16,15 @@ The models (one linear Kalman filter per axis; the axes share the model, so they
     prediction is a straight line at the estimated velocity, with zero acceleration.
 ``constant_acceleration``
     state (position, velocity, acceleration) driven by white jerk of density :data:`JERK_DENSITY`; the
-    acceleration is estimated from how the measured velocity changes, and the prediction is the
-    parabola ``p + v d + a d^2 / 2``. Chosen over a constant turn rate because the manoeuvring target
-    (:class:`~impc_gym.core.scenarios.ManoeuvringTarget`) holds a constant acceleration between its jumps,
-    so this model is exact there and its filter is linear (a turn-rate model needs an extended filter
-    and is exact only for turns at constant speed, which the manoeuvres are not).
+    prediction is the parabola ``p + v d + a d^2 / 2``. Chosen over a constant turn rate because the
+    manoeuvring target (:class:`~impc_gym.core.scenarios.ManoeuvringTarget`) holds a constant
+    acceleration between its jumps, so this model is exact there and its filter is linear.
 
 Noise: the measurement at ``t`` draws from ``(measurement_seed, t in microseconds)``, so every table of
 one controller sees the same measurement at the same time, and the same scenario flies the same.
-
-:class:`TargetTracker` is what an observer beside the controller (an env's observation) may know of the
-target at a control step: the present of a known trajectory, or the filter's estimate from the
-measurements so far.
+:class:`TargetTracker` (built by :func:`target_tracker`) is what an observer beside the controller (an
+env's observation) may know of the target at a control step: the present of a known trajectory, or
+the filter's estimate from the measurements so far.
 """
 
 from __future__ import annotations

@@ -18,24 +18,8 @@ on the plant grid (0.01 s):
 ``end_time``        the last finite state's time (``duration`` unless crashed)
 =================  =====================================================================================
 
-Rewards (higher is better; :data:`REWARDS`), with their penalty for a flight that does not deliver:
-
-=================  ===================================  ============================================
-reward             value                                penalty
-=================  ===================================  ============================================
-``flight_time``    ``-first_crossing``                  never crossed: ``-(duration + 1 + d)``, ``d``
-                                                        the final distance clipped to
-                                                        ``crash_distance`` (``crash_distance`` after
-                                                        a crash)
-``settling_time``  ``-settling_time``                   never settled: the same ``-(duration + 1 + d)``
-``iae``            ``-iae``                             after a crash the error counts as
-                                                        ``crash_distance`` for the rest of the
-                                                        duration: ``-(iae + D (duration - end_time))``
-``itae``           ``-itae``                            ``-(itae + D (duration^2 - end_time^2) / 2)``
-=================  ===================================  ============================================
-
-A crash after the first crossing does not change ``flight_time`` (the environments stop at the first
-crossing). ``iae`` and ``itae`` need no reach: a flight that never reaches has a large integral.
+Rewards (higher is better; :data:`REWARDS`), each with a penalty for a flight that does not
+deliver: :func:`reward_value`.
 """
 
 from __future__ import annotations
@@ -123,7 +107,28 @@ def unreached_reward(duration: float, final_distance: float, crashed: bool, cras
 
 def reward_value(reward: str, measures: dict, crash_distance: float) -> float:
     """The reward ``reward`` (:data:`REWARDS`) of a finished flight from its :func:`flight_measures`,
-    penalties included (module docstring); ``crash_distance`` as in :class:`~impc_gym.simulation.flight.SimConfig`."""
+    penalties included:
+
+    =================  ===================  ======================================================
+    reward             value                penalty
+    =================  ===================  ======================================================
+    ``flight_time``    ``-first_crossing``  never crossed: ``-(duration + 1 + d)``, ``d`` the final
+                                            distance clipped to ``crash_distance`` (``crash_distance``
+                                            after a crash, :func:`unreached_reward`)
+    ``settling_time``  ``-settling_time``   never settled: the same ``-(duration + 1 + d)``
+    ``iae``            ``-iae``             after a crash the error counts as ``D = crash_distance``
+                                            for the rest: ``-(iae + D (duration - end_time))``
+    ``itae``           ``-itae``            ``-(itae + D (duration^2 - end_time^2) / 2)``
+    =================  ===================  ======================================================
+
+    A crash after the first crossing does not change ``flight_time`` (the environments stop at the
+    first crossing). ``iae`` and ``itae`` need no reach: a flight that never reaches has a large integral.
+
+    Args:
+        reward: the reward's name.
+        measures: the flight's :func:`flight_measures`.
+        crash_distance: as in :class:`~impc_gym.simulation.flight.SimConfig`, m.
+    """
     check_reward(reward)
     m = measures
     duration, crashed = m["duration"], m["crashed"]

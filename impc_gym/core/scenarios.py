@@ -7,59 +7,15 @@ A scenario dict (every field optional; the defaults are the paper's experiment):
      "start": [0.0, 0.0, 0.0], "mass_scale": 1.0, "wind": [0.0, 0.0, 0.0],
      "duration": 8.0, "tolerance": 0.01}
 
-Target kinds and their fields:
-
-=============  ======================================================================
-``circle``     ``radius`` (m, > 0), ``period`` (s, != 0; negative = clockwise),
-               ``altitude`` (m), ``center`` [x, y], ``phase`` (rad).
-               ``p(t) = center + radius (cos w, sin w)``, ``w = 2 pi t / period + phase``.
-``lemniscate`` figure-eight of Gerono, same fields as ``circle``:
-               ``p(t) = center + radius (cos w, sin w cos w)``.
-``line``       ``start`` [x, y, z] (m), ``velocity`` [vx, vy, vz] (m/s).
-``point``      ``position`` [x, y, z] (m).
-``manoeuvre``  ``start`` [x, y, z] (m), ``velocity`` [vx, vy] (m/s), ``jump_rate`` (1/s),
-               ``max_accel`` (m/s^2), ``max_speed`` (m/s), ``seed``, ``horizon`` (s): a
-               horizontal random manoeuvre (:class:`ManoeuvringTarget`), at constant altitude.
-=============  ======================================================================
-
-Scenario fields: ``start`` [x, y, z] (the quadrotor starts there at rest, level), ``mass_scale``
-(true mass over nominal, in [0.5, 2]), ``wind`` (constant force, N, each |F| <= 5), ``duration``
-(s, in [0.01, 120]), ``tolerance`` (m, in [1e-5, 10]): the reach threshold of the paper's flight-time
-metric. Any other key, a wrong type or a non-finite number raises ``ValueError`` naming the field.
-
-What the controller knows of the target: ``target_knowledge`` ``"trajectory"`` (the default: its whole
-future, as the paper) or ``"measured"``: only its position and velocity measured at each control step,
-with Gaussian ``measurement_noise`` [position m, velocity m/s] (default [0, 0]) drawn from
-``measurement_seed``, and the horizon predicted by the ``prediction`` model (``"constant_velocity"`` or
-``"constant_acceleration"``; :mod:`impc_gym.core.prediction`). The three fields exist only with
-``"measured"``: a trajectory scenario neither reads nor writes them, so its dict is the paper's layout.
+The target kinds and their fields: :func:`target_from_dict`. The scenario's own fields:
+:class:`Scenario`. What the controller knows of the target (``target_knowledge``, ``measurement_noise``,
+``prediction``, ``measurement_seed``, written only with ``"measured"``, so a trajectory scenario's dict is
+the paper's layout): :class:`TargetKnowledge`. Any other key, a wrong type or a non-finite number raises
+``ValueError`` naming the field.
 
 Physical plausibility: values no quadrotor experiment means are refused (``ValueError`` naming the
-field and the range) rather than flown as an instant crash. z is up and ``z = 0`` is the ground
-(the paper's start).
-
-==========================  =================================================================
-altitude                    every position (start, target at t = 0, a line's target over the
-                            flight, a circle's plane) has ``0 <= z <= 500`` m: nothing flies below
-                            ground, and 500 m is above any experiment's airspace (drone rules cap
-                            flights at 120 m)
-horizontal extent           ``|x|, |y| <= 1000`` m for every position, ``radius <= 1000`` m
-start distance              the start is within 100 m of the target at t = 0 (twice the default
-                            crash distance of 50 m); a flight whose start lies beyond its
-                            ``SimConfig.crash_distance`` is refused by the simulator with an error
-target speed                peak speed <= 340 m/s (the speed of sound; the fastest quadrotors fly
-                            about 130 m/s): ``radius |w|`` on a circle, ``sqrt(2) radius |w|`` on the
-                            figure-eight, ``|velocity|`` on a line
-manoeuvre                   ``jump_rate <= 10`` /s (a jump per ten control steps is already noise,
-                            not manoeuvres), ``max_accel <= 100`` m/s^2 (10 g, beyond any quadrotor),
-                            the start speed within ``max_speed``; its path stays inside the
-                            horizontal extent up to ``horizon``, which covers the flight
-period                      ``|period| >= 0.1`` s (ten control steps of 0.01 s per revolution; a faster
-                            target is not resolved by the controller)
-phase                       ``|phase| <= 1000`` rad (an angle; larger values only lose precision)
-duration, tolerance         as above: at least one control step, at most two minutes; a reach
-                            threshold from 10 um (finer than motion capture resolves) to 10 m
-==========================  =================================================================
+field and the range) rather than flown as an instant crash; each bound below says why it is where it
+is. z is up and ``z = 0`` is the ground (the paper's start).
 """
 
 from __future__ import annotations
@@ -86,14 +42,25 @@ PAPER_SCENARIO: dict[str, Any] = {
 }
 
 
-# Plausibility bounds (see the module docstring for why each is what no quadrotor experiment means).
 MAX_ALTITUDE = 500.0
+"""Highest altitude of every position (the start, the target at t = 0, a line's target over the flight,
+a circle's plane), m; the lowest is the ground, 0. 500 m is above any experiment's airspace (drone
+rules cap flights at 120 m)."""
 MAX_HORIZONTAL = 1000.0
+"""Largest ``|x|`` and ``|y|`` of every position, and largest radius, m: the workspace of any experiment."""
 MAX_START_DISTANCE = 100.0
+"""Farthest start from the target at t = 0, m: twice the default crash distance of 50 m (a start beyond
+its ``SimConfig.crash_distance`` is refused by the simulator)."""
 MAX_TARGET_SPEED = 340.0
+"""Highest peak target speed, m/s (``radius |w|`` on a circle, ``sqrt(2) radius |w|`` on the
+figure-eight, ``|velocity|`` on a line): the speed of sound, beyond any quadrotor's."""
 MIN_PERIOD = 0.1
+"""Shortest ``|period|`` of a circle or figure-eight, s: ten control steps of 0.01 s per revolution; a
+faster target is not resolved by the controller."""
 MAX_JUMP_RATE = 10.0
+"""Highest manoeuvre jump rate, 1/s: a jump per ten control steps is noise, not manoeuvres."""
 MAX_TARGET_ACCEL = 100.0
+"""Largest manoeuvre acceleration, m/s^2: 10 g, beyond any quadrotor."""
 TARGET_KINDS = ("circle", "lemniscate", "line", "point", "manoeuvre")
 KNOWLEDGE_MODES = ("trajectory", "measured")
 PREDICTION_MODELS = ("constant_velocity", "constant_acceleration")
@@ -105,11 +72,14 @@ KNOWLEDGE_DEFAULTS: dict[str, Any] = {"target_knowledge": "trajectory", "measure
                                       "prediction": "constant_velocity", "measurement_seed": 0}
 """The knowledge fields of a scenario dict (module docstring), written only when ``"measured"``."""
 MAX_PHASE = 1000.0
+"""Largest ``|phase|``, rad: an angle; larger values only lose precision."""
 DURATION_RANGE = (0.01, 120.0)
+"""Flight duration, s: at least one control step, at most two minutes."""
 MAX_SCENARIOS = 100_000
 """Most scenarios of one scenario set (``random:N``, a scenario file, held-out or tuning sets): a set
 is built in memory before anything flies, and 100,000 flights are days of CPU time already."""
 TOLERANCE_RANGE = (1e-5, 10.0)
+"""Reach threshold, m: from 10 um (finer than motion capture resolves) to 10 m."""
 
 
 def _number(where: str, value: Any) -> float:
@@ -386,7 +356,26 @@ def _advance(times, positions, velocities, accelerations, t: float, new_accel: n
 
 
 def target_from_dict(data: Any) -> Target:
-    """Build a target from its dict; missing fields take the paper's defaults."""
+    """Build a target from its dict, validated; missing fields take the paper's defaults.
+
+    =============  ======================================================================
+    ``circle``     ``radius`` (m, > 0), ``period`` (s, ``|period| >=`` :data:`MIN_PERIOD`; negative =
+                   clockwise), ``altitude`` (m), ``center`` [x, y], ``phase`` (rad).
+                   ``p(t) = center + radius (cos w, sin w)``, ``w = 2 pi t / period + phase``.
+    ``lemniscate`` figure-eight of Gerono, same fields as ``circle``:
+                   ``p(t) = center + radius (cos w, sin w cos w)``.
+    ``line``       ``start`` [x, y, z] (m), ``velocity`` [vx, vy, vz] (m/s).
+    ``point``      ``position`` [x, y, z] (m).
+    ``manoeuvre``  ``start`` [x, y, z] (m), ``velocity`` [vx, vy] (m/s), ``jump_rate`` (1/s),
+                   ``max_accel`` (m/s^2), ``max_speed`` (m/s), ``seed``, ``horizon`` (s): a horizontal
+                   random manoeuvre (:class:`ManoeuvringTarget`) at constant altitude, whose start
+                   speed is within ``max_speed`` and whose path stays inside :data:`MAX_HORIZONTAL` up
+                   to ``horizon``.
+    =============  ======================================================================
+
+    Args:
+        data: the target's dict (``scenario.target`` in error messages).
+    """
     where = "scenario.target"
     if not isinstance(data, dict):
         raise ValueError(f"{where} must be a dict, got {type(data).__name__}")
@@ -639,69 +628,59 @@ def as_scenario(value: Scenario | dict | None) -> Scenario:
 
 @dataclass(frozen=True)
 class ScenarioSampler:
-    """Draws random scenarios for learning, seeded by the caller's ``numpy.random.Generator``.
+    """Draws random scenarios for learning, seeded by the caller's ``numpy.random.Generator``; every
+    range is a pair ``low <= high`` inside the plausibility bounds, checked on construction, so that
+    every draw is a valid scenario. Draws are uniform unless a field says otherwise.
 
-    Ranges (uniform unless said otherwise):
-
-    ===================  ===============================================================
-    target kind          ``kind_weights`` (circle, lemniscate, line, point, manoeuvre), default
-                         50/20/20/10/0 %
-    radius               ``radius_range`` (m), default [2, 6]
-    period               from a peak target acceleration drawn in ``peak_accel_range`` (m/s^2),
-                         default [1, 6], and a peak speed of at most ``max_speed`` (7 m/s);
-                         the sign (direction) is +/- with equal odds
-    altitude             ``altitude_range`` (m), default [0.2, 2]
-    center               each coordinate in [-center_span, center_span] (m), default 2
-    phase                [0, 2 pi)
-    line                 starts 2..8 m away at an altitude in the range; speed in
-                         ``line_speed_range`` (m/s), default [0.5, 3]
-    point                2..8 m away
-    manoeuvre            starts as a line (2..8 m away, speed in ``line_speed_range``), jumps at a
-                         rate in ``manoeuvre_rate_range`` (1/s), default [0.2, 1], with a
-                         ``max_accel`` in ``manoeuvre_accel_range`` (m/s^2), default [1, 4], the
-                         speed limit ``max_speed``, a drawn seed and the flight as its horizon
-    knowledge            ``target_knowledge`` (default ``"trajectory"``); with ``"measured"``,
-                         ``measurement_noise`` and ``prediction`` as given and a drawn
-                         ``measurement_seed``
-    start                ``start_distance_range`` ``None`` (default): the origin (as the paper);
-                         a pair (m): a distance drawn in it from the target at t = 0, in a random
-                         horizontal direction, at the target's altitude
-    mass_scale           ``mass_scale_range``, default [0.8, 1.2]
-    wind                 each axis of the horizontal force in [-wind_max, wind_max] N, default 0.3
-    duration, tolerance  ``duration`` (default 8 s), ``tolerance`` (default 0.01 m)
-    ===================  ===============================================================
-
-    These ranges make flights differ in length and in how hard the controller must push early, while
-    every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
-    6.3 m/s, is harder than any of them). How much ``t_o`` matters on them, and whether a scenario's
-    features predict the best one, is what ``python evaluate.py --landscape`` measures
-    (``docs/landscape.md``).
-
-    Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`; ``scenario_sampler: wide`` or
-    ``{preset: wide, ...}`` in an env config, ``--sampler wide`` on the command line): ``default``
-    (the fields' defaults) and ``wide``, chases whose length varies widely: starts 0.5-15 m from
-    the target, a quarter of the targets static (points) and lines of 0-7 m/s, 12-s flights so
-    that the long chases can finish; ``pursuit``, manoeuvring targets only, known by measurement
-    (no noise) and predicted with a constant acceleration, in 12-s flights.
+    The ranges make flights differ in length and in how hard the controller must push early, while
+    every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and 6.3 m/s,
+    is harder than any of them). Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`;
+    ``scenario_sampler: wide`` or ``{preset: wide, ...}`` in an env config, ``--sampler wide`` on the
+    command line): ``default`` (the fields' defaults); ``wide``, chases whose length varies widely
+    (starts 0.5-15 m from the target, a quarter of the targets static points, lines of 0-7 m/s, 12-s
+    flights so that the long chases can finish); ``pursuit``, manoeuvring targets only, known by
+    measurement (no noise) and predicted with a constant acceleration, in 12-s flights.
     """
 
     radius_range: tuple[float, float] = (2.0, 6.0)
+    """Radius of circles and figure-eights, m."""
     peak_accel_range: tuple[float, float] = (1.0, 6.0)
+    """Peak target acceleration of circles and figure-eights, m/s^2, from which the period follows
+    (its sign, the direction, +/- with equal odds); the phase is uniform in [0, 2 pi)."""
     max_speed: float = 7.0
+    """Highest target speed, m/s: caps a periodic target's peak speed; a manoeuvre's ``max_speed`` (or its
+    start speed, if higher)."""
     altitude_range: tuple[float, float] = (0.2, 2.0)
+    """Altitude of every target, m."""
     center_span: float = 2.0
+    """Each coordinate of a periodic target's center in ``[-center_span, center_span]``, m."""
     mass_scale_range: tuple[float, float] = (0.8, 1.2)
+    """True mass over nominal."""
     wind_max: float = 0.3
+    """Each horizontal component of the wind force in ``[-wind_max, wind_max]``, N (none vertical)."""
     duration: float = 8.0
+    """Flight duration, s (the paper's 8)."""
     tolerance: float = 0.01
+    """Reach threshold, m (the paper's 1 cm)."""
     kind_weights: tuple[float, float, float, float, float] = (0.5, 0.2, 0.2, 0.1, 0.0)
+    """Odds of circle, lemniscate, line, point and manoeuvre (:data:`TARGET_KINDS`), >= 0, positive sum.
+    Lines, points and manoeuvres start 2-8 m from the origin in a uniform direction."""
     line_speed_range: tuple[float, float] = (0.5, 3.0)
+    """Speed of lines and of a manoeuvre's start, m/s, in a uniform horizontal direction."""
     start_distance_range: tuple[float, float] | None = None
+    """``None``: the quadrotor starts at the origin (as in the paper); a pair (m): at a distance drawn in
+    it from the target at t = 0, in a uniform horizontal direction, at the target's altitude."""
     manoeuvre_rate_range: tuple[float, float] = (0.2, 1.0)
+    """A manoeuvre's ``jump_rate``, 1/s (its seed is drawn and its horizon is the flight)."""
     manoeuvre_accel_range: tuple[float, float] = (1.0, 4.0)
+    """A manoeuvre's ``max_accel``, m/s^2."""
     target_knowledge: str = "trajectory"
+    """What the controller knows of every drawn target (:class:`TargetKnowledge`); with ``"measured"``
+    the ``measurement_seed`` is drawn."""
     measurement_noise: tuple[float, float] = (0.0, 0.0)
+    """The measurement noise of ``"measured"`` scenarios, [m, m/s]."""
     prediction: str = "constant_velocity"
+    """The horizon model of ``"measured"`` scenarios, one of :data:`PREDICTION_MODELS`."""
 
     @classmethod
     def preset(cls, name: str, **changes: Any) -> ScenarioSampler:

@@ -24,11 +24,10 @@ from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.core.plant import QuadrotorParams
 
 STALLED_COST = 1e6
-"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason
-for the value: a prediction whose angles stay within half a turn of the reference costs at most about
-2e3 (18 stages, three axes, weights 1, errors up to pi); beyond 1e6 the predicted pitch has passed
-90 degrees within the horizon, the model's rates blow up there (costs of 1e9 to 1e114 were measured)
-and Gauss-Newton steps shrink to nothing far from any minimum."""
+"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular (it is then
+solved again from other starts). Why 1e6: a prediction whose angles stay within half a turn of the
+reference costs at most about 2e3 (18 stages, three axes, weights 1, errors up to pi), while one whose
+pitch passes 90 degrees within the horizon has rates, and a cost, that grow without bound."""
 
 
 class InnerSolve(NamedTuple):

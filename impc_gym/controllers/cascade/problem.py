@@ -2,48 +2,30 @@
 (phi, theta, psi) sub-problems, their feed-forward, bounds and reference exchange, and the mixer.
 
 Each sub-MPC is the paper's cost (section II-A) on its own nonlinear sub-model, taken from the plant's
-equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking, :func:`block_starts`:
-the paper's holds the input correction constant from step ``N_u - 1`` on, ``move_blocking="spread"``
-spreads the ``N_u`` moves over the horizon)::
+equations, with prediction horizon ``N`` and control horizon ``N_u`` (move blocking, :func:`block_starts`)::
 
     J = sum_{k=1}^{N-1} m_k (q |e_k|^2 + q_v |ev_k|^2)  +  p |e_N|^2 + q_v |ev_N|^2  +  r sum_{j<N_u} |du_j|^2
 
 * ``e_k`` are the tracked outputs minus the reference (x, y / z / phi, theta, psi), ``ev_k`` the
-  velocity error against the target's velocity (position and altitude, weight ``velocity_weight``);
-  the state error at ``k = 0`` is measured, not decided, so it is left out. With the identified
-  attitude model the position MPC adds a penalty on planned tilt beyond the cone
-  (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`).
-* The decision ``du`` is the input *relative to the feed-forward input* that the target's motion
-  requires on the same sub-model (tilt for its acceleration, thrust for its vertical motion, torques
-  for the reference attitude's motion). Penalising the raw input would leave a steady lag of several
-  centimetres behind a target moving at 6 m/s and the 1 cm flight-time metric would never be met.
-* ``du`` is measured in the paper's normalised input units (the paper's printed range 0..5 spans
-  each sub-MPC's input range), so one weight means the same in all three (``r`` on the position
-  and altitude MPCs, ``attitude_r`` on the attitude MPC; the paper has 0.1 for all).
-* IMPC adds ``J_i`` (:mod:`impc_gym.controllers.impc`): ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|``,
-  with ``t_k`` the current flight time ``t`` (the paper's wording, default) or ``t + k dt``
-  (``time_reading="per_stage"``), on the position and altitude MPCs, whose errors are the distance to the target (the attitude
-  MPC too with ``impc_on_attitude``). MPC is the same controller with ``q_i = 0``; nothing else
-  differs.
+  velocity error against the target's (position and altitude, weight ``velocity_weight``); the error
+  at ``k = 0`` is measured, not decided, so it is left out. With the identified attitude model the
+  position MPC adds a penalty on planned tilt beyond the cone (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`).
+* The decision ``du`` is the input relative to the feed-forward input the target's motion requires on
+  the same sub-model (tilt, thrust, torques): penalising the raw input leaves a steady lag behind a
+  moving target. It is in the paper's normalised input units, so one weight means the same in all three.
+* IMPC multiplies the stage weights of the position and altitude MPCs (and of the attitude MPC with
+  ``impc_on_attitude``) by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (:mod:`impc_gym.controllers.impc`);
+  MPC is the same controller with ``q_i = 0``.
 
-How the position MPC predicts the tilt (``attitude_model``): ``"instant"`` takes the commanded tilt
-as realised at once (the paper read literally: a planner with free moves then plans faster than the
-attitude loop follows); ``"identified"`` plans on the attitude loop's closed-loop response to its
-correction, :class:`~impc_gym.controllers.cascade.settings.AttitudeResponse`, identified from this very
-attitude MPC and mixer (:mod:`impc_gym.controllers.cascade.identification`). The realised tilt is then the
-feed-forward tilt (which the attitude MPC follows by itself, with its torque feed-forward) plus a
-second-order response ``delta`` to the correction, whose initial state is measured.
-
-Rates and exchange of references: the position and altitude MPCs are solved every ``dt`` and their
-first moves held; the attitude MPC and the mixer run every ``control_dt``. The
-position MPC assumes the altitude loop delivers the vertical acceleration of the reference, so its
-thrust is ``m g_eff / (cos phi cos theta)``; its first tilt correction (scaled into a tilt cone) is
-the attitude MPC's reference on top of the feed-forward tilt (:mod:`impc_gym.controllers.tilt`, ``psi_ref = 0``), and its predicted tilt
-is what the altitude MPC compensates. The altitude MPC chooses the collective ``c`` (mean rotor
-input), its first move inside a share of the rotors' rate-limited windows; the attitude MPC then
-chooses the differential inputs inside a box that keeps every rotor inside its bounds around that
-``c``, yaw (the weakest torque) last. All three use the force and mass-scale estimate
-(:mod:`impc_gym.controllers.observer`) in their models, the force as the paper's ``F_e``.
+The position MPC predicts the realised tilt as commanded (``attitude_model="instant"``) or as the
+feed-forward tilt plus the attitude loop's identified second-order response to its correction
+(``"identified"``, :mod:`impc_gym.controllers.cascade.identification`). The position and altitude MPCs
+are solved every ``dt`` and their first moves held; the attitude MPC and the mixer run every
+``control_dt``. The position MPC's first tilt correction is the attitude MPC's reference on top of the
+feed-forward tilt (:mod:`impc_gym.controllers.tilt`); the altitude MPC chooses the collective inside a
+share of the rotors' rate windows, compensating the predicted tilt; the attitude MPC chooses the
+differentials inside the box that keeps every rotor in bounds, yaw last. All three use the force and
+mass-scale estimate (:mod:`impc_gym.controllers.observer`). ``docs/controllers.md`` gives the reasons.
 """
 
 from __future__ import annotations
@@ -66,10 +48,10 @@ from impc_gym.core.scenarios import Target
 
 ACCELERATION_JUMP = 0.05
 """Second difference of the target's acceleration over three attitude grid points (m/s^2) beyond which
-it jumps between them (:meth:`CascadeProblems.acceleration_jump`). The reason for the value: the
-sampler's smooth targets stay below 2e-3 m/s^2 (``h^2 a''``), and the impulse a jump would put into the
-torque feed-forward grows by about 17 rotor rate limits per m/s^2, so a smaller jump moves it by less
-than one rate limit."""
+it jumps between them (:meth:`CascadeProblems.acceleration_jump`), and the stage gets no torque
+feed-forward. Why 0.05: a smooth target's second difference is ``h^2 a''``, some 2e-3 m/s^2 at most on
+the sampler's targets, while the torque impulse of a jump grows by about 17 rotor rate limits per
+m/s^2, so a jump below the threshold moves the feed-forward by less than one rate limit."""
 
 RUNTIME_FIELDS = ("q", "p", "r", "velocity_weight", "attitude_r", "yaw_weight", "outer_iterations")
 """:class:`MPCSettings` fields that are run-time inputs of the compiled functions, not part of their

@@ -56,135 +56,94 @@ class AttitudeResponse:
 
 @dataclass(frozen=True)
 class MPCSettings:
-    """Settings shared by MPC and IMPC (they differ only in ``q_i``); the defaults are the
-    ``"damped"`` preset.
-
-    Attributes:
-        control_dt: period of the attitude MPC and the mixer, s; the plant's rate limit applies per
-            ``control_dt``.
-        dt: prediction step and period of the position and altitude MPCs, s (horizon ``N dt``); a
-            multiple of ``control_dt``.
-        attitude_dt: prediction step of the attitude MPC, s (its dynamics are ~5x faster); divides
-            ``control_dt``.
-        horizon: prediction horizon ``N`` of the position and altitude MPCs (steps of ``dt``). The
-            paper's is 18 (``paper_literal``); 30 (the default) settled the tuning scenarios sooner than
-            18, at more CPU time, and 24 steps, or 15 of 0.1 s, did no better: the reason for the
-            default (``studies/damped_settings.py``, round 3 and its tie-break).
-        attitude_horizon: prediction horizon of the attitude MPC (steps of ``attitude_dt``), the paper's
-            18: with its one move, this horizon sets the inner loop's bandwidth (longer horizons slow
-            its identified response); ``None`` shares ``horizon``.
-        control_horizon: control horizon ``N_u`` of the position and altitude MPCs (move blocking: the
-            last move is held to the end of the horizon). The paper's is 1; ``N`` frees every move.
-            6 (the default) settled the tuning scenarios fastest of 6 and 18 (``studies/damped_settings.py``,
-            round 1) at a cheaper solve. The attitude MPC keeps one move (more free moves sped its
-            identified response up only a little).
-        move_blocking: where the ``N_u`` moves of the position and altitude MPCs act
-            (:func:`~impc_gym.controllers.cascade.problem.block_starts`): ``"front"`` (the paper's) one
-            prediction step each, the last held to the end of the horizon; ``"spread"`` blocks
-            that grow by one ratio from one step so that the moves cover the whole horizon. The
-            paper's stays the default: spread blocks first cross the tuning scenarios sooner but
-            settle them later (``studies/damped_settings.py``, round 7).
-        q: weight ``Q`` on every tracked position and angle (the paper's ones on the tracked states).
-        velocity_weight: weight on the velocity error against the target's velocity (position and
-            altitude MPCs, and the LQR). The paper's Q has none; without it a planner that can move
-            freely has nothing that damps it; but the stage cost ``q |e|^2 + q_v |ev|^2`` also gives
-            the closed loop a slow pole near ``sqrt(q / q_v)`` rad/s, the tail of every approach.
-            0.05 with ``r = 0.02`` (the defaults) is the tuning study's choice (``studies/damped_settings.py``,
-            round 6, the grid ``q_v`` 0.02-0.15 x ``r`` 0.02-0.1, searched again after the horizon, yaw
-            weight and cone were fixed); ``r = 0.01`` beyond the grid's edge settled no sooner, at a
-            dearer solve that strays further from IPOPT.
-        p: terminal weight ``P`` on the position error, the paper's ``P = Q``; the terminal weight on
-            the velocity error is ``velocity_weight`` (``P = Q`` again).
-        r: weight ``R`` on the normalised input correction of the position and altitude MPCs. The
-            paper's 0.1 was set for its planner with one move and no velocity weight; 0.02 (the
-            default) is the tuning study's choice together with ``velocity_weight``
-            (``paper_literal`` keeps 0.1).
-        attitude_r: the attitude MPC's ``R``, the paper's 0.1. With ``yaw_weight = 1`` it ties
-            with 0.05 on the tuning scenarios and the paper's value stays; smaller values let the
-            fast solver stray from IPOPT beyond the 1e-4 ``u_max`` the protocol allows.
-        q_i: IMPC weight ``Q_i``; 0 gives the standard MPC.
-        t_o: IMPC optimal time, s.
-        alpha: IMPC exponent rate, 1/s (the paper's 0.5).
-        time_reading: ``"current"`` (t in J_i is the flight time) or ``"per_stage"`` (t + k dt).
-        impc_on_attitude: also weight the attitude MPC's errors with J_i. Off by default: J_i is
-            about reaching the target, whose errors the position and altitude MPCs track; scaling the
-            inner loop's weights by up to e^(alpha t_o) would change its bandwidth, not the flight.
-        attitude_model: how the position MPC predicts the realised tilt: ``"instant"`` (the commanded
-            tilt at once, the paper's cascade read literally) or ``"identified"`` (the attitude
-            loop's closed-loop response, :class:`AttitudeResponse`).
-        attitude_response: the response the position MPC plans with; ``None`` identifies it from this
-            controller's own attitude MPC and mixer when the controller is built
-            (:mod:`impc_gym.controllers.cascade.identification`), so it follows the inner loop's settings.
-        mass_estimate: estimate the vehicle's mass scale together with the external force (an
-            extended Kalman filter, :mod:`impc_gym.controllers.observer`) and use it in every
-            sub-model; off, one lumped force is estimated with ``observer_gain``.
-        max_tilt: bound on each of the roll and pitch references and on their combined tilt, rad.
-        yaw_share: share of the per-step rate limit by which the yaw differential may move; roll and
-            pitch keep the rest of each rotor's window.
-        yaw_authority: largest yaw differential, as a share of the collective's distance to the nearer
-            end of the input range. Without it the rate-limited yaw differential can build up over a
-            few steps until two rotors sit at a bound and the pitch (or roll) torque is gone: on a
-            large step the Euler yaw couples in, the yaw loop takes the rotors and the vehicle tumbles.
-        yaw_weight: weight of the yaw error relative to roll and pitch in the attitude MPC (and LQR).
-            1 (the tuning study's round 4; ``paper_literal`` keeps the 0.3 it was built with): with
-            0.3 the attitude cost is nearly flat along the yaw differential, so solutions almost
-            equal in cost differ in their inputs, the fast solver strayed from IPOPT beyond 1e-4
-            ``u_max``, and the catch-up's yaw excursions cost tilt authority; 1 settles the tuning
-            scenarios sooner and agrees with IPOPT. 3 takes authority from roll and pitch.
-        attitude_reserve: share of each rotor's rate-limited window (and of ``u_max`` at both ends of
-            the range) kept free of the collective, so a saturated altitude loop never starves the
-            attitude loop.
-        outer_iterations: most (Gauss-)Newton iterations of the position and altitude problems per
-            solve (each solve stops once its step is below ``step_tol``).
-        newton_after: Gauss-Newton iterations of a position or altitude problem with more than three
-            decisions before Newton's exact Hessian takes over (where positive definite); ``None``
-            (default): generalised Gauss-Newton throughout. With the tilt-cone penalty's exact
-            Hessian in the Gauss-Newton model (:mod:`impc_gym.controllers.solver`), the position
-            problems need about as many iterations without Newton's Hessian as with it, each much
-            cheaper.
-        attitude_iterations: most Gauss-Newton iterations of the attitude problem per solve (8, the
-            reason: with 6 an attitude solve of the paper flight stopped beyond 1e-4 ``u_max`` from IPOPT's).
-        qp_iterations: most active-set iterations of one quadratic subproblem with more than three
-            decisions (each adds or releases one bound; smaller problems are solved by enumeration).
-        step_tol: a (Gauss-)Newton solve stops when its step is below this, normalised input units.
-        observer_gain: gain of the lumped force estimate when ``mass_estimate`` is off; 0 makes the
-            controller ignore unmodelled forces, as a plain MPC would.
-        convergence_tol: a solve whose last Gauss-Newton step exceeds this (normalised input units)
-            is applied but counted as unconverged in the controller's stats.
+    """Settings shared by the cascade's MPC and IMPC (they differ only in ``q_i``) and the LQR; the
+    defaults are the ``"damped"`` preset. Each field's range is checked on construction. Why the
+    defaults are what they are, and how they were chosen: ``docs/controllers.md`` (Presets).
     """
 
     control_dt: float = 0.01
+    """Period of the attitude MPC and the mixer, s, in [0.001, 0.5]; the plant's rate limit applies per ``control_dt``."""
     dt: float = 0.05
+    """Prediction step and period of the position and altitude MPCs, s, a multiple of ``control_dt``."""
     attitude_dt: float = 0.01
+    """Prediction step of the attitude MPC, s, a divisor of ``control_dt`` (its dynamics are ~5x faster)."""
     horizon: int = 30
+    """Prediction horizon ``N`` of the position and altitude MPCs, steps of ``dt`` in [2, 200] (the paper's 18)."""
     attitude_horizon: int | None = 18
+    """Prediction horizon of the attitude MPC, steps of ``attitude_dt`` in [2, 200], the paper's 18: with its
+    one move it sets the inner loop's bandwidth. ``None`` shares ``horizon``."""
     control_horizon: int = 6
+    """Free moves ``N_u`` of the position and altitude MPCs, in [1, ``horizon``] (the paper's 1): the last
+    move is held to the end of the horizon. The attitude MPC keeps one move."""
     move_blocking: MoveBlocking = "front"
+    """Where the ``N_u`` moves act (:func:`~impc_gym.controllers.cascade.problem.block_starts`): ``"front"``
+    (the paper's) one prediction step each; ``"spread"`` blocks growing by one ratio over the horizon."""
     q: float = 1.0
+    """Weight ``Q`` on every tracked position and angle, in [0, 1e6] (the paper's ones)."""
     velocity_weight: float = 0.05
+    """Weight ``q_v`` on the velocity error against the target's (position and altitude MPCs, LQR), in
+    [0, 1e6]: without it a planner with free moves has nothing that damps it. The paper's Q has none."""
     p: float = 1.0
+    """Terminal weight ``P`` on the position error, in [0, 1e6] (the paper's ``P = Q``); the terminal
+    velocity weight is ``velocity_weight``."""
     r: float = 0.02
+    """Weight ``R`` on the normalised input correction of the position and altitude MPCs, in [1e-9, 1e6]
+    (the paper's 0.1, set for one move and no velocity weight)."""
     attitude_r: float = 0.1
+    """The attitude MPC's ``R``, in [1e-9, 1e6], the paper's 0.1."""
     q_i: float = 0.0
+    """IMPC weight ``Q_i``, in [0, 1e6]; 0 gives the standard MPC."""
     t_o: float = 2.4
+    """IMPC optimal time ``t_o``, s, in [0, 100]."""
     alpha: float = 0.5
+    """IMPC exponent rate ``alpha``, 1/s, in [0, 10] (the paper's 0.5)."""
     time_reading: TimeReading = "current"
+    """The ``t`` of ``J_i``: ``"current"`` the flight time (the paper's words) or ``"per_stage"`` ``t + k dt``."""
     impc_on_attitude: bool = False
+    """Also weight the attitude MPC's errors by ``J_i``. Off: ``J_i`` is about reaching the target, whose
+    errors the outer MPCs track; scaling the inner weights would change its bandwidth, not the flight."""
     attitude_model: AttitudeModel = "identified"
+    """How the position MPC predicts the realised tilt: ``"instant"`` (the commanded tilt at once, the
+    paper read literally) or ``"identified"`` (the attitude loop's response, :class:`AttitudeResponse`)."""
     attitude_response: AttitudeResponse | None = None
+    """The response the position MPC plans with; ``None`` identifies it from this controller's own attitude
+    MPC and mixer (:mod:`~impc_gym.controllers.cascade.identification`), so it follows the inner settings."""
     mass_estimate: bool = True
+    """Estimate the mass scale with the external force (an extended Kalman filter,
+    :mod:`~impc_gym.controllers.observer`) and use both in every sub-model; off, one lumped force."""
     max_tilt: float = 0.9
+    """Bound on each of the roll and pitch references and on their combined tilt, rad, in [0.05, 1.4]."""
     yaw_share: float = 0.5
+    """Share of the per-step rate limit the yaw differential may move by, in [0, 0.5]; roll and pitch
+    keep the rest of each rotor's window."""
     yaw_authority: float = 0.2
+    """Largest yaw differential, as a share of the collective's distance to the nearer input bound, in
+    [0, 1]: an unbounded yaw differential can take two rotors to a bound and the roll or pitch torque with them."""
     yaw_weight: float = 1.0
+    """Weight of the yaw error relative to roll and pitch in the attitude MPC and the LQR, in [0, 1e6]:
+    a small one leaves the attitude cost nearly flat along the yaw differential."""
     attitude_reserve: float = 0.25
+    """Share of each rotor's rate window (and of ``u_max`` at both range ends) kept free of the
+    collective, in [0, 0.45], so a saturated altitude loop never starves the attitude loop."""
     outer_iterations: int = 20
+    """Most (Gauss-)Newton iterations of a position or altitude solve, in [1, 100]; a solve stops once
+    its step is below ``step_tol``."""
     newton_after: int | None = None
+    """Gauss-Newton iterations of an outer problem of more than three decisions before Newton's exact
+    Hessian takes over, in [0, 100]; ``None``: generalised Gauss-Newton throughout."""
     attitude_iterations: int = 8
+    """Most Gauss-Newton iterations of an attitude solve, in [1, 100]."""
     qp_iterations: int = 80
+    """Most active-set iterations of one QP of more than three decisions, in [1, 1000] (each adds or
+    releases one bound; smaller QPs are solved by enumeration)."""
     step_tol: float = 1e-4
+    """A (Gauss-)Newton solve stops when its step is below this, normalised input units, in [1e-12, 1]."""
     observer_gain: float = 0.3
+    """Gain of the lumped force estimate when ``mass_estimate`` is off, in [0, 1]; 0 ignores unmodelled
+    forces, as a plain MPC would."""
     convergence_tol: float = 1e-3
+    """A solve whose last step exceeds this (normalised input units, in [0, 1e3]) is applied but counted
+    as unconverged in the controller's stats."""
 
     def __post_init__(self) -> None:
         checks = {

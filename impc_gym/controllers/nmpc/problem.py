@@ -6,39 +6,26 @@ mass-scale estimate in place of the unknown wind and mass) are integrated by RK4
 is a bound-constrained least-squares problem that :mod:`impc_gym.controllers.solver` solves).
 
 Decisions: the ``4 N`` rotor inputs ``u_k``, each held over stage ``k``, in the paper's normalised
-units (``u_max / 5``; raw squared rotor speeds of ~4e5 beside positions in metres would ruin the
-conditioning). Their bounds are boxes: ``0 <= u_k <= 5``, and the first move, which the plant receives
-one ``control_dt`` after the previous input, inside the rate limit ``|u_0 - u_prev| <= rate_limit``.
-The later moves are ``dt`` apart, ``dt / control_dt`` control steps in which the rate limit allows
-``rate_limit * dt / control_dt`` units: with the defaults (1 unit per 0.01 s, dt = 0.05 s) that is 5, the
-whole range, so the box implies them; settings where it would not are refused (:class:`NMPCProblem`)
-rather than silently ignored. Input increments as decisions would make the rate limits boxes but the
-rotor bounds general constraints, which the box QP cannot take.
-
-The cost, a sum of squares (Gauss-Newton applies)::
+units (``u_max / 5``, for the problem's conditioning), in the boxes ``0 <= u_k <= 5``; the first move
+also within the rate limit of the previous input. The later moves are ``dt`` apart, over which the rate
+limit must allow the whole range, so that the box implies it; settings where it would not are refused
+(:class:`NMPCProblem`). The cost, a sum of squares (Gauss-Newton applies)::
 
     J = sum_{k=1}^{N-1} m_k (q |p_k - p*_k|^2 + q_v |v_k - v*_k|^2) + p |p_N - p*_N|^2 + q_v |v_N - v*_N|^2
         + q sum_{k=1}^{N} (q_psi psi_k^2 + q_tilt |(phi_k, theta_k) - tilt_ff,k|^2)
         + r sum_{k<N} |u_k - u_ff,k|^2 + r_delta sum_{k<N} |u_k - u_(k-1)|^2
         + CONE_WEIGHT sum_{k=1}^{N} (excess_k / unit)^4
 
-* ``p*``, ``v*``: the target's position and velocity at ``t + k dt``; the state error at ``k = 0`` is
-  measured, not decided, so it is left out (as in the cascade); ``u_(-1)`` is the previous input.
-* ``u_ff,k``: the feed-forward input, the four equal rotor inputs whose thrust realises the target's
-  acceleration (against drag and the estimated force, for the estimated mass) at the middle of stage
-  ``k`` (:func:`~impc_gym.controllers.tilt.tilt_feedforward`, as the cascade's):
-  the cascade's reading of the input cost, so there is no steady lag behind a moving target. The
-  torques of the feed-forward tilt's own motion are left to the feedback (on the paper's circle the
-  tilt turns at 1 rad/s: a negligible torque).
-* ``tilt_ff,k``: the feed-forward tilt (the roll and pitch whose thrust realises the target's
-  acceleration at the middle of the stage ending at node ``k``), the attitude reference of a
-  flatness-based quadrotor NMPC.
-* ``excess_k``: the planned tilt ``sqrt(phi_k^2 + theta_k^2)`` beyond ``max_tilt``, ``unit`` one
-  normalised tilt unit (``2 max_tilt / 5``): the cascade's tilt-cone penalty
-  (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`). Without it the IMPC's large early weights
-  (``m_k`` up to ~150 at ``t_o = 10``) planned the vehicle past 90 degrees of roll within a second.
-* IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (:mod:`impc_gym.controllers.impc`,
-  as the cascade's; ``t_k`` the flight time or ``t + k dt``);
+* ``p*``, ``v*``: the target's position and velocity at ``t + k dt``; the error at ``k = 0`` is measured,
+  not decided, so it is left out (as in the cascade); ``u_(-1)`` is the previous input.
+* ``u_ff,k``: the four equal rotor inputs whose thrust realises the target's acceleration (against drag
+  and the estimated force, for the estimated mass) at the middle of stage ``k``
+  (:func:`~impc_gym.controllers.tilt.tilt_feedforward`): no steady lag behind a moving target.
+* ``tilt_ff,k``: the feed-forward tilt at the stage ending at node ``k`` (a flatness-based NMPC's reference).
+* ``excess_k``: the planned tilt beyond ``max_tilt`` in normalised tilt units (``unit = 2 max_tilt / 5``),
+  the cascade's tilt-cone penalty (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`), which keeps large
+  IMPC weights from planning the vehicle past 90 degrees of roll.
+* IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (:mod:`impc_gym.controllers.impc`);
   ``q_i = 0`` is the standard NMPC. ``t_o``, ``alpha``, ``q_i`` are run-time parameters.
 """
 

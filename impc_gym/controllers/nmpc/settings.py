@@ -15,84 +15,67 @@ QP_SOLVERS = ("daqp", "active_set")
 
 @dataclass(frozen=True)
 class NMPCSettings:
-    """Settings of the full-state NMPC and its IMPC (they differ only in ``q_i``).
-
-    ``q``, ``p``, ``yaw_weight`` are the cascade's (:class:`~impc_gym.controllers.cascade.settings.MPCSettings`
-    defaults). ``r`` and ``velocity_weight`` were chosen on the NMPC alone (``q_i = 0``) on the paper
-    circle, before any IMPC flight, from the sweep in the README ("Full-state NMPC"), where the
-    cascade's values were slower; ``r`` weighs here the four rotor inputs themselves, not a
-    sub-MPC's tilt or collective, so the cascade's value carries no meaning over.
-
-    Attributes:
-        control_dt: control period, s; the NMPC is solved every control step and the plant's rate
-            limit applies per ``control_dt``.
-        dt: prediction step, s (horizon ``N dt``); a multiple of ``control_dt``.
-        horizon: prediction horizon ``N``, the paper's 18.
-        substeps: RK4 steps per prediction step.
-        q: weight on the position error (the paper's Q).
-        velocity_weight: weight on the velocity error against the target's.
-        p: terminal weight on the position error (the paper's ``P = Q``).
-        yaw_weight: weight on the yaw angle (reference 0), relative to ``q``: the cascade's yaw weight.
-            Roll and pitch are weighted by ``tilt_weight`` against the feed-forward tilt only.
-        tilt_weight: weight on roll and pitch against the feed-forward tilt, relative to ``q``. Without
-            it (0) the horizon's last stages, where a tilt barely moves the position any more, swung
-            the plan into the tilt cone and the cone's penalty held the paper circle about a centimetre
-            off the target; 0.1 (the reason for the default; 1 as well) removed that.
-        max_tilt: tilt beyond which the cone penalty acts, rad: 1.2 keeps 0.37 rad (21 degrees) from the
-            crash rule's 90 degrees and the Euler angles' singularity. The cascade's 0.9, which its
-            attitude loop needs for yaw authority, slowed the paper circle markedly.
-        r: weight on each normalised rotor input's deviation from the feed-forward input.
-        input_change_weight: weight on the normalised input increments between stages: damps the
-            plan's rotor chatter, which the rate limit alone allows (0.1, the first prototype's choice,
-            fixed before any IMPC comparison).
-        q_i, t_o, alpha, time_reading: the IMPC term (see the module docstring); ``q_i = 0`` is the NMPC.
-        mass_estimate, observer_gain: the observer (force and mass-scale filter, or a lumped force
-            with ``observer_gain``), the cascade's :mod:`~impc_gym.controllers.observer`.
-        iterations: most Gauss-Newton iterations per control step; 1 is the pure real-time
-            iteration (the next step continues from where this one stopped, on the shifted
-            solution).
-        step_tol: a control step's iterations stop once a step is below this (largest change of a
-            normalised input; 0.1 is a tenth of the rate limit per control step): one iteration a
-            step tracks the moving optimum and lags it, most in a flight's transient, where the
-            steps are large. With 0.1 and up to 10 iterations the IMPC's paper circle is first crossed
-            as by IPOPT's closed loop, at little more than one iteration a step on average; one
-            iteration a step crossed later, and tighter tolerances bought nothing.
-        qp_solver: the solver of each iteration's box QP: ``"daqp"`` (the DAQP library's dual
-            active-set method, whose factorisation is updated as bounds enter and leave the working
-            set, so a QP that changes dozens of bounds, as a flight's first steps do, costs a fraction
-            of the project's method; the reason for the default) or ``"active_set"`` (the project's
-            primal active-set method, generated as C, :func:`~impc_gym.controllers.solver.active_set_box_qp`,
-            which factorises the whole reduced Hessian at every iteration). Both solve the QP exactly;
-            a QP DAQP does not solve is solved by the project's method (``stats.unconverged`` counts
-            the ones neither finished).
-        qp_iterations: most iterations of the project's active-set method on one QP (a cap of 40 left a
-            QP unfinished often enough that the paper flight crashed, when each active-set iteration
-            added or released a single bound: the reason for the larger default). DAQP keeps its own
-            limit and cycling guard.
+    """Settings of the full-state NMPC and its IMPC (they differ only in ``q_i``). Each field's range is
+    checked on construction; how the defaults were chosen (on the NMPC alone, before any IMPC
+    flight): ``docs/controllers.md`` (Full-state NMPC).
     """
 
     control_dt: float = 0.01
+    """Control period, s, in [0.001, 0.5]: the NMPC is solved every control step, and the plant's rate
+    limit applies per ``control_dt``."""
     dt: float = 0.05
+    """Prediction step, s, a multiple of ``control_dt`` (the horizon is ``horizon * dt``)."""
     horizon: int = 18
+    """Prediction horizon ``N``, steps of ``dt`` in [2, 200], the paper's 18."""
     substeps: int = 1
+    """RK4 steps per prediction step, in [1, 20]."""
     q: float = 1.0
+    """Weight on the position error, in [0, 1e6] (the paper's Q, as the cascade's)."""
     velocity_weight: float = 0.05
+    """Weight on the velocity error against the target's, in [0, 1e6]."""
     p: float = 1.0
+    """Terminal weight on the position error, in [0, 1e6] (the paper's ``P = Q``)."""
     yaw_weight: float = 0.3
+    """Weight on the yaw angle (reference 0) relative to ``q``, in [0, 1e6] (the cascade's ``paper_literal``
+    value)."""
     max_tilt: float = 1.2
+    """Tilt beyond which the cone penalty acts, rad, in [0.05, 1.4]: 1.2 keeps 21 degrees from the crash
+    rule's 90 and the Euler angles' singularity."""
     tilt_weight: float = 0.1
+    """Weight on roll and pitch against the feed-forward tilt relative to ``q``, in [0, 1e6]: without it
+    the horizon's last stages, where a tilt barely moves the position, swing the plan into the tilt cone."""
     r: float = 0.01
+    """Weight on each normalised rotor input's deviation from the feed-forward input, in [1e-9, 1e6] (rotor
+    inputs, not a sub-MPC's tilt or collective: the cascade's ``r`` carries no meaning over)."""
     input_change_weight: float = 0.1
+    """Weight on the normalised input increments between stages, in [0, 1e6]: damps the rotor chatter the
+    rate limit alone allows."""
     q_i: float = 0.0
+    """IMPC weight ``Q_i``, in [0, 1e6]; 0 is the NMPC."""
     t_o: float = 2.4
+    """IMPC optimal time ``t_o``, s, in [0, 100]."""
     alpha: float = 0.5
+    """IMPC exponent rate ``alpha``, 1/s, in [0, 10] (the paper's 0.5)."""
     time_reading: TimeReading = "current"
+    """The ``t`` of ``J_i``: ``"current"`` the flight time or ``"per_stage"`` ``t + k dt``."""
     mass_estimate: bool = True
+    """Estimate the mass scale with the external force (the cascade's filter,
+    :mod:`~impc_gym.controllers.observer`); off, one lumped force with ``observer_gain``."""
     observer_gain: float = 0.3
+    """Gain of the lumped force estimate when ``mass_estimate`` is off, in [0, 1]."""
     iterations: int = 10
+    """Most Gauss-Newton iterations per control step, in [1, 1000]; 1 is the pure real-time iteration."""
     step_tol: float = 0.1
+    """A control step's iterations stop once a step (the largest change of a normalised input) is below
+    this, in [0, 5]: 0.1 is a tenth of the rate limit per control step, so one iteration suffices once
+    the optimum moves slowly and more follow it through a transient."""
     qp_solver: str = "daqp"
+    """The box-QP solver of each iteration, one of :data:`QP_SOLVERS`: ``"daqp"`` (DAQP's dual active-set
+    method, which updates its factorisation as bounds change, so a QP changing dozens of bounds stays
+    cheap) or ``"active_set"`` (the project's generated-C method, which also solves any QP DAQP leaves)."""
     qp_iterations: int = 150
+    """Most iterations of the project's active-set method on one QP, in [1, 1000] (each adds or releases
+    one bound); DAQP keeps its own limit."""
 
     def __post_init__(self) -> None:
         checks = {"control_dt": (1e-3, 0.5), "dt": (1e-3, 0.5), "q": (0.0, 1e6), "velocity_weight": (0.0, 1e6),
