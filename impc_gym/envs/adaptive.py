@@ -82,16 +82,14 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
 
     ## Action Space
 
-    As ``FlightTime-v0``: ``Box(0.5, 10.0, (1,), float32)``, ``t_o`` in seconds, or
-    ``Box(-1, 1, (1,), float32)`` mapped linearly onto ``[0.5, 10]`` s with
-    ``normalize_action=True``; out-of-range values are clipped (``info["t_o_clipped"]``), NaN,
-    infinite or wrongly shaped ones raise ``ValueError``. The action holds until the next step.
+    As ``FlightTime-v0``: ``Box(0.5, 10.0, (1,), float32)``, ``t_o`` in seconds, or ``Box(-1, 1, (1,),
+    float32)`` with ``normalize_action=True``; clipped into the range (``info["t_o_clipped"]``), NaN,
+    infinite or wrongly shaped values raise ``ValueError``. The action holds until the next step.
 
     ## Observation Space
 
-    ``Box(low, high, (17,), float32)`` (``(21,)`` with ``target_estimate=True``), at the current flight
-    time ``t`` (errors are quadrotor minus target), clipped into the bounds (non-finite entries,
-    possible only after a crash, read 0):
+    ``Box(low, high, (17,), float32)`` (``(21,)`` with ``target_estimate=True``) at flight time ``t``
+    (errors: quadrotor minus target), clipped into the bounds (non-finite entries, after a crash, read 0):
 
     | Num   | Observation                                    | Unit   | Min      | Max       |
     |-------|------------------------------------------------|--------|----------|-----------|
@@ -105,80 +103,52 @@ class FlightTimeAdaptiveEnv(TimeParameterEnv):
     | 17-19 | target acceleration (x, y, z), ``target_estimate=True`` only | m/s^2 | -50 | 50     |
     | 20    | 1 if the target is measured, 0 if its trajectory is known (``target_estimate=True`` only) | - | 0 | 1 |
 
-    Row 13's bounds follow ``t_o_range``. The scenario's mass scale and wind are not observed
-    (``info["scenario"]`` at reset has them); the errors show their effect.
-
-    The target's rows (0-5, 14-19) show what the controller knows of the target at ``t``, never a
-    later time (:class:`~impc_gym.core.prediction.TargetTracker`). With the scenario's ``target_knowledge:
-    "trajectory"`` that is the target's true state at ``t`` (the acceleration the trajectory's). With
-    ``"measured"`` it is the controller's filter estimate after the measurement at ``t``: the same
-    measurements (noise included) the controller's filter folds in, so the errors are quadrotor minus
-    estimated target; the acceleration is the filter's estimate (zero with the ``constant_velocity``
-    prediction, which estimates none). The estimate, not the raw noisy measurement: it is what the
-    controller plans from, and it carries what the target has been doing (its recent accelerations).
-    ``info["distance"]`` stays the true distance (the env's measure, not an observation).
+    Row 13's bounds follow ``t_o_range``; mass scale and wind are not observed (their effect is). The
+    target's rows show what the controller knows of it at ``t``, never a later time
+    (:func:`~impc_gym.core.prediction.target_tracker`): with ``target_knowledge: "trajectory"`` its true
+    state; with ``"measured"`` the controller's filter estimate after the measurement at ``t`` (what the
+    controller plans from; acceleration zero with ``constant_velocity``). ``info["distance"]`` is true.
 
     ## Rewards
 
-    ``reward=`` as in ``FlightTime-v0`` (its docstring's table, :mod:`impc_gym.core.rewards`), paid out so
-    that an episode's return is the whole flight's reward for the rewards other than ``flight_time``:
-    ``iae`` / ``itae``: minus the step's part of the integral (trapezoid on the plant grid; on a crash
-    the rest of the duration's penalty with it); ``settling_time``: 0 until the last step, which pays
-    ``-settling_time`` or its penalty. These rewards fly the whole ``duration``: the episode is
-    ``terminated`` at its end (or on a crash), never ``truncated``.
+    ``reward=`` as in ``FlightTime-v0`` (:func:`~impc_gym.core.rewards.reward_value`), paid out so that an
+    episode's return is the whole flight's reward. ``flight_time`` (default): ``-decision_period`` per
+    step, and on the step of the reach the exact part of it until the first plant step within
+    tolerance, so the return is ``-flight_time``; without a reach ``-(time flown)``; a crash makes the
+    return ``-(duration + 1 + crash_distance)`` (-59 on the paper's 8 s flight), worse than any flight
+    that does not crash. ``iae`` / ``itae``: minus the step's part of the integral (on a crash the rest
+    of the duration's penalty with it); ``settling_time``: 0 until the last step, which pays it.
 
-    ``flight_time`` (default): minus the flight time spent in the step: ``-decision_period`` per step, and on the step in which
-    the target is reached ``-(reach_time - t_step_start)``, the exact part of the step until the
-    first plant step within tolerance (plant grid, 0.01 s). So an episode's return is
-    ``-flight_time`` when reached, exactly ``FlightTime-v0``'s reward for the same flight. Without a
-    reach the return is ``-(time flown)`` (``-duration``; the last step may be shorter when
-    ``duration`` is not a multiple of ``decision_period``). A crash (non-finite state, roll or pitch at
-    90 degrees, or farther than ``crash_distance`` from the target) ends the episode with the step's
-    reward ``-(duration + 1 + crash_distance - t_step_start)``, so that the return is
-    ``-(duration + 1 + crash_distance)`` (-59 on the paper's 8 s flight), ``FlightTime-v0``'s crash
-    reward and worse than any flight that does not crash.
+    ## Starting State
 
-    ## Starting State and Episode End
+    The quadrotor starts at the scenario's ``start``, at rest and level, ``t = 0``.
 
-    The quadrotor starts at the scenario's ``start``, at rest and level, ``t = 0``. ``terminated``
-    when the target is reached or on a crash; ``truncated`` when the scenario's ``duration`` has been
-    flown without either. Call ``reset`` before stepping again.
+    ## Episode End
 
-    ## Info
-
-    ``reset``: ``scenario`` (the dict flown, after validation), ``t``, ``t_o``. Every ``step``:
-    ``t`` (flight time at the end of the step, s), ``t_o`` (the value flown in the step),
-    ``t_o_clipped``, ``reached``, ``crashed``, ``flight_time`` (s, ``None`` until reached),
-    ``distance`` (current distance to the target, m), ``solver_failures`` (over the flight so far).
-    The last step of an episode adds ``total_error``, ``min_error``, ``final_distance`` and
-    ``scenario``. No wall-clock figures.
+    ``terminated`` when the target is reached (``flight_time``) or on a crash; ``truncated`` when the
+    scenario's ``duration`` has been flown without either. The other rewards fly the whole ``duration``
+    and are ``terminated`` at its end, never ``truncated``. ``info`` at ``reset``: ``scenario``, ``t``,
+    ``t_o``; every ``step``: ``t`` (s), ``t_o`` (as flown), ``t_o_clipped``, ``reached``, ``crashed``,
+    ``flight_time`` (s, ``None`` until reached), ``distance`` (m), ``solver_failures``; the last step adds
+    ``total_error``, ``min_error``, ``final_distance`` and ``scenario``. No wall-clock figures.
 
     ## Arguments
 
     ``gymnasium.make("impc_gym/FlightTimeAdaptive-v0", decision_period=0.25, initial_t_o=2.4,
-    target_estimate=False, scenario_sampler=None, normalize_action=False, t_o_range=(0.5, 10.0),
-    render_mode=None, sim_config=None, controller_settings=None, params=None, reward="flight_time",
-    controller="cascade")``:
+    target_estimate=False, ...)`` and :class:`~impc_gym.envs.base.TimeParameterEnv`'s arguments but
+    ``action`` (only ``"t_o"``: ``alpha`` and ``q_i`` are built into the controller):
 
-    * ``decision_period``: seconds between decisions, a positive multiple of the controller's
-      ``control_dt`` (0.01 s).
-    * ``initial_t_o``: the ``t_o`` shown in the reset observation (no flight has happened yet; the
-      first action sets the ``t_o`` of the first period). Within ``t_o_range``; 2.4 s is the paper's
-      best value.
-    * ``target_estimate``: add rows 17-20 (the target's acceleration as the controller knows it, and
-      whether the target is measured). ``False`` (default) keeps the 17 rows, so models trained on
-      them still fit.
-    * the others as in :class:`~impc_gym.envs.base.TimeParameterEnv` (scenario source, action
-      normalisation, rendering, simulation and controller settings, reward); ``action`` must be
-      ``"t_o"`` (the ``"schedule"`` action is ``FlightTime-v0``'s: ``alpha`` and ``q_i`` are settings
-      the controller is built with, which a flight cannot change midway). ``reset(seed=...,
-      options={"scenario": {...}})`` flies exactly that scenario dict.
+    * ``decision_period``: seconds between decisions, a positive multiple of ``control_dt`` (0.01 s).
+    * ``initial_t_o``: the ``t_o`` shown at reset, within ``t_o_range`` (the first action sets the
+      first period's); 2.4 s is the paper's best value.
+    * ``target_estimate``: add rows 17-20; ``False`` (default) keeps 17 rows, so trained models still fit.
+    ``reset(options={"scenario": {...}})`` flies that scenario dict. ``render()`` with
+    ``render_mode="rgb_array"`` returns a ``uint8`` image (320 x 720 x 3) of the path so far, the
+    per-axis error and the chosen ``t_o`` over time; ``"human"`` shows it in a matplotlib window.
 
-    ## Rendering
+    ## Version History
 
-    ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
-    path flown so far, the per-axis error and the chosen ``t_o`` over time.
-    ``render_mode="human"``: the same image in a matplotlib window, redrawn by ``reset`` and ``step``.
+    * v0: the current version; a change of the default observation, action or reward bumps the id.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}

@@ -206,40 +206,30 @@ class TimeParameterEnv(gym.Env):
 
     Arguments shared by both:
         scenario_sampler: where scenarios come from when ``reset`` gets no ``options["scenario"]``:
-            ``None`` / ``False`` (default) the paper's experiment every episode; ``True`` random ones
-            from :class:`~impc_gym.core.scenarios.ScenarioSampler` with its default ranges; a
-            ``ScenarioSampler`` (or a dict of its fields) for other ranges. Draws use
-            ``self.np_random``, so ``reset(seed=...)`` fixes them.
-        normalize_action: ``False`` (default): the action is ``t_o`` in seconds,
-            ``Box(t_o_low, t_o_high, (1,), float32)``. ``True``: the action is in ``[-1, 1]`` and maps
-            linearly onto ``[t_o_low, t_o_high]`` (``-1 -> t_o_low``, ``1 -> t_o_high``), the space
-            Stable-Baselines3 and gymnasium's checker recommend.
-        t_o_range: ``(t_o_low, t_o_high)`` in seconds, default ``(0.5, 10.0)``; within ``[0, 100]``.
-        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the frame) or ``"human"`` (the
-            frame in a matplotlib window, redrawn by every ``reset`` and ``step``).
+            ``None`` / ``False`` (default) the paper's experiment every episode; ``True`` random ones from
+            :class:`~impc_gym.core.scenarios.ScenarioSampler` with its default ranges; a sampler, a dict
+            of its fields or a preset name for others. Draws use ``self.np_random`` (``reset(seed=...)``).
+        normalize_action: ``False`` (default): the action is ``t_o`` in seconds; ``True``: in ``[-1, 1]``,
+            mapped linearly onto ``t_o_range``, the space Stable-Baselines3 and gymnasium's checker recommend.
+        t_o_range: ``(t_o_low, t_o_high)``, s, within ``[0, 100]``; default ``(0.5, 10.0)``.
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the frame) or ``"human"`` (a matplotlib
+            window redrawn by every ``reset`` and ``step``).
         sim_config: :class:`~impc_gym.simulation.flight.SimConfig` (plant step, crash distance); its
-            ``stop_at_reach`` is set by the reward: ``True`` for ``flight_time``, ``False`` (the whole
-            duration) for the others.
-        reward: one of :data:`impc_gym.core.rewards.REWARDS` (``"flight_time"``, the default,
-            ``"settling_time"``, ``"iae"``, ``"itae"``); the subclasses' docstrings give each one's
-            value and its penalty for an unreached flight.
-        action: ``"t_o"`` (default) or ``"schedule"`` (``FlightTime-v0`` only): the action is
-            ``(t_o, alpha, q_i)``, the whole IMPC weight schedule ``Q_i |exp(-alpha (t - t_o)) - 1|``,
-            ``Box([t_o_low, 0.1, 0.1], [t_o_high, 2, 10])`` (:data:`ALPHA_RANGE`, :data:`Q_I_RANGE`),
-            or ``[-1, 1]^3`` mapped linearly onto it with ``normalize_action``.
-        controller: the IMPC whose ``t_o`` the agent chooses: ``"cascade"`` (default, the paper's
-            three-MPC cascade, ``make_controller("impc")``) or ``"nmpc"`` (the full-state NMPC's IMPC,
-            ``make_controller("nmpc-impc")``).
-        controller_settings: :class:`~impc_gym.controllers.MPCSettings` of the IMPC, or a dict of its
-            fields, optionally with ``preset`` (``"damped"``, the default, or ``"paper_literal"``) that
-            the fields change (the ``damped`` defaults when ``None``); ``q_i`` is 1 when it is 0, as in
-            ``make_controller("impc")``. With ``controller="nmpc"``: an
-            :class:`~impc_gym.controllers.NMPCSettings` or a dict of its fields.
+            ``stop_at_reach`` is set by the reward (``True`` for ``flight_time`` only).
+        reward: one of :data:`impc_gym.core.rewards.REWARDS`, default ``"flight_time"``
+            (:func:`~impc_gym.core.rewards.reward_value` gives each one's value and penalty).
+        action: ``"t_o"`` (default) or ``"schedule"`` (``FlightTime-v0`` only): ``(t_o, alpha, q_i)``, the
+            whole IMPC weight schedule, in ``[t_o_low, 0.1, 0.1]..[t_o_high, 2, 10]`` (:data:`ALPHA_RANGE`,
+            :data:`Q_I_RANGE`), or ``[-1, 1]^3`` mapped onto it with ``normalize_action``.
+        controller: the IMPC whose ``t_o`` the agent chooses: ``"cascade"`` (default, the paper's cascade,
+            ``make_controller("impc")``) or ``"nmpc"`` (``make_controller("nmpc-impc")``).
+        controller_settings: the IMPC's :class:`~impc_gym.controllers.MPCSettings` (``NMPCSettings`` with
+            ``controller="nmpc"``), or a dict of its fields, optionally with a ``preset`` the fields change
+            (default ``"damped"``); ``q_i`` is 1 when it is 0, as in ``make_controller("impc")``.
         params: the quadrotor's :class:`~impc_gym.core.plant.QuadrotorParams` (defaults when ``None``).
 
-    Actions out of the range are clipped into it (``info["t_o_clipped"]`` is then ``True``); an
-    action that is not one finite number (shape ``(1,)``, or a scalar; shape ``(3,)`` for
-    ``"schedule"``) raises ``ValueError``.
+    Actions out of the range are clipped into it (``info["t_o_clipped"]``); an action that is not
+    finite numbers of shape ``(1,)`` or a scalar (``(3,)`` for ``"schedule"``) raises ``ValueError``.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}

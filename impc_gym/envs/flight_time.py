@@ -64,29 +64,21 @@ class FlightTimeEnv(TimeParameterEnv):
 
     ## Description
 
-    Each episode is one flight of the paper's three-MPC IMPC cascade
-    (:func:`impc_gym.controllers.make_controller` ``("impc")``) toward a moving target. ``reset``
+    Each episode is one flight of the paper's three-MPC IMPC cascade (``make_controller("impc")``, the
+    ``damped`` preset unless ``controller_settings`` says otherwise) toward a moving target. ``reset``
     draws the scenario and shows its features; the single ``step`` sets ``t_o`` and flies the whole
-    flight (stopping at the first reach), and the reward is minus the paper's flight time: the first
-    time the position error is below the scenario's ``tolerance`` (1 cm) on x, y and z at once.
-    The paper reports that the best ``t_o`` lies close to the flight time itself, so it depends on the
-    scenario: that is what the agent is to learn. The cascade is the ``damped`` preset unless
-    ``controller_settings`` says otherwise (``{"preset": "paper_literal"}`` for the paper's cascade
-    read literally). How strongly it depends on the scenario is what ``docs/landscape.md`` measures.
+    flight, and the reward is minus the paper's flight time: the first time the position error is below
+    the scenario's ``tolerance`` (1 cm) on x, y and z at once. The paper reports that the best ``t_o``
+    lies close to the flight time itself, so it depends on the scenario: what the agent is to learn.
 
     ## Action Space
 
-    ``Box(0.5, 10.0, (1,), float32)``: ``t_o`` in seconds (``t_o_range`` sets other bounds). With
-    ``normalize_action=True``: ``Box(-1, 1, (1,), float32)``, mapped linearly onto the range
-    (``-1 -> 0.5 s``, ``0 -> 5.25 s``, ``1 -> 10 s``). Out-of-range values are clipped
-    (``info["t_o_clipped"]``); NaN, infinite or wrongly shaped actions raise ``ValueError``. A float64
-    action is used as is (a float32 one carries float32 rounding into ``t_o``).
-
-    ``action="schedule"`` (beyond the paper): the action is ``(t_o, alpha, q_i)``, the whole IMPC
-    weight schedule ``Q_i |exp(-alpha (t - t_o)) - 1|`` (``J_i`` acts as an early-gain schedule):
-    ``Box([0.5, 0.1, 0.1], [10, 2, 10], (3,), float32)`` (``t_o_range``, ``ALPHA_RANGE``,
-    ``Q_I_RANGE`` of :mod:`impc_gym.envs.base`), or ``[-1, 1]^3`` mapped linearly onto it with
-    ``normalize_action=True``; ``info`` adds ``alpha`` and ``q_i``.
+    ``Box(0.5, 10.0, (1,), float32)``: ``t_o`` in seconds (``t_o_range`` sets other bounds); with
+    ``normalize_action=True`` ``Box(-1, 1, (1,), float32)``, mapped linearly onto the range. Out-of-range
+    values are clipped (``info["t_o_clipped"]``); NaN, infinite or wrongly shaped actions raise
+    ``ValueError``. A float64 action is used as is. ``action="schedule"`` (beyond the paper): ``(t_o,
+    alpha, q_i)``, the whole IMPC weight schedule ``Q_i |exp(-alpha (t - t_o)) - 1|``, ``Box([0.5, 0.1,
+    0.1], [10, 2, 10], (3,), float32)`` (or ``[-1, 1]^3`` normalised); ``info`` adds ``alpha`` and ``q_i``.
 
     ## Observation Space
 
@@ -102,71 +94,51 @@ class FlightTimeEnv(TimeParameterEnv):
     | 13    | distance from the start to the target, ``|0-2|``      | m      | 0     | 86.6 |
     | 14    | target speed ``|3-5|``                               | m/s    | 0     | 34.6 |
     | 15    | target acceleration magnitude ``|6-8|``              | m/s^2  | 0     | 86.6 |
-    | 16    | closing speed, ``(0-2) . (3-5) / |0-2|`` (> 0: the   | m/s    | -34.6 | 34.6 |
-    |       | target comes toward the start)                      |        |       |      |
+    | 16    | closing speed ``(0-2) . (3-5) / |0-2|`` (> 0: toward) | m/s    | -34.6 | 34.6 |
 
-    Features 13-16 are functions of 0-8 that do not change when the scene is rotated about the
-    vertical: a linear model (LinUCB, the linear-Gaussian policy) cannot form them from 0-8, and they
-    carry what sets the length of the chase.
-
-    The scenario is not otherwise observed (e.g. a circle's radius and period follow from the
-    velocity and acceleration at ``t = 0``); ``info["scenario"]`` has all of it.
-
-    A pursuit (``target_knowledge: "measured"``) shows what the controller knows at ``t = 0``: rows
-    0-5 from the first measurement of the target's position and velocity (noise included, as the
-    controller's filter takes it), rows 6-8 the filter's acceleration, zero (it has seen no change
-    of velocity yet). Nothing of the target's future: a ``manoeuvre`` target's jump times and
-    accelerations, drawn from its ``seed``, are not observed. Its model's ``jump_rate``,
-    ``max_accel`` and ``max_speed`` are a prior a pursuer may know, not its future; the 17 features
-    have no rows for them (``info["scenario"]`` has them, and all the rest, as for every target).
+    Features 13-16 do not change when the scene is rotated about the vertical: a linear model cannot
+    form them from 0-8, and they carry what sets the length of the chase. The scenario is not otherwise
+    observed; ``info["scenario"]`` has all of it. A pursuit (``target_knowledge: "measured"``) shows what
+    the controller knows at ``t = 0`` (:func:`~impc_gym.core.prediction.target_tracker`): rows 0-5 from
+    the first measurement (noise included), rows 6-8 the filter's acceleration, zero; nothing of the
+    target's future (a ``manoeuvre``'s jumps, drawn from its ``seed``, are not observed).
 
     ## Rewards
 
-    ``reward=`` (:mod:`impc_gym.core.rewards`; higher is better; ``duration`` is the scenario's, ``D`` the
-    ``crash_distance``, 50 m by default, ``d`` the final distance to the target clipped to ``D``):
+    ``reward=`` one of :data:`impc_gym.core.rewards.REWARDS`, values and penalties as in
+    :func:`~impc_gym.core.rewards.reward_value`: ``flight_time`` (default, ``-first crossing`` in s),
+    ``settling_time``, ``iae`` (m s) and ``itae`` (m s^2). An unreached flight pays ``-(duration + 1 + d)``
+    (``d`` the final distance clipped to ``crash_distance`` ``D``), a crash ``-(duration + 1 + D)`` (-59 on
+    the paper's 8 s): every unreached flight is worse than every reached one, and a near miss beats a far
+    one. ``flight_time`` stops the flight at the first crossing; the others fly the whole ``duration``.
 
-    | ``reward``               | value                       | unreached / crashed flight                 |
-    |--------------------------|-----------------------------|--------------------------------------------|
-    | ``flight_time`` (default)| ``-first crossing`` (s): the paper's flight time, the first time the error is below ``tolerance`` on x, y and z | never crossed: ``-(duration + 1 + d)``; crashed: ``-(duration + 1 + D)`` (-59 on the paper's 8 s) |
-    | ``settling_time``        | ``-settling time`` (s): the first time after which the error stays within ``tolerance`` to the end of ``duration`` | never settled: ``-(duration + 1 + d)``; crashed: ``-(duration + 1 + D)`` |
-    | ``iae``                  | ``-integral ||e|| dt`` (m s) over the whole ``duration``, the paper's "total error" in continuous form | crashed at ``t_c``: the error counts as ``D`` from ``t_c`` to ``duration`` |
-    | ``itae``                 | ``-integral t ||e|| dt`` (m s^2) | crashed at ``t_c``: ``D`` from ``t_c`` on, ``-(itae + D (duration^2 - t_c^2) / 2)`` |
+    ## Starting State
 
-    Every unreached flight is worse than every reached one under ``flight_time`` and ``settling_time``,
-    and a near miss beats a far one; ``iae`` and ``itae`` need no reach. ``flight_time`` stops the
-    flight at the first crossing; the other rewards fly the whole ``duration``. The default stays the
-    paper's ``flight_time``: the landscape study (``docs/landscape.md``) found no reward whose
-    full-information ceiling makes ``t_o`` learnable enough to switch the default for.
+    The quadrotor starts at the scenario's ``start``, at rest and level.
 
-    ## Starting State and Episode End
+    ## Episode End
 
-    The quadrotor starts at the scenario's ``start``, at rest and level. Every episode is one step:
-    ``terminated=True``, ``truncated=False``. Call ``reset`` before the next ``step``.
-
-    ## Info
-
-    ``reset``: ``scenario`` (the dict flown, after validation: :meth:`Scenario.to_dict`).
-    ``step``: ``reward_name``, ``flight_time`` (s, ``None`` when not reached), ``settling_time``,
-    ``iae``, ``itae`` (over the flight flown: up to the first crossing for ``flight_time``), ``reached``, ``crashed``,
-    ``final_distance`` (m), ``total_error`` and ``min_error`` (per-axis lists over the control steps
-    flown, :func:`impc_gym.simulation.flight.compute_metrics`), ``solver_failures``, ``t_o`` (the value
-    flown, s), ``t_o_clipped``, ``scenario``. No wall-clock figures: equal seeds and actions give
-    equal infos.
+    Every episode is one step: ``terminated=True``, ``truncated=False``; call ``reset`` before the next
+    ``step``. ``info`` at ``reset``: ``scenario`` (the dict flown, :meth:`Scenario.to_dict`); at ``step``:
+    ``reward_name``, ``flight_time`` (s, ``None`` when not reached), ``settling_time``, ``iae``, ``itae``
+    (over the flight flown), ``reached``, ``crashed``, ``final_distance`` (m), ``total_error`` and
+    ``min_error`` (per axis, :func:`impc_gym.simulation.flight.compute_metrics`), ``solver_failures``,
+    ``t_o`` (s, as flown), ``t_o_clipped``, ``scenario``. No wall-clock figures: equal seeds and actions
+    give equal infos.
 
     ## Arguments
 
     ``gymnasium.make("impc_gym/FlightTime-v0", scenario_sampler=None, normalize_action=False,
     t_o_range=(0.5, 10.0), render_mode=None, sim_config=None, controller_settings=None, params=None,
-    reward="flight_time", action="t_o", controller="cascade")``;
-    see :class:`~impc_gym.envs.base.TimeParameterEnv` for each. ``reset(seed=..., options={"scenario":
-    {...}})`` flies exactly that scenario dict (validated by :meth:`Scenario.from_dict`, which raises
-    ``ValueError`` naming a bad field) instead of drawing one; ``options`` has no other key.
+    reward="flight_time", action="t_o", controller="cascade")``; see
+    :class:`~impc_gym.envs.base.TimeParameterEnv` for each. ``reset(options={"scenario": {...}})`` flies
+    that scenario dict (validated by :meth:`Scenario.from_dict`) instead of drawing one. ``render()``
+    with ``render_mode="rgb_array"`` returns a ``uint8`` image (320 x 720 x 3) of the x-y path and the
+    per-axis error of the last flight; ``"human"`` shows it in a matplotlib window.
 
-    ## Rendering
+    ## Version History
 
-    ``render_mode="rgb_array"``: ``render()`` returns a ``uint8`` image (320 x 720 x 3) with the x-y
-    path and the per-axis error of the last flight (before the step: the target's path).
-    ``render_mode="human"``: the same image in a matplotlib window, redrawn by ``reset`` and ``step``.
+    * v0: the current version; a change of the default observation, action or reward bumps the id.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1}

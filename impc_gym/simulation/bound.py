@@ -22,16 +22,8 @@ It is solved by multiple shooting with IPOPT. The target's position at the unkno
 symbolically through :func:`target_position_expr`, a CasADi transcription of the closed forms in
 :mod:`impc_gym.core.scenarios`.
 
-What kind of bound it is. ``intercept`` relaxes the metric only by measuring continuously in time
-(the simulation samples every 0.01 s), so it is a lower bound on every controller's flight time up to
-two approximations: the solution is a local optimum (several initial guesses are tried and the best
-is kept), and the input is piecewise constant over ``h`` (often 0.02-0.06 s) instead of 0.01 s, with
-the rate limit scaled to ``h``; a coarser input is a restriction but the scaled rate limit allows a
-jump at once that the plant could only ramp over ``h``, so the discretised optimum can sit slightly
-on either side of the true one. The approximation shrinks with ``intervals``. ``rendezvous`` is a
-stricter reading (it also matches velocity), so its time is at least the intercept time.
-:attr:`BoundResult.integration_error` reports how far a fine re-simulation of the optimal inputs ends
-from the solver's final position.
+What kind of bound it is: :func:`time_optimal_bound`. :attr:`BoundResult.integration_error` reports
+how far a fine re-simulation of the optimal inputs ends from the solver's final position.
 """
 
 from __future__ import annotations
@@ -298,6 +290,13 @@ def time_optimal_bound(scenario: Scenario | dict | None, mode: BoundMode = "inte
                        params: QuadrotorParams | None = None, intervals: int = 50, substeps: int = 2,
                        time_budget: float = 8.0, warm_start: BoundResult | None = None) -> BoundResult:
     """Minimum time to reach the scenario's target with the true plant (see the module docstring).
+
+    ``intercept`` relaxes the flight-time metric only by measuring continuously in time (the simulation
+    samples every 0.01 s), so it is a lower bound on every controller's flight time up to two
+    approximations: the solution is a local optimum (several initial guesses are tried and the best is
+    kept), and the input is piecewise constant over ``h`` with the rate limit scaled to ``h``, which can
+    put the discretised optimum slightly on either side of the true one (less with more ``intervals``).
+    ``rendezvous`` also matches velocity, so its time is at least the intercept time.
 
     Args:
         scenario: a :class:`Scenario`, its dict, or ``None`` (the paper's).

@@ -6,36 +6,19 @@ A flight is named by its *key*, the SHA-256 of the canonical JSON (sorted keys, 
   (:data:`ENGINE_SOURCES`: the package's core modules, the closed loop, this module and every
   controller) with the CasADi and NumPy versions and :func:`impc_gym.core.codegen.evaluation_mode`;
 * ``scenario_sha256``: :func:`scenario_sha256`, the SHA-256 of the scenario dict's canonical JSON;
-* ``flight``: everything else the flight depends on, from :func:`controller_flight`: the controller's
-  name, the settings dataclass it flies (:func:`~impc_gym.controllers.flown_settings`, with the
-  ``t_o`` it flies), its model's parameters, the :class:`~impc_gym.simulation.flight.SimConfig`, the coarse radius of
-  the measures, and any
-  knob of the consumer (a switch of ``t_o`` during the flight, with the digest of the code that
-  observes it).
+* ``flight``: everything else the flight depends on (:func:`controller_flight`: the controller, the
+  settings it flies, its model's parameters, the ``SimConfig``, the coarse radius, any knob of the consumer).
 
 A changed engine, scenario or setting is another key: that flight is flown again. What is kept of a
-flight is its :func:`flight_record`: the log's :meth:`~impc_gym.simulation.flight.FlightLog.summary` and its
-:func:`~impc_gym.core.rewards.flight_measures` (with the controller's hover input and the coarse radius),
-plus what a consumer adds (the landscape's observation at a switch), all a consumer needs to rebuild
-its rows. A flight that raised is never stored; nor is one whose record is not finite JSON. The
+flight is its :func:`flight_record`, all a consumer needs to rebuild its rows. A flight that raised is
+never stored; nor is one whose record is not finite JSON. The
 evaluation's time-optimal bound goes through the store too, as ``{"bound": {"flight_time"}}`` keyed by
 its mode, shooting intervals and wall-time cap (a solved bound only: a failed solve may have been the
 machine's, and is solved again).
 
-Files. The store is a folder (:func:`store_root`: ``$IMPC_GYM_STORE``, else
-``~/.cache/impc_gym/flights``) of JSON-lines files, one per engine: ``flights-<first 16 hex digits of
-the engine>.jsonl``, so a changed engine reads none of the old flights (delete old files at will).
-Each line is one flight: ``{"key", "engine", "scenario_sha256", "flight", "record"}``. Lines are
-appended under an exclusive ``fcntl.flock`` of the file, each batch in one ``write`` with the
-``O_APPEND`` flag and fsynced, and a writer that finds the file not ending in a newline (a writer
-killed mid-line) first ends that line: concurrent commands (processes, machines sharing the folder
-over a file system with working locks) never interleave or continue each other's lines.
-
-Reading. Every line is checked as strict JSON with exactly those fields, the right types, and a key
-that is the SHA-256 of its content: a line that fails (edited, damaged, of another version of this
-module) is **skipped**, its flight flown again, and the skipped lines are counted and named (file and
-line numbers) in one warning on stderr and in :attr:`StoreStats.skipped_lines`. The last line of a
-file without its newline (a writer killed, or one writing right now) is skipped silently.
+Files: one JSON-lines file per engine in :func:`store_root` (:func:`store_file`), appended by
+:func:`append_lines` and read by :func:`read_store_file`, which skips (and counts, and names in one
+warning on stderr) every line that is not a valid flight: that flight is flown again.
 
 Who reads it. Consumers route each flight through :func:`recall` (``recall(scenario, flight, fly)``:
 the stored record, or ``fly()``'s); a command opens a :class:`FlightStore` in its own process, which
@@ -147,7 +130,10 @@ def controller_flight(controller: str, settings: MPCSettings | NMPCSettings | No
 
 
 def flight_record(log: FlightLog, u_hover: float, coarse_radius: float = COARSE_RADIUS, **extra: Any) -> dict:
-    """What the store keeps of a flight (module docstring): ``{"summary", "measures", **extra}``."""
+    """What the store keeps of a flight: ``{"summary", "measures", **extra}``, the log's
+    :meth:`~impc_gym.simulation.flight.FlightLog.summary`, its :func:`~impc_gym.core.rewards.flight_measures`
+    (with the controller's hover input and the coarse radius) and what a consumer adds (the landscape's
+    observation at a switch)."""
     return {"summary": log.summary(), "measures": flight_measures(log, u_hover, coarse_radius), **extra}
 
 
@@ -227,7 +213,9 @@ def store_root() -> Path:
 
 
 def store_file(root: Path, engine: str) -> Path:
-    """The file of ``engine``'s flights in ``root``."""
+    """The file of ``engine``'s flights in ``root``: ``flights-<first 16 hex digits of the engine>.jsonl``,
+    so a changed engine reads none of the old flights (delete old files at will). Each line is one
+    flight: ``{"key", "engine", "scenario_sha256", "flight", "record"}``."""
     return Path(root) / f"flights-{engine[:16]}.jsonl"
 
 
@@ -319,7 +307,9 @@ class StoreStats:
 
 def append_lines(path: Path, lines: Iterable[str]) -> None:
     """Append ``lines`` (each without its newline) to ``path`` in one write under an exclusive
-    ``flock``, after ending a line a killed writer left open; fsynced before returning."""
+    ``flock``, after ending a line a killed writer left open; fsynced before returning. So concurrent
+    commands (processes, machines sharing the folder over a file system with working locks) never
+    interleave or continue each other's lines."""
     data = "".join(line + "\n" for line in lines).encode()
     if not data:
         return
@@ -340,7 +330,10 @@ def append_lines(path: Path, lines: Iterable[str]) -> None:
 
 def read_store_file(path: Path, engine: str) -> tuple[dict[str, dict[str, dict]], list[int]]:
     """The valid flights of ``engine``'s file ``path`` by scenario hash and key, and the numbers of
-    the lines skipped as malformed (module docstring); a missing file holds nothing."""
+    the lines skipped; a missing file holds nothing. Every line is checked as strict JSON with exactly
+    the fields of :func:`store_file`, the right types, and a key that is the SHA-256 of its content: a
+    line that fails (edited, damaged, of another version of this module) is skipped. The last line of a
+    file without its newline (a writer killed, or one writing right now) is skipped silently."""
     by_scenario: dict[str, dict[str, dict]] = {}
     skipped: list[int] = []
     try:
