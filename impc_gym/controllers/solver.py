@@ -337,7 +337,7 @@ def iterate_until_converged(iteration: ca.Function, max_iterations: int, step_to
     lo, hi = ca.MX.sym("lo", iteration.size1_in(2)), ca.MX.sym("hi", iteration.size1_in(3))
     cap = ca.MX.sym("cap")
     # The keep/run wrappers in the iteration's own symbol type: SX ones are inlined into the generated
-    # C of a small problem (three times faster than MX calls there).
+    # C of a small problem, which spares the call overhead of MX functions.
     sym = ca.SX.sym if iteration.is_a("SXFunction") else ca.MX.sym
     d_s, p_s, lo_s, hi_s, step_s = (sym(n, iteration.size1_in(i) if i < 4 else 1)
                                     for i, n in enumerate(("d", "p", "lo", "hi", "step")))

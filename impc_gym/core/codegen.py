@@ -59,7 +59,7 @@ changes every library's key, so an edited checkout never loads a library of olde
 
 # OpenMP threads of a batch call sleep between calls rather than spin (unless the user says otherwise):
 # spinning threads take a core from the interpreter's work between calls, and on a loaded machine
-# from the other processes, which made a two-thread batch several times slower than one thread.
+# from the other processes, so that a batch on two threads could run slower than on one.
 # Read by libgomp when the first library that uses it loads.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 

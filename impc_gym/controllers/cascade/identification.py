@@ -38,8 +38,8 @@ STEP_AMPLITUDES = (0.05, 0.2, 0.4, 0.6)
 """Correction steps, rad: from small corrections to the large ones of an aggressive start."""
 
 STEP_DURATION = 0.6
-"""Seconds recorded per step: several time constants of an attitude loop of about 0.1 s (the reason for
-this value)."""
+"""Seconds recorded per step: several time constants of an attitude loop of about 0.1 s, so that each
+response has settled before it ends."""
 
 
 @dataclass(frozen=True)

@@ -186,8 +186,8 @@ class NMPController(EstimatingIMPC):
         """The project's box QP with the cost of its full step, ``(hessian, gradient, lo - d, hi - d,
         s0, d, parameter) -> (step, iterations, optimal, cost at d + step)``: one generated function.
         Built on first use (with ``qp_solver="daqp"`` only for a QP DAQP did not solve). The model and
-        the QP are separate calls rather than one fused function: fused, one step in ten took ten
-        times as long, for reasons in the generated code not pinned down."""
+        the QP are separate calls rather than one fused function, which ran slower
+        (``docs/controllers.md``, Full-state NMPC)."""
         return cached(self._own, "qp", lambda: cached(NMPController._cache, ("qp", *self._key), lambda: compiled(
             self._qp_step_function, key=self._key[:2], name="nmpc_qp_step", description="the NMPC's box QP")))
 
@@ -256,9 +256,8 @@ class NMPController(EstimatingIMPC):
         """The longest of the shortened :data:`~impc_gym.controllers.solver.LINE_SEARCH` lengths that
         passes Armijo's test on the cost (the shortest if none does; the full step, tested with the QP,
         has failed), as the cascade's solver: a full Gauss-Newton step from a poor start (a flight's
-        first steps, a large disturbance) can overshoot into a worse plan; full steps crashed IMPC
-        flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so every shortened
-        step stays inside it."""
+        first steps, a large disturbance) can overshoot into a worse plan (and crash the flight). The
+        inputs' box is convex, so every shortened step stays inside it."""
         cost.inputs[1][:] = par
         for length in LINE_SEARCH[1:]:
             cost.inputs[0][:] = plan + length * delta
