@@ -21,7 +21,7 @@ The cache (``$IMPC_GYM_CACHE`` or ``~/.cache/impc_gym``):
   :func:`on_compile` lets a progress display count compiles as steps of their own.
 
 Optimisation level: ``-O1``, because the generated functions are long straight-line code on which
-higher levels cost far more compile time and memory for no faster flights (``docs/controllers.md``;
+higher levels cost far more compile time and memory for little speed (``docs/controllers.md``;
 ``IMPC_GYM_CFLAGS`` overrides it). :func:`interpreted` makes the functions built inside it use the
 virtual machine whatever the environment says.
 """
