@@ -110,13 +110,13 @@ SWITCH = 0.8
 def test_a_target_whose_future_changes_is_flown_identically_until_the_change(name):
     base = target_from_dict(MANOEUVRE)
     controller = make_controller(name)
-    knowledge = {"target_knowledge": "measured", "measurement_noise": (0.01, 0.02),
-                 "prediction": "constant_acceleration", "measurement_seed": 5}
+    measured = TargetKnowledge("measured", (0.01, 0.02), "constant_acceleration", 5)
     logs = {}
     for label, target in (("base", base), ("diverging", DivergingTarget(base, SWITCH))):
         for known in ("trajectory", "measured"):
-            fields = knowledge if known == "measured" else {}
-            logs[label, known] = run_flight(Scenario(target=target, duration=SWITCH + 0.4, **fields), controller)
+            knowledge = measured if known == "measured" else TargetKnowledge()
+            logs[label, known] = run_flight(Scenario(target=target, duration=SWITCH + 0.4, target_knowledge=knowledge),
+                                            controller)
     # The input at t = SWITCH still sees the same target (it changes just after), so the states agree
     # until one control step later; a controller that reads the future already differs there.
     until = logs["base", "measured"].times <= SWITCH + controller.control_dt + 1e-9

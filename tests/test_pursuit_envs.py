@@ -23,8 +23,7 @@ from impc_gym.experiments.run_config import new_config
 
 ADAPTIVE = "impc_gym/FlightTimeAdaptive-v0"
 LINE = {"kind": "line", "start": [1.0, 0.0, 1.0], "velocity": [1.0, 0.5, 0.0]}
-KNOWLEDGE = {"target_knowledge": "measured", "measurement_noise": (0.01, 0.02),
-             "prediction": "constant_acceleration", "measurement_seed": 5}
+KNOWLEDGE = TargetKnowledge("measured", (0.01, 0.02), "constant_acceleration", 5)
 SWITCH = 0.8
 
 
@@ -44,7 +43,7 @@ def episode(env, scenario: Scenario, t_o: float = 2.4) -> list[np.ndarray]:
 def test_adaptive_observation_is_the_same_until_the_target_changes_course():
     env = gym.make(ADAPTIVE, target_estimate=True, decision_period=0.2)
     base = target_from_dict(MANOEUVRE)
-    runs = [episode(env, Scenario(target=target, duration=SWITCH + 0.4, **KNOWLEDGE))
+    runs = [episode(env, Scenario(target=target, duration=SWITCH + 0.4, target_knowledge=KNOWLEDGE))
             for target in (base, DivergingTarget(base, SWITCH))]
     times = [obs[12] for obs in runs[0]]
     before = [k for k, t in enumerate(times) if t <= SWITCH + 1e-6]
@@ -60,7 +59,7 @@ def test_measured_rows_show_the_estimate_not_the_truth():
     """With noise the target rows are the filter's (position error against the estimate), and the
     estimate is the one the cascade's attitude loop holds, which measures at every control step."""
     env = gym.make(ADAPTIVE, target_estimate=True)
-    scenario = Scenario(target=target_from_dict(MANOEUVRE), duration=2.0, **KNOWLEDGE)
+    scenario = Scenario(target=target_from_dict(MANOEUVRE), duration=2.0, target_knowledge=KNOWLEDGE)
     env.reset(options={"scenario": scenario})
     obs, *_ = env.step(np.array([2.4]))
     flight = env.unwrapped.flight
@@ -96,7 +95,7 @@ def test_adaptive_acceleration_rows_follow_a_constant_acceleration_target():
     env = gym.make(ADAPTIVE, target_estimate=True)
     accel = (1.5, -2.0, 0.0)
     scenario = Scenario(target=DivergingTarget(target_from_dict(LINE), 0.0, accel), duration=1.0,
-                        **{**KNOWLEDGE, "measurement_noise": (0.0, 0.0)})
+                        target_knowledge=dataclasses.replace(KNOWLEDGE, measurement_noise=(0.0, 0.0)))
     observations = episode(env, scenario)
     np.testing.assert_array_equal(observations[0][17:20], 0.0)  # no velocity change seen at t = 0
     np.testing.assert_allclose(observations[-1][17:20], accel, atol=1e-5)
@@ -156,21 +155,22 @@ def test_bandit_features_of_a_manoeuvre_show_nothing_of_its_future(seed, noise):
     """The jumps drawn from the target's seed are its future: the features do not depend on them."""
     def features(target_seed):
         target = target_from_dict({**MANOEUVRE, "seed": target_seed})
-        return context_features(Scenario(target=target, **{**KNOWLEDGE, "measurement_noise": noise}))
+        return context_features(Scenario(target=target, target_knowledge=dataclasses.replace(KNOWLEDGE, measurement_noise=noise)))
     np.testing.assert_array_equal(features(seed), features(MANOEUVRE["seed"]))
 
 
 def test_bandit_features_of_a_measured_target_are_its_first_estimate():
     circle = paper_scenario()
-    measured = dataclasses.replace(circle, **KNOWLEDGE)
+    measured = dataclasses.replace(circle, target_knowledge=KNOWLEDGE)
     known, seen = context_features(circle), context_features(measured)
     assert np.linalg.norm(known[6:9]) > 7  # the circle's acceleration shows its radius, its future path
     np.testing.assert_array_equal(seen[6:9], 0.0)
-    first = MeasuredTarget(circle.target, KNOWLEDGE["measurement_noise"], seed=5).measure(0.0)
+    first = MeasuredTarget(circle.target, KNOWLEDGE.measurement_noise, seed=5).measure(0.0)
     np.testing.assert_allclose(seen[0:3], np.asarray(circle.start) - first[0], rtol=1e-6)
     np.testing.assert_allclose(seen[3:6], first[1], rtol=1e-6)
     # A noise-free measured target at t = 0 with no acceleration shows what its trajectory would.
-    quiet = Scenario(target=target_from_dict(MANOEUVRE), **{**KNOWLEDGE, "measurement_noise": (0.0, 0.0)})
+    quiet = Scenario(target=target_from_dict(MANOEUVRE),
+                     target_knowledge=dataclasses.replace(KNOWLEDGE, measurement_noise=(0.0, 0.0)))
     np.testing.assert_array_equal(context_features(quiet),
                                   context_features(dataclasses.replace(quiet, target_knowledge=TargetKnowledge())))
 
