@@ -16,14 +16,14 @@ import impc_gym.controllers.lqr as lqr
 import impc_gym.controllers.nmpc.problem as nmpc_problem
 import impc_gym.simulation.flight as simulation
 from impc_gym.controllers import make_controller
-from impc_gym.core.prediction import MeasuredTarget, PredictingTable, known_target, target_table
+from impc_gym.core.prediction import MeasuredTarget, PredictingTable, TargetTable, known_target, target_table
 from impc_gym.core.scenarios import (
     PAPER_SCENARIO,
     ManoeuvringTarget,
     Scenario,
     ScenarioSampler,
     Target,
-    TargetTable,
+    TargetKnowledge,
     paper_scenario,
     target_from_dict,
 )
@@ -110,13 +110,13 @@ SWITCH = 0.8
 def test_a_target_whose_future_changes_is_flown_identically_until_the_change(name):
     base = target_from_dict(MANOEUVRE)
     controller = make_controller(name)
-    knowledge = {"target_knowledge": "measured", "measurement_noise": (0.01, 0.02),
-                 "prediction": "constant_acceleration", "measurement_seed": 5}
+    measured = TargetKnowledge("measured", (0.01, 0.02), "constant_acceleration", 5)
     logs = {}
     for label, target in (("base", base), ("diverging", DivergingTarget(base, SWITCH))):
         for known in ("trajectory", "measured"):
-            fields = knowledge if known == "measured" else {}
-            logs[label, known] = run_flight(Scenario(target=target, duration=SWITCH + 0.4, **fields), controller)
+            knowledge = measured if known == "measured" else TargetKnowledge()
+            logs[label, known] = run_flight(Scenario(target=target, duration=SWITCH + 0.4, target_knowledge=knowledge),
+                                            controller)
     # The input at t = SWITCH still sees the same target (it changes just after), so the states agree
     # until one control step later; a controller that reads the future already differs there.
     until = logs["base", "measured"].times <= SWITCH + controller.control_dt + 1e-9
@@ -130,7 +130,7 @@ def test_a_target_whose_future_changes_is_flown_identically_until_the_change(nam
 
 def test_trajectory_knowledge_hands_the_controller_the_target_and_a_plain_table():
     scenario = paper_scenario()
-    assert scenario.target_knowledge == "trajectory"
+    assert scenario.target_knowledge == TargetKnowledge()
     assert known_target(scenario) is scenario.target
     assert type(target_table(scenario.target, 0.05)) is TargetTable
     assert scenario.to_dict() == PAPER_SCENARIO
@@ -255,7 +255,7 @@ def test_pursuit_sampler_draws_measured_manoeuvring_targets_reproducibly():
     for data in draws:
         scenario = Scenario.from_dict(data)
         assert scenario.to_dict() == data
-        assert scenario.target.kind == "manoeuvre" and scenario.target_knowledge == "measured"
+        assert scenario.target.kind == "manoeuvre" and scenario.target_knowledge.measured
         assert sampler.manoeuvre_rate_range[0] <= scenario.target.jump_rate <= sampler.manoeuvre_rate_range[1]
         assert scenario.target.horizon == scenario.duration
     with pytest.raises(ValueError, match="scenario_sampler.measurement_noise"):

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.base import Controller, all_finite
+from impc_gym.controllers.base import Controller, all_finite, cached
 from impc_gym.controllers.cascade.problem import CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
 from impc_gym.controllers.observer import initial_estimate
@@ -24,11 +24,10 @@ from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.core.plant import QuadrotorParams
 
 STALLED_COST = 1e6
-"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular. The reason
-for the value: a prediction whose angles stay within half a turn of the reference costs at most about
-2e3 (18 stages, three axes, weights 1, errors up to pi); beyond 1e6 the predicted pitch has passed
-90 degrees within the horizon, the model's rates blow up there (costs of 1e9 to 1e114 were measured)
-and Gauss-Newton steps shrink to nothing far from any minimum."""
+"""Attitude cost beyond which a solve has stalled where the Euler-angle model is singular (it is then
+solved again from other starts). Why 1e6: a prediction whose angles stay within half a turn of the
+reference costs at most about 2e3 (18 stages, three axes, weights 1, errors up to pi), while one whose
+pitch passes 90 degrees within the horizon has rates, and a cost, that grow without bound."""
 
 
 class InnerSolve(NamedTuple):
@@ -90,10 +89,8 @@ class AttitudeLoop(Controller):
 
     def _make_solvers(self) -> dict:
         key = ("attitude solver", self.params, self.settings.structure, evaluation_mode())
-        if key not in AttitudeLoop._cache:
-            s, pr = self.settings, self.problems
-            AttitudeLoop._cache[key] = {"attitude": NewtonSolver(pr.attitude, s.attitude_iterations, exact_hessian=False)}
-        return AttitudeLoop._cache[key]
+        return cached(AttitudeLoop._cache, key, lambda: {
+            "attitude": NewtonSolver(self.problems.attitude, self.settings.attitude_iterations, exact_hessian=False)})
 
     def reset(self, target, u0=None) -> None:
         super().reset(target, u0)
@@ -116,11 +113,9 @@ class AttitudeLoop(Controller):
         if which in self._steps:
             return self._steps[which]
         key = ("fused", which, self.params, self.settings.structure, evaluation_mode())
-        if key not in AttitudeLoop._cache:
-            AttitudeLoop._cache[key] = compiled(lambda: self._step_function(which), key=key[1:4],
-                                                name=f"cascade_{which}_step",
-                                                description=f"the cascade MPC's {which} control step")
-        self._steps[which] = AttitudeLoop._cache[key]
+        self._steps[which] = cached(AttitudeLoop._cache, key, lambda: compiled(
+            lambda: self._step_function(which), key=key[1:4], name=f"cascade_{which}_step",
+            description=f"the cascade MPC's {which} control step"))
         return self._steps[which]
 
     def _step_function(self, which: str) -> ca.Function:

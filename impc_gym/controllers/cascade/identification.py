@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from impc_gym.controllers.base import cached
 from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
 from impc_gym.core.codegen import cached_data, evaluation_mode
@@ -37,8 +38,8 @@ STEP_AMPLITUDES = (0.05, 0.2, 0.4, 0.6)
 """Correction steps, rad: from small corrections to the large ones of an aggressive start."""
 
 STEP_DURATION = 0.6
-"""Seconds recorded per step: several time constants of an attitude loop of about 0.1 s (the reason for
-this value)."""
+"""Seconds recorded per step: several time constants of an attitude loop of about 0.1 s, so that each
+response has settled before it ends."""
 
 
 @dataclass(frozen=True)
@@ -146,11 +147,8 @@ def identified_response(params: QuadrotorParams | None = None, settings: MPCSett
     """The attitude response of the inner loop of ``settings`` (cached per process)."""
     params = params or QuadrotorParams()
     settings = settings or MPCSettings()
-    key = (params, settings.without_impc)
-    if key not in _IDENTIFIED:
-        times, measured = step_responses(params, settings)
-        _IDENTIFIED[key] = fit(times, measured, STEP_AMPLITUDES)
-    return _IDENTIFIED[key]
+    return cached(_IDENTIFIED, (params, settings.without_impc),
+                  lambda: fit(*step_responses(params, settings), STEP_AMPLITUDES))
 
 
 def attitude_response(params: QuadrotorParams, settings: MPCSettings) -> AttitudeResponse:

@@ -23,7 +23,7 @@ import casadi as ca
 import daqp
 import numpy as np
 
-from impc_gym.controllers.base import EstimatingIMPC, all_finite
+from impc_gym.controllers.base import EstimatingIMPC, all_finite, cached
 from impc_gym.controllers.nmpc.problem import TRACKED, NMPCProblem
 from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.controllers.observer import initial_estimate
@@ -160,17 +160,13 @@ class NMPController(EstimatingIMPC):
         """The compiled pieces of an iteration: ``(z, d) -> (hessian, gradient, lo - d, hi - d, estimate,
         parameter, cost)`` (observer, setup and the Gauss-Newton model), and the cost ``(d, parameter)
         -> |r|^2`` (the QP's full step and the line search's shorter ones)."""
-        if "rti" in self._own:
-            return self._own["rti"]
-        key = ("rti", *self._key)
-        if key not in NMPController._cache:
-            NMPController._cache[key] = (
-                compiled(self._model_function, key=self._key[:2], name="nmpc_model",
-                         description="the NMPC's setup and Gauss-Newton model"),
-                compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
+        def build() -> tuple[NumericFunction, NumericFunction]:
             NMPController.builds += 1
-        self._own["rti"] = NMPController._cache[key]
-        return self._own["rti"]
+            return (compiled(self._model_function, key=self._key[:2], name="nmpc_model",
+                             description="the NMPC's setup and Gauss-Newton model"),
+                    compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
+
+        return cached(self._own, "rti", lambda: cached(NMPController._cache, ("rti", *self._key), build))
 
     def _model_function(self) -> ca.Function:
         pr = self.problem
@@ -190,15 +186,10 @@ class NMPController(EstimatingIMPC):
         """The project's box QP with the cost of its full step, ``(hessian, gradient, lo - d, hi - d,
         s0, d, parameter) -> (step, iterations, optimal, cost at d + step)``: one generated function.
         Built on first use (with ``qp_solver="daqp"`` only for a QP DAQP did not solve). The model and
-        the QP are separate calls rather than one fused function: fused, one step in ten took ten
-        times as long, for reasons in the generated code not pinned down."""
-        if "qp" not in self._own:
-            key = ("qp", *self._key)
-            if key not in NMPController._cache:
-                NMPController._cache[key] = compiled(self._qp_step_function, key=self._key[:2], name="nmpc_qp_step",
-                                                     description="the NMPC's box QP")
-            self._own["qp"] = NMPController._cache[key]
-        return self._own["qp"]
+        the QP are separate calls rather than one fused function, which ran slower
+        (``docs/controllers.md``, Full-state NMPC)."""
+        return cached(self._own, "qp", lambda: cached(NMPController._cache, ("qp", *self._key), lambda: compiled(
+            self._qp_step_function, key=self._key[:2], name="nmpc_qp_step", description="the NMPC's box QP")))
 
     def _qp_step_function(self) -> ca.Function:
         pr = self.problem
@@ -265,9 +256,8 @@ class NMPController(EstimatingIMPC):
         """The longest of the shortened :data:`~impc_gym.controllers.solver.LINE_SEARCH` lengths that
         passes Armijo's test on the cost (the shortest if none does; the full step, tested with the QP,
         has failed), as the cascade's solver: a full Gauss-Newton step from a poor start (a flight's
-        first steps, a large disturbance) can overshoot into a worse plan; full steps crashed IMPC
-        flights at t_o = 1 and 10 on the paper circle. The inputs' box is convex, so every shortened
-        step stays inside it."""
+        first steps, a large disturbance) can overshoot into a worse plan (and crash the flight). The
+        inputs' box is convex, so every shortened step stays inside it."""
         cost.inputs[1][:] = par
         for length in LINE_SEARCH[1:]:
             cost.inputs[0][:] = plan + length * delta
@@ -281,13 +271,8 @@ class NMPController(EstimatingIMPC):
         self._functions()
 
     def _setup(self) -> NumericFunction:
-        if "setup" not in self._own:
-            key = ("setup", *self._key)
-            if key not in NMPController._cache:
-                NMPController._cache[key] = compiled(self._setup_function, key=self._key[:2], name="nmpc_setup",
-                                                     description="the NMPC's setup")
-            self._own["setup"] = NMPController._cache[key]
-        return self._own["setup"]
+        return cached(self._own, "setup", lambda: cached(NMPController._cache, ("setup", *self._key), lambda: compiled(
+            self._setup_function, key=self._key[:2], name="nmpc_setup", description="the NMPC's setup")))
 
     def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
         """The shifted previous solution, or, after a step whose QP stopped at its iteration cap, the
