@@ -20,12 +20,15 @@ from impc_gym.controllers import NMPC_PRESETS, PRESETS, make_controller
 from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
-from impc_gym.core.scenarios import paper_scenario
+from impc_gym.core.scenarios import Scenario, paper_scenario
 from impc_gym.experiments import baselines
 from impc_gym.experiments.scenario_sets import random_scenarios
 from impc_gym.experiments.tuning import (
     CRASH_FACTOR,
     PRESET_NAMES,
+    STRESS_ALTITUDES,
+    STRESS_MASS_SCALES,
+    STRESS_WIND,
     TuneConfig,
     is_paper_circle,
     load_spaces,
@@ -203,3 +206,16 @@ def test_a_study_folder_held_by_another_command_is_refused_and_left_alone(tmp_pa
         with pytest.raises(ValueError, match="in use by another command"):
             tune(TuneConfig(out=out, progress=False, **TINY))
     assert not out.exists()
+
+
+def test_the_validation_set_is_harder_than_the_samplers_and_the_same_for_every_seed_run():
+    scenarios = validation_scenarios(40, 5)
+    assert scenarios == validation_scenarios(40, 5) and scenarios != validation_scenarios(40, 6)
+    assert not {scenario_sha(s) for s in scenarios} & {scenario_sha(s) for s in tuning_scenarios("random:40", 5)}
+    assert {s["mass_scale"] for s in scenarios} == set(STRESS_MASS_SCALES)
+    assert all(abs(s["wind"][0]) == abs(s["wind"][1]) == STRESS_WIND and s["wind"][2] == 0.0 for s in scenarios)
+    # the default sampler's flights (the even ones) start at the origin, the wide sampler's away from it
+    assert all(s["start"] == [0.0, 0.0, 0.0] for s in scenarios[0::2])
+    assert all(s["start"] != [0.0, 0.0, 0.0] and s["duration"] == 12.0 for s in scenarios[1::2])
+    altitudes = [Scenario.from_dict(s).target.position(0.0)[2] for s in scenarios]
+    assert max(altitudes) > 2.0 and min(altitudes) >= STRESS_ALTITUDES[0]

@@ -1,48 +1,27 @@
 """Controller tuning: every controller tuned by one protocol with one budget (``impc-tune``).
 
-    impc-tune --controller lqr --out runs/tune-lqr                    # 40 trials x 20 tuning scenarios
-    impc-tune --controller mpc --trials 40 --scenarios random:20 --seed 0 --out runs/tune-mpc
-    impc-tune --controller impc --out runs/tune-impc                  # the best fixed J_i on the tuned MPC
-    impc-tune --controller mpc --out runs/tune-mpc --resume           # continue a study
-    impc-tune --controller nmpc --backend ray --workers 2 --out runs/tune-nmpc
-
-The protocol, the same for every controller of ``impc_gym/controller_spaces.yml``:
+The protocol, the same for every controller of ``impc_gym/controller_spaces.yml`` (its reasons are
+in ``docs/evaluation.md``, "Tuning the controllers"):
 
 * **Scenarios**: ``--scenarios random:N`` (default 20) from the TUNE seed stream of ``--seed``
-  (:mod:`impc_gym.core.seeding`), never the TEST stream that ``evaluate.py --scenarios random:N`` draws
-  from, and never the paper circle (refused, also inside a scenario file).
-* **Objective** (minimised): the mean over the tuning scenarios of each flight's settling time (the
-  error stays within the scenario's tolerance to the flight's end; :mod:`impc_gym.simulation.flight`); a
-  flight that never settles scores its duration plus 1 s, a crash twice its duration, so each is
-  worse than any flight without it (:func:`impc_gym.experiments.baselines.flight_score`).
-* **Budget**: ``--trials`` (default 40) complete trials, each flying every tuning scenario once:
-  trials x scenarios closed-loop flights, written in the study's ``summary.json``. Trial 0 is the
-  entry's ``base`` preset, so a tuned preset is never worse than its base on the tuning set.
+  (:mod:`impc_gym.core.seeding`), never an evaluation stream, never the paper circle (refused).
+* **Objective** (minimised): the mean settling time over the tuning scenarios,
+  :func:`impc_gym.experiments.baselines.flight_score` of each flight.
+* **Budget**: ``--trials`` complete trials, each flying every tuning scenario once; trial 0 is the
+  entry's ``base`` preset.
 * **Search**: Optuna's TPE over the entry's ``space``, seeded with ``--seed`` and the count of
-  complete trials, so a study resumed after a kill asks what an uninterrupted one would have asked.
-* **Choice**: the best of the :data:`CANDIDATES` best trials (in order of their objective, then the
-  base) that passes the checks: it flies ``--validation`` further scenarios (default 300, the
-  VALIDATE seed stream of ``--seed``) with every target reached, no crash and no error: a mean over
-  a fixed set of 20 does not see a failure one flight in fifty, and 300 flights without one leave a
-  failure rate of 1 % a 5 % chance; and, for entries with ``agreement``, its
-  fast solver agrees with IPOPT within :data:`AGREEMENT_LIMIT` ``u_max`` along IPOPT's flights of the
-  first :data:`AGREEMENT_SCENARIOS` tuning scenarios, cut to :data:`AGREEMENT_DURATION` s
-  (``benchmarks/bench.py``'s target): a preset whose solver strays from the optimum would not be the
-  controller its formulation describes.
+  complete trials, so a resumed study asks what an uninterrupted one would have asked.
+* **Choice**: the best of the :data:`CANDIDATES` best trials (then the base) that flies the
+  ``--validation`` robustness scenarios (:func:`validation_scenarios`) with every target reached, no
+  crash and no error and, for entries with ``agreement``, whose fast solver agrees with IPOPT within
+  :data:`AGREEMENT_LIMIT` ``u_max`` (:func:`solver_agreement`).
 
-The study folder (``--out``, default ``runs/tune-<controller>``) holds ``study.json`` (what was
-asked: controller, entry, scenarios, seed), ``scenarios.json`` (the tuning set), ``study.db`` (the
-Optuna study, SQLite), ``flights.jsonl`` (every flight flown, with its scenario's SHA-256, appended
-as it lands), ``trials.csv``, ``checks.json`` (the validation and IPOPT checks of the choice), ``summary.json``
-(the budget: ``flights`` = trials x scenarios; ``flights_flown`` adds the validation flights and
-those of trials a kill cut short) and ``preset.yml``: the chosen settings as an entry of
-``impc_gym/tuned_presets.yml``, with the command that regenerates it. An ``--out`` that holds anything
-is refused unless ``--resume`` (the same controller, entry, scenarios and seed; more ``--trials`` may
-be asked) or ``--overwrite`` (moves it aside to ``<out>.old-N``), as ``train.py``'s runs. A flight
-that raises is scored as a crash and counted in its trial's ``errors``; it never stops the study.
-A flight of settings already flown on the same scenario (by any study or evaluation, with the same
-engine) is taken from the flight store (:mod:`impc_gym.simulation.store`; ``TuneConfig.store``,
-``--no-store`` flies everything); ``summary.json`` says how many (``flight_store``).
+The study folder (``--out``, default ``runs/tune-<controller>``; its files are listed in
+``docs/evaluation.md``) ends with ``preset.yml``, the chosen settings as an entry of
+``impc_gym/tuned_presets.yml`` with the command that regenerates it. An ``--out`` that holds anything is
+refused unless ``--resume`` or ``--overwrite`` (moves it aside), as ``train.py``'s runs. A flight that
+raises scores as a crash and is counted; flights already flown come from the flight store
+(:mod:`impc_gym.simulation.store`; ``--no-store`` flies everything).
 """
 
 from __future__ import annotations
