@@ -21,7 +21,7 @@ from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import Scenario, paper_scenario
-from impc_gym.experiments import baselines
+from impc_gym.experiments import baselines, tuning
 from impc_gym.experiments.scenario_sets import random_scenarios
 from impc_gym.experiments.tuning import (
     CRASH_FACTOR,
@@ -29,6 +29,7 @@ from impc_gym.experiments.tuning import (
     STRESS_ALTITUDES,
     STRESS_MASS_SCALES,
     STRESS_WIND,
+    VALIDATION_BATCH,
     TuneConfig,
     is_paper_circle,
     load_spaces,
@@ -38,6 +39,7 @@ from impc_gym.experiments.tuning import (
     validation_scenarios,
 )
 from impc_gym.simulation.flight import run_flight
+from impc_gym.utils.files import RowAppender
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"controller": "lqr", "trials": 2, "scenarios": "random:2", "validation": 2, "seed": 3}
@@ -75,8 +77,8 @@ def test_a_tiny_study_killed_and_resumed_ends_as_an_uninterrupted_one_and_flies_
     assert {f["sha256"] for f in flights if "check" not in f} == tuning_set
     assert {f["sha256"] for f in flights if f.get("check") == "validation"} == validation_set
     checks = json.loads((out / "checks.json").read_text())
-    assert checks[str(resumed["chosen"]["trial"])]["validation"] == {"n": 2, "reached": 2, "crashed": 0, "errors": 0,
-                                                                     "passed": True}
+    assert checks[str(resumed["chosen"]["trial"])]["validation"] == {"asked": 2, "n": 2, "reached": 2, "crashed": 0,
+                                                                     "errors": 0, "passed": True}
     evaluation = {scenario_sha(s) for seed in (3, 2026) for s in random_scenarios(200, seed, seeding.TEST)}
     assert not flown & evaluation
     scenarios = json.loads((out / "scenarios.json").read_text())
@@ -219,3 +221,23 @@ def test_the_validation_set_is_harder_than_the_samplers_and_the_same_for_every_s
     assert all(s["start"] != [0.0, 0.0, 0.0] and s["duration"] == 12.0 for s in scenarios[1::2])
     altitudes = [Scenario.from_dict(s).target.position(0.0)[2] for s in scenarios]
     assert max(altitudes) > 2.0 and min(altitudes) >= STRESS_ALTITUDES[0]
+
+
+def test_a_validation_stops_after_the_first_batch_with_a_failure(tmp_path, monkeypatch):
+    flown = []
+
+    def fly(tasks, backend, store, on_row):
+        flown.extend(task["index"] for task in tasks)
+        return [{"flight_time": None if task["index"] == VALIDATION_BATCH + 3 else 2.0, "crashed": False,
+                 "error": None} for task in tasks]
+
+    monkeypatch.setattr(tuning, "fly_tasks", fly)
+    space = load_spaces(only="lqr")["lqr"]
+    trial = type("Trial", (), {"number": 0, "params": space.base_params()})()
+    config = TuneConfig(controller="lqr", out=tmp_path)
+    journal = RowAppender(tmp_path / "flights.jsonl")
+    outcome = tuning.validate(space, trial, validation_scenarios(4 * VALIDATION_BATCH, 0), config, journal)
+    journal.close()
+    assert flown == list(range(2 * VALIDATION_BATCH))  # the second batch decided; no third was flown
+    assert outcome == {"asked": 4 * VALIDATION_BATCH, "n": 2 * VALIDATION_BATCH, "reached": 2 * VALIDATION_BATCH - 1,
+                       "crashed": 0, "errors": 0, "passed": False}

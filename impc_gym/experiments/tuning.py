@@ -92,6 +92,8 @@ DEFAULT_VALIDATION = 1000
 95 % confidence (the rule of three), where 300 left 1 %."""
 VALIDATION_SAMPLERS = ("default", "wide")
 """The samplers of the validation set, in turn: the tuning set's, and chases of every length."""
+VALIDATION_BATCH = 50
+"""Validation flights dispatched at a time (:func:`validate`)."""
 STRESS_ALTITUDES = (0.2, 3.0)
 """Target altitudes of the validation flights (m): the samplers' [0.2, 2.0] and half as far again, for
 the climb a far target asks while the controller tilts to chase it."""
@@ -502,7 +504,7 @@ def choose(study, space: ControllerSpace, scenarios: list[dict], config: TuneCon
     chosen, checked = None, []
     for trial in candidates:
         done = checks.setdefault(str(trial.number), {})
-        if validation and done.get("validation", {}).get("n") != len(validation):
+        if validation and done.get("validation", {}).get("asked") != len(validation):
             done["validation"] = validate(space, trial, validation, config, journal, store)
             atomic_write_text(checks_file, strict_json(checks, indent=1))
         valid = not validation or done["validation"]["passed"]
@@ -553,18 +555,31 @@ def validation_scenarios(count: int, seed: int) -> list[dict]:
 def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneConfig, journal: RowAppender,
              store: FlightStore | None = None) -> dict:
     """``trial``'s settings flown on the validation ``scenarios`` (compiled: a hundred flights outweigh a
-    compile): it passes when every flight reaches its target without a crash or an error."""
-    tasks = flight_tasks(space, trial.params, scenarios, True)
+    compile): it passes when every flight reaches its target without a crash or an error. The flights
+    go out :data:`VALIDATION_BATCH` at a time and stop after the first batch with a failure, which
+    decides; ``n`` counts the flights flown of the ``asked``."""
+    backend = Backend(config.backend, config.workers, config.address)
 
     def record(index: int, row: dict) -> None:
         journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))
 
-    backend = Backend(config.backend, config.workers, config.address)
-    rows = fly_tasks(tasks, backend, store, record)
-    outcome = {"n": len(rows), "reached": sum(r["flight_time"] is not None for r in rows),
+    rows: list[dict] = []
+    for first in range(0, len(scenarios), VALIDATION_BATCH):
+        tasks = flight_tasks(space, trial.params, scenarios[first:first + VALIDATION_BATCH], True)
+        for task in tasks:
+            task["index"] += first
+        rows += fly_tasks(tasks, backend, store, record)
+        if any(_failed(row) for row in rows):
+            break
+    outcome = {"asked": len(scenarios), "n": len(rows), "reached": sum(r["flight_time"] is not None for r in rows),
                "crashed": sum(r["crashed"] for r in rows), "errors": sum(r["error"] is not None for r in rows)}
-    outcome["passed"] = outcome["reached"] == outcome["n"] and not outcome["crashed"] and not outcome["errors"]
+    outcome["passed"] = len(rows) == len(scenarios) and not any(_failed(row) for row in rows)
     return outcome
+
+
+def _failed(row: dict) -> bool:
+    """Whether a validation flight fails its check: unreached, crashed or raised."""
+    return row["flight_time"] is None or row["crashed"] or row["error"] is not None
 
 
 def preset_entry(summary: dict) -> str:
