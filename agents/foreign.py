@@ -403,7 +403,7 @@ class CallablePolicy:
 
 
 def load_policy(model: str | os.PathLike):
-    """The policy of ``model`` (what :func:`impc_gym.experiments.policy_eval.find_model` gives): a user's callable,
+    """The policy of ``model`` (what :func:`impc_gym.experiments.evaluation.policy_eval.find_model` gives): a user's callable,
     an SB3 zip (with its rl-zoo3 folder's ``vecnormalize.pkl``, when there is one) or a ``train.py``
     agent; each has ``predict`` and ``action_map``."""
     config = foreign_config(model)

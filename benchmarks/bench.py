@@ -7,7 +7,7 @@
 Figures (all on one core, in this process, medians over ``--repeats``):
 
 * ``impc_flight_ms``, ``mpc_flight_ms``, ``lqr_flight_ms``: one paper-scenario flight of 5 s of the
-  ``--protocol``'s baselines (:data:`impc_gym.experiments.baselines.PROTOCOLS`: ``shared``, the default, flies the
+  ``--protocol``'s baselines (:data:`impc_gym.experiments.evaluation.baselines.PROTOCOLS`: ``shared``, the default, flies the
   ``damped`` settings and IMPC at ``t_o = 2.4``; ``tuned`` the tuned presets, IMPC its best fixed
   ``J_i``); ``paper_literal_impc_flight_ms`` the IMPC flight with the ``paper_literal`` preset, the
   machine's yardstick whatever the protocol;
@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from impc_gym.controllers import MPCSettings, flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference  # noqa: E402
 from impc_gym.core.scenarios import Scenario, paper_scenario  # noqa: E402
-from impc_gym.experiments.baselines import PROTOCOLS  # noqa: E402
+from impc_gym.experiments.evaluation.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 

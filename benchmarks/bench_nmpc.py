@@ -41,7 +41,7 @@ from bench import five_second_paper, flight_ms, flight_times_ms, step_us  # noqa
 from impc_gym.controllers import flown_settings, make_controller, settings_from  # noqa: E402
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC  # noqa: E402
 from impc_gym.core.scenarios import paper_scenario  # noqa: E402
-from impc_gym.experiments.baselines import PROTOCOLS  # noqa: E402
+from impc_gym.experiments.evaluation.baselines import PROTOCOLS  # noqa: E402
 from impc_gym.simulation.flight import run_flight  # noqa: E402
 
 

@@ -8,7 +8,7 @@ Usage::
 The scenarios are the pursuit sampler's (``--sampler pursuit``: manoeuvring targets, known by
 measurement, predicted with a constant acceleration, 12-s flights), drawn from ``--seed``; the twin of
 each is the same scenario with ``target_knowledge: "trajectory"``
-(:func:`~impc_gym.experiments.knowledge_cost.trajectory_twin`). Both are flown whole (no stop at the
+(:func:`~impc_gym.experiments.studies.knowledge_cost.trajectory_twin`). Both are flown whole (no stop at the
 reach) by one controller (``--controller``, the cascade ``mpc`` by default), a measured flight and its
 twin one after the other, ``--repeats`` times over the scenarios, so that the machine's drift reaches
 both alike. A warm-up pair first pays the controller's one-off construction and the filter's gains,
@@ -34,8 +34,8 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
 
 from impc_gym.controllers import make_controller
 from impc_gym.core.scenarios import ScenarioSampler
-from impc_gym.experiments.knowledge_cost import trajectory_twin
-from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.common.scenario_sets import random_scenarios
+from impc_gym.experiments.studies.knowledge_cost import trajectory_twin
 from impc_gym.simulation.flight import run_flight
 
 

@@ -6,7 +6,7 @@ Usage::
     python benchmarks/bench_ray.py --big-flights 0    # the comparison only
     python benchmarks/bench_ray.py --json
 
-The work is evaluate.py's t_o sweep task (:func:`impc_gym.experiments.evaluation_flights.fly_evaluation_task`, kind ``tune``: IMPC
+The work is evaluate.py's t_o sweep task (:func:`impc_gym.experiments.evaluation.evaluation_flights.fly_evaluation_task`, kind ``tune``: IMPC
 flights that stop at the first reach, reward per t_o), run by :func:`impc_gym.utils.parallel.map_tasks`:
 
 * ``sweep``: ``--flights`` flights, each its own task (the finest grain, the hardest case for Ray):
@@ -43,7 +43,8 @@ except ModuleNotFoundError:  # run from a checkout that is not pip-installed
     import impc_gym  # noqa: F401
 
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
-from impc_gym.experiments import evaluation_flights, grids, scenario_sets
+from impc_gym.experiments.common import grids, scenario_sets
+from impc_gym.experiments.evaluation import evaluation_flights
 from impc_gym.utils import parallel
 
 

@@ -11,8 +11,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from agents import load_agent
-from impc_gym.experiments.policies import find_model, run_config
-from impc_gym.experiments.run_config import RunConfig
+from impc_gym.experiments.common.run_config import RunConfig
+from impc_gym.experiments.evaluation.policies import find_model, run_config
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 parser.add_argument("run", help="a train.py run directory")

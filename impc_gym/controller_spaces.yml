@@ -1,4 +1,4 @@
-# The controller tuning protocol of `impc-tune` (impc_gym.experiments.tuning): every controller below is tuned with
+# The controller tuning protocol of `impc-tune` (impc_gym.experiments.tuning.tuning): every controller below is tuned with
 # the same objective, on the same tuning scenarios, with the same number of closed-loop flights.
 #
 # Each entry is one controller of the protocol:

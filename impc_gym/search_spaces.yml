@@ -1,4 +1,4 @@
-# The hyperparameter search spaces of `train.py --tune` (impc_gym.experiments.sweeps), per agent: each entry is a
+# The hyperparameter search spaces of `train.py --tune` (impc_gym.experiments.training.sweeps), per agent: each entry is a
 # hyperparameter of the agent's constructor with its Optuna distribution:
 #   {type: float, low, high, log: true|false}, {type: int, low, high, log}, {type: categorical, choices: [...]}.
 # Hyperparameters not listed keep the value of the agent's hyperparams/<agent>.yml (or --config).

@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from impc_gym.core.scenarios import SAMPLER_PRESETS, ScenarioSampler  # noqa: E402
-from impc_gym.experiments.evaluation_report import agent_table  # noqa: E402
+from impc_gym.experiments.evaluation.evaluation_report import agent_table  # noqa: E402
 
 AGENTS: dict[str, list[str]] = {
     "linucb": ["--agent", "linucb", "--steps", "2000"],
@@ -129,7 +129,7 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
 
 
 def table(results: Path) -> str:
-    """The agent study's table (:func:`~impc_gym.experiments.evaluation_report.agent_table`) of every
+    """The agent study's table (:func:`~impc_gym.experiments.evaluation.evaluation_report.agent_table`) of every
     evaluation under ``results``."""
     return agent_table({path.parent.name: json.loads(path.read_text()) for path in sorted(results.glob("*/results.json"))})
 

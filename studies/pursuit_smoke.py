@@ -19,8 +19,8 @@ import numpy as np
 
 from impc_gym.controllers import make_controller
 from impc_gym.core.scenarios import ScenarioSampler
-from impc_gym.experiments.knowledge_cost import trajectory_twin
-from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.common.scenario_sets import random_scenarios
+from impc_gym.experiments.studies.knowledge_cost import trajectory_twin
 from impc_gym.simulation.flight import run_flight
 
 

@@ -354,7 +354,7 @@ def test_load_wrong_kind_or_corrupted_is_value_error(tmp_path):
 
 # ---------------------------------------------------------------------------------------- config
 def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
-    from impc_gym.experiments import run_config
+    from impc_gym.experiments.common import run_config
 
     with pytest.raises(ValueError, match=r"'bogus'.*allowed: \[.*'c'"):
         make_agent("ucb", bogus=1)
@@ -369,7 +369,7 @@ def test_unknown_hyperparameter_is_value_error_naming_it(tmp_path):
 
 @pytest.mark.parametrize("name", AGENT_NAMES)
 def test_shipped_hyperparams_files_are_valid(name):
-    from impc_gym.experiments import run_config
+    from impc_gym.experiments.common import run_config
 
     for env_id in ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"):
         run_config.load_hyperparams(None, name, env_id)
@@ -385,7 +385,7 @@ def read_steps(path):
 
 def test_train_resume_continues_from_checkpoint(tmp_path, monkeypatch):
     from impc_gym.cli import train
-    from impc_gym.experiments.run_dir import ProgressWriter
+    from impc_gym.experiments.common.run_dir import ProgressWriter
 
     cfg = tmp_path / "ucb.yml"
     cfg.write_text(f"impc_gym/FlightTime-v0:\n  grid: {SHORT_GRID}\n")

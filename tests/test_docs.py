@@ -17,7 +17,7 @@ import pytest
 
 from impc_gym.cli import report
 from impc_gym.controllers.tuned_presets import tuned_presets
-from impc_gym.experiments.baselines import PROTOCOLS, ROLES
+from impc_gym.experiments.evaluation.baselines import PROTOCOLS, ROLES
 
 README_LINES, README_WIDTH, PAGE_LINES = 150, 100, 250
 PAGES = sorted(report.DOCS.rglob("*.md"))

@@ -19,8 +19,9 @@ from hypothesis import strategies as st
 
 from impc_gym.cli import train
 from impc_gym.core import seeding
-from impc_gym.experiments import run_config, run_dir, stats, training
-from impc_gym.experiments.run_config import RunConfig
+from impc_gym.experiments.common import run_config, run_dir, stats
+from impc_gym.experiments.common.run_config import RunConfig
+from impc_gym.experiments.training import training
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT_GRID = [1.0, 2.4, 5.0]
@@ -250,7 +251,7 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
     run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
-    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning import load_spaces; from impc_gym.controllers import "
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning.tuning import load_spaces; from impc_gym.controllers import "
          "NMPC_PRESETS, PRESETS; assert len(load_spaces()) == 5 and 'tuned_impc' in PRESETS and 'tuned' in NMPC_PRESETS"],
         cwd=elsewhere)  # the controller spaces and the tuned presets are shipped (a study needs the tune extra)
     print(f"fresh venv + pip install .: {installed:.1f} s; all: {time.time() - t0:.1f} s")
@@ -296,7 +297,7 @@ def test_examples_run(tmp_path):
 
 def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
     from impc_gym.cli import plot
-    from impc_gym.experiments import curves
+    from impc_gym.experiments.training import curves
 
     a, b = tmp_path / "a", tmp_path / "b"
     common = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "2", "--env-config", str(env_config),

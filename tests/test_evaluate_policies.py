@@ -10,16 +10,9 @@ import pytest
 import yaml
 
 from impc_gym.core import seeding
-from impc_gym.experiments import (
-    contextual,
-    evaluation_flights,
-    evaluation_report,
-    policies,
-    policy_eval,
-    scenario_sets,
-    tasks,
-)
-from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
+from impc_gym.experiments.common import scenario_sets, tasks
+from impc_gym.experiments.evaluation import contextual, evaluation_flights, evaluation_report, policies, policy_eval
+from impc_gym.experiments.evaluation.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
@@ -216,8 +209,8 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     and baselines with it; a run is never evaluated against baselines of another config."""
     from impc_gym.cli import train
     from impc_gym.controllers import MPCSettings, make_controller
-    from impc_gym.experiments import training
-    from impc_gym.experiments.run_config import RunConfig
+    from impc_gym.experiments.common.run_config import RunConfig
+    from impc_gym.experiments.training import training
     from impc_gym.simulation.flight import SimConfig, run_flight
 
     env_cfg = tmp_path / "env.yml"

@@ -15,7 +15,10 @@ from hypothesis import strategies as st
 
 from impc_gym.controllers import PRESETS, MPCSettings
 from impc_gym.core.codegen import interpreted
-from impc_gym.experiments import evaluation_flights, landscape, tuning
+from impc_gym.experiments.evaluation import evaluation_flights
+from impc_gym.experiments.studies import landscape
+from impc_gym.experiments.studies.landscape_report import LANDSCAPE_FILE
+from impc_gym.experiments.tuning import tuning
 from impc_gym.simulation.flight import SimConfig
 from impc_gym.simulation.flight import store as flight_store
 from impc_gym.simulation.store import (
@@ -197,7 +200,7 @@ def test_a_second_landscape_takes_every_flight_from_the_store(tmp_path, monkeypa
     flights = 2 * (1 + 3)  # the MPC and three arms per scenario
     assert first["flight_store"]["flown"] == flights and first["flight_store"]["hits"] == 0
     assert second["flight_store"]["hits"] == flights and second["flight_store"]["flown"] == 0
-    curves = [json.loads((tmp_path / d / landscape.LANDSCAPE_FILE).read_text())["results"] for d in "ab"]
+    curves = [json.loads((tmp_path / d / LANDSCAPE_FILE).read_text())["results"] for d in "ab"]
     assert curves[0] == curves[1]
 
 

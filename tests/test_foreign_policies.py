@@ -22,7 +22,7 @@ from agents.foreign import foreign_config, foreign_model, load_policy
 from agents.sb3_zip import read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 from impc_gym.cli import evaluate
-from impc_gym.experiments import policies, policy_eval
+from impc_gym.experiments.evaluation import policies, policy_eval
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHT, ADAPTIVE = "impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"

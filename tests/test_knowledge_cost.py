@@ -11,10 +11,10 @@ import json
 import pytest
 
 from impc_gym.core.scenarios import Scenario, ScenarioSampler
-from impc_gym.experiments import knowledge_cost
-from impc_gym.experiments.baselines import METRICS, PROTOCOLS, ROLES
-from impc_gym.experiments.policy_eval import EvaluationOptions
-from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.common.scenario_sets import random_scenarios
+from impc_gym.experiments.evaluation.baselines import METRICS, PROTOCOLS, ROLES
+from impc_gym.experiments.evaluation.policy_eval import EvaluationOptions
+from impc_gym.experiments.studies import knowledge_cost
 
 MEASURED = {"target_knowledge": "measured", "prediction": "constant_velocity"}
 EXACT = [  # a line measured without noise: the constant-velocity prediction is exact

@@ -21,18 +21,15 @@ from impc_gym.core.plant import QuadrotorParams
 from impc_gym.core.rewards import REWARDS, flight_measures, reward_value
 from impc_gym.core.scenarios import Scenario, ScenarioSampler, as_scenario
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE
-from impc_gym.experiments.landscape import (
+from impc_gym.experiments.common.ceilings import ceiling
+from impc_gym.experiments.studies.landscape import switch_meta
+from impc_gym.experiments.studies.landscape_analysis import ceiling_features, interior_extrema
+from impc_gym.experiments.studies.landscape_flights import arm_grid, fly_switching, switch_options
+from impc_gym.experiments.studies.landscape_report import (
     LANDSCAPE_FILE,
-    arm_grid,
-    ceiling,
-    ceiling_features,
     combined_table,
     controller_label,
-    fly_switching,
-    interior_extrema,
     shown_predictors,
-    switch_meta,
-    switch_options,
 )
 from impc_gym.simulation.flight import FlightLog, SimConfig, compute_metrics
 

@@ -36,7 +36,10 @@ from test_reliability import (
 import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.cli import evaluate, train
 from impc_gym.core.scenarios import PAPER_SCENARIO, Scenario
-from impc_gym.experiments import landscape, policies, policy_eval, run_config, run_dir, training
+from impc_gym.experiments.common import run_config, run_dir
+from impc_gym.experiments.evaluation import policies, policy_eval
+from impc_gym.experiments.studies import landscape
+from impc_gym.experiments.training import training
 from impc_gym.utils import files
 
 ROOT = Path(__file__).resolve().parents[1]

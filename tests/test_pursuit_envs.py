@@ -19,7 +19,7 @@ import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.core.prediction import MeasuredTarget, TargetTracker, known_target
 from impc_gym.core.scenarios import Scenario, paper_scenario, target_from_dict
 from impc_gym.envs.flight_time import context_features
-from impc_gym.experiments.run_config import new_config
+from impc_gym.experiments.common.run_config import new_config
 
 ADAPTIVE = "impc_gym/FlightTimeAdaptive-v0"
 LINE = {"kind": "line", "start": [1.0, 0.0, 1.0], "velocity": [1.0, 0.5, 0.0]}

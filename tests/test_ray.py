@@ -13,8 +13,8 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
 
-from impc_gym.experiments import evaluation_flights  # noqa: E402
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
+from impc_gym.experiments.evaluation import evaluation_flights  # noqa: E402
 from impc_gym.simulation.store import STORE_ENV  # noqa: E402
 from impc_gym.utils import parallel  # noqa: E402
 
@@ -135,7 +135,7 @@ def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tm
 
 def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path, monkeypatch):
     from impc_gym.cli.evaluate import main
-    from impc_gym.experiments.landscape import LANDSCAPE_FILE
+    from impc_gym.experiments.studies.landscape_report import LANDSCAPE_FILE
 
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))
     config = tmp_path / "short.yml"

@@ -35,8 +35,9 @@ from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 from impc_gym.cli import train  # noqa: E402
-from impc_gym.experiments import evaluation_flights, policy_eval, run_config, run_dir  # noqa: E402
-from impc_gym.experiments.run_dir import ProgressWriter  # noqa: E402
+from impc_gym.experiments.common import run_config, run_dir  # noqa: E402
+from impc_gym.experiments.common.run_dir import ProgressWriter  # noqa: E402
+from impc_gym.experiments.evaluation import evaluation_flights, policy_eval  # noqa: E402
 
 GRID = [1.0, 2.4, 5.0]
 SCENARIOS = [
@@ -457,7 +458,7 @@ def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
     assert_refused(lambda: run_config.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
     scen = tmp_path / "s.json"
     scen.write_text('[{"duration": 2.0},\n {"duration": }]')
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     assert_refused(lambda: load_scenarios(str(scen), 0), str(scen), "line 2")
     deep = tmp_path / "deep.json"
@@ -494,7 +495,7 @@ def test_sb3_hyperparameters_and_a_misspelt_env_section(tmp_path):
 
 
 def test_a_bad_scenario_in_a_list_names_its_index(tmp_path):
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps([SCENARIOS[0], SCENARIOS[1], {"target": {"kind": "circle", "radius": -1.0}}]))
@@ -576,7 +577,7 @@ def assert_value_error_naming(call, path: Path) -> None:
 @MALFORMED
 @given(data=st.data())
 def test_malformed_scenario_files_give_value_errors_naming_the_file(tmp_path, data):
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     path = tmp_path / "scenarios.json"
     path.write_bytes(mutate(json.dumps(SCENARIOS, indent=1).encode(), data.draw))

@@ -1,4 +1,4 @@
-"""The paper reproduction (evaluate.py / impc_gym.experiments.reproduction) on short runs: files, structure, sanity."""
+"""The paper reproduction (evaluate.py / impc_gym.experiments.evaluation.reproduction) on short runs: files, structure, sanity."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from impc_gym.experiments.reproduction import PAPER, reproduce_paper
+from impc_gym.experiments.evaluation.reproduction import PAPER, reproduce_paper
 
 FIGURES = ("errors.png", "inputs.png", "paths3d.png", "flight_time_vs_t_o.png")
 BOUNDS = ("bound_intercept", "bound_rendezvous")
@@ -87,7 +87,7 @@ def test_reproduction_bound_below_reached_flights(tmp_path):
 
 
 def test_best_impc_prefers_flight_time_then_total_error():
-    from impc_gym.experiments.reproduction import best_impc
+    from impc_gym.experiments.evaluation.reproduction import best_impc
 
     rows = [{"controller": "impc", "t_o": 1.0, "flight_time": None, "total_error": [1, 1, 1]},
             {"controller": "impc", "t_o": 2.0, "flight_time": 2.5, "total_error": [9, 9, 9]},

@@ -11,7 +11,7 @@ pytest.importorskip("optuna", reason="train.py --tune needs Optuna: pip install 
 
 from agents import AGENT_NAMES  # noqa: E402
 from impc_gym.cli import train  # noqa: E402
-from impc_gym.experiments import sweeps  # noqa: E402
+from impc_gym.experiments.training import sweeps  # noqa: E402
 
 TINY = ["--agent", "linucb", "--random-scenarios", "--steps", "6", "--checkpoint-every", "6", "--eval-episodes", "2",
         "--no-progress-bar"]

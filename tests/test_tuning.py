@@ -21,9 +21,9 @@ from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import paper_scenario
-from impc_gym.experiments import baselines
-from impc_gym.experiments.scenario_sets import random_scenarios
-from impc_gym.experiments.tuning import (
+from impc_gym.experiments.common.scenario_sets import random_scenarios
+from impc_gym.experiments.evaluation import baselines
+from impc_gym.experiments.tuning.tuning import (
     CRASH_FACTOR,
     PRESET_NAMES,
     TuneConfig,

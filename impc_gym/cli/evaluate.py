@@ -5,8 +5,8 @@ time-optimal bound) into ``results/paper/``.
     python evaluate.py --quick --out /tmp/r # a 3-s smoke run (t_o in {1, 2.4}, 20 bound intervals)
     python evaluate.py --duration 8 --t-o 1 2 3
 
-The work is done by :func:`impc_gym.experiments.reproduction.reproduce_paper`; this file only parses arguments.
-Learned ``t_o`` policies (the work is done by :func:`impc_gym.experiments.policy_eval.evaluate_policies`,
+The work is done by :func:`impc_gym.experiments.evaluation.reproduction.reproduce_paper`; this file only parses arguments.
+Learned ``t_o`` policies (the work is done by :func:`impc_gym.experiments.evaluation.policy_eval.evaluate_policies`,
 whose docstring lists the methods, the seed streams and the outputs):
 
     python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
@@ -21,7 +21,7 @@ whose docstring lists the methods, the seed streams and the outputs):
     python evaluate.py --policy model.zip   # SB3; a vecnormalize.pkl beside it (or model.zip?vecnormalize=FILE)
     python evaluate.py --policy runs/linucb --quick --workers 2  # a quick look first, then the printed full command
 
-The ``t_o`` landscape (the work is done by :func:`impc_gym.experiments.landscape.run_landscape`, whose docstring
+The ``t_o`` landscape (the work is done by :func:`impc_gym.experiments.studies.landscape.run_landscape`, whose docstring
 says what is flown and computed):
 
     python evaluate.py --landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
@@ -31,7 +31,7 @@ says what is flown and computed):
     python evaluate.py --landscape --sampler pursuit --switch-at 1.0 --scenarios random:60 --out /tmp/w  # re-chosen at 1 s
 
 The cost of not knowing the target's future (the work is done by
-:func:`impc_gym.experiments.knowledge_cost.run_knowledge_cost`): every baseline of both protocols flies each
+:func:`impc_gym.experiments.studies.knowledge_cost.run_knowledge_cost`): every baseline of both protocols flies each
 scenario as drawn (measured) and with the trajectory known, paired per scenario:
 
     python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 --workers 2 \
@@ -63,16 +63,22 @@ from impc_gym.core.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.core.seeding import MAX_SEED
 from impc_gym.envs.base import load_env_config, resolve_sampler
-from impc_gym.experiments import knowledge_cost, landscape
-from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
-from impc_gym.experiments.policy_eval import (
+from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
+from impc_gym.experiments.evaluation.policy_eval import (
     DEFAULT_BOUND_BUDGET,
     DEFAULT_BOUND_INTERVALS,
     DEFAULT_TUNING,
     EvaluationOptions,
     evaluate_policies,
 )
-from impc_gym.experiments.reproduction import BOUND_INTERVALS, PAPER_DURATION, PAPER_T_OS, SWEEP_T_OS, reproduce_paper
+from impc_gym.experiments.evaluation.reproduction import (
+    BOUND_INTERVALS,
+    PAPER_DURATION,
+    PAPER_T_OS,
+    SWEEP_T_OS,
+    reproduce_paper,
+)
+from impc_gym.experiments.studies import knowledge_cost, landscape
 from impc_gym.utils.files import check_writable_dir, folder_argument, output_lock
 from impc_gym.utils.parallel import MAX_WORKERS
 

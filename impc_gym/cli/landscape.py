@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from impc_gym.experiments.landscape import combined_table
+from impc_gym.experiments.studies.landscape_report import combined_table
 from impc_gym.utils.files import read_json
 
 

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from impc_gym.experiments.curves import plot_learning_curves
+from impc_gym.experiments.training.curves import plot_learning_curves
 
 DESCRIPTION = "Learning curves of ``train.py`` runs from their files, without flying anything (``impc-plot``)."
 

@@ -34,18 +34,20 @@ from impc_gym.cli.evaluate import main as evaluate_command
 from impc_gym.cli.train import cli as train_command
 from impc_gym.cli.tune import cli as tune_command
 from impc_gym.controllers.tuned_presets import tuned_presets
-from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
-from impc_gym.experiments.evaluation_report import AGENT_TABLE_ROWS, agent_table, agent_verdict
-from impc_gym.experiments.knowledge_cost import knowledge_cost_table
-from impc_gym.experiments.landscape import (
-    QUALIFYING_GAIN_PCT,
-    combined_table,
-    controller_label,
-    feature_set,
-    qualifies,
+from impc_gym.experiments.common.ceilings import QUALIFYING_GAIN_PCT, qualifies
+from impc_gym.experiments.common.stats import above_zero, format_interval, format_rate_stat
+from impc_gym.experiments.evaluation.baselines import (
+    COMPARISONS,
+    METRICS,
+    PROTOCOL_LABELS,
+    PROTOCOLS,
+    ROLE_LABELS,
+    ROLES,
 )
-from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
-from impc_gym.experiments.stats import above_zero, format_interval, format_rate_stat
+from impc_gym.experiments.evaluation.evaluation_report import AGENT_TABLE_ROWS, agent_table, agent_verdict
+from impc_gym.experiments.evaluation.reproduction import table_i, table_i_header, table_ii, table_iii
+from impc_gym.experiments.studies.knowledge_cost import knowledge_cost_table
+from impc_gym.experiments.studies.landscape_report import combined_table, controller_label, feature_set
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -156,7 +158,7 @@ def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
 
 def collect_pursuit_agents(agents_dir: Path) -> dict:
     """The pursuit page's agent study: what ``evaluate.py --policy`` in ``agents_dir`` flew and the
-    summary rows of its table (:data:`~impc_gym.experiments.evaluation_report.AGENT_TABLE_ROWS`), without
+    summary rows of its table (:data:`~impc_gym.experiments.evaluation.evaluation_report.AGENT_TABLE_ROWS`), without
     the per-scenario rows."""
     path = agents_dir / "results.json"
     result = read_json(path, "agent-study evaluation results")
@@ -533,7 +535,7 @@ def pursuit_landscape_block(data: dict) -> str:
 
 
 def verdict_sentences(verdict: dict) -> str:
-    """What :func:`~impc_gym.experiments.evaluation_report.agent_verdict` found, in words: whether the
+    """What :func:`~impc_gym.experiments.evaluation.evaluation_report.agent_verdict` found, in words: whether the
     setting qualifies (with the oracle's gain and the ceilings) and what the best agent did against it."""
     pct = "{:.0%}"
     ceilings = ", ".join(f"{name} {format_interval(share, pct)}" for name, share in verdict["ceilings"].items())

@@ -1,9 +1,9 @@
 """Train an agent to choose the IMPC time parameter ``t_o`` (``impc-train``, or ``python train.py`` in a checkout).
 
-One run (:mod:`impc_gym.experiments.training`) in a run folder (:mod:`impc_gym.experiments.run_dir`),
+One run (:mod:`impc_gym.experiments.training.training`) in a run folder (:mod:`impc_gym.experiments.common.run_dir`),
 or, with ``--seeds`` / ``--tune``, many ordinary runs each in its own folder
-(:mod:`impc_gym.experiments.sweeps`). The command line becomes a checked
-:class:`~impc_gym.experiments.run_config.RunConfig` before anything is written; every user error
+(:mod:`impc_gym.experiments.training.sweeps`). The command line becomes a checked
+:class:`~impc_gym.experiments.common.run_config.RunConfig` before anything is written; every user error
 is one line with exit code 2, an interrupt (Ctrl-C, SIGTERM) one line naming the command that resumes,
 exit code 130 / 143 (:mod:`impc_gym.cli.exits`).
 """
@@ -16,8 +16,7 @@ from pathlib import Path
 
 from agents import AGENT_NAMES
 from impc_gym.cli.exits import has_option, run_command, typed_command
-from impc_gym.experiments import sweeps, training
-from impc_gym.experiments.run_config import (
+from impc_gym.experiments.common.run_config import (
     DEFAULT_ENV,
     DEFAULT_EVAL_EPISODES,
     DEFAULT_LOG_FOLDER,
@@ -25,12 +24,13 @@ from impc_gym.experiments.run_config import (
     RunConfig,
     new_config,
 )
-from impc_gym.experiments.run_dir import has_checkpoint, held_files
+from impc_gym.experiments.common.run_dir import has_checkpoint, held_files
+from impc_gym.experiments.training import sweeps, training
 from impc_gym.utils.files import check_output, folder_argument
 
 RUN_OPTIONS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "env_config", "config", "out", "log_folder",
                "tensorboard", "tensorboard_log", "eval_every", "eval_episodes", "checkpoint_every")
-"""The options of the command line that configure a run (:func:`~impc_gym.experiments.run_config.new_config`)."""
+"""The options of the command line that configure a run (:func:`~impc_gym.experiments.common.run_config.new_config`)."""
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -63,7 +63,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--overwrite", action="store_true",
                    help="start afresh in an --out that holds a run, after moving that run aside to <out>.old-N")
     p.add_argument("--no-progress-bar", action="store_true", help="no tqdm bar")
-    many = p.add_argument_group("many runs (impc_gym.experiments.sweeps): a seed study or a hyperparameter search")
+    many = p.add_argument_group("many runs (impc_gym.experiments.training.sweeps): a seed study or a hyperparameter search")
     many.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
                       help="one run per seed, in <out>/seed-<SEED> (default out <log folder>/<agent>-seeds), and a "
                            "summary of their final evaluations (seeds.json, seeds.md)")
@@ -81,7 +81,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_options(args: argparse.Namespace) -> dict:
-    """The keyword arguments of :func:`~impc_gym.experiments.run_config.new_config` of the parsed
+    """The keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` of the parsed
     command line ``args``."""
     return {key: getattr(args, key) for key in RUN_OPTIONS}
 

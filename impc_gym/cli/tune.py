@@ -1,4 +1,4 @@
-"""``impc-tune``: the controller tuning protocol's command line (:mod:`impc_gym.experiments.tuning` runs
+"""``impc-tune``: the controller tuning protocol's command line (:mod:`impc_gym.experiments.tuning.tuning` runs
 the study and its docstring says what the protocol is)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from impc_gym.cli.exits import run_command, typed_command
-from impc_gym.experiments import tuning
-from impc_gym.experiments.tuning import (
+from impc_gym.experiments.tuning import tuning
+from impc_gym.experiments.tuning.tuning import (
     DEFAULT_SCENARIOS,
     DEFAULT_TRIALS,
     DEFAULT_VALIDATION,

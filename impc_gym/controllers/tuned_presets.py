@@ -1,4 +1,4 @@
-"""The presets the controller tuning protocol (:mod:`impc_gym.experiments.tuning`) produced, read from the shipped
+"""The presets the controller tuning protocol (:mod:`impc_gym.experiments.tuning.tuning`) produced, read from the shipped
 ``impc_gym/tuned_presets.yml``.
 
 The file is data that ``impc-tune`` writes (each study's ``preset.yml``): per settings family

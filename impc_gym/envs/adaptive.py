@@ -45,7 +45,7 @@ def flight_observation(flight: Flight, tracker: TargetTracker, t_o: float, targe
                        t_o_range: tuple[float, float] = T_O_RANGE) -> np.ndarray:
     """The env's observation (the class docstring's table) of ``flight`` at its current time: one
     function for the env and for whoever must see a flight as the env's agent does at that moment
-    (the landscape's in-flight features, :mod:`impc_gym.experiments.landscape`).
+    (the landscape's in-flight features, :mod:`impc_gym.experiments.studies.landscape`).
 
     Args:
         flight: the flight, at the time to observe (:attr:`~impc_gym.simulation.flight.Flight.t`).

@@ -74,9 +74,9 @@ from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, ma
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import Scenario, paper_scenario
-from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
-from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
-from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
+from impc_gym.experiments.common.optuna_space import check_distribution, import_optuna, suggest
+from impc_gym.experiments.common.scenario_sets import random_scenarios, scenario_file
+from impc_gym.experiments.evaluation.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.simulation.flight import run_flight
 from impc_gym.simulation.store import FlightStore, controller_flight, flight_record, recall, stored_worker
 from impc_gym.utils.files import (
@@ -92,7 +92,7 @@ from impc_gym.utils.files import (
 )
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 
-SPACES_FILE = Path(__file__).resolve().parents[1] / "controller_spaces.yml"
+SPACES_FILE = Path(__file__).resolve().parents[2] / "controller_spaces.yml"
 DEFAULT_TRIALS = 40
 DEFAULT_SCENARIOS = "random:20"
 AGREEMENT_LIMIT = 1e-4

@@ -1,6 +1,6 @@
 """One training run: an agent learns to choose the IMPC time parameter ``t_o`` on an env of this
-package, in a run folder (:mod:`impc_gym.experiments.run_dir`) described by a
-:class:`~impc_gym.experiments.run_config.RunConfig`.
+package, in a run folder (:mod:`impc_gym.experiments.common.run_dir`) described by a
+:class:`~impc_gym.experiments.common.run_config.RunConfig`.
 
 PPO and SAC learn on SB3 vector envs made by ``stable_baselines3.common.env_util.make_vec_env``
 (``Monitor`` inside, ``SubprocVecEnv`` for more than one env), so TensorBoard shows SB3's own
@@ -13,7 +13,7 @@ the EVAL seed stream, or the paper's scenario when the run trains on it. This is
 on unseen scenarios for every agent kind; evaluations touch no training random-number state, so
 they do not change what is learned.
 
-Resuming: the run is validated first (:func:`impc_gym.experiments.run_dir.load_checkpoint`), then
+Resuming: the run is validated first (:func:`impc_gym.experiments.common.run_dir.load_checkpoint`), then
 the rows after the checkpoint are dropped (they are flown again), the agent and the env's
 random-number state restored and the run continues, so a run killed at any moment and resumed
 writes the same ``progress.csv`` and final model as one never stopped. SB3 agents restart their env
@@ -48,8 +48,8 @@ from impc_gym.core import seeding
 from impc_gym.core.scenarios import paper_scenario
 from impc_gym.envs.base import resolve_sampler
 from impc_gym.envs.flight_time import N_CONTEXT
-from impc_gym.experiments.run_config import CONFIG_FILE, RunConfig, resumed_config
-from impc_gym.experiments.run_dir import (
+from impc_gym.experiments.common.run_config import CONFIG_FILE, RunConfig, resumed_config
+from impc_gym.experiments.common.run_dir import (
     EVAL_COLUMNS,
     EVAL_FILE,
     EVAL_HEADER,
@@ -62,7 +62,7 @@ from impc_gym.experiments.run_dir import (
     model_name,
     save_checkpoint,
 )
-from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.common.scenario_sets import random_scenarios
 from impc_gym.utils import files
 from impc_gym.utils.files import RowAppender, atomic_write_text, truncate_to
 from impc_gym.utils.progress import progress_bar
@@ -72,7 +72,7 @@ def train(cfg: RunConfig, overwrite: bool = False, show_progress: bool = True) -
     """A new run of ``cfg`` (module docstring); returns its summary, also printed as one JSON line.
 
     Args:
-        cfg: the run's checked configuration (:func:`impc_gym.experiments.run_config.new_config`).
+        cfg: the run's checked configuration (:func:`impc_gym.experiments.common.run_config.new_config`).
         overwrite: start afresh in a ``cfg.out`` that holds a run, after moving that run aside.
         show_progress: draw a progress bar.
     """

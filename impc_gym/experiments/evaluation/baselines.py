@@ -5,7 +5,7 @@
   inputs, another unit), IMPC the paper's ``alpha`` and ``q_i``. A difference between two of them is
   the control law's with the weights held (as far as the laws share weights).
 * ``tuned`` (each tuned, the fair comparison): every controller flies its preset of the tuning
-  protocol (:mod:`impc_gym.experiments.tuning`: one objective, the same tuning scenarios and the same number of
+  protocol (:mod:`impc_gym.experiments.tuning.tuning`: one objective, the same tuning scenarios and the same number of
   flights for each), and IMPC its best fixed ``J_i`` (``t_o``, ``alpha`` and ``q_i`` tuned on top of
   the tuned MPC or NMPC). A difference between two of them is the control law's, each at its best.
 

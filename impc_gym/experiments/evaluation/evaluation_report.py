@@ -1,7 +1,7 @@
 """What an evaluation reports from its rows: the per-method summary with bootstrap intervals, the
 baselines' paired comparisons under both protocols, the markdown tables and the figures.
 
-Every mean comes with its 95 % BCa interval over scenarios (:mod:`impc_gym.experiments.stats`), and
+Every mean comes with its 95 % BCa interval over scenarios (:mod:`impc_gym.experiments.common.stats`), and
 every difference is paired per scenario, so that two methods are compared on the same flights.
 """
 
@@ -14,7 +14,9 @@ import numpy as np
 
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.core.schedule import T_O_RANGE
-from impc_gym.experiments.baselines import (
+from impc_gym.experiments.common.ceilings import qualifies
+from impc_gym.experiments.common.stats import above_zero, bootstrap_mean, format_interval, format_rate_stat, gain_share
+from impc_gym.experiments.evaluation.baselines import (
     COMPARISONS,
     METRICS,
     PROTOCOL_LABELS,
@@ -23,11 +25,9 @@ from impc_gym.experiments.baselines import (
     ROLES,
     flight_score,
 )
-from impc_gym.experiments.contextual import CEILINGS
-from impc_gym.experiments.curves import plot_learning_curves
-from impc_gym.experiments.evaluation_flights import TUNED
-from impc_gym.experiments.landscape import qualifies
-from impc_gym.experiments.stats import above_zero, bootstrap_mean, format_interval, format_rate_stat, gain_share
+from impc_gym.experiments.evaluation.contextual import CEILINGS
+from impc_gym.experiments.evaluation.evaluation_flights import TUNED
+from impc_gym.experiments.training.curves import plot_learning_curves
 from impc_gym.utils.progress import save_figure
 
 
@@ -83,9 +83,9 @@ def protocol_methods(family: str) -> dict[str, dict[str, str]]:
 
 
 def protocol_comparison(rows: list[dict], family: str) -> dict:
-    """Per protocol, per comparison of :data:`impc_gym.experiments.baselines.COMPARISONS` and per metric: the paired
+    """Per protocol, per comparison of :data:`impc_gym.experiments.evaluation.baselines.COMPARISONS` and per metric: the paired
     mean difference (first - second, s) over the scenarios where neither flight failed, each flight
-    scored by :func:`impc_gym.experiments.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
+    scored by :func:`impc_gym.experiments.evaluation.baselines.flight_score`, with its 95 % BCa interval; ``None`` where a
     protocol has no row of a role."""
     by = {(r["scenario"], r["method"]): r for r in rows if r.get("error") is None}
     scenarios = sorted({r["scenario"] for r in rows})
@@ -144,7 +144,7 @@ def markdown_table(summary: dict) -> str:
 
 
 TUNED_METHODS = tuple(f"{role}:{TUNED}" for role in ROLES)
-"""The tuned protocol's baselines (:mod:`impc_gym.experiments.baselines`), flown on every evaluation scenario."""
+"""The tuned protocol's baselines (:mod:`impc_gym.experiments.evaluation.baselines`), flown on every evaluation scenario."""
 AGENT_TABLE_ROWS = ("linucb", "linear_gaussian", "contextual_gp", "ppo", "ppo_adaptive", "contextual_knn", "contextual_fit",
                     "contextual_gpr", "best_fixed", "oracle", "mpc", "lqr", "nmpc", *TUNED_METHODS)
 """The rows of :func:`agent_table`: the agent study's run folders (``policy:<name>`` rows), the
@@ -183,9 +183,9 @@ def agent_table(evaluations: dict[str, dict]) -> str:
 def agent_verdict(summary: dict) -> dict:
     """Whether an agent-study evaluation's setting is worth learning and whether an agent learned it.
 
-    The setting qualifies as a landscape row does (:func:`impc_gym.experiments.landscape.qualifies`):
+    The setting qualifies as a landscape row does (:func:`impc_gym.experiments.common.ceilings.qualifies`):
     the oracle's paired gain over the best fixed ``t_o`` is at least
-    :data:`~impc_gym.experiments.landscape.QUALIFYING_GAIN_PCT` % of the best fixed mean reward's
+    :data:`~impc_gym.experiments.common.ceilings.QUALIFYING_GAIN_PCT` % of the best fixed mean reward's
     magnitude and a full-information ceiling's share of it has a CI above 0. The best agent
     is the ``policy:`` row of the highest mean reward; it learned ``t_o`` when the setting qualifies
     and the agent captures at least :data:`AGENT_SUCCESS_SHARE` of the largest such ceiling's share,

@@ -8,7 +8,7 @@
   ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
   ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training. A
   run trained on ``FlightTimeAdaptive-v0`` (its ``config.yml`` says so) flies through that env
-  instead, choosing ``t_o`` as it did in training (:mod:`impc_gym.experiments.evaluation_flights`); its reward is computed
+  instead, choosing ``t_o`` as it did in training (:mod:`impc_gym.experiments.evaluation.evaluation_flights`); its reward is computed
   from its flight log like every other row's;
 * ``lqr``, ``mpc`` (the cascade's) and ``nmpc`` (the full-state NMPC, :class:`~impc_gym.controllers.NMPController`;
   with the env config's ``controller: nmpc`` the IMPC rows below are its IMPC's, on its settings, and
@@ -18,7 +18,7 @@
   scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
   scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
 * ``contextual_fit`` (random tuning sets only): LinUCB's model, a per-arm ridge regression of the
-  reward on the standardised ``FlightTime-v0`` observation (:mod:`impc_gym.experiments.contextual`), fitted with *full information* on the tuning set (every fixed ``t_o``
+  reward on the standardised ``FlightTime-v0`` observation (:mod:`impc_gym.experiments.evaluation.contextual`), fitted with *full information* on the tuning set (every fixed ``t_o``
   flown on every tuning scenario, :meth:`agents.bandits.LinUCB.fit_offline`), then its greedy
   choice flown on the evaluation scenarios (rows copied from ``impc@T``). It is the ceiling of
   what a linear contextual bandit can learn from that many scenarios: if it does not beat
@@ -29,7 +29,7 @@
   tuning set). A local average that needs no model class: it finds any structure that is smooth in
   the features, given enough tuning scenarios;
 * ``contextual_gpr`` (random tuning sets only): Gaussian-process regression of the reward curves on
-  the same sweep (:mod:`impc_gym.experiments.contextual`), the full-information counterpart of the
+  the same sweep (:mod:`impc_gym.experiments.evaluation.contextual`), the full-information counterpart of the
   ``contextual_gp`` agent;
 * ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
   grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
@@ -46,14 +46,14 @@ a reach does not change it), computed by :func:`impc_gym.core.rewards.reward_val
 log; the tuning and oracle sweeps stop at the first reach only for ``flight_time``. The ``bound`` row
 has a reward for ``flight_time`` only.
 
-Seed streams (:mod:`impc_gym.core.seeding`). ``random:N`` (:mod:`impc_gym.experiments.scenario_sets`) with seed ``S`` draws from
+Seed streams (:mod:`impc_gym.core.seeding`). ``random:N`` (:mod:`impc_gym.experiments.common.scenario_sets`) with seed ``S`` draws from
 ``numpy.random.default_rng(SeedSequence(S, spawn_key=(seeding.TEST,)))`` and the tuning set from
 ``SeedSequence(S, spawn_key=(seeding.TUNE,))``; ``train.py``'s streams have other first spawn-key
 words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
 
 The evaluation is three steps, each its own function: :func:`plan_evaluation` checks every input and
-builds the tasks (one per scenario, flown by :func:`~impc_gym.experiments.evaluation_flights.fly_evaluation_task`
-through :func:`~impc_gym.experiments.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
+builds the tasks (one per scenario, flown by :func:`~impc_gym.experiments.evaluation.evaluation_flights.fly_evaluation_task`
+through :func:`~impc_gym.experiments.common.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
 ``t_o`` on the tuning set, and :func:`write_results` writes ``results.{json,md}`` and the figures.
 """
 
@@ -73,16 +73,19 @@ from impc_gym.core.rewards import DEFAULT_REWARD
 from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
-from impc_gym.experiments.baselines import ROLE_LABELS
-from impc_gym.experiments.contextual import CEILINGS, contextual_fits
-from impc_gym.experiments.evaluation_flights import (
+from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
+from impc_gym.experiments.common.scenario_sets import load_scenarios, random_scenarios
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.experiments.evaluation.baselines import ROLE_LABELS
+from impc_gym.experiments.evaluation.contextual import CEILINGS, contextual_fits
+from impc_gym.experiments.evaluation.evaluation_flights import (
     BASELINES,
     fly_evaluation_task,
     lost_task,
     reusable,
     tuned_baselines,
 )
-from impc_gym.experiments.evaluation_report import (
+from impc_gym.experiments.evaluation.evaluation_report import (
     TUNED_METHODS,
     markdown_table,
     plots,
@@ -91,8 +94,7 @@ from impc_gym.experiments.evaluation_report import (
     summarize,
     tuning_budgets,
 )
-from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
-from impc_gym.experiments.policies import (
+from impc_gym.experiments.evaluation.policies import (
     ADAPTIVE_ENV,
     content_hash,
     find_model,
@@ -104,8 +106,6 @@ from impc_gym.experiments.policies import (
     run_config,
     run_env_id,
 )
-from impc_gym.experiments.scenario_sets import load_scenarios, random_scenarios
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.simulation.store import FlightStore, StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
@@ -205,7 +205,7 @@ def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: Evaluati
 
     Args:
         run_dirs: the ``--policy`` paths.
-        spec: the ``--scenarios`` spec (:func:`~impc_gym.experiments.scenario_sets.load_scenarios`).
+        spec: the ``--scenarios`` spec (:func:`~impc_gym.experiments.common.scenario_sets.load_scenarios`).
         seed: of ``random:N`` and of the tuning set.
         options: the evaluation's options.
     """
@@ -310,7 +310,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
 
     ``out_dir`` is held for the whole call (:func:`impc_gym.utils.files.output_lock`) and checked writable
     before anything flies; each finished scenario goes to its ``tasks.jsonl`` at once
-    (:class:`~impc_gym.experiments.tasks.TaskJournal`), keyed by the task with the content hashes of the
+    (:class:`~impc_gym.experiments.common.tasks.TaskJournal`), keyed by the task with the content hashes of the
     policies and of the resolved configuration. An ``out_dir`` holding an evaluation is refused unless
     ``options.resume`` (reuse its finished tasks) or ``options.overwrite`` (move it aside to
     ``<out>.old-N``, once every input is checked). ``results.json`` is strict JSON (non-finite values

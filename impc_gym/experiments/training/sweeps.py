@@ -1,6 +1,6 @@
 """Many training runs: a seed study (``train.py --seeds``) and a hyperparameter search (``train.py --tune``).
 
-Every run is an ordinary training run (:func:`impc_gym.experiments.training.train`) in its own folder,
+Every run is an ordinary training run (:func:`impc_gym.experiments.training.training.train`) in its own folder,
 flown as a task of :func:`impc_gym.utils.parallel.map_tasks` (a process pool, or Ray on this machine or
 a cluster). Each run is scored by its *final evaluation*: the last row of its ``eval.csv``, the greedy
 policy on the run's held-out scenarios (from the EVAL seed stream, never trained on); ``eval_every``
@@ -8,7 +8,7 @@ defaults to the run's steps here (one evaluation, at the end).
 
 Seeds: ``<out>/seed-<S>`` per seed; ``<out>/seeds.json`` and ``seeds.md`` hold each run's final
 evaluation and, across the seeds, the mean with its 95 % BCa bootstrap interval
-(:func:`impc_gym.experiments.stats.bootstrap_mean`) of the mean reward, success rate and flight time.
+(:func:`impc_gym.experiments.common.stats.bootstrap_mean`) of the mean reward, success rate and flight time.
 Each seed draws its own training and held-out scenarios, so the interval covers both sources of spread.
 
 Search: an Optuna study (TPE sampler seeded with the run seed; ``<out>/study.db``, SQLite) over the
@@ -42,9 +42,8 @@ from pathlib import Path
 
 import yaml
 
-from impc_gym.experiments import training
-from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
-from impc_gym.experiments.run_config import (
+from impc_gym.experiments.common.optuna_space import check_distribution, import_optuna, suggest
+from impc_gym.experiments.common.run_config import (
     DEFAULT_ENV,
     DEFAULT_LOG_FOLDER,
     RunConfig,
@@ -52,13 +51,14 @@ from impc_gym.experiments.run_config import (
     load_hyperparams,
     new_config,
 )
-from impc_gym.experiments.run_dir import final_evaluation, has_checkpoint, held_files, holds_run
-from impc_gym.experiments.stats import bootstrap_mean
+from impc_gym.experiments.common.run_dir import final_evaluation, has_checkpoint, held_files, holds_run
+from impc_gym.experiments.common.stats import bootstrap_mean
+from impc_gym.experiments.training import training
 from impc_gym.utils.files import atomic_write_text, check_output, output_lock, prepare_output, read_mapping, strict_json
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 from impc_gym.utils.progress import progress_bar
 
-SEARCH_SPACES = Path(__file__).resolve().parent.parent / "search_spaces.yml"
+SEARCH_SPACES = Path(__file__).resolve().parents[2] / "search_spaces.yml"
 STUDY_NAME = "impc-tune"
 SUMMARY_KEYS = ("mean_reward", "success_rate", "mean_flight_time")
 MAX_RUNS = 10_000
@@ -105,7 +105,7 @@ def run_one(task: dict) -> dict:
 
 def study_run_config(options: dict, out: Path, **changes) -> RunConfig:
     """The configuration of one run of the study: ``options`` (the keyword arguments of
-    :func:`~impc_gym.experiments.run_config.new_config` the study was given) in ``out``, with
+    :func:`~impc_gym.experiments.common.run_config.new_config` the study was given) in ``out``, with
     ``changes``; checked (``ValueError`` before anything is written)."""
     one = {**options, "log_folder": None, "out": str(out), **changes}
     if one["eval_every"] == 0:
@@ -148,7 +148,7 @@ def seed_study(options: dict, seeds: list[int], study: Study) -> dict:
     """One run per seed and the summary across seeds (module docstring).
 
     Args:
-        options: the keyword arguments of :func:`~impc_gym.experiments.run_config.new_config` every
+        options: the keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` every
             run shares (``seed``, ``out`` and ``log_folder`` are the study's).
         seeds: the runs' seeds, distinct, at most :data:`MAX_RUNS`.
         study: the study's folder and backend.
@@ -224,7 +224,7 @@ def search(options: dict, trials: int, study: Study) -> dict:
     """The Optuna study of ``trials`` runs (module docstring); returns the best trial's record.
 
     Args:
-        options: the keyword arguments of :func:`~impc_gym.experiments.run_config.new_config` every
+        options: the keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` every
             trial shares (its hyperparameter file and ``out`` are the trial's, ``log_folder`` the study's).
         trials: the number of trials, at most :data:`MAX_RUNS`.
         study: the study's folder and backend.

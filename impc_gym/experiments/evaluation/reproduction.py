@@ -44,8 +44,8 @@ from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_contro
 from impc_gym.core.codegen import on_compile
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.core.scenarios import Scenario, as_scenario, paper_scenario
-from impc_gym.experiments import baselines
-from impc_gym.experiments.warmup import compiled_ahead
+from impc_gym.experiments.common.warmup import compiled_ahead
+from impc_gym.experiments.evaluation import baselines
 from impc_gym.simulation.bound import BoundResult, time_optimal_bound
 from impc_gym.simulation.flight import FlightLog, run_flight
 from impc_gym.utils.progress import CompileSteps, progress_bar, save_figure
@@ -252,7 +252,7 @@ def compile_size(settings: MPCSettings | NMPCSettings) -> int:
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
-    """Every baseline of both protocols (:data:`impc_gym.experiments.baselines.PROTOCOLS`) flown on ``scenario``:
+    """Every baseline of both protocols (:data:`impc_gym.experiments.evaluation.baselines.PROTOCOLS`) flown on ``scenario``:
     ``{protocol: {role: flight row}}``; the shared IMPCs at the paper's :data:`SHARED_T_O`."""
     flights: dict[str, dict[str, dict]] = {}
     for protocol, members in baselines.PROTOCOLS.items():
@@ -268,7 +268,7 @@ def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
 
 def table_iii(flights: dict[str, dict[str, dict]]) -> tuple[list[str], list[list[str]]]:
     """Table III: the baselines under both protocols, first crossing / settling time (s), beside the
-    paper's flight times, then the paired differences of :data:`impc_gym.experiments.baselines.COMPARISONS`."""
+    paper's flight times, then the paired differences of :data:`impc_gym.experiments.evaluation.baselines.COMPARISONS`."""
 
     def times(row: dict) -> str:
         first = "not reached" if row["flight_time"] is None else _fmt(row["flight_time"])

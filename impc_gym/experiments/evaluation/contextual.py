@@ -10,7 +10,7 @@ tuning sweep (every fixed ``t_o`` flown on every tuning scenario).
   between observations standardised on the tuning set): a local average that needs no model class.
 * ``contextual_gpr``: Gaussian-process regression of the whole reward curve (each scenario's rewards
   minus their mean, as the landscape's ceilings) on the observation, the landscape's ``gp``
-  predictor (:func:`impc_gym.experiments.landscape.fit_predictor`), its best predicted fixed ``t_o``
+  predictor (:func:`impc_gym.experiments.common.ceilings.fit_predictor`), its best predicted fixed ``t_o``
   per evaluation scenario: the full-information counterpart of the ``contextual_gp`` agent.
 """
 
@@ -22,7 +22,7 @@ from agents.bandits import LinUCB
 from agents.base import Standardizer
 from impc_gym.core.scenarios import Scenario
 from impc_gym.envs.flight_time import context_features
-from impc_gym.experiments.landscape import fit_predictor
+from impc_gym.experiments.common.ceilings import fit_predictor
 
 CONTEXTUAL_FIT = {"ridge": 1.0, "reward_floor": -15.0}
 CONTEXTUAL_KNN = {"k": 25}

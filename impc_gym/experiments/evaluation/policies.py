@@ -22,7 +22,7 @@ from agents.foreign import foreign_config, foreign_model, is_callable_spec, load
 from agents.sb3_zip import is_sb3_zip
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS
 from impc_gym.envs.flight_time import FlightTimeEnv
-from impc_gym.experiments.run_config import RunConfig
+from impc_gym.experiments.common.run_config import RunConfig
 from impc_gym.utils.files import read_mapping
 
 ADAPTIVE_ENV = "impc_gym/FlightTimeAdaptive-v0"
@@ -88,7 +88,7 @@ def run_config(run_dir: str | os.PathLike) -> dict:
     """The resolved configuration ``train.py`` wrote beside the run's model (``{}`` when there is none),
     or for a policy from elsewhere its env id, action map and, where its files state them, env kwargs
     (:func:`agents.foreign.foreign_config`); a run's ``config.yml`` is checked as ``train.py`` checks it
-    (:meth:`impc_gym.experiments.run_config.RunConfig.from_dict`): one that ``train.py --resume`` would
+    (:meth:`impc_gym.experiments.common.run_config.RunConfig.from_dict`): one that ``train.py --resume`` would
     refuse is refused here too."""
     model = find_model(run_dir)
     foreign = foreign_config(model)

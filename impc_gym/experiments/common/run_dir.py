@@ -1,7 +1,7 @@
 """The files of a training run's folder, read and written in one place so that training, sweeps,
 evaluation and plotting agree on them.
 
-A run folder holds ``config.yml`` (its :class:`~impc_gym.experiments.run_config.RunConfig`),
+A run folder holds ``config.yml`` (its :class:`~impc_gym.experiments.common.run_config.RunConfig`),
 ``progress.csv`` (one row per finished episode), ``eval.csv`` (one row per held-out evaluation),
 ``checkpoint/`` and the final model (``model.json`` for bandits / policy search, ``model.zip`` for
 PPO / SAC: JSON and tensors, nothing that loading would unpickle).
@@ -23,7 +23,7 @@ import numpy as np
 
 from agents import SB3_NAMES, agent_class
 from agents.base import check_int
-from impc_gym.experiments.run_config import CONFIG_FILE, RunConfig
+from impc_gym.experiments.common.run_config import CONFIG_FILE, RunConfig
 from impc_gym.utils.files import RowAppender, atomic_write_text, os_error_text, read_json
 
 PROGRESS_FILE = "progress.csv"

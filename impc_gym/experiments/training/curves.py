@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from impc_gym.experiments.run_dir import EVAL_COLUMNS, EVAL_FILE, PROGRESS_COLUMNS, PROGRESS_FILE, parse_rows
+from impc_gym.experiments.common.run_dir import EVAL_COLUMNS, EVAL_FILE, PROGRESS_COLUMNS, PROGRESS_FILE, parse_rows
 from impc_gym.utils.progress import save_figure
 
 

@@ -4,17 +4,17 @@ its *trajectory twin* (the same scenario with the knowledge fields removed: the 
 Everything else of the two flights is the same: the scenario, its seeds, the controller and its
 settings, so the per-scenario difference is what the knowledge alone changes.
 
-The flights are the policy evaluation's (:mod:`impc_gym.experiments.policy_eval`), without policies,
-bound or oracle sweep: its plan, its worker (:func:`~impc_gym.experiments.evaluation_flights.fly_evaluation_task`),
+The flights are the policy evaluation's (:mod:`impc_gym.experiments.evaluation.policy_eval`), without policies,
+bound or oracle sweep: its plan, its worker (:func:`~impc_gym.experiments.evaluation.evaluation_flights.fly_evaluation_task`),
 its task journal and resume, and its two protocols' baselines
-(:func:`~impc_gym.experiments.evaluation_report.protocol_methods`; under shared weights the best
+(:func:`~impc_gym.experiments.evaluation.evaluation_report.protocol_methods`; under shared weights the best
 fixed ``J_i`` is the ``t_o`` of the fixed grid that is best on the tuning set, which is flown as
 drawn only, and the twin flies that same ``t_o``).
 
 Per protocol and baseline, for each knowledge: reach rate (with its interval), crashes, mean first
 crossing over the reached flights and mean settling time over the settled ones; and the paired
 difference ``measured - trajectory`` of each metric over the scenarios where both flights got there,
-with its 95 % BCa interval (:func:`~impc_gym.experiments.stats.bootstrap_mean`). Each metric's
+with its 95 % BCa interval (:func:`~impc_gym.experiments.common.stats.bootstrap_mean`). Each metric's
 scenarios fall in exactly one *pair set*: both got there, only the measured flight, only the twin,
 neither, or a flight failed; their counts add up to the number of scenarios.
 """
@@ -28,19 +28,19 @@ from pathlib import Path
 from typing import Any
 
 from impc_gym.core.scenarios import KNOWLEDGE_DEFAULTS
-from impc_gym.experiments.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
-from impc_gym.experiments.evaluation_flights import fly_evaluation_task as fly_task
-from impc_gym.experiments.evaluation_flights import lost_task, reusable
-from impc_gym.experiments.evaluation_report import protocol_methods
-from impc_gym.experiments.policy_eval import (
+from impc_gym.experiments.common.stats import bootstrap_mean, format_interval, format_rate
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.experiments.evaluation.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
+from impc_gym.experiments.evaluation.evaluation_flights import fly_evaluation_task as fly_task
+from impc_gym.experiments.evaluation.evaluation_flights import lost_task, reusable
+from impc_gym.experiments.evaluation.evaluation_report import protocol_methods
+from impc_gym.experiments.evaluation.policy_eval import (
     EvaluationOptions,
     EvaluationPlan,
     choose_best_fixed,
     evaluation_rows,
     plan_evaluation,
 )
-from impc_gym.experiments.stats import bootstrap_mean, format_interval, format_rate
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.simulation.store import StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
@@ -175,7 +175,7 @@ def run_knowledge_cost(spec: str, seed: int, out_dir: str | os.PathLike, options
         spec: the scenarios (``random:N`` of a sampler with measured targets, or a JSON file).
         seed: of ``random:N`` and of the tuning set.
         out_dir: the output folder.
-        options: how to fly (:class:`~impc_gym.experiments.policy_eval.EvaluationOptions`; its
+        options: how to fly (:class:`~impc_gym.experiments.evaluation.policy_eval.EvaluationOptions`; its
             ``t_o_grid`` and ``tuning`` choose the shared-weights best fixed ``t_o``).
         command: the command line, recorded in the results.
     """

@@ -29,7 +29,7 @@ from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.utils.files import quoted, read_mapping
 
-HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "hyperparams"
 DEFAULT_ENV = "impc_gym/FlightTime-v0"
 DEFAULT_STEPS = 300
 DEFAULT_LOG_FOLDER = "runs"
