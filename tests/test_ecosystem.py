@@ -390,19 +390,38 @@ def test_a_quick_policy_look_is_small_and_names_the_full_protocol(monkeypatch, c
     from impc_gym.cli import evaluate
 
     seen = {}
-    monkeypatch.setattr(evaluate, "evaluate_policies", lambda runs, spec, seed, out, options: seen.update(
-        runs=runs, spec=spec, options=options) or {})
-    assert evaluate.main(["--policy", "runs/a b", "--quick", "--workers", "2", "--seed", "7", "--tuning", "3"]) == 0
+    monkeypatch.setattr(evaluate, "evaluate_policies", lambda runs, spec, seed, out, options, run: seen.update(
+        runs=runs, spec=spec, options=options, run=run) or {})
+    assert evaluate.main(["policies", "--policy", "runs/a b", "--quick", "--workers", "2", "--seed", "7", "--tuning", "3"]) == 0
     options = seen["options"]
     assert seen["spec"] == "random:10" and options.oracle_step == 0.5 and not options.bound
-    assert options.tuning == 3  # an explicit option wins
+    assert options.tuning == 3 and seen["run"].workers == 2  # an explicit option wins
     out = capsys.readouterr().out.splitlines()
-    assert out[-1].strip() == ("python evaluate.py --policy 'runs/a b' --scenarios random:200 --seed 7 --workers 2 "
-                               "--out results/policies-full")
-    evaluate.main(["--policy", "p", "--scenarios", "random:40", "--quick"])
+    assert out[-1].strip() == ("python evaluate.py policies --policy 'runs/a b' --scenarios random:200 --seed 7 "
+                               "--workers 2 --out results/policies-full")
+    evaluate.main(["policies", "--policy", "p", "--scenarios", "random:40", "--quick"])
     assert seen["spec"] == "random:40" and "--scenarios random:40" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        evaluate.main(["--policy", "p", "--quick", "--duration", "3"])  # still a paper option
+        evaluate.main(["policies", "--policy", "p", "--quick", "--duration", "3"])  # an option of paper alone
+
+
+@pytest.mark.parametrize(("old", "new"), [
+    (["--policy", "runs/a", "--seed", "7"], "policies --policy runs/a --seed 7"),
+    (["--scenarios", "random:6", "--workers", "2"], "policies --scenarios random:6 --workers 2"),
+    (["--landscape", "--scenarios", "random:8", "--landscape-action", "schedule"],
+     "landscape --scenarios random:8 --action schedule"),
+    (["--knowledge-cost", "--sampler", "pursuit"], "knowledge-cost --sampler pursuit"),
+])
+def test_an_old_mode_option_is_refused_in_one_line_naming_its_command(monkeypatch, capsys, old, new):
+    from impc_gym.cli import evaluate
+
+    monkeypatch.setattr(sys, "argv", ["evaluate.py"])
+    monkeypatch.setattr(evaluate, "reproduce_paper", lambda *a, **k: pytest.fail("the paper reproduction ran"))
+    with pytest.raises(SystemExit) as refused:
+        evaluate.main(old)
+    lines = capsys.readouterr().err.splitlines()
+    assert refused.value.code == 2 and len(lines) == 1
+    assert lines[0].endswith(f"now: python evaluate.py {new}"), lines
 
 
 def test_the_cleanrl_style_loop_logs_one_episode_per_flight(tmp_path):

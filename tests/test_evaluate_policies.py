@@ -42,7 +42,7 @@ def setup(tmp_path_factory):
     assert (run / "model.json").is_file() and (run / "progress.csv").is_file()
     spec = tmp / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
-    common = ["--policy", str(run), "--scenarios", str(spec), "--seed", "3", "--t-o-grid", *map(str, GRID),
+    common = ["policies", "--policy", str(run), "--scenarios", str(spec), "--seed", "3", "--t-o-grid", *map(str, GRID),
               "--oracle-step", "1.0", "--tuning", "2", "--bound-intervals", "20", "--bound-budget", "3",
               "--no-progress"]
     ev = _evaluate_module()
@@ -201,7 +201,7 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
     monkeypatch.setattr(ev, "run_policies", lambda args: pytest.fail("policy mode without --policy/--scenarios"))
     assert ev.main([]) == 0 and "out" in called
     with pytest.raises(SystemExit):
-        ev.main(["--scenarios", "paper", "--quick", "--duration", "3"])
+        ev.main(["policies", "--scenarios", "paper", "--quick", "--duration", "3"])
 
 
 def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):

@@ -232,7 +232,7 @@ def test_a_second_evaluation_with_another_policy_flies_only_that_policy(two_poli
               "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
 
     def evaluate_one(policy, out, *extra):
-        assert evaluate.main(["--policy", str(policy), *common, "--out", str(tmp_path / out), *extra]) == 0
+        assert evaluate.main(["policies", "--policy", str(policy), *common, "--out", str(tmp_path / out), *extra]) == 0
         return json.loads((tmp_path / out / "results.json").read_text())
 
     first = evaluate_one(p1, "first")

@@ -242,7 +242,7 @@ def test_crafted_zips_and_vecnormalize_never_run_code(tmp_path, observations):
     scen = tmp_path / "scenarios.json"
     scen.write_text(json.dumps(SCENARIOS[:1]))
     with pytest.raises(SystemExit) as info:
-        evaluate.main(["--policy", str(folder), "--scenarios", str(scen), "--out", str(tmp_path / "ev"), "--no-bound",
+        evaluate.main(["policies", "--policy", str(folder), "--scenarios", str(scen), "--out", str(tmp_path / "ev"), "--no-bound",
                        "--no-plots", "--no-progress", "--tuning", "1", "--t-o-grid", "2.4"])
     assert info.value.code == 2
     assert not marker.exists()
@@ -301,7 +301,7 @@ def test_rl_zoo3_then_evaluate_gives_the_table(tmp_path):
                     str(tmp_path / "logs"), "--eval-freq", "-1"], cwd=tmp_path, check=True, capture_output=True)
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS[:1]))
-    done = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--policy",
+    done = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "policies", "--policy",
                            str(tmp_path / "logs" / "ppo" / "impc_gym-FlightTime-v0_1"), "--scenarios", str(spec),
                            "--tuning", "1", "--no-bound", "--t-o-grid", "2.4", "--oracle-step", "9.5", "--no-plots",
                            "--no-progress", "--out", str(tmp_path / "ev")], cwd=tmp_path, check=True,
@@ -425,7 +425,7 @@ def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
     policy = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLActor?path={checkpoint}"
-    assert evaluate.main(["--policy", policy, "--scenarios", str(spec), "--tuning", "1", "--no-bound", "--t-o-grid",
+    assert evaluate.main(["policies", "--policy", policy, "--scenarios", str(spec), "--tuning", "1", "--no-bound", "--t-o-grid",
                           "2.4", "--oracle-step", "9.5", "--no-plots", "--no-progress", "--out",
                           str(tmp_path / "ev")]) == 0
     res = json.loads((tmp_path / "ev" / "results.json").read_text())

@@ -34,7 +34,7 @@ def _manoeuvre() -> dict:
 
 
 def _arguments(spec, out) -> list[str]:
-    return ["--knowledge-cost", "--scenarios", str(spec), "--t-o-grid", "2.4", "--tuning", "1", "--no-progress",
+    return ["knowledge-cost", "--scenarios", str(spec), "--t-o-grid", "2.4", "--tuning", "1", "--no-progress",
             "--out", str(out)]
 
 

@@ -299,7 +299,7 @@ def test_landscape_command(tmp_path, capsys):
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")
     out = tmp_path / "land"
-    argv = ["--landscape", "--scenarios", "random:4", "--env-config", str(config), "--t-o-step", "4.75",
+    argv = ["landscape", "--scenarios", "random:4", "--env-config", str(config), "--t-o-step", "4.75",
             "--seed", "1", "--no-progress", "--out", str(out)]
     assert evaluate.main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -329,7 +329,7 @@ def test_landscape_command(tmp_path, capsys):
     assert "until t = 0.5 s" in (switching / "landscape.md").read_text()
     assert "| at 0.5 s (17) |" in combined_table([summary])
     with pytest.raises(SystemExit):  # the schedule's alpha and q_i cannot change midway
-        evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--landscape-action", "schedule"])
+        evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--action", "schedule"])
     assert "switch_at needs the t_o action" in capsys.readouterr().err
 
 

@@ -116,7 +116,7 @@ def test_a_second_command_on_a_held_run_folder_is_refused_naming_the_holder(tmp_
             second = command("train.py", "--agent", "ucb", "--random-scenarios", "--steps", "30", "--seed", "2",
                              "--out", out, "--config", config, "--no-progress-bar", *extra)
             assert_one_line_error(second, str(out), f"pid {first.pid}")
-        landscape = command("evaluate.py", "--landscape", "--scenarios", "random:4", "--out", out, "--no-progress")
+        landscape = command("evaluate.py", "landscape", "--scenarios", "random:4", "--out", out, "--no-progress")
         assert_one_line_error(landscape, f"pid {first.pid}")
         assert first.poll() is None
     finally:
@@ -205,9 +205,9 @@ def billion_laughs(path: Path) -> Path:
 
 
 @pytest.mark.parametrize(("tool", "argv", "named"), [
-    ("evaluate", ["--scenarios", "random:99999999999999999999"], ["--scenarios", "100000"]),
-    ("evaluate", ["--scenarios", "random:4", "--oracle-step", "1e-9"], ["--oracle-step", "1000"]),
-    ("evaluate", ["--landscape", "--scenarios", "random:4", "--t-o-step", "1e-9"], ["--t-o-step", "1000"]),
+    ("evaluate", ["policies", "--scenarios", "random:99999999999999999999"], ["--scenarios", "100000"]),
+    ("evaluate", ["policies", "--scenarios", "random:4", "--oracle-step", "1e-9"], ["--oracle-step", "1000"]),
+    ("evaluate", ["landscape", "--scenarios", "random:4", "--t-o-step", "1e-9"], ["--t-o-step", "1000"]),
     ("train", ["--agent", "ucb", "--eval-every", "1", "--eval-episodes", "100000000000000"], ["--eval-episodes"]),
     ("train", ["--agent", "ucb", "--steps", str(10**30)], ["--steps"]),
     ("train", ["--agent", "ucb", "--seed", str(2**64)], ["--seed"]),
@@ -246,7 +246,7 @@ def test_a_model_zip_with_a_member_that_inflates_past_the_bound_is_refused_unrea
     assert (run / "model.zip").stat().st_size < 8 << 20
     before = snapshot(tmp_path)
     with capped(seconds=60, memory=1 << 30):  # inflating it would need more than this
-        usage_error(evaluate.main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+        usage_error(evaluate.main, ["policies", "--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
                     str(run / "model.zip"), META_NAME, "inflates")
     assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
 
@@ -264,8 +264,8 @@ def test_integers_beyond_any_float_are_named_errors_everywhere(tmp_path, capsys)
     envcfg = tmp_path / "env.yml"
     envcfg.write_text(f"controller_settings:\n  q: {NINES}\n")
     before = snapshot(tmp_path)
-    usage_error(evaluate.main, ["--scenarios", str(scen), "--out", str(tmp_path / "E")], capsys, str(scen), "duration")
-    usage_error(evaluate.main, ["--landscape", "--scenarios", "random:4", "--env-config", str(envcfg), "--out",
+    usage_error(evaluate.main, ["policies", "--scenarios", str(scen), "--out", str(tmp_path / "E")], capsys, str(scen), "duration")
+    usage_error(evaluate.main, ["landscape", "--scenarios", "random:4", "--env-config", str(envcfg), "--out",
                                 str(tmp_path / "L")], capsys, str(envcfg), "q", "bits")
     usage_error(train_cli, ["--agent", "ucb", "--env-config", str(envcfg), "--out", str(tmp_path / "R")], capsys,
                 str(envcfg), "bits")
@@ -281,11 +281,11 @@ def test_overwrite_checks_every_input_before_moving_anything(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('[{"duration": "long"}]')
     before = snapshot(tmp_path)
-    usage_error(evaluate.main, ["--policy", str(tmp_path / "does-not-exist"), "--scenarios", "paper", "--out",
+    usage_error(evaluate.main, ["policies", "--policy", str(tmp_path / "does-not-exist"), "--scenarios", "paper", "--out",
                                 str(tmp_path / "E"), "--overwrite"], capsys, "does-not-exist")
-    usage_error(evaluate.main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L"), "--overwrite"],
+    usage_error(evaluate.main, ["landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L"), "--overwrite"],
                 capsys, str(bad), "duration")
-    usage_error(evaluate.main, ["--scenarios", "paper", "--out", str(tmp_path / "E")], capsys, "--overwrite")
+    usage_error(evaluate.main, ["policies", "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys, "--overwrite")
     assert snapshot(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["E", "L", "bad.json"]
 
 
@@ -295,7 +295,7 @@ def test_plain_mistakes_are_one_line_errors_that_change_nothing(tmp_path, capsys
     a_file.write_text("x")
     before = snapshot(tmp_path)
     usage_error(evaluate.main, ["--quick", "--out", str(a_file)], capsys, str(a_file))
-    usage_error(evaluate.main, ["--scenarios", "paper", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
+    usage_error(evaluate.main, ["policies", "--scenarios", "paper", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
     usage_error(train_cli, ["--agent", "ucb", "--out", "/proc/nonexistent/x"], capsys, "/proc/nonexistent/x")
     usage_error(train_cli, ["--agent", "ucb", "--out", str(a_file)], capsys, str(a_file), "is a file")
     assert snapshot(tmp_path) == before and [p.name for p in tmp_path.iterdir()] == ["a-file"]
@@ -349,7 +349,7 @@ def test_evaluate_checks_a_runs_config_as_train_does(ucb_run, tmp_path, capsys, 
     cfg = yaml.safe_load((run / "config.yml").read_text())
     (run / "config.yml").write_text(yaml.safe_dump({**cfg, field: value}))
     before = snapshot(tmp_path)
-    usage_error(evaluate.main, ["--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
+    usage_error(evaluate.main, ["policies", "--policy", str(run), "--scenarios", "paper", "--out", str(tmp_path / "E")], capsys,
                 str(run / "config.yml"), field)
     assert snapshot(tmp_path) == before and not (tmp_path / "E").exists()
 
@@ -367,7 +367,7 @@ def test_a_start_beyond_the_crash_distance_is_refused_at_reset():
 
 def test_an_empty_out_is_refused_not_the_default(tmp_path, capsys):
     usage_error(train_cli, ["--agent", "ucb", "--out", ""], capsys, "--out")
-    usage_error(evaluate.main, ["--scenarios", "paper", "--out", ""], capsys, "--out")
+    usage_error(evaluate.main, ["policies", "--scenarios", "paper", "--out", ""], capsys, "--out")
     assert not (Path.cwd() / "runs" / "ucb-0").exists()
 
 
@@ -399,8 +399,8 @@ def test_atomic_files_get_the_mode_of_every_other_file(tmp_path):
 
 def test_a_refused_evaluation_leaves_no_empty_folder(tmp_path, capsys):
     bad = scenario_file(tmp_path, [{"duration": -1}], "bad.json")
-    usage_error(evaluate.main, ["--scenarios", str(bad), "--out", str(tmp_path / "a" / "E")], capsys, str(bad))
-    usage_error(evaluate.main, ["--landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L")], capsys, str(bad))
+    usage_error(evaluate.main, ["policies", "--scenarios", str(bad), "--out", str(tmp_path / "a" / "E")], capsys, str(bad))
+    usage_error(evaluate.main, ["landscape", "--scenarios", str(bad), "--out", str(tmp_path / "L")], capsys, str(bad))
     assert [p.name for p in tmp_path.iterdir()] == ["bad.json"]
 
 
@@ -417,8 +417,8 @@ EVALUATE_OPTIONS = ("--seed", "--workers", "--t-o-grid", "--oracle-step", "--tun
                     "--bound-intervals", "--scenarios random:")
 LANDSCAPE_OPTIONS = ("--seed", "--workers", "--t-o-step", "--scenarios random:")
 PAPER_OPTIONS = ("--duration", "--t-o", "--bound-intervals")
-MODES = {"policies": (EVALUATE_OPTIONS, ["--scenarios", "random:2", "--tuning", "2", "--no-bound", "--t-o-grid", "1", "2"]),
-         "landscape": (LANDSCAPE_OPTIONS, ["--landscape", "--scenarios", "random:4"]), "paper": (PAPER_OPTIONS, [])}
+MODES = {"policies": (EVALUATE_OPTIONS, ["policies", "--scenarios", "random:2", "--tuning", "2", "--no-bound", "--t-o-grid", "1", "2"]),
+         "landscape": (LANDSCAPE_OPTIONS, ["landscape", "--scenarios", "random:4"]), "paper": (PAPER_OPTIONS, [])}
 FUZZ = settings(max_examples=120, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 

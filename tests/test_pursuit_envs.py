@@ -19,7 +19,7 @@ import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.core.prediction import MeasuredTarget, TargetTracker, known_target
 from impc_gym.core.scenarios import Scenario, paper_scenario, target_from_dict
 from impc_gym.envs.flight_time import context_features
-from impc_gym.experiments.common.run_config import new_config
+from impc_gym.experiments.common.run_config import RunRequest, new_config
 
 ADAPTIVE = "impc_gym/FlightTimeAdaptive-v0"
 LINE = {"kind": "line", "start": [1.0, 0.0, 1.0], "velocity": [1.0, 0.5, 0.0]}
@@ -137,15 +137,15 @@ def test_target_estimate_is_checked_and_passes_through_a_training_config(tmp_pat
         gym.make("impc_gym/FlightTime-v0", target_estimate=True)
     config = tmp_path / "pursuit.yml"
     config.write_text("scenario_sampler: pursuit\ntarget_estimate: true\n")
-    cfg = new_config("ppo", env=ADAPTIVE, steps=64, env_config=config, out=str(tmp_path / "run"))
+    cfg = new_config(RunRequest("ppo", env=ADAPTIVE, steps=64, env_config=config, out=str(tmp_path / "run")))
     kwargs = cfg.gym_kwargs()
     assert kwargs["target_estimate"] is True
     assert gym.make(ADAPTIVE, **kwargs).observation_space.shape == (21,)
     with pytest.raises(ValueError, match="target_estimate is an argument of impc_gym/FlightTimeAdaptive-v0 only"):
-        new_config("linucb", env="impc_gym/FlightTime-v0", env_config=config, out=str(tmp_path / "run2"))
+        new_config(RunRequest("linucb", env="impc_gym/FlightTime-v0", env_config=config, out=str(tmp_path / "run2")))
     config.write_text("target_estimate: 1\n")
     with pytest.raises(ValueError, match="pursuit.yml: target_estimate must be true or false"):
-        new_config("ppo", env=ADAPTIVE, env_config=config, out=str(tmp_path / "run3"))
+        new_config(RunRequest("ppo", env=ADAPTIVE, env_config=config, out=str(tmp_path / "run3")))
 
 
 # ---------------------------------------------------------------- once per flight

@@ -48,7 +48,7 @@ def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, mo
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))  # Ray flies every flight, through an empty store
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
-    common = ["--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
+    common = ["policies", "--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
               "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
     assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1", "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
@@ -140,7 +140,7 @@ def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path,
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")
-    common = ["--landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
+    common = ["landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
               "--seed", "1", "--no-progress", "--no-plots"]
     assert main([*common, "--out", str(tmp_path / "pool"), "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0

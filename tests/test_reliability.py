@@ -231,7 +231,7 @@ def test_a_crafted_model_never_runs_code_from_evaluate_or_resume(ppo_run, tmp_pa
         policy.mkdir()
         shutil.copy(crafted, policy / "model.zip")
         with pytest.raises(SystemExit) as info:
-            ev.main(["--policy", str(policy), "--scenarios", str(scen), "--out", str(tmp_path / f"ev-{i}"),
+            ev.main(["policies", "--policy", str(policy), "--scenarios", str(scen), "--out", str(tmp_path / f"ev-{i}"),
                      "--no-bound", "--no-plots", "--no-progress", "--tuning", "2", "--t-o-grid", "2.4"])
         assert info.value.code == 2
         # train.py --resume, with state.json updated so that the hash check lets the loader see the file
@@ -260,7 +260,7 @@ def test_sb3_agents_round_trip_through_the_safe_format(ppo_run):
 
 # ---------------------------------------------------------------------------------------- 3. evaluations are kept
 def eval_args(run: Path, scen: Path, out: Path) -> list[str]:
-    return ["--policy", str(run), "--scenarios", str(scen), "--out", str(out), "--t-o-grid", *map(str, GRID),
+    return ["policies", "--policy", str(run), "--scenarios", str(scen), "--out", str(out), "--t-o-grid", *map(str, GRID),
             "--oracle-step", "2.0", "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
 
 
@@ -629,7 +629,7 @@ def test_a_symlink_to_a_running_commands_out_finds_its_lock(tmp_path):
                                   f"--out {via}", f"pid {first.pid}")
         assert_one_line_error(command("tune.py", "--controller", "lqr", "--resume", "--out", "link", "--no-progress",
                                       cwd=tmp_path), f"pid {first.pid}")
-        assert_one_line_error(command("evaluate.py", "--landscape", "--scenarios", "random:2", "--resume", "--out",
+        assert_one_line_error(command("evaluate.py", "landscape", "--scenarios", "random:2", "--resume", "--out",
                                       "link", "--no-progress", cwd=tmp_path), f"pid {first.pid}")
         assert first.poll() is None
     finally:
@@ -768,7 +768,7 @@ def test_an_empty_file_is_refused_wherever_a_mapping_is_required(tmp_path, capsy
                                                                   "--out", out, "--no-progress-bar"])),
                       ("train --config", lambda: train.cli(["--agent", "ucb", "--config", str(empty), "--out", out,
                                                               "--no-progress-bar"])),
-                      ("evaluate --env-config", lambda: evaluate_module().main(["--scenarios", "random:2",
+                      ("evaluate --env-config", lambda: evaluate_module().main(["policies", "--scenarios", "random:2",
                                                                                 "--env-config", str(empty), "--out",
                                                                                 out, "--no-progress"])),
                       ("tune --spaces", lambda: tune_cli.cli(["--controller", "lqr", "--spaces", str(empty), "--out",
@@ -790,7 +790,7 @@ def interrupt_case(tool: str, tmp: Path) -> tuple[list[str], Path]:
         return ["--agent", "ucb", "--random-scenarios", "--steps", "60", "--checkpoint-every", "5", "--seed", "4",
                 "--out", "R", "--config", str(ucb_config(tmp)), "--no-progress-bar"], tmp / "R" / "checkpoint" / "state.json"
     if tool == "evaluate.py":
-        return ["--scenarios", "random:2", "--out", "E", "--tuning", "1", "--no-bound", "--no-plots", "--t-o-grid",
+        return ["policies", "--scenarios", "random:2", "--out", "E", "--tuning", "1", "--no-bound", "--no-plots", "--t-o-grid",
                 "1", "2", "4", "--oracle-step", "2.5", "--no-progress"], tmp / "E" / "tasks.jsonl"
     return ["--controller", "lqr", "--trials", "3", "--scenarios", "random:3", "--validation", "2", "--seed", "3",
             "--out", "T", "--no-progress"], tmp / "T" / "flights.jsonl"

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from impc_gym.experiments.evaluation.reproduction import PAPER, reproduce_paper
+from impc_gym.experiments.evaluation.reproduction import PAPER, PaperSetup, reproduce_paper
 
 FIGURES = ("errors.png", "inputs.png", "paths3d.png", "flight_time_vs_t_o.png")
 BOUNDS = ("bound_intercept", "bound_rendezvous")
@@ -79,8 +79,8 @@ def test_quick_cli_writes_tables_figures_and_json(tmp_path):
 def test_reproduction_bound_below_reached_flights(tmp_path):
     # A point target 2 m away: every controller reaches it within 3 s, so the bound check bites.
     scenario = {"target": {"kind": "point", "position": [2.0, 0.0, 0.0]}, "duration": 3.0}
-    data = reproduce_paper(tmp_path, t_os=(1.0, 2.4), bound_intervals=20, progress=False, scenario=scenario,
-                           figures=False, sweep_t_os=(2.0,))
+    data = reproduce_paper(tmp_path, PaperSetup(t_os=(1.0, 2.4), bound_intervals=20, scenario=scenario,
+                                                sweep_t_os=(2.0,)), progress=False, figures=False)
     by_name = _check_rows(data, (1.0, 2.4), (2.0,))
     assert by_name["mpc"]["reached"] and by_name["lqr"]["reached"]
     assert json.loads((tmp_path / "results.json").read_text())["rows"] == json.loads(json.dumps(data["rows"]))

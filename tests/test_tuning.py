@@ -21,6 +21,7 @@ from impc_gym.controllers.tuned_presets import tuned_presets, with_tuned
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import paper_scenario
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.scenario_sets import random_scenarios
 from impc_gym.experiments.evaluation import baselines
 from impc_gym.experiments.tuning.tuning import (
@@ -50,7 +51,7 @@ def _tiny_command(out: Path) -> list[str]:
 
 
 def test_a_tiny_study_killed_and_resumed_ends_as_an_uninterrupted_one_and_flies_no_evaluation_scenario(tmp_path):
-    whole = tune(TuneConfig(out=tmp_path / "whole", progress=False, **TINY))
+    whole = tune(TuneConfig(out=tmp_path / "whole", run=RunOptions(progress=False), **TINY))
     out = tmp_path / "killed"
     process = subprocess.Popen(_tiny_command(out), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / "flights.jsonl"
@@ -60,7 +61,7 @@ def test_a_tiny_study_killed_and_resumed_ends_as_an_uninterrupted_one_and_flies_
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     assert not (out / "summary.json").exists(), "the kill came after the study had finished: nothing was tested"
-    resumed = tune(TuneConfig(out=out, resume=True, progress=False, **TINY))
+    resumed = tune(TuneConfig(out=out, run=RunOptions(progress=False, resume=True), **TINY))
     for key in ("chosen", "base_trial"):  # the same trials; their numbers and CPU times differ
         assert _outcome(resumed[key]) == _outcome(whole[key])
     assert resumed["flights"] == 4 and resumed["flights_flown"] >= 7  # plus the killed trial's and the validation's
@@ -97,14 +98,14 @@ def test_the_tuning_set_is_the_tune_stream_and_never_the_paper_circle(tmp_path):
 
 def test_a_study_folder_is_refused_without_resume_and_moved_aside_with_overwrite(tmp_path):
     out = tmp_path / "study"
-    first = tune(TuneConfig(out=out, progress=False, **{**TINY, "trials": 1}))
+    first = tune(TuneConfig(out=out, run=RunOptions(progress=False), **{**TINY, "trials": 1}))
     before = (out / "study.db").read_bytes()
     with pytest.raises(ValueError, match="holds a study already"):
-        tune(TuneConfig(out=out, progress=False, **{**TINY, "trials": 1}))
+        tune(TuneConfig(out=out, run=RunOptions(progress=False), **{**TINY, "trials": 1}))
     assert (out / "study.db").read_bytes() == before
     with pytest.raises(ValueError, match="other scenarios"):
-        tune(TuneConfig(out=out, resume=True, progress=False, **{**TINY, "trials": 1, "scenarios": "random:3"}))
-    again = tune(TuneConfig(out=out, overwrite=True, progress=False, **{**TINY, "trials": 1}))
+        tune(TuneConfig(out=out, run=RunOptions(progress=False, resume=True), **{**TINY, "trials": 1, "scenarios": "random:3"}))
+    again = tune(TuneConfig(out=out, run=RunOptions(progress=False, overwrite=True), **{**TINY, "trials": 1}))
     assert (tmp_path / "study.old-1" / "study.db").read_bytes() == before
     assert _outcome(again["chosen"]) == _outcome(first["chosen"])  # same seed, same study
 
@@ -201,5 +202,5 @@ def test_a_study_folder_held_by_another_command_is_refused_and_left_alone(tmp_pa
     out = tmp_path / "held"
     with output_lock(out):
         with pytest.raises(ValueError, match="in use by another command"):
-            tune(TuneConfig(out=out, progress=False, **TINY))
+            tune(TuneConfig(out=out, run=RunOptions(progress=False), **TINY))
     assert not out.exists()

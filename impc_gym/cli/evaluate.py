@@ -1,55 +1,18 @@
-"""Evaluate controllers. With no arguments: reproduce the paper (Tables I and II, the figures, and a
-time-optimal bound) into ``results/paper/``.
+"""``impc-evaluate`` / ``python evaluate.py``: four commands, each with its own options.
 
-    python evaluate.py                      # the paper's experiment, 10-s flights, t_o in {1, 2, 2.4, 5, 10}
-    python evaluate.py --quick --out /tmp/r # a 3-s smoke run (t_o in {1, 2.4}, 20 bound intervals)
-    python evaluate.py --duration 8 --t-o 1 2 3
+* ``paper`` (also with no command): reproduce the paper (Tables I and II, the figures, a time-optimal
+  bound) into ``results/paper`` (:func:`impc_gym.experiments.evaluation.reproduction.reproduce_paper`).
+* ``policies``: learned ``t_o`` policies against the baselines, the oracle and the bound on a scenario
+  set (:func:`impc_gym.experiments.evaluation.policy_eval.evaluate_policies`).
+* ``landscape``: every scenario on a fine grid of IMPC settings, the oracle and the full-information
+  ceilings (:func:`impc_gym.experiments.studies.landscape.run_landscape`).
+* ``knowledge-cost``: every baseline on each scenario as drawn and with the target's trajectory
+  known, paired (:func:`impc_gym.experiments.studies.knowledge_cost.run_knowledge_cost`).
 
-The work is done by :func:`impc_gym.experiments.evaluation.reproduction.reproduce_paper`; this file only parses arguments.
-Learned ``t_o`` policies (the work is done by :func:`impc_gym.experiments.evaluation.policy_eval.evaluate_policies`,
-whose docstring lists the methods, the seed streams and the outputs):
-
-    python evaluate.py --policy runs/linucb-rand --policy runs/ppo-rand --scenarios random:200 --seed 7 \
-        --out results/policies --workers 2
-    python evaluate.py --scenarios random:1000 --out results/big --backend ray --workers 2  # a local Ray
-    python evaluate.py --scenarios random:10000 --out results/big --backend ray --address HEAD:6379  # a cluster
-    python evaluate.py --scenarios paper --out /tmp/p           # baselines, oracle and bound only
-    python evaluate.py --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
-    python evaluate.py --policy logs/ppo/impc_gym-FlightTime-v0_1 --policy ppo.zip  # rl-zoo3, plain SB3
-    python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy  # your code (agents/foreign.py)
-    python evaluate.py --policy "examples/cleanrl_ppo.py:CleanRLActor?path=runs/RUN/actor.pt"  # a checkpoint
-    python evaluate.py --policy model.zip   # SB3; a vecnormalize.pkl beside it (or model.zip?vecnormalize=FILE)
-    python evaluate.py --policy runs/linucb --quick --workers 2  # a quick look first, then the printed full command
-
-The ``t_o`` landscape (the work is done by :func:`impc_gym.experiments.studies.landscape.run_landscape`, whose docstring
-says what is flown and computed):
-
-    python evaluate.py --landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
-    python evaluate.py --landscape --env-config paper_literal --sampler wide --scenarios random:60 --out /tmp/l
-    python evaluate.py --landscape --landscape-action schedule --scenarios random:40 --out /tmp/s
-    python evaluate.py --landscape --scenarios random:250 --backend ray --workers 2 --out /tmp/big  # 10,000 flights on Ray
-    python evaluate.py --landscape --sampler pursuit --switch-at 1.0 --scenarios random:60 --out /tmp/w  # re-chosen at 1 s
-
-The cost of not knowing the target's future (the work is done by
-:func:`impc_gym.experiments.studies.knowledge_cost.run_knowledge_cost`): every baseline of both protocols flies each
-scenario as drawn (measured) and with the trajectory known, paired per scenario:
-
-    python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 --workers 2 \
-        --out results/pursuit-knowledge
-
-``--landscape`` and ``--knowledge-cost`` select their modes; otherwise ``--policy`` or ``--scenarios`` selects this mode; when neither is given, the paper reproduction runs.
-In this mode ``--out`` is checked writable before anything flies, every finished scenario is appended
-to ``<out>/tasks.jsonl`` at once (an interrupted evaluation keeps what it flew; ``--resume`` reuses
-it), and an ``--out`` that holds an evaluation is refused unless ``--resume`` or ``--overwrite``
-(which moves it aside to ``<out>.old-N`` once every input is checked). Every ``--out`` is held by one
-command at a time (a second is refused, naming the first's pid). A scenario set holds at most
-100,000 scenarios and a ``t_o`` grid at most 1000 points. Every input error is a one-line usage error
-(exit code 2) naming the file, the item and the field; no file is read with pickle.
-
-In every mode but the paper reproduction each flight is flown once: a flight already in the flight
-store (:mod:`impc_gym.simulation.store`; ``$IMPC_GYM_STORE``, default ``~/.cache/impc_gym/flights``) with the
-same engine, scenario and settings is taken from it, and ``results.json`` says how many
-(``flight_store``); ``--no-store`` flies everything.
+This module only parses arguments; ``docs/cli.md`` lists every option and ``docs/evaluation.md`` shows
+the commands at work. The old spellings (``--policy`` or ``--scenarios`` without a command,
+``--landscape``, ``--knowledge-cost``) are refused with the command that replaces them. Every input
+error is a one-line usage error (exit code 2); an interrupt names the command that resumes.
 """
 
 from __future__ import annotations
@@ -58,12 +21,14 @@ import argparse
 import shlex
 import sys
 
+from impc_gym.cli.arguments import bounded, folder_argument
 from impc_gym.cli.exits import run_command, typed_command
 from impc_gym.core.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.core.seeding import MAX_SEED
 from impc_gym.envs.base import load_env_config, resolve_sampler
 from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation.policy_eval import (
     DEFAULT_BOUND_BUDGET,
     DEFAULT_BOUND_INTERVALS,
@@ -75,138 +40,173 @@ from impc_gym.experiments.evaluation.reproduction import (
     BOUND_INTERVALS,
     PAPER_DURATION,
     PAPER_T_OS,
-    SWEEP_T_OS,
+    PaperSetup,
     reproduce_paper,
 )
-from impc_gym.experiments.studies import knowledge_cost, landscape
-from impc_gym.utils.files import check_writable_dir, folder_argument, output_lock
+from impc_gym.experiments.studies.knowledge_cost import run_knowledge_cost
+from impc_gym.experiments.studies.landscape import LandscapeOptions, run_landscape
+from impc_gym.experiments.studies.landscape_flights import ACTIONS, DEFAULT_T_O_STEP
+from impc_gym.utils.files import check_writable_dir, output_lock
 from impc_gym.utils.parallel import MAX_WORKERS
 
-QUICK = {"duration": 3.0, "t_os": (1.0, 2.4), "bound_intervals": 20, "sweep_t_os": (1.0, 5.0)}
+PROG = "evaluate.py"
+PAPER_QUICK = PaperSetup(duration=3.0, t_os=(1.0, 2.4), bound_intervals=20, sweep_t_os=(1.0, 5.0))
+"""``paper --quick``: a 3-s smoke run."""
 POLICY_QUICK = {"scenarios": "random:10", "tuning": 10, "oracle_step": 0.5, "no_bound": True}
-"""``--quick`` with ``--policy`` / ``--scenarios``: a small scenario and tuning set, a coarse oracle grid,
-no bound (each where its option is left at its default)."""
+"""``policies --quick``: a small scenario and tuning set, a coarse oracle grid, no bound (each where its
+option is left at its default)."""
 POLICY_FULL = "random:200"
-"""The scenario set of the full protocol ``--quick`` prints the command of."""
+"""The scenario set of the full protocol ``policies --quick`` prints the command of."""
+OLD_SPELLINGS = {"--landscape": "landscape", "--knowledge-cost": "knowledge-cost", "--policy": "policies",
+                 "--scenarios": "policies"}
+"""Options that chose a mode before the commands existed, and the command each now is."""
 
 
-def bounded(kind, low, high=None, low_open=False):
-    """An argparse type: ``kind`` in ``[low, high]`` (``(low, ...`` with ``low_open``), else a CLI error
-    that says what is allowed (argparse adds the option's name)."""
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
-        too_low = value <= low if low_open else value < low
-        if value != value or too_low or (high is not None and value > high):
-            interval = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}{']' if high else ')'}"
-            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range {interval}")
-        return value
-    return parse
+# ---------------------------------------------------------------------------------------------- parsers
+def scenario_options(default_scenarios: str) -> argparse.ArgumentParser:
+    """The options that choose the scenarios and the env config (a parent parser)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    group = parent.add_argument_group("scenarios")
+    group.add_argument("--scenarios", default=default_scenarios, metavar="SPEC",
+                       help="'paper', 'random:N' (ScenarioSampler, seed stream TEST of --seed) or a JSON file "
+                            "with a list of scenario dicts")
+    group.add_argument("--env-config", default=None, metavar="FILE",
+                       help="YAML env kwargs (scenario_sampler, controller, controller_settings) for the scenarios "
+                            "and every controller")
+    group.add_argument("--sampler", default=None, metavar="NAME",
+                       help="ScenarioSampler preset of random:N, one of " + ", ".join(map(repr, SAMPLER_PRESETS))
+                            + "; replaces the env config's scenario_sampler")
+    group.add_argument("--seed", type=bounded(int, 0, MAX_SEED), default=0, help="seed of random:N and of the tuning set")
+    return parent
+
+
+def run_options() -> argparse.ArgumentParser:
+    """The options of :class:`~impc_gym.experiments.common.options.RunOptions` and the flight store (a
+    parent parser)."""
+    parent = argparse.ArgumentParser(add_help=False)
+    group = parent.add_argument_group("running")
+    group.add_argument("--workers", type=bounded(int, 1, MAX_WORKERS), default=1,
+                       help="parallel processes, or with --backend ray the CPUs of a local Ray (results identical to 1)")
+    group.add_argument("--backend", choices=("process", "ray"), default="process",
+                       help="where the scenarios fly: a process pool of --workers, or Ray (tasks retried when a worker "
+                            "dies; pip install 'impc-gym[ray]')")
+    group.add_argument("--address", default=None, metavar="ADDR",
+                       help="with --backend ray: the address of a running Ray cluster (e.g. HEAD:6379, or auto); "
+                            "default: start a local Ray with --workers CPUs")
+    group.add_argument("--resume", action="store_true",
+                       help="reuse the scenarios an interrupted run in --out already flew (its tasks.jsonl)")
+    group.add_argument("--overwrite", action="store_true",
+                       help="move a run already in --out aside (to <out>.old-N) and start afresh")
+    group.add_argument("--no-progress", action="store_true", help="no progress bar")
+    group.add_argument("--no-store", action="store_true",
+                       help="fly every flight, neither reading nor writing the flight store ($IMPC_GYM_STORE, "
+                            "default ~/.cache/impc_gym/flights)")
+    return parent
+
+
+def add_out(parser: argparse.ArgumentParser, default: str) -> None:
+    parser.add_argument("--out", type=folder_argument, default=default, help="output directory")
+
+
+def t_o_grid_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(DEFAULT_T_O_GRID),
+                        help="fixed IMPC t_o baselines, s")
+    parser.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=DEFAULT_TUNING,
+                        help="size of the tuning set (random:M, seed stream TUNE of --seed) that picks the best fixed "
+                             "t_o; for --scenarios paper the paper scenario itself")
+
+
+def add_paper(commands) -> None:
+    parser = commands.add_parser("paper", help="reproduce the paper (the default command)",
+                                 description="Reproduce the paper's experiment and write tables and figures.",
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_out(parser, "results/paper")
+    parser.add_argument("--duration", type=bounded(float, 0.0, 120.0, low_open=True), default=None,
+                        help=f"flight duration, s (default {PAPER_DURATION:g}; the paper's 8-s scenario is lengthened "
+                             "so slower controllers can finish)")
+    parser.add_argument("--t-o", dest="t_os", type=bounded(float, 0.0, 100.0), nargs="+", default=None,
+                        help=f"IMPC t_o values (default {' '.join(f'{t:g}' for t in PAPER_T_OS)})")
+    parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=None,
+                        help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS})")
+    parser.add_argument("--quick", action="store_true",
+                        help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals (explicit options "
+                             "still win)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(mode=run_paper, command_parser=parser)
+
+
+def add_policies(commands) -> None:
+    parser = commands.add_parser("policies", parents=[scenario_options(POLICY_FULL), run_options()],
+                                 help="learned t_o policies against the baselines, the oracle and the bound",
+                                 description="Evaluate learned t_o policies (none: the baselines alone) on a "
+                                             "scenario set.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_out(parser, "results/policies")
+    parser.add_argument("--policy", action="append", default=[], metavar="POLICY",
+                        help="a train.py run directory (model.json or model.zip in it), an rl-zoo3 log folder or a "
+                             "stable-baselines3 zip (read without unpickling), or module:NAME / FILE.py:NAME, a "
+                             "function or class of yours mapping an observation to an action (your code, run because "
+                             "you named it); repeatable")
+    t_o_grid_option(parser)
+    parser.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=DEFAULT_ORACLE_STEP,
+                        help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
+    parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=DEFAULT_BOUND_INTERVALS,
+                        help="shooting intervals of the time-optimal bound")
+    parser.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=DEFAULT_BOUND_BUDGET,
+                        help="wall-time cap of each bound solve, s")
+    parser.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
+    parser.add_argument("--no-plots", action="store_true", help="no figures")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"a quick look: --scenarios {POLICY_QUICK['scenarios']} --tuning {POLICY_QUICK['tuning']} "
+                             f"--oracle-step {POLICY_QUICK['oracle_step']} --no-bound (explicit options still win), "
+                             "and the full protocol's command printed at the end")
+    parser.set_defaults(mode=run_policies, command_parser=parser)
+
+
+def add_landscape(commands) -> None:
+    parser = commands.add_parser("landscape", parents=[scenario_options("random:60"), run_options()],
+                                 help="every scenario on a fine IMPC grid: the oracle and the full-information ceilings",
+                                 description="Fly every scenario on a fine IMPC grid and write curves, plots and the "
+                                             "ceiling table.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_out(parser, "results/landscape")
+    parser.add_argument("--action", choices=ACTIONS, default="t_o",
+                        help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
+    parser.add_argument("--t-o-step", type=bounded(float, 0.0, 10.0, low_open=True), default=DEFAULT_T_O_STEP,
+                        help="step of the t_o grid over 0.5..10 s (action t_o)")
+    parser.add_argument("--switch-at", type=bounded(float, 0.0, 120.0, low_open=True), default=None, metavar="T",
+                        help="fly every arm with the controller settings' t_o until T s, then with its own, and fit the "
+                             "ceilings on the adaptive env's observation at T (None: arms and features from t = 0)")
+    parser.add_argument("--no-plots", action="store_true", help="no figures")
+    parser.set_defaults(mode=run_landscape_command, command_parser=parser)
+
+
+def add_knowledge_cost(commands) -> None:
+    parser = commands.add_parser("knowledge-cost", parents=[scenario_options("random:200"), run_options()],
+                                 help="the cost of not knowing the target's future, per baseline",
+                                 description="Fly every baseline of both protocols on each scenario as drawn (target "
+                                             "measured) and with the trajectory known, and write the paired cost per "
+                                             "controller.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_out(parser, "results/knowledge-cost")
+    t_o_grid_option(parser)
+    parser.set_defaults(mode=run_knowledge_cost_command, command_parser=parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        description="Reproduce the paper's experiment (default) and write tables and figures.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    paper = parser.add_argument_group("paper reproduction (the default mode)")
-    parser.add_argument("--out", type=folder_argument, default=None,
-                        help="output directory (default results/paper, or results/policies with --policy/--scenarios)")
-    paper.add_argument("--duration", type=bounded(float, 0.0, 120.0, low_open=True), default=None,
-                       help=f"flight duration, s (default {PAPER_DURATION:g}; the paper's 8-s scenario is "
-                            "lengthened so slower controllers can finish)")
-    paper.add_argument("--t-o", dest="t_os", type=bounded(float, 0.0, 100.0), nargs="+", default=None,
-                       help=f"IMPC t_o values (default {' '.join(f'{t:g}' for t in PAPER_T_OS)})")
-    parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=None,
-                        help=f"shooting intervals of the time-optimal bound (default {BOUND_INTERVALS}; "
-                             f"{DEFAULT_BOUND_INTERVALS} with --policy/--scenarios)")
-    paper.add_argument("--quick", action="store_true",
-                       help="short smoke run: duration 3 s, t_o in {1, 2.4}, 20 bound intervals; with --policy / "
-                            f"--scenarios: --scenarios {POLICY_QUICK['scenarios']} --tuning {POLICY_QUICK['tuning']} "
-                            f"--oracle-step {POLICY_QUICK['oracle_step']} --no-bound, and the full protocol's command "
-                            "printed at the end (explicit options still win)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    pol = parser.add_argument_group("learned-policy evaluation (with --policy and/or --scenarios)")
-    pol.add_argument("--policy", action="append", default=[], metavar="POLICY",
-                     help="a train.py run directory (model.json or model.zip in it), an rl-zoo3 log folder or a "
-                          "stable-baselines3 zip (read without unpickling), or module:NAME / FILE.py:NAME, a "
-                          "function or class of yours mapping an observation to an action (your code, run because "
-                          "you named it); repeatable")
-    pol.add_argument("--scenarios", default=None, metavar="SPEC",
-                     help="'paper', 'random:N' (ScenarioSampler, seed stream TEST of --seed) or a JSON file "
-                          "with a list of scenario dicts (default random:200 when --policy is given)")
-    pol.add_argument("--env-config", default=None, metavar="FILE",
-                     help="YAML env kwargs (scenario_sampler, controller_settings) for the scenarios and every "
-                          "controller (default: those the --policy runs were trained with)")
-    pol.add_argument("--seed", type=bounded(int, 0, MAX_SEED), default=0, help="seed of random:N and of the tuning set")
-    pol.add_argument("--workers", type=bounded(int, 1, MAX_WORKERS), default=1,
-                     help="parallel processes, or with --backend ray the CPUs of the local Ray (results identical to 1)")
-    pol.add_argument("--backend", choices=("process", "ray"), default="process",
-                     help="where the scenarios fly: a process pool of --workers, or Ray (tasks retried when a worker "
-                          "dies; pip install 'impc-gym[ray]')")
-    pol.add_argument("--address", default=None, metavar="ADDR",
-                     help="with --backend ray: the address of a running Ray cluster (e.g. HEAD:6379, or auto); "
-                          "default: start a local Ray with --workers CPUs")
-    pol.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(DEFAULT_T_O_GRID),
-                     help="fixed IMPC t_o baselines, s")
-    pol.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=DEFAULT_ORACLE_STEP,
-                     help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
-    pol.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=DEFAULT_TUNING,
-                     help="size of the tuning set (random:M, seed stream TUNE of --seed) that picks the best fixed "
-                          "t_o; for --scenarios paper the paper scenario itself")
-    pol.add_argument("--bound-budget", type=bounded(float, 0.0, 3600.0, low_open=True), default=DEFAULT_BOUND_BUDGET,
-                     help="wall-time cap of each bound solve, s")
-    pol.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
-    pol.add_argument("--no-plots", action="store_true", help="no figures")
-    pol.add_argument("--sampler", default=None, metavar="NAME",
-                     help="ScenarioSampler preset of random:N, one of " + ", ".join(map(repr, SAMPLER_PRESETS))
-                          + " (impc_gym.core.scenarios.SAMPLER_PRESETS); replaces the env config's scenario_sampler")
-    land = parser.add_argument_group("t_o landscape (with --landscape; --scenarios, --env-config, --sampler, --seed, "
-                                     "--workers, --out, --resume, --overwrite, --no-plots as above)")
-    land.add_argument("--landscape", action="store_true",
-                      help="fly every scenario on a fine IMPC grid and write curves, plots and the ceiling table")
-    land.add_argument("--landscape-action", choices=("t_o", "schedule"), default="t_o",
-                      help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
-    land.add_argument("--t-o-step", type=bounded(float, 0.0, 10.0, low_open=True), default=0.25,
-                      help="step of the t_o grid over 0.5..10 s (action t_o)")
-    land.add_argument("--switch-at", type=bounded(float, 0.0, 120.0, low_open=True), default=None, metavar="T",
-                      help="fly every arm with the controller settings' t_o until T s, then with its own, and fit the "
-                           "ceilings on the adaptive env's observation at T (None: arms and features from t = 0)")
-    cost = parser.add_argument_group("cost of not knowing the future (with --knowledge-cost; --scenarios, --env-config, "
-                                     "--sampler, --seed, --workers, --backend, --address, --t-o-grid, --tuning, --out, "
-                                     "--resume, --overwrite as above)")
-    cost.add_argument("--knowledge-cost", action="store_true",
-                      help="fly every baseline of both protocols on each scenario as drawn (target_knowledge "
-                           "measured) and with the trajectory known, and write the paired cost per controller "
-                           "(default --scenarios random:200, --out results/knowledge-cost)")
-    pol.add_argument("--resume", action="store_true",
-                     help="reuse the scenarios an interrupted evaluation in --out already flew (its tasks.jsonl)")
-    pol.add_argument("--overwrite", action="store_true",
-                     help="move an evaluation already in --out aside (to <out>.old-N) and start afresh")
-    parser.add_argument("--no-store", action="store_true",
-                        help="with --policy/--scenarios, --landscape or --knowledge-cost: fly every flight, neither "
-                             "reading nor writing the flight store ($IMPC_GYM_STORE, default ~/.cache/impc_gym/flights)")
+    """The command line: one sub-parser per command."""
+    parser = argparse.ArgumentParser(prog=PROG, description="Evaluate controllers and learned t_o policies. With no "
+                                     "command: the paper reproduction (evaluate.py paper).")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (add_paper, add_policies, add_landscape, add_knowledge_cost):
+        add(commands)
     return parser
 
 
-def run_paper(args: argparse.Namespace) -> dict:
-    """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.utils.files.output_lock`) and
-    checked writable before anything flies."""
-    base = QUICK if args.quick else {"duration": PAPER_DURATION, "t_os": PAPER_T_OS, "bound_intervals": BOUND_INTERVALS,
-                                     "sweep_t_os": SWEEP_T_OS}
-    out = args.out if args.out is not None else "results/paper"
-    with output_lock(out):
-        check_writable_dir(out)
-        return reproduce_paper(
-            out,
-            duration=args.duration if args.duration is not None else base["duration"],
-            t_os=args.t_os if args.t_os is not None else base["t_os"],
-            bound_intervals=args.bound_intervals if args.bound_intervals is not None else base["bound_intervals"],
-            sweep_t_os=base["sweep_t_os"],
-            progress=not args.no_progress,
-            echo=True,
-        )
+COMMANDS = ("paper", "policies", "landscape", "knowledge-cost")
+
+
+# ---------------------------------------------------------------------------------------------- commands
+def run_of(args: argparse.Namespace) -> RunOptions:
+    return RunOptions(workers=args.workers, backend=args.backend, address=args.address,
+                      progress=not args.no_progress, resume=args.resume, overwrite=args.overwrite)
 
 
 def env_kwargs_of(args: argparse.Namespace) -> dict | None:
@@ -219,119 +219,104 @@ def env_kwargs_of(args: argparse.Namespace) -> dict | None:
     return env_kwargs
 
 
-def run_landscape(args: argparse.Namespace) -> dict:
-    return landscape.run_landscape(args.scenarios or "random:60", args.seed, args.out or "results/landscape", env_kwargs_of(args),
-                     action=args.landscape_action, t_o_step=args.t_o_step, workers=args.workers,
-                     progress=not args.no_progress, echo=True, make_plots=not args.no_plots, resume=args.resume,
-                     overwrite=args.overwrite, backend=args.backend, address=args.address, switch_at=args.switch_at,
-                     store=not args.no_store)
-
-
-def apply_policy_quick(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Put :data:`POLICY_QUICK` into ``args`` where the option has its default value."""
-    for key, value in POLICY_QUICK.items():
-        if getattr(args, key) == parser.get_default(key):
-            setattr(args, key, value)
+def run_paper(args: argparse.Namespace) -> dict:
+    """The paper reproduction of ``args``, its ``--out`` held (:func:`impc_gym.utils.files.output_lock`) and
+    checked writable before anything flies; ``--quick``'s values where an option is not given."""
+    base = PAPER_QUICK if args.quick else PaperSetup()
+    setup = PaperSetup(duration=base.duration if args.duration is None else args.duration,
+                       t_os=base.t_os if args.t_os is None else tuple(args.t_os),
+                       bound_intervals=base.bound_intervals if args.bound_intervals is None else args.bound_intervals,
+                       sweep_t_os=base.sweep_t_os)
+    with output_lock(args.out):
+        check_writable_dir(args.out)
+        return reproduce_paper(args.out, setup, progress=not args.no_progress, echo=True)
 
 
 def full_protocol_command(args: argparse.Namespace) -> str:
     """The command of the full evaluation that a ``--quick`` look stands in for: the same policies,
-    env config, sampler, seed and workers on :data:`POLICY_FULL` with every default."""
-    words = ["python", "evaluate.py"]
+    env config, sampler, seed and workers on :data:`POLICY_FULL` (or the ``--scenarios`` given) with
+    every other default."""
+    words = ["python", "evaluate.py", "policies"]
     for policy in args.policy:
         words += ["--policy", policy]
-    full = args.full_scenarios or POLICY_FULL
-    words += ["--scenarios", full, "--seed", str(args.seed)]
+    words += ["--scenarios", args.full_scenarios, "--seed", str(args.seed)]
     for option, value in (("--env-config", args.env_config), ("--sampler", args.sampler)):
         if value is not None:
             words += [option, value]
     if args.workers > 1:
         words += ["--workers", str(args.workers)]
-    words += ["--out", str(args.out or "results/policies") + "-full"]
+    words += ["--out", str(args.out) + "-full"]
     return shlex.join(words)
 
 
 def run_policies(args: argparse.Namespace) -> dict:
     options = EvaluationOptions(
-        workers=args.workers, t_o_grid=tuple(args.t_o_grid), oracle_step=args.oracle_step, tuning=args.tuning,
-        bound=not args.no_bound,
-        bound_intervals=args.bound_intervals if args.bound_intervals is not None else DEFAULT_BOUND_INTERVALS,
-        bound_budget=args.bound_budget, progress=not args.no_progress, echo=True, make_plots=not args.no_plots,
-        env_kwargs=env_kwargs_of(args), resume=args.resume, overwrite=args.overwrite, backend=args.backend,
-        address=args.address, store=not args.no_store)
-    result = evaluate_policies(args.policy, args.scenarios or "random:200", args.seed,
-                               args.out or "results/policies", options)
+        t_o_grid=tuple(args.t_o_grid), oracle_step=args.oracle_step, tuning=args.tuning, bound=not args.no_bound,
+        bound_intervals=args.bound_intervals, bound_budget=args.bound_budget, echo=True, make_plots=not args.no_plots,
+        env_kwargs=env_kwargs_of(args), store=not args.no_store)
+    result = evaluate_policies(args.policy, args.scenarios, args.seed, args.out, options, run_of(args))
     if args.quick:
         print(f"A quick look ({args.scenarios}, tuning set {args.tuning}, oracle step {args.oracle_step:g} s"
               f"{', no bound' if args.no_bound else ''}). The full protocol:\n  {full_protocol_command(args)}")
     return result
 
 
-def run_knowledge_cost(args: argparse.Namespace) -> dict:
-    options = EvaluationOptions(
-        workers=args.workers, t_o_grid=tuple(args.t_o_grid), tuning=args.tuning, bound=False,
-        progress=not args.no_progress, echo=True, make_plots=False, env_kwargs=env_kwargs_of(args),
-        resume=args.resume, overwrite=args.overwrite, backend=args.backend, address=args.address,
-        store=not args.no_store)
-    return knowledge_cost.run_knowledge_cost(args.scenarios or "random:200", args.seed,
-                                             args.out or "results/knowledge-cost", options, command=args.command_line)
+def run_landscape_command(args: argparse.Namespace) -> dict:
+    options = LandscapeOptions(action=args.action, t_o_step=args.t_o_step, switch_at=args.switch_at,
+                               make_plots=not args.no_plots, echo=True, store=not args.no_store)
+    return run_landscape(args.scenarios, args.seed, args.out, env_kwargs_of(args), options, run_of(args))
 
 
-def run_mode(parser: argparse.ArgumentParser, mode, args: argparse.Namespace) -> int:
-    """``mode(args)`` ending as :func:`impc_gym.cli.exits.run_command` says: a user error one line and
-    exit code 2, an interrupt one line naming the command that resumes and 130 / 143 (a code other
-    than 0 as ``SystemExit``)."""
-    code = run_command(parser.prog, lambda: mode(args), lambda: after_interrupt(mode, args))
-    if code:
-        parser.exit(code)
-    return 0
+def run_knowledge_cost_command(args: argparse.Namespace) -> dict:
+    options = EvaluationOptions(t_o_grid=tuple(args.t_o_grid), tuning=args.tuning, bound=False, echo=True,
+                                make_plots=False, env_kwargs=env_kwargs_of(args), store=not args.no_store)
+    return run_knowledge_cost(args.scenarios, args.seed, args.out, options, run_of(args), command=args.command_line)
 
 
-def after_interrupt(mode, args: argparse.Namespace) -> str:
-    """What to do after ``mode(args)`` was interrupted: resume it with ``--resume``, or start the
+# ---------------------------------------------------------------------------------------------- dispatch
+def after_interrupt(args: argparse.Namespace) -> str:
+    """What to do after ``args``' command was interrupted: resume it with ``--resume``, or start the
     paper reproduction (which has no ``--resume``) again."""
-    if mode is run_paper:
+    if args.mode is run_paper:
         return f"start again with {typed_command(args.argv)}"
     return f"resume with {typed_command(args.argv, drop=('--overwrite',), add=('--resume',))}"
 
 
-def refuse_paper_options(parser: argparse.ArgumentParser, args: argparse.Namespace, mode: str) -> None:
-    """A usage error when ``args`` hold an option of the paper reproduction alone, naming ``mode``."""
-    paper_only = [o for o, v in (("--quick", args.quick), ("--duration", args.duration is not None),
-                                 ("--t-o", args.t_os is not None)) if v]
-    if paper_only:
-        parser.error(f"{', '.join(paper_only)}: options of the paper reproduction, not of {mode}")
+def refuse_old_spelling(parser: argparse.ArgumentParser, argv: list[str]) -> None:
+    """Exit with one line naming the command that replaces an old mode option of ``argv`` (given
+    without a command)."""
+    for word in argv:
+        option = word.split("=", 1)[0]
+        if option in OLD_SPELLINGS:
+            command = OLD_SPELLINGS[option]
+            rest = [w for w in argv if w not in ("--landscape", "--knowledge-cost")]
+            new = [command, *("--action" if w == "--landscape-action" else w for w in rest)]
+            parser.exit(2, f"{PROG}: error: {option} is the command '{command}' now: {typed_command(new)}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``) and run its command; a code other than 0 as ``SystemExit``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
-    args.argv = sys.argv[1:] if argv is None else list(argv)
-    args.command_line = shlex.join(["python", "evaluate.py", *args.argv])
-    for option, values in (("--t-o", args.t_os), ("--t-o-grid", args.t_o_grid)):
+    implicit = not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help"))
+    if implicit:
+        refuse_old_spelling(parser, argv)
+    args = parser.parse_args(["paper", *argv] if implicit else argv)
+    args.argv = argv
+    args.command_line = shlex.join(["python", "evaluate.py", *argv])
+    for option, values in (("--t-o", getattr(args, "t_os", None)), ("--t-o-grid", getattr(args, "t_o_grid", None))):
         if values is not None and len(values) > MAX_GRID_POINTS:
-            parser.error(f"{option}: {len(values)} values, at most {MAX_GRID_POINTS} are allowed")
-    if args.knowledge_cost:
-        if args.policy or args.landscape:
-            parser.error("--knowledge-cost: flies the baselines only; --policy and --landscape are other runs")
-        refuse_paper_options(parser, args, "--knowledge-cost")
-        return run_mode(parser, run_knowledge_cost, args)
-    if args.landscape:
-        if args.policy:
-            parser.error("--policy: evaluate policies and fly a landscape in separate runs")
-        return run_mode(parser, run_landscape, args)
-    if args.policy or args.scenarios is not None:
-        quick, args.quick = args.quick, False
-        refuse_paper_options(parser, args, "--policy/--scenarios")
-        args.quick, args.full_scenarios = quick, args.scenarios
-        if quick:
-            apply_policy_quick(parser, args)
-        return run_mode(parser, run_policies, args)
-    if args.backend != "process" or args.address is not None:
-        parser.error("--backend, --address: options of --policy/--scenarios, not of the paper reproduction")
-    if args.resume or args.overwrite or args.no_store:
-        parser.error("--resume, --overwrite, --no-store: options of --policy/--scenarios, not of the paper reproduction")
-    return run_mode(parser, run_paper, args)
+            args.command_parser.error(f"{option}: {len(values)} values, at most {MAX_GRID_POINTS} are allowed")
+    if args.mode is run_policies:
+        args.full_scenarios = args.scenarios
+        if args.quick:
+            for key, value in POLICY_QUICK.items():
+                if getattr(args, key) == args.command_parser.get_default(key):
+                    setattr(args, key, value)
+    code = run_command(PROG, lambda: args.mode(args), lambda: after_interrupt(args))
+    if code:
+        parser.exit(code)
+    return 0
 
 
 if __name__ == "__main__":

@@ -11,26 +11,29 @@ exit code 130 / 143 (:mod:`impc_gym.cli.exits`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 from agents import AGENT_NAMES
+from impc_gym.cli.arguments import folder_argument
 from impc_gym.cli.exits import has_option, run_command, typed_command
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.run_config import (
     DEFAULT_ENV,
     DEFAULT_EVAL_EPISODES,
     DEFAULT_LOG_FOLDER,
     DEFAULT_STEPS,
     RunConfig,
+    RunRequest,
     new_config,
 )
 from impc_gym.experiments.common.run_dir import has_checkpoint, held_files
 from impc_gym.experiments.training import sweeps, training
-from impc_gym.utils.files import check_output, folder_argument
+from impc_gym.utils.files import check_output
 
-RUN_OPTIONS = ("agent", "env", "steps", "seed", "n_envs", "random_scenarios", "env_config", "config", "out", "log_folder",
-               "tensorboard", "tensorboard_log", "eval_every", "eval_episodes", "checkpoint_every")
-"""The options of the command line that configure a run (:func:`~impc_gym.experiments.common.run_config.new_config`)."""
+RUN_OPTIONS = tuple(field.name for field in dataclasses.fields(RunRequest))
+"""The options of the command line that configure a run (:class:`~impc_gym.experiments.common.run_config.RunRequest`)."""
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -81,14 +84,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_options(args: argparse.Namespace) -> dict:
-    """The keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` of the parsed
+    """The fields of :class:`~impc_gym.experiments.common.run_config.RunRequest` of the parsed
     command line ``args``."""
     return {key: getattr(args, key) for key in RUN_OPTIONS}
 
 
+def run_options_of(args: argparse.Namespace) -> RunOptions:
+    """Where the parsed command line ``args`` flies its runs and what it does with their folders."""
+    return RunOptions(workers=args.workers, backend=args.backend, address=args.address,
+                      progress=not args.no_progress_bar, resume=args.resume, overwrite=args.overwrite)
+
+
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     """The checked configuration of the new run the parsed command line ``args`` asks for."""
-    return new_config(**run_options(args))
+    return new_config(RunRequest(**run_options(args)))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -97,16 +106,15 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     if args.seeds is not None or args.tune is not None:
         return study(args)
-    if args.backend != "process" or args.address is not None or args.workers != 1:
-        raise ValueError("--backend, --address, --workers: options of --seeds / --tune (a single run learns in "
-                         "one process; PPO / SAC take --n-envs)")
+    run = run_options_of(args)
+    run.single_process("a single training run (PPO / SAC take --n-envs; --seeds and --tune spread runs over workers)")
     if not args.resume:
         # the command line's own errors first: they need no folder
-        return training.train(config_from_args(args), args.overwrite, not args.no_progress_bar)
+        return training.train(config_from_args(args), run)
     if args.out is None:
         raise ValueError("--resume needs --out (the run directory)")
     check_output(args.out, [], True, args.overwrite, "the run")
-    return training.resume(args.out, args.agent, args.steps, not args.no_progress_bar)
+    return training.resume(args.out, args.agent, args.steps, run)
 
 
 def study(args: argparse.Namespace) -> dict:
@@ -114,12 +122,10 @@ def study(args: argparse.Namespace) -> dict:
     if args.seeds is not None and args.tune is not None:
         raise ValueError("--seeds and --tune: choose one (a search trains every trial with --seed)")
     options = {key: value for key, value in run_options(args).items() if key not in ("out", "log_folder")}
-    where = sweeps.Study(out=args.out, log_folder=args.log_folder, resume=args.resume, overwrite=args.overwrite,
-                         backend=args.backend, workers=args.workers, address=args.address,
-                         show_progress=not args.no_progress_bar)
+    where = sweeps.Study(out=args.out, log_folder=args.log_folder)
     if args.seeds is not None:
-        return sweeps.seed_study(options, args.seeds, where)
-    return sweeps.search(options, args.tune, where)
+        return sweeps.seed_study(options, args.seeds, where, run_options_of(args))
+    return sweeps.search(options, args.tune, where, run_options_of(args))
 
 
 def prog() -> str:

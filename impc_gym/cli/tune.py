@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from impc_gym.cli.exits import run_command, typed_command
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.tuning import tuning
 from impc_gym.experiments.tuning.tuning import (
     DEFAULT_SCENARIOS,
@@ -50,9 +51,9 @@ def config_of(args: argparse.Namespace) -> TuneConfig:
     """The study the parsed command line ``args`` asks for."""
     return TuneConfig(controller=args.controller, out=Path(args.out or f"runs/tune-{args.controller}"),
                       trials=args.trials, scenarios=args.scenarios, validation=args.validation, seed=args.seed,
-                      workers=args.workers, backend=args.backend, address=args.address, resume=args.resume,
-                      overwrite=args.overwrite, spaces=Path(args.spaces) if args.spaces else SPACES_FILE,
-                      progress=not args.no_progress, store=not args.no_store)
+                      spaces=Path(args.spaces) if args.spaces else SPACES_FILE, store=not args.no_store,
+                      run=RunOptions(workers=args.workers, backend=args.backend, address=args.address,
+                                     progress=not args.no_progress, resume=args.resume, overwrite=args.overwrite))
 
 
 def after_interrupt(args: argparse.Namespace, argv: list[str]) -> str:

@@ -25,7 +25,6 @@
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import errno
 import fcntl
@@ -373,14 +372,6 @@ def os_error_text(error: OSError) -> str:
     """One line for an ``OSError`` (``path: Permission denied``), without Python's ``[Errno N]``."""
     names = [str(n) for n in (error.filename, error.filename2) if n is not None]
     return f"{' -> '.join(names)}: {error.strerror or error}" if names else str(error.strerror or error)
-
-
-def folder_argument(text: str) -> str:
-    """An argparse ``type`` of the output-folder options: any path but the empty one (which would
-    otherwise silently mean the default folder)."""
-    if not text:
-        raise argparse.ArgumentTypeError("an empty path; name a folder")
-    return text
 
 
 def _absolute(path: PathLike, option: str) -> Path:

@@ -217,58 +217,77 @@ def check_hyperparams(agent: str, hyperparams: dict, source: str) -> None:
         raise ValueError(f"{source}: {e}") from None
 
 
-def new_config(agent: str | None, *, env: str | None = None, steps: int | None = None, seed: int | None = None,
-               n_envs: int | None = None, random_scenarios: bool | None = None, env_config: str | os.PathLike | None = None,
-               config: str | os.PathLike | None = None, out: str | None = None, log_folder: str | None = None,
-               tensorboard: bool | None = None, tensorboard_log: str | None = None, eval_every: int | None = None,
-               eval_episodes: int | None = None, checkpoint_every: int | None = None) -> RunConfig:
-    """The configuration of a new run from the options of ``impc-train`` (each ``None`` when not given,
-    then its default applies), checked as a resumed run's ``config.yml`` is.
+@dataclasses.dataclass(frozen=True)
+class RunRequest:
+    """What ``impc-train`` was asked for a new run: each field ``None`` when not given, then its default
+    applies (:func:`new_config` checks them)."""
+
+    agent: str | None = None
+    """The agent's name (required)."""
+    env: str | None = None
+    """The env id (default :data:`DEFAULT_ENV`)."""
+    steps: int | None = None
+    """Total steps (default: ``n_timesteps`` of the hyperparameters, else :data:`DEFAULT_STEPS`)."""
+    seed: int | None = None
+    """Root seed (default 0)."""
+    n_envs: int | None = None
+    """Parallel envs of PPO / SAC (default 1)."""
+    random_scenarios: bool | None = None
+    """Random scenarios instead of the paper's (default: the hyperparameters'
+    ``env_kwargs.scenario_sampler``, true in the shipped PPO and SAC files, else false)."""
+    env_config: str | os.PathLike | None = None
+    """A YAML env config, or the name of one the package ships."""
+    config: str | os.PathLike | None = None
+    """The hyperparameter file (default the package's ``hyperparams/<agent>.yml``)."""
+    out: str | None = None
+    """The run folder (default ``<log_folder>/<agent>-<seed>``); not with ``log_folder``."""
+    log_folder: str | None = None
+    """The folder of the default run folder (default :data:`DEFAULT_LOG_FOLDER`)."""
+    tensorboard: bool | None = None
+    """Log PPO / SAC to ``<out>/tb``; not with ``tensorboard_log``."""
+    tensorboard_log: str | None = None
+    """Log PPO / SAC to this folder."""
+    eval_every: int | None = None
+    """Steps between held-out evaluations (default 0: never)."""
+    eval_episodes: int | None = None
+    """Held-out scenarios (default :data:`DEFAULT_EVAL_EPISODES`)."""
+    checkpoint_every: int | None = None
+    """Steps between checkpoints (default :data:`DEFAULT_CHECKPOINT_EVERY`)."""
+
+
+def new_config(request: RunRequest) -> RunConfig:
+    """The configuration of the new run ``request`` asks for, checked as a resumed run's ``config.yml``
+    is; ``ValueError`` naming the option otherwise.
 
     Args:
-        agent: the agent's name (required).
-        env: the env id (default :data:`DEFAULT_ENV`).
-        steps: total steps (default: ``n_timesteps`` of the hyperparameters, else :data:`DEFAULT_STEPS`).
-        seed: root seed (default 0).
-        n_envs: parallel envs of PPO / SAC (default 1).
-        random_scenarios: random scenarios instead of the paper's (default: the hyperparameters'
-            ``env_kwargs.scenario_sampler``, true in the shipped PPO and SAC files, else false).
-        env_config: a YAML env config, or the name of one the package ships.
-        config: the hyperparameter file (default the package's ``hyperparams/<agent>.yml``).
-        out: the run folder (default ``<log_folder>/<agent>-<seed>``); not with ``log_folder``.
-        log_folder: the folder of the default run folder (default :data:`DEFAULT_LOG_FOLDER`).
-        tensorboard: log PPO / SAC to ``<out>/tb``; not with ``tensorboard_log``.
-        tensorboard_log: log PPO / SAC to this folder.
-        eval_every: steps between held-out evaluations (default 0: never).
-        eval_episodes: held-out scenarios (default :data:`DEFAULT_EVAL_EPISODES`).
-        checkpoint_every: steps between checkpoints (default :data:`DEFAULT_CHECKPOINT_EVERY`).
+        request: the options of ``impc-train`` that configure a run.
     """
-    if agent is None:
+    if request.agent is None:
         raise ValueError("--agent is required (or --resume with --out)")
 
     def given(value, default):
         return default if value is None else value  # an explicit 0 must reach the checks below
 
-    if out is not None and log_folder is not None:
+    if request.out is not None and request.log_folder is not None:
         raise ValueError("--out names the run directory, -f/--log-folder the folder of the default one: choose one")
-    if tensorboard and tensorboard_log is not None:
+    if request.tensorboard and request.tensorboard_log is not None:
         raise ValueError("--tensorboard logs into <out>/tb, -tb/--tensorboard-log into the directory given: choose one")
-    env_id = check_env_id(env or DEFAULT_ENV, "--env")
-    section = load_hyperparams(config, agent, env_id)
-    cfg = {"agent": agent, "env": env_id, "steps": given(steps, section.get("n_timesteps", DEFAULT_STEPS)),
-           "seed": given(seed, 0), "n_envs": given(n_envs, 1),
+    env_id = check_env_id(request.env or DEFAULT_ENV, "--env")
+    section = load_hyperparams(request.config, request.agent, env_id)
+    cfg = {"agent": request.agent, "env": env_id, "steps": given(request.steps, section.get("n_timesteps", DEFAULT_STEPS)),
+           "seed": given(request.seed, 0), "n_envs": given(request.n_envs, 1),
            # the hyperparameters' env_kwargs.scenario_sampler (rl-zoo3's spelling) is --random-scenarios' default
-           "random_scenarios": bool(random_scenarios) or (section.get("env_kwargs") or {}).get("scenario_sampler", False),
-           "checkpoint_every": given(checkpoint_every, DEFAULT_CHECKPOINT_EVERY)}
-    cfg["out"] = out or str(Path(log_folder or DEFAULT_LOG_FOLDER) / f"{agent}-{cfg['seed']}")
-    cfg["tensorboard"] = str(Path(cfg["out"]) / "tb") if tensorboard else tensorboard_log
-    cfg["eval_every"] = given(eval_every, 0)
-    cfg["eval_episodes"] = given(eval_episodes, DEFAULT_EVAL_EPISODES)
-    cfg["env_config"] = None if env_config is None else str(env_config)
-    cfg["env_kwargs"] = {} if env_config is None else load_env_config(env_config)
+           "random_scenarios": bool(request.random_scenarios) or (section.get("env_kwargs") or {}).get("scenario_sampler", False),
+           "checkpoint_every": given(request.checkpoint_every, DEFAULT_CHECKPOINT_EVERY)}
+    cfg["out"] = request.out or str(Path(request.log_folder or DEFAULT_LOG_FOLDER) / f"{request.agent}-{cfg['seed']}")
+    cfg["tensorboard"] = str(Path(cfg["out"]) / "tb") if request.tensorboard else request.tensorboard_log
+    cfg["eval_every"] = given(request.eval_every, 0)
+    cfg["eval_episodes"] = given(request.eval_episodes, DEFAULT_EVAL_EPISODES)
+    cfg["env_config"] = None if request.env_config is None else str(request.env_config)
+    cfg["env_kwargs"] = {} if request.env_config is None else load_env_config(request.env_config)
     cfg["hyperparams"] = agent_hyperparams(section)
-    cfg["config_file"] = None if config is None else str(config)
-    check_n_envs(agent, cfg["n_envs"])
+    cfg["config_file"] = None if request.config is None else str(request.config)
+    check_n_envs(request.agent, cfg["n_envs"])
     for key, (low, high) in LIMITS.items():
         if not low <= cfg[key] <= high:
             raise ValueError(f"--{key.replace('_', '-')} must be an integer in [{low}, {high}], got {cfg[key]}")

@@ -14,9 +14,10 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.simulation.store import FlightStore, stored_worker
 from impc_gym.utils.files import RowAppender, parse_json, read_text, strict_json, truncate_to
-from impc_gym.utils.parallel import Backend, map_tasks
+from impc_gym.utils.parallel import map_tasks
 from impc_gym.utils.progress import progress_bar
 
 TASKS_FILE = "tasks.jsonl"
@@ -84,28 +85,25 @@ class TaskJournal:
         self._rows.close()
 
 
-def run_tasks(worker: Worker, tasks: list[dict], workers: int, progress: bool, desc: str,
-              journal: TaskJournal | None = None, backend: str = "process", address: str | None = None,
+def run_tasks(worker: Worker, tasks: list[dict], run: RunOptions, desc: str, journal: TaskJournal | None = None,
               lost: Callable[[dict, BaseException], dict] = lost_result, store: FlightStore | None = None) -> list[dict]:
     """Results of ``worker`` on ``tasks`` in task order, run by :func:`impc_gym.utils.parallel.map_tasks`.
 
     Args:
         worker: the task's function, module-level (see :data:`Worker`).
         tasks: the task dicts.
-        workers: processes (``backend="process"``; 1 = this process) or the CPUs of a local Ray.
-        progress: show a progress bar of the tasks.
+        run: where the tasks run (its ``workers``, ``backend``, ``address``) and whether a bar shows
+            their progress (its ``resume`` and ``overwrite`` are the caller's, in ``journal``).
         desc: the bar's label.
         journal: each result is recorded there as it comes, and tasks it already holds are not flown;
             a task lost with its worker is ``lost``'s result here but is not recorded (a resume flies it).
-        backend: ``"process"`` or ``"ray"``.
-        address: a Ray cluster's address (``None``: a local Ray); only with ``backend="ray"``.
         lost: the result standing for a task whose worker died, from the task and the error.
         store: the flight store: each task is shipped with its scenario's stored flights (read here,
             before dispatch), ``worker`` runs in :func:`~impc_gym.simulation.store.stored_worker`, and the
             flights it flew are written here as its result comes (``None``: every flight is flown).
     """
-    where = Backend(backend, workers, address)
-    bar = progress_bar(len(tasks), desc, "scenario", progress)
+    where = run.parallel()
+    bar = progress_bar(len(tasks), desc, "scenario", run.progress)
     results: list[dict | None] = [None] * len(tasks)
     pending = []
     for i, t in enumerate(tasks):

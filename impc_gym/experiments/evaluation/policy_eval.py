@@ -74,6 +74,7 @@ from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.scenario_sets import load_scenarios, random_scenarios
 from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.experiments.evaluation.baselines import ROLE_LABELS
@@ -117,46 +118,35 @@ DEFAULT_BOUND_BUDGET = 4.0
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationOptions:
-    """How :func:`evaluate_policies` flies and what it writes (``evaluate.py``'s options of the mode).
+    """What :func:`evaluate_policies` flies and writes (``evaluate.py policies``' options beyond
+    :class:`~impc_gym.experiments.common.options.RunOptions`).
 
     Attributes:
-        workers: processes, or with ``backend="ray"`` the CPUs of a local Ray.
         t_o_grid: the fixed IMPC ``t_o`` baselines, s.
         oracle_step: step of the oracle's ``t_o`` grid, s.
         tuning: size of the tuning set of a ``random:N`` evaluation.
         bound: fly the time-optimal bound.
         bound_intervals: its shooting intervals.
         bound_budget: its wall-time cap per solve, s.
-        progress: show a progress bar.
         echo: print the markdown report.
         make_plots: write the figures.
         env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward`` (an env
             config's); ``None``: those the policies were trained with. Its ``target_estimate`` applies
             only to adaptive policies whose files do not say how they were trained.
-        resume: reuse the finished tasks of an evaluation in the output folder.
-        overwrite: move an evaluation in the output folder aside first.
-        backend: ``"process"`` or ``"ray"`` (:class:`impc_gym.utils.parallel.Backend`).
-        address: with ``backend="ray"``, a running cluster's address.
         store: read and write the flight store (:mod:`impc_gym.simulation.store`, at its
             :func:`~impc_gym.simulation.store.store_root`): a flight already flown with the same engine,
             scenario and settings is taken from it; ``False`` flies everything.
     """
 
-    workers: int = 1
     t_o_grid: tuple[float, ...] = tuple(DEFAULT_T_O_GRID)
     oracle_step: float = DEFAULT_ORACLE_STEP
     tuning: int = DEFAULT_TUNING
     bound: bool = True
     bound_intervals: int = DEFAULT_BOUND_INTERVALS
     bound_budget: float = DEFAULT_BOUND_BUDGET
-    progress: bool = True
     echo: bool = True
     make_plots: bool = True
     env_kwargs: dict | None = None
-    resume: bool = False
-    overwrite: bool = False
-    backend: str = "process"
-    address: str | None = None
     store: bool = True
 
     def flight_store(self) -> FlightStore | None:
@@ -304,7 +294,7 @@ def bound_violations(rows: list[dict], n_scenarios: int) -> list[dict]:
 
 @holds_output("out_dir")
 def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | os.PathLike,
-                      options: EvaluationOptions = EvaluationOptions()) -> dict:
+                      options: EvaluationOptions = EvaluationOptions(), run: RunOptions = RunOptions()) -> dict:
     """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
     ``out_dir`` (see the module docstring); returns the content of ``results.json``.
 
@@ -312,7 +302,7 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
     before anything flies; each finished scenario goes to its ``tasks.jsonl`` at once
     (:class:`~impc_gym.experiments.common.tasks.TaskJournal`), keyed by the task with the content hashes of the
     policies and of the resolved configuration. An ``out_dir`` holding an evaluation is refused unless
-    ``options.resume`` (reuse its finished tasks) or ``options.overwrite`` (move it aside to
+    ``run.resume`` (reuse its finished tasks) or ``run.overwrite`` (move it aside to
     ``<out>.old-N``, once every input is checked). ``results.json`` is strict JSON (non-finite values
     written as null and listed under ``nonfinite``). The rows are the same on every backend.
 
@@ -321,22 +311,22 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         spec: the evaluation scenarios (``paper``, ``random:N`` or a JSON file).
         seed: of ``random:N`` and of the tuning set.
         out_dir: the output folder.
-        options: how to fly and what to write (:class:`EvaluationOptions`).
+        options: what to fly and write (:class:`EvaluationOptions`).
+        run: where the tasks fly, the progress bar, and ``resume`` / ``overwrite`` of ``out_dir``.
     """
-    where = Backend(options.backend, options.workers, options.address)
+    where = run.parallel()
     if where.name == "ray":
         import_ray()  # a missing extra is an error before anything is written
     t_start = time.time()
     out = Path(out_dir)
     held = [n for n in ("results.json", TASKS_FILE) if (out / n).exists()]
-    check_output(out, held, options.resume, options.overwrite, "an evaluation")
+    check_output(out, held, run.resume, run.overwrite, "an evaluation")
     plan = plan_evaluation(run_dirs, spec, seed, options)
-    out = prepare_output(out, held, options.overwrite, "an evaluation", options.echo)
-    journal = TaskJournal(out, options.resume, reusable)
+    out = prepare_output(out, held, run.overwrite, "an evaluation", options.echo)
+    journal = TaskJournal(out, run.resume, reusable)
     store = options.flight_store()
     try:
-        results = run_tasks(fly_evaluation_task, plan.tasks, options.workers, options.progress, "evaluate", journal,
-                            backend=options.backend, address=options.address, lost=lost_task, store=store)
+        results = run_tasks(fly_evaluation_task, plan.tasks, run, "evaluate", journal, lost=lost_task, store=store)
     finally:
         journal.close()
     return write_results(out, plan, options, results, where, t_start, None if store is None else store.stats)
@@ -382,7 +372,7 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         "bound": {"mode": "intercept", "intervals": options.bound_intervals, "time_budget_s": options.bound_budget,
                   "enabled": options.bound, "faster_than_bound": bound_viol},
         "protocols": protocols, "tuning_budgets": budgets,
-        "workers": options.workers, "backend": where.describe(), "wall_time_s": round(wall, 1),
+        "workers": where.workers, "backend": where.describe(), "wall_time_s": round(wall, 1),
         "flight_store": None if store is None else dataclasses.asdict(store), "summary": summary,
         "rows": rows, "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": plan.scenarios,
     }

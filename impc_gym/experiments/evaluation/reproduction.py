@@ -463,35 +463,49 @@ def _settings(preset: str) -> MPCSettings | NMPCSettings:
     return NMPCSettings() if preset == FULL_STATE else PRESETS[preset]
 
 
-def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAPER_DURATION,
-                    t_os=PAPER_T_OS, bound_intervals: int = BOUND_INTERVALS, progress: bool = True,
-                    scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True,
-                    presets=REPRODUCTION_PRESETS, sweep_t_os=SWEEP_T_OS) -> dict:
-    """Run the paper's experiment and write the results (see the module docstring).
+@dataclasses.dataclass(frozen=True)
+class PaperSetup:
+    """What the paper reproduction flies: by default the paper's experiment (module docstring)."""
+
+    duration: float = PAPER_DURATION
+    """Flight duration, s (ignored when ``scenario`` is given)."""
+    t_os: tuple[float, ...] = PAPER_T_OS
+    """The IMPC ``t_o`` values of Table II, s."""
+    bound_intervals: int = BOUND_INTERVALS
+    """Shooting intervals of the time-optimal bounds."""
+    scenario: Scenario | dict | None = None
+    """Another scenario than the paper's (for tests and studies)."""
+    presets: tuple[str, ...] = REPRODUCTION_PRESETS
+    """Controller presets (:data:`~impc_gym.controllers.PRESETS` names, or :data:`FULL_STATE`), the first
+    one's flights in Figs. 4-5."""
+    sweep_t_os: tuple[float, ...] = SWEEP_T_OS
+    """The fine ``t_o`` grid of the sweep, s (empty: no sweep)."""
+
+
+def reproduce_paper(out_dir: str | Path = "results/paper", setup: PaperSetup = PaperSetup(), progress: bool = True,
+                    echo: bool = False, figures: bool = True) -> dict:
+    """Run the paper's experiment and write the results (see the module docstring). It flies in this
+    process and has no ``resume``: it takes ``progress`` alone of
+    :class:`~impc_gym.experiments.common.options.RunOptions`.
 
     Args:
         out_dir: output directory (created).
-        duration: flight duration, s (ignored when ``scenario`` is given).
-        t_os: the IMPC ``t_o`` values of Table II.
-        bound_intervals: shooting intervals of the time-optimal bounds.
+        setup: what is flown (:class:`PaperSetup`).
         progress: show a tqdm progress bar on stderr.
-        scenario: another scenario than the paper's (for tests and studies).
         echo: print the tables to stdout.
         figures: write the PNG figures.
-        presets: controller presets (:data:`~impc_gym.controllers.PRESETS` names, or :data:`FULL_STATE`), the first one's
-            flights in Figs. 4-5.
-        sweep_t_os: the fine ``t_o`` grid of the sweep (empty: no sweep).
 
     Returns:
         The content of ``results.json``.
     """
     started = time.perf_counter()
-    scenario = as_scenario(scenario) if scenario is not None else reproduction_scenario(duration)
+    scenario = as_scenario(setup.scenario) if setup.scenario is not None else reproduction_scenario(setup.duration)
+    bound_intervals = setup.bound_intervals
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t_os = [float(t) for t in t_os]
-    sweep_t_os = [float(t) for t in sweep_t_os]
-    presets = list(presets)
+    t_os = [float(t) for t in setup.t_os]
+    sweep_t_os = [float(t) for t in setup.sweep_t_os]
+    presets = list(setup.presets)
     for preset in presets:
         if preset not in PRESETS and preset != FULL_STATE:
             raise ValueError(f"preset must be one of {sorted(PRESETS)} or {FULL_STATE!r}, got {preset!r}")

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from impc_gym.core.scenarios import KNOWLEDGE_DEFAULTS
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.stats import bootstrap_mean, format_interval, format_rate
 from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.experiments.evaluation.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
@@ -43,7 +44,7 @@ from impc_gym.experiments.evaluation.policy_eval import (
 )
 from impc_gym.simulation.store import StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
-from impc_gym.utils.parallel import Backend, import_ray
+from impc_gym.utils.parallel import import_ray
 
 KNOWLEDGE = ("measured", "trajectory")
 """The two flights of a scenario: as drawn (measured) and its trajectory twin."""
@@ -162,14 +163,14 @@ def knowledge_cost_table(summary: dict) -> str:
 
 @holds_output("out_dir")
 def run_knowledge_cost(spec: str, seed: int, out_dir: str | os.PathLike, options: EvaluationOptions,
-                       command: str | None = None) -> dict:
+                       run: RunOptions = RunOptions(), command: str | None = None) -> dict:
     """Fly every baseline on the scenarios of ``spec`` as drawn and as trajectory twins, and write
     ``results.json`` (the rows, each with its ``knowledge``, and the summary) and ``results.md`` into
     ``out_dir``; returns the content of ``results.json``.
 
     The output folder follows the evaluation's rules: held for the call, refused when it holds
-    results unless ``options.resume`` (finished tasks of its ``tasks.jsonl`` are reused) or
-    ``options.overwrite`` (moved aside once the inputs are checked).
+    results unless ``run.resume`` (finished tasks of its ``tasks.jsonl`` are reused) or
+    ``run.overwrite`` (moved aside once the inputs are checked).
 
     Args:
         spec: the scenarios (``random:N`` of a sampler with measured targets, or a JSON file).
@@ -177,22 +178,22 @@ def run_knowledge_cost(spec: str, seed: int, out_dir: str | os.PathLike, options
         out_dir: the output folder.
         options: how to fly (:class:`~impc_gym.experiments.evaluation.policy_eval.EvaluationOptions`; its
             ``t_o_grid`` and ``tuning`` choose the shared-weights best fixed ``t_o``).
+        run: where the tasks fly, the progress bar, and ``resume`` / ``overwrite`` of ``out_dir``.
         command: the command line, recorded in the results.
     """
-    where = Backend(options.backend, options.workers, options.address)
+    where = run.parallel()
     if where.name == "ray":
         import_ray()
     started = time.time()
     out = Path(out_dir)
     held = [name for name in ("results.json", TASKS_FILE) if (out / name).exists()]
-    check_output(out, held, options.resume, options.overwrite, "a knowledge-cost evaluation")
+    check_output(out, held, run.resume, run.overwrite, "a knowledge-cost evaluation")
     plan, tasks = plan_knowledge_cost(spec, seed, options)
-    out = prepare_output(out, held, options.overwrite, "a knowledge-cost evaluation", options.echo)
-    journal = TaskJournal(out, options.resume, reusable)
+    out = prepare_output(out, held, run.overwrite, "a knowledge-cost evaluation", options.echo)
+    journal = TaskJournal(out, run.resume, reusable)
     store = options.flight_store()
     try:
-        results = run_tasks(fly_task, tasks, options.workers, options.progress, "knowledge cost", journal,
-                            backend=options.backend, address=options.address, lost=lost_task, store=store)
+        results = run_tasks(fly_task, tasks, run, "knowledge cost", journal, lost=lost_task, store=store)
     finally:
         journal.close()
     return write_knowledge_cost(out, plan, tasks, results, command, f"{where.describe()}, {time.time() - started:.1f} s",

@@ -42,11 +42,13 @@ from pathlib import Path
 
 import yaml
 
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.common.run_config import (
     DEFAULT_ENV,
     DEFAULT_LOG_FOLDER,
     RunConfig,
+    RunRequest,
     check_env_id,
     load_hyperparams,
     new_config,
@@ -67,24 +69,12 @@ MAX_RUNS = 10_000
 
 @dataclass(frozen=True)
 class Study:
-    """Where a study writes and where its runs go."""
+    """Where a study writes (where its runs fly is its :class:`~impc_gym.experiments.common.options.RunOptions`)."""
 
     out: str | None = None
     """The study folder (default ``<log_folder>/<agent>-<kind>``); not with ``log_folder``."""
     log_folder: str | None = None
     """The folder of the default study folder (default :data:`DEFAULT_LOG_FOLDER`)."""
-    resume: bool = False
-    """Continue the study in its folder."""
-    overwrite: bool = False
-    """Move a study folder that holds anything aside and start afresh."""
-    backend: str = "process"
-    """``"process"`` (a pool of ``workers`` processes) or ``"ray"``."""
-    workers: int = 1
-    """Runs at a time: processes, or the CPUs of a local Ray."""
-    address: str | None = None
-    """A running Ray cluster's address (default: a local Ray)."""
-    show_progress: bool = True
-    """Draw a progress bar of the runs."""
 
 
 # ---------------------------------------------------------------------------------------------- one run
@@ -97,21 +87,21 @@ def run_one(task: dict) -> dict:
     cfg = task["config"]
     out = Path(cfg.out)
     if has_checkpoint(out):
-        summary = training.resume(cfg.out, cfg.agent, task["steps"], show_progress=False)
+        summary = training.resume(cfg.out, cfg.agent, task["steps"], RunOptions(progress=False, resume=True))
     else:
-        summary = training.train(cfg, overwrite=holds_run(out), show_progress=False)
+        summary = training.train(cfg, RunOptions(progress=False, overwrite=holds_run(out)))
     return {"summary": summary, "final": final_evaluation(out)}
 
 
 def study_run_config(options: dict, out: Path, **changes) -> RunConfig:
     """The configuration of one run of the study: ``options`` (the keyword arguments of
-    :func:`~impc_gym.experiments.common.run_config.new_config` the study was given) in ``out``, with
+    :class:`~impc_gym.experiments.common.run_config.RunRequest` the study was given) in ``out``, with
     ``changes``; checked (``ValueError`` before anything is written)."""
     one = {**options, "log_folder": None, "out": str(out), **changes}
     if one["eval_every"] == 0:
         raise ValueError("--seeds / --tune score each run by its final evaluation: --eval-every must be >= 1 "
                          "(by default the run's steps: one evaluation, at the end)")
-    cfg = new_config(**one)
+    cfg = new_config(RunRequest(**one))
     return dataclasses.replace(cfg, eval_every=cfg.steps) if one["eval_every"] is None else cfg
 
 
@@ -120,16 +110,16 @@ def run_task(options: dict, out: Path, **changes) -> dict:
     return {"config": study_run_config(options, out, **changes), "steps": options.get("steps")}
 
 
-def backend_of(study: Study) -> Backend:
+def backend_of(run: RunOptions) -> Backend:
     """The study's :class:`~impc_gym.utils.parallel.Backend`, Ray imported when it is asked for."""
-    backend = Backend(study.backend, study.workers, study.address)
+    backend = run.parallel()
     if backend.name == "ray":
         import_ray()
     return backend
 
 
 @contextlib.contextmanager
-def study_folder(agent: str | None, kind: str, study: Study) -> Iterator[tuple[Path, list[str]]]:
+def study_folder(agent: str | None, kind: str, study: Study, run: RunOptions) -> Iterator[tuple[Path, list[str]]]:
     """The study's folder (absolute: the runs' folders inside it stay right when "--out ." is moved
     aside) and what it holds, held for the whole study (:func:`impc_gym.utils.files.output_lock`); a
     folder holding anything is refused unless the study resumes or overwrites."""
@@ -139,29 +129,31 @@ def study_folder(agent: str | None, kind: str, study: Study) -> Iterator[tuple[P
         raise ValueError("--out names the study's folder, -f/--log-folder the folder of the default one: choose one")
     with output_lock(Path(study.out or Path(study.log_folder or DEFAULT_LOG_FOLDER) / f"{agent}-{kind}")) as out:
         held = held_files(out)
-        check_output(out, held, study.resume, study.overwrite, "a study")
+        check_output(out, held, run.resume, run.overwrite, "a study")
         yield out, held
 
 
 # ---------------------------------------------------------------------------------------------- seeds
-def seed_study(options: dict, seeds: list[int], study: Study) -> dict:
+def seed_study(options: dict, seeds: list[int], study: Study, run: RunOptions = RunOptions()) -> dict:
     """One run per seed and the summary across seeds (module docstring).
 
     Args:
-        options: the keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` every
+        options: the fields of :class:`~impc_gym.experiments.common.run_config.RunRequest` every
             run shares (``seed``, ``out`` and ``log_folder`` are the study's).
         seeds: the runs' seeds, distinct, at most :data:`MAX_RUNS`.
-        study: the study's folder and backend.
+        study: the study's folder.
+        run: where the runs fly (``workers`` at a time), the bar of runs, ``resume`` / ``overwrite`` of
+            the study's folder.
     """
-    with study_folder(options["agent"], "seeds", study) as (out, held):
+    with study_folder(options["agent"], "seeds", study, run) as (out, held):
         seeds = list(seeds)
         if len(set(seeds)) != len(seeds) or min(seeds) < 0 or len(seeds) > MAX_RUNS:
             raise ValueError(f"--seeds must be at most {MAX_RUNS} distinct integers >= 0, got {len(seeds)}: "
                              f"{seeds[:10]}{' ...' if len(seeds) > 10 else ''}")
-        backend = backend_of(study)
+        backend = backend_of(run)
         tasks = [run_task(options, out / f"seed-{s}", seed=s) for s in seeds]
-        prepare_output(out, held, study.overwrite, "a study")
-        bar = progress_bar(len(tasks), f"{options['agent']} seeds", "run", study.show_progress)
+        prepare_output(out, held, run.overwrite, "a study")
+        bar = progress_bar(len(tasks), f"{options['agent']} seeds", "run", run.progress)
         try:
             results = map_tasks(run_one, tasks, backend, on_result=lambda i, r: bar.update(1),
                                 on_failure=lambda i, e: {"error": f"{type(e).__name__}: {e}"})
@@ -220,28 +212,29 @@ def search_space(agent: str, path: str | Path = SEARCH_SPACES) -> dict:
     return space
 
 
-def search(options: dict, trials: int, study: Study) -> dict:
+def search(options: dict, trials: int, study: Study, run: RunOptions = RunOptions()) -> dict:
     """The Optuna study of ``trials`` runs (module docstring); returns the best trial's record.
 
     Args:
-        options: the keyword arguments of :func:`~impc_gym.experiments.common.run_config.new_config` every
+        options: the fields of :class:`~impc_gym.experiments.common.run_config.RunRequest` every
             trial shares (its hyperparameter file and ``out`` are the trial's, ``log_folder`` the study's).
         trials: the number of trials, at most :data:`MAX_RUNS`.
-        study: the study's folder and backend.
+        study: the study's folder.
+        run: where the trials fly (``workers`` at a time), ``resume`` / ``overwrite`` of the study's folder.
     """
-    with study_folder(options["agent"], "tune", study) as (out, held):
+    with study_folder(options["agent"], "tune", study, run) as (out, held):
         optuna = import_optuna()
         if not 1 <= trials <= MAX_RUNS:
             raise ValueError(f"--tune must be an integer in [1, {MAX_RUNS}], got {trials}")
         space = search_space(options["agent"])
-        backend = backend_of(study)
+        backend = backend_of(run)
         env_id = check_env_id(options["env"] or DEFAULT_ENV, "--env")
         section = load_hyperparams(options["config"], options["agent"], env_id)
         seed = 0 if options["seed"] is None else options["seed"]
-        if study.resume and not (out / "study.db").is_file():
+        if run.resume and not (out / "study.db").is_file():
             raise ValueError(f"--resume: {out / 'study.db'} does not exist (no study in {out})")
         study_run_config(options, out / "trial-check", seed=seed)  # the command line's errors before the study starts
-        prepare_output(out, held, study.overwrite, "a study")
+        prepare_output(out, held, run.overwrite, "a study")
         optuna_study = optuna.create_study(study_name=STUDY_NAME, storage=f"sqlite:///{out / 'study.db'}",
                                            direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed),
                                            load_if_exists=True)
@@ -249,7 +242,7 @@ def search(options: dict, trials: int, study: Study) -> dict:
             optuna_study.tell(trial.number, state=optuna.trial.TrialState.FAIL)  # left running by a killed session
         finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
         while (done := len(optuna_study.get_trials(deepcopy=False, states=finished))) < trials:
-            asked = [optuna_study.ask() for _ in range(min(study.workers, trials - done))]
+            asked = [optuna_study.ask() for _ in range(min(run.workers, trials - done))]
             tasks = _trial_tasks(asked, options, space, out, env_id, section, seed)
             results = map_tasks(run_one, tasks, backend, on_failure=lambda i, e: {"error": f"{type(e).__name__}: {e}"})
             _tell_results(optuna, optuna_study, asked, results)

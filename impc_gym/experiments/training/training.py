@@ -48,6 +48,7 @@ from impc_gym.core import seeding
 from impc_gym.core.scenarios import paper_scenario
 from impc_gym.envs.base import resolve_sampler
 from impc_gym.envs.flight_time import N_CONTEXT
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.run_config import CONFIG_FILE, RunConfig, resumed_config
 from impc_gym.experiments.common.run_dir import (
     EVAL_COLUMNS,
@@ -68,20 +69,24 @@ from impc_gym.utils.files import RowAppender, atomic_write_text, truncate_to
 from impc_gym.utils.progress import progress_bar
 
 
-def train(cfg: RunConfig, overwrite: bool = False, show_progress: bool = True) -> dict:
+def train(cfg: RunConfig, run: RunOptions = RunOptions()) -> dict:
     """A new run of ``cfg`` (module docstring); returns its summary, also printed as one JSON line.
 
     Args:
         cfg: the run's checked configuration (:func:`impc_gym.experiments.common.run_config.new_config`).
-        overwrite: start afresh in a ``cfg.out`` that holds a run, after moving that run aside.
-        show_progress: draw a progress bar.
+        run: ``overwrite`` starts afresh in a ``cfg.out`` that holds a run, after moving that run aside;
+            ``progress`` draws a bar; a run learns in one process (``ValueError`` for other workers, or
+            ``resume``: continue a run with :func:`resume`).
     """
+    run.single_process("a single training run (PPO / SAC take --n-envs; --seeds and --tune spread runs over workers)")
+    if run.resume:
+        raise ValueError("--resume continues the run in --out: training.resume, not training.train")
     with files.output_lock(cfg.out):
-        return _run(cfg, False, overwrite, show_progress)
+        return _run(cfg, False, run.overwrite, run.progress)
 
 
 def resume(out: str | os.PathLike, agent: str | None = None, steps: int | None = None,
-           show_progress: bool = True) -> dict:
+           run: RunOptions = RunOptions(resume=True)) -> dict:
     """Continue the run in the folder ``out`` from its checkpoint; returns its summary.
 
     The folder is held from before its state is first read to the end, so a second command on it is
@@ -91,10 +96,14 @@ def resume(out: str | os.PathLike, agent: str | None = None, steps: int | None =
         out: the run folder.
         agent: when given, the agent the run must train.
         steps: when given, the run's new total of steps (it may only rise).
-        show_progress: draw a progress bar.
+        run: ``progress`` draws a bar; a run learns in one process, and a resumed one is not
+            overwritten (``ValueError`` for other workers, or ``overwrite``).
     """
+    run.single_process("a single training run (PPO / SAC take --n-envs; --seeds and --tune spread runs over workers)")
+    if run.overwrite:
+        raise ValueError("--resume continues the run in --out, --overwrite moves it aside: choose one")
     with files.output_lock(out):
-        return _run(resumed_config(out, agent, steps), True, False, show_progress)
+        return _run(resumed_config(out, agent, steps), True, False, run.progress)
 
 
 def _run(cfg: RunConfig, resume: bool, overwrite: bool, show_progress: bool) -> dict:

@@ -74,6 +74,7 @@ from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, ma
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import Scenario, paper_scenario
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.optuna_space import check_distribution, import_optuna, suggest
 from impc_gym.experiments.common.scenario_sets import random_scenarios, scenario_file
 from impc_gym.experiments.evaluation.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
@@ -365,19 +366,14 @@ class TuneConfig:
     scenarios: str = DEFAULT_SCENARIOS
     validation: int = DEFAULT_VALIDATION
     seed: int = 0
-    workers: int = 1
-    backend: str = "process"
-    address: str | None = None
-    resume: bool = False
-    overwrite: bool = False
     spaces: Path = SPACES_FILE
-    progress: bool = True
     store: bool = True
+    run: RunOptions = RunOptions()
 
     def __post_init__(self) -> None:
         if not 1 <= self.trials <= MAX_TRIALS:
             raise ValueError(f"--trials must be an integer in [1, {MAX_TRIALS}], got {self.trials}")
-        if self.resume and self.overwrite:
+        if self.run.resume and self.run.overwrite:
             raise ValueError("--resume continues the study in --out, --overwrite moves it aside: choose one")
         if not 0 <= self.validation <= MAX_SCENARIOS:
             raise ValueError(f"--validation must be an integer in [0, {MAX_SCENARIOS}], got {self.validation}")
@@ -391,8 +387,8 @@ def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a study folder")
     held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    check_output(out, held, config.resume, config.overwrite, "a study")
-    if config.resume:
+    check_output(out, held, config.run.resume, config.run.overwrite, "a study")
+    if config.run.resume:
         if not (out / "study.json").is_file():
             raise ValueError(f"--resume: {out / 'study.json'} does not exist (no study in {out})")
         before = read_json(out / "study.json", "study file")
@@ -404,7 +400,7 @@ def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
                              f"{f' ({shown})' if shown else ''}; continue it with the same options, or start another "
                              "--out")
         return check_writable_dir(out)
-    folder = prepare_output(out, held, config.overwrite, "a study")
+    folder = prepare_output(out, held, config.run.overwrite, "a study")
     atomic_write_text(folder / "study.json", strict_json(asked, indent=1))
     return folder
 
@@ -413,7 +409,7 @@ def tune(config: TuneConfig) -> dict:
     """Run (or continue) the study of ``config`` (module docstring); returns its summary."""
     optuna = import_optuna()
     space = load_spaces(config.spaces, only=config.controller)[config.controller]
-    backend = Backend(config.backend, config.workers, config.address)
+    backend = config.run.parallel()
     if backend.name == "ray":
         import_ray()
     scenarios = tuning_scenarios(config.scenarios, config.seed)
@@ -453,7 +449,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
             for key, value in attrs.items():
                 trial.set_user_attr(key, value)
             study.tell(trial, attrs["objective"])
-            if config.progress:
+            if config.run.progress:
                 print(f"trial {trial.number} ({done + 1}/{config.trials}): objective {attrs['objective']:.3f} s, "
                       f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
                       f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
@@ -466,7 +462,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
         summary["flights_flown"] = sum(1 for _ in flights)
     atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
     atomic_write_text(out / "preset.yml", preset_entry(summary))
-    if config.progress:
+    if config.run.progress:
         print(strict_json({k: summary[k] for k in ("controller", "preset", "flights", "chosen")}, indent=1))
     return summary
 
@@ -557,7 +553,7 @@ def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneC
     def record(index: int, row: dict) -> None:
         journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))
 
-    backend = Backend(config.backend, config.workers, config.address)
+    backend = config.run.parallel()
     rows = fly_tasks(tasks, backend, store, record)
     outcome = {"n": len(rows), "reached": sum(r["flight_time"] is not None for r in rows),
                "crashed": sum(r["crashed"] for r in rows), "errors": sum(r["error"] is not None for r in rows)}
