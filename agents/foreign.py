@@ -1,4 +1,4 @@
-"""Policies trained outside this package, flown by ``evaluate.py --policy`` beside ``train.py``'s runs.
+"""Policies trained outside this package, flown by ``evaluate.py policies --policy`` beside ``train.py``'s runs.
 
 A ``--policy`` may name, besides a ``train.py`` run (:func:`agents.load_agent`):
 

@@ -10,8 +10,8 @@ resume reads what the killed command stored, cut last line included.
 
     python benchmarks/bench_kill_resume.py                      # 20 trials, linucb on random scenarios
     python benchmarks/bench_kill_resume.py --trials 5 --agent ppo --steps 64 --checkpoint-every 16 --json
-    python benchmarks/bench_kill_resume.py --mode evaluate      # 20 trials of evaluate.py --scenarios random:4
-    python benchmarks/bench_kill_resume.py --mode landscape     # 20 trials of evaluate.py --landscape
+    python benchmarks/bench_kill_resume.py --mode evaluate      # 20 trials of evaluate.py policies --scenarios random:4
+    python benchmarks/bench_kill_resume.py --mode landscape     # 20 trials of evaluate.py landscape
 
 Each trial starts the command in a fresh directory, waits until its log (``progress.csv``, or the
 evaluation's ``tasks.jsonl``) holds a random number of rows (uniform over the run), sleeps a random
@@ -40,7 +40,7 @@ RESULT_FILES = ("progress.csv",)
 MODES = ("train", "evaluate", "landscape")
 EVALUATE_ARGS = ("--tuning", "2", "--no-bound", "--no-plots", "--t-o-grid", "1", "2", "4", "--oracle-step", "2.5",
                  "--no-progress")
-LANDSCAPE_ARGS = ("--landscape", "--t-o-step", "2.5", "--no-plots", "--no-progress")
+LANDSCAPE_ARGS = ("--t-o-step", "2.5", "--no-plots", "--no-progress")
 VOLATILE = ("wall_time_s", "reused_scenarios", "flight_store")
 """Fields of the results that say how the command ran, not what it computed."""
 
@@ -73,7 +73,8 @@ def journalled(out: Path) -> int:
 def evaluate_argv(mode: str, scenarios: int, seed: int, out: Path) -> list[str]:
     """``evaluate.py`` of ``mode`` (``"evaluate"`` or ``"landscape"``) on ``random:<scenarios>``."""
     extra = EVALUATE_ARGS if mode == "evaluate" else LANDSCAPE_ARGS
-    return [sys.executable, str(ROOT / "evaluate.py"), "--scenarios", f"random:{scenarios}", "--seed", str(seed),
+    command = "policies" if mode == "evaluate" else "landscape"
+    return [sys.executable, str(ROOT / "evaluate.py"), command, "--scenarios", f"random:{scenarios}", "--seed", str(seed),
             "--out", str(out), *extra]
 
 

@@ -1,4 +1,4 @@
-"""What the flight store saves: a second ``evaluate.py --policy`` with another policy against the first.
+"""What the flight store saves: a second ``evaluate.py policies --policy`` with another policy against the first.
 
 Usage::
 
@@ -53,7 +53,7 @@ def second(observation):
 
 def evaluate(policy: str, out: Path, options: list[str], env: dict, *extra: str) -> tuple[float, dict]:
     """Run one ``evaluate.py`` (its output discarded); its wall time (s) and ``results.json``."""
-    command = [sys.executable, str(ROOT / "evaluate.py"), "--policy", policy, *options, "--out", str(out), *extra]
+    command = [sys.executable, str(ROOT / "evaluate.py"), "policies", "--policy", policy, *options, "--out", str(out), *extra]
     start = time.perf_counter()
     subprocess.run(command, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - start
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
     same = {key: value == without_bound(bare)[key] for key, value in without_bound(second).items()}
     bounds = [(a, b) for a, b in zip(second["rows"], bare["rows"]) if a["method"] == "bound" and a != b]
     figures = {
-        "command": f"python evaluate.py --policy P {' '.join(options)} --out DIR",
+        "command": f"python evaluate.py policies --policy P {' '.join(options)} --out DIR",
         "first_s": round(first_wall, 2), "second_s": round(second_wall, 2), "no_store_s": round(bare_wall, 2),
         "ratio": round(second_wall / first_wall, 4),
         "evaluation_wall_time_s": {"first": first["wall_time_s"], "second": second["wall_time_s"],

@@ -1,10 +1,10 @@
-"""A checkpoint of CleanRL's own ppo_continuous_action.py evaluated by evaluate.py --policy against the baselines.
+"""A checkpoint of CleanRL's own ppo_continuous_action.py evaluated by evaluate.py policies --policy against the baselines.
 
     python examples/cleanrl_policy.py                              # writes runs/cleanrl/FlightTime-v0.cleanrl_model
-    python evaluate.py --policy examples/cleanrl_policy.py:CleanRLPolicy --scenarios random:20 --out /tmp/c
-    python evaluate.py --policy "examples/cleanrl_policy.py:CleanRLPolicy?checkpoint=runs/RUN/ppo_continuous_action.cleanrl_model"
+    python evaluate.py policies --policy examples/cleanrl_policy.py:CleanRLPolicy --scenarios random:20 --out /tmp/c
+    python evaluate.py policies --policy "examples/cleanrl_policy.py:CleanRLPolicy?checkpoint=runs/RUN/ppo_continuous_action.cleanrl_model"
     python examples/cleanrl_policy.py --env impc_gym/FlightTimeAdaptive-v0   # the re-choosing env
-    python evaluate.py --policy examples/cleanrl_policy.py:CleanRLAdaptivePolicy --scenarios random:20 --out /tmp/a
+    python evaluate.py policies --policy examples/cleanrl_policy.py:CleanRLAdaptivePolicy --scenarios random:20 --out /tmp/a
 
 ``Agent`` mirrors the network of CleanRL's ``ppo_continuous_action.py`` (``critic`` and ``actor_mean``
 MLPs of 64 tanh units, orthogonal ``layer_init``, a state-independent ``actor_logstd``), so the

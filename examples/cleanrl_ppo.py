@@ -1,9 +1,9 @@
 """PPO in CleanRL's single-file layout (ppo_continuous_action.py) on the package's native vector env.
 
     python examples/cleanrl_ppo.py --total-timesteps 4096                 # writes runs/<run name>/actor.pt
-    python evaluate.py --policy "examples/cleanrl_ppo.py:CleanRLActor?path=runs/<run name>/actor.pt" --quick
+    python evaluate.py policies --policy "examples/cleanrl_ppo.py:CleanRLActor?path=runs/<run name>/actor.pt" --quick
     python examples/cleanrl_ppo.py --env-id impc_gym/FlightTimeAdaptiveNormalized-v0 --num-steps 128
-    python evaluate.py --policy "examples/cleanrl_ppo.py:CleanRLAdaptiveActor?path=runs/<run name>/actor.pt" --quick
+    python evaluate.py policies --policy "examples/cleanrl_ppo.py:CleanRLAdaptiveActor?path=runs/<run name>/actor.pt" --quick
 
 What differs from CleanRL's script, and why:
 
@@ -21,7 +21,7 @@ Every finished episode (every flight, on ``FlightTime``) is printed and, with ``
 logged as ``charts/episodic_return``. The checkpoint is a torch file of tensors, numbers and strings
 (read with ``torch.load(weights_only=True)``): ``actor_mean`` (the state dict), ``obs_mean``,
 ``obs_var``, ``obs_epsilon``, ``obs_clip``, ``normalize_observation`` and ``env_id``. ``CleanRLActor``
-below is what ``evaluate.py --policy FILE.py:NAME?path=...`` makes of it; a checkpoint whose run
+below is what ``evaluate.py policies --policy FILE.py:NAME?path=...`` makes of it; a checkpoint whose run
 normalised observations but that holds no statistics is refused.
 """
 
@@ -160,7 +160,7 @@ def save_actor(path: Path, agent: Agent, rms: RunningMeanStd, args: Args) -> Non
 
 class CleanRLActor:
     """The deterministic action (``actor_mean``) of a checkpoint of this script, on the observation
-    normalised with the checkpoint's statistics: ``evaluate.py --policy
+    normalised with the checkpoint's statistics: ``evaluate.py policies --policy
     "examples/cleanrl_ppo.py:CleanRLActor?path=FILE"``.
 
     Args:
@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> Path:
             writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
 
     save_actor(save_path, agent, obs_rms, args)
-    print(f"wrote {save_path}; score it with: python evaluate.py --policy "
+    print(f"wrote {save_path}; score it with: python evaluate.py policies --policy "
           f"\"examples/cleanrl_ppo.py:{'CleanRLAdaptiveActor' if 'Adaptive' in args.env_id else 'CleanRLActor'}"
           f"?path={save_path}\" --quick")
     envs.close()

@@ -30,7 +30,7 @@ def overview() -> str:
         "  impc-train --agent ucb --steps 300 --out runs/ucb       train an agent (impc-train --help)",
         "  impc-train --algo ppo --random-scenarios -n 3072 --eval-every 512 --tensorboard",
         "  impc-evaluate --quick --out results/quick                the paper's experiment, a 3-s smoke run",
-        "  impc-evaluate --policy runs/ucb --scenarios random:50    learned t_o vs fixed t_o, MPC, LQR, oracle",
+        "  impc-evaluate policies --policy runs/ucb --scenarios random:50    learned t_o vs fixed t_o, MPC, LQR, oracle",
         "  impc-plot runs/ucb [runs/...] --out curves.png           learning curves from progress.csv / eval.csv",
         "  impc-tune --controller lqr --out runs/tune-lqr           tune a baseline by the one protocol (impc-tune --help)",
         "",
@@ -44,7 +44,7 @@ def overview() -> str:
         "  python -m impc_gym.zoo record_video --algo ppo --env impc_gym/FlightTime-v0 -f logs -n 5 -o videos",
         "",
         "CleanRL: python examples/cleanrl_ppo.py (a checkout), then",
-        "  impc-evaluate --policy \"examples/cleanrl_ppo.py:CleanRLActor?path=runs/<run>/actor.pt\" --quick",
+        "  impc-evaluate policies --policy \"examples/cleanrl_ppo.py:CleanRLActor?path=runs/<run>/actor.pt\" --quick",
     ]
     return "\n".join(lines)
 

@@ -1,5 +1,5 @@
 """The agent study: agents that choose ``t_o`` trained per (controller, reward) on random scenarios,
-then scored by ``evaluate.py --policy`` on 200 held-out scenarios.
+then scored by ``evaluate.py policies --policy`` on 200 held-out scenarios.
 
     python studies/agent_study.py                                    # damped x {flight_time, settling_time}
     python studies/agent_study.py --controller damped --reward iae   # one setting
@@ -16,7 +16,7 @@ For each setting, five agents, each with the package's default hyperparameters
 * ``ppo``: PPO choosing ``t_o`` once per flight, 3072 flights (two envs);
 * ``ppo_adaptive``: PPO re-choosing ``t_o`` every 0.25 s on ``FlightTimeAdaptive-v0``, 40,000 decisions.
 
-Then ``evaluate.py --policy`` (all five) on ``random:200`` of ``--seed 2026``'s test stream, against
+Then ``evaluate.py policies --policy`` (all five) on ``random:200`` of ``--seed 2026``'s test stream, against
 LQR, MPC, the NMPC, the fixed grid, the best fixed ``t_o`` of a 200-scenario tuning set, the oracle
 (0.25-s grid; ``--oracle-step 0.5`` for the NMPC, whose flights cost about five times the cascade's, the grid
 its landscape was measured on) and the full-information fits, into
@@ -24,7 +24,7 @@ its landscape was measured on) and the full-information fits, into
 settings were fixed before any run: the step counts of the earlier runs in the README, the
 evaluation of the landscape study. A finished run (its model file present) or evaluation (its
 ``results.json``) is kept and not flown again; one stopped part-way is continued (``train.py
---resume`` from its last checkpoint, ``evaluate.py --resume`` reusing its flown scenarios), so a
+--resume`` from its last checkpoint, ``evaluate.py policies --resume`` reusing its flown scenarios), so a
 study longer than a session runs in pieces; nothing is overwritten.
 """
 
@@ -123,7 +123,7 @@ def study(controller: str, reward: str, sampler: str, agents: list[str], runs: P
         return
     policies = [arg for agent in agents for arg in ("--policy", str(folder / agent))]
     resume = ["--resume"] if evaluation.exists() else []  # stopped part-way: its flown scenarios are reused
-    run([sys.executable, "evaluate.py", *policies, "--scenarios", "random:200", "--seed", "2026", "--tuning", "200",
+    run([sys.executable, "evaluate.py", "policies", *policies, "--scenarios", "random:200", "--seed", "2026", "--tuning", "200",
          "--oracle-step", f"{oracle_step:g}", "--no-bound", "--workers", str(workers), "--no-progress", *resume,
          "--out", str(evaluation)])
 

@@ -3,12 +3,12 @@
     python studies/pursuit_smoke.py                  # 20 pursuit scenarios, seed 2026, mpc and nmpc
     python studies/pursuit_smoke.py --n 50 --controllers lqr mpc
 
-The scenarios are those of ``evaluate.py --scenarios random:N --seed S --sampler pursuit`` (the test
+The scenarios are those of ``evaluate.py policies --scenarios random:N --seed S --sampler pursuit`` (the test
 stream of the seed). Each is flown twice per controller: as drawn (``target_knowledge: measured``) and
 with its knowledge fields removed (the trajectory known, as every other scenario). The table gives the
 reach rate and the mean first crossing of each, and the paired difference on the scenarios both reach:
 what not knowing the target's future costs that controller. A smoke measurement; the study is
-``evaluate.py --knowledge-cost`` (``docs/pursuit.md``).
+``evaluate.py knowledge-cost`` (``docs/pursuit.md``).
 """
 
 from __future__ import annotations

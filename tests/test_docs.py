@@ -12,12 +12,15 @@ import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import pytest
 
-from impc_gym.cli import report
 from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.evaluation.baselines import PROTOCOLS, ROLES
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))  # the maintainer tools, not in the package
+import report  # noqa: E402
 
 README_LINES, README_WIDTH, PAGE_LINES = 150, 100, 250
 PAGES = sorted(report.DOCS.rglob("*.md"))
@@ -34,7 +37,7 @@ OUT_OF_TIME = "Maximum_WallTime_Exceeded"
 
 def test_every_rendered_page_and_block_is_the_rendering_of_the_committed_data():
     for page, text in report.rendered().items():
-        assert page.read_text(encoding="utf-8") == text, f"{page} is stale: python -m impc_gym.cli.report render"
+        assert page.read_text(encoding="utf-8") == text, f"{page} is stale: python tools/report.py render"
 
 
 def test_every_results_file_and_every_table_rendered_from_it_names_its_command():
@@ -66,6 +69,7 @@ def test_a_page_without_its_markers_is_an_error_naming_it():
 def test_the_cli_reference_does_not_depend_on_the_terminal(monkeypatch):
     monkeypatch.setenv("COLUMNS", "40")
     assert report.cli_page() == (report.DOCS / "cli.md").read_text(encoding="utf-8")
+    assert report.cli_evaluate_page() == (report.DOCS / "cli-evaluate.md").read_text(encoding="utf-8")
 
 
 def test_the_readme_is_a_front_page_and_every_docs_page_stays_short():

@@ -1,4 +1,4 @@
-"""evaluate.py --policy: a tiny trained bandit on three short scenarios, outputs and invariants."""
+"""evaluate.py policies --policy: a tiny trained bandit on three short scenarios, outputs and invariants."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""evaluate.py --policy with policies trained elsewhere: rl-zoo3 folders, SB3 zips, CleanRL and callables."""
+"""evaluate.py policies --policy with policies trained elsewhere: rl-zoo3 folders, SB3 zips, CleanRL and callables."""
 
 from __future__ import annotations
 
@@ -294,7 +294,7 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_rl_zoo3_then_evaluate_gives_the_table(tmp_path):
-    """The README's two commands: rl-zoo3 trains, evaluate.py --policy reads its log folder."""
+    """The README's two commands: rl-zoo3 trains, evaluate.py policies --policy reads its log folder."""
     pytest.importorskip("rl_zoo3")
     subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", FLIGHT, "--gym-packages",
                     "impc_gym", "-n", "64", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"), "-f",
@@ -412,7 +412,7 @@ def test_a_normalised_id_names_the_action_map(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_full_table(tmp_path):
     """examples/cleanrl_ppo.py as shipped: a few hundred steps on the native vector env, one logged
-    episode per flight, then ``evaluate.py --policy FILE.py:CleanRLActor?path=...`` into the table."""
+    episode per flight, then ``evaluate.py policies --policy FILE.py:CleanRLActor?path=...`` into the table."""
     checkpoint = tmp_path / "actor.pt"
     done = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), "--total-timesteps", "256",
                            "--num-envs", "8", "--num-steps", "16", "--update-epochs", "2", "--save-path",

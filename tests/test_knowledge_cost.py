@@ -1,4 +1,4 @@
-"""evaluate.py --knowledge-cost: each scenario flown as drawn and as its trajectory twin, paired per
+"""evaluate.py knowledge-cost: each scenario flown as drawn and as its trajectory twin, paired per
 baseline; a prediction that is exact costs nothing, the pair sets partition the scenarios, and a
 resumed run equals an uninterrupted one."""
 

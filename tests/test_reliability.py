@@ -226,7 +226,7 @@ def test_a_crafted_model_never_runs_code_from_evaluate_or_resume(ppo_run, tmp_pa
     scen = tmp_path / "scenarios.json"
     scen.write_text(json.dumps(SCENARIOS[:1]))
     for i, crafted in enumerate(crafted_files(ppo_run, tmp_path, marker)):
-        # evaluate.py --policy DIR
+        # evaluate.py policies --policy DIR
         policy = tmp_path / f"policy-{i}"
         policy.mkdir()
         shutil.copy(crafted, policy / "model.zip")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 from impc_gym.cli.arguments import bounded, folder_argument
 from impc_gym.cli.exits import run_command, typed_command
@@ -49,7 +50,6 @@ from impc_gym.experiments.studies.landscape_flights import ACTIONS, DEFAULT_T_O_
 from impc_gym.utils.files import check_writable_dir, output_lock
 from impc_gym.utils.parallel import MAX_WORKERS
 
-PROG = "evaluate.py"
 PAPER_QUICK = PaperSetup(duration=3.0, t_os=(1.0, 2.4), bound_intervals=20, sweep_t_os=(1.0, 5.0))
 """``paper --quick``: a 3-s smoke run."""
 POLICY_QUICK = {"scenarios": "random:10", "tuning": 10, "oracle_step": 0.5, "no_bound": True}
@@ -57,12 +57,44 @@ POLICY_QUICK = {"scenarios": "random:10", "tuning": 10, "oracle_step": 0.5, "no_
 option is left at its default)."""
 POLICY_FULL = "random:200"
 """The scenario set of the full protocol ``policies --quick`` prints the command of."""
+EXAMPLES = {
+    "paper": """examples:
+  python evaluate.py                      # the paper's experiment, 10-s flights, t_o in {1, 2, 2.4, 5, 10}
+  python evaluate.py --quick --out /tmp/r # a 3-s smoke run (t_o in {1, 2.4}, 20 bound intervals)
+  python evaluate.py paper --duration 8 --t-o 1 2 3""",
+    "policies": """examples:
+  python evaluate.py policies --policy runs/linucb --policy runs/ppo --scenarios random:200 --seed 7 --workers 2
+  python evaluate.py policies --scenarios paper --out /tmp/p     # baselines, oracle and bound only
+  python evaluate.py policies --policy runs/ucb-0 --scenarios my.json  # a JSON list of scenario dicts
+  python evaluate.py policies --policy logs/ppo/impc_gym-FlightTime-v0_1 --policy ppo.zip  # rl-zoo3, SB3
+  python evaluate.py policies --policy examples/cleanrl_policy.py:CleanRLPolicy  # your code
+  python evaluate.py policies --policy runs/linucb --quick --workers 2  # a quick look, then the full command
+  python evaluate.py policies --scenarios random:10000 --backend ray --address HEAD:6379  # a Ray cluster""",
+    "landscape": """examples:
+  python evaluate.py landscape --scenarios random:80 --seed 2026 --workers 2 --out results/landscape
+  python evaluate.py landscape --env-config paper_literal --sampler wide --scenarios random:60 --out /tmp/l
+  python evaluate.py landscape --action schedule --scenarios random:40 --out /tmp/s
+  python evaluate.py landscape --sampler pursuit --switch-at 1.0 --scenarios random:60 --out /tmp/w""",
+    "knowledge-cost": """example:
+  python evaluate.py knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 --workers 2""",
+}
+"""Each command's examples, the end of its ``--help``."""
 OLD_SPELLINGS = {"--landscape": "landscape", "--knowledge-cost": "knowledge-cost", "--policy": "policies",
                  "--scenarios": "policies"}
 """Options that chose a mode before the commands existed, and the command each now is."""
 
 
 # ---------------------------------------------------------------------------------------------- parsers
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults in the options' help, the examples kept as written."""
+
+
+def add_command(commands, name: str, help: str, description: str, parents=()) -> argparse.ArgumentParser:
+    """The sub-parser of command ``name``, its examples at the end of its ``--help``."""
+    return commands.add_parser(name, parents=list(parents), help=help, description=description,
+                               epilog=EXAMPLES[name], formatter_class=HelpFormatter)
+
+
 def scenario_options(default_scenarios: str) -> argparse.ArgumentParser:
     """The options that choose the scenarios and the env config (a parent parser)."""
     parent = argparse.ArgumentParser(add_help=False)
@@ -117,9 +149,8 @@ def t_o_grid_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_paper(commands) -> None:
-    parser = commands.add_parser("paper", help="reproduce the paper (the default command)",
-                                 description="Reproduce the paper's experiment and write tables and figures.",
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = add_command(commands, "paper", "reproduce the paper (the default command)",
+                         "Reproduce the paper's experiment and write tables and figures.")
     add_out(parser, "results/paper")
     parser.add_argument("--duration", type=bounded(float, 0.0, 120.0, low_open=True), default=None,
                         help=f"flight duration, s (default {PAPER_DURATION:g}; the paper's 8-s scenario is lengthened "
@@ -136,10 +167,9 @@ def add_paper(commands) -> None:
 
 
 def add_policies(commands) -> None:
-    parser = commands.add_parser("policies", parents=[scenario_options(POLICY_FULL), run_options()],
-                                 help="learned t_o policies against the baselines, the oracle and the bound",
-                                 description="Evaluate learned t_o policies (none: the baselines alone) on a "
-                                             "scenario set.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = add_command(commands, "policies", "learned t_o policies against the baselines, the oracle and the bound",
+                         "Evaluate learned t_o policies (none: the baselines alone) on a scenario set.",
+                         [scenario_options(POLICY_FULL), run_options()])
     add_out(parser, "results/policies")
     parser.add_argument("--policy", action="append", default=[], metavar="POLICY",
                         help="a train.py run directory (model.json or model.zip in it), an rl-zoo3 log folder or a "
@@ -163,10 +193,9 @@ def add_policies(commands) -> None:
 
 
 def add_landscape(commands) -> None:
-    parser = commands.add_parser("landscape", parents=[scenario_options("random:60"), run_options()],
-                                 help="every scenario on a fine IMPC grid: the oracle and the full-information ceilings",
-                                 description="Fly every scenario on a fine IMPC grid and write curves, plots and the "
-                                             "ceiling table.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = add_command(commands, "landscape", "every scenario on a fine IMPC grid: the oracle and the ceilings",
+                         "Fly every scenario on a fine IMPC grid and write curves, plots and the ceiling table.",
+                         [scenario_options("random:60"), run_options()])
     add_out(parser, "results/landscape")
     parser.add_argument("--action", choices=ACTIONS, default="t_o",
                         help="the grid: t_o alone, or t_o x alpha x q_i (the extended action)")
@@ -180,11 +209,10 @@ def add_landscape(commands) -> None:
 
 
 def add_knowledge_cost(commands) -> None:
-    parser = commands.add_parser("knowledge-cost", parents=[scenario_options("random:200"), run_options()],
-                                 help="the cost of not knowing the target's future, per baseline",
-                                 description="Fly every baseline of both protocols on each scenario as drawn (target "
-                                             "measured) and with the trajectory known, and write the paired cost per "
-                                             "controller.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = add_command(commands, "knowledge-cost", "the cost of not knowing the target's future, per baseline",
+                         "Fly every baseline of both protocols on each scenario as drawn (target measured) and with "
+                         "the trajectory known, and write the paired cost per controller.",
+                         [scenario_options("random:200"), run_options()])
     add_out(parser, "results/knowledge-cost")
     t_o_grid_option(parser)
     parser.set_defaults(mode=run_knowledge_cost_command, command_parser=parser)
@@ -192,8 +220,8 @@ def add_knowledge_cost(commands) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line: one sub-parser per command."""
-    parser = argparse.ArgumentParser(prog=PROG, description="Evaluate controllers and learned t_o policies. With no "
-                                     "command: the paper reproduction (evaluate.py paper).")
+    parser = argparse.ArgumentParser(prog=prog(), description="Evaluate controllers and learned t_o policies. With "
+                                     "no command: the paper reproduction (evaluate.py paper).")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (add_paper, add_policies, add_landscape, add_knowledge_cost):
         add(commands)
@@ -201,6 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 COMMANDS = ("paper", "policies", "landscape", "knowledge-cost")
+
+
+def prog() -> str:
+    """The command's name as typed (``impc-evaluate``, ``evaluate.py``)."""
+    return Path(sys.argv[0]).name or "impc-evaluate"
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -291,7 +324,7 @@ def refuse_old_spelling(parser: argparse.ArgumentParser, argv: list[str]) -> Non
             command = OLD_SPELLINGS[option]
             rest = [w for w in argv if w not in ("--landscape", "--knowledge-cost")]
             new = [command, *("--action" if w == "--landscape-action" else w for w in rest)]
-            parser.exit(2, f"{PROG}: error: {option} is the command '{command}' now: {typed_command(new)}\n")
+            parser.exit(2, f"{parser.prog}: error: {option} is the command '{command}' now: {typed_command(new)}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -313,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
             for key, value in POLICY_QUICK.items():
                 if getattr(args, key) == args.command_parser.get_default(key):
                     setattr(args, key, value)
-    code = run_command(PROG, lambda: args.mode(args), lambda: after_interrupt(args))
+    code = run_command(parser.prog, lambda: args.mode(args), lambda: after_interrupt(args))
     if code:
         parser.exit(code)
     return 0

@@ -1,4 +1,4 @@
-"""The combined table of several ``evaluate.py --landscape`` runs (controller x sampler x reward)."""
+"""The combined table of several ``evaluate.py landscape`` runs (controller x sampler x reward)."""
 
 from __future__ import annotations
 
@@ -17,13 +17,13 @@ def main(argv: list[str] | None = None) -> int:
         argv: the arguments (``None``: the command line's).
     """
     parser = argparse.ArgumentParser(description=main.__doc__.split("\n\n")[0])
-    parser.add_argument("dirs", nargs="+", help="output directories of evaluate.py --landscape")
+    parser.add_argument("dirs", nargs="+", help="output directories of evaluate.py landscape")
     args = parser.parse_args(argv)
     summaries = []
     for d in args.dirs:
         path = Path(d) / "summary.json"
         if not path.is_file():
-            parser.error(f"{d}: no summary.json (not an evaluate.py --landscape output)")
+            parser.error(f"{d}: no summary.json (not an evaluate.py landscape output)")
         summaries.append(read_json(path, "landscape summary"))
     print(combined_table(summaries), end="")
     return 0

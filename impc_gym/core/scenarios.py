@@ -644,7 +644,7 @@ class ScenarioSampler:
     These ranges make flights differ in length and in how hard the controller must push early, while
     every target stays within what the quadrotor can follow (the paper's circle, 7.9 m/s^2 and
     6.3 m/s, is harder than any of them). How much ``t_o`` matters on them, and whether a scenario's
-    features predict the best one, is what ``python evaluate.py --landscape`` measures
+    features predict the best one, is what ``python evaluate.py landscape`` measures
     (``docs/landscape.md``).
 
     Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`; ``scenario_sampler: wide`` or

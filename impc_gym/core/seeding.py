@@ -9,7 +9,7 @@ stream              spawn key                       what it draws
 :data:`AGENT`       ``(AGENT,)``                    ``train.py``'s agent seed (exploration, network init)
 :data:`TRAIN`       ``(TRAIN, step)``               ``train.py``'s env seed of a (re)start at ``step``
 :data:`EVAL`        ``(EVAL,)``                     ``train.py``'s held-out scenarios of ``--eval-every``
-:data:`TEST`        ``(TEST,)``                     ``evaluate.py --scenarios random:N``
+:data:`TEST`        ``(TEST,)``                     ``evaluate.py policies --scenarios random:N``
 :data:`TUNE`        ``(TUNE,)``                     ``evaluate.py``'s tuning set (the best fixed ``t_o``) and
                                                     ``impc-tune``'s tuning scenarios
 :data:`SAMPLER`     ``(SAMPLER, trials)``           ``impc-tune``'s Optuna sampler after ``trials`` complete trials

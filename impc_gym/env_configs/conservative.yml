@@ -10,7 +10,7 @@
 # them would not). Measured (README): no agent, and no full-information fit, beats the best fixed t_o.
 #
 #   python train.py --agent linucb --env-config env_configs/conservative.yml --steps 3000
-#   python evaluate.py --policy runs/NAME --scenarios random:200 --seed 2026   # reads this from the run
+#   python evaluate.py policies --policy runs/NAME --scenarios random:200 --seed 2026   # reads this from the run
 scenario_sampler:
   tolerance: 0.05
 controller_settings:

@@ -1,6 +1,6 @@
 # SB3 PPO, in rl-zoo3's format (python -m rl_zoo3.train --algo ppo --env impc_gym/FlightTime-v0
 # --gym-packages impc_gym -conf <this file>). The env is made with normalize_action=True
-# on random scenarios (scenario_sampler: true: those evaluate.py --scenarios random:N draws; train.py reads it
+# on random scenarios (scenario_sampler: true: those evaluate.py policies --scenarios random:N draws; train.py reads it
 # as --random-scenarios).
 # n_timesteps: the budgets of the README's agent study. One-step episodes: gamma does not matter there.
 impc_gym/FlightTime-v0:

@@ -1,6 +1,6 @@
 # SB3 SAC, in rl-zoo3's format (python -m rl_zoo3.train --algo sac ... -conf <this file>).
 # The env is made with normalize_action=True
-# on random scenarios (scenario_sampler: true: those evaluate.py --scenarios random:N draws; train.py reads it
+# on random scenarios (scenario_sampler: true: those evaluate.py policies --scenarios random:N draws; train.py reads it
 # as --random-scenarios).
 impc_gym/FlightTime-v0:
   n_timesteps: 3000

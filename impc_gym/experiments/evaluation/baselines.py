@@ -63,7 +63,7 @@ PROTOCOLS: dict[str, dict[str, Baseline]] = {
               "nmpc_best_ji": Baseline("nmpc-impc", "nmpc", "tuned_impc")},
 }
 """Each protocol's baselines by role. The shared IMPCs fly the paper's ``alpha`` and ``q_i`` at the
-``t_o`` their table states (chosen on the tuning set in ``evaluate.py --scenarios``, the paper's 2.4
+``t_o`` their table states (chosen on the tuning set in ``evaluate.py policies --scenarios``, the paper's 2.4
 on the paper circle)."""
 PROTOCOL_LABELS = {"shared": "shared weights", "tuned": "each tuned"}
 COMPARISONS = (("mpc", "lqr"), ("nmpc", "mpc"), ("best_ji", "mpc"), ("nmpc_best_ji", "nmpc"))

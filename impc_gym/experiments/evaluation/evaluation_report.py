@@ -157,7 +157,7 @@ is credited only with a gain of the size the ceiling says is there, not with any
 
 
 def agent_table(evaluations: dict[str, dict]) -> str:
-    """A markdown table of agent-study evaluations (``setting -> evaluate.py --policy``'s results, or
+    """A markdown table of agent-study evaluations (``setting -> evaluate.py policies --policy``'s results, or
     their ``summary`` and ``tuning``): per method the mean reward, the reach rate, the paired
     differences to the best fixed ``t_o`` and to the MPC, the crash rate (95 % Wilson interval) and the share of the oracle's gain over the
     best fixed ``t_o`` captured (mean [95 % BCa CI] over the scenarios)."""

@@ -1,13 +1,13 @@
 """Every results table of the docs, rendered from a results file committed in ``docs/data/``, and the
 CLI reference, rendered from the commands' own ``--help``: so no figure or option is copied by hand.
 
-    python -m impc_gym.cli.report collect paper          # results/paper/results.json -> docs/data/paper.json
-    python -m impc_gym.cli.report collect bench bench_nmpc baselines   # the others (sources: --help)
-    python -m impc_gym.cli.report collect pursuit --pursuit-knowledge results/pursuit-knowledge
-    python -m impc_gym.cli.report collect pursuit_landscape     # the four pursuit landscapes (defaults)
-    python -m impc_gym.cli.report collect pursuit_agents        # the pursuit agent study's evaluation
-    python -m impc_gym.cli.report render                 # rewrite every rendered page and block
-    python -m impc_gym.cli.report check                  # exit 1 if one differs from its rendering (CI's test)
+    python tools/report.py collect paper          # results/paper/results.json -> docs/data/paper.json
+    python tools/report.py collect bench bench_nmpc baselines   # the others (sources: --help)
+    python tools/report.py collect pursuit --pursuit-knowledge results/pursuit-knowledge
+    python tools/report.py collect pursuit_landscape     # the four pursuit landscapes (defaults)
+    python tools/report.py collect pursuit_agents        # the pursuit agent study's evaluation
+    python tools/report.py render                 # rewrite every rendered page and block
+    python tools/report.py check                  # exit 1 if one differs from its rendering (CI's test)
 
 Each ``docs/data/<name>.json`` is one :data:`SOURCES` entry: the command that made its raw results
 (named in every table rendered from it) and how ``collect`` extracts what the pages show. A page is
@@ -30,6 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from impc_gym.cli.compare import without_times
+from impc_gym.cli.evaluate import COMMANDS as EVALUATE_COMMANDS
 from impc_gym.cli.evaluate import main as evaluate_command
 from impc_gym.cli.train import cli as train_command
 from impc_gym.cli.tune import cli as tune_command
@@ -50,7 +51,7 @@ from impc_gym.experiments.studies.knowledge_cost import knowledge_cost_table
 from impc_gym.experiments.studies.landscape_report import combined_table, controller_label, feature_set
 from impc_gym.utils.files import atomic_write_text, read_json, strict_json
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 DATA_DIR = DOCS / "data"
 README = ROOT / "README.md"
@@ -59,11 +60,15 @@ PAPER_FLIGHT_TIMES = {"lqr": 2.83, "mpc": 2.75, "best_ji": 2.42}
 WALL_TIME_KEYS = frozenset({"wall_time_s", "solve_time_s", "figures"})
 """Keys of ``evaluate.py``'s results that change from run to run (times of this machine, file lists):
 never committed, never compared."""
-CLI_COMMANDS = (("python train.py", "train.py", train_command),
-                ("python evaluate.py", "evaluate.py", evaluate_command),
-                ("python tune.py", "tune.py", tune_command))
-"""The commands of the CLI reference: how it is typed, its program name, and the function
-``train.py`` / ``evaluate.py`` / ``tune.py`` call with ``argv``."""
+CLI_COMMANDS = (("python train.py", "train.py", train_command, ()),
+                ("python evaluate.py", "evaluate.py", evaluate_command, ()),
+                ("python tune.py", "tune.py", tune_command, ()))
+"""The commands of the CLI reference (``docs/cli.md``): how it is typed, its program name, the function
+``train.py`` / ``evaluate.py`` / ``tune.py`` call with ``argv``, and the words before ``--help`` (a
+sub-command)."""
+EVALUATE_CLI = tuple((f"python evaluate.py {name}", "evaluate.py", evaluate_command, (name,))
+                     for name in EVALUATE_COMMANDS)
+"""The commands of ``evaluate.py`` (``docs/cli-evaluate.md``), as :data:`CLI_COMMANDS`."""
 HELP_COLUMNS = "100"
 """The terminal width the CLI reference is rendered at, so it does not depend on the terminal."""
 
@@ -129,7 +134,7 @@ def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
 
 
 def collect_pursuit(knowledge_dir: Path) -> dict:
-    """The pursuit page's data from ``evaluate.py --knowledge-cost``'s ``results.json`` in
+    """The pursuit page's data from ``evaluate.py knowledge-cost``'s ``results.json`` in
     ``knowledge_dir``: what was flown and the per-baseline summary (not the rows), under
     ``knowledge_cost`` so that the page's other studies can sit beside it."""
     path = knowledge_dir / "results.json"
@@ -137,18 +142,18 @@ def collect_pursuit(knowledge_dir: Path) -> dict:
     keep = ("scenarios_spec", "seed", "n_scenarios", "measured_scenarios", "env_kwargs", "tuning", "summary")
     missing = [key for key in keep if key not in result]
     if missing:
-        raise ValueError(f"{path}: no {', '.join(missing)}; not the results of evaluate.py --knowledge-cost")
+        raise ValueError(f"{path}: no {', '.join(missing)}; not the results of evaluate.py knowledge-cost")
     return {"knowledge_cost": {key: result[key] for key in keep}}
 
 
 def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
-    """The pursuit page's landscapes: each ``evaluate.py --landscape`` folder's ``summary.json``, without
+    """The pursuit page's landscapes: each ``evaluate.py landscape`` folder's ``summary.json``, without
     the per-scenario choices of its ceilings (the curves stay in the folder's ``landscape.json``)."""
     summaries = []
     for folder in landscape_dirs:
         summary = read_json(folder / "summary.json", "landscape summary")
         if "table" not in summary:
-            raise ValueError(f"{folder / 'summary.json'}: no table; not the summary of evaluate.py --landscape")
+            raise ValueError(f"{folder / 'summary.json'}: no table; not the summary of evaluate.py landscape")
         for row in summary["table"].values():
             for ceiling in (row or {}).get("ceilings", {}).values():
                 ceiling.pop("chosen", None)
@@ -157,7 +162,7 @@ def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
 
 
 def collect_pursuit_agents(agents_dir: Path) -> dict:
-    """The pursuit page's agent study: what ``evaluate.py --policy`` in ``agents_dir`` flew and the
+    """The pursuit page's agent study: what ``evaluate.py policies --policy`` in ``agents_dir`` flew and the
     summary rows of its table (:data:`~impc_gym.experiments.evaluation.evaluation_report.AGENT_TABLE_ROWS`), without
     the per-scenario rows."""
     path = agents_dir / "results.json"
@@ -165,7 +170,7 @@ def collect_pursuit_agents(agents_dir: Path) -> dict:
     keep = ("scenarios_spec", "seed", "n_scenarios", "env_kwargs", "controller_preset", "oracle_step", "tuning", "summary")
     missing = [key for key in keep if key not in result]
     if missing or not any(name.startswith("policy:") for name in result["summary"]):
-        raise ValueError(f"{path}: no {', '.join(missing) or 'policy row'}; not the results of evaluate.py --policy")
+        raise ValueError(f"{path}: no {', '.join(missing) or 'policy row'}; not the results of evaluate.py policies --policy")
     shown = {f"policy:{row}" for row in AGENT_TABLE_ROWS} | set(AGENT_TABLE_ROWS)
     summary = {name: stats for name, stats in result["summary"].items() if name in shown}
     return {"setting": agents_dir.name, **{key: result[key] for key in keep if key != "summary"}, "summary": summary}
@@ -186,9 +191,9 @@ class Source:
         return DATA_DIR / f"{self.name}.json"
 
 
-RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
+RANDOM_COMMAND = ("python evaluate.py policies --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
                   "--workers 2 --out results/random200")
-PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
+PURSUIT_COMMAND = ("python evaluate.py knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
                    "--workers 2 --out results/pursuit-knowledge")
 PURSUIT_LANDSCAPES = {
     "landscape_cascade": "--env-config pursuit --scenarios random:80",
@@ -196,7 +201,7 @@ PURSUIT_LANDSCAPES = {
     "landscape_nmpc": "--env-config pursuit_nmpc --scenarios random:40 --t-o-step 0.5",
     "landscape_nmpc_in_flight": "--env-config pursuit_nmpc_in_flight --switch-at 1.0 --scenarios random:40 --t-o-step 0.5",
 }
-"""The pursuit landscapes: ``collect`` option -> ``evaluate.py --landscape`` arguments (besides seed, workers, out)."""
+"""The pursuit landscapes: ``collect`` option -> ``evaluate.py landscape`` arguments (besides seed, workers, out)."""
 
 
 def _landscape_out(option: str) -> str:
@@ -204,7 +209,7 @@ def _landscape_out(option: str) -> str:
 
 
 PURSUIT_LANDSCAPE_COMMAND = " && ".join(
-    f"python evaluate.py --landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
+    f"python evaluate.py landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
     for option, arguments in PURSUIT_LANDSCAPES.items())
 PURSUIT_AGENTS_COMMAND = "python studies/agent_study.py --controller tuned --sampler pursuit --reward flight_time"
 SOURCES = {source.name: source for source in (
@@ -261,7 +266,7 @@ def wrapped(command: str, width: int = 96) -> str:
 
 def made_by(command: str, name: str) -> str:
     """What follows a table: the command whose results it shows, then how they reach the page."""
-    return "\n".join([f"Made by (then `python -m impc_gym.cli.report collect {name}` and `render`):", "", "```bash",
+    return "\n".join([f"Made by (then `python tools/report.py collect {name}` and `render`):", "", "```bash",
                       *(wrapped(part) for part in command.split(" && ")), "```"])
 
 
@@ -457,8 +462,8 @@ def baselines_page(data: dict) -> str:
     return "\n".join([
         "# Baselines under both protocols",
         "",
-        "Rendered by `python -m impc_gym.cli.report render` from `docs/data/baselines.json` (made by "
-        "`python -m impc_gym.cli.report collect baselines` from the results of "
+        "Rendered by `python tools/report.py render` from `docs/data/baselines.json` (made by "
+        "`python tools/report.py collect baselines` from the results of "
         f"`{SOURCES['baselines'].command}`); do not edit by hand.",
         "",
         "* **shared weights** (the structure ablation): the LQR flies the cascade MPC's `damped` weights, the NMPC "
@@ -586,8 +591,8 @@ def pursuit_agents_block(data: dict) -> str:
 # ------------------------------------------------------------------ the CLI reference
 
 
-def help_text(program: str, command: Callable[[list[str]], object]) -> str:
-    """The ``--help`` of ``command(argv)``, run as ``program`` at
+def help_text(program: str, command: Callable[[list[str]], object], words: tuple[str, ...] = ()) -> str:
+    """The ``--help`` of ``command([*words, "--help"])``, run as ``program`` at
     :data:`HELP_COLUMNS` columns (argparse reads the width from ``COLUMNS``, the default program
     name from ``sys.argv[0]``)."""
     out = io.StringIO()
@@ -595,7 +600,7 @@ def help_text(program: str, command: Callable[[list[str]], object]) -> str:
     os.environ["COLUMNS"], sys.argv[0] = HELP_COLUMNS, program
     try:
         with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
-            command(["--help"])
+            command([*words, "--help"])
     finally:
         sys.argv[0] = saved_argv0
         if saved_columns is None:
@@ -605,17 +610,26 @@ def help_text(program: str, command: Callable[[list[str]], object]) -> str:
     return out.getvalue().rstrip() + "\n"
 
 
-def cli_page() -> str:
-    """``docs/cli.md``: every command's ``--help``."""
-    parts = ["# Command-line reference", "",
-             "Generated by `python -m impc_gym.cli.report render` from each command's `--help` (at "
-             f"{HELP_COLUMNS} columns); do not edit by hand. Installed, the commands are `impc-train`, "
-             "`impc-evaluate` and `impc-tune`; [training](training.md), [evaluation](evaluation.md) and "
-             "[the landscape study](landscape.md) show them at work.", ""]
-    parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _ in CLI_COMMANDS]
-    for typed, program, command in CLI_COMMANDS:
-        parts += ["", f"## {typed}", "", "```text", help_text(program, command).rstrip(), "```"]
+def cli_page(commands=CLI_COMMANDS, title: str = "Command-line reference",
+             intro: str = "Installed, the commands are `impc-train`, `impc-evaluate` and `impc-tune`; the options "
+                          "of `evaluate.py`'s commands are on [their own page](cli-evaluate.md); "
+                          "[training](training.md), [evaluation](evaluation.md) and [the landscape study](landscape.md) "
+                          "show them at work.") -> str:
+    """A CLI reference page: every command of ``commands``' ``--help`` (default ``docs/cli.md``)."""
+    parts = [f"# {title}", "",
+             "Generated by `python tools/report.py render` from each command's `--help` (at "
+             f"{HELP_COLUMNS} columns); do not edit by hand. {intro}", ""]
+    parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _, _ in commands]
+    for typed, program, command, words in commands:
+        parts += ["", f"## {typed}", "", "```text", help_text(program, command, words).rstrip(), "```"]
     return "\n".join(parts) + "\n"
+
+
+def cli_evaluate_page() -> str:
+    """``docs/cli-evaluate.md``: every command of ``evaluate.py``."""
+    return cli_page(EVALUATE_CLI, "Command-line reference: evaluate.py",
+                    "`python evaluate.py` with no command is `python evaluate.py paper`; the commands of "
+                    "`train.py` and `tune.py` are on [the main reference](cli.md).")
 
 
 # ------------------------------------------------------------------ pages and blocks
@@ -643,7 +657,8 @@ BLOCKS = (
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
-         DOCS / "cli.md": lambda data: cli_page()}
+         DOCS / "cli.md": lambda data: cli_page(),
+         DOCS / "cli-evaluate.md": lambda data: cli_evaluate_page()}
 """Every page rendered whole, from all the data."""
 
 
@@ -679,7 +694,7 @@ def stale_pages(data_dir: Path = DATA_DIR) -> list[Path]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m impc_gym.cli.report", description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(prog="python tools/report.py", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     grab = sub.add_parser("collect", help="extract the pages' data from raw results into docs/data/")
@@ -714,7 +729,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             stale = stale_pages()
             if stale:
-                print(f"stale: {', '.join(map(str, stale))}; run python -m impc_gym.cli.report render")
+                print(f"stale: {', '.join(map(str, stale))}; run python tools/report.py render")
                 return 1
     except ValueError as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
