@@ -57,7 +57,7 @@ from agents.base import ActionMap
 from agents.sb3_zip import data_spaces, is_sb3_zip, read_data, read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 from impc_gym.core.schedule import T_O_RANGE
-from impc_gym.envs.base import ENV_CONFIG_KEYS, NORMALIZED_IDS, check_env_config, plain_env_id
+from impc_gym.envs.config import ENV_CONFIG_KEYS, NORMALIZED_IDS, check_env_config, plain_env_id
 from impc_gym.utils.files import BoundedLoader, quoted, read_mapping
 
 ENV_IDS = ("impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0")
@@ -208,7 +208,7 @@ def _action_kwargs(action_map: ActionMap) -> dict:
 def split_env_kwargs(kwargs: Any, source: str) -> tuple[ActionMap | None, dict]:
     """``(action map, env config)`` of a policy's env kwargs: ``normalize_action`` / ``t_o_range`` make
     the action map (``None`` when neither is given), the keys of an env config
-    (:data:`impc_gym.envs.base.ENV_CONFIG_KEYS`) the rest; ``ValueError`` for any other key."""
+    (:data:`impc_gym.envs.config.ENV_CONFIG_KEYS`) the rest; ``ValueError`` for any other key."""
     if not isinstance(kwargs, dict):
         raise ValueError(f"{source}: env_kwargs must be a mapping, got {quoted(kwargs)}")
     unknown = sorted(set(kwargs) - set(ACTION_KWARGS) - set(ENV_CONFIG_KEYS))

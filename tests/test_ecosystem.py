@@ -261,7 +261,7 @@ def test_the_version_and_the_shipped_files():
     import importlib.metadata
 
     import impc_gym
-    from impc_gym.envs.base import load_env_config
+    from impc_gym.envs.config import load_env_config
 
     assert impc_gym.__version__ == importlib.metadata.version("impc-gym")
     assert (ROOT / "impc_gym" / "py.typed").is_file() and "MIT License" in (ROOT / "LICENSE").read_text()

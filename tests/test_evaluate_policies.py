@@ -246,7 +246,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
                                          ("controller_settings: {r: -1}\n", "MPCSettings.r"),
                                          ("scenario_sampler: {toleranc: 0.1}\n", "toleranc")])
 def test_a_bad_env_config_names_the_field(tmp_path, text, named):
-    from impc_gym.envs.base import load_env_config
+    from impc_gym.envs.config import load_env_config
 
     path = tmp_path / "env.yml"
     path.write_text(text)

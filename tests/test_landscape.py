@@ -281,7 +281,7 @@ def test_wide_sampler_ranges(seed):
 
 
 def test_sampler_presets_from_env_configs():
-    from impc_gym.envs.base import check_env_config, resolve_sampler
+    from impc_gym.envs.config import check_env_config, resolve_sampler
 
     assert resolve_sampler("wide") == ScenarioSampler.preset("wide")
     assert resolve_sampler({"preset": "wide", "duration": 10.0}).duration == 10.0

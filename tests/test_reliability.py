@@ -433,7 +433,7 @@ def test_implausible_scenarios_are_refused_naming_the_field(data, field):
 
 def test_the_paper_scenario_and_the_samplers_stay_valid():
     from impc_gym.core.scenarios import ScenarioSampler, paper_scenario
-    from impc_gym.envs.base import load_env_config, resolve_sampler
+    from impc_gym.envs.config import load_env_config, resolve_sampler
 
     paper_scenario()
     conservative = resolve_sampler(load_env_config(ROOT / "env_configs" / "conservative.yml")["scenario_sampler"])
@@ -682,7 +682,7 @@ def test_a_foreign_config_is_refused_within_5_s_and_300_mb(tmp_path, make):
 
 
 def test_bad_values_are_quoted_short_however_large(tmp_path):
-    from impc_gym.envs.base import check_env_config
+    from impc_gym.envs.config import check_env_config
 
     bomb = [1] * 10
     for _ in range(9):

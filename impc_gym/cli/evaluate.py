@@ -27,7 +27,7 @@ from impc_gym.cli.exits import run_command, typed_command
 from impc_gym.core.scenarios import MAX_SCENARIOS, SAMPLER_PRESETS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
 from impc_gym.core.seeding import MAX_SEED
-from impc_gym.envs.base import load_env_config, resolve_sampler
+from impc_gym.envs.config import load_env_config, resolve_sampler
 from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS
 from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation.policy_eval import (

@@ -15,7 +15,8 @@ docstrings are their manuals. ``gymnasium.make_vec`` of any of them returns its 
 """
 
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv, FlightTimeAdaptiveNormalizedEnv
-from impc_gym.envs.base import NORMALIZED_IDS, T_O_RANGE, TimeParameterEnv
+from impc_gym.envs.base import T_O_RANGE, TimeParameterEnv
+from impc_gym.envs.config import NORMALIZED_IDS
 from impc_gym.envs.flight_time import FlightTimeEnv, FlightTimeNormalizedEnv
 
 ENV_IDS = {"impc_gym/FlightTime-v0": FlightTimeEnv, "impc_gym/FlightTimeAdaptive-v0": FlightTimeAdaptiveEnv,

@@ -14,7 +14,8 @@ from impc_gym.core.prediction import TargetTracker, known_target
 from impc_gym.core.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.core.scenarios import Scenario
 from impc_gym.core.schedule import T_O_RANGE
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate, normalized_kwargs
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
+from impc_gym.envs.config import check_target_estimate, normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.simulation.flight import Flight
 from impc_gym.utils.files import quoted

@@ -13,7 +13,8 @@ from impc_gym.controllers import Controller, make_controller
 from impc_gym.core.prediction import TargetTracker, known_target
 from impc_gym.core.rewards import flight_measures, reward_value, unreached_reward  # noqa: F401  (unreached_reward: re-exported)
 from impc_gym.core.scenarios import Scenario
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, normalized_kwargs
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
+from impc_gym.envs.config import normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.simulation.flight import FlightLog, run_flight
 

@@ -26,7 +26,7 @@ from agents import AGENT_NAMES, SB3_NAMES, make_agent, validate_hyperparams
 from agents.base import check_int
 from impc_gym.core import seeding
 from impc_gym.core.scenarios import MAX_SCENARIOS
-from impc_gym.envs.base import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
+from impc_gym.envs.config import ENV_SPECIFIC_KEYS, check_env_config, load_env_config
 from impc_gym.utils.files import quoted, read_mapping
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "hyperparams"

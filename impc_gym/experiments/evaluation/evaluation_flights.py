@@ -24,7 +24,7 @@ from agents.foreign import load_policy
 from impc_gym.controllers import flown_settings, make_controller
 from impc_gym.core.rewards import needs_full_flight, reward_value
 from impc_gym.envs.adaptive import FlightTimeAdaptiveEnv
-from impc_gym.envs.base import CONTROLLER_FAMILIES, resolve_settings
+from impc_gym.envs.config import CONTROLLER_FAMILIES, resolve_settings
 from impc_gym.experiments.evaluation.baselines import PROTOCOLS
 from impc_gym.simulation.batch import fly
 from impc_gym.simulation.bound import time_optimal_bound

@@ -20,7 +20,7 @@ import numpy as np
 
 from agents.foreign import foreign_config, foreign_model, is_callable_spec, load_policy, model_files, split_query
 from agents.sb3_zip import is_sb3_zip
-from impc_gym.envs.base import ENV_SPECIFIC_KEYS
+from impc_gym.envs.config import ENV_SPECIFIC_KEYS
 from impc_gym.envs.flight_time import FlightTimeEnv
 from impc_gym.experiments.common.run_config import RunConfig
 from impc_gym.utils.files import read_mapping
@@ -32,7 +32,7 @@ def resolve_env_config(run_dirs: list[str], env_kwargs: dict | None) -> dict:
     """The env keyword arguments to evaluate with: ``env_kwargs`` (``--env-config``) or, when ``None``,
     the ``env_kwargs`` the runs were trained with (their ``config.yml``). Runs trained with other
     env kwargs than the evaluation's raise ``ValueError``: their baselines would not be comparable.
-    Keys that shape only one env's observation (:data:`~impc_gym.envs.base.ENV_SPECIFIC_KEYS`, such as
+    Keys that shape only one env's observation (:data:`~impc_gym.envs.config.ENV_SPECIFIC_KEYS`, such as
     the adaptive env's ``target_estimate``) are neither compared nor returned: they change no scenario
     and no controller, and each policy flies with its own (:func:`observes_target_estimate`)."""
     # a policy whose files do not state its env config (an SB3 zip, a callable, a model without config.yml)

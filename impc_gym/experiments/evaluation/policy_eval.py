@@ -72,7 +72,7 @@ from impc_gym.core import seeding
 from impc_gym.core.rewards import DEFAULT_REWARD
 from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
-from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
+from impc_gym.envs.config import resolve_controller, resolve_sampler, resolve_settings
 from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
 from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.scenario_sets import load_scenarios, random_scenarios

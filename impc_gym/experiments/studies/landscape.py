@@ -28,7 +28,7 @@ from pathlib import Path
 from impc_gym.controllers.cascade.settings import preset_name
 from impc_gym.core.rewards import COARSE_RADIUS
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE
-from impc_gym.envs.base import resolve_controller, resolve_sampler
+from impc_gym.envs.config import resolve_controller, resolve_sampler
 from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.scenario_sets import load_scenarios
 from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks

@@ -25,7 +25,7 @@ from impc_gym.controllers import MPCSettings, NMPCSettings, make_controller
 from impc_gym.core.prediction import TargetTracker, known_target
 from impc_gym.core.schedule import T_O_RANGE
 from impc_gym.envs.adaptive import flight_observation
-from impc_gym.envs.base import check_target_estimate, resolve_settings
+from impc_gym.envs.config import check_target_estimate, resolve_settings
 from impc_gym.experiments.common.grids import grid_intervals
 from impc_gym.simulation.flight import Flight, FlightLog, SimConfig, run_flight
 from impc_gym.simulation.store import controller_flight, flight_record, recall, source_digest
@@ -39,7 +39,8 @@ SCHEDULE_ALPHAS = (0.25, 0.5, 1.0)
 SCHEDULE_Q_IS = (0.3, 1.0, 3.0)
 """IMPC weights ``Q_i`` of the schedule grid (the default 1 in the middle, a factor ~3 either way)."""
 
-OBSERVATION_SOURCES = ("envs/adaptive.py", "envs/flight_time.py", "envs/base.py", "experiments/studies/landscape_flights.py")
+OBSERVATION_SOURCES = ("envs/adaptive.py", "envs/flight_time.py", "envs/base.py", "envs/config.py",
+                       "experiments/studies/landscape_flights.py")
 """The files (relative to the package) whose code makes a switching flight's features: part of its
 key in the flight store, beside the flight engine."""
 

@@ -46,7 +46,7 @@ import yaml
 from agents import SB3_NAMES, make_agent
 from impc_gym.core import seeding
 from impc_gym.core.scenarios import paper_scenario
-from impc_gym.envs.base import resolve_sampler
+from impc_gym.envs.config import resolve_sampler
 from impc_gym.envs.flight_time import N_CONTEXT
 from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.common.run_config import CONFIG_FILE, RunConfig, resumed_config
