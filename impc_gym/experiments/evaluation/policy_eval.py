@@ -1,60 +1,31 @@
-"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound.
+"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound
+(``evaluate.py policies``).
 
 :func:`evaluate_policies` flies, on exactly the same scenarios:
 
-* each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``; or one trained
-  elsewhere, :mod:`agents.foreign`: an rl-zoo3 folder, an SB3 zip, a callable): the observation is
-  the one ``FlightTime-v0`` returns from ``reset(options={"scenario": ...})`` and the action is
-  ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
-  ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training. A
-  run trained on ``FlightTimeAdaptive-v0`` (its ``config.yml`` says so) flies through that env
-  instead, choosing ``t_o`` as it did in training (:mod:`impc_gym.experiments.evaluation.evaluation_flights`); its reward is computed
-  from its flight log like every other row's;
-* ``lqr``, ``mpc`` (the cascade's) and ``nmpc`` (the full-state NMPC, :class:`~impc_gym.controllers.NMPController`;
-  with the env config's ``controller: nmpc`` the IMPC rows below are its IMPC's, on its settings, and
-  LQR and MPC keep the cascade's defaults);
-* ``impc@T`` for each ``T`` of the fixed grid (default :data:`impc_gym.core.schedule.DEFAULT_T_O_GRID`);
-* ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
-  scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
-  scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
-* ``contextual_fit`` (random tuning sets only): LinUCB's model, a per-arm ridge regression of the
-  reward on the standardised ``FlightTime-v0`` observation (:mod:`impc_gym.experiments.evaluation.contextual`), fitted with *full information* on the tuning set (every fixed ``t_o``
-  flown on every tuning scenario, :meth:`agents.bandits.LinUCB.fit_offline`), then its greedy
-  choice flown on the evaluation scenarios (rows copied from ``impc@T``). It is the ceiling of
-  what a linear contextual bandit can learn from that many scenarios: if it does not beat
-  ``best_fixed``, no exploring agent of that class will;
-* ``contextual_knn`` (random tuning sets only): the nonlinear counterpart, from the same sweep: per
-  evaluation scenario the fixed ``t_o`` with the best mean reward over its ``k`` nearest tuning
-  scenarios (Euclidean distance between observations standardised on the
-  tuning set). A local average that needs no model class: it finds any structure that is smooth in
-  the features, given enough tuning scenarios;
-* ``contextual_gpr`` (random tuning sets only): Gaussian-process regression of the reward curves on
-  the same sweep (:mod:`impc_gym.experiments.evaluation.contextual`), the full-information counterpart of the
-  ``contextual_gp`` agent;
-* ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
-  grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
-  the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
-  is flown again in full for the error totals;
-* ``bound``: the time-optimal intercept bound (:func:`impc_gym.simulation.bound.time_optimal_bound`) with a
-  wall-time cap; a failed solve is a row with ``reached=False`` and an ``error``, never fatal.
+* each policy (a ``train.py`` run, or one trained elsewhere, :mod:`agents.foreign`), seeing and
+  acting exactly as in training: ``FlightTime-v0``'s observation and action map, or
+  ``FlightTimeAdaptive-v0``'s for a run trained there (:mod:`.evaluation_flights`);
+* the baselines of both protocols (:mod:`.baselines`: LQR, the cascade MPC, the full-state NMPC) and
+  the IMPC at each ``t_o`` of the fixed grid;
+* ``best_fixed``: the fixed ``t_o`` of the best mean reward on a separate tuning set;
+* with a random tuning set, the contextual ceilings fitted with full information on the tuning sweep
+  (:mod:`.contextual`): what a contextual policy could learn from that many scenarios;
+* ``oracle``: per scenario the best ``t_o`` of a fine grid merged with the fixed one, the ceiling of
+  every one-shot policy;
+* ``bound``: the time-optimal intercept bound (:func:`impc_gym.simulation.bound.time_optimal_bound`);
+  a failed solve is a row with an ``error``, never fatal.
 
-Flights other than the oracle sweep run the whole scenario duration (``stop_at_reach=False``) so that
-``total_error`` / ``min_error`` are over the whole flight; the flight time (first reach) is the same
-either way. The reward is ``FlightTime-v0``'s ``reward`` of the env config (``flight_time`` by
-default: ``-flight_time`` when reached, else :func:`impc_gym.core.rewards.unreached_reward`; a crash after
-a reach does not change it), computed by :func:`impc_gym.core.rewards.reward_value` from each flight's
-log; the tuning and oracle sweeps stop at the first reach only for ``flight_time``. The ``bound`` row
-has a reward for ``flight_time`` only.
+Flights run the whole scenario duration, so that the error totals cover the whole flight (the sweeps
+that only need the first crossing stop there). The reward is the env config's (``flight_time`` by
+default), computed from each flight's log by :func:`impc_gym.core.rewards.reward_value`. Scenarios and
+the tuning set come from their own seed streams (:mod:`impc_gym.core.seeding`), never a training one.
 
-Seed streams (:mod:`impc_gym.core.seeding`). ``random:N`` (:mod:`impc_gym.experiments.common.scenario_sets`) with seed ``S`` draws from
-``numpy.random.default_rng(SeedSequence(S, spawn_key=(seeding.TEST,)))`` and the tuning set from
-``SeedSequence(S, spawn_key=(seeding.TUNE,))``; ``train.py``'s streams have other first spawn-key
-words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
-
-The evaluation is three steps, each its own function: :func:`plan_evaluation` checks every input and
-builds the tasks (one per scenario, flown by :func:`~impc_gym.experiments.evaluation.evaluation_flights.fly_evaluation_task`
-through :func:`~impc_gym.experiments.common.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
+Three steps, each its own function: :func:`plan_evaluation` checks every input and builds the tasks
+(one per scenario, :func:`~.evaluation_flights.fly_evaluation_task` through
+:func:`~impc_gym.experiments.common.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
 ``t_o`` on the tuning set, and :func:`write_results` writes ``results.{json,md}`` and the figures.
+``docs/evaluation.md`` says what every row means and how to read the tables.
 """
 
 from __future__ import annotations

@@ -22,12 +22,10 @@ hyperparameters) and ``<out>/best.yml`` (the best trial's hyperparameter file, u
 ``train.py --config``) are rewritten after each round. A trial whose run fails is recorded as failed
 with its error and counts towards the number of trials.
 
-A study folder that holds anything is refused unless the study resumes (runs with a checkpoint
-resume from it, runs that stopped before one start again after being moved aside, a search asks for
-the trials still missing; trials left running by a kill are marked failed) or overwrites (the whole
-folder moved aside to ``<out>.old-N``). A run retried on another worker (its worker died) continues
-the same way. On a Ray cluster each run writes its folder from the node it trains on: the study
-folder must be on a filesystem every node shares.
+A study folder that holds anything is refused unless the study resumes (runs continue from their
+checkpoints, a search asks for the trials still missing, trials left running by a kill are marked
+failed) or overwrites (the folder moved aside to ``<out>.old-N``); a run retried on another worker
+continues the same way. On a Ray cluster the study folder must be on a filesystem every node shares.
 """
 
 from __future__ import annotations
