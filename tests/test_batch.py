@@ -8,7 +8,8 @@ import pytest
 
 from impc_gym.controllers import make_controller, settings_from
 from impc_gym.core.scenarios import Scenario, ScenarioSampler, paper_scenario
-from impc_gym.simulation.flight import SimConfig, batch, run_flight
+from impc_gym.simulation import batch
+from impc_gym.simulation.flight import SimConfig, run_flight
 
 
 def scenarios(count: int, seed: int, sampler: str = "default", duration: float = 4.0) -> list[Scenario]:

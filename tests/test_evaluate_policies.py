@@ -11,6 +11,7 @@ import yaml
 
 from impc_gym.core import seeding
 from impc_gym.experiments.common import scenario_sets, tasks
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation import contextual, evaluation_flights, evaluation_report, policies, policy_eval
 from impc_gym.experiments.evaluation.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
@@ -227,7 +228,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     assert env.controller.settings.r == 10.0 and env.sampler.tolerance == 0.05
 
     res = policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[1.0], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
+                               tuning=1, bound=False, echo=False, make_plots=False), RunOptions(progress=False))
     assert res["env_kwargs"] == cfg["env_kwargs"]
     scenario = res["scenarios"][0]
     assert scenario["tolerance"] == 0.05 and scenario["duration"] == 1.5
@@ -238,7 +239,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     assert mpc_row["final_distance"] != float(default.metrics["final_distance"])
 
     with pytest.raises(ValueError, match="trained with env kwargs"):
-        policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", policy_eval.EvaluationOptions(env_kwargs={}, progress=False, echo=False))
+        policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", policy_eval.EvaluationOptions(env_kwargs={}, echo=False), RunOptions(progress=False))
 
 
 @pytest.mark.parametrize("text, named", [("controller: {r: 1}\n", "controller"),
@@ -293,7 +294,7 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS[:2]))
     res = policy_eval.evaluate_policies([str(run)], str(spec), 0, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
+                               tuning=1, bound=False, echo=False, make_plots=False), RunOptions(progress=False))
     rows = [r for r in res["rows"] if r["method"] == "policy:ppo-adaptive"]
     agent = load_agent(run / "model.zip")
     env = gym.make(policies.ADAPTIVE_ENV, normalize_action=True).unwrapped
@@ -400,6 +401,6 @@ def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_ban
     spec.write_text(json.dumps(SCENARIOS[:1]))
     res = policy_eval.evaluate_policies([str(run), str(setup["run"])], str(spec), 0, tmp_path / "eval",
                                         policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False,
-                                                                      progress=False, echo=False, make_plots=False))
+                                                                      echo=False, make_plots=False), RunOptions(progress=False))
     rows = {r["method"]: r for r in res["rows"]}
     assert rows["policy:ppo-estimate"]["error"] is None and rows["policy:ucb-tiny"]["error"] is None

@@ -15,12 +15,13 @@ from hypothesis import strategies as st
 
 from impc_gym.controllers import PRESETS, MPCSettings
 from impc_gym.core.codegen import interpreted
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation import evaluation_flights
 from impc_gym.experiments.studies import landscape
 from impc_gym.experiments.studies.landscape_report import LANDSCAPE_FILE
 from impc_gym.experiments.tuning import tuning
+from impc_gym.simulation import store as flight_store
 from impc_gym.simulation.flight import SimConfig
-from impc_gym.simulation.flight import store as flight_store
 from impc_gym.simulation.store import (
     SHIPPED,
     FlightStore,
@@ -194,9 +195,9 @@ def test_a_second_landscape_takes_every_flight_from_the_store(tmp_path, monkeypa
     monkeypatch.setenv(flight_store.STORE_ENV, str(tmp_path / "store"))
     spec = tmp_path / "s.json"
     spec.write_text(json.dumps(SCENARIOS))
-    common = {"t_o_step": 4.75, "progress": False, "echo": False, "make_plots": False}
-    first = landscape.run_landscape(str(spec), 0, tmp_path / "a", **common)
-    second = landscape.run_landscape(str(spec), 0, tmp_path / "b", **common)
+    options, run = landscape.LandscapeOptions(t_o_step=4.75, echo=False, make_plots=False), RunOptions(progress=False)
+    first = landscape.run_landscape(str(spec), 0, tmp_path / "a", None, options, run)
+    second = landscape.run_landscape(str(spec), 0, tmp_path / "b", None, options, run)
     flights = 2 * (1 + 3)  # the MPC and three arms per scenario
     assert first["flight_store"]["flown"] == flights and first["flight_store"]["hits"] == 0
     assert second["flight_store"]["hits"] == flights and second["flight_store"]["flown"] == 0

@@ -22,6 +22,7 @@ from agents.foreign import foreign_config, foreign_model, load_policy
 from agents.sb3_zip import read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 from impc_gym.cli import evaluate
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation import policies, policy_eval
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -274,8 +275,8 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
     res = policy_eval.evaluate_policies([str(folder), str(tmp_path / "adaptive.zip"), cleanrl], str(spec), 0, tmp_path / "ev",
-                               policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, progress=False, echo=False,
-                               make_plots=False))
+                               policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, echo=False,
+                               make_plots=False), RunOptions(progress=False))
     policies = ["policy:impc_gym-FlightTime-v0_1", "policy:adaptive", "policy:CleanRLPolicy"]
     assert list(res["summary"])[:3] == policies and {"best_fixed", "oracle", "lqr", "mpc", "nmpc"} <= set(res["summary"])
     for p in policies:

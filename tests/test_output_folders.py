@@ -37,6 +37,7 @@ import impc_gym  # noqa: F401  (registers the envs)
 from impc_gym.cli import evaluate, train
 from impc_gym.core.scenarios import PAPER_SCENARIO, Scenario
 from impc_gym.experiments.common import run_config, run_dir
+from impc_gym.experiments.common.options import RunOptions
 from impc_gym.experiments.evaluation import policies, policy_eval
 from impc_gym.experiments.studies import landscape
 from impc_gym.experiments.training import training
@@ -189,7 +190,7 @@ def test_resume_keys_hold_the_content_of_the_policies_and_of_the_configuration(u
     monkeypatch.setattr(policy_eval, "run_tasks", seen)
     with pytest.raises(Started):
         policy_eval.evaluate_policies([str(ucb_run)], str(scenario_file(tmp_path)), 0, tmp_path / "E", policy_eval.EvaluationOptions(t_o_grid=GRID,
-                             oracle_step=2.0, tuning=2, bound=False, progress=False, echo=False, make_plots=False))
+                             oracle_step=2.0, tuning=2, bound=False, echo=False, make_plots=False), RunOptions(progress=False))
     digest = policies.content_hash(ucb_run / "model.json")
     test = [t for t in tasks if t["kind"] == "test"]
     assert test and all(t["policy_sha256"]["run"]["model"] == digest for t in test)

@@ -13,6 +13,7 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
 
+from impc_gym.experiments.common.options import RunOptions  # noqa: E402
 from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
 from impc_gym.experiments.evaluation import evaluation_flights  # noqa: E402
 from impc_gym.simulation.store import STORE_ENV  # noqa: E402
@@ -23,6 +24,8 @@ SCENARIOS = [
     {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.0},
     {"target": {"kind": "point", "position": [-0.8, 0.8, 0.3]}, "duration": 3.0, "wind": [0.1, 0.0, 0.0]},
 ]
+RAY_TWO = RunOptions(workers=2, backend="ray", progress=False)
+"""Tasks on the local Ray's two CPUs, no bar."""
 
 
 @pytest.fixture(scope="module")
@@ -107,12 +110,12 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp
     expected = [evaluation_flights.fly_evaluation_task(t) for t in tasks]
     journal = StopAfter(tmp_path, 2)
     with pytest.raises(KeyboardInterrupt):
-        run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", journal, backend="ray")
+        run_tasks(evaluation_flights.fly_evaluation_task, tasks, RAY_TWO, "sweep", journal)
     journal.close()
     assert (tmp_path / TASKS_FILE).read_text().count("\n") == 2
     resumed = TaskJournal(tmp_path, resume=True)
     assert len(resumed.done) == 2
-    assert run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", resumed, backend="ray") == expected
+    assert run_tasks(evaluation_flights.fly_evaluation_task, tasks, RAY_TWO, "sweep", resumed) == expected
     resumed.close()
     assert (tmp_path / TASKS_FILE).read_text().count("\n") == 6
     assert ray.is_initialized()  # the caller's session is left running
