@@ -220,8 +220,10 @@ def add_knowledge_cost(commands) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line: one sub-parser per command."""
-    parser = argparse.ArgumentParser(prog=prog(), description="Evaluate controllers and learned t_o policies. With "
-                                     "no command: the paper reproduction (evaluate.py paper).")
+    parser = argparse.ArgumentParser(prog=prog(), description="Evaluate controllers and learned t_o policies.",
+                                     epilog="With no command, the paper reproduction: evaluate.py [--quick] [--out DIR] "
+                                            "... is evaluate.py paper [--quick] [--out DIR] ...; each command's --help "
+                                            "lists its options.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (add_paper, add_policies, add_landscape, add_knowledge_cost):
         add(commands)
