@@ -140,7 +140,8 @@ def add_out(parser: argparse.ArgumentParser, default: str) -> None:
     parser.add_argument("--out", type=folder_argument, default=default, help="output directory")
 
 
-def t_o_grid_option(parser: argparse.ArgumentParser) -> None:
+def fixed_t_o_options(parser: argparse.ArgumentParser) -> None:
+    """The fixed ``t_o`` baselines and the tuning set that picks the best of them."""
     parser.add_argument("--t-o-grid", type=bounded(float, 0.0, 100.0), nargs="+", default=list(DEFAULT_T_O_GRID),
                         help="fixed IMPC t_o baselines, s")
     parser.add_argument("--tuning", type=bounded(int, 1, MAX_SCENARIOS), default=DEFAULT_TUNING,
@@ -176,7 +177,7 @@ def add_policies(commands) -> None:
                              "stable-baselines3 zip (read without unpickling), or module:NAME / FILE.py:NAME, a "
                              "function or class of yours mapping an observation to an action (your code, run because "
                              "you named it); repeatable")
-    t_o_grid_option(parser)
+    fixed_t_o_options(parser)
     parser.add_argument("--oracle-step", type=bounded(float, 0.0, 10.0, low_open=True), default=DEFAULT_ORACLE_STEP,
                         help="step of the oracle's t_o grid over 0.5..10 s (the fixed grid is added to it)")
     parser.add_argument("--bound-intervals", type=bounded(int, 2, 1000), default=DEFAULT_BOUND_INTERVALS,
@@ -214,7 +215,7 @@ def add_knowledge_cost(commands) -> None:
                          "the trajectory known, and write the paired cost per controller.",
                          [scenario_options("random:200"), run_options()])
     add_out(parser, "results/knowledge-cost")
-    t_o_grid_option(parser)
+    fixed_t_o_options(parser)
     parser.set_defaults(mode=run_knowledge_cost_command, command_parser=parser)
 
 
