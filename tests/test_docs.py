@@ -20,10 +20,12 @@ from impc_gym.controllers.tuned_presets import tuned_presets
 from impc_gym.experiments.evaluation.baselines import PROTOCOLS, ROLES
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))  # the maintainer tools, not in the package
+import docs_data  # noqa: E402
+import docs_tables  # noqa: E402
 import report  # noqa: E402
 
 README_LINES, README_WIDTH, PAGE_LINES = 150, 100, 250
-PAGES = sorted(report.DOCS.rglob("*.md"))
+PAGES = sorted(docs_data.DOCS.rglob("*.md"))
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 BOUND_TOLERANCE = 1e-6
 """How far a fresh reproduction's time-optimal bound may lie from the committed one (relative and
@@ -41,17 +43,17 @@ def test_every_rendered_page_and_block_is_the_rendering_of_the_committed_data():
 
 
 def test_every_results_file_and_every_table_rendered_from_it_names_its_command():
-    data = report.load_data()
-    for name, source in report.SOURCES.items():
+    data = docs_data.load_data()
+    for name, source in docs_data.SOURCES.items():
         assert data[name].get("command", source.command) == source.command, name
     for block in report.BLOCKS:
-        command = data[block.data].get("command", report.SOURCES[block.data].command)
+        command = data[block.data].get("command", docs_data.SOURCES[block.data].command)
         text = block.render(data[block.data])
-        assert report.wrapped(command.split(" && ")[0]) in text, f"{block.page}: block {block.name}"
+        assert docs_tables.wrapped(command.split(" && ")[0]) in text, f"{block.page}: block {block.name}"
 
 
 def test_the_committed_baselines_cover_both_protocols_and_every_tuned_preset():
-    data = json.loads(report.SOURCES["baselines"].path.read_text())
+    data = json.loads(docs_data.SOURCES["baselines"].path.read_text())
     assert set(data["paper_circle"]["flights"]) == set(PROTOCOLS)
     for rows in data["paper_circle"]["flights"].values():
         assert set(rows) == set(ROLES)
@@ -63,17 +65,17 @@ def test_the_committed_baselines_cover_both_protocols_and_every_tuned_preset():
 
 def test_a_page_without_its_markers_is_an_error_naming_it():
     with pytest.raises(ValueError, match="README.md: needs one <!-- baselines:begin -->"):
-        report.replace_block("no markers here", "baselines", "x", report.README)
+        report.replace_block("no markers here", "baselines", "x", docs_data.README)
 
 
 def test_the_cli_reference_does_not_depend_on_the_terminal(monkeypatch):
     monkeypatch.setenv("COLUMNS", "40")
-    assert report.cli_page() == (report.DOCS / "cli.md").read_text(encoding="utf-8")
-    assert report.cli_evaluate_page() == (report.DOCS / "cli-evaluate.md").read_text(encoding="utf-8")
+    assert docs_tables.cli_page() == (docs_data.DOCS / "cli.md").read_text(encoding="utf-8")
+    assert docs_tables.cli_evaluate_page() == (docs_data.DOCS / "cli-evaluate.md").read_text(encoding="utf-8")
 
 
 def test_the_readme_is_a_front_page_and_every_docs_page_stays_short():
-    lines = report.README.read_text(encoding="utf-8").splitlines()
+    lines = docs_data.README.read_text(encoding="utf-8").splitlines()
     assert len(lines) <= README_LINES, f"README.md: {len(lines)} lines"
     wide = [k + 1 for k, line in enumerate(lines) if len(line) > README_WIDTH]
     assert not wide, f"README.md: lines {wide} are wider than {README_WIDTH} characters"
@@ -82,13 +84,13 @@ def test_the_readme_is_a_front_page_and_every_docs_page_stays_short():
         assert n <= PAGE_LINES, f"{page}: {n} lines"
 
 
-@pytest.mark.parametrize("page", [report.README, *PAGES], ids=lambda p: str(p.relative_to(report.ROOT)))
+@pytest.mark.parametrize("page", [docs_data.README, *PAGES], ids=lambda p: str(p.relative_to(docs_data.ROOT)))
 def test_every_relative_link_resolves_to_a_file_of_the_repository(page):
     for target in LINK.findall(page.read_text(encoding="utf-8")):
         if re.match(r"[a-z]+:", target) or target.startswith("#"):
             continue
         path = (page.parent / target.split("#")[0]).resolve()
-        assert path.exists() and report.ROOT in path.parents, f"{page}: link {target} resolves to no file"
+        assert path.exists() and docs_data.ROOT in path.parents, f"{page}: link {target} resolves to no file"
 
 
 def _differences(new, old, where: str, tolerance: float | None) -> list[str]:
@@ -114,14 +116,14 @@ def test_a_fresh_paper_reproduction_flies_the_committed_results(tmp_path):
     """``python evaluate.py`` from scratch: every flight (the rows, the sweep, both protocols'
     baselines) equals ``docs/data/paper.json`` exactly, wall times aside; the time-optimal bounds, IPOPT
     optima and not flights, to :data:`BOUND_TOLERANCE`."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(report.ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(docs_data.ROOT), os.environ.get("PYTHONPATH", "")])}
     started = time.perf_counter()
-    run = subprocess.run([sys.executable, str(report.ROOT / "evaluate.py"), "--out", str(tmp_path / "paper"),
+    run = subprocess.run([sys.executable, str(docs_data.ROOT / "evaluate.py"), "--out", str(tmp_path / "paper"),
                           "--no-progress"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800)
     assert run.returncode == 0, f"python evaluate.py exited {run.returncode}:\n{run.stderr[-3000:]}"
     print(f"python evaluate.py: {time.perf_counter() - started:.0f} s")
     fresh = report.collect("paper", {"paper": tmp_path / "paper"})
-    committed = json.loads(report.SOURCES["paper"].path.read_text())
+    committed = json.loads(docs_data.SOURCES["paper"].path.read_text())
     assert fresh.keys() == committed.keys() and len(fresh["rows"]) == len(committed["rows"])
     differences = [d for key in committed if key != "rows" for d in _differences(fresh[key], committed[key], key, None)]
     for k, (new, old) in enumerate(zip(fresh["rows"], committed["rows"])):
@@ -146,9 +148,9 @@ def test_the_pursuit_landscapes_name_their_qualifying_rows():
                   "table": {"flight_time": row(8.0, 0.1), "iae": row(8.0, -0.1), "itae": None}},
                  {"controller_preset": "nmpc", "switch_at": 1.0, "n_features": 21,
                   "table": {"flight_time": row(3.0, 0.2)}}]
-    assert report.qualifying_rows(summaries) == "**Qualifying rows: 1 of 3**: tuned_impc t = 0 flight_time."
+    assert docs_tables.qualifying_rows(summaries) == "**Qualifying rows: 1 of 3**: tuned_impc t = 0 flight_time."
     summaries[0]["table"]["flight_time"] = row(8.0, 0.0)
-    assert report.qualifying_rows(summaries) == "**Qualifying rows: none of 3.**"
+    assert docs_tables.qualifying_rows(summaries) == "**Qualifying rows: none of 3.**"
 
 
 def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
@@ -162,15 +164,15 @@ def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
                "ceilings": {"contextual_knn": stat(0.2, -0.1)}, "qualifies": False, "best_agent": "ppo",
                "best_agent_share": stat(0.1, -0.2), "best_agent_vs_best_fixed": stat(0.01, -0.02),
                "beat_best_fixed": [], "learned": False}
-    text = report.verdict_sentences(verdict)
+    text = docs_tables.verdict_sentences(verdict)
     assert "does not qualify" in text and "(4.0 % of the best fixed mean)" in text and "`ppo`" in text
     assert text.endswith("**`t_o` is not learnable in pursuit either**: the setting does not qualify, and no agent "
                          "beats the best fixed `t_o` with a CI above 0.")
     verdict.update(qualifies=True, beat_best_fixed=["linucb"])
-    assert report.verdict_sentences(verdict).endswith(
+    assert docs_tables.verdict_sentences(verdict).endswith(
         "**No agent learned `t_o` in pursuit**: its share's CI reaches 0, and `linucb` beat the best fixed `t_o` with a "
         "CI above 0.")
     verdict.update(best_agent_share=stat(0.1, 0.05))
-    assert "its share is less than half of the ceiling's" in report.verdict_sentences(verdict)
+    assert "its share is less than half of the ceiling's" in docs_tables.verdict_sentences(verdict)
     verdict.update(learned=True)
-    assert "**An agent learned `t_o` in pursuit**" in report.verdict_sentences(verdict)
+    assert "**An agent learned `t_o` in pursuit**" in docs_tables.verdict_sentences(verdict)
