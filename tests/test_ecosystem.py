@@ -19,8 +19,9 @@ from hypothesis import strategies as st
 
 from impc_gym.cli import train
 from impc_gym.core import seeding
-from impc_gym.experiments import run_config, run_dir, stats, training
-from impc_gym.experiments.run_config import RunConfig
+from impc_gym.experiments.common import run_config, run_dir, stats
+from impc_gym.experiments.common.run_config import RunConfig
+from impc_gym.experiments.training import training
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT_GRID = [1.0, 2.4, 5.0]
@@ -259,7 +260,7 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
     run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
-    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning import load_spaces; from impc_gym.controllers import "
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning.tuning import load_spaces; from impc_gym.controllers import "
          "NMPC_PRESETS, PRESETS; assert len(load_spaces()) == 5 and 'tuned_impc' in PRESETS and 'tuned' in NMPC_PRESETS"],
         cwd=elsewhere)  # the controller spaces and the tuned presets are shipped (a study needs the tune extra)
     print(f"fresh venv + pip install .: {installed:.1f} s; all: {time.time() - t0:.1f} s")
@@ -269,7 +270,7 @@ def test_the_version_and_the_shipped_files():
     import importlib.metadata
 
     import impc_gym
-    from impc_gym.envs.base import load_env_config
+    from impc_gym.envs.config import load_env_config
 
     assert impc_gym.__version__ == importlib.metadata.version("impc-gym")
     assert (ROOT / "impc_gym" / "py.typed").is_file() and "MIT License" in (ROOT / "LICENSE").read_text()
@@ -305,7 +306,7 @@ def test_examples_run(tmp_path):
 
 def test_impc_plot_draws_runs_and_names_a_bad_file(tmp_path, env_config):
     from impc_gym.cli import plot
-    from impc_gym.experiments import curves
+    from impc_gym.experiments.training import curves
 
     a, b = tmp_path / "a", tmp_path / "b"
     common = ["--agent", "ucb", "--steps", "6", "--checkpoint-every", "2", "--env-config", str(env_config),
@@ -398,19 +399,38 @@ def test_a_quick_policy_look_is_small_and_names_the_full_protocol(monkeypatch, c
     from impc_gym.cli import evaluate
 
     seen = {}
-    monkeypatch.setattr(evaluate, "evaluate_policies", lambda runs, spec, seed, out, options: seen.update(
-        runs=runs, spec=spec, options=options) or {})
-    assert evaluate.main(["--policy", "runs/a b", "--quick", "--workers", "2", "--seed", "7", "--tuning", "3"]) == 0
+    monkeypatch.setattr(evaluate, "evaluate_policies", lambda runs, spec, seed, out, options, run: seen.update(
+        runs=runs, spec=spec, options=options, run=run) or {})
+    assert evaluate.main(["policies", "--policy", "runs/a b", "--quick", "--workers", "2", "--seed", "7", "--tuning", "3"]) == 0
     options = seen["options"]
     assert seen["spec"] == "random:10" and options.oracle_step == 0.5 and not options.bound
-    assert options.tuning == 3  # an explicit option wins
+    assert options.tuning == 3 and seen["run"].workers == 2  # an explicit option wins
     out = capsys.readouterr().out.splitlines()
-    assert out[-1].strip() == ("python evaluate.py --policy 'runs/a b' --scenarios random:200 --seed 7 --workers 2 "
-                               "--out results/policies-full")
-    evaluate.main(["--policy", "p", "--scenarios", "random:40", "--quick"])
+    assert out[-1].strip() == ("python evaluate.py policies --policy 'runs/a b' --scenarios random:200 --seed 7 "
+                               "--workers 2 --out results/policies-full")
+    evaluate.main(["policies", "--policy", "p", "--scenarios", "random:40", "--quick"])
     assert seen["spec"] == "random:40" and "--scenarios random:40" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        evaluate.main(["--policy", "p", "--quick", "--duration", "3"])  # still a paper option
+        evaluate.main(["policies", "--policy", "p", "--quick", "--duration", "3"])  # an option of paper alone
+
+
+@pytest.mark.parametrize(("old", "new"), [
+    (["--policy", "runs/a", "--seed", "7"], "policies --policy runs/a --seed 7"),
+    (["--scenarios", "random:6", "--workers", "2"], "policies --scenarios random:6 --workers 2"),
+    (["--landscape", "--scenarios", "random:8", "--landscape-action", "schedule"],
+     "landscape --scenarios random:8 --action schedule"),
+    (["--knowledge-cost", "--sampler", "pursuit"], "knowledge-cost --sampler pursuit"),
+])
+def test_an_old_mode_option_is_refused_in_one_line_naming_its_command(monkeypatch, capsys, old, new):
+    from impc_gym.cli import evaluate
+
+    monkeypatch.setattr(sys, "argv", ["evaluate.py"])
+    monkeypatch.setattr(evaluate, "reproduce_paper", lambda *a, **k: pytest.fail("the paper reproduction ran"))
+    with pytest.raises(SystemExit) as refused:
+        evaluate.main(old)
+    lines = capsys.readouterr().err.splitlines()
+    assert refused.value.code == 2 and len(lines) == 1
+    assert lines[0].endswith(f"now: python evaluate.py {new}"), lines
 
 
 def test_the_cleanrl_style_loop_logs_one_episode_per_flight(tmp_path):

@@ -1,4 +1,4 @@
-"""evaluate.py --policy: a tiny trained bandit on three short scenarios, outputs and invariants."""
+"""evaluate.py policies --policy: a tiny trained bandit on three short scenarios, outputs and invariants."""
 
 from __future__ import annotations
 
@@ -10,16 +10,10 @@ import pytest
 import yaml
 
 from impc_gym.core import seeding
-from impc_gym.experiments import (
-    contextual,
-    evaluation_flights,
-    evaluation_report,
-    policies,
-    policy_eval,
-    scenario_sets,
-    tasks,
-)
-from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
+from impc_gym.experiments.common import scenario_sets, tasks
+from impc_gym.experiments.common.options import RunOptions
+from impc_gym.experiments.evaluation import contextual, evaluation_flights, evaluation_report, policies, policy_eval
+from impc_gym.experiments.evaluation.baselines import COMPARISONS, METRICS, PROTOCOLS, ROLES, flight_score
 
 SCENARIOS = [
     {"target": {"kind": "point", "position": [1.0, 0.5, 0.5]}, "duration": 3.5},
@@ -49,7 +43,7 @@ def setup(tmp_path_factory):
     assert (run / "model.json").is_file() and (run / "progress.csv").is_file()
     spec = tmp / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
-    common = ["--policy", str(run), "--scenarios", str(spec), "--seed", "3", "--t-o-grid", *map(str, GRID),
+    common = ["policies", "--policy", str(run), "--scenarios", str(spec), "--seed", "3", "--t-o-grid", *map(str, GRID),
               "--oracle-step", "1.0", "--tuning", "2", "--bound-intervals", "20", "--bound-budget", "3",
               "--no-progress"]
     ev = _evaluate_module()
@@ -208,7 +202,7 @@ def test_no_arguments_still_runs_the_paper(monkeypatch):
     monkeypatch.setattr(ev, "run_policies", lambda args: pytest.fail("policy mode without --policy/--scenarios"))
     assert ev.main([]) == 0 and "out" in called
     with pytest.raises(SystemExit):
-        ev.main(["--scenarios", "paper", "--quick", "--duration", "3"])
+        ev.main(["policies", "--scenarios", "paper", "--quick", "--duration", "3"])
 
 
 def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path):
@@ -216,8 +210,8 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     and baselines with it; a run is never evaluated against baselines of another config."""
     from impc_gym.cli import train
     from impc_gym.controllers import MPCSettings, make_controller
-    from impc_gym.experiments import training
-    from impc_gym.experiments.run_config import RunConfig
+    from impc_gym.experiments.common.run_config import RunConfig
+    from impc_gym.experiments.training import training
     from impc_gym.simulation.flight import SimConfig, run_flight
 
     env_cfg = tmp_path / "env.yml"
@@ -234,7 +228,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     assert env.controller.settings.r == 10.0 and env.sampler.tolerance == 0.05
 
     res = policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[1.0], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
+                               tuning=1, bound=False, echo=False, make_plots=False), RunOptions(progress=False))
     assert res["env_kwargs"] == cfg["env_kwargs"]
     scenario = res["scenarios"][0]
     assert scenario["tolerance"] == 0.05 and scenario["duration"] == 1.5
@@ -245,7 +239,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
     assert mpc_row["final_distance"] != float(default.metrics["final_distance"])
 
     with pytest.raises(ValueError, match="trained with env kwargs"):
-        policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", policy_eval.EvaluationOptions(env_kwargs={}, progress=False, echo=False))
+        policy_eval.evaluate_policies([str(run)], "random:1", 5, tmp_path / "eval2", policy_eval.EvaluationOptions(env_kwargs={}, echo=False), RunOptions(progress=False))
 
 
 @pytest.mark.parametrize("text, named", [("controller: {r: 1}\n", "controller"),
@@ -253,7 +247,7 @@ def test_an_env_config_reaches_training_and_every_evaluated_controller(tmp_path)
                                          ("controller_settings: {r: -1}\n", "MPCSettings.r"),
                                          ("scenario_sampler: {toleranc: 0.1}\n", "toleranc")])
 def test_a_bad_env_config_names_the_field(tmp_path, text, named):
-    from impc_gym.envs.base import load_env_config
+    from impc_gym.envs.config import load_env_config
 
     path = tmp_path / "env.yml"
     path.write_text(text)
@@ -300,7 +294,7 @@ def test_an_adaptive_run_flies_through_its_own_env(tmp_path):
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS[:2]))
     res = policy_eval.evaluate_policies([str(run)], str(spec), 0, tmp_path / "eval", policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5,
-                               tuning=1, bound=False, progress=False, echo=False, make_plots=False))
+                               tuning=1, bound=False, echo=False, make_plots=False), RunOptions(progress=False))
     rows = [r for r in res["rows"] if r["method"] == "policy:ppo-adaptive"]
     agent = load_agent(run / "model.zip")
     env = gym.make(policies.ADAPTIVE_ENV, normalize_action=True).unwrapped
@@ -407,6 +401,6 @@ def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_ban
     spec.write_text(json.dumps(SCENARIOS[:1]))
     res = policy_eval.evaluate_policies([str(run), str(setup["run"])], str(spec), 0, tmp_path / "eval",
                                         policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False,
-                                                                      progress=False, echo=False, make_plots=False))
+                                                                      echo=False, make_plots=False), RunOptions(progress=False))
     rows = {r["method"]: r for r in res["rows"]}
     assert rows["policy:ppo-estimate"]["error"] is None and rows["policy:ucb-tiny"]["error"] is None

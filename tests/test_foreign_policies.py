@@ -1,4 +1,4 @@
-"""evaluate.py --policy with policies trained elsewhere: rl-zoo3 folders, SB3 zips, CleanRL and callables."""
+"""evaluate.py policies --policy with policies trained elsewhere: rl-zoo3 folders, SB3 zips, CleanRL and callables."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from agents.foreign import foreign_config, foreign_model, load_policy
 from agents.sb3_zip import read_sb3_zip
 from agents.vecnormalize import read_vecnormalize
 from impc_gym.cli import evaluate
-from impc_gym.experiments import policies, policy_eval
+from impc_gym.experiments.common.options import RunOptions
+from impc_gym.experiments.evaluation import policies, policy_eval
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHT, ADAPTIVE = "impc_gym/FlightTime-v0", "impc_gym/FlightTimeAdaptive-v0"
@@ -242,7 +243,7 @@ def test_crafted_zips_and_vecnormalize_never_run_code(tmp_path, observations):
     scen = tmp_path / "scenarios.json"
     scen.write_text(json.dumps(SCENARIOS[:1]))
     with pytest.raises(SystemExit) as info:
-        evaluate.main(["--policy", str(folder), "--scenarios", str(scen), "--out", str(tmp_path / "ev"), "--no-bound",
+        evaluate.main(["policies", "--policy", str(folder), "--scenarios", str(scen), "--out", str(tmp_path / "ev"), "--no-bound",
                        "--no-plots", "--no-progress", "--tuning", "1", "--t-o-grid", "2.4"])
     assert info.value.code == 2
     assert not marker.exists()
@@ -274,8 +275,8 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
     res = policy_eval.evaluate_policies([str(folder), str(tmp_path / "adaptive.zip"), cleanrl], str(spec), 0, tmp_path / "ev",
-                               policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, progress=False, echo=False,
-                               make_plots=False))
+                               policy_eval.EvaluationOptions(t_o_grid=[2.4], oracle_step=9.5, tuning=1, bound=False, echo=False,
+                               make_plots=False), RunOptions(progress=False))
     policies = ["policy:impc_gym-FlightTime-v0_1", "policy:adaptive", "policy:CleanRLPolicy"]
     assert list(res["summary"])[:3] == policies and {"best_fixed", "oracle", "lqr", "mpc", "nmpc"} <= set(res["summary"])
     for p in policies:
@@ -294,14 +295,14 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_rl_zoo3_then_evaluate_gives_the_table(tmp_path):
-    """The README's two commands: rl-zoo3 trains, evaluate.py --policy reads its log folder."""
+    """The README's two commands: rl-zoo3 trains, evaluate.py policies --policy reads its log folder."""
     pytest.importorskip("rl_zoo3")
     subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", FLIGHT, "--gym-packages",
                     "impc_gym", "-n", "64", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"), "-f",
                     str(tmp_path / "logs"), "--eval-freq", "-1"], cwd=tmp_path, check=True, capture_output=True)
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS[:1]))
-    done = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--policy",
+    done = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "policies", "--policy",
                            str(tmp_path / "logs" / "ppo" / "impc_gym-FlightTime-v0_1"), "--scenarios", str(spec),
                            "--tuning", "1", "--no-bound", "--t-o-grid", "2.4", "--oracle-step", "9.5", "--no-plots",
                            "--no-progress", "--out", str(tmp_path / "ev")], cwd=tmp_path, check=True,
@@ -412,7 +413,7 @@ def test_a_normalised_id_names_the_action_map(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_full_table(tmp_path):
     """examples/cleanrl_ppo.py as shipped: a few hundred steps on the native vector env, one logged
-    episode per flight, then ``evaluate.py --policy FILE.py:CleanRLActor?path=...`` into the table."""
+    episode per flight, then ``evaluate.py policies --policy FILE.py:CleanRLActor?path=...`` into the table."""
     checkpoint = tmp_path / "actor.pt"
     done = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), "--total-timesteps", "256",
                            "--num-envs", "8", "--num-steps", "16", "--update-epochs", "2", "--save-path",
@@ -425,7 +426,7 @@ def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
     policy = f"{ROOT / 'examples' / 'cleanrl_ppo.py'}:CleanRLActor?path={checkpoint}"
-    assert evaluate.main(["--policy", policy, "--scenarios", str(spec), "--tuning", "1", "--no-bound", "--t-o-grid",
+    assert evaluate.main(["policies", "--policy", policy, "--scenarios", str(spec), "--tuning", "1", "--no-bound", "--t-o-grid",
                           "2.4", "--oracle-step", "9.5", "--no-plots", "--no-progress", "--out",
                           str(tmp_path / "ev")]) == 0
     res = json.loads((tmp_path / "ev" / "results.json").read_text())

@@ -1,4 +1,4 @@
-"""evaluate.py --knowledge-cost: each scenario flown as drawn and as its trajectory twin, paired per
+"""evaluate.py knowledge-cost: each scenario flown as drawn and as its trajectory twin, paired per
 baseline; a prediction that is exact costs nothing, the pair sets partition the scenarios, and a
 resumed run equals an uninterrupted one."""
 
@@ -11,10 +11,10 @@ import json
 import pytest
 
 from impc_gym.core.scenarios import Scenario, ScenarioSampler, TargetKnowledge
-from impc_gym.experiments import knowledge_cost
-from impc_gym.experiments.baselines import METRICS, PROTOCOLS, ROLES
-from impc_gym.experiments.policy_eval import EvaluationOptions
-from impc_gym.experiments.scenario_sets import random_scenarios
+from impc_gym.experiments.common.scenario_sets import random_scenarios
+from impc_gym.experiments.evaluation.baselines import METRICS, PROTOCOLS, ROLES
+from impc_gym.experiments.evaluation.policy_eval import EvaluationOptions
+from impc_gym.experiments.studies import knowledge_cost
 
 MEASURED = {"target_knowledge": "measured", "prediction": "constant_velocity"}
 EXACT = [  # a line measured without noise: the constant-velocity prediction is exact
@@ -34,7 +34,7 @@ def _manoeuvre() -> dict:
 
 
 def _arguments(spec, out) -> list[str]:
-    return ["--knowledge-cost", "--scenarios", str(spec), "--t-o-grid", "2.4", "--tuning", "1", "--no-progress",
+    return ["knowledge-cost", "--scenarios", str(spec), "--t-o-grid", "2.4", "--tuning", "1", "--no-progress",
             "--out", str(out)]
 
 

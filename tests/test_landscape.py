@@ -21,18 +21,15 @@ from impc_gym.core.plant import QuadrotorParams
 from impc_gym.core.rewards import REWARDS, flight_measures, reward_value
 from impc_gym.core.scenarios import Scenario, ScenarioSampler, as_scenario
 from impc_gym.envs.adaptive import N_OBSERVATION, N_TARGET_ESTIMATE
-from impc_gym.experiments.landscape import (
+from impc_gym.experiments.common.ceilings import ceiling
+from impc_gym.experiments.studies.landscape import switch_meta
+from impc_gym.experiments.studies.landscape_analysis import ceiling_features, interior_extrema
+from impc_gym.experiments.studies.landscape_flights import arm_grid, fly_switching, switch_options
+from impc_gym.experiments.studies.landscape_report import (
     LANDSCAPE_FILE,
-    arm_grid,
-    ceiling,
-    ceiling_features,
     combined_table,
     controller_label,
-    fly_switching,
-    interior_extrema,
     shown_predictors,
-    switch_meta,
-    switch_options,
 )
 from impc_gym.simulation.flight import FlightLog, SimConfig, compute_metrics
 
@@ -284,7 +281,7 @@ def test_wide_sampler_ranges(seed):
 
 
 def test_sampler_presets_from_env_configs():
-    from impc_gym.envs.base import check_env_config, resolve_sampler
+    from impc_gym.envs.config import check_env_config, resolve_sampler
 
     assert resolve_sampler("wide") == ScenarioSampler.preset("wide")
     assert resolve_sampler({"preset": "wide", "duration": 10.0}).duration == 10.0
@@ -302,7 +299,7 @@ def test_landscape_command(tmp_path, capsys):
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")
     out = tmp_path / "land"
-    argv = ["--landscape", "--scenarios", "random:4", "--env-config", str(config), "--t-o-step", "4.75",
+    argv = ["landscape", "--scenarios", "random:4", "--env-config", str(config), "--t-o-step", "4.75",
             "--seed", "1", "--no-progress", "--out", str(out)]
     assert evaluate.main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -332,7 +329,7 @@ def test_landscape_command(tmp_path, capsys):
     assert "until t = 0.5 s" in (switching / "landscape.md").read_text()
     assert "| at 0.5 s (17) |" in combined_table([summary])
     with pytest.raises(SystemExit):  # the schedule's alpha and q_i cannot change midway
-        evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--landscape-action", "schedule"])
+        evaluate.main([*argv[:-4], str(tmp_path / "schedule"), "--switch-at", "0.5", "--action", "schedule"])
     assert "switch_at needs the t_o action" in capsys.readouterr().err
 
 

@@ -13,8 +13,9 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need Ray: pip install 'impc-gym[ray]'")
 
-from impc_gym.experiments import evaluation_flights  # noqa: E402
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
+from impc_gym.experiments.common.options import RunOptions  # noqa: E402
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks  # noqa: E402
+from impc_gym.experiments.evaluation import evaluation_flights  # noqa: E402
 from impc_gym.simulation.store import STORE_ENV  # noqa: E402
 from impc_gym.utils import parallel  # noqa: E402
 
@@ -23,6 +24,8 @@ SCENARIOS = [
     {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.0},
     {"target": {"kind": "point", "position": [-0.8, 0.8, 0.3]}, "duration": 3.0, "wind": [0.1, 0.0, 0.0]},
 ]
+RAY_TWO = RunOptions(workers=2, backend="ray", progress=False)
+"""Tasks on the local Ray's two CPUs, no bar."""
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +51,7 @@ def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, mo
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))  # Ray flies every flight, through an empty store
     spec = tmp_path / "scenarios.json"
     spec.write_text(json.dumps(SCENARIOS))
-    common = ["--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
+    common = ["policies", "--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
               "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
     assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1", "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
@@ -107,12 +110,12 @@ def test_ctrl_c_keeps_the_finished_rows_and_resume_flies_the_rest(local_ray, tmp
     expected = [evaluation_flights.fly_evaluation_task(t) for t in tasks]
     journal = StopAfter(tmp_path, 2)
     with pytest.raises(KeyboardInterrupt):
-        run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", journal, backend="ray")
+        run_tasks(evaluation_flights.fly_evaluation_task, tasks, RAY_TWO, "sweep", journal)
     journal.close()
     assert (tmp_path / TASKS_FILE).read_text().count("\n") == 2
     resumed = TaskJournal(tmp_path, resume=True)
     assert len(resumed.done) == 2
-    assert run_tasks(evaluation_flights.fly_evaluation_task, tasks, 2, False, "sweep", resumed, backend="ray") == expected
+    assert run_tasks(evaluation_flights.fly_evaluation_task, tasks, RAY_TWO, "sweep", resumed) == expected
     resumed.close()
     assert (tmp_path / TASKS_FILE).read_text().count("\n") == 6
     assert ray.is_initialized()  # the caller's session is left running
@@ -135,12 +138,12 @@ def test_a_seed_study_on_ray_gives_each_seed_the_run_it_gets_alone(local_ray, tm
 
 def test_landscape_curves_are_identical_to_the_process_pool(local_ray, tmp_path, monkeypatch):
     from impc_gym.cli.evaluate import main
-    from impc_gym.experiments.landscape import LANDSCAPE_FILE
+    from impc_gym.experiments.studies.landscape_report import LANDSCAPE_FILE
 
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")
-    common = ["--landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
+    common = ["landscape", "--scenarios", "random:3", "--env-config", str(config), "--t-o-step", "4.75",
               "--seed", "1", "--no-progress", "--no-plots"]
     assert main([*common, "--out", str(tmp_path / "pool"), "--no-store"]) == 0
     assert main([*common, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0

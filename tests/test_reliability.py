@@ -35,8 +35,9 @@ from impc_gym.utils.files import parse_json, read_json, read_yaml, strict_json
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
 from impc_gym.cli import train  # noqa: E402
-from impc_gym.experiments import evaluation_flights, policy_eval, run_config, run_dir  # noqa: E402
-from impc_gym.experiments.run_dir import ProgressWriter  # noqa: E402
+from impc_gym.experiments.common import run_config, run_dir  # noqa: E402
+from impc_gym.experiments.common.run_dir import ProgressWriter  # noqa: E402
+from impc_gym.experiments.evaluation import evaluation_flights, policy_eval  # noqa: E402
 
 GRID = [1.0, 2.4, 5.0]
 SCENARIOS = [
@@ -225,12 +226,12 @@ def test_a_crafted_model_never_runs_code_from_evaluate_or_resume(ppo_run, tmp_pa
     scen = tmp_path / "scenarios.json"
     scen.write_text(json.dumps(SCENARIOS[:1]))
     for i, crafted in enumerate(crafted_files(ppo_run, tmp_path, marker)):
-        # evaluate.py --policy DIR
+        # evaluate.py policies --policy DIR
         policy = tmp_path / f"policy-{i}"
         policy.mkdir()
         shutil.copy(crafted, policy / "model.zip")
         with pytest.raises(SystemExit) as info:
-            ev.main(["--policy", str(policy), "--scenarios", str(scen), "--out", str(tmp_path / f"ev-{i}"),
+            ev.main(["policies", "--policy", str(policy), "--scenarios", str(scen), "--out", str(tmp_path / f"ev-{i}"),
                      "--no-bound", "--no-plots", "--no-progress", "--tuning", "2", "--t-o-grid", "2.4"])
         assert info.value.code == 2
         # train.py --resume, with state.json updated so that the hash check lets the loader see the file
@@ -259,7 +260,7 @@ def test_sb3_agents_round_trip_through_the_safe_format(ppo_run):
 
 # ---------------------------------------------------------------------------------------- 3. evaluations are kept
 def eval_args(run: Path, scen: Path, out: Path) -> list[str]:
-    return ["--policy", str(run), "--scenarios", str(scen), "--out", str(out), "--t-o-grid", *map(str, GRID),
+    return ["policies", "--policy", str(run), "--scenarios", str(scen), "--out", str(out), "--t-o-grid", *map(str, GRID),
             "--oracle-step", "2.0", "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
 
 
@@ -432,7 +433,7 @@ def test_implausible_scenarios_are_refused_naming_the_field(data, field):
 
 def test_the_paper_scenario_and_the_samplers_stay_valid():
     from impc_gym.core.scenarios import ScenarioSampler, paper_scenario
-    from impc_gym.envs.base import load_env_config, resolve_sampler
+    from impc_gym.envs.config import load_env_config, resolve_sampler
 
     paper_scenario()
     conservative = resolve_sampler(load_env_config(ROOT / "env_configs" / "conservative.yml")["scenario_sampler"])
@@ -457,7 +458,7 @@ def test_yaml_and_json_syntax_errors_name_file_and_line(tmp_path):
     assert_refused(lambda: run_config.load_hyperparams(bad, "ucb", "impc_gym/FlightTime-v0"), str(bad), "line 3")
     scen = tmp_path / "s.json"
     scen.write_text('[{"duration": 2.0},\n {"duration": }]')
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     assert_refused(lambda: load_scenarios(str(scen), 0), str(scen), "line 2")
     deep = tmp_path / "deep.json"
@@ -494,7 +495,7 @@ def test_sb3_hyperparameters_and_a_misspelt_env_section(tmp_path):
 
 
 def test_a_bad_scenario_in_a_list_names_its_index(tmp_path):
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps([SCENARIOS[0], SCENARIOS[1], {"target": {"kind": "circle", "radius": -1.0}}]))
@@ -576,7 +577,7 @@ def assert_value_error_naming(call, path: Path) -> None:
 @MALFORMED
 @given(data=st.data())
 def test_malformed_scenario_files_give_value_errors_naming_the_file(tmp_path, data):
-    from impc_gym.experiments.scenario_sets import load_scenarios
+    from impc_gym.experiments.common.scenario_sets import load_scenarios
 
     path = tmp_path / "scenarios.json"
     path.write_bytes(mutate(json.dumps(SCENARIOS, indent=1).encode(), data.draw))
@@ -628,7 +629,7 @@ def test_a_symlink_to_a_running_commands_out_finds_its_lock(tmp_path):
                                   f"--out {via}", f"pid {first.pid}")
         assert_one_line_error(command("tune.py", "--controller", "lqr", "--resume", "--out", "link", "--no-progress",
                                       cwd=tmp_path), f"pid {first.pid}")
-        assert_one_line_error(command("evaluate.py", "--landscape", "--scenarios", "random:2", "--resume", "--out",
+        assert_one_line_error(command("evaluate.py", "landscape", "--scenarios", "random:2", "--resume", "--out",
                                       "link", "--no-progress", cwd=tmp_path), f"pid {first.pid}")
         assert first.poll() is None
     finally:
@@ -681,7 +682,7 @@ def test_a_foreign_config_is_refused_within_5_s_and_300_mb(tmp_path, make):
 
 
 def test_bad_values_are_quoted_short_however_large(tmp_path):
-    from impc_gym.envs.base import check_env_config
+    from impc_gym.envs.config import check_env_config
 
     bomb = [1] * 10
     for _ in range(9):
@@ -767,7 +768,7 @@ def test_an_empty_file_is_refused_wherever_a_mapping_is_required(tmp_path, capsy
                                                                   "--out", out, "--no-progress-bar"])),
                       ("train --config", lambda: train.cli(["--agent", "ucb", "--config", str(empty), "--out", out,
                                                               "--no-progress-bar"])),
-                      ("evaluate --env-config", lambda: evaluate_module().main(["--scenarios", "random:2",
+                      ("evaluate --env-config", lambda: evaluate_module().main(["policies", "--scenarios", "random:2",
                                                                                 "--env-config", str(empty), "--out",
                                                                                 out, "--no-progress"])),
                       ("tune --spaces", lambda: tune_cli.cli(["--controller", "lqr", "--spaces", str(empty), "--out",
@@ -789,7 +790,7 @@ def interrupt_case(tool: str, tmp: Path) -> tuple[list[str], Path]:
         return ["--agent", "ucb", "--random-scenarios", "--steps", "60", "--checkpoint-every", "5", "--seed", "4",
                 "--out", "R", "--config", str(ucb_config(tmp)), "--no-progress-bar"], tmp / "R" / "checkpoint" / "state.json"
     if tool == "evaluate.py":
-        return ["--scenarios", "random:2", "--out", "E", "--tuning", "1", "--no-bound", "--no-plots", "--t-o-grid",
+        return ["policies", "--scenarios", "random:2", "--out", "E", "--tuning", "1", "--no-bound", "--no-plots", "--t-o-grid",
                 "1", "2", "4", "--oracle-step", "2.5", "--no-progress"], tmp / "E" / "tasks.jsonl"
     return ["--controller", "lqr", "--trials", "3", "--scenarios", "random:3", "--validation", "2", "--seed", "3",
             "--out", "T", "--no-progress"], tmp / "T" / "flights.jsonl"

@@ -1,4 +1,4 @@
-"""The paper reproduction (evaluate.py / impc_gym.experiments.reproduction) on short runs: files, structure, sanity."""
+"""The paper reproduction (evaluate.py / impc_gym.experiments.evaluation.reproduction) on short runs: files, structure, sanity."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from impc_gym.experiments.reproduction import PAPER, reproduce_paper
+from impc_gym.experiments.evaluation.reproduction import PAPER, PaperSetup, reproduce_paper
 
 FIGURES = ("errors.png", "inputs.png", "paths3d.png", "flight_time_vs_t_o.png")
 BOUNDS = ("bound_intercept", "bound_rendezvous")
@@ -79,15 +79,15 @@ def test_quick_cli_writes_tables_figures_and_json(tmp_path):
 def test_reproduction_bound_below_reached_flights(tmp_path):
     # A point target 2 m away: every controller reaches it within 3 s, so the bound check bites.
     scenario = {"target": {"kind": "point", "position": [2.0, 0.0, 0.0]}, "duration": 3.0}
-    data = reproduce_paper(tmp_path, t_os=(1.0, 2.4), bound_intervals=20, progress=False, scenario=scenario,
-                           figures=False, sweep_t_os=(2.0,))
+    data = reproduce_paper(tmp_path, PaperSetup(t_os=(1.0, 2.4), bound_intervals=20, scenario=scenario,
+                                                sweep_t_os=(2.0,)), progress=False, figures=False)
     by_name = _check_rows(data, (1.0, 2.4), (2.0,))
     assert by_name["mpc"]["reached"] and by_name["lqr"]["reached"]
     assert json.loads((tmp_path / "results.json").read_text())["rows"] == json.loads(json.dumps(data["rows"]))
 
 
 def test_best_impc_prefers_flight_time_then_total_error():
-    from impc_gym.experiments.reproduction import best_impc
+    from impc_gym.experiments.evaluation.reproduction import best_impc
 
     rows = [{"controller": "impc", "t_o": 1.0, "flight_time": None, "total_error": [1, 1, 1]},
             {"controller": "impc", "t_o": 2.0, "flight_time": 2.5, "total_error": [9, 9, 9]},

@@ -14,7 +14,8 @@ from impc_gym.core.prediction import TargetTracker, target_tracker
 from impc_gym.core.rewards import flight_measures, reward_value, running_reward, unreached_reward
 from impc_gym.core.scenarios import Scenario
 from impc_gym.core.schedule import T_O_RANGE
-from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs, check_target_estimate, normalized_kwargs
+from impc_gym.envs.base import TimeParameterEnv, check_env_kwargs
+from impc_gym.envs.config import check_target_estimate, normalized_kwargs
 from impc_gym.envs.render import flight_frame
 from impc_gym.simulation.flight import Flight
 from impc_gym.utils.files import quoted
@@ -45,7 +46,7 @@ def flight_observation(flight: Flight, tracker: TargetTracker, t_o: float, targe
                        t_o_range: tuple[float, float] = T_O_RANGE) -> np.ndarray:
     """The env's observation (the class docstring's table) of ``flight`` at its current time: one
     function for the env and for whoever must see a flight as the env's agent does at that moment
-    (the landscape's in-flight features, :mod:`impc_gym.experiments.landscape`).
+    (the landscape's in-flight features, :mod:`impc_gym.experiments.studies.landscape`).
 
     Args:
         flight: the flight, at the time to observe (:attr:`~impc_gym.simulation.flight.Flight.t`).

@@ -4,17 +4,17 @@ its *trajectory twin* (the same scenario with the knowledge fields removed: the 
 Everything else of the two flights is the same: the scenario, its seeds, the controller and its
 settings, so the per-scenario difference is what the knowledge alone changes.
 
-The flights are the policy evaluation's (:mod:`impc_gym.experiments.policy_eval`), without policies,
-bound or oracle sweep: its plan, its worker (:func:`~impc_gym.experiments.evaluation_flights.fly_evaluation_task`),
+The flights are the policy evaluation's (:mod:`impc_gym.experiments.evaluation.policy_eval`), without policies,
+bound or oracle sweep: its plan, its worker (:func:`~impc_gym.experiments.evaluation.evaluation_flights.fly_evaluation_task`),
 its task journal and resume, and its two protocols' baselines
-(:func:`~impc_gym.experiments.evaluation_report.protocol_methods`; under shared weights the best
+(:func:`~impc_gym.experiments.evaluation.evaluation_report.protocol_methods`; under shared weights the best
 fixed ``J_i`` is the ``t_o`` of the fixed grid that is best on the tuning set, which is flown as
 drawn only, and the twin flies that same ``t_o``).
 
 Per protocol and baseline, for each knowledge: reach rate (with its interval), crashes, mean first
 crossing over the reached flights and mean settling time over the settled ones; and the paired
 difference ``measured - trajectory`` of each metric over the scenarios where both flights got there,
-with its 95 % BCa interval (:func:`~impc_gym.experiments.stats.bootstrap_mean`). Each metric's
+with its 95 % BCa interval (:func:`~impc_gym.experiments.common.stats.bootstrap_mean`). Each metric's
 scenarios fall in exactly one *pair set*: both got there, only the measured flight, only the twin,
 neither, or a flight failed; their counts add up to the number of scenarios.
 """
@@ -28,22 +28,23 @@ from pathlib import Path
 from typing import Any
 
 from impc_gym.core.scenarios import KNOWLEDGE_DEFAULTS
-from impc_gym.experiments.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
-from impc_gym.experiments.evaluation_flights import fly_evaluation_task as fly_task
-from impc_gym.experiments.evaluation_flights import lost_task, reusable
-from impc_gym.experiments.evaluation_report import protocol_methods
-from impc_gym.experiments.policy_eval import (
+from impc_gym.experiments.common.options import RunOptions
+from impc_gym.experiments.common.stats import bootstrap_mean, format_interval, format_rate
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.experiments.evaluation.baselines import METRICS, PROTOCOL_LABELS, ROLE_LABELS, ROLES
+from impc_gym.experiments.evaluation.evaluation_flights import fly_evaluation_task as fly_task
+from impc_gym.experiments.evaluation.evaluation_flights import lost_task, reusable
+from impc_gym.experiments.evaluation.evaluation_report import protocol_methods
+from impc_gym.experiments.evaluation.policy_eval import (
     EvaluationOptions,
     EvaluationPlan,
     choose_best_fixed,
     evaluation_rows,
     plan_evaluation,
 )
-from impc_gym.experiments.stats import bootstrap_mean, format_interval, format_rate
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.simulation.store import StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
-from impc_gym.utils.parallel import Backend, import_ray
+from impc_gym.utils.parallel import import_ray
 
 KNOWLEDGE = ("measured", "trajectory")
 """The two flights of a scenario: as drawn (measured) and its trajectory twin."""
@@ -162,37 +163,37 @@ def knowledge_cost_table(summary: dict) -> str:
 
 @holds_output("out_dir")
 def run_knowledge_cost(spec: str, seed: int, out_dir: str | os.PathLike, options: EvaluationOptions,
-                       command: str | None = None) -> dict:
+                       run: RunOptions = RunOptions(), command: str | None = None) -> dict:
     """Fly every baseline on the scenarios of ``spec`` as drawn and as trajectory twins, and write
     ``results.json`` (the rows, each with its ``knowledge``, and the summary) and ``results.md`` into
     ``out_dir``; returns the content of ``results.json``.
 
     The output folder follows the evaluation's rules: held for the call, refused when it holds
-    results unless ``options.resume`` (finished tasks of its ``tasks.jsonl`` are reused) or
-    ``options.overwrite`` (moved aside once the inputs are checked).
+    results unless ``run.resume`` (finished tasks of its ``tasks.jsonl`` are reused) or
+    ``run.overwrite`` (moved aside once the inputs are checked).
 
     Args:
         spec: the scenarios (``random:N`` of a sampler with measured targets, or a JSON file).
         seed: of ``random:N`` and of the tuning set.
         out_dir: the output folder.
-        options: how to fly (:class:`~impc_gym.experiments.policy_eval.EvaluationOptions`; its
+        options: how to fly (:class:`~impc_gym.experiments.evaluation.policy_eval.EvaluationOptions`; its
             ``t_o_grid`` and ``tuning`` choose the shared-weights best fixed ``t_o``).
+        run: where the tasks fly, the progress bar, and ``resume`` / ``overwrite`` of ``out_dir``.
         command: the command line, recorded in the results.
     """
-    where = Backend(options.backend, options.workers, options.address)
+    where = run.parallel()
     if where.name == "ray":
         import_ray()
     started = time.time()
     out = Path(out_dir)
     held = [name for name in ("results.json", TASKS_FILE) if (out / name).exists()]
-    check_output(out, held, options.resume, options.overwrite, "a knowledge-cost evaluation")
+    check_output(out, held, run.resume, run.overwrite, "a knowledge-cost evaluation")
     plan, tasks = plan_knowledge_cost(spec, seed, options)
-    out = prepare_output(out, held, options.overwrite, "a knowledge-cost evaluation", options.echo)
-    journal = TaskJournal(out, options.resume, reusable)
+    out = prepare_output(out, held, run.overwrite, "a knowledge-cost evaluation", options.echo)
+    journal = TaskJournal(out, run.resume, reusable)
     store = options.flight_store()
     try:
-        results = run_tasks(fly_task, tasks, options.workers, options.progress, "knowledge cost", journal,
-                            backend=options.backend, address=options.address, lost=lost_task, store=store)
+        results = run_tasks(fly_task, tasks, run, "knowledge cost", journal, lost=lost_task, store=store)
     finally:
         journal.close()
     return write_knowledge_cost(out, plan, tasks, results, command, f"{where.describe()}, {time.time() - started:.1f} s",

@@ -1,238 +1,51 @@
-"""Every results table of the docs, rendered from a results file committed in ``docs/data/``, and the
-CLI reference, rendered from the commands' own ``--help``: so no figure or option is copied by hand.
-
-    python -m impc_gym.cli.report collect paper          # results/paper/results.json -> docs/data/paper.json
-    python -m impc_gym.cli.report collect bench bench_nmpc baselines   # the others (sources: --help)
-    python -m impc_gym.cli.report collect pursuit --pursuit-knowledge results/pursuit-knowledge
-    python -m impc_gym.cli.report collect pursuit_landscape     # the four pursuit landscapes (defaults)
-    python -m impc_gym.cli.report collect pursuit_agents        # the pursuit agent study's evaluation
-    python -m impc_gym.cli.report render                 # rewrite every rendered page and block
-    python -m impc_gym.cli.report check                  # exit 1 if one differs from its rendering (CI's test)
-
-Each ``docs/data/<name>.json`` is one :data:`SOURCES` entry: the command that made its raw results
-(named in every table rendered from it) and how ``collect`` extracts what the pages show. A page is
-either rendered whole (:data:`PAGES`) or holds blocks between ``<!-- <name>:begin -->`` and
-``<!-- <name>:end -->`` lines (:data:`BLOCKS`); everything outside a block is written by hand and
-holds no measured figure.
-"""
+"""The docs' rendered parts: every results table and block, made from the data of
+``docs/data/`` (:mod:`docs_data`), and the CLI reference, made from the commands' own ``--help``."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import dataclasses
-import functools
 import io
 import os
 import sys
 import textwrap
 from collections.abc import Callable
-from pathlib import Path
 
-from impc_gym.cli.compare import without_times
+from docs_data import RANDOM_COMMAND, SOURCES
+
+from impc_gym.cli.evaluate import COMMANDS as EVALUATE_COMMANDS
 from impc_gym.cli.evaluate import main as evaluate_command
 from impc_gym.cli.train import cli as train_command
 from impc_gym.cli.tune import cli as tune_command
-from impc_gym.controllers.tuned_presets import tuned_presets
-from impc_gym.experiments.baselines import COMPARISONS, METRICS, PROTOCOL_LABELS, PROTOCOLS, ROLE_LABELS, ROLES
-from impc_gym.experiments.evaluation_report import AGENT_TABLE_ROWS, agent_table, agent_verdict
-from impc_gym.experiments.knowledge_cost import knowledge_cost_table
-from impc_gym.experiments.landscape import (
-    QUALIFYING_GAIN_PCT,
-    combined_table,
-    controller_label,
-    feature_set,
-    qualifies,
+from impc_gym.experiments.common.ceilings import QUALIFYING_GAIN_PCT, qualifies
+from impc_gym.experiments.common.stats import above_zero, format_interval, format_rate_stat
+from impc_gym.experiments.evaluation.baselines import (
+    COMPARISONS,
+    METRICS,
+    PROTOCOL_LABELS,
+    ROLE_LABELS,
+    ROLES,
 )
-from impc_gym.experiments.reproduction import table_i, table_i_header, table_ii, table_iii
-from impc_gym.experiments.stats import above_zero, format_interval, format_rate_stat
-from impc_gym.utils.files import atomic_write_text, read_json, strict_json
+from impc_gym.experiments.evaluation.evaluation_report import agent_table, agent_verdict
+from impc_gym.experiments.evaluation.reproduction import table_i, table_i_header, table_ii, table_iii
+from impc_gym.experiments.studies.knowledge_cost import knowledge_cost_table
+from impc_gym.experiments.studies.landscape_report import combined_table, controller_label, feature_set
 
-ROOT = Path(__file__).resolve().parents[2]
-DOCS = ROOT / "docs"
-DATA_DIR = DOCS / "data"
-README = ROOT / "README.md"
 PAPER_FLIGHT_TIMES = {"lqr": 2.83, "mpc": 2.75, "best_ji": 2.42}
 """The paper's Table II for the roles it has (IMPC at its t_o = 2.4)."""
-WALL_TIME_KEYS = frozenset({"wall_time_s", "solve_time_s", "figures"})
-"""Keys of ``evaluate.py``'s results that change from run to run (times of this machine, file lists):
-never committed, never compared."""
-CLI_COMMANDS = (("python train.py", "train.py", train_command),
-                ("python evaluate.py", "evaluate.py", evaluate_command),
-                ("python tune.py", "tune.py", tune_command))
-"""The commands of the CLI reference: how it is typed, its program name, and the function
-``train.py`` / ``evaluate.py`` / ``tune.py`` call with ``argv``."""
+CLI_COMMANDS = (("python train.py", "train.py", train_command, ()),
+                ("python evaluate.py", "evaluate.py", evaluate_command, ()),
+                ("python tune.py", "tune.py", tune_command, ()))
+"""The commands of the CLI reference (``docs/cli.md``): how it is typed, its program name, the function
+``train.py`` / ``evaluate.py`` / ``tune.py`` call with ``argv``, and the words before ``--help`` (a
+sub-command)."""
+EVALUATE_CLI = tuple((f"python evaluate.py {name}", "evaluate.py", evaluate_command, (name,))
+                     for name in EVALUATE_COMMANDS)
+"""The commands of ``evaluate.py`` (``docs/cli-evaluate.md``), as :data:`CLI_COMMANDS`."""
 HELP_COLUMNS = "100"
 """The terminal width the CLI reference is rendered at, so it does not depend on the terminal."""
 
 
 # ------------------------------------------------------------------ collect: raw results -> docs/data
-
-
-def collect_paper(paper_dir: Path) -> dict:
-    """What the pages show of ``python evaluate.py``'s ``results.json`` in ``paper_dir``: its flights
-    (Tables I-III and the ``t_o`` sweep), without wall times."""
-    result = read_json(paper_dir / "results.json", "paper reproduction results")
-    keep = ("scenario", "t_os", "alpha", "bound_intervals", "presets", "rows", "sweep", "best_impc_t_o",
-            "protocols")
-    missing = [key for key in keep if key not in result]
-    if missing:
-        raise ValueError(f"{paper_dir / 'results.json'}: no {', '.join(missing)}; run python evaluate.py again")
-    return without_times({key: result[key] for key in keep}, WALL_TIME_KEYS)
-
-
-def collect_benchmark(shared_file: Path, tuned_file: Path) -> dict:
-    """A benchmark's ``--json`` outputs (one JSON object each) under both protocols, as printed: the
-    shared weights' and the tuned presets' run of the same benchmark."""
-    runs = {}
-    for protocol, path in (("shared", shared_file), ("tuned", tuned_file)):
-        runs[protocol] = read_json(path, f"benchmark results ({protocol})")
-        if not isinstance(runs[protocol], dict) or runs[protocol].get("protocol") != protocol:
-            raise ValueError(f"{path}: not the --json output of a benchmark run with --protocol {protocol}")
-    return runs
-
-
-def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
-    """The baselines page's data from the two evaluations' ``results.json``: the paper circle's flights
-    of both protocols, the random scenarios' per-method summary and paired comparisons, and the tuned
-    presets' studies (``impc_gym/tuned_presets.yml``).
-
-    Raises:
-        ValueError: a results file without the protocols' data (made before both protocols existed).
-    """
-    paper = read_json(paper_dir / "results.json", "paper reproduction results")
-    random = read_json(random_dir / "results.json", "policy evaluation results")
-    if "protocols" not in paper or "protocols" not in random:
-        raise ValueError(f"{paper_dir} / {random_dir}: results without both protocols; run evaluate.py again")
-    keep = ("flight_time", "settling_time", "reached", "crashed", "t_o", "preset")
-    circle = {protocol: {role: {k: row[k] for k in keep} for role, row in rows.items()}
-              for protocol, rows in paper["protocols"].items()}
-    methods = {protocol: dict(pairs) for protocol, pairs in (
-        ("shared", {"lqr": "lqr", "mpc": "mpc", "nmpc": "nmpc", "best_ji": "best_fixed"}),
-        ("tuned", {role: f"{role}:tuned" for role in ROLES}))}
-    summary = random["summary"]
-    per_method = {protocol: {role: {k: summary[method].get(k) for k in ("flight_time", "settling_time", "success_rate",
-                                                                         "crash_rate")}
-                             for role, method in pairs.items() if method in summary}
-                  for protocol, pairs in methods.items()}
-    return {
-        "paper_circle": {"scenario": paper["scenario"], "flights": circle},
-        "random": {"spec": random["scenarios_spec"], "seed": random["seed"], "n": random["n_scenarios"],
-                   "best_fixed_t_o": random["tuning"]["best_fixed_t_o"], "tuning_set": random["tuning"]["set"],
-                   "methods": per_method, "comparisons": random["protocols"]},
-        "tuning": {role: {"preset": b.preset, **tuned_presets(b.family)[b.preset]["study"],
-                          "fields": tuned_presets(b.family)[b.preset]["fields"]}
-                   for role, b in PROTOCOLS["tuned"].items()},
-    }
-
-
-def collect_pursuit(knowledge_dir: Path) -> dict:
-    """The pursuit page's data from ``evaluate.py --knowledge-cost``'s ``results.json`` in
-    ``knowledge_dir``: what was flown and the per-baseline summary (not the rows), under
-    ``knowledge_cost`` so that the page's other studies can sit beside it."""
-    path = knowledge_dir / "results.json"
-    result = read_json(path, "knowledge-cost results")
-    keep = ("scenarios_spec", "seed", "n_scenarios", "measured_scenarios", "env_kwargs", "tuning", "summary")
-    missing = [key for key in keep if key not in result]
-    if missing:
-        raise ValueError(f"{path}: no {', '.join(missing)}; not the results of evaluate.py --knowledge-cost")
-    return {"knowledge_cost": {key: result[key] for key in keep}}
-
-
-def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
-    """The pursuit page's landscapes: each ``evaluate.py --landscape`` folder's ``summary.json``, without
-    the per-scenario choices of its ceilings (the curves stay in the folder's ``landscape.json``)."""
-    summaries = []
-    for folder in landscape_dirs:
-        summary = read_json(folder / "summary.json", "landscape summary")
-        if "table" not in summary:
-            raise ValueError(f"{folder / 'summary.json'}: no table; not the summary of evaluate.py --landscape")
-        for row in summary["table"].values():
-            for ceiling in (row or {}).get("ceilings", {}).values():
-                ceiling.pop("chosen", None)
-        summaries.append(summary)
-    return {"landscapes": summaries}
-
-
-def collect_pursuit_agents(agents_dir: Path) -> dict:
-    """The pursuit page's agent study: what ``evaluate.py --policy`` in ``agents_dir`` flew and the
-    summary rows of its table (:data:`~impc_gym.experiments.evaluation_report.AGENT_TABLE_ROWS`), without
-    the per-scenario rows."""
-    path = agents_dir / "results.json"
-    result = read_json(path, "agent-study evaluation results")
-    keep = ("scenarios_spec", "seed", "n_scenarios", "env_kwargs", "controller_preset", "oracle_step", "tuning", "summary")
-    missing = [key for key in keep if key not in result]
-    if missing or not any(name.startswith("policy:") for name in result["summary"]):
-        raise ValueError(f"{path}: no {', '.join(missing) or 'policy row'}; not the results of evaluate.py --policy")
-    shown = {f"policy:{row}" for row in AGENT_TABLE_ROWS} | set(AGENT_TABLE_ROWS)
-    summary = {name: stats for name, stats in result["summary"].items() if name in shown}
-    return {"setting": agents_dir.name, **{key: result[key] for key in keep if key != "summary"}, "summary": summary}
-
-
-@dataclasses.dataclass(frozen=True)
-class Source:
-    """One results file of ``docs/data/``: the command(s) that made its raw results, the ``collect``
-    options that name those results (option -> default path) and the function that extracts them."""
-
-    name: str
-    command: str
-    inputs: dict[str, str]
-    extract: Callable[..., dict]
-
-    @property
-    def path(self) -> Path:
-        return DATA_DIR / f"{self.name}.json"
-
-
-RANDOM_COMMAND = ("python evaluate.py --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
-                  "--workers 2 --out results/random200")
-PURSUIT_COMMAND = ("python evaluate.py --knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
-                   "--workers 2 --out results/pursuit-knowledge")
-PURSUIT_LANDSCAPES = {
-    "landscape_cascade": "--env-config pursuit --scenarios random:80",
-    "landscape_cascade_in_flight": "--env-config pursuit_in_flight --switch-at 1.0 --scenarios random:80",
-    "landscape_nmpc": "--env-config pursuit_nmpc --scenarios random:40 --t-o-step 0.5",
-    "landscape_nmpc_in_flight": "--env-config pursuit_nmpc_in_flight --switch-at 1.0 --scenarios random:40 --t-o-step 0.5",
-}
-"""The pursuit landscapes: ``collect`` option -> ``evaluate.py --landscape`` arguments (besides seed, workers, out)."""
-
-
-def _landscape_out(option: str) -> str:
-    return "results/pursuit-" + option.replace("_", "-")
-
-
-PURSUIT_LANDSCAPE_COMMAND = " && ".join(
-    f"python evaluate.py --landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
-    for option, arguments in PURSUIT_LANDSCAPES.items())
-PURSUIT_AGENTS_COMMAND = "python studies/agent_study.py --controller tuned --sampler pursuit --reward flight_time"
-SOURCES = {source.name: source for source in (
-    Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
-    Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
-           "python benchmarks/bench.py --json --protocol tuned > results/bench-tuned.json",
-           {"bench": "results/bench.json", "bench_tuned": "results/bench-tuned.json"}, collect_benchmark),
-    Source("bench_nmpc", "python benchmarks/bench_nmpc.py --json > results/bench_nmpc.json && "
-           "python benchmarks/bench_nmpc.py --json --protocol tuned > results/bench_nmpc-tuned.json",
-           {"bench_nmpc": "results/bench_nmpc.json", "bench_nmpc_tuned": "results/bench_nmpc-tuned.json"},
-           collect_benchmark),
-    Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
-           {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
-    Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
-    Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
-           collect_pursuit_landscape),
-    Source("pursuit_agents", PURSUIT_AGENTS_COMMAND, {"pursuit_agents": "results/agents/tuned-pursuit-flight_time"},
-           collect_pursuit_agents),
-)}
-"""Every results file of ``docs/data/``, by name."""
-
-
-def collect(name: str, paths: dict[str, Path]) -> dict:
-    """The data of :data:`SOURCES` ``[name]`` from the raw results at ``paths`` (its inputs' options),
-    with the command that made them."""
-    source = SOURCES[name]
-    return {"command": source.command, **source.extract(*(paths[option] for option in source.inputs))}
-
-
-# ------------------------------------------------------------------ tables
 
 
 def _num(value, fmt: str = "{:.2f}") -> str:
@@ -259,7 +72,7 @@ def wrapped(command: str, width: int = 96) -> str:
 
 def made_by(command: str, name: str) -> str:
     """What follows a table: the command whose results it shows, then how they reach the page."""
-    return "\n".join([f"Made by (then `python -m impc_gym.cli.report collect {name}` and `render`):", "", "```bash",
+    return "\n".join([f"Made by (then `python tools/report.py collect {name}` and `render`):", "", "```bash",
                       *(wrapped(part) for part in command.split(" && ")), "```"])
 
 
@@ -455,8 +268,8 @@ def baselines_page(data: dict) -> str:
     return "\n".join([
         "# Baselines under both protocols",
         "",
-        "Rendered by `python -m impc_gym.cli.report render` from `docs/data/baselines.json` (made by "
-        "`python -m impc_gym.cli.report collect baselines` from the results of "
+        "Rendered by `python tools/report.py render` from `docs/data/baselines.json` (made by "
+        "`python tools/report.py collect baselines` from the results of "
         f"`{SOURCES['baselines'].command}`); do not edit by hand.",
         "",
         "* **shared weights** (the structure ablation): the LQR flies the cascade MPC's `damped` weights, the NMPC "
@@ -533,7 +346,7 @@ def pursuit_landscape_block(data: dict) -> str:
 
 
 def verdict_sentences(verdict: dict) -> str:
-    """What :func:`~impc_gym.experiments.evaluation_report.agent_verdict` found, in words: whether the
+    """What :func:`~impc_gym.experiments.evaluation.evaluation_report.agent_verdict` found, in words: whether the
     setting qualifies (with the oracle's gain and the ceilings) and what the best agent did against it."""
     pct = "{:.0%}"
     ceilings = ", ".join(f"{name} {format_interval(share, pct)}" for name, share in verdict["ceilings"].items())
@@ -584,8 +397,8 @@ def pursuit_agents_block(data: dict) -> str:
 # ------------------------------------------------------------------ the CLI reference
 
 
-def help_text(program: str, command: Callable[[list[str]], object]) -> str:
-    """The ``--help`` of ``command(argv)``, run as ``program`` at
+def help_text(program: str, command: Callable[[list[str]], object], words: tuple[str, ...] = ()) -> str:
+    """The ``--help`` of ``command([*words, "--help"])``, run as ``program`` at
     :data:`HELP_COLUMNS` columns (argparse reads the width from ``COLUMNS``, the default program
     name from ``sys.argv[0]``)."""
     out = io.StringIO()
@@ -593,7 +406,7 @@ def help_text(program: str, command: Callable[[list[str]], object]) -> str:
     os.environ["COLUMNS"], sys.argv[0] = HELP_COLUMNS, program
     try:
         with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
-            command(["--help"])
+            command([*words, "--help"])
     finally:
         sys.argv[0] = saved_argv0
         if saved_columns is None:
@@ -603,121 +416,28 @@ def help_text(program: str, command: Callable[[list[str]], object]) -> str:
     return out.getvalue().rstrip() + "\n"
 
 
-def cli_page() -> str:
-    """``docs/cli.md``: every command's ``--help``."""
-    parts = ["# Command-line reference", "",
-             "Generated by `python -m impc_gym.cli.report render` from each command's `--help` (at "
-             f"{HELP_COLUMNS} columns); do not edit by hand. Installed, the commands are `impc-train`, "
-             "`impc-evaluate` and `impc-tune`; [training](training.md), [evaluation](evaluation.md) and "
-             "[the landscape study](landscape.md) show them at work.", ""]
-    parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _ in CLI_COMMANDS]
-    for typed, program, command in CLI_COMMANDS:
-        parts += ["", f"## {typed}", "", "```text", help_text(program, command).rstrip(), "```"]
+def cli_page(commands=CLI_COMMANDS, title: str = "Command-line reference",
+             intro: str = "Installed, the commands are `impc-train`, `impc-evaluate` and `impc-tune`; the options "
+                          "of `evaluate.py`'s commands are on [their own page](cli-evaluate.md); "
+                          "[training](training.md), [evaluation](evaluation.md) and [the landscape study](landscape.md) "
+                          "show them at work.") -> str:
+    """A CLI reference page: every command of ``commands``' ``--help`` (default ``docs/cli.md``)."""
+    parts = [f"# {title}", "",
+             "Generated by `python tools/report.py render` from each command's `--help` (at "
+             f"{HELP_COLUMNS} columns); do not edit by hand. {intro}", ""]
+    parts += [f"- [`{command}`](#{command.replace(' ', '-').replace('.', '')})" for command, _, _, _ in commands]
+    for typed, program, command, words in commands:
+        parts += ["", f"## {typed}", "", "```text", help_text(program, command, words).rstrip(), "```"]
     return "\n".join(parts) + "\n"
+
+
+def cli_evaluate_page() -> str:
+    """``docs/cli-evaluate.md``: every command of ``evaluate.py``."""
+    return cli_page(EVALUATE_CLI, "Command-line reference: evaluate.py",
+                    "`python evaluate.py` with no command is `python evaluate.py paper`; the commands of "
+                    "`train.py` and `tune.py` are on [the main reference](cli.md).")
 
 
 # ------------------------------------------------------------------ pages and blocks
 
 
-@dataclasses.dataclass(frozen=True)
-class Block:
-    """A rendered part of a hand-written page: between ``<!-- name:begin -->`` and ``<!-- name:end -->``."""
-
-    page: Path
-    name: str
-    data: str
-    render: Callable[[dict], str]
-
-
-BLOCKS = (
-    Block(README, "baselines", "baselines", baselines_block),
-    Block(DOCS / "results.md", "paper", "paper", paper_tables),
-    Block(DOCS / "results.md", "sweep", "paper", sweep_table),
-    Block(DOCS / "benchmarks.md", "bench", "bench", functools.partial(benchmark_table, name="bench")),
-    Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
-    Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
-    Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
-    Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents", pursuit_agents_block),
-)
-"""Every rendered block, with the :data:`SOURCES` entry it shows."""
-PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
-         DOCS / "cli.md": lambda data: cli_page()}
-"""Every page rendered whole, from all the data."""
-
-
-def replace_block(text: str, name: str, block: str, where: Path) -> str:
-    """``text`` with the part between the ``name`` block's begin and end lines replaced by ``block``."""
-    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
-        raise ValueError(f"{where}: needs one {begin} line and, after it, one {end} line")
-    head, rest = text.split(begin)
-    _, tail = rest.split(end)
-    return f"{head}{begin}\n{block}\n{end}{tail}"
-
-
-def load_data(data_dir: Path = DATA_DIR) -> dict[str, dict]:
-    """Every committed results file, by :data:`SOURCES` name."""
-    return {name: read_json(data_dir / f"{name}.json", f"{name} results") for name in SOURCES}
-
-
-def rendered(data_dir: Path = DATA_DIR) -> dict[Path, str]:
-    """``{page: its text as rendered from the data}``, for every rendered page and every page with blocks."""
-    data = load_data(data_dir)
-    pages = {page: render(data) for page, render in PAGES.items()}
-    for block in BLOCKS:
-        text = pages.get(block.page) or block.page.read_text(encoding="utf-8")
-        pages[block.page] = replace_block(text, block.name, block.render(data[block.data]), block.page)
-    return pages
-
-
-def stale_pages(data_dir: Path = DATA_DIR) -> list[Path]:
-    """The pages that differ from their rendering."""
-    return [page for page, text in rendered(data_dir).items()
-            if not page.exists() or page.read_text(encoding="utf-8") != text]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m impc_gym.cli.report", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True)
-    grab = sub.add_parser("collect", help="extract the pages' data from raw results into docs/data/")
-    grab.add_argument("names", nargs="*", metavar="NAME",
-                      help=f"which results files to collect: {', '.join(SOURCES)} (default baselines)")
-    options = {option: default for source in SOURCES.values() for option, default in source.inputs.items()}
-    for option, default in options.items():
-        grab.add_argument(f"--{option.replace('_', '-')}", type=Path, default=Path(default),
-                          help=f"raw results of {option} (default {default})")
-    sub.add_parser("render", help="rewrite every rendered page and block from docs/data/")
-    sub.add_parser("check", help="exit 1 if a page differs from its rendering")
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        if args.command == "collect":
-            DATA_DIR.mkdir(parents=True, exist_ok=True)
-            unknown = sorted(set(args.names) - set(SOURCES))
-            if unknown:
-                raise ValueError(f"no results file named {', '.join(unknown)}; one of {', '.join(SOURCES)}")
-            for name in args.names or ["baselines"]:
-                paths = {option: getattr(args, option) for option in SOURCES[name].inputs}
-                atomic_write_text(SOURCES[name].path, strict_json(collect(name, paths), indent=1))
-                print(f"wrote {SOURCES[name].path}")
-        elif args.command == "render":
-            for page, text in rendered().items():
-                atomic_write_text(page, text)
-                print(f"wrote {page}")
-        else:
-            stale = stale_pages()
-            if stale:
-                print(f"stale: {', '.join(map(str, stale))}; run python -m impc_gym.cli.report render")
-                return 1
-    except ValueError as e:
-        parser.exit(2, f"{parser.prog}: error: {e}\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,60 +1,31 @@
-"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound.
+"""Evaluation of learned ``t_o`` policies against fixed baselines, an oracle and the bound
+(``evaluate.py policies``).
 
 :func:`evaluate_policies` flies, on exactly the same scenarios:
 
-* each policy (a run directory of ``train.py``: ``model.json`` or ``model.zip``; or one trained
-  elsewhere, :mod:`agents.foreign`: an rl-zoo3 folder, an SB3 zip, a callable): the observation is
-  the one ``FlightTime-v0`` returns from ``reset(options={"scenario": ...})`` and the action is
-  ``agent.predict(obs, deterministic=True)``, turned into ``t_o`` by the env's own
-  ``t_o_from_action`` (clipping included), so the policy sees and acts exactly as in training. A
-  run trained on ``FlightTimeAdaptive-v0`` (its ``config.yml`` says so) flies through that env
-  instead, choosing ``t_o`` as it did in training (:mod:`impc_gym.experiments.evaluation_flights`); its reward is computed
-  from its flight log like every other row's;
-* ``lqr``, ``mpc`` (the cascade's) and ``nmpc`` (the full-state NMPC, :class:`~impc_gym.controllers.NMPController`;
-  with the env config's ``controller: nmpc`` the IMPC rows below are its IMPC's, on its settings, and
-  LQR and MPC keep the cascade's defaults);
-* ``impc@T`` for each ``T`` of the fixed grid (default :data:`impc_gym.core.schedule.DEFAULT_T_O_GRID`);
-* ``best_fixed``: the fixed ``t_o`` with the best mean reward on a separate *tuning set* (``random:N``
-  scenarios: ``--tuning`` of them, default 50, from the tuning seed stream; for ``paper`` the paper's
-  scenario itself), then flown on the evaluation scenarios (its rows copy the ``impc@T`` rows);
-* ``contextual_fit`` (random tuning sets only): LinUCB's model, a per-arm ridge regression of the
-  reward on the standardised ``FlightTime-v0`` observation (:mod:`impc_gym.experiments.contextual`), fitted with *full information* on the tuning set (every fixed ``t_o``
-  flown on every tuning scenario, :meth:`agents.bandits.LinUCB.fit_offline`), then its greedy
-  choice flown on the evaluation scenarios (rows copied from ``impc@T``). It is the ceiling of
-  what a linear contextual bandit can learn from that many scenarios: if it does not beat
-  ``best_fixed``, no exploring agent of that class will;
-* ``contextual_knn`` (random tuning sets only): the nonlinear counterpart, from the same sweep: per
-  evaluation scenario the fixed ``t_o`` with the best mean reward over its ``k`` nearest tuning
-  scenarios (Euclidean distance between observations standardised on the
-  tuning set). A local average that needs no model class: it finds any structure that is smooth in
-  the features, given enough tuning scenarios;
-* ``contextual_gpr`` (random tuning sets only): Gaussian-process regression of the reward curves on
-  the same sweep (:mod:`impc_gym.experiments.contextual`), the full-information counterpart of the
-  ``contextual_gp`` agent;
-* ``oracle``: per scenario the best ``t_o`` of a fine grid (0.5..10 step 0.1, merged with the fixed
-  grid so that the oracle is never below any fixed ``t_o``), the ceiling of every one-shot policy;
-  the sweep uses ``stop_at_reach=True`` (the reward needs only the flight time), the chosen ``t_o``
-  is flown again in full for the error totals;
-* ``bound``: the time-optimal intercept bound (:func:`impc_gym.simulation.bound.time_optimal_bound`) with a
-  wall-time cap; a failed solve is a row with ``reached=False`` and an ``error``, never fatal.
+* each policy (a ``train.py`` run, or one trained elsewhere, :mod:`agents.foreign`), seeing and
+  acting exactly as in training: ``FlightTime-v0``'s observation and action map, or
+  ``FlightTimeAdaptive-v0``'s for a run trained there (:mod:`.evaluation_flights`);
+* the baselines of both protocols (:mod:`.baselines`: LQR, the cascade MPC, the full-state NMPC) and
+  the IMPC at each ``t_o`` of the fixed grid;
+* ``best_fixed``: the fixed ``t_o`` of the best mean reward on a separate tuning set;
+* with a random tuning set, the contextual ceilings fitted with full information on the tuning sweep
+  (:mod:`.contextual`): what a contextual policy could learn from that many scenarios;
+* ``oracle``: per scenario the best ``t_o`` of a fine grid merged with the fixed one, the ceiling of
+  every one-shot policy;
+* ``bound``: the time-optimal intercept bound (:func:`impc_gym.simulation.bound.time_optimal_bound`);
+  a failed solve is a row with an ``error``, never fatal.
 
-Flights other than the oracle sweep run the whole scenario duration (``stop_at_reach=False``) so that
-``total_error`` / ``min_error`` are over the whole flight; the flight time (first reach) is the same
-either way. The reward is ``FlightTime-v0``'s ``reward`` of the env config (``flight_time`` by
-default: ``-flight_time`` when reached, else :func:`impc_gym.core.rewards.unreached_reward`; a crash after
-a reach does not change it), computed by :func:`impc_gym.core.rewards.reward_value` from each flight's
-log; the tuning and oracle sweeps stop at the first reach only for ``flight_time``. The ``bound`` row
-has a reward for ``flight_time`` only.
+Flights run the whole scenario duration, so that the error totals cover the whole flight (the sweeps
+that only need the first crossing stop there). The reward is the env config's (``flight_time`` by
+default), computed from each flight's log by :func:`impc_gym.core.rewards.reward_value`. Scenarios and
+the tuning set come from their own seed streams (:mod:`impc_gym.core.seeding`), never a training one.
 
-Seed streams (:mod:`impc_gym.core.seeding`). ``random:N`` (:mod:`impc_gym.experiments.scenario_sets`) with seed ``S`` draws from
-``numpy.random.default_rng(SeedSequence(S, spawn_key=(seeding.TEST,)))`` and the tuning set from
-``SeedSequence(S, spawn_key=(seeding.TUNE,))``; ``train.py``'s streams have other first spawn-key
-words, so no evaluation scenario is drawn from a training stream, whatever the seeds.
-
-The evaluation is three steps, each its own function: :func:`plan_evaluation` checks every input and
-builds the tasks (one per scenario, flown by :func:`~impc_gym.experiments.evaluation_flights.fly_evaluation_task`
-through :func:`~impc_gym.experiments.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
+Three steps, each its own function: :func:`plan_evaluation` checks every input and builds the tasks
+(one per scenario, :func:`~.evaluation_flights.fly_evaluation_task` through
+:func:`~impc_gym.experiments.common.tasks.run_tasks`), :func:`choose_best_fixed` picks the best fixed
 ``t_o`` on the tuning set, and :func:`write_results` writes ``results.{json,md}`` and the figures.
+``docs/evaluation.md`` says what every row means and how to read the tables.
 """
 
 from __future__ import annotations
@@ -72,17 +43,21 @@ from impc_gym.core import seeding
 from impc_gym.core.rewards import DEFAULT_REWARD
 from impc_gym.core.scenarios import MAX_SCENARIOS
 from impc_gym.core.schedule import DEFAULT_T_O_GRID
-from impc_gym.envs.base import resolve_controller, resolve_sampler, resolve_settings
-from impc_gym.experiments.baselines import ROLE_LABELS
-from impc_gym.experiments.contextual import CEILINGS, contextual_fits
-from impc_gym.experiments.evaluation_flights import (
+from impc_gym.envs.config import resolve_controller, resolve_sampler, resolve_settings
+from impc_gym.experiments.common.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
+from impc_gym.experiments.common.options import RunOptions
+from impc_gym.experiments.common.scenario_sets import load_scenarios, random_scenarios
+from impc_gym.experiments.common.tasks import TASKS_FILE, TaskJournal, run_tasks
+from impc_gym.experiments.evaluation.baselines import ROLE_LABELS
+from impc_gym.experiments.evaluation.contextual import CEILINGS, contextual_fits
+from impc_gym.experiments.evaluation.evaluation_flights import (
     BASELINES,
     fly_evaluation_task,
     lost_task,
     reusable,
     tuned_baselines,
 )
-from impc_gym.experiments.evaluation_report import (
+from impc_gym.experiments.evaluation.evaluation_report import (
     TUNED_METHODS,
     markdown_table,
     plots,
@@ -91,8 +66,7 @@ from impc_gym.experiments.evaluation_report import (
     summarize,
     tuning_budgets,
 )
-from impc_gym.experiments.grids import DEFAULT_ORACLE_STEP, MAX_GRID_POINTS, oracle_grid
-from impc_gym.experiments.policies import (
+from impc_gym.experiments.evaluation.policies import (
     ADAPTIVE_ENV,
     content_hash,
     find_model,
@@ -104,8 +78,6 @@ from impc_gym.experiments.policies import (
     run_config,
     run_env_id,
 )
-from impc_gym.experiments.scenario_sets import load_scenarios, random_scenarios
-from impc_gym.experiments.tasks import TASKS_FILE, TaskJournal, run_tasks
 from impc_gym.simulation.store import FlightStore, StoreStats
 from impc_gym.utils.files import atomic_write_text, check_output, holds_output, prepare_output, strict_json
 from impc_gym.utils.parallel import Backend, import_ray
@@ -117,46 +89,35 @@ DEFAULT_BOUND_BUDGET = 4.0
 
 @dataclasses.dataclass(frozen=True)
 class EvaluationOptions:
-    """How :func:`evaluate_policies` flies and what it writes (``evaluate.py``'s options of the mode).
+    """What :func:`evaluate_policies` flies and writes (``evaluate.py policies``' options beyond
+    :class:`~impc_gym.experiments.common.options.RunOptions`).
 
     Attributes:
-        workers: processes, or with ``backend="ray"`` the CPUs of a local Ray.
         t_o_grid: the fixed IMPC ``t_o`` baselines, s.
         oracle_step: step of the oracle's ``t_o`` grid, s.
         tuning: size of the tuning set of a ``random:N`` evaluation.
         bound: fly the time-optimal bound.
         bound_intervals: its shooting intervals.
         bound_budget: its wall-time cap per solve, s.
-        progress: show a progress bar.
         echo: print the markdown report.
         make_plots: write the figures.
         env_kwargs: ``scenario_sampler``, ``controller``, ``controller_settings``, ``reward`` (an env
             config's); ``None``: those the policies were trained with. Its ``target_estimate`` applies
             only to adaptive policies whose files do not say how they were trained.
-        resume: reuse the finished tasks of an evaluation in the output folder.
-        overwrite: move an evaluation in the output folder aside first.
-        backend: ``"process"`` or ``"ray"`` (:class:`impc_gym.utils.parallel.Backend`).
-        address: with ``backend="ray"``, a running cluster's address.
         store: read and write the flight store (:mod:`impc_gym.simulation.store`, at its
             :func:`~impc_gym.simulation.store.store_root`): a flight already flown with the same engine,
             scenario and settings is taken from it; ``False`` flies everything.
     """
 
-    workers: int = 1
     t_o_grid: tuple[float, ...] = tuple(DEFAULT_T_O_GRID)
     oracle_step: float = DEFAULT_ORACLE_STEP
     tuning: int = DEFAULT_TUNING
     bound: bool = True
     bound_intervals: int = DEFAULT_BOUND_INTERVALS
     bound_budget: float = DEFAULT_BOUND_BUDGET
-    progress: bool = True
     echo: bool = True
     make_plots: bool = True
     env_kwargs: dict | None = None
-    resume: bool = False
-    overwrite: bool = False
-    backend: str = "process"
-    address: str | None = None
     store: bool = True
 
     def flight_store(self) -> FlightStore | None:
@@ -205,7 +166,7 @@ def plan_evaluation(run_dirs: list[str], spec: str, seed: int, options: Evaluati
 
     Args:
         run_dirs: the ``--policy`` paths.
-        spec: the ``--scenarios`` spec (:func:`~impc_gym.experiments.scenario_sets.load_scenarios`).
+        spec: the ``--scenarios`` spec (:func:`~impc_gym.experiments.common.scenario_sets.load_scenarios`).
         seed: of ``random:N`` and of the tuning set.
         options: the evaluation's options.
     """
@@ -304,15 +265,15 @@ def bound_violations(rows: list[dict], n_scenarios: int) -> list[dict]:
 
 @holds_output("out_dir")
 def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | os.PathLike,
-                      options: EvaluationOptions = EvaluationOptions()) -> dict:
+                      options: EvaluationOptions = EvaluationOptions(), run: RunOptions = RunOptions()) -> dict:
     """Fly every method on the scenarios of ``spec`` and write ``results.{json,md}`` and the plots into
     ``out_dir`` (see the module docstring); returns the content of ``results.json``.
 
     ``out_dir`` is held for the whole call (:func:`impc_gym.utils.files.output_lock`) and checked writable
     before anything flies; each finished scenario goes to its ``tasks.jsonl`` at once
-    (:class:`~impc_gym.experiments.tasks.TaskJournal`), keyed by the task with the content hashes of the
+    (:class:`~impc_gym.experiments.common.tasks.TaskJournal`), keyed by the task with the content hashes of the
     policies and of the resolved configuration. An ``out_dir`` holding an evaluation is refused unless
-    ``options.resume`` (reuse its finished tasks) or ``options.overwrite`` (move it aside to
+    ``run.resume`` (reuse its finished tasks) or ``run.overwrite`` (move it aside to
     ``<out>.old-N``, once every input is checked). ``results.json`` is strict JSON (non-finite values
     written as null and listed under ``nonfinite``). The rows are the same on every backend.
 
@@ -321,22 +282,22 @@ def evaluate_policies(run_dirs: list[str], spec: str, seed: int, out_dir: str | 
         spec: the evaluation scenarios (``paper``, ``random:N`` or a JSON file).
         seed: of ``random:N`` and of the tuning set.
         out_dir: the output folder.
-        options: how to fly and what to write (:class:`EvaluationOptions`).
+        options: what to fly and write (:class:`EvaluationOptions`).
+        run: where the tasks fly, the progress bar, and ``resume`` / ``overwrite`` of ``out_dir``.
     """
-    where = Backend(options.backend, options.workers, options.address)
+    where = run.parallel()
     if where.name == "ray":
         import_ray()  # a missing extra is an error before anything is written
     t_start = time.time()
     out = Path(out_dir)
     held = [n for n in ("results.json", TASKS_FILE) if (out / n).exists()]
-    check_output(out, held, options.resume, options.overwrite, "an evaluation")
+    check_output(out, held, run.resume, run.overwrite, "an evaluation")
     plan = plan_evaluation(run_dirs, spec, seed, options)
-    out = prepare_output(out, held, options.overwrite, "an evaluation", options.echo)
-    journal = TaskJournal(out, options.resume, reusable)
+    out = prepare_output(out, held, run.overwrite, "an evaluation", options.echo)
+    journal = TaskJournal(out, run.resume, reusable)
     store = options.flight_store()
     try:
-        results = run_tasks(fly_evaluation_task, plan.tasks, options.workers, options.progress, "evaluate", journal,
-                            backend=options.backend, address=options.address, lost=lost_task, store=store)
+        results = run_tasks(fly_evaluation_task, plan.tasks, run, "evaluate", journal, lost=lost_task, store=store)
     finally:
         journal.close()
     return write_results(out, plan, options, results, where, t_start, None if store is None else store.stats)
@@ -382,7 +343,7 @@ def write_results(out: Path, plan: EvaluationPlan, options: EvaluationOptions, r
         "bound": {"mode": "intercept", "intervals": options.bound_intervals, "time_budget_s": options.bound_budget,
                   "enabled": options.bound, "faster_than_bound": bound_viol},
         "protocols": protocols, "tuning_budgets": budgets,
-        "workers": options.workers, "backend": where.describe(), "wall_time_s": round(wall, 1),
+        "workers": where.workers, "backend": where.describe(), "wall_time_s": round(wall, 1),
         "flight_store": None if store is None else dataclasses.asdict(store), "summary": summary,
         "rows": rows, "oracle_rewards": [r["oracle_rewards"] for r in test], "scenarios": plan.scenarios,
     }

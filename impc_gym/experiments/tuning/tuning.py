@@ -6,7 +6,7 @@ in ``docs/evaluation.md``, "Tuning the controllers"):
 * **Scenarios**: ``--scenarios random:N`` (default 20) from the TUNE seed stream of ``--seed``
   (:mod:`impc_gym.core.seeding`), never an evaluation stream, never the paper circle (refused).
 * **Objective** (minimised): the mean settling time over the tuning scenarios,
-  :func:`impc_gym.experiments.baselines.flight_score` of each flight.
+  :func:`impc_gym.experiments.evaluation.baselines.flight_score` of each flight.
 * **Budget**: ``--trials`` complete trials, each flying every tuning scenario once; trial 0 is the
   entry's ``base`` preset.
 * **Search**: Optuna's TPE over the entry's ``space``, seeded with ``--seed`` and the count of
@@ -53,9 +53,10 @@ from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, ma
 from impc_gym.core import seeding
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.scenarios import Scenario, ScenarioSampler, paper_scenario
-from impc_gym.experiments.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
-from impc_gym.experiments.optuna_space import check_distribution, import_optuna, suggest
-from impc_gym.experiments.scenario_sets import random_scenarios, scenario_file
+from impc_gym.experiments.common.options import RunOptions
+from impc_gym.experiments.common.optuna_space import check_distribution, import_optuna, suggest
+from impc_gym.experiments.common.scenario_sets import random_scenarios, scenario_file
+from impc_gym.experiments.evaluation.baselines import CRASH_FACTOR, PROTOCOLS, UNREACHED_PENALTY, flight_score
 from impc_gym.simulation.flight import run_flight
 from impc_gym.simulation.store import FlightStore, controller_flight, flight_record, recall, stored_worker
 from impc_gym.utils.files import (
@@ -71,7 +72,7 @@ from impc_gym.utils.files import (
 )
 from impc_gym.utils.parallel import Backend, import_ray, map_tasks
 
-SPACES_FILE = Path(__file__).resolve().parents[1] / "controller_spaces.yml"
+SPACES_FILE = Path(__file__).resolve().parents[2] / "controller_spaces.yml"
 DEFAULT_TRIALS = 40
 DEFAULT_SCENARIOS = "random:20"
 AGREEMENT_LIMIT = 1e-4
@@ -116,7 +117,7 @@ class ControllerSpace:
         base: the preset the searched fields change.
         compile: compile each trial's functions to C (else CasADi's virtual machine, same numbers).
         agreement: the chosen trial must pass the IPOPT agreement check (cascade entries only).
-        space: ``{field: distribution}`` (:func:`impc_gym.experiments.optuna_space.suggest`'s), each with its ``why``.
+        space: ``{field: distribution}`` (:func:`impc_gym.experiments.common.optuna_space.suggest`'s), each with its ``why``.
         fixed: ``{field: value}`` set on the base for every trial and in the preset, not searched.
     """
 
@@ -357,19 +358,14 @@ class TuneConfig:
     scenarios: str = DEFAULT_SCENARIOS
     validation: int = DEFAULT_VALIDATION
     seed: int = 0
-    workers: int = 1
-    backend: str = "process"
-    address: str | None = None
-    resume: bool = False
-    overwrite: bool = False
     spaces: Path = SPACES_FILE
-    progress: bool = True
     store: bool = True
+    run: RunOptions = RunOptions()
 
     def __post_init__(self) -> None:
         if not 1 <= self.trials <= MAX_TRIALS:
             raise ValueError(f"--trials must be an integer in [1, {MAX_TRIALS}], got {self.trials}")
-        if self.resume and self.overwrite:
+        if self.run.resume and self.run.overwrite:
             raise ValueError("--resume continues the study in --out, --overwrite moves it aside: choose one")
         if not 0 <= self.validation <= MAX_SCENARIOS:
             raise ValueError(f"--validation must be an integer in [0, {MAX_SCENARIOS}], got {self.validation}")
@@ -383,8 +379,8 @@ def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, not a study folder")
     held = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    check_output(out, held, config.resume, config.overwrite, "a study")
-    if config.resume:
+    check_output(out, held, config.run.resume, config.run.overwrite, "a study")
+    if config.run.resume:
         if not (out / "study.json").is_file():
             raise ValueError(f"--resume: {out / 'study.json'} does not exist (no study in {out})")
         before = read_json(out / "study.json", "study file")
@@ -396,7 +392,7 @@ def _study_folder(config: TuneConfig, out: Path, asked: dict) -> Path:
                              f"{f' ({shown})' if shown else ''}; continue it with the same options, or start another "
                              "--out")
         return check_writable_dir(out)
-    folder = prepare_output(out, held, config.overwrite, "a study")
+    folder = prepare_output(out, held, config.run.overwrite, "a study")
     atomic_write_text(folder / "study.json", strict_json(asked, indent=1))
     return folder
 
@@ -405,7 +401,7 @@ def tune(config: TuneConfig) -> dict:
     """Run (or continue) the study of ``config`` (module docstring); returns its summary."""
     optuna = import_optuna()
     space = load_spaces(config.spaces, only=config.controller)[config.controller]
-    backend = Backend(config.backend, config.workers, config.address)
+    backend = config.run.parallel()
     if backend.name == "ray":
         import_ray()
     scenarios = tuning_scenarios(config.scenarios, config.seed)
@@ -445,7 +441,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
             for key, value in attrs.items():
                 trial.set_user_attr(key, value)
             study.tell(trial, attrs["objective"])
-            if config.progress:
+            if config.run.progress:
                 print(f"trial {trial.number} ({done + 1}/{config.trials}): objective {attrs['objective']:.3f} s, "
                       f"settled {attrs['settled']}/{len(rows)}, crashed {attrs['crashed']}, "
                       f"errors {attrs['errors']} | {json.dumps(params)}", flush=True)
@@ -458,7 +454,7 @@ def _tune_in(config: TuneConfig, folder: Path, space: ControllerSpace, scenarios
         summary["flights_flown"] = sum(1 for _ in flights)
     atomic_write_text(out / "summary.json", strict_json(summary, indent=1))
     atomic_write_text(out / "preset.yml", preset_entry(summary))
-    if config.progress:
+    if config.run.progress:
         print(strict_json({k: summary[k] for k in ("controller", "preset", "flights", "chosen")}, indent=1))
     return summary
 
@@ -558,7 +554,7 @@ def validate(space: ControllerSpace, trial, scenarios: list[dict], config: TuneC
     compile): it passes when every flight reaches its target without a crash or an error. The flights
     go out :data:`VALIDATION_BATCH` at a time and stop after the first batch with a failure, which
     decides; ``n`` counts the flights flown of the ``asked``."""
-    backend = Backend(config.backend, config.workers, config.address)
+    backend = config.run.parallel()
 
     def record(index: int, row: dict) -> None:
         journal.write(strict_json({"trial": trial.number, "check": "validation", **row}))

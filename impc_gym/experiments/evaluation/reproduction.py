@@ -44,8 +44,8 @@ from impc_gym.controllers import PRESETS, MPCSettings, NMPCSettings, make_contro
 from impc_gym.core.codegen import on_compile
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.core.scenarios import Scenario, as_scenario, paper_scenario
-from impc_gym.experiments import baselines
-from impc_gym.experiments.warmup import compiled_ahead
+from impc_gym.experiments.common.warmup import compiled_ahead
+from impc_gym.experiments.evaluation import baselines
 from impc_gym.simulation.bound import BoundResult, time_optimal_bound
 from impc_gym.simulation.flight import FlightLog, run_flight
 from impc_gym.utils.progress import CompileSteps, progress_bar, save_figure
@@ -252,7 +252,7 @@ def compile_size(settings: MPCSettings | NMPCSettings) -> int:
 
 
 def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
-    """Every baseline of both protocols (:data:`impc_gym.experiments.baselines.PROTOCOLS`) flown on ``scenario``:
+    """Every baseline of both protocols (:data:`impc_gym.experiments.evaluation.baselines.PROTOCOLS`) flown on ``scenario``:
     ``{protocol: {role: flight row}}``; the shared IMPCs at the paper's :data:`SHARED_T_O`."""
     flights: dict[str, dict[str, dict]] = {}
     for protocol, members in baselines.PROTOCOLS.items():
@@ -268,7 +268,7 @@ def protocol_flights(scenario: Scenario) -> dict[str, dict[str, dict]]:
 
 def table_iii(flights: dict[str, dict[str, dict]]) -> tuple[list[str], list[list[str]]]:
     """Table III: the baselines under both protocols, first crossing / settling time (s), beside the
-    paper's flight times, then the paired differences of :data:`impc_gym.experiments.baselines.COMPARISONS`."""
+    paper's flight times, then the paired differences of :data:`impc_gym.experiments.evaluation.baselines.COMPARISONS`."""
 
     def times(row: dict) -> str:
         first = "not reached" if row["flight_time"] is None else _fmt(row["flight_time"])
@@ -463,35 +463,49 @@ def _settings(preset: str) -> MPCSettings | NMPCSettings:
     return NMPCSettings() if preset == FULL_STATE else PRESETS[preset]
 
 
-def reproduce_paper(out_dir: str | Path = "results/paper", duration: float = PAPER_DURATION,
-                    t_os=PAPER_T_OS, bound_intervals: int = BOUND_INTERVALS, progress: bool = True,
-                    scenario: Scenario | dict | None = None, echo: bool = False, figures: bool = True,
-                    presets=REPRODUCTION_PRESETS, sweep_t_os=SWEEP_T_OS) -> dict:
-    """Run the paper's experiment and write the results (see the module docstring).
+@dataclasses.dataclass(frozen=True)
+class PaperSetup:
+    """What the paper reproduction flies: by default the paper's experiment (module docstring)."""
+
+    duration: float = PAPER_DURATION
+    """Flight duration, s (ignored when ``scenario`` is given)."""
+    t_os: tuple[float, ...] = PAPER_T_OS
+    """The IMPC ``t_o`` values of Table II, s."""
+    bound_intervals: int = BOUND_INTERVALS
+    """Shooting intervals of the time-optimal bounds."""
+    scenario: Scenario | dict | None = None
+    """Another scenario than the paper's (for tests and studies)."""
+    presets: tuple[str, ...] = REPRODUCTION_PRESETS
+    """Controller presets (:data:`~impc_gym.controllers.PRESETS` names, or :data:`FULL_STATE`), the first
+    one's flights in Figs. 4-5."""
+    sweep_t_os: tuple[float, ...] = SWEEP_T_OS
+    """The fine ``t_o`` grid of the sweep, s (empty: no sweep)."""
+
+
+def reproduce_paper(out_dir: str | Path = "results/paper", setup: PaperSetup = PaperSetup(), progress: bool = True,
+                    echo: bool = False, figures: bool = True) -> dict:
+    """Run the paper's experiment and write the results (see the module docstring). It flies in this
+    process and has no ``resume``: it takes ``progress`` alone of
+    :class:`~impc_gym.experiments.common.options.RunOptions`.
 
     Args:
         out_dir: output directory (created).
-        duration: flight duration, s (ignored when ``scenario`` is given).
-        t_os: the IMPC ``t_o`` values of Table II.
-        bound_intervals: shooting intervals of the time-optimal bounds.
+        setup: what is flown (:class:`PaperSetup`).
         progress: show a tqdm progress bar on stderr.
-        scenario: another scenario than the paper's (for tests and studies).
         echo: print the tables to stdout.
         figures: write the PNG figures.
-        presets: controller presets (:data:`~impc_gym.controllers.PRESETS` names, or :data:`FULL_STATE`), the first one's
-            flights in Figs. 4-5.
-        sweep_t_os: the fine ``t_o`` grid of the sweep (empty: no sweep).
 
     Returns:
         The content of ``results.json``.
     """
     started = time.perf_counter()
-    scenario = as_scenario(scenario) if scenario is not None else reproduction_scenario(duration)
+    scenario = as_scenario(setup.scenario) if setup.scenario is not None else reproduction_scenario(setup.duration)
+    bound_intervals = setup.bound_intervals
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t_os = [float(t) for t in t_os]
-    sweep_t_os = [float(t) for t in sweep_t_os]
-    presets = list(presets)
+    t_os = [float(t) for t in setup.t_os]
+    sweep_t_os = [float(t) for t in setup.sweep_t_os]
+    presets = list(setup.presets)
     for preset in presets:
         if preset not in PRESETS and preset != FULL_STATE:
             raise ValueError(f"preset must be one of {sorted(PRESETS)} or {FULL_STATE!r}, got {preset!r}")
