@@ -7,7 +7,7 @@
 Figures (one core, in this process; flight times are medians over ``--repeats``):
 
 * ``nmpc_flight_ms``, ``nmpc_impc_flight_ms``: one paper-scenario flight of 5 s with the real-time
-  iteration (:class:`~impc_gym.controllers.NMPController`: more iterations while the steps are
+  iteration (:class:`~impc_gym.controllers.NMPC`: more iterations while the steps are
   large) of the ``--protocol``'s baselines (``shared``, the default: the NMPC's defaults, IMPC at
   ``t_o = 2.4``; ``tuned``: the tuned presets, IMPC its best fixed ``J_i``);
   ``paper_literal_impc_flight_ms`` the cascade's ``paper_literal`` IMPC flight, the machine's yardstick;

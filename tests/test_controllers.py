@@ -15,9 +15,9 @@ from impc_gym.controllers.cascade.attitude_loop import STALLED_COST, InnerSolve
 from impc_gym.controllers.cascade.identification import identified_response
 from impc_gym.controllers.cascade.ipopt_reference import ReferenceCascadeMPC, max_input_difference
 from impc_gym.controllers.cascade.problem import block_starts
-from impc_gym.controllers.impc import impc_weight
+from impc_gym.controllers.impc import ImpcTerm, impc_weight
 from impc_gym.controllers.ipopt import IpoptSubProblem
-from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.observer import Transition, initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.core.codegen import interpreted
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
@@ -146,12 +146,12 @@ def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):
         if controller.settings.mass_estimate:
             estimate[3] = rng.uniform(0.8, 1.2)
         z_outer = np.zeros(pr.outer_layout.size)
-        pr.outer_inputs(z_outer, t, x, u_prev, controller._outer_table, float(rng.uniform(0.5, 10)), 0.5, 1.0, estimate,
+        pr.outer_inputs(z_outer, t, x, u_prev, controller._outer_table, ImpcTerm(float(rng.uniform(0.5, 10)), 0.5, 1.0), estimate,
                         controller.attitude_response.as_tuple())
         held = np.array([rng.normal(scale=0.2), rng.normal(scale=0.2), rng.normal(scale=0.05) * P.u_hover])
         x_prev = x - 0.01 * np.concatenate([x[6:12], np.zeros(6)])
         z_inner = np.zeros(pr.inner_layout.size)
-        pr.inner_inputs(z_inner, t, x, u_prev, x_prev, estimate, 1.0, controller._inner_table, held)
+        pr.inner_inputs(z_inner, t, Transition(x, x_prev, u_prev), estimate, 1.0, controller._inner_table, held)
         yield z_outer, z_inner
 
 

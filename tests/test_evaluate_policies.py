@@ -167,7 +167,7 @@ def test_failing_flight_is_a_row_not_an_abort(monkeypatch):
     real = evaluation_flights.run_flight
 
     def flaky(scenario, controller, config=None, params=None):
-        if type(controller).__name__ == "LQRController":
+        if type(controller).__name__ == "CascadeLQR":
             raise RuntimeError("boom")
         return real(scenario, controller, config, params)
 

@@ -12,10 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym.controllers import NMPController, NMPCSettings, make_controller
+from impc_gym.controllers import NMPC, NMPCSettings, make_controller
+from impc_gym.controllers.impc import ImpcTerm
 from impc_gym.controllers.nmpc.controller import condensed_gauss_newton_model
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC
-from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.observer import Transition, initial_estimate
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.core.scenarios import Scenario, paper_scenario
 from impc_gym.simulation.flight import run_flight
@@ -48,21 +49,21 @@ def _random_problem(rng, controller, flight) -> tuple[np.ndarray, np.ndarray]:
                                            rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.2, 3)])
     u_prev = flight.inputs[i - 1]
     z = np.zeros(controller.problem.layout.size)
-    controller.problem.write_inputs(z, t, x, u_prev, x, initial_estimate(), 0.0,
-                                    controller.problem.table(paper_scenario().target), 2.0, 0.5, 1.0)
+    controller.problem.write_inputs(z, t, Transition(x, x, u_prev), initial_estimate(), 0.0,
+                                    controller.problem.table(paper_scenario().target), ImpcTerm(2.0, 0.5, 1.0))
     return z, np.tile(u_prev / UNIT, controller.settings.horizon)
 
 
 @pytest.fixture(scope="module")
-def converged() -> NMPController:
+def converged() -> NMPC:
     """The real-time iteration's model and QP iterated to convergence (steps below 1e-7 units)."""
-    return NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50, step_tol=1e-7))
+    return NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=50, step_tol=1e-7))
 
 
 def test_the_condensed_model_is_the_residuals_gauss_newton_model(flight):
     """The stage-by-stage Hessian and gradient equal ``J'J`` and ``J'r`` of the whole problem's residuals
     differentiated by CasADi, at random states, with inputs randomly off the hover plan."""
-    controller = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+    controller = NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0))
     residual = controller.problem.problem.residual
     d, par = ca.MX.sym("d", residual.size1_in(0)), ca.MX.sym("p", residual.size1_in(1))
     jacobian = ca.Function("jacobian", [d, par], [ca.jacobian(residual(d, par), d), residual(d, par)])
@@ -101,8 +102,8 @@ def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(referen
     put (1e-4 u_max). Compared only where the iterations, converged, reach IPOPT's KKT point: at one of
     these five perturbed states the problem has another minimum near the start, and IPOPT and the
     converged iterations end 20 % of u_max apart (the comparison would then be of local minima)."""
-    one = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=1))
-    default = NMPController(settings=NMPCSettings(q_i=1.0, t_o=2.0))
+    one = NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=1))
+    default = NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0))
     rng = np.random.default_rng(7)
     sl = one.problem.layout.slices
     compared = 0
@@ -110,8 +111,8 @@ def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(referen
         z, warm = _random_problem(rng, one, flight)
         before = z.copy()
         target = paper_scenario().target
-        one.problem.write_inputs(before, float(z[sl["t"]][0]) - 0.01, z[sl["x"]], z[sl["u_prev"]], z[sl["x"]],
-                                 initial_estimate(), 0.0, one.problem.table(target), 2.0, 0.5, 1.0)
+        one.problem.write_inputs(before, float(z[sl["t"]][0]) - 0.01, Transition(z[sl["x"]], z[sl["x"]], z[sl["u_prev"]]),
+                                 initial_estimate(), 0.0, one.problem.table(target), ImpcTerm(2.0, 0.5, 1.0))
         start, _ = reference._solve(before, warm)
         expected, _ = reference._solve(z, start)
         if np.abs(converged._solve(z, start)[0] - expected).max() * UNIT > 1e-4 * P.u_max:
@@ -181,7 +182,7 @@ def test_impc_with_zero_q_i_or_alpha_applies_exactly_the_nmpc_inputs():
     scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 2.0})
     nmpc = run_flight(scenario, make_controller("nmpc"))
     for changes in ({"q_i": 0.0, "t_o": 7.0}, {"q_i": 3.0, "alpha": 0.0}):
-        other = run_flight(scenario, NMPController(settings=NMPCSettings(**changes)))
+        other = run_flight(scenario, NMPC(settings=NMPCSettings(**changes)))
         np.testing.assert_array_equal(nmpc.inputs, other.inputs)
 
 
@@ -189,10 +190,10 @@ def test_t_o_is_a_run_time_parameter_and_changes_the_flight():
     controller = make_controller("nmpc-impc", t_o=1.0)
     scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 2.0})
     first = run_flight(scenario, controller)
-    builds = NMPController.builds
+    builds = NMPC.builds
     controller.t_o = 5.0
     second = run_flight(scenario, controller)
-    assert NMPController.builds == builds
+    assert NMPC.builds == builds
     assert controller.t_o == 5.0 and second.t_o == 5.0
     assert np.abs(first.inputs - second.inputs).max() > 1e-3 * P.u_max
 
@@ -216,7 +217,7 @@ def test_settings_out_of_range_raise_an_error_naming_the_field(field, value):
 
 def test_a_rate_limit_the_box_would_not_imply_is_refused():
     with pytest.raises(ValueError, match="rate limit"):
-        NMPController(params=dataclasses.replace(P, rate_limit=0.5))
+        NMPC(params=dataclasses.replace(P, rate_limit=0.5))
 
 
 def test_the_env_flies_the_nmpcs_impc_with_controller_nmpc():
@@ -227,7 +228,7 @@ def test_the_env_flies_the_nmpcs_impc_with_controller_nmpc():
     env = gym.make("impc_gym/FlightTime-v0", controller="nmpc", controller_settings={"alpha": 0.7})
     scenario = {"target": {"kind": "point", "position": [1.0, 0.0, 0.5]}, "duration": 4.0}
     env.reset(options={"scenario": scenario})
-    assert isinstance(env.unwrapped.controller, NMPController)
+    assert isinstance(env.unwrapped.controller, NMPC)
     assert env.unwrapped.controller.settings.alpha == 0.7
     _, reward, terminated, _, info = env.step(np.array([2.0], dtype=np.float32))
     assert terminated and info["t_o"] == 2.0 and -4.0 < reward < 0.0

@@ -5,7 +5,11 @@ by name.
 Beside the two families sit what they share: the controller interface (:mod:`.base`), the IMPC
 term (:mod:`.impc`), the feed-forward tilt and tilt cone (:mod:`.tilt`), packed inputs
 (:mod:`.layout`), the observer, the fast solver and its IPOPT yardstick (:mod:`.ipopt`), the tuned
-presets' file, and the LQR baseline."""
+presets' file, and the LQR baseline.
+
+The classes are named for what they are: :class:`CascadeMPC` (the MPC and IMPC cascade),
+:class:`CascadeLQR` (the same cascade with LQR laws), :class:`NMPC` (the full-state NMPC and its
+IMPC); their IPOPT yardsticks add ``Reference`` in front (``ReferenceCascadeMPC``, ``ReferenceNMPC``)."""
 
 from __future__ import annotations
 
@@ -14,8 +18,8 @@ import dataclasses
 from impc_gym.controllers.base import Controller, SolverStats
 from impc_gym.controllers.cascade.controller import CascadeMPC
 from impc_gym.controllers.cascade.settings import PRESETS, AttitudeResponse, MPCSettings, settings_from
-from impc_gym.controllers.lqr import LQRController
-from impc_gym.controllers.nmpc.controller import NMPController
+from impc_gym.controllers.lqr import CascadeLQR
+from impc_gym.controllers.nmpc.controller import NMPC
 from impc_gym.controllers.nmpc.settings import NMPC_PRESETS, NMPCSettings, nmpc_settings_from
 from impc_gym.core.plant import QuadrotorParams
 
@@ -51,7 +55,7 @@ def flown_settings(name: str, settings: MPCSettings | NMPCSettings | None = None
 def make_controller(name: str, t_o: float | None = None, params: QuadrotorParams | None = None,
                     settings: MPCSettings | NMPCSettings | None = None) -> Controller:
     """A controller by name: ``"lqr"``, ``"mpc"``, ``"impc"`` (the cascade), ``"nmpc"`` or
-    ``"nmpc-impc"`` (the full-state NMPC and its IMPC, :class:`NMPController`).
+    ``"nmpc-impc"`` (the full-state NMPC and its IMPC, :class:`NMPC`).
 
     All three share ``settings`` (weights, horizons, time steps; :class:`MPCSettings` defaults, the
     ``"damped"`` preset, when ``None``; ``settings_from("paper_literal")`` gives the paper's cascade
@@ -62,11 +66,11 @@ def make_controller(name: str, t_o: float | None = None, params: QuadrotorParams
     """
     settings = flown_settings(name, settings, t_o)
     if name in ("nmpc", "nmpc-impc"):
-        return NMPController(params, settings)
+        return NMPC(params, settings)
     if name == "lqr":
-        return LQRController(params, settings)
+        return CascadeLQR(params, settings)
     return CascadeMPC(params, settings)
 
 
-__all__ = ["CONTROLLERS", "NMPC_PRESETS", "PRESETS", "AttitudeResponse", "CascadeMPC", "Controller", "LQRController", "MPCSettings",
-           "NMPCSettings", "NMPController", "SolverStats", "flown_settings", "make_controller", "nmpc_settings_from", "settings_from"]
+__all__ = ["CONTROLLERS", "NMPC", "NMPC_PRESETS", "PRESETS", "AttitudeResponse", "CascadeLQR", "CascadeMPC", "Controller",
+           "MPCSettings", "NMPCSettings", "SolverStats", "flown_settings", "make_controller", "nmpc_settings_from", "settings_from"]

@@ -9,12 +9,23 @@ current flight time ``t`` (the paper's wording) or the stage's own time ``t + k 
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import casadi as ca
 
 TimeReading = Literal["current", "per_stage"]
 """How ``t`` in ``J_i`` is read: the flight time at every stage, or each stage's own predicted time."""
+
+
+class ImpcTerm(NamedTuple):
+    """The IMPC term's run-time parameters, as a controller passes them to its compiled step."""
+
+    t_o: float
+    """The time the term is centred on, s."""
+    alpha: float
+    """The exponential's rate, 1/s."""
+    q_i: float
+    """The term's weight; 0 gives the standard MPC."""
 
 
 def impc_weight(t, t_o, alpha, q_i):

@@ -61,7 +61,7 @@ def differential_feedforward(params: QuadrotorParams) -> ca.Function:
     return ca.Function("differential_feedforward", [eta, deta, ddeta], [diff])
 
 
-class LQRController(Controller):
+class CascadeLQR(Controller):
     """Cascade of discrete LQRs with the MPC's weights (see the module docstring).
 
     Args:
@@ -79,7 +79,7 @@ class LQRController(Controller):
         params = params or QuadrotorParams()
         self.settings = s = settings or MPCSettings()
         if not (math.isfinite(max_position_error) and max_position_error > 0):
-            raise ValueError(f"LQRController.max_position_error must be > 0 m, got {max_position_error!r}")
+            raise ValueError(f"CascadeLQR.max_position_error must be > 0 m, got {max_position_error!r}")
         self.max_position_error = float(max_position_error)
         super().__init__(params, s.control_dt)
         p = params

@@ -20,6 +20,7 @@ thrust (at hover the vertical force and the mass are told apart by the prior onl
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -29,6 +30,17 @@ from impc_gym.core.plant import Plant, QuadrotorParams, casadi_integrator
 
 FORCE_LIMIT = 5.0
 """Bound on each component of the estimate, N: keeps a crash transient from winding it up."""
+
+
+class Transition(NamedTuple):
+    """The last control step, which the observer learns from (numbers or CasADi symbols)."""
+
+    state: Any
+    """The state measured now."""
+    previous_state: Any
+    """The state measured a control step before."""
+    previous_input: Any
+    """The input held in between."""
 
 
 def force_update(params: QuadrotorParams, control_dt: float, gain: float, x, x_prev, u_prev, force, observe):
@@ -92,10 +104,12 @@ def force_and_mass_update(params: QuadrotorParams, control_dt: float, x, x_prev,
     return observe * new + (1 - observe) * estimate
 
 
-def estimate_update(params: QuadrotorParams, control_dt: float, gain: float, mass_estimate: bool, x, x_prev, u_prev,
-                    estimate, observe):
+def estimate_update(params: QuadrotorParams, control_dt: float, gain: float, mass_estimate: bool,
+                    transition: Transition, estimate, observe):
     """The packed estimate updated by the force-and-mass filter, or (``mass_estimate`` off) by the
-    lumped force estimate with ``gain``, the mass scale held at 1."""
+    lumped force estimate with ``gain``, the mass scale held at 1, from the last ``transition``;
+    ``observe`` is 0 on a flight's first step (nothing to compare yet), else 1."""
+    x, x_prev, u_prev = transition
     if mass_estimate:
         return force_and_mass_update(params, control_dt, x, x_prev, u_prev, estimate, observe)
     force = force_update(params, control_dt, gain, x, x_prev, u_prev, estimate[0:3], observe)
@@ -132,7 +146,8 @@ class ForceObserver:
     def _update_function(self, params: QuadrotorParams, control_dt: float) -> ca.Function:
         x, x_prev = ca.SX.sym("x", 12), ca.SX.sym("x_prev", 12)
         u_prev, estimate, observe = ca.SX.sym("u_prev", 4), ca.SX.sym("estimate", ESTIMATE_SIZE), ca.SX.sym("observe")
-        expr = estimate_update(params, control_dt, self.gain, self.mass_estimate, x, x_prev, u_prev, estimate, observe)
+        expr = estimate_update(params, control_dt, self.gain, self.mass_estimate, Transition(x, x_prev, u_prev), estimate,
+                               observe)
         return ca.Function("force_observer", [x, x_prev, u_prev, estimate, observe], [expr])
 
     def reset(self) -> None:

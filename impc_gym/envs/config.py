@@ -51,7 +51,7 @@ def resolve_sampler(value: Any) -> ScenarioSampler | None:
 
 CONTROLLER_FAMILIES = {"cascade": "impc", "nmpc": "nmpc-impc"}
 """The env's ``controller`` choices and the IMPC each flies: the paper's cascade (default) or the
-full-state NMPC's IMPC (:class:`~impc_gym.controllers.NMPController`)."""
+full-state NMPC's IMPC (:class:`~impc_gym.controllers.NMPC`)."""
 
 
 def resolve_controller(value: Any) -> str:

@@ -18,7 +18,7 @@ import numpy as np
 from impc_gym.controllers.base import Controller, all_finite, cached
 from impc_gym.controllers.cascade.problem import CascadeProblems
 from impc_gym.controllers.cascade.settings import MPCSettings
-from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.observer import Transition, initial_estimate
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.core.plant import QuadrotorParams
@@ -184,8 +184,8 @@ class AttitudeLoop(Controller):
         pr = self.problems
         if held is not None:
             self._held = np.asarray(held, float)
-        pr.inner_inputs(self._inner_z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0),
-                        self._inner_table, self._held)
+        pr.inner_inputs(self._inner_z, t, Transition(x, self._x_prev, self.u_prev), self._estimate,
+                        float(self._calls > 0), self._inner_table, self._held)
         self._calls += 1
         solve = self._safeguarded_solve(self._inner_z)
         u, decisions, step, estimate = solve.u, solve.decisions, solve.step, solve.estimate

@@ -18,6 +18,7 @@ from impc_gym.controllers.cascade.attitude_loop import AttitudeLoop
 from impc_gym.controllers.cascade.identification import attitude_response
 from impc_gym.controllers.cascade.problem import RUNTIME_FIELDS
 from impc_gym.controllers.cascade.settings import AttitudeResponse, MPCSettings
+from impc_gym.controllers.impc import ImpcTerm
 from impc_gym.controllers.solver import NewtonSolver
 from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.core.plant import QuadrotorParams
@@ -168,7 +169,7 @@ class CascadeMPC(AttitudeLoop, EstimatingIMPC):
             x: measured state.
         """
         pr = self.problems
-        pr.outer_inputs(self._outer_z, t, x, self.u_prev, self._outer_table, self._t_o, self._alpha, self._q_i,
+        pr.outer_inputs(self._outer_z, t, x, self.u_prev, self._outer_table, ImpcTerm(self._t_o, self._alpha, self._q_i),
                         self._estimate, self.attitude_response.as_tuple())
         decisions, step = self._solve_outer(self._outer_z)
         if all_finite(decisions):

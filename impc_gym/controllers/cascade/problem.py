@@ -37,9 +37,9 @@ import casadi as ca
 import numpy as np
 
 from impc_gym.controllers.cascade.settings import MPCSettings
-from impc_gym.controllers.impc import stage_multipliers
+from impc_gym.controllers.impc import ImpcTerm, stage_multipliers
 from impc_gym.controllers.layout import Layout
-from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
+from impc_gym.controllers.observer import ESTIMATE_SIZE, Transition, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams, rk4_step, state_derivative, torque_for_euler_motion
@@ -524,8 +524,8 @@ class CascadeProblems:
         collective, and the attitude problem's parameters, bounds and feed-forward."""
         s = self.s
         v = self.unpack_inner(z)
-        v["estimate"] = estimate_update(self.params, s.control_dt, s.observer_gain, s.mass_estimate, v["x"],
-                                        v["x_prev"], v["u_prev"], v["estimate"], v["observe"])
+        v["estimate"] = estimate_update(self.params, s.control_dt, s.observer_gain, s.mass_estimate,
+                                        Transition(v["x"], v["x_prev"], v["u_prev"]), v["estimate"], v["observe"])
         v["force"], v["mass_scale"] = v["estimate"][0:3], v["estimate"][3]
         collective = self.held_collective(v)
         par, lo, hi, att_ff = self.attitude_setup(v, collective)
@@ -565,9 +565,11 @@ class CascadeProblems:
         """Lookup table of ``target`` on the attitude grid (``attitude_dt``), which :meth:`inner_inputs` reads."""
         return target_table(target, self.s.attitude_dt)
 
-    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, t_o, alpha, q_i, estimate,
+    def outer_inputs(self, z: np.ndarray, t, x, u_prev, table: TargetTable, impc: ImpcTerm, estimate,
                      response) -> None:
-        """Write the outer (position, altitude) problems' packed input at flight time ``t`` into ``z``.
+        """Write the outer (position, altitude) problems' packed input at flight time ``t`` into ``z``:
+        state ``x``, previous input ``u_prev``, the target from ``table``, the IMPC term, the estimate
+        and the attitude ``response``.
 
         Position (and, for the velocity error, velocity) at ``t + k dt``; velocity and acceleration for
         the feed-forward at mid-interval ``t + (k + 1/2) dt``: the sub-models hold the input over each
@@ -577,17 +579,21 @@ class CascadeProblems:
         sl = self.outer_layout.slices
         rows = table.window(t, 0, 2 * self.n_outer)
         z[sl["x"]], z[sl["u_prev"]], z[sl["estimate"]], z[sl["response"]] = x, u_prev, estimate[0:4], response
-        z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, t_o, alpha, q_i
+        z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = t, impc.t_o, impc.alpha, impc.q_i
         z[sl["tuning"]] = self.tuning
         outer = z[sl["outer"]].reshape(self.n_outer, OUTER_COLUMN)
         outer[:, 0:3] = rows[0::2, 0:3]
         outer[:, 3:9] = rows[1::2, 3:9]
         outer[:, 9:15] = rows[0::2, 3:9]
 
-    def inner_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, estimate, observe, table: TargetTable, held) -> None:
-        """Write the attitude problem's packed input at flight time ``t`` into ``z``."""
+    def inner_inputs(self, z: np.ndarray, t, transition: Transition, estimate, observe, table: TargetTable,
+                     held) -> None:
+        """Write the attitude problem's packed input at flight time ``t`` into ``z``: the last
+        ``transition`` and the estimate before it (``observe`` 0 on a flight's first step), the target
+        from ``table`` and the ``held`` outer moves."""
         sl = self.inner_layout.slices
-        z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["estimate"]] = x, u_prev, x_prev, estimate
+        z[sl["x"]], z[sl["x_prev"]], z[sl["u_prev"]] = transition
+        z[sl["estimate"]] = estimate
         z[sl["observe"]], z[sl["d_pos"]], z[sl["d_alt"]] = observe, held[:2], held[2]
         z[sl["tuning"]] = self.tuning
         z[sl["inner"]].reshape(self.n_inner, 6)[:] = table.window(t, -1, self.n_inner)[:, 3:9]

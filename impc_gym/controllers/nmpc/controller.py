@@ -24,9 +24,10 @@ import daqp
 import numpy as np
 
 from impc_gym.controllers.base import EstimatingIMPC, all_finite, cached
+from impc_gym.controllers.impc import ImpcTerm
 from impc_gym.controllers.nmpc.problem import TRACKED, NMPCProblem
 from impc_gym.controllers.nmpc.settings import NMPCSettings
-from impc_gym.controllers.observer import initial_estimate
+from impc_gym.controllers.observer import Transition, initial_estimate
 from impc_gym.controllers.solver import ARMIJO, LINE_SEARCH, active_set_box_qp
 from impc_gym.core.codegen import NumericFunction, compiled, evaluation_mode
 from impc_gym.core.plant import INPUT_SIZE, STATE_SIZE, QuadrotorParams
@@ -108,7 +109,7 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
 
 
-class NMPController(EstimatingIMPC):
+class NMPC(EstimatingIMPC):
     """Full-state NMPC (``q_i = 0``, name ``"nmpc"``) or its IMPC (``q_i > 0``, ``"nmpc-impc"``).
 
     ``t_o``, ``alpha`` and ``q_i`` are run-time parameters of the compiled step: setting :attr:`t_o`
@@ -161,12 +162,12 @@ class NMPController(EstimatingIMPC):
         parameter, cost)`` (observer, setup and the Gauss-Newton model), and the cost ``(d, parameter)
         -> |r|^2`` (the QP's full step and the line search's shorter ones)."""
         def build() -> tuple[NumericFunction, NumericFunction]:
-            NMPController.builds += 1
+            NMPC.builds += 1
             return (compiled(self._model_function, key=self._key[:2], name="nmpc_model",
                              description="the NMPC's setup and Gauss-Newton model"),
                     compiled(self._cost_function, key=self._key[:2], name="nmpc_cost", description="the NMPC's cost"))
 
-        return cached(self._own, "rti", lambda: cached(NMPController._cache, ("rti", *self._key), build))
+        return cached(self._own, "rti", lambda: cached(NMPC._cache, ("rti", *self._key), build))
 
     def _model_function(self) -> ca.Function:
         pr = self.problem
@@ -188,7 +189,7 @@ class NMPController(EstimatingIMPC):
         Built on first use (with ``qp_solver="daqp"`` only for a QP DAQP did not solve). The model and
         the QP are separate calls rather than one fused function, which ran slower
         (``docs/controllers.md``, Full-state NMPC)."""
-        return cached(self._own, "qp", lambda: cached(NMPController._cache, ("qp", *self._key), lambda: compiled(
+        return cached(self._own, "qp", lambda: cached(NMPC._cache, ("qp", *self._key), lambda: compiled(
             self._qp_step_function, key=self._key[:2], name="nmpc_qp_step", description="the NMPC's box QP")))
 
     def _qp_step_function(self) -> ca.Function:
@@ -271,7 +272,7 @@ class NMPController(EstimatingIMPC):
         self._functions()
 
     def _setup(self) -> NumericFunction:
-        return cached(self._own, "setup", lambda: cached(NMPController._cache, ("setup", *self._key), lambda: compiled(
+        return cached(self._own, "setup", lambda: cached(NMPC._cache, ("setup", *self._key), lambda: compiled(
             self._setup_function, key=self._key[:2], name="nmpc_setup", description="the NMPC's setup")))
 
     def _warm_start(self, shifted: np.ndarray) -> np.ndarray:
@@ -297,8 +298,8 @@ class NMPController(EstimatingIMPC):
     def compute(self, t: float, x: np.ndarray) -> np.ndarray:
         pr = self.problem
         x = np.asarray(x, float)
-        pr.write_inputs(self._z, t, x, self.u_prev, self._x_prev, self._estimate, float(self._calls > 0), self._table,
-                        self._t_o, self._alpha, self._q_i)
+        pr.write_inputs(self._z, t, Transition(x, self._x_prev, self.u_prev), self._estimate, float(self._calls > 0),
+                        self._table, ImpcTerm(self._t_o, self._alpha, self._q_i))
         self._calls += 1
         self.stats.steps += 1
         warm = self._warm_start(pr.shifted(self._plan))

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from impc_gym.controllers.ipopt import IpoptSubProblem
-from impc_gym.controllers.nmpc.controller import NMPController
+from impc_gym.controllers.nmpc.controller import NMPC
 from impc_gym.controllers.nmpc.settings import NMPCSettings
 from impc_gym.core.plant import QuadrotorParams
 
 
-class ReferenceNMPC(NMPController):
+class ReferenceNMPC(NMPC):
     """The NMPC with each control step's problem solved by IPOPT to convergence (tolerance 1e-12), from
     the same shifted warm start: the yardstick for the real-time iteration, orders of magnitude
     slower. An IPOPT failure never raises: its last iterate is used if finite, and

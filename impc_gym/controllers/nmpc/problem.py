@@ -37,10 +37,10 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from impc_gym.controllers.impc import stage_multipliers
+from impc_gym.controllers.impc import ImpcTerm, stage_multipliers
 from impc_gym.controllers.layout import Layout
 from impc_gym.controllers.nmpc.settings import NMPCSettings
-from impc_gym.controllers.observer import ESTIMATE_SIZE, estimate_update
+from impc_gym.controllers.observer import ESTIMATE_SIZE, Transition, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
 from impc_gym.core.plant import INPUT_SIZE, PAPER_INPUT_SCALE, STATE_SIZE, QuadrotorParams, rk4_step, state_derivative
@@ -174,8 +174,8 @@ class NMPCProblem:
         n = s.horizon
         v = self.layout.unpack(z)
         target = ca.reshape(v["target"], TARGET_ROWS, self.n_nodes)
-        estimate = estimate_update(p, s.control_dt, s.observer_gain, s.mass_estimate, v["x"], v["x_prev"],
-                                   v["u_prev"], v["estimate"], v["observe"])
+        estimate = estimate_update(p, s.control_dt, s.observer_gain, s.mass_estimate,
+                                   Transition(v["x"], v["x_prev"], v["u_prev"]), v["estimate"], v["observe"])
         force, mass_scale = estimate[0:3], estimate[3]
         feedforward, tilts = [], []
         for k in range(n):
@@ -206,12 +206,15 @@ class NMPCProblem:
         """The target's kinematics on the grid :meth:`write_inputs` reads."""
         return target_table(target, self.s.dt / 2 / self._table_stride)
 
-    def write_inputs(self, z: np.ndarray, t, x, u_prev, x_prev, estimate, observe, table: TargetTable, t_o, alpha,
-                     q_i) -> None:
-        """Write the packed input of the control step at flight time ``t`` into ``z``."""
+    def write_inputs(self, z: np.ndarray, t, transition: Transition, estimate, observe, table: TargetTable,
+                     impc: ImpcTerm) -> None:
+        """Write the packed input of the control step at flight time ``t`` into ``z``: the last
+        ``transition`` and the estimate before it (``observe`` 0 on a flight's first step), the target
+        from ``table`` and the IMPC term."""
         sl = self.layout.slices
-        z[sl["x"]], z[sl["u_prev"]], z[sl["x_prev"]], z[sl["estimate"]] = x, u_prev, x_prev, estimate
-        z[sl["observe"]], z[sl["t"]], z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = observe, t, t_o, alpha, q_i
+        z[sl["x"]], z[sl["x_prev"]], z[sl["u_prev"]] = transition
+        z[sl["estimate"]], z[sl["observe"]], z[sl["t"]] = estimate, observe, t
+        z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = impc
         stride = self._table_stride
         rows = table.window(t, 0, stride * (2 * self.n_nodes - 1) + 1)[::stride]
         target = z[sl["target"]].reshape(self.n_nodes, TARGET_ROWS)
