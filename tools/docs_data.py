@@ -47,21 +47,36 @@ def collect_benchmark(shared_file: Path, tuned_file: Path) -> dict:
     return runs
 
 
-def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
-    """The baselines page's data from the two evaluations' ``results.json``: the paper circle's flights
-    of both protocols, the random scenarios' per-method summary and paired comparisons, and the tuned
-    presets' studies (``impc_gym/tuned_presets.yml``).
+def collect_baselines(paper_dir: Path, random_dir: Path, fresh_dir: Path) -> dict:
+    """The baselines page's data from the three evaluations' ``results.json``: the paper circle's flights
+    of both protocols, the random scenarios' per-method summary and paired comparisons (seed 2026's, and
+    :data:`FRESH_SEED`'s in ``fresh``), and the tuned presets' studies (``impc_gym/tuned_presets.yml``).
 
     Raises:
         ValueError: a results file without the protocols' data (made before both protocols existed).
     """
     paper = read_json(paper_dir / "results.json", "paper reproduction results")
-    random = read_json(random_dir / "results.json", "policy evaluation results")
-    if "protocols" not in paper or "protocols" not in random:
-        raise ValueError(f"{paper_dir} / {random_dir}: results without both protocols; run evaluate.py again")
+    if "protocols" not in paper:
+        raise ValueError(f"{paper_dir}: results without both protocols; run evaluate.py again")
     keep = ("flight_time", "settling_time", "reached", "crashed", "t_o", "preset")
     circle = {protocol: {role: {k: row[k] for k in keep} for role, row in rows.items()}
               for protocol, rows in paper["protocols"].items()}
+    return {
+        "paper_circle": {"scenario": paper["scenario"], "flights": circle},
+        "random": _random_baselines(random_dir),
+        "fresh": _random_baselines(fresh_dir),
+        "tuning": {role: {"preset": b.preset, **tuned_presets(b.family)[b.preset]["study"],
+                          "fields": tuned_presets(b.family)[b.preset]["fields"]}
+                   for role, b in PROTOCOLS["tuned"].items()},
+    }
+
+
+def _random_baselines(random_dir: Path) -> dict:
+    """One random-scenario evaluation's baselines: per protocol and role, the summary, and the paired
+    comparisons."""
+    random = read_json(random_dir / "results.json", "policy evaluation results")
+    if "protocols" not in random:
+        raise ValueError(f"{random_dir}: results without both protocols; run evaluate.py policies again")
     methods = {protocol: dict(pairs) for protocol, pairs in (
         ("shared", {"lqr": "lqr", "mpc": "mpc", "nmpc": "nmpc", "best_ji": "best_fixed"}),
         ("tuned", {role: f"{role}:tuned" for role in ROLES}))}
@@ -70,15 +85,9 @@ def collect_baselines(paper_dir: Path, random_dir: Path) -> dict:
                                                                          "crash_rate")}
                              for role, method in pairs.items() if method in summary}
                   for protocol, pairs in methods.items()}
-    return {
-        "paper_circle": {"scenario": paper["scenario"], "flights": circle},
-        "random": {"spec": random["scenarios_spec"], "seed": random["seed"], "n": random["n_scenarios"],
-                   "best_fixed_t_o": random["tuning"]["best_fixed_t_o"], "tuning_set": random["tuning"]["set"],
-                   "methods": per_method, "comparisons": random["protocols"]},
-        "tuning": {role: {"preset": b.preset, **tuned_presets(b.family)[b.preset]["study"],
-                          "fields": tuned_presets(b.family)[b.preset]["fields"]}
-                   for role, b in PROTOCOLS["tuned"].items()},
-    }
+    return {"spec": random["scenarios_spec"], "seed": random["seed"], "n": random["n_scenarios"],
+            "best_fixed_t_o": random["tuning"]["best_fixed_t_o"], "tuning_set": random["tuning"]["set"],
+            "methods": per_method, "comparisons": random["protocols"]}
 
 
 def collect_pursuit(knowledge_dir: Path) -> dict:
@@ -141,6 +150,10 @@ class Source:
 
 RANDOM_COMMAND = ("python evaluate.py policies --scenarios random:200 --seed 2026 --oracle-step 0.5 --no-bound "
                   "--workers 2 --out results/random200")
+FRESH_SEED = 2027
+"""The baselines' second evaluation seed, named before it was flown and never drawn by a tuning."""
+FRESH_COMMAND = RANDOM_COMMAND.replace("--seed 2026", f"--seed {FRESH_SEED}").replace(
+    "results/random200", f"results/random200-seed{FRESH_SEED}")
 PURSUIT_COMMAND = ("python evaluate.py knowledge-cost --sampler pursuit --scenarios random:200 --seed 2026 "
                    "--workers 2 --out results/pursuit-knowledge")
 PURSUIT_LANDSCAPES = {
@@ -169,8 +182,9 @@ SOURCES = {source.name: source for source in (
            "python benchmarks/bench_nmpc.py --json --protocol tuned > results/bench_nmpc-tuned.json",
            {"bench_nmpc": "results/bench_nmpc.json", "bench_nmpc_tuned": "results/bench_nmpc-tuned.json"},
            collect_benchmark),
-    Source("baselines", f"python evaluate.py && {RANDOM_COMMAND}",
-           {"paper": "results/paper", "random": "results/random200"}, collect_baselines),
+    Source("baselines", f"python evaluate.py && {RANDOM_COMMAND} && {FRESH_COMMAND}",
+           {"paper": "results/paper", "random": "results/random200", "fresh": f"results/random200-seed{FRESH_SEED}"},
+           collect_baselines),
     Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
     Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
            collect_pursuit_landscape),

@@ -10,7 +10,7 @@ import sys
 import textwrap
 from collections.abc import Callable
 
-from docs_data import RANDOM_COMMAND, SOURCES
+from docs_data import FRESH_COMMAND, FRESH_SEED, RANDOM_COMMAND, SOURCES
 
 from impc_gym.cli.evaluate import COMMANDS as EVALUATE_COMMANDS
 from impc_gym.cli.evaluate import main as evaluate_command
@@ -90,10 +90,10 @@ def circle_table(data: dict) -> str:
     return markdown_table(["protocol", *(ROLE_LABELS[r] for r in ROLES)], rows)
 
 
-def random_table(data: dict) -> str:
-    """The random scenarios: each protocol's baselines, mean [95 % BCa CI]."""
+def random_table(data: dict, evaluation: str = "random") -> str:
+    """The random scenarios of ``data[evaluation]``: each protocol's baselines, mean [95 % BCa CI]."""
     rows = []
-    for protocol, roles in data["random"]["methods"].items():
+    for protocol, roles in data[evaluation]["methods"].items():
         for role in (r for r in ROLES if r in roles):
             s = roles[role]
             rows.append([PROTOCOL_LABELS[protocol], ROLE_LABELS[role], format_interval(s["flight_time"]), format_interval(s["settling_time"]),
@@ -282,6 +282,14 @@ def baselines_page(data: dict) -> str:
         "",
         budget_table(data),
         "",
+        "**Robustness in the protocol.** A study's chosen trial must fly 1,000 validation scenarios, every "
+        "target reached without a crash, or the next best trial is checked: the VALIDATE seed stream, the "
+        "`default` and `wide` samplers in turn, targets up to 3 m high, the mass scale at 0.75 or 1.25 and a wind "
+        "of 0.5 N on each horizontal axis, harder than any scenario a tuning or an evaluation draws. None of "
+        "1,000 crashing bounds the crash rate there below 0.3 % at 95 %; the rule is the same for every controller "
+        "and was fixed before the studies above were run "
+        "([why](evaluation.md#tuning-the-controllers-python-tunepy)).",
+        "",
         "## The paper circle",
         "",
         "`python evaluate.py` (10-s flights), first crossing / settling time (s):",
@@ -299,6 +307,14 @@ def baselines_page(data: dict) -> str:
         "reached or settled: duration + 1 s; crash: 2 x duration); negative: the first is faster:",
         "",
         comparison_table(data),
+        "",
+        f"## A fresh evaluation seed: {FRESH_SEED}",
+        "",
+        f"Seed {FRESH_SEED} was named here before it was flown: no tuning, validation or earlier evaluation "
+        "drew from it, and nothing was changed after it was flown. The same command as seed 2026's, "
+        f"`{FRESH_COMMAND}`:",
+        "",
+        random_table(data, "fresh"),
         "",
     ])
 
