@@ -4,18 +4,18 @@ cascade:
   tuned_lqr:
     base: damped
     fields:
-      q: 0.8648709474346531
-      velocity_weight: 0.05805584899840931
-      r: 0.07445532485167404
-      attitude_r: 0.02099452018048779
-      yaw_weight: 2.9279557604189006
-      max_tilt: 1.0111902485356428
+      q: 0.758454202289267
+      velocity_weight: 0.0372678483268878
+      r: 0.056786894306179274
+      attitude_r: 0.022182833114645306
+      yaw_weight: 1.7192414150567106
+      max_tilt: 0.9866671282054161
     study:
-      command: impc-tune --controller lqr --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-lqr
+      command: impc-tune --controller lqr --trials 40 --scenarios random:20 --validation 1000 --seed 0 --out runs/tune-lqr
       trials: 40
       scenarios: 20
       flights: 800
-      objective: 2.126
+      objective: 2.183
       base_objective: 3.6125
   tuned:
     base: damped
@@ -28,7 +28,7 @@ cascade:
       max_tilt: 1.0060898829168734
       yaw_weight: 0.5890790001355776
     study:
-      command: impc-tune --controller mpc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-mpc
+      command: impc-tune --controller mpc --trials 40 --scenarios random:20 --validation 1000 --seed 0 --out runs/tune-mpc
       trials: 40
       scenarios: 20
       flights: 800
@@ -41,7 +41,7 @@ cascade:
       alpha: 0.22913581864872176
       q_i: 0.9430388296918821
     study:
-      command: impc-tune --controller impc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-impc
+      command: impc-tune --controller impc --trials 40 --scenarios random:20 --validation 1000 --seed 0 --out runs/tune-impc
       trials: 40
       scenarios: 20
       flights: 800
@@ -58,7 +58,7 @@ nmpc:
       input_change_weight: 0.024343080885214318
       max_tilt: 1.292241947817033
     study:
-      command: impc-tune --controller nmpc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-nmpc
+      command: impc-tune --controller nmpc --trials 40 --scenarios random:20 --validation 1000 --seed 0 --out runs/tune-nmpc
       trials: 40
       scenarios: 20
       flights: 800
@@ -71,7 +71,7 @@ nmpc:
       alpha: 0.17468771821783927
       q_i: 0.3067607083700514
     study:
-      command: impc-tune --controller nmpc-impc --trials 40 --scenarios random:20 --validation 300 --seed 0 --out runs/tune-nmpc-impc
+      command: impc-tune --controller nmpc-impc --trials 40 --scenarios random:20 --validation 1000 --seed 0 --out runs/tune-nmpc-impc
       trials: 40
       scenarios: 20
       flights: 800

@@ -413,6 +413,18 @@ def test_every_tuned_cascade_preset_reuses_the_library_of_its_structure():
         assert dataclasses.replace(settings_from("damped"), max_tilt=tuned.max_tilt).structure == tuned.structure
 
 
+UNSEEN_LEMNISCATE = {"target": {"kind": "lemniscate", "radius": 2.527, "period": 10.931, "altitude": 2.433,
+                                 "center": [-0.411, -0.949], "phase": 3.902}, "start": [0.153, 0.259, 0.0],
+                     "mass_scale": 1.017, "wind": [-0.044, 0.481, 0.0], "duration": 10.0, "tolerance": 0.01}
+"""A scenario drawn apart from every seed stream of the package, on which the tuned LQR chosen with a
+300-flight validation tumbled within 0.3 s (crash declared at 1.64 s)."""
+
+
+def test_the_tuned_lqr_reaches_an_unseen_lemniscate_its_less_validated_choice_crashed_on():
+    log = run_flight(UNSEEN_LEMNISCATE, make_controller("lqr", settings=settings_from("tuned_lqr")))
+    assert not log.crashed and log.reached
+
+
 def test_runtime_weights_reach_the_compiled_steps():
     scenario = as_scenario({**paper_scenario().to_dict(), "duration": 1.5})
     base = run_flight(scenario, make_controller("mpc", settings=settings_from("damped"))).inputs
