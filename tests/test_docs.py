@@ -155,7 +155,7 @@ def test_the_pursuit_landscapes_name_their_qualifying_rows():
 
 def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
     """The sentences under the pursuit agents' table: a setting that does not qualify says ``t_o`` is
-    not learnable in pursuit either, whatever an agent did; one that qualifies says whether the best
+    not learnable there, whatever an agent did; one that qualifies says whether the best
     agent learned it."""
     def stat(mean, lo):
         return {"mean": mean, "lo": lo, "hi": mean + 0.1}
@@ -164,15 +164,15 @@ def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
                "ceilings": {"contextual_knn": stat(0.2, -0.1)}, "qualifies": False, "best_agent": "ppo",
                "best_agent_share": stat(0.1, -0.2), "best_agent_vs_best_fixed": stat(0.01, -0.02),
                "beat_best_fixed": [], "learned": False}
-    text = docs_tables.verdict_sentences(verdict)
+    text = docs_tables.verdict_sentences(verdict, "in pursuit")
     assert "does not qualify" in text and "(4.0 % of the best fixed mean)" in text and "`ppo`" in text
-    assert text.endswith("**`t_o` is not learnable in pursuit either**: the setting does not qualify, and no agent "
+    assert text.endswith("**`t_o` is not learnable in pursuit**: the setting does not qualify, and no agent "
                          "beats the best fixed `t_o` with a CI above 0.")
     verdict.update(qualifies=True, beat_best_fixed=["linucb"])
-    assert docs_tables.verdict_sentences(verdict).endswith(
+    assert docs_tables.verdict_sentences(verdict, "in pursuit").endswith(
         "**No agent learned `t_o` in pursuit**: its share's CI reaches 0, and `linucb` beat the best fixed `t_o` with a "
         "CI above 0.")
     verdict.update(best_agent_share=stat(0.1, 0.05))
-    assert "its share is less than half of the ceiling's" in docs_tables.verdict_sentences(verdict)
+    assert "its share is less than half of the ceiling's" in docs_tables.verdict_sentences(verdict, "in pursuit")
     verdict.update(learned=True)
-    assert "**An agent learned `t_o` in pursuit**" in docs_tables.verdict_sentences(verdict)
+    assert "**An agent learned `t_o` in pursuit**" in docs_tables.verdict_sentences(verdict, "in pursuit")

@@ -118,8 +118,8 @@ def collect_pursuit_landscape(*landscape_dirs: Path) -> dict:
     return {"landscapes": summaries}
 
 
-def collect_pursuit_agents(agents_dir: Path) -> dict:
-    """The pursuit page's agent study: what ``evaluate.py policies --policy`` in ``agents_dir`` flew and the
+def collect_agents(agents_dir: Path) -> dict:
+    """One setting of the agent study: what ``evaluate.py policies --policy`` in ``agents_dir`` flew and the
     summary rows of its table (:data:`~impc_gym.experiments.evaluation.evaluation_report.AGENT_TABLE_ROWS`), without
     the per-scenario rows."""
     path = agents_dir / "results.json"
@@ -173,6 +173,8 @@ PURSUIT_LANDSCAPE_COMMAND = " && ".join(
     f"python evaluate.py landscape {arguments} --seed 2026 --workers 2 --out {_landscape_out(option)}"
     for option, arguments in PURSUIT_LANDSCAPES.items())
 PURSUIT_AGENTS_COMMAND = "python studies/agent_study.py --controller tuned --sampler pursuit --reward flight_time"
+AGENTS_COMMAND = "python studies/agent_study.py --controller damped --reward flight_time --agents linucb contextual_gp"
+"""The default sampler's agent study: the contextual bandits, LinUCB beside the GP, on the shared weights."""
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
@@ -189,7 +191,7 @@ SOURCES = {source.name: source for source in (
     Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
            collect_pursuit_landscape),
     Source("pursuit_agents", PURSUIT_AGENTS_COMMAND, {"pursuit_agents": "results/agents/tuned-pursuit-flight_time"},
-           collect_pursuit_agents),
+           collect_agents),
 )}
 """Every results file of ``docs/data/``, by name."""
 

@@ -103,29 +103,55 @@ def random_table(data: dict, evaluation: str = "random") -> str:
                            "reached (% [Wilson 95 % CI])", "crashed (% [Wilson 95 % CI])"], rows)
 
 
-def comparison_table(data: dict) -> str:
-    """The random scenarios' paired differences under both protocols."""
-    comparisons = data["random"]["comparisons"]
+def comparison_table(data: dict, evaluations: tuple[str, ...] = ("random",)) -> str:
+    """The random scenarios' paired differences: a column per protocol of each evaluation in
+    ``evaluations`` (``"random"``, seed 2026's; ``"fresh"``, :data:`docs_data.FRESH_SEED`'s), each
+    column named with its seed when there is more than one."""
+    columns = [(evaluation, protocol) for evaluation in evaluations for protocol in data[evaluation]["comparisons"]]
+
+    def label(evaluation: str, protocol: str) -> str:
+        return PROTOCOL_LABELS[protocol] + (f", seed {data[evaluation]['seed']}" if len(evaluations) > 1 else "")
+
     rows = [[f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]}", metric.replace("_", " "),
-             *(format_interval((comparisons[p].get(f"{first}-{second}") or {}).get(metric)) for p in comparisons)]
+             *(format_interval((data[e]["comparisons"][p].get(f"{first}-{second}") or {}).get(metric)) for e, p in columns)]
             for first, second in COMPARISONS for metric in METRICS]
-    return markdown_table(["difference (s)", "metric", *(PROTOCOL_LABELS[p] for p in comparisons)], rows)
+    return markdown_table(["difference (s)", "metric", *(label(e, p) for e, p in columns)], rows)
 
 
-def crash_sentence(data: dict) -> str:
-    """The random scenarios' crashes of every baseline, by protocol, as count (rate [95 % Wilson CI]):
-    the baselines apart from the most common count by name, then "the others" (or "all"); wrapped at
-    the README's width."""
-    r = data["random"]
-    parts = []
-    for protocol, roles in r["methods"].items():
-        groups: dict[str, list[str]] = {}
-        for role in (x for x in ROLES if x in roles):
-            groups.setdefault(format_rate_stat(roles[role]["crash_rate"], f"{protocol} {role} crash_rate"), []).append(ROLE_LABELS[role])
-        common = max(groups, key=lambda rate: len(groups[rate]))
-        named = [f"{', '.join(labels)} {rate}" for rate, labels in groups.items() if rate != common]
-        parts.append(f"{PROTOCOL_LABELS[protocol]}: " + ", ".join([*named, f"{'the others' if named else 'all'} {common}"]))
-    return textwrap.fill(f"Crashes on {r['spec']}, count (% [95 % Wilson CI]): " + "; ".join(parts) + ".", width=100)
+def crash_sentence(data: dict, evaluations: tuple[str, ...] = ("random",)) -> str:
+    """The crashes of every baseline on the random scenarios of each evaluation in ``evaluations``, by
+    protocol, as count (rate [95 % Wilson CI]): the baselines apart from the most common count by
+    name, then "the others" (or "all"); wrapped at the README's width."""
+    seeds = []
+    for evaluation in evaluations:
+        parts = []
+        for protocol, roles in data[evaluation]["methods"].items():
+            groups: dict[str, list[str]] = {}
+            for role in (x for x in ROLES if x in roles):
+                groups.setdefault(format_rate_stat(roles[role]["crash_rate"], f"{protocol} {role} crash_rate"),
+                                  []).append(ROLE_LABELS[role])
+            common = max(groups, key=lambda rate: len(groups[rate]))
+            named = [f"{', '.join(labels)} {rate}" for rate, labels in groups.items() if rate != common]
+            parts.append(f"{PROTOCOL_LABELS[protocol]}: " + ", ".join([*named, f"{'the others' if named else 'all'} {common}"]))
+        seeds.append((data[evaluation]["seed"], "; ".join(parts)))
+    if len({counts for _, counts in seeds}) == 1:  # every seed the same: said once
+        seeds = [(" and ".join(str(seed) for seed, _ in seeds), seeds[0][1])]
+    seeds = [f"seed{'s' if ' and ' in str(seed) else ''} {seed}, {counts}" for seed, counts in seeds]
+    return textwrap.fill(f"Crashes on {data[evaluations[0]]['spec']}, count (% [95 % Wilson CI]): " + "; ".join(seeds) + ".",
+                         width=100)
+
+
+def fresh_sentence(data: dict) -> str:
+    """The fresh seed's paired differences of the tuned cascade baselines (MPC − LQR, best fixed
+    ``J_i`` − MPC), in one sentence wrapped at the README's width (its whole table is on the
+    baselines page)."""
+    fresh = data["fresh"]
+    comparisons = fresh["comparisons"]["tuned"]
+    parts = [f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]} "
+             + " / ".join(format_interval((comparisons.get(f"{first}-{second}") or {}).get(metric)) for metric in METRICS)
+             for first, second in (("mpc", "lqr"), ("best_ji", "mpc"))]
+    return textwrap.fill(f"**Seed {fresh['seed']}**, named before it was flown, each tuned (first crossing / settling, s): "
+                         + "; ".join(parts) + ".", width=100)
 
 
 def budget_table(data: dict) -> str:
@@ -253,10 +279,9 @@ def baselines_block(data: dict) -> str:
         "",
         comparison_table(data),
         "",
-        crash_sentence(data),
+        fresh_sentence(data),
         "",
-        "Tuning budgets: " + "; ".join(f"{ROLE_LABELS[role]} {s['flights']}" for role, s in data["tuning"].items())
-        + " flights.",
+        crash_sentence(data, ("random", "fresh")),
         "",
         made_by(SOURCES["baselines"].command, "baselines"),
     ])
@@ -316,6 +341,10 @@ def baselines_page(data: dict) -> str:
         "",
         random_table(data, "fresh"),
         "",
+        "Paired differences, scored as above:",
+        "",
+        comparison_table(data, ("fresh",)),
+        "",
     ])
 
 
@@ -361,9 +390,14 @@ def pursuit_landscape_block(data: dict) -> str:
     ])
 
 
-def verdict_sentences(verdict: dict) -> str:
+def verdict_sentences(verdict: dict, where: str) -> str:
     """What :func:`~impc_gym.experiments.evaluation.evaluation_report.agent_verdict` found, in words: whether the
-    setting qualifies (with the oracle's gain and the ceilings) and what the best agent did against it."""
+    setting qualifies (with the oracle's gain and the ceilings) and what the best agent did against it.
+
+    Args:
+        verdict: ``agent_verdict``'s result.
+        where: the setting in the conclusion's words, e.g. ``"in pursuit"``.
+    """
     pct = "{:.0%}"
     ceilings = ", ".join(f"{name} {format_interval(share, pct)}" for name, share in verdict["ceilings"].items())
     gain_pct = "—" if verdict["oracle_gain_pct"] is None else f"{verdict['oracle_gain_pct']:.1f}"
@@ -380,33 +414,40 @@ def verdict_sentences(verdict: dict) -> str:
     beaten = f"{beat} beat the best fixed `t_o` with a CI above 0" if beat else \
         "no agent beats the best fixed `t_o` with a CI above 0"
     if verdict["learned"]:
-        conclusion = "**An agent learned `t_o` in pursuit**: it captures at least half of a ceiling's share, its CI above 0."
+        conclusion = f"**An agent learned `t_o` {where}**: it captures at least half of a ceiling's share, its CI above 0."
     elif verdict["qualifies"]:
         why = ("its share is less than half of the ceiling's" if above_zero(verdict["best_agent_share"])
                else "its share's CI reaches 0")
-        conclusion = f"**No agent learned `t_o` in pursuit**: {why}, and {beaten}."
+        conclusion = f"**No agent learned `t_o` {where}**: {why}, and {beaten}."
     else:
-        conclusion = f"**`t_o` is not learnable in pursuit either**: the setting does not qualify, and {beaten}."
+        conclusion = f"**`t_o` is not learnable {where}**: the setting does not qualify, and {beaten}."
     return " ".join([setting, agent, conclusion])
 
 
-def pursuit_agents_block(data: dict) -> str:
-    """The pursuit page's agent study: the agents against the best fixed ``t_o``, the oracle and the
-    baselines on the held-out scenarios, and what that says about learning ``t_o`` there."""
+def agents_block(data: dict, name: str, where: str) -> str:
+    """One setting of the agent study: the agents against the best fixed ``t_o``, the oracle and the
+    baselines on the held-out scenarios, and what that says about learning ``t_o`` there.
+
+    Args:
+        data: the setting's results file (:func:`docs_data.collect_agents`).
+        name: its :data:`docs_data.SOURCES` name, for the collect command under the table.
+        where: the setting in the conclusion's words, e.g. ``"in pursuit"``.
+    """
     tuning = data["tuning"]
+    sampler = data["env_kwargs"].get("scenario_sampler", "default")
     return "\n".join([
-        f"**{data['scenarios_spec']}, seed {data['seed']}** ({data['n_scenarios']} held-out scenarios of the `pursuit` "
+        f"**{data['scenarios_spec']}, seed {data['seed']}** ({data['n_scenarios']} held-out scenarios of the `{sampler}` "
         f"sampler; the best fixed `t_o` of `{controller_label(data)}` chosen on the tuning set {tuning['set']}; the "
         f"oracle on a {data['oracle_step']:g}-s grid). The reward is minus the first crossing (s; a flight that never "
         "reaches is scored as the reward defines). Mean [95 % BCa CI]; every difference is paired per scenario; "
         "rows `…:tuned` are the fair protocol's baselines; `lqr` and `mpc` fly the env config's cascade settings (its "
-        "MPC is the tuned MPC), `nmpc` the NMPC's defaults:",
+        f"MPC preset `{data['controller_preset']}`), `nmpc` the NMPC's defaults:",
         "",
         agent_table({data["setting"]: data}),
         "",
-        verdict_sentences(agent_verdict(data["summary"])),
+        verdict_sentences(agent_verdict(data["summary"]), where),
         "",
-        made_by(data["command"], "pursuit_agents"),
+        made_by(data["command"], name),
     ])
 
 

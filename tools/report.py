@@ -5,7 +5,7 @@ CLI reference, rendered from the commands' own ``--help``: so no figure or optio
     python tools/report.py collect bench bench_nmpc baselines   # the others (sources: --help)
     python tools/report.py collect pursuit --pursuit-knowledge results/pursuit-knowledge
     python tools/report.py collect pursuit_landscape     # the four pursuit landscapes (defaults)
-    python tools/report.py collect pursuit_agents        # the pursuit agent study's evaluation
+    python tools/report.py collect agents pursuit_agents # the agent study's evaluations
     python tools/report.py render                 # rewrite every rendered page and block
     python tools/report.py check                  # exit 1 if one differs from its rendering (CI's test)
 
@@ -27,6 +27,7 @@ from pathlib import Path
 
 from docs_data import DATA_DIR, DOCS, README, SOURCES, collect, load_data
 from docs_tables import (
+    agents_block,
     baselines_block,
     baselines_page,
     benchmark_table,
@@ -34,7 +35,6 @@ from docs_tables import (
     cli_page,
     knowledge_cost_block,
     paper_tables,
-    pursuit_agents_block,
     pursuit_landscape_block,
     sweep_table,
 )
@@ -60,7 +60,8 @@ BLOCKS = (
     Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
     Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
     Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
-    Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents", pursuit_agents_block),
+    Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents",
+          functools.partial(agents_block, name="pursuit_agents", where="in pursuit")),
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
