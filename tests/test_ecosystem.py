@@ -257,7 +257,7 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     assert "impc-train" in answer and "impc_gym/FlightTimeAdaptive-v0" in answer
     found = run([str(venv / "bin" / "python"), "-c", "import impc_gym, os; print(impc_gym.__file__)"], cwd=elsewhere)
     assert str(venv) in found.stdout  # the installed copy, not the checkout
-    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments import sweeps; sweeps.search_space('linucb')"],
+    run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.training import sweeps; sweeps.search_space('linucb')"],
         cwd=elsewhere)  # the search spaces of train.py --tune are shipped
     run([str(venv / "bin" / "impc-tune"), "--help"], cwd=elsewhere)
     run([str(venv / "bin" / "python"), "-c", "from impc_gym.experiments.tuning.tuning import load_spaces; from impc_gym.controllers import "

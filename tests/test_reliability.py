@@ -801,8 +801,11 @@ def interrupt_case(tool: str, tmp: Path) -> tuple[list[str], Path]:
                                               ("tune.py", signal.SIGINT)])
 def test_an_interrupt_is_one_line_naming_the_resume_that_then_completes(tmp_path, tool, signum):
     argv, log = interrupt_case(tool, tmp_path)
+    # Ctrl-C at its default in the command, as in a terminal: a test runner started in the background
+    # of a non-interactive shell ignores SIGINT, and a child would inherit that and never see it.
     process = subprocess.Popen([sys.executable, str(ROOT / tool), *argv], cwd=tmp_path, env=ENV,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     wait_for(lambda: (log.is_file() and (log.suffix == ".json" or "\n" in log.read_text())) or process.poll() is not None,
              120,
              f"{tool} under way")
