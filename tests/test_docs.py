@@ -168,7 +168,11 @@ def test_the_pursuit_agent_study_says_plainly_whether_t_o_was_learned():
     assert "does not qualify" in text and "(4.0 % of the best fixed mean)" in text and "`ppo`" in text
     assert text.endswith("**`t_o` is not learnable in pursuit**: the setting does not qualify, and no agent "
                          "beats the best fixed `t_o` with a CI above 0.")
-    verdict.update(qualifies=True, beat_best_fixed=["linucb"])
+    verdict.update(beat_best_fixed=["linucb"])
+    assert docs_tables.verdict_sentences(verdict, "in pursuit").endswith(
+        "**The setting does not qualify by its ceilings, yet `linucb` beat the best fixed `t_o` in pursuit** with a CI "
+        "above 0.")
+    verdict.update(qualifies=True)
     assert docs_tables.verdict_sentences(verdict, "in pursuit").endswith(
         "**No agent learned `t_o` in pursuit**: its share's CI reaches 0, and `linucb` beat the best fixed `t_o` with a "
         "CI above 0.")

@@ -190,6 +190,7 @@ SOURCES = {source.name: source for source in (
     Source("pursuit", PURSUIT_COMMAND, {"pursuit_knowledge": "results/pursuit-knowledge"}, collect_pursuit),
     Source("pursuit_landscape", PURSUIT_LANDSCAPE_COMMAND, {option: _landscape_out(option) for option in PURSUIT_LANDSCAPES},
            collect_pursuit_landscape),
+    Source("agents", AGENTS_COMMAND, {"agents": "results/agents/damped-flight_time"}, collect_agents),
     Source("pursuit_agents", PURSUIT_AGENTS_COMMAND, {"pursuit_agents": "results/agents/tuned-pursuit-flight_time"},
            collect_agents),
 )}

@@ -419,6 +419,9 @@ def verdict_sentences(verdict: dict, where: str) -> str:
         why = ("its share is less than half of the ceiling's" if above_zero(verdict["best_agent_share"])
                else "its share's CI reaches 0")
         conclusion = f"**No agent learned `t_o` {where}**: {why}, and {beaten}."
+    elif beat:  # an agent did what the ceilings say is not there: said as it came out
+        conclusion = (f"**The setting does not qualify by its ceilings, yet {beat} beat the best fixed `t_o` {where}** "
+                      "with a CI above 0.")
     else:
         conclusion = f"**`t_o` is not learnable {where}**: the setting does not qualify, and {beaten}."
     return " ".join([setting, agent, conclusion])

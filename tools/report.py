@@ -62,6 +62,8 @@ BLOCKS = (
     Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
     Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents",
           functools.partial(agents_block, name="pursuit_agents", where="in pursuit")),
+    Block(DOCS / "training.md", "agents", "agents",
+          functools.partial(agents_block, name="agents", where="on the default sampler")),
 )
 """Every rendered block, with the :data:`SOURCES` entry it shows."""
 PAGES = {DOCS / "baselines.md": lambda data: baselines_page(data["baselines"]),
