@@ -103,6 +103,12 @@ def random_table(data: dict, evaluation: str = "random") -> str:
                            "reached (% [Wilson 95 % CI])", "crashed (% [Wilson 95 % CI])"], rows)
 
 
+def difference(comparisons: dict, first: str, second: str, metric: str) -> str:
+    """One paired difference of a protocol's ``comparisons`` (``first`` − ``second`` in ``metric``),
+    formatted; ``—`` when the evaluation has no such pair."""
+    return format_interval((comparisons.get(f"{first}-{second}") or {}).get(metric))
+
+
 def comparison_table(data: dict, evaluations: tuple[str, ...] = ("random",)) -> str:
     """The random scenarios' paired differences: a column per protocol of each evaluation in
     ``evaluations`` (``"random"``, seed 2026's; ``"fresh"``, :data:`docs_data.FRESH_SEED`'s), each
@@ -113,31 +119,37 @@ def comparison_table(data: dict, evaluations: tuple[str, ...] = ("random",)) -> 
         return PROTOCOL_LABELS[protocol] + (f", seed {data[evaluation]['seed']}" if len(evaluations) > 1 else "")
 
     rows = [[f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]}", metric.replace("_", " "),
-             *(format_interval((data[e]["comparisons"][p].get(f"{first}-{second}") or {}).get(metric)) for e, p in columns)]
+             *(difference(data[e]["comparisons"][p], first, second, metric) for e, p in columns)]
             for first, second in COMPARISONS for metric in METRICS]
     return markdown_table(["difference (s)", "metric", *(label(e, p) for e, p in columns)], rows)
 
 
+def crash_counts(evaluation: dict) -> str:
+    """One evaluation's crashes by protocol: the baselines apart from the most common count by name,
+    then "the others" (or "all")."""
+    parts = []
+    for protocol, roles in evaluation["methods"].items():
+        groups: dict[str, list[str]] = {}
+        for role in (x for x in ROLES if x in roles):
+            groups.setdefault(format_rate_stat(roles[role]["crash_rate"], f"{protocol} {role} crash_rate"),
+                              []).append(ROLE_LABELS[role])
+        common = max(groups, key=lambda rate: len(groups[rate]))
+        named = [f"{', '.join(labels)} {rate}" for rate, labels in groups.items() if rate != common]
+        parts.append(f"{PROTOCOL_LABELS[protocol]}: " + ", ".join([*named, f"{'the others' if named else 'all'} {common}"]))
+    return "; ".join(parts)
+
+
 def crash_sentence(data: dict, evaluations: tuple[str, ...] = ("random",)) -> str:
-    """The crashes of every baseline on the random scenarios of each evaluation in ``evaluations``, by
-    protocol, as count (rate [95 % Wilson CI]): the baselines apart from the most common count by
-    name, then "the others" (or "all"); wrapped at the README's width."""
-    seeds = []
-    for evaluation in evaluations:
-        parts = []
-        for protocol, roles in data[evaluation]["methods"].items():
-            groups: dict[str, list[str]] = {}
-            for role in (x for x in ROLES if x in roles):
-                groups.setdefault(format_rate_stat(roles[role]["crash_rate"], f"{protocol} {role} crash_rate"),
-                                  []).append(ROLE_LABELS[role])
-            common = max(groups, key=lambda rate: len(groups[rate]))
-            named = [f"{', '.join(labels)} {rate}" for rate, labels in groups.items() if rate != common]
-            parts.append(f"{PROTOCOL_LABELS[protocol]}: " + ", ".join([*named, f"{'the others' if named else 'all'} {common}"]))
-        seeds.append((data[evaluation]["seed"], "; ".join(parts)))
-    if len({counts for _, counts in seeds}) == 1:  # every seed the same: said once
-        seeds = [(" and ".join(str(seed) for seed, _ in seeds), seeds[0][1])]
-    seeds = [f"seed{'s' if ' and ' in str(seed) else ''} {seed}, {counts}" for seed, counts in seeds]
-    return textwrap.fill(f"Crashes on {data[evaluations[0]]['spec']}, count (% [95 % Wilson CI]): " + "; ".join(seeds) + ".",
+    """The crashes of every baseline on the random scenarios of each evaluation in ``evaluations``
+    (:func:`crash_counts`, as count (rate [95 % Wilson CI])), said once for all seeds when they are
+    the same; wrapped at the README's width."""
+    seeds = [data[evaluation]["seed"] for evaluation in evaluations]
+    counts = [crash_counts(data[evaluation]) for evaluation in evaluations]
+    if len(seeds) > 1 and len(set(counts)) == 1:
+        said = [f"seeds {' and '.join(map(str, seeds))}, {counts[0]}"]
+    else:
+        said = [f"seed {seed}, {text}" for seed, text in zip(seeds, counts)]
+    return textwrap.fill(f"Crashes on {data[evaluations[0]]['spec']}, count (% [95 % Wilson CI]): " + "; ".join(said) + ".",
                          width=100)
 
 
@@ -148,7 +160,7 @@ def fresh_sentence(data: dict) -> str:
     fresh = data["fresh"]
     comparisons = fresh["comparisons"]["tuned"]
     parts = [f"{ROLE_LABELS[first]} − {ROLE_LABELS[second]} "
-             + " / ".join(format_interval((comparisons.get(f"{first}-{second}") or {}).get(metric)) for metric in METRICS)
+             + " / ".join(difference(comparisons, first, second, metric) for metric in METRICS)
              for first, second in (("mpc", "lqr"), ("best_ji", "mpc"))]
     return textwrap.fill(f"**Seed {fresh['seed']}**, named before it was flown, each tuned (first crossing / settling, s): "
                          + "; ".join(parts) + ".", width=100)
