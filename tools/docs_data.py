@@ -175,6 +175,9 @@ PURSUIT_LANDSCAPE_COMMAND = " && ".join(
 PURSUIT_AGENTS_COMMAND = "python studies/agent_study.py --controller tuned --sampler pursuit --reward flight_time"
 AGENTS_COMMAND = "python studies/agent_study.py --controller damped --reward flight_time --agents linucb contextual_gp"
 """The default sampler's agent study: the contextual bandits, LinUCB beside the GP, on the shared weights."""
+PURSUIT_GP_COMMAND = f"{PURSUIT_AGENTS_COMMAND} --agents linucb contextual_gp --results results/agents-gp"
+"""The pursuit setting's contextual bandits, LinUCB beside the GP, flown after the other agents' table
+(its own results folder keeps that table's evaluation as it was)."""
 SOURCES = {source.name: source for source in (
     Source("paper", "python evaluate.py", {"paper": "results/paper"}, collect_paper),
     Source("bench", "python benchmarks/bench.py --json > results/bench.json && "
@@ -192,6 +195,8 @@ SOURCES = {source.name: source for source in (
            collect_pursuit_landscape),
     Source("agents", AGENTS_COMMAND, {"agents": "results/agents/damped-flight_time"}, collect_agents),
     Source("pursuit_agents", PURSUIT_AGENTS_COMMAND, {"pursuit_agents": "results/agents/tuned-pursuit-flight_time"},
+           collect_agents),
+    Source("pursuit_gp", PURSUIT_GP_COMMAND, {"pursuit_gp": "results/agents-gp/tuned-pursuit-flight_time"},
            collect_agents),
 )}
 """Every results file of ``docs/data/``, by name."""

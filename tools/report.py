@@ -5,7 +5,7 @@ CLI reference, rendered from the commands' own ``--help``: so no figure or optio
     python tools/report.py collect bench bench_nmpc baselines   # the others (sources: --help)
     python tools/report.py collect pursuit --pursuit-knowledge results/pursuit-knowledge
     python tools/report.py collect pursuit_landscape     # the four pursuit landscapes (defaults)
-    python tools/report.py collect agents pursuit_agents # the agent study's evaluations
+    python tools/report.py collect agents pursuit_agents pursuit_gp # the agent study's evaluations
     python tools/report.py render                 # rewrite every rendered page and block
     python tools/report.py check                  # exit 1 if one differs from its rendering (CI's test)
 
@@ -60,8 +60,10 @@ BLOCKS = (
     Block(DOCS / "benchmarks.md", "bench_nmpc", "bench_nmpc", functools.partial(benchmark_table, name="bench_nmpc")),
     Block(DOCS / "pursuit.md", "knowledge_cost", "pursuit", knowledge_cost_block),
     Block(DOCS / "pursuit.md", "pursuit_landscape", "pursuit_landscape", pursuit_landscape_block),
-    Block(DOCS / "pursuit.md", "pursuit_agents", "pursuit_agents",
+    Block(DOCS / "pursuit-agents.md", "pursuit_agents", "pursuit_agents",
           functools.partial(agents_block, name="pursuit_agents", where="in pursuit")),
+    Block(DOCS / "pursuit-agents.md", "pursuit_gp", "pursuit_gp",
+          functools.partial(agents_block, name="pursuit_gp", where="in pursuit")),
     Block(DOCS / "training.md", "agents", "agents",
           functools.partial(agents_block, name="agents", where="on the default sampler")),
 )
