@@ -101,8 +101,10 @@ class NMPCSettings:
 
     @property
     def structure(self) -> NMPCSettings:
-        """What the compiled functions depend on (``t_o``, ``alpha``, ``q_i`` are run-time parameters)."""
-        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0)
+        """What the compiled functions depend on: ``t_o``, ``alpha`` and ``q_i`` are run-time parameters,
+        and the iterations' count, their stop and the choice of QP solver steer the Python loop that
+        calls the functions, not the functions (``qp_iterations`` stays: the project's QP unrolls them)."""
+        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, iterations=1, step_tol=0.0, qp_solver="daqp")
 
 
 
