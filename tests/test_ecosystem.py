@@ -214,18 +214,38 @@ def test_rl_zoo3_spellings_mean_the_same(tmp_path):
         train.config_from_args(train.parse_args(["--agent", "ucb", "-tb", str(tmp_path / "tb")]))
 
 
-@pytest.mark.slow
-def test_rl_zoo3_trains_with_the_shipped_hyperparameters(tmp_path):
+@pytest.fixture(scope="module")
+def zoo_logs(tmp_path_factory) -> Path:
+    """rl-zoo3's log folder of one PPO run, trained by the README's command with the shipped
+    hyperparameters: the zoo tests below share it (one training, each rl-zoo3 tool on its output)."""
     pytest.importorskip("rl_zoo3")
+    work = tmp_path_factory.mktemp("zoo")
     t0 = time.time()
     run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
          "--gym-packages", "impc_gym", "-n", "256", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"),
-         "-f", str(tmp_path / "logs"), "--eval-freq", "-1"], cwd=tmp_path)
-    saved = list((tmp_path / "logs" / "ppo").glob("impc_gym-FlightTime-v0_*/impc_gym-FlightTime-v0.zip"))
-    assert saved, list((tmp_path / "logs").rglob("*"))
+         "-f", str(work / "logs"), "--eval-freq", "-1"], cwd=work)
+    print(f"rl-zoo3 -n 256: {time.time() - t0:.1f} s")
+    return work / "logs"
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("zoo")
+def test_rl_zoo3_trains_with_the_shipped_hyperparameters(zoo_logs):
+    saved = list((zoo_logs / "ppo").glob("impc_gym-FlightTime-v0_*/impc_gym-FlightTime-v0.zip"))
+    assert saved, list(zoo_logs.rglob("*"))
     monitor = (saved[0].parent / "0.monitor.csv").read_text().splitlines()
     assert len(monitor) - 2 >= 256, len(monitor)  # one row per flight after the two header lines
-    print(f"rl-zoo3 -n 256: {time.time() - t0:.1f} s")
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("zoo")
+def test_rl_zoo3_then_evaluate_gives_the_table(zoo_logs, tmp_path):
+    """The README's two commands: rl-zoo3 trains, evaluate.py policies --policy reads its log folder."""
+    done = run([sys.executable, str(ROOT / "evaluate.py"), "policies", "--policy",
+                str(zoo_logs / "ppo" / "impc_gym-FlightTime-v0_1"), "--scenarios", "random:1", "--tuning", "1",
+                "--no-bound", "--t-o-grid", "2.4", "--oracle-step", "9.5", "--no-plots", "--no-progress",
+                "--out", str(tmp_path / "ev")], cwd=tmp_path)
+    assert "| policy:impc_gym-FlightTime-v0_1 |" in done.stdout and "| oracle |" in done.stdout
 
 
 # ---------------------------------------------------------------------------------------------- packaging
@@ -251,7 +271,8 @@ def test_console_scripts_work_from_a_non_editable_install(tmp_path):
     run([str(venv / "bin" / "impc-train"), "--agent", "ucb", "--steps", "50", "--out", "X", "--no-progress-bar"],
         cwd=elsewhere)
     assert len(rows(elsewhere / "X" / "progress.csv")) == 50 and (elsewhere / "X" / "model.json").is_file()
-    run([str(venv / "bin" / "impc-evaluate"), "--quick", "--out", "Y", "--no-progress"], cwd=elsewhere)
+    run([str(venv / "bin" / "impc-evaluate"), "policies", "--scenarios", "random:1", "--tuning", "1", "--t-o-grid", "2.4",
+         "--oracle-step", "9.5", "--no-bound", "--out", "Y", "--no-progress"], cwd=elsewhere)
     assert (elsewhere / "Y" / "results.md").is_file()
     answer = run([str(venv / "bin" / "python"), "-m", "impc_gym"], cwd=elsewhere).stdout
     assert "impc-train" in answer and "impc_gym/FlightTimeAdaptive-v0" in answer
@@ -372,18 +393,17 @@ def test_train_seeds_are_seed_sequence_children():
 
 
 @pytest.mark.slow
-def test_the_zoo_shim_records_a_video_of_a_zoo_ppo_and_enjoy_runs_it(tmp_path):
-    """rl-zoo3 trains PPO with the shipped hyperparameters; ``python -m impc_gym.zoo record_video``
-    (rl-zoo3's has no --gym-packages, nor the run's env_kwargs) writes its video, enjoy replays it."""
-    pytest.importorskip("rl_zoo3")
-    run([sys.executable, "-m", "impc_gym.zoo", "train", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0", "-n", "64",
-         "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"), "-f", "logs", "--eval-freq", "-1"], cwd=tmp_path)
+@pytest.mark.xdist_group("zoo")
+def test_the_zoo_shim_records_a_video_of_a_zoo_ppo_and_enjoy_runs_it(zoo_logs, tmp_path):
+    """``python -m impc_gym.zoo record_video`` (rl-zoo3's has no --gym-packages, nor the run's
+    env_kwargs) writes the video of a PPO rl-zoo3 trained with the shipped hyperparameters; enjoy
+    replays it."""
     run([sys.executable, "-m", "impc_gym.zoo", "record_video", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
-         "-f", "logs", "-n", "2", "-o", "videos"], cwd=tmp_path)
+         "-f", str(zoo_logs), "-n", "2", "-o", str(tmp_path / "videos")], cwd=tmp_path)
     videos = list((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 1000, videos
     done = run([sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
-                "--gym-packages", "impc_gym", "-f", "logs", "-n", "2", "--no-render"], cwd=tmp_path)
+                "--gym-packages", "impc_gym", "-f", str(zoo_logs), "-n", "2", "--no-render"], cwd=tmp_path)
     assert "2 Episodes" in done.stdout
 
 

@@ -293,23 +293,6 @@ def test_zoo_sb3_and_cleanrl_policies_get_the_full_table(tmp_path, monkeypatch):
         assert row["t_o"] == env.t_o_from_action(model.predict(stats(obs), deterministic=True)[0])[0]
 
 
-@pytest.mark.slow
-def test_rl_zoo3_then_evaluate_gives_the_table(tmp_path):
-    """The README's two commands: rl-zoo3 trains, evaluate.py policies --policy reads its log folder."""
-    pytest.importorskip("rl_zoo3")
-    subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", FLIGHT, "--gym-packages",
-                    "impc_gym", "-n", "64", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"), "-f",
-                    str(tmp_path / "logs"), "--eval-freq", "-1"], cwd=tmp_path, check=True, capture_output=True)
-    spec = tmp_path / "scenarios.json"
-    spec.write_text(json.dumps(SCENARIOS[:1]))
-    done = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "policies", "--policy",
-                           str(tmp_path / "logs" / "ppo" / "impc_gym-FlightTime-v0_1"), "--scenarios", str(spec),
-                           "--tuning", "1", "--no-bound", "--t-o-grid", "2.4", "--oracle-step", "9.5", "--no-plots",
-                           "--no-progress", "--out", str(tmp_path / "ev")], cwd=tmp_path, check=True,
-                          capture_output=True, text=True)
-    assert "| policy:impc_gym-FlightTime-v0_1 |" in done.stdout and "| oracle |" in done.stdout
-
-
 # ---------------------------------------------------------------------------------------------- SB3 + VecNormalize
 def sb3_trained_behind_vecnormalize(folder: Path):
     """PPO trained a few steps behind VecNormalize, saved as SB3's docs do: ``model.zip`` and

@@ -99,14 +99,14 @@ def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(referen
     u_max of IPOPT's converged one: a Gauss-Newton step contracts the warm start's distance to the
     optimum, it does not remove it, and what is left is caught up in the next steps (the closed loops'
     flight times are compared in ``benchmarks/bench_nmpc.py``). At the optimum itself the iteration stays
-    put (1e-4 u_max). Compared only where the iterations, converged, reach IPOPT's KKT point: at one of
-    these five perturbed states the problem has another minimum near the start, and IPOPT and the
-    converged iterations end 20 % of u_max apart (the comparison would then be of local minima)."""
+    put (1e-4 u_max). Compared only where the iterations, converged, reach IPOPT's KKT point: at some
+    perturbed states the problem has another minimum near the start, where IPOPT and the converged
+    iterations end far apart (the comparison would then be of local minima) and IPOPT spends its
+    whole iteration budget; the five states drawn here are states where they agree (asserted)."""
     one = NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0, iterations=1))
     default = NMPC(settings=NMPCSettings(q_i=1.0, t_o=2.0))
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(4)
     sl = one.problem.layout.slices
-    compared = 0
     for _ in range(5):
         z, warm = _random_problem(rng, one, flight)
         before = z.copy()
@@ -115,15 +115,12 @@ def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(referen
                                  initial_estimate(), 0.0, one.problem.table(target), ImpcTerm(2.0, 0.5, 1.0))
         start, _ = reference._solve(before, warm)
         expected, _ = reference._solve(z, start)
-        if np.abs(converged._solve(z, start)[0] - expected).max() * UNIT > 1e-4 * P.u_max:
-            continue
-        compared += 1
+        assert np.abs(converged._solve(z, start)[0] - expected).max() * UNIT <= 1e-4 * P.u_max  # one KKT point
         for controller in (one, default):
             plan, _ = controller._solve(z, start)
             assert np.abs(plan[:4] - expected[:4]).max() * UNIT <= 0.002 * P.u_max
         at_optimum, _ = one._solve(z, expected)
         assert np.abs(at_optimum - expected).max() * UNIT <= 1e-4 * P.u_max
-    assert compared >= 4
 
 
 def test_daqp_and_the_projects_active_set_method_fly_the_same_flight():

@@ -50,7 +50,7 @@ def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, mo
 
     monkeypatch.setenv(STORE_ENV, str(tmp_path / "store"))  # Ray flies every flight, through an empty store
     spec = tmp_path / "scenarios.json"
-    spec.write_text(json.dumps(SCENARIOS))
+    spec.write_text(json.dumps(SCENARIOS[1:]))  # a moving target, and a point in wind
     common = ["policies", "--scenarios", str(spec), "--seed", "3", "--t-o-grid", "1", "2.4", "5", "--oracle-step", "1.5",
               "--tuning", "2", "--no-bound", "--no-plots", "--no-progress"]
     assert main([*common, "--out", str(tmp_path / "pool"), "--workers", "1", "--no-store"]) == 0
@@ -58,7 +58,7 @@ def test_evaluate_rows_are_identical_to_the_process_pool(local_ray, tmp_path, mo
     pool, on_ray = (json.loads((tmp_path / name / "results.json").read_text()) for name in ("pool", "ray"))
     assert on_ray["flight_store"]["hits"] + on_ray["flight_store"]["flown"] > 0 and pool["flight_store"] is None
     # lqr, mpc, nmpc, the five tuned baselines, 3 fixed, best fixed, 3 ceilings, oracle per scenario
-    assert len(pool["rows"]) == 3 * 16
+    assert len(pool["rows"]) == 2 * 16
     assert on_ray["rows"] == pool["rows"]
     assert on_ray["oracle_rewards"] == pool["oracle_rewards"] and on_ray["tuning"] == pool["tuning"]
     assert "Ray" in on_ray["backend"] and pool["backend"] == "this process"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from impc_gym.controllers.ipopt import IpoptSubProblem
 from impc_gym.controllers.solver import NewtonSolver, SubProblem, active_set_box_qp, box_qp_enumeration
-from impc_gym.core.codegen import compiled
+from impc_gym.core.codegen import compiled, interpreted
 
 SIZES = (4, 12, 36)
 _QPS: dict[int, object] = {}
@@ -124,8 +124,11 @@ def _curved_problem(n: int, cone: bool = False) -> SubProblem:
 def test_newton_and_gauss_newton_solves_reach_ipopts_solution(n, exact_hessian, cone):
     problem = _curved_problem(n, cone)
     # Gauss-Newton converges linearly on a nonzero residual (and the exact Hessian falls back to it
-    # where it is indefinite): a generous iteration cap, the agreement is what is tested.
-    fast = NewtonSolver(problem, max_iterations=300, exact_hessian=exact_hessian, step_tol=1e-10)
+    # where it is indefinite): a generous iteration cap, the agreement is what is tested. The method
+    # is what is compared, so its functions run on CasADi's virtual machine (the same numbers as
+    # compiled, without twelve throwaway compiles).
+    with interpreted():
+        fast = NewtonSolver(problem, max_iterations=300, exact_hessian=exact_hessian, step_tol=1e-10)
     ipopt = IpoptSubProblem(problem)
     rng = np.random.default_rng(n)
     for _ in range(20):
