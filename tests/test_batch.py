@@ -44,6 +44,7 @@ def test_lanes_fly_as_single_flights(stop_at_reach):
         assert controller.stats == reference.stats
 
 
+@pytest.mark.slow
 def test_lanes_of_every_ending_and_weight():
     # A crash distance the wider scenarios exceed ends some lanes early; tuned weights on the shared
     # structure fly in the same batch as the damped ones.

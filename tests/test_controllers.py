@@ -155,6 +155,7 @@ def _random_cases(controller: CascadeMPC, count: int, rng: np.random.Generator):
         yield z_outer, z_inner
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["damped", "paper_literal"])
 def test_fast_solver_matches_ipopt_on_random_states_and_references(preset):
     controller = make_controller("impc", settings=settings_from(preset))
@@ -201,6 +202,7 @@ def _compare_with_ipopt(controller, fast: dict, ipopt: dict, rng: np.random.Gene
     assert compared == 30
 
 
+@pytest.mark.slow
 def test_fast_cascade_stays_with_ipopt_along_a_random_flight():
     # From IPOPT's memory at every control step of its own flight (the catch-up of a random scenario,
     # at the tilt cone), the compiled cascade's inputs stay within 1e-4 u_max of IPOPT's: the default

@@ -295,6 +295,7 @@ def test_sampler_presets_from_env_configs():
 
 
 # ---------------------------------------------------------------------------------------------- end to end
+@pytest.mark.slow
 def test_landscape_command(tmp_path, capsys):
     config = tmp_path / "short.yml"
     config.write_text("scenario_sampler: {duration: 1.0}\n")

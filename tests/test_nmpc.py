@@ -92,6 +92,7 @@ def test_converged_iterations_find_ipopts_solution_on_random_states(reference, f
         assert np.abs(plan - expected).max() * UNIT <= 1e-4 * P.u_max
 
 
+@pytest.mark.slow
 def test_the_fast_path_from_the_solution_of_a_moment_before_tracks_ipopt(reference, flight, converged):
     """In flight each iteration starts from the previous step's solution: started from IPOPT's solution
     of the same state 0.01 s earlier in the target's time (the target has moved 6 cm), one iteration's

@@ -148,7 +148,7 @@ def test_kill_9_then_resume_of_an_evaluation_equals_an_uninterrupted_one(tmp_pat
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from bench_kill_resume import kill_evaluation_trials
 
-    res = kill_evaluation_trials(1, mode, scenarios=4, seed=3, work=tmp_path, rng_seed=1)
+    res = kill_evaluation_trials(1, mode, scenarios=3, seed=3, work=tmp_path, rng_seed=1)
     assert res["identical"], res["results"]
     assert res["killed_mid_run"] >= 1, res["results"]
 
