@@ -1,5 +1,5 @@
 """Every test flies with a flight store of its own session (never the user's ``~/.cache``), so that a
-test's flights neither come from nor go to another run's store; the slow tests run first."""
+test's flights neither come from nor go to another run's store."""
 
 from __future__ import annotations
 
@@ -20,9 +20,3 @@ def session_flight_store(tmp_path_factory):
     else:
         os.environ[STORE_ENV] = before
 
-
-def pytest_collection_modifyitems(items):
-    """The tests marked slow first, each set in its collection order: on several workers (xdist) the
-    long ones then run beside the many short ones, rather than one of them alone at the end while
-    the other workers wait."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

@@ -126,16 +126,16 @@ def test_newton_and_gauss_newton_solves_reach_ipopts_solution(n, exact_hessian, 
     # Gauss-Newton converges linearly on a nonzero residual (and the exact Hessian falls back to it
     # where it is indefinite): a generous iteration cap, the agreement is what is tested. The method
     # is what is compared, so its functions run on CasADi's virtual machine (the same numbers as
-    # compiled, without twelve throwaway compiles).
+    # compiled, without twelve throwaway compiles; they are built at the first solve).
     with interpreted():
         fast = NewtonSolver(problem, max_iterations=300, exact_hessian=exact_hessian, step_tol=1e-10)
-    ipopt = IpoptSubProblem(problem)
-    rng = np.random.default_rng(n)
-    for _ in range(20):
-        par = np.concatenate([rng.normal(scale=0.3, size=n), rng.normal(scale=2.0, size=n)])
-        lo, hi = -rng.uniform(0.1, 0.8, n), rng.uniform(0.1, 0.8, n)
-        d_fast, step = fast.solve(par, lo, hi, np.zeros(n))
-        d_ref, _ = ipopt.solve(par, lo, hi, np.zeros(n))
-        assert step < 1e-6  # converged (it may stop once the contraction predicts the tolerance)
-        np.testing.assert_allclose(d_fast, d_ref, atol=1e-6)  # IPOPT stays ~1e-8 inside active bounds
+        ipopt = IpoptSubProblem(problem)
+        rng = np.random.default_rng(n)
+        for _ in range(20):
+            par = np.concatenate([rng.normal(scale=0.3, size=n), rng.normal(scale=2.0, size=n)])
+            lo, hi = -rng.uniform(0.1, 0.8, n), rng.uniform(0.1, 0.8, n)
+            d_fast, step = fast.solve(par, lo, hi, np.zeros(n))
+            d_ref, _ = ipopt.solve(par, lo, hi, np.zeros(n))
+            assert step < 1e-6  # converged (it may stop once the contraction predicts the tolerance)
+            np.testing.assert_allclose(d_fast, d_ref, atol=1e-6)  # IPOPT stays ~1e-8 inside active bounds
     assert ipopt.failures == 0
