@@ -29,9 +29,6 @@ def _evaluate_module():
     return importlib.import_module("impc_gym.cli.evaluate")
 
 
-pytestmark = pytest.mark.xdist_group("evaluate_policies")  # its module fixture flown once
-
-
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario) and a scenario file."""

@@ -24,7 +24,6 @@ SCENARIOS = [
     {"target": {"kind": "line", "start": [1.0, -0.5, 0.5], "velocity": [0.3, 0.0, 0.0]}, "duration": 3.0},
     {"target": {"kind": "point", "position": [-0.8, 0.8, 0.3]}, "duration": 3.0, "wind": [0.1, 0.0, 0.0]},
 ]
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # one local Ray for the module's tests
 RAY_TWO = RunOptions(workers=2, backend="ray", progress=False)
 """Tasks on the local Ray's two CPUs, no bar."""
 
