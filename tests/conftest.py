@@ -19,4 +19,3 @@ def session_flight_store(tmp_path_factory):
         os.environ.pop(STORE_ENV, None)
     else:
         os.environ[STORE_ENV] = before
-

@@ -521,8 +521,8 @@ def test_strict_json_reader_refuses_nan_and_names_the_source(tmp_path):
 
 # ---------------------------------------------------------------------------------------- kill -9
 @pytest.mark.slow
-@pytest.mark.parametrize(("agent", "steps", "every", "trials"), [("linucb", 40, 10, 1), ("ppo", 24, 8, 1)])
-def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, agent, steps, every, trials):
+@pytest.mark.parametrize(("agent", "steps", "every"), [("linucb", 40, 10), ("ppo", 24, 8)])
+def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, agent, steps, every):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from bench_kill_resume import kill_resume_trials
 
@@ -530,7 +530,8 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, agent, steps, 
     if agent == "ppo":
         config = tmp_path / "ppo.yml"
         config.write_text("impc_gym/FlightTime-v0:\n  n_steps: 4\n  batch_size: 4\n  n_epochs: 1\n")
-    res = kill_resume_trials(trials, agent, steps, every, seed=3, work=tmp_path, config=config, rng_seed=5)
+    # One trial, killed mid-run (asserted); benchmarks/bench_kill_resume.py runs 20.
+    res = kill_resume_trials(1, agent, steps, every, seed=3, work=tmp_path, config=config, rng_seed=5)
     assert res["identical"], res["results"]
     assert res["killed_mid_run"] >= 1
 
