@@ -12,10 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from impc_gym.controllers import NMPC, NMPCSettings, make_controller
+from impc_gym.controllers import NMPC, NMPCSettings, make_controller, nmpc_settings_from
 from impc_gym.controllers.impc import ImpcTerm
 from impc_gym.controllers.nmpc.controller import condensed_gauss_newton_model
 from impc_gym.controllers.nmpc.ipopt_reference import ReferenceNMPC
+from impc_gym.controllers.nmpc.problem import NMPCProblem
 from impc_gym.controllers.observer import Transition, initial_estimate
 from impc_gym.core.plant import PAPER_INPUT_SCALE, QuadrotorParams
 from impc_gym.core.scenarios import Scenario, paper_scenario
@@ -194,6 +195,52 @@ def test_t_o_is_a_run_time_parameter_and_changes_the_flight():
     assert NMPC.builds == builds
     assert controller.t_o == 5.0 and second.t_o == 5.0
     assert np.abs(first.inputs - second.inputs).max() > 1e-3 * P.u_max
+
+
+RUNTIME_CHANGES = st.fixed_dictionaries({
+    "q": st.floats(0.1, 10.0), "velocity_weight": st.floats(1e-3, 1.0), "p": st.floats(0.1, 10.0),
+    "yaw_weight": st.floats(0.1, 3.0), "tilt_weight": st.floats(1e-3, 1.0), "r": st.floats(1e-4, 1.0),
+    "input_change_weight": st.floats(0.0, 1.0), "max_tilt": st.floats(0.05, 1.4)})
+
+
+@given(changes=RUNTIME_CHANGES)
+def test_weights_and_tilt_cone_are_not_part_of_the_structure(changes):
+    assert dataclasses.replace(NMPCSettings(), **changes).structure == NMPCSettings().structure
+
+
+def test_every_tuned_nmpc_preset_flies_the_library_of_the_default():
+    assert {nmpc_settings_from(name).structure for name in ("default", "tuned", "tuned_impc")} == {
+        NMPCSettings().structure}
+
+
+def test_runtime_weights_and_cone_reach_the_compiled_step():
+    scenario = Scenario.from_dict({**paper_scenario().to_dict(), "duration": 1.5})
+    base = run_flight(scenario, make_controller("nmpc")).inputs
+    builds = NMPC.builds
+    for change in ({"q": 3.0}, {"velocity_weight": 0.5}, {"p": 5.0}, {"yaw_weight": 3.0}, {"tilt_weight": 1.0},
+                   {"r": 0.1}, {"input_change_weight": 1.0}, {"max_tilt": 0.3}):
+        other = run_flight(scenario, make_controller("nmpc", settings=NMPCSettings(**change))).inputs
+        assert not np.array_equal(base, other), change
+    assert NMPC.builds == builds  # one structure, no new step built
+
+
+@settings(max_examples=50, deadline=None)
+@given(max_tilt=st.floats(0.05, 1.4), roll=st.floats(-1.5, 1.5), pitch=st.floats(-1.5, 1.5),
+       rates=st.lists(st.floats(-3.0, 3.0), min_size=12, max_size=12))
+def test_the_written_out_cone_jacobian_rounds_as_casadis_of_a_compiled_in_cone(max_tilt, roll, pitch, rates):
+    # The run-time cone's hand-written row against CasADi's derivative with the cone a constant, to the bit.
+    x, weights, reference = ca.SX.sym("x", 12), ca.SX.sym("w", 9), ca.SX.sym("ref", 9)
+    cone, inverse_unit = ca.SX.sym("max_tilt"), ca.SX.sym("inverse_unit")
+    written = ca.Function("written", [x, weights, reference, cone, inverse_unit],
+                          [NMPCProblem.tracked_jacobian(x, weights, reference, cone, inverse_unit)])
+    constant = ca.Function("constant", [x, weights, reference], [
+        ca.jacobian(NMPCProblem.tracked_residuals(x, weights, reference, max_tilt), x)])
+    state = np.array(rates)
+    state[3:5] = roll, pitch
+    args = state, np.linspace(0.1, 2.0, 9), np.zeros(9)
+    ours = written(*args, max_tilt, NMPCProblem.inverse_unit(max_tilt))
+    assert ours.sparsity() == constant(*args).sparsity()
+    np.testing.assert_array_equal(ours.full(), constant(*args).full())
 
 
 def test_mass_and_wind_mismatch_are_tracked_offset_free():

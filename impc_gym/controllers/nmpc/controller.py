@@ -63,15 +63,20 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
     linear = ca.Function("nmpc_stage_linear", [x, u, force, mass_scale], [x_next, a_x, b_x], {"cse": True})
     d_s, par_s = ca.SX.sym("d", nd), ca.SX.sym("p", n_par)
     inputs = ca.Function("nmpc_input_residuals", [d_s, par_s], [problem.input_residuals(d_s, par_s)])
-    input_jacobian = ca.DM(ca.evalf(ca.jacobian(problem.input_residuals(d_s, ca.DM.zeros(n_par)), d_s)))
+    # The input residuals are linear in d: their Jacobian holds the run-time weights alone. Its product
+    # with itself is formed in the MX graph, where sqrt(r) sqrt(r) is rounded as a product (an SX
+    # product simplifies it to r): the numbers of a library with the weights compiled in, to the bit.
+    input_jacobian = ca.Function("nmpc_input_jacobian", [par_s],
+                                 [ca.jacobian(problem.input_residuals(d_s, par_s), d_s)])
     references = ca.Function("nmpc_tracked", [par_s], [ca.horzcat(*problem.weights(par_s)),
                                                        ca.horzcat(*problem.tracked_references(par_s))])
     w_s, ref_s = ca.SX.sym("w", len(TRACKED)), ca.SX.sym("ref", len(TRACKED))
-    state_residuals = problem.tracked_residuals(x, w_s, ref_s)
-    rows = ca.jacobian(state_residuals, x)
+    cone_s, inverse_unit_s = ca.SX.sym("max_tilt"), ca.SX.sym("inverse_unit")
+    state_residuals = problem.tracked_residuals(x, w_s, ref_s, cone_s)
+    rows = problem.tracked_jacobian(x, w_s, ref_s, cone_s, inverse_unit_s)
     curvature_x = rows.T @ rows
-    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s], [curvature_x, rows.T @ state_residuals],
-                              {"cse": True})
+    state_model = ca.Function("nmpc_state_model", [x, w_s, ref_s, cone_s, inverse_unit_s],
+                              [curvature_x, rows.T @ state_residuals], {"cse": True})
     # The kernels on one input's column block: G -> A G (forward), and (C'C, A_next, B, G, M_next) ->
     # (M, B' M) (backward), on the stages' sparsity.
     a_s, b_s = ca.SX.sym("a", a_x.sparsity()), ca.SX.sym("b", b_x.sparsity())
@@ -83,12 +88,14 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
 
     d, par = ca.MX.sym("d", nd), ca.MX.sym("p", n_par)
     weights, refs = references(par)
+    max_tilt = problem.max_tilt(par)
+    inverse_unit = problem.inverse_unit(max_tilt)  # in the MX graph, where CasADi keeps it a reciprocal
     state, sensitivity = par[0:STATE_SIZE], None
     stages = []  # (A_k, B_k, G_k, C_k' C_k, C_k' r_k)
     for k in range(n):
         state, a, b = linear(state, d[4 * k:4 * k + 4], par[16:19], par[19])
         sensitivity = b if sensitivity is None else ca.horzcat(forward.map(k, [True, False], [False])(a, sensitivity), b)
-        stages.append((a, b, sensitivity, *state_model(state, weights[:, k], refs[:, k])))
+        stages.append((a, b, sensitivity, *state_model(state, weights[:, k], refs[:, k], max_tilt, inverse_unit)))
     block_rows, gradient = [None] * n, [None] * n
     m = adjoint = None
     for k in reversed(range(n)):
@@ -104,18 +111,19 @@ def condensed_gauss_newton_model(problem: NMPCProblem) -> ca.Function:
         block_rows[k] = ca.horzcat(row, ca.MX(INPUT_SIZE, nd - size))
         gradient[k] = ca.mtimes(b.T, adjoint)
     lower = ca.tril(ca.vertcat(*block_rows))
-    hess = ca.MX(input_jacobian.T @ input_jacobian) + lower + ca.tril(lower, False).T
-    grad = ca.mtimes(input_jacobian.T, inputs(d, par)) + ca.vertcat(*gradient)
+    jacobian = input_jacobian(par)
+    hess = ca.mtimes(jacobian.T, jacobian) + lower + ca.tril(lower, False).T
+    grad = ca.mtimes(jacobian.T, inputs(d, par)) + ca.vertcat(*gradient)
     return ca.Function("nmpc_gauss_newton_model", [d, par], [ca.densify(hess), grad])
 
 
 class NMPC(EstimatingIMPC):
     """Full-state NMPC (``q_i = 0``, name ``"nmpc"``) or its IMPC (``q_i > 0``, ``"nmpc-impc"``).
 
-    ``t_o``, ``alpha`` and ``q_i`` are run-time parameters of the compiled step: setting :attr:`t_o`
-    between or during flights rebuilds nothing. A non-finite step is a failure: the previous plan's
-    next input (shifted) is applied inside the rate limits, the warm start is reset to hover, and
-    ``stats.failures`` counts it. The applied input is always clipped into the rate-limited box.
+    ``t_o``, ``alpha``, ``q_i``, the weights and the tilt cone are run-time parameters of the compiled
+    step: setting :attr:`t_o` between or during flights rebuilds nothing, and NMPCs of any weights share
+    one library. A non-finite step is a failure: the previous plan's next input (shifted) is applied
+    inside the rate limits, the warm start is reset to hover, and ``stats.failures`` counts it. The applied input is always clipped into the rate-limited box.
     """
 
     _cache: dict = {}

@@ -26,7 +26,10 @@ limit must allow the whole range, so that the box implies it; settings where it 
   the cascade's tilt-cone penalty (:data:`~impc_gym.controllers.tilt.CONE_WEIGHT`), which keeps large
   IMPC weights from planning the vehicle past 90 degrees of roll.
 * IMPC multiplies the stage weights by ``m_k = 1 + q_i |exp(-alpha (t_k - t_o)) - 1|`` (:mod:`impc_gym.controllers.impc`);
-  ``q_i = 0`` is the standard NMPC. ``t_o``, ``alpha``, ``q_i`` are run-time parameters.
+  ``q_i = 0`` is the standard NMPC.
+
+``t_o``, ``alpha``, ``q_i``, the weights and the tilt cone (:data:`RUNTIME_FIELDS`) are run-time
+parameters of the compiled functions: a tuning trial or a tuned preset flies the library of its structure.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import numpy as np
 
 from impc_gym.controllers.impc import ImpcTerm, stage_multipliers
 from impc_gym.controllers.layout import Layout
-from impc_gym.controllers.nmpc.settings import NMPCSettings
+from impc_gym.controllers.nmpc.settings import RUNTIME_FIELDS, NMPCSettings
 from impc_gym.controllers.observer import ESTIMATE_SIZE, Transition, estimate_update
 from impc_gym.controllers.solver import SubProblem
 from impc_gym.controllers.tilt import CONE_WEIGHT, collective_feedforward, tilt_excess, tilt_feedforward
@@ -60,8 +63,9 @@ class NMPCProblem:
 
     Packed input ``z`` of a control step (:attr:`layout`): measured state, previous input, previous
     state and packed estimate (for the observer, which runs first in a control step), ``observe`` (0 on
-    a flight's first step), flight time ``t``, ``t_o``, ``alpha``, ``q_i``, and :data:`TARGET_ROWS`
-    target rows per node ``k = 0..N``. :meth:`setup` maps it to the least-squares problem's parameter
+    a flight's first step), flight time ``t``, ``t_o``, ``alpha``, ``q_i``, :data:`TARGET_ROWS`
+    target rows per node ``k = 0..N`` and the settings read at run time (:data:`RUNTIME_FIELDS`).
+    :meth:`setup` maps it to the least-squares problem's parameter
     and bounds, :attr:`problem` is that problem.
 
     Raises:
@@ -79,7 +83,10 @@ class NMPCProblem:
         self.n_nodes = n + 1
         self.n_dec = INPUT_SIZE * n
         self.layout = Layout(x=STATE_SIZE, u_prev=INPUT_SIZE, x_prev=STATE_SIZE, estimate=ESTIMATE_SIZE, observe=1,
-                             t=1, t_o=1, alpha=1, q_i=1, target=TARGET_ROWS * self.n_nodes)
+                             t=1, t_o=1, alpha=1, q_i=1, target=TARGET_ROWS * self.n_nodes,
+                             tuning=len(RUNTIME_FIELDS))
+        self.tuning = np.array([getattr(settings, name) for name in RUNTIME_FIELDS])
+        """The values of :data:`RUNTIME_FIELDS`, in that order."""
         self.unit = params.u_max / PAPER_INPUT_SCALE
         self.first_rate = params.rate_limit
         stage_rate = params.rate_limit * round(settings.dt / settings.control_dt)
@@ -92,9 +99,16 @@ class NMPCProblem:
     # -- the problem ------------------------------------------------------------------------------
     def _parameters(self, par) -> dict:
         n, o = self.s.horizon, self.PARAMETER_HEAD
+        w = o + 10 * n
         return {"x": par[0:12], "u_prev": par[12:16], "force": par[16:19], "mass_scale": par[19],
                 "ff": par[o:o + n], "m": par[o + n:o + 2 * n], "ref": ca.reshape(par[o + 2 * n:o + 8 * n], 6, n),
-                "tilt": ca.reshape(par[o + 8 * n:o + 10 * n], 2, n)}
+                "tilt": ca.reshape(par[o + 8 * n:w], 2, n),
+                "tuning": {name: par[w + i] for i, name in enumerate(RUNTIME_FIELDS)}}
+
+    @property
+    def parameter_size(self) -> int:
+        """Entries of the problem's parameter (:meth:`setup`)."""
+        return self.PARAMETER_HEAD + 10 * self.s.horizon + len(RUNTIME_FIELDS)
 
     @cached_property
     def stage_model(self) -> ca.Function:
@@ -120,18 +134,22 @@ class NMPCProblem:
             states.append(x)
         return states
 
+    def max_tilt(self, par):
+        """The tilt cone, rad, read from the problem's parameter ``par``."""
+        return self._parameters(par)["tuning"]["max_tilt"]
+
     def weights(self, par) -> list:
         """Square roots of the state-error weights of each node ``k = 1..N``, in the order of
         :data:`TRACKED` (the IMPC multiplier included)."""
-        s, v = self.s, self._parameters(par)
-        out = []
-        for k in range(s.horizon):
-            last = k + 1 == s.horizon
-            position = ca.sqrt(s.p if last else s.q * v["m"][k])
-            velocity = ca.sqrt(s.velocity_weight * (1 if last else v["m"][k]))
-            tilt = math.sqrt(s.q * s.tilt_weight)
+        v = self._parameters(par)
+        w, out = v["tuning"], []
+        for k in range(self.s.horizon):
+            last = k + 1 == self.s.horizon
+            position = ca.sqrt(w["p"] if last else w["q"] * v["m"][k])
+            velocity = ca.sqrt(w["velocity_weight"] * (1 if last else v["m"][k]))
+            tilt = ca.sqrt(w["q"] * w["tilt_weight"])
             out.append(ca.vertcat(position, position, position, velocity, velocity, velocity,
-                                  math.sqrt(s.q * s.yaw_weight), tilt, tilt))
+                                  ca.sqrt(w["q"] * w["yaw_weight"]), tilt, tilt))
         return out
 
     def tracked_references(self, par) -> list:
@@ -142,27 +160,55 @@ class NMPCProblem:
 
     def input_residuals(self, d, par):
         """The residuals on the inputs (linear in ``d``): deviation from the feed-forward, then change."""
-        s, v = self.s, self._parameters(par)
+        v = self._parameters(par)
         res, previous = [], v["u_prev"]
-        for k in range(s.horizon):
+        root_r, root_change = ca.sqrt(v["tuning"]["r"]), ca.sqrt(v["tuning"]["input_change_weight"])
+        for k in range(self.s.horizon):
             u = d[4 * k:4 * k + 4]
-            res += [math.sqrt(s.r) * (u - v["ff"][k]), math.sqrt(s.input_change_weight) * (u - previous)]
+            res += [root_r * (u - v["ff"][k]), root_change * (u - previous)]
             previous = u
         return ca.vertcat(*res)
 
-    def tracked_residuals(self, x, weights, reference):
-        """The residuals on one predicted state: the weighted :data:`TRACKED` errors and the tilt cone's."""
-        scale = 2 * self.s.max_tilt / PAPER_INPUT_SCALE
-        excess = tilt_excess(x[3], x[4], self.s.max_tilt, scale)
+    @staticmethod
+    def tracked_residuals(x, weights, reference, max_tilt):
+        """The residuals on one predicted state: the weighted :data:`TRACKED` errors and the tilt cone's
+        (``max_tilt`` the cone, rad)."""
+        scale = 2 * max_tilt / PAPER_INPUT_SCALE
+        excess = tilt_excess(x[3], x[4], max_tilt, scale)
         return ca.vertcat(weights * (x[list(TRACKED)] - reference), math.sqrt(CONE_WEIGHT) * excess**2)
+
+    @staticmethod
+    def tracked_jacobian(x, weights, reference, max_tilt, inverse_unit):
+        """The Jacobian of :meth:`tracked_residuals` in the state ``x``, with the cone's row written out
+        (``inverse_unit``: the reciprocal of the cone's unit ``2 max_tilt / 5``, given apart).
+
+        Why by hand: CasADi differentiates a division by a constant into a product with the constant's
+        reciprocal, and a division by a symbol (or a product with a reciprocal it can see) into a
+        division, which rounds differently. The row is the product form with the reciprocal an input,
+        so that a cone read at run time flies the numbers of a library compiled for that cone alone."""
+        tracked = ca.jacobian(weights * (x[list(TRACKED)] - reference), x)
+        tilt = ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12)
+        over = tilt - max_tilt
+        excess = ca.fmax(over, 0) / (2 * max_tilt / PAPER_INPUT_SCALE)
+        inside = 0 <= over
+        slope = inside / (inside + (over <= 0))  # the derivative of fmax(over, 0), 1/2 at the kink
+        row = ca.SX(1, STATE_SIZE)
+        for index in (3, 4):
+            row[0, index] = math.sqrt(CONE_WEIGHT) * ((2 * excess) * (inverse_unit * (slope * (x[index] / tilt))))
+        return ca.vertcat(tracked, row)
+
+    @staticmethod
+    def inverse_unit(max_tilt):
+        """The reciprocal of the cone's unit, ``5 / (2 max_tilt)`` as ``1 / (2 max_tilt / 5)``."""
+        return 1 / (2 * max_tilt / PAPER_INPUT_SCALE)
 
     @cached_property
     def problem(self) -> SubProblem:
         """The NMPC as ``min |r(d, p)|^2, lo <= d <= hi`` (``d`` the normalised inputs, stage-major)."""
         d = ca.SX.sym("d", self.n_dec)
-        par = ca.SX.sym("p", self.PARAMETER_HEAD + 10 * self.s.horizon)
+        par = ca.SX.sym("p", self.parameter_size)
         states = self.rollout(d, par)
-        tracked = [self.tracked_residuals(x, w, ref)
+        tracked = [self.tracked_residuals(x, w, ref, self.max_tilt(par))
                    for x, w, ref in zip(states, self.weights(par), self.tracked_references(par))]
         residual = ca.vertcat(self.input_residuals(d, par), *tracked)
         return SubProblem("nmpc", ca.Function("nmpc_residual", [d, par], [residual]), 1.0)
@@ -186,7 +232,7 @@ class NMPCProblem:
         weights = stage_multipliers(v["t"], v["t_o"], v["alpha"], v["q_i"], s.time_reading, s.dt, n, first=1)
         refs = ca.reshape(target[0:6, 1:], 6 * n, 1)
         u_prev = v["u_prev"] / self.unit
-        par = ca.vertcat(v["x"], u_prev, force, mass_scale, *feedforward, *weights, refs, *tilts)
+        par = ca.vertcat(v["x"], u_prev, force, mass_scale, *feedforward, *weights, refs, *tilts, v["tuning"])
         top = PAPER_INPUT_SCALE
         lo = ca.vertcat(ca.fmax(0.0, u_prev - self.first_rate), ca.DM.zeros(self.n_dec - INPUT_SIZE))
         hi = ca.vertcat(ca.fmin(top, u_prev + self.first_rate), top * ca.DM.ones(self.n_dec - INPUT_SIZE))
@@ -210,8 +256,9 @@ class NMPCProblem:
                      impc: ImpcTerm) -> None:
         """Write the packed input of the control step at flight time ``t`` into ``z``: the last
         ``transition`` and the estimate before it (``observe`` 0 on a flight's first step), the target
-        from ``table`` and the IMPC term."""
+        from ``table``, the IMPC term and the settings read at run time."""
         sl = self.layout.slices
+        z[sl["tuning"]] = self.tuning
         z[sl["x"]], z[sl["x_prev"]], z[sl["u_prev"]] = transition
         z[sl["estimate"]], z[sl["observe"]], z[sl["t"]] = estimate, observe, t
         z[sl["t_o"]], z[sl["alpha"]], z[sl["q_i"]] = impc

@@ -12,6 +12,10 @@ from impc_gym.controllers.tuned_presets import Presets
 QP_SOLVERS = ("daqp", "active_set")
 """The box-QP solvers of :attr:`NMPCSettings.qp_solver`."""
 
+RUNTIME_FIELDS = ("q", "velocity_weight", "p", "yaw_weight", "tilt_weight", "r", "input_change_weight", "max_tilt")
+"""The settings the compiled functions read at run time, every weight and the tilt cone (the packed
+input's ``tuning``, the problem parameter's last entries; :mod:`impc_gym.controllers.nmpc.problem`)."""
+
 
 @dataclass(frozen=True)
 class NMPCSettings:
@@ -101,10 +105,13 @@ class NMPCSettings:
 
     @property
     def structure(self) -> NMPCSettings:
-        """What the compiled functions depend on: ``t_o``, ``alpha`` and ``q_i`` are run-time parameters,
-        and the iterations' count, their stop and the choice of QP solver steer the Python loop that
-        calls the functions, not the functions (``qp_iterations`` stays: the project's QP unrolls them)."""
-        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, iterations=1, step_tol=0.0, qp_solver="daqp")
+        """What the compiled functions depend on: ``t_o``, ``alpha``, ``q_i``, the weights and the tilt
+        cone (:data:`RUNTIME_FIELDS`) are run-time parameters, so a tuning trial or a tuned preset
+        reuses the library of its structure, and the
+        iterations' count, their stop and the choice of QP solver steer the Python loop that calls the
+        functions, not the functions (``qp_iterations`` stays: the project's QP unrolls them)."""
+        return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, iterations=1, step_tol=0.0, qp_solver="daqp",
+                       **dict.fromkeys(RUNTIME_FIELDS, 1.0))
 
 
 
