@@ -1,7 +1,12 @@
 """Bootstrap statistics of paired per-scenario samples: a mean and a share of a gain, each with its
 95 % BCa interval, the scenarios resampled together so that differences stay paired; and the
 binomial interval of a rate (crashes, reached flights), which a bootstrap cannot give: 0 crashes
-in 200 flights resample to the point interval [0, 0], while the rate is only bounded below 1.9 %."""
+in 200 flights resample to the point interval [0, 0], while the rate is only bounded below 1.9 %.
+
+``scipy.stats`` is imported where an interval is computed: it takes more than a second to import,
+which every command and every worker process of an evaluation would pay at its start, most of them
+without computing an interval (a worker flies flights, ``train.py`` trains).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.stats import DegenerateDataWarning, binomtest, bootstrap
 
 N_BOOT = 9999
 
@@ -21,6 +25,8 @@ def _interval(samples: tuple[np.ndarray, ...], statistic, n: int, seed: int) -> 
     if samples[0].size < 2 or all(np.ptp(x) == 0 for x in samples):
         value = float(statistic(*samples, axis=-1))
         return value, value
+    from scipy.stats import DegenerateDataWarning, bootstrap  # heavy to import (module docstring)
+
     with warnings.catch_warnings():
         # a statistic that no resample changes (a policy that always flies the best fixed t_o, say)
         # has no BCa interval; it is the point interval below
@@ -111,6 +117,8 @@ def rate_interval(k: int, n: int) -> dict:
     """
     if not (isinstance(n, (int, np.integer)) and isinstance(k, (int, np.integer)) and 0 <= k <= n and n >= 1):
         raise ValueError(f"a rate needs integers 0 <= k <= n, n >= 1; got k={k!r}, n={n!r}")
+    from scipy.stats import binomtest  # heavy to import (module docstring)
+
     ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
     return {"k": int(k), "n": int(n), "rate": k / n, "lo": float(ci.low), "hi": float(ci.high)}
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.stats import spearmanr
 
 from impc_gym.core.rewards import REWARDS, reward_value
 from impc_gym.core.scenarios import Scenario
@@ -79,6 +78,8 @@ def analyse(arms: list[dict], features: np.ndarray, rewards: np.ndarray, mpc: np
         out["interior_extrema_mean"] = float(np.mean(extrema))  # per scenario, along t_o
         out["two_or_more_extrema"] = float(np.mean([e >= 2 for e in extrema]))
         if mpc is not None and np.ptp(mpc) > 0 and np.ptp(oracle_arm) > 0:
+            from scipy.stats import spearmanr  # heavy to import (impc_gym.experiments.common.stats)
+
             out["spearman_best_t_o_vs_mpc"] = float(spearmanr([arms[i]["t_o"] for i in oracle_arm], -np.asarray(mpc))[0])
     out["ceilings"] = {name: ceiling(features, rewards, name, seed) for name in predictors}
     return out
