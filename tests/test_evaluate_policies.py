@@ -29,10 +29,9 @@ def _evaluate_module():
     return importlib.import_module("impc_gym.cli.evaluate")
 
 
-@pytest.fixture(scope="module")
-def setup(tmp_path_factory):
-    """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario) and a scenario file."""
-    tmp = tmp_path_factory.mktemp("evalpol")
+def _evaluations(tmp):
+    """A UCB run dir in train.py's layout (train.py itself, 6 flights of a short scenario), a scenario
+    file and its evaluation, with one worker and the bound (``w1``) and with two and no store (``w2``)."""
     from impc_gym.cli import train
 
     cfg = tmp / "ucb.yml"
@@ -50,6 +49,13 @@ def setup(tmp_path_factory):
     assert ev.main([*common, "--out", str(tmp / "w1"), "--workers", "1"]) == 0
     # w2 flies everything (no store), in two processes: the rows are the flights', not the store's
     assert ev.main([*common, "--out", str(tmp / "w2"), "--workers", "2", "--no-bound", "--no-plots", "--no-store"]) == 0
+
+
+@pytest.fixture(scope="module")
+def setup(built_once):
+    """The evaluations of :func:`_evaluations`, flown once per test session."""
+    tmp = built_once("evalpol", _evaluations)
+    run = tmp / "runs" / "ucb-tiny"
     return {"tmp": tmp, "run": run,
             "w1": json.loads((tmp / "w1" / "results.json").read_text()),
             "w2": json.loads((tmp / "w2" / "results.json").read_text())}
