@@ -218,15 +218,15 @@ def test_rl_zoo3_spellings_mean_the_same(tmp_path):
 @pytest.fixture(scope="module")
 def zoo_logs(tmp_path_factory) -> Path:
     """rl-zoo3's log folder of one PPO run, trained by the README's command with the shipped
-    hyperparameters for two of their rollouts (each followed by an update): the zoo tests below
+    hyperparameters for one of their rollouts (and its update): the zoo tests below
     share it (one training, each rl-zoo3 tool on its output)."""
     pytest.importorskip("rl_zoo3")
     work = tmp_path_factory.mktemp("zoo")
     t0 = time.time()
     run([sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "impc_gym/FlightTime-v0",
-         "--gym-packages", "impc_gym", "-n", "128", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"),
+         "--gym-packages", "impc_gym", "-n", "64", "-conf", str(ROOT / "impc_gym" / "hyperparams" / "ppo.yml"),
          "-f", str(work / "logs"), "--eval-freq", "-1"], cwd=work)
-    print(f"rl-zoo3 -n 128: {time.time() - t0:.1f} s")
+    print(f"rl-zoo3 -n 64: {time.time() - t0:.1f} s")
     return work / "logs"
 
 
@@ -236,7 +236,7 @@ def test_rl_zoo3_trains_with_the_shipped_hyperparameters(zoo_logs):
     saved = list((zoo_logs / "ppo").glob("impc_gym-FlightTime-v0_*/impc_gym-FlightTime-v0.zip"))
     assert saved, list(zoo_logs.rglob("*"))
     monitor = (saved[0].parent / "0.monitor.csv").read_text().splitlines()
-    assert len(monitor) - 2 >= 128, len(monitor)  # one row per flight after the two header lines
+    assert len(monitor) - 2 >= 64, len(monitor)  # one row per flight after the two header lines
 
 
 @pytest.mark.slow

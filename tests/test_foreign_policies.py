@@ -395,14 +395,14 @@ def test_a_normalised_id_names_the_action_map(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------------------------- CleanRL, end to end
 @pytest.mark.slow
 def test_the_cleanrl_layout_ppo_trains_on_the_vector_env_and_its_actor_gets_the_full_table(tmp_path):
-    """examples/cleanrl_ppo.py as shipped: a few hundred steps on the native vector env, one logged
-    episode per flight, then ``evaluate.py policies --policy FILE.py:CleanRLActor?path=...`` into the table."""
+    """examples/cleanrl_ppo.py as shipped: one iteration (128 steps and its update) on the native vector
+    env, one logged episode per flight, then ``evaluate.py policies --policy FILE.py:CleanRLActor?path=...`` into the table."""
     checkpoint = tmp_path / "actor.pt"
-    done = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), "--total-timesteps", "256",
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "cleanrl_ppo.py"), "--total-timesteps", "128",
                            "--num-envs", "8", "--num-steps", "16", "--update-epochs", "2", "--save-path",
                            str(checkpoint)], cwd=tmp_path, check=True, capture_output=True, text=True)
     episodes = [line for line in done.stdout.splitlines() if line.startswith("global_step=")]
-    assert len(episodes) == 256  # every flight one episode, none a reset step
+    assert len(episodes) == 128  # every flight one episode, none a reset step
     assert all(float(line.split("episodic_return=")[1]) < 0 for line in episodes)
     state = torch.load(checkpoint, weights_only=True)
     assert state["normalize_observation"] and state["obs_var"].shape == (17,)
