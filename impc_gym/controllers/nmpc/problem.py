@@ -190,8 +190,8 @@ class NMPCProblem:
         tilt = ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12)
         over = tilt - max_tilt
         excess = ca.fmax(over, 0) / (2 * max_tilt / PAPER_INPUT_SCALE)
-        inside = 0 <= over
-        slope = inside / (inside + (over <= 0))  # the derivative of fmax(over, 0), 1/2 at the kink
+        beyond = 0 <= over
+        slope = beyond / (beyond + (over <= 0))  # the derivative of fmax(over, 0), 1/2 at the kink
         row = ca.SX(1, STATE_SIZE)
         for index in (3, 4):
             row[0, index] = math.sqrt(CONE_WEIGHT) * ((2 * excess) * (inverse_unit * (slope * (x[index] / tilt))))
