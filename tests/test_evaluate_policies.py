@@ -53,9 +53,7 @@ def _evaluations(tmp):
 
 @pytest.fixture(scope="module")
 def setup(built_once):
-    """The evaluations of :func:`_evaluations`, flown once per test session (``built_once``); the tests
-    that read them are one xdist group, so that the other worker runs other tests meanwhile rather
-    than wait for the build."""
+    """The evaluations of :func:`_evaluations`, flown once per test session (``built_once``)."""
     tmp = built_once("evalpol", _evaluations)
     run = tmp / "runs" / "ucb-tiny"
     return {"tmp": tmp, "run": run,
@@ -63,7 +61,6 @@ def setup(built_once):
             "w2": json.loads((tmp / "w2" / "results.json").read_text())}
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_both_protocols_are_flown_and_compared_pair_by_pair(setup):
     res = setup["w1"]
     rows = {(r["scenario"], r["method"]): r for r in res["rows"]}
@@ -92,7 +89,6 @@ def test_both_protocols_are_flown_and_compared_pair_by_pair(setup):
     assert "## Baselines under both protocols" in (setup["tmp"] / "w1" / "results.md").read_text()
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_outputs_and_structure(setup):
     out, res = setup["tmp"] / "w1", setup["w1"]
     for name in ("results.json", "results.md", "flight_times.png", "t_o_vs_oracle.png", "learning_curves.png"):
@@ -127,7 +123,6 @@ def test_outputs_and_structure(setup):
     assert "| policy:ucb-tiny |" in md and "oracle gain captured" in md
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_reward_is_the_env_definition(setup):
     """Rows' rewards: -flight_time when reached; the policy's t_o is the trained agent's greedy arm."""
     res = setup["w1"]
@@ -140,7 +135,6 @@ def test_reward_is_the_env_definition(setup):
     assert all(min(abs(t - g) for g in GRID) < 1e-6 for t in pol), pol  # actions are float32
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_oracle_dominates_every_fixed_t_o(setup):
     res = setup["w1"]
     rew = {(r["scenario"], r["method"]): r["reward"] for r in res["rows"]}
@@ -154,7 +148,6 @@ def test_oracle_dominates_every_fixed_t_o(setup):
     assert oracle_mean >= res["summary"]["policy:ucb-tiny"]["reward"]["mean"]
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_bound_below_every_reached_flight(setup):
     res = setup["w1"]
     for i in range(3):
@@ -168,7 +161,6 @@ def test_bound_below_every_reached_flight(setup):
     assert res["bound"]["faster_than_bound"] == []
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_two_workers_give_identical_rows(setup):
     # The bound (wall-time capped, so load-dependent in principle) is off in the two-worker run.
     a = [r for r in setup["w1"]["rows"] if r["method"] != "bound"]
@@ -395,7 +387,6 @@ def test_the_agent_verdict_credits_an_agent_only_with_half_of_a_supported_ceilin
     assert evaluation_report.agent_verdict(summary(gain=0.08, agent_share=0.9, agent_lo=-0.1))["beat_best_fixed"] == ["worse"]
 
 
-@pytest.mark.xdist_group("evaluations")
 def test_an_adaptive_run_that_sees_the_target_estimate_is_evaluated_beside_a_bandit(tmp_path, setup):
     """``target_estimate`` shapes only the adaptive env's observation: a run trained with it is
     evaluated together with a once-per-flight run (the env kwargs otherwise equal), each policy
