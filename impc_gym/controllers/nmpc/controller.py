@@ -123,7 +123,8 @@ class NMPC(EstimatingIMPC):
     ``t_o``, ``alpha``, ``q_i``, the weights and the tilt cone are run-time parameters of the compiled
     step: setting :attr:`t_o` between or during flights rebuilds nothing, and NMPCs of any weights share
     one library. A non-finite step is a failure: the previous plan's next input (shifted) is applied
-    inside the rate limits, the warm start is reset to hover, and ``stats.failures`` counts it. The applied input is always clipped into the rate-limited box.
+    inside the rate limits, the warm start is reset to hover, and ``stats.failures`` counts it. The
+    applied input is always clipped into the rate-limited box.
     """
 
     _cache: dict = {}

@@ -170,37 +170,42 @@ class NMPCProblem:
         return ca.vertcat(*res)
 
     @staticmethod
+    def cone_unit(max_tilt):
+        """The tilt cone's penalty unit, ``2 max_tilt / 5``: one normalised input unit of tilt."""
+        return 2 * max_tilt / PAPER_INPUT_SCALE
+
+    @staticmethod
+    def inverse_unit(max_tilt):
+        """The reciprocal of :meth:`cone_unit`, computed as ``1 / (2 max_tilt / 5)``."""
+        return 1 / NMPCProblem.cone_unit(max_tilt)
+
+    @staticmethod
     def tracked_residuals(x, weights, reference, max_tilt):
         """The residuals on one predicted state: the weighted :data:`TRACKED` errors and the tilt cone's
         (``max_tilt`` the cone, rad)."""
-        scale = 2 * max_tilt / PAPER_INPUT_SCALE
-        excess = tilt_excess(x[3], x[4], max_tilt, scale)
+        excess = tilt_excess(x[3], x[4], max_tilt, NMPCProblem.cone_unit(max_tilt))
         return ca.vertcat(weights * (x[list(TRACKED)] - reference), math.sqrt(CONE_WEIGHT) * excess**2)
 
     @staticmethod
     def tracked_jacobian(x, weights, reference, max_tilt, inverse_unit):
         """The Jacobian of :meth:`tracked_residuals` in the state ``x``, with the cone's row written out
-        (``inverse_unit``: the reciprocal of the cone's unit ``2 max_tilt / 5``, given apart).
+        (``inverse_unit``: :meth:`inverse_unit` of ``max_tilt``, given apart).
 
         Why by hand: CasADi differentiates a division by a constant into a product with the constant's
         reciprocal, and a division by a symbol (or a product with a reciprocal it can see) into a
         division, which rounds differently. The row is the product form with the reciprocal an input,
         so that a cone read at run time flies the numbers of a library compiled for that cone alone."""
-        tracked = ca.jacobian(weights * (x[list(TRACKED)] - reference), x)
-        tilt = ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12)
+        residuals = NMPCProblem.tracked_residuals(x, weights, reference, max_tilt)
+        tracked = ca.jacobian(residuals[:len(TRACKED)], x)
+        excess = tilt_excess(x[3], x[4], max_tilt, NMPCProblem.cone_unit(max_tilt))
+        tilt = ca.sqrt(x[3] ** 2 + x[4] ** 2 + 1e-12)  # tilt_excess's tilt, whose derivative is x / tilt
         over = tilt - max_tilt
-        excess = ca.fmax(over, 0) / (2 * max_tilt / PAPER_INPUT_SCALE)
         beyond = 0 <= over
         slope = beyond / (beyond + (over <= 0))  # the derivative of fmax(over, 0), 1/2 at the kink
         row = ca.SX(1, STATE_SIZE)
         for index in (3, 4):
             row[0, index] = math.sqrt(CONE_WEIGHT) * ((2 * excess) * (inverse_unit * (slope * (x[index] / tilt))))
         return ca.vertcat(tracked, row)
-
-    @staticmethod
-    def inverse_unit(max_tilt):
-        """The reciprocal of the cone's unit, ``5 / (2 max_tilt)`` as ``1 / (2 max_tilt / 5)``."""
-        return 1 / (2 * max_tilt / PAPER_INPUT_SCALE)
 
     @cached_property
     def problem(self) -> SubProblem:

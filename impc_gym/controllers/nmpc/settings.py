@@ -107,9 +107,9 @@ class NMPCSettings:
     def structure(self) -> NMPCSettings:
         """What the compiled functions depend on: ``t_o``, ``alpha``, ``q_i``, the weights and the tilt
         cone (:data:`RUNTIME_FIELDS`) are run-time parameters, so a tuning trial or a tuned preset
-        reuses the library of its structure, and the
-        iterations' count, their stop and the choice of QP solver steer the Python loop that calls the
-        functions, not the functions (``qp_iterations`` stays: the project's QP unrolls them)."""
+        reuses the library of its structure, and the iterations' count, their stop and the choice of QP
+        solver steer the Python loop that calls the functions, not the functions (``qp_iterations``
+        stays: the project's QP unrolls them)."""
         return replace(self, q_i=0.0, t_o=0.0, alpha=0.0, iterations=1, step_tol=0.0, qp_solver="daqp",
                        **dict.fromkeys(RUNTIME_FIELDS, 1.0))
 
